@@ -1,0 +1,8 @@
+//! Subcommands of the `olivar` binary, one file each.
+
+pub mod adjust;
+pub mod check;
+pub mod example;
+pub mod map;
+pub mod simulate;
+pub mod solve;

@@ -1,0 +1,85 @@
+//! Errors of the engine: malformed problems and failed set-up (non-convergence is a `Status`).
+
+/// Why a problem could not be solved at all.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Error {
+    /// A measured variable's observation is NaN or infinite.
+    #[error("measured variable `{name}` (index {index}) has a non-finite observation {value}")]
+    NonFiniteObservation {
+        /// Variable name.
+        name: String,
+        /// Variable index.
+        index: usize,
+        /// The offending value.
+        value: f64,
+    },
+    /// A measured variable's variance is not a finite positive number.
+    #[error("measured variable `{name}` (index {index}) has variance {variance}; it must be finite and > 0")]
+    BadVariance {
+        /// Variable name.
+        name: String,
+        /// Variable index.
+        index: usize,
+        /// The offending variance.
+        variance: f64,
+    },
+    /// A free or fixed variable's value is NaN or infinite.
+    #[error("variable `{name}` (index {index}) has a non-finite value {value}")]
+    NonFiniteValue {
+        /// Variable name.
+        name: String,
+        /// Variable index.
+        index: usize,
+        /// The offending value.
+        value: f64,
+    },
+    /// A block reads a variable id that the problem does not have.
+    #[error("block `{block}` reads variable index {index}, but the problem has only {count} variables")]
+    UnknownVariable {
+        /// Block name.
+        block: String,
+        /// The unknown index.
+        index: usize,
+        /// Number of variables in the problem.
+        count: usize,
+    },
+    /// A block reads the same variable twice.
+    #[error("block `{block}` reads variable `{name}` more than once")]
+    RepeatedVariable {
+        /// Block name.
+        block: String,
+        /// Variable name.
+        name: String,
+    },
+    /// A block declares zero residuals or reads no variables.
+    #[error("block `{block}` is empty: it must read at least one variable and return at least one residual")]
+    EmptyBlock {
+        /// Block name.
+        block: String,
+    },
+    /// The problem has no constraint blocks.
+    #[error("the problem has no constraints")]
+    NoConstraints,
+    /// The problem has no measured variables.
+    #[error("the problem has no measured variables")]
+    NoMeasurements,
+    /// A covariance was requested for a variable that is not part of the solution.
+    #[error("covariance requested for variable index {index}, but the problem has only {count} variables")]
+    CovarianceIndex {
+        /// The requested index.
+        index: usize,
+        /// Number of variables.
+        count: usize,
+    },
+    /// Settings out of range.
+    #[error("invalid setting `{field}`: {reason}")]
+    InvalidSettings {
+        /// Field name.
+        field: &'static str,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// The sparse factorisation failed in a way that is not a status (symbolic phase).
+    #[error("sparse factorisation failed: {0}")]
+    Factorization(String),
+}

@@ -1,0 +1,23 @@
+//! The engine: sparse equality-constrained weighted least squares by SQP with Newton-KKT steps.
+//!
+//! Problem: minimise `sum_i (x_i - z_i)^2 / V_i` over the measured variables subject to
+//! `c_k(x) = 0` for every constraint block `k`. Variables are measured (observation `z_i`,
+//! variance `V_i > 0`), free (initial guess, no prior) or fixed (known value).
+//!
+//! Blocks are written once, generic over num-dual's `DualNum<Primitive = f64>`; the engine
+//! seeds dual numbers on each block's own variables to get exact Jacobians (and, with
+//! [`HessianMode::Exact`], second-order duals for the Lagrangian Hessian).
+
+mod error;
+mod observer;
+mod problem;
+mod settings;
+mod solution;
+mod solver;
+
+pub use error::Error;
+pub use observer::{IterationInfo, ObserverAction};
+pub use problem::{Block, BlockId, Problem, VarId, VarKind, Variable};
+pub use settings::{HessianMode, Settings};
+pub use solution::{Solution, Statistics, Status};
+pub use solver::{solve, solve_with_observer};

@@ -1,0 +1,203 @@
+//! Problem definition: variables (measured, free, fixed) and constraint blocks.
+
+use num_dual::DualNum;
+use std::sync::Arc;
+
+use super::Error;
+
+/// Index of a variable in a [`Problem`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct VarId(pub usize);
+
+/// Index of a constraint block in a [`Problem`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct BlockId(pub usize);
+
+/// The three kinds of variable.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum VarKind {
+    /// A measured quantity: observation `obs` with variance `var` (> 0); it is corrected.
+    Measured {
+        /// Observed value z.
+        obs: f64,
+        /// Variance V of the observation.
+        var: f64,
+    },
+    /// An unknown with no prior; `init` is the starting value of the iterations.
+    Free {
+        /// Initial guess.
+        init: f64,
+    },
+    /// A known value; it is not adjusted.
+    Fixed {
+        /// The known value.
+        value: f64,
+    },
+}
+
+/// A named variable.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Variable {
+    /// Human-readable name used in errors and reports (e.g. `alpha[3]`).
+    pub name: String,
+    /// Kind and data.
+    pub kind: VarKind,
+}
+
+/// A constraint block: residuals `c(x_S) = 0` over a small set `S` of variables.
+///
+/// Write [`Block::eval`] once, generic over the scalar: the engine calls it with dual numbers
+/// to get exact derivatives. `x` holds the block's variables in the order given to
+/// [`Problem::add_block`]; `out` has [`Block::residuals`] entries, all to be written.
+///
+/// ```
+/// use num_dual::DualNum;
+/// use olivar::engine::Block;
+/// /// x0 + x1 + x2 = pi (the three angles of a triangle).
+/// struct AngleSum;
+/// impl Block for AngleSum {
+///     fn residuals(&self) -> usize { 1 }
+///     fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+///         out[0] = x[0] + x[1] + x[2] - std::f64::consts::PI;
+///     }
+/// }
+/// ```
+pub trait Block: Send + Sync + 'static {
+    /// Number of residuals this block returns.
+    fn residuals(&self) -> usize;
+    /// Evaluate the residuals at `x` into `out`.
+    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]);
+}
+
+/// Object-safe evaluation of a block with f64 and the dual types the engine needs.
+pub(crate) trait ErasedBlock: Send + Sync {
+    fn residuals(&self) -> usize;
+    fn eval_f64(&self, x: &[f64], out: &mut [f64]);
+}
+
+impl<B: Block> ErasedBlock for B {
+    fn residuals(&self) -> usize {
+        Block::residuals(self)
+    }
+    fn eval_f64(&self, x: &[f64], out: &mut [f64]) {
+        self.eval(x, out)
+    }
+}
+
+/// A constraint block placed in a problem.
+#[derive(Clone)]
+pub(crate) struct PlacedBlock {
+    pub(crate) name: String,
+    pub(crate) vars: Vec<VarId>,
+    pub(crate) block: Arc<dyn ErasedBlock>,
+}
+
+/// An equality-constrained weighted least-squares problem.
+#[derive(Clone, Default)]
+pub struct Problem {
+    pub(crate) vars: Vec<Variable>,
+    pub(crate) blocks: Vec<PlacedBlock>,
+}
+
+impl Problem {
+    /// An empty problem.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Add a measured variable (observation `obs`, variance `var`). Values are validated by
+    /// the solver, which names the variable in its error.
+    pub fn measured(&mut self, name: impl Into<String>, obs: f64, var: f64) -> VarId {
+        self.push(name.into(), VarKind::Measured { obs, var })
+    }
+
+    /// Add a free (unmeasured) variable with an initial guess.
+    pub fn free(&mut self, name: impl Into<String>, init: f64) -> VarId {
+        self.push(name.into(), VarKind::Free { init })
+    }
+
+    /// Add a fixed (known) variable.
+    pub fn fixed(&mut self, name: impl Into<String>, value: f64) -> VarId {
+        self.push(name.into(), VarKind::Fixed { value })
+    }
+
+    fn push(&mut self, name: String, kind: VarKind) -> VarId {
+        self.vars.push(Variable { name, kind });
+        VarId(self.vars.len() - 1)
+    }
+
+    /// Add a constraint block reading `vars` (in that order).
+    ///
+    /// Errors if a variable id is unknown, repeated, or the block is empty.
+    pub fn add_block<B: Block>(
+        &mut self,
+        name: impl Into<String>,
+        vars: &[VarId],
+        block: B,
+    ) -> Result<BlockId, Error> {
+        let name = name.into();
+        if vars.is_empty() || Block::residuals(&block) == 0 {
+            return Err(Error::EmptyBlock { block: name });
+        }
+        for (k, v) in vars.iter().enumerate() {
+            if v.0 >= self.vars.len() {
+                return Err(Error::UnknownVariable {
+                    block: name,
+                    index: v.0,
+                    count: self.vars.len(),
+                });
+            }
+            if vars[..k].contains(v) {
+                return Err(Error::RepeatedVariable {
+                    block: name,
+                    name: self.vars[v.0].name.clone(),
+                });
+            }
+        }
+        self.blocks.push(PlacedBlock {
+            name,
+            vars: vars.to_vec(),
+            block: Arc::new(block),
+        });
+        Ok(BlockId(self.blocks.len() - 1))
+    }
+
+    /// All variables, indexed by [`VarId`].
+    pub fn variables(&self) -> &[Variable] {
+        &self.vars
+    }
+
+    /// Number of variables.
+    pub fn num_vars(&self) -> usize {
+        self.vars.len()
+    }
+
+    /// Number of constraint blocks.
+    pub fn num_blocks(&self) -> usize {
+        self.blocks.len()
+    }
+
+    /// Total number of scalar constraint rows.
+    pub fn num_constraints(&self) -> usize {
+        self.blocks.iter().map(|b| b.block.residuals()).sum()
+    }
+
+    /// Name of a block.
+    pub fn block_name(&self, id: BlockId) -> Option<&str> {
+        self.blocks.get(id.0).map(|b| b.name.as_str())
+    }
+
+    /// Variables read by a block.
+    pub fn block_vars(&self, id: BlockId) -> Option<&[VarId]> {
+        self.blocks.get(id.0).map(|b| b.vars.as_slice())
+    }
+
+    /// Evaluate a block's residuals at the given full variable vector (f64).
+    pub fn eval_block(&self, id: BlockId, values: &[f64]) -> Option<Vec<f64>> {
+        let b = self.blocks.get(id.0)?;
+        let x: Vec<f64> = b.vars.iter().map(|v| values.get(v.0).copied()).collect::<Option<_>>()?;
+        let mut out = vec![0.0; b.block.residuals()];
+        b.block.eval_f64(&x, &mut out);
+        Some(out)
+    }
+}

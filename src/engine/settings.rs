@@ -1,0 +1,74 @@
+//! Solver settings.
+
+use super::Error;
+
+/// Which Hessian the Newton-KKT step uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum HessianMode {
+    /// `H = W` (the weights of the measured variables): Gauss-Newton.
+    #[default]
+    GaussNewton,
+    /// `H = W + sum_k lambda_k Hess c_k`, with second-order dual numbers.
+    Exact,
+}
+
+/// Settings of the SQP solver. Every field documents its default.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Settings {
+    /// Maximum number of SQP iterations. Default 50.
+    pub max_iterations: usize,
+    /// Tolerance on the infinity norm of the constraint residuals. Default 1e-10.
+    pub feasibility_tol: f64,
+    /// Tolerance on the scaled stationarity residual. Default 1e-8.
+    pub stationarity_tol: f64,
+    /// Hessian used in the Newton-KKT system. Default Gauss-Newton.
+    pub hessian: HessianMode,
+    /// Compute adjustment statistics (variance factor, redundancy numbers, w-tests). Default true.
+    pub statistics: bool,
+    /// Confidence level of the chi-square test of the variance factor. Default 0.95.
+    pub confidence: f64,
+    /// Critical value of the Baarda w-test. Default 3.29 (alpha = 0.1 %).
+    pub w_critical: f64,
+}
+
+impl Default for Settings {
+    fn default() -> Self {
+        Self {
+            max_iterations: 50,
+            feasibility_tol: 1e-10,
+            stationarity_tol: 1e-8,
+            hessian: HessianMode::GaussNewton,
+            statistics: true,
+            confidence: 0.95,
+            w_critical: 3.29,
+        }
+    }
+}
+
+impl Settings {
+    /// Check every field's range.
+    pub fn validate(&self) -> Result<(), Error> {
+        let bad = |field, reason: &str| {
+            Err(Error::InvalidSettings {
+                field,
+                reason: reason.to_string(),
+            })
+        };
+        if self.max_iterations == 0 {
+            return bad("max_iterations", "must be at least 1");
+        }
+        if !(self.feasibility_tol.is_finite() && self.feasibility_tol > 0.0) {
+            return bad("feasibility_tol", "must be finite and > 0");
+        }
+        if !(self.stationarity_tol.is_finite() && self.stationarity_tol > 0.0) {
+            return bad("stationarity_tol", "must be finite and > 0");
+        }
+        if !(self.confidence > 0.0 && self.confidence < 1.0) {
+            return bad("confidence", "must lie strictly between 0 and 1");
+        }
+        if !(self.w_critical.is_finite() && self.w_critical > 0.0) {
+            return bad("w_critical", "must be finite and > 0");
+        }
+        Ok(())
+    }
+}

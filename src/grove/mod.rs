@@ -1,0 +1,13 @@
+//! Groves, cells and measurement sets; the paper's two-stage adjustment (Section 5), the
+//! reduced 4N+1 fast path (Appendix A.1) and the whole-grove adjustment.
+//!
+//! Conventions (`../shared/design.md` section 5): rows `0..R`, trees `0..T` along a row; corridor
+//! `j` lies between row `j` (the left row, points `p`) and row `j + 1` (the right row, `q`);
+//! its cell `n` (1..=N, N = T - 1) is the quadrilateral `p_{n-1} q_{n-1} q_n p_n`. Angles are
+//! radians, counter-clockwise.
+
+mod geometry;
+mod types;
+
+pub use geometry::{corridor_obs_exact, wrap_angle, CorridorGeometryError};
+pub use types::{CellObs, CornerTrees, CorridorObs, Grove, MappedTree, MeasurementSet, Obs, Point, Tree, TreeId, TreeMap};

@@ -1,0 +1,160 @@
+//! Core grove types shared by the simulator, perception, adjustment and output.
+
+use serde::{Deserialize, Serialize};
+
+/// A 2-D point in a local metric frame, metres: `[east, north]` (or `[x, y]`).
+pub type Point = [f64; 2];
+
+/// A tree's place in the grove: row `0..R`, position along the row `0..T`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+pub struct TreeId {
+    /// Row index, 0-based.
+    pub row: usize,
+    /// Position along the row, 0-based.
+    pub pos: usize,
+}
+
+/// A tree of a (true or simulated) grove.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Tree {
+    /// Where it stands in the grid.
+    pub id: TreeId,
+    /// Trunk centre, metres.
+    pub pos: Point,
+    /// Trunk radius, metres.
+    pub radius_m: f64,
+    /// A missing tree: the grid site is empty (a fictitious tree for the adjustment).
+    pub missing: bool,
+}
+
+/// A grove of `rows x trees_per_row` grid sites (row-major in `trees`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Grove {
+    /// Number of tree rows R.
+    pub rows: usize,
+    /// Number of trees per row T.
+    pub trees_per_row: usize,
+    /// Row-major: `trees[row * trees_per_row + pos]`.
+    pub trees: Vec<Tree>,
+}
+
+impl Grove {
+    /// The tree at a grid site.
+    pub fn tree(&self, id: TreeId) -> Option<&Tree> {
+        if id.row < self.rows && id.pos < self.trees_per_row {
+            self.trees.get(id.row * self.trees_per_row + id.pos)
+        } else {
+            None
+        }
+    }
+
+    /// The four corner trees, as the surveyor gives them.
+    pub fn corners(&self) -> Option<CornerTrees> {
+        let last_row = self.rows.checked_sub(1)?;
+        let last_pos = self.trees_per_row.checked_sub(1)?;
+        let at = |row, pos| self.tree(TreeId { row, pos }).map(|t| t.pos);
+        Some(CornerTrees {
+            first_row_start: at(0, 0)?,
+            first_row_end: at(0, last_pos)?,
+            last_row_start: at(last_row, 0)?,
+            last_row_end: at(last_row, last_pos)?,
+        })
+    }
+}
+
+/// The four surveyed corner trees (the paper's P_{i,1}, P_{f,1}, P_{i,2}, P_{f,2}).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CornerTrees {
+    /// Tree (0, 0).
+    pub first_row_start: Point,
+    /// Tree (0, T-1).
+    pub first_row_end: Point,
+    /// Tree (R-1, 0).
+    pub last_row_start: Point,
+    /// Tree (R-1, T-1).
+    pub last_row_end: Point,
+}
+
+/// One measured quantity: the mean of `n` samples and its variance (SI units).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Obs {
+    /// Mean value (radians or metres).
+    pub mean: f64,
+    /// Variance used as the weight's inverse (rad^2 or m^2).
+    pub var: f64,
+    /// Number of samples averaged.
+    pub n: u32,
+}
+
+/// The Fig. 3 quantities of cell `n` of a corridor (quadrilateral p_{n-1} q_{n-1} q_n p_n).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CellObs {
+    /// Left turn hp_n - hp_{n-1}.
+    pub alpha: Obs,
+    /// Right turn hq_n - hq_{n-1}.
+    pub beta: Obs,
+    /// Interior angle at p_n, from p_{n-1} - p_n to q_n - p_n.
+    pub gamma: Obs,
+    /// Interior angle at q_n, from p_n - q_n to q_{n-1} - q_n.
+    pub vartheta: Obs,
+    /// Angle at p_{n-1} from the rung q_{n-1} - p_{n-1} to the diagonal q_n - p_{n-1}.
+    pub varsigma: Obs,
+    /// Left side |p_n - p_{n-1}|.
+    pub d1: Obs,
+    /// Right side |q_n - q_{n-1}|.
+    pub d2: Obs,
+    /// Diagonal |q_n - p_{n-1}|.
+    pub delta: Obs,
+    /// Top rung ell_n = |q_n - p_n|.
+    pub ell: Obs,
+}
+
+/// The measurements of one corridor: the base rung ell_0 and cells 1..=N.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CorridorObs {
+    /// Base rung ell_0 = |q_0 - p_0|.
+    pub ell0: Obs,
+    /// `cells[n - 1]` is cell n.
+    pub cells: Vec<CellObs>,
+}
+
+/// Every corridor's measurements for a grove of `rows x trees_per_row` sites.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MeasurementSet {
+    /// Number of tree rows R.
+    pub rows: usize,
+    /// Number of trees per row T.
+    pub trees_per_row: usize,
+    /// `corridors[j]` lies between row j and row j + 1 (R - 1 corridors).
+    pub corridors: Vec<CorridorObs>,
+    /// Sites where perception inserted a virtual tree (to be removed from the map).
+    pub fictitious: Vec<TreeId>,
+}
+
+/// One tree of the resulting map.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MappedTree {
+    /// Grid site.
+    pub id: TreeId,
+    /// Estimated trunk centre, local metric frame.
+    pub pos: Point,
+    /// Covariance of `pos` (m^2), row-major 2 x 2, when available.
+    pub cov: Option<[[f64; 2]; 2]>,
+    /// How many position estimates were fused into `pos`.
+    pub estimates: usize,
+    /// Whether the tree is fictitious (removed from exported maps).
+    pub fictitious: bool,
+    /// Whether a measurement touching this tree failed the w-test.
+    pub flagged: bool,
+}
+
+/// A grove map: every grid site's estimate.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TreeMap {
+    /// Number of tree rows R.
+    pub rows: usize,
+    /// Number of trees per row T.
+    pub trees_per_row: usize,
+    /// Row-major, as in [`Grove`].
+    pub trees: Vec<MappedTree>,
+}

@@ -1,0 +1,1 @@
+//! The model language: constraint families declared in `models/*.lsq` files.

@@ -1,0 +1,50 @@
+//! The `olivar` command line: thin wrappers over the library; the only place that prints.
+
+mod cli;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+/// Fruit-grove mapping from 2-D LiDAR by constrained least squares.
+#[derive(Parser)]
+#[command(name = "olivar", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Simulate the robot in a grove and map it (default: the paper's 10 x 30 regular grove).
+    Map(cli::map::Args),
+    /// Simulate a grove, the LiDAR and the robot's run; write the scan log and the truth.
+    Simulate(cli::simulate::Args),
+    /// Adjust a measurement set into a tree map.
+    Adjust(cli::adjust::Args),
+    /// Check a model file and print its diagnostics or a summary.
+    Check(cli::check::Args),
+    /// Solve a model file against a data file.
+    Solve(cli::solve::Args),
+    /// Solve a small built-in example with the engine.
+    Example(cli::example::Args),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        None => cli::map::run(&cli::map::Args::default()),
+        Some(Command::Map(a)) => cli::map::run(&a),
+        Some(Command::Simulate(a)) => cli::simulate::run(&a),
+        Some(Command::Adjust(a)) => cli::adjust::run(&a),
+        Some(Command::Check(a)) => cli::check::run(&a),
+        Some(Command::Solve(a)) => cli::solve::run(&a),
+        Some(Command::Example(a)) => cli::example::run(&a),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,1 @@
+//! Instantiation of checked models onto the engine (inline or lifted formulation).

@@ -1,0 +1,54 @@
+//! Scans in and detections out: the types perception shares with the simulator and measurement.
+
+use crate::grove::Point;
+use serde::{Deserialize, Serialize};
+
+/// One 2-D laser scan, close to ROS `sensor_msgs/LaserScan`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LaserScan {
+    /// Time stamp, seconds.
+    pub stamp_s: f64,
+    /// Bearing of the first beam in the sensor frame (x forward, y left), radians.
+    pub angle_min_rad: f64,
+    /// Angle between consecutive beams, radians.
+    pub angle_increment_rad: f64,
+    /// Minimum valid range, metres.
+    pub range_min_m: f64,
+    /// Maximum range, metres; a return at or beyond it is "no echo".
+    pub range_max_m: f64,
+    /// One range per beam, metres (NaN or >= range_max_m: no echo).
+    pub ranges_m: Vec<f64>,
+}
+
+/// Which row of the current corridor a tree belongs to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Side {
+    /// The row on the robot's left.
+    Left,
+    /// The row on the robot's right.
+    Right,
+}
+
+/// A trunk detected in the current corridor.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DetectedTree {
+    /// Estimated trunk centre in the robot frame (x forward, y left), metres.
+    pub pos: Point,
+    /// Which row it belongs to.
+    pub side: Side,
+    /// A virtual tree inserted where the fitted spacing expects one and none was seen.
+    pub virtual_tree: bool,
+}
+
+/// What perception reports for one scan: the current corridor's trees in the robot frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CorridorView {
+    /// Time stamp of the scan, seconds.
+    pub stamp_s: f64,
+    /// Detected trees of the left and right rows, sorted by x (along the corridor).
+    pub trees: Vec<DetectedTree>,
+    /// Filtered row heading in the robot frame, radians.
+    pub row_heading_rad: f64,
+    /// Fitted tree spacing along the rows (the sigma of eq. 33), metres.
+    pub spacing_m: f64,
+}

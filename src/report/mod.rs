@@ -1,0 +1,1 @@
+//! Accuracy reports and pictures (SVG/PNG).
