@@ -14,7 +14,9 @@ pub enum Error {
         value: f64,
     },
     /// A measured variable's variance is not a finite positive number.
-    #[error("measured variable `{name}` (index {index}) has variance {variance}; it must be finite and > 0")]
+    #[error(
+        "measured variable `{name}` (index {index}) has variance {variance}; it must be finite and > 0"
+    )]
     BadVariance {
         /// Variable name.
         name: String,
@@ -34,7 +36,9 @@ pub enum Error {
         value: f64,
     },
     /// A block reads a variable id that the problem does not have.
-    #[error("block `{block}` reads variable index {index}, but the problem has only {count} variables")]
+    #[error(
+        "block `{block}` reads variable index {index}, but the problem has only {count} variables"
+    )]
     UnknownVariable {
         /// Block name.
         block: String,
@@ -52,7 +56,9 @@ pub enum Error {
         name: String,
     },
     /// A block declares zero residuals or reads no variables.
-    #[error("block `{block}` is empty: it must read at least one variable and return at least one residual")]
+    #[error(
+        "block `{block}` is empty: it must read at least one variable and return at least one residual"
+    )]
     EmptyBlock {
         /// Block name.
         block: String,
@@ -64,7 +70,9 @@ pub enum Error {
     #[error("the problem has no measured variables")]
     NoMeasurements,
     /// A covariance was requested for a variable that is not part of the solution.
-    #[error("covariance requested for variable index {index}, but the problem has only {count} variables")]
+    #[error(
+        "covariance requested for variable index {index}, but the problem has only {count} variables"
+    )]
     CovarianceIndex {
         /// The requested index.
         index: usize,

@@ -195,7 +195,11 @@ impl Problem {
     /// Evaluate a block's residuals at the given full variable vector (f64).
     pub fn eval_block(&self, id: BlockId, values: &[f64]) -> Option<Vec<f64>> {
         let b = self.blocks.get(id.0)?;
-        let x: Vec<f64> = b.vars.iter().map(|v| values.get(v.0).copied()).collect::<Option<_>>()?;
+        let x: Vec<f64> = b
+            .vars
+            .iter()
+            .map(|v| values.get(v.0).copied())
+            .collect::<Option<_>>()?;
         let mut out = vec![0.0; b.block.residuals()];
         b.block.eval_f64(&x, &mut out);
         Some(out)

@@ -59,7 +59,10 @@ impl Statistics {
             .w
             .iter()
             .enumerate()
-            .filter_map(|(i, w)| w.filter(|w| w.abs() > self.w_critical).map(|w| (VarId(i), w)))
+            .filter_map(|(i, w)| {
+                w.filter(|w| w.abs() > self.w_critical)
+                    .map(|w| (VarId(i), w))
+            })
             .collect();
         out.sort_by(|a, b| b.1.abs().total_cmp(&a.1.abs()));
         out
@@ -95,7 +98,10 @@ impl Solution {
     /// Multipliers of one block's residual rows (sign convention: the Lagrangian is
     /// `objective/2 + lambda^T c`).
     pub fn multipliers(&self, block: BlockId) -> &[f64] {
-        match (self.block_offsets.get(block.0), self.block_offsets.get(block.0 + 1)) {
+        match (
+            self.block_offsets.get(block.0),
+            self.block_offsets.get(block.0 + 1),
+        ) {
             (Some(&a), Some(&b)) => &self.multipliers[a..b],
             _ => &[],
         }
@@ -120,6 +126,8 @@ impl Solution {
     /// of the requested variables, row-major `k x k`, computed from the factorisation.
     pub fn covariance(&self, vars: &[VarId]) -> Result<Vec<f64>, Error> {
         let _ = vars;
-        Err(Error::Factorization("covariance not implemented yet".into()))
+        Err(Error::Factorization(
+            "covariance not implemented yet".into(),
+        ))
     }
 }

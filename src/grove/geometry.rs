@@ -62,12 +62,22 @@ pub fn corridor_obs_exact(
     }
     for n in 0..p.len() {
         let short = |v: Point| norm(v) <= 1e-12;
-        if short(sub(q[n], p[n])) || (n > 0 && (short(sub(p[n], p[n - 1])) || short(sub(q[n], q[n - 1])))) {
+        if short(sub(q[n], p[n]))
+            || (n > 0 && (short(sub(p[n], p[n - 1])) || short(sub(q[n], q[n - 1]))))
+        {
             return Err(CorridorGeometryError::Degenerate { pos: n });
         }
     }
-    let a = |mean| Obs { mean, var: angle_var, n: 1 };
-    let l = |mean| Obs { mean, var: length_var, n: 1 };
+    let a = |mean| Obs {
+        mean,
+        var: angle_var,
+        n: 1,
+    };
+    let l = |mean| Obs {
+        mean,
+        var: length_var,
+        n: 1,
+    };
     let h0 = ang(sub(q[0], p[0]));
     let (mut hp_prev, mut hq_prev) = (h0, h0);
     let cells = (1..p.len())
@@ -79,7 +89,9 @@ pub fn corridor_obs_exact(
                 beta: a(wrap_angle(hq - hq_prev)),
                 gamma: a(ccw(sub(p[n - 1], p[n]), sub(q[n], p[n]))),
                 vartheta: a(ccw(sub(p[n], q[n]), sub(q[n - 1], q[n]))),
-                varsigma: a(wrap_angle(ang(sub(q[n], p[n - 1])) - ang(sub(q[n - 1], p[n - 1])))),
+                varsigma: a(wrap_angle(
+                    ang(sub(q[n], p[n - 1])) - ang(sub(q[n - 1], p[n - 1])),
+                )),
                 d1: l(norm(sub(p[n], p[n - 1]))),
                 d2: l(norm(sub(q[n], q[n - 1]))),
                 delta: l(norm(sub(q[n], p[n - 1]))),

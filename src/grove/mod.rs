@@ -9,5 +9,8 @@
 mod geometry;
 mod types;
 
-pub use geometry::{corridor_obs_exact, wrap_angle, CorridorGeometryError};
-pub use types::{CellObs, CornerTrees, CorridorObs, Grove, MappedTree, MeasurementSet, Obs, Point, Tree, TreeId, TreeMap};
+pub use geometry::{CorridorGeometryError, corridor_obs_exact, wrap_angle};
+pub use types::{
+    CellObs, CornerTrees, CorridorObs, Grove, MappedTree, MeasurementSet, Obs, Point, Tree, TreeId,
+    TreeMap,
+};

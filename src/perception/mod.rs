@@ -4,4 +4,4 @@
 
 mod types;
 
-pub use types::{CorridorView, DetectedTree, LaserScan, Side};
+pub use types::{CorridorView, DetectedTree, LaserScan, LogRecord, NavPhase, Side};

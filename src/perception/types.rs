@@ -52,3 +52,33 @@ pub struct CorridorView {
     /// Fitted tree spacing along the rows (the sigma of eq. 33), metres.
     pub spacing_m: f64,
 }
+
+/// The robot's own navigation phase when a scan was taken. The robot logs it (it decided
+/// when to turn), so a real robot's log carries it too; it is not ground truth.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum NavPhase {
+    /// Following corridor `index` (between rows `index` and `index + 1`); `reversed` when
+    /// driving from tree T-1 towards tree 0.
+    Corridor {
+        /// Corridor index.
+        index: usize,
+        /// Direction of travel.
+        reversed: bool,
+    },
+    /// Turning at the end of a row from corridor `from` into corridor `to`.
+    Turn {
+        /// Corridor left.
+        from: usize,
+        /// Corridor entered.
+        to: usize,
+    },
+}
+
+/// One record of a scan log: the scan and the robot's navigation phase.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LogRecord {
+    /// The laser scan.
+    pub scan: LaserScan,
+    /// Navigation phase logged by the robot.
+    pub phase: NavPhase,
+}
