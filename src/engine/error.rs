@@ -63,6 +63,16 @@ pub enum Error {
         /// Block name.
         block: String,
     },
+    /// A free variable is read by no constraint block: it cannot be estimated.
+    #[error(
+        "free variable `{name}` (index {index}) is read by no constraint block; it cannot be estimated"
+    )]
+    UnconstrainedFree {
+        /// Variable name.
+        name: String,
+        /// Variable index.
+        index: usize,
+    },
     /// The problem has no constraint blocks.
     #[error("the problem has no constraints")]
     NoConstraints,

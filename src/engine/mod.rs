@@ -9,15 +9,20 @@
 //! [`HessianMode::Exact`], second-order duals for the Lagrangian Hessian).
 
 mod error;
+mod eval;
+mod kkt;
+mod linalg;
 mod observer;
 mod problem;
 mod settings;
 mod solution;
 mod solver;
+mod stats;
 
 pub use error::Error;
+pub use eval::{JacobianCheck, check_jacobian};
 pub use observer::{IterationInfo, ObserverAction};
 pub use problem::{Block, BlockId, Problem, VarId, VarKind, Variable};
-pub use settings::{HessianMode, Settings};
-pub use solution::{Solution, Statistics, Status};
+pub use settings::{HessianMode, KktStrategy, Settings};
+pub use solution::{Solution, Statistics, Status, Timings};
 pub use solver::{solve, solve_with_observer};

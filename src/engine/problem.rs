@@ -73,6 +73,10 @@ pub trait Block: Send + Sync + 'static {
 pub(crate) trait ErasedBlock: Send + Sync {
     fn residuals(&self) -> usize;
     fn eval_f64(&self, x: &[f64], out: &mut [f64]);
+    /// Residuals and row-major Jacobian (`residuals x x.len()`).
+    fn jacobian(&self, x: &[f64], res: &mut [f64], jac: &mut [f64]);
+    /// Full row-major Hessian of `lambda^T c` (`x.len() x x.len()`).
+    fn lagrangian_hessian(&self, x: &[f64], lambda: &[f64], hess: &mut [f64]);
 }
 
 impl<B: Block> ErasedBlock for B {
@@ -81,6 +85,12 @@ impl<B: Block> ErasedBlock for B {
     }
     fn eval_f64(&self, x: &[f64], out: &mut [f64]) {
         self.eval(x, out)
+    }
+    fn jacobian(&self, x: &[f64], res: &mut [f64], jac: &mut [f64]) {
+        super::eval::jacobian(self, x, res, jac)
+    }
+    fn lagrangian_hessian(&self, x: &[f64], lambda: &[f64], hess: &mut [f64]) {
+        super::eval::lagrangian_hessian(self, x, lambda, hess)
     }
 }
 

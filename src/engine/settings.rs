@@ -12,6 +12,19 @@ pub enum HessianMode {
     Exact,
 }
 
+/// Which KKT system the Gauss-Newton step factors (see the `engine` module docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum KktStrategy {
+    /// Reduced unless eliminating the measured block would fill the matrix badly
+    /// (`J_m V J_m^T` with more than 4x the entries of `J`).
+    #[default]
+    Auto,
+    /// Eliminate the measured variables: a system in (free, multipliers).
+    Reduced,
+    /// The full system in (measured, free, multipliers).
+    Full,
+}
+
 /// Settings of the SQP solver. Every field documents its default.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Settings {
@@ -29,6 +42,16 @@ pub struct Settings {
     pub confidence: f64,
     /// Critical value of the Baarda w-test. Default 3.29 (alpha = 0.1 %).
     pub w_critical: f64,
+    /// KKT system used by Gauss-Newton steps (the exact Hessian always uses the full one).
+    /// Default [`KktStrategy::Auto`].
+    pub kkt: KktStrategy,
+    /// Redundancy numbers and w-tests need one solve per measured variable; they are computed
+    /// only when the problem has at most this many measured variables (otherwise `None`).
+    /// Default 20 000.
+    pub redundancy_limit: usize,
+    /// Linearly dependent constraint rows are searched (by a dense rank-revealing
+    /// elimination) only when the constraint Jacobian has at most this many rows. Default 3000.
+    pub rank_check_limit: usize,
 }
 
 impl Default for Settings {
@@ -41,6 +64,9 @@ impl Default for Settings {
             statistics: true,
             confidence: 0.95,
             w_critical: 3.29,
+            kkt: KktStrategy::Auto,
+            redundancy_limit: 20_000,
+            rank_check_limit: 3000,
         }
     }
 }

@@ -1,6 +1,74 @@
 //! The result of a solve: values, corrections, multipliers, status and statistics.
 
+use std::sync::Arc;
+use std::time::Duration;
+
+use super::kkt::{Kkt, Role, Structure};
 use super::{BlockId, Error, VarId};
+
+/// Where the time of a solve went (wall clock).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Timings {
+    /// Validation and index maps.
+    pub setup: Duration,
+    /// Block evaluations with dual numbers (residuals and Jacobians, Hessians) and KKT refill.
+    pub assembly: Duration,
+    /// Symbolic analysis (pattern, AMD ordering), once per problem.
+    pub symbolic: Duration,
+    /// Numeric factorisations (all iterations).
+    pub numeric: Duration,
+    /// Triangular solves with refinement (steps and line-search corrections).
+    pub solve: Duration,
+    /// Line search (f64 block evaluations at trial points).
+    pub line_search: Duration,
+    /// Statistics (rank check, redundancy numbers).
+    pub statistics: Duration,
+    /// Whole call.
+    pub total: Duration,
+    /// Number of numeric factorisations.
+    pub factorizations: usize,
+    /// Dimension of the factored KKT system.
+    pub kkt_dim: usize,
+    /// Stored nonzeros of its upper triangle.
+    pub kkt_nnz: usize,
+    /// Stored nonzeros of the LDL^T factor.
+    pub factor_nnz: usize,
+}
+
+/// The linearisation kept for covariances (Gauss-Newton KKT factor at the final iterate).
+pub(crate) struct Linearization {
+    pub(crate) structure: Structure,
+    pub(crate) kkt: Kkt,
+    pub(crate) jac: Vec<f64>,
+}
+
+impl Linearization {
+    /// Column `x`-part of the inverse KKT for a unit right-hand side at variable `role`.
+    pub(crate) fn inverse_column(
+        &self,
+        role: Role,
+        out_m: &mut [f64],
+        out_f: &mut [f64],
+    ) -> Result<(), Error> {
+        let s = &self.structure;
+        let mut a_m = vec![0.0; s.measured.len()];
+        let mut a_f = vec![0.0; s.free.len()];
+        match role {
+            Role::Measured(i) => a_m[i as usize] = 1.0,
+            Role::Free(i) => a_f[i as usize] = 1.0,
+            Role::Fixed => {
+                out_m.fill(0.0);
+                out_f.fill(0.0);
+                return Ok(());
+            }
+        }
+        let mut b = vec![0.0; s.num_rows()];
+        let mut l = vec![0.0; s.num_rows()];
+        self.kkt
+            .apply(s, &self.jac, &mut a_m, &a_f, &mut b, out_m, out_f, &mut l)?;
+        Ok(())
+    }
+}
 
 /// How the SQP iterations ended.
 #[derive(Debug, Clone, PartialEq)]
@@ -92,6 +160,15 @@ pub struct Solution {
     pub(crate) multipliers: Vec<f64>,
     /// Offset of each block's multipliers in `multipliers` (length num_blocks + 1).
     pub(crate) block_offsets: Vec<usize>,
+    /// Where the time went.
+    pub timings: Timings,
+    /// KKT tolerances met at the final iterate.
+    pub(crate) optimal: bool,
+    /// Constraint rows found linearly dependent on earlier rows (block name, row in block),
+    /// when the rank check ran (see [`crate::engine::Settings::rank_check_limit`]).
+    pub dependent: Vec<(String, usize)>,
+    /// Kept factorisation for [`Solution::covariance`].
+    pub(crate) linearization: Option<Arc<Linearization>>,
 }
 
 impl Solution {
@@ -122,12 +199,62 @@ impl Solution {
         self.status == Status::Converged
     }
 
+    /// Whether the final iterate satisfies the KKT tolerances: `Converged`, or `RankDeficient`
+    /// with consistent dependent constraints (the estimate is still the optimum; only the
+    /// multipliers of the dependent rows are not unique).
+    pub fn is_optimal(&self) -> bool {
+        match &self.status {
+            Status::Converged => true,
+            Status::RankDeficient { .. } => self.optimal,
+            _ => false,
+        }
+    }
+
     /// A-posteriori covariance (cofactor matrix scaled by the a-priori variance factor 1)
     /// of the requested variables, row-major `k x k`, computed from the factorisation.
+    ///
+    /// Fixed variables have zero rows and columns. Costs one KKT solve per requested variable
+    /// with the factorisation kept from the final iterate (Gauss-Newton, `H = W`).
     pub fn covariance(&self, vars: &[VarId]) -> Result<Vec<f64>, Error> {
-        let _ = vars;
-        Err(Error::Factorization(
-            "covariance not implemented yet".into(),
-        ))
+        let lin = self.linearization.as_ref().ok_or_else(|| {
+            Error::Factorization("no factorisation kept: the solve did not reach an optimum".into())
+        })?;
+        let s = &lin.structure;
+        let n = s.roles.len();
+        for v in vars {
+            if v.0 >= n {
+                return Err(Error::CovarianceIndex {
+                    index: v.0,
+                    count: n,
+                });
+            }
+        }
+        let k = vars.len();
+        let mut out = vec![0.0; k * k];
+        let mut om = vec![0.0; s.measured.len()];
+        let mut of = vec![0.0; s.free.len()];
+        for (a, va) in vars.iter().enumerate() {
+            let role = s.roles[va.0];
+            if role == Role::Fixed {
+                continue;
+            }
+            lin.inverse_column(role, &mut om, &mut of)?;
+            for (b, vb) in vars.iter().enumerate() {
+                out[b * k + a] = match s.roles[vb.0] {
+                    Role::Measured(i) => om[i as usize],
+                    Role::Free(i) => of[i as usize],
+                    Role::Fixed => 0.0,
+                };
+            }
+        }
+        // Symmetrise (the two triangles agree to the solve accuracy).
+        for a in 0..k {
+            for b in a + 1..k {
+                let m = 0.5 * (out[a * k + b] + out[b * k + a]);
+                out[a * k + b] = m;
+                out[b * k + a] = m;
+            }
+        }
+        Ok(out)
     }
 }

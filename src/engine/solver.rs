@@ -1,22 +1,564 @@
 //! The SQP / Newton-KKT loop.
+//!
+//! Each iteration at `x_k`: evaluate residuals `c` and Jacobian `J` with dual numbers, refill and
+//! factor the KKT matrix (see [`super::kkt`]), solve for the step `dx` and the new multiplier
+//! estimate `lambda+`. Stop when `|c|_inf <= feasibility_tol` and the scaled stationarity of
+//! `(x_k, lambda+)` is below `stationarity_tol`; otherwise globalise with an l1 merit function
+//! `phi = objective/2 + rho |c|_1` (rho above `|lambda+|_inf`), Armijo backtracking, and a
+//! second-order correction when the full step is rejected (Maratos effect).
+//!
+//! Scaled stationarity: for measured variable i, `|(x_i - z_i) + V_i (J^T lambda)_i| /
+//! sqrt(V_i)` (the step still to take, in standard deviations); for free variable j,
+//! `|(J^T lambda)_j| / (1 + |lambda|_inf)`.
 
-use super::{Error, IterationInfo, ObserverAction, Problem, Settings, Solution};
+use std::sync::Arc;
+use std::time::Instant;
+
+use super::kkt::{Form, Kkt, Role, Structure};
+use super::solution::{Linearization, Timings};
+use super::stats;
+use super::{
+    Error, HessianMode, IterationInfo, KktStrategy, ObserverAction, Problem, Settings, Solution,
+    Status, VarKind,
+};
 
 /// Solve a problem with the given settings.
 pub fn solve(problem: &Problem, settings: &Settings) -> Result<Solution, Error> {
     solve_with_observer(problem, settings, |_| ObserverAction::Continue)
 }
 
+/// Check the problem's data before solving.
+fn validate(problem: &Problem) -> Result<(), Error> {
+    let mut any_measured = false;
+    for (index, v) in problem.vars.iter().enumerate() {
+        match v.kind {
+            VarKind::Measured { obs, var } => {
+                any_measured = true;
+                if !obs.is_finite() {
+                    return Err(Error::NonFiniteObservation {
+                        name: v.name.clone(),
+                        index,
+                        value: obs,
+                    });
+                }
+                if !(var.is_finite() && var > 0.0) {
+                    return Err(Error::BadVariance {
+                        name: v.name.clone(),
+                        index,
+                        variance: var,
+                    });
+                }
+            }
+            VarKind::Free { init: value } | VarKind::Fixed { value } => {
+                if !value.is_finite() {
+                    return Err(Error::NonFiniteValue {
+                        name: v.name.clone(),
+                        index,
+                        value,
+                    });
+                }
+            }
+        }
+    }
+    if problem.blocks.is_empty() {
+        return Err(Error::NoConstraints);
+    }
+    if !any_measured {
+        return Err(Error::NoMeasurements);
+    }
+    let mut read = vec![false; problem.vars.len()];
+    for b in &problem.blocks {
+        if b.vars.is_empty() || b.block.residuals() == 0 {
+            return Err(Error::EmptyBlock {
+                block: b.name.clone(),
+            });
+        }
+        for v in &b.vars {
+            if v.0 >= problem.vars.len() {
+                return Err(Error::UnknownVariable {
+                    block: b.name.clone(),
+                    index: v.0,
+                    count: problem.vars.len(),
+                });
+            }
+            read[v.0] = true;
+        }
+    }
+    for (index, v) in problem.vars.iter().enumerate() {
+        if matches!(v.kind, VarKind::Free { .. }) && !read[index] {
+            return Err(Error::UnconstrainedFree {
+                name: v.name.clone(),
+                index,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Evaluation buffers and routines over a problem.
+struct Evaluator<'a> {
+    problem: &'a Problem,
+    s: &'a Structure,
+    xb: Vec<f64>,
+}
+
+impl Evaluator<'_> {
+    /// Residuals and Jacobian at `x`; on a non-finite value, the offending block index.
+    fn jacobian(&mut self, x: &[f64], res: &mut [f64], jac: &mut [f64]) -> Result<(), usize> {
+        let s = self.s;
+        for (bi, b) in self.problem.blocks.iter().enumerate() {
+            let vars = &s.bvars[s.var_ptr[bi]..s.var_ptr[bi + 1]];
+            let k = vars.len();
+            for (j, &v) in vars.iter().enumerate() {
+                self.xb[j] = x[v as usize];
+            }
+            let r = &mut res[s.row_ptr[bi]..s.row_ptr[bi + 1]];
+            let jb = &mut jac[s.jac_ptr[bi]..s.jac_ptr[bi + 1]];
+            b.block.jacobian(&self.xb[..k], r, jb);
+            if !(r.iter().all(|v| v.is_finite()) && jb.iter().all(|v| v.is_finite())) {
+                return Err(bi);
+            }
+        }
+        Ok(())
+    }
+
+    /// Residuals only.
+    fn residuals(&mut self, x: &[f64], res: &mut [f64]) -> Result<(), usize> {
+        let s = self.s;
+        for (bi, b) in self.problem.blocks.iter().enumerate() {
+            let vars = &s.bvars[s.var_ptr[bi]..s.var_ptr[bi + 1]];
+            let k = vars.len();
+            for (j, &v) in vars.iter().enumerate() {
+                self.xb[j] = x[v as usize];
+            }
+            let r = &mut res[s.row_ptr[bi]..s.row_ptr[bi + 1]];
+            b.block.eval_f64(&self.xb[..k], r);
+            if !r.iter().all(|v| v.is_finite()) {
+                return Err(bi);
+            }
+        }
+        Ok(())
+    }
+
+    /// Per-block Hessians of `lambda^T c` into `hess` at offsets `hp`.
+    fn hessians(&mut self, x: &[f64], lambda: &[f64], hess: &mut [f64], hp: &[usize]) {
+        let s = self.s;
+        for (bi, b) in self.problem.blocks.iter().enumerate() {
+            let vars = &s.bvars[s.var_ptr[bi]..s.var_ptr[bi + 1]];
+            let k = vars.len();
+            for (j, &v) in vars.iter().enumerate() {
+                self.xb[j] = x[v as usize];
+            }
+            let l = &lambda[s.row_ptr[bi]..s.row_ptr[bi + 1]];
+            b.block
+                .lagrangian_hessian(&self.xb[..k], l, &mut hess[hp[bi]..hp[bi] + k * k]);
+        }
+    }
+}
+
+fn inf_norm(v: &[f64]) -> f64 {
+    v.iter().fold(0.0f64, |m, x| m.max(x.abs()))
+}
+
+/// Objective `sum (x - z)^2 / V` and the measured corrections `r = x_m - z`.
+fn objective(s: &Structure, x: &[f64], r: &mut [f64]) -> f64 {
+    let mut f = 0.0;
+    for (im, &v) in s.measured.iter().enumerate() {
+        r[im] = x[v as usize] - s.obs[im];
+        f += r[im] * r[im] / s.var[im];
+    }
+    f
+}
+
+/// `J^T lambda` per measured / free variable.
+fn jt_lambda(s: &Structure, jac: &[f64], lambda: &[f64], gm: &mut [f64], gf: &mut [f64]) {
+    gm.fill(0.0);
+    gf.fill(0.0);
+    for bi in 0..s.num_blocks() {
+        let vars = &s.bvars[s.var_ptr[bi]..s.var_ptr[bi + 1]];
+        let k = vars.len();
+        for i in 0..(s.row_ptr[bi + 1] - s.row_ptr[bi]) {
+            let l = lambda[s.row_ptr[bi] + i];
+            for (j, &v) in vars.iter().enumerate() {
+                let d = jac[s.jac_ptr[bi] + i * k + j] * l;
+                match s.roles[v as usize] {
+                    Role::Measured(im) => gm[im as usize] += d,
+                    Role::Free(f) => gf[f as usize] += d,
+                    Role::Fixed => {}
+                }
+            }
+        }
+    }
+}
+
+/// Scaled stationarity of `(x, lambda)`.
+fn stationarity(s: &Structure, jac: &[f64], r: &[f64], lambda: &[f64]) -> f64 {
+    let mut gm = vec![0.0; s.measured.len()];
+    let mut gf = vec![0.0; s.free.len()];
+    jt_lambda(s, jac, lambda, &mut gm, &mut gf);
+    let mut st = 0.0f64;
+    for im in 0..gm.len() {
+        let v = s.var[im];
+        st = st.max((r[im] + v * gm[im]).abs() / v.sqrt());
+    }
+    let ln = 1.0 + inf_norm(lambda);
+    for g in &gf {
+        st = st.max(g.abs() / ln);
+    }
+    st
+}
+
 /// Solve, reporting each iteration to `observer` (which may stop the run).
 pub fn solve_with_observer<F>(
     problem: &Problem,
     settings: &Settings,
-    observer: F,
+    mut observer: F,
 ) -> Result<Solution, Error>
 where
     F: FnMut(&IterationInfo) -> ObserverAction,
 {
-    let _ = (problem, observer);
+    let t_start = Instant::now();
     settings.validate()?;
-    Err(Error::Factorization("engine not implemented yet".into()))
+    validate(problem)?;
+    let mut tm = Timings::default();
+    let s = Structure::new(problem);
+    let m = s.num_rows();
+    let nm = s.measured.len();
+    let nf = s.free.len();
+    let exact = settings.hessian == HessianMode::Exact;
+    let gn_form = match settings.kkt {
+        KktStrategy::Reduced => Form::Reduced,
+        KktStrategy::Full => Form::Full { hessian: false },
+        KktStrategy::Auto => {
+            let jnnz = s.jac_ptr[s.num_blocks()];
+            if s.reduced_pairs() <= 4 * jnnz + m {
+                Form::Reduced
+            } else {
+                Form::Full { hessian: false }
+            }
+        }
+    };
+    let form = if exact {
+        Form::Full { hessian: true }
+    } else {
+        gn_form
+    };
+    tm.setup = t_start.elapsed();
+    let t = Instant::now();
+    let mut kkt = Kkt::new(&s, form)?;
+    tm.symbolic += t.elapsed();
+    tm.kkt_dim = kkt.sys.dim();
+    tm.kkt_nnz = kkt.sys.nnz();
+    tm.factor_nnz = kkt.sys.factor_nnz();
+
+    let mut x: Vec<f64> = problem
+        .vars
+        .iter()
+        .map(|v| match v.kind {
+            VarKind::Measured { obs, .. } => obs,
+            VarKind::Free { init } => init,
+            VarKind::Fixed { value } => value,
+        })
+        .collect();
+    let x0 = x.clone();
+    let mut ev = Evaluator {
+        problem,
+        s: &s,
+        xb: vec![0.0; s.max_arity],
+    };
+    let mut res = vec![0.0; m];
+    let mut jac = vec![0.0; s.jac_ptr[s.num_blocks()]];
+    let mut r = vec![0.0; nm];
+    let mut lambda = vec![0.0; m];
+    let mut lam_new = vec![0.0; m];
+    let (mut dm, mut df) = (vec![0.0; nm], vec![0.0; nf]);
+    let (mut sm, mut sf, mut sl) = (vec![0.0; nm], vec![0.0; nf], vec![0.0; m]);
+    let hp: Vec<usize> = if exact {
+        let mut acc = 0;
+        let mut v = Vec::with_capacity(s.num_blocks());
+        for bi in 0..s.num_blocks() {
+            v.push(acc);
+            let k = s.var_ptr[bi + 1] - s.var_ptr[bi];
+            acc += k * k;
+        }
+        v.push(acc);
+        v
+    } else {
+        Vec::new()
+    };
+    let mut hess = vec![0.0; hp.last().copied().unwrap_or(0)];
+    let mut xt = x.clone();
+    let mut rt = vec![0.0; nm];
+    let mut res_t = vec![0.0; m];
+    let mut rho = 0.0f64;
+    let mut status = Status::MaxIterations;
+    let mut iterations = 0;
+    let mut stat = f64::INFINITY;
+    let mut factored_at_x = false;
+    let mut obj;
+
+    for k in 0..=settings.max_iterations {
+        iterations = k;
+        let t = Instant::now();
+        if let Err(bi) = ev.jacobian(&x, &mut res, &mut jac) {
+            status = Status::NonFinite {
+                block: problem.blocks[bi].name.clone(),
+            };
+            factored_at_x = false;
+            break;
+        }
+        obj = objective(&s, &x, &mut r);
+        if exact {
+            ev.hessians(&x, &lambda, &mut hess, &hp);
+            kkt.fill(&s, &jac, Some((&hess, &hp)));
+        } else {
+            kkt.fill(&s, &jac, None);
+        }
+        tm.assembly += t.elapsed();
+        let t = Instant::now();
+        kkt.sys.factor()?;
+        tm.numeric += t.elapsed();
+        tm.factorizations += 1;
+        let t = Instant::now();
+        kkt.step(&s, &jac, &r, &res, &mut dm, &mut df, &mut lam_new)?;
+        tm.solve += t.elapsed();
+        factored_at_x = true;
+        let viol = inf_norm(&res);
+        stat = stationarity(&s, &jac, &r, &lam_new);
+        if !stat.is_finite() || dm.iter().chain(&df).any(|v| !v.is_finite()) {
+            status = Status::Stalled {
+                constraint_violation: viol,
+            };
+            break;
+        }
+        let step_norm = inf_norm(&dm).max(inf_norm(&df));
+        if viol <= settings.feasibility_tol && stat <= settings.stationarity_tol {
+            lambda.copy_from_slice(&lam_new);
+            status = Status::Converged;
+            let info = IterationInfo {
+                iteration: k,
+                objective: obj,
+                constraint_violation: viol,
+                stationarity: stat,
+                step_length: 0.0,
+                step_norm: 0.0,
+            };
+            let _ = observer(&info);
+            break;
+        }
+        if k == settings.max_iterations {
+            lambda.copy_from_slice(&lam_new);
+            status = Status::MaxIterations;
+            break;
+        }
+        // Line search on phi = obj/2 + rho |c|_1.
+        let t = Instant::now();
+        let lnorm = inf_norm(&lam_new);
+        if rho < 1.1 * lnorm {
+            rho = 2.0 * lnorm;
+        }
+        let c1: f64 = res.iter().map(|v| v.abs()).sum();
+        let phi0 = 0.5 * obj + rho * c1;
+        let gdx: f64 = (0..nm).map(|i| r[i] / s.var[i] * dm[i]).sum();
+        let dphi = (gdx - rho * c1).min(0.0);
+        let mut alpha = 1.0;
+        let mut accepted = false;
+        let mut tried_soc = false;
+        let mut use_soc = false;
+        loop {
+            set_trial(&s, &x, alpha, &dm, &df, &mut xt);
+            if use_soc {
+                add_step(&s, &sm, &sf, &mut xt);
+            }
+            let ok = ev.residuals(&xt, &mut res_t).is_ok();
+            if ok {
+                let ot = objective(&s, &xt, &mut rt);
+                let phit = 0.5 * ot + rho * res_t.iter().map(|v| v.abs()).sum::<f64>();
+                if phit <= phi0 + 1e-4 * alpha * dphi
+                    || (phit - phi0).abs() <= 1e-15 * phi0.abs().max(1e-300) && dphi >= -1e-300
+                {
+                    accepted = true;
+                    break;
+                }
+            }
+            if alpha == 1.0 && !tried_soc && ok {
+                // Second-order correction: min |d|_H subject to J d = -c(x + dx).
+                tried_soc = true;
+                let mut am = vec![0.0; nm];
+                let af = vec![0.0; nf];
+                let mut b: Vec<f64> = res_t.iter().map(|v| -v).collect();
+                let ts = Instant::now();
+                let ok_soc = kkt
+                    .apply(&s, &jac, &mut am, &af, &mut b, &mut sm, &mut sf, &mut sl)
+                    .is_ok()
+                    && sm.iter().chain(&sf).all(|v| v.is_finite());
+                tm.solve += ts.elapsed();
+                if ok_soc {
+                    use_soc = true;
+                    continue;
+                }
+            }
+            use_soc = false;
+            alpha *= 0.5;
+            if alpha < 1e-10 {
+                break;
+            }
+        }
+        tm.line_search += t.elapsed();
+        if !accepted {
+            lambda.copy_from_slice(&lam_new);
+            status = Status::Stalled {
+                constraint_violation: viol,
+            };
+            break;
+        }
+        std::mem::swap(&mut x, &mut xt);
+        lambda.copy_from_slice(&lam_new);
+        factored_at_x = false;
+        let info = IterationInfo {
+            iteration: k,
+            objective: obj,
+            constraint_violation: viol,
+            stationarity: stat,
+            step_length: alpha,
+            step_norm: alpha * step_norm,
+        };
+        if observer(&info) == ObserverAction::Stop {
+            status = Status::Stopped;
+            iterations = k + 1;
+            break;
+        }
+    }
+
+    // Final residuals at x (the loop may have ended after a step).
+    obj = objective(&s, &x, &mut r);
+    let viol = match ev.residuals(&x, &mut res) {
+        Ok(()) => inf_norm(&res),
+        Err(bi) => {
+            status = Status::NonFinite {
+                block: problem.blocks[bi].name.clone(),
+            };
+            f64::NAN
+        }
+    };
+    if !factored_at_x {
+        stat = f64::NAN;
+        if ev.jacobian(&x, &mut res, &mut jac).is_ok() {
+            stat = stationarity(&s, &jac, &r, &lambda);
+        }
+    }
+    let optimal = viol <= settings.feasibility_tol && stat <= settings.stationarity_tol;
+
+    // Linearisation at the optimum (Gauss-Newton) for statistics and covariances.
+    let mut linearization = None;
+    let mut statistics = None;
+    let mut dependent = Vec::new();
+    if optimal {
+        let t = Instant::now();
+        let lin_kkt = if exact {
+            let mut g = Kkt::new(&s, gn_form)?;
+            g.fill(&s, &jac, None);
+            g.sys.factor()?;
+            tm.factorizations += 1;
+            g
+        } else {
+            kkt
+        };
+        let dep = stats::dependent_rows(&s, &jac, settings.rank_check_limit);
+        let rank = m - dep.as_ref().map_or(0, |d| d.len());
+        if let Some(d) = &dep {
+            dependent = d.iter().map(|&row| row_name(problem, &s, row)).collect();
+        }
+        let lin = Linearization {
+            structure: s,
+            kkt: lin_kkt,
+            jac,
+        };
+        if settings.statistics {
+            statistics = Some(stats::statistics(
+                &lin,
+                &r,
+                rank,
+                settings,
+                problem.vars.len(),
+            )?);
+        }
+        tm.statistics = t.elapsed();
+        linearization = Some(Arc::new(lin));
+        if !dependent.is_empty() && status == Status::Converged {
+            status = Status::RankDeficient {
+                dependent: dependent.clone(),
+            };
+        }
+    } else if matches!(status, Status::Stalled { .. } | Status::MaxIterations)
+        && let Some(d) = stats::dependent_rows(&s, &jac, settings.rank_check_limit)
+        && !d.is_empty()
+    {
+        dependent = d.iter().map(|&row| row_name(problem, &s, row)).collect();
+        if matches!(status, Status::Stalled { .. }) {
+            status = Status::RankDeficient {
+                dependent: dependent.clone(),
+            };
+        }
+    }
+    if let Status::Stalled {
+        constraint_violation,
+    } = &mut status
+    {
+        *constraint_violation = viol;
+    }
+
+    let corrections: Vec<f64> = x.iter().zip(&x0).map(|(a, b)| a - b).collect();
+    let block_offsets: Vec<usize> = {
+        let mut v = Vec::with_capacity(problem.blocks.len() + 1);
+        let mut acc = 0;
+        v.push(0);
+        for b in &problem.blocks {
+            acc += b.block.residuals();
+            v.push(acc);
+        }
+        v
+    };
+    tm.total = t_start.elapsed();
+    Ok(Solution {
+        status,
+        values: x,
+        corrections,
+        objective: obj,
+        iterations,
+        constraint_violation: viol,
+        stationarity: stat,
+        statistics,
+        multipliers: lambda,
+        block_offsets,
+        timings: tm,
+        optimal,
+        dependent,
+        linearization,
+    })
+}
+
+/// Block name and row within the block of a global constraint row.
+fn row_name(problem: &Problem, s: &Structure, row: usize) -> (String, usize) {
+    let bi = s.row_ptr.partition_point(|&p| p <= row) - 1;
+    (problem.blocks[bi].name.clone(), row - s.row_ptr[bi])
+}
+
+fn set_trial(s: &Structure, x: &[f64], alpha: f64, dm: &[f64], df: &[f64], xt: &mut [f64]) {
+    xt.copy_from_slice(x);
+    for (im, &v) in s.measured.iter().enumerate() {
+        xt[v as usize] += alpha * dm[im];
+    }
+    for (f, &v) in s.free.iter().enumerate() {
+        xt[v as usize] += alpha * df[f];
+    }
+}
+
+fn add_step(s: &Structure, dm: &[f64], df: &[f64], xt: &mut [f64]) {
+    for (im, &v) in s.measured.iter().enumerate() {
+        xt[v as usize] += dm[im];
+    }
+    for (f, &v) in s.free.iter().enumerate() {
+        xt[v as usize] += df[f];
+    }
 }

@@ -1,0 +1,411 @@
+//! The only file that speaks faer: a symmetric quasi-definite sparse system with a fixed
+//! pattern, symmetric Ruiz equilibration, sign-regularised sparse LDL^T (symbolic analysis once,
+//! numeric factorisation per call), iterative refinement against the unregularised matrix, and
+//! a sparse LU fallback when refinement stalls.
+//!
+//! The matrix is stored as its upper triangle in compressed columns. The caller assembles
+//! values through "contribution slots": [`SymSystem::new`] takes the list of `(row, col)`
+//! positions (duplicates allowed, summed) in a fixed order and returns, for each, the index of
+//! its nonzero in [`SymSystem::values_mut`].
+
+use std::sync::OnceLock;
+
+use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
+use faer::linalg::cholesky::ldlt::factor::{LdltParams, LdltRegularization};
+use faer::prelude::Solve;
+use faer::sparse::linalg::cholesky::{
+    CholeskySymbolicParams, LdltRef, SymbolicCholesky, SymmetricOrdering,
+    factorize_symbolic_cholesky,
+};
+use faer::sparse::linalg::solvers::Lu;
+use faer::sparse::{SparseColMat, SparseColMatRef, SymbolicSparseColMat, Triplet};
+use faer::{Conj, Mat, MatMut, Par, Side, Spec};
+
+use super::Error;
+
+/// Dynamic regularisation: pivots of the equilibrated matrix with the wrong sign or smaller
+/// than `REG_EPS` in magnitude are replaced by `+-REG_DELTA`.
+const REG_DELTA: f64 = 1e-8;
+const REG_EPS: f64 = 1e-11;
+/// Iterative refinement: at most this many correction solves before falling back to LU.
+const MAX_REFINE: usize = 10;
+/// Refinement target: `|r|_inf <= REFINE_TOL * (|b|_inf + |K|_inf |x|_inf)`.
+const REFINE_TOL: f64 = 1e-14;
+/// Accept a refined solution that misses `REFINE_TOL` if it is within this (else use LU).
+const ACCEPT_TOL: f64 = 1e-10;
+
+/// What happened in one solve.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct SolveInfo {
+    /// Correction solves taken.
+    pub(crate) refinements: usize,
+    /// Whether the LU fallback was used.
+    pub(crate) used_lu: bool,
+    /// Final scaled relative residual.
+    pub(crate) residual: f64,
+}
+
+/// A symmetric sparse system `K x = b` with a fixed pattern.
+pub(crate) struct SymSystem {
+    dim: usize,
+    pattern: SymbolicSparseColMat<usize>,
+    symbolic: SymbolicCholesky<usize>,
+    signs: Vec<i8>,
+    /// Values of K as assembled (upper triangle).
+    values: Vec<f64>,
+    /// Equilibration: the factored matrix is `D K D`.
+    scale: Vec<f64>,
+    scaled: Vec<f64>,
+    l_vals: Vec<f64>,
+    norm_inf: f64,
+    factored: bool,
+    lu: OnceLock<Option<Lu<usize, f64>>>,
+    par: Par,
+}
+
+impl SymSystem {
+    /// Build the pattern from `(row, col)` contributions (each with `row <= col`, < dim) and run
+    /// the symbolic analysis. Returns the system and the slot of every contribution.
+    pub(crate) fn new(
+        dim: usize,
+        entries: &[(u32, u32)],
+        signs: Vec<i8>,
+    ) -> Result<(Self, Vec<u32>), Error> {
+        let (col_ptr, row_idx, slots) = compress(dim, entries);
+        let nnz = row_idx.len();
+        let pattern = SymbolicSparseColMat::<usize>::new_checked(dim, dim, col_ptr, None, row_idx);
+        let symbolic = factorize_symbolic_cholesky(
+            pattern.as_ref(),
+            Side::Upper,
+            SymmetricOrdering::Amd,
+            CholeskySymbolicParams::default(),
+        )
+        .map_err(|e| Error::Factorization(format!("symbolic analysis: {e:?}")))?;
+        let l_vals = vec![0.0; symbolic.len_val()];
+        Ok((
+            Self {
+                dim,
+                pattern,
+                symbolic,
+                signs,
+                values: vec![0.0; nnz],
+                scale: vec![1.0; dim],
+                scaled: vec![0.0; nnz],
+                l_vals,
+                norm_inf: 0.0,
+                factored: false,
+                lu: OnceLock::new(),
+                par: faer::get_global_parallelism(),
+            },
+            slots,
+        ))
+    }
+
+    /// Dimension.
+    pub(crate) fn dim(&self) -> usize {
+        self.dim
+    }
+
+    /// Number of stored (upper-triangle) nonzeros of K.
+    pub(crate) fn nnz(&self) -> usize {
+        self.values.len()
+    }
+
+    /// Number of stored nonzeros of the factor L.
+    pub(crate) fn factor_nnz(&self) -> usize {
+        self.l_vals.len()
+    }
+
+    /// Values to assemble into (indexed by slot). Invalidates the factorisation.
+    pub(crate) fn values_mut(&mut self) -> &mut [f64] {
+        self.factored = false;
+        &mut self.values
+    }
+
+    /// Equilibrate and factor the current values.
+    pub(crate) fn factor(&mut self) -> Result<(), Error> {
+        self.lu = OnceLock::new();
+        self.equilibrate();
+        let a = SparseColMatRef::new(self.pattern.as_ref(), &self.scaled);
+        let reg = LdltRegularization {
+            dynamic_regularization_signs: Some(&self.signs),
+            dynamic_regularization_delta: REG_DELTA,
+            dynamic_regularization_epsilon: REG_EPS,
+        };
+        let mut mem =
+            MemBuffer::new(self.symbolic.factorize_numeric_ldlt_scratch::<f64>(
+                self.par,
+                Spec::<LdltParams, f64>::default(),
+            ));
+        self.symbolic
+            .factorize_numeric_ldlt(
+                &mut self.l_vals,
+                a,
+                Side::Upper,
+                reg,
+                self.par,
+                MemStack::new(&mut mem),
+                Spec::<LdltParams, f64>::default(),
+            )
+            .map_err(|e| Error::Factorization(format!("numeric LDL^T: {e:?}")))?;
+        self.factored = true;
+        Ok(())
+    }
+
+    fn equilibrate(&mut self) {
+        let n = self.dim;
+        let cp = self.pattern.col_ptr();
+        let ri = self.pattern.row_idx();
+        let d = &mut self.scale;
+        d.fill(1.0);
+        let mut m = vec![0.0f64; n];
+        for _ in 0..4 {
+            m.fill(0.0);
+            for j in 0..n {
+                for p in cp[j]..cp[j + 1] {
+                    let i = ri[p];
+                    let a = (d[i] * self.values[p] * d[j]).abs();
+                    if a > m[i] {
+                        m[i] = a;
+                    }
+                    if a > m[j] {
+                        m[j] = a;
+                    }
+                }
+            }
+            for i in 0..n {
+                if m[i] > 0.0 && m[i].is_finite() {
+                    d[i] /= m[i].sqrt();
+                }
+            }
+        }
+        let mut rows = vec![0.0f64; n];
+        for j in 0..n {
+            for p in cp[j]..cp[j + 1] {
+                let i = ri[p];
+                let v = d[i] * self.values[p] * d[j];
+                self.scaled[p] = v;
+                rows[i] += v.abs();
+                if i != j {
+                    rows[j] += v.abs();
+                }
+            }
+        }
+        self.norm_inf = rows.iter().copied().fold(0.0, f64::max);
+    }
+
+    /// `y = K_scaled x` (full symmetric product from the upper triangle).
+    fn matvec_scaled(&self, x: &[f64], y: &mut [f64]) {
+        y.fill(0.0);
+        let cp = self.pattern.col_ptr();
+        let ri = self.pattern.row_idx();
+        for j in 0..self.dim {
+            let xj = x[j];
+            let mut acc = 0.0;
+            for p in cp[j]..cp[j + 1] {
+                let i = ri[p];
+                let v = self.scaled[p];
+                if i == j {
+                    acc += v * xj;
+                } else {
+                    y[i] += v * xj;
+                    acc += v * x[i];
+                }
+            }
+            y[j] += acc;
+        }
+    }
+
+    /// `y = K x` with the assembled (unscaled) values.
+    #[cfg(test)]
+    pub(crate) fn matvec(&self, x: &[f64], y: &mut [f64]) {
+        y.fill(0.0);
+        let cp = self.pattern.col_ptr();
+        let ri = self.pattern.row_idx();
+        for j in 0..self.dim {
+            let xj = x[j];
+            let mut acc = 0.0;
+            for p in cp[j]..cp[j + 1] {
+                let i = ri[p];
+                let v = self.values[p];
+                if i == j {
+                    acc += v * xj;
+                } else {
+                    y[i] += v * xj;
+                    acc += v * x[i];
+                }
+            }
+            y[j] += acc;
+        }
+    }
+
+    fn ldlt_solve(&self, x: MatMut<'_, f64>, mem: &mut MemBuffer) {
+        let ldlt = LdltRef::new(&self.symbolic, &self.l_vals);
+        ldlt.solve_in_place_with_conj(Conj::No, x, self.par, MemStack::new(mem));
+    }
+
+    fn lu(&self) -> Option<&Lu<usize, f64>> {
+        self.lu
+            .get_or_init(|| {
+                let cp = self.pattern.col_ptr();
+                let ri = self.pattern.row_idx();
+                let mut t = Vec::with_capacity(2 * self.scaled.len());
+                for j in 0..self.dim {
+                    for p in cp[j]..cp[j + 1] {
+                        let i = ri[p];
+                        t.push(Triplet::new(i, j, self.scaled[p]));
+                        if i != j {
+                            t.push(Triplet::new(j, i, self.scaled[p]));
+                        }
+                    }
+                }
+                let full =
+                    SparseColMat::<usize, f64>::try_new_from_triplets(self.dim, self.dim, &t)
+                        .ok()?;
+                full.sp_lu().ok()
+            })
+            .as_ref()
+    }
+
+    /// Solve `K X = B` in place for the columns of `b` (column-major, `dim x ncols`).
+    pub(crate) fn solve(&self, b: &mut [f64], ncols: usize) -> Result<SolveInfo, Error> {
+        if !self.factored {
+            return Err(Error::Factorization("solve before factorisation".into()));
+        }
+        let n = self.dim;
+        let mut mem = MemBuffer::new(StackReq::any_of(&[self
+            .symbolic
+            .solve_in_place_scratch::<f64>(1, self.par)]));
+        let mut info = SolveInfo::default();
+        let mut x = vec![0.0; n];
+        let mut r = vec![0.0; n];
+        let mut kx = vec![0.0; n];
+        let mut bs = vec![0.0; n];
+        for c in 0..ncols {
+            let col = &mut b[c * n..(c + 1) * n];
+            for i in 0..n {
+                bs[i] = self.scale[i] * col[i];
+            }
+            let bnorm = inf_norm(&bs);
+            x.copy_from_slice(&bs);
+            self.ldlt_solve(MatMut::from_column_major_slice_mut(&mut x, n, 1), &mut mem);
+            let mut best = f64::INFINITY;
+            let mut rel;
+            let mut steps = 0;
+            loop {
+                self.matvec_scaled(&x, &mut kx);
+                for i in 0..n {
+                    r[i] = bs[i] - kx[i];
+                }
+                let denom = bnorm + self.norm_inf * inf_norm(&x);
+                rel = if denom > 0.0 {
+                    inf_norm(&r) / denom
+                } else {
+                    0.0
+                };
+                if !rel.is_finite() || rel <= REFINE_TOL || steps >= MAX_REFINE || rel > 0.9 * best
+                {
+                    break;
+                }
+                best = rel;
+                self.ldlt_solve(MatMut::from_column_major_slice_mut(&mut r, n, 1), &mut mem);
+                for i in 0..n {
+                    x[i] += r[i];
+                }
+                steps += 1;
+            }
+            info.refinements += steps;
+            if !(rel <= ACCEPT_TOL) {
+                if let Some(lu) = self.lu() {
+                    let mut xm = Mat::<f64>::from_fn(n, 1, |i, _| bs[i]);
+                    lu.solve_in_place(xm.as_mut());
+                    let xl: Vec<f64> = (0..n).map(|i| xm[(i, 0)]).collect();
+                    self.matvec_scaled(&xl, &mut kx);
+                    for i in 0..n {
+                        r[i] = bs[i] - kx[i];
+                    }
+                    let denom = bnorm + self.norm_inf * inf_norm(&xl);
+                    let rel_lu = if denom > 0.0 {
+                        inf_norm(&r) / denom
+                    } else {
+                        0.0
+                    };
+                    if rel_lu < rel || !rel.is_finite() {
+                        x.copy_from_slice(&xl);
+                        rel = rel_lu;
+                        info.used_lu = true;
+                    }
+                }
+            }
+            info.residual = info.residual.max(rel);
+            for i in 0..n {
+                col[i] = self.scale[i] * x[i];
+            }
+        }
+        Ok(info)
+    }
+}
+
+fn inf_norm(v: &[f64]) -> f64 {
+    v.iter().fold(0.0f64, |m, x| m.max(x.abs()))
+}
+
+/// Compressed upper-triangle pattern of `(row, col)` entries: `(col_ptr, row_idx, slot)`.
+fn compress(dim: usize, entries: &[(u32, u32)]) -> (Vec<usize>, Vec<usize>, Vec<u32>) {
+    let mut count = vec![0usize; dim + 1];
+    for &(_, c) in entries {
+        count[c as usize + 1] += 1;
+    }
+    for j in 0..dim {
+        count[j + 1] += count[j];
+    }
+    let mut order = vec![0u32; entries.len()];
+    let mut next = count.clone();
+    for (e, &(_, c)) in entries.iter().enumerate() {
+        order[next[c as usize]] = e as u32;
+        next[c as usize] += 1;
+    }
+    let mut col_ptr = vec![0usize; dim + 1];
+    let mut row_idx = Vec::with_capacity(entries.len());
+    let mut slots = vec![0u32; entries.len()];
+    for j in 0..dim {
+        let seg = &mut order[count[j]..count[j + 1]];
+        seg.sort_unstable_by_key(|&e| entries[e as usize].0);
+        let mut last = u32::MAX;
+        for &e in seg.iter() {
+            let r = entries[e as usize].0;
+            if r != last {
+                row_idx.push(r as usize);
+                last = r;
+            }
+            slots[e as usize] = (row_idx.len() - 1) as u32;
+        }
+        col_ptr[j + 1] = row_idx.len();
+    }
+    (col_ptr, row_idx, slots)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quasi_definite_solve_matches_dense() {
+        // [[2, 0, 1], [0, 0, 1], [1, 1, -0]] : x = K^-1 b.
+        let entries = [(0u32, 0u32), (1, 1), (2, 2), (0, 2), (1, 2), (0, 0)];
+        let (mut sys, slots) = SymSystem::new(3, &entries, vec![1, 1, -1]).unwrap();
+        let vals = [1.0, 0.0, 0.0, 1.0, 1.0, 1.0];
+        let v = sys.values_mut();
+        for (s, x) in slots.iter().zip(vals) {
+            v[*s as usize] += x;
+        }
+        sys.factor().unwrap();
+        let mut b = vec![1.0, 2.0, 3.0];
+        let info = sys.solve(&mut b, 1).unwrap();
+        let mut kx = vec![0.0; 3];
+        sys.matvec(&b, &mut kx);
+        for (a, e) in kx.iter().zip([1.0, 2.0, 3.0]) {
+            assert!((a - e).abs() < 1e-12, "{kx:?} {info:?}");
+        }
+    }
+}

@@ -1,0 +1,113 @@
+//! Adjustment statistics: rank of the constraints, degrees of freedom, variance factor and its
+//! chi-square test, redundancy numbers and Baarda's w-test.
+//!
+//! With `Q = V` (a-priori cofactors, sigma0 = 1) and `Q_xhat` the top-left (measured) block of
+//! the inverse Gauss-Newton KKT matrix, the cofactors of the corrections are
+//! `Q_vv = Q - Q_xhat`; the redundancy number of measured variable i is
+//! `r_i = (Q_vv P)_ii = q_vv,ii / V_i` and its standardized residual `w_i = v_i / sqrt(q_vv,ii)`.
+//! Each `q_xhat,ii` is one KKT solve with the kept factorisation.
+
+use statrs::distribution::{ChiSquared, ContinuousCDF};
+
+use super::kkt::{Role, Structure};
+use super::solution::Linearization;
+use super::{Error, Settings, Statistics};
+
+/// Rows of the Jacobian (non-fixed columns) that are linearly dependent on earlier rows, by
+/// modified Gram-Schmidt with re-orthogonalisation on dense rows. `None` if too large.
+pub(crate) fn dependent_rows(s: &Structure, jac: &[f64], limit: usize) -> Option<Vec<usize>> {
+    let m = s.num_rows();
+    let nm = s.measured.len();
+    let n = nm + s.free.len();
+    if m > limit || m.saturating_mul(n) > 40_000_000 {
+        return None;
+    }
+    let mut basis: Vec<Vec<f64>> = Vec::new();
+    let mut dependent = Vec::new();
+    let mut row = vec![0.0; n];
+    for bi in 0..s.num_blocks() {
+        let vars = &s.bvars[s.var_ptr[bi]..s.var_ptr[bi + 1]];
+        let k = vars.len();
+        for i in 0..(s.row_ptr[bi + 1] - s.row_ptr[bi]) {
+            row.fill(0.0);
+            for (j, &v) in vars.iter().enumerate() {
+                let c = match s.roles[v as usize] {
+                    Role::Measured(im) => im as usize,
+                    Role::Free(f) => nm + f as usize,
+                    Role::Fixed => continue,
+                };
+                row[c] += jac[s.jac_ptr[bi] + i * k + j];
+            }
+            let norm0 = row.iter().map(|v| v * v).sum::<f64>().sqrt();
+            for _ in 0..2 {
+                for q in &basis {
+                    let d: f64 = q.iter().zip(&row).map(|(a, b)| a * b).sum();
+                    for (r, a) in row.iter_mut().zip(q) {
+                        *r -= d * a;
+                    }
+                }
+            }
+            let norm = row.iter().map(|v| v * v).sum::<f64>().sqrt();
+            if norm <= 1e-9 * norm0.max(f64::MIN_POSITIVE) || norm0 == 0.0 {
+                dependent.push(s.row_ptr[bi] + i);
+            } else {
+                basis.push(row.iter().map(|v| v / norm).collect());
+            }
+        }
+    }
+    Some(dependent)
+}
+
+/// Statistics at the optimum. `corrections[i]` is `x_m - z` per measured variable.
+pub(crate) fn statistics(
+    lin: &Linearization,
+    corrections: &[f64],
+    rank: usize,
+    settings: &Settings,
+    num_vars: usize,
+) -> Result<Statistics, Error> {
+    let s = &lin.structure;
+    let nf = s.free.len();
+    let pvv: f64 = corrections.iter().zip(&s.var).map(|(v, q)| v * v / q).sum();
+    let dof = rank.saturating_sub(nf);
+    let (variance_factor, chi2_interval, chi2_passed) = if dof > 0 {
+        let vf = pvv / dof as f64;
+        let alpha = 1.0 - settings.confidence;
+        match ChiSquared::new(dof as f64) {
+            Ok(chi) => {
+                let lo = chi.inverse_cdf(alpha / 2.0) / dof as f64;
+                let hi = chi.inverse_cdf(1.0 - alpha / 2.0) / dof as f64;
+                (vf, (lo, hi), vf >= lo && vf <= hi)
+            }
+            Err(_) => (vf, (f64::NAN, f64::NAN), false),
+        }
+    } else {
+        (f64::NAN, (f64::NAN, f64::NAN), false)
+    };
+    let mut redundancy = vec![None; num_vars];
+    let mut w = vec![None; num_vars];
+    if s.measured.len() <= settings.redundancy_limit {
+        let mut om = vec![0.0; s.measured.len()];
+        let mut of = vec![0.0; nf];
+        for (im, &vid) in s.measured.iter().enumerate() {
+            lin.inverse_column(Role::Measured(im as u32), &mut om, &mut of)?;
+            let v = s.var[im];
+            let qvv = (v - om[im]).max(0.0);
+            let ri = qvv / v;
+            redundancy[vid as usize] = Some(ri);
+            if ri > 1e-10 {
+                w[vid as usize] = Some(corrections[im] / qvv.sqrt());
+            }
+        }
+    }
+    Ok(Statistics {
+        dof,
+        pvv,
+        variance_factor,
+        chi2_interval,
+        chi2_passed,
+        redundancy,
+        w,
+        w_critical: settings.w_critical,
+    })
+}
