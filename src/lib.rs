@@ -32,6 +32,36 @@
 //! - [`sim`]: grove generator, 2-D LiDAR and the robot's corridor-following navigation.
 //! - [`io`]: file formats (scan logs, GeoJSON, CSV).
 //! - [`report`]: accuracy reports and pictures.
+//!
+//! ## Example: three measured angles of a triangle must sum to pi
+//!
+//! ```
+//! use num_dual::DualNum;
+//! use olivar::engine::{Block, Problem, Settings, Status, solve};
+//! use std::f64::consts::PI;
+//!
+//! struct AngleSum;
+//! impl Block for AngleSum {
+//!     fn residuals(&self) -> usize { 1 }
+//!     fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+//!         out[0] = x[0] + x[1] + x[2] - PI;
+//!     }
+//! }
+//!
+//! let mut p = Problem::new();
+//! let a = p.measured("alpha", 1.00, 1e-6);
+//! let b = p.measured("beta", 1.20, 2e-6);
+//! let c = p.measured("gamma", 0.94, 1e-6);
+//! p.add_block("closure", &[a, b, c], AngleSum).unwrap();
+//! let sol = solve(&p, &Settings::default()).unwrap();
+//! assert_eq!(sol.status, Status::Converged);
+//! // The misclosure is split in proportion to the variances (1 : 2 : 1).
+//! let w = PI - 3.14;
+//! assert!((sol.corrections[b.0] - w / 2.0).abs() < 1e-12);
+//! assert!((sol.value(a) + sol.value(b) + sol.value(c) - PI).abs() < 1e-12);
+//! let stats = sol.statistics.unwrap();
+//! assert_eq!(stats.dof, 1);
+//! ```
 
 pub mod engine;
 pub mod grove;

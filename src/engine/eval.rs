@@ -185,7 +185,7 @@ mod tests {
     use super::*;
     use num_dual::DualNum;
 
-    struct Poly(usize);
+    struct Poly;
     impl Block for Poly {
         fn residuals(&self) -> usize {
             2
@@ -208,7 +208,7 @@ mod tests {
             let x: Vec<f64> = (0..k).map(|j| 0.1 * j as f64 - 0.7).collect();
             let mut res = vec![0.0; 2];
             let mut jac = vec![0.0; 2 * k];
-            jacobian(&Poly(k), &x, &mut res, &mut jac);
+            jacobian(&Poly, &x, &mut res, &mut jac);
             let p: f64 = x.iter().map(|v| v.sin() + 2.0).product();
             for j in 0..k {
                 let d0 = 2.0 * x[j] * (j + 1) as f64;
@@ -228,7 +228,7 @@ mod tests {
         let x = [0.3, -0.2, 1.1];
         let lambda = [2.0, 0.0];
         let mut h = vec![0.0; 9];
-        lagrangian_hessian(&Poly(3), &x, &lambda, &mut h);
+        lagrangian_hessian(&Poly, &x, &lambda, &mut h);
         for a in 0..3 {
             for b in 0..3 {
                 let want = if a == b {
@@ -243,7 +243,7 @@ mod tests {
 
     #[test]
     fn checker_agrees_on_smooth_block() {
-        let c = check_jacobian(&Poly(5), &[0.1, 0.2, -0.3, 0.4, 1.5], 1e-6);
+        let c = check_jacobian(&Poly, &[0.1, 0.2, -0.3, 0.4, 1.5], 1e-6);
         assert!(c.max_rel_err < 1e-7, "{c:?}");
     }
 }

@@ -379,3 +379,127 @@ impl Kkt {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::engine::Block;
+    use num_dual::DualNum;
+    use proptest::prelude::*;
+
+    /// Two residuals mixing its three variables nonlinearly.
+    struct Mix(f64);
+    impl Block for Mix {
+        fn residuals(&self) -> usize {
+            2
+        }
+        fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+            out[0] = x[0] * x[1] * self.0 + x[2].sin();
+            out[1] = x[0] - x[2] * x[2] + x[1] * 0.5;
+        }
+    }
+
+    /// Random problem: kinds per variable (0 measured, 1 free, 2 fixed), blocks of 3 vars.
+    fn build(kinds: &[u8], blocks: &[[usize; 3]], x: &[f64]) -> Problem {
+        let mut p = Problem::new();
+        for (i, k) in kinds.iter().enumerate() {
+            match k {
+                0 => p.measured(format!("m{i}"), x[i], 0.5 + i as f64 * 0.1),
+                1 => p.free(format!("f{i}"), x[i]),
+                _ => p.fixed(format!("c{i}"), x[i]),
+            };
+        }
+        for (bi, b) in blocks.iter().enumerate() {
+            let vars: Vec<_> = b.iter().map(|&v| crate::engine::VarId(v)).collect();
+            p.add_block(format!("b{bi}"), &vars, Mix(1.0 + bi as f64))
+                .unwrap();
+        }
+        p
+    }
+
+    fn jacobian(p: &Problem, s: &Structure, x: &[f64]) -> Vec<f64> {
+        let mut jac = vec![0.0; s.jac_ptr[s.num_blocks()]];
+        for (bi, b) in p.blocks.iter().enumerate() {
+            let xb: Vec<f64> = b.vars.iter().map(|v| x[v.0]).collect();
+            let mut r = vec![0.0; 2];
+            b.block
+                .jacobian(&xb, &mut r, &mut jac[s.jac_ptr[bi]..s.jac_ptr[bi + 1]]);
+        }
+        jac
+    }
+
+    /// Dense J over (measured, free) columns.
+    fn dense_j(s: &Structure, jac: &[f64]) -> Vec<Vec<f64>> {
+        let nm = s.measured.len();
+        let mut d = vec![vec![0.0; nm + s.free.len()]; s.num_rows()];
+        for bi in 0..s.num_blocks() {
+            let vars = &s.bvars[s.var_ptr[bi]..s.var_ptr[bi + 1]];
+            let k = vars.len();
+            for i in 0..(s.row_ptr[bi + 1] - s.row_ptr[bi]) {
+                for (j, &v) in vars.iter().enumerate() {
+                    let c = match s.roles[v as usize] {
+                        Role::Measured(m) => m as usize,
+                        Role::Free(f) => nm + f as usize,
+                        Role::Fixed => continue,
+                    };
+                    d[s.row_ptr[bi] + i][c] += jac[s.jac_ptr[bi] + i * k + j];
+                }
+            }
+        }
+        d
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(32))]
+        #[test]
+        fn assembly_matches_dense_reference(
+            kinds in proptest::collection::vec(0u8..3, 6),
+            picks in proptest::collection::vec(proptest::sample::subsequence((0..6).collect::<Vec<_>>(), 3), 1..4),
+            x in proptest::collection::vec(-2.0f64..2.0, 6),
+        ) {
+            let blocks: Vec<[usize; 3]> = picks.iter().map(|v| [v[0], v[2], v[1]]).collect();
+            let p = build(&kinds, &blocks, &x);
+            let s = Structure::new(&p);
+            let jac = jacobian(&p, &s, &x);
+            let j = dense_j(&s, &jac);
+            let (nm, nf, m) = (s.measured.len(), s.free.len(), s.num_rows());
+            // Full: [[W, 0, J_m^T], [0, 0, J_f^T], [J_m, J_f, 0]].
+            let mut full = Kkt::new(&s, Form::Full { hessian: false }).unwrap();
+            full.fill(&s, &jac, None);
+            let d = full.sys.to_dense();
+            let nv = nm + nf;
+            for a in 0..nv + m {
+                for b in 0..nv + m {
+                    let want = if a < nv && b < nv {
+                        if a == b && a < nm { 1.0 / s.var[a] } else { 0.0 }
+                    } else if a < nv && b >= nv {
+                        j[b - nv][a]
+                    } else if a >= nv && b < nv {
+                        j[a - nv][b]
+                    } else {
+                        0.0
+                    };
+                    prop_assert!((d[a][b] - want).abs() < 1e-12, "full ({a},{b}) {} vs {want}", d[a][b]);
+                }
+            }
+            // Reduced: [[0, J_f^T], [J_f, -J_m V J_m^T]].
+            let mut red = Kkt::new(&s, Form::Reduced).unwrap();
+            red.fill(&s, &jac, None);
+            let d = red.sys.to_dense();
+            for a in 0..nf + m {
+                for b in 0..nf + m {
+                    let want = if a < nf && b < nf {
+                        0.0
+                    } else if a < nf {
+                        j[b - nf][nm + a]
+                    } else if b < nf {
+                        j[a - nf][nm + b]
+                    } else {
+                        -(0..nm).map(|i| j[a - nf][i] * s.var[i] * j[b - nf][i]).sum::<f64>()
+                    };
+                    prop_assert!((d[a][b] - want).abs() < 1e-12, "reduced ({a},{b}) {} vs {want}", d[a][b]);
+                }
+            }
+        }
+    }
+}

@@ -14,7 +14,7 @@ use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
 use faer::linalg::cholesky::ldlt::factor::{LdltParams, LdltRegularization};
 use faer::prelude::Solve;
 use faer::sparse::linalg::cholesky::{
-    CholeskySymbolicParams, LdltRef, SymbolicCholesky, SymmetricOrdering,
+    CholeskySymbolicParams, LdltRef, SymbolicCholesky, SymbolicCholeskyRaw, SymmetricOrdering,
     factorize_symbolic_cholesky,
 };
 use faer::sparse::linalg::solvers::Lu;
@@ -150,6 +150,42 @@ impl SymSystem {
             .map_err(|e| Error::Factorization(format!("numeric LDL^T: {e:?}")))?;
         self.factored = true;
         Ok(())
+    }
+
+    /// Original indices of the pivots the factorisation had to regularise (their D entry is
+    /// exactly `+-REG_DELTA`): for the multiplier rows, constraints dependent on earlier ones
+    /// in the elimination order.
+    pub(crate) fn regularized_pivots(&self) -> Vec<usize> {
+        if !self.factored {
+            return Vec::new();
+        }
+        let mut d = Vec::with_capacity(self.dim);
+        match self.symbolic.raw() {
+            SymbolicCholeskyRaw::Simplicial(sym) => {
+                let cp = sym.col_ptr();
+                for k in 0..self.dim {
+                    d.push(self.l_vals[cp[k]]);
+                }
+            }
+            SymbolicCholeskyRaw::Supernodal(sym) => {
+                let cp = sym.col_ptr_for_val();
+                let begin = sym.supernode_begin();
+                let end = sym.supernode_end();
+                for sn in 0..sym.n_supernodes() {
+                    let ncols = end[sn] - begin[sn];
+                    let nrows = (cp[sn + 1] - cp[sn]) / ncols.max(1);
+                    for j in 0..ncols {
+                        d.push(self.l_vals[cp[sn] + j * nrows + j]);
+                    }
+                }
+            }
+        }
+        let fwd: Option<Vec<usize>> = self.symbolic.perm().map(|p| p.arrays().0.to_vec());
+        d.iter()
+            .enumerate()
+            .filter(|(_, v)| v.abs() == REG_DELTA)
+            .map(|(k, _)| fwd.as_ref().map_or(k, |f| f[k]))
+            .collect()
     }
 
     fn equilibrate(&mut self) {
@@ -343,6 +379,23 @@ impl SymSystem {
             }
         }
         Ok(info)
+    }
+}
+
+#[cfg(test)]
+impl SymSystem {
+    /// Dense symmetric matrix of the assembled values (tests).
+    pub(crate) fn to_dense(&self) -> Vec<Vec<f64>> {
+        let mut d = vec![vec![0.0; self.dim]; self.dim];
+        let cp = self.pattern.col_ptr();
+        let ri = self.pattern.row_idx();
+        for j in 0..self.dim {
+            for p in cp[j]..cp[j + 1] {
+                d[ri[p]][j] = self.values[p];
+                d[j][ri[p]] = self.values[p];
+            }
+        }
+        d
     }
 }
 

@@ -49,9 +49,11 @@ pub struct Settings {
     /// only when the problem has at most this many measured variables (otherwise `None`).
     /// Default 20 000.
     pub redundancy_limit: usize,
-    /// Linearly dependent constraint rows are searched (by a dense rank-revealing
-    /// elimination) only when the constraint Jacobian has at most this many rows. Default 3000.
-    pub rank_check_limit: usize,
+    /// After solving, search linearly dependent constraint rows (reported in
+    /// [`crate::engine::Status::RankDeficient`] and used for the degrees of freedom). Tiny
+    /// problems use a dense elimination; others one extra sparse factorisation of `J C J^T`
+    /// (about the cost of one iteration). Default true.
+    pub rank_check: bool,
 }
 
 impl Default for Settings {
@@ -66,7 +68,7 @@ impl Default for Settings {
             w_critical: 3.29,
             kkt: KktStrategy::Auto,
             redundancy_limit: 20_000,
-            rank_check_limit: 3000,
+            rank_check: true,
         }
     }
 }

@@ -27,6 +27,10 @@ pub struct Timings {
     pub total: Duration,
     /// Number of numeric factorisations.
     pub factorizations: usize,
+    /// Iterative-refinement correction solves (all steps).
+    pub refinements: usize,
+    /// Solves that fell back to sparse LU because refinement stalled.
+    pub lu_fallbacks: usize,
     /// Dimension of the factored KKT system.
     pub kkt_dim: usize,
     /// Stored nonzeros of its upper triangle.

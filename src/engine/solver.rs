@@ -320,7 +320,9 @@ where
         tm.numeric += t.elapsed();
         tm.factorizations += 1;
         let t = Instant::now();
-        kkt.step(&s, &jac, &r, &res, &mut dm, &mut df, &mut lam_new)?;
+        let si = kkt.step(&s, &jac, &r, &res, &mut dm, &mut df, &mut lam_new)?;
+        tm.refinements += si.refinements;
+        tm.lu_fallbacks += usize::from(si.used_lu);
         tm.solve += t.elapsed();
         factored_at_x = true;
         let viol = inf_norm(&res);
@@ -388,10 +390,12 @@ where
                 let af = vec![0.0; nf];
                 let mut b: Vec<f64> = res_t.iter().map(|v| -v).collect();
                 let ts = Instant::now();
-                let ok_soc = kkt
-                    .apply(&s, &jac, &mut am, &af, &mut b, &mut sm, &mut sf, &mut sl)
-                    .is_ok()
-                    && sm.iter().chain(&sf).all(|v| v.is_finite());
+                let soc = kkt.apply(&s, &jac, &mut am, &af, &mut b, &mut sm, &mut sf, &mut sl);
+                if let Ok(si) = &soc {
+                    tm.refinements += si.refinements;
+                    tm.lu_fallbacks += usize::from(si.used_lu);
+                }
+                let ok_soc = soc.is_ok() && sm.iter().chain(&sf).all(|v| v.is_finite());
                 tm.solve += ts.elapsed();
                 if ok_soc {
                     use_soc = true;
@@ -464,11 +468,13 @@ where
         } else {
             kkt
         };
-        let dep = stats::dependent_rows(&s, &jac, settings.rank_check_limit);
-        let rank = m - dep.as_ref().map_or(0, |d| d.len());
-        if let Some(d) = &dep {
-            dependent = d.iter().map(|&row| row_name(problem, &s, row)).collect();
-        }
+        let dep = if settings.rank_check {
+            stats::find_dependent(&s, &jac)?
+        } else {
+            Vec::new()
+        };
+        let rank = m - dep.len();
+        dependent = dep.iter().map(|&row| row_name(problem, &s, row)).collect();
         let lin = Linearization {
             structure: s,
             kkt: lin_kkt,
@@ -490,8 +496,9 @@ where
                 dependent: dependent.clone(),
             };
         }
-    } else if matches!(status, Status::Stalled { .. } | Status::MaxIterations)
-        && let Some(d) = stats::dependent_rows(&s, &jac, settings.rank_check_limit)
+    } else if settings.rank_check
+        && matches!(status, Status::Stalled { .. } | Status::MaxIterations)
+        && let Ok(d) = stats::find_dependent(&s, &jac)
         && !d.is_empty()
     {
         dependent = d.iter().map(|&row| row_name(problem, &s, row)).collect();

@@ -10,18 +10,15 @@
 use statrs::distribution::{ChiSquared, ContinuousCDF};
 
 use super::kkt::{Role, Structure};
+use super::linalg::SymSystem;
 use super::solution::Linearization;
 use super::{Error, Settings, Statistics};
 
 /// Rows of the Jacobian (non-fixed columns) that are linearly dependent on earlier rows, by
-/// modified Gram-Schmidt with re-orthogonalisation on dense rows. `None` if too large.
-pub(crate) fn dependent_rows(s: &Structure, jac: &[f64], limit: usize) -> Option<Vec<usize>> {
-    let m = s.num_rows();
+/// modified Gram-Schmidt with re-orthogonalisation on dense rows (for small problems).
+pub(crate) fn dependent_rows(s: &Structure, jac: &[f64]) -> Vec<usize> {
     let nm = s.measured.len();
     let n = nm + s.free.len();
-    if m > limit || m.saturating_mul(n) > 40_000_000 {
-        return None;
-    }
     let mut basis: Vec<Vec<f64>> = Vec::new();
     let mut dependent = Vec::new();
     let mut row = vec![0.0; n];
@@ -55,7 +52,98 @@ pub(crate) fn dependent_rows(s: &Structure, jac: &[f64], limit: usize) -> Option
             }
         }
     }
-    Some(dependent)
+    dependent
+}
+
+/// Dependent rows of a large Jacobian: sign-regularised LDL^T (Cholesky order, all pivots
+/// expected positive) of the Gram matrix `J C J^T` (C equilibrates the columns). For a positive
+/// semi-definite matrix a pivot vanishes exactly when its row depends on the rows eliminated
+/// before it, whatever the ordering, so the regularised pivots name a set of dependent rows.
+pub(crate) fn gram_dependent_rows(s: &Structure, jac: &[f64]) -> Result<Vec<usize>, Error> {
+    let m = s.num_rows();
+    let nm = s.measured.len();
+    let n = nm + s.free.len();
+    let col = |v: u32| match s.roles[v as usize] {
+        Role::Measured(im) => Some(im as usize),
+        Role::Free(f) => Some(nm + f as usize),
+        Role::Fixed => None,
+    };
+    // Transpose of J over non-fixed columns: per column, (row, jac index).
+    let mut ptr = vec![0usize; n + 1];
+    for bi in 0..s.num_blocks() {
+        let r = s.row_ptr[bi + 1] - s.row_ptr[bi];
+        for &v in &s.bvars[s.var_ptr[bi]..s.var_ptr[bi + 1]] {
+            if let Some(c) = col(v) {
+                ptr[c + 1] += r;
+            }
+        }
+    }
+    for c in 0..n {
+        ptr[c + 1] += ptr[c];
+    }
+    let mut t = vec![(0u32, 0u32); ptr[n]];
+    let mut next = ptr.clone();
+    for bi in 0..s.num_blocks() {
+        let vars = &s.bvars[s.var_ptr[bi]..s.var_ptr[bi + 1]];
+        let k = vars.len();
+        for i in 0..(s.row_ptr[bi + 1] - s.row_ptr[bi]) {
+            for (j, &v) in vars.iter().enumerate() {
+                if let Some(c) = col(v) {
+                    t[next[c]] = (
+                        (s.row_ptr[bi] + i) as u32,
+                        (s.jac_ptr[bi] + i * k + j) as u32,
+                    );
+                    next[c] += 1;
+                }
+            }
+        }
+    }
+    let mut entries: Vec<(u32, u32)> = (0..m as u32).map(|i| (i, i)).collect();
+    for c in 0..n {
+        let l = &t[ptr[c]..ptr[c + 1]];
+        for a in 0..l.len() {
+            for b in a..l.len() {
+                entries.push((l[a].0, l[b].0));
+            }
+        }
+    }
+    let (mut sys, slots) = SymSystem::new(m, &entries, vec![1; m])?;
+    let vals = sys.values_mut();
+    let mut e = m;
+    for c in 0..n {
+        let l = &t[ptr[c]..ptr[c + 1]];
+        let big = l
+            .iter()
+            .map(|&(_, ji)| jac[ji as usize].abs())
+            .fold(0.0, f64::max);
+        if big == 0.0 {
+            e += l.len() * (l.len() + 1) / 2;
+            continue;
+        }
+        let w = 1.0 / (big * big);
+        for a in 0..l.len() {
+            let ja = jac[l[a].1 as usize] * w;
+            for b in a..l.len() {
+                vals[slots[e] as usize] += ja * jac[l[b].1 as usize];
+                e += 1;
+            }
+        }
+    }
+    sys.factor()?;
+    let mut dep = sys.regularized_pivots();
+    dep.sort_unstable();
+    Ok(dep)
+}
+
+/// Dependent constraint rows: dense elimination for small Jacobians (names the later row of a
+/// dependent set), the Gram factorisation otherwise.
+pub(crate) fn find_dependent(s: &Structure, jac: &[f64]) -> Result<Vec<usize>, Error> {
+    let m = s.num_rows();
+    let n = s.measured.len() + s.free.len();
+    if (m as f64) * (m as f64) * (n as f64) <= 2e8 {
+        return Ok(dependent_rows(s, jac));
+    }
+    gram_dependent_rows(s, jac)
 }
 
 /// Statistics at the optimum. `corrections[i]` is `x_m - z` per measured variable.

@@ -1,0 +1,146 @@
+#![allow(clippy::unwrap_used, missing_docs)]
+//! Chain benchmark: 2-D points of a tree row linked by measured distances, turn angles and
+//! diagonals (3 constraint rows per point), solved to tolerance at 10^3 .. 10^6 rows.
+//!
+//! Besides criterion's wall-clock median, each size prints the engine's timing breakdown
+//! (assembly, symbolic, numeric, solve) of one solve.
+
+use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use num_dual::DualNum;
+use olivar::engine::{Block, Problem, Settings, solve};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+
+struct Dist;
+impl Block for Dist {
+    fn residuals(&self) -> usize {
+        1
+    }
+    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+        let dx = x[2] - x[0];
+        let dy = x[3] - x[1];
+        out[0] = (dx * dx + dy * dy).sqrt() - x[4];
+    }
+}
+
+struct Turn;
+impl Block for Turn {
+    fn residuals(&self) -> usize {
+        1
+    }
+    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+        let (ax, ay) = (x[2] - x[0], x[3] - x[1]);
+        let (bx, by) = (x[4] - x[2], x[5] - x[3]);
+        out[0] = (ax * by - ay * bx).atan2(ax * bx + ay * by) - x[6];
+    }
+}
+
+fn chain(n: usize, seed: u64) -> Problem {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let sd = 0.01;
+    let sa = 1e-3;
+    let nd = Normal::new(0.0, sd).unwrap();
+    let na = Normal::new(0.0, sa).unwrap();
+    let mut truth = vec![(-4.0f64, 0.0f64), (0.0, 0.0)];
+    let mut h = 0.0f64;
+    for _ in 0..n {
+        h += rng.random_range(-0.02..0.02);
+        let (x, y) = truth[truth.len() - 1];
+        truth.push((x + 4.0 * h.cos(), y + 4.0 * h.sin()));
+    }
+    let mut p = Problem::new();
+    let mut ids = Vec::new();
+    for (i, &(x, y)) in truth.iter().enumerate() {
+        if i < 2 {
+            ids.push((p.fixed(format!("x{i}"), x), p.fixed(format!("y{i}"), y)));
+        } else {
+            ids.push((
+                p.free(format!("x{i}"), x + 0.05 * nd.sample(&mut rng) / sd),
+                p.free(format!("y{i}"), y + 0.05 * nd.sample(&mut rng) / sd),
+            ));
+        }
+    }
+    for i in 2..truth.len() {
+        let (a, b, c) = (truth[i - 2], truth[i - 1], truth[i]);
+        let d = ((c.0 - b.0).powi(2) + (c.1 - b.1).powi(2)).sqrt();
+        let dv = p.measured(format!("d{i}"), d + nd.sample(&mut rng), sd * sd);
+        p.add_block(
+            format!("dist{i}"),
+            &[ids[i - 1].0, ids[i - 1].1, ids[i].0, ids[i].1, dv],
+            Dist,
+        )
+        .unwrap();
+        let (ax, ay, bx, by) = (b.0 - a.0, b.1 - a.1, c.0 - b.0, c.1 - b.1);
+        let t = (ax * by - ay * bx).atan2(ax * bx + ay * by);
+        let tv = p.measured(format!("t{i}"), t + na.sample(&mut rng), sa * sa);
+        p.add_block(
+            format!("turn{i}"),
+            &[
+                ids[i - 2].0,
+                ids[i - 2].1,
+                ids[i - 1].0,
+                ids[i - 1].1,
+                ids[i].0,
+                ids[i].1,
+                tv,
+            ],
+            Turn,
+        )
+        .unwrap();
+        let dd = ((c.0 - a.0).powi(2) + (c.1 - a.1).powi(2)).sqrt();
+        let ddv = p.measured(format!("dd{i}"), dd + nd.sample(&mut rng), sd * sd);
+        p.add_block(
+            format!("diag{i}"),
+            &[ids[i - 2].0, ids[i - 2].1, ids[i].0, ids[i].1, ddv],
+            Dist,
+        )
+        .unwrap();
+    }
+    p
+}
+
+fn bench_chain(c: &mut Criterion) {
+    let mut g = c.benchmark_group("engine_chain");
+    g.sample_size(10);
+    let settings = Settings {
+        statistics: false,
+        ..Settings::default()
+    };
+    let sizes: Vec<usize> = std::env::var("OLIVAR_BENCH_ROWS")
+        .ok()
+        .map(|s| s.split(',').filter_map(|v| v.parse().ok()).collect())
+        .unwrap_or_else(|| vec![1_000, 10_000, 100_000, 1_000_000]);
+    for rows in sizes {
+        let p = chain(rows / 3, 7);
+        let sol = solve(&p, &settings).unwrap();
+        let t = sol.timings;
+        eprintln!(
+            "rows {rows}: status {:?}, {} iterations, {} factorisations, {} refinements, {} LU, kkt dim {} nnz {} L nnz {}; \
+             total {:.4}s = setup {:.4} + assembly {:.4} + symbolic {:.4} + numeric {:.4} + solve {:.4} + line search {:.4} + rank/stats {:.4}",
+            sol.status,
+            sol.iterations,
+            t.factorizations,
+            t.refinements,
+            t.lu_fallbacks,
+            t.kkt_dim,
+            t.kkt_nnz,
+            t.factor_nnz,
+            t.total.as_secs_f64(),
+            t.setup.as_secs_f64(),
+            t.assembly.as_secs_f64(),
+            t.symbolic.as_secs_f64(),
+            t.numeric.as_secs_f64(),
+            t.solve.as_secs_f64(),
+            t.line_search.as_secs_f64(),
+            t.statistics.as_secs_f64()
+        );
+        g.bench_with_input(BenchmarkId::new("solve", rows), &p, |b, p| {
+            b.iter(|| solve(p, &settings).unwrap())
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, bench_chain);
+criterion_main!(benches);
