@@ -1,4 +1,4 @@
-#![allow(clippy::unwrap_used, missing_docs)]
+#![allow(clippy::unwrap_used, clippy::needless_range_loop, missing_docs)]
 //! Chain benchmark: 2-D points of a tree row linked by measured distances, turn angles and
 //! diagonals (3 constraint rows per point), solved to tolerance at 10^3 .. 10^6 rows.
 //!

@@ -1,4 +1,4 @@
-#![allow(clippy::unwrap_used, missing_docs)]
+#![allow(clippy::unwrap_used, clippy::needless_range_loop, missing_docs)]
 //! Engine behaviour: free and fixed variables, covariances, statistics, redundant and
 //! inconsistent constraints, the observer, and Gauss-Newton vs exact Hessian.
 
@@ -101,7 +101,7 @@ fn inverse(a: &[Vec<f64>]) -> Vec<Vec<f64>> {
 fn levelling_oracle(design: &[(usize, usize, f64, f64)]) -> (Vec<f64>, Vec<Vec<f64>>) {
     // Unknowns H1..H3; H0 = 10. Observation h = H_b - H_a.
     let mut n = vec![vec![0.0; 3]; 3];
-    let mut u = vec![0.0; 3];
+    let mut u = [0.0; 3];
     for &(a, b, obs, v) in design {
         let mut row = [0.0; 3];
         let mut rhs = obs;

@@ -1,4 +1,4 @@
-#![allow(clippy::unwrap_used, missing_docs)]
+#![allow(clippy::unwrap_used, clippy::needless_range_loop, missing_docs)]
 //! Closed-form checks of the engine: linear projection, triangle angles, a distance constraint.
 
 use num_dual::DualNum;

@@ -351,8 +351,10 @@ impl SymSystem {
                 steps += 1;
             }
             info.refinements += steps;
-            if !(rel <= ACCEPT_TOL) {
-                if let Some(lu) = self.lu() {
+            if (rel.is_nan() || rel > ACCEPT_TOL)
+                && let Some(lu) = self.lu()
+            {
+                {
                     let mut xm = Mat::<f64>::from_fn(n, 1, |i, _| bs[i]);
                     lu.solve_in_place(xm.as_mut());
                     let xl: Vec<f64> = (0..n).map(|i| xm[(i, 0)]).collect();

@@ -8,6 +8,9 @@
 //! seeds dual numbers on each block's own variables to get exact Jacobians (and, with
 //! [`HessianMode::Exact`], second-order duals for the Lagrangian Hessian).
 
+// Index-based loops read best in the sparse kernels (several arrays share one index).
+#![allow(clippy::needless_range_loop)]
+
 mod error;
 mod eval;
 mod kkt;
