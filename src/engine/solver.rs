@@ -95,64 +95,146 @@ fn validate(problem: &Problem) -> Result<(), Error> {
     Ok(())
 }
 
-/// Evaluation buffers and routines over a problem.
+/// Blocks per parallel task; below two tasks' worth the evaluation runs serially.
+const PAR_CHUNK: usize = 8192;
+
+/// What an evaluation pass computes for each block.
+#[derive(Clone, Copy)]
+enum Pass<'a> {
+    /// Residuals and Jacobian.
+    Jacobian,
+    /// Residuals only.
+    Residuals,
+    /// Hessian of `lambda^T c` (per-block offsets into the output).
+    Hessian(&'a [f64], &'a [usize]),
+}
+
+/// Evaluation routines over a problem (serial or rayon-parallel over block chunks).
 struct Evaluator<'a> {
     problem: &'a Problem,
     s: &'a Structure,
-    xb: Vec<f64>,
 }
 
 impl Evaluator<'_> {
-    /// Residuals and Jacobian at `x`; on a non-finite value, the offending block index.
-    fn jacobian(&mut self, x: &[f64], res: &mut [f64], jac: &mut [f64]) -> Result<(), usize> {
+    /// Evaluate blocks `range` into `out_a` (residual rows of those blocks) and `out_b`
+    /// (their Jacobian or Hessian entries). Returns the first block with a non-finite value.
+    fn run_range(
+        &self,
+        pass: Pass<'_>,
+        x: &[f64],
+        range: std::ops::Range<usize>,
+        out_a: &mut [f64],
+        out_b: &mut [f64],
+    ) -> Result<(), usize> {
         let s = self.s;
-        for (bi, b) in self.problem.blocks.iter().enumerate() {
+        let mut xb = vec![0.0; s.max_arity];
+        let (r0, b0) = match pass {
+            Pass::Hessian(_, hp) => (s.row_ptr[range.start], hp[range.start]),
+            _ => (s.row_ptr[range.start], s.jac_ptr[range.start]),
+        };
+        for bi in range {
+            let b = &self.problem.blocks[bi];
             let vars = &s.bvars[s.var_ptr[bi]..s.var_ptr[bi + 1]];
             let k = vars.len();
             for (j, &v) in vars.iter().enumerate() {
-                self.xb[j] = x[v as usize];
+                xb[j] = x[v as usize];
             }
-            let r = &mut res[s.row_ptr[bi]..s.row_ptr[bi + 1]];
-            let jb = &mut jac[s.jac_ptr[bi]..s.jac_ptr[bi + 1]];
-            b.block.jacobian(&self.xb[..k], r, jb);
-            if !(r.iter().all(|v| v.is_finite()) && jb.iter().all(|v| v.is_finite())) {
-                return Err(bi);
+            let rows = s.row_ptr[bi] - r0..s.row_ptr[bi + 1] - r0;
+            match pass {
+                Pass::Jacobian => {
+                    let r = &mut out_a[rows];
+                    let jb = &mut out_b[s.jac_ptr[bi] - b0..s.jac_ptr[bi + 1] - b0];
+                    b.block.jacobian(&xb[..k], r, jb);
+                    if !(r.iter().all(|v| v.is_finite()) && jb.iter().all(|v| v.is_finite())) {
+                        return Err(bi);
+                    }
+                }
+                Pass::Residuals => {
+                    let r = &mut out_a[rows];
+                    b.block.eval_f64(&xb[..k], r);
+                    if !r.iter().all(|v| v.is_finite()) {
+                        return Err(bi);
+                    }
+                }
+                Pass::Hessian(lambda, hp) => {
+                    let l = &lambda[s.row_ptr[bi]..s.row_ptr[bi + 1]];
+                    let h = &mut out_b[hp[bi] - b0..hp[bi + 1] - b0];
+                    b.block.lagrangian_hessian(&xb[..k], l, h);
+                    if !h.iter().all(|v| v.is_finite()) {
+                        return Err(bi);
+                    }
+                }
             }
         }
         Ok(())
+    }
+
+    fn run(
+        &self,
+        pass: Pass<'_>,
+        x: &[f64],
+        out_a: &mut [f64],
+        out_b: &mut [f64],
+    ) -> Result<(), usize> {
+        let s = self.s;
+        let nb = s.num_blocks();
+        if nb < 2 * PAR_CHUNK || rayon::current_num_threads() < 2 {
+            return self.run_range(pass, x, 0..nb, out_a, out_b);
+        }
+        let bptr: &[usize] = match pass {
+            Pass::Hessian(_, hp) => hp,
+            _ => &s.jac_ptr,
+        };
+        let mut tasks = Vec::with_capacity(nb / PAR_CHUNK + 1);
+        let (mut rest_a, mut rest_b) = (out_a, out_b);
+        let mut start = 0;
+        while start < nb {
+            let end = (start + PAR_CHUNK).min(nb);
+            let (a, ra) = rest_a.split_at_mut(s.row_ptr[end] - s.row_ptr[start]);
+            let len_b = match pass {
+                Pass::Residuals => 0,
+                _ => bptr[end] - bptr[start],
+            };
+            let (b, rb) = rest_b.split_at_mut(len_b);
+            tasks.push((start..end, a, b));
+            rest_a = ra;
+            rest_b = rb;
+            start = end;
+        }
+        use rayon::prelude::*;
+        tasks
+            .into_par_iter()
+            .map(|(range, a, b)| self.run_range(pass, x, range, a, b))
+            .reduce(
+                || Ok(()),
+                |p, q| match (p, q) {
+                    (Err(a), Err(b)) => Err(a.min(b)),
+                    (Err(a), _) | (_, Err(a)) => Err(a),
+                    _ => Ok(()),
+                },
+            )
+    }
+
+    /// Residuals and Jacobian at `x`; on a non-finite value, the offending block index.
+    fn jacobian(&self, x: &[f64], res: &mut [f64], jac: &mut [f64]) -> Result<(), usize> {
+        self.run(Pass::Jacobian, x, res, jac)
     }
 
     /// Residuals only.
-    fn residuals(&mut self, x: &[f64], res: &mut [f64]) -> Result<(), usize> {
-        let s = self.s;
-        for (bi, b) in self.problem.blocks.iter().enumerate() {
-            let vars = &s.bvars[s.var_ptr[bi]..s.var_ptr[bi + 1]];
-            let k = vars.len();
-            for (j, &v) in vars.iter().enumerate() {
-                self.xb[j] = x[v as usize];
-            }
-            let r = &mut res[s.row_ptr[bi]..s.row_ptr[bi + 1]];
-            b.block.eval_f64(&self.xb[..k], r);
-            if !r.iter().all(|v| v.is_finite()) {
-                return Err(bi);
-            }
-        }
-        Ok(())
+    fn residuals(&self, x: &[f64], res: &mut [f64]) -> Result<(), usize> {
+        self.run(Pass::Residuals, x, res, &mut [])
     }
 
     /// Per-block Hessians of `lambda^T c` into `hess` at offsets `hp`.
-    fn hessians(&mut self, x: &[f64], lambda: &[f64], hess: &mut [f64], hp: &[usize]) {
-        let s = self.s;
-        for (bi, b) in self.problem.blocks.iter().enumerate() {
-            let vars = &s.bvars[s.var_ptr[bi]..s.var_ptr[bi + 1]];
-            let k = vars.len();
-            for (j, &v) in vars.iter().enumerate() {
-                self.xb[j] = x[v as usize];
-            }
-            let l = &lambda[s.row_ptr[bi]..s.row_ptr[bi + 1]];
-            b.block
-                .lagrangian_hessian(&self.xb[..k], l, &mut hess[hp[bi]..hp[bi] + k * k]);
-        }
+    fn hessians(
+        &self,
+        x: &[f64],
+        lambda: &[f64],
+        hess: &mut [f64],
+        hp: &[usize],
+    ) -> Result<(), usize> {
+        let mut dummy = vec![0.0; self.s.num_rows()];
+        self.run(Pass::Hessian(lambda, hp), x, &mut dummy, hess)
     }
 }
 
@@ -261,11 +343,7 @@ where
         })
         .collect();
     let x0 = x.clone();
-    let mut ev = Evaluator {
-        problem,
-        s: &s,
-        xb: vec![0.0; s.max_arity],
-    };
+    let ev = Evaluator { problem, s: &s };
     let mut res = vec![0.0; m];
     let mut jac = vec![0.0; s.jac_ptr[s.num_blocks()]];
     let mut r = vec![0.0; nm];
@@ -309,7 +387,13 @@ where
         }
         obj = objective(&s, &x, &mut r);
         if exact {
-            ev.hessians(&x, &lambda, &mut hess, &hp);
+            if let Err(bi) = ev.hessians(&x, &lambda, &mut hess, &hp) {
+                status = Status::NonFinite {
+                    block: problem.blocks[bi].name.clone(),
+                };
+                factored_at_x = false;
+                break;
+            }
             kkt.fill(&s, &jac, Some((&hess, &hp)));
         } else {
             kkt.fill(&s, &jac, None);
