@@ -441,3 +441,59 @@ fn bad_inputs_get_named_errors() {
         Err(Error::CovarianceIndex { index: 9, .. })
     ));
 }
+
+#[test]
+fn large_problem_names_dependent_row_and_matches_closed_form() {
+    // A levelling line of n free heights from a fixed start, each leg measured twice (two
+    // independent lines), plus one duplicated block: > 2 * 8192 blocks, so the evaluation
+    // runs in parallel and the rank check uses the sparse Gram factorisation.
+    let n = 9000;
+    let mut p = Problem::new();
+    let mut h = vec![p.fixed("H0", 0.0)];
+    for i in 1..=n {
+        h.push(p.free(format!("H{i}"), 0.0));
+    }
+    let mut legs = Vec::new();
+    for i in 1..=n {
+        let a = 1.0 + 0.001 * (i % 7) as f64;
+        let b = a + 0.002 * ((i % 3) as f64 - 1.0);
+        let ma = p.measured(format!("a{i}"), a, 1e-4);
+        let mb = p.measured(format!("b{i}"), b, 1e-4);
+        p.add_block(format!("la{i}"), &[h[i - 1], h[i], ma], HeightDiff)
+            .unwrap();
+        p.add_block(format!("lb{i}"), &[h[i - 1], h[i], mb], HeightDiff)
+            .unwrap();
+        legs.push((a + b) / 2.0);
+        if i == 4321 {
+            p.add_block("la4321 again", &[h[i - 1], h[i], ma], HeightDiff)
+                .unwrap();
+        }
+    }
+    let sol = solve(
+        &p,
+        &Settings {
+            statistics: false,
+            ..Settings::default()
+        },
+    )
+    .unwrap();
+    match &sol.status {
+        Status::RankDeficient { dependent } => {
+            assert_eq!(dependent.len(), 1, "{dependent:?}");
+            assert!(dependent[0].0 == "la4321" || dependent[0].0 == "la4321 again");
+        }
+        other => panic!("expected RankDeficient, got {other:?}"),
+    }
+    assert!(sol.is_optimal());
+    // Equal weights: each leg is the mean of its two measurements. Heights reach ~1e4 m along
+    // a 9000-leg chain (condition ~ n^2), so compare to 1e-12 relative.
+    let mut acc = 0.0;
+    for i in 1..=n {
+        acc += legs[i - 1];
+        assert!(
+            (sol.value(h[i]) - acc).abs() < 1e-12 * acc.max(1.0),
+            "H{i}: {} vs {acc}",
+            sol.value(h[i])
+        );
+    }
+}
