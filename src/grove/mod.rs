@@ -6,9 +6,15 @@
 //! its cell `n` (1..=N, N = T - 1) is the quadrilateral `p_{n-1} q_{n-1} q_n p_n`. Angles are
 //! radians, counter-clockwise.
 
+pub mod corridor;
+mod error;
 mod geometry;
 mod types;
 
+pub use corridor::{
+    CellVars, CorridorKind, CorridorProblem, CorridorSolution, Formulation, dead_reckoning_local,
+};
+pub use error::Error;
 pub use geometry::{CorridorGeometryError, corridor_obs_exact, wrap_angle};
 pub use types::{
     CellObs, CornerTrees, CorridorObs, Grove, MappedTree, MeasurementSet, Obs, Point, Tree, TreeId,

@@ -1,0 +1,977 @@
+//! One corridor adjustment (Section 5.1 horizontal, Section 5.2 vertical) as an engine
+//! [`Problem`], in two formulations: [`Formulation::Lifted`] and [`Formulation::Inline`].
+//!
+//! # Frames
+//!
+//! Every corridor is adjusted in its *local* frame (design.md section 5): origin `p_0`, abscissa
+//! along `p_0 -> q_0`, so `hp_0 = hq_0 = 0`, `q_0 = (ell_0, 0)`. The caller gives the known trees
+//! in an *outer* frame (the grove frame, or the mirrored frame of a turned stage-1 corridor);
+//! the outer position of a local point `x` is `P_0 + R(theta) x`, where `theta` is the outer
+//! heading of the base `p_0 -> q_0`.
+//!
+//! # Horizontal (Section 5.1)
+//!
+//! Measured: `alpha, beta, gamma, vartheta, varsigma, d1, d2, delta, ell` of every cell and
+//! `ell_0`. Known: only `P_0` and `P_N` (outer frame). Constraints:
+//! - basic (3): `alpha_1 - beta_1 + gamma_1 + vartheta_1 = pi`,
+//!   `alpha_n - beta_n + gamma_n + vartheta_n - gamma_{n-1} - vartheta_{n-1} = 0`;
+//! - framing (4): `p_n - ell_n u(hp_n + gamma_n) = q_n`;
+//! - rectification (6), in the rotated local form the paper derives from (4):
+//!   `d1_n u(alpha_n) - ell_n u(alpha_n + gamma_n) + delta_n u(varsigma_n + gamma_{n-1}) = 0`
+//!   with `gamma_0 = pi`;
+//! - alignment (5) with the **stage-1 gauge**: the base heading `theta` is unknown in the outer
+//!   frame (only `P_0`, `P_N` are surveyed), so `theta` is a free unknown and alignment reads
+//!   `R(theta) p_N = P_N - P_0` (2 rows, 1 extra unknown: effectively the chord length). The
+//!   redundancy is `5N + 1`.
+//!
+//! # Vertical (Section 5.2)
+//!
+//! Measured: `alpha, beta, gamma, vartheta, d1, d2` and `ell_1..ell_N` (no `varsigma`, `delta`,
+//! `ell_0`, as in the paper). Known: `P_0, Q_0, P_N, Q_N`, hence the local frame and
+//! `ell_0 = |Q_0 - P_0|`. Constraints: basic (3), framing (4) for `n = 1..N`, alignment (5) and
+//! (9) read `p_N = P_N`, `q_N = Q_N` (local frame; the printed (9) is a typo).
+//!
+//! **Redundancy trap.** The paper drops `ell_N` (known from `P_N, Q_N`); then one row of `f_N`
+//! is implied by the alignments and the constraint Jacobian loses rank. We keep `ell_N` as a
+//! measured quantity instead: the full `f_N` stays, its radial row fixes the correction of
+//! `ell_N` (the measured last rung is checked against the known ends), and the constraint
+//! set has full rank `3N + 4`. There is no reduced row and hence no spurious reversed-rung
+//! branch.
+//!
+//! # Formulations
+//!
+//! - [`Formulation::Lifted`]: headings `hp_n, hq_n` and positions `p_n, q_n` are free
+//!   variables with local defining constraints `hp_n = hp_{n-1} + alpha_n`,
+//!   `p_n = p_{n-1} + d1_n u(hp_n)` (and likewise for `q` with `beta, d2`): every block reads
+//!   O(1) variables, the KKT matrix is banded.
+//! - [`Formulation::Inline`]: the constraints read only the measured quantities (and `theta`);
+//!   `p_n` and `q_n` are substituted, so framing `n` reads `4n + 3` variables (the paper's
+//!   14N+3 system): a dense lower-triangular Jacobian.
+
+use num_dual::DualNum;
+use std::f64::consts::PI;
+
+use super::Error;
+use super::types::{CellObs, CorridorObs, Obs, Point};
+use crate::engine::{self, Block, Problem, Solution, VarId};
+
+/// How the corridor constraints are written.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Formulation {
+    /// Headings and positions as free variables with local defining constraints (banded KKT).
+    #[default]
+    Lifted,
+    /// Constraints over measured quantities only (the paper's formulation).
+    Inline,
+}
+
+/// Which corridor adjustment.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum CorridorKind {
+    /// Section 5.1: only `p_0` and `p_N` known (outer frame); base heading free.
+    Horizontal {
+        /// Known `p_0`.
+        p0: Point,
+        /// Known `p_N`.
+        pn: Point,
+    },
+    /// Section 5.2: the four extremal trees known (outer frame).
+    Vertical {
+        /// Known `p_0`.
+        p0: Point,
+        /// Known `q_0`.
+        q0: Point,
+        /// Known `p_N`.
+        pn: Point,
+        /// Known `q_N`.
+        qn: Point,
+    },
+}
+
+/// Variable ids of one cell's measured quantities (`None`: not part of this adjustment).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CellVars {
+    /// alpha_n.
+    pub alpha: VarId,
+    /// beta_n.
+    pub beta: VarId,
+    /// gamma_n.
+    pub gamma: VarId,
+    /// vartheta_n.
+    pub vartheta: VarId,
+    /// varsigma_n (horizontal only).
+    pub varsigma: Option<VarId>,
+    /// d1_n.
+    pub d1: VarId,
+    /// d2_n.
+    pub d2: VarId,
+    /// delta_n (horizontal only).
+    pub delta: Option<VarId>,
+    /// ell_n.
+    pub ell: VarId,
+}
+
+/// An engine problem for one corridor, with the ids needed to read the results back.
+#[derive(Clone)]
+pub struct CorridorProblem {
+    /// The engine problem.
+    pub problem: Problem,
+    /// Which adjustment.
+    pub kind: CorridorKind,
+    /// Which formulation.
+    pub formulation: Formulation,
+    /// The measurements the problem was built from.
+    pub obs: CorridorObs,
+    /// `ell_0`: a measured variable (horizontal) or a fixed one (vertical, `|Q_0 - P_0|`).
+    pub ell0: VarId,
+    /// Per cell, `cells[n - 1]`.
+    pub cells: Vec<CellVars>,
+    /// The free base heading `theta` (horizontal only).
+    pub heading: Option<VarId>,
+    /// Lifted only: local position variables `[x, y]` of `p_0..p_N` (free, or fixed where known).
+    pub p_vars: Vec<[VarId; 2]>,
+    /// Lifted only: local position variables of `q_0..q_N`.
+    pub q_vars: Vec<[VarId; 2]>,
+}
+
+/// The result of a corridor adjustment.
+#[derive(Clone)]
+pub struct CorridorSolution {
+    /// Corrected quantities (means replaced by adjusted values; variances and counts kept;
+    /// quantities outside the adjustment keep their raw means).
+    pub corrected: CorridorObs,
+    /// Left row `p_0..p_N`, outer frame.
+    pub p: Vec<Point>,
+    /// Right row `q_0..q_N`, outer frame.
+    pub q: Vec<Point>,
+    /// Covariance of each `p_n` in the outer frame (lifted formulation, when the engine
+    /// provides covariances; `None` for known trees and otherwise).
+    pub p_cov: Vec<Option<[[f64; 2]; 2]>>,
+    /// Covariance of each `q_n`, as `p_cov`.
+    pub q_cov: Vec<Option<[[f64; 2]; 2]>>,
+    /// Outer heading of the local abscissa `p_0 -> q_0`, radians.
+    pub base_heading: f64,
+    /// The engine's solution (status, statistics, multipliers).
+    pub solution: Solution,
+}
+
+// ---------------------------------------------------------------------------------------------
+// Blocks
+// ---------------------------------------------------------------------------------------------
+
+fn cs<D: DualNum<Primitive = f64> + Copy>(h: D) -> (D, D) {
+    (h.cos(), h.sin())
+}
+
+/// `h - h_prev - turn = 0`; vars `[h_prev, h, turn]`.
+struct HeadingStep;
+impl Block for HeadingStep {
+    fn residuals(&self) -> usize {
+        1
+    }
+    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+        out[0] = x[1] - x[0] - x[2];
+    }
+}
+
+/// `p - p_prev - d u(h) = 0`; vars `[x_prev, y_prev, x, y, d, h]`.
+struct PositionStep;
+impl Block for PositionStep {
+    fn residuals(&self) -> usize {
+        2
+    }
+    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+        let (c, s) = cs(x[5]);
+        out[0] = x[2] - x[0] - x[4] * c;
+        out[1] = x[3] - x[1] - x[4] * s;
+    }
+}
+
+/// Basic constraint (3); vars `[alpha, beta, gamma, vartheta]` (+ `[gamma_prev,
+/// vartheta_prev]` unless first).
+struct Basic {
+    first: bool,
+}
+impl Block for Basic {
+    fn residuals(&self) -> usize {
+        1
+    }
+    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+        let s = x[0] - x[1] + x[2] + x[3];
+        out[0] = if self.first { s - PI } else { s - x[4] - x[5] };
+    }
+}
+
+/// Lifted framing (4): `p - ell u(h + gamma) - q = 0`; vars `[px, py, qx, qy, h, gamma, ell]`.
+struct FramingLifted;
+impl Block for FramingLifted {
+    fn residuals(&self) -> usize {
+        2
+    }
+    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+        let (c, s) = cs(x[4] + x[5]);
+        out[0] = x[0] - x[6] * c - x[2];
+        out[1] = x[1] - x[6] * s - x[3];
+    }
+}
+
+/// Rectification (6) in the frame of heading `hp_{n-1}`:
+/// `d1 u(alpha) - ell u(alpha + gamma) + delta u(varsigma + gamma_prev) = 0`;
+/// vars `[alpha, gamma, d1, ell, delta, varsigma]` (+ `gamma_prev` unless first, where
+/// `gamma_0 = pi`).
+struct Rectification {
+    first: bool,
+}
+impl Block for Rectification {
+    fn residuals(&self) -> usize {
+        2
+    }
+    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+        let (ca, sa) = cs(x[0]);
+        let (cg, sg) = cs(x[0] + x[1]);
+        let prev = if self.first { D::from(PI) } else { x[6] };
+        let (cd, sd) = cs(x[5] + prev);
+        out[0] = x[2] * ca - x[3] * cg + x[4] * cd;
+        out[1] = x[2] * sa - x[3] * sg + x[4] * sd;
+    }
+}
+
+/// `R(theta) p - target = 0`; vars `[px, py, theta]`.
+struct AlignHeading {
+    target: Point,
+}
+impl Block for AlignHeading {
+    fn residuals(&self) -> usize {
+        2
+    }
+    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+        let (c, s) = cs(x[2]);
+        out[0] = c * x[0] - s * x[1] - self.target[0];
+        out[1] = s * x[0] + c * x[1] - self.target[1];
+    }
+}
+
+/// End of an inline chain: `(x0, 0) + sum_k len_k u(sum_{i<=k} turn_i)`.
+fn chain<D: DualNum<Primitive = f64> + Copy>(turns: &[D], lens: &[D], x0: D) -> (D, D, D) {
+    let mut h = D::from(0.0);
+    let mut px = x0;
+    let mut py = D::from(0.0);
+    for (t, l) in turns.iter().zip(lens) {
+        h += *t;
+        let (c, s) = cs(h);
+        px += *l * c;
+        py += *l * s;
+    }
+    (px, py, h)
+}
+
+/// Inline alignment: the end of a chain of `n` steps equals `target`, optionally after a
+/// rotation by a free `theta`; vars `[turns(n), lens(n), (x0), (theta)]`.
+struct AlignInline {
+    n: usize,
+    has_x0: bool,
+    has_theta: bool,
+    target: Point,
+}
+impl Block for AlignInline {
+    fn residuals(&self) -> usize {
+        2
+    }
+    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+        let n = self.n;
+        let mut k = 2 * n;
+        let x0 = if self.has_x0 {
+            k += 1;
+            x[k - 1]
+        } else {
+            D::from(0.0)
+        };
+        let (px, py, _) = chain(&x[..n], &x[n..2 * n], x0);
+        if self.has_theta {
+            let (c, s) = cs(x[k]);
+            out[0] = c * px - s * py - self.target[0];
+            out[1] = s * px + c * py - self.target[1];
+        } else {
+            out[0] = px - self.target[0];
+            out[1] = py - self.target[1];
+        }
+    }
+}
+
+/// Inline framing (4): vars `[alpha_1..n, d1_1..n, beta_1..n, d2_1..n, ell_0, gamma_n, ell_n]`.
+struct FramingInline {
+    n: usize,
+}
+impl Block for FramingInline {
+    fn residuals(&self) -> usize {
+        2
+    }
+    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+        let n = self.n;
+        let (px, py, hp) = chain(&x[..n], &x[n..2 * n], D::from(0.0));
+        let (qx, qy, _) = chain(&x[2 * n..3 * n], &x[3 * n..4 * n], x[4 * n]);
+        let (c, s) = cs(hp + x[4 * n + 1]);
+        let ell = x[4 * n + 2];
+        out[0] = px - ell * c - qx;
+        out[1] = py - ell * s - qy;
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Builders
+// ---------------------------------------------------------------------------------------------
+
+fn rot(theta: f64, v: Point) -> Point {
+    let (s, c) = theta.sin_cos();
+    [c * v[0] - s * v[1], s * v[0] + c * v[1]]
+}
+
+fn sub(a: Point, b: Point) -> Point {
+    [a[0] - b[0], a[1] - b[1]]
+}
+
+/// Raw (dead-reckoning) local chains from the measured means: `(hp, p, hq, q)`, each `0..=N`.
+fn raw_chains(obs: &CorridorObs, ell0: f64) -> (Vec<f64>, Vec<Point>, Vec<f64>, Vec<Point>) {
+    let n = obs.cells.len();
+    let mut hp = vec![0.0; n + 1];
+    let mut hq = vec![0.0; n + 1];
+    let mut p = vec![[0.0, 0.0]; n + 1];
+    let mut q = vec![[ell0, 0.0]; n + 1];
+    for (k, c) in obs.cells.iter().enumerate() {
+        hp[k + 1] = hp[k] + c.alpha.mean;
+        hq[k + 1] = hq[k] + c.beta.mean;
+        p[k + 1] = [
+            p[k][0] + c.d1.mean * hp[k + 1].cos(),
+            p[k][1] + c.d1.mean * hp[k + 1].sin(),
+        ];
+        q[k + 1] = [
+            q[k][0] + c.d2.mean * hq[k + 1].cos(),
+            q[k][1] + c.d2.mean * hq[k + 1].sin(),
+        ];
+    }
+    (hp, p, hq, q)
+}
+
+/// Raw dead-reckoning rows of a corridor in its local frame (origin `p_0`, abscissa along the
+/// base), chained from the measured `alpha, d1` and `beta, d2`, `q_0 = (ell_0, 0)`.
+pub fn dead_reckoning_local(obs: &CorridorObs) -> (Vec<Point>, Vec<Point>) {
+    let (_, p, _, q) = raw_chains(obs, obs.ell0.mean);
+    (p, q)
+}
+
+fn check_obs(obs: &CorridorObs) -> Result<(), Error> {
+    if obs.cells.is_empty() {
+        return Err(Error::EmptyCorridor);
+    }
+    Ok(())
+}
+
+fn fin(p: Point) -> bool {
+    p[0].is_finite() && p[1].is_finite()
+}
+
+/// Build the horizontal adjustment (Section 5.1) of a corridor whose left row runs from the
+/// known `p0` to the known `pn` (outer frame).
+pub fn horizontal(
+    obs: &CorridorObs,
+    p0: Point,
+    pn: Point,
+    formulation: Formulation,
+) -> Result<CorridorProblem, Error> {
+    build(obs, CorridorKind::Horizontal { p0, pn }, formulation)
+}
+
+/// Build the vertical adjustment (Section 5.2) of a corridor with its four extremal trees
+/// known (outer frame).
+pub fn vertical(
+    obs: &CorridorObs,
+    [p0, q0, pn, qn]: [Point; 4],
+    formulation: Formulation,
+) -> Result<CorridorProblem, Error> {
+    build(obs, CorridorKind::Vertical { p0, q0, pn, qn }, formulation)
+}
+
+/// Build a corridor adjustment of either kind.
+pub fn build(
+    obs: &CorridorObs,
+    kind: CorridorKind,
+    formulation: Formulation,
+) -> Result<CorridorProblem, Error> {
+    check_obs(obs)?;
+    let n_cells = obs.cells.len();
+    let horizontal = matches!(kind, CorridorKind::Horizontal { .. });
+    let known: Vec<Point> = match kind {
+        CorridorKind::Horizontal { p0, pn } => vec![p0, pn],
+        CorridorKind::Vertical { p0, q0, pn, qn } => vec![p0, q0, pn, qn],
+    };
+    if !known.iter().all(|p| fin(*p)) {
+        return Err(Error::NonFiniteKnown);
+    }
+    let mut pb = Problem::new();
+    let m = |pb: &mut Problem, name: String, o: &Obs| pb.measured(name, o.mean, o.var);
+
+    // Local frame and known data.
+    let (ell0, ell0_val, heading, pn_local, qn_local) = match kind {
+        CorridorKind::Horizontal { p0, pn } => {
+            let ell0 = m(&mut pb, "ell[0]".into(), &obs.ell0);
+            let (_, p_raw, _, _) = raw_chains(obs, obs.ell0.mean);
+            let raw_end = p_raw[n_cells];
+            let chord = sub(pn, p0);
+            let theta0 = chord[1].atan2(chord[0]) - raw_end[1].atan2(raw_end[0]);
+            let theta0 = if theta0.is_finite() { theta0 } else { 0.0 };
+            let th = pb.free("theta", theta0);
+            (ell0, obs.ell0.mean, Some(th), None, None)
+        }
+        CorridorKind::Vertical { p0, q0, pn, qn } => {
+            let base = sub(q0, p0);
+            let len = base[0].hypot(base[1]);
+            if len <= 1e-9 {
+                return Err(Error::DegenerateKnown);
+            }
+            let phi = base[1].atan2(base[0]);
+            let ell0 = pb.fixed("ell[0]", len);
+            (
+                ell0,
+                len,
+                None,
+                Some(rot(-phi, sub(pn, p0))),
+                Some(rot(-phi, sub(qn, p0))),
+            )
+        }
+    };
+
+    // Measured quantities.
+    let mut cells = Vec::with_capacity(n_cells);
+    for (k, c) in obs.cells.iter().enumerate() {
+        let n = k + 1;
+        let cv = CellVars {
+            alpha: m(&mut pb, format!("alpha[{n}]"), &c.alpha),
+            beta: m(&mut pb, format!("beta[{n}]"), &c.beta),
+            gamma: m(&mut pb, format!("gamma[{n}]"), &c.gamma),
+            vartheta: m(&mut pb, format!("vartheta[{n}]"), &c.vartheta),
+            varsigma: horizontal.then(|| m(&mut pb, format!("varsigma[{n}]"), &c.varsigma)),
+            d1: m(&mut pb, format!("d1[{n}]"), &c.d1),
+            d2: m(&mut pb, format!("d2[{n}]"), &c.d2),
+            delta: horizontal.then(|| m(&mut pb, format!("delta[{n}]"), &c.delta)),
+            ell: m(&mut pb, format!("ell[{n}]"), &c.ell),
+        };
+        cells.push(cv);
+    }
+
+    // Basic constraints (3).
+    for (k, cv) in cells.iter().enumerate() {
+        let n = k + 1;
+        if k == 0 {
+            pb.add_block(
+                format!("basic[{n}]"),
+                &[cv.alpha, cv.beta, cv.gamma, cv.vartheta],
+                Basic { first: true },
+            )?;
+        } else {
+            let pr = cells[k - 1];
+            pb.add_block(
+                format!("basic[{n}]"),
+                &[
+                    cv.alpha,
+                    cv.beta,
+                    cv.gamma,
+                    cv.vartheta,
+                    pr.gamma,
+                    pr.vartheta,
+                ],
+                Basic { first: false },
+            )?;
+        }
+    }
+    // Rectification (6), horizontal only, local in both formulations.
+    if horizontal {
+        for (k, cv) in cells.iter().enumerate() {
+            let (Some(delta), Some(varsigma)) = (cv.delta, cv.varsigma) else {
+                continue;
+            };
+            let mut vars = vec![cv.alpha, cv.gamma, cv.d1, cv.ell, delta, varsigma];
+            if k > 0 {
+                vars.push(cells[k - 1].gamma);
+            }
+            pb.add_block(
+                format!("rectification[{}]", k + 1),
+                &vars,
+                Rectification { first: k == 0 },
+            )?;
+        }
+    }
+
+    let mut p_vars = Vec::new();
+    let mut q_vars = Vec::new();
+    match formulation {
+        Formulation::Lifted => {
+            // Initial values: raw chains, bent linearly onto the known ends (vertical).
+            let (hp, mut p, hq, mut q) = raw_chains(obs, ell0_val);
+            if let (Some(pt), Some(qt)) = (pn_local, qn_local) {
+                let (ep, eq) = (sub(pt, p[n_cells]), sub(qt, q[n_cells]));
+                for k in 0..=n_cells {
+                    let f = k as f64 / n_cells as f64;
+                    p[k] = [p[k][0] + f * ep[0], p[k][1] + f * ep[1]];
+                    q[k] = [q[k][0] + f * eq[0], q[k][1] + f * eq[1]];
+                }
+            }
+            let zero = pb.fixed("h[0]", 0.0);
+            let p0x = pb.fixed("p[0].x", 0.0);
+            let p0y = pb.fixed("p[0].y", 0.0);
+            let q0y = pb.fixed("q[0].y", 0.0);
+            p_vars.push([p0x, p0y]);
+            q_vars.push([ell0, q0y]);
+            let (mut hp_prev, mut hq_prev) = (zero, zero);
+            for (k, cv) in cells.iter().enumerate() {
+                let n = k + 1;
+                let last = n == n_cells;
+                let hpv = pb.free(format!("hp[{n}]"), hp[n]);
+                let hqv = pb.free(format!("hq[{n}]"), hq[n]);
+                let pv = match (last, pn_local) {
+                    (true, Some(t)) => [
+                        pb.fixed(format!("p[{n}].x"), t[0]),
+                        pb.fixed(format!("p[{n}].y"), t[1]),
+                    ],
+                    _ => [
+                        pb.free(format!("p[{n}].x"), p[n][0]),
+                        pb.free(format!("p[{n}].y"), p[n][1]),
+                    ],
+                };
+                let qv = match (last, qn_local) {
+                    (true, Some(t)) => [
+                        pb.fixed(format!("q[{n}].x"), t[0]),
+                        pb.fixed(format!("q[{n}].y"), t[1]),
+                    ],
+                    _ => [
+                        pb.free(format!("q[{n}].x"), q[n][0]),
+                        pb.free(format!("q[{n}].y"), q[n][1]),
+                    ],
+                };
+                pb.add_block(
+                    format!("hp_def[{n}]"),
+                    &[hp_prev, hpv, cv.alpha],
+                    HeadingStep,
+                )?;
+                pb.add_block(
+                    format!("hq_def[{n}]"),
+                    &[hq_prev, hqv, cv.beta],
+                    HeadingStep,
+                )?;
+                let pp = p_vars[k];
+                pb.add_block(
+                    format!("p_def[{n}]"),
+                    &[pp[0], pp[1], pv[0], pv[1], cv.d1, hpv],
+                    PositionStep,
+                )?;
+                let qp = q_vars[k];
+                pb.add_block(
+                    format!("q_def[{n}]"),
+                    &[qp[0], qp[1], qv[0], qv[1], cv.d2, hqv],
+                    PositionStep,
+                )?;
+                pb.add_block(
+                    format!("framing[{n}]"),
+                    &[pv[0], pv[1], qv[0], qv[1], hpv, cv.gamma, cv.ell],
+                    FramingLifted,
+                )?;
+                p_vars.push(pv);
+                q_vars.push(qv);
+                hp_prev = hpv;
+                hq_prev = hqv;
+            }
+            if let (CorridorKind::Horizontal { p0, pn }, Some(th)) = (kind, heading) {
+                let pv = p_vars[n_cells];
+                pb.add_block(
+                    "alignment",
+                    &[pv[0], pv[1], th],
+                    AlignHeading {
+                        target: sub(pn, p0),
+                    },
+                )?;
+            }
+        }
+        Formulation::Inline => {
+            for n in 1..=n_cells {
+                let cs = &cells[..n];
+                let mut vars: Vec<VarId> = cs.iter().map(|c| c.alpha).collect();
+                vars.extend(cs.iter().map(|c| c.d1));
+                vars.extend(cs.iter().map(|c| c.beta));
+                vars.extend(cs.iter().map(|c| c.d2));
+                vars.extend([ell0, cells[n - 1].gamma, cells[n - 1].ell]);
+                pb.add_block(format!("framing[{n}]"), &vars, FramingInline { n })?;
+            }
+            let alpha: Vec<VarId> = cells.iter().map(|c| c.alpha).collect();
+            let d1: Vec<VarId> = cells.iter().map(|c| c.d1).collect();
+            let mut pvars = [alpha, d1].concat();
+            match (kind, heading) {
+                (CorridorKind::Horizontal { p0, pn }, Some(th)) => {
+                    pvars.push(th);
+                    pb.add_block(
+                        "alignment",
+                        &pvars,
+                        AlignInline {
+                            n: n_cells,
+                            has_x0: false,
+                            has_theta: true,
+                            target: sub(pn, p0),
+                        },
+                    )?;
+                }
+                _ => {
+                    if let (Some(pt), Some(qt)) = (pn_local, qn_local) {
+                        pb.add_block(
+                            "alignment_p",
+                            &pvars,
+                            AlignInline {
+                                n: n_cells,
+                                has_x0: false,
+                                has_theta: false,
+                                target: pt,
+                            },
+                        )?;
+                        let mut qvars: Vec<VarId> = cells.iter().map(|c| c.beta).collect();
+                        qvars.extend(cells.iter().map(|c| c.d2));
+                        qvars.push(ell0);
+                        pb.add_block(
+                            "alignment_q",
+                            &qvars,
+                            AlignInline {
+                                n: n_cells,
+                                has_x0: true,
+                                has_theta: false,
+                                target: qt,
+                            },
+                        )?;
+                    }
+                }
+            }
+        }
+    }
+    Ok(CorridorProblem {
+        problem: pb,
+        kind,
+        formulation,
+        obs: obs.clone(),
+        ell0,
+        cells,
+        heading,
+        p_vars,
+        q_vars,
+    })
+}
+
+impl CorridorProblem {
+    /// The outer position of the local origin `p_0`.
+    pub fn origin(&self) -> Point {
+        match self.kind {
+            CorridorKind::Horizontal { p0, .. } | CorridorKind::Vertical { p0, .. } => p0,
+        }
+    }
+
+    /// Solve with the engine and read the results back.
+    pub fn solve(&self, settings: &engine::Settings) -> Result<CorridorSolution, Error> {
+        let sol = engine::solve(&self.problem, settings)?;
+        Ok(self.read(sol))
+    }
+
+    /// Read a solution of [`CorridorProblem::problem`] back into corrected quantities and
+    /// outer-frame positions.
+    pub fn read(&self, sol: Solution) -> CorridorSolution {
+        let v = |id: VarId| sol.values.get(id.0).copied().unwrap_or(f64::NAN);
+        let upd = |o: &Obs, id: Option<VarId>| Obs {
+            mean: id.map_or(o.mean, v),
+            ..*o
+        };
+        let cells: Vec<CellObs> = self
+            .obs
+            .cells
+            .iter()
+            .zip(&self.cells)
+            .map(|(o, cv)| CellObs {
+                alpha: upd(&o.alpha, Some(cv.alpha)),
+                beta: upd(&o.beta, Some(cv.beta)),
+                gamma: upd(&o.gamma, Some(cv.gamma)),
+                vartheta: upd(&o.vartheta, Some(cv.vartheta)),
+                varsigma: upd(&o.varsigma, cv.varsigma),
+                d1: upd(&o.d1, Some(cv.d1)),
+                d2: upd(&o.d2, Some(cv.d2)),
+                delta: upd(&o.delta, cv.delta),
+                ell: upd(&o.ell, Some(cv.ell)),
+            })
+            .collect();
+        let ell0_val = v(self.ell0);
+        let corrected = CorridorObs {
+            ell0: match self.kind {
+                CorridorKind::Horizontal { .. } => upd(&self.obs.ell0, Some(self.ell0)),
+                CorridorKind::Vertical { .. } => self.obs.ell0,
+            },
+            cells,
+        };
+        let (_, p_loc, _, q_loc) = raw_chains(&corrected, ell0_val);
+        let theta = match (self.kind, self.heading) {
+            (CorridorKind::Horizontal { .. }, Some(h)) => v(h),
+            (CorridorKind::Vertical { p0, q0, .. }, _) => {
+                let b = sub(q0, p0);
+                b[1].atan2(b[0])
+            }
+            _ => 0.0,
+        };
+        let o = self.origin();
+        let outer = |x: Point| {
+            let r = rot(theta, x);
+            [o[0] + r[0], o[1] + r[1]]
+        };
+        let mut p: Vec<Point> = p_loc.iter().map(|x| outer(*x)).collect();
+        let mut q: Vec<Point> = q_loc.iter().map(|x| outer(*x)).collect();
+        // Known trees are exact.
+        let last = p.len() - 1;
+        match self.kind {
+            CorridorKind::Horizontal { p0, pn } => {
+                p[0] = p0;
+                p[last] = pn;
+            }
+            CorridorKind::Vertical { p0, q0, pn, qn } => {
+                p[0] = p0;
+                q[0] = q0;
+                p[last] = pn;
+                q[last] = qn;
+            }
+        }
+        let (p_cov, q_cov) = self.covariances(&sol, theta, &p_loc, &q_loc);
+        CorridorSolution {
+            corrected,
+            p,
+            q,
+            p_cov,
+            q_cov,
+            base_heading: theta,
+            solution: sol,
+        }
+    }
+
+    /// Outer-frame covariances of the lifted position variables (with the heading's
+    /// uncertainty propagated in the horizontal case).
+    #[allow(clippy::type_complexity)]
+    fn covariances(
+        &self,
+        sol: &Solution,
+        theta: f64,
+        p_loc: &[Point],
+        q_loc: &[Point],
+    ) -> (Vec<Option<[[f64; 2]; 2]>>, Vec<Option<[[f64; 2]; 2]>>) {
+        let n = p_loc.len();
+        let none = || vec![None; n];
+        if self.formulation != Formulation::Lifted || !sol.converged() {
+            return (none(), none());
+        }
+        let is_free = |id: VarId| {
+            matches!(
+                self.problem.variables()[id.0].kind,
+                engine::VarKind::Free { .. }
+            )
+        };
+        let one = |vars: [VarId; 2], loc: Point| -> Option<[[f64; 2]; 2]> {
+            if !is_free(vars[0]) {
+                return None;
+            }
+            let (s, c) = theta.sin_cos();
+            match self.heading {
+                Some(h) => {
+                    let cov = sol.covariance(&[vars[0], vars[1], h]).ok()?;
+                    // d outer / d (x, y, theta) = [R, R' loc]
+                    let j = [
+                        [c, -s, -s * loc[0] - c * loc[1]],
+                        [s, c, c * loc[0] - s * loc[1]],
+                    ];
+                    Some(propagate(&j, &cov))
+                }
+                None => {
+                    let cov = sol.covariance(&[vars[0], vars[1]]).ok()?;
+                    let j = [[c, -s], [s, c]];
+                    Some(propagate(&j, &cov))
+                }
+            }
+        };
+        let p_cov = self
+            .p_vars
+            .iter()
+            .zip(p_loc)
+            .map(|(v, l)| one(*v, *l))
+            .collect();
+        let q_cov = self
+            .q_vars
+            .iter()
+            .zip(q_loc)
+            .map(|(v, l)| one(*v, *l))
+            .collect();
+        (p_cov, q_cov)
+    }
+}
+
+/// `J C J^T` for a 2 x k Jacobian and a row-major k x k covariance.
+pub(crate) fn propagate<const K: usize>(j: &[[f64; K]; 2], cov: &[f64]) -> [[f64; 2]; 2] {
+    let mut out = [[0.0; 2]; 2];
+    for (a, ja) in j.iter().enumerate() {
+        for (b, jb) in j.iter().enumerate() {
+            let mut s = 0.0;
+            for (r, jr) in ja.iter().enumerate() {
+                for (t, jt) in jb.iter().enumerate() {
+                    s += jr * cov.get(r * K + t).copied().unwrap_or(0.0) * jt;
+                }
+            }
+            out[a][b] = s;
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::grove::corridor_obs_exact;
+
+    fn irregular(n: usize) -> (Vec<Point>, Vec<Point>) {
+        let p = (0..=n)
+            .map(|k| {
+                let k = k as f64;
+                [
+                    0.1 * (k * 1.3).sin() + 0.02 * k,
+                    4.0 * k + 0.2 * (k * 0.7).cos(),
+                ]
+            })
+            .collect();
+        let q = (0..=n)
+            .map(|k| {
+                let k = k as f64;
+                [
+                    6.0 + 0.15 * (k * 0.9).cos(),
+                    4.0 * k + 0.1 * (k * 2.1).sin() + 0.3,
+                ]
+            })
+            .collect();
+        (p, q)
+    }
+
+    /// Local frame of a corridor: origin p0, abscissa along p0 -> q0.
+    fn local(p: &[Point], q: &[Point]) -> (Vec<Point>, Vec<Point>) {
+        let b = sub(q[0], p[0]);
+        let phi = b[1].atan2(b[0]);
+        let f = |x: &Point| rot(-phi, sub(*x, p[0]));
+        (p.iter().map(f).collect(), q.iter().map(f).collect())
+    }
+
+    fn residual_norm(cp: &CorridorProblem, values: &[f64]) -> f64 {
+        (0..cp.problem.num_blocks())
+            .flat_map(|b| {
+                cp.problem
+                    .eval_block(engine::BlockId(b), values)
+                    .unwrap_or_default()
+            })
+            .fold(0.0, |a: f64, r| a.max(r.abs()))
+    }
+
+    /// Values of all variables at the exact geometry.
+    fn exact_values(cp: &CorridorProblem, p: &[Point], q: &[Point], theta: f64) -> Vec<f64> {
+        let (pl, ql) = local(p, q);
+        let mut vals: Vec<f64> = cp
+            .problem
+            .variables()
+            .iter()
+            .map(|v| match v.kind {
+                engine::VarKind::Measured { obs, .. } => obs,
+                engine::VarKind::Free { init } => init,
+                engine::VarKind::Fixed { value } => value,
+            })
+            .collect();
+        if let Some(h) = cp.heading {
+            vals[h.0] = theta;
+        }
+        for (k, (pv, qv)) in cp.p_vars.iter().zip(&cp.q_vars).enumerate() {
+            vals[pv[0].0] = pl[k][0];
+            vals[pv[1].0] = pl[k][1];
+            vals[qv[0].0] = ql[k][0];
+            vals[qv[1].0] = ql[k][1];
+        }
+        // Headings.
+        for (i, v) in cp.problem.variables().iter().enumerate() {
+            if let Some(rest) = v.name.strip_prefix("hp[") {
+                let n: usize = rest.trim_end_matches(']').parse().unwrap();
+                let d = sub(pl[n], pl[n - 1]);
+                let h: f64 = d[1].atan2(d[0]);
+                vals[i] = h;
+            }
+            if let Some(rest) = v.name.strip_prefix("hq[") {
+                let n: usize = rest.trim_end_matches(']').parse().unwrap();
+                let d = sub(ql[n], ql[n - 1]);
+                vals[i] = d[1].atan2(d[0]);
+            }
+        }
+        vals
+    }
+
+    #[test]
+    fn exact_geometry_satisfies_every_constraint() {
+        let (p, q) = irregular(7);
+        let obs = corridor_obs_exact(&p, &q, 1e-6, 1e-4).unwrap();
+        let b = sub(q[0], p[0]);
+        let theta = b[1].atan2(b[0]);
+        for f in [Formulation::Lifted, Formulation::Inline] {
+            let h = horizontal(&obs, p[0], p[7], f).unwrap();
+            let vals = exact_values(&h, &p, &q, theta);
+            assert!(residual_norm(&h, &vals) < 1e-12, "{f:?} horizontal");
+            let v = vertical(&obs, [p[0], q[0], p[7], q[7]], f).unwrap();
+            let vals = exact_values(&v, &p, &q, theta);
+            assert!(residual_norm(&v, &vals) < 1e-12, "{f:?} vertical");
+        }
+    }
+
+    #[test]
+    fn constraint_counts_match_the_redundancy() {
+        let (p, q) = irregular(5);
+        let obs = corridor_obs_exact(&p, &q, 1e-6, 1e-4).unwrap();
+        let n = 5;
+        let h = horizontal(&obs, p[0], p[n], Formulation::Inline).unwrap();
+        // basic N + framing 2N + rectification 2N + alignment 2 = 5N + 2 rows, one free theta.
+        assert_eq!(h.problem.num_constraints(), 5 * n + 2);
+        let v = vertical(&obs, [p[0], q[0], p[n], q[n]], Formulation::Inline).unwrap();
+        assert_eq!(v.problem.num_constraints(), 3 * n + 4);
+        let l = vertical(&obs, [p[0], q[0], p[n], q[n]], Formulation::Lifted).unwrap();
+        let free = l
+            .problem
+            .variables()
+            .iter()
+            .filter(|v| matches!(v.kind, engine::VarKind::Free { .. }))
+            .count();
+        assert_eq!(l.problem.num_constraints() - free, 3 * n + 4);
+    }
+
+    #[test]
+    fn read_back_of_exact_values_reproduces_the_trees() {
+        let (p, q) = irregular(6);
+        let obs = corridor_obs_exact(&p, &q, 1e-6, 1e-4).unwrap();
+        let v = vertical(&obs, [p[0], q[0], p[6], q[6]], Formulation::Inline).unwrap();
+        let (pl, ql) = dead_reckoning_local(&obs);
+        let (tl, tq) = local(&p, &q);
+        for k in 0..=6 {
+            assert!((pl[k][0] - tl[k][0]).abs() < 1e-12 && (pl[k][1] - tl[k][1]).abs() < 1e-12);
+            assert!((ql[k][0] - tq[k][0]).abs() < 1e-12 && (ql[k][1] - tq[k][1]).abs() < 1e-12);
+        }
+        assert_eq!(v.cells.len(), 6);
+    }
+
+    #[test]
+    fn empty_corridor_is_an_error() {
+        let obs = CorridorObs {
+            ell0: Obs {
+                mean: 6.0,
+                var: 1e-4,
+                n: 10,
+            },
+            cells: vec![],
+        };
+        assert!(matches!(
+            horizontal(&obs, [0.0, 0.0], [0.0, 1.0], Formulation::Lifted),
+            Err(Error::EmptyCorridor)
+        ));
+    }
+}

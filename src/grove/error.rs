@@ -1,0 +1,120 @@
+//! Errors of the grove adjustment: malformed measurement sets, bad known trees, engine set-up.
+
+use super::TreeId;
+use super::geometry::CorridorGeometryError;
+
+/// Why a grove (or corridor) adjustment could not be set up or run.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Error {
+    /// A corridor has no cells.
+    #[error("a corridor needs at least one cell")]
+    EmptyCorridor,
+    /// A known (surveyed or stage-1) tree position is NaN or infinite.
+    #[error("a known tree position is not finite")]
+    NonFiniteKnown,
+    /// The known trees of a corridor's base coincide, so its frame is undefined.
+    #[error("the known base trees of a corridor coincide; the corridor frame is undefined")]
+    DegenerateKnown,
+    /// The grove is too small to adjust.
+    #[error(
+        "a grove needs at least 2 rows and 2 trees per row to be adjusted (got {rows} x {trees_per_row})"
+    )]
+    GroveTooSmall {
+        /// Rows R.
+        rows: usize,
+        /// Trees per row T.
+        trees_per_row: usize,
+    },
+    /// The number of corridors does not match the grove's rows.
+    #[error("a grove of {rows} rows has {expected} corridors, but the measurement set has {found}")]
+    CorridorCount {
+        /// Rows R.
+        rows: usize,
+        /// R - 1.
+        expected: usize,
+        /// Corridors in the set.
+        found: usize,
+    },
+    /// A corridor has the wrong number of cells (a missing cell).
+    #[error("corridor {corridor} has {found} cells, but {expected} are needed (trees per row - 1)")]
+    CellCount {
+        /// Corridor index.
+        corridor: usize,
+        /// T - 1.
+        expected: usize,
+        /// Cells in the set.
+        found: usize,
+    },
+    /// A quantity's mean or variance is NaN or infinite.
+    #[error("corridor {corridor}, {quantity}: mean {mean} / variance {var} is not finite")]
+    NonFinite {
+        /// Corridor index.
+        corridor: usize,
+        /// Quantity, e.g. `alpha[3]`.
+        quantity: String,
+        /// The mean.
+        mean: f64,
+        /// The variance.
+        var: f64,
+    },
+    /// A quantity was averaged from fewer than 2 samples, so its variance is unknown.
+    #[error("corridor {corridor}, {quantity}: {n} sample(s); at least 2 are needed for a variance")]
+    TooFewSamples {
+        /// Corridor index.
+        corridor: usize,
+        /// Quantity, e.g. `d1[4]`.
+        quantity: String,
+        /// Sample count.
+        n: u32,
+    },
+    /// A length is not positive.
+    #[error("corridor {corridor}, {quantity}: length {mean} m must be > 0")]
+    NonPositiveLength {
+        /// Corridor index.
+        corridor: usize,
+        /// Quantity.
+        quantity: String,
+        /// The mean.
+        mean: f64,
+    },
+    /// A fictitious tree lies outside the grid.
+    #[error("fictitious tree (row {}, pos {}) lies outside the grid", .0.row, .0.pos)]
+    FictitiousOutside(TreeId),
+    /// The surveyed corners contradict the measurements grossly.
+    #[error(
+        "the surveyed corners contradict the measurements: {what} misclosure {misclosure_m:.3} m (tolerance {tolerance_m:.3} m)"
+    )]
+    CornerMisclosure {
+        /// Which check failed.
+        what: String,
+        /// The misclosure, metres.
+        misclosure_m: f64,
+        /// Allowed, metres.
+        tolerance_m: f64,
+    },
+    /// An adjustment did not converge.
+    #[error("the {stage} adjustment did not converge: {status}")]
+    NotConverged {
+        /// Which adjustment (e.g. `stage 1 bottom`, `corridor 3`, `global`).
+        stage: String,
+        /// The engine status, rendered.
+        status: String,
+    },
+    /// A settings value is out of range.
+    #[error("invalid grove setting `{field}`: {reason}")]
+    InvalidSettings {
+        /// Field name.
+        field: &'static str,
+        /// What is wrong.
+        reason: String,
+    },
+    /// Reading or writing a measurement set as JSON failed.
+    #[error("measurement set JSON: {0}")]
+    Json(String),
+    /// The engine refused the problem.
+    #[error(transparent)]
+    Engine(#[from] crate::engine::Error),
+    /// Exact quantities could not be computed from a grove.
+    #[error(transparent)]
+    Geometry(#[from] CorridorGeometryError),
+}
