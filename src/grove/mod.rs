@@ -9,6 +9,10 @@
 pub mod corridor;
 mod error;
 mod geometry;
+pub mod global;
+mod measurements;
+pub mod stages;
+pub mod synth;
 mod types;
 
 pub use corridor::{
@@ -16,6 +20,7 @@ pub use corridor::{
 };
 pub use error::Error;
 pub use geometry::{CorridorGeometryError, corridor_obs_exact, wrap_angle};
+pub use measurements::{ValidationReport, VarianceFloor, validate};
 pub use types::{
     CellObs, CornerTrees, CorridorObs, Grove, MappedTree, MeasurementSet, Obs, Point, Tree, TreeId,
     TreeMap,

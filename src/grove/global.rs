@@ -1,0 +1,420 @@
+//! The whole-grove (global) adjustment: one sparse problem over every cell's measurements.
+//!
+//! Every grid site's position `(x, y)` is a free unknown except the four surveyed corners,
+//! which are fixed. Every measured quantity `z` of every cell becomes a measured variable with
+//! one constraint `z_hat - f(tree positions) = 0`, where `f` is its definition from design.md
+//! section 5 (turns, interior angles, sides, rungs, diagonals). Angle residuals are wrapped to
+//! `(-pi, pi]` on the real part only, so the derivative is unaffected.
+//!
+//! Each block reads one measurement and at most three trees, so the constraint Jacobian has at
+//! most 7 nonzeros per row and the KKT matrix has the sparsity of the 2-D grid: a
+//! fill-reducing ordering keeps the factor near `O(n log n)`.
+//!
+//! Redundancy: `9N + 1` quantities per corridor (`N = T - 1`), `2 (R T - 4)` unknowns.
+
+use num_dual::DualNum;
+
+use super::Error;
+use super::types::{CornerTrees, MeasurementSet, Obs, Point, TreeId};
+use crate::engine::{Block, Problem, Settings, Solution, VarId};
+
+/// Which Fig. 3 quantity a measurement is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Quantity {
+    /// Left turn alpha_n.
+    Alpha,
+    /// Right turn beta_n.
+    Beta,
+    /// Interior angle gamma_n at p_n.
+    Gamma,
+    /// Interior angle vartheta_n at q_n.
+    Vartheta,
+    /// Diagonal angle varsigma_n at p_{n-1}.
+    Varsigma,
+    /// Left side d1_n.
+    D1,
+    /// Right side d2_n.
+    D2,
+    /// Diagonal delta_n.
+    Delta,
+    /// Rung ell_n (n = 0..=N).
+    Ell,
+}
+
+impl Quantity {
+    /// The name used in variable names and reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Quantity::Alpha => "alpha",
+            Quantity::Beta => "beta",
+            Quantity::Gamma => "gamma",
+            Quantity::Vartheta => "vartheta",
+            Quantity::Varsigma => "varsigma",
+            Quantity::D1 => "d1",
+            Quantity::D2 => "d2",
+            Quantity::Delta => "delta",
+            Quantity::Ell => "ell",
+        }
+    }
+
+    /// Whether the quantity is an angle.
+    pub fn is_angle(self) -> bool {
+        !matches!(
+            self,
+            Quantity::D1 | Quantity::D2 | Quantity::Delta | Quantity::Ell
+        )
+    }
+}
+
+/// One measurement of the global problem and the trees its definition reads.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MeasurementRef {
+    /// Corridor index j.
+    pub corridor: usize,
+    /// Cell index n (0 for ell_0).
+    pub cell: usize,
+    /// Which quantity.
+    pub quantity: Quantity,
+    /// Its measured variable.
+    pub var: VarId,
+    /// The trees its definition reads.
+    pub trees: Vec<TreeId>,
+}
+
+/// The geometry of one quantity: points are numbered within the block; angles are from
+/// vector `a1 - a0` to vector `b1 - b0`, distances `|b - a|`.
+#[derive(Debug, Clone, Copy)]
+enum Geom {
+    Angle { a0: u8, a1: u8, b0: u8, b1: u8 },
+    Dist { a: u8, b: u8 },
+}
+
+/// `z - f(points) = 0`; vars `[z, x_0, y_0, x_1, y_1, ...]`.
+struct QuantityBlock {
+    geom: Geom,
+}
+
+impl Block for QuantityBlock {
+    fn residuals(&self) -> usize {
+        1
+    }
+    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+        let pt = |i: u8| {
+            let k = 1 + 2 * i as usize;
+            (x[k], x[k + 1])
+        };
+        match self.geom {
+            Geom::Angle { a0, a1, b0, b1 } => {
+                let (p0, p1, p2, p3) = (pt(a0), pt(a1), pt(b0), pt(b1));
+                let (ux, uy) = (p1.0 - p0.0, p1.1 - p0.1);
+                let (vx, vy) = (p3.0 - p2.0, p3.1 - p2.1);
+                let ang = (ux * vy - uy * vx).atan2(ux * vx + uy * vy);
+                let r = x[0] - ang;
+                let two_pi = 2.0 * std::f64::consts::PI;
+                let k = (r.re() / two_pi).round();
+                out[0] = r - k * two_pi;
+            }
+            Geom::Dist { a, b } => {
+                let (pa, pb) = (pt(a), pt(b));
+                let (dx, dy) = (pb.0 - pa.0, pb.1 - pa.1);
+                out[0] = x[0] - (dx * dx + dy * dy).sqrt();
+            }
+        }
+    }
+}
+
+/// Trees and geometry of quantity `q` of cell `n` of corridor `j` (`n = 0` only for ell).
+fn definition(q: Quantity, j: usize, n: usize) -> (Vec<TreeId>, Geom) {
+    let p = |k: usize| TreeId { row: j, pos: k };
+    let qq = |k: usize| TreeId { row: j + 1, pos: k };
+    use Geom::{Angle, Dist};
+    match q {
+        Quantity::Alpha if n == 1 => (
+            // from q0 - p0 to p1 - p0
+            vec![p(0), qq(0), p(1)],
+            Angle {
+                a0: 0,
+                a1: 1,
+                b0: 0,
+                b1: 2,
+            },
+        ),
+        Quantity::Alpha => (
+            vec![p(n - 2), p(n - 1), p(n)],
+            Angle {
+                a0: 0,
+                a1: 1,
+                b0: 1,
+                b1: 2,
+            },
+        ),
+        Quantity::Beta if n == 1 => (
+            // from q0 - p0 to q1 - q0
+            vec![p(0), qq(0), qq(1)],
+            Angle {
+                a0: 0,
+                a1: 1,
+                b0: 1,
+                b1: 2,
+            },
+        ),
+        Quantity::Beta => (
+            vec![qq(n - 2), qq(n - 1), qq(n)],
+            Angle {
+                a0: 0,
+                a1: 1,
+                b0: 1,
+                b1: 2,
+            },
+        ),
+        Quantity::Gamma => (
+            // at p_n from p_{n-1} - p_n to q_n - p_n
+            vec![p(n), p(n - 1), qq(n)],
+            Angle {
+                a0: 0,
+                a1: 1,
+                b0: 0,
+                b1: 2,
+            },
+        ),
+        Quantity::Vartheta => (
+            // at q_n from p_n - q_n to q_{n-1} - q_n
+            vec![qq(n), p(n), qq(n - 1)],
+            Angle {
+                a0: 0,
+                a1: 1,
+                b0: 0,
+                b1: 2,
+            },
+        ),
+        Quantity::Varsigma => (
+            // at p_{n-1} from q_{n-1} - p_{n-1} to q_n - p_{n-1}
+            vec![p(n - 1), qq(n - 1), qq(n)],
+            Angle {
+                a0: 0,
+                a1: 1,
+                b0: 0,
+                b1: 2,
+            },
+        ),
+        Quantity::D1 => (vec![p(n - 1), p(n)], Dist { a: 0, b: 1 }),
+        Quantity::D2 => (vec![qq(n - 1), qq(n)], Dist { a: 0, b: 1 }),
+        Quantity::Delta => (vec![p(n - 1), qq(n)], Dist { a: 0, b: 1 }),
+        Quantity::Ell => (vec![p(n), qq(n)], Dist { a: 0, b: 1 }),
+    }
+}
+
+/// The value of quantity `q` of cell `n` of corridor `j` at the given tree positions
+/// (row-major, as [`super::Grove::trees`]); used for misclosures and tests.
+pub fn evaluate(q: Quantity, j: usize, n: usize, trees_per_row: usize, pos: &[Point]) -> f64 {
+    let (ids, geom) = definition(q, j, n);
+    let mut x = vec![0.0];
+    for id in &ids {
+        let p = pos
+            .get(id.row * trees_per_row + id.pos)
+            .copied()
+            .unwrap_or([f64::NAN; 2]);
+        x.extend(p);
+    }
+    let mut out = [0.0];
+    QuantityBlock { geom }.eval(&x, &mut out);
+    -out[0]
+}
+
+/// All measurements of a set, in a fixed order: per corridor `ell_0`, then per cell the nine
+/// quantities in [`super::CellObs`] order.
+pub(crate) fn each_measurement(ms: &MeasurementSet) -> Vec<(usize, usize, Quantity, Obs)> {
+    let mut out = Vec::with_capacity(ms.corridors.len() * (9 * ms.trees_per_row + 1));
+    for (j, c) in ms.corridors.iter().enumerate() {
+        out.push((j, 0, Quantity::Ell, c.ell0));
+        for (k, cell) in c.cells.iter().enumerate() {
+            let n = k + 1;
+            for (q, o) in [
+                (Quantity::Alpha, cell.alpha),
+                (Quantity::Beta, cell.beta),
+                (Quantity::Gamma, cell.gamma),
+                (Quantity::Vartheta, cell.vartheta),
+                (Quantity::Varsigma, cell.varsigma),
+                (Quantity::D1, cell.d1),
+                (Quantity::D2, cell.d2),
+                (Quantity::Delta, cell.delta),
+                (Quantity::Ell, cell.ell),
+            ] {
+                out.push((j, n, q, o));
+            }
+        }
+    }
+    out
+}
+
+/// The global problem and the ids to read it back.
+#[derive(Clone)]
+pub struct GlobalProblem {
+    /// The engine problem.
+    pub problem: Problem,
+    /// Rows R.
+    pub rows: usize,
+    /// Trees per row T.
+    pub trees_per_row: usize,
+    /// Position variables of every grid site, row-major (fixed for the four corners).
+    pub tree_vars: Vec<[VarId; 2]>,
+    /// Whether each site is one of the four fixed corners.
+    pub is_corner: Vec<bool>,
+    /// Every measurement, in the order of the measured variables.
+    pub measurements: Vec<MeasurementRef>,
+}
+
+/// Build the global problem. `init` gives a starting position for every grid site
+/// (row-major), e.g. [`super::synth::dead_reckoning_warped`].
+///
+/// The measurement set must have been validated (shape, finite values, positive variances).
+pub fn build(
+    ms: &MeasurementSet,
+    corners: &CornerTrees,
+    init: &[Point],
+) -> Result<GlobalProblem, Error> {
+    let (r, t) = (ms.rows, ms.trees_per_row);
+    if r < 2 || t < 2 {
+        return Err(Error::GroveTooSmall {
+            rows: r,
+            trees_per_row: t,
+        });
+    }
+    let mut pb = Problem::new();
+    let corner_at = |row: usize, pos: usize| -> Option<Point> {
+        match (row, pos) {
+            (0, 0) => Some(corners.first_row_start),
+            (0, p) if p == t - 1 => Some(corners.first_row_end),
+            (rr, 0) if rr == r - 1 => Some(corners.last_row_start),
+            (rr, p) if rr == r - 1 && p == t - 1 => Some(corners.last_row_end),
+            _ => None,
+        }
+    };
+    let mut tree_vars = Vec::with_capacity(r * t);
+    let mut is_corner = Vec::with_capacity(r * t);
+    for row in 0..r {
+        for pos in 0..t {
+            let vars = match corner_at(row, pos) {
+                Some(c) => {
+                    if !(c[0].is_finite() && c[1].is_finite()) {
+                        return Err(Error::NonFiniteKnown);
+                    }
+                    is_corner.push(true);
+                    [
+                        pb.fixed(format!("x[{row},{pos}]"), c[0]),
+                        pb.fixed(format!("y[{row},{pos}]"), c[1]),
+                    ]
+                }
+                None => {
+                    let s = init.get(row * t + pos).copied().unwrap_or([0.0, 0.0]);
+                    is_corner.push(false);
+                    [
+                        pb.free(format!("x[{row},{pos}]"), s[0]),
+                        pb.free(format!("y[{row},{pos}]"), s[1]),
+                    ]
+                }
+            };
+            tree_vars.push(vars);
+        }
+    }
+    let all = each_measurement(ms);
+    let mut measurements = Vec::with_capacity(all.len());
+    let mut vars = Vec::with_capacity(7);
+    for (j, n, q, o) in all {
+        let name = format!("{}[{j}][{n}]", q.name());
+        let z = pb.measured(name.clone(), o.mean, o.var);
+        let (trees, geom) = definition(q, j, n);
+        vars.clear();
+        vars.push(z);
+        for id in &trees {
+            vars.extend(tree_vars[id.row * t + id.pos]);
+        }
+        pb.add_block(name, &vars, QuantityBlock { geom })?;
+        measurements.push(MeasurementRef {
+            corridor: j,
+            cell: n,
+            quantity: q,
+            var: z,
+            trees,
+        });
+    }
+    Ok(GlobalProblem {
+        problem: pb,
+        rows: r,
+        trees_per_row: t,
+        tree_vars,
+        is_corner,
+        measurements,
+    })
+}
+
+/// Positions and (optionally) covariances of every grid site from a global solution.
+pub struct GlobalEstimate {
+    /// Row-major positions.
+    pub pos: Vec<Point>,
+    /// Row-major covariances (`None` for the fixed corners, or when not computed).
+    pub cov: Vec<Option<[[f64; 2]; 2]>>,
+}
+
+impl GlobalProblem {
+    /// Solve with the engine.
+    pub fn solve(&self, settings: &Settings) -> Result<Solution, Error> {
+        Ok(crate::engine::solve(&self.problem, settings)?)
+    }
+
+    /// Read positions (and covariances if `with_cov`) from a solution.
+    pub fn estimate(&self, sol: &Solution, with_cov: bool) -> GlobalEstimate {
+        let v = |id: VarId| sol.values.get(id.0).copied().unwrap_or(f64::NAN);
+        let pos = self.tree_vars.iter().map(|[x, y]| [v(*x), v(*y)]).collect();
+        let cov = self
+            .tree_vars
+            .iter()
+            .zip(&self.is_corner)
+            .map(|([x, y], corner)| {
+                if *corner || !with_cov || !sol.converged() {
+                    return None;
+                }
+                let c = sol.covariance(&[*x, *y]).ok()?;
+                Some([[c[0], c[1]], [c[2], c[3]]])
+            })
+            .collect();
+        GlobalEstimate { pos, cov }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::grove::corridor_obs_exact;
+
+    #[test]
+    fn definitions_reproduce_corridor_geometry() {
+        // 3 rows x 5 trees, irregular.
+        let (r, t) = (3, 5);
+        let pos: Vec<Point> = (0..r * t)
+            .map(|i| {
+                let (row, k) = ((i / t) as f64, (i % t) as f64);
+                [
+                    6.0 * row + 0.2 * (1.7 * k + row).sin(),
+                    4.0 * k + 0.3 * (0.9 * k * row).cos(),
+                ]
+            })
+            .collect();
+        for j in 0..r - 1 {
+            let p: Vec<Point> = (0..t).map(|k| pos[j * t + k]).collect();
+            let q: Vec<Point> = (0..t).map(|k| pos[(j + 1) * t + k]).collect();
+            let c = corridor_obs_exact(&p, &q, 1.0, 1.0).unwrap();
+            let ms = MeasurementSet {
+                rows: 2,
+                trees_per_row: t,
+                corridors: vec![c],
+                fictitious: vec![],
+            };
+            for (_, n, qn, o) in each_measurement(&ms) {
+                let f = evaluate(qn, j, n, t, &pos);
+                let d = crate::grove::wrap_angle(f - o.mean);
+                assert!(d.abs() < 1e-12, "{} [{n}] {f} vs {}", qn.name(), o.mean);
+            }
+        }
+    }
+}

@@ -1,0 +1,333 @@
+//! Synthetic measurement sets from a known grove, and dead reckoning from raw measurements.
+//!
+//! - [`regular_grove`], [`jittered_grove`]: true groves for tests and benchmarks.
+//! - [`exact_measurements`]: the Fig. 3 quantities of every cell (via
+//!   [`super::corridor_obs_exact`]), with stated variances and sample counts.
+//! - [`noisy_measurements`]: the same plus seeded Gaussian noise of exactly the stated variance
+//!   (the variance is that of the reported mean), so an adjustment's variance factor should be
+//!   near 1.
+//! - [`dead_reckoning`]: tree positions chained from the raw measurements, for comparison.
+
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+
+use super::Error;
+use super::geometry::corridor_obs_exact;
+use super::types::{CornerTrees, CorridorObs, Grove, MeasurementSet, Obs, Point, Tree, TreeId};
+
+/// Noise of synthetic measurements: standard deviations of the reported means.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NoiseModel {
+    /// Standard deviation of every angle, radians. Default 0.002 (about 0.11 deg).
+    pub angle_sigma_rad: f64,
+    /// Standard deviation of every length, metres. Default 0.01.
+    pub length_sigma_m: f64,
+    /// Sample count reported with every quantity. Default 30.
+    pub samples: u32,
+}
+
+impl Default for NoiseModel {
+    fn default() -> Self {
+        Self {
+            angle_sigma_rad: 0.002,
+            length_sigma_m: 0.01,
+            samples: 30,
+        }
+    }
+}
+
+/// A regular grove: row `r` at x = `r * row_spacing_m`, tree `k` at y = `k * tree_spacing_m`
+/// (rows run north, the first row is the western one; corridors run "up" with the left row
+/// `p` to the west).
+pub fn regular_grove(
+    rows: usize,
+    trees_per_row: usize,
+    row_spacing_m: f64,
+    tree_spacing_m: f64,
+) -> Grove {
+    let trees = (0..rows)
+        .flat_map(|row| {
+            (0..trees_per_row).map(move |pos| Tree {
+                id: TreeId { row, pos },
+                pos: [row as f64 * row_spacing_m, pos as f64 * tree_spacing_m],
+                radius_m: 0.1,
+                missing: false,
+            })
+        })
+        .collect();
+    Grove {
+        rows,
+        trees_per_row,
+        trees,
+    }
+}
+
+/// A regular grove with every tree displaced uniformly in `[-jitter_m, jitter_m]^2` (seeded).
+pub fn jittered_grove(
+    rows: usize,
+    trees_per_row: usize,
+    row_spacing_m: f64,
+    tree_spacing_m: f64,
+    jitter_m: f64,
+    seed: u64,
+) -> Grove {
+    let mut g = regular_grove(rows, trees_per_row, row_spacing_m, tree_spacing_m);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    for t in &mut g.trees {
+        t.pos[0] += rng.random_range(-jitter_m..=jitter_m);
+        t.pos[1] += rng.random_range(-jitter_m..=jitter_m);
+    }
+    g
+}
+
+fn rows_of(grove: &Grove, row: usize) -> Vec<Point> {
+    (0..grove.trees_per_row)
+        .map(|pos| {
+            grove
+                .tree(TreeId { row, pos })
+                .map_or([f64::NAN; 2], |t| t.pos)
+        })
+        .collect()
+}
+
+/// Exact measurements of every cell of `grove`, with variances `angle_var` (rad^2) and
+/// `length_var` (m^2) and `samples` samples each. Missing trees become fictitious sites.
+pub fn exact_measurements(
+    grove: &Grove,
+    angle_var: f64,
+    length_var: f64,
+    samples: u32,
+) -> Result<MeasurementSet, Error> {
+    if grove.rows < 2 || grove.trees_per_row < 2 {
+        return Err(Error::GroveTooSmall {
+            rows: grove.rows,
+            trees_per_row: grove.trees_per_row,
+        });
+    }
+    let mut corridors = Vec::with_capacity(grove.rows - 1);
+    for j in 0..grove.rows - 1 {
+        let mut c = corridor_obs_exact(
+            &rows_of(grove, j),
+            &rows_of(grove, j + 1),
+            angle_var,
+            length_var,
+        )?;
+        for_each_obs(&mut c, |o, _| o.n = samples);
+        corridors.push(c);
+    }
+    Ok(MeasurementSet {
+        rows: grove.rows,
+        trees_per_row: grove.trees_per_row,
+        corridors,
+        fictitious: grove
+            .trees
+            .iter()
+            .filter(|t| t.missing)
+            .map(|t| t.id)
+            .collect(),
+    })
+}
+
+/// Apply `f(obs, is_angle)` to every quantity of a corridor.
+pub(crate) fn for_each_obs(c: &mut CorridorObs, mut f: impl FnMut(&mut Obs, bool)) {
+    f(&mut c.ell0, false);
+    for cell in &mut c.cells {
+        for o in [
+            &mut cell.alpha,
+            &mut cell.beta,
+            &mut cell.gamma,
+            &mut cell.vartheta,
+            &mut cell.varsigma,
+        ] {
+            f(o, true);
+        }
+        for o in [&mut cell.d1, &mut cell.d2, &mut cell.delta, &mut cell.ell] {
+            f(o, false);
+        }
+    }
+}
+
+/// Exact measurements plus Gaussian noise of the stated variance, seeded.
+pub fn noisy_measurements(
+    grove: &Grove,
+    noise: &NoiseModel,
+    seed: u64,
+) -> Result<MeasurementSet, Error> {
+    let av = noise.angle_sigma_rad * noise.angle_sigma_rad;
+    let lv = noise.length_sigma_m * noise.length_sigma_m;
+    let mut ms = exact_measurements(grove, av, lv, noise.samples)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let bad = |what: &str| Error::InvalidSettings {
+        field: "noise",
+        reason: format!("{what} must be finite and >= 0"),
+    };
+    let na = Normal::new(0.0, noise.angle_sigma_rad).map_err(|_| bad("angle_sigma_rad"))?;
+    let nl = Normal::new(0.0, noise.length_sigma_m).map_err(|_| bad("length_sigma_m"))?;
+    for c in &mut ms.corridors {
+        for_each_obs(c, |o, angle| {
+            o.mean += if angle {
+                na.sample(&mut rng)
+            } else {
+                nl.sample(&mut rng)
+            };
+        });
+    }
+    Ok(ms)
+}
+
+/// Rotate `v` by `theta`.
+pub(crate) fn rot(theta: f64, v: Point) -> Point {
+    let (s, c) = theta.sin_cos();
+    [c * v[0] - s * v[1], s * v[0] + c * v[1]]
+}
+
+/// Dead reckoning: every tree chained from the raw measurements, starting at the surveyed
+/// corner (0, 0) and oriented so that the chained corner (R-1, 0) lies in the surveyed
+/// direction. Corridor `j`'s base heading follows from corridor `j - 1`'s by
+/// `phi_j = phi_{j-1} + beta_1^(j-1) - alpha_1^(j)`; row `j` is chained along corridor `j`'s
+/// left row (the last row along the last corridor's right row). Row-major positions.
+///
+/// Only the corner (0, 0) and the direction to (R-1, 0) are used: the other corners' misfit
+/// is what [`corner_misclosure`] reports.
+pub fn dead_reckoning(ms: &MeasurementSet, corners: &CornerTrees) -> Vec<Point> {
+    let (r, t) = (ms.rows, ms.trees_per_row);
+    let mut pos = vec![[f64::NAN; 2]; r * t];
+    if ms.corridors.len() + 1 != r || r < 2 || t < 2 {
+        return pos;
+    }
+    // Local (phi_0 = 0) chain.
+    let mut phi: f64 = 0.0;
+    let mut base = [0.0, 0.0];
+    for (j, c) in ms.corridors.iter().enumerate() {
+        if j > 0 {
+            let prev = &ms.corridors[j - 1];
+            let (b1, a1) = (
+                prev.cells.first().map_or(0.0, |x| x.beta.mean),
+                c.cells.first().map_or(0.0, |x| x.alpha.mean),
+            );
+            base = [
+                base[0] + prev.ell0.mean * phi.cos(),
+                base[1] + prev.ell0.mean * phi.sin(),
+            ];
+            phi += b1 - a1;
+        }
+        let (p, q) = super::corridor::dead_reckoning_local(c);
+        for (k, x) in p.iter().enumerate().take(t) {
+            let w = rot(phi, *x);
+            pos[j * t + k] = [base[0] + w[0], base[1] + w[1]];
+        }
+        if j + 2 == r {
+            for (k, x) in q.iter().enumerate().take(t) {
+                let w = rot(phi, *x);
+                pos[(j + 1) * t + k] = [base[0] + w[0], base[1] + w[1]];
+            }
+        }
+    }
+    // Orient with the corners: (0,0) at its corner, (R-1, 0) in the surveyed direction.
+    let end = pos[(r - 1) * t];
+    let chord = [
+        corners.last_row_start[0] - corners.first_row_start[0],
+        corners.last_row_start[1] - corners.first_row_start[1],
+    ];
+    let turn = chord[1].atan2(chord[0]) - end[1].atan2(end[0]);
+    let turn = if turn.is_finite() { turn } else { 0.0 };
+    for x in &mut pos {
+        let w = rot(turn, *x);
+        *x = [
+            corners.first_row_start[0] + w[0],
+            corners.first_row_start[1] + w[1],
+        ];
+    }
+    pos
+}
+
+/// The largest distance between a surveyed corner and its dead-reckoned position, metres.
+pub fn corner_misclosure(ms: &MeasurementSet, corners: &CornerTrees) -> f64 {
+    let (r, t) = (ms.rows, ms.trees_per_row);
+    let dr = dead_reckoning(ms, corners);
+    let at = |row: usize, pos: usize| dr.get(row * t + pos).copied().unwrap_or([f64::NAN; 2]);
+    let d = |a: Point, b: Point| (a[0] - b[0]).hypot(a[1] - b[1]);
+    if r < 2 || t < 2 {
+        return f64::NAN;
+    }
+    [
+        d(at(0, t - 1), corners.first_row_end),
+        d(at(r - 1, 0), corners.last_row_start),
+        d(at(r - 1, t - 1), corners.last_row_end),
+    ]
+    .into_iter()
+    .fold(0.0, f64::max)
+}
+
+/// Dead reckoning warped onto all four surveyed corners by a bilinear correction over the
+/// grid indices: a starting point for the global adjustment (exact at the corners).
+pub fn dead_reckoning_warped(ms: &MeasurementSet, corners: &CornerTrees) -> Vec<Point> {
+    let (r, t) = (ms.rows, ms.trees_per_row);
+    let mut pos = dead_reckoning(ms, corners);
+    if r < 2 || t < 2 || pos.len() != r * t {
+        return pos;
+    }
+    let e = |row: usize, k: usize, c: Point| {
+        let x = pos[row * t + k];
+        [c[0] - x[0], c[1] - x[1]]
+    };
+    let e00 = e(0, 0, corners.first_row_start);
+    let e01 = e(0, t - 1, corners.first_row_end);
+    let e10 = e(r - 1, 0, corners.last_row_start);
+    let e11 = e(r - 1, t - 1, corners.last_row_end);
+    for row in 0..r {
+        let u = row as f64 / (r - 1) as f64;
+        for k in 0..t {
+            let v = k as f64 / (t - 1) as f64;
+            let x = &mut pos[row * t + k];
+            for a in 0..2 {
+                x[a] += (1.0 - u) * (1.0 - v) * e00[a]
+                    + (1.0 - u) * v * e01[a]
+                    + u * (1.0 - v) * e10[a]
+                    + u * v * e11[a];
+            }
+        }
+    }
+    pos
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dead_reckoning_of_exact_measurements_is_the_truth() {
+        let g = jittered_grove(4, 6, 6.0, 4.0, 0.3, 7);
+        let ms = exact_measurements(&g, 1e-6, 1e-4, 30).unwrap();
+        let corners = g.corners().unwrap();
+        let dr = dead_reckoning(&ms, &corners);
+        for (t, x) in g.trees.iter().zip(&dr) {
+            assert!((t.pos[0] - x[0]).abs() < 1e-9 && (t.pos[1] - x[1]).abs() < 1e-9);
+        }
+        assert!(corner_misclosure(&ms, &corners) < 1e-9);
+        let w = dead_reckoning_warped(&ms, &corners);
+        for (t, x) in g.trees.iter().zip(&w) {
+            assert!((t.pos[0] - x[0]).abs() < 1e-9 && (t.pos[1] - x[1]).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn noise_has_the_stated_spread() {
+        let g = regular_grove(3, 40, 6.0, 4.0);
+        let noise = NoiseModel::default();
+        let exact = exact_measurements(&g, 0.0, 0.0, 30).unwrap();
+        let noisy = noisy_measurements(&g, &noise, 3).unwrap();
+        let mut ss = 0.0;
+        let mut n = 0usize;
+        for (a, b) in exact.corridors.iter().zip(&noisy.corridors) {
+            for (ca, cb) in a.cells.iter().zip(&b.cells) {
+                ss += (ca.d1.mean - cb.d1.mean).powi(2);
+                n += 1;
+            }
+        }
+        let sd = (ss / n as f64).sqrt();
+        assert!((sd / noise.length_sigma_m - 1.0).abs() < 0.25, "sd {sd}");
+        assert_eq!(noisy.corridors[0].cells[0].d1.n, 30);
+    }
+}
