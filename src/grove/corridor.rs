@@ -153,6 +153,10 @@ pub struct CorridorSolution {
     pub base_heading: f64,
     /// The engine's solution (status, statistics, multipliers).
     pub solution: Solution,
+    /// Ids of the measured quantities (as [`CorridorProblem::cells`]), to read statistics.
+    pub cells: Vec<CellVars>,
+    /// Id of `ell_0` (measured in the horizontal case, fixed in the vertical one).
+    pub ell0: VarId,
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -746,6 +750,8 @@ impl CorridorProblem {
             q_cov,
             base_heading: theta,
             solution: sol,
+            cells: self.cells.clone(),
+            ell0: self.ell0,
         }
     }
 

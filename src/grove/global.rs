@@ -204,6 +204,11 @@ fn definition(q: Quantity, j: usize, n: usize) -> (Vec<TreeId>, Geom) {
     }
 }
 
+/// The trees whose positions define quantity `q` of cell `n` of corridor `j`.
+pub fn trees_of(q: Quantity, j: usize, n: usize) -> Vec<TreeId> {
+    definition(q, j, n).0
+}
+
 /// The value of quantity `q` of cell `n` of corridor `j` at the given tree positions
 /// (row-major, as [`super::Grove::trees`]); used for misclosures and tests.
 pub fn evaluate(q: Quantity, j: usize, n: usize, trees_per_row: usize, pos: &[Point]) -> f64 {

@@ -6,21 +6,25 @@
 //! its cell `n` (1..=N, N = T - 1) is the quadrilateral `p_{n-1} q_{n-1} q_n p_n`. Angles are
 //! radians, counter-clockwise.
 
+mod adjust;
 pub mod corridor;
 mod error;
 mod geometry;
 pub mod global;
 mod measurements;
+mod precision;
 pub mod stages;
 pub mod synth;
 mod types;
 
+pub use adjust::{AdjustSettings, Adjustment, FlaggedMeasurement, Method, MethodResult, adjust};
 pub use corridor::{
     CellVars, CorridorKind, CorridorProblem, CorridorSolution, Formulation, dead_reckoning_local,
 };
 pub use error::Error;
 pub use geometry::{CorridorGeometryError, corridor_obs_exact, wrap_angle};
 pub use measurements::{ValidationReport, VarianceFloor, validate};
+pub use precision::{ErrorEllipse, blame, error_ellipse, sigmas};
 pub use types::{
     CellObs, CornerTrees, CorridorObs, Grove, MappedTree, MeasurementSet, Obs, Point, Tree, TreeId,
     TreeMap,

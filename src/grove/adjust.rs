@@ -1,0 +1,430 @@
+//! The grove adjustment entry point: validate, check the corners, run the two-stage pipeline
+//! and/or the global adjustment, and build [`TreeMap`]s with precision and blunder flags.
+
+use std::time::Instant;
+
+use statrs::distribution::{ChiSquared, ContinuousCDF};
+
+use super::Error;
+use super::corridor::{CellVars, CorridorSolution, Formulation};
+use super::global::{self, Quantity};
+use super::measurements::{ValidationReport, VarianceFloor, validate};
+use super::precision::blame;
+use super::stages::{self, Side};
+use super::synth::{corner_misclosure, dead_reckoning_warped};
+use super::types::{CornerTrees, MappedTree, MeasurementSet, Point, TreeId, TreeMap};
+use crate::engine::{self, Solution, VarId};
+
+/// Which adjustment to run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Method {
+    /// The paper's two-stage pipeline (stage 1 horizontal, stage 2 vertical, fusion).
+    TwoStage,
+    /// One whole-grove adjustment (statistically optimal).
+    #[default]
+    Global,
+    /// Both, reported side by side.
+    Both,
+}
+
+/// Settings of a grove adjustment.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AdjustSettings {
+    /// Which adjustment. Default [`Method::Global`].
+    pub method: Method,
+    /// Corridor formulation of the two-stage pipeline. Default [`Formulation::Lifted`].
+    pub formulation: Formulation,
+    /// Engine settings (tolerances, iteration limit, w-test critical value). Default engine
+    /// defaults.
+    pub engine: engine::Settings,
+    /// Variance floors applied by validation. Default [`VarianceFloor::default`].
+    pub floor: VarianceFloor,
+    /// Compute per-tree covariances (one covariance query per tree). Default true.
+    pub covariances: bool,
+    /// Absolute part of the corner misclosure tolerance, metres. Default 1.0.
+    pub misclosure_abs_m: f64,
+    /// Relative part of the corner misclosure tolerance (times the largest corner distance).
+    /// Default 0.05.
+    pub misclosure_rel: f64,
+}
+
+impl Default for AdjustSettings {
+    fn default() -> Self {
+        Self {
+            method: Method::Global,
+            formulation: Formulation::Lifted,
+            engine: engine::Settings::default(),
+            floor: VarianceFloor::default(),
+            covariances: true,
+            misclosure_abs_m: 1.0,
+            misclosure_rel: 0.05,
+        }
+    }
+}
+
+impl AdjustSettings {
+    /// Check every field's range.
+    pub fn validate(&self) -> Result<(), Error> {
+        self.engine.validate()?;
+        if !(self.misclosure_abs_m.is_finite() && self.misclosure_abs_m >= 0.0) {
+            return Err(Error::InvalidSettings {
+                field: "misclosure_abs_m",
+                reason: "must be finite and >= 0".into(),
+            });
+        }
+        if !(self.misclosure_rel.is_finite() && self.misclosure_rel >= 0.0) {
+            return Err(Error::InvalidSettings {
+                field: "misclosure_rel",
+                reason: "must be finite and >= 0".into(),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// A measurement that failed the w-test.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FlaggedMeasurement {
+    /// Where it comes from, e.g. `corridor 3 gamma[7]` or `stage-1 bottom alpha'[2]`.
+    pub label: String,
+    /// Its standardized residual.
+    pub w: f64,
+    /// The trees it touches.
+    pub trees: Vec<TreeId>,
+}
+
+/// The result of one method.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MethodResult {
+    /// [`Method::TwoStage`] or [`Method::Global`].
+    pub method: Method,
+    /// The map.
+    pub map: TreeMap,
+    /// Degrees of freedom (summed over the stages for the two-stage method).
+    pub dof: usize,
+    /// A-posteriori variance factor `[pvv] / dof` (the two-stage value sums all stages'
+    /// `[pvv]` and `dof`: an approximation, as stage 1 reuses stage-2 cells).
+    pub variance_factor: f64,
+    /// Whether the variance factor passes the two-sided chi-square test.
+    pub chi2_passed: bool,
+    /// Measurements with |w| above the critical value, largest first.
+    pub flagged: Vec<FlaggedMeasurement>,
+    /// SQP iterations (summed over the stages).
+    pub iterations: usize,
+    /// Wall time of the adjustment, seconds (solves and covariances).
+    pub seconds: f64,
+}
+
+/// The result of [`adjust`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Adjustment {
+    /// What validation changed (floored variances).
+    pub validation: ValidationReport,
+    /// Largest distance between a surveyed corner and its dead-reckoned position, metres.
+    pub misclosure_m: f64,
+    /// The two-stage result, when requested.
+    pub two_stage: Option<MethodResult>,
+    /// The global result, when requested.
+    pub global: Option<MethodResult>,
+}
+
+/// Adjust a measurement set with the four surveyed corners.
+///
+/// Validates (and floors) the set, checks the corners against dead reckoning (an error names
+/// the misclosure when it exceeds `misclosure_abs_m + misclosure_rel * extent`), then runs
+/// the requested methods. A method that does not converge is an error naming its stage.
+pub fn adjust(
+    ms: &MeasurementSet,
+    corners: &CornerTrees,
+    settings: &AdjustSettings,
+) -> Result<Adjustment, Error> {
+    settings.validate()?;
+    let mut ms = ms.clone();
+    let validation = validate(&mut ms, &settings.floor)?;
+    let cs = [
+        corners.first_row_start,
+        corners.first_row_end,
+        corners.last_row_start,
+        corners.last_row_end,
+    ];
+    if cs.iter().any(|p| !(p[0].is_finite() && p[1].is_finite())) {
+        return Err(Error::NonFiniteKnown);
+    }
+    let extent = cs
+        .iter()
+        .flat_map(|a| cs.iter().map(move |b| (a[0] - b[0]).hypot(a[1] - b[1])))
+        .fold(0.0, f64::max);
+    let misclosure_m = corner_misclosure(&ms, corners);
+    let tolerance_m = settings.misclosure_abs_m + settings.misclosure_rel * extent;
+    if misclosure_m.is_nan() || misclosure_m > tolerance_m {
+        return Err(Error::CornerMisclosure {
+            what: "dead-reckoned corner".into(),
+            misclosure_m,
+            tolerance_m,
+        });
+    }
+    let two_stage = match settings.method {
+        Method::TwoStage | Method::Both => Some(run_two_stage(&ms, corners, settings)?),
+        Method::Global => None,
+    };
+    let global = match settings.method {
+        Method::Global | Method::Both => Some(run_global(&ms, corners, settings)?),
+        Method::TwoStage => None,
+    };
+    Ok(Adjustment {
+        validation,
+        misclosure_m,
+        two_stage,
+        global,
+    })
+}
+
+fn chi2(dof: usize, vf: f64, confidence: f64) -> bool {
+    if dof == 0 || !vf.is_finite() {
+        return false;
+    }
+    let Ok(d) = ChiSquared::new(dof as f64) else {
+        return false;
+    };
+    let lo = d.inverse_cdf(0.5 * (1.0 - confidence)) / dof as f64;
+    let hi = d.inverse_cdf(0.5 * (1.0 + confidence)) / dof as f64;
+    vf >= lo && vf <= hi
+}
+
+fn map_from(
+    ms: &MeasurementSet,
+    pos: &[Point],
+    cov: &[Option<[[f64; 2]; 2]>],
+    estimates: &[usize],
+    flagged: &[TreeId],
+) -> TreeMap {
+    let t = ms.trees_per_row;
+    let trees = (0..ms.rows * t)
+        .map(|i| {
+            let id = TreeId {
+                row: i / t,
+                pos: i % t,
+            };
+            MappedTree {
+                id,
+                pos: pos.get(i).copied().unwrap_or([f64::NAN; 2]),
+                cov: cov.get(i).copied().flatten(),
+                estimates: estimates.get(i).copied().unwrap_or(0),
+                fictitious: ms.fictitious.contains(&id),
+                flagged: flagged.contains(&id),
+            }
+        })
+        .collect();
+    TreeMap {
+        rows: ms.rows,
+        trees_per_row: t,
+        trees,
+    }
+}
+
+fn finish_flags(mut flagged: Vec<FlaggedMeasurement>) -> (Vec<FlaggedMeasurement>, Vec<TreeId>) {
+    flagged.sort_by(|a, b| b.w.abs().total_cmp(&a.w.abs()));
+    let pairs: Vec<(f64, &[TreeId])> = flagged.iter().map(|f| (f.w, &f.trees[..])).collect();
+    let blamed = blame(&pairs);
+    (flagged, blamed)
+}
+
+fn run_global(
+    ms: &MeasurementSet,
+    corners: &CornerTrees,
+    settings: &AdjustSettings,
+) -> Result<MethodResult, Error> {
+    let start = Instant::now();
+    let init = dead_reckoning_warped(ms, corners);
+    let gp = global::build(ms, corners, &init)?;
+    let sol = gp.solve(&settings.engine)?;
+    if !sol.converged() {
+        return Err(Error::NotConverged {
+            stage: "global".into(),
+            status: format!("{:?}", sol.status),
+        });
+    }
+    let est = gp.estimate(&sol, settings.covariances);
+    let mut flagged = Vec::new();
+    if let Some(st) = &sol.statistics {
+        for m in &gp.measurements {
+            if let Some(Some(w)) = st.w.get(m.var.0)
+                && w.abs() > st.w_critical
+            {
+                flagged.push(FlaggedMeasurement {
+                    label: format!("corridor {} {}[{}]", m.corridor, m.quantity.name(), m.cell),
+                    w: *w,
+                    trees: m.trees.clone(),
+                });
+            }
+        }
+    }
+    let (flagged, blamed) = finish_flags(flagged);
+    let estimates = vec![1; ms.rows * ms.trees_per_row];
+    let map = map_from(ms, &est.pos, &est.cov, &estimates, &blamed);
+    let (dof, vf, passed) = sol.statistics.as_ref().map_or((0, f64::NAN, false), |s| {
+        (s.dof, s.variance_factor, s.chi2_passed)
+    });
+    Ok(MethodResult {
+        method: Method::Global,
+        map,
+        dof,
+        variance_factor: vf,
+        chi2_passed: passed,
+        flagged,
+        iterations: sol.iterations,
+        seconds: start.elapsed().as_secs_f64(),
+    })
+}
+
+/// The measured quantities of a corridor solution with their cell index (0 for ell_0).
+fn corridor_quantities(cells: &[CellVars], ell0: VarId) -> Vec<(usize, Quantity, VarId)> {
+    let mut out = vec![(0, Quantity::Ell, ell0)];
+    for (k, c) in cells.iter().enumerate() {
+        let n = k + 1;
+        out.extend([
+            (n, Quantity::Alpha, c.alpha),
+            (n, Quantity::Beta, c.beta),
+            (n, Quantity::Gamma, c.gamma),
+            (n, Quantity::Vartheta, c.vartheta),
+            (n, Quantity::D1, c.d1),
+            (n, Quantity::D2, c.d2),
+            (n, Quantity::Ell, c.ell),
+        ]);
+        if let Some(v) = c.varsigma {
+            out.push((n, Quantity::Varsigma, v));
+        }
+        if let Some(v) = c.delta {
+            out.push((n, Quantity::Delta, v));
+        }
+    }
+    out
+}
+
+fn w_of(sol: &Solution, var: VarId) -> Option<(f64, f64)> {
+    let st = sol.statistics.as_ref()?;
+    let w = (*st.w.get(var.0)?)?;
+    Some((w, st.w_critical))
+}
+
+fn run_two_stage(
+    ms: &MeasurementSet,
+    corners: &CornerTrees,
+    settings: &AdjustSettings,
+) -> Result<MethodResult, Error> {
+    let start = Instant::now();
+    let ts = stages::two_stage(ms, corners, settings.formulation, &settings.engine)?;
+    let (r, t) = (ms.rows, ms.trees_per_row);
+    let nn = t - 1;
+    let mut flagged = Vec::new();
+    let mut pvv = 0.0;
+    let mut dof = 0usize;
+    let mut iterations = 0usize;
+    let mut add_stats = |s: &CorridorSolution| {
+        iterations += s.solution.iterations;
+        if let Some(st) = &s.solution.statistics {
+            pvv += st.pvv;
+            dof += st.dof;
+        }
+    };
+    for s1 in &ts.stage1 {
+        add_stats(&s1.solution);
+        let site = |m: usize, second: bool| match s1.side {
+            Side::Bottom => TreeId {
+                row: m,
+                pos: usize::from(second),
+            },
+            Side::Top => TreeId {
+                row: r - 1 - m,
+                pos: if second { nn - 1 } else { nn },
+            },
+        };
+        let name = match s1.side {
+            Side::Bottom => "stage-1 bottom",
+            Side::Top => "stage-1 top",
+        };
+        for (m, q, var) in corridor_quantities(&s1.solution.cells, s1.solution.ell0) {
+            if let Some((w, crit)) = w_of(&s1.solution.solution, var)
+                && w.abs() > crit
+            {
+                let trees = if m == 0 {
+                    vec![site(0, false), site(0, true)]
+                } else {
+                    vec![
+                        site(m - 1, false),
+                        site(m, false),
+                        site(m - 1, true),
+                        site(m, true),
+                    ]
+                };
+                flagged.push(FlaggedMeasurement {
+                    label: format!("{name} {}'[{m}]", q.name()),
+                    w,
+                    trees,
+                });
+            }
+        }
+    }
+    for (j, s) in ts.stage2.iter().enumerate() {
+        add_stats(s);
+        for (n, q, var) in corridor_quantities(&s.cells, s.ell0) {
+            if n == 0 {
+                continue; // ell_0 is fixed in stage 2
+            }
+            if let Some((w, crit)) = w_of(&s.solution, var)
+                && w.abs() > crit
+            {
+                let trees = global_trees(q, j, n);
+                flagged.push(FlaggedMeasurement {
+                    label: format!("corridor {j} {}[{n}]", q.name()),
+                    w,
+                    trees,
+                });
+            }
+        }
+    }
+    let (flagged, blamed) = finish_flags(flagged);
+    let map = map_from(ms, &ts.pos, &ts.cov, &ts.estimates, &blamed);
+    let vf = if dof > 0 { pvv / dof as f64 } else { f64::NAN };
+    Ok(MethodResult {
+        method: Method::TwoStage,
+        map,
+        dof,
+        variance_factor: vf,
+        chi2_passed: chi2(dof, vf, settings.engine.confidence),
+        flagged,
+        iterations,
+        seconds: start.elapsed().as_secs_f64(),
+    })
+}
+
+fn global_trees(q: Quantity, j: usize, n: usize) -> Vec<TreeId> {
+    global::trees_of(q, j, n)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn chi2_interval_brackets_one() {
+        assert!(chi2(100, 1.0, 0.95));
+        assert!(!chi2(100, 2.0, 0.95));
+        assert!(!chi2(100, 0.5, 0.95));
+        assert!(!chi2(0, 1.0, 0.95));
+    }
+
+    #[test]
+    fn gross_corner_misclosure_is_reported() {
+        let g = super::super::synth::regular_grove(3, 5, 6.0, 4.0);
+        let ms = super::super::synth::exact_measurements(&g, 1e-6, 1e-4, 10).unwrap();
+        let mut c = g.corners().unwrap();
+        c.last_row_end = [c.last_row_end[0] + 30.0, c.last_row_end[1]];
+        match adjust(&ms, &c, &AdjustSettings::default()) {
+            Err(Error::CornerMisclosure { misclosure_m, .. }) => {
+                assert!((misclosure_m - 30.0).abs() < 1e-9)
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+}
