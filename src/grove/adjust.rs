@@ -6,7 +6,7 @@ use std::time::Instant;
 use statrs::distribution::{ChiSquared, ContinuousCDF};
 
 use super::Error;
-use super::corridor::{CellVars, CorridorSolution, Formulation};
+use super::corridor::{CellVars, CorridorSolution, Formulation, SolveFn};
 use super::global::{self, Quantity};
 use super::measurements::{ValidationReport, VarianceFloor, validate};
 use super::precision::blame;
@@ -138,6 +138,15 @@ pub fn adjust(
     corners: &CornerTrees,
     settings: &AdjustSettings,
 ) -> Result<Adjustment, Error> {
+    adjust_with(ms, corners, settings, &engine::solve)
+}
+
+pub(crate) fn adjust_with(
+    ms: &MeasurementSet,
+    corners: &CornerTrees,
+    settings: &AdjustSettings,
+    solver: SolveFn<'_>,
+) -> Result<Adjustment, Error> {
     settings.validate()?;
     let mut ms = ms.clone();
     let validation = validate(&mut ms, &settings.floor)?;
@@ -164,11 +173,11 @@ pub fn adjust(
         });
     }
     let two_stage = match settings.method {
-        Method::TwoStage | Method::Both => Some(run_two_stage(&ms, corners, settings)?),
+        Method::TwoStage | Method::Both => Some(run_two_stage(&ms, corners, settings, solver)?),
         Method::Global => None,
     };
     let global = match settings.method {
-        Method::Global | Method::Both => Some(run_global(&ms, corners, settings)?),
+        Method::Global | Method::Both => Some(run_global(&ms, corners, settings, solver)?),
         Method::TwoStage => None,
     };
     Ok(Adjustment {
@@ -233,11 +242,12 @@ fn run_global(
     ms: &MeasurementSet,
     corners: &CornerTrees,
     settings: &AdjustSettings,
+    solver: SolveFn<'_>,
 ) -> Result<MethodResult, Error> {
     let start = Instant::now();
     let init = dead_reckoning_warped(ms, corners);
     let gp = global::build(ms, corners, &init)?;
-    let sol = gp.solve(&settings.engine)?;
+    let sol = solver(&gp.problem, &settings.engine)?;
     if !sol.converged() {
         return Err(Error::NotConverged {
             stage: "global".into(),
@@ -311,9 +321,10 @@ fn run_two_stage(
     ms: &MeasurementSet,
     corners: &CornerTrees,
     settings: &AdjustSettings,
+    solver: SolveFn<'_>,
 ) -> Result<MethodResult, Error> {
     let start = Instant::now();
-    let ts = stages::two_stage(ms, corners, settings.formulation, &settings.engine)?;
+    let ts = stages::two_stage_with(ms, corners, settings.formulation, solver, &settings.engine)?;
     let (r, t) = (ms.rows, ms.trees_per_row);
     let nn = t - 1;
     let mut flagged = Vec::new();

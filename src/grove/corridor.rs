@@ -55,6 +55,10 @@ use super::Error;
 use super::types::{CellObs, CorridorObs, Obs, Point};
 use crate::engine::{self, Block, Problem, Solution, VarId};
 
+/// A solver of engine problems (the engine's [`engine::solve`], or a test oracle).
+pub(crate) type SolveFn<'a> =
+    &'a dyn Fn(&Problem, &engine::Settings) -> Result<Solution, engine::Error>;
+
 /// How the corridor constraints are written.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Formulation {
@@ -674,7 +678,15 @@ impl CorridorProblem {
 
     /// Solve with the engine and read the results back.
     pub fn solve(&self, settings: &engine::Settings) -> Result<CorridorSolution, Error> {
-        let sol = engine::solve(&self.problem, settings)?;
+        self.solve_with(&engine::solve, settings)
+    }
+
+    pub(crate) fn solve_with(
+        &self,
+        solver: SolveFn<'_>,
+        settings: &engine::Settings,
+    ) -> Result<CorridorSolution, Error> {
+        let sol = solver(&self.problem, settings)?;
         Ok(self.read(sol))
     }
 

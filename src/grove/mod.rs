@@ -8,6 +8,8 @@
 
 mod adjust;
 pub mod corridor;
+#[cfg(test)]
+mod dense_oracle;
 mod error;
 mod geometry;
 pub mod global;

@@ -27,7 +27,7 @@
 
 use std::f64::consts::PI;
 
-use super::corridor::{self, CorridorSolution, Formulation};
+use super::corridor::{self, CorridorSolution, Formulation, SolveFn};
 use super::types::{CellObs, CornerTrees, CorridorObs, MeasurementSet, Obs, Point};
 use super::{Error, corridor::CorridorProblem};
 use crate::engine::{Settings, Status};
@@ -234,13 +234,31 @@ pub fn stage1(
     formulation: Formulation,
     settings: &Settings,
 ) -> Result<Stage1, Error> {
+    stage1_with(
+        ms,
+        corners,
+        side,
+        formulation,
+        &crate::engine::solve,
+        settings,
+    )
+}
+
+pub(crate) fn stage1_with(
+    ms: &MeasurementSet,
+    corners: &CornerTrees,
+    side: Side,
+    formulation: Formulation,
+    solver: SolveFn<'_>,
+    settings: &Settings,
+) -> Result<Stage1, Error> {
     let obs = turned_corridor(ms, side);
     let (a, b) = match side {
         Side::Bottom => (corners.first_row_start, corners.last_row_start),
         Side::Top => (corners.last_row_end, corners.first_row_end),
     };
     let cp: CorridorProblem = corridor::horizontal(&obs, mirror(a), mirror(b), formulation)?;
-    let sol = cp.solve(settings)?;
+    let sol = cp.solve_with(solver, settings)?;
     let name = match side {
         Side::Bottom => "stage-1 bottom",
         Side::Top => "stage-1 top",
@@ -277,6 +295,16 @@ pub fn two_stage(
     formulation: Formulation,
     settings: &Settings,
 ) -> Result<TwoStage, Error> {
+    two_stage_with(ms, corners, formulation, &crate::engine::solve, settings)
+}
+
+pub(crate) fn two_stage_with(
+    ms: &MeasurementSet,
+    corners: &CornerTrees,
+    formulation: Formulation,
+    solver: SolveFn<'_>,
+    settings: &Settings,
+) -> Result<TwoStage, Error> {
     let (r, t) = (ms.rows, ms.trees_per_row);
     if r < 2 || t < 2 {
         return Err(Error::GroveTooSmall {
@@ -285,8 +313,8 @@ pub fn two_stage(
         });
     }
     let nn = t - 1;
-    let bottom = stage1(ms, corners, Side::Bottom, formulation, settings)?;
-    let top = stage1(ms, corners, Side::Top, formulation, settings)?;
+    let bottom = stage1_with(ms, corners, Side::Bottom, formulation, solver, settings)?;
+    let top = stage1_with(ms, corners, Side::Top, formulation, solver, settings)?;
     // Known extremal trees: bottom line (j, 0) = P'_j, top line (j, N) = P'_{R-1-j}.
     let b = |j: usize| bottom.line[j];
     let tp = |j: usize| top.line[r - 1 - j];
@@ -296,7 +324,7 @@ pub fn two_stage(
     let mut stage2 = Vec::with_capacity(r - 1);
     for (j, c) in ms.corridors.iter().enumerate() {
         let cp = corridor::vertical(c, [b(j), b(j + 1), tp(j), tp(j + 1)], formulation)?;
-        let s = cp.solve(settings)?;
+        let s = cp.solve_with(solver, settings)?;
         check(&format!("stage-2 corridor {j}"), &s)?;
         for k in 1..nn {
             for (row, x, cv) in [(j, s.p[k], s.p_cov[k]), (j + 1, s.q[k], s.q_cov[k])] {
