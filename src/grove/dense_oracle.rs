@@ -178,8 +178,8 @@ mod tests {
         // The chained corrected right row closes on the known q_N.
         assert!((a.q[7][0] - q[7][0]).abs() < 1e-9);
         // Noise was moderate: the adjusted rows are near the truth.
-        for k in 0..8 {
-            assert!((a.p[k][0] - p[k][0]).hypot(a.p[k][1] - p[k][1]) < 0.1);
+        for (x, y) in a.p.iter().zip(&p) {
+            assert!((x[0] - y[0]).hypot(x[1] - y[1]) < 0.1);
         }
     }
 
