@@ -1,13 +1,201 @@
-//! `olivar adjust`.
+//! `olivar adjust`: a measurement set and the four surveyed corners to a tree map.
 
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+
+use anyhow::Context;
+use olivar::grove::{
+    self, AdjustSettings, Adjustment, CornerTrees, MeasurementSet, MethodResult, TreeMap,
+    error_ellipse, sigmas,
+};
+
+/// Which adjustment to run.
+#[derive(clap::ValueEnum, Debug, Default, Clone, Copy, PartialEq, Eq)]
+pub enum MethodArg {
+    /// The paper's two-stage pipeline (horizontal, vertical, fusion).
+    TwoStage,
+    /// One whole-grove adjustment (default).
+    #[default]
+    Global,
+    /// Both, side by side.
+    Both,
+}
 
 /// Arguments of `olivar adjust`.
 #[derive(clap::Args, Debug, Default, Clone)]
-pub struct Args {}
+pub struct Args {
+    /// Measurement set (JSON; see the README's grove section).
+    #[arg(long, value_name = "M.json")]
+    pub measurements: PathBuf,
+    /// The four surveyed corner trees (JSON: first_row_start, first_row_end, last_row_start,
+    /// last_row_end, each [x, y] in metres).
+    #[arg(long, value_name = "C.json")]
+    pub corners: PathBuf,
+    /// Adjustment method.
+    #[arg(long, value_enum, default_value_t = MethodArg::Global)]
+    pub method: MethodArg,
+    /// Output directory (created if missing).
+    #[arg(long, value_name = "DIR", default_value = "olivar-adjust")]
+    pub out_dir: PathBuf,
+}
 
 /// Run `olivar adjust`.
 pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
-    let _ = args;
-    anyhow::bail!("`olivar adjust` is not implemented yet")
+    let text = std::fs::read_to_string(&args.measurements)
+        .with_context(|| format!("reading {}", args.measurements.display()))?;
+    let ms = MeasurementSet::from_json(&text)
+        .with_context(|| format!("parsing {}", args.measurements.display()))?;
+    let text = std::fs::read_to_string(&args.corners)
+        .with_context(|| format!("reading {}", args.corners.display()))?;
+    let corners = CornerTrees::from_json(&text)
+        .with_context(|| format!("parsing {}", args.corners.display()))?;
+    let settings = AdjustSettings {
+        method: match args.method {
+            MethodArg::TwoStage => grove::Method::TwoStage,
+            MethodArg::Global => grove::Method::Global,
+            MethodArg::Both => grove::Method::Both,
+        },
+        ..AdjustSettings::default()
+    };
+    let adj = grove::adjust(&ms, &corners, &settings)?;
+    std::fs::create_dir_all(&args.out_dir)
+        .with_context(|| format!("creating {}", args.out_dir.display()))?;
+    for res in [&adj.two_stage, &adj.global].into_iter().flatten() {
+        let stem = stem(res);
+        write(
+            &args.out_dir.join(format!("map_{stem}.json")),
+            &serde_json::to_string_pretty(&res.map)?,
+        )?;
+        write(
+            &args.out_dir.join(format!("map_{stem}.csv")),
+            &map_csv(&res.map),
+        )?;
+    }
+    let report = report(&adj);
+    write(&args.out_dir.join("report.txt"), &report)?;
+    print!("{report}");
+    println!("wrote {}", args.out_dir.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+fn stem(res: &MethodResult) -> &'static str {
+    match res.method {
+        grove::Method::TwoStage => "two_stage",
+        _ => "global",
+    }
+}
+
+fn write(path: &Path, text: &str) -> anyhow::Result<()> {
+    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+}
+
+/// The map as CSV: one line per grid site.
+pub fn map_csv(map: &TreeMap) -> String {
+    let mut s = String::from(
+        "row,pos,x_m,y_m,sigma_x_m,sigma_y_m,semi_major_m,semi_minor_m,orientation_deg,estimates,fictitious,flagged\n",
+    );
+    for t in &map.trees {
+        let (sx, sy, a, b, o) = match t.cov {
+            Some(c) => {
+                let (sx, sy) = sigmas(c);
+                let e = error_ellipse(c);
+                (
+                    format!("{sx:.6}"),
+                    format!("{sy:.6}"),
+                    format!("{:.6}", e.semi_major_m),
+                    format!("{:.6}", e.semi_minor_m),
+                    format!("{:.3}", e.orientation_rad.to_degrees()),
+                )
+            }
+            None => Default::default(),
+        };
+        let _ = writeln!(
+            s,
+            "{},{},{:.6},{:.6},{sx},{sy},{a},{b},{o},{},{},{}",
+            t.id.row, t.id.pos, t.pos[0], t.pos[1], t.estimates, t.fictitious, t.flagged
+        );
+    }
+    s
+}
+
+fn report(adj: &Adjustment) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "olivar adjust report");
+    let _ = writeln!(
+        s,
+        "variances floored to the sensor minimum: {}",
+        adj.validation.floored
+    );
+    let _ = writeln!(
+        s,
+        "corner misclosure of dead reckoning: {:.3} m",
+        adj.misclosure_m
+    );
+    for res in [&adj.two_stage, &adj.global].into_iter().flatten() {
+        let _ = writeln!(s, "\n[{}]", stem(res));
+        let _ = writeln!(
+            s,
+            "  dof {}  variance factor {:.4}  chi-square test {}",
+            res.dof,
+            res.variance_factor,
+            if res.chi2_passed { "passed" } else { "FAILED" }
+        );
+        let _ = writeln!(
+            s,
+            "  iterations {}  time {:.3} s",
+            res.iterations, res.seconds
+        );
+        let sig: Vec<f64> = res
+            .map
+            .trees
+            .iter()
+            .filter_map(|t| t.cov.map(|c| error_ellipse(c).semi_major_m))
+            .collect();
+        if !sig.is_empty() {
+            let mean = sig.iter().sum::<f64>() / sig.len() as f64;
+            let max = sig.iter().copied().fold(0.0, f64::max);
+            let _ = writeln!(
+                s,
+                "  error ellipse semi-major axis: mean {:.4} m, max {:.4} m",
+                mean, max
+            );
+        }
+        let flagged_trees: Vec<String> = res
+            .map
+            .trees
+            .iter()
+            .filter(|t| t.flagged)
+            .map(|t| format!("({}, {})", t.id.row, t.id.pos))
+            .collect();
+        let _ = writeln!(
+            s,
+            "  measurements failing the w-test: {}; trees flagged: {}",
+            res.flagged.len(),
+            if flagged_trees.is_empty() {
+                "none".to_string()
+            } else {
+                flagged_trees.join(" ")
+            }
+        );
+        for f in res.flagged.iter().take(10) {
+            let _ = writeln!(s, "    {}  w = {:.2}", f.label, f.w);
+        }
+    }
+    if let (Some(a), Some(b)) = (&adj.two_stage, &adj.global) {
+        let d: Vec<f64> = a
+            .map
+            .trees
+            .iter()
+            .zip(&b.map.trees)
+            .map(|(x, y)| (x.pos[0] - y.pos[0]).hypot(x.pos[1] - y.pos[1]))
+            .collect();
+        let mean = d.iter().sum::<f64>() / d.len().max(1) as f64;
+        let max = d.iter().copied().fold(0.0, f64::max);
+        let _ = writeln!(
+            s,
+            "\ntwo-stage vs global: mean distance {mean:.4} m, max {max:.4} m"
+        );
+    }
+    s
 }

@@ -737,22 +737,10 @@ impl CorridorProblem {
             let r = rot(theta, x);
             [o[0] + r[0], o[1] + r[1]]
         };
-        let mut p: Vec<Point> = p_loc.iter().map(|x| outer(*x)).collect();
-        let mut q: Vec<Point> = q_loc.iter().map(|x| outer(*x)).collect();
-        // Known trees are exact.
-        let last = p.len() - 1;
-        match self.kind {
-            CorridorKind::Horizontal { p0, pn } => {
-                p[0] = p0;
-                p[last] = pn;
-            }
-            CorridorKind::Vertical { p0, q0, pn, qn } => {
-                p[0] = p0;
-                q[0] = q0;
-                p[last] = pn;
-                q[last] = qn;
-            }
-        }
+        // Positions are chained from the corrected quantities, so a known tree is reproduced
+        // only as well as the constraints close (a check, not an assignment).
+        let p: Vec<Point> = p_loc.iter().map(|x| outer(*x)).collect();
+        let q: Vec<Point> = q_loc.iter().map(|x| outer(*x)).collect();
         let (p_cov, q_cov) = self.covariances(&sol, theta, &p_loc, &q_loc);
         CorridorSolution {
             corrected,

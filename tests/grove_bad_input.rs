@@ -1,0 +1,104 @@
+//! Bad measurement sets and corners give clear errors (never a panic), through the library
+//! and through `olivar adjust`.
+#![allow(clippy::unwrap_used, missing_docs)]
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use olivar::grove::synth::{exact_measurements, regular_grove};
+use olivar::grove::{AdjustSettings, CornerTrees, Error, MeasurementSet, adjust};
+
+fn set() -> (MeasurementSet, CornerTrees) {
+    let g = regular_grove(4, 6, 6.0, 4.0);
+    (
+        exact_measurements(&g, 1e-6, 1e-4, 20).unwrap(),
+        g.corners().unwrap(),
+    )
+}
+
+#[test]
+fn missing_cell_is_named() {
+    let (mut ms, c) = set();
+    ms.corridors[2].cells.remove(3);
+    let e = adjust(&ms, &c, &AdjustSettings::default()).unwrap_err();
+    assert_eq!(
+        e,
+        Error::CellCount {
+            corridor: 2,
+            expected: 5,
+            found: 4
+        }
+    );
+    assert!(e.to_string().contains("corridor 2"));
+}
+
+#[test]
+fn one_sample_nan_and_one_row_are_errors() {
+    let (mut ms, c) = set();
+    ms.corridors[0].cells[1].vartheta.n = 1;
+    let e = adjust(&ms, &c, &AdjustSettings::default()).unwrap_err();
+    assert!(e.to_string().contains("vartheta[2]"), "{e}");
+    let (mut ms, c) = set();
+    ms.corridors[1].cells[0].delta.var = f64::NAN;
+    assert!(matches!(
+        adjust(&ms, &c, &AdjustSettings::default()),
+        Err(Error::NonFinite { corridor: 1, .. })
+    ));
+    let g = regular_grove(1, 6, 6.0, 4.0);
+    assert!(matches!(
+        exact_measurements(&g, 1e-6, 1e-4, 20),
+        Err(Error::GroveTooSmall { rows: 1, .. })
+    ));
+    let (mut ms, c) = set();
+    ms.trees_per_row = 1;
+    assert!(matches!(
+        adjust(&ms, &c, &AdjustSettings::default()),
+        Err(Error::GroveTooSmall { .. })
+    ));
+    let (ms, mut c) = set();
+    c.first_row_end[1] = f64::INFINITY;
+    assert!(adjust(&ms, &c, &AdjustSettings::default()).is_err());
+}
+
+#[test]
+fn zero_variances_are_floored_and_reported() {
+    let (mut ms, c) = set();
+    ms.corridors[0].cells[0].gamma.var = 0.0;
+    ms.corridors[2].ell0.var = -1.0;
+    let out = adjust(&ms, &c, &AdjustSettings::default()).unwrap();
+    assert_eq!(out.validation.floored, 2);
+}
+
+#[test]
+fn contradicting_corners_report_the_misclosure() {
+    let (ms, mut c) = set();
+    c.last_row_start = [c.last_row_start[0], c.last_row_start[1] + 12.0];
+    match adjust(&ms, &c, &AdjustSettings::default()) {
+        Err(Error::CornerMisclosure { misclosure_m, .. }) => assert!(misclosure_m > 5.0),
+        other => panic!("{other:?}"),
+    }
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("olivar-grove-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+#[test]
+fn cli_rejects_bad_json_with_a_message() {
+    let d = tmp("bad");
+    std::fs::write(d.join("m.json"), "{\"rows\": 3, \"corridors\": 7}").unwrap();
+    std::fs::write(d.join("c.json"), "{}").unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_olivar"))
+        .args(["adjust", "--measurements"])
+        .arg(d.join("m.json"))
+        .arg("--corners")
+        .arg(d.join("c.json"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("m.json"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+}

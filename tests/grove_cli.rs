@@ -1,0 +1,52 @@
+//! `olivar adjust` end to end: JSON in, map JSON + CSV + report out.
+#![allow(clippy::unwrap_used, missing_docs)]
+
+use std::process::Command;
+
+use olivar::grove::TreeMap;
+use olivar::grove::synth::{NoiseModel, jittered_grove, noisy_measurements};
+
+#[test]
+fn adjust_writes_maps_and_report() {
+    let g = jittered_grove(3, 6, 6.0, 4.0, 0.2, 4);
+    let ms = noisy_measurements(&g, &NoiseModel::default(), 8).unwrap();
+    let d = std::env::temp_dir().join(format!("olivar-grove-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    std::fs::write(d.join("m.json"), ms.to_json().unwrap()).unwrap();
+    std::fs::write(
+        d.join("c.json"),
+        serde_json::to_string(&g.corners().unwrap()).unwrap(),
+    )
+    .unwrap();
+    let out_dir = d.join("out");
+    let out = Command::new(env!("CARGO_BIN_EXE_olivar"))
+        .args(["adjust", "--method", "both", "--measurements"])
+        .arg(d.join("m.json"))
+        .arg("--corners")
+        .arg(d.join("c.json"))
+        .arg("--out-dir")
+        .arg(&out_dir)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for stem in ["global", "two_stage"] {
+        let csv = std::fs::read_to_string(out_dir.join(format!("map_{stem}.csv"))).unwrap();
+        assert_eq!(csv.lines().count(), 1 + 18);
+        assert!(csv.starts_with("row,pos,x_m,y_m,sigma_x_m"));
+        let map: TreeMap = serde_json::from_str(
+            &std::fs::read_to_string(out_dir.join(format!("map_{stem}.json"))).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(map.trees.len(), 18);
+        for (m, t) in map.trees.iter().zip(&g.trees) {
+            assert!((m.pos[0] - t.pos[0]).hypot(m.pos[1] - t.pos[1]) < 0.2);
+        }
+    }
+    let report = std::fs::read_to_string(out_dir.join("report.txt")).unwrap();
+    assert!(report.contains("[global]") && report.contains("[two_stage]"));
+    assert!(report.contains("variance factor"));
+}

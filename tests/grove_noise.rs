@@ -1,0 +1,121 @@
+//! Synthetic noise over many seeds: adjusted maps beat dead reckoning, the global method is
+//! not worse than the two-stage one, the variance factor is near 1 and the chi-square test
+//! passes; an injected blunder is flagged by the w-test.
+#![allow(clippy::unwrap_used, missing_docs)]
+
+use olivar::grove::synth::{NoiseModel, dead_reckoning, jittered_grove, noisy_measurements};
+use olivar::grove::{AdjustSettings, Grove, Method, Point, TreeId, adjust};
+
+fn mean_error(g: &Grove, pos: &[Point]) -> f64 {
+    g.trees
+        .iter()
+        .zip(pos)
+        .map(|(t, p)| (t.pos[0] - p[0]).hypot(t.pos[1] - p[1]))
+        .sum::<f64>()
+        / g.trees.len() as f64
+}
+
+#[test]
+fn noisy_groves_over_many_seeds() {
+    let noise = NoiseModel::default();
+    let settings = AdjustSettings {
+        method: Method::Both,
+        ..AdjustSettings::default()
+    };
+    let seeds = 20u64;
+    let (mut e_dr, mut e_two, mut e_glob, mut vf_sum) = (0.0, 0.0, 0.0, 0.0);
+    let mut chi2_failures = 0;
+    for seed in 0..seeds {
+        let g = jittered_grove(5, 10, 6.0, 4.0, 0.25, 1000 + seed);
+        let ms = noisy_measurements(&g, &noise, seed).unwrap();
+        let corners = g.corners().unwrap();
+        let out = adjust(&ms, &corners, &settings).unwrap();
+        let glob = out.global.unwrap();
+        let two = out.two_stage.unwrap();
+        let pos = |m: &olivar::grove::TreeMap| m.trees.iter().map(|t| t.pos).collect::<Vec<_>>();
+        let dr = mean_error(&g, &dead_reckoning(&ms, &corners));
+        let eg = mean_error(&g, &pos(&glob.map));
+        let et = mean_error(&g, &pos(&two.map));
+        // Per seed, the global adjustment beats dead reckoning.
+        assert!(eg < dr, "seed {seed}: global {eg} vs dead reckoning {dr}");
+        e_dr += dr;
+        e_two += et;
+        e_glob += eg;
+        vf_sum += glob.variance_factor;
+        if !glob.chi2_passed {
+            chi2_failures += 1;
+        }
+    }
+    let n = seeds as f64;
+    let (e_dr, e_two, e_glob) = (e_dr / n, e_two / n, e_glob / n);
+    assert!(e_two < e_dr, "two-stage {e_two} vs dead reckoning {e_dr}");
+    assert!(e_glob <= e_two, "global {e_glob} vs two-stage {e_two}");
+    let vf = vf_sum / n;
+    // 20 seeds x ~290 dof: the mean variance factor has sd ~0.02.
+    assert!((vf - 1.0).abs() < 0.1, "mean variance factor {vf}");
+    // The 95 % test fails 1 seed in 20 on average; 4 or more failures has probability ~1.6 %.
+    assert!(chi2_failures <= 3, "{chi2_failures} chi-square failures");
+}
+
+#[test]
+fn global_covariances_match_the_spread_of_errors() {
+    // Over seeds, the error of an interior tree should have about the predicted variance.
+    let noise = NoiseModel::default();
+    let g = jittered_grove(4, 8, 6.0, 4.0, 0.25, 77);
+    let id = TreeId { row: 2, pos: 4 };
+    let i = id.row * g.trees_per_row + id.pos;
+    let truth = g.trees[i].pos;
+    let (mut ss, mut pred) = (0.0, 0.0);
+    let seeds = 40;
+    for seed in 0..seeds {
+        let ms = noisy_measurements(&g, &noise, 500 + seed).unwrap();
+        let out = adjust(&ms, &g.corners().unwrap(), &AdjustSettings::default()).unwrap();
+        let t = &out.global.unwrap().map.trees[i];
+        ss += (t.pos[0] - truth[0]).powi(2) + (t.pos[1] - truth[1]).powi(2);
+        let c = t.cov.unwrap();
+        pred += c[0][0] + c[1][1];
+    }
+    let ratio = ss / pred;
+    // Sum of 80 squared standardized components: ratio ~ chi2(80)/80, sd ~0.16.
+    assert!(
+        ratio > 0.5 && ratio < 1.6,
+        "observed / predicted variance {ratio}"
+    );
+}
+
+#[test]
+fn a_misdetected_tree_is_flagged() {
+    let noise = NoiseModel::default();
+    let g = jittered_grove(5, 10, 6.0, 4.0, 0.25, 9);
+    let bad = TreeId { row: 2, pos: 4 };
+    let mut moved = g.clone();
+    let i = bad.row * g.trees_per_row + bad.pos;
+    moved.trees[i].pos[0] += 0.5;
+    let seed = 3;
+    let mut ms = noisy_measurements(&g, &noise, seed).unwrap();
+    let ms_moved = noisy_measurements(&moved, &noise, seed).unwrap();
+    // Only corridor 2's detections of the tree are off (as p in corridor 2).
+    ms.corridors[2] = ms_moved.corridors[2].clone();
+    let settings = AdjustSettings {
+        method: Method::Both,
+        ..AdjustSettings::default()
+    };
+    let out = adjust(&ms, &g.corners().unwrap(), &settings).unwrap();
+    let glob = out.global.unwrap();
+    assert!(!glob.flagged.is_empty());
+    let flagged: Vec<TreeId> = glob
+        .map
+        .trees
+        .iter()
+        .filter(|t| t.flagged)
+        .map(|t| t.id)
+        .collect();
+    assert!(flagged.contains(&bad), "flagged {flagged:?}");
+    assert!(flagged.len() <= 3, "too many trees flagged: {flagged:?}");
+    assert!(!glob.chi2_passed);
+    // Without the blunder: ~600 measurements at alpha = 0.1 % give 0.6 false alarms on
+    // average; 3 or more has probability ~2 %.
+    let clean = noisy_measurements(&g, &noise, seed).unwrap();
+    let out = adjust(&clean, &g.corners().unwrap(), &AdjustSettings::default()).unwrap();
+    assert!(out.global.unwrap().flagged.len() <= 2);
+}
