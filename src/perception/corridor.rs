@@ -1,0 +1,388 @@
+//! The Appendix A.2 filter: from one scan's trunk candidates to the current corridor's trees.
+//!
+//! 1. Trunk candidates (clusters with a circle fit, [`super::detect_trunks`]).
+//! 2. Split into the corridor's left and right rows by distance to the row lines predicted by
+//!    the previous scan (or, at a corridor's start, lines at +-row_spacing/2 parallel to the
+//!    robot, first from near candidates only); adjacent corridors fall outside. Fit a
+//!    least-squares line to each row (one outlier-rejection pass).
+//! 3. Row heading: the mean of the two lines' directions, averaged over a window of scans.
+//! 4. Project the candidates on that heading; fit eq. (33) for the phase `mu` and spacing
+//!    `sigma` ([`super::fit_cosine_density`]).
+//! 5. Per row and site `mu + k sigma` (between the row's first and last seen sites): the
+//!    candidates within `site_tolerance * sigma`; the representative is a fully seen one with
+//!    the most echoes, then the one nearest the site. No candidate: a virtual tree on the row
+//!    line at the site. Candidates away from every site (clutter) are dropped.
+
+use super::cosine::fit_cosine_density;
+use super::settings::PerceptionSettings;
+use super::trunks::{Trunk, detect_trunks};
+use super::{CorridorView, DetectedTree, Error, LaserScan, LogRecord, NavPhase, Side};
+use crate::grove::Point;
+use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
+
+/// The current corridor's two row lines in the robot frame (x forward, y left).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RowLines {
+    /// Filtered row heading (direction of travel along the rows) in the robot frame, radians.
+    pub heading_rad: f64,
+    /// Signed distance of the left row line from the robot along the left normal
+    /// `(-sin h, cos h)`, metres (positive).
+    pub left_offset_m: f64,
+    /// Signed distance of the right row line along the same normal, metres (negative).
+    pub right_offset_m: f64,
+}
+
+impl RowLines {
+    /// Distance to the left row, D_left.
+    pub fn d_left_m(&self) -> f64 {
+        self.left_offset_m
+    }
+
+    /// Distance to the right row, D_right.
+    pub fn d_right_m(&self) -> f64 {
+        -self.right_offset_m
+    }
+
+    /// Lateral error of the Section 3.2 controller, `(D_right - D_left) / 2`: positive when the
+    /// robot is left of the corridor's centre line.
+    pub fn lateral_error_m(&self) -> f64 {
+        (self.d_right_m() - self.d_left_m()) / 2.0
+    }
+
+    /// Heading error: the robot's heading relative to the rows (counter-clockwise positive).
+    pub fn heading_error_rad(&self) -> f64 {
+        -self.heading_rad
+    }
+
+    /// Corridor width D_left + D_right.
+    pub fn width_m(&self) -> f64 {
+        self.d_left_m() + self.d_right_m()
+    }
+}
+
+/// The perception filter. Feed it every scan in order with [`Perception::process_record`]
+/// (or [`Perception::process`] within one corridor).
+#[derive(Debug, Clone)]
+pub struct Perception {
+    settings: PerceptionSettings,
+    headings: VecDeque<f64>,
+    lines: Option<RowLines>,
+    last_stamp_s: Option<f64>,
+    spacing_m: Option<f64>,
+    trunks: Vec<Trunk>,
+    phase: Option<NavPhase>,
+}
+
+struct Assigned {
+    trunk: Trunk,
+    side: Side,
+    along: f64,
+}
+
+fn dot(a: Point, b: Point) -> f64 {
+    a[0] * b[0] + a[1] * b[1]
+}
+
+/// Least-squares line `l = a + b s` through `(s, l)` pairs; one pass drops residuals above
+/// `3 * max(rms, floor)`. Returns `(a, b, n_used)`.
+fn fit_line(pts: &[(f64, f64)], floor: f64) -> Option<(f64, f64, usize)> {
+    let fit = |use_: &dyn Fn(&(f64, f64)) -> bool| -> Option<(f64, f64, usize)> {
+        let (mut n, mut ss, mut sl, mut sss, mut ssl) = (0usize, 0.0, 0.0, 0.0, 0.0);
+        for p in pts.iter().filter(|p| use_(p)) {
+            n += 1;
+            ss += p.0;
+            sl += p.1;
+            sss += p.0 * p.0;
+            ssl += p.0 * p.1;
+        }
+        if n < 2 {
+            return None;
+        }
+        let nf = n as f64;
+        let var = sss - ss * ss / nf;
+        if var <= 1e-9 {
+            return None;
+        }
+        let b = (ssl - ss * sl / nf) / var;
+        let a = (sl - b * ss) / nf;
+        Some((a, b, n))
+    };
+    let (a, b, _) = fit(&|_| true)?;
+    let rms = (pts.iter().map(|p| (p.1 - a - b * p.0).powi(2)).sum::<f64>() / pts.len() as f64)
+        .sqrt();
+    let cut = 3.0 * rms.max(floor);
+    fit(&|p| (p.1 - a - b * p.0).abs() <= cut).or(Some((a, b, pts.len())))
+}
+
+impl Perception {
+    /// A filter with validated settings.
+    pub fn new(settings: PerceptionSettings) -> Result<Perception, Error> {
+        settings.validate()?;
+        Ok(Perception {
+            settings,
+            headings: VecDeque::new(),
+            lines: None,
+            last_stamp_s: None,
+            spacing_m: None,
+            trunks: Vec::new(),
+            phase: None,
+        })
+    }
+
+    /// The settings.
+    pub fn settings(&self) -> &PerceptionSettings {
+        &self.settings
+    }
+
+    /// Forget the corridor (call when entering a new one).
+    pub fn reset(&mut self) {
+        self.headings.clear();
+        self.lines = None;
+        self.last_stamp_s = None;
+        self.spacing_m = None;
+    }
+
+    /// The row lines of the last successful [`Perception::process`].
+    pub fn rows(&self) -> Option<RowLines> {
+        self.lines
+    }
+
+    /// The trunk candidates of the last processed scan (robot frame).
+    pub fn trunks(&self) -> &[Trunk] {
+        &self.trunks
+    }
+
+    /// Process one log record as the robot does: the filter resets whenever the logged
+    /// navigation phase changes, and turns give no corridor view (their trunk candidates are
+    /// still available from [`Perception::trunks`]).
+    pub fn process_record(&mut self, record: &LogRecord) -> Result<Option<CorridorView>, Error> {
+        if self.phase != Some(record.phase) {
+            self.reset();
+            self.phase = Some(record.phase);
+        }
+        match record.phase {
+            NavPhase::Corridor { .. } => self.process(&record.scan),
+            NavPhase::Turn { .. } => {
+                self.trunks = detect_trunks(&record.scan, &self.settings)?;
+                Ok(None)
+            }
+        }
+    }
+
+    /// Process one scan taken in a corridor: the corridor's trees in the robot frame, or
+    /// `None` when the rows cannot be made out.
+    pub fn process(&mut self, scan: &LaserScan) -> Result<Option<CorridorView>, Error> {
+        let s = self.settings.clone();
+        self.trunks = detect_trunks(scan, &s)?;
+        // A stale prior (no view for a second) is dropped.
+        if self
+            .last_stamp_s
+            .is_some_and(|t| !(scan.stamp_s - t).is_finite() || (scan.stamp_s - t).abs() > 1.0)
+        {
+            self.reset();
+        }
+        let fresh = self.lines.is_none();
+        let prior = self.lines.unwrap_or(RowLines {
+            heading_rad: 0.0,
+            left_offset_m: s.row_spacing_m / 2.0,
+            right_offset_m: -s.row_spacing_m / 2.0,
+        });
+        let tol = s.row_tolerance * s.row_spacing_m;
+        // Pass 1: assign against the prior (near trunks only when starting afresh).
+        let near = if fresh {
+            2.5 * s.tree_spacing_m + 0.5 * s.row_spacing_m
+        } else {
+            s.view_range_m
+        };
+        let first = self.split(prior, near, 1.2 * tol);
+        let Some(lines1) = self.fit_lines(&first, prior) else {
+            self.lines = None;
+            self.headings.clear();
+            return Ok(None);
+        };
+        // Pass 2: reassign everything in view against the fitted lines.
+        let second = self.split(lines1, s.view_range_m, tol);
+        let Some(raw) = self.fit_lines(&second, lines1) else {
+            self.lines = None;
+            self.headings.clear();
+            return Ok(None);
+        };
+        // Temporal filter of the heading (a jump restarts the window).
+        let mean = |h: &VecDeque<f64>| h.iter().sum::<f64>() / h.len().max(1) as f64;
+        if !self.headings.is_empty() && (raw.heading_rad - mean(&self.headings)).abs() > 0.2 {
+            self.headings.clear();
+        }
+        self.headings.push_back(raw.heading_rad);
+        while self.headings.len() > s.heading_window {
+            self.headings.pop_front();
+        }
+        let heading = mean(&self.headings);
+        let lines = RowLines {
+            heading_rad: heading,
+            ..raw
+        };
+        let assigned = self.split(lines, s.view_range_m, tol);
+        let u = [heading.cos(), heading.sin()];
+        let nrm = [-u[1], u[0]];
+        // Eq. (33) on the projections.
+        let xs: Vec<f64> = assigned.iter().map(|a| a.along).collect();
+        let sigma0 = self.spacing_m.unwrap_or(s.tree_spacing_m);
+        let (mu, sigma) = match fit_cosine_density(&xs, sigma0, 1.05) {
+            Ok(fit) => {
+                let sigma = fit
+                    .sigma
+                    .clamp(s.tree_spacing_m / s.spacing_bracket, s.tree_spacing_m * s.spacing_bracket);
+                (fit.mu, sigma)
+            }
+            Err(_) => (xs.first().copied().unwrap_or(0.0), sigma0),
+        };
+        self.spacing_m = Some(sigma);
+        let mut trees = Vec::new();
+        for side in [Side::Left, Side::Right] {
+            let offset = match side {
+                Side::Left => lines.left_offset_m,
+                Side::Right => lines.right_offset_m,
+            };
+            let mine: Vec<&Assigned> = assigned.iter().filter(|a| a.side == side).collect();
+            let site_of = |x: f64| ((x - mu) / sigma).round() as i64;
+            let (Some(kmin), Some(kmax)) = (
+                mine.iter().map(|a| site_of(a.along)).min(),
+                mine.iter().map(|a| site_of(a.along)).max(),
+            ) else {
+                continue;
+            };
+            for k in kmin..=kmax {
+                let site = mu + k as f64 * sigma;
+                let best = mine
+                    .iter()
+                    .filter(|a| (a.along - site).abs() <= s.site_tolerance * sigma)
+                    .filter(|a| plausible(&a.trunk, &s))
+                    .min_by(|a, b| {
+                        (a.trunk.partial, std::cmp::Reverse(a.trunk.beams))
+                            .cmp(&(b.trunk.partial, std::cmp::Reverse(b.trunk.beams)))
+                            .then((a.along - site).abs().total_cmp(&(b.along - site).abs()))
+                    });
+                match best {
+                    Some(a) => trees.push(DetectedTree {
+                        pos: a.trunk.centre,
+                        side,
+                        virtual_tree: false,
+                    }),
+                    None => trees.push(DetectedTree {
+                        pos: [site * u[0] + offset * nrm[0], site * u[1] + offset * nrm[1]],
+                        side,
+                        virtual_tree: true,
+                    }),
+                }
+            }
+        }
+        trees.sort_by(|a, b| a.pos[0].total_cmp(&b.pos[0]));
+        self.lines = Some(lines);
+        self.last_stamp_s = Some(scan.stamp_s);
+        Ok(Some(CorridorView {
+            stamp_s: scan.stamp_s,
+            trees,
+            row_heading_rad: heading,
+            spacing_m: sigma,
+        }))
+    }
+
+    /// Candidates within `range` ahead assigned to the left or right row of `lines`.
+    fn split(&self, lines: RowLines, range: f64, tol: f64) -> Vec<Assigned> {
+        let u = [lines.heading_rad.cos(), lines.heading_rad.sin()];
+        let nrm = [-u[1], u[0]];
+        self.trunks
+            .iter()
+            .filter_map(|t| {
+                let along = dot(t.centre, u);
+                if !(-0.5..=range).contains(&along) {
+                    return None;
+                }
+                let lat = dot(t.centre, nrm);
+                let side = if (lat - lines.left_offset_m).abs() <= tol {
+                    Side::Left
+                } else if (lat - lines.right_offset_m).abs() <= tol {
+                    Side::Right
+                } else {
+                    return None;
+                };
+                Some(Assigned {
+                    trunk: *t,
+                    side,
+                    along,
+                })
+            })
+            .collect()
+    }
+
+    /// Row lines fitted to assigned candidates, expressed in the robot frame; a row with a
+    /// single candidate takes the other row's direction (or the prior's).
+    fn fit_lines(&self, assigned: &[Assigned], prior: RowLines) -> Option<RowLines> {
+        let u = [prior.heading_rad.cos(), prior.heading_rad.sin()];
+        let nrm = [-u[1], u[0]];
+        let floor = 0.05 * self.settings.row_spacing_m;
+        let side_pts = |side: Side| -> Vec<(f64, f64)> {
+            assigned
+                .iter()
+                .filter(|a| a.side == side)
+                .map(|a| (dot(a.trunk.centre, u), dot(a.trunk.centre, nrm)))
+                .collect()
+        };
+        let (lp, rp) = (side_pts(Side::Left), side_pts(Side::Right));
+        let (lf, rf) = (fit_line(&lp, floor), fit_line(&rp, floor));
+        let slope = match (lf, rf) {
+            (Some(l), Some(r)) => (l.1.atan() + r.1.atan()) / 2.0,
+            (Some(l), None) => l.1.atan(),
+            (None, Some(r)) => r.1.atan(),
+            (None, None) => {
+                if lp.is_empty() || rp.is_empty() {
+                    return None;
+                }
+                0.0
+            }
+        };
+        let heading = prior.heading_rad + slope;
+        // Offsets along the new normal: the line's value at the robot (s = 0) when fitted,
+        // else the mean lateral position of the candidates.
+        let c = slope.cos();
+        let offset = |fit: Option<(f64, f64, usize)>, pts: &[(f64, f64)], default: f64| match fit {
+            // Perpendicular distance of the row's own line from the robot.
+            Some((a, b, _)) => a * b.atan().cos(),
+            None if !pts.is_empty() => {
+                // Rotate the prior-frame points to the new frame.
+                let sn = slope.sin();
+                pts.iter().map(|p| -sn * p.0 + c * p.1).sum::<f64>() / pts.len() as f64
+            }
+            None => default,
+        };
+        let width = prior.left_offset_m - prior.right_offset_m;
+        let left = if lp.is_empty() {
+            None
+        } else {
+            Some(offset(lf, &lp, 0.0))
+        };
+        let right = if rp.is_empty() {
+            None
+        } else {
+            Some(offset(rf, &rp, 0.0))
+        };
+        let (left, right) = match (left, right) {
+            (Some(l), Some(r)) => (l, r),
+            (Some(l), None) => (l, l - width),
+            (None, Some(r)) => (r + width, r),
+            (None, None) => return None,
+        };
+        (left > right).then_some(RowLines {
+            heading_rad: heading,
+            left_offset_m: left,
+            right_offset_m: right,
+        })
+    }
+}
+
+/// A candidate is a plausible trunk unless its arc is well covered (>= 4 echoes, so the
+/// fitted radius is trustworthy) and it is much thinner than the prior (a post, a stem).
+fn plausible(t: &Trunk, s: &PerceptionSettings) -> bool {
+    !(t.beams >= 4 && t.radius_m < 0.4 * s.trunk_radius_m)
+}

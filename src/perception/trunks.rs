@@ -1,0 +1,208 @@
+//! Trunk detection in one scan: segmentation into clusters of consecutive echoes, and a
+//! maximum-a-posteriori circle fit per cluster that estimates the trunk *centre* (the laser
+//! hits the bark, so the nearest echo is about one radius short of the centre).
+//!
+//! Each cluster's points `p_i` are fitted by Gauss-Newton on
+//! `sum_i (|p_i - c| - r)^2 / s^2 + (r - r0)^2 / s_r^2`: a free circle fit when the arc is
+//! well covered (near trunks, many beams), falling back smoothly on the prior radius `r0` when
+//! only one to three beams hit (far trunks), where the centre is then `range + r0` along the
+//! beam.
+
+use super::Error;
+use super::settings::PerceptionSettings;
+use crate::grove::Point;
+use crate::perception::LaserScan;
+use serde::{Deserialize, Serialize};
+
+/// A trunk candidate in the sensor frame (x forward, y left).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Trunk {
+    /// Estimated centre, metres.
+    pub centre: Point,
+    /// Estimated radius, metres.
+    pub radius_m: f64,
+    /// Number of echoes in the cluster.
+    pub beams: usize,
+    /// The cluster touches the edge of the field of view or a nearer object (partly hidden).
+    pub partial: bool,
+}
+
+/// Check that a scan's geometry is usable (ranges may be NaN or >= range_max: no echo).
+pub fn validate_scan(scan: &LaserScan) -> Result<(), Error> {
+    let bad = |why: String| {
+        Err(Error::InvalidScan {
+            stamp_s: scan.stamp_s,
+            why,
+        })
+    };
+    if scan.ranges_m.is_empty() {
+        return bad("no beams".into());
+    }
+    if !(scan.angle_min_rad.is_finite()
+        && scan.angle_increment_rad.is_finite()
+        && scan.angle_increment_rad > 0.0)
+    {
+        return bad(format!(
+            "angle_min {} rad, increment {} rad: need finite values and a positive increment",
+            scan.angle_min_rad, scan.angle_increment_rad
+        ));
+    }
+    if !(scan.range_max_m.is_finite() && scan.range_max_m > 0.0) {
+        return bad(format!("range_max {} m must be positive", scan.range_max_m));
+    }
+    if !(scan.range_min_m.is_finite() && scan.range_min_m >= 0.0) {
+        return bad(format!("range_min {} m must be >= 0", scan.range_min_m));
+    }
+    if let Some(i) = scan.ranges_m.iter().position(|r| *r < 0.0) {
+        return bad(format!("beam {i} has a negative range {}", scan.ranges_m[i]));
+    }
+    Ok(())
+}
+
+/// Detect trunk candidates in a scan.
+pub fn detect_trunks(scan: &LaserScan, settings: &PerceptionSettings) -> Result<Vec<Trunk>, Error> {
+    validate_scan(scan)?;
+    let n = scan.ranges_m.len();
+    let inc = scan.angle_increment_rad;
+    let valid = |r: f64| r.is_finite() && r >= scan.range_min_m && r > 0.0 && r < scan.range_max_m;
+    let point = |i: usize| {
+        let a = scan.angle_min_rad + i as f64 * inc;
+        let r = scan.ranges_m[i];
+        [r * a.cos(), r * a.sin()]
+    };
+    let mut out = Vec::new();
+    let mut i = 0;
+    let mut pts: Vec<Point> = Vec::with_capacity(64);
+    while i < n {
+        if !valid(scan.ranges_m[i]) {
+            i += 1;
+            continue;
+        }
+        let start = i;
+        pts.clear();
+        pts.push(point(i));
+        let mut j = i + 1;
+        while j < n && valid(scan.ranges_m[j]) {
+            let p = point(j);
+            let Some(q) = pts.last() else { break };
+            let gap = settings.segment_gap_m.max(2.5 * scan.ranges_m[j] * inc);
+            if (p[0] - q[0]).hypot(p[1] - q[1]) > gap {
+                break;
+            }
+            pts.push(p);
+            j += 1;
+        }
+        let end = j - 1;
+        i = j;
+        let (first, last) = (pts[0], pts[pts.len() - 1]);
+        let chord = (first[0] - last[0]).hypot(first[1] - last[1]);
+        if chord > 2.0 * settings.max_trunk_radius_m {
+            continue;
+        }
+        // Partly hidden: at the edge of the field of view, or a neighbour beam is nearer.
+        let near_range = scan.ranges_m[start].min(scan.ranges_m[end]);
+        let nearer = |k: usize| valid(scan.ranges_m[k]) && scan.ranges_m[k] < near_range;
+        let partial = start == 0 || end == n - 1 || nearer(start - 1) || nearer(end + 1);
+        if let Some(t) = fit_circle(&pts, settings) {
+            out.push(Trunk {
+                centre: t.0,
+                radius_m: t.1,
+                beams: pts.len(),
+                partial,
+            });
+        }
+    }
+    Ok(out)
+}
+
+/// MAP circle fit of a cluster (see the module docs); `None` if it degenerates.
+pub fn fit_circle(pts: &[Point], settings: &PerceptionSettings) -> Option<(Point, f64)> {
+    let m = pts.len() as f64;
+    if pts.is_empty() {
+        return None;
+    }
+    let mean = pts
+        .iter()
+        .fold([0.0, 0.0], |a, p| [a[0] + p[0] / m, a[1] + p[1] / m]);
+    let dist = mean[0].hypot(mean[1]);
+    if dist <= 0.0 {
+        return None;
+    }
+    let r0 = settings.trunk_radius_m;
+    let w = 1.0 / settings.range_sigma_m.powi(2);
+    let wr = 1.0 / settings.trunk_radius_sigma_m.powi(2);
+    let u = [mean[0] / dist, mean[1] / dist];
+    let mut c = [mean[0] + r0 * u[0], mean[1] + r0 * u[1]];
+    let mut r = r0;
+    for _ in 0..12 {
+        // Normal equations A d = -g for (cx, cy, r).
+        let mut a = [[0.0f64; 3]; 3];
+        let mut g = [0.0f64; 3];
+        for p in pts {
+            let v = [p[0] - c[0], p[1] - c[1]];
+            let d = v[0].hypot(v[1]);
+            if d <= 1e-12 {
+                return None;
+            }
+            let e = d - r;
+            let jac = [-v[0] / d, -v[1] / d, -1.0];
+            for k in 0..3 {
+                g[k] += w * jac[k] * e;
+                for l in 0..3 {
+                    a[k][l] += w * jac[k] * jac[l];
+                }
+            }
+        }
+        a[2][2] += wr;
+        g[2] += wr * (r - r0);
+        // Tiny damping keeps a one-point cluster (rank 1 in c) solvable: it stays on the beam.
+        for (k, row) in a.iter_mut().enumerate() {
+            row[k] += 1e-6 * w.max(1.0) * 1e-6;
+        }
+        let d = solve3(a, [-g[0], -g[1], -g[2]])?;
+        c[0] += d[0];
+        c[1] += d[1];
+        r += d[2];
+        if d[0].abs() + d[1].abs() + d[2].abs() < 1e-9 {
+            break;
+        }
+    }
+    // Reject fits that left the physical range (centre must lie beyond the echoes).
+    let centre_dist = c[0].hypot(c[1]);
+    let ok = c.iter().all(|v| v.is_finite())
+        && r > 0.2 * r0
+        && r <= settings.max_trunk_radius_m
+        && centre_dist > dist;
+    if ok {
+        Some((c, r))
+    } else {
+        // Fixed-radius fallback: nearest echo plus r0 along its beam.
+        let near = pts
+            .iter()
+            .min_by(|a, b| a[0].hypot(a[1]).total_cmp(&b[0].hypot(b[1])))?;
+        let nd = near[0].hypot(near[1]);
+        let k = (nd + r0) / nd;
+        Some(([near[0] * k, near[1] * k], r0))
+    }
+}
+
+fn solve3(a: [[f64; 3]; 3], b: [f64; 3]) -> Option<[f64; 3]> {
+    let det = |m: [[f64; 3]; 3]| {
+        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+            - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+    };
+    let d = det(a);
+    if !d.is_finite() || d.abs() < 1e-300 {
+        return None;
+    }
+    let mut x = [0.0; 3];
+    for (k, xk) in x.iter_mut().enumerate() {
+        let mut m = a;
+        for row in 0..3 {
+            m[row][k] = b[row];
+        }
+        *xk = det(m) / d;
+    }
+    x.iter().all(|v| v.is_finite()).then_some(x)
+}

@@ -1,0 +1,359 @@
+//! 2-D LiDAR model: ray casting against circles with field of view, angular resolution, range
+//! limits, statistical and systematic range error, angle noise, dropouts and occlusion.
+
+use super::Error;
+use super::world::World;
+use crate::perception::LaserScan;
+use rand::{Rng, RngExt};
+use serde::{Deserialize, Serialize};
+use std::f64::consts::PI;
+
+/// A zero-mean random error.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum Noise {
+    /// No error.
+    None,
+    /// Uniform on [-half_width, +half_width].
+    Uniform {
+        /// Half width (metres or radians).
+        half_width: f64,
+    },
+    /// Normal with standard deviation `sigma`.
+    Gaussian {
+        /// Standard deviation (metres or radians).
+        sigma: f64,
+    },
+}
+
+impl Noise {
+    fn scale(self) -> f64 {
+        match self {
+            Noise::None => 0.0,
+            Noise::Uniform { half_width } => half_width,
+            Noise::Gaussian { sigma } => sigma,
+        }
+    }
+
+    /// Standard deviation of the error.
+    pub fn sigma(self) -> f64 {
+        match self {
+            Noise::None => 0.0,
+            Noise::Uniform { half_width } => half_width / 3f64.sqrt(),
+            Noise::Gaussian { sigma } => sigma,
+        }
+    }
+
+    fn sample<R: Rng + ?Sized>(self, rng: &mut R) -> f64 {
+        match self {
+            Noise::None => 0.0,
+            Noise::Uniform { half_width } => {
+                if half_width > 0.0 {
+                    rng.random_range(-half_width..=half_width)
+                } else {
+                    0.0
+                }
+            }
+            Noise::Gaussian { sigma } => {
+                let z: f64 = rand_distr::Distribution::sample(&rand_distr::StandardNormal, rng);
+                sigma * z
+            }
+        }
+    }
+}
+
+/// Named scanner models (`notes/domain.md` section 2.1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum SensorPreset {
+    /// MobileSim's SICK LMS-200 (the paper's): 181 beams over 180 deg, 32.767 m, uniform
+    /// +-5 mm range and +-0.0007 rad angle noise, 10 Hz.
+    Lms200,
+    /// SICK LMS1xx (LMS111): 541 beams over 270 deg (0.5 deg), 20 m, 25 Hz, statistical
+    /// 12 mm (Gaussian) and a systematic +20 mm range bias.
+    Lms1xx,
+    /// Hokuyo UTM-30LX: 1081 beams over 270 deg (0.25 deg), 30 m, 40 Hz, 10 mm Gaussian.
+    Utm30lx,
+}
+
+impl SensorPreset {
+    /// CLI name (`lms200`, `lms1xx`, `utm30lx`).
+    pub fn name(self) -> &'static str {
+        match self {
+            SensorPreset::Lms200 => "lms200",
+            SensorPreset::Lms1xx => "lms1xx",
+            SensorPreset::Utm30lx => "utm30lx",
+        }
+    }
+
+    /// Look a preset up by its CLI name.
+    pub fn from_name(name: &str) -> Option<SensorPreset> {
+        [SensorPreset::Lms200, SensorPreset::Lms1xx, SensorPreset::Utm30lx]
+            .into_iter()
+            .find(|p| p.name() == name)
+    }
+
+    /// The preset's settings.
+    pub fn settings(self) -> LidarSettings {
+        match self {
+            SensorPreset::Lms200 => LidarSettings::default(),
+            SensorPreset::Lms1xx => LidarSettings {
+                beams: 541,
+                angle_min_rad: -0.75 * PI,
+                angle_increment_rad: 0.5f64.to_radians(),
+                range_min_m: 0.5,
+                range_max_m: 20.0,
+                rate_hz: 25.0,
+                range_noise: Noise::Gaussian { sigma: 0.012 },
+                range_bias_m: 0.02,
+                angle_noise: Noise::Uniform {
+                    half_width: 0.0007,
+                },
+                dropout_prob: 0.0,
+                range_resolution_m: 0.001,
+            },
+            SensorPreset::Utm30lx => LidarSettings {
+                beams: 1081,
+                angle_min_rad: -0.75 * PI,
+                angle_increment_rad: 0.25f64.to_radians(),
+                range_min_m: 0.1,
+                range_max_m: 30.0,
+                rate_hz: 40.0,
+                range_noise: Noise::Gaussian { sigma: 0.01 },
+                range_bias_m: 0.0,
+                angle_noise: Noise::Uniform {
+                    half_width: 0.0007,
+                },
+                dropout_prob: 0.0,
+                range_resolution_m: 0.001,
+            },
+        }
+    }
+}
+
+/// A 2-D scanner. The sensor sits at the robot's origin looking along its x axis; beam `i`
+/// points at `angle_min_rad + i * angle_increment_rad` (counter-clockwise).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LidarSettings {
+    /// Number of beams (1..=10000). Default 181.
+    pub beams: usize,
+    /// Bearing of the first beam, radians. Default -pi/2.
+    pub angle_min_rad: f64,
+    /// Angle between beams, radians. Default 1 deg.
+    pub angle_increment_rad: f64,
+    /// Minimum valid range, metres. Default 0.
+    pub range_min_m: f64,
+    /// Maximum range (reported for "no echo"), metres. Default 32.767.
+    pub range_max_m: f64,
+    /// Scan rate, hertz (also the control rate). Default 10.
+    pub rate_hz: f64,
+    /// Statistical range error, metres. Default uniform +-0.005.
+    pub range_noise: Noise,
+    /// Systematic range error added to every echo, metres. Default 0.
+    pub range_bias_m: f64,
+    /// Beam direction error, radians. Default uniform +-0.0007.
+    pub angle_noise: Noise,
+    /// Probability that a beam returns no echo. Default 0.
+    pub dropout_prob: f64,
+    /// Range quantum of the output, metres (0: none). Default 0.001.
+    pub range_resolution_m: f64,
+}
+
+impl Default for LidarSettings {
+    fn default() -> Self {
+        LidarSettings {
+            beams: 181,
+            angle_min_rad: -PI / 2.0,
+            angle_increment_rad: PI / 180.0,
+            range_min_m: 0.0,
+            range_max_m: 32.767,
+            rate_hz: 10.0,
+            range_noise: Noise::Uniform { half_width: 0.005 },
+            range_bias_m: 0.0,
+            angle_noise: Noise::Uniform {
+                half_width: 0.0007,
+            },
+            dropout_prob: 0.0,
+            range_resolution_m: 0.001,
+        }
+    }
+}
+
+impl LidarSettings {
+    /// Check every field's range.
+    pub fn validate(&self) -> Result<(), Error> {
+        let bad = |what: &'static str, why: String| Err(Error::InvalidSettings { what, why });
+        if !(1..=10_000).contains(&self.beams) {
+            return bad("lidar.beams", format!("{}: must be in 1..=10000", self.beams));
+        }
+        if !(self.angle_increment_rad.is_finite() && self.angle_increment_rad > 0.0) {
+            return bad(
+                "lidar.angle_increment_rad",
+                format!("{}: must be positive", self.angle_increment_rad),
+            );
+        }
+        let fov = self.angle_increment_rad * (self.beams - 1) as f64;
+        if fov > 2.0 * PI - self.angle_increment_rad + 1e-9 {
+            return bad(
+                "lidar.beams",
+                format!("the beams span {:.1} deg, more than a full turn", fov.to_degrees()),
+            );
+        }
+        if !(self.angle_min_rad.is_finite() && self.angle_min_rad >= -PI - 1e-9)
+            || self.angle_min_rad + fov > PI + 1e-9
+        {
+            return bad(
+                "lidar.angle_min_rad",
+                format!(
+                    "beams from {} rad over {} rad leave [-pi, pi]",
+                    self.angle_min_rad, fov
+                ),
+            );
+        }
+        if !(self.range_max_m.is_finite() && self.range_max_m > 0.0 && self.range_max_m <= 1000.0)
+        {
+            return bad("lidar.range_max_m", format!("{}: must be in (0, 1000]", self.range_max_m));
+        }
+        if !(self.range_min_m.is_finite()
+            && self.range_min_m >= 0.0
+            && self.range_min_m < self.range_max_m)
+        {
+            return bad(
+                "lidar.range_min_m",
+                format!("{}: must be in [0, range_max_m)", self.range_min_m),
+            );
+        }
+        if !(self.rate_hz.is_finite() && self.rate_hz > 0.0 && self.rate_hz <= 1000.0) {
+            return bad("lidar.rate_hz", format!("{}: must be in (0, 1000]", self.rate_hz));
+        }
+        for (what, n) in [
+            ("lidar.range_noise", self.range_noise),
+            ("lidar.angle_noise", self.angle_noise),
+        ] {
+            let s = n.scale();
+            if !(s.is_finite() && s >= 0.0 && s < 1.0) {
+                return bad(what, format!("scale {s}: must be in [0, 1)"));
+            }
+        }
+        if !(self.range_bias_m.is_finite() && self.range_bias_m.abs() < 1.0) {
+            return bad(
+                "lidar.range_bias_m",
+                format!("{}: must be below 1 m in size", self.range_bias_m),
+            );
+        }
+        if !(0.0..1.0).contains(&self.dropout_prob) {
+            return bad("lidar.dropout_prob", format!("{}: must be in [0, 1)", self.dropout_prob));
+        }
+        if !(self.range_resolution_m.is_finite()
+            && self.range_resolution_m >= 0.0
+            && self.range_resolution_m < 0.1)
+        {
+            return bad(
+                "lidar.range_resolution_m",
+                format!("{}: must be in [0, 0.1)", self.range_resolution_m),
+            );
+        }
+        Ok(())
+    }
+}
+
+/// Distance along the unit ray `(o, u)` to the circle `(c, r)`, if it hits from outside.
+pub fn ray_circle(o: [f64; 2], u: [f64; 2], c: [f64; 2], r: f64) -> Option<f64> {
+    let f = [c[0] - o[0], c[1] - o[1]];
+    let t_ca = f[0] * u[0] + f[1] * u[1];
+    let d2 = f[0] * f[0] + f[1] * f[1] - t_ca * t_ca;
+    let r2 = r * r;
+    if t_ca <= 0.0 || d2 > r2 {
+        return None;
+    }
+    let t = t_ca - (r2 - d2).sqrt();
+    (t > 0.0).then_some(t)
+}
+
+/// Exact (noise-free) ranges of every beam from sensor pose `(x, y, theta)`, `None` for no
+/// echo within `range_max`; `angles` are the beam bearings in the sensor frame.
+pub fn cast(world: &World, pose: [f64; 3], angles: &[f64], range_max: f64) -> Vec<Option<f64>> {
+    let mut out: Vec<Option<f64>> = vec![None; angles.len()];
+    let (Some(&a0), Some(&a1)) = (angles.first(), angles.last()) else {
+        return out;
+    };
+    let n = angles.len();
+    let inc = if n > 1 { (a1 - a0) / (n - 1) as f64 } else { 1.0 };
+    let o = [pose[0], pose[1]];
+    let dirs: Vec<[f64; 2]> = angles
+        .iter()
+        .map(|a| [(pose[2] + a).cos(), (pose[2] + a).sin()])
+        .collect();
+    world.for_each_near(o, range_max, |c| {
+        let f = [c.centre[0] - o[0], c.centre[1] - o[1]];
+        let d = f[0].hypot(f[1]);
+        if d <= c.radius_m || d - c.radius_m >= range_max {
+            return;
+        }
+        let half = (c.radius_m / d).asin();
+        let bearing = crate::grove::wrap_angle(f[1].atan2(f[0]) - pose[2]);
+        // Beams whose nominal bearing is within the circle's angular extent (+ a margin for
+        // angle noise and for fields of view that wrap at +-pi).
+        for shift in [0.0, 2.0 * PI, -2.0 * PI] {
+            let b = bearing + shift;
+            let lo = ((b - half - a0) / inc).floor() as i64 - 1;
+            let hi = ((b + half - a0) / inc).ceil() as i64 + 1;
+            let lo = lo.max(0);
+            let hi = hi.min(n as i64 - 1);
+            for i in lo..=hi {
+                let i = i as usize;
+                if let Some(t) = ray_circle(o, dirs[i], c.centre, c.radius_m)
+                    && t < range_max
+                    && out[i].is_none_or(|prev| t < prev)
+                {
+                    out[i] = Some(t);
+                }
+            }
+        }
+    });
+    out
+}
+
+/// Take one scan at `stamp_s` from the true robot pose `(x, y, theta)`.
+pub fn scan<R: Rng + ?Sized>(
+    settings: &LidarSettings,
+    world: &World,
+    pose: [f64; 3],
+    stamp_s: f64,
+    rng: &mut R,
+) -> LaserScan {
+    let angles: Vec<f64> = (0..settings.beams)
+        .map(|i| {
+            settings.angle_min_rad
+                + i as f64 * settings.angle_increment_rad
+                + settings.angle_noise.sample(rng)
+        })
+        .collect();
+    let exact = cast(world, pose, &angles, settings.range_max_m);
+    let quantum = settings.range_resolution_m;
+    let ranges_m = exact
+        .into_iter()
+        .map(|hit| {
+            let noise = settings.range_noise.sample(rng);
+            let drop = settings.dropout_prob > 0.0 && rng.random::<f64>() < settings.dropout_prob;
+            match hit {
+                Some(t) if !drop => {
+                    let r = (t + settings.range_bias_m + noise).max(0.0);
+                    let r = if quantum > 0.0 {
+                        (r / quantum).round() * quantum
+                    } else {
+                        r
+                    };
+                    r.min(settings.range_max_m)
+                }
+                _ => settings.range_max_m,
+            }
+        })
+        .collect();
+    LaserScan {
+        stamp_s,
+        angle_min_rad: settings.angle_min_rad,
+        angle_increment_rad: settings.angle_increment_rad,
+        range_min_m: settings.range_min_m,
+        range_max_m: settings.range_max_m,
+        ranges_m,
+    }
+}

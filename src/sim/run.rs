@@ -1,0 +1,631 @@
+//! The simulation loop: LiDAR -> perception -> controller -> unicycle, through every corridor
+//! in a serpentine (corridor 0 up, 1 down, ...), with end-of-row turns around a pivot tree.
+//!
+//! Navigation (what the robot knows: the scans, its commands and wheel odometry, the number of
+//! corridors and the nominal spacings):
+//! - **Corridor**: the Section 3.2 law on the perception's row lines. The robot keeps the
+//!   farthest tree seen ahead on the side it will turn to (right after an up corridor, left
+//!   after a down one), carried between scans by odometry and refreshed by fully seen trunk
+//!   detections. When that tree comes abeam and no farther one has appeared, the row has
+//!   ended and it becomes the pivot.
+//! - **Turn**: a virtual circular corridor of radius half the measured corridor width around
+//!   the pivot: lateral error `|pivot| - R` (sign by side), heading error against the circle's
+//!   tangent, the same law plus the curvature feed-forward `+-v / R`. The turn ends after a
+//!   half turn by odometry; the robot then follows the next corridor.
+//!
+//! Termination: every corridor traversed (`Completed`), a trunk touched (`Collided`), no row
+//! seen for `lost_timeout_s` or a turn lasting three times its expected duration (`Lost`),
+//! or the simulated-time bound (`TimedOut`).
+
+use super::lidar::{self, LidarSettings};
+use super::robot::{ControllerSettings, OdometrySettings, Pose, control};
+use super::world::{Circle, ClutterSettings, World};
+use super::{Error, grove_gen::validate_grove};
+use crate::grove::{Grove, Point, TreeId};
+use crate::perception::{LogRecord, NavPhase, Perception, PerceptionSettings, Side};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::f64::consts::PI;
+
+/// Everything a run needs besides the grove and the seed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SimSettings {
+    /// The scanner. Default: MobileSim's SICK LMS-200.
+    pub lidar: LidarSettings,
+    /// Controller gains and robot limits.
+    pub controller: ControllerSettings,
+    /// Wheel odometry error.
+    pub odometry: OdometrySettings,
+    /// Clutter along the rows. Default none.
+    pub clutter: ClutterSettings,
+    /// Perception settings; `None` (default): [`PerceptionSettings::for_layout`] with the
+    /// grove's nominal spacings and mean trunk radius ([`nominal_layout`]).
+    pub perception: Option<PerceptionSettings>,
+    /// The robot starts this far before the first rung of corridor 0, metres. Default 2.
+    pub start_offset_m: f64,
+    /// Give up after this long without seeing the rows, seconds. Default 3.
+    pub lost_timeout_s: f64,
+    /// Simulated-time bound, seconds; `None` (default): three times the serpentine's length
+    /// at v_max plus 60 s.
+    pub max_time_s: Option<f64>,
+}
+
+impl Default for SimSettings {
+    fn default() -> Self {
+        SimSettings {
+            lidar: LidarSettings::default(),
+            controller: ControllerSettings::default(),
+            odometry: OdometrySettings::default(),
+            clutter: ClutterSettings::default(),
+            perception: None,
+            start_offset_m: 2.0,
+            lost_timeout_s: 3.0,
+            max_time_s: None,
+        }
+    }
+}
+
+impl SimSettings {
+    /// Check every setting.
+    pub fn validate(&self) -> Result<(), Error> {
+        self.lidar.validate()?;
+        self.controller.validate()?;
+        self.clutter.validate()?;
+        if let Some(p) = &self.perception {
+            p.validate()?;
+        }
+        let bad = |what: &'static str, why: String| Err(Error::InvalidSettings { what, why });
+        for (what, v) in [
+            ("odometry.distance_fraction", self.odometry.distance_fraction),
+            ("odometry.rotation_fraction", self.odometry.rotation_fraction),
+        ] {
+            if !(v.is_finite() && (0.0..0.5).contains(&v)) {
+                return bad(what, format!("{v}: must be in [0, 0.5)"));
+            }
+        }
+        if !(self.start_offset_m.is_finite() && self.start_offset_m >= 0.0) {
+            return bad("start_offset_m", format!("{}: must be >= 0", self.start_offset_m));
+        }
+        if !(self.lost_timeout_s.is_finite() && self.lost_timeout_s > 0.0) {
+            return bad("lost_timeout_s", format!("{}: must be positive", self.lost_timeout_s));
+        }
+        if let Some(t) = self.max_time_s
+            && !(t.is_finite() && t > 0.0)
+        {
+            return bad("max_time_s", format!("{t}: must be positive"));
+        }
+        Ok(())
+    }
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum RunStatus {
+    /// Every corridor was traversed.
+    Completed,
+    /// The robot body touched a trunk.
+    Collided {
+        /// When, seconds.
+        at_s: f64,
+        /// The trunk's grid site.
+        tree: Option<TreeId>,
+    },
+    /// The robot lost the rows (or a turn did not finish).
+    Lost {
+        /// When, seconds.
+        at_s: f64,
+        /// What the robot was doing.
+        phase: NavPhase,
+    },
+    /// The simulated-time bound was reached.
+    TimedOut {
+        /// The bound, seconds.
+        at_s: f64,
+    },
+    /// The observer stopped the run.
+    Aborted {
+        /// When, seconds.
+        at_s: f64,
+    },
+}
+
+/// Summary of a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunReport {
+    /// How the run ended.
+    pub status: RunStatus,
+    /// Corridors followed to their end.
+    pub corridors_traversed: usize,
+    /// Corridors of the grove (rows - 1).
+    pub corridors: usize,
+    /// Scans taken.
+    pub scans: usize,
+    /// Simulated time, seconds.
+    pub duration_s: f64,
+    /// Distance driven, metres.
+    pub distance_m: f64,
+    /// Smallest distance between the robot body and a trunk surface, metres.
+    pub min_clearance_m: f64,
+    /// Largest distance from the true corridor centre line while following a corridor
+    /// (between its first and last rung), metres.
+    pub max_lateral_error_m: f64,
+    /// RMS of that distance, metres.
+    pub rms_lateral_error_m: f64,
+    /// Scans in corridors whose view held at least one virtual tree.
+    pub scans_with_virtual_trees: usize,
+}
+
+/// A run's output kept in memory.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimRun {
+    /// The scan log (what the robot records).
+    pub records: Vec<LogRecord>,
+    /// True pose at each scan.
+    pub truth_poses: Vec<Pose>,
+    /// The robot's dead-reckoned wheel-odometry pose at each scan.
+    pub odometry: Vec<Pose>,
+    /// The clutter placed in the world (truth).
+    pub clutter: Vec<Circle>,
+    /// Summary.
+    pub report: RunReport,
+}
+
+/// Where a streaming run sends each scan.
+pub trait RunSink {
+    /// One scan: the record, the true pose and the odometry pose. Return `false` to stop.
+    fn record(&mut self, record: LogRecord, truth: Pose, odometry: Pose) -> bool;
+}
+
+/// Progress of a run, given to the observer about once a simulated second.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Progress {
+    /// Simulated time, seconds.
+    pub sim_time_s: f64,
+    /// Corridors traversed so far.
+    pub corridors_traversed: usize,
+    /// Corridors in the grove.
+    pub corridors: usize,
+    /// Scans so far.
+    pub scans: usize,
+}
+
+struct Collect {
+    records: Vec<LogRecord>,
+    truth: Vec<Pose>,
+    odo: Vec<Pose>,
+}
+
+impl RunSink for Collect {
+    fn record(&mut self, record: LogRecord, truth: Pose, odometry: Pose) -> bool {
+        self.records.push(record);
+        self.truth.push(truth);
+        self.odo.push(odometry);
+        true
+    }
+}
+
+/// Nominal layout of a grove as the robot would be told it: mean row spacing, mean tree
+/// spacing and mean trunk radius.
+pub fn nominal_layout(grove: &Grove) -> (f64, f64, f64) {
+    let t = grove.trees_per_row;
+    let at = |r: usize, p: usize| grove.trees[r * t + p].pos;
+    let dist = |a: Point, b: Point| (a[0] - b[0]).hypot(a[1] - b[1]);
+    let (mut rs, mut nr) = (0.0, 0);
+    let (mut ts, mut nt) = (0.0, 0);
+    for r in 0..grove.rows {
+        for p in 0..t {
+            if r + 1 < grove.rows {
+                rs += dist(at(r, p), at(r + 1, p));
+                nr += 1;
+            }
+            if p + 1 < t {
+                ts += dist(at(r, p), at(r, p + 1));
+                nt += 1;
+            }
+        }
+    }
+    let present: Vec<f64> = grove
+        .trees
+        .iter()
+        .filter(|t| !t.missing)
+        .map(|t| t.radius_m)
+        .collect();
+    let radius = present.iter().sum::<f64>() / present.len().max(1) as f64;
+    (rs / nr.max(1) as f64, ts / nt.max(1) as f64, radius)
+}
+
+/// Simulate a run through every corridor of `grove`, keeping everything in memory.
+pub fn simulate(grove: &Grove, settings: &SimSettings, seed: u64) -> Result<SimRun, Error> {
+    let mut sink = Collect {
+        records: Vec::new(),
+        truth: Vec::new(),
+        odo: Vec::new(),
+    };
+    let (report, clutter) = simulate_into(grove, settings, seed, &mut sink, &mut |_| true)?;
+    Ok(SimRun {
+        records: sink.records,
+        truth_poses: sink.truth,
+        odometry: sink.odo,
+        clutter,
+        report,
+    })
+}
+
+enum Mode {
+    Corridor {
+        index: usize,
+        reversed: bool,
+    },
+    Turn {
+        from: usize,
+        to: usize,
+        /// +1: left turn (pivot on the left), -1: right turn.
+        dir: f64,
+        radius: f64,
+        turned: f64,
+        elapsed: f64,
+        expected: f64,
+    },
+}
+
+/// Distance from `p` to the centre line of corridor `j` when `p` projects inside it.
+fn centre_line_error(grove: &Grove, j: usize, p: Point) -> Option<f64> {
+    let t = grove.trees_per_row;
+    let mid = |n: usize| {
+        let a = grove.trees[j * t + n].pos;
+        let b = grove.trees[(j + 1) * t + n].pos;
+        [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0]
+    };
+    let mut best: Option<f64> = None;
+    for n in 0..t - 1 {
+        let (a, b) = (mid(n), mid(n + 1));
+        let d = [b[0] - a[0], b[1] - a[1]];
+        let len2 = d[0] * d[0] + d[1] * d[1];
+        if len2 <= 0.0 {
+            continue;
+        }
+        let s = ((p[0] - a[0]) * d[0] + (p[1] - a[1]) * d[1]) / len2;
+        if (0.0..=1.0).contains(&s) {
+            let e = (p[0] - a[0] - s * d[0]).hypot(p[1] - a[1] - s * d[1]);
+            if best.is_none_or(|b| e < b) {
+                best = Some(e);
+            }
+        }
+    }
+    best
+}
+
+/// Motion over `dt` at `(v, w)` in the robot frame: `(dx, dy, dtheta)`.
+fn arc(v: f64, w: f64, dt: f64) -> (f64, f64, f64) {
+    let th = w * dt;
+    if th.abs() < 1e-9 {
+        (v * dt, 0.0, th)
+    } else {
+        (v / w * th.sin(), v / w * (1.0 - th.cos()), th)
+    }
+}
+
+/// Express a world-fixed point, given in the old robot frame, in the frame after `motion`.
+fn carry(p: Point, (dx, dy, th): (f64, f64, f64)) -> Point {
+    let q = [p[0] - dx, p[1] - dy];
+    let (s, c) = th.sin_cos();
+    [c * q[0] + s * q[1], -s * q[0] + c * q[1]]
+}
+
+/// Simulate a run, streaming every scan to `sink`; `observer` sees progress and may stop the
+/// run by returning `false`. Returns the report and the clutter placed.
+pub fn simulate_into(
+    grove: &Grove,
+    settings: &SimSettings,
+    seed: u64,
+    sink: &mut dyn RunSink,
+    observer: &mut dyn FnMut(&Progress) -> bool,
+) -> Result<(RunReport, Vec<Circle>), Error> {
+    validate_grove(grove)?;
+    settings.validate()?;
+    let (row_m, tree_m, radius_m) = nominal_layout(grove);
+    let psettings = settings
+        .perception
+        .clone()
+        .unwrap_or_else(|| PerceptionSettings::for_layout(row_m, tree_m, radius_m));
+    let mut perception = Perception::new(psettings)?;
+    let world = World::new(grove, &settings.clutter, seed)?;
+    let clutter: Vec<Circle> = world.circles().iter().filter(|c| !c.trunk).copied().collect();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let ctl = &settings.controller;
+    let dt = 1.0 / settings.lidar.rate_hz;
+    let corridors = grove.rows - 1;
+    let t = grove.trees_per_row;
+    let row_len = (0..grove.rows)
+        .map(|r| {
+            let (a, b) = (grove.trees[r * t].pos, grove.trees[r * t + t - 1].pos);
+            (a[0] - b[0]).hypot(a[1] - b[1])
+        })
+        .fold(0.0, f64::max);
+    let path_len = corridors as f64 * (row_len + PI * row_m / 2.0) + settings.start_offset_m;
+    let max_time = settings
+        .max_time_s
+        .unwrap_or(3.0 * path_len / ctl.v_max_mps + 60.0);
+
+    // Start pose: on corridor 0's centre line, start_offset before its first rung.
+    let m0 = {
+        let (a, b) = (grove.trees[0].pos, grove.trees[t].pos);
+        [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0]
+    };
+    let m1 = {
+        let (a, b) = (grove.trees[1].pos, grove.trees[t + 1].pos);
+        [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0]
+    };
+    let heading0 = (m1[1] - m0[1]).atan2(m1[0] - m0[0]);
+    let mut pose = [
+        m0[0] - settings.start_offset_m * heading0.cos(),
+        m0[1] - settings.start_offset_m * heading0.sin(),
+        heading0,
+    ];
+    let mut odo = pose;
+    let mut mode = Mode::Corridor {
+        index: 0,
+        reversed: false,
+    };
+    let mut v_now = 0.0;
+    let mut time = 0.0;
+    let mut scans = 0usize;
+    let mut distance = 0.0;
+    let mut traversed = 0usize;
+    let mut min_clear = f64::INFINITY;
+    let mut max_lat: f64 = 0.0;
+    let (mut lat2, mut nlat) = (0.0, 0usize);
+    let mut virtual_scans = 0usize;
+    let mut lost_for = 0.0;
+    let mut pivot: Option<Point> = None;
+    let mut width_sum = (0.0, 0usize);
+    let mut next_progress = 0.0;
+    let status = loop {
+        // Truth checks at the current pose.
+        let p = [pose[0], pose[1]];
+        if let Some(c) = world.clearance(p, 2.0 * row_m.max(tree_m)) {
+            let clear = c - ctl.body_radius_m;
+            min_clear = min_clear.min(clear);
+            if clear < 0.0 {
+                let tree = grove
+                    .trees
+                    .iter()
+                    .filter(|tr| !tr.missing)
+                    .min_by(|a, b| {
+                        let da = (a.pos[0] - p[0]).hypot(a.pos[1] - p[1]);
+                        let db = (b.pos[0] - p[0]).hypot(b.pos[1] - p[1]);
+                        da.total_cmp(&db)
+                    })
+                    .map(|tr| tr.id);
+                break RunStatus::Collided { at_s: time, tree };
+            }
+        }
+        if let Mode::Corridor { index, .. } = mode
+            && let Some(e) = centre_line_error(grove, index, p)
+        {
+            max_lat = max_lat.max(e);
+            lat2 += e * e;
+            nlat += 1;
+        }
+        if time > max_time {
+            break RunStatus::TimedOut { at_s: time };
+        }
+        if time >= next_progress {
+            next_progress += 1.0;
+            let prog = Progress {
+                sim_time_s: time,
+                corridors_traversed: traversed,
+                corridors,
+                scans,
+            };
+            if !observer(&prog) {
+                break RunStatus::Aborted { at_s: time };
+            }
+        }
+        // Sense.
+        let phase = match mode {
+            Mode::Corridor { index, reversed } => NavPhase::Corridor { index, reversed },
+            Mode::Turn { from, to, .. } => NavPhase::Turn { from, to },
+        };
+        let record = LogRecord {
+            scan: lidar::scan(&settings.lidar, &world, pose, time, &mut rng),
+            phase,
+        };
+        let view = perception.process_record(&record)?;
+        let truth = Pose {
+            stamp_s: time,
+            x_m: pose[0],
+            y_m: pose[1],
+            heading_rad: pose[2],
+        };
+        let odo_pose = Pose {
+            stamp_s: time,
+            x_m: odo[0],
+            y_m: odo[1],
+            heading_rad: odo[2],
+        };
+        scans += 1;
+        if !sink.record(record, truth, odo_pose) {
+            break RunStatus::Aborted { at_s: time };
+        }
+        // Decide.
+        let (v_cmd, w_cmd) = match &mut mode {
+            Mode::Corridor { reversed, .. } => {
+                let pivot_side = if *reversed { Side::Left } else { Side::Right };
+                match (view, perception.rows()) {
+                    (Some(view), Some(lines)) => {
+                        lost_for = 0.0;
+                        if view.trees.iter().any(|tr| tr.virtual_tree) {
+                            virtual_scans += 1;
+                        }
+                        width_sum.0 += lines.width_m();
+                        width_sum.1 += 1;
+                        let spacing = view.spacing_m;
+                        let farthest = view
+                            .trees
+                            .iter()
+                            .filter(|tr| tr.side == pivot_side && !tr.virtual_tree)
+                            .max_by(|a, b| a.pos[0].total_cmp(&b.pos[0]));
+                        match (pivot, farthest) {
+                            (None, Some(f)) => pivot = Some(f.pos),
+                            (Some(pv), Some(f)) if f.pos[0] > pv[0] + 0.5 * spacing => {
+                                pivot = Some(f.pos)
+                            }
+                            _ => {}
+                        }
+                        control(ctl, lines.lateral_error_m(), lines.heading_error_rad(), f64::MAX)
+                    }
+                    _ => {
+                        lost_for += dt;
+                        if lost_for > settings.lost_timeout_s {
+                            break RunStatus::Lost {
+                                at_s: time,
+                                phase,
+                            };
+                        }
+                        (v_now * 0.5, 0.0)
+                    }
+                }
+            }
+            Mode::Turn {
+                dir,
+                radius,
+                elapsed,
+                expected,
+                ..
+            } => {
+                *elapsed += dt;
+                if *elapsed > 3.0 * *expected {
+                    break RunStatus::Lost {
+                        at_s: time,
+                        phase,
+                    };
+                }
+                let Some(pv) = pivot else {
+                    break RunStatus::Lost {
+                        at_s: time,
+                        phase,
+                    };
+                };
+                let rho = pv[0].hypot(pv[1]);
+                let (x_err, tangent) = if *dir < 0.0 {
+                    (rho - *radius, [-pv[1] / rho, pv[0] / rho])
+                } else {
+                    (*radius - rho, [pv[1] / rho, -pv[0] / rho])
+                };
+                let phi = -tangent[1].atan2(tangent[0]);
+                let v_cap = 0.8 * ctl.w_max_radps * *radius;
+                let (v, w) = control(ctl, x_err, phi, v_cap);
+                (v, (w + *dir * v / *radius).clamp(-ctl.w_max_radps, ctl.w_max_radps))
+            }
+        };
+        // Act: acceleration limits, true motion, odometry.
+        let v = if v_cmd > v_now {
+            v_cmd.min(v_now + ctl.accel_mps2 * dt)
+        } else {
+            v_cmd.max(v_now - ctl.decel_mps2 * dt)
+        };
+        v_now = v;
+        let w = w_cmd;
+        let (dx, dy, dth) = arc(v, w, dt);
+        let (s0, c0) = pose[2].sin_cos();
+        pose = [
+            pose[0] + c0 * dx - s0 * dy,
+            pose[1] + s0 * dx + c0 * dy,
+            crate::grove::wrap_angle(pose[2] + dth),
+        ];
+        distance += v * dt;
+        let ed: f64 = rng.random_range(-1.0..=1.0) * settings.odometry.distance_fraction;
+        let er: f64 = rng.random_range(-1.0..=1.0) * settings.odometry.rotation_fraction;
+        let odo_motion = arc(v * (1.0 + ed), w * (1.0 + er), dt);
+        let (so, co) = odo[2].sin_cos();
+        odo = [
+            odo[0] + co * odo_motion.0 - so * odo_motion.1,
+            odo[1] + so * odo_motion.0 + co * odo_motion.1,
+            crate::grove::wrap_angle(odo[2] + odo_motion.2),
+        ];
+        time += dt;
+        // The robot's bookkeeping (odometry only).
+        if let Some(pv) = pivot {
+            let mut q = carry(pv, odo_motion);
+            // Refresh with a fully seen trunk near the prediction.
+            let refresh = perception
+                .trunks()
+                .iter()
+                .filter(|tr| !tr.partial)
+                .map(|tr| carry(tr.centre, odo_motion))
+                .filter(|c| (c[0] - q[0]).hypot(c[1] - q[1]) < 0.4)
+                .min_by(|a, b| {
+                    let da = (a[0] - q[0]).hypot(a[1] - q[1]);
+                    let db = (b[0] - q[0]).hypot(b[1] - q[1]);
+                    da.total_cmp(&db)
+                });
+            if let Some(c) = refresh {
+                q = c;
+            }
+            pivot = Some(q);
+        }
+        match &mut mode {
+            Mode::Corridor { index, reversed } => {
+                if let Some(pv) = pivot
+                    && pv[0] <= 0.0
+                {
+                    traversed += 1;
+                    if *index + 1 >= corridors {
+                        break RunStatus::Completed;
+                    }
+                    let radius = if width_sum.1 > 0 {
+                        width_sum.0 / width_sum.1 as f64 / 2.0
+                    } else {
+                        row_m / 2.0
+                    };
+                    let dir = if *reversed { 1.0 } else { -1.0 };
+                    let (from, to) = (*index, *index + 1);
+                    let expected = PI * radius / ctl.v_max_mps.min(0.8 * ctl.w_max_radps * radius);
+                    mode = Mode::Turn {
+                        from,
+                        to,
+                        dir,
+                        radius,
+                        turned: 0.0,
+                        elapsed: 0.0,
+                        expected,
+                    };
+                    width_sum = (0.0, 0);
+                }
+            }
+            Mode::Turn {
+                to, dir, turned, ..
+            } => {
+                *turned += odo_motion.2;
+                if *dir * *turned >= PI {
+                    let to = *to;
+                    mode = Mode::Corridor {
+                        index: to,
+                        reversed: to % 2 == 1,
+                    };
+                    pivot = None;
+                    lost_for = 0.0;
+                }
+            }
+        }
+    };
+    let report = RunReport {
+        status,
+        corridors_traversed: traversed,
+        corridors,
+        scans,
+        duration_s: time,
+        distance_m: distance,
+        min_clearance_m: min_clear,
+        max_lateral_error_m: max_lat,
+        rms_lateral_error_m: if nlat > 0 {
+            (lat2 / nlat as f64).sqrt()
+        } else {
+            0.0
+        },
+        scans_with_virtual_trees: virtual_scans,
+    };
+    Ok((report, clutter))
+}
