@@ -7,9 +7,14 @@
 //! radians, counter-clockwise.
 
 mod geometry;
+mod reduced;
 mod types;
 
 pub use geometry::{CorridorGeometryError, corridor_obs_exact, wrap_angle};
+pub use reduced::{
+    CHUNK, Elimination, ReducedError, ReducedMultipliers, ReducedSettings, ReducedSolution,
+    ReducedStatus, corridor_obs_flat, solve_reduced,
+};
 pub use types::{
     CellObs, CornerTrees, CorridorObs, Grove, MappedTree, MeasurementSet, Obs, Point, Tree, TreeId,
     TreeMap,

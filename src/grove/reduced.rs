@@ -1,0 +1,891 @@
+//! The paper's hand-reduced 4N+1 system for one horizontal corridor (Section 5.1, Appendix A.1).
+//!
+//! The full horizontal problem has the 9N+1 measured quantities of [`CorridorObs`], the base
+//! heading `theta0` (the gauge: only `p_0` and `p_N` are known, so the world direction of the
+//! base `p_0 -> q_0` is a free unknown) and 5N+2 constraint rows: basic `h_n`, framing `f_n`,
+//! rectification `phi_n` and the 2-D alignment `g`. Its KKT system has 14N+4 equations.
+//!
+//! The reduction keeps `Gamma = {alpha_1..N, gamma_1..N, d1_1..N-1, ell_0..N, mu}` (4N+1
+//! unknowns) and obtains every other primal and dual variable from them in closed form:
+//!
+//! | dependent | from | paper |
+//! |---|---|---|
+//! | `d1_N` | alignment, chord form `abs(p_N) = abs(P_N - P_0)` | (32), gauge-corrected |
+//! | `beta_n`, `d2_n` | framing `f_n` (polar form of `q_n - q_{n-1}`) | (28) |
+//! | `vartheta_n` | basic `h_n` | (26) |
+//! | `varsigma_n`, `delta_n` | rectification `phi_n` | (29) |
+//! | `lambda_h` | stationarity in `vartheta` | (27) |
+//! | `lambda_phi` | stationarity in `varsigma`, `delta` | (30) |
+//! | `lambda_g` | stationarity in `theta0`: `lambda_g = mu R(theta0) p_N / abs(p_N)` | (gauge) |
+//! | `lambda_f` | stationarity in `beta`, `d2` ([`Elimination::Orthogonal`]) or in `d1`, `d2` ([`Elimination::Paper`]) | (31) |
+//!
+//! The 4N+1 remaining equations are the stationarity conditions in `alpha`, `gamma`, `ell`
+//! and either `d1` (orthogonal elimination) or `beta` (the paper's). They are solved by
+//! Newton's method; the dense Jacobian comes from num-dual dual numbers seeded in chunks of
+//! [`CHUNK`] directions, and each step is a dense LU solve (faer). The derivation, each
+//! equation's correspondence to the paper and the paper's typos are in `docs/reduced.md`.
+//!
+//! The paper's elimination of `lambda_f` solves, per cell, a 2x2 system with determinant
+//! `sin(hq_i - hp_i)`: exactly zero for parallel rows. The default orthogonal elimination
+//! uses the stationarity in `beta` instead, which gives `lambda_f` in the orthonormal basis
+//! `(u(hq_i), J u(hq_i))` of the right row: it has no such singularity.
+
+use num_dual::{DualNum, DualSVec64};
+use std::f64::consts::PI;
+
+use super::geometry::wrap_angle;
+use super::types::{CellObs, CorridorObs, Obs, Point};
+
+/// Number of Jacobian columns seeded per dual-number pass.
+pub const CHUNK: usize = 16;
+
+/// Which stationarity equations eliminate the framing multipliers `lambda_f`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Elimination {
+    /// From the stationarity in `beta_i` and `d2_i`: `lambda_f` in the orthonormal frame of
+    /// the right row (well conditioned for parallel rows). The stationarity in `d1` stays in
+    /// the reduced system.
+    Orthogonal,
+    /// The paper's eq. (31): from the stationarity in `d1_i` and `d2_i`, a 2x2 system with
+    /// determinant `sin(hq_i - hp_i)`. The stationarity in `beta` stays in the reduced system.
+    /// Singular for parallel rows: a cell with `abs(det) < min_det` ends the solve with
+    /// [`ReducedStatus::Singular`].
+    Paper,
+}
+
+/// Settings of the reduced Newton solver.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReducedSettings {
+    /// Maximum number of Newton iterations. Default 30.
+    pub max_iter: usize,
+    /// Stop when every scaled residual (in units of its variable: rad or m) is at most this.
+    /// Default 1e-11.
+    pub tol: f64,
+    /// How `lambda_f` is eliminated. Default [`Elimination::Orthogonal`].
+    pub elimination: Elimination,
+    /// Smallest `abs(sin(hq_i - hp_i))` accepted by [`Elimination::Paper`]. Default 1e-8.
+    pub min_det: f64,
+}
+
+impl Default for ReducedSettings {
+    fn default() -> Self {
+        Self {
+            max_iter: 30,
+            tol: 1e-11,
+            elimination: Elimination::Orthogonal,
+            min_det: 1e-8,
+        }
+    }
+}
+
+impl ReducedSettings {
+    /// Check the settings.
+    pub fn validate(&self) -> Result<(), ReducedError> {
+        if self.max_iter == 0 {
+            return Err(ReducedError::Settings("max_iter must be at least 1".into()));
+        }
+        if !(self.tol.is_finite() && self.tol > 0.0) {
+            return Err(ReducedError::Settings(format!(
+                "tol must be finite and positive (got {})",
+                self.tol
+            )));
+        }
+        if !(self.min_det.is_finite() && self.min_det >= 0.0) {
+            return Err(ReducedError::Settings(format!(
+                "min_det must be finite and non-negative (got {})",
+                self.min_det
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// Bad input to the reduced solver.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ReducedError {
+    /// The corridor has no cells.
+    #[error("the corridor has no cells (N = 0)")]
+    NoCells,
+    /// A measurement's mean is not finite.
+    #[error("{quantity} of cell {cell} is not finite (mean {mean})")]
+    NonFiniteMean {
+        /// Quantity name (`alpha`, `d1`, ...).
+        quantity: &'static str,
+        /// Cell index 1..=N (0 for `ell0`).
+        cell: usize,
+        /// The offending value.
+        mean: f64,
+    },
+    /// A measurement's variance is not finite and positive.
+    #[error("{quantity} of cell {cell} has variance {var}; it must be finite and > 0")]
+    BadVariance {
+        /// Quantity name (`alpha`, `d1`, ...).
+        quantity: &'static str,
+        /// Cell index 1..=N (0 for `ell0`).
+        cell: usize,
+        /// The offending variance.
+        var: f64,
+    },
+    /// The known end points are not finite or coincide.
+    #[error("the known ends p_0 = {p0:?} and p_N = {pn:?} must be finite and distinct")]
+    BadEnds {
+        /// Known first tree of the left row.
+        p0: Point,
+        /// Known last tree of the left row.
+        pn: Point,
+    },
+    /// Invalid settings.
+    #[error("invalid reduced-solver settings: {0}")]
+    Settings(String),
+}
+
+/// How the reduced Newton iterations ended.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ReducedStatus {
+    /// All scaled residuals are below tolerance.
+    Converged,
+    /// The iteration limit was reached; the last iterate is returned.
+    MaxIterations,
+    /// The reduced Jacobian or an elimination is singular: use the full KKT path instead.
+    Singular {
+        /// What broke down, in words (which cell, which elimination).
+        reason: String,
+    },
+    /// No step could reduce the residual (or the dependent variables could not be formed
+    /// along the Newton direction): the measurements may contradict the known ends grossly.
+    Stalled {
+        /// Scaled residual (infinity norm) at the last iterate.
+        residual: f64,
+    },
+}
+
+/// Lagrange multipliers of the full problem recovered from the reduced solution, for the
+/// Lagrangian `sum dx^2 / V + sum lambda^T c` (the paper's convention, eq. (7)).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReducedMultipliers {
+    /// `lambda_h[n-1]` for the basic constraint
+    /// `h_n = alpha_n - beta_n + gamma_n + vartheta_n - gamma_{n-1} - vartheta_{n-1}` (with
+    /// `gamma_0 = pi`, `vartheta_0 = 0`).
+    pub h: Vec<f64>,
+    /// `f[n-1]` for the framing constraint `f_n = p_n - ell_n u(hp_n + gamma_n) - q_n`
+    /// (base frame: origin `p_0`, x along `p_0 -> q_0`).
+    pub f: Vec<Point>,
+    /// `phi[n-1]` for the rectification constraint, written in cell n's frame (rotated by
+    /// `-hp_{n-1}`): `d1_n u(alpha_n) - ell_n u(alpha_n + gamma_n) + delta_n u(varsigma_n +
+    /// gamma_{n-1}) = 0`.
+    pub phi: Vec<Point>,
+    /// For the alignment `P_0 + R(theta0) p_N - P_N = 0` (world frame).
+    pub g: Point,
+}
+
+/// The reduced solver's result.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReducedSolution {
+    /// How the iterations ended.
+    pub status: ReducedStatus,
+    /// Corrected quantities (means replaced; variances and counts as observed).
+    pub adjusted: CorridorObs,
+    /// Left-row trees `p_0..=p_N` in the world frame.
+    pub p: Vec<Point>,
+    /// Right-row trees `q_0..=q_N` in the world frame.
+    pub q: Vec<Point>,
+    /// World direction of the base `p_0 -> q_0` (the gauge unknown), radians.
+    pub heading_rad: f64,
+    /// Multipliers of the full problem.
+    pub multipliers: ReducedMultipliers,
+    /// Newton iterations taken.
+    pub iterations: usize,
+    /// Final scaled residual of the 4N+1 equations (infinity norm, rad or m).
+    pub residual: f64,
+    /// Smallest `abs(sin(hq_i - hp_i))` over the cells at the last iterate: the determinant
+    /// of the paper's elimination (31).
+    pub min_abs_sin: f64,
+}
+
+impl ReducedSolution {
+    /// The sum of weighted squared corrections `sum dx^2 / V` (the objective (1)).
+    pub fn pvv(&self, obs: &CorridorObs) -> f64 {
+        corridor_obs_flat(obs)
+            .iter()
+            .zip(corridor_obs_flat(&self.adjusted))
+            .map(|(o, a)| {
+                let dx = a.mean - o.mean;
+                dx * dx / o.var
+            })
+            .sum()
+    }
+}
+
+/// Every observation of a corridor in a fixed order: `ell0`, then per cell `alpha, beta,
+/// gamma, vartheta, varsigma, d1, d2, delta, ell`.
+pub fn corridor_obs_flat(obs: &CorridorObs) -> Vec<Obs> {
+    let mut out = Vec::with_capacity(1 + 9 * obs.cells.len());
+    out.push(obs.ell0);
+    for c in &obs.cells {
+        out.extend_from_slice(&[
+            c.alpha, c.beta, c.gamma, c.vartheta, c.varsigma, c.d1, c.d2, c.delta, c.ell,
+        ]);
+    }
+    out
+}
+
+/// Observed means and variances, one vector per quantity.
+struct Data {
+    n: usize,
+    /// Chord `abs(P_N - P_0)`.
+    chord: f64,
+    alpha: Vec<(f64, f64)>,
+    beta: Vec<(f64, f64)>,
+    gamma: Vec<(f64, f64)>,
+    vartheta: Vec<(f64, f64)>,
+    varsigma: Vec<(f64, f64)>,
+    d1: Vec<(f64, f64)>,
+    d2: Vec<(f64, f64)>,
+    delta: Vec<(f64, f64)>,
+    /// `ell_0..=ell_N`.
+    ell: Vec<(f64, f64)>,
+}
+
+impl Data {
+    fn new(obs: &CorridorObs, chord: f64) -> Result<Self, ReducedError> {
+        let n = obs.cells.len();
+        if n == 0 {
+            return Err(ReducedError::NoCells);
+        }
+        let check = |quantity: &'static str, cell: usize, o: Obs| {
+            if !o.mean.is_finite() {
+                return Err(ReducedError::NonFiniteMean {
+                    quantity,
+                    cell,
+                    mean: o.mean,
+                });
+            }
+            if !(o.var.is_finite() && o.var > 0.0) {
+                return Err(ReducedError::BadVariance {
+                    quantity,
+                    cell,
+                    var: o.var,
+                });
+            }
+            Ok((o.mean, o.var))
+        };
+        let pick = |quantity: &'static str, get: fn(&CellObs) -> Obs| {
+            obs.cells
+                .iter()
+                .enumerate()
+                .map(|(i, c)| check(quantity, i + 1, get(c)))
+                .collect::<Result<Vec<_>, _>>()
+        };
+        let mut ell = vec![check("ell", 0, obs.ell0)?];
+        ell.extend(pick("ell", |c| c.ell)?);
+        Ok(Self {
+            n,
+            chord,
+            alpha: pick("alpha", |c| c.alpha)?,
+            beta: pick("beta", |c| c.beta)?,
+            gamma: pick("gamma", |c| c.gamma)?,
+            vartheta: pick("vartheta", |c| c.vartheta)?,
+            varsigma: pick("varsigma", |c| c.varsigma)?,
+            d1: pick("d1", |c| c.d1)?,
+            d2: pick("d2", |c| c.d2)?,
+            delta: pick("delta", |c| c.delta)?,
+            ell,
+        })
+    }
+
+    /// Number of reduced unknowns and equations, 4N+1.
+    fn dim(&self) -> usize {
+        4 * self.n + 1
+    }
+
+    /// The starting point: measured values, `mu = 0`.
+    fn start(&self) -> Vec<f64> {
+        let n = self.n;
+        let mut g = Vec::with_capacity(self.dim());
+        g.extend(self.alpha.iter().map(|a| a.0));
+        g.extend(self.gamma.iter().map(|a| a.0));
+        g.extend(self.d1[..n - 1].iter().map(|a| a.0));
+        g.extend(self.ell.iter().map(|a| a.0));
+        g.push(0.0);
+        g
+    }
+}
+
+/// Why the dependent variables could not be formed at a point.
+#[derive(Debug, Clone, PartialEq)]
+enum Breakdown {
+    /// The chord cannot be reached by the last left segment (no real `d1_N > 0`).
+    Alignment,
+    /// A dependent length vanished.
+    ZeroLength { what: &'static str, cell: usize },
+    /// The paper's 2x2 elimination is singular.
+    PaperSingular { cell: usize, det: f64 },
+}
+
+impl Breakdown {
+    fn describe(&self) -> String {
+        match self {
+            Self::Alignment => {
+                "the last left segment cannot reach the known end p_N (no real d1_N > 0)".into()
+            }
+            Self::ZeroLength { what, cell } => {
+                format!("the dependent length {what} of cell {cell} vanished")
+            }
+            Self::PaperSingular { cell, det } => format!(
+                "the paper's elimination (31) is singular at cell {cell}: \
+                 sin(hq - hp) = {det:.3e} (parallel rows); use Elimination::Orthogonal \
+                 or the full KKT path"
+            ),
+        }
+    }
+}
+
+type V2<D> = [D; 2];
+
+fn dot<D: DualNum<Primitive = f64> + Copy>(a: V2<D>, b: V2<D>) -> D {
+    a[0] * b[0] + a[1] * b[1]
+}
+
+/// Counter-clockwise quarter turn `J v`.
+fn perp<D: DualNum<Primitive = f64> + Copy>(v: V2<D>) -> V2<D> {
+    [-v[1], v[0]]
+}
+
+fn add<D: DualNum<Primitive = f64> + Copy>(a: V2<D>, b: V2<D>) -> V2<D> {
+    [a[0] + b[0], a[1] + b[1]]
+}
+
+fn sub<D: DualNum<Primitive = f64> + Copy>(a: V2<D>, b: V2<D>) -> V2<D> {
+    [a[0] - b[0], a[1] - b[1]]
+}
+
+fn scale<D: DualNum<Primitive = f64> + Copy>(s: D, a: V2<D>) -> V2<D> {
+    [a[0] * s, a[1] * s]
+}
+
+fn unit<D: DualNum<Primitive = f64> + Copy>(angle: D) -> V2<D> {
+    let (s, c) = angle.sin_cos();
+    [c, s]
+}
+
+/// Wrap an angle to (-pi, pi] by subtracting a constant (derivatives unchanged).
+fn wrap<D: DualNum<Primitive = f64> + Copy>(a: D) -> D {
+    let r = a.re();
+    a - (r - wrap_angle(r))
+}
+
+/// Everything the reduction computes at one point `Gamma`.
+struct Eval<D> {
+    /// The 4N+1 scaled residuals.
+    residual: Vec<D>,
+    /// Corrected quantities.
+    alpha: Vec<D>,
+    beta: Vec<D>,
+    gamma: Vec<D>,
+    vartheta: Vec<D>,
+    varsigma: Vec<D>,
+    d1: Vec<D>,
+    d2: Vec<D>,
+    delta: Vec<D>,
+    ell: Vec<D>,
+    /// Tree positions in the base frame.
+    p: Vec<V2<D>>,
+    q: Vec<V2<D>>,
+    lambda_h: Vec<D>,
+    lambda_f: Vec<V2<D>>,
+    lambda_phi: Vec<V2<D>>,
+    /// Alignment multiplier in the base frame, `mu p_N / abs(p_N)`.
+    lambda_g_base: V2<D>,
+    min_abs_sin: f64,
+}
+
+/// Form the dependent variables and the reduced residuals at `g` (layout: `alpha[0..N]`,
+/// `gamma[N..2N]`, `d1[2N..3N-1]` for cells 1..N-1, `ell[3N-1..4N]` for 0..=N, `mu` last).
+fn eval<D: DualNum<Primitive = f64> + Copy>(
+    data: &Data,
+    g: &[D],
+    elimination: Elimination,
+    min_det: f64,
+) -> Result<Eval<D>, Breakdown> {
+    let n = data.n;
+    let zero = D::from(0.0);
+    let alpha = g[0..n].to_vec();
+    let gamma = g[n..2 * n].to_vec();
+    let ell = g[3 * n - 1..4 * n].to_vec();
+    let mu = g[4 * n];
+    let mut d1: Vec<D> = g[2 * n..3 * n - 1].to_vec();
+
+    // Left row p_0..p_N (base frame), headings hp_n, with d1_N from the chord.
+    let mut p: Vec<V2<D>> = Vec::with_capacity(n + 1);
+    p.push([zero, zero]);
+    let mut hp = zero;
+    let mut up: Vec<V2<D>> = Vec::with_capacity(n); // u(hp_n)
+    let mut uw: Vec<V2<D>> = Vec::with_capacity(n); // u(hp_n + gamma_n)
+    for i in 0..n {
+        hp += alpha[i];
+        let u = unit(hp);
+        if i + 1 == n {
+            let b = dot(p[i], u);
+            let disc = b * b - dot(p[i], p[i]) + data.chord * data.chord;
+            if disc.re() <= 0.0 {
+                return Err(Breakdown::Alignment);
+            }
+            let last = disc.sqrt() - b;
+            if last.re() <= 0.0 {
+                return Err(Breakdown::Alignment);
+            }
+            d1.push(last);
+        }
+        p.push(add(p[i], scale(d1[i], u)));
+        up.push(u);
+        uw.push(unit(hp + gamma[i]));
+    }
+
+    // Right row from framing: q_n = p_n - ell_n u(hp_n + gamma_n), q_0 = (ell_0, 0).
+    let mut q: Vec<V2<D>> = Vec::with_capacity(n + 1);
+    q.push([ell[0], zero]);
+    for i in 0..n {
+        q.push(sub(p[i + 1], scale(ell[i + 1], uw[i])));
+    }
+    let mut d2 = Vec::with_capacity(n);
+    let mut eq: Vec<V2<D>> = Vec::with_capacity(n); // u(hq_n)
+    let mut beta = Vec::with_capacity(n);
+    let mut hq_prev = 0.0;
+    for i in 0..n {
+        let e = sub(q[i + 1], q[i]);
+        let len = dot(e, e).sqrt();
+        if len.re() <= 1e-12 {
+            return Err(Breakdown::ZeroLength {
+                what: "d2",
+                cell: i + 1,
+            });
+        }
+        let hq = e[1].atan2(e[0]);
+        let z = data.beta[i].0;
+        beta.push(wrap(hq - hq_prev - z) + z);
+        hq_prev = hq.re();
+        d2.push(len);
+        eq.push(scale(len.recip(), e));
+    }
+
+    // Basic constraints give vartheta (gamma_0 = pi, vartheta_0 = 0).
+    let mut vartheta = Vec::with_capacity(n);
+    for i in 0..n {
+        let (g_prev, t_prev) = if i == 0 {
+            (D::from(PI), zero)
+        } else {
+            (gamma[i - 1], vartheta[i - 1])
+        };
+        let z = data.vartheta[i].0;
+        vartheta.push(wrap(beta[i] - alpha[i] - gamma[i] + g_prev + t_prev - z) + z);
+    }
+
+    // Rectification gives delta, varsigma: delta_n u(varsigma_n + gamma_{n-1}) = r_n.
+    let mut delta = Vec::with_capacity(n);
+    let mut varsigma = Vec::with_capacity(n);
+    let mut ua: Vec<V2<D>> = Vec::with_capacity(n); // u(alpha_n)
+    let mut uag: Vec<V2<D>> = Vec::with_capacity(n); // u(alpha_n + gamma_n)
+    let mut ut: Vec<V2<D>> = Vec::with_capacity(n); // u(varsigma_n + gamma_{n-1})
+    for i in 0..n {
+        let a = unit(alpha[i]);
+        let ag = unit(alpha[i] + gamma[i]);
+        let r = sub(scale(ell[i + 1], ag), scale(d1[i], a));
+        let len = dot(r, r).sqrt();
+        if len.re() <= 1e-12 {
+            return Err(Breakdown::ZeroLength {
+                what: "delta",
+                cell: i + 1,
+            });
+        }
+        let g_prev = if i == 0 { D::from(PI) } else { gamma[i - 1] };
+        let z = data.varsigma[i].0;
+        varsigma.push(wrap(r[1].atan2(r[0]) - g_prev - z) + z);
+        delta.push(len);
+        ua.push(a);
+        uag.push(ag);
+        ut.push(scale(len.recip(), r));
+    }
+
+    // 2 dx / V of every measured quantity.
+    let grad = |x: D, (z, v): (f64, f64)| (x - z) * (2.0 / v);
+    let g_beta: Vec<D> = (0..n).map(|i| grad(beta[i], data.beta[i])).collect();
+    let g_d1: Vec<D> = (0..n).map(|i| grad(d1[i], data.d1[i])).collect();
+    let g_d2: Vec<D> = (0..n).map(|i| grad(d2[i], data.d2[i])).collect();
+
+    // lambda_h from the stationarity in vartheta (27).
+    let mut lambda_h = vec![zero; n];
+    let mut next = zero;
+    for i in (0..n).rev() {
+        next -= grad(vartheta[i], data.vartheta[i]);
+        lambda_h[i] = next;
+    }
+
+    // lambda_phi from the stationarity in varsigma and delta (30).
+    let lambda_phi: Vec<V2<D>> = (0..n)
+        .map(|i| {
+            let a = grad(delta[i], data.delta[i]);
+            let b = grad(varsigma[i], data.varsigma[i]) / delta[i];
+            scale(-D::from(1.0), add(scale(a, ut[i]), scale(b, perp(ut[i]))))
+        })
+        .collect();
+
+    // lambda_g from the stationarity in theta0: parallel to p_N.
+    let lambda_g_base = scale(mu * (1.0 / data.chord), p[n]);
+
+    // eta_i = sum_{k >= i} lambda_f,k (31).
+    let mut min_abs_sin = f64::INFINITY;
+    let mut eta: Vec<V2<D>> = vec![[zero, zero]; n + 1];
+    for i in 0..n {
+        let det = up[i][0] * eq[i][1] - up[i][1] * eq[i][0];
+        min_abs_sin = min_abs_sin.min(det.re().abs());
+    }
+    match elimination {
+        Elimination::Orthogonal => {
+            // Tangential part from d2, normal part from consecutive beta equations.
+            let b = |i: usize| g_beta[i] - lambda_h[i];
+            for i in 0..n {
+                let b_next = if i + 1 < n { b(i + 1) } else { zero };
+                let zeta = (b(i) - b_next) / d2[i];
+                eta[i] = add(scale(g_d2[i], eq[i]), scale(zeta, perp(eq[i])));
+            }
+        }
+        Elimination::Paper => {
+            for i in 0..n {
+                let det = up[i][0] * eq[i][1] - up[i][1] * eq[i][0];
+                if det.re().abs() < min_det || !det.re().is_finite() {
+                    return Err(Breakdown::PaperSingular {
+                        cell: i + 1,
+                        det: det.re(),
+                    });
+                }
+                let v1 = -g_d1[i] - dot(lambda_g_base, up[i]) - dot(lambda_phi[i], ua[i]);
+                let v2 = g_d2[i];
+                eta[i] = [
+                    (eq[i][1] * v1 - up[i][1] * v2) / det,
+                    (up[i][0] * v2 - eq[i][0] * v1) / det,
+                ];
+            }
+        }
+    }
+    let lambda_f: Vec<V2<D>> = (0..n).map(|i| sub(eta[i], eta[i + 1])).collect();
+
+    // xi_i = sum_{k >= i} lambda_f,k . J q_k.
+    let mut xi = vec![zero; n + 1];
+    for i in (0..n).rev() {
+        xi[i] = xi[i + 1] + dot(lambda_f[i], perp(q[i + 1]));
+    }
+
+    let half = |v: f64| v * 0.5;
+    let mut residual = Vec::with_capacity(data.dim());
+    // Stationarity in alpha_i (10).
+    for i in 0..n {
+        let (z, v) = data.alpha[i];
+        let chain = xi[i] - dot(eta[i], perp(p[i]));
+        let align = dot(lambda_g_base, perp(sub(p[n], p[i])));
+        let rect = dot(
+            lambda_phi[i],
+            perp(sub(scale(d1[i], ua[i]), scale(ell[i + 1], uag[i]))),
+        );
+        residual.push(alpha[i] - z + (lambda_h[i] + chain + align + rect) * half(v));
+    }
+    // Stationarity in d1_i (20) or in beta_i (11).
+    match elimination {
+        Elimination::Orthogonal => {
+            for i in 0..n {
+                let (z, v) = data.d1[i];
+                let s = dot(add(eta[i], lambda_g_base), up[i]) + dot(lambda_phi[i], ua[i]);
+                residual.push(d1[i] - z + s * half(v));
+            }
+        }
+        Elimination::Paper => {
+            let mut tail = zero; // sum_{k >= i} d2_k eta_k . J u(hq_k)
+            let mut rows = vec![zero; n];
+            for i in (0..n).rev() {
+                tail += d2[i] * dot(eta[i], perp(eq[i]));
+                let (z, v) = data.beta[i];
+                rows[i] = beta[i] - z + (-lambda_h[i] - tail) * half(v);
+            }
+            residual.extend(rows);
+        }
+    }
+    // Stationarity in gamma_i (12)-(13).
+    for i in 0..n {
+        let (z, v) = data.gamma[i];
+        let mut s = lambda_h[i]
+            - dot(lambda_f[i], perp(uw[i])) * ell[i + 1]
+            - dot(lambda_phi[i], perp(uag[i])) * ell[i + 1];
+        if i + 1 < n {
+            s = s - lambda_h[i + 1] + dot(lambda_phi[i + 1], perp(ut[i + 1])) * delta[i + 1];
+        }
+        residual.push(gamma[i] - z + s * half(v));
+    }
+    // Stationarity in ell_0 (18) and ell_i (19).
+    {
+        let (z, v) = data.ell[0];
+        residual.push(ell[0] - z - eta[0][0] * half(v));
+    }
+    for i in 0..n {
+        let (z, v) = data.ell[i + 1];
+        let s = dot(lambda_f[i], uw[i]) + dot(lambda_phi[i], uag[i]);
+        residual.push(ell[i + 1] - z - s * half(v));
+    }
+
+    Ok(Eval {
+        residual,
+        alpha,
+        beta,
+        gamma,
+        vartheta,
+        varsigma,
+        d1,
+        d2,
+        delta,
+        ell,
+        p,
+        q,
+        lambda_h,
+        lambda_f,
+        lambda_phi,
+        lambda_g_base,
+        min_abs_sin,
+    })
+}
+
+fn inf_norm(v: &[f64]) -> f64 {
+    v.iter().fold(
+        0.0,
+        |m, x| if x.is_nan() { f64::NAN } else { m.max(x.abs()) },
+    )
+}
+
+/// Dense Jacobian of the reduced residuals at `g`, column-major into `jac`, by chunks of
+/// [`CHUNK`] dual-number directions.
+fn jacobian(
+    data: &Data,
+    g: &[f64],
+    elimination: Elimination,
+    min_det: f64,
+    jac: &mut faer::Mat<f64>,
+) -> Result<(), Breakdown> {
+    let dim = g.len();
+    let mut start = 0;
+    while start < dim {
+        let width = CHUNK.min(dim - start);
+        let x: Vec<DualSVec64<CHUNK>> = g
+            .iter()
+            .enumerate()
+            .map(|(j, &v)| {
+                let d = DualSVec64::<CHUNK>::from_re(v);
+                if j >= start && j < start + width {
+                    d.derivative(j - start)
+                } else {
+                    d
+                }
+            })
+            .collect();
+        let e = eval(data, &x, elimination, min_det)?;
+        for (row, r) in e.residual.iter().enumerate() {
+            if let Some(m) = r.eps.0.as_ref() {
+                for k in 0..width {
+                    jac[(row, start + k)] = m[k];
+                }
+            } else {
+                for k in 0..width {
+                    jac[(row, start + k)] = 0.0;
+                }
+            }
+        }
+        start += width;
+    }
+    Ok(())
+}
+
+/// Solve the horizontal adjustment of one corridor by the reduced 4N+1 system.
+///
+/// `obs` holds the corridor's measurements; `p0` and `pn` are the known first and last trees
+/// of its left row (world frame). The base heading is a free unknown (see the module docs).
+/// Errors are for bad input; numerical trouble is reported in [`ReducedSolution::status`]
+/// (with the last iterate).
+pub fn solve_reduced(
+    obs: &CorridorObs,
+    p0: Point,
+    pn: Point,
+    settings: &ReducedSettings,
+) -> Result<ReducedSolution, ReducedError> {
+    settings.validate()?;
+    let chord = (pn[0] - p0[0]).hypot(pn[1] - p0[1]);
+    if !(chord.is_finite() && chord > 0.0) {
+        return Err(ReducedError::BadEnds { p0, pn });
+    }
+    let data = Data::new(obs, chord)?;
+    let dim = data.dim();
+    let (elim, min_det) = (settings.elimination, settings.min_det);
+
+    let mut x = data.start();
+    let mut status = ReducedStatus::MaxIterations;
+    let mut iterations = 0;
+    let mut current = match eval::<f64>(&data, &x, elim, min_det) {
+        Ok(e) => e,
+        Err(b) => {
+            // Even the measured values cannot form the dependent variables.
+            return Ok(singular_start(obs, p0, pn, &data, b));
+        }
+    };
+    let mut norm = inf_norm(&current.residual);
+    let mut jac = faer::Mat::<f64>::zeros(dim, dim);
+    loop {
+        if norm <= settings.tol {
+            status = ReducedStatus::Converged;
+            break;
+        }
+        if iterations >= settings.max_iter {
+            break;
+        }
+        if let Err(b) = jacobian(&data, &x, elim, min_det, &mut jac) {
+            status = ReducedStatus::Singular {
+                reason: b.describe(),
+            };
+            break;
+        }
+        let Some(step) = newton_step(&jac, &current.residual) else {
+            status = ReducedStatus::Singular {
+                reason: "the reduced Jacobian is numerically singular".into(),
+            };
+            break;
+        };
+        iterations += 1;
+        // Backtracking on the residual norm.
+        let mut t = 1.0;
+        let mut accepted = None;
+        for _ in 0..30 {
+            let trial: Vec<f64> = x.iter().zip(&step).map(|(a, s)| a + t * s).collect();
+            if let Ok(e) = eval::<f64>(&data, &trial, elim, min_det) {
+                let nn = inf_norm(&e.residual);
+                if nn.is_finite() && nn < norm * (1.0 - 1e-4 * t) {
+                    accepted = Some((trial, e, nn));
+                    break;
+                }
+            }
+            t *= 0.5;
+        }
+        match accepted {
+            Some((trial, e, nn)) => {
+                x = trial;
+                current = e;
+                norm = nn;
+            }
+            None => {
+                status = ReducedStatus::Stalled { residual: norm };
+                break;
+            }
+        }
+    }
+    Ok(assemble(
+        obs, p0, pn, &data, current, status, iterations, norm,
+    ))
+}
+
+/// Solve `jac * step = -residual` by dense LU with partial pivoting.
+fn newton_step(jac: &faer::Mat<f64>, residual: &[f64]) -> Option<Vec<f64>> {
+    use faer::linalg::solvers::Solve;
+    let dim = residual.len();
+    let lu = jac.partial_piv_lu();
+    let u = lu.U();
+    let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
+    for i in 0..dim {
+        let d = u[(i, i)].abs();
+        lo = lo.min(d);
+        hi = hi.max(d);
+    }
+    if !(lo.is_finite() && hi.is_finite()) || lo <= hi * 1e-14 {
+        return None;
+    }
+    let mut rhs = faer::Mat::<f64>::from_fn(dim, 1, |i, _| -residual[i]);
+    lu.solve_in_place(&mut rhs);
+    let step: Vec<f64> = (0..dim).map(|i| rhs[(i, 0)]).collect();
+    step.iter().all(|s| s.is_finite()).then_some(step)
+}
+
+fn singular_start(
+    obs: &CorridorObs,
+    p0: Point,
+    pn: Point,
+    data: &Data,
+    b: Breakdown,
+) -> ReducedSolution {
+    let _ = (pn, data);
+    let n = obs.cells.len();
+    ReducedSolution {
+        status: ReducedStatus::Singular {
+            reason: format!("at the measured values: {}", b.describe()),
+        },
+        adjusted: obs.clone(),
+        p: vec![p0; n + 1],
+        q: vec![p0; n + 1],
+        heading_rad: f64::NAN,
+        multipliers: ReducedMultipliers {
+            h: vec![0.0; n],
+            f: vec![[0.0; 2]; n],
+            phi: vec![[0.0; 2]; n],
+            g: [0.0; 2],
+        },
+        iterations: 0,
+        residual: f64::NAN,
+        min_abs_sin: f64::NAN,
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn assemble(
+    obs: &CorridorObs,
+    p0: Point,
+    pn: Point,
+    data: &Data,
+    e: Eval<f64>,
+    status: ReducedStatus,
+    iterations: usize,
+    residual: f64,
+) -> ReducedSolution {
+    let n = data.n;
+    let pn_base = e.p[n];
+    let heading = wrap_angle((pn[1] - p0[1]).atan2(pn[0] - p0[0]) - pn_base[1].atan2(pn_base[0]));
+    let (s, c) = heading.sin_cos();
+    let world = |v: [f64; 2]| [p0[0] + c * v[0] - s * v[1], p0[1] + s * v[0] + c * v[1]];
+    let rot = |v: [f64; 2]| [c * v[0] - s * v[1], s * v[0] + c * v[1]];
+    let with = |o: Obs, mean: f64| Obs { mean, ..o };
+    let cells = obs
+        .cells
+        .iter()
+        .enumerate()
+        .map(|(i, c)| CellObs {
+            alpha: with(c.alpha, e.alpha[i]),
+            beta: with(c.beta, e.beta[i]),
+            gamma: with(c.gamma, e.gamma[i]),
+            vartheta: with(c.vartheta, e.vartheta[i]),
+            varsigma: with(c.varsigma, e.varsigma[i]),
+            d1: with(c.d1, e.d1[i]),
+            d2: with(c.d2, e.d2[i]),
+            delta: with(c.delta, e.delta[i]),
+            ell: with(c.ell, e.ell[i + 1]),
+        })
+        .collect();
+    ReducedSolution {
+        status,
+        adjusted: CorridorObs {
+            ell0: with(obs.ell0, e.ell[0]),
+            cells,
+        },
+        p: e.p.iter().map(|&v| world(v)).collect(),
+        q: e.q.iter().map(|&v| world(v)).collect(),
+        heading_rad: heading,
+        multipliers: ReducedMultipliers {
+            h: e.lambda_h,
+            f: e.lambda_f,
+            phi: e.lambda_phi,
+            g: rot(e.lambda_g_base),
+        },
+        iterations,
+        residual,
+        min_abs_sin: e.min_abs_sin,
+    }
+}
