@@ -450,7 +450,7 @@ fn eval<D: DualNum<Primitive = f64> + Copy>(
     let mut d2 = Vec::with_capacity(n);
     let mut eq: Vec<V2<D>> = Vec::with_capacity(n); // u(hq_n)
     let mut beta = Vec::with_capacity(n);
-    let mut hq_prev = 0.0;
+    let mut hq_prev = zero;
     for i in 0..n {
         let e = sub(q[i + 1], q[i]);
         let len = dot(e, e).sqrt();
@@ -463,7 +463,7 @@ fn eval<D: DualNum<Primitive = f64> + Copy>(
         let hq = e[1].atan2(e[0]);
         let z = data.beta[i].0;
         beta.push(wrap(hq - hq_prev - z) + z);
-        hq_prev = hq.re();
+        hq_prev = hq;
         d2.push(len);
         eq.push(scale(len.recip(), e));
     }
