@@ -109,8 +109,8 @@ fn fit_line(pts: &[(f64, f64)], floor: f64) -> Option<(f64, f64, usize)> {
         Some((a, b, n))
     };
     let (a, b, _) = fit(&|_| true)?;
-    let rms = (pts.iter().map(|p| (p.1 - a - b * p.0).powi(2)).sum::<f64>() / pts.len() as f64)
-        .sqrt();
+    let rms =
+        (pts.iter().map(|p| (p.1 - a - b * p.0).powi(2)).sum::<f64>() / pts.len() as f64).sqrt();
     let cut = 3.0 * rms.max(floor);
     fit(&|p| (p.1 - a - b * p.0).abs() <= cut).or(Some((a, b, pts.len())))
 }
@@ -230,9 +230,10 @@ impl Perception {
         let sigma0 = self.spacing_m.unwrap_or(s.tree_spacing_m);
         let (mu, sigma) = match fit_cosine_density(&xs, sigma0, 1.05) {
             Ok(fit) => {
-                let sigma = fit
-                    .sigma
-                    .clamp(s.tree_spacing_m / s.spacing_bracket, s.tree_spacing_m * s.spacing_bracket);
+                let sigma = fit.sigma.clamp(
+                    s.tree_spacing_m / s.spacing_bracket,
+                    s.tree_spacing_m * s.spacing_bracket,
+                );
                 (fit.mu, sigma)
             }
             Err(_) => (xs.first().copied().unwrap_or(0.0), sigma0),

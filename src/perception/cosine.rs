@@ -47,7 +47,9 @@ pub fn fit_cosine_density(xs: &[f64], sigma0: f64, bracket: f64) -> Result<Cosin
     if !(sigma0.is_finite() && sigma0 > 0.0 && bracket.is_finite() && bracket > 1.0) {
         return Err(Error::InvalidSettings {
             what: "sigma0",
-            why: format!("prior spacing {sigma0} with bracket {bracket}: need sigma0 > 0, bracket > 1"),
+            why: format!(
+                "prior spacing {sigma0} with bracket {bracket}: need sigma0 > 0, bracket > 1"
+            ),
         });
     }
     let (lo, hi) = (sigma0 / bracket, sigma0 * bracket);

@@ -92,8 +92,7 @@ impl PerceptionSettings {
                 return bad(what, v, "must be positive and finite");
             }
         }
-        if !(self.max_trunk_radius_m.is_finite() && self.max_trunk_radius_m > self.trunk_radius_m)
-        {
+        if !(self.max_trunk_radius_m.is_finite() && self.max_trunk_radius_m > self.trunk_radius_m) {
             return bad(
                 "max_trunk_radius_m",
                 self.max_trunk_radius_m,
@@ -113,7 +112,10 @@ impl PerceptionSettings {
                 "must be in 1..=100",
             );
         }
-        if !(self.spacing_bracket.is_finite() && self.spacing_bracket > 1.0 && self.spacing_bracket < 2.0) {
+        if !(self.spacing_bracket.is_finite()
+            && self.spacing_bracket > 1.0
+            && self.spacing_bracket < 2.0)
+        {
             return bad("spacing_bracket", self.spacing_bracket, "must be in (1, 2)");
         }
         Ok(())

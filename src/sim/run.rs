@@ -77,18 +77,30 @@ impl SimSettings {
         }
         let bad = |what: &'static str, why: String| Err(Error::InvalidSettings { what, why });
         for (what, v) in [
-            ("odometry.distance_fraction", self.odometry.distance_fraction),
-            ("odometry.rotation_fraction", self.odometry.rotation_fraction),
+            (
+                "odometry.distance_fraction",
+                self.odometry.distance_fraction,
+            ),
+            (
+                "odometry.rotation_fraction",
+                self.odometry.rotation_fraction,
+            ),
         ] {
             if !(v.is_finite() && (0.0..0.5).contains(&v)) {
                 return bad(what, format!("{v}: must be in [0, 0.5)"));
             }
         }
         if !(self.start_offset_m.is_finite() && self.start_offset_m >= 0.0) {
-            return bad("start_offset_m", format!("{}: must be >= 0", self.start_offset_m));
+            return bad(
+                "start_offset_m",
+                format!("{}: must be >= 0", self.start_offset_m),
+            );
         }
         if !(self.lost_timeout_s.is_finite() && self.lost_timeout_s > 0.0) {
-            return bad("lost_timeout_s", format!("{}: must be positive", self.lost_timeout_s));
+            return bad(
+                "lost_timeout_s",
+                format!("{}: must be positive", self.lost_timeout_s),
+            );
         }
         if let Some(t) = self.max_time_s
             && !(t.is_finite() && t > 0.0)
@@ -331,7 +343,12 @@ pub fn simulate_into(
         .unwrap_or_else(|| PerceptionSettings::for_layout(row_m, tree_m, radius_m));
     let mut perception = Perception::new(psettings)?;
     let world = World::new(grove, &settings.clutter, seed)?;
-    let clutter: Vec<Circle> = world.circles().iter().filter(|c| !c.trunk).copied().collect();
+    let clutter: Vec<Circle> = world
+        .circles()
+        .iter()
+        .filter(|c| !c.trunk)
+        .copied()
+        .collect();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let ctl = &settings.controller;
     let dt = 1.0 / settings.lidar.rate_hz;
@@ -474,15 +491,17 @@ pub fn simulate_into(
                             }
                             _ => {}
                         }
-                        control(ctl, lines.lateral_error_m(), lines.heading_error_rad(), f64::MAX)
+                        control(
+                            ctl,
+                            lines.lateral_error_m(),
+                            lines.heading_error_rad(),
+                            f64::MAX,
+                        )
                     }
                     _ => {
                         lost_for += dt;
                         if lost_for > settings.lost_timeout_s {
-                            break RunStatus::Lost {
-                                at_s: time,
-                                phase,
-                            };
+                            break RunStatus::Lost { at_s: time, phase };
                         }
                         (v_now * 0.5, 0.0)
                     }
@@ -497,16 +516,10 @@ pub fn simulate_into(
             } => {
                 *elapsed += dt;
                 if *elapsed > 3.0 * *expected {
-                    break RunStatus::Lost {
-                        at_s: time,
-                        phase,
-                    };
+                    break RunStatus::Lost { at_s: time, phase };
                 }
                 let Some(pv) = pivot else {
-                    break RunStatus::Lost {
-                        at_s: time,
-                        phase,
-                    };
+                    break RunStatus::Lost { at_s: time, phase };
                 };
                 let rho = pv[0].hypot(pv[1]);
                 let (x_err, tangent) = if *dir < 0.0 {
@@ -517,7 +530,10 @@ pub fn simulate_into(
                 let phi = -tangent[1].atan2(tangent[0]);
                 let v_cap = 0.8 * ctl.w_max_radps * *radius;
                 let (v, w) = control(ctl, x_err, phi, v_cap);
-                (v, (w + *dir * v / *radius).clamp(-ctl.w_max_radps, ctl.w_max_radps))
+                (
+                    v,
+                    (w + *dir * v / *radius).clamp(-ctl.w_max_radps, ctl.w_max_radps),
+                )
             }
         };
         // Act: acceleration limits, true motion, odometry.
