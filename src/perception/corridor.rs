@@ -9,8 +9,8 @@
 //! 4. Project the candidates on that heading; fit eq. (33) for the phase `mu` and spacing
 //!    `sigma` ([`super::fit_cosine_density`]).
 //! 5. Per row and site `mu + k sigma` (between the row's first and last seen sites): the
-//!    candidates within `site_tolerance * sigma`; the representative is a fully seen one with
-//!    the most echoes, then the one nearest the site. No candidate: a virtual tree on the row
+//!    candidates within `site_tolerance * sigma`; the representative is the one nearest the
+//!    site (along the row and across it). No candidate: a virtual tree on the row
 //!    line at the site. Candidates away from every site (clutter) are dropped.
 
 use super::cosine::fit_cosine_density;
@@ -254,14 +254,21 @@ impl Perception {
             };
             for k in kmin..=kmax {
                 let site = mu + k as f64 * sigma;
+                // Only sites in view: beyond it a candidate near the site is more likely
+                // clutter next to an unseen tree.
+                if !(-0.25 * sigma..=s.view_range_m).contains(&site) {
+                    continue;
+                }
                 let best = mine
                     .iter()
                     .filter(|a| (a.along - site).abs() <= s.site_tolerance * sigma)
                     .filter(|a| plausible(&a.trunk, &s))
                     .min_by(|a, b| {
-                        (a.trunk.partial, std::cmp::Reverse(a.trunk.beams))
-                            .cmp(&(b.trunk.partial, std::cmp::Reverse(b.trunk.beams)))
-                            .then((a.along - site).abs().total_cmp(&(b.along - site).abs()))
+                        let off = |x: &&&Assigned| {
+                            let lat = dot(x.trunk.centre, nrm) - offset;
+                            (x.along - site).hypot(lat)
+                        };
+                        off(a).total_cmp(&off(b))
                     });
                 match best {
                     Some(a) => trees.push(DetectedTree {

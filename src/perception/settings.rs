@@ -56,7 +56,8 @@ impl Default for PerceptionSettings {
 
 impl PerceptionSettings {
     /// Settings for a layout of the given nominal row and tree spacing and trunk radius; the
-    /// view range is five tree spacings (at least 8 m, at most 20 m).
+    /// view range is three tree spacings (at least 8 m, at most 12 m: farther trunks get one
+    /// or two beams of a 1 deg scanner and their centres are poor).
     pub fn for_layout(row_spacing_m: f64, tree_spacing_m: f64, trunk_radius_m: f64) -> Self {
         PerceptionSettings {
             row_spacing_m,
@@ -65,7 +66,7 @@ impl PerceptionSettings {
             trunk_radius_sigma_m: 0.2 * trunk_radius_m,
             max_trunk_radius_m: (3.0 * trunk_radius_m).max(0.1),
             segment_gap_m: (trunk_radius_m).clamp(0.05, 0.15),
-            view_range_m: (5.0 * tree_spacing_m).clamp(8.0, 20.0),
+            view_range_m: (3.0 * tree_spacing_m).clamp(8.0, 12.0),
             ..PerceptionSettings::default()
         }
     }

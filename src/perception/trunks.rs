@@ -103,7 +103,19 @@ pub fn detect_trunks(scan: &LaserScan, settings: &PerceptionSettings) -> Result<
         let near_range = scan.ranges_m[start].min(scan.ranges_m[end]);
         let nearer = |k: usize| valid(scan.ranges_m[k]) && scan.ranges_m[k] < near_range;
         let partial = start == 0 || end == n - 1 || nearer(start - 1) || nearer(end + 1);
-        if let Some(t) = fit_circle(&pts, settings) {
+        let fitted = if pts.len() <= FEW_BEAMS {
+            few_beam_centre(scan, start, end, settings)
+        } else {
+            None
+        };
+        // Too few echoes for a trunk at this distance (a post or a weed stem), when the
+        // distance allows judging: a trunk of the prior radius would give `expected` beams.
+        let dist = 0.5 * (scan.ranges_m[start] + scan.ranges_m[end]) + settings.trunk_radius_m;
+        let expected = 2.0 * (settings.trunk_radius_m / dist).min(1.0).asin() / inc;
+        if !partial && expected >= 3.0 && (pts.len() as f64) < 0.5 * expected {
+            continue;
+        }
+        if let Some(t) = fitted.or_else(|| fit_circle(&pts, settings)) {
             out.push(Trunk {
                 centre: t.0,
                 radius_m: t.1,
@@ -113,6 +125,65 @@ pub fn detect_trunks(scan: &LaserScan, settings: &PerceptionSettings) -> Result<
         }
     }
     Ok(out)
+}
+
+/// Clusters of at most this many echoes use [`few_beam_centre`].
+const FEW_BEAMS: usize = 1;
+
+/// Centre of a trunk hit by only a few beams (beams `start..=end`), with the prior radius
+/// `r0`: the centre's bearing is the middle of the bearings compatible with the hits and with
+/// the misses on either side (a beam at bearing `a` hits iff `|a - b| < asin(r0 / d)`), and its
+/// distance solves `|t u(a) - d u(b)| = r0` for each hit range `t`, averaged. Unlike "nearest
+/// echo + r0" this has no outward bias when a beam grazes the trunk off-centre.
+fn few_beam_centre(
+    scan: &LaserScan,
+    start: usize,
+    end: usize,
+    settings: &PerceptionSettings,
+) -> Option<(Point, f64)> {
+    let r0 = settings.trunk_radius_m;
+    let inc = scan.angle_increment_rad;
+    let angle = |i: usize| scan.angle_min_rad + i as f64 * inc;
+    let hits = &scan.ranges_m[start..=end];
+    let mean_t = hits.iter().sum::<f64>() / hits.len() as f64;
+    let d_est = mean_t + r0;
+    if d_est <= r0 {
+        return None;
+    }
+    let h = (r0 / d_est).asin();
+    // A neighbour beam constrains the bearing unless it hit something nearer (an occluder).
+    let misses = |k: usize| {
+        let r = scan.ranges_m[k];
+        !(r.is_finite() && r >= scan.range_min_m && r < scan.range_max_m && r < mean_t)
+    };
+    let mut lo = angle(end) - h;
+    let mut hi = angle(start) + h;
+    if start > 0 && misses(start - 1) {
+        lo = lo.max(angle(start - 1) + h);
+    }
+    if end + 1 < scan.ranges_m.len() && misses(end + 1) {
+        hi = hi.min(angle(end + 1) - h);
+    }
+    let (lo, hi) = if lo <= hi {
+        (lo, hi)
+    } else {
+        let mid = (angle(start) + angle(end)) / 2.0;
+        (mid, mid)
+    };
+    let b = (lo + hi) / 2.0;
+    // The distance, averaged over the compatible bearings (the centre's bearing is uniform
+    // there): the distance at the middle bearing alone is the largest, hence biased.
+    const STEPS: usize = 8;
+    let mut d = 0.0;
+    for step in 0..STEPS {
+        let bk = lo + (hi - lo) * (step as f64 + 0.5) / STEPS as f64;
+        for (k, &t) in hits.iter().enumerate() {
+            let delta = angle(start + k) - bk;
+            d += t * delta.cos() + (r0 * r0 - (t * delta.sin()).powi(2)).max(0.0).sqrt();
+        }
+    }
+    d /= (STEPS * hits.len()) as f64;
+    d.is_finite().then(|| ([d * b.cos(), d * b.sin()], r0))
 }
 
 /// MAP circle fit of a cluster (see the module docs); `None` if it degenerates.
