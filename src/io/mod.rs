@@ -1,1 +1,3 @@
 //! File formats: scan logs, GeoJSON, CSV.
+
+pub mod scan_log;

@@ -1,0 +1,427 @@
+//! Scan logs: a streaming JSON-lines format close to ROS `sensor_msgs/LaserScan`.
+//!
+//! Line 1 is a header, every further line one record:
+//!
+//! ```text
+//! {"format":"olivar-scan-log","version":1,"beams":181,"source":"olivar simulate"}
+//! {"stamp_s":0.0,"angle_min_rad":-1.5707963267948966,"angle_increment_rad":0.017453292519943295,"range_min_m":0.0,"range_max_m":32.767,"ranges_m":[32.767,4.512,...],"phase":{"Corridor":{"index":0,"reversed":false}}}
+//! {"stamp_s":0.1,...,"phase":{"Turn":{"from":0,"to":1}}}
+//! ```
+//!
+//! - `beams` fixes the number of ranges of every record.
+//! - Ranges are metres; "no echo" is written as `range_max_m` (a value `>= range_max_m`, or
+//!   `null`, is read as no echo). NaN, infinities and negative ranges are errors.
+//! - `phase` is the robot's own navigation phase (corridor `index` and direction, or a turn
+//!   `from` -> `to`).
+//! - Blank lines are ignored. Each error names its 1-based line.
+
+use crate::perception::{LaserScan, LogRecord, NavPhase};
+use serde::{Deserialize, Serialize};
+use std::io::{BufRead, Write};
+
+/// The header's `format` value.
+pub const SCAN_LOG_FORMAT: &str = "olivar-scan-log";
+/// The format version written and read.
+pub const SCAN_LOG_VERSION: u32 = 1;
+
+/// Why a scan log could not be read or written.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// Reading or writing failed.
+    #[error("scan log I/O error at line {line}: {source}")]
+    Io {
+        /// 1-based line.
+        line: usize,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The file is empty (no header).
+    #[error("scan log is empty: line 1 must be the header")]
+    Empty,
+    /// The header is malformed or of another format/version.
+    #[error("scan log line 1: bad header: {why}")]
+    Header {
+        /// What is wrong.
+        why: String,
+    },
+    /// A line ends before its JSON does (a cut-off file).
+    #[error("scan log line {line} is truncated: {why}")]
+    Truncated {
+        /// 1-based line.
+        line: usize,
+        /// Parser message.
+        why: String,
+    },
+    /// A line is not a valid record.
+    #[error("scan log line {line} is malformed: {why}")]
+    Malformed {
+        /// 1-based line.
+        line: usize,
+        /// Parser message.
+        why: String,
+    },
+    /// A range is NaN, infinite or negative.
+    #[error("scan log line {line}: beam {beam} has an invalid range {value} (write no echo as range_max_m)")]
+    BadRange {
+        /// 1-based line.
+        line: usize,
+        /// 0-based beam.
+        beam: usize,
+        /// The offending text or value.
+        value: String,
+    },
+    /// A record has another number of ranges than the header's `beams`.
+    #[error("scan log line {line}: {found} ranges, but the header declares {expected} beams")]
+    BeamCount {
+        /// 1-based line.
+        line: usize,
+        /// Beams declared by the header.
+        expected: usize,
+        /// Ranges found.
+        found: usize,
+    },
+    /// A record's scan geometry is unusable.
+    #[error("scan log line {line}: {why}")]
+    Geometry {
+        /// 1-based line.
+        line: usize,
+        /// What is wrong.
+        why: String,
+    },
+    /// Time stamps go backwards.
+    #[error("scan log line {line}: stamp {stamp_s} s is earlier than the previous {previous_s} s")]
+    Stamp {
+        /// 1-based line.
+        line: usize,
+        /// This record's stamp.
+        stamp_s: f64,
+        /// The previous record's stamp.
+        previous_s: f64,
+    },
+}
+
+/// The first line of a scan log.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ScanLogHeader {
+    /// Always [`SCAN_LOG_FORMAT`].
+    pub format: String,
+    /// [`SCAN_LOG_VERSION`].
+    pub version: u32,
+    /// Ranges per scan.
+    pub beams: usize,
+    /// Free text: who wrote the log.
+    #[serde(default)]
+    pub source: String,
+}
+
+#[derive(Serialize)]
+struct RecordOut<'a> {
+    stamp_s: f64,
+    angle_min_rad: f64,
+    angle_increment_rad: f64,
+    range_min_m: f64,
+    range_max_m: f64,
+    ranges_m: Vec<f64>,
+    phase: &'a NavPhase,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RecordIn {
+    stamp_s: f64,
+    angle_min_rad: f64,
+    angle_increment_rad: f64,
+    range_min_m: f64,
+    range_max_m: f64,
+    ranges_m: Vec<Option<f64>>,
+    phase: NavPhase,
+}
+
+/// Writes a scan log line by line.
+pub struct ScanLogWriter<W: Write> {
+    out: W,
+    beams: usize,
+    line: usize,
+}
+
+impl<W: Write> ScanLogWriter<W> {
+    /// Start a log of `beams` ranges per scan; writes the header.
+    pub fn new(mut out: W, beams: usize, source: &str) -> Result<Self, Error> {
+        let header = ScanLogHeader {
+            format: SCAN_LOG_FORMAT.into(),
+            version: SCAN_LOG_VERSION,
+            beams,
+            source: source.into(),
+        };
+        let text = serde_json::to_string(&header).map_err(|e| Error::Malformed {
+            line: 1,
+            why: e.to_string(),
+        })?;
+        writeln!(out, "{text}").map_err(|source| Error::Io { line: 1, source })?;
+        Ok(ScanLogWriter {
+            out,
+            beams,
+            line: 1,
+        })
+    }
+
+    /// Append one record (no-echo and non-finite ranges are written as `range_max_m`).
+    pub fn write(&mut self, record: &LogRecord) -> Result<(), Error> {
+        self.line += 1;
+        let s = &record.scan;
+        if s.ranges_m.len() != self.beams {
+            return Err(Error::BeamCount {
+                line: self.line,
+                expected: self.beams,
+                found: s.ranges_m.len(),
+            });
+        }
+        let out = RecordOut {
+            stamp_s: s.stamp_s,
+            angle_min_rad: s.angle_min_rad,
+            angle_increment_rad: s.angle_increment_rad,
+            range_min_m: s.range_min_m,
+            range_max_m: s.range_max_m,
+            ranges_m: s
+                .ranges_m
+                .iter()
+                .map(|&r| if r.is_finite() { r.min(s.range_max_m) } else { s.range_max_m })
+                .collect(),
+            phase: &record.phase,
+        };
+        let text = serde_json::to_string(&out).map_err(|e| Error::Malformed {
+            line: self.line,
+            why: e.to_string(),
+        })?;
+        writeln!(self.out, "{text}").map_err(|source| Error::Io {
+            line: self.line,
+            source,
+        })
+    }
+
+    /// Flush and return the inner writer.
+    pub fn finish(mut self) -> Result<W, Error> {
+        self.out.flush().map_err(|source| Error::Io {
+            line: self.line,
+            source,
+        })?;
+        Ok(self.out)
+    }
+}
+
+/// Reads a scan log record by record (an iterator of results).
+pub struct ScanLogReader<R: BufRead> {
+    input: R,
+    header: ScanLogHeader,
+    line: usize,
+    buf: String,
+    last_stamp: Option<f64>,
+}
+
+fn bad_token(text: &str) -> Option<String> {
+    ["NaN", "nan", "Infinity", "inf"]
+        .iter()
+        .find(|t| text.contains(*t))
+        .map(|t| t.to_string())
+}
+
+/// Beam index of the first occurrence of a bad token in a record's `ranges_m` array.
+fn beam_of_token(text: &str, token: &str) -> Option<usize> {
+    let start = text.find("\"ranges_m\"")?;
+    let rest = &text[start..];
+    let open = rest.find('[')?;
+    let close = rest.find(']')?;
+    let body = &rest[open + 1..close.max(open + 1)];
+    body.split(',').position(|v| v.trim().trim_start_matches('-') == token)
+}
+
+impl<R: BufRead> ScanLogReader<R> {
+    /// Read the header.
+    pub fn new(mut input: R) -> Result<Self, Error> {
+        let mut buf = String::new();
+        let n = input
+            .read_line(&mut buf)
+            .map_err(|source| Error::Io { line: 1, source })?;
+        if n == 0 || buf.trim().is_empty() {
+            return Err(Error::Empty);
+        }
+        let header: ScanLogHeader = serde_json::from_str(buf.trim()).map_err(|e| Error::Header {
+            why: e.to_string(),
+        })?;
+        if header.format != SCAN_LOG_FORMAT {
+            return Err(Error::Header {
+                why: format!("format is {:?}, expected {SCAN_LOG_FORMAT:?}", header.format),
+            });
+        }
+        if header.version != SCAN_LOG_VERSION {
+            return Err(Error::Header {
+                why: format!(
+                    "version {} is not supported (this reader reads version {SCAN_LOG_VERSION})",
+                    header.version
+                ),
+            });
+        }
+        if header.beams == 0 {
+            return Err(Error::Header {
+                why: "beams must be at least 1".into(),
+            });
+        }
+        Ok(ScanLogReader {
+            input,
+            header,
+            line: 1,
+            buf,
+            last_stamp: None,
+        })
+    }
+
+    /// The header.
+    pub fn header(&self) -> &ScanLogHeader {
+        &self.header
+    }
+
+    fn parse(&mut self, text: &str, complete: bool) -> Result<LogRecord, Error> {
+        let line = self.line;
+        let rec: RecordIn = match serde_json::from_str(text) {
+            Ok(r) => r,
+            Err(e) => {
+                if let Some(tok) = bad_token(text) {
+                    let beam = beam_of_token(text, &tok);
+                    if let Some(beam) = beam {
+                        return Err(Error::BadRange {
+                            line,
+                            beam,
+                            value: tok,
+                        });
+                    }
+                }
+                return Err(if e.is_eof() || !complete {
+                    Error::Truncated {
+                        line,
+                        why: e.to_string(),
+                    }
+                } else {
+                    Error::Malformed {
+                        line,
+                        why: e.to_string(),
+                    }
+                });
+            }
+        };
+        if rec.ranges_m.len() != self.header.beams {
+            return Err(Error::BeamCount {
+                line,
+                expected: self.header.beams,
+                found: rec.ranges_m.len(),
+            });
+        }
+        let geometry_ok = rec.stamp_s.is_finite()
+            && rec.angle_min_rad.is_finite()
+            && rec.angle_increment_rad.is_finite()
+            && rec.angle_increment_rad > 0.0
+            && rec.range_max_m.is_finite()
+            && rec.range_max_m > 0.0
+            && rec.range_min_m.is_finite()
+            && rec.range_min_m >= 0.0
+            && rec.range_min_m < rec.range_max_m;
+        if !geometry_ok {
+            return Err(Error::Geometry {
+                line,
+                why: format!(
+                    "stamp {} s, angle_min {} rad, increment {} rad, ranges [{}, {}] m: need \
+                     finite values, a positive increment and 0 <= range_min < range_max",
+                    rec.stamp_s,
+                    rec.angle_min_rad,
+                    rec.angle_increment_rad,
+                    rec.range_min_m,
+                    rec.range_max_m
+                ),
+            });
+        }
+        if let Some(prev) = self.last_stamp
+            && rec.stamp_s < prev
+        {
+            return Err(Error::Stamp {
+                line,
+                stamp_s: rec.stamp_s,
+                previous_s: prev,
+            });
+        }
+        self.last_stamp = Some(rec.stamp_s);
+        let mut ranges = Vec::with_capacity(rec.ranges_m.len());
+        for (beam, r) in rec.ranges_m.iter().enumerate() {
+            match *r {
+                None => ranges.push(rec.range_max_m),
+                Some(v) if v.is_finite() && v >= 0.0 => ranges.push(v),
+                Some(v) => {
+                    return Err(Error::BadRange {
+                        line,
+                        beam,
+                        value: v.to_string(),
+                    });
+                }
+            }
+        }
+        Ok(LogRecord {
+            scan: LaserScan {
+                stamp_s: rec.stamp_s,
+                angle_min_rad: rec.angle_min_rad,
+                angle_increment_rad: rec.angle_increment_rad,
+                range_min_m: rec.range_min_m,
+                range_max_m: rec.range_max_m,
+                ranges_m: ranges,
+            },
+            phase: rec.phase,
+        })
+    }
+}
+
+impl<R: BufRead> Iterator for ScanLogReader<R> {
+    type Item = Result<LogRecord, Error>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        loop {
+            self.buf.clear();
+            self.line += 1;
+            let n = match self.input.read_line(&mut self.buf) {
+                Ok(n) => n,
+                Err(source) => {
+                    return Some(Err(Error::Io {
+                        line: self.line,
+                        source,
+                    }));
+                }
+            };
+            if n == 0 {
+                return None;
+            }
+            let complete = self.buf.ends_with('\n');
+            let text = std::mem::take(&mut self.buf);
+            let trimmed = text.trim();
+            if trimmed.is_empty() {
+                continue;
+            }
+            let out = self.parse(trimmed, complete);
+            self.buf = text;
+            return Some(out);
+        }
+    }
+}
+
+/// Read a whole scan log (stops at the first error).
+pub fn read_scan_log<R: BufRead>(input: R) -> Result<(ScanLogHeader, Vec<LogRecord>), Error> {
+    let reader = ScanLogReader::new(input)?;
+    let header = reader.header().clone();
+    let records = reader.collect::<Result<Vec<_>, _>>()?;
+    Ok((header, records))
+}
+
+/// Write a whole scan log; `beams` is taken from the first record (0 when empty).
+pub fn write_scan_log<W: Write>(out: W, records: &[LogRecord], source: &str) -> Result<W, Error> {
+    let beams = records.first().map_or(0, |r| r.scan.ranges_m.len());
+    let mut w = ScanLogWriter::new(out, beams, source)?;
+    for r in records {
+        w.write(r)?;
+    }
+    w.finish()
+}
