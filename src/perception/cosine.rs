@@ -6,8 +6,9 @@
 //! `L = sum_i ln cos^2(theta_i)` (the normaliser over `[0, M]` is `M` for `M >> sigma`), and
 //! `dL/dmu = 0`, `dL/dsigma = 0` are exactly eq. (33): `sum tan(theta_i) = 0` and
 //! `sum x_i tan(theta_i) = 0`. We maximise `L` by Newton's method with a backtracking line
-//! search, started from a prior spacing: every sub-harmonic `sigma / m` fits peaked data
-//! equally well, so the spacing is kept within a bracket around the prior.
+//! search, started from the periodogram maximum within a bracket around a prior spacing: every
+//! sub-harmonic `sigma / m` fits peaked data equally well, so the spacing is kept within that
+//! bracket.
 
 use super::Error;
 use std::f64::consts::PI;
@@ -36,7 +37,7 @@ fn loglik(xs: &[f64], mu: f64, sigma: f64) -> f64 {
 
 /// Fit `mu` and `sigma` to the samples `xs`, starting from the spacing `sigma0` and keeping
 /// `sigma` within `[sigma0 / bracket, sigma0 * bracket]` (`bracket > 1`, e.g. 1.4).
-/// The starting phase is the circular mean of the samples at spacing `sigma0`.
+/// The start is the periodogram maximum in the bracket and its circular-mean phase.
 pub fn fit_cosine_density(xs: &[f64], sigma0: f64, bracket: f64) -> Result<CosineFit, Error> {
     if xs.len() < 2 {
         return Err(Error::TooFewSamples {
@@ -51,15 +52,35 @@ pub fn fit_cosine_density(xs: &[f64], sigma0: f64, bracket: f64) -> Result<Cosin
         });
     }
     let (lo, hi) = (sigma0 / bracket, sigma0 * bracket);
-    let (s, c) = xs.iter().fold((0.0, 0.0), |(s, c), &x| {
-        let a = 2.0 * PI * x / sigma0;
-        (s + a.sin(), c + a.cos())
-    });
+    // Start: the spacing maximising the periodogram |sum exp(2 pi i x / sigma)| on a grid over
+    // the bracket (the log-likelihood itself has a -inf spike wherever a sample sits midway
+    // between peaks, so Newton needs a start near the right peak), and its circular-mean phase.
+    // Grid step: a quarter of the periodogram peak's width sigma^2 / span.
+    let (xmin, xmax) = xs
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
+    let span = (xmax - xmin).max(sigma0);
+    let steps = ((hi - lo) / (0.25 * sigma0 * sigma0 / span)).ceil();
+    let grid = if steps.is_finite() { (steps as usize).clamp(8, 400) } else { 8 };
+    let power = |sg: f64| {
+        let (s, c) = xs.iter().fold((0.0, 0.0), |(s, c), &x| {
+            let a = 2.0 * PI * x / sg;
+            (s + a.sin(), c + a.cos())
+        });
+        (s * s + c * c, s.atan2(c) * sg / (2.0 * PI))
+    };
+    let mut best = (f64::NEG_INFINITY, sigma0, 0.0);
+    for k in 0..=grid {
+        let sg = lo * (hi / lo).powf(k as f64 / grid as f64);
+        let (p, phase) = power(sg);
+        if p > best.0 {
+            best = (p, sg, phase);
+        }
+    }
+    let (_, mut sigma, phase) = best;
     // Centre the phase near the data to keep theta (and the sigma derivatives) small.
     let mean = xs.iter().sum::<f64>() / xs.len() as f64;
-    let phase = s.atan2(c) * sigma0 / (2.0 * PI);
-    let mut mu = phase + ((mean - phase) / sigma0).round() * sigma0;
-    let mut sigma = sigma0;
+    let mut mu = phase + ((mean - phase) / sigma).round() * sigma;
     let mut l = loglik(xs, mu, sigma);
     let mut converged = false;
     let mut iterations = 0;

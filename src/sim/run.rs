@@ -370,6 +370,7 @@ pub fn simulate_into(
     };
     let mut v_now = 0.0;
     let mut time = 0.0;
+    let mut ticks: u64 = 0;
     let mut scans = 0usize;
     let mut distance = 0.0;
     let mut traversed = 0usize;
@@ -545,7 +546,8 @@ pub fn simulate_into(
             odo[1] + so * odo_motion.0 + co * odo_motion.1,
             crate::grove::wrap_angle(odo[2] + odo_motion.2),
         ];
-        time += dt;
+        ticks += 1;
+        time = ticks as f64 / settings.lidar.rate_hz;
         // The robot's bookkeeping (odometry only).
         if let Some(pv) = pivot {
             let mut q = carry(pv, odo_motion);
