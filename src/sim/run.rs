@@ -14,7 +14,8 @@
 //!   half turn by odometry; the robot then follows the next corridor.
 //!
 //! Termination: every corridor traversed (`Completed`), a trunk touched (`Collided`), no row
-//! seen for `lost_timeout_s` or a turn lasting three times its expected duration (`Lost`),
+//! seen for `lost_timeout_s`, standing still for twice that, or a turn lasting three times its
+//! expected duration (`Lost`),
 //! or the simulated-time bound (`TimedOut`).
 
 use super::lidar::{self, LidarSettings};
@@ -379,6 +380,7 @@ pub fn simulate_into(
     let (mut lat2, mut nlat) = (0.0, 0usize);
     let mut virtual_scans = 0usize;
     let mut lost_for = 0.0;
+    let mut stalled_for = 0.0;
     let mut pivot: Option<Point> = None;
     let mut width_sum = (0.0, 0usize);
     let mut next_progress = 0.0;
@@ -529,6 +531,15 @@ pub fn simulate_into(
         };
         v_now = v;
         let w = w_cmd;
+        // A robot that stands still (after its start-up) is stuck.
+        if v < 0.02 && time > 2.0 {
+            stalled_for += dt;
+            if stalled_for > 2.0 * settings.lost_timeout_s {
+                break RunStatus::Lost { at_s: time, phase };
+            }
+        } else {
+            stalled_for = 0.0;
+        }
         let (dx, dy, dth) = arc(v, w, dt);
         let (s0, c0) = pose[2].sin_cos();
         pose = [
