@@ -45,7 +45,10 @@ impl Stats {
 
 fn world(pose: &olivar::sim::Pose, p: Point) -> Point {
     let (s, c) = pose.heading_rad.sin_cos();
-    [pose.x_m + c * p[0] - s * p[1], pose.y_m + s * p[0] + c * p[1]]
+    [
+        pose.x_m + c * p[0] - s * p[1],
+        pose.y_m + s * p[0] + c * p[1],
+    ]
 }
 
 /// Replays the log through a fresh perception (as the mapping step does) and scores every
@@ -96,7 +99,11 @@ fn score(grove: &Grove, run: &SimRun) -> Stats {
         }
         // Recall of present trees 2..8 m ahead in the corridor.
         let (s, c) = pose.heading_rad.sin_cos();
-        for tr in grove.trees.iter().filter(|tr| rows.contains(&tr.id.row) && !tr.missing) {
+        for tr in grove
+            .trees
+            .iter()
+            .filter(|tr| rows.contains(&tr.id.row) && !tr.missing)
+        {
             let d = [tr.pos[0] - pose.x_m, tr.pos[1] - pose.y_m];
             let x = c * d[0] + s * d[1];
             if (2.0..8.0).contains(&x) {

@@ -4,8 +4,7 @@
 use olivar::grove::TreeId;
 use olivar::perception::PerceptionSettings;
 use olivar::sim::{
-    Error, GrovePreset, GroveSpec, LidarSettings, RunStatus, SimSettings, generate_grove,
-    simulate,
+    Error, GrovePreset, GroveSpec, LidarSettings, RunStatus, SimSettings, generate_grove, simulate,
 };
 
 fn small() -> GroveSpec {
@@ -115,7 +114,11 @@ fn a_robot_that_cannot_see_its_rows_reports_lost() {
         ..SimSettings::default()
     };
     let run = simulate(&grove, &settings, 1).unwrap();
-    assert!(matches!(run.report.status, RunStatus::Lost { .. }), "{:?}", run.report);
+    assert!(
+        matches!(run.report.status, RunStatus::Lost { .. }),
+        "{:?}",
+        run.report
+    );
 }
 
 #[test]

@@ -127,7 +127,11 @@ fn presets_are_valid_and_match_their_datasheets() {
     let utm = SensorPreset::Utm30lx.settings();
     assert_eq!(utm.beams, 1081);
     assert!(((utm.beams - 1) as f64 * utm.angle_increment_rad - 1.5 * PI).abs() < 1e-9);
-    for p in [SensorPreset::Lms200, SensorPreset::Lms1xx, SensorPreset::Utm30lx] {
+    for p in [
+        SensorPreset::Lms200,
+        SensorPreset::Lms1xx,
+        SensorPreset::Utm30lx,
+    ] {
         p.settings().validate().unwrap();
         assert_eq!(SensorPreset::from_name(p.name()), Some(p));
     }

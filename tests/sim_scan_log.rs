@@ -28,7 +28,11 @@ fn log() -> Vec<LogRecord> {
                 reversed: false,
             },
         ),
-        record(0.1, vec![2.0, 2.5, 30.0, 30.0], NavPhase::Turn { from: 0, to: 1 }),
+        record(
+            0.1,
+            vec![2.0, 2.5, 30.0, 30.0],
+            NavPhase::Turn { from: 0, to: 1 },
+        ),
     ]
 }
 
@@ -64,11 +68,31 @@ fn a_truncated_last_line_names_the_line() {
 fn nan_ranges_name_the_line_and_beam() {
     let t = text().replace("[2.0,2.5,30.0,30.0]", "[2.0,NaN,30.0,30.0]");
     let e = read_scan_log(t.as_bytes()).unwrap_err();
-    assert!(matches!(e, Error::BadRange { line: 3, beam: 1, .. }), "{e}");
+    assert!(
+        matches!(
+            e,
+            Error::BadRange {
+                line: 3,
+                beam: 1,
+                ..
+            }
+        ),
+        "{e}"
+    );
     assert!(e.to_string().contains("line 3"));
     let t = text().replace("[1.25,30.0,3.5,4.0]", "[1.25,30.0,-3.5,4.0]");
     let e = read_scan_log(t.as_bytes()).unwrap_err();
-    assert!(matches!(e, Error::BadRange { line: 2, beam: 2, .. }), "{e}");
+    assert!(
+        matches!(
+            e,
+            Error::BadRange {
+                line: 2,
+                beam: 2,
+                ..
+            }
+        ),
+        "{e}"
+    );
 }
 
 #[test]
@@ -76,7 +100,14 @@ fn wrong_beam_counts_are_errors() {
     let t = text().replace("[2.0,2.5,30.0,30.0]", "[2.0,2.5,30.0]");
     let e = read_scan_log(t.as_bytes()).unwrap_err();
     assert!(
-        matches!(e, Error::BeamCount { line: 3, expected: 4, found: 3 }),
+        matches!(
+            e,
+            Error::BeamCount {
+                line: 3,
+                expected: 4,
+                found: 3
+            }
+        ),
         "{e}"
     );
 }
@@ -87,8 +118,14 @@ fn malformed_lines_and_headers_are_errors() {
     let e = read_scan_log(t.as_bytes()).unwrap_err();
     assert!(matches!(e, Error::Malformed { line: 3, .. }), "{e}");
     let t = text().replace("olivar-scan-log", "other-log");
-    assert!(matches!(read_scan_log(t.as_bytes()).unwrap_err(), Error::Header { .. }));
+    assert!(matches!(
+        read_scan_log(t.as_bytes()).unwrap_err(),
+        Error::Header { .. }
+    ));
     assert!(matches!(read_scan_log(&b""[..]).unwrap_err(), Error::Empty));
     let t = text().replace("\"stamp_s\":0.1", "\"stamp_s\":-0.1");
-    assert!(matches!(read_scan_log(t.as_bytes()).unwrap_err(), Error::Stamp { line: 3, .. }));
+    assert!(matches!(
+        read_scan_log(t.as_bytes()).unwrap_err(),
+        Error::Stamp { line: 3, .. }
+    ));
 }

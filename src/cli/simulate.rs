@@ -77,9 +77,9 @@ impl RunSink for FileSink {
 
 fn create(dir: &std::path::Path, name: &str) -> anyhow::Result<BufWriter<File>> {
     let path = dir.join(name);
-    Ok(BufWriter::new(
-        File::create(&path).with_context(|| format!("cannot create {}", path.display()))?,
-    ))
+    Ok(BufWriter::new(File::create(&path).with_context(|| {
+        format!("cannot create {}", path.display())
+    })?))
 }
 
 /// Run `olivar simulate`.
@@ -94,13 +94,20 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         None => {
             let preset = GrovePreset::from_name(&args.preset).with_context(|| {
                 let names: Vec<&str> = GrovePreset::ALL.iter().map(|p| p.name()).collect();
-                format!("unknown preset {:?} (one of {})", args.preset, names.join(", "))
+                format!(
+                    "unknown preset {:?} (one of {})",
+                    args.preset,
+                    names.join(", ")
+                )
             })?;
             generate_grove(&preset.spec(), args.seed)?
         }
     };
     let sensor = SensorPreset::from_name(&args.sensor).with_context(|| {
-        format!("unknown sensor {:?} (one of lms200, lms1xx, utm30lx)", args.sensor)
+        format!(
+            "unknown sensor {:?} (one of lms200, lms1xx, utm30lx)",
+            args.sensor
+        )
     })?;
     let settings = SimSettings {
         lidar: sensor.settings(),

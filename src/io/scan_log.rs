@@ -61,7 +61,9 @@ pub enum Error {
         why: String,
     },
     /// A range is NaN, infinite or negative.
-    #[error("scan log line {line}: beam {beam} has an invalid range {value} (write no echo as range_max_m)")]
+    #[error(
+        "scan log line {line}: beam {beam} has an invalid range {value} (write no echo as range_max_m)"
+    )]
     BadRange {
         /// 1-based line.
         line: usize,
@@ -185,7 +187,13 @@ impl<W: Write> ScanLogWriter<W> {
             ranges_m: s
                 .ranges_m
                 .iter()
-                .map(|&r| if r.is_finite() { r.min(s.range_max_m) } else { s.range_max_m })
+                .map(|&r| {
+                    if r.is_finite() {
+                        r.min(s.range_max_m)
+                    } else {
+                        s.range_max_m
+                    }
+                })
                 .collect(),
             phase: &record.phase,
         };
@@ -232,7 +240,8 @@ fn beam_of_token(text: &str, token: &str) -> Option<usize> {
     let open = rest.find('[')?;
     let close = rest.find(']')?;
     let body = &rest[open + 1..close.max(open + 1)];
-    body.split(',').position(|v| v.trim().trim_start_matches('-') == token)
+    body.split(',')
+        .position(|v| v.trim().trim_start_matches('-') == token)
 }
 
 impl<R: BufRead> ScanLogReader<R> {
@@ -245,12 +254,14 @@ impl<R: BufRead> ScanLogReader<R> {
         if n == 0 || buf.trim().is_empty() {
             return Err(Error::Empty);
         }
-        let header: ScanLogHeader = serde_json::from_str(buf.trim()).map_err(|e| Error::Header {
-            why: e.to_string(),
-        })?;
+        let header: ScanLogHeader =
+            serde_json::from_str(buf.trim()).map_err(|e| Error::Header { why: e.to_string() })?;
         if header.format != SCAN_LOG_FORMAT {
             return Err(Error::Header {
-                why: format!("format is {:?}, expected {SCAN_LOG_FORMAT:?}", header.format),
+                why: format!(
+                    "format is {:?}, expected {SCAN_LOG_FORMAT:?}",
+                    header.format
+                ),
             });
         }
         if header.version != SCAN_LOG_VERSION {

@@ -2,10 +2,10 @@
 //!
 //! 1. Trunk candidates (clusters with a circle fit, [`super::detect_trunks`]).
 //! 2. Split into the corridor's left and right rows by distance to the row lines predicted by
-//!    the previous scan (or, at a corridor's start, lines at +-row_spacing/2 parallel to the
-//!    robot, first from near candidates only); adjacent corridors fall outside. Fit a
-//!    least-squares line to each row (one outlier-rejection pass).
-//! 3. Row heading: the mean of the two lines' directions, averaged over a window of scans.
+//!    the previous scan (or, at a corridor's start, lines at +-row_spacing/2 at the heading
+//!    within +-0.45 rad that explains most near candidates); adjacent corridors fall outside.
+//!    Fit two parallel least-squares lines, one per row (one outlier-rejection pass).
+//! 3. Row heading: the lines' common direction, averaged over a window of scans.
 //! 4. Project the candidates on that heading; fit eq. (33) for the phase `mu` and spacing
 //!    `sigma` ([`super::fit_cosine_density`]).
 //! 5. Per row and site `mu + k sigma` (between the row's first and last seen sites): the
@@ -84,37 +84,6 @@ fn dot(a: Point, b: Point) -> f64 {
     a[0] * b[0] + a[1] * b[1]
 }
 
-/// Least-squares line `l = a + b s` through `(s, l)` pairs; one pass drops residuals above
-/// `3 * max(rms, floor)`. Returns `(a, b, n_used)`.
-fn fit_line(pts: &[(f64, f64)], floor: f64) -> Option<(f64, f64, usize)> {
-    let fit = |use_: &dyn Fn(&(f64, f64)) -> bool| -> Option<(f64, f64, usize)> {
-        let (mut n, mut ss, mut sl, mut sss, mut ssl) = (0usize, 0.0, 0.0, 0.0, 0.0);
-        for p in pts.iter().filter(|p| use_(p)) {
-            n += 1;
-            ss += p.0;
-            sl += p.1;
-            sss += p.0 * p.0;
-            ssl += p.0 * p.1;
-        }
-        if n < 2 {
-            return None;
-        }
-        let nf = n as f64;
-        let var = sss - ss * ss / nf;
-        if var <= 1e-9 {
-            return None;
-        }
-        let b = (ssl - ss * sl / nf) / var;
-        let a = (sl - b * ss) / nf;
-        Some((a, b, n))
-    };
-    let (a, b, _) = fit(&|_| true)?;
-    let rms = (pts.iter().map(|p| (p.1 - a - b * p.0).powi(2)).sum::<f64>() / pts.len() as f64)
-        .sqrt();
-    let cut = 3.0 * rms.max(floor);
-    fit(&|p| (p.1 - a - b * p.0).abs() <= cut).or(Some((a, b, pts.len())))
-}
-
 impl Perception {
     /// A filter with validated settings.
     pub fn new(settings: PerceptionSettings) -> Result<Perception, Error> {
@@ -183,12 +152,39 @@ impl Perception {
             self.reset();
         }
         let fresh = self.lines.is_none();
-        let prior = self.lines.unwrap_or(RowLines {
-            heading_rad: 0.0,
-            left_offset_m: s.row_spacing_m / 2.0,
-            right_offset_m: -s.row_spacing_m / 2.0,
-        });
         let tol = s.row_tolerance * s.row_spacing_m;
+        let prior = match self.lines {
+            Some(lines) => lines,
+            None => {
+                // Entering a corridor: rows at +-row_spacing/2; try a few headings (the robot
+                // may enter at an angle) and keep the one that explains most near trunks on
+                // both sides.
+                let near = 2.5 * s.tree_spacing_m + 0.5 * s.row_spacing_m;
+                let mut best: Option<(usize, f64, RowLines)> = None;
+                for h in [0.0, 0.15, -0.15, 0.3, -0.3, 0.45, -0.45] {
+                    let cand = RowLines {
+                        heading_rad: h,
+                        left_offset_m: s.row_spacing_m / 2.0,
+                        right_offset_m: -s.row_spacing_m / 2.0,
+                    };
+                    let a = self.split(cand, near, 1.2 * tol);
+                    let l = a.iter().filter(|x| x.side == Side::Left).count();
+                    let r = a.len() - l;
+                    let score = l.min(r) * 1000 + a.len();
+                    if best.is_none_or(|b| score > b.0) {
+                        best = Some((score, h, cand));
+                    }
+                }
+                best.map_or(
+                    RowLines {
+                        heading_rad: 0.0,
+                        left_offset_m: s.row_spacing_m / 2.0,
+                        right_offset_m: -s.row_spacing_m / 2.0,
+                    },
+                    |b| b.2,
+                )
+            }
+        };
         // Pass 1: assign against the prior (near trunks only when starting afresh).
         let near = if fresh {
             2.5 * s.tree_spacing_m + 0.5 * s.row_spacing_m
@@ -230,9 +226,10 @@ impl Perception {
         let sigma0 = self.spacing_m.unwrap_or(s.tree_spacing_m);
         let (mu, sigma) = match fit_cosine_density(&xs, sigma0, 1.05) {
             Ok(fit) => {
-                let sigma = fit
-                    .sigma
-                    .clamp(s.tree_spacing_m / s.spacing_bracket, s.tree_spacing_m * s.spacing_bracket);
+                let sigma = fit.sigma.clamp(
+                    s.tree_spacing_m / s.spacing_bracket,
+                    s.tree_spacing_m * s.spacing_bracket,
+                );
                 (fit.mu, sigma)
             }
             Err(_) => (xs.first().copied().unwrap_or(0.0), sigma0),
@@ -323,65 +320,71 @@ impl Perception {
             .collect()
     }
 
-    /// Row lines fitted to assigned candidates, expressed in the robot frame; a row with a
-    /// single candidate takes the other row's direction (or the prior's).
+    /// Two parallel row lines `l = a_side + b s` fitted jointly to the assigned candidates
+    /// (one slope, two offsets; one pass drops residuals above 3 rms), in the robot frame. With
+    /// a single candidate per row the slope is the prior's; a missing row is put at the prior's
+    /// width from the other.
     fn fit_lines(&self, assigned: &[Assigned], prior: RowLines) -> Option<RowLines> {
         let u = [prior.heading_rad.cos(), prior.heading_rad.sin()];
         let nrm = [-u[1], u[0]];
         let floor = 0.05 * self.settings.row_spacing_m;
-        let side_pts = |side: Side| -> Vec<(f64, f64)> {
-            assigned
-                .iter()
-                .filter(|a| a.side == side)
-                .map(|a| (dot(a.trunk.centre, u), dot(a.trunk.centre, nrm)))
-                .collect()
-        };
-        let (lp, rp) = (side_pts(Side::Left), side_pts(Side::Right));
-        let (lf, rf) = (fit_line(&lp, floor), fit_line(&rp, floor));
-        let slope = match (lf, rf) {
-            (Some(l), Some(r)) => (l.1.atan() + r.1.atan()) / 2.0,
-            (Some(l), None) => l.1.atan(),
-            (None, Some(r)) => r.1.atan(),
-            (None, None) => {
-                if lp.is_empty() || rp.is_empty() {
+        let pts: Vec<(f64, f64, bool)> = assigned
+            .iter()
+            .map(|a| {
+                (
+                    dot(a.trunk.centre, u),
+                    dot(a.trunk.centre, nrm),
+                    a.side == Side::Left,
+                )
+            })
+            .collect();
+        let solve =
+            |keep: &dyn Fn(&(f64, f64, bool)) -> bool| -> Option<(f64, Option<f64>, Option<f64>)> {
+                // Centre s per side, then b = sum (s - s_side)(l - l_side) / sum (s - s_side)^2.
+                let mut side_stats = [(0usize, 0.0, 0.0); 2];
+                for p in pts.iter().filter(|p| keep(p)) {
+                    let k = usize::from(!p.2);
+                    side_stats[k].0 += 1;
+                    side_stats[k].1 += p.0;
+                    side_stats[k].2 += p.1;
+                }
+                let means: Vec<Option<(f64, f64)>> = side_stats
+                    .iter()
+                    .map(|&(n, ss, sl)| (n > 0).then(|| (ss / n as f64, sl / n as f64)))
+                    .collect();
+                let (mut sxy, mut sxx) = (0.0, 0.0);
+                for p in pts.iter().filter(|p| keep(p)) {
+                    if let Some((ms, ml)) = means[usize::from(!p.2)] {
+                        sxy += (p.0 - ms) * (p.1 - ml);
+                        sxx += (p.0 - ms) * (p.0 - ms);
+                    }
+                }
+                if means.iter().all(|m| m.is_none()) {
                     return None;
                 }
-                0.0
-            }
+                let b = if sxx > 1.0 { sxy / sxx } else { 0.0 };
+                let offset = |m: Option<(f64, f64)>| m.map(|(ms, ml)| ml - b * ms);
+                Some((b, offset(means[0]), offset(means[1])))
+            };
+        let (b, al, ar) = solve(&|_| true)?;
+        let resid = |p: &(f64, f64, bool)| {
+            let a = if p.2 { al } else { ar };
+            a.map_or(0.0, |a| p.1 - a - b * p.0)
         };
-        let heading = prior.heading_rad + slope;
-        // Offsets along the new normal: the line's value at the robot (s = 0) when fitted,
-        // else the mean lateral position of the candidates.
+        let rms = (pts.iter().map(|p| resid(p).powi(2)).sum::<f64>() / pts.len() as f64).sqrt();
+        let cut = 3.0 * rms.max(floor);
+        let (b, al, ar) = solve(&|p| resid(p).abs() <= cut).unwrap_or((b, al, ar));
+        let slope = b.atan();
         let c = slope.cos();
-        let offset = |fit: Option<(f64, f64, usize)>, pts: &[(f64, f64)], default: f64| match fit {
-            // Perpendicular distance of the row's own line from the robot.
-            Some((a, b, _)) => a * b.atan().cos(),
-            None if !pts.is_empty() => {
-                // Rotate the prior-frame points to the new frame.
-                let sn = slope.sin();
-                pts.iter().map(|p| -sn * p.0 + c * p.1).sum::<f64>() / pts.len() as f64
-            }
-            None => default,
-        };
         let width = prior.left_offset_m - prior.right_offset_m;
-        let left = if lp.is_empty() {
-            None
-        } else {
-            Some(offset(lf, &lp, 0.0))
-        };
-        let right = if rp.is_empty() {
-            None
-        } else {
-            Some(offset(rf, &rp, 0.0))
-        };
-        let (left, right) = match (left, right) {
+        let (left, right) = match (al.map(|a| a * c), ar.map(|a| a * c)) {
             (Some(l), Some(r)) => (l, r),
             (Some(l), None) => (l, l - width),
             (None, Some(r)) => (r + width, r),
             (None, None) => return None,
         };
         (left > right).then_some(RowLines {
-            heading_rad: heading,
+            heading_rad: prior.heading_rad + slope,
             left_offset_m: left,
             right_offset_m: right,
         })

@@ -48,7 +48,9 @@ pub fn fit_cosine_density(xs: &[f64], sigma0: f64, bracket: f64) -> Result<Cosin
     if !(sigma0.is_finite() && sigma0 > 0.0 && bracket.is_finite() && bracket > 1.0) {
         return Err(Error::InvalidSettings {
             what: "sigma0",
-            why: format!("prior spacing {sigma0} with bracket {bracket}: need sigma0 > 0, bracket > 1"),
+            why: format!(
+                "prior spacing {sigma0} with bracket {bracket}: need sigma0 > 0, bracket > 1"
+            ),
         });
     }
     let (lo, hi) = (sigma0 / bracket, sigma0 * bracket);
@@ -58,10 +60,16 @@ pub fn fit_cosine_density(xs: &[f64], sigma0: f64, bracket: f64) -> Result<Cosin
     // Grid step: a quarter of the periodogram peak's width sigma^2 / span.
     let (xmin, xmax) = xs
         .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+            (a.min(x), b.max(x))
+        });
     let span = (xmax - xmin).max(sigma0);
     let steps = ((hi - lo) / (0.25 * sigma0 * sigma0 / span)).ceil();
-    let grid = if steps.is_finite() { (steps as usize).clamp(8, 400) } else { 8 };
+    let grid = if steps.is_finite() {
+        (steps as usize).clamp(8, 400)
+    } else {
+        8
+    };
     let power = |sg: f64| {
         let (s, c) = xs.iter().fold((0.0, 0.0), |(s, c), &x| {
             let a = 2.0 * PI * x / sg;

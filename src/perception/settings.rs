@@ -56,8 +56,9 @@ impl Default for PerceptionSettings {
 
 impl PerceptionSettings {
     /// Settings for a layout of the given nominal row and tree spacing and trunk radius; the
-    /// view range is three tree spacings (at least 8 m, at most 12 m: farther trunks get one
-    /// or two beams of a 1 deg scanner and their centres are poor).
+    /// view range is three tree spacings, at least 8 m, at most 12 m (farther trunks get one
+    /// or two beams of a 1 deg scanner and their centres are poor) unless 2.2 spacings need
+    /// more.
     pub fn for_layout(row_spacing_m: f64, tree_spacing_m: f64, trunk_radius_m: f64) -> Self {
         PerceptionSettings {
             row_spacing_m,
@@ -66,7 +67,9 @@ impl PerceptionSettings {
             trunk_radius_sigma_m: 0.2 * trunk_radius_m,
             max_trunk_radius_m: (3.0 * trunk_radius_m).max(0.1),
             segment_gap_m: (trunk_radius_m).clamp(0.05, 0.15),
-            view_range_m: (3.0 * tree_spacing_m).clamp(8.0, 12.0),
+            view_range_m: (3.0 * tree_spacing_m)
+                .clamp(8.0, 12.0)
+                .max(2.2 * tree_spacing_m),
             ..PerceptionSettings::default()
         }
     }
@@ -93,8 +96,7 @@ impl PerceptionSettings {
                 return bad(what, v, "must be positive and finite");
             }
         }
-        if !(self.max_trunk_radius_m.is_finite() && self.max_trunk_radius_m > self.trunk_radius_m)
-        {
+        if !(self.max_trunk_radius_m.is_finite() && self.max_trunk_radius_m > self.trunk_radius_m) {
             return bad(
                 "max_trunk_radius_m",
                 self.max_trunk_radius_m,
@@ -114,7 +116,10 @@ impl PerceptionSettings {
                 "must be in 1..=100",
             );
         }
-        if !(self.spacing_bracket.is_finite() && self.spacing_bracket > 1.0 && self.spacing_bracket < 2.0) {
+        if !(self.spacing_bracket.is_finite()
+            && self.spacing_bracket > 1.0
+            && self.spacing_bracket < 2.0)
+        {
             return bad("spacing_bracket", self.spacing_bracket, "must be in (1, 2)");
         }
         Ok(())

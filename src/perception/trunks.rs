@@ -54,7 +54,10 @@ pub fn validate_scan(scan: &LaserScan) -> Result<(), Error> {
         return bad(format!("range_min {} m must be >= 0", scan.range_min_m));
     }
     if let Some(i) = scan.ranges_m.iter().position(|r| *r < 0.0) {
-        return bad(format!("beam {i} has a negative range {}", scan.ranges_m[i]));
+        return bad(format!(
+            "beam {i} has a negative range {}",
+            scan.ranges_m[i]
+        ));
     }
     Ok(())
 }

@@ -164,12 +164,18 @@ impl GroveSpec {
     /// Check that the grove is possible (trunks fit between neighbours, counts >= 2).
     pub fn validate(&self) -> Result<(), Error> {
         if self.rows < 2 {
-            return Err(bad("rows", format!("{} rows: a grove needs at least 2", self.rows)));
+            return Err(bad(
+                "rows",
+                format!("{} rows: a grove needs at least 2", self.rows),
+            ));
         }
         if self.trees_per_row < 2 {
             return Err(bad(
                 "trees_per_row",
-                format!("{} trees per row: at least 2 are needed", self.trees_per_row),
+                format!(
+                    "{} trees per row: at least 2 are needed",
+                    self.trees_per_row
+                ),
             ));
         }
         let finite_pos = |v: f64| v.is_finite() && v > 0.0;
@@ -258,12 +264,12 @@ pub fn generate_grove(spec: &GroveSpec, seed: u64) -> Result<Grove, Error> {
             let zy: f64 = StandardNormal.sample(&mut rng);
             let zr: f64 = StandardNormal.sample(&mut rng);
             let u: f64 = rng.random();
-            let x = row as f64 * spec.row_spacing_m + s * along[0] + bow + spec.position_sigma_m * zx;
+            let x =
+                row as f64 * spec.row_spacing_m + s * along[0] + bow + spec.position_sigma_m * zx;
             let y = s * along[1] + spec.position_sigma_m * zy;
             let r = (spec.trunk_radius_m + spec.trunk_radius_sigma_m * zr)
                 .clamp(0.5 * spec.trunk_radius_m, 1.5 * spec.trunk_radius_m);
-            let missing =
-                !corner && (u < spec.missing_fraction || spec.missing.contains(&id));
+            let missing = !corner && (u < spec.missing_fraction || spec.missing.contains(&id));
             trees.push(Tree {
                 id,
                 pos: [x, y],
@@ -319,10 +325,13 @@ pub fn validate_grove(grove: &Grove) -> Result<(), Error> {
         if !tree.pos.iter().all(|v| v.is_finite()) {
             return Err(bad(
                 "trees",
-                format!("tree (row {}, pos {}) has a non-finite position", want.row, want.pos),
+                format!(
+                    "tree (row {}, pos {}) has a non-finite position",
+                    want.row, want.pos
+                ),
             ));
         }
-        if !tree.missing && !(tree.radius_m.is_finite() && tree.radius_m > 0.0) {
+        if !(tree.missing || tree.radius_m.is_finite() && tree.radius_m > 0.0) {
             return Err(bad(
                 "trees",
                 format!(

@@ -86,9 +86,13 @@ impl SensorPreset {
 
     /// Look a preset up by its CLI name.
     pub fn from_name(name: &str) -> Option<SensorPreset> {
-        [SensorPreset::Lms200, SensorPreset::Lms1xx, SensorPreset::Utm30lx]
-            .into_iter()
-            .find(|p| p.name() == name)
+        [
+            SensorPreset::Lms200,
+            SensorPreset::Lms1xx,
+            SensorPreset::Utm30lx,
+        ]
+        .into_iter()
+        .find(|p| p.name() == name)
     }
 
     /// The preset's settings.
@@ -104,9 +108,7 @@ impl SensorPreset {
                 rate_hz: 25.0,
                 range_noise: Noise::Gaussian { sigma: 0.012 },
                 range_bias_m: 0.02,
-                angle_noise: Noise::Uniform {
-                    half_width: 0.0007,
-                },
+                angle_noise: Noise::Uniform { half_width: 0.0007 },
                 dropout_prob: 0.0,
                 range_resolution_m: 0.001,
             },
@@ -119,9 +121,7 @@ impl SensorPreset {
                 rate_hz: 40.0,
                 range_noise: Noise::Gaussian { sigma: 0.01 },
                 range_bias_m: 0.0,
-                angle_noise: Noise::Uniform {
-                    half_width: 0.0007,
-                },
+                angle_noise: Noise::Uniform { half_width: 0.0007 },
                 dropout_prob: 0.0,
                 range_resolution_m: 0.001,
             },
@@ -168,9 +168,7 @@ impl Default for LidarSettings {
             rate_hz: 10.0,
             range_noise: Noise::Uniform { half_width: 0.005 },
             range_bias_m: 0.0,
-            angle_noise: Noise::Uniform {
-                half_width: 0.0007,
-            },
+            angle_noise: Noise::Uniform { half_width: 0.0007 },
             dropout_prob: 0.0,
             range_resolution_m: 0.001,
         }
@@ -182,7 +180,10 @@ impl LidarSettings {
     pub fn validate(&self) -> Result<(), Error> {
         let bad = |what: &'static str, why: String| Err(Error::InvalidSettings { what, why });
         if !(1..=10_000).contains(&self.beams) {
-            return bad("lidar.beams", format!("{}: must be in 1..=10000", self.beams));
+            return bad(
+                "lidar.beams",
+                format!("{}: must be in 1..=10000", self.beams),
+            );
         }
         if !(self.angle_increment_rad.is_finite() && self.angle_increment_rad > 0.0) {
             return bad(
@@ -194,7 +195,10 @@ impl LidarSettings {
         if fov > 2.0 * PI - self.angle_increment_rad + 1e-9 {
             return bad(
                 "lidar.beams",
-                format!("the beams span {:.1} deg, more than a full turn", fov.to_degrees()),
+                format!(
+                    "the beams span {:.1} deg, more than a full turn",
+                    fov.to_degrees()
+                ),
             );
         }
         if !(self.angle_min_rad.is_finite() && self.angle_min_rad >= -PI - 1e-9)
@@ -208,9 +212,11 @@ impl LidarSettings {
                 ),
             );
         }
-        if !(self.range_max_m.is_finite() && self.range_max_m > 0.0 && self.range_max_m <= 1000.0)
-        {
-            return bad("lidar.range_max_m", format!("{}: must be in (0, 1000]", self.range_max_m));
+        if !(self.range_max_m.is_finite() && self.range_max_m > 0.0 && self.range_max_m <= 1000.0) {
+            return bad(
+                "lidar.range_max_m",
+                format!("{}: must be in (0, 1000]", self.range_max_m),
+            );
         }
         if !(self.range_min_m.is_finite()
             && self.range_min_m >= 0.0
@@ -222,14 +228,17 @@ impl LidarSettings {
             );
         }
         if !(self.rate_hz.is_finite() && self.rate_hz > 0.0 && self.rate_hz <= 1000.0) {
-            return bad("lidar.rate_hz", format!("{}: must be in (0, 1000]", self.rate_hz));
+            return bad(
+                "lidar.rate_hz",
+                format!("{}: must be in (0, 1000]", self.rate_hz),
+            );
         }
         for (what, n) in [
             ("lidar.range_noise", self.range_noise),
             ("lidar.angle_noise", self.angle_noise),
         ] {
             let s = n.scale();
-            if !(s.is_finite() && s >= 0.0 && s < 1.0) {
+            if !(0.0..1.0).contains(&s) {
                 return bad(what, format!("scale {s}: must be in [0, 1)"));
             }
         }
@@ -240,7 +249,10 @@ impl LidarSettings {
             );
         }
         if !(0.0..1.0).contains(&self.dropout_prob) {
-            return bad("lidar.dropout_prob", format!("{}: must be in [0, 1)", self.dropout_prob));
+            return bad(
+                "lidar.dropout_prob",
+                format!("{}: must be in [0, 1)", self.dropout_prob),
+            );
         }
         if !(self.range_resolution_m.is_finite()
             && self.range_resolution_m >= 0.0
@@ -276,7 +288,11 @@ pub fn cast(world: &World, pose: [f64; 3], angles: &[f64], range_max: f64) -> Ve
         return out;
     };
     let n = angles.len();
-    let inc = if n > 1 { (a1 - a0) / (n - 1) as f64 } else { 1.0 };
+    let inc = if n > 1 {
+        (a1 - a0) / (n - 1) as f64
+    } else {
+        1.0
+    };
     let o = [pose[0], pose[1]];
     let dirs: Vec<[f64; 2]> = angles
         .iter()

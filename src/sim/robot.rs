@@ -132,7 +132,11 @@ pub fn control(c: &ControllerSettings, x: f64, phi: f64, v_cap: f64) -> (f64, f6
     let v = ((c.v_max_mps - c.k_speed * x.abs()) * phi.cos()).clamp(0.0, v_cap.min(c.v_max_mps));
     let k_phi = c.k1 / (c.a1 + phi.abs());
     let k_x = c.k2 / (c.a2 + x.abs());
-    let sinc = if phi.abs() < 1e-9 { 1.0 } else { phi.sin() / phi };
+    let sinc = if phi.abs() < 1e-9 {
+        1.0
+    } else {
+        phi.sin() / phi
+    };
     let w = -k_phi * phi - k_x * x * v * sinc;
     (v, w.clamp(-c.w_max_radps, c.w_max_radps))
 }

@@ -10,8 +10,9 @@
 //!   ended and it becomes the pivot.
 //! - **Turn**: a virtual circular corridor of radius half the measured corridor width around
 //!   the pivot: lateral error `|pivot| - R` (sign by side), heading error against the circle's
-//!   tangent, the same law plus the curvature feed-forward `+-v / R`. The turn ends after a
-//!   half turn by odometry; the robot then follows the next corridor.
+//!   tangent, the same law plus the curvature feed-forward `+-v / R`. The turn ends when, by
+//!   odometry, the robot has turned to the opposite of the row heading last perceived; it then
+//!   follows the next corridor.
 //!
 //! Termination: every corridor traversed (`Completed`), a trunk touched (`Collided`), no row
 //! seen for `lost_timeout_s`, standing still for twice that, or a turn lasting three times its
@@ -78,18 +79,30 @@ impl SimSettings {
         }
         let bad = |what: &'static str, why: String| Err(Error::InvalidSettings { what, why });
         for (what, v) in [
-            ("odometry.distance_fraction", self.odometry.distance_fraction),
-            ("odometry.rotation_fraction", self.odometry.rotation_fraction),
+            (
+                "odometry.distance_fraction",
+                self.odometry.distance_fraction,
+            ),
+            (
+                "odometry.rotation_fraction",
+                self.odometry.rotation_fraction,
+            ),
         ] {
             if !(v.is_finite() && (0.0..0.5).contains(&v)) {
                 return bad(what, format!("{v}: must be in [0, 0.5)"));
             }
         }
         if !(self.start_offset_m.is_finite() && self.start_offset_m >= 0.0) {
-            return bad("start_offset_m", format!("{}: must be >= 0", self.start_offset_m));
+            return bad(
+                "start_offset_m",
+                format!("{}: must be >= 0", self.start_offset_m),
+            );
         }
         if !(self.lost_timeout_s.is_finite() && self.lost_timeout_s > 0.0) {
-            return bad("lost_timeout_s", format!("{}: must be positive", self.lost_timeout_s));
+            return bad(
+                "lost_timeout_s",
+                format!("{}: must be positive", self.lost_timeout_s),
+            );
         }
         if let Some(t) = self.max_time_s
             && !(t.is_finite() && t > 0.0)
@@ -265,6 +278,8 @@ enum Mode {
         dir: f64,
         radius: f64,
         turned: f64,
+        /// Rotation (times dir) that ends the turn.
+        target: f64,
         elapsed: f64,
         expected: f64,
     },
@@ -332,7 +347,12 @@ pub fn simulate_into(
         .unwrap_or_else(|| PerceptionSettings::for_layout(row_m, tree_m, radius_m));
     let mut perception = Perception::new(psettings)?;
     let world = World::new(grove, &settings.clutter, seed)?;
-    let clutter: Vec<Circle> = world.circles().iter().filter(|c| !c.trunk).copied().collect();
+    let clutter: Vec<Circle> = world
+        .circles()
+        .iter()
+        .filter(|c| !c.trunk)
+        .copied()
+        .collect();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let ctl = &settings.controller;
     let dt = 1.0 / settings.lidar.rate_hz;
@@ -381,6 +401,7 @@ pub fn simulate_into(
     let mut virtual_scans = 0usize;
     let mut lost_for = 0.0;
     let mut stalled_for = 0.0;
+    let mut last_heading_error = 0.0;
     let mut pivot: Option<Point> = None;
     let mut width_sum = (0.0, 0usize);
     let mut next_progress = 0.0;
@@ -462,6 +483,8 @@ pub fn simulate_into(
                         if view.trees.iter().any(|tr| tr.virtual_tree) {
                             virtual_scans += 1;
                         }
+                        last_heading_error +=
+                            0.1 * (lines.heading_error_rad() - last_heading_error);
                         width_sum.0 += lines.width_m();
                         width_sum.1 += 1;
                         let spacing = view.spacing_m;
@@ -477,15 +500,17 @@ pub fn simulate_into(
                             }
                             _ => {}
                         }
-                        control(ctl, lines.lateral_error_m(), lines.heading_error_rad(), f64::MAX)
+                        control(
+                            ctl,
+                            lines.lateral_error_m(),
+                            lines.heading_error_rad(),
+                            f64::MAX,
+                        )
                     }
                     _ => {
                         lost_for += dt;
                         if lost_for > settings.lost_timeout_s {
-                            break RunStatus::Lost {
-                                at_s: time,
-                                phase,
-                            };
+                            break RunStatus::Lost { at_s: time, phase };
                         }
                         (v_now * 0.5, 0.0)
                     }
@@ -500,16 +525,10 @@ pub fn simulate_into(
             } => {
                 *elapsed += dt;
                 if *elapsed > 3.0 * *expected {
-                    break RunStatus::Lost {
-                        at_s: time,
-                        phase,
-                    };
+                    break RunStatus::Lost { at_s: time, phase };
                 }
                 let Some(pv) = pivot else {
-                    break RunStatus::Lost {
-                        at_s: time,
-                        phase,
-                    };
+                    break RunStatus::Lost { at_s: time, phase };
                 };
                 let rho = pv[0].hypot(pv[1]);
                 let (x_err, tangent) = if *dir < 0.0 {
@@ -520,7 +539,10 @@ pub fn simulate_into(
                 let phi = -tangent[1].atan2(tangent[0]);
                 let v_cap = 0.8 * ctl.w_max_radps * *radius;
                 let (v, w) = control(ctl, x_err, phi, v_cap);
-                (v, (w + *dir * v / *radius).clamp(-ctl.w_max_radps, ctl.w_max_radps))
+                (
+                    v,
+                    (w + *dir * v / *radius).clamp(-ctl.w_max_radps, ctl.w_max_radps),
+                )
             }
         };
         // Act: acceleration limits, true motion, odometry.
@@ -594,6 +616,8 @@ pub fn simulate_into(
                         row_m / 2.0
                     };
                     let dir = if *reversed { 1.0 } else { -1.0 };
+                    // Turn until the heading is opposite to the rows just left.
+                    let target = PI - dir * last_heading_error.clamp(-0.3, 0.3);
                     let (from, to) = (*index, *index + 1);
                     let expected = PI * radius / ctl.v_max_mps.min(0.8 * ctl.w_max_radps * radius);
                     mode = Mode::Turn {
@@ -602,6 +626,7 @@ pub fn simulate_into(
                         dir,
                         radius,
                         turned: 0.0,
+                        target,
                         elapsed: 0.0,
                         expected,
                     };
@@ -609,10 +634,14 @@ pub fn simulate_into(
                 }
             }
             Mode::Turn {
-                to, dir, turned, ..
+                to,
+                dir,
+                turned,
+                target,
+                ..
             } => {
                 *turned += odo_motion.2;
-                if *dir * *turned >= PI {
+                if *dir * *turned >= *target {
                     let to = *to;
                     mode = Mode::Corridor {
                         index: to,
@@ -620,6 +649,7 @@ pub fn simulate_into(
                     };
                     pivot = None;
                     lost_for = 0.0;
+                    last_heading_error = 0.0;
                 }
             }
         }

@@ -46,9 +46,14 @@ impl ClutterSettings {
     pub fn validate(&self) -> Result<(), Error> {
         let bad = |what: &'static str, why: String| Err(Error::InvalidSettings { what, why });
         if !(self.per_site.is_finite() && (0.0..=10.0).contains(&self.per_site)) {
-            return bad("clutter.per_site", format!("{}: must be in [0, 10]", self.per_site));
+            return bad(
+                "clutter.per_site",
+                format!("{}: must be in [0, 10]", self.per_site),
+            );
         }
-        if !(self.min_radius_m > 0.0 && self.max_radius_m >= self.min_radius_m && self.max_radius_m < 1.0)
+        if !(self.min_radius_m > 0.0
+            && self.max_radius_m >= self.min_radius_m
+            && self.max_radius_m < 1.0)
         {
             return bad(
                 "clutter.radius",
@@ -59,7 +64,10 @@ impl ClutterSettings {
             );
         }
         if !(self.max_offset_m.is_finite() && self.max_offset_m >= 0.0) {
-            return bad("clutter.max_offset_m", format!("{}: must be >= 0", self.max_offset_m));
+            return bad(
+                "clutter.max_offset_m",
+                format!("{}: must be >= 0", self.max_offset_m),
+            );
         }
         Ok(())
     }
