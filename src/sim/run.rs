@@ -10,11 +10,13 @@
 //!   ended and it becomes the pivot.
 //! - **Turn**: a virtual circular corridor of radius half the measured corridor width around
 //!   the pivot: lateral error `|pivot| - R` (sign by side), heading error against the circle's
-//!   tangent, the same law plus the curvature feed-forward `+-v / R`. The turn ends after a
-//!   half turn by odometry; the robot then follows the next corridor.
+//!   tangent, the same law plus the curvature feed-forward `+-v / R`. The turn ends when, by
+//!   odometry, the robot has turned to the opposite of the row heading last perceived; it then
+//!   follows the next corridor.
 //!
 //! Termination: every corridor traversed (`Completed`), a trunk touched (`Collided`), no row
-//! seen for `lost_timeout_s` or a turn lasting three times its expected duration (`Lost`),
+//! seen for `lost_timeout_s`, standing still for twice that, or a turn lasting three times its
+//! expected duration (`Lost`),
 //! or the simulated-time bound (`TimedOut`).
 
 use super::lidar::{self, LidarSettings};
@@ -276,6 +278,8 @@ enum Mode {
         dir: f64,
         radius: f64,
         turned: f64,
+        /// Rotation (times dir) that ends the turn.
+        target: f64,
         elapsed: f64,
         expected: f64,
     },
@@ -387,6 +391,7 @@ pub fn simulate_into(
     };
     let mut v_now = 0.0;
     let mut time = 0.0;
+    let mut ticks: u64 = 0;
     let mut scans = 0usize;
     let mut distance = 0.0;
     let mut traversed = 0usize;
@@ -395,6 +400,8 @@ pub fn simulate_into(
     let (mut lat2, mut nlat) = (0.0, 0usize);
     let mut virtual_scans = 0usize;
     let mut lost_for = 0.0;
+    let mut stalled_for = 0.0;
+    let mut last_heading_error = 0.0;
     let mut pivot: Option<Point> = None;
     let mut width_sum = (0.0, 0usize);
     let mut next_progress = 0.0;
@@ -476,6 +483,8 @@ pub fn simulate_into(
                         if view.trees.iter().any(|tr| tr.virtual_tree) {
                             virtual_scans += 1;
                         }
+                        last_heading_error +=
+                            0.1 * (lines.heading_error_rad() - last_heading_error);
                         width_sum.0 += lines.width_m();
                         width_sum.1 += 1;
                         let spacing = view.spacing_m;
@@ -544,6 +553,15 @@ pub fn simulate_into(
         };
         v_now = v;
         let w = w_cmd;
+        // A robot that stands still (after its start-up) is stuck.
+        if v < 0.02 && time > 2.0 {
+            stalled_for += dt;
+            if stalled_for > 2.0 * settings.lost_timeout_s {
+                break RunStatus::Lost { at_s: time, phase };
+            }
+        } else {
+            stalled_for = 0.0;
+        }
         let (dx, dy, dth) = arc(v, w, dt);
         let (s0, c0) = pose[2].sin_cos();
         pose = [
@@ -561,7 +579,8 @@ pub fn simulate_into(
             odo[1] + so * odo_motion.0 + co * odo_motion.1,
             crate::grove::wrap_angle(odo[2] + odo_motion.2),
         ];
-        time += dt;
+        ticks += 1;
+        time = ticks as f64 / settings.lidar.rate_hz;
         // The robot's bookkeeping (odometry only).
         if let Some(pv) = pivot {
             let mut q = carry(pv, odo_motion);
@@ -597,6 +616,8 @@ pub fn simulate_into(
                         row_m / 2.0
                     };
                     let dir = if *reversed { 1.0 } else { -1.0 };
+                    // Turn until the heading is opposite to the rows just left.
+                    let target = PI - dir * last_heading_error.clamp(-0.3, 0.3);
                     let (from, to) = (*index, *index + 1);
                     let expected = PI * radius / ctl.v_max_mps.min(0.8 * ctl.w_max_radps * radius);
                     mode = Mode::Turn {
@@ -605,6 +626,7 @@ pub fn simulate_into(
                         dir,
                         radius,
                         turned: 0.0,
+                        target,
                         elapsed: 0.0,
                         expected,
                     };
@@ -612,10 +634,14 @@ pub fn simulate_into(
                 }
             }
             Mode::Turn {
-                to, dir, turned, ..
+                to,
+                dir,
+                turned,
+                target,
+                ..
             } => {
                 *turned += odo_motion.2;
-                if *dir * *turned >= PI {
+                if *dir * *turned >= *target {
                     let to = *to;
                     mode = Mode::Corridor {
                         index: to,
@@ -623,6 +649,7 @@ pub fn simulate_into(
                     };
                     pivot = None;
                     lost_for = 0.0;
+                    last_heading_error = 0.0;
                 }
             }
         }
