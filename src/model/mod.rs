@@ -1,1 +1,325 @@
 //! Instantiation of checked models onto the engine (inline or lifted formulation).
+//!
+//! A [`lang::Program`](crate::lang::Program) (the model expanded for concrete parameters and
+//! data) becomes an [`engine::Problem`](crate::engine::Problem): one engine variable per
+//! measured, free or lifted scalar, and one [`TapeBlock`] per constraint instance. Each block
+//! evaluates a flat instruction tape compiled from the expression graph, generically over the
+//! engine's scalar, so dual numbers give exact Jacobians. Instances of equal structure share
+//! one tape.
+
+mod data;
+mod solution;
+mod tape;
+
+pub use data::parse_data;
+pub use solution::{FamilyResult, MultiplierResult, SolutionReport, StatisticsReport};
+pub use tape::TapeBlock;
+
+use std::collections::HashMap;
+
+use crate::engine::{self, BlockId, Problem, Settings, VarId};
+use crate::lang::{self, CheckedModel, Formulation, Inputs, Program, Source, VarRole};
+
+/// Errors of instantiation and of data files.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// The model or its data has language diagnostics.
+    #[error(transparent)]
+    Lang(#[from] lang::Error),
+    /// The engine rejected the problem.
+    #[error(transparent)]
+    Engine(#[from] engine::Error),
+    /// The data file is not valid JSON or not of the expected shape.
+    #[error("data file: {0}")]
+    Json(String),
+    /// A top-level key other than params, measured, free, fixed, data.
+    #[error("data file: unknown section \"{0}\" (expected params, measured, free, fixed, data)")]
+    UnknownSection(String),
+    /// A parameter the model does not declare.
+    #[error("data file: the model has no parameter `{0}`")]
+    UnknownParam(String),
+    /// A parameter value that is not an integer.
+    #[error("data file: parameter `{name}` must be an integer, found {value}")]
+    BadParam {
+        /// Parameter.
+        name: String,
+        /// What was found.
+        value: String,
+    },
+    /// A family the model does not declare.
+    #[error("data file: section \"{section}\" names `{name}`, which the model does not declare")]
+    UnknownFamily {
+        /// Section.
+        section: String,
+        /// Family name.
+        name: String,
+    },
+    /// A family in the wrong section.
+    #[error("data file: `{name}` is declared {declared} but appears in \"{section}\"")]
+    WrongSection {
+        /// Family name.
+        name: String,
+        /// Its declared role.
+        declared: String,
+        /// The section it appears in.
+        section: String,
+    },
+    /// Parameters needed to size a family are missing.
+    #[error("data file: cannot size `{0}`: its range needs parameters that have no value")]
+    MissingParams(String),
+    /// An array of the wrong length.
+    #[error(
+        "data file: `{family}` {what} has {found} entries, but the model needs {expected} (indices {first}..={})",
+        *first + *expected as i64 - 1
+    )]
+    WrongLength {
+        /// Family.
+        family: String,
+        /// values or variances.
+        what: String,
+        /// Entries needed.
+        expected: usize,
+        /// Entries found.
+        found: usize,
+        /// First index.
+        first: i64,
+    },
+    /// A value that is not a finite number of the right shape.
+    #[error("data file: `{family}{index}`: {reason}")]
+    BadValue {
+        /// Family.
+        family: String,
+        /// Index text, e.g. `[3]` or `[2].x`.
+        index: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A variance that is not finite and positive.
+    #[error("data file: `{family}{index}` has variance {value}; variances must be finite and > 0")]
+    BadVariance {
+        /// Family.
+        family: String,
+        /// Index text.
+        index: String,
+        /// The value.
+        value: f64,
+    },
+    /// A constraint instance reads no variable and does not hold.
+    #[error("constraint `{name}` reads no measured or free quantity and has residual {residual}")]
+    ConstantConstraint {
+        /// Instance name.
+        name: String,
+        /// Its residual.
+        residual: f64,
+    },
+}
+
+/// A model instantiated onto the engine.
+pub struct Instance {
+    /// The expanded program.
+    pub program: Program,
+    /// The engine problem.
+    pub problem: Problem,
+    /// Engine variable of each program variable.
+    pub var_ids: Vec<VarId>,
+    /// For each engine block: the program instance it came from.
+    pub block_instance: Vec<usize>,
+    /// Engine blocks of each program constraint family.
+    pub family_blocks: Vec<Vec<BlockId>>,
+    /// Number of distinct compiled tapes.
+    pub distinct_tapes: usize,
+}
+
+/// Load, check, expand and instantiate a model with its data file.
+pub fn instantiate_files(
+    source: &Source,
+    data_json: &str,
+    params: &HashMap<String, i64>,
+    formulation: Formulation,
+) -> Result<Instance, Error> {
+    let checked = lang::load(source, None)?;
+    let inputs = parse_data(&checked, data_json, params)?;
+    instantiate(&checked, &inputs, formulation)
+}
+
+/// Expand a checked model with inputs and build the engine problem.
+pub fn instantiate(
+    checked: &CheckedModel,
+    inputs: &Inputs,
+    formulation: Formulation,
+) -> Result<Instance, Error> {
+    let program = lang::expand(checked, inputs, formulation, false).map_err(|d| {
+        lang::Error::Diagnostics {
+            file: checked.source.name.clone(),
+            diagnostics: d
+                .into_iter()
+                .map(|x| x.with_source(&checked.source))
+                .collect(),
+        }
+    })?;
+    build(program)
+}
+
+fn instance_name(program: &Program, k: usize) -> String {
+    let inst = &program.instances[k];
+    let fam = &program.constraint_families[inst.family];
+    let base = if fam.definition {
+        format!("def {}", fam.name)
+    } else {
+        fam.name.clone()
+    };
+    match inst.index {
+        Some(i) => format!("{base}[{i}]"),
+        None => base,
+    }
+}
+
+/// Build the engine problem of an expanded program.
+pub fn build(program: Program) -> Result<Instance, Error> {
+    let mut problem = Problem::new();
+    let var_ids: Vec<VarId> = program
+        .vars
+        .iter()
+        .map(|v| match v.role {
+            VarRole::Measured => problem.measured(v.name.clone(), v.value, v.variance),
+            VarRole::Free | VarRole::Lifted => problem.free(v.name.clone(), v.value),
+        })
+        .collect();
+    let mut compiler = tape::Compiler::new(&program.graph);
+    let mut block_instance = Vec::new();
+    let mut family_blocks = vec![Vec::new(); program.constraint_families.len()];
+    for (k, inst) in program.instances.iter().enumerate() {
+        if inst.rows.iter().all(|&r| program.graph.is_const(r)) {
+            let residual = inst
+                .rows
+                .iter()
+                .map(|&r| program.graph.node(r).c)
+                .fold(0.0f64, |m, x| m.max(x.abs()));
+            if residual <= 1e-9 {
+                continue;
+            }
+            return Err(Error::ConstantConstraint {
+                name: instance_name(&program, k),
+                residual,
+            });
+        }
+        let c = compiler.compile(&inst.rows);
+        let vars: Vec<VarId> = c.vars.iter().map(|&v| var_ids[v as usize]).collect();
+        let id = problem.add_block(instance_name(&program, k), &vars, c.block)?;
+        block_instance.push(k);
+        family_blocks[inst.family].push(id);
+    }
+    let distinct_tapes = compiler.distinct_tapes();
+    Ok(Instance {
+        program,
+        problem,
+        var_ids,
+        block_instance,
+        family_blocks,
+        distinct_tapes,
+    })
+}
+
+/// Solve an instance and build the report.
+pub fn solve(instance: &Instance, settings: &Settings) -> Result<SolutionReport, Error> {
+    let sol = engine::solve(&instance.problem, settings)?;
+    Ok(solution::report(instance, &sol))
+}
+
+/// Counts of one family for a summary.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FamilyCount {
+    /// Name.
+    pub name: String,
+    /// `measured`, `free`, `fixed`, `data`, `let` or `constraint`.
+    pub what: &'static str,
+    /// Kind (`angle`, `length`, `point`, ...) or `scalar`/`point` for constraints.
+    pub kind: String,
+    /// Instances.
+    pub instances: usize,
+    /// Scalar rows (instances x 1 or 2).
+    pub scalars: usize,
+}
+
+/// Summary of a model for given parameters: families and problem sizes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Summary {
+    /// Parameters used.
+    pub params: Vec<(String, i64)>,
+    /// Per family.
+    pub families: Vec<FamilyCount>,
+    /// Inline formulation: (unknowns, constraint rows, measured).
+    pub inline: (usize, usize, usize),
+    /// Lifted formulation: (unknowns, constraint rows, measured).
+    pub lifted: (usize, usize, usize),
+}
+
+/// Expand a checked model with placeholder data for `params` and count everything.
+pub fn summary(checked: &CheckedModel, params: &HashMap<String, i64>) -> Result<Summary, Error> {
+    let inputs = Inputs {
+        params: params.clone(),
+        families: HashMap::new(),
+    };
+    let wrap = |d: Vec<lang::Diagnostic>| lang::Error::Diagnostics {
+        file: checked.source.name.clone(),
+        diagnostics: d
+            .into_iter()
+            .map(|x| x.with_source(&checked.source))
+            .collect(),
+    };
+    let inline = lang::expand(checked, &inputs, Formulation::Inline, true).map_err(wrap)?;
+    let lifted = lang::expand(checked, &inputs, Formulation::Lifted, true).map_err(wrap)?;
+    let counts = |p: &Program| {
+        let measured = p
+            .vars
+            .iter()
+            .filter(|v| v.role == VarRole::Measured)
+            .count();
+        (p.vars.len(), p.num_rows(), measured)
+    };
+    let mut families = Vec::new();
+    for o in &inline.outputs {
+        let what = match o.role {
+            lang::OutputRole::Declared(r) => r.keyword(),
+            lang::OutputRole::Let => "let",
+        };
+        let rows = o.ty.rows();
+        families.push(FamilyCount {
+            name: o.name.clone(),
+            what,
+            kind: kind_name(o.ty).into(),
+            instances: o.entries.len(),
+            scalars: o.entries.len() * rows,
+        });
+    }
+    for (fi, f) in inline.constraint_families.iter().enumerate() {
+        let insts: Vec<_> = inline.instances.iter().filter(|i| i.family == fi).collect();
+        families.push(FamilyCount {
+            name: f.name.clone(),
+            what: "constraint",
+            kind: if checked.constraints.get(fi).is_some_and(|c| c.rows == 2) {
+                "point".into()
+            } else {
+                "scalar".into()
+            },
+            instances: insts.len(),
+            scalars: insts.iter().map(|i| i.rows.len()).sum(),
+        });
+    }
+    Ok(Summary {
+        params: inline.params.clone(),
+        families,
+        inline: counts(&inline),
+        lifted: counts(&lifted),
+    })
+}
+
+/// The name of a type's kind.
+pub fn kind_name(t: lang::Ty) -> &'static str {
+    match t {
+        lang::Ty::Scalar(lang::Dim::Angle) => "angle",
+        lang::Ty::Scalar(lang::Dim::Length) => "length",
+        lang::Ty::Point => "point",
+        _ => "scalar",
+    }
+}

@@ -1,0 +1,572 @@
+//! Recursive-descent parser with recovery: a syntax error is reported and the parser skips to
+//! the next statement keyword, so one run reports every syntax error in the file.
+
+use super::ast::{
+    BinOp, Case, Expr, ExprKind, FamilyDecl, Ident, IndexPat, Item, Kind, Model, ParamDecl, Range,
+    Role, Unit,
+};
+use super::diag::{Diagnostic, Span};
+use super::lexer::{Tok, Token, lex};
+
+/// Statement keywords: where recovery resumes.
+const KEYWORDS: &[&str] = &[
+    "param",
+    "measured",
+    "free",
+    "fixed",
+    "data",
+    "let",
+    "constraint",
+];
+
+/// Deepest expression nesting accepted (guards the stack against hostile input).
+const MAX_DEPTH: usize = 128;
+
+/// Parse a model file. Returns the statements that parsed and every diagnostic found.
+pub fn parse(src: &str) -> (Model, Vec<Diagnostic>) {
+    let mut diags = Vec::new();
+    let tokens = lex(src, &mut diags);
+    let mut p = Parser {
+        tokens,
+        pos: 0,
+        diags,
+        depth: 0,
+    };
+    let mut model = Model::default();
+    while !p.at_eof() {
+        if p.eat(&Tok::Semi) {
+            continue;
+        }
+        let start = p.pos;
+        match p.statement(&mut model) {
+            Ok(()) => {}
+            Err(d) => {
+                p.diags.push(*d);
+                p.recover(start);
+            }
+        }
+    }
+    (model, p.diags)
+}
+
+type PResult<T> = Result<T, Box<Diagnostic>>;
+
+struct Parser {
+    tokens: Vec<Token>,
+    pos: usize,
+    diags: Vec<Diagnostic>,
+    depth: usize,
+}
+
+fn syntax(message: impl Into<String>, span: Span, label: impl Into<String>) -> Box<Diagnostic> {
+    Box::new(Diagnostic::new(
+        "olivar::lang::syntax",
+        message,
+        span,
+        label,
+    ))
+}
+
+impl Parser {
+    fn peek(&self) -> &Token {
+        let last = self.tokens.len() - 1;
+        &self.tokens[self.pos.min(last)]
+    }
+
+    fn peek_at(&self, k: usize) -> &Token {
+        let last = self.tokens.len() - 1;
+        &self.tokens[(self.pos + k).min(last)]
+    }
+
+    fn at_eof(&self) -> bool {
+        self.peek().tok == Tok::Eof
+    }
+
+    fn bump(&mut self) -> Token {
+        let t = self.peek().clone();
+        if t.tok != Tok::Eof {
+            self.pos += 1;
+        }
+        t
+    }
+
+    fn eat(&mut self, t: &Tok) -> bool {
+        if &self.peek().tok == t {
+            self.bump();
+            true
+        } else {
+            false
+        }
+    }
+
+    fn prev_end(&self) -> Span {
+        if self.pos == 0 {
+            return Span::new(0, 0);
+        }
+        let t = &self.tokens[self.pos - 1];
+        Span::new(t.span.offset + t.span.len, 0)
+    }
+
+    fn expect(&mut self, t: Tok, what: &str) -> PResult<Span> {
+        if self.peek().tok == t {
+            Ok(self.bump().span)
+        } else {
+            let found = self.peek().clone();
+            Err(syntax(
+                format!(
+                    "expected {} {what}, found {}",
+                    t.describe(),
+                    found.tok.describe()
+                ),
+                found.span,
+                format!("expected {}", t.describe()),
+            ))
+        }
+    }
+
+    fn is_keyword(t: &Tok) -> bool {
+        matches!(t, Tok::Ident(s) if KEYWORDS.contains(&s.as_str()))
+    }
+
+    /// Skip to the next statement keyword after the failed statement's start.
+    fn recover(&mut self, start: usize) {
+        if self.pos <= start {
+            self.pos = start + 1;
+        }
+        while !self.at_eof() && !Self::is_keyword(&self.peek().tok) {
+            self.pos += 1;
+        }
+    }
+
+    fn ident(&mut self, what: &str) -> PResult<Ident> {
+        let t = self.peek().clone();
+        match t.tok {
+            Tok::Ident(ref s) if !KEYWORDS.contains(&s.as_str()) => {
+                self.bump();
+                Ok(Ident {
+                    name: s.clone(),
+                    span: t.span,
+                })
+            }
+            Tok::Ident(ref s) => Err(Box::new(
+                Diagnostic::new(
+                    "olivar::lang::syntax",
+                    format!("expected {what}, found the keyword `{s}`"),
+                    t.span,
+                    "a keyword cannot be a name",
+                )
+                .with_help(
+                    "rename it; keywords are param, measured, free, fixed, data, let, constraint",
+                ),
+            )),
+            _ => Err(syntax(
+                format!("expected {what}, found {}", t.tok.describe()),
+                t.span,
+                format!("expected {what}"),
+            )),
+        }
+    }
+
+    fn statement(&mut self, model: &mut Model) -> PResult<()> {
+        let t = self.peek().clone();
+        let kw = match &t.tok {
+            Tok::Ident(s) if KEYWORDS.contains(&s.as_str()) => s.clone(),
+            _ => {
+                return Err(Box::new(
+                    Diagnostic::new(
+                        "olivar::lang::syntax",
+                        format!("expected a statement, found {}", t.tok.describe()),
+                        t.span,
+                        "a statement starts here",
+                    )
+                    .with_help(
+                        "statements start with param, measured, free, fixed, data, let or constraint",
+                    ),
+                ));
+            }
+        };
+        self.bump();
+        match kw.as_str() {
+            "param" => self.param(model, t.span),
+            "measured" => self.families(model, Role::Measured, t.span),
+            "free" => self.families(model, Role::Free, t.span),
+            "fixed" => self.families(model, Role::Fixed, t.span),
+            "data" => self.families(model, Role::Data, t.span),
+            "let" => {
+                let case = self.case(t.span, false)?;
+                model.items.push(Item::Let(case));
+                Ok(())
+            }
+            _ => {
+                let case = self.case(t.span, true)?;
+                model.items.push(Item::Constraint(case));
+                Ok(())
+            }
+        }
+    }
+
+    fn param(&mut self, model: &mut Model, _kw: Span) -> PResult<()> {
+        loop {
+            let name = self.ident("a parameter name")?;
+            let mut min = 1;
+            if self.eat(&Tok::Ge) {
+                let t = self.bump();
+                match t.tok {
+                    Tok::Number {
+                        value,
+                        integer: true,
+                    } if value <= 1e9 => min = value as i64,
+                    _ => {
+                        return Err(syntax(
+                            format!(
+                                "expected an integer lower bound for `{}`, found {}",
+                                name.name,
+                                t.tok.describe()
+                            ),
+                            t.span,
+                            "expected an integer",
+                        ));
+                    }
+                }
+            }
+            model.items.push(Item::Param(ParamDecl { name, min }));
+            if !self.eat(&Tok::Comma) {
+                return Ok(());
+            }
+        }
+    }
+
+    fn families(&mut self, model: &mut Model, role: Role, kw: Span) -> PResult<()> {
+        let mut decls = Vec::new();
+        loop {
+            let name = self.ident("a family name")?;
+            let range = if self.eat(&Tok::LBracket) {
+                let r = self.range()?;
+                self.expect(Tok::RBracket, "after the index range")?;
+                Some(r)
+            } else {
+                None
+            };
+            decls.push((name, range));
+            if !self.eat(&Tok::Comma) {
+                break;
+            }
+        }
+        self.expect(Tok::Colon, "before the kind")?;
+        let kt = self.bump();
+        let kind = match &kt.tok {
+            Tok::Ident(s) if s == "angle" => Kind::Angle,
+            Tok::Ident(s) if s == "length" => Kind::Length,
+            Tok::Ident(s) if s == "scalar" => Kind::Scalar,
+            Tok::Ident(s) if s == "point" => Kind::Point,
+            other => {
+                return Err(Box::new(
+                    Diagnostic::new(
+                        "olivar::lang::syntax",
+                        format!("expected a kind, found {}", other.describe()),
+                        kt.span,
+                        "not a kind",
+                    )
+                    .with_help("the kinds are angle, length, scalar and point"),
+                ));
+            }
+        };
+        let init = if self.eat(&Tok::Eq) {
+            let e = self.expr()?;
+            if role != Role::Free {
+                return Err(Box::new(
+                    Diagnostic::new(
+                        "olivar::lang::syntax",
+                        format!(
+                            "only free families take an initial value, not {} ones",
+                            role.keyword()
+                        ),
+                        e.span,
+                        "initial value",
+                    )
+                    .with_help("measured, fixed and data values come from the data file"),
+                ));
+            }
+            Some(e)
+        } else {
+            None
+        };
+        let end = self.prev_end();
+        for (name, range) in decls {
+            model.items.push(Item::Family(FamilyDecl {
+                role,
+                name,
+                range,
+                kind,
+                kind_span: kt.span,
+                init: init.clone(),
+                span: kw.join(end),
+            }));
+        }
+        Ok(())
+    }
+
+    fn range(&mut self) -> PResult<Range> {
+        let lo = self.expr()?;
+        let inclusive = if self.eat(&Tok::DotDotEq) {
+            true
+        } else if self.eat(&Tok::DotDot) {
+            false
+        } else {
+            let t = self.peek().clone();
+            return Err(Box::new(
+                Diagnostic::new(
+                    "olivar::lang::syntax",
+                    format!(
+                        "expected `..=` or `..` in an index range, found {}",
+                        t.tok.describe()
+                    ),
+                    t.span,
+                    "expected a range",
+                )
+                .with_help("write ranges as 1..=N (inclusive) or 0..N (exclusive)"),
+            ));
+        };
+        let hi = self.expr()?;
+        let span = lo.span.join(hi.span);
+        Ok(Range {
+            lo,
+            hi,
+            inclusive,
+            span,
+        })
+    }
+
+    fn case(&mut self, kw: Span, constraint: bool) -> PResult<Case> {
+        let name = self.ident(if constraint {
+            "a constraint name"
+        } else {
+            "a let name"
+        })?;
+        let pat = if self.eat(&Tok::LBracket) {
+            let is_over = matches!(&self.peek().tok, Tok::Ident(_))
+                && matches!(&self.peek_at(1).tok, Tok::Ident(s) if s == "in");
+            let pat = if is_over {
+                let var = self.ident("an index variable")?;
+                self.bump();
+                IndexPat::Over {
+                    var,
+                    range: self.range()?,
+                }
+            } else {
+                IndexPat::At(self.expr()?)
+            };
+            self.expect(Tok::RBracket, "after the index")?;
+            Some(pat)
+        } else {
+            None
+        };
+        let (lhs, rhs) = if constraint {
+            self.expect(Tok::Colon, "after the constraint's name")?;
+            let lhs = self.expr()?;
+            self.expect(Tok::Eq, "between the two sides of the constraint")?;
+            (Some(lhs), self.expr()?)
+        } else {
+            self.expect(Tok::Eq, "after the let's name")?;
+            (None, self.expr()?)
+        };
+        let span = kw.join(self.prev_end());
+        Ok(Case {
+            name,
+            pat,
+            lhs,
+            rhs,
+            span,
+        })
+    }
+
+    fn expr(&mut self) -> PResult<Expr> {
+        self.depth += 1;
+        let r = if self.depth > MAX_DEPTH {
+            let t = self.peek().clone();
+            Err(syntax(
+                "expression nested too deeply",
+                t.span,
+                format!("more than {MAX_DEPTH} levels"),
+            ))
+        } else {
+            self.additive()
+        };
+        self.depth -= 1;
+        r
+    }
+
+    fn additive(&mut self) -> PResult<Expr> {
+        let mut lhs = self.multiplicative()?;
+        loop {
+            let op = match self.peek().tok {
+                Tok::Plus => BinOp::Add,
+                Tok::Minus => BinOp::Sub,
+                _ => return Ok(lhs),
+            };
+            self.bump();
+            let rhs = self.multiplicative()?;
+            let span = lhs.span.join(rhs.span);
+            lhs = Expr {
+                kind: ExprKind::Bin(op, Box::new(lhs), Box::new(rhs)),
+                span,
+            };
+        }
+    }
+
+    fn multiplicative(&mut self) -> PResult<Expr> {
+        let mut lhs = self.unary()?;
+        loop {
+            let op = match self.peek().tok {
+                Tok::Star => BinOp::Mul,
+                Tok::Slash => BinOp::Div,
+                _ => return Ok(lhs),
+            };
+            self.bump();
+            let rhs = self.unary()?;
+            let span = lhs.span.join(rhs.span);
+            lhs = Expr {
+                kind: ExprKind::Bin(op, Box::new(lhs), Box::new(rhs)),
+                span,
+            };
+        }
+    }
+
+    fn unary(&mut self) -> PResult<Expr> {
+        if self.peek().tok == Tok::Minus {
+            let start = self.bump().span;
+            self.depth += 1;
+            let inner = if self.depth > MAX_DEPTH {
+                Err(syntax(
+                    "expression nested too deeply",
+                    start,
+                    format!("more than {MAX_DEPTH} levels"),
+                ))
+            } else {
+                self.unary()
+            };
+            self.depth -= 1;
+            let inner = inner?;
+            let span = start.join(inner.span);
+            return Ok(Expr {
+                kind: ExprKind::Neg(Box::new(inner)),
+                span,
+            });
+        }
+        let mut e = self.primary()?;
+        while self.peek().tok == Tok::Dot {
+            self.bump();
+            let t = self.bump();
+            let comp = match &t.tok {
+                Tok::Ident(s) if s == "x" => 0,
+                Tok::Ident(s) if s == "y" => 1,
+                other => {
+                    return Err(Box::new(
+                        Diagnostic::new(
+                            "olivar::lang::syntax",
+                            format!("expected `x` or `y` after `.`, found {}", other.describe()),
+                            t.span,
+                            "not a component",
+                        )
+                        .with_help("a point's components are `.x` and `.y`"),
+                    ));
+                }
+            };
+            let span = e.span.join(t.span);
+            e = Expr {
+                kind: ExprKind::Component(Box::new(e), comp),
+                span,
+            };
+        }
+        Ok(e)
+    }
+
+    fn primary(&mut self) -> PResult<Expr> {
+        let t = self.peek().clone();
+        match t.tok {
+            Tok::Number { value, integer } => {
+                self.bump();
+                let unit = match &self.peek().tok {
+                    Tok::Ident(s) => match s.as_str() {
+                        "deg" => Some(Unit::Deg),
+                        "rad" => Some(Unit::Rad),
+                        "m" => Some(Unit::M),
+                        "cm" => Some(Unit::Cm),
+                        "mm" => Some(Unit::Mm),
+                        _ => None,
+                    },
+                    _ => None,
+                };
+                let mut span = t.span;
+                if unit.is_some() {
+                    span = span.join(self.bump().span);
+                }
+                Ok(Expr {
+                    kind: ExprKind::Num {
+                        value,
+                        integer,
+                        unit,
+                    },
+                    span,
+                })
+            }
+            Tok::Ident(_) => {
+                let name = self.ident("a name")?;
+                if self.eat(&Tok::LParen) {
+                    let mut args = Vec::new();
+                    if !self.eat(&Tok::RParen) {
+                        loop {
+                            args.push(self.expr()?);
+                            if self.eat(&Tok::Comma) {
+                                continue;
+                            }
+                            self.expect(Tok::RParen, "after the function's arguments")?;
+                            break;
+                        }
+                    }
+                    let span = name.span.join(self.prev_end());
+                    Ok(Expr {
+                        kind: ExprKind::Call(name, args),
+                        span,
+                    })
+                } else if self.eat(&Tok::LBracket) {
+                    let idx = self.expr()?;
+                    self.expect(Tok::RBracket, "after the index")?;
+                    let span = name.span.join(self.prev_end());
+                    Ok(Expr {
+                        kind: ExprKind::Index(name, Box::new(idx)),
+                        span,
+                    })
+                } else {
+                    let span = name.span;
+                    Ok(Expr {
+                        kind: ExprKind::Name(name),
+                        span,
+                    })
+                }
+            }
+            Tok::LParen => {
+                self.bump();
+                let a = self.expr()?;
+                if self.eat(&Tok::Comma) {
+                    let b = self.expr()?;
+                    self.expect(Tok::RParen, "to close the point")?;
+                    let span = t.span.join(self.prev_end());
+                    Ok(Expr {
+                        kind: ExprKind::Tuple(Box::new(a), Box::new(b)),
+                        span,
+                    })
+                } else {
+                    self.expect(Tok::RParen, "to close the parenthesis")?;
+                    let span = t.span.join(self.prev_end());
+                    Ok(Expr { kind: a.kind, span })
+                }
+            }
+            ref other => Err(syntax(
+                format!("expected an expression, found {}", other.describe()),
+                t.span,
+                "expected an expression",
+            )),
+        }
+    }
+}

@@ -1,0 +1,226 @@
+//! The solution report: status, objective, every family's values and corrections, multipliers
+//! per constraint family, and the engine's statistics; serialisable to JSON.
+
+use std::collections::BTreeMap;
+
+use serde::Serialize;
+
+use super::{Instance, kind_name};
+use crate::engine::{Solution, Status};
+use crate::lang::{OutputRole, VarRole};
+
+/// One family's results.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct FamilyResult {
+    /// `measured`, `free`, `fixed`, `data` or `let`.
+    pub role: String,
+    /// `angle`, `length`, `scalar` or `point`.
+    pub kind: String,
+    /// First index (absent for unindexed families).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub first_index: Option<i64>,
+    /// Values at the solution, one per instance (`[x, y]` for points).
+    pub values: Vec<serde_json::Value>,
+    /// Corrections (value - observation) of measured families.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub corrections: Option<Vec<serde_json::Value>>,
+    /// Standardized residuals (Baarda w) of measured families, when statistics exist.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub w: Option<Vec<serde_json::Value>>,
+}
+
+/// One constraint family's multipliers.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct MultiplierResult {
+    /// Whether it is the definition of a lifted let.
+    pub definition: bool,
+    /// Per instance: its index (if any) and its multipliers.
+    pub instances: Vec<(Option<i64>, Vec<f64>)>,
+}
+
+/// Statistics of the adjustment.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct StatisticsReport {
+    /// Degrees of freedom.
+    pub dof: usize,
+    /// Weighted sum of squared corrections.
+    pub pvv: f64,
+    /// A-posteriori variance factor.
+    pub variance_factor: f64,
+    /// Chi-square acceptance interval.
+    pub chi2_interval: (f64, f64),
+    /// Whether the test passed.
+    pub chi2_passed: bool,
+    /// Measured variables with |w| above the critical value: (name, w).
+    pub flagged: Vec<(String, f64)>,
+}
+
+/// A solved model.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct SolutionReport {
+    /// `converged`, `max_iterations`, `stalled`, `rank_deficient`, `non_finite`, `stopped`.
+    pub status: String,
+    /// Details of the status (dependent constraints, offending block, ...).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub status_detail: Option<String>,
+    /// `inline` or `lifted`.
+    pub formulation: String,
+    /// Objective sum (x - z)^2 / V.
+    pub objective: f64,
+    /// SQP iterations.
+    pub iterations: usize,
+    /// Infinity norm of the constraint residuals.
+    pub constraint_violation: f64,
+    /// Parameters.
+    pub params: BTreeMap<String, i64>,
+    /// Values per family (declared families and lets).
+    pub families: BTreeMap<String, FamilyResult>,
+    /// Multipliers per constraint family.
+    pub multipliers: BTreeMap<String, MultiplierResult>,
+    /// Statistics, when computed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub statistics: Option<StatisticsReport>,
+}
+
+fn json_val(v: &[f64]) -> serde_json::Value {
+    if v.len() == 1 {
+        serde_json::json!(v[0])
+    } else {
+        serde_json::json!(v)
+    }
+}
+
+pub(crate) fn report(inst: &Instance, sol: &Solution) -> SolutionReport {
+    let prog = &inst.program;
+    let x: Vec<f64> = inst.var_ids.iter().map(|&v| sol.values[v.0]).collect();
+    let node_vals = prog.graph.values_at(&x);
+    let obs = prog.graph.nodes();
+    let (status, detail) = match &sol.status {
+        Status::Converged => ("converged", None),
+        Status::MaxIterations => ("max_iterations", None),
+        Status::Stalled {
+            constraint_violation,
+        } => (
+            "stalled",
+            Some(format!("constraint violation {constraint_violation:e}")),
+        ),
+        Status::RankDeficient { dependent } => (
+            "rank_deficient",
+            Some(
+                dependent
+                    .iter()
+                    .map(|(b, r)| format!("{b} row {r}"))
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            ),
+        ),
+        Status::NonFinite { block } => ("non_finite", Some(block.clone())),
+        Status::Stopped => ("stopped", None),
+    };
+    let mut families = BTreeMap::new();
+    for o in &prog.outputs {
+        let role = match o.role {
+            OutputRole::Declared(r) => r.keyword().to_string(),
+            OutputRole::Let => "let".into(),
+        };
+        let measured = o.role == OutputRole::Declared(crate::lang::Role::Measured);
+        let mut values = Vec::new();
+        let mut corrections = Vec::new();
+        let mut ws = Vec::new();
+        for (_, nodes) in &o.entries {
+            let v: Vec<f64> = nodes.iter().map(|&n| node_vals[n as usize]).collect();
+            values.push(json_val(&v));
+            if measured {
+                let c: Vec<f64> = nodes
+                    .iter()
+                    .map(|&n| {
+                        let vi = obs[n as usize].a as usize;
+                        sol.corrections[inst.var_ids[vi].0]
+                    })
+                    .collect();
+                corrections.push(json_val(&c));
+                if let Some(st) = &sol.statistics {
+                    let w: Vec<f64> = nodes
+                        .iter()
+                        .map(|&n| {
+                            let vi = obs[n as usize].a as usize;
+                            st.w.get(inst.var_ids[vi].0)
+                                .copied()
+                                .flatten()
+                                .unwrap_or(f64::NAN)
+                        })
+                        .collect();
+                    ws.push(json_val(&w));
+                }
+            }
+        }
+        families.insert(
+            o.name.clone(),
+            FamilyResult {
+                role,
+                kind: kind_name(o.ty).into(),
+                first_index: if o.indexed {
+                    o.entries.first().and_then(|e| e.0)
+                } else {
+                    None
+                },
+                values,
+                corrections: measured.then_some(corrections),
+                w: (measured && sol.statistics.is_some()).then_some(ws),
+            },
+        );
+    }
+    let mut multipliers = BTreeMap::new();
+    for (fi, f) in prog.constraint_families.iter().enumerate() {
+        let instances = inst.family_blocks[fi]
+            .iter()
+            .map(|&b| {
+                let k = inst.block_instance[b.0];
+                (prog.instances[k].index, sol.multipliers(b).to_vec())
+            })
+            .collect();
+        let key = if f.definition {
+            format!("def {}", f.name)
+        } else {
+            f.name.clone()
+        };
+        multipliers.insert(
+            key,
+            MultiplierResult {
+                definition: f.definition,
+                instances,
+            },
+        );
+    }
+    let statistics = sol.statistics.as_ref().map(|st| {
+        let names = inst.problem.variables();
+        StatisticsReport {
+            dof: st.dof,
+            pvv: st.pvv,
+            variance_factor: st.variance_factor,
+            chi2_interval: st.chi2_interval,
+            chi2_passed: st.chi2_passed,
+            flagged: st
+                .flagged()
+                .into_iter()
+                .map(|(v, w)| (names[v.0].name.clone(), w))
+                .collect(),
+        }
+    });
+    let _ = VarRole::Measured;
+    SolutionReport {
+        status: status.into(),
+        status_detail: detail,
+        formulation: match prog.formulation {
+            crate::lang::Formulation::Inline => "inline".into(),
+            crate::lang::Formulation::Lifted => "lifted".into(),
+        },
+        objective: sol.objective,
+        iterations: sol.iterations,
+        constraint_violation: sol.constraint_violation,
+        params: prog.params.iter().cloned().collect(),
+        families,
+        multipliers,
+        statistics,
+    }
+}
