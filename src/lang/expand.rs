@@ -838,7 +838,12 @@ impl<'a> Ex<'a> {
                     let concrete = if text.trim() == format!("{lo}..={hi}") {
                         String::new()
                     } else {
-                        format!(" (= {lo}..={hi}{})", self.with_params())
+                        let p = param_text(&self.param_list());
+                        if p.is_empty() {
+                            format!(" (= {lo}..={hi})")
+                        } else {
+                            format!(" (= {lo}..={hi} with {p})")
+                        }
                     };
                     let mut d = Diagnostic::new(
                         "olivar::lang::index",
