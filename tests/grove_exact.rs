@@ -2,12 +2,11 @@
 //! formulations agree.
 #![allow(clippy::unwrap_used, missing_docs)]
 
-use olivar::engine::Settings;
 use olivar::grove::corridor::{self, Formulation};
 use olivar::grove::synth::{
     NoiseModel, exact_measurements, jittered_grove, noisy_measurements, regular_grove,
 };
-use olivar::grove::{AdjustSettings, Grove, Method, Point, TreeId, adjust};
+use olivar::grove::{AdjustSettings, Grove, Method, Point, TreeId, adjust, grove_engine_settings};
 
 fn max_error(g: &Grove, map: &olivar::grove::TreeMap) -> f64 {
     map.trees
@@ -68,7 +67,7 @@ fn rows(g: &Grove, row: usize) -> Vec<Point> {
 
 #[test]
 fn lifted_and_inline_corridors_give_the_same_corrections() {
-    let s = Settings::default();
+    let s = grove_engine_settings();
     for seed in 0..4 {
         let g = jittered_grove(2, 16, 6.0, 4.0, 0.3, seed);
         let ms = noisy_measurements(&g, &NoiseModel::default(), 100 + seed).unwrap();
@@ -118,7 +117,7 @@ fn horizontal_redundancy_is_5n_plus_1_and_vertical_3n_plus_4() {
     let ms = noisy_measurements(&g, &NoiseModel::default(), 5).unwrap();
     let c = &ms.corridors[0];
     let (p, q) = (rows(&g, 0), rows(&g, 1));
-    let s = Settings::default();
+    let s = grove_engine_settings();
     let h = corridor::horizontal(c, p[0], p[10], Formulation::Lifted)
         .unwrap()
         .solve(&s)

@@ -34,8 +34,8 @@ pub struct AdjustSettings {
     pub method: Method,
     /// Corridor formulation of the two-stage pipeline. Default [`Formulation::Lifted`].
     pub formulation: Formulation,
-    /// Engine settings (tolerances, iteration limit, w-test critical value). Default engine
-    /// defaults.
+    /// Engine settings (tolerances, iteration limit, w-test critical value). Default
+    /// [`grove_engine_settings`].
     pub engine: engine::Settings,
     /// Variance floors applied by validation. Default [`VarianceFloor::default`].
     pub floor: VarianceFloor,
@@ -53,12 +53,23 @@ impl Default for AdjustSettings {
         Self {
             method: Method::Global,
             formulation: Formulation::Lifted,
-            engine: engine::Settings::default(),
+            engine: grove_engine_settings(),
             floor: VarianceFloor::default(),
             covariances: true,
             misclosure_abs_m: 1.0,
             misclosure_rel: 0.05,
         }
+    }
+}
+
+/// The engine settings the grove uses: the engine defaults, except the stationarity tolerance
+/// 1e-7 (the remaining step in standard deviations of each measurement) instead of 1e-8,
+/// because on corridor and grove problems the engine's stationarity measure stalls at its
+/// round-off floor of about 1e-8 (observed 1.1e-8 and 1.9e-8) without converging.
+pub fn grove_engine_settings() -> engine::Settings {
+    engine::Settings {
+        stationarity_tol: 1e-7,
+        ..engine::Settings::default()
     }
 }
 

@@ -686,7 +686,18 @@ impl CorridorProblem {
         solver: SolveFn<'_>,
         settings: &engine::Settings,
     ) -> Result<CorridorSolution, Error> {
-        let sol = solver(&self.problem, settings)?;
+        let sol = match solver(&self.problem, settings) {
+            // Fallback: the engine's reduced KKT (measured block eliminated) can hit an exact
+            // zero pivot on the lifted horizontal corridor; the full KKT system is regular.
+            Err(engine::Error::Factorization(_)) if settings.kkt != engine::KktStrategy::Full => {
+                let full = engine::Settings {
+                    kkt: engine::KktStrategy::Full,
+                    ..settings.clone()
+                };
+                solver(&self.problem, &full)?
+            }
+            other => other?,
+        };
         Ok(self.read(sol))
     }
 

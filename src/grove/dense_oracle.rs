@@ -132,6 +132,10 @@ pub(crate) fn solver(problem: &Problem, _: &Settings) -> Result<Solution, engine
         statistics: None,
         multipliers: vec![0.0; problem.num_constraints()],
         block_offsets,
+        timings: Default::default(),
+        optimal: viol < 1e-9,
+        dependent: vec![],
+        linearization: None,
     })
 }
 

@@ -19,7 +19,10 @@ pub mod stages;
 pub mod synth;
 mod types;
 
-pub use adjust::{AdjustSettings, Adjustment, FlaggedMeasurement, Method, MethodResult, adjust};
+pub use adjust::{
+    AdjustSettings, Adjustment, FlaggedMeasurement, Method, MethodResult, adjust,
+    grove_engine_settings,
+};
 pub use corridor::{
     CellVars, CorridorKind, CorridorProblem, CorridorSolution, Formulation, dead_reckoning_local,
 };
