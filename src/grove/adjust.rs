@@ -43,6 +43,10 @@ pub struct AdjustSettings {
     pub covariances: bool,
     /// Absolute part of the corner misclosure tolerance, metres. Default 1.0.
     pub misclosure_abs_m: f64,
+    /// Global method: at most this many rounds of data snooping; each blames the tree touched
+    /// by the largest total |w| of the flagged measurements, down-weights the flagged
+    /// measurements touching it and re-adjusts. Default 5 (0 disables).
+    pub snooping_rounds: usize,
     /// Relative part of the corner misclosure tolerance (times the largest corner distance).
     /// Default 0.05.
     pub misclosure_rel: f64,
@@ -57,6 +61,7 @@ impl Default for AdjustSettings {
             floor: VarianceFloor::default(),
             covariances: true,
             misclosure_abs_m: 1.0,
+            snooping_rounds: 5,
             misclosure_rel: 0.05,
         }
     }
@@ -113,13 +118,18 @@ pub struct MethodResult {
     pub map: TreeMap,
     /// Degrees of freedom (summed over the stages for the two-stage method).
     pub dof: usize,
-    /// A-posteriori variance factor `[pvv] / dof` (the two-stage value sums all stages'
+    /// A-posteriori variance factor `[pvv] / dof` of the data as given (the two-stage value sums all stages'
     /// `[pvv]` and `dof`: an approximation, as stage 1 reuses stage-2 cells).
     pub variance_factor: f64,
     /// Whether the variance factor passes the two-sided chi-square test.
     pub chi2_passed: bool,
-    /// Measurements with |w| above the critical value, largest first.
+    /// Measurements with |w| above the critical value in the adjustment of the data as
+    /// given, largest first.
     pub flagged: Vec<FlaggedMeasurement>,
+    /// Global method: measurements down-weighted by data snooping (variance x 1e6) because
+    /// they touch a tree blamed for flagged measurements; the map comes from the final,
+    /// cleaned adjustment. Empty for the two-stage method.
+    pub downweighted: Vec<String>,
     /// SQP iterations (summed over the stages).
     pub iterations: usize,
     /// Wall time of the adjustment, seconds (solves and covariances).
@@ -249,6 +259,45 @@ fn finish_flags(mut flagged: Vec<FlaggedMeasurement>) -> (Vec<FlaggedMeasurement
     (flagged, blamed)
 }
 
+/// The tree touched by the largest total |w| of the flagged measurements.
+fn top_tree(flagged: &[FlaggedMeasurement]) -> Option<TreeId> {
+    let mut score: std::collections::HashMap<TreeId, f64> = std::collections::HashMap::new();
+    for f in flagged {
+        for t in &f.trees {
+            *score.entry(*t).or_default() += f.w.abs();
+        }
+    }
+    score
+        .into_iter()
+        .max_by(|a, b| a.1.total_cmp(&b.1).then_with(|| b.0.cmp(&a.0)))
+        .map(|(t, _)| t)
+}
+
+fn global_flags(gp: &global::GlobalProblem, sol: &Solution) -> Vec<(usize, FlaggedMeasurement)> {
+    let mut flagged = Vec::new();
+    if let Some(st) = &sol.statistics {
+        for (i, m) in gp.measurements.iter().enumerate() {
+            if let Some(Some(w)) = st.w.get(m.var.0)
+                && w.abs() > st.w_critical
+            {
+                flagged.push((
+                    i,
+                    FlaggedMeasurement {
+                        label: format!("corridor {} {}[{}]", m.corridor, m.quantity.name(), m.cell),
+                        w: *w,
+                        trees: m.trees.clone(),
+                    },
+                ));
+            }
+        }
+    }
+    flagged.sort_by(|a, b| b.1.w.abs().total_cmp(&a.1.w.abs()));
+    flagged
+}
+
+/// Variance inflation of a measurement blamed on a misdetected tree (sigma x 1000).
+const DOWNWEIGHT: f64 = 1e6;
+
 fn run_global(
     ms: &MeasurementSet,
     corners: &CornerTrees,
@@ -257,44 +306,86 @@ fn run_global(
 ) -> Result<MethodResult, Error> {
     let start = Instant::now();
     let init = dead_reckoning_warped(ms, corners);
-    let gp = global::build(ms, corners, &init)?;
-    let sol = solver(&gp.problem, &settings.engine)?;
-    if !sol.converged() {
-        return Err(Error::NotConverged {
-            stage: "global".into(),
-            status: format!("{:?}", sol.status),
-        });
-    }
-    let est = gp.estimate(&sol, settings.covariances);
-    let mut flagged = Vec::new();
-    if let Some(st) = &sol.statistics {
-        for m in &gp.measurements {
-            if let Some(Some(w)) = st.w.get(m.var.0)
-                && w.abs() > st.w_critical
-            {
-                flagged.push(FlaggedMeasurement {
-                    label: format!("corridor {} {}[{}]", m.corridor, m.quantity.name(), m.cell),
-                    w: *w,
-                    trees: m.trees.clone(),
-                });
+    let mut work = ms.clone();
+    let mut blamed = Vec::new();
+    let mut first: Option<(usize, f64, bool, Vec<FlaggedMeasurement>)> = None;
+    let mut downweighted = Vec::new();
+    let mut iterations = 0;
+    loop {
+        let gp = global::build(&work, corners, &init)?;
+        let sol = solver(&gp.problem, &settings.engine)?;
+        iterations += sol.iterations;
+        if !sol.converged() {
+            return Err(Error::NotConverged {
+                stage: "global".into(),
+                status: format!("{:?}", sol.status),
+            });
+        }
+        let indexed = global_flags(&gp, &sol);
+        let flagged: Vec<FlaggedMeasurement> = indexed.iter().map(|x| x.1.clone()).collect();
+        if first.is_none() {
+            let (dof, vf, passed) = sol.statistics.as_ref().map_or((0, f64::NAN, false), |s| {
+                (s.dof, s.variance_factor, s.chi2_passed)
+            });
+            first = Some((dof, vf, passed, flagged.clone()));
+        }
+        let top = if blamed.len() < settings.snooping_rounds {
+            top_tree(&flagged)
+        } else {
+            None
+        };
+        let Some(tree) = top else {
+            let est = gp.estimate(&sol, settings.covariances);
+            let estimates = vec![1; ms.rows * ms.trees_per_row];
+            let map = map_from(ms, &est.pos, &est.cov, &estimates, &blamed);
+            let (dof, variance_factor, chi2_passed, flagged) =
+                first.unwrap_or((0, f64::NAN, false, Vec::new()));
+            return Ok(MethodResult {
+                method: Method::Global,
+                map,
+                dof,
+                variance_factor,
+                chi2_passed,
+                flagged,
+                downweighted,
+                iterations,
+                seconds: start.elapsed().as_secs_f64(),
+            });
+        };
+        blamed.push(tree);
+        for (i, f) in &indexed {
+            if f.trees.contains(&tree) {
+                downweighted.push(f.label.clone());
+                let m = &gp.measurements[*i];
+                if let Some(o) = obs_mut(&mut work, m.corridor, m.cell, m.quantity) {
+                    o.var *= DOWNWEIGHT;
+                }
             }
         }
     }
-    let (flagged, blamed) = finish_flags(flagged);
-    let estimates = vec![1; ms.rows * ms.trees_per_row];
-    let map = map_from(ms, &est.pos, &est.cov, &estimates, &blamed);
-    let (dof, vf, passed) = sol.statistics.as_ref().map_or((0, f64::NAN, false), |s| {
-        (s.dof, s.variance_factor, s.chi2_passed)
-    });
-    Ok(MethodResult {
-        method: Method::Global,
-        map,
-        dof,
-        variance_factor: vf,
-        chi2_passed: passed,
-        flagged,
-        iterations: sol.iterations,
-        seconds: start.elapsed().as_secs_f64(),
+}
+
+fn obs_mut(
+    ms: &mut MeasurementSet,
+    corridor: usize,
+    cell: usize,
+    q: Quantity,
+) -> Option<&mut super::types::Obs> {
+    let c = ms.corridors.get_mut(corridor)?;
+    if cell == 0 {
+        return (q == Quantity::Ell).then_some(&mut c.ell0);
+    }
+    let x = c.cells.get_mut(cell - 1)?;
+    Some(match q {
+        Quantity::Alpha => &mut x.alpha,
+        Quantity::Beta => &mut x.beta,
+        Quantity::Gamma => &mut x.gamma,
+        Quantity::Vartheta => &mut x.vartheta,
+        Quantity::Varsigma => &mut x.varsigma,
+        Quantity::D1 => &mut x.d1,
+        Quantity::D2 => &mut x.d2,
+        Quantity::Delta => &mut x.delta,
+        Quantity::Ell => &mut x.ell,
     })
 }
 
@@ -415,6 +506,7 @@ fn run_two_stage(
         variance_factor: vf,
         chi2_passed: chi2(dof, vf, settings.engine.confidence),
         flagged,
+        downweighted: Vec::new(),
         iterations,
         seconds: start.elapsed().as_secs_f64(),
     })
