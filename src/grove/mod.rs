@@ -15,6 +15,7 @@ mod geometry;
 pub mod global;
 mod measurements;
 mod precision;
+mod reduced;
 pub mod stages;
 pub mod synth;
 mod types;
@@ -30,6 +31,10 @@ pub use error::Error;
 pub use geometry::{CorridorGeometryError, corridor_obs_exact, wrap_angle};
 pub use measurements::{ValidationReport, VarianceFloor, validate};
 pub use precision::{ErrorEllipse, blame, error_ellipse, sigmas};
+pub use reduced::{
+    CHUNK, Elimination, ReducedError, ReducedMultipliers, ReducedSettings, ReducedSolution,
+    ReducedStatus, corridor_obs_flat, solve_reduced,
+};
 pub use types::{
     CellObs, CornerTrees, CorridorObs, Grove, MappedTree, MeasurementSet, Obs, Point, Tree, TreeId,
     TreeMap,
