@@ -134,7 +134,7 @@ pub(crate) fn solver(problem: &Problem, _: &Settings) -> Result<Solution, engine
         block_offsets,
         timings: Default::default(),
         optimal: viol < 1e-9,
-        dependent: Vec::new(),
+        dependent: vec![],
         linearization: None,
     })
 }
