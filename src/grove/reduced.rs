@@ -65,6 +65,9 @@ pub struct ReducedSettings {
     pub elimination: Elimination,
     /// Smallest `abs(sin(hq_i - hp_i))` accepted by [`Elimination::Paper`]. Default 1e-8.
     pub min_det: f64,
+    /// Keep a factored Jacobian while it halves the residual at each full step (simplified
+    /// Newton), forming a new one only when it does not. Default true.
+    pub reuse_jacobian: bool,
 }
 
 impl Default for ReducedSettings {
@@ -74,6 +77,7 @@ impl Default for ReducedSettings {
             tol: 1e-11,
             elimination: Elimination::Orthogonal,
             min_det: 1e-8,
+            reuse_jacobian: true,
         }
     }
 }
@@ -195,6 +199,8 @@ pub struct ReducedSolution {
     pub multipliers: ReducedMultipliers,
     /// Newton iterations taken.
     pub iterations: usize,
+    /// Jacobians formed (and factored).
+    pub jacobians: usize,
     /// Final scaled residual of the 4N+1 equations (infinity norm, rad or m).
     pub residual: f64,
     /// Smallest `abs(sin(hq_i - hp_i))` over the cells at the last iterate: the determinant
@@ -733,6 +739,9 @@ pub fn solve_reduced(
     };
     let mut norm = inf_norm(&current.residual);
     let mut jac = faer::Mat::<f64>::zeros(dim, dim);
+    let mut lu: Option<faer::linalg::solvers::PartialPivLu<f64>> = None;
+    let mut fresh = false; // whether `lu` factors the Jacobian at the current iterate
+    let mut jacobians = 0;
     loop {
         if norm <= settings.tol {
             status = ReducedStatus::Converged;
@@ -741,29 +750,56 @@ pub fn solve_reduced(
         if iterations >= settings.max_iter {
             break;
         }
-        if let Err(b) = jacobian(&data, &x, elim, min_det, &mut jac) {
-            status = ReducedStatus::Singular {
-                reason: b.describe(),
-            };
-            break;
+        if lu.is_none() {
+            if let Err(b) = jacobian(&data, &x, elim, min_det, &mut jac) {
+                status = ReducedStatus::Singular {
+                    reason: b.describe(),
+                };
+                break;
+            }
+            jacobians += 1;
+            lu = factor(&jac);
+            fresh = true;
         }
-        let Some(step) = newton_step(&jac, &current.residual) else {
+        let Some(step) = lu.as_ref().and_then(|f| newton_step(f, &current.residual)) else {
             status = ReducedStatus::Singular {
                 reason: "the reduced Jacobian is numerically singular".into(),
             };
             break;
         };
+        // A reused (older) Jacobian must contract the residual by half at the full step;
+        // otherwise refresh it. A fresh one gets a backtracking line search.
+        let trial: Vec<f64> = x.iter().zip(&step).map(|(a, s)| a + s).collect();
+        let full = eval::<f64>(&data, &trial, elim, min_det)
+            .ok()
+            .map(|e| (inf_norm(&e.residual), e))
+            .filter(|(nn, _)| nn.is_finite());
+        if !fresh {
+            match full {
+                Some((nn, e)) if nn <= 0.5 * norm => {
+                    iterations += 1;
+                    x = trial;
+                    current = e;
+                    norm = nn;
+                }
+                _ => lu = None,
+            }
+            continue;
+        }
         iterations += 1;
-        // Backtracking on the residual norm.
-        let mut t = 1.0;
-        let mut accepted = None;
+        let mut accepted = full
+            .filter(|(nn, _)| *nn < norm * (1.0 - 1e-4))
+            .map(|(nn, e)| (trial, e, nn));
+        let mut t = 0.5;
         for _ in 0..30 {
+            if accepted.is_some() {
+                break;
+            }
             let trial: Vec<f64> = x.iter().zip(&step).map(|(a, s)| a + t * s).collect();
             if let Ok(e) = eval::<f64>(&data, &trial, elim, min_det) {
                 let nn = inf_norm(&e.residual);
                 if nn.is_finite() && nn < norm * (1.0 - 1e-4 * t) {
                     accepted = Some((trial, e, nn));
-                    break;
                 }
             }
             t *= 0.5;
@@ -773,6 +809,10 @@ pub fn solve_reduced(
                 x = trial;
                 current = e;
                 norm = nn;
+                fresh = false;
+                if !settings.reuse_jacobian {
+                    lu = None;
+                }
             }
             None => {
                 status = ReducedStatus::Stalled { residual: norm };
@@ -780,19 +820,17 @@ pub fn solve_reduced(
             }
         }
     }
-    Ok(assemble(
-        obs, p0, pn, &data, current, status, iterations, norm,
-    ))
+    let mut sol = assemble(obs, p0, pn, &data, current, status, iterations, norm);
+    sol.jacobians = jacobians;
+    Ok(sol)
 }
 
-/// Solve `jac * step = -residual` by dense LU with partial pivoting.
-fn newton_step(jac: &faer::Mat<f64>, residual: &[f64]) -> Option<Vec<f64>> {
-    use faer::linalg::solvers::Solve;
-    let dim = residual.len();
+/// Dense LU with partial pivoting; `None` if a pivot is tiny or not finite.
+fn factor(jac: &faer::Mat<f64>) -> Option<faer::linalg::solvers::PartialPivLu<f64>> {
     let lu = jac.partial_piv_lu();
     let u = lu.U();
     let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
-    for i in 0..dim {
+    for i in 0..u.nrows() {
         let d = u[(i, i)].abs();
         lo = lo.min(d);
         hi = hi.max(d);
@@ -800,6 +838,16 @@ fn newton_step(jac: &faer::Mat<f64>, residual: &[f64]) -> Option<Vec<f64>> {
     if !(lo.is_finite() && hi.is_finite()) || lo <= hi * 1e-14 {
         return None;
     }
+    Some(lu)
+}
+
+/// Solve `jac * step = -residual` with a factored Jacobian.
+fn newton_step(
+    lu: &faer::linalg::solvers::PartialPivLu<f64>,
+    residual: &[f64],
+) -> Option<Vec<f64>> {
+    use faer::linalg::solvers::Solve;
+    let dim = residual.len();
     let mut rhs = faer::Mat::<f64>::from_fn(dim, 1, |i, _| -residual[i]);
     lu.solve_in_place(&mut rhs);
     let step: Vec<f64> = (0..dim).map(|i| rhs[(i, 0)]).collect();
@@ -830,6 +878,7 @@ fn singular_start(
             g: [0.0; 2],
         },
         iterations: 0,
+        jacobians: 0,
         residual: f64::NAN,
         min_abs_sin: f64::NAN,
     }
@@ -885,6 +934,7 @@ fn assemble(
             g: rot(e.lambda_g_base),
         },
         iterations,
+        jacobians: 0,
         residual,
         min_abs_sin: e.min_abs_sin,
     }
