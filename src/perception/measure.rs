@@ -1,0 +1,1169 @@
+//! Measurement (the paper's Section 4): per-scan corridor views to every cell's Fig. 3
+//! quantities, accumulated over the whole serpentine run into a [`MeasurementSet`].
+//!
+//! # Algorithm
+//!
+//! 1. **Passes.** Consecutive log records with the same `NavPhase::Corridor { index, reversed }`
+//!    form one pass through corridor `index`; `Turn` records and scans without a view are
+//!    skipped. A corridor may be traversed any number of times; samples of every pass are pooled.
+//! 2. **Tracking (tree identity).** Within a pass the robot's pose is estimated from the trees
+//!    themselves: each scan's detections are matched (same side, nearest neighbour within a gate
+//!    of 35 % of the fitted spacing) to the tracks of earlier scans, and the rigid motion is the
+//!    2-D Procrustes fit of the matches. This gives every detection a track, i.e. a physical
+//!    tree. No odometry or ground truth is used.
+//! 3. **Grid indices.** The tracks of each side are ordered along the row direction. The robot
+//!    drives past the last rung of the corridor before it turns, so the *exit* end is always
+//!    seen: the farthest real (non-virtual) track is tree `T - 1` (forward pass) or tree `0`
+//!    (reversed pass), and every other track is placed by counting spacings back from it
+//!    (`round(gap / spacing)`, at least one, so a tree that perception neither saw nor
+//!    replaced by a virtual one leaves a hole instead of shifting the rest). Virtual tracks
+//!    beyond the last real tree are discarded (perception cannot know where a row ends; the
+//!    row's end trees are corner or border trees, which must exist). The robot's left
+//!    row is row `index` when driving forward and row `index + 1` when reversed (left and right
+//!    swap, and so do the cell indices).
+//! 4. **Samples.** In every scan, each quantity whose trees are all visible is computed from the
+//!    robot-frame positions (every quantity is invariant under rigid motions) and pushed into a
+//!    running accumulator: Welford's mean and unbiased S^2, the sample count, and the lag-1
+//!    autocovariance of consecutive samples. Angles are unwrapped against the running mean.
+//!
+//! # The turn angles alpha_n, beta_n (n >= 2)
+//!
+//! `alpha_n = hp_n - hp_{n-1}` is a turn between two consecutive segments of the left row and
+//! needs the three trees `p_{n-2}, p_{n-1}, p_n`, which a cell's four corners do not contain.
+//! Perception reports every tree of the corridor it sees, so the turn is measured **directly**,
+//! in each scan where the three trees are visible together. Only where that never happens (a
+//! perception that reports just the nearest cell) is it **derived** from the cells' interior
+//! angles: with `a_n` the interior angle of cell `n` at `p_{n-1}` (measured in-cell),
+//! `alpha_n = a_n - pi + gamma_{n-1}`; likewise `beta_n = pi - b_n - vartheta_{n-1}` with `b_n`
+//! the interior angle at `q_{n-1}`. The derived variance is the sum of the two variances (their
+//! correlation with `gamma_{n-1}` is ignored, as the paper's independent-observation model must).
+//! `alpha_1`, `beta_1` are always in-cell (`hp_0 = hq_0 = ang(q_0 - p_0)`).
+//!
+//! # Variances
+//!
+//! Consecutive scans see the same trees from nearly the same place, so their errors are strongly
+//! correlated and S^2 / n would be far too optimistic. The variance of a mean is taken as
+//! `S^2 / n_eff` with the AR(1) effective sample size `n_eff = n (1 - rho) / (1 + rho)`, `rho`
+//! the lag-1 autocorrelation of the samples (clamped to `[0, 0.99]`). It is then floored by the
+//! sensor model: a tree centre is never trusted below [`MeasureSettings::position_sigma_floor_m`]
+//! per coordinate, propagated to each quantity (lengths `2 s^2`, angles
+//! `s^2 (2 / L1^2 + 2 / L2^2)` for arms `L1`, `L2`). A quantity seen in a single scan gets the
+//! floor. The adjustment's a-posteriori variance factor tells how good this a-priori scale is.
+
+use super::types::{CorridorView, DetectedTree, NavPhase, Side};
+use crate::grove::{CellObs, CorridorObs, MeasurementSet, Obs, Point, TreeId, wrap_angle};
+use serde::{Deserialize, Serialize};
+use std::f64::consts::PI;
+
+/// Why measurements could not be built.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Error {
+    /// The grove shape cannot hold a corridor.
+    #[error("a grove needs at least 2 rows and 2 trees per row (got {rows} x {trees_per_row})")]
+    GroveShape {
+        /// Rows R.
+        rows: usize,
+        /// Trees per row T.
+        trees_per_row: usize,
+    },
+    /// A setting is out of range.
+    #[error("measurement setting `{name}` must be {expected} (got {value})")]
+    Setting {
+        /// Field name.
+        name: &'static str,
+        /// What is allowed.
+        expected: &'static str,
+        /// The value given.
+        value: f64,
+    },
+    /// A log record names a corridor the grove does not have.
+    #[error(
+        "log record {record}: corridor {corridor} does not exist (the grove has {corridors} corridors)"
+    )]
+    CorridorOutOfRange {
+        /// 0-based record index.
+        record: usize,
+        /// Corridor named by the record.
+        corridor: usize,
+        /// Corridors in the grove (R - 1).
+        corridors: usize,
+    },
+    /// A detection with a non-finite coordinate.
+    #[error("log record {record}: a detected tree has a non-finite position")]
+    NonFinite {
+        /// 0-based record index.
+        record: usize,
+    },
+    /// The log held no corridor scans at all.
+    #[error("the log holds no scans taken inside a corridor (empty or truncated log?)")]
+    NoCorridorScans,
+    /// A corridor was never traversed.
+    #[error("corridor {corridor} (between rows {corridor} and {next}) was never traversed", next = corridor + 1)]
+    CorridorNotTraversed {
+        /// Corridor index.
+        corridor: usize,
+    },
+    /// A corridor was traversed but one of its quantities was never seen.
+    #[error(
+        "corridor {corridor}, cell {cell}: `{quantity}` was never observed (its trees were never seen together)"
+    )]
+    NotObserved {
+        /// Corridor index.
+        corridor: usize,
+        /// Cell index 1..=N (0 for the base rung ell_0).
+        cell: usize,
+        /// Quantity name.
+        quantity: &'static str,
+    },
+}
+
+/// Settings of the measurement step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MeasureSettings {
+    /// Floor on a tree centre's standard deviation per coordinate, metres (default 0.003, about
+    /// the LMS-200's range noise +-5 mm uniform: sigma = 2.9 mm).
+    pub position_sigma_floor_m: f64,
+    /// Matching gate as a fraction of the fitted tree spacing (default 0.35).
+    pub gate_fraction: f64,
+    /// Tree spacing used when a view carries none, metres (default 4.0).
+    pub fallback_spacing_m: f64,
+    /// Tracks seen in fewer scans than this are discarded as spurious (default 2).
+    pub min_track_hits: usize,
+}
+
+impl Default for MeasureSettings {
+    fn default() -> Self {
+        Self {
+            position_sigma_floor_m: 0.003,
+            gate_fraction: 0.35,
+            fallback_spacing_m: 4.0,
+            min_track_hits: 2,
+        }
+    }
+}
+
+impl MeasureSettings {
+    /// Check every field.
+    pub fn validate(&self) -> Result<(), Error> {
+        let check = |name, ok: bool, expected, value| {
+            if ok {
+                Ok(())
+            } else {
+                Err(Error::Setting {
+                    name,
+                    expected,
+                    value,
+                })
+            }
+        };
+        let s = self.position_sigma_floor_m;
+        check(
+            "position_sigma_floor_m",
+            s.is_finite() && s > 0.0,
+            "finite and > 0",
+            s,
+        )?;
+        let g = self.gate_fraction;
+        check(
+            "gate_fraction",
+            g.is_finite() && g > 0.0 && g < 0.5,
+            "in (0, 0.5)",
+            g,
+        )?;
+        let f = self.fallback_spacing_m;
+        check(
+            "fallback_spacing_m",
+            f.is_finite() && f > 0.0,
+            "finite and > 0",
+            f,
+        )?;
+        Ok(())
+    }
+}
+
+/// What happened in one corridor, for the report.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CorridorSummary {
+    /// Corridor index.
+    pub corridor: usize,
+    /// Passes through it.
+    pub passes: usize,
+    /// Scans with a view.
+    pub scans: usize,
+    /// Distinct trees identified on its left (p, row `corridor`) row.
+    pub trees_left_row: usize,
+    /// Distinct trees identified on its right (q, row `corridor + 1`) row.
+    pub trees_right_row: usize,
+    /// Tracks discarded (spurious, beyond the row's end, or duplicates of a site).
+    pub discarded_tracks: usize,
+    /// Turn angles alpha_n / beta_n (n >= 2) derived from interior angles instead of measured.
+    pub derived_turns: usize,
+}
+
+/// Everything measurement learned besides the [`MeasurementSet`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MeasureSummary {
+    /// One entry per corridor.
+    pub corridors: Vec<CorridorSummary>,
+    /// Log records skipped (turns, scans without a view).
+    pub skipped_records: usize,
+}
+
+/// Quantity slots of a cell (the nine Fig. 3 quantities and two interior-angle auxiliaries).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Q {
+    Alpha = 0,
+    Beta,
+    Gamma,
+    Vartheta,
+    Varsigma,
+    D1,
+    D2,
+    Delta,
+    Ell,
+    /// Interior angle of cell n at p_{n-1}.
+    IntP,
+    /// Interior angle of cell n at q_{n-1}.
+    IntQ,
+}
+
+const SLOTS: usize = 11;
+const NAMES: [&str; SLOTS] = [
+    "alpha", "beta", "gamma", "vartheta", "varsigma", "d1", "d2", "delta", "ell", "int_p", "int_q",
+];
+
+/// Running mean, unbiased S^2 (Welford) and lag-1 autocovariance.
+#[derive(Debug, Clone, Copy, Default)]
+struct Acc {
+    n: u32,
+    mean: f64,
+    m2: f64,
+    prev: Option<f64>,
+    /// Sum of (x_k - mean)(x_{k-1} - mean) approximated with the running mean.
+    lag: f64,
+    floor: f64,
+    is_angle: bool,
+}
+
+impl Acc {
+    fn push(&mut self, x: f64, floor: f64, is_angle: bool) {
+        let x = if is_angle && self.n > 0 {
+            self.mean + wrap_angle(x - self.mean)
+        } else {
+            x
+        };
+        self.is_angle = is_angle;
+        self.n += 1;
+        let d = x - self.mean;
+        self.mean += d / f64::from(self.n);
+        self.m2 += d * (x - self.mean);
+        if let Some(p) = self.prev {
+            self.lag += (x - self.mean) * (p - self.mean);
+        }
+        self.prev = Some(x);
+        self.floor += floor;
+    }
+
+    /// Break the lag chain (a new scan sequence starts).
+    fn cut(&mut self) {
+        self.prev = None;
+    }
+
+    fn obs(&self) -> Option<Obs> {
+        if self.n == 0 {
+            return None;
+        }
+        let n = f64::from(self.n);
+        let floor = self.floor / n;
+        let var = if self.n >= 2 {
+            let s2 = self.m2 / (n - 1.0);
+            let rho = if self.m2 > 0.0 {
+                (self.lag / self.m2).clamp(0.0, 0.99)
+            } else {
+                0.99
+            };
+            let n_eff = (n * (1.0 - rho) / (1.0 + rho)).max(1.0);
+            (s2 / n_eff).max(floor)
+        } else {
+            floor
+        };
+        let mean = if self.is_angle {
+            wrap_angle(self.mean)
+        } else {
+            self.mean
+        };
+        Some(Obs {
+            mean,
+            var,
+            n: self.n,
+        })
+    }
+}
+
+fn sub(a: Point, b: Point) -> Point {
+    [a[0] - b[0], a[1] - b[1]]
+}
+fn norm(v: Point) -> f64 {
+    v[0].hypot(v[1])
+}
+fn ang(v: Point) -> f64 {
+    v[1].atan2(v[0])
+}
+/// Counter-clockwise angle from `from` to `to` in [0, 2 pi).
+fn ccw(from: Point, to: Point) -> f64 {
+    (ang(to) - ang(from)).rem_euclid(2.0 * PI)
+}
+
+/// A physical tree followed through the scans of one pass.
+#[derive(Debug, Clone)]
+struct Track {
+    side: Side,
+    /// Latest position in the pass frame.
+    last: Point,
+    /// Sum of pass-frame positions (for the mean).
+    sum: Point,
+    hits: usize,
+    virtual_hits: usize,
+}
+
+/// One buffered pass through a corridor.
+#[derive(Debug, Clone)]
+struct Pass {
+    corridor: usize,
+    reversed: bool,
+    /// Per scan: (track id, robot-frame position, virtual) of every detection.
+    scans: Vec<Vec<(usize, Point, bool)>>,
+    tracks: Vec<Track>,
+    /// Pose of the current scan in the pass frame: heading and translation.
+    pose: (f64, Point),
+    /// Last pose increment.
+    delta: (f64, Point),
+    spacing_sum: f64,
+    spacing_n: usize,
+}
+
+fn rot(th: f64, v: Point) -> Point {
+    let (s, c) = th.sin_cos();
+    [c * v[0] - s * v[1], s * v[0] + c * v[1]]
+}
+
+fn compose(a: (f64, Point), b: (f64, Point)) -> (f64, Point) {
+    let t = rot(a.0, b.1);
+    (a.0 + b.0, [a.1[0] + t[0], a.1[1] + t[1]])
+}
+
+fn apply(pose: (f64, Point), v: Point) -> Point {
+    let r = rot(pose.0, v);
+    [r[0] + pose.1[0], r[1] + pose.1[1]]
+}
+
+/// Rigid motion (heading, translation) with `R a_i + t ~ b_i` in least squares.
+fn procrustes(pairs: &[(Point, Point)]) -> Option<(f64, Point)> {
+    if pairs.len() < 2 {
+        return None;
+    }
+    let k = pairs.len() as f64;
+    let (mut ca, mut cb) = ([0.0; 2], [0.0; 2]);
+    for (a, b) in pairs {
+        ca = [ca[0] + a[0] / k, ca[1] + a[1] / k];
+        cb = [cb[0] + b[0] / k, cb[1] + b[1] / k];
+    }
+    let (mut sd, mut sc) = (0.0, 0.0);
+    for (a, b) in pairs {
+        let (u, v) = (sub(*a, ca), sub(*b, cb));
+        sd += u[0] * v[0] + u[1] * v[1];
+        sc += u[0] * v[1] - u[1] * v[0];
+    }
+    if sd == 0.0 && sc == 0.0 {
+        return None;
+    }
+    let th = sc.atan2(sd);
+    let r = rot(th, ca);
+    Some((th, [cb[0] - r[0], cb[1] - r[1]]))
+}
+
+impl Pass {
+    fn new(corridor: usize, reversed: bool) -> Self {
+        Self {
+            corridor,
+            reversed,
+            scans: Vec::new(),
+            tracks: Vec::new(),
+            pose: (0.0, [0.0, 0.0]),
+            delta: (0.0, [0.0, 0.0]),
+            spacing_sum: 0.0,
+            spacing_n: 0,
+        }
+    }
+
+    fn spacing(&self, fallback: f64) -> f64 {
+        if self.spacing_n > 0 {
+            self.spacing_sum / self.spacing_n as f64
+        } else {
+            fallback
+        }
+    }
+
+    /// Greedy one-to-one nearest matching of detections (pass frame) to tracks.
+    fn match_all(&self, det: &[DetectedTree], pose: (f64, Point), gate: f64) -> Vec<Option<usize>> {
+        let mut cand: Vec<(f64, usize, usize)> = Vec::new();
+        for (i, d) in det.iter().enumerate() {
+            let w = apply(pose, d.pos);
+            for (k, t) in self.tracks.iter().enumerate() {
+                if t.side != d.side {
+                    continue;
+                }
+                let dist = norm(sub(w, t.last));
+                if dist < gate {
+                    cand.push((dist, i, k));
+                }
+            }
+        }
+        cand.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let mut out = vec![None; det.len()];
+        let mut used = vec![false; self.tracks.len()];
+        for (_, i, k) in cand {
+            if out[i].is_none() && !used[k] {
+                out[i] = Some(k);
+                used[k] = true;
+            }
+        }
+        out
+    }
+
+    fn push(&mut self, view: &CorridorView, fallback_spacing: f64, gate_fraction: f64) {
+        if view.spacing_m.is_finite() && view.spacing_m > 0.0 {
+            self.spacing_sum += view.spacing_m;
+            self.spacing_n += 1;
+        }
+        let gate = gate_fraction * self.spacing(fallback_spacing);
+        let det = &view.trees;
+        let predicted = compose(self.pose, self.delta);
+        let mut pose = predicted;
+        let mut matches = self.match_all(det, pose, gate);
+        for _ in 0..2 {
+            let pairs: Vec<(Point, Point)> = matches
+                .iter()
+                .enumerate()
+                .filter_map(|(i, m)| m.map(|k| (det[i].pos, self.tracks[k].last)))
+                .collect();
+            match procrustes(&pairs) {
+                Some(p) => pose = p,
+                None => break,
+            }
+            matches = self.match_all(det, pose, gate);
+        }
+        // Pose increment relative to the previous scan, for the next prediction.
+        let inv_prev_th = -self.pose.0;
+        let dt = rot(inv_prev_th, sub(pose.1, self.pose.1));
+        self.delta = (pose.0 - self.pose.0, dt);
+        self.pose = pose;
+        let mut rec = Vec::with_capacity(det.len());
+        for (i, d) in det.iter().enumerate() {
+            let w = apply(pose, d.pos);
+            let k = match matches[i] {
+                Some(k) => k,
+                None => {
+                    self.tracks.push(Track {
+                        side: d.side,
+                        last: w,
+                        sum: [0.0, 0.0],
+                        hits: 0,
+                        virtual_hits: 0,
+                    });
+                    self.tracks.len() - 1
+                }
+            };
+            let t = &mut self.tracks[k];
+            t.last = w;
+            t.sum = [t.sum[0] + w[0], t.sum[1] + w[1]];
+            t.hits += 1;
+            if d.virtual_tree {
+                t.virtual_hits += 1;
+            }
+            rec.push((k, d.pos, d.virtual_tree));
+        }
+        self.scans.push(rec);
+    }
+
+    /// Grid position along the row of every track (None: discarded), and the discard count.
+    fn assign(
+        &self,
+        trees_per_row: usize,
+        min_hits: usize,
+        fallback: f64,
+    ) -> (Vec<Option<usize>>, usize) {
+        let spacing = self.spacing(fallback);
+        let mut out = vec![None; self.tracks.len()];
+        // Travel direction in the pass frame: from the first pose's origin to the last pose.
+        let travel = {
+            let t = self.pose.1;
+            if norm(t) > 1e-9 {
+                [t[0] / norm(t), t[1] / norm(t)]
+            } else {
+                rot(self.pose.0, [1.0, 0.0])
+            }
+        };
+        for side in [Side::Left, Side::Right] {
+            let mut items: Vec<(f64, usize)> = self
+                .tracks
+                .iter()
+                .enumerate()
+                .filter(|(_, t)| t.side == side && t.hits >= min_hits)
+                .map(|(k, t)| {
+                    let m = [t.sum[0] / t.hits as f64, t.sum[1] / t.hits as f64];
+                    (m[0] * travel[0] + m[1] * travel[1], k)
+                })
+                .collect();
+            // Farthest along travel first.
+            items.sort_by(|a, b| b.0.total_cmp(&a.0));
+            // Drop virtual-only tracks beyond the exit end.
+            let real = |k: usize| self.tracks[k].virtual_hits * 2 < self.tracks[k].hits;
+            let Some(first_real) = items.iter().position(|&(_, k)| real(k)) else {
+                continue;
+            };
+            let mut steps_back = 0usize;
+            let mut prev_s = items[first_real].0;
+            for (idx, &(s, k)) in items.iter().enumerate().skip(first_real) {
+                if idx > first_real {
+                    let step = ((prev_s - s) / spacing).round();
+                    if step < 0.5 {
+                        // Same site as the previous track (a broken track): keep the first.
+                        continue;
+                    }
+                    steps_back += step as usize;
+                    prev_s = s;
+                }
+                if steps_back >= trees_per_row {
+                    break;
+                }
+                out[k] = Some(if self.reversed {
+                    steps_back
+                } else {
+                    trees_per_row - 1 - steps_back
+                });
+            }
+        }
+        let kept = out.iter().filter(|o| o.is_some()).count();
+        (out, self.tracks.len() - kept)
+    }
+}
+
+/// Accumulates the Fig. 3 quantities of every cell over a whole log.
+#[derive(Debug, Clone)]
+pub struct Measurer {
+    rows: usize,
+    trees_per_row: usize,
+    settings: MeasureSettings,
+    /// `acc[corridor][cell n-1][slot]`.
+    acc: Vec<Vec<[Acc; SLOTS]>>,
+    /// `ell0[corridor]`.
+    ell0: Vec<Acc>,
+    /// Per site: (real detections, virtual detections).
+    seen: Vec<(usize, usize)>,
+    summaries: Vec<CorridorSummary>,
+    pass: Option<Pass>,
+    records: usize,
+    skipped: usize,
+}
+
+impl Measurer {
+    /// A measurer for a grove of `rows x trees_per_row` grid sites.
+    pub fn new(
+        rows: usize,
+        trees_per_row: usize,
+        settings: MeasureSettings,
+    ) -> Result<Self, Error> {
+        if rows < 2 || trees_per_row < 2 {
+            return Err(Error::GroveShape {
+                rows,
+                trees_per_row,
+            });
+        }
+        settings.validate()?;
+        let corridors = rows - 1;
+        let cells = trees_per_row - 1;
+        Ok(Self {
+            rows,
+            trees_per_row,
+            settings,
+            acc: vec![vec![[Acc::default(); SLOTS]; cells]; corridors],
+            ell0: vec![Acc::default(); corridors],
+            seen: vec![(0, 0); rows * trees_per_row],
+            summaries: (0..corridors)
+                .map(|corridor| CorridorSummary {
+                    corridor,
+                    passes: 0,
+                    scans: 0,
+                    trees_left_row: 0,
+                    trees_right_row: 0,
+                    discarded_tracks: 0,
+                    derived_turns: 0,
+                })
+                .collect(),
+            pass: None,
+            records: 0,
+            skipped: 0,
+        })
+    }
+
+    /// Feed one log record: the robot's phase and perception's view of the scan (if any).
+    pub fn push(&mut self, phase: NavPhase, view: Option<&CorridorView>) -> Result<(), Error> {
+        let record = self.records;
+        self.records += 1;
+        let NavPhase::Corridor { index, reversed } = phase else {
+            self.flush();
+            self.skipped += 1;
+            return Ok(());
+        };
+        if index + 1 >= self.rows {
+            return Err(Error::CorridorOutOfRange {
+                record,
+                corridor: index,
+                corridors: self.rows - 1,
+            });
+        }
+        let same = self
+            .pass
+            .as_ref()
+            .is_some_and(|p| p.corridor == index && p.reversed == reversed);
+        if !same {
+            self.flush();
+            self.pass = Some(Pass::new(index, reversed));
+        }
+        let Some(view) = view else {
+            self.skipped += 1;
+            return Ok(());
+        };
+        if view
+            .trees
+            .iter()
+            .any(|t| !t.pos[0].is_finite() || !t.pos[1].is_finite())
+        {
+            return Err(Error::NonFinite { record });
+        }
+        let (fallback, gate) = (
+            self.settings.fallback_spacing_m,
+            self.settings.gate_fraction,
+        );
+        if let Some(p) = self.pass.as_mut() {
+            p.push(view, fallback, gate);
+        }
+        Ok(())
+    }
+
+    /// Process the buffered pass.
+    fn flush(&mut self) {
+        let Some(pass) = self.pass.take() else {
+            return;
+        };
+        if pass.scans.is_empty() {
+            return;
+        }
+        let t = self.trees_per_row;
+        let (along, discarded) = pass.assign(
+            t,
+            self.settings.min_track_hits,
+            self.settings.fallback_spacing_m,
+        );
+        let j = pass.corridor;
+        let (left_row, right_row) = if pass.reversed {
+            (j + 1, j)
+        } else {
+            (j, j + 1)
+        };
+        // Track -> (is p row, position along).
+        let site: Vec<Option<(bool, usize)>> = pass
+            .tracks
+            .iter()
+            .zip(&along)
+            .map(|(tr, a)| {
+                a.map(|pos| {
+                    let row = if tr.side == Side::Left {
+                        left_row
+                    } else {
+                        right_row
+                    };
+                    (row == j, pos)
+                })
+            })
+            .collect();
+        let summary = &mut self.summaries[j];
+        summary.passes += 1;
+        summary.scans += pass.scans.len();
+        summary.discarded_tracks += discarded;
+        summary.trees_left_row = summary
+            .trees_left_row
+            .max(site.iter().flatten().filter(|s| s.0).count());
+        summary.trees_right_row = summary
+            .trees_right_row
+            .max(site.iter().flatten().filter(|s| !s.0).count());
+        let s2 = self.settings.position_sigma_floor_m.powi(2);
+        let mut p: Vec<Option<Point>> = vec![None; t];
+        let mut q: Vec<Option<Point>> = vec![None; t];
+        for scan in &pass.scans {
+            p.iter_mut().for_each(|x| *x = None);
+            q.iter_mut().for_each(|x| *x = None);
+            for &(k, pos, virt) in scan {
+                if let Some((is_p, n)) = site[k] {
+                    let row = if is_p { j } else { j + 1 };
+                    let seen = &mut self.seen[row * t + n];
+                    if virt {
+                        seen.1 += 1;
+                    } else {
+                        seen.0 += 1;
+                    }
+                    if is_p {
+                        p[n] = Some(pos)
+                    } else {
+                        q[n] = Some(pos)
+                    }
+                }
+            }
+            sample_scan(&p, &q, s2, &mut self.acc[j], &mut self.ell0[j]);
+        }
+        for cell in self.acc[j].iter_mut() {
+            cell.iter_mut().for_each(Acc::cut);
+        }
+        self.ell0[j].cut();
+    }
+
+    /// Finish: every corridor's [`CorridorObs`], the fictitious sites, and a summary.
+    pub fn finish(mut self) -> Result<(MeasurementSet, MeasureSummary), Error> {
+        self.flush();
+        if self.summaries.iter().all(|s| s.scans == 0) {
+            return Err(Error::NoCorridorScans);
+        }
+        let mut corridors = Vec::with_capacity(self.rows - 1);
+        for (j, cells) in self.acc.iter().enumerate() {
+            if self.summaries[j].scans == 0 {
+                return Err(Error::CorridorNotTraversed { corridor: j });
+            }
+            let missing = |cell, slot: usize| Error::NotObserved {
+                corridor: j,
+                cell,
+                quantity: NAMES[slot],
+            };
+            let ell0 = self.ell0[j].obs().ok_or(Error::NotObserved {
+                corridor: j,
+                cell: 0,
+                quantity: "ell",
+            })?;
+            let mut out: Vec<CellObs> = Vec::with_capacity(cells.len());
+            for (i, acc) in cells.iter().enumerate() {
+                let n = i + 1;
+                let get = |slot: Q| acc[slot as usize].obs().ok_or(missing(n, slot as usize));
+                let turn = |slot: Q| -> Result<(Obs, bool), Error> {
+                    match acc[slot as usize].obs() {
+                        Some(o) if o.n >= 2 || n == 1 => Ok((o, false)),
+                        direct => {
+                            // Derive from interior angles (see the module docs).
+                            let derived = if n >= 2 {
+                                let prev = &out[i - 1];
+                                let (int, base, sign) = if slot == Q::Alpha {
+                                    (acc[Q::IntP as usize].obs(), prev.gamma, 1.0)
+                                } else {
+                                    (acc[Q::IntQ as usize].obs(), prev.vartheta, -1.0)
+                                };
+                                int.map(|a| Obs {
+                                    mean: wrap_angle(sign * (a.mean - PI + base.mean)),
+                                    var: a.var + base.var,
+                                    n: a.n.min(base.n),
+                                })
+                            } else {
+                                None
+                            };
+                            match (derived, direct) {
+                                (Some(d), _) => Ok((d, true)),
+                                (None, Some(o)) => Ok((o, false)),
+                                (None, None) => Err(missing(n, slot as usize)),
+                            }
+                        }
+                    }
+                };
+                let (alpha, da) = turn(Q::Alpha)?;
+                let (beta, db) = turn(Q::Beta)?;
+                self.summaries[j].derived_turns += usize::from(da) + usize::from(db);
+                out.push(CellObs {
+                    alpha,
+                    beta,
+                    gamma: get(Q::Gamma)?,
+                    vartheta: get(Q::Vartheta)?,
+                    varsigma: get(Q::Varsigma)?,
+                    d1: get(Q::D1)?,
+                    d2: get(Q::D2)?,
+                    delta: get(Q::Delta)?,
+                    ell: get(Q::Ell)?,
+                });
+            }
+            corridors.push(CorridorObs { ell0, cells: out });
+        }
+        let t = self.trees_per_row;
+        let fictitious = self
+            .seen
+            .iter()
+            .enumerate()
+            .filter(|(_, (real, virt))| virt > real)
+            .map(|(i, _)| TreeId {
+                row: i / t,
+                pos: i % t,
+            })
+            .collect();
+        Ok((
+            MeasurementSet {
+                rows: self.rows,
+                trees_per_row: t,
+                corridors,
+                fictitious,
+            },
+            MeasureSummary {
+                corridors: self.summaries,
+                skipped_records: self.skipped,
+            },
+        ))
+    }
+}
+
+/// Push every quantity computable from one scan's visible trees of a corridor.
+fn sample_scan(
+    p: &[Option<Point>],
+    q: &[Option<Point>],
+    s2: f64,
+    acc: &mut [[Acc; SLOTS]],
+    ell0: &mut Acc,
+) {
+    let len_floor = 2.0 * s2;
+    let ang_floor = |l1: f64, l2: f64| s2 * (2.0 / (l1 * l1).max(1e-6) + 2.0 / (l2 * l2).max(1e-6));
+    if let (Some(p0), Some(q0)) = (p[0], q[0]) {
+        ell0.push(norm(sub(q0, p0)), len_floor, false);
+    }
+    for n in 1..p.len() {
+        let cell = &mut acc[n - 1];
+        let (pa, pb, qa, qb) = (p[n - 1], p[n], q[n - 1], q[n]);
+        let mut put = |slot: Q, x: f64, floor: f64, is_angle: bool| {
+            cell[slot as usize].push(x, floor, is_angle);
+        };
+        if let (Some(a), Some(b)) = (pa, pb) {
+            put(Q::D1, norm(sub(b, a)), len_floor, false);
+        }
+        if let (Some(a), Some(b)) = (qa, qb) {
+            put(Q::D2, norm(sub(b, a)), len_floor, false);
+        }
+        if let (Some(a), Some(b)) = (pb, qb) {
+            put(Q::Ell, norm(sub(b, a)), len_floor, false);
+        }
+        if let (Some(a), Some(b)) = (pa, qb) {
+            put(Q::Delta, norm(sub(b, a)), len_floor, false);
+        }
+        if let (Some(pa), Some(pb), Some(qb)) = (pa, pb, qb) {
+            let (u, v) = (sub(pa, pb), sub(qb, pb));
+            put(Q::Gamma, ccw(u, v), ang_floor(norm(u), norm(v)), true);
+        }
+        if let (Some(pb), Some(qa), Some(qb)) = (pb, qa, qb) {
+            let (u, v) = (sub(pb, qb), sub(qa, qb));
+            put(Q::Vartheta, ccw(u, v), ang_floor(norm(u), norm(v)), true);
+        }
+        if let (Some(pa), Some(qa), Some(qb)) = (pa, qa, qb) {
+            let (u, v) = (sub(qa, pa), sub(qb, pa));
+            put(
+                Q::Varsigma,
+                wrap_angle(ang(v) - ang(u)),
+                ang_floor(norm(u), norm(v)),
+                true,
+            );
+        }
+        if let (Some(pa), Some(pb), Some(qa)) = (pa, pb, qa) {
+            let (u, v) = (sub(qa, pa), sub(pb, pa));
+            put(Q::IntP, ccw(u, v), ang_floor(norm(u), norm(v)), true);
+            if n == 1 {
+                put(
+                    Q::Alpha,
+                    wrap_angle(ang(v) - ang(u)),
+                    ang_floor(norm(u), norm(v)),
+                    true,
+                );
+            }
+        }
+        if let (Some(pa), Some(qa), Some(qb)) = (pa, qa, qb) {
+            let (u, v) = (sub(qb, qa), sub(pa, qa));
+            put(Q::IntQ, ccw(u, v), ang_floor(norm(u), norm(v)), true);
+            if n == 1 {
+                let base = sub(qa, pa);
+                put(
+                    Q::Beta,
+                    wrap_angle(ang(u) - ang(base)),
+                    ang_floor(norm(u), norm(base)),
+                    true,
+                );
+            }
+        }
+        if n >= 2 {
+            if let (Some(a), Some(b), Some(c)) = (p[n - 2], pa, pb) {
+                let (u, v) = (sub(b, a), sub(c, b));
+                put(
+                    Q::Alpha,
+                    wrap_angle(ang(v) - ang(u)),
+                    ang_floor(norm(u), norm(v)),
+                    true,
+                );
+            }
+            if let (Some(a), Some(b), Some(c)) = (q[n - 2], qa, qb) {
+                let (u, v) = (sub(b, a), sub(c, b));
+                put(
+                    Q::Beta,
+                    wrap_angle(ang(v) - ang(u)),
+                    ang_floor(norm(u), norm(v)),
+                    true,
+                );
+            }
+        }
+    }
+}
+
+/// Measure a whole log: `(phase, view)` pairs in log order.
+pub fn measure_log<'a, I>(
+    rows: usize,
+    trees_per_row: usize,
+    settings: &MeasureSettings,
+    records: I,
+) -> Result<(MeasurementSet, MeasureSummary), Error>
+where
+    I: IntoIterator<Item = (NavPhase, Option<&'a CorridorView>)>,
+{
+    let mut m = Measurer::new(rows, trees_per_row, settings.clone())?;
+    for (phase, view) in records {
+        m.push(phase, view)?;
+    }
+    m.finish()
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::grove::corridor_obs_exact;
+
+    /// Small deterministic noise in [-1, 1).
+    fn noise(state: &mut u64) -> f64 {
+        *state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((*state >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+    }
+
+    /// Tree positions of a rows x trees grid (row spacing 6 m along x, tree spacing 4 m along y),
+    /// optionally displaced.
+    pub(crate) fn grid(rows: usize, trees: usize, displace: f64, seed: u64) -> Vec<Vec<Point>> {
+        let mut s = seed;
+        (0..rows)
+            .map(|r| {
+                (0..trees)
+                    .map(|t| {
+                        [
+                            6.0 * r as f64 + displace * noise(&mut s),
+                            4.0 * t as f64 + displace * noise(&mut s),
+                        ]
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// A serpentine run: views every 0.1 m along each corridor's centre line.
+    pub(crate) fn views(
+        g: &[Vec<Point>],
+        noise_m: f64,
+        seed: u64,
+        skip: &[usize],
+        virt: &[(usize, usize)],
+    ) -> Vec<(NavPhase, Option<CorridorView>)> {
+        let mut s = seed;
+        let rows = g.len();
+        let t = g[0].len();
+        let mut out = Vec::new();
+        for j in 0..rows - 1 {
+            if skip.contains(&j) {
+                continue;
+            }
+            let reversed = j % 2 == 1;
+            let len = 4.0 * (t - 1) as f64;
+            let steps = ((len + 4.0) / 0.1) as usize;
+            for k in 0..=steps {
+                let y = if reversed {
+                    len + 2.0 - 0.1 * k as f64
+                } else {
+                    -2.0 + 0.1 * k as f64
+                };
+                let x = 6.0 * j as f64 + 3.0 + 0.1 * (0.3 * y).sin();
+                let th = if reversed { -PI / 2.0 } else { PI / 2.0 } + 0.02 * (0.2 * y).cos();
+                let mut trees = Vec::new();
+                for row in [j, j + 1] {
+                    for (tn, tp) in g[row].iter().enumerate() {
+                        let d = [tp[0] - x, tp[1] - y];
+                        let r = rot(-th, d);
+                        if r[0] > 0.05 && norm(r) < 20.0 {
+                            trees.push(DetectedTree {
+                                pos: [
+                                    r[0] + noise_m * noise(&mut s),
+                                    r[1] + noise_m * noise(&mut s),
+                                ],
+                                side: if r[1] > 0.0 { Side::Left } else { Side::Right },
+                                virtual_tree: virt.contains(&(row, tn)),
+                            });
+                        }
+                    }
+                }
+                trees.sort_by(|a, b| a.pos[0].total_cmp(&b.pos[0]));
+                out.push((
+                    NavPhase::Corridor { index: j, reversed },
+                    Some(CorridorView {
+                        stamp_s: out.len() as f64 * 0.1,
+                        trees,
+                        row_heading_rad: 0.0,
+                        spacing_m: 4.0,
+                    }),
+                ));
+            }
+            out.push((NavPhase::Turn { from: j, to: j + 1 }, None));
+        }
+        out
+    }
+
+    fn run(
+        g: &[Vec<Point>],
+        v: &[(NavPhase, Option<CorridorView>)],
+    ) -> Result<(MeasurementSet, MeasureSummary), Error> {
+        measure_log(
+            g.len(),
+            g[0].len(),
+            &MeasureSettings::default(),
+            v.iter().map(|(p, v)| (*p, v.as_ref())),
+        )
+    }
+
+    fn assert_close(set: &MeasurementSet, g: &[Vec<Point>], tol_len: f64, tol_ang: f64) {
+        for (j, c) in set.corridors.iter().enumerate() {
+            let exact = corridor_obs_exact(&g[j], &g[j + 1], 1.0, 1.0).unwrap();
+            assert!(
+                (c.ell0.mean - exact.ell0.mean).abs() < tol_len,
+                "corridor {j} ell0"
+            );
+            for (n, (a, b)) in c.cells.iter().zip(&exact.cells).enumerate() {
+                let pairs = [
+                    (a.alpha, b.alpha, tol_ang, "alpha"),
+                    (a.beta, b.beta, tol_ang, "beta"),
+                    (a.gamma, b.gamma, tol_ang, "gamma"),
+                    (a.vartheta, b.vartheta, tol_ang, "vartheta"),
+                    (a.varsigma, b.varsigma, tol_ang, "varsigma"),
+                    (a.d1, b.d1, tol_len, "d1"),
+                    (a.d2, b.d2, tol_len, "d2"),
+                    (a.delta, b.delta, tol_len, "delta"),
+                    (a.ell, b.ell, tol_len, "ell"),
+                ];
+                for (x, y, tol, name) in pairs {
+                    assert!(
+                        wrap_angle(x.mean - y.mean).abs() < tol,
+                        "corridor {j} cell {} {name}: {} vs {}",
+                        n + 1,
+                        x.mean,
+                        y.mean
+                    );
+                    assert!(x.var > 0.0 && x.var.is_finite());
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn exact_views_give_exact_quantities_both_directions() {
+        let g = grid(4, 6, 0.3, 7);
+        let v = views(&g, 0.0, 1, &[], &[]);
+        let (set, summary) = run(&g, &v).unwrap();
+        assert_eq!(set.corridors.len(), 3);
+        assert!(set.fictitious.is_empty());
+        assert_close(&set, &g, 1e-9, 1e-9);
+        for s in &summary.corridors {
+            assert_eq!((s.trees_left_row, s.trees_right_row), (6, 6));
+            assert_eq!(s.derived_turns, 0);
+        }
+    }
+
+    #[test]
+    fn noisy_views_average_towards_truth_with_floored_variances() {
+        let g = grid(3, 8, 0.2, 3);
+        let v = views(&g, 0.01, 5, &[], &[]);
+        let (set, _) = run(&g, &v).unwrap();
+        assert_close(&set, &g, 0.005, 0.003);
+        let floor = 2.0 * 0.003f64.powi(2);
+        for c in &set.corridors {
+            for cell in &c.cells {
+                assert!(cell.d1.var >= floor * (1.0 - 1e-12));
+                assert!(cell.d1.n > 10);
+            }
+        }
+    }
+
+    #[test]
+    fn derived_turns_match_direct_ones() {
+        // Keep only the nearest four trees of each scan (the paper's perception).
+        let g = grid(3, 6, 0.3, 11);
+        let mut v = views(&g, 0.0, 1, &[], &[]);
+        for (_, view) in v.iter_mut() {
+            if let Some(view) = view {
+                for side in [Side::Left, Side::Right] {
+                    let mut k = 0;
+                    view.trees.retain(|t| {
+                        if t.side != side {
+                            return true;
+                        }
+                        k += 1;
+                        k <= 2
+                    });
+                }
+            }
+        }
+        let (set, summary) = run(&g, &v).unwrap();
+        assert!(summary.corridors.iter().all(|s| s.derived_turns > 0));
+        assert_close(&set, &g, 1e-9, 1e-9);
+    }
+
+    #[test]
+    fn never_traversed_corridor_is_named() {
+        let g = grid(4, 5, 0.0, 1);
+        let v = views(&g, 0.0, 1, &[2], &[]);
+        assert_eq!(
+            run(&g, &v).unwrap_err(),
+            Error::CorridorNotTraversed { corridor: 2 }
+        );
+    }
+
+    #[test]
+    fn empty_log_and_bad_corridor_are_errors() {
+        let g = grid(3, 5, 0.0, 1);
+        assert_eq!(run(&g, &[]).unwrap_err(), Error::NoCorridorScans);
+        let bad = vec![(
+            NavPhase::Corridor {
+                index: 5,
+                reversed: false,
+            },
+            None,
+        )];
+        assert!(matches!(
+            run(&g, &bad).unwrap_err(),
+            Error::CorridorOutOfRange { corridor: 5, .. }
+        ));
+        assert!(Measurer::new(1, 5, MeasureSettings::default()).is_err());
+    }
+
+    #[test]
+    fn virtual_trees_become_fictitious_sites() {
+        let g = grid(3, 6, 0.1, 1);
+        let v = views(&g, 0.0, 1, &[], &[(1, 3), (2, 2)]);
+        let (set, _) = run(&g, &v).unwrap();
+        assert_eq!(
+            set.fictitious,
+            vec![TreeId { row: 1, pos: 3 }, TreeId { row: 2, pos: 2 }]
+        );
+        // Their (virtual) positions still give the cells' quantities.
+        assert_close(&set, &g, 1e-9, 1e-9);
+    }
+}
