@@ -1,0 +1,212 @@
+//! The corner-trees file of `olivar map --corners C.json`: the grove's shape and its four
+//! surveyed corner trees, in WGS84 or in a local metric frame.
+//!
+//! ```json
+//! { "crs": "wgs84", "rows": 10, "trees_per_row": 30,
+//!   "first_row_start": [-31.62, -68.54], "first_row_end": [-31.619, -68.54],
+//!   "last_row_start": [-31.62, -68.5394], "last_row_end": [-31.619, -68.5394] }
+//! ```
+//!
+//! With `"crs": "wgs84"` each corner is `[lat, lon]` in degrees and the local frame is the
+//! tangent plane at `first_row_start`; with `"crs": "local"` each corner is `[east, north]` in
+//! metres and no geographic output is possible (GeoJSON is skipped, the CSV has no lat/lon).
+
+use super::GisError;
+use super::geodesy::{LocalFrame, check_latlon};
+use crate::grove::{CornerTrees, Point};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Coordinate reference of a corners file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Crs {
+    /// `[lat, lon]` degrees on WGS84.
+    Wgs84,
+    /// `[east, north]` metres in a local metric frame.
+    Local,
+}
+
+/// The file as written.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CornersFile {
+    /// Coordinate reference of the four corners.
+    pub crs: Crs,
+    /// Number of tree rows R.
+    pub rows: usize,
+    /// Trees per row T.
+    pub trees_per_row: usize,
+    /// Tree (0, 0).
+    pub first_row_start: [f64; 2],
+    /// Tree (0, T-1).
+    pub first_row_end: [f64; 2],
+    /// Tree (R-1, 0).
+    pub last_row_start: [f64; 2],
+    /// Tree (R-1, T-1).
+    pub last_row_end: [f64; 2],
+}
+
+/// Corner trees in the local metric frame, with the geographic frame when known.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Corners {
+    /// Number of tree rows R.
+    pub rows: usize,
+    /// Trees per row T.
+    pub trees_per_row: usize,
+    /// The corners, local metres.
+    pub trees: CornerTrees,
+    /// The tangent plane the local frame lives in (None: a purely local frame).
+    pub frame: Option<LocalFrame>,
+}
+
+const NAMES: [&str; 4] = [
+    "first_row_start",
+    "first_row_end",
+    "last_row_start",
+    "last_row_end",
+];
+
+impl CornersFile {
+    /// Validate and convert to the local frame.
+    pub fn resolve(&self) -> Result<Corners, GisError> {
+        if self.rows < 2 || self.trees_per_row < 2 {
+            return Err(GisError::Corners(format!(
+                "the grove needs at least 2 rows of 2 trees (got rows = {}, trees_per_row = {})",
+                self.rows, self.trees_per_row
+            )));
+        }
+        let raw = [
+            self.first_row_start,
+            self.first_row_end,
+            self.last_row_start,
+            self.last_row_end,
+        ];
+        let (pts, frame): ([Point; 4], Option<LocalFrame>) = match self.crs {
+            Crs::Wgs84 => {
+                for (name, p) in NAMES.iter().zip(&raw) {
+                    check_latlon(name, p[0], p[1])?;
+                }
+                let f = LocalFrame::new(raw[0][0], raw[0][1])?;
+                (raw.map(|p| f.to_local(p[0], p[1])), Some(f))
+            }
+            Crs::Local => {
+                for (name, p) in NAMES.iter().zip(&raw) {
+                    if !(p[0].is_finite()
+                        && p[1].is_finite()
+                        && p[0].abs() < 1e7
+                        && p[1].abs() < 1e7)
+                    {
+                        return Err(GisError::Corners(format!(
+                            "corner `{name}` = {p:?} is not a finite local coordinate (metres, |x| < 1e7)"
+                        )));
+                    }
+                }
+                (raw, None)
+            }
+        };
+        for a in 0..4 {
+            for b in a + 1..4 {
+                let d = (pts[a][0] - pts[b][0]).hypot(pts[a][1] - pts[b][1]);
+                if d < 0.1 {
+                    return Err(GisError::Corners(format!(
+                        "corners `{}` and `{}` are only {d:.3} m apart",
+                        NAMES[a], NAMES[b]
+                    )));
+                }
+                if d > 50_000.0 {
+                    return Err(GisError::Corners(format!(
+                        "corners `{}` and `{}` are {:.1} km apart: not one grove",
+                        NAMES[a],
+                        NAMES[b],
+                        d / 1000.0
+                    )));
+                }
+            }
+        }
+        Ok(Corners {
+            rows: self.rows,
+            trees_per_row: self.trees_per_row,
+            trees: CornerTrees {
+                first_row_start: pts[0],
+                first_row_end: pts[1],
+                last_row_start: pts[2],
+                last_row_end: pts[3],
+            },
+            frame,
+        })
+    }
+}
+
+/// Read and resolve a corners file.
+pub fn read_corners(path: &Path) -> Result<Corners, GisError> {
+    let text = std::fs::read_to_string(path).map_err(|e| GisError::Io {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    })?;
+    let file: CornersFile = serde_json::from_str(&text).map_err(|e| GisError::Parse {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    })?;
+    file.resolve()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn file(crs: Crs, pts: [[f64; 2]; 4]) -> CornersFile {
+        CornersFile {
+            crs,
+            rows: 10,
+            trees_per_row: 30,
+            first_row_start: pts[0],
+            first_row_end: pts[1],
+            last_row_start: pts[2],
+            last_row_end: pts[3],
+        }
+    }
+
+    #[test]
+    fn wgs84_corners_become_local_metres() {
+        let f = LocalFrame::new(-31.62, -68.54).unwrap();
+        let local = [[0.0, 0.0], [0.0, 116.0], [54.0, 0.0], [54.0, 116.0]];
+        let ll = local.map(|p| {
+            let (a, b) = f.to_wgs84(p);
+            [a, b]
+        });
+        let c = file(Crs::Wgs84, ll).resolve().unwrap();
+        assert!(c.frame.is_some());
+        let got = c.trees.last_row_end;
+        assert!((got[0] - 54.0).abs() < 1e-6 && (got[1] - 116.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn bad_corners_are_named() {
+        let pts = [[0.0, 0.0], [0.0, 116.0], [54.0, 0.0], [0.0, 116.05]];
+        let e = file(Crs::Local, pts).resolve().unwrap_err().to_string();
+        assert!(
+            e.contains("first_row_end") && e.contains("last_row_end"),
+            "{e}"
+        );
+        let pts = [[0.0, 0.0], [0.0, 116.0], [54.0, 0.0], [f64::NAN, 1.0]];
+        let e = file(Crs::Local, pts).resolve().unwrap_err().to_string();
+        assert!(e.contains("last_row_end"), "{e}");
+        let pts = [
+            [-31.6, -68.5],
+            [-31.6, 200.0],
+            [-31.5, -68.5],
+            [-31.5, -68.4],
+        ];
+        let e = file(Crs::Wgs84, pts).resolve().unwrap_err().to_string();
+        assert!(e.contains("first_row_end"), "{e}");
+        let pts = [
+            [-31.6, -68.5],
+            [-31.6, -67.4],
+            [-31.5, -68.5],
+            [-31.5, -67.4],
+        ];
+        let e = file(Crs::Wgs84, pts).resolve().unwrap_err().to_string();
+        assert!(e.contains("km apart"), "{e}");
+    }
+}
