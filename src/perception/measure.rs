@@ -211,7 +211,7 @@ pub struct MeasureSummary {
 
 /// Quantity slots of a cell (the nine Fig. 3 quantities and two interior-angle auxiliaries).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Q {
+enum S {
     Alpha = 0,
     Beta,
     Gamma,
@@ -752,18 +752,18 @@ impl Measurer {
             let mut out: Vec<CellObs> = Vec::with_capacity(cells.len());
             for (i, acc) in cells.iter().enumerate() {
                 let n = i + 1;
-                let get = |slot: Q| acc[slot as usize].obs().ok_or(missing(n, slot as usize));
-                let turn = |slot: Q| -> Result<(Obs, bool), Error> {
+                let get = |slot: S| acc[slot as usize].obs().ok_or(missing(n, slot as usize));
+                let turn = |slot: S| -> Result<(Obs, bool), Error> {
                     match acc[slot as usize].obs() {
                         Some(o) if o.n >= 2 || n == 1 => Ok((o, false)),
                         direct => {
                             // Derive from interior angles (see the module docs).
                             let derived = if n >= 2 {
                                 let prev = &out[i - 1];
-                                let (int, base, sign) = if slot == Q::Alpha {
-                                    (acc[Q::IntP as usize].obs(), prev.gamma, 1.0)
+                                let (int, base, sign) = if slot == S::Alpha {
+                                    (acc[S::IntP as usize].obs(), prev.gamma, 1.0)
                                 } else {
-                                    (acc[Q::IntQ as usize].obs(), prev.vartheta, -1.0)
+                                    (acc[S::IntQ as usize].obs(), prev.vartheta, -1.0)
                                 };
                                 int.map(|a| Obs {
                                     mean: wrap_angle(sign * (a.mean - PI + base.mean)),
@@ -781,19 +781,19 @@ impl Measurer {
                         }
                     }
                 };
-                let (alpha, da) = turn(Q::Alpha)?;
-                let (beta, db) = turn(Q::Beta)?;
+                let (alpha, da) = turn(S::Alpha)?;
+                let (beta, db) = turn(S::Beta)?;
                 self.summaries[j].derived_turns += usize::from(da) + usize::from(db);
                 out.push(CellObs {
                     alpha,
                     beta,
-                    gamma: get(Q::Gamma)?,
-                    vartheta: get(Q::Vartheta)?,
-                    varsigma: get(Q::Varsigma)?,
-                    d1: get(Q::D1)?,
-                    d2: get(Q::D2)?,
-                    delta: get(Q::Delta)?,
-                    ell: get(Q::Ell)?,
+                    gamma: get(S::Gamma)?,
+                    vartheta: get(S::Vartheta)?,
+                    varsigma: get(S::Varsigma)?,
+                    d1: get(S::D1)?,
+                    d2: get(S::D2)?,
+                    delta: get(S::Delta)?,
+                    ell: get(S::Ell)?,
                 });
             }
             corridors.push(CorridorObs { ell0, cells: out });
@@ -840,33 +840,33 @@ fn sample_scan(
     for n in 1..p.len() {
         let cell = &mut acc[n - 1];
         let (pa, pb, qa, qb) = (p[n - 1], p[n], q[n - 1], q[n]);
-        let mut put = |slot: Q, x: f64, floor: f64, is_angle: bool| {
+        let mut put = |slot: S, x: f64, floor: f64, is_angle: bool| {
             cell[slot as usize].push(x, floor, is_angle);
         };
         if let (Some(a), Some(b)) = (pa, pb) {
-            put(Q::D1, norm(sub(b, a)), len_floor, false);
+            put(S::D1, norm(sub(b, a)), len_floor, false);
         }
         if let (Some(a), Some(b)) = (qa, qb) {
-            put(Q::D2, norm(sub(b, a)), len_floor, false);
+            put(S::D2, norm(sub(b, a)), len_floor, false);
         }
         if let (Some(a), Some(b)) = (pb, qb) {
-            put(Q::Ell, norm(sub(b, a)), len_floor, false);
+            put(S::Ell, norm(sub(b, a)), len_floor, false);
         }
         if let (Some(a), Some(b)) = (pa, qb) {
-            put(Q::Delta, norm(sub(b, a)), len_floor, false);
+            put(S::Delta, norm(sub(b, a)), len_floor, false);
         }
         if let (Some(pa), Some(pb), Some(qb)) = (pa, pb, qb) {
             let (u, v) = (sub(pa, pb), sub(qb, pb));
-            put(Q::Gamma, ccw(u, v), ang_floor(norm(u), norm(v)), true);
+            put(S::Gamma, ccw(u, v), ang_floor(norm(u), norm(v)), true);
         }
         if let (Some(pb), Some(qa), Some(qb)) = (pb, qa, qb) {
             let (u, v) = (sub(pb, qb), sub(qa, qb));
-            put(Q::Vartheta, ccw(u, v), ang_floor(norm(u), norm(v)), true);
+            put(S::Vartheta, ccw(u, v), ang_floor(norm(u), norm(v)), true);
         }
         if let (Some(pa), Some(qa), Some(qb)) = (pa, qa, qb) {
             let (u, v) = (sub(qa, pa), sub(qb, pa));
             put(
-                Q::Varsigma,
+                S::Varsigma,
                 wrap_angle(ang(v) - ang(u)),
                 ang_floor(norm(u), norm(v)),
                 true,
@@ -874,10 +874,10 @@ fn sample_scan(
         }
         if let (Some(pa), Some(pb), Some(qa)) = (pa, pb, qa) {
             let (u, v) = (sub(qa, pa), sub(pb, pa));
-            put(Q::IntP, ccw(u, v), ang_floor(norm(u), norm(v)), true);
+            put(S::IntP, ccw(u, v), ang_floor(norm(u), norm(v)), true);
             if n == 1 {
                 put(
-                    Q::Alpha,
+                    S::Alpha,
                     wrap_angle(ang(v) - ang(u)),
                     ang_floor(norm(u), norm(v)),
                     true,
@@ -886,11 +886,11 @@ fn sample_scan(
         }
         if let (Some(pa), Some(qa), Some(qb)) = (pa, qa, qb) {
             let (u, v) = (sub(qb, qa), sub(pa, qa));
-            put(Q::IntQ, ccw(u, v), ang_floor(norm(u), norm(v)), true);
+            put(S::IntQ, ccw(u, v), ang_floor(norm(u), norm(v)), true);
             if n == 1 {
                 let base = sub(qa, pa);
                 put(
-                    Q::Beta,
+                    S::Beta,
                     wrap_angle(ang(u) - ang(base)),
                     ang_floor(norm(u), norm(base)),
                     true,
@@ -901,7 +901,7 @@ fn sample_scan(
             if let (Some(a), Some(b), Some(c)) = (p[n - 2], pa, pb) {
                 let (u, v) = (sub(b, a), sub(c, b));
                 put(
-                    Q::Alpha,
+                    S::Alpha,
                     wrap_angle(ang(v) - ang(u)),
                     ang_floor(norm(u), norm(v)),
                     true,
@@ -910,7 +910,7 @@ fn sample_scan(
             if let (Some(a), Some(b), Some(c)) = (q[n - 2], qa, qb) {
                 let (u, v) = (sub(b, a), sub(c, b));
                 put(
-                    Q::Beta,
+                    S::Beta,
                     wrap_angle(ang(v) - ang(u)),
                     ang_floor(norm(u), norm(v)),
                     true,
