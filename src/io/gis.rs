@@ -6,37 +6,16 @@
 
 use super::GisError;
 use super::geodesy::LocalFrame;
-use crate::grove::{MappedTree, TreeMap};
+use crate::grove::{ErrorEllipse, MappedTree, TreeMap, error_ellipse};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
-/// A 1-sigma error ellipse from a 2 x 2 covariance.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct ErrorEllipse {
-    /// Semi-major axis, metres.
-    pub semi_major_m: f64,
-    /// Semi-minor axis, metres.
-    pub semi_minor_m: f64,
-    /// Major axis direction, radians counter-clockwise from east (x).
-    pub angle_rad: f64,
-}
-
-impl ErrorEllipse {
-    /// The ellipse of a symmetric positive semi-definite covariance (m^2); None if not finite.
-    pub fn from_cov(c: [[f64; 2]; 2]) -> Option<Self> {
-        let (a, b, d) = (c[0][0], 0.5 * (c[0][1] + c[1][0]), c[1][1]);
-        if !(a.is_finite() && b.is_finite() && d.is_finite()) {
-            return None;
-        }
-        let mean = 0.5 * (a + d);
-        let r = (0.25 * (a - d).powi(2) + b * b).sqrt();
-        let (l1, l2) = (mean + r, (mean - r).max(0.0));
-        Some(Self {
-            semi_major_m: l1.max(0.0).sqrt(),
-            semi_minor_m: l2.sqrt(),
-            angle_rad: 0.5 * (2.0 * b).atan2(a - d),
-        })
-    }
+/// The 1-sigma ellipse of a covariance, None when it is not finite.
+pub fn ellipse(c: [[f64; 2]; 2]) -> Option<ErrorEllipse> {
+    c.iter()
+        .flatten()
+        .all(|x| x.is_finite())
+        .then(|| error_ellipse(c))
 }
 
 /// Round to 7 decimals (GeoJSON coordinates: about 1.1 cm of latitude).
@@ -57,7 +36,7 @@ fn sigmas(t: &MappedTree) -> Option<(f64, f64, ErrorEllipse)> {
     Some((
         c[0][0].max(0.0).sqrt(),
         c[1][1].max(0.0).sqrt(),
-        ErrorEllipse::from_cov(c)?,
+        ellipse(c)?,
     ))
 }
 
@@ -78,7 +57,7 @@ pub fn to_geojson(map: &TreeMap, frame: &LocalFrame) -> geojson::FeatureCollecti
                 f.set_property("sigma_n_m", sn);
                 f.set_property("ellipse_a_m", el.semi_major_m);
                 f.set_property("ellipse_b_m", el.semi_minor_m);
-                f.set_property("ellipse_angle_deg", el.angle_rad.to_degrees());
+                f.set_property("ellipse_angle_deg", el.orientation_rad.to_degrees());
             }
             f.set_property("estimates", t.estimates);
             f.set_property("flagged", t.flagged);
@@ -157,7 +136,7 @@ pub fn csv_rows(map: &TreeMap, frame: Option<&LocalFrame>) -> Vec<CsvRow> {
                 sigma_n_m: s.map(|s| s.1),
                 ellipse_a_m: s.map(|s| s.2.semi_major_m),
                 ellipse_b_m: s.map(|s| s.2.semi_minor_m),
-                ellipse_angle_deg: s.map(|s| s.2.angle_rad.to_degrees()),
+                ellipse_angle_deg: s.map(|s| s.2.orientation_rad.to_degrees()),
                 estimates: t.estimates,
                 flagged: t.flagged,
             }
@@ -177,20 +156,40 @@ pub fn write_csv(path: &Path, map: &TreeMap, frame: Option<&LocalFrame>) -> Resu
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::grove::TreeId;
 
     #[test]
-    fn ellipse_of_rotated_covariance() {
-        // Axes 0.02 and 0.01 m, major axis at 30 degrees.
-        let (a, b, th) = (0.02f64, 0.01f64, 30f64.to_radians());
-        let (s, c) = th.sin_cos();
-        let cov = [
-            [a * a * c * c + b * b * s * s, (a * a - b * b) * s * c],
-            [(a * a - b * b) * s * c, a * a * s * s + b * b * c * c],
-        ];
-        let e = ErrorEllipse::from_cov(cov).unwrap();
-        assert!((e.semi_major_m - a).abs() < 1e-12);
-        assert!((e.semi_minor_m - b).abs() < 1e-12);
-        assert!((e.angle_rad - th).abs() < 1e-9);
-        assert!(ErrorEllipse::from_cov([[f64::NAN, 0.0], [0.0, 1.0]]).is_none());
+    fn fictitious_trees_are_not_exported_and_coordinates_have_7_decimals() {
+        let t = |pos, fictitious| MappedTree {
+            id: TreeId { row: 0, pos },
+            pos: [1.0 + pos as f64, 2.0],
+            cov: Some([[4e-4, 0.0], [0.0, 1e-4]]),
+            estimates: 1,
+            fictitious,
+            flagged: false,
+        };
+        let map = TreeMap {
+            rows: 1,
+            trees_per_row: 2,
+            trees: vec![t(0, false), t(1, true)],
+        };
+        let frame = LocalFrame::new(-31.62, -68.54).unwrap();
+        let rows = csv_rows(&map, Some(&frame));
+        assert_eq!(rows.len(), 1);
+        assert_eq!(rows[0].tree_id, "0-0");
+        assert!((rows[0].ellipse_a_m.unwrap() - 0.02).abs() < 1e-12);
+        assert!((rows[0].ellipse_angle_deg.unwrap()).abs() < 1e-9);
+        let fc = to_geojson(&map, &frame);
+        assert_eq!(fc.features.len(), 1);
+        let text = serde_json::to_string(&fc).unwrap();
+        let lon = text
+            .split("\"coordinates\":[")
+            .nth(1)
+            .unwrap()
+            .split(',')
+            .next()
+            .unwrap();
+        assert!(lon.split('.').nth(1).unwrap().len() <= 7, "{lon}");
+        assert!(ellipse([[f64::NAN, 0.0], [0.0, 1.0]]).is_none());
     }
 }

@@ -6,7 +6,7 @@ mod gis;
 
 pub use corners::{Corners, CornersFile, Crs, read_corners};
 pub use geodesy::LocalFrame;
-pub use gis::{CsvRow, ErrorEllipse, csv_rows, to_geojson, write_csv, write_geojson};
+pub use gis::{CsvRow, csv_rows, ellipse, to_geojson, write_csv, write_geojson};
 
 /// Errors of the map's input and output files (corners, GeoJSON, CSV).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

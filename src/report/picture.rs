@@ -252,9 +252,9 @@ pub fn map_scene(truth: Option<&Grove>, map: &TreeMap, exaggeration: f64, title:
                 width: 1.5,
             });
         }
-        if let Some(el) = m.cov.and_then(crate::io::ErrorEllipse::from_cov) {
+        if let Some(el) = m.cov.and_then(crate::io::ellipse) {
             let k = 2.448 * exaggeration;
-            let (s, c) = el.angle_rad.sin_cos();
+            let (s, c) = el.orientation_rad.sin_cos();
             let poly = (0..36)
                 .map(|i| {
                     let t = i as f64 * std::f64::consts::PI / 18.0;
