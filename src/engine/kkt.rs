@@ -179,8 +179,12 @@ pub(crate) struct Kkt {
     nv: usize,
     /// Per J entry of a non-fixed (Full) / free (Reduced) variable: its jac index.
     jac_list: Vec<u32>,
-    /// For the exact Hessian: per block, the (a, b) local pairs kept, flattened.
+    /// Full form: per block, the (a, b) local pairs kept (Hessian and augmentation pattern).
     hess_pairs: Vec<(u32, u32, u32)>,
+    /// Augmented-Lagrangian weight of the full form: `H + rho J^T J` (rhs `+ rho J^T b`), an
+    /// equivalent system whose (1,1) block is positive definite for a well-posed problem, so
+    /// the LDL^T is stable in any elimination order. Set by [`Kkt::fill`].
+    rho: f64,
 }
 
 impl Kkt {
@@ -222,7 +226,8 @@ impl Kkt {
                     }
                 }
             }
-            Form::Full { hessian: true } => {
+            Form::Full { .. } => {
+                // Pattern of the Hessian and of the augmentation J^T J: pairs within a block.
                 for bi in 0..s.num_blocks() {
                     let vars = &s.bvars[s.var_ptr[bi]..s.var_ptr[bi + 1]];
                     for a in 0..vars.len() {
@@ -236,7 +241,6 @@ impl Kkt {
                     }
                 }
             }
-            Form::Full { hessian: false } => {}
         }
         let signs: Vec<i8> = (0..dim).map(|i| if i < nv { 1 } else { -1 }).collect();
         let (sys, slots) = SymSystem::new(dim, &entries, signs)?;
@@ -247,6 +251,7 @@ impl Kkt {
             nv,
             jac_list,
             hess_pairs,
+            rho: 0.0,
         })
     }
 
@@ -254,6 +259,24 @@ impl Kkt {
     /// (row-major `k x k` per block at `hess_ptr[b]`).
     pub(crate) fn fill(&mut self, s: &Structure, jac: &[f64], hess: Option<(&[f64], &[usize])>) {
         let nv = self.nv;
+        if let Form::Full { .. } = self.form {
+            // rho ~ (largest weight) / (largest squared row norm of J), or 1/|J|^2 without
+            // weights, so that rho J^T J is on the scale of W.
+            let wmax = s.var.iter().map(|v| 1.0 / v).fold(0.0, f64::max);
+            let mut jmax = 0.0f64;
+            for bi in 0..s.num_blocks() {
+                let k = s.var_ptr[bi + 1] - s.var_ptr[bi];
+                for i in 0..(s.row_ptr[bi + 1] - s.row_ptr[bi]) {
+                    let r = &jac[s.jac_ptr[bi] + i * k..s.jac_ptr[bi] + (i + 1) * k];
+                    jmax = jmax.max(r.iter().map(|v| v * v).sum());
+                }
+            }
+            self.rho = if s.free.is_empty() || jmax == 0.0 {
+                0.0
+            } else {
+                wmax.max(1.0) / jmax
+            };
+        }
         let m = s.num_rows();
         let vals = self.sys.values_mut();
         vals.fill(0.0);
@@ -286,17 +309,24 @@ impl Kkt {
                     }
                 }
             }
-            Form::Full { hessian: true } => {
-                if let Some((h, hp)) = hess {
-                    for &(bi, a, b) in &self.hess_pairs {
-                        let bi = bi as usize;
-                        let k = s.var_ptr[bi + 1] - s.var_ptr[bi];
-                        vals[slots[e] as usize] += h[hp[bi] + a as usize * k + b as usize];
-                        e += 1;
+            Form::Full { .. } => {
+                let rho = self.rho;
+                for &(bi, a, b) in &self.hess_pairs {
+                    let bi = bi as usize;
+                    let k = s.var_ptr[bi + 1] - s.var_ptr[bi];
+                    let (a, b) = (a as usize, b as usize);
+                    let mut v = 0.0;
+                    if let Some((h, hp)) = hess {
+                        v += h[hp[bi] + a * k + b];
                     }
+                    let j0 = s.jac_ptr[bi];
+                    for i in 0..(s.row_ptr[bi + 1] - s.row_ptr[bi]) {
+                        v += rho * jac[j0 + i * k + a] * jac[j0 + i * k + b];
+                    }
+                    vals[slots[e] as usize] += v;
+                    e += 1;
                 }
             }
-            Form::Full { hessian: false } => {}
         }
     }
 
@@ -370,6 +400,25 @@ impl Kkt {
                 rhs[..nm].copy_from_slice(a_m);
                 rhs[nm..nm + nf].copy_from_slice(a_f);
                 rhs[nm + nf..].copy_from_slice(b);
+                if self.rho != 0.0 {
+                    // rhs_x += rho J^T b
+                    for bi in 0..s.num_blocks() {
+                        let vars = &s.bvars[s.var_ptr[bi]..s.var_ptr[bi + 1]];
+                        let k = vars.len();
+                        for i in 0..(s.row_ptr[bi + 1] - s.row_ptr[bi]) {
+                            let bv = self.rho * b[s.row_ptr[bi] + i];
+                            if bv == 0.0 {
+                                continue;
+                            }
+                            for (j, &v) in vars.iter().enumerate() {
+                                let c = s.col(v, self.form);
+                                if c != NONE {
+                                    rhs[c as usize] += jac[s.jac_ptr[bi] + i * k + j] * bv;
+                                }
+                            }
+                        }
+                    }
+                }
                 let info = self.sys.solve(&mut rhs, 1)?;
                 out_m.copy_from_slice(&rhs[..nm]);
                 out_f.copy_from_slice(&rhs[nm..nm + nf]);
@@ -471,7 +520,9 @@ mod tests {
             for a in 0..nv + m {
                 for b in 0..nv + m {
                     let want = if a < nv && b < nv {
-                        if a == b && a < nm { 1.0 / s.var[a] } else { 0.0 }
+                        // W + rho J^T J (the augmented-Lagrangian form).
+                        let jtj: f64 = (0..m).map(|k| j[k][a] * j[k][b]).sum();
+                        full.rho * jtj + if a == b && a < nm { 1.0 / s.var[a] } else { 0.0 }
                     } else if a < nv && b >= nv {
                         j[b - nv][a]
                     } else if a >= nv && b < nv {

@@ -308,7 +308,7 @@ where
     let nm = s.measured.len();
     let nf = s.free.len();
     let exact = settings.hessian == HessianMode::Exact;
-    let gn_form = match settings.kkt {
+    let mut gn_form = match settings.kkt {
         KktStrategy::Reduced => Form::Reduced,
         KktStrategy::Full => Form::Full { hessian: false },
         KktStrategy::Auto => {
@@ -399,15 +399,39 @@ where
             kkt.fill(&s, &jac, None);
         }
         tm.assembly += t.elapsed();
-        let t = Instant::now();
-        kkt.sys.factor()?;
-        tm.numeric += t.elapsed();
-        tm.factorizations += 1;
-        let t = Instant::now();
-        let si = kkt.step(&s, &jac, &r, &res, &mut dm, &mut df, &mut lam_new)?;
-        tm.refinements += si.refinements;
-        tm.lu_fallbacks += usize::from(si.used_lu);
-        tm.solve += t.elapsed();
+        loop {
+            let t = Instant::now();
+            let fr = kkt.sys.factor();
+            tm.numeric += t.elapsed();
+            tm.factorizations += 1;
+            let t = Instant::now();
+            let st = fr.and_then(|()| kkt.step(&s, &jac, &r, &res, &mut dm, &mut df, &mut lam_new));
+            tm.solve += t.elapsed();
+            let reduced = kkt.form == Form::Reduced;
+            match st {
+                // The reduced form has a zero free block; when its factorisation breaks down or
+                // needs LU, switch to the (augmented, stable) full form for good.
+                Err(_) if reduced => {}
+                Err(e) => return Err(e),
+                Ok(si) => {
+                    tm.refinements += si.refinements;
+                    tm.lu_fallbacks += usize::from(si.used_lu);
+                    if !(si.used_lu && reduced) {
+                        break;
+                    }
+                }
+            }
+            let t = Instant::now();
+            gn_form = Form::Full { hessian: false };
+            kkt = Kkt::new(&s, gn_form)?;
+            tm.symbolic += t.elapsed();
+            let t = Instant::now();
+            kkt.fill(&s, &jac, None);
+            tm.assembly += t.elapsed();
+        }
+        tm.kkt_dim = kkt.sys.dim();
+        tm.kkt_nnz = kkt.sys.nnz();
+        tm.factor_nnz = kkt.sys.factor_nnz();
         factored_at_x = true;
         let viol = inf_norm(&res);
         stat = stationarity(&s, &jac, &r, &lam_new);

@@ -1,0 +1,52 @@
+#![allow(clippy::unwrap_used, missing_docs)]
+//! Regression: the lifted horizontal corridor (N = 30) made the reduced KKT factorisation
+//! break down (a non-finite pivot from the zero free-variable block); the engine must now
+//! switch to the augmented full form by itself, for every strategy and formulation.
+
+use olivar::engine::{self, KktStrategy, Settings, Status};
+use olivar::grove::corridor::{Formulation, horizontal, vertical};
+use olivar::grove::corridor_obs_exact;
+
+fn irregular(n: usize) -> (Vec<[f64; 2]>, Vec<[f64; 2]>) {
+    let p = (0..=n)
+        .map(|k| {
+            let k = k as f64;
+            [
+                0.1 * (k * 1.3).sin() + 0.02 * k,
+                4.0 * k + 0.2 * (k * 0.7).cos(),
+            ]
+        })
+        .collect();
+    let q = (0..=n)
+        .map(|k| {
+            let k = k as f64;
+            [
+                6.0 + 0.15 * (k * 0.9).cos(),
+                4.0 * k + 0.1 * (k * 2.1).sin() + 0.3,
+            ]
+        })
+        .collect();
+    (p, q)
+}
+
+#[test]
+fn lifted_corridors_solve_with_every_kkt_strategy() {
+    let n = 30;
+    let (p, q) = irregular(n);
+    let obs = corridor_obs_exact(&p, &q, 1e-6, 1e-4).unwrap();
+    for f in [Formulation::Lifted, Formulation::Inline] {
+        for kkt in [KktStrategy::Reduced, KktStrategy::Full, KktStrategy::Auto] {
+            let settings = Settings {
+                kkt,
+                ..Settings::default()
+            };
+            let h = horizontal(&obs, p[0], p[n], f).unwrap();
+            let s = engine::solve(&h.problem, &settings).unwrap();
+            assert_eq!(s.status, Status::Converged, "horizontal {f:?} {kkt:?}");
+            assert!(s.constraint_violation <= 1e-10);
+            let v = vertical(&obs, [p[0], q[0], p[n], q[n]], f).unwrap();
+            let s = engine::solve(&v.problem, &settings).unwrap();
+            assert!(s.is_optimal(), "vertical {f:?} {kkt:?}: {:?}", s.status);
+        }
+    }
+}
