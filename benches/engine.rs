@@ -103,8 +103,11 @@ fn chain(n: usize, seed: u64) -> Problem {
 fn bench_chain(c: &mut Criterion) {
     let mut g = c.benchmark_group("engine_chain");
     g.sample_size(10);
+    // The solve itself: no statistics and no rank check (each costs about one more
+    // factorisation; see the engine README section).
     let settings = Settings {
         statistics: false,
+        rank_check: false,
         ..Settings::default()
     };
     let sizes: Vec<usize> = std::env::var("OLIVAR_BENCH_ROWS")
