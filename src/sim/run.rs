@@ -10,9 +10,11 @@
 //!   ended and it becomes the pivot.
 //! - **Turn**: a virtual circular corridor of radius half the measured corridor width around
 //!   the pivot: lateral error `|pivot| - R` (sign by side), heading error against the circle's
-//!   tangent, the same law plus the curvature feed-forward `+-v / R`. The turn ends when, by
-//!   odometry, the robot has turned to the opposite of the row heading last perceived; it then
-//!   follows the next corridor.
+//!   tangent, the same law plus the curvature feed-forward `+-v / R`. The turn ends when the
+//!   odometric heading is opposite to the corridor's direction (averaged, in the odometry
+//!   frame, over the scans that saw three trees ahead on each side); the robot then follows
+//!   the next corridor. Near a row end, with fewer than two trees ahead on a side, the heading
+//!   error is taken from that odometric corridor direction too (the local lines are poor).
 //!
 //! Termination: every corridor traversed (`Completed`), a trunk touched (`Collided`), no row
 //! seen for `lost_timeout_s`, standing still for twice that, or a turn lasting three times its
@@ -278,8 +280,8 @@ enum Mode {
         dir: f64,
         radius: f64,
         turned: f64,
-        /// Rotation (times dir) that ends the turn.
-        target: f64,
+        /// Odometric heading that ends the turn (opposite to the corridor left), if known.
+        target: Option<f64>,
         elapsed: f64,
         expected: f64,
     },
@@ -401,7 +403,7 @@ pub fn simulate_into(
     let mut virtual_scans = 0usize;
     let mut lost_for = 0.0;
     let mut stalled_for = 0.0;
-    let mut last_heading_error = 0.0;
+    let mut corridor_dir = (0.0f64, 0.0f64, 0usize);
     let mut pivot: Option<Point> = None;
     let mut width_sum = (0.0, 0usize);
     let mut next_progress = 0.0;
@@ -483,8 +485,28 @@ pub fn simulate_into(
                         if view.trees.iter().any(|tr| tr.virtual_tree) {
                             virtual_scans += 1;
                         }
-                        last_heading_error +=
-                            0.1 * (lines.heading_error_rad() - last_heading_error);
+                        // Corridor direction in the odometry frame, from scans that see
+                        // at least three trees ahead on each side.
+                        let ahead = |side: Side| {
+                            view.trees
+                                .iter()
+                                .filter(|tr| tr.side == side && !tr.virtual_tree && tr.pos[0] > 0.0)
+                                .count()
+                        };
+                        let (l_ahead, r_ahead) = (ahead(Side::Left), ahead(Side::Right));
+                        if l_ahead >= 3 && r_ahead >= 3 {
+                            let th = odo[2] + lines.heading_rad;
+                            corridor_dir.0 += th.sin();
+                            corridor_dir.1 += th.cos();
+                            corridor_dir.2 += 1;
+                        }
+                        // Near the row end (fewer than two trees ahead on a side) the local
+                        // lines are poor: hold the corridor direction by odometry.
+                        let phi = if (l_ahead >= 2 && r_ahead >= 2) || corridor_dir.2 == 0 {
+                            lines.heading_error_rad()
+                        } else {
+                            crate::grove::wrap_angle(odo[2] - corridor_dir.0.atan2(corridor_dir.1))
+                        };
                         width_sum.0 += lines.width_m();
                         width_sum.1 += 1;
                         let spacing = view.spacing_m;
@@ -500,12 +522,7 @@ pub fn simulate_into(
                             }
                             _ => {}
                         }
-                        control(
-                            ctl,
-                            lines.lateral_error_m(),
-                            lines.heading_error_rad(),
-                            f64::MAX,
-                        )
+                        control(ctl, lines.lateral_error_m(), phi, f64::MAX)
                     }
                     _ => {
                         lost_for += dt;
@@ -616,8 +633,9 @@ pub fn simulate_into(
                         row_m / 2.0
                     };
                     let dir = if *reversed { 1.0 } else { -1.0 };
-                    // Turn until the heading is opposite to the rows just left.
-                    let target = PI - dir * last_heading_error.clamp(-0.3, 0.3);
+                    // Turn until the odometric heading is opposite to the corridor's.
+                    let target =
+                        (corridor_dir.2 > 0).then(|| corridor_dir.0.atan2(corridor_dir.1) + PI);
                     let (from, to) = (*index, *index + 1);
                     let expected = PI * radius / ctl.v_max_mps.min(0.8 * ctl.w_max_radps * radius);
                     mode = Mode::Turn {
@@ -641,7 +659,14 @@ pub fn simulate_into(
                 ..
             } => {
                 *turned += odo_motion.2;
-                if *dir * *turned >= *target {
+                let done = match *target {
+                    Some(h) => {
+                        *dir * *turned >= PI / 2.0
+                            && *dir * crate::grove::wrap_angle(h - odo[2]) <= 0.0
+                    }
+                    None => *dir * *turned >= PI,
+                };
+                if done {
                     let to = *to;
                     mode = Mode::Corridor {
                         index: to,
@@ -649,7 +674,7 @@ pub fn simulate_into(
                     };
                     pivot = None;
                     lost_for = 0.0;
-                    last_heading_error = 0.0;
+                    corridor_dir = (0.0, 0.0, 0);
                 }
             }
         }
