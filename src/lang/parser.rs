@@ -20,7 +20,7 @@ const KEYWORDS: &[&str] = &[
 ];
 
 /// Deepest expression nesting accepted (guards the stack against hostile input).
-const MAX_DEPTH: usize = 128;
+const MAX_DEPTH: usize = 256;
 
 /// Parse a model file. Returns the statements that parsed and every diagnostic found.
 pub fn parse(src: &str) -> (Model, Vec<Diagnostic>) {
@@ -398,38 +398,66 @@ impl Parser {
 
     fn additive(&mut self) -> PResult<Expr> {
         let mut lhs = self.multiplicative()?;
-        loop {
+        let base = self.depth;
+        let r = loop {
             let op = match self.peek().tok {
                 Tok::Plus => BinOp::Add,
                 Tok::Minus => BinOp::Sub,
-                _ => return Ok(lhs),
+                _ => break Ok(lhs),
             };
-            self.bump();
-            let rhs = self.multiplicative()?;
+            let at = self.bump().span;
+            self.depth += 1;
+            if self.depth > MAX_DEPTH {
+                break Err(syntax(
+                    "expression nested too deeply",
+                    at,
+                    format!("more than {MAX_DEPTH} levels"),
+                ));
+            }
+            let rhs = match self.multiplicative() {
+                Ok(r) => r,
+                Err(e) => break Err(e),
+            };
             let span = lhs.span.join(rhs.span);
             lhs = Expr {
                 kind: ExprKind::Bin(op, Box::new(lhs), Box::new(rhs)),
                 span,
             };
-        }
+        };
+        self.depth = base;
+        r
     }
 
     fn multiplicative(&mut self) -> PResult<Expr> {
         let mut lhs = self.unary()?;
-        loop {
+        let base = self.depth;
+        let r = loop {
             let op = match self.peek().tok {
                 Tok::Star => BinOp::Mul,
                 Tok::Slash => BinOp::Div,
-                _ => return Ok(lhs),
+                _ => break Ok(lhs),
             };
-            self.bump();
-            let rhs = self.unary()?;
+            let at = self.bump().span;
+            self.depth += 1;
+            if self.depth > MAX_DEPTH {
+                break Err(syntax(
+                    "expression nested too deeply",
+                    at,
+                    format!("more than {MAX_DEPTH} levels"),
+                ));
+            }
+            let rhs = match self.unary() {
+                Ok(r) => r,
+                Err(e) => break Err(e),
+            };
             let span = lhs.span.join(rhs.span);
             lhs = Expr {
                 kind: ExprKind::Bin(op, Box::new(lhs), Box::new(rhs)),
                 span,
             };
-        }
+        };
+        self.depth = base;
+        r
     }
 
     fn unary(&mut self) -> PResult<Expr> {

@@ -1,0 +1,165 @@
+//! Bad data files get errors that name the family and the index.
+#![allow(clippy::unwrap_used, missing_docs)]
+
+use std::collections::HashMap;
+
+use olivar::lang::{Formulation, Source};
+use olivar::model::{self, Error};
+
+const MODEL: &str = "param N
+measured alpha[1..=N] : angle
+measured x[0..=N] : point
+data target : point
+free c : length
+constraint sum: alpha[1] + alpha[N] = 90 deg
+constraint pos[n in 1..=N]: x[n] - x[n-1] = target * c
+";
+
+fn run(json: &str) -> Result<model::Instance, Error> {
+    let src = Source::new("test.lsq", MODEL);
+    model::instantiate_files(&src, json, &HashMap::new(), Formulation::Lifted)
+}
+
+fn good() -> serde_json::Value {
+    serde_json::json!({
+        "params": {"N": 2},
+        "measured": {
+            "alpha": {"values": [0.7, 0.8], "variance": 1e-4},
+            "x": {"values": [[0, 0], [1, 1], [2, 2]], "variances": [[1e-2, 1e-2], 1e-2, [1e-2, 2e-2]]},
+        },
+        "data": {"target": [1, 1]},
+        "free": {"c": 1.0},
+    })
+}
+
+#[test]
+fn a_good_data_file_instantiates() {
+    let inst = run(&good().to_string()).unwrap();
+    assert_eq!(inst.problem.num_constraints(), 1 + 2 * 2);
+    // 2 alpha + 6 point coordinates + c.
+    assert_eq!(inst.problem.num_vars(), 9);
+}
+
+#[test]
+fn wrong_array_length_names_family_and_range() {
+    let mut j = good();
+    j["measured"]["alpha"]["values"] = serde_json::json!([0.7]);
+    let e = run(&j.to_string()).err().unwrap();
+    assert!(
+        matches!(&e, Error::WrongLength { family, expected: 2, found: 1, first: 1, .. } if family == "alpha"),
+        "{e}"
+    );
+    assert!(e.to_string().contains("indices 1..=2"), "{e}");
+    // Params from the command line change the expected length.
+    let src = Source::new("test.lsq", MODEL);
+    let p: HashMap<String, i64> = [("N".to_string(), 3)].into();
+    let e = model::instantiate_files(&src, &good().to_string(), &p, Formulation::Inline)
+        .err()
+        .unwrap();
+    assert!(matches!(&e, Error::WrongLength { expected: 3, .. }), "{e}");
+}
+
+#[test]
+fn unknown_family_and_wrong_section_are_named() {
+    let mut j = good();
+    j["measured"]["beta"] = serde_json::json!({"values": [1], "variance": 1});
+    let e = run(&j.to_string()).err().unwrap();
+    assert!(
+        matches!(&e, Error::UnknownFamily { name, .. } if name == "beta"),
+        "{e}"
+    );
+    let mut j = good();
+    j["data"]["alpha"] = serde_json::json!([1, 2]);
+    let e = run(&j.to_string()).err().unwrap();
+    assert!(
+        matches!(&e, Error::WrongSection { name, .. } if name == "alpha"),
+        "{e}"
+    );
+    let mut j = good();
+    j["extra"] = serde_json::json!({});
+    assert!(matches!(run(&j.to_string()), Err(Error::UnknownSection(s)) if s == "extra"));
+    let mut j = good();
+    j["params"]["K"] = serde_json::json!(3);
+    assert!(matches!(run(&j.to_string()), Err(Error::UnknownParam(s)) if s == "K"));
+}
+
+#[test]
+fn non_finite_and_malformed_values_name_the_index() {
+    // JSON has no NaN literal; a huge exponent overflows to infinity.
+    let text = good()
+        .to_string()
+        .replace("[[0,0],[1,1],[2,2]]", "[[0,0],[1,1e999],[2,2]]");
+    assert!(text.contains("1e999"));
+    let e = run(&text).err().unwrap();
+    // serde_json rejects the overflowing literal itself: a clear JSON error.
+    assert!(matches!(&e, Error::Json(_) | Error::BadValue { .. }), "{e}");
+    let mut j = good();
+    j["measured"]["x"]["values"][1] = serde_json::json!([1]);
+    let e = run(&j.to_string()).err().unwrap();
+    assert!(
+        matches!(&e, Error::BadValue { family, index, .. } if family == "x" && index == "[1]"),
+        "{e}"
+    );
+    let mut j = good();
+    j["measured"]["alpha"]["values"][1] = serde_json::json!("0.8");
+    let e = run(&j.to_string()).err().unwrap();
+    assert!(
+        matches!(&e, Error::BadValue { family, index, .. } if family == "alpha" && index == "[2]"),
+        "{e}"
+    );
+    assert!(e.to_string().contains("alpha[2]"), "{e}");
+}
+
+#[test]
+fn negative_or_zero_variances_name_the_index() {
+    let mut j = good();
+    j["measured"]["x"]["variances"][2] = serde_json::json!([1e-2, -1.0]);
+    let e = run(&j.to_string()).err().unwrap();
+    assert!(
+        matches!(&e, Error::BadVariance { family, index, value } if family == "x" && index == "[2].y" && *value == -1.0),
+        "{e}"
+    );
+    assert!(e.to_string().contains("x[2].y"), "{e}");
+    let mut j = good();
+    j["measured"]["alpha"]["variance"] = serde_json::json!(0.0);
+    let e = run(&j.to_string()).err().unwrap();
+    assert!(
+        matches!(&e, Error::BadVariance { family, index, .. } if family == "alpha" && index == "[1]"),
+        "{e}"
+    );
+}
+
+#[test]
+fn missing_params_and_bad_params_are_reported() {
+    let mut j = good();
+    j["params"] = serde_json::json!({});
+    let e = run(&j.to_string()).err().unwrap();
+    assert!(matches!(&e, Error::MissingParams(f) if f == "alpha"), "{e}");
+    let mut j = good();
+    j["params"]["N"] = serde_json::json!(1.5);
+    assert!(matches!(run(&j.to_string()), Err(Error::BadParam { name, .. }) if name == "N"));
+    let mut j = good();
+    j["params"]["N"] = serde_json::json!(0);
+    j["measured"]["alpha"]["values"] = serde_json::json!([]);
+    j["measured"]["x"]["values"] = serde_json::json!([[0, 0]]);
+    j["measured"]["x"]["variances"] = serde_json::json!([1.0]);
+    let e = run(&j.to_string()).err().unwrap();
+    let text = e.to_string();
+    assert!(matches!(e, Error::Lang(_)), "{text}");
+}
+
+#[test]
+fn a_constant_constraint_that_fails_is_named() {
+    let src = Source::new(
+        "c.lsq",
+        "measured a : angle\ndata t : length\nconstraint k: t = 2 m\nconstraint u: a = 0 rad\n",
+    );
+    let json = r#"{"measured": {"a": {"values": 0.1, "variance": 1}}, "data": {"t": 3}}"#;
+    let e = model::instantiate_files(&src, json, &HashMap::new(), Formulation::Lifted)
+        .err()
+        .unwrap();
+    assert!(
+        matches!(&e, Error::ConstantConstraint { name, residual } if name == "k" && *residual == 1.0),
+        "{e}"
+    );
+}
