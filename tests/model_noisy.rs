@@ -225,3 +225,54 @@ fn vineyard_trellis_recovers_its_truth_within_noise() {
         st.variance_factor
     );
 }
+
+#[test]
+fn hedgerow_with_known_azimuth_recovers_its_truth_within_noise() {
+    let n = 30;
+    let mut rng = Rng::new(51);
+    let az: f64 = -1.1;
+    let start = [3.0, 7.0];
+    let (u0, u1) = (az.cos(), az.sin());
+    let mut along = 2.0;
+    let mut truth = Vec::new();
+    let mut spacing = Vec::new();
+    for k in 0..=n {
+        if k > 0 {
+            let s = 1.5 + 0.2 * rng.uniform();
+            spacing.push(s);
+            along += s;
+        }
+        truth.push([start[0] + along * u0, start[1] + along * u1]);
+    }
+    let (sp, ss) = (0.04, 0.01);
+    let x_obs: Vec<[f64; 2]> = truth
+        .iter()
+        .map(|t| [t[0] + sp * rng.normal(), t[1] + sp * rng.normal()])
+        .collect();
+    let d_obs: Vec<f64> = spacing.iter().map(|s| s + ss * rng.normal()).collect();
+    let json = json!({
+        "params": {"N": n},
+        "measured": {
+            "x": {"values": x_obs, "variance": sp * sp},
+            "d": {"values": d_obs, "variance": ss * ss},
+        },
+        "data": {"az": az, "start": start},
+    })
+    .to_string();
+    let lifted = solve("hedgerow_azimuth.lsq", &json, Formulation::Lifted);
+    let inline = solve("hedgerow_azimuth.lsq", &json, Formulation::Inline);
+    let (mut err_adj, mut err_raw) = (0.0, 0.0);
+    for (k, t) in truth.iter().enumerate() {
+        let v: Vec<f64> = serde_json::from_value(lifted.families["x"].values[k].clone()).unwrap();
+        let w: Vec<f64> = serde_json::from_value(inline.families["x"].values[k].clone()).unwrap();
+        assert!((v[0] - w[0]).abs() < 1e-9 && (v[1] - w[1]).abs() < 1e-9);
+        // On the line exactly.
+        let off = u0 * (v[1] - start[1]) - u1 * (v[0] - start[0]);
+        assert!(off.abs() < 1e-9, "tree {k} offset {off}");
+        let e = (v[0] - t[0]).hypot(v[1] - t[1]);
+        assert!(e < 4.0 * sp, "tree {k}: error {e}");
+        err_adj += e * e;
+        err_raw += (x_obs[k][0] - t[0]).powi(2) + (x_obs[k][1] - t[1]).powi(2);
+    }
+    assert!(err_adj < 0.5 * err_raw, "adjusted {err_adj} raw {err_raw}");
+}

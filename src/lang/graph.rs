@@ -187,12 +187,12 @@ impl Graph {
             return self.konst(apply(op, x, y));
         }
         match (op, ca, cb) {
-            (Op::Add, Some(z), _) if z == 0.0 => return b,
-            (Op::Add | Op::Sub, _, Some(z)) if z == 0.0 => return a,
-            (Op::Sub, Some(z), _) if z == 0.0 => return self.un(Op::Neg, b),
-            (Op::Mul, Some(o), _) if o == 1.0 => return b,
-            (Op::Mul | Op::Div, _, Some(o)) if o == 1.0 => return a,
-            (Op::Mul, Some(z), _) | (Op::Mul, _, Some(z)) if z == 0.0 => return self.konst(0.0),
+            (Op::Add, Some(0.0), _) => return b,
+            (Op::Add | Op::Sub, _, Some(0.0)) => return a,
+            (Op::Sub, Some(0.0), _) => return self.un(Op::Neg, b),
+            (Op::Mul, Some(1.0), _) => return b,
+            (Op::Mul | Op::Div, _, Some(1.0)) => return a,
+            (Op::Mul, Some(0.0), _) | (Op::Mul, _, Some(0.0)) => return self.konst(0.0),
             _ => {}
         }
         let val = apply(op, self.nodes[a as usize].val, self.nodes[b as usize].val);

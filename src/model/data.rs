@@ -141,7 +141,7 @@ pub fn parse_data(
 
 fn index_text(indexed: bool, lo: i64, flat: usize, rows: usize) -> String {
     let comp = if rows == 2 {
-        if flat % 2 == 0 { ".x" } else { ".y" }
+        if flat.is_multiple_of(2) { ".x" } else { ".y" }
     } else {
         ""
     };

@@ -128,6 +128,8 @@ pub struct Instance {
     pub family_blocks: Vec<Vec<BlockId>>,
     /// Number of distinct compiled tapes.
     pub distinct_tapes: usize,
+    /// The compiled block of each engine block (tapes are shared, so this is cheap).
+    pub blocks: Vec<TapeBlock>,
 }
 
 /// Load, check, expand and instantiate a model with its data file.
@@ -187,6 +189,7 @@ pub fn build(program: Program) -> Result<Instance, Error> {
         .collect();
     let mut compiler = tape::Compiler::new(&program.graph);
     let mut block_instance = Vec::new();
+    let mut blocks = Vec::new();
     let mut family_blocks = vec![Vec::new(); program.constraint_families.len()];
     for (k, inst) in program.instances.iter().enumerate() {
         if inst.rows.iter().all(|&r| program.graph.is_const(r)) {
@@ -205,6 +208,7 @@ pub fn build(program: Program) -> Result<Instance, Error> {
         }
         let c = compiler.compile(&inst.rows);
         let vars: Vec<VarId> = c.vars.iter().map(|&v| var_ids[v as usize]).collect();
+        blocks.push(c.block.clone());
         let id = problem.add_block(instance_name(&program, k), &vars, c.block)?;
         block_instance.push(k);
         family_blocks[inst.family].push(id);
@@ -217,6 +221,7 @@ pub fn build(program: Program) -> Result<Instance, Error> {
         block_instance,
         family_blocks,
         distinct_tapes,
+        blocks,
     })
 }
 

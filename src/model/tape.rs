@@ -35,12 +35,27 @@ impl Tape {
         self.code.len()
     }
 
-    /// Evaluate with any scalar type.
+    /// Evaluate with any scalar type. Small tapes use a stack buffer (no allocation).
     #[inline]
     pub(crate) fn run<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
-        let mut r: Vec<D> = Vec::with_capacity(self.inputs + self.code.len());
-        r.extend_from_slice(&x[..self.inputs]);
-        for ins in &self.code {
+        let slots = self.inputs + self.code.len();
+        if slots <= 16 {
+            let mut r = [D::from(0.0); 16];
+            self.run_in(x, &mut r, out);
+        } else if slots <= 32 {
+            let mut r = [D::from(0.0); 32];
+            self.run_in(x, &mut r, out);
+        } else {
+            let mut r = vec![D::from(0.0); slots];
+            self.run_in(x, &mut r, out);
+        }
+    }
+
+    #[inline]
+    fn run_in<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], r: &mut [D], out: &mut [D]) {
+        let n = self.inputs;
+        r[..n].copy_from_slice(&x[..n]);
+        for (k, ins) in self.code.iter().enumerate() {
             let a = r[ins.a as usize];
             let v = match ins.op {
                 Op::Const => D::from(f64::from_bits(ins.c)),
@@ -61,7 +76,7 @@ impl Tape {
                 }
                 Op::Wrap => a - wrap_offset(a.re()),
             };
-            r.push(v);
+            r[n + k] = v;
         }
         for (o, &s) in out.iter_mut().zip(&self.outputs) {
             *o = r[s as usize];

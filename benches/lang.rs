@@ -1,0 +1,285 @@
+//! Model language vs hand-coded Rust blocks (horizontal corridor, lifted, N = 1000), and
+//! inline vs lifted build and solve times for N = 10 ... 1000.
+//!
+//! Run: `cargo bench --bench lang -- --warm-up-time 1 --measurement-time 3`.
+//! `LANG_BENCH_INLINE_MAX` (default 300) caps N for the inline formulation.
+#![allow(clippy::unwrap_used, missing_docs)]
+
+#[path = "../tests/lang/common.rs"]
+mod common;
+
+use std::collections::HashMap;
+use std::hint::black_box;
+use std::time::Duration;
+
+use common::*;
+use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use num_dual::{DualNum, DualSVec64};
+use olivar::engine::{self, Block, KktStrategy, Settings, VarKind};
+use olivar::grove;
+use olivar::lang::Formulation;
+use olivar::model;
+
+fn settings() -> Settings {
+    Settings {
+        kkt: KktStrategy::Full,
+        statistics: false,
+        // The dense rank check after convergence costs seconds at these sizes.
+        rank_check_limit: 0,
+        ..Settings::default()
+    }
+}
+
+fn case(n: usize) -> (olivar::grove::CorridorObs, [f64; 2], [f64; 2]) {
+    let (p, q) = corridor(n, 0.05, 0.4, 7);
+    (noisy(&exact(&p, &q), 8), p[0], p[n])
+}
+
+fn instance(n: usize, f: Formulation) -> model::Instance {
+    let (obs, p0, pn) = case(n);
+    let json = horizontal_json(&obs, p0, pn);
+    let src = model_source("horizontal_corridor.lsq");
+    model::instantiate_files(&src, &json, &HashMap::new(), f).unwrap()
+}
+
+// Hand-coded lifted corridor residuals: the same formulas as the model's lifted blocks, with
+// the variables in the same slot order (the model's blocks read their variables sorted by
+// program index: measured families in declaration order, then lifted hp, hq, p, q).
+fn u<D: DualNum<Primitive = f64> + Copy>(a: D) -> (D, D) {
+    (a.cos(), a.sin())
+}
+
+/// def hp[n], def hq[n], n >= 2: [turn, h_prev, h]
+struct HeadingDef;
+impl Block for HeadingDef {
+    fn residuals(&self) -> usize {
+        1
+    }
+    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+        out[0] = x[2] - (x[1] + x[0]);
+    }
+}
+/// def p[n], def q[n], n >= 2: [d, h, x_prev, y_prev, x, y]
+struct PositionDef;
+impl Block for PositionDef {
+    fn residuals(&self) -> usize {
+        2
+    }
+    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+        let (c, s) = u(x[1]);
+        out[0] = x[4] - (x[2] + x[0] * c);
+        out[1] = x[5] - (x[3] + x[0] * s);
+    }
+}
+/// basic[n], n >= 2: [alpha, beta, gamma_prev, gamma, vartheta_prev, vartheta]
+struct Basic;
+impl Block for Basic {
+    fn residuals(&self) -> usize {
+        1
+    }
+    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+        out[0] = x[0] - x[1] + x[3] + x[5] - x[2] - x[4];
+    }
+}
+/// framing[n]: [gamma, ell, hp, px, py, qx, qy]
+struct Framing;
+impl Block for Framing {
+    fn residuals(&self) -> usize {
+        2
+    }
+    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+        let (c, s) = u(x[2] + x[0]);
+        out[0] = x[3] - x[1] * c - x[5];
+        out[1] = x[4] - x[1] * s - x[6];
+    }
+}
+/// rectification[n], n >= 2: [alpha, gamma_prev, gamma, varsigma, d1, delta, ell]
+struct Rectification;
+impl Block for Rectification {
+    fn residuals(&self) -> usize {
+        2
+    }
+    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+        let (ca, sa) = u(x[0]);
+        let (cg, sg) = u(x[0] + x[2]);
+        let (cs, ss) = u(x[3] + x[1]);
+        out[0] = x[4] * ca - x[6] * cg + x[5] * cs;
+        out[1] = x[4] * sa - x[6] * sg + x[5] * ss;
+    }
+}
+
+enum Hand {
+    Heading,
+    Position,
+    Basic,
+    Framing,
+    Rectification,
+}
+
+fn hand_kind(name: &str) -> Option<Hand> {
+    let (fam, idx) = name.split_once('[')?;
+    let n: usize = idx.trim_end_matches(']').parse().ok()?;
+    if n < 2 {
+        return None;
+    }
+    Some(match fam {
+        "def hp" | "def hq" => Hand::Heading,
+        "def p" | "def q" => Hand::Position,
+        "basic" => Hand::Basic,
+        "framing" => Hand::Framing,
+        "rectification" => Hand::Rectification,
+        _ => return None,
+    })
+}
+
+/// Residuals and full Jacobian of one block with static 8-wide duals (arity <= 8).
+#[inline]
+fn jac<B: Block>(b: &B, x: &[f64], out: &mut [DualSVec64<8>; 2]) -> f64 {
+    let mut xd = [DualSVec64::<8>::from_re(0.0); 8];
+    for (k, v) in x.iter().enumerate() {
+        xd[k] = DualSVec64::<8>::from_re(*v).derivative(k);
+    }
+    b.eval(&xd[..x.len()], &mut out[..b.residuals()]);
+    out[0].re
+}
+
+fn lang_vs_hand(c: &mut Criterion) {
+    let n = 1000;
+    let lang = instance(n, Formulation::Lifted);
+    let vals: Vec<f64> = lang
+        .problem
+        .variables()
+        .iter()
+        .map(|v| match v.kind {
+            VarKind::Measured { obs, .. } => obs,
+            VarKind::Free { init } => init,
+            VarKind::Fixed { value } => value,
+        })
+        .collect();
+    let lang_inputs: Vec<Vec<f64>> = (0..lang.problem.num_blocks())
+        .map(|b| {
+            lang.problem
+                .block_vars(engine::BlockId(b))
+                .unwrap()
+                .iter()
+                .map(|v| vals[v.0])
+                .collect()
+        })
+        .collect();
+    assert!(lang_inputs.iter().all(|x| x.len() <= 8));
+    // The blocks with a hand-coded twin (all cells n >= 2), with their input values.
+    let set: Vec<(usize, Hand)> = (0..lang.problem.num_blocks())
+        .filter_map(|b| {
+            hand_kind(lang.problem.block_name(engine::BlockId(b)).unwrap()).map(|h| (b, h))
+        })
+        .collect();
+    assert!(set.len() >= 7 * (n - 1));
+    // Both evaluate to the same residuals.
+    {
+        let mut a = [DualSVec64::<8>::from_re(0.0); 2];
+        let mut h = [DualSVec64::<8>::from_re(0.0); 2];
+        for (b, k) in &set {
+            let x = &lang_inputs[*b];
+            jac(&lang.blocks[*b], x, &mut a);
+            match k {
+                Hand::Heading => jac(&HeadingDef, x, &mut h),
+                Hand::Position => jac(&PositionDef, x, &mut h),
+                Hand::Basic => jac(&Basic, x, &mut h),
+                Hand::Framing => jac(&Framing, x, &mut h),
+                Hand::Rectification => jac(&Rectification, x, &mut h),
+            };
+            assert!((a[0].re - h[0].re).abs() < 1e-9, "block {b}");
+        }
+    }
+    let mut g = c.benchmark_group("corridor_lifted_N1000_jacobians");
+    g.sample_size(20);
+    g.bench_function("model_language", |b| {
+        let mut out = [DualSVec64::<8>::from_re(0.0); 2];
+        b.iter(|| {
+            let mut s = 0.0;
+            for (blk, _) in &set {
+                s += jac(&lang.blocks[*blk], &lang_inputs[*blk], &mut out);
+            }
+            black_box(s)
+        })
+    });
+    g.bench_function("hand_coded", |b| {
+        let mut out = [DualSVec64::<8>::from_re(0.0); 2];
+        b.iter(|| {
+            let mut s = 0.0;
+            for (blk, k) in &set {
+                let x = &lang_inputs[*blk];
+                s += match k {
+                    Hand::Heading => jac(&HeadingDef, x, &mut out),
+                    Hand::Position => jac(&PositionDef, x, &mut out),
+                    Hand::Basic => jac(&Basic, x, &mut out),
+                    Hand::Framing => jac(&Framing, x, &mut out),
+                    Hand::Rectification => jac(&Rectification, x, &mut out),
+                };
+            }
+            black_box(s)
+        })
+    });
+    g.finish();
+
+    // Whole solves, model language vs the grove's hand-coded corridor (same problem), when
+    // the engine solves it.
+    let (obs, p0, pn) = case(n);
+    let hand = grove::corridor::horizontal(&obs, p0, pn, grove::Formulation::Lifted).unwrap();
+    let mut g = c.benchmark_group("corridor_lifted_N1000_solve");
+    g.sample_size(10);
+    for (name, problem) in [("model_language", &lang.problem), ("hand_coded", &hand.problem)] {
+        match engine::solve(problem, &settings()) {
+            Ok(s) if s.converged() => {
+                g.bench_function(name, |b| {
+                    b.iter(|| black_box(engine::solve(problem, &settings()).unwrap()))
+                });
+            }
+            Ok(s) => eprintln!("{name}: solve skipped, engine status {:?}", s.status),
+            Err(e) => eprintln!("{name}: solve skipped, engine error: {e}"),
+        }
+    }
+    g.bench_function("model_language_build", |b| {
+        b.iter(|| black_box(instance(n, Formulation::Lifted)))
+    });
+    g.finish();
+}
+
+fn inline_vs_lifted(c: &mut Criterion) {
+    let inline_max: usize = std::env::var("LANG_BENCH_INLINE_MAX")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(300);
+    let mut g = c.benchmark_group("corridor_solve");
+    g.sample_size(10);
+    for n in [10usize, 30, 100, 300, 1000] {
+        for f in [Formulation::Lifted, Formulation::Inline] {
+            if f == Formulation::Inline && n > inline_max {
+                continue;
+            }
+            let name = if f == Formulation::Lifted { "lifted" } else { "inline" };
+            let t = std::time::Instant::now();
+            let inst = instance(n, f);
+            eprintln!("{name} N = {n}: build {:?}", t.elapsed());
+            match engine::solve(&inst.problem, &settings()) {
+                Ok(s) if s.converged() => {
+                    g.bench_with_input(BenchmarkId::new(name, n), &n, |b, _| {
+                        b.iter(|| black_box(engine::solve(&inst.problem, &settings()).unwrap()))
+                    });
+                }
+                Ok(s) => eprintln!("{name} N = {n}: skipped, engine status {:?}", s.status),
+                Err(e) => eprintln!("{name} N = {n}: skipped, engine error: {e}"),
+            }
+        }
+    }
+    g.finish();
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default()
+        .warm_up_time(Duration::from_secs(1))
+        .measurement_time(Duration::from_secs(3));
+    targets = lang_vs_hand, inline_vs_lifted
+}
+criterion_main!(benches);

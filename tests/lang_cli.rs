@@ -1,0 +1,78 @@
+//! The `olivar check` and `olivar solve` commands.
+#![allow(clippy::unwrap_used, missing_docs)]
+
+use std::process::Command;
+
+fn olivar(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_olivar")).args(args).output().unwrap()
+}
+
+#[test]
+fn check_summarises_a_good_model() {
+    let out = olivar(&["check", "models/horizontal_corridor.lsq", "--param", "N=30"]);
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(text.contains("ok") && text.contains("N = 30"), "{text}");
+    // 14N + 3 = 423 equations in the paper: 9N + 1 = 271 measured, 5N + 2 = 152 constraints
+    // (plus the gauge unknown theta0).
+    assert!(text.contains("inline: 272 unknowns (271 measured), 152 constraint rows"), "{text}");
+}
+
+#[test]
+fn check_reports_all_errors_and_fails() {
+    let out = olivar(&["check", "tests/lang/err/unknown_name.lsq"]);
+    assert_eq!(out.status.code(), Some(1));
+    let text = String::from_utf8(out.stderr).unwrap();
+    for needle in ["unknown name `alpah`", "unknown name `gama`", "unknown function `sinn`", "3 errors"] {
+        assert!(text.contains(needle), "missing {needle}: {text}");
+    }
+    assert!(text.contains("unknown_name.lsq:4:30"), "{text}");
+}
+
+#[test]
+fn solve_writes_a_solution_file() {
+    let dir = std::env::temp_dir().join(format!("olivar-lang-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out_path = dir.join("trellis.sol.json");
+    for form in ["lifted", "inline"] {
+        let out = olivar(&[
+            "solve",
+            "--model",
+            "models/vineyard_trellis.lsq",
+            "--data",
+            "models/examples/vineyard_trellis.json",
+            "--formulation",
+            form,
+            "--out",
+            out_path.to_str().unwrap(),
+        ]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let sol: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&out_path).unwrap()).unwrap();
+        assert_eq!(sol["status"], "converged");
+        assert_eq!(sol["formulation"], form);
+        assert_eq!(sol["families"]["P"]["values"].as_array().unwrap().len(), 9);
+        assert_eq!(sol["multipliers"]["on_wire"]["instances"].as_array().unwrap().len(), 9);
+        let phi = sol["families"]["phi"]["values"][0].as_f64().unwrap();
+        assert!((phi - 0.35).abs() < 0.01, "{phi}");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn solve_reports_bad_data_by_family_and_index() {
+    let dir = std::env::temp_dir().join(format!("olivar-lang-bad-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let data = dir.join("bad.json");
+    std::fs::write(
+        &data,
+        r#"{"params": {"M": 2}, "measured": {"P": {"values": [[0,0],[1,1],[2,2]], "variance": 1e-4},
+            "s": {"values": [1, 1], "variances": [1e-4, -1]}}}"#,
+    )
+    .unwrap();
+    let out = olivar(&["solve", "--model", "models/vineyard_trellis.lsq", "--data", data.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(1));
+    let text = String::from_utf8(out.stderr).unwrap();
+    assert!(text.contains("s[2]") && text.contains("variance -1"), "{text}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
