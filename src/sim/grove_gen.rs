@@ -331,7 +331,7 @@ pub fn validate_grove(grove: &Grove) -> Result<(), Error> {
                 ),
             ));
         }
-        if !tree.missing && !(tree.radius_m.is_finite() && tree.radius_m > 0.0) {
+        if !(tree.missing || tree.radius_m.is_finite() && tree.radius_m > 0.0) {
             return Err(bad(
                 "trees",
                 format!(
