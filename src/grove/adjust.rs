@@ -11,7 +11,7 @@ use super::global::{self, Quantity};
 use super::measurements::{ValidationReport, VarianceFloor, validate};
 use super::precision::blame;
 use super::stages::{self, Side};
-use super::synth::{corner_misclosure, dead_reckoning_warped};
+use super::synth::{corner_misclosure, initial_positions};
 use super::types::{CornerTrees, MappedTree, MeasurementSet, Point, TreeId, TreeMap};
 use crate::engine::{self, Solution, VarId};
 
@@ -285,7 +285,7 @@ fn global_flags(gp: &global::GlobalProblem, sol: &Solution) -> Vec<(usize, Flagg
                     FlaggedMeasurement {
                         label: format!("corridor {} {}[{}]", m.corridor, m.quantity.name(), m.cell),
                         w: *w,
-                        trees: m.trees.clone(),
+                        trees: m.trees(),
                     },
                 ));
             }
@@ -305,7 +305,7 @@ fn run_global(
     solver: SolveFn<'_>,
 ) -> Result<MethodResult, Error> {
     let start = Instant::now();
-    let init = dead_reckoning_warped(ms, corners);
+    let init = initial_positions(ms, corners);
     let mut work = ms.clone();
     let mut blamed = Vec::new();
     let mut first: Option<(usize, f64, bool, Vec<FlaggedMeasurement>)> = None;

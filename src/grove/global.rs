@@ -77,8 +77,13 @@ pub struct MeasurementRef {
     pub quantity: Quantity,
     /// Its measured variable.
     pub var: VarId,
+}
+
+impl MeasurementRef {
     /// The trees its definition reads.
-    pub trees: Vec<TreeId>,
+    pub fn trees(&self) -> Vec<TreeId> {
+        trees_of(self.quantity, self.corridor, self.cell)
+    }
 }
 
 /// The geometry of one quantity: points are numbered within the block; angles are from
@@ -356,7 +361,6 @@ pub fn build(
             cell: n,
             quantity: q,
             var: z,
-            trees,
         });
     }
     Ok(GlobalProblem {

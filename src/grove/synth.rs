@@ -292,6 +292,68 @@ pub fn dead_reckoning_warped(ms: &MeasurementSet, corners: &CornerTrees) -> Vec<
     pos
 }
 
+/// Every site interpolated bilinearly (over the grid indices) between the four corners:
+/// ignores the measurements; within the tree jitter of the truth for a straight-row grove.
+pub fn bilinear_from_corners(rows: usize, trees_per_row: usize, c: &CornerTrees) -> Vec<Point> {
+    let (r, t) = (rows, trees_per_row);
+    let mut pos = Vec::with_capacity(r * t);
+    for row in 0..r {
+        let u = if r > 1 {
+            row as f64 / (r - 1) as f64
+        } else {
+            0.0
+        };
+        for k in 0..t {
+            let v = if t > 1 {
+                k as f64 / (t - 1) as f64
+            } else {
+                0.0
+            };
+            let mut x = [0.0; 2];
+            for (a, xa) in x.iter_mut().enumerate() {
+                *xa = (1.0 - u) * (1.0 - v) * c.first_row_start[a]
+                    + (1.0 - u) * v * c.first_row_end[a]
+                    + u * (1.0 - v) * c.last_row_start[a]
+                    + u * v * c.last_row_end[a];
+            }
+            pos.push(x);
+        }
+    }
+    pos
+}
+
+/// Weighted squared misfit `sum (z - f(pos))^2 / V` of every measurement at the given
+/// positions (row-major; angle differences wrapped). Infinite if any term is not finite.
+pub fn misfit(ms: &MeasurementSet, pos: &[Point]) -> f64 {
+    let t = ms.trees_per_row;
+    let mut s = 0.0;
+    for (j, n, q, o) in super::global::each_measurement(ms) {
+        let f = super::global::evaluate(q, j, n, t, pos);
+        let d = if q.is_angle() {
+            super::geometry::wrap_angle(o.mean - f)
+        } else {
+            o.mean - f
+        };
+        s += d * d / o.var;
+    }
+    if s.is_finite() { s } else { f64::INFINITY }
+}
+
+/// Starting positions for the global adjustment: of dead reckoning warped onto the corners
+/// ([`dead_reckoning_warped`]) and the corners' bilinear interpolation
+/// ([`bilinear_from_corners`]), the one with the smaller [`misfit`]. Dead reckoning follows
+/// curved rows but drifts on large noisy groves (its heading is a random walk); the bilinear
+/// grid does not drift but ignores the measurements.
+pub fn initial_positions(ms: &MeasurementSet, corners: &CornerTrees) -> Vec<Point> {
+    let dr = dead_reckoning_warped(ms, corners);
+    let bl = bilinear_from_corners(ms.rows, ms.trees_per_row, corners);
+    if misfit(ms, &bl) < misfit(ms, &dr) {
+        bl
+    } else {
+        dr
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -309,6 +371,25 @@ mod tests {
         let w = dead_reckoning_warped(&ms, &corners);
         for (t, x) in g.trees.iter().zip(&w) {
             assert!((t.pos[0] - x[0]).abs() < 1e-9 && (t.pos[1] - x[1]).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn initial_positions_pick_the_better_candidate() {
+        // Exact data: dead reckoning is exact (misfit 0) and wins over the bilinear grid.
+        let g = jittered_grove(4, 6, 6.0, 4.0, 0.3, 7);
+        let ms = exact_measurements(&g, 1e-6, 1e-4, 30).unwrap();
+        let c = g.corners().unwrap();
+        let init = initial_positions(&ms, &c);
+        assert!(misfit(&ms, &init) < 1e-12);
+        let bl = bilinear_from_corners(4, 6, &c);
+        assert!(misfit(&ms, &bl) > 1.0);
+        for (a, b) in [
+            (0, c.first_row_start),
+            (5, c.first_row_end),
+            (18, c.last_row_start),
+        ] {
+            assert!((bl[a][0] - b[0]).abs() < 1e-12 && (bl[a][1] - b[1]).abs() < 1e-12);
         }
     }
 
