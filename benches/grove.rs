@@ -1,9 +1,9 @@
 //! Whole groves: the paper's two-stage pipeline vs the global adjustment.
 //!
-//! `cargo bench --bench grove` runs 10 x 30 and 100 x 100 (both methods) and 300 x 300
-//! (global) with criterion (10 samples). `OLIVAR_BENCH_HUGE=1` adds one timed run of the
-//! 1000 x 1000 global adjustment (printed, with the engine's timing breakdown), since
-//! criterion needs at least 10 samples.
+//! `cargo bench --bench grove` runs 10 x 30 and 100 x 100 (both methods) with criterion (10
+//! samples). `OLIVAR_BENCH_HUGE=1` adds one timed run of the global adjustment of an
+//! `OLIVAR_BENCH_SIZE` x `OLIVAR_BENCH_SIZE` grove (default 1000; printed, with the engine's
+//! timing breakdown), since criterion needs at least 10 samples.
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use std::time::{Duration, Instant};
@@ -12,12 +12,16 @@ use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use olivar::grove::synth::{NoiseModel, initial_positions, jittered_grove, noisy_measurements};
 use olivar::grove::{AdjustSettings, Method, adjust, global, grove_engine_settings};
 
+/// Adjustment only: no covariances, no statistics (redundancy numbers and w-tests cost one
+/// KKT solve per measurement; measured separately below).
 fn settings(method: Method) -> AdjustSettings {
-    AdjustSettings {
+    let mut s = AdjustSettings {
         method,
         covariances: false,
         ..AdjustSettings::default()
-    }
+    };
+    s.engine.statistics = false;
+    s
 }
 
 fn groves(c: &mut Criterion) {
@@ -25,7 +29,7 @@ fn groves(c: &mut Criterion) {
     g.sample_size(10)
         .warm_up_time(Duration::from_secs(1))
         .measurement_time(Duration::from_secs(3));
-    for (r, t, two_stage) in [(10, 30, true), (100, 100, true), (300, 300, false)] {
+    for (r, t, two_stage) in [(10, 30, true), (100, 100, true)] {
         let grove = jittered_grove(r, t, 6.0, 4.0, 0.2, 1);
         let ms = noisy_measurements(&grove, &NoiseModel::default(), 2).unwrap();
         let corners = grove.corners().unwrap();
@@ -39,17 +43,18 @@ fn groves(c: &mut Criterion) {
             });
         }
     }
-    // Per-tree covariances (one KKT solve per coordinate) on the paper's grove.
+    // Statistics (w-tests) and per-tree covariances on the paper's grove, global method.
     let grove = jittered_grove(10, 30, 6.0, 4.0, 0.2, 1);
     let ms = noisy_measurements(&grove, &NoiseModel::default(), 2).unwrap();
     let corners = grove.corners().unwrap();
-    g.bench_function("global+covariances/10x30", |b| {
+    g.bench_function("global+statistics+covariances/10x30", |b| {
         b.iter(|| {
             adjust(
                 &ms,
                 &corners,
                 &AdjustSettings {
                     covariances: true,
+                    snooping_rounds: 0,
                     ..AdjustSettings::default()
                 },
             )

@@ -299,13 +299,8 @@ pub fn build(
     corners: &CornerTrees,
     init: &[Point],
 ) -> Result<GlobalProblem, Error> {
+    super::measurements::check_shape(ms)?;
     let (r, t) = (ms.rows, ms.trees_per_row);
-    if r < 2 || t < 2 {
-        return Err(Error::GroveTooSmall {
-            rows: r,
-            trees_per_row: t,
-        });
-    }
     let mut pb = Problem::new();
     let corner_at = |row: usize, pos: usize| -> Option<Point> {
         match (row, pos) {

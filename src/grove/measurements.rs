@@ -58,18 +58,9 @@ fn quantity_names(n_cells: usize) -> Vec<String> {
     v
 }
 
-/// Validate a measurement set in place (flooring variances); see the module docs.
-pub fn validate(ms: &mut MeasurementSet, floor: &VarianceFloor) -> Result<ValidationReport, Error> {
-    if !(floor.angle_var.is_finite()
-        && floor.angle_var > 0.0
-        && floor.length_var.is_finite()
-        && floor.length_var > 0.0)
-    {
-        return Err(Error::InvalidSettings {
-            field: "variance_floor",
-            reason: "both floors must be finite and > 0".into(),
-        });
-    }
+/// The shape checks of [`validate`] alone (grove at least 2 x 2, R - 1 corridors of T - 1
+/// cells), for builders that index by grid site.
+pub(crate) fn check_shape(ms: &MeasurementSet) -> Result<(), Error> {
     let (r, t) = (ms.rows, ms.trees_per_row);
     if r < 2 || t < 2 {
         return Err(Error::GroveTooSmall {
@@ -93,6 +84,23 @@ pub fn validate(ms: &mut MeasurementSet, floor: &VarianceFloor) -> Result<Valida
             });
         }
     }
+    Ok(())
+}
+
+/// Validate a measurement set in place (flooring variances); see the module docs.
+pub fn validate(ms: &mut MeasurementSet, floor: &VarianceFloor) -> Result<ValidationReport, Error> {
+    if !(floor.angle_var.is_finite()
+        && floor.angle_var > 0.0
+        && floor.length_var.is_finite()
+        && floor.length_var > 0.0)
+    {
+        return Err(Error::InvalidSettings {
+            field: "variance_floor",
+            reason: "both floors must be finite and > 0".into(),
+        });
+    }
+    check_shape(ms)?;
+    let (r, t) = (ms.rows, ms.trees_per_row);
     for id in &ms.fictitious {
         if id.row >= r || id.pos >= t {
             return Err(Error::FictitiousOutside(*id));

@@ -69,8 +69,10 @@ pub enum Side {
     Top,
 }
 
-/// The turned corridor's quantities (mirrored frame) for one extremal pair.
-pub fn turned_corridor(ms: &MeasurementSet, side: Side) -> CorridorObs {
+/// The turned corridor's quantities (mirrored frame) for one extremal pair (errors if the
+/// set's shape is wrong).
+pub fn turned_corridor(ms: &MeasurementSet, side: Side) -> Result<CorridorObs, Error> {
+    super::measurements::check_shape(ms)?;
     let r = ms.rows;
     let m_cells = r - 1;
     let c = &ms.corridors;
@@ -189,10 +191,10 @@ pub fn turned_corridor(ms: &MeasurementSet, side: Side) -> CorridorObs {
         };
         cells.push(co);
     }
-    CorridorObs {
+    Ok(CorridorObs {
         ell0: ell_rung(0),
         cells,
-    }
+    })
 }
 
 fn mirror(p: Point) -> Point {
@@ -252,7 +254,7 @@ pub(crate) fn stage1_with(
     solver: SolveFn<'_>,
     settings: &Settings,
 ) -> Result<Stage1, Error> {
-    let obs = turned_corridor(ms, side);
+    let obs = turned_corridor(ms, side)?;
     let (a, b) = match side {
         Side::Bottom => (corners.first_row_start, corners.last_row_start),
         Side::Top => (corners.last_row_end, corners.first_row_end),
@@ -305,13 +307,8 @@ pub(crate) fn two_stage_with(
     solver: SolveFn<'_>,
     settings: &Settings,
 ) -> Result<TwoStage, Error> {
+    super::measurements::check_shape(ms)?;
     let (r, t) = (ms.rows, ms.trees_per_row);
-    if r < 2 || t < 2 {
-        return Err(Error::GroveTooSmall {
-            rows: r,
-            trees_per_row: t,
-        });
-    }
     let nn = t - 1;
     let bottom = stage1_with(ms, corners, Side::Bottom, formulation, solver, settings)?;
     let top = stage1_with(ms, corners, Side::Top, formulation, solver, settings)?;
@@ -401,7 +398,7 @@ mod tests {
                     })
                     .unzip();
                 let direct = corridor_obs_exact(&p, &q, 1.0, 1.0).unwrap();
-                let turned = turned_corridor(&ms, side);
+                let turned = turned_corridor(&ms, side).unwrap();
                 close(&turned.ell0, &direct.ell0, "ell0");
                 for (m, (a, b)) in turned.cells.iter().zip(&direct.cells).enumerate() {
                     let w = format!("{r}x{t} {side:?} cell {}", m + 1);
@@ -423,7 +420,7 @@ mod tests {
     fn turned_variances_add() {
         let g = jittered_grove(4, 5, 6.0, 4.0, 0.2, 9);
         let ms = exact_measurements(&g, 1e-6, 1e-4, 10).unwrap();
-        let b = turned_corridor(&ms, Side::Bottom);
+        let b = turned_corridor(&ms, Side::Bottom).unwrap();
         assert!((b.cells[1].alpha.var - 2e-6).abs() < 1e-18);
         assert!((b.cells[0].alpha.var - 1e-6).abs() < 1e-18);
         assert!((b.cells[1].ell.var - 5e-5).abs() < 1e-15);
