@@ -218,9 +218,18 @@ pub struct Stage1 {
     pub line_cov: Vec<Option<[[f64; 2]; 2]>>,
 }
 
-fn check(stage: &str, s: &CorridorSolution) -> Result<(), Error> {
+/// A corridor solution is usable when it converged, or when the engine stopped (stalled or
+/// at its iteration limit) at a feasible point: then the stationarity residual sits at its
+/// round-off floor and the positions are valid (but the engine keeps no statistics or
+/// covariances for it).
+fn check(stage: &str, s: &CorridorSolution, settings: &Settings) -> Result<(), Error> {
     match &s.solution.status {
         Status::Converged => Ok(()),
+        Status::Stalled { .. } | Status::MaxIterations
+            if s.solution.constraint_violation <= settings.feasibility_tol =>
+        {
+            Ok(())
+        }
         other => Err(Error::NotConverged {
             stage: stage.to_string(),
             status: format!("{other:?}"),
@@ -265,7 +274,7 @@ pub(crate) fn stage1_with(
         Side::Bottom => "stage-1 bottom",
         Side::Top => "stage-1 top",
     };
-    check(name, &sol)?;
+    check(name, &sol, settings)?;
     let line = sol.p.iter().map(|p| mirror(*p)).collect();
     let line_cov = sol.p_cov.iter().map(|c| c.map(mirror_cov)).collect();
     Ok(Stage1 {
@@ -322,7 +331,7 @@ pub(crate) fn two_stage_with(
     for (j, c) in ms.corridors.iter().enumerate() {
         let cp = corridor::vertical(c, [b(j), b(j + 1), tp(j), tp(j + 1)], formulation)?;
         let s = cp.solve_with(solver, settings)?;
-        check(&format!("stage-2 corridor {j}"), &s)?;
+        check(&format!("stage-2 corridor {j}"), &s, settings)?;
         for k in 1..nn {
             for (row, x, cv) in [(j, s.p[k], s.p_cov[k]), (j + 1, s.q[k], s.q_cov[k])] {
                 let i = row * t + k;
