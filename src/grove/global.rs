@@ -77,8 +77,13 @@ pub struct MeasurementRef {
     pub quantity: Quantity,
     /// Its measured variable.
     pub var: VarId,
+}
+
+impl MeasurementRef {
     /// The trees its definition reads.
-    pub trees: Vec<TreeId>,
+    pub fn trees(&self) -> Vec<TreeId> {
+        trees_of(self.quantity, self.corridor, self.cell)
+    }
 }
 
 /// The geometry of one quantity: points are numbered within the block; angles are from
@@ -294,13 +299,8 @@ pub fn build(
     corners: &CornerTrees,
     init: &[Point],
 ) -> Result<GlobalProblem, Error> {
+    super::measurements::check_shape(ms)?;
     let (r, t) = (ms.rows, ms.trees_per_row);
-    if r < 2 || t < 2 {
-        return Err(Error::GroveTooSmall {
-            rows: r,
-            trees_per_row: t,
-        });
-    }
     let mut pb = Problem::new();
     let corner_at = |row: usize, pos: usize| -> Option<Point> {
         match (row, pos) {
@@ -356,7 +356,6 @@ pub fn build(
             cell: n,
             quantity: q,
             var: z,
-            trees,
         });
     }
     Ok(GlobalProblem {
