@@ -37,7 +37,7 @@ use super::geometry::wrap_angle;
 use super::types::{CellObs, CorridorObs, Obs, Point};
 
 /// Number of Jacobian columns seeded per dual-number pass.
-pub const CHUNK: usize = 16;
+pub const CHUNK: usize = 8;
 
 /// Which stationarity equations eliminate the framing multipliers `lambda_f`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -308,13 +308,24 @@ impl Data {
     fn start(&self) -> Vec<f64> {
         let n = self.n;
         let mut g = Vec::with_capacity(self.dim());
-        g.extend(self.alpha.iter().map(|a| a.0));
-        g.extend(self.gamma.iter().map(|a| a.0));
-        g.extend(self.d1[..n - 1].iter().map(|a| a.0));
-        g.extend(self.ell.iter().map(|a| a.0));
+        g.push(self.ell[0].0);
+        for i in 0..n {
+            g.extend([self.alpha[i].0, self.gamma[i].0, self.ell[i + 1].0]);
+            if i + 1 < n {
+                g.push(self.d1[i].0);
+            }
+        }
         g.push(0.0);
         g
     }
+}
+
+/// Cell-interleaved layout of `Gamma`: `ell_0`, then per cell `i` (0-based) `alpha, gamma,
+/// ell_{i+1}` and (except the last cell) `d1`, then `mu`. Interleaving keeps the columns of a
+/// dual-number chunk within a few consecutive cells, so the forward recursions of the cells
+/// before them carry no derivatives.
+const fn slot(i: usize) -> usize {
+    1 + 4 * i
 }
 
 /// Why the dependent variables could not be formed at a point.
@@ -405,8 +416,7 @@ struct Eval<D> {
     min_abs_sin: f64,
 }
 
-/// Form the dependent variables and the reduced residuals at `g` (layout: `alpha[0..N]`,
-/// `gamma[N..2N]`, `d1[2N..3N-1]` for cells 1..N-1, `ell[3N-1..4N]` for 0..=N, `mu` last).
+/// Form the dependent variables and the reduced residuals at `g` (layout: see [`slot`]).
 fn eval<D: DualNum<Primitive = f64> + Copy>(
     data: &Data,
     g: &[D],
@@ -415,11 +425,13 @@ fn eval<D: DualNum<Primitive = f64> + Copy>(
 ) -> Result<Eval<D>, Breakdown> {
     let n = data.n;
     let zero = D::from(0.0);
-    let alpha = g[0..n].to_vec();
-    let gamma = g[n..2 * n].to_vec();
-    let ell = g[3 * n - 1..4 * n].to_vec();
+    let alpha: Vec<D> = (0..n).map(|i| g[slot(i)]).collect();
+    let gamma: Vec<D> = (0..n).map(|i| g[slot(i) + 1]).collect();
+    let ell: Vec<D> = std::iter::once(g[0])
+        .chain((0..n).map(|i| g[slot(i) + 2]))
+        .collect();
+    let mut d1: Vec<D> = (0..n - 1).map(|i| g[slot(i) + 3]).collect();
     let mu = g[4 * n];
-    let mut d1: Vec<D> = g[2 * n..3 * n - 1].to_vec();
 
     // Left row p_0..p_N (base frame), headings hp_n, with d1_N from the chord.
     let mut p: Vec<V2<D>> = Vec::with_capacity(n + 1);
