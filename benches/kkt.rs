@@ -6,8 +6,10 @@
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use olivar::engine;
 use olivar::grove::{
-    CorridorObs, Obs, Point, ReducedSettings, ReducedStatus, corridor_obs_exact, solve_reduced,
+    CorridorObs, Formulation, Obs, Point, ReducedSettings, ReducedStatus, corridor,
+    corridor_obs_exact, solve_reduced,
 };
 use std::f64::consts::PI;
 use std::hint::black_box;
@@ -21,6 +23,7 @@ fn limit(variant: &str) -> usize {
     }
     match variant {
         "reduced" => 300,
+        "inline" => 300,
         _ => usize::MAX,
     }
 }
@@ -78,6 +81,26 @@ fn corridor_kkt(c: &mut Criterion) {
             assert_eq!(check.status, ReducedStatus::Converged, "reduced N = {n}");
             group.bench_with_input(BenchmarkId::new("reduced", n), &n, |b, _| {
                 b.iter(|| solve_reduced(black_box(&obs), p0, pn, &settings).unwrap())
+            });
+        }
+        // Full KKT: the problem is built once; the timed part is the engine's solve (without
+        // adjustment statistics, which the reduced path does not compute either).
+        let settings = engine::Settings {
+            statistics: false,
+            ..engine::Settings::default()
+        };
+        for (name, formulation) in [
+            ("lifted", Formulation::Lifted),
+            ("inline", Formulation::Inline),
+        ] {
+            if n > limit(name) {
+                continue;
+            }
+            let cp = corridor::horizontal(&obs, p0, pn, formulation).unwrap();
+            let check = engine::solve(&cp.problem, &settings).unwrap();
+            assert!(check.converged(), "{name} N = {n}: {:?}", check.status);
+            group.bench_with_input(BenchmarkId::new(name, n), &n, |b, _| {
+                b.iter(|| engine::solve(black_box(&cp.problem), &settings).unwrap())
             });
         }
     }
