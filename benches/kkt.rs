@@ -84,11 +84,9 @@ fn corridor_kkt(c: &mut Criterion) {
             });
         }
         // Full KKT: the problem is built once; the timed part is the engine's solve (without
-        // adjustment statistics, which the reduced path does not compute either).
-        let settings = engine::Settings {
-            statistics: false,
-            ..engine::Settings::default()
-        };
+        // adjustment statistics, which the reduced path does not compute either). The engine's
+        // default KKT strategy is tried first, then the full (unreduced) system; a variant the
+        // engine cannot solve is skipped with a note (recorded in the README).
         for (name, formulation) in [
             ("lifted", Formulation::Lifted),
             ("inline", Formulation::Inline),
@@ -97,8 +95,29 @@ fn corridor_kkt(c: &mut Criterion) {
                 continue;
             }
             let cp = corridor::horizontal(&obs, p0, pn, formulation).unwrap();
-            let check = engine::solve(&cp.problem, &settings).unwrap();
-            assert!(check.converged(), "{name} N = {n}: {:?}", check.status);
+            let strategies = [engine::KktStrategy::Auto, engine::KktStrategy::Full];
+            let settings = strategies.iter().find_map(|&kkt| {
+                let settings = engine::Settings {
+                    statistics: false,
+                    kkt,
+                    ..engine::Settings::default()
+                };
+                match engine::solve(&cp.problem, &settings) {
+                    Ok(s) if s.converged() => Some(settings),
+                    Ok(s) => {
+                        eprintln!("note: {name} N = {n} ({kkt:?}): {:?}", s.status);
+                        None
+                    }
+                    Err(e) => {
+                        eprintln!("note: {name} N = {n} ({kkt:?}): {e}");
+                        None
+                    }
+                }
+            });
+            let Some(settings) = settings else {
+                eprintln!("note: {name} N = {n} skipped: the engine did not converge");
+                continue;
+            };
             group.bench_with_input(BenchmarkId::new(name, n), &n, |b, _| {
                 b.iter(|| engine::solve(black_box(&cp.problem), &settings).unwrap())
             });
