@@ -6,8 +6,10 @@
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use olivar::engine;
 use olivar::grove::{
-    CorridorObs, Obs, Point, ReducedSettings, ReducedStatus, corridor_obs_exact, solve_reduced,
+    CorridorObs, Formulation, Obs, Point, ReducedSettings, ReducedStatus, corridor,
+    corridor_obs_exact, solve_reduced,
 };
 use std::f64::consts::PI;
 use std::hint::black_box;
@@ -21,6 +23,7 @@ fn limit(variant: &str) -> usize {
     }
     match variant {
         "reduced" => 300,
+        "inline" => 300,
         _ => usize::MAX,
     }
 }
@@ -78,6 +81,45 @@ fn corridor_kkt(c: &mut Criterion) {
             assert_eq!(check.status, ReducedStatus::Converged, "reduced N = {n}");
             group.bench_with_input(BenchmarkId::new("reduced", n), &n, |b, _| {
                 b.iter(|| solve_reduced(black_box(&obs), p0, pn, &settings).unwrap())
+            });
+        }
+        // Full KKT: the problem is built once; the timed part is the engine's solve (without
+        // adjustment statistics, which the reduced path does not compute either). The engine's
+        // default KKT strategy is tried first, then the full (unreduced) system; a variant the
+        // engine cannot solve is skipped with a note (recorded in the README).
+        for (name, formulation) in [
+            ("lifted", Formulation::Lifted),
+            ("inline", Formulation::Inline),
+        ] {
+            if n > limit(name) {
+                continue;
+            }
+            let cp = corridor::horizontal(&obs, p0, pn, formulation).unwrap();
+            let strategies = [engine::KktStrategy::Auto, engine::KktStrategy::Full];
+            let settings = strategies.iter().find_map(|&kkt| {
+                let settings = engine::Settings {
+                    statistics: false,
+                    kkt,
+                    ..engine::Settings::default()
+                };
+                match engine::solve(&cp.problem, &settings) {
+                    Ok(s) if s.converged() => Some(settings),
+                    Ok(s) => {
+                        eprintln!("note: {name} N = {n} ({kkt:?}): {:?}", s.status);
+                        None
+                    }
+                    Err(e) => {
+                        eprintln!("note: {name} N = {n} ({kkt:?}): {e}");
+                        None
+                    }
+                }
+            });
+            let Some(settings) = settings else {
+                eprintln!("note: {name} N = {n} skipped: the engine did not converge");
+                continue;
+            };
+            group.bench_with_input(BenchmarkId::new(name, n), &n, |b, _| {
+                b.iter(|| engine::solve(black_box(&cp.problem), &settings).unwrap())
             });
         }
     }
