@@ -1,13 +1,369 @@
-//! `olivar map`.
+//! `olivar map`: the main job. With no arguments: simulate the paper's 10 x 30 regular grove
+//! with the default sensor, measure, adjust with both methods and print the accuracy table of
+//! Section 6.1 beside the paper's figures.
 
+use anyhow::{Context, bail};
+use indicatif::{ProgressBar, ProgressStyle};
+use olivar::grove::Method;
+use olivar::io::{LocalFrame, read_corners};
+use olivar::report::{
+    self, MapOutcome, MethodSummary, PAPER_IRREGULAR, PAPER_REGULAR, PaperRef, PipelineSettings,
+    Report, RunFigures, Spread,
+};
+use olivar::sim::{GrovePreset, SensorPreset, SimSettings, generate_grove};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 /// Arguments of `olivar map`.
-#[derive(clap::Args, Debug, Default, Clone)]
-pub struct Args {}
+#[derive(clap::Args, Debug, Clone)]
+pub struct Args {
+    /// Grove preset to simulate: paper-regular (Section 6.1), paper-irregular (Section 6.2),
+    /// traditional-olive, intensive-olive, super-intensive, vineyard.
+    #[arg(long, default_value = "paper-regular")]
+    pub preset: String,
+    /// Override the preset's rows.
+    #[arg(long)]
+    pub rows: Option<usize>,
+    /// Override the preset's trees per row.
+    #[arg(long)]
+    pub trees: Option<usize>,
+    /// Sensor: lms200 (MobileSim's SICK LMS-200, default), lms1xx, utm30lx.
+    #[arg(long, default_value = "lms200")]
+    pub sensor: String,
+    /// Seed of the first run (grove and simulation).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Number of runs (seeds seed, seed+1, ...): mean and spread are reported.
+    #[arg(long, default_value_t = 1)]
+    pub runs: usize,
+    /// Adjustment: two-stage (the paper's), global, or both.
+    #[arg(long, default_value = "both")]
+    pub method: String,
+    /// Map a recorded scan log instead of simulating (needs --corners).
+    #[arg(long)]
+    pub log: Option<PathBuf>,
+    /// Corner trees file (JSON, WGS84 or local; see the README).
+    #[arg(long)]
+    pub corners: Option<PathBuf>,
+    /// Mean trunk radius of a recorded grove, metres (perception's prior).
+    #[arg(long, default_value_t = 0.15)]
+    pub trunk_radius: f64,
+    /// WGS84 origin "LAT,LON" of a simulated grove (tree (0, 0)), for the GeoJSON output.
+    #[arg(long, default_value = "-31.62,-68.54")]
+    pub origin: String,
+    /// Output directory.
+    #[arg(long, default_value = "olivar-map")]
+    pub out_dir: PathBuf,
+    /// Write no files (print only).
+    #[arg(long)]
+    pub no_files: bool,
+}
+
+impl Default for Args {
+    fn default() -> Self {
+        Self {
+            preset: "paper-regular".into(),
+            rows: None,
+            trees: None,
+            sensor: "lms200".into(),
+            seed: 1,
+            runs: 1,
+            method: "both".into(),
+            log: None,
+            corners: None,
+            trunk_radius: 0.15,
+            origin: "-31.62,-68.54".into(),
+            out_dir: PathBuf::from("olivar-map"),
+            no_files: false,
+        }
+    }
+}
+
+fn parse_method(s: &str) -> anyhow::Result<Method> {
+    Ok(match s {
+        "two-stage" => Method::TwoStage,
+        "global" => Method::Global,
+        "both" => Method::Both,
+        _ => bail!("unknown --method `{s}` (two-stage, global or both)"),
+    })
+}
+
+fn parse_origin(s: &str) -> anyhow::Result<LocalFrame> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    let [lat, lon] = parts.as_slice() else {
+        bail!("--origin must be LAT,LON in degrees (got `{s}`)");
+    };
+    let lat: f64 = lat
+        .parse()
+        .with_context(|| format!("--origin latitude `{lat}`"))?;
+    let lon: f64 = lon
+        .parse()
+        .with_context(|| format!("--origin longitude `{lon}`"))?;
+    Ok(LocalFrame::new(lat, lon)?)
+}
+
+fn cm(x: Option<f64>) -> String {
+    x.map_or("-".into(), |v| format!("{v:.2}"))
+}
+
+fn spread(s: Option<Spread>, runs: usize) -> String {
+    match s {
+        None => "-".into(),
+        Some(s) if runs > 1 => format!("{:.2} +- {:.2}", s.mean, s.std),
+        Some(s) => format!("{:.2}", s.mean),
+    }
+}
+
+fn print_table(paper: Option<&PaperRef>, summary: &[MethodSummary], runs: usize) {
+    let w = if runs > 1 { 16 } else { 9 };
+    println!();
+    println!(
+        "{:<22} {:>w$} {:>w$}   {:>w$} {:>w$}",
+        "position error (cm)", "extremal", "", "all trees", ""
+    );
+    println!(
+        "{:<22} {:>w$} {:>w$}   {:>w$} {:>w$}",
+        "", "mean", "max", "mean", "max"
+    );
+    if let Some(p) = paper {
+        println!(
+            "{:<22} {:>w$} {:>w$}   {:>w$} {:>w$}",
+            "paper",
+            cm(p.extremal_mean_cm),
+            cm(p.extremal_max_cm),
+            format!("{:.2}", p.all_mean_cm),
+            format!("{:.2}", p.all_max_cm)
+        );
+    }
+    for m in summary {
+        println!(
+            "{:<22} {:>w$} {:>w$}   {:>w$} {:>w$}",
+            m.method,
+            spread(m.extremal_mean_cm, runs),
+            spread(m.extremal_max_cm, runs),
+            spread(m.all_mean_cm, runs),
+            spread(m.all_max_cm, runs)
+        );
+    }
+    if runs > 1 {
+        println!("(mean +- standard deviation over {runs} runs)");
+    }
+    println!("corner trees are surveyed (fixed) and not counted; extremal = tree lines 0 and T-1");
+}
+
+fn print_run(o: &MapOutcome) {
+    if let Some(r) = &o.sim_report {
+        println!(
+            "simulated run: {:?}, {} scans, {:.0} s simulated, {:.0} m driven, min clearance {:.2} m, max lateral error {:.2} m",
+            r.status, r.scans, r.duration_s, r.distance_m, r.min_clearance_m, r.max_lateral_error_m
+        );
+    }
+    let derived: usize = o
+        .measure_summary
+        .corridors
+        .iter()
+        .map(|c| c.derived_turns)
+        .sum();
+    println!(
+        "measurement: {} corridors, {} cells each, {} turn angles derived from interior angles, dead-reckoning corner misclosure {:.2} m",
+        o.measurements.corridors.len(),
+        o.measurements.trees_per_row - 1,
+        derived,
+        o.adjustment.misclosure_m
+    );
+    for f in o.figures() {
+        println!(
+            "{:<9}: variance factor {:.3} (chi-square {}), {} iterations, {} flagged measurements, {:.3} s",
+            f.method,
+            f.variance_factor,
+            if f.chi2_passed { "passed" } else { "failed" },
+            f.iterations,
+            f.flagged_measurements,
+            f.seconds
+        );
+    }
+    if !o.removed.is_empty() {
+        let ids: Vec<String> = o
+            .removed
+            .iter()
+            .map(|t| format!("{}-{}", t.row, t.pos))
+            .collect();
+        println!("missing trees removed from the map: {}", ids.join(", "));
+    }
+    let t = o.timings;
+    println!(
+        "time: simulate {:.2} s, perception {:.2} s, measure {:.2} s, adjust {:.2} s",
+        t.simulate_s, t.perception_s, t.measure_s, t.adjust_s
+    );
+}
 
 /// Run `olivar map`.
 pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
-    let _ = args;
-    anyhow::bail!("`olivar map` is not implemented yet")
+    let mut settings = PipelineSettings::default();
+    settings.adjust.method = parse_method(&args.method)?;
+    if args.runs == 0 {
+        bail!("--runs must be at least 1");
+    }
+    if let Some(log) = &args.log {
+        return run_log(args, log, &settings);
+    }
+    if args.corners.is_some() {
+        bail!("--corners needs --log (a simulated grove knows its corners)");
+    }
+    let preset = GrovePreset::from_name(&args.preset).with_context(|| {
+        let names: Vec<&str> = GrovePreset::ALL.iter().map(|p| p.name()).collect();
+        format!(
+            "unknown --preset `{}` (one of {})",
+            args.preset,
+            names.join(", ")
+        )
+    })?;
+    let sensor = SensorPreset::from_name(&args.sensor).with_context(|| {
+        format!(
+            "unknown --sensor `{}` (lms200, lms1xx, utm30lx)",
+            args.sensor
+        )
+    })?;
+    let frame = parse_origin(&args.origin)?;
+    let mut spec = preset.spec();
+    if let Some(r) = args.rows {
+        spec.rows = r;
+    }
+    if let Some(t) = args.trees {
+        spec.trees_per_row = t;
+    }
+    let sim_settings = SimSettings {
+        lidar: sensor.settings(),
+        ..SimSettings::default()
+    };
+    let paper = match preset {
+        GrovePreset::PaperRegular if args.rows.is_none() && args.trees.is_none() => {
+            Some(PaperRef::of(&PAPER_REGULAR))
+        }
+        GrovePreset::PaperIrregular if args.rows.is_none() && args.trees.is_none() => {
+            Some(PaperRef::of(&PAPER_IRREGULAR))
+        }
+        _ => None,
+    };
+    println!(
+        "olivar map: {} grove of {} rows x {} trees, sensor {}, {} run(s) from seed {}",
+        preset.name(),
+        spec.rows,
+        spec.trees_per_row,
+        sensor.name(),
+        args.runs,
+        args.seed
+    );
+    let bar = if args.runs > 1 {
+        let b = ProgressBar::new(args.runs as u64);
+        if let Ok(style) = ProgressStyle::with_template("{bar:40} {pos}/{len} runs {elapsed}") {
+            b.set_style(style);
+        }
+        Some(b)
+    } else {
+        None
+    };
+    let mut runs = Vec::new();
+    let mut seeds = Vec::new();
+    let mut first: Option<MapOutcome> = None;
+    for k in 0..args.runs {
+        let seed = args.seed + k as u64;
+        let grove = generate_grove(&spec, seed)?;
+        let o = report::simulate_and_map(&grove, &sim_settings, seed, Some(frame), &settings)
+            .with_context(|| format!("run with seed {seed}"))?;
+        runs.push(RunFigures::of(&o, Some(seed)));
+        seeds.push(seed);
+        if first.is_none() {
+            first = Some(o);
+        }
+        if let Some(b) = &bar {
+            b.inc(1);
+        }
+    }
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    if let Some(o) = &first {
+        if args.runs > 1 {
+            println!("first run (seed {}):", args.seed);
+        }
+        print_run(o);
+    }
+    let summary = report::summarize(&runs);
+    print_table(paper.as_ref(), &summary, args.runs);
+    let report = Report {
+        source: format!(
+            "simulated {} ({} x {})",
+            preset.name(),
+            spec.rows,
+            spec.trees_per_row
+        ),
+        seeds,
+        paper,
+        runs,
+        summary,
+    };
+    if !args.no_files {
+        if let Some(o) = &first {
+            let title = format!("{} seed {}", preset.name(), args.seed);
+            let files = report::write_outputs(o, &args.out_dir, &title)?;
+            report::write_report(&report, &args.out_dir)?;
+            println!(
+                "wrote {} and report.json to {}",
+                files.join(", "),
+                args.out_dir.display()
+            );
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn run_log(
+    args: &Args,
+    log: &std::path::Path,
+    settings: &PipelineSettings,
+) -> anyhow::Result<ExitCode> {
+    let Some(cpath) = &args.corners else {
+        bail!("--log needs --corners C.json (the four surveyed corner trees)");
+    };
+    let corners = read_corners(cpath)?;
+    let records = read_log(log)?;
+    let perception = report::perception_for_corners(&corners, args.trunk_radius);
+    let o = report::map_log(&records, &corners, &perception, settings)
+        .with_context(|| format!("mapping {}", log.display()))?;
+    println!(
+        "olivar map: {} ({} records), {} rows x {} trees",
+        log.display(),
+        records.len(),
+        corners.rows,
+        corners.trees_per_row
+    );
+    print_run(&o);
+    let runs = vec![RunFigures::of(&o, None)];
+    let summary = report::summarize(&runs);
+    let report = Report {
+        source: log.display().to_string(),
+        seeds: vec![],
+        paper: None,
+        runs,
+        summary,
+    };
+    if !args.no_files {
+        let files = report::write_outputs(&o, &args.out_dir, &log.display().to_string())?;
+        report::write_report(&report, &args.out_dir)?;
+        println!(
+            "wrote {} and report.json to {}",
+            files.join(", "),
+            args.out_dir.display()
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+// TODO(scan_log): replace by olivar::io::scan_log::read_scan_log once it is on main.
+fn read_log(log: &std::path::Path) -> anyhow::Result<Vec<olivar::perception::LogRecord>> {
+    bail!(
+        "reading scan logs ({}) needs io::scan_log, not merged yet",
+        log.display()
+    )
 }

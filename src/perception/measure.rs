@@ -21,6 +21,11 @@
 //!    row's end trees are corner or border trees, which must exist). The robot's left
 //!    row is row `index` when driving forward and row `index + 1` when reversed (left and right
 //!    swap, and so do the cell indices).
+//! 3b. **Entry trees.** After a turn the robot enters the next corridor beside its first rung,
+//!    which it then sees only at the edge of its field of view. The trunk candidates of the
+//!    turn's scans ([`Measurer::push_turn`]) are therefore tracked *backwards* in time from the
+//!    pass's first scan; candidates that continue no track but lie on one of the corridor's two
+//!    rows, one or two spacings before its first tracked tree, become the entry trees.
 //! 4. **Samples.** In every scan, each quantity whose trees are all visible is computed from the
 //!    robot-frame positions (every quantity is invariant under rigid motions) and pushed into a
 //!    running accumulator: Welford's mean and unbiased S^2, the sample count, and the lag-1
@@ -322,6 +327,8 @@ struct Track {
     last: Point,
     /// Sum of pass-frame positions (for the mean).
     sum: Point,
+    /// First position in the pass frame (where backward tracking into the turn starts).
+    first: Point,
     hits: usize,
     virtual_hits: usize,
 }
@@ -340,6 +347,10 @@ struct Pass {
     delta: (f64, Point),
     spacing_sum: f64,
     spacing_n: usize,
+    /// Trunk candidates of the turn scans just before the pass (time order).
+    pre: Vec<Vec<Point>>,
+    /// Backward-tracked detections of `pre`, like `scans`.
+    pre_scans: Vec<Vec<(usize, Point, bool)>>,
 }
 
 fn rot(th: f64, v: Point) -> Point {
@@ -393,6 +404,118 @@ impl Pass {
             delta: (0.0, [0.0, 0.0]),
             spacing_sum: 0.0,
             spacing_n: 0,
+            pre: Vec::new(),
+            pre_scans: Vec::new(),
+        }
+    }
+
+    /// Follow the corridor's tracks backwards in time through the preceding turn's trunk
+    /// candidates: the robot ends its turn beside the corridor's entry rung, which it then sees
+    /// only from behind its field of view, so the entry trees are measured during the turn.
+    /// Unmatched candidates on one of the corridor's rows, just before its first tracked tree,
+    /// start new tracks (the entry trees).
+    fn extend_back(&mut self, fallback_spacing: f64, gate_fraction: f64) {
+        if self.pre.is_empty() || self.tracks.is_empty() {
+            return;
+        }
+        let spacing = self.spacing(fallback_spacing);
+        let gate = gate_fraction * spacing;
+        // Lateral offset and first along-position of each row in the pass frame.
+        let side_info = |side: Side| -> Option<(f64, f64)> {
+            let ts: Vec<&Track> = self
+                .tracks
+                .iter()
+                .filter(|t| t.side == side && t.hits >= 2)
+                .collect();
+            if ts.is_empty() {
+                return None;
+            }
+            let lat = ts.iter().map(|t| t.first[1]).sum::<f64>() / ts.len() as f64;
+            let along = ts.iter().map(|t| t.first[0]).fold(f64::INFINITY, f64::min);
+            Some((lat, along))
+        };
+        let info = [side_info(Side::Left), side_info(Side::Right)];
+        let mut back: Vec<Point> = self.tracks.iter().map(|t| t.first).collect();
+        let mut pose = (0.0, [0.0, 0.0]);
+        let mut delta = (0.0, [0.0, 0.0]);
+        let pre = std::mem::take(&mut self.pre);
+        for det in pre.iter().rev() {
+            let mut cur = compose(pose, delta);
+            let match_all = |pose: (f64, Point), back: &[Point]| -> Vec<Option<usize>> {
+                let mut cand: Vec<(f64, usize, usize)> = Vec::new();
+                for (i, d) in det.iter().enumerate() {
+                    let w = apply(pose, *d);
+                    for (k, b) in back.iter().enumerate() {
+                        let dist = norm(sub(w, *b));
+                        if dist < gate {
+                            cand.push((dist, i, k));
+                        }
+                    }
+                }
+                cand.sort_by(|a, b| a.0.total_cmp(&b.0));
+                let mut out = vec![None; det.len()];
+                let mut used = vec![false; back.len()];
+                for (_, i, k) in cand {
+                    if out[i].is_none() && !used[k] {
+                        out[i] = Some(k);
+                        used[k] = true;
+                    }
+                }
+                out
+            };
+            let mut matches = match_all(cur, &back);
+            for _ in 0..2 {
+                let pairs: Vec<(Point, Point)> = matches
+                    .iter()
+                    .enumerate()
+                    .filter_map(|(i, m)| m.map(|k| (det[i], back[k])))
+                    .collect();
+                match procrustes(&pairs) {
+                    Some(p) => cur = p,
+                    None => break,
+                }
+                matches = match_all(cur, &back);
+            }
+            let dt = rot(-pose.0, sub(cur.1, pose.1));
+            delta = (cur.0 - pose.0, dt);
+            pose = cur;
+            let mut rec = Vec::new();
+            for (i, d) in det.iter().enumerate() {
+                let w = apply(pose, *d);
+                let k = match matches[i] {
+                    Some(k) => k,
+                    None => {
+                        // A new entry tree: on one of the rows, before its first tree.
+                        let mut found = None;
+                        for (side, inf) in [Side::Left, Side::Right].into_iter().zip(info) {
+                            let Some((lat, along)) = inf else { continue };
+                            if (w[1] - lat).abs() < 0.25 * lat.abs()
+                                && w[0] < along - 0.5 * spacing
+                                && w[0] > along - 2.5 * spacing
+                            {
+                                found = Some(side);
+                            }
+                        }
+                        let Some(side) = found else { continue };
+                        self.tracks.push(Track {
+                            side,
+                            last: w,
+                            first: w,
+                            sum: [0.0, 0.0],
+                            hits: 0,
+                            virtual_hits: 0,
+                        });
+                        back.push(w);
+                        self.tracks.len() - 1
+                    }
+                };
+                back[k] = w;
+                let t = &mut self.tracks[k];
+                t.sum = [t.sum[0] + w[0], t.sum[1] + w[1]];
+                t.hits += 1;
+                rec.push((k, *d, false));
+            }
+            self.pre_scans.push(rec);
         }
     }
 
@@ -467,6 +590,7 @@ impl Pass {
                     self.tracks.push(Track {
                         side: d.side,
                         last: w,
+                        first: w,
                         sum: [0.0, 0.0],
                         hits: 0,
                         virtual_hits: 0,
@@ -563,6 +687,8 @@ pub struct Measurer {
     seen: Vec<(usize, usize)>,
     summaries: Vec<CorridorSummary>,
     pass: Option<Pass>,
+    /// Trunk candidates of the current turn's scans.
+    turn: Vec<Vec<Point>>,
     records: usize,
     skipped: usize,
 }
@@ -602,6 +728,7 @@ impl Measurer {
                 })
                 .collect(),
             pass: None,
+            turn: Vec::new(),
             records: 0,
             skipped: 0,
         })
@@ -629,7 +756,9 @@ impl Measurer {
             .is_some_and(|p| p.corridor == index && p.reversed == reversed);
         if !same {
             self.flush();
-            self.pass = Some(Pass::new(index, reversed));
+            let mut pass = Pass::new(index, reversed);
+            pass.pre = std::mem::take(&mut self.turn);
+            self.pass = Some(pass);
         }
         let Some(view) = view else {
             self.skipped += 1;
@@ -652,14 +781,36 @@ impl Measurer {
         Ok(())
     }
 
+    /// Feed the trunk candidates (robot frame, trunk centres) of a scan taken while turning
+    /// between corridors: they let the next corridor's entry trees be measured (see
+    /// [`Measurer`]'s module docs). Turn scans without this call are simply skipped.
+    pub fn push_turn(&mut self, trunks: &[Point]) -> Result<(), Error> {
+        let record = self.records;
+        self.records += 1;
+        self.flush();
+        self.skipped += 1;
+        if trunks
+            .iter()
+            .any(|t| !t[0].is_finite() || !t[1].is_finite())
+        {
+            return Err(Error::NonFinite { record });
+        }
+        self.turn.push(trunks.to_vec());
+        Ok(())
+    }
+
     /// Process the buffered pass.
     fn flush(&mut self) {
-        let Some(pass) = self.pass.take() else {
+        let Some(mut pass) = self.pass.take() else {
             return;
         };
         if pass.scans.is_empty() {
             return;
         }
+        pass.extend_back(
+            self.settings.fallback_spacing_m,
+            self.settings.gate_fraction,
+        );
         let t = self.trees_per_row;
         let (along, discarded) = pass.assign(
             t,
@@ -701,7 +852,7 @@ impl Measurer {
         let s2 = self.settings.position_sigma_floor_m.powi(2);
         let mut p: Vec<Option<Point>> = vec![None; t];
         let mut q: Vec<Option<Point>> = vec![None; t];
-        for scan in &pass.scans {
+        for scan in pass.pre_scans.iter().chain(&pass.scans) {
             p.iter_mut().for_each(|x| *x = None);
             q.iter_mut().for_each(|x| *x = None);
             for &(k, pos, virt) in scan {

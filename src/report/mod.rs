@@ -2,8 +2,14 @@
 
 mod accuracy;
 mod picture;
+mod pipeline;
 
 pub use accuracy::{
     Accuracy, Error, ErrorStats, PAPER_IRREGULAR, PAPER_REGULAR, PaperFigures, TreeError, accuracy,
 };
 pub use picture::{Scene, histogram_scene, map_scene};
+pub use pipeline::{
+    MapOutcome, MethodFigures, MethodSummary, PaperRef, PipelineError, PipelineSettings, Report,
+    RunFigures, Spread, Timings, check_corners, map_log, measure_records, perception_for_corners,
+    simulate_and_map, summarize, write_outputs, write_report,
+};

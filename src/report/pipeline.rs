@@ -1,0 +1,666 @@
+//! The main job end to end: scan log (simulated or recorded) -> perception -> measurement
+//! (Section 4) -> adjustment (two-stage and/or global) -> map, accuracy and report.
+//!
+//! [`map_log`] maps a recorded log with its corner trees; [`simulate_and_map`] first simulates
+//! the robot in a known grove (so the map can be compared with the truth). Both return a
+//! [`MapOutcome`] that [`write_outputs`] turns into files. The library never prints.
+
+use super::accuracy::{Accuracy, ErrorStats, accuracy};
+use crate::grove::{
+    self, AdjustSettings, Adjustment, Grove, MeasurementSet, Method, MethodResult, TreeId, TreeMap,
+};
+use crate::io::{Corners, GisError, LocalFrame};
+use crate::perception::{
+    self, LogRecord, MeasureError, MeasureSettings, MeasureSummary, Measurer, Perception,
+    PerceptionSettings,
+};
+use crate::sim::{self, RunReport, SimSettings};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use std::time::Instant;
+
+/// Why the main job failed.
+#[derive(Debug, thiserror::Error)]
+pub enum PipelineError {
+    /// The simulation could not run.
+    #[error("simulation failed")]
+    Sim(#[from] sim::Error),
+    /// Perception failed on a record.
+    #[error("perception failed on log record {record}")]
+    Perception {
+        /// 0-based record index.
+        record: usize,
+        /// The cause.
+        source: perception::Error,
+    },
+    /// Measurement failed.
+    #[error("measurement failed")]
+    Measure(#[from] MeasureError),
+    /// The adjustment failed.
+    #[error("adjustment failed")]
+    Adjust(#[from] grove::Error),
+    /// The simulated robot did not finish its run, and measurement failed because of it.
+    #[error("the simulated run ended early ({status}), so measurement failed")]
+    SimEnded {
+        /// How the run ended.
+        status: String,
+        /// The measurement error.
+        #[source]
+        cause: MeasureError,
+    },
+    /// The corner trees do not fit the scanned grove.
+    #[error("corner trees: {0}")]
+    Corners(String),
+    /// An input or output file.
+    #[error(transparent)]
+    Gis(#[from] GisError),
+    /// Accuracy or pictures.
+    #[error(transparent)]
+    Report(#[from] super::Error),
+    /// An output file could not be written.
+    #[error("{path}: {message}")]
+    Write {
+        /// The file.
+        path: String,
+        /// What went wrong.
+        message: String,
+    },
+}
+
+/// Settings of the main job.
+#[derive(Debug, Clone)]
+pub struct PipelineSettings {
+    /// Measurement settings.
+    pub measure: MeasureSettings,
+    /// Adjustment settings. Default: both methods.
+    pub adjust: AdjustSettings,
+    /// Corner trees whose surveyed distance disagrees with the scanned one by more than
+    /// this fraction (plus 1 m) are rejected. Default 0.05.
+    pub corner_tolerance: f64,
+}
+
+impl Default for PipelineSettings {
+    fn default() -> Self {
+        Self {
+            measure: MeasureSettings::default(),
+            adjust: AdjustSettings {
+                method: Method::Both,
+                ..AdjustSettings::default()
+            },
+            corner_tolerance: 0.05,
+        }
+    }
+}
+
+/// Wall-clock seconds of each stage.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Timings {
+    /// Simulation (0 for a recorded log).
+    pub simulate_s: f64,
+    /// Perception over the log.
+    pub perception_s: f64,
+    /// Measurement.
+    pub measure_s: f64,
+    /// Adjustment (all methods).
+    pub adjust_s: f64,
+}
+
+/// One method's figures, for the report.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MethodFigures {
+    /// `two-stage` or `global`.
+    pub method: String,
+    /// Extremal trees' errors (with a truth).
+    pub extremal: Option<ErrorStats>,
+    /// All trees' errors (with a truth).
+    pub all: Option<ErrorStats>,
+    /// A-posteriori variance factor.
+    pub variance_factor: f64,
+    /// Chi-square test of the variance factor passed.
+    pub chi2_passed: bool,
+    /// Degrees of freedom.
+    pub dof: usize,
+    /// SQP iterations.
+    pub iterations: usize,
+    /// Measurements failing the w-test.
+    pub flagged_measurements: usize,
+    /// Trees blamed for them.
+    pub flagged_trees: Vec<TreeId>,
+    /// Adjustment time, seconds.
+    pub seconds: f64,
+}
+
+/// Everything one run of the main job produced.
+#[derive(Debug, Clone)]
+pub struct MapOutcome {
+    /// Grove shape and corners, local frame.
+    pub corners: Corners,
+    /// The true grove, when simulated.
+    pub truth: Option<Grove>,
+    /// The simulator's run report, when simulated.
+    pub sim_report: Option<RunReport>,
+    /// The measurement set.
+    pub measurements: MeasurementSet,
+    /// What measurement saw.
+    pub measure_summary: MeasureSummary,
+    /// The adjustment.
+    pub adjustment: Adjustment,
+    /// Accuracy of the two-stage map (with a truth).
+    pub two_stage_accuracy: Option<Accuracy>,
+    /// Accuracy of the global map (with a truth).
+    pub global_accuracy: Option<Accuracy>,
+    /// Fictitious (missing) trees removed from the maps.
+    pub removed: Vec<TreeId>,
+    /// Stage times.
+    pub timings: Timings,
+}
+
+impl MapOutcome {
+    /// The preferred map: global when computed, else two-stage.
+    pub fn best(&self) -> Option<&MethodResult> {
+        self.adjustment
+            .global
+            .as_ref()
+            .or(self.adjustment.two_stage.as_ref())
+    }
+
+    /// Per-method figures.
+    pub fn figures(&self) -> Vec<MethodFigures> {
+        let mut out = Vec::new();
+        let pairs = [
+            (
+                "two-stage",
+                &self.adjustment.two_stage,
+                &self.two_stage_accuracy,
+            ),
+            ("global", &self.adjustment.global, &self.global_accuracy),
+        ];
+        for (name, res, acc) in pairs {
+            let Some(r) = res else { continue };
+            let mut trees: Vec<TreeId> = r
+                .map
+                .trees
+                .iter()
+                .filter(|t| t.flagged)
+                .map(|t| t.id)
+                .collect();
+            trees.sort();
+            out.push(MethodFigures {
+                method: name.into(),
+                extremal: acc.as_ref().map(|a| a.extremal),
+                all: acc.as_ref().map(|a| a.all),
+                variance_factor: r.variance_factor,
+                chi2_passed: r.chi2_passed,
+                dof: r.dof,
+                iterations: r.iterations,
+                flagged_measurements: r.flagged.len(),
+                flagged_trees: trees,
+                seconds: r.seconds,
+            });
+        }
+        out
+    }
+}
+
+/// Run perception and measurement over a log.
+pub fn measure_records(
+    records: &[LogRecord],
+    rows: usize,
+    trees_per_row: usize,
+    perception: &PerceptionSettings,
+    settings: &MeasureSettings,
+) -> Result<(MeasurementSet, MeasureSummary, f64, f64), PipelineError> {
+    let mut p = Perception::new(perception.clone())
+        .map_err(|source| PipelineError::Perception { record: 0, source })?;
+    let mut m = Measurer::new(rows, trees_per_row, settings.clone())?;
+    let (mut tp, mut tm) = (0.0, 0.0);
+    for (record, r) in records.iter().enumerate() {
+        let t0 = Instant::now();
+        let view = p
+            .process_record(r)
+            .map_err(|source| PipelineError::Perception { record, source })?;
+        let t1 = Instant::now();
+        if let perception::NavPhase::Turn { .. } = r.phase {
+            let trunks: Vec<[f64; 2]> = p
+                .trunks()
+                .iter()
+                .filter(|t| !t.partial)
+                .map(|t| t.centre)
+                .collect();
+            m.push_turn(&trunks)?;
+        } else {
+            m.push(r.phase, view.as_ref())?;
+        }
+        tp += (t1 - t0).as_secs_f64();
+        tm += t1.elapsed().as_secs_f64();
+    }
+    let t0 = Instant::now();
+    let (set, summary) = m.finish()?;
+    tm += t0.elapsed().as_secs_f64();
+    Ok((set, summary, tp, tm))
+}
+
+/// Check the surveyed corners against the scanned grove: the length of each extremal line
+/// (rows 0 and R-1, tree lines 0 and T-1) between its two corners against the sum of its
+/// measured segments.
+pub fn check_corners(
+    ms: &MeasurementSet,
+    corners: &Corners,
+    tolerance: f64,
+) -> Result<(), PipelineError> {
+    let c = &corners.trees;
+    let dist = |a: [f64; 2], b: [f64; 2]| (a[0] - b[0]).hypot(a[1] - b[1]);
+    let (Some(first), Some(last)) = (ms.corridors.first(), ms.corridors.last()) else {
+        return Err(PipelineError::Corners(
+            "the measurement set has no corridor".into(),
+        ));
+    };
+    let lines = [
+        (
+            "row 0 (first_row_start to first_row_end)".to_string(),
+            dist(c.first_row_start, c.first_row_end),
+            first.cells.iter().map(|x| x.d1.mean).sum::<f64>(),
+        ),
+        (
+            format!("row {} (last_row_start to last_row_end)", ms.rows - 1),
+            dist(c.last_row_start, c.last_row_end),
+            last.cells.iter().map(|x| x.d2.mean).sum::<f64>(),
+        ),
+        (
+            "tree line 0 (first_row_start to last_row_start)".to_string(),
+            dist(c.first_row_start, c.last_row_start),
+            ms.corridors.iter().map(|x| x.ell0.mean).sum::<f64>(),
+        ),
+        (
+            format!(
+                "tree line {} (first_row_end to last_row_end)",
+                ms.trees_per_row - 1
+            ),
+            dist(c.first_row_end, c.last_row_end),
+            ms.corridors
+                .iter()
+                .filter_map(|x| x.cells.last().map(|l| l.ell.mean))
+                .sum::<f64>(),
+        ),
+    ];
+    for (name, surveyed, scanned) in lines {
+        // A bent line is longer than its chord, never shorter.
+        let tol = 1.0 + tolerance * scanned;
+        if !(surveyed.is_finite()
+            && surveyed <= scanned + tol
+            && surveyed >= scanned - tol - 0.05 * scanned)
+        {
+            return Err(PipelineError::Corners(format!(
+                "{name}: the surveyed corners are {surveyed:.2} m apart but the scans measure {scanned:.2} m along the line (corners far from the scanned grove, or the wrong grove?)"
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// Adjust measurements and compare with the truth when there is one.
+fn adjust_and_score(
+    ms: MeasurementSet,
+    summary: MeasureSummary,
+    corners: Corners,
+    truth: Option<Grove>,
+    sim_report: Option<RunReport>,
+    settings: &PipelineSettings,
+    mut timings: Timings,
+) -> Result<MapOutcome, PipelineError> {
+    if corners.rows != ms.rows || corners.trees_per_row != ms.trees_per_row {
+        return Err(PipelineError::Corners(format!(
+            "the corners file describes a {} x {} grove but the measurements are {} x {}",
+            corners.rows, corners.trees_per_row, ms.rows, ms.trees_per_row
+        )));
+    }
+    check_corners(&ms, &corners, settings.corner_tolerance)?;
+    let t0 = Instant::now();
+    let adjustment = grove::adjust(&ms, &corners.trees, &settings.adjust)?;
+    timings.adjust_s = t0.elapsed().as_secs_f64();
+    let score = |r: &Option<MethodResult>| -> Result<Option<Accuracy>, PipelineError> {
+        match (r, &truth) {
+            (Some(r), Some(g)) => Ok(Some(accuracy(g, &r.map)?)),
+            _ => Ok(None),
+        }
+    };
+    let two_stage_accuracy = score(&adjustment.two_stage)?;
+    let global_accuracy = score(&adjustment.global)?;
+    let mut removed = ms.fictitious.clone();
+    removed.sort();
+    Ok(MapOutcome {
+        corners,
+        truth,
+        sim_report,
+        measurements: ms,
+        measure_summary: summary,
+        adjustment,
+        two_stage_accuracy,
+        global_accuracy,
+        removed,
+        timings,
+    })
+}
+
+/// Map a recorded log with its corner trees.
+pub fn map_log(
+    records: &[LogRecord],
+    corners: &Corners,
+    perception: &PerceptionSettings,
+    settings: &PipelineSettings,
+) -> Result<MapOutcome, PipelineError> {
+    if records.is_empty() {
+        return Err(MeasureError::NoCorridorScans.into());
+    }
+    let (ms, summary, tp, tm) = measure_records(
+        records,
+        corners.rows,
+        corners.trees_per_row,
+        perception,
+        &settings.measure,
+    )?;
+    let timings = Timings {
+        perception_s: tp,
+        measure_s: tm,
+        ..Timings::default()
+    };
+    adjust_and_score(ms, summary, *corners, None, None, settings, timings)
+}
+
+/// Perception settings for a recorded grove from its corners: nominal spacings from the
+/// extremal lines, and the given mean trunk radius.
+pub fn perception_for_corners(corners: &Corners, trunk_radius_m: f64) -> PerceptionSettings {
+    let c = &corners.trees;
+    let dist = |a: [f64; 2], b: [f64; 2]| (a[0] - b[0]).hypot(a[1] - b[1]);
+    let row = 0.5
+        * (dist(c.first_row_start, c.last_row_start) + dist(c.first_row_end, c.last_row_end))
+        / (corners.rows - 1) as f64;
+    let tree = 0.5
+        * (dist(c.first_row_start, c.first_row_end) + dist(c.last_row_start, c.last_row_end))
+        / (corners.trees_per_row - 1) as f64;
+    PerceptionSettings::for_layout(row, tree, trunk_radius_m)
+}
+
+/// Simulate the robot in `grove` (seeded), then map it and compare with the truth.
+pub fn simulate_and_map(
+    grove: &Grove,
+    sim_settings: &SimSettings,
+    seed: u64,
+    frame: Option<LocalFrame>,
+    settings: &PipelineSettings,
+) -> Result<MapOutcome, PipelineError> {
+    let t0 = Instant::now();
+    let run = sim::simulate(grove, sim_settings, seed)?;
+    let simulate_s = t0.elapsed().as_secs_f64();
+    let (row, tree, radius) = sim::nominal_layout(grove);
+    let psettings = sim_settings
+        .perception
+        .clone()
+        .unwrap_or_else(|| PerceptionSettings::for_layout(row, tree, radius));
+    let corner_trees = grove
+        .corners()
+        .ok_or_else(|| PipelineError::Corners("the simulated grove has no corners".into()))?;
+    let corners = Corners {
+        rows: grove.rows,
+        trees_per_row: grove.trees_per_row,
+        trees: corner_trees,
+        frame,
+    };
+    let measured = measure_records(
+        &run.records,
+        grove.rows,
+        grove.trees_per_row,
+        &psettings,
+        &settings.measure,
+    );
+    let (ms, summary, tp, tm) = match measured {
+        Ok(x) => x,
+        Err(PipelineError::Measure(e)) if run.report.status != sim::RunStatus::Completed => {
+            return Err(PipelineError::SimEnded {
+                status: format!("{:?}", run.report.status),
+                cause: e,
+            });
+        }
+        Err(e) => return Err(e),
+    };
+    let timings = Timings {
+        simulate_s,
+        perception_s: tp,
+        measure_s: tm,
+        adjust_s: 0.0,
+    };
+    adjust_and_score(
+        ms,
+        summary,
+        corners,
+        Some(grove.clone()),
+        Some(run.report),
+        settings,
+        timings,
+    )
+}
+
+/// The paper's figures next to ours, for `report.json`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Report {
+    /// What was mapped (preset name or log file).
+    pub source: String,
+    /// Seeds of the simulated runs.
+    pub seeds: Vec<u64>,
+    /// The paper's figures (cm), when the preset reproduces one of its experiences.
+    pub paper: Option<PaperRef>,
+    /// Per run, per method.
+    pub runs: Vec<RunFigures>,
+    /// Over runs: per method, mean and spread of each statistic (cm).
+    pub summary: Vec<MethodSummary>,
+}
+
+/// The paper's figures, centimetres.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct PaperRef {
+    /// Which experience.
+    pub name: String,
+    /// Extremal trees mean error.
+    pub extremal_mean_cm: Option<f64>,
+    /// Extremal trees max error.
+    pub extremal_max_cm: Option<f64>,
+    /// All trees mean error.
+    pub all_mean_cm: f64,
+    /// All trees max error.
+    pub all_max_cm: f64,
+}
+
+/// One run's figures.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RunFigures {
+    /// Seed (simulated runs).
+    pub seed: Option<u64>,
+    /// Simulator summary.
+    pub sim: Option<RunReport>,
+    /// Per method.
+    pub methods: Vec<MethodFigures>,
+    /// Missing trees removed from the map.
+    pub removed_trees: Vec<TreeId>,
+    /// Corridor bookkeeping.
+    pub measurement: MeasureSummary,
+    /// Largest corner misclosure of dead reckoning, metres.
+    pub misclosure_m: f64,
+    /// Variances raised to the grove's floor.
+    pub floored_variances: usize,
+    /// Stage times.
+    pub timings: Timings,
+}
+
+/// Mean and spread of a statistic over runs.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Spread {
+    /// Mean over runs.
+    pub mean: f64,
+    /// Sample standard deviation over runs (0 for one run).
+    pub std: f64,
+    /// Smallest.
+    pub min: f64,
+    /// Largest.
+    pub max: f64,
+}
+
+impl Spread {
+    /// Of the given values (NaN for none).
+    pub fn of(v: &[f64]) -> Self {
+        let n = v.len() as f64;
+        let mean = v.iter().sum::<f64>() / n;
+        let std = if v.len() > 1 {
+            (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt()
+        } else {
+            0.0
+        };
+        Self {
+            mean,
+            std,
+            min: v.iter().copied().fold(f64::INFINITY, f64::min),
+            max: v.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        }
+    }
+}
+
+/// One method over all runs, centimetres.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct MethodSummary {
+    /// `two-stage` or `global`.
+    pub method: String,
+    /// Extremal trees' mean error.
+    pub extremal_mean_cm: Option<Spread>,
+    /// Extremal trees' max error.
+    pub extremal_max_cm: Option<Spread>,
+    /// All trees' mean error.
+    pub all_mean_cm: Option<Spread>,
+    /// All trees' max error.
+    pub all_max_cm: Option<Spread>,
+    /// Variance factor.
+    pub variance_factor: Spread,
+}
+
+impl RunFigures {
+    /// The figures of one outcome.
+    pub fn of(o: &MapOutcome, seed: Option<u64>) -> Self {
+        Self {
+            seed,
+            sim: o.sim_report.clone(),
+            methods: o.figures(),
+            removed_trees: o.removed.clone(),
+            measurement: o.measure_summary.clone(),
+            misclosure_m: o.adjustment.misclosure_m,
+            floored_variances: o.adjustment.validation.floored,
+            timings: o.timings,
+        }
+    }
+}
+
+/// Summaries over runs.
+pub fn summarize(runs: &[RunFigures]) -> Vec<MethodSummary> {
+    let mut out = Vec::new();
+    for name in ["two-stage", "global"] {
+        let ms: Vec<&MethodFigures> = runs
+            .iter()
+            .filter_map(|r| r.methods.iter().find(|m| m.method == name))
+            .collect();
+        if ms.is_empty() {
+            continue;
+        }
+        let sp = |f: &dyn Fn(&MethodFigures) -> Option<f64>| -> Option<Spread> {
+            let v: Option<Vec<f64>> = ms.iter().map(|m| f(m)).collect();
+            v.map(|v| Spread::of(&v))
+        };
+        out.push(MethodSummary {
+            method: name.into(),
+            extremal_mean_cm: sp(&|m| m.extremal.map(|s| 100.0 * s.mean_m)),
+            extremal_max_cm: sp(&|m| m.extremal.map(|s| 100.0 * s.max_m)),
+            all_mean_cm: sp(&|m| m.all.map(|s| 100.0 * s.mean_m)),
+            all_max_cm: sp(&|m| m.all.map(|s| 100.0 * s.max_m)),
+            variance_factor: Spread::of(&ms.iter().map(|m| m.variance_factor).collect::<Vec<_>>()),
+        });
+    }
+    out
+}
+
+impl PaperRef {
+    /// From the published figures.
+    pub fn of(p: &super::PaperFigures) -> Self {
+        Self {
+            name: p.name.into(),
+            extremal_mean_cm: p.extremal_cm.map(|x| x.0),
+            extremal_max_cm: p.extremal_cm.map(|x| x.1),
+            all_mean_cm: p.all_cm.0,
+            all_max_cm: p.all_cm.1,
+        }
+    }
+}
+
+fn write_err(path: &Path, e: impl std::fmt::Display) -> PipelineError {
+    PipelineError::Write {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    }
+}
+
+/// Write the map files of one outcome into `dir`: `map.geojson` (when the frame is
+/// geographic), `map.csv`, `map.svg`/`map.png`, `errors.svg`/`errors.png` (with a truth), and
+/// `measurements.json`. Returns the paths written.
+pub fn write_outputs(
+    o: &MapOutcome,
+    dir: &Path,
+    title: &str,
+) -> Result<Vec<String>, PipelineError> {
+    std::fs::create_dir_all(dir).map_err(|e| write_err(dir, e))?;
+    let mut written = Vec::new();
+    let Some(best) = o.best() else {
+        return Ok(written);
+    };
+    let map: &TreeMap = &best.map;
+    let path = |name: &str| dir.join(name);
+    if let Some(frame) = &o.corners.frame {
+        crate::io::write_geojson(&path("map.geojson"), map, frame)?;
+        written.push("map.geojson".to_string());
+    }
+    crate::io::write_csv(&path("map.csv"), map, o.corners.frame.as_ref())?;
+    written.push("map.csv".into());
+    let ms_json = serde_json::to_string(&o.measurements)
+        .map_err(|e| write_err(&path("measurements.json"), e))?;
+    std::fs::write(path("measurements.json"), ms_json)
+        .map_err(|e| write_err(&path("measurements.json"), e))?;
+    written.push("measurements.json".into());
+    let method = if o.adjustment.global.is_some() {
+        "global"
+    } else {
+        "two-stage"
+    };
+    let scene = super::map_scene(
+        o.truth.as_ref(),
+        map,
+        50.0,
+        &format!("{title}: {method} adjustment"),
+    );
+    scene.write_svg(&path("map.svg"))?;
+    scene.write_png(&path("map.png"))?;
+    written.extend(["map.svg".to_string(), "map.png".to_string()]);
+    let acc = if o.adjustment.global.is_some() {
+        &o.global_accuracy
+    } else {
+        &o.two_stage_accuracy
+    };
+    if let Some(acc) = acc {
+        let errs: Vec<f64> = acc.trees.iter().map(|t| t.error_m).collect();
+        let h = super::histogram_scene(&errs, 0.5, &format!("{title}: {method} position errors"));
+        h.write_svg(&path("errors.svg"))?;
+        h.write_png(&path("errors.png"))?;
+        written.extend(["errors.svg".to_string(), "errors.png".to_string()]);
+    }
+    Ok(written)
+}
+
+/// Write `report.json`.
+pub fn write_report(report: &Report, dir: &Path) -> Result<(), PipelineError> {
+    let p = dir.join("report.json");
+    let text = serde_json::to_string_pretty(report).map_err(|e| write_err(&p, e))?;
+    std::fs::write(&p, text).map_err(|e| write_err(&p, e))
+}
