@@ -430,9 +430,10 @@ impl Pass {
             if ts.is_empty() {
                 return None;
             }
-            let lat = ts.iter().map(|t| t.first[1]).sum::<f64>() / ts.len() as f64;
-            let along = ts.iter().map(|t| t.first[0]).fold(f64::INFINITY, f64::min);
-            Some((lat, along))
+            // The row's first tracked tree gives its lateral offset near the entry (the pass
+            // frame drifts over a long corridor, so a mean over the row would not).
+            let first = ts.iter().min_by(|a, b| a.first[0].total_cmp(&b.first[0]))?;
+            Some((first.first[1], first.first[0]))
         };
         let info = [side_info(Side::Left), side_info(Side::Right)];
         let mut back: Vec<Point> = self.tracks.iter().map(|t| t.first).collect();

@@ -221,12 +221,7 @@ pub fn measure_records(
             .map_err(|source| PipelineError::Perception { record, source })?;
         let t1 = Instant::now();
         if let perception::NavPhase::Turn { .. } = r.phase {
-            let trunks: Vec<[f64; 2]> = p
-                .trunks()
-                .iter()
-                .filter(|t| !t.partial)
-                .map(|t| t.centre)
-                .collect();
+            let trunks: Vec<[f64; 2]> = p.trunks().iter().map(|t| t.centre).collect();
             m.push_turn(&trunks)?;
         } else {
             m.push(r.phase, view.as_ref())?;
