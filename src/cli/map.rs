@@ -57,6 +57,9 @@ pub struct Args {
     /// Write no files (print only).
     #[arg(long)]
     pub no_files: bool,
+    /// Skip the per-tree covariances (no sigmas or ellipses; faster on large groves).
+    #[arg(long)]
+    pub no_covariances: bool,
 }
 
 impl Default for Args {
@@ -75,6 +78,7 @@ impl Default for Args {
             origin: "-31.62,-68.54".into(),
             out_dir: PathBuf::from("olivar-map"),
             no_files: false,
+            no_covariances: false,
         }
     }
 }
@@ -201,6 +205,7 @@ fn print_run(o: &MapOutcome) {
 pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let mut settings = PipelineSettings::default();
     settings.adjust.method = parse_method(&args.method)?;
+    settings.adjust.covariances = !args.no_covariances;
     if args.runs == 0 {
         bail!("--runs must be at least 1");
     }
