@@ -3,6 +3,7 @@
 mod corners;
 mod geodesy;
 mod gis;
+pub mod scan_log;
 
 pub use corners::{Corners, CornersFile, Crs, read_corners};
 pub use geodesy::LocalFrame;

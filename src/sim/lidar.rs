@@ -238,7 +238,7 @@ impl LidarSettings {
             ("lidar.angle_noise", self.angle_noise),
         ] {
             let s = n.scale();
-            if !(s.is_finite() && s >= 0.0 && s < 1.0) {
+            if !(0.0..1.0).contains(&s) {
                 return bad(what, format!("scale {s}: must be in [0, 1)"));
             }
         }
