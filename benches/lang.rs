@@ -25,7 +25,7 @@ fn settings() -> Settings {
         kkt: KktStrategy::Full,
         statistics: false,
         // The dense rank check after convergence costs seconds at these sizes.
-        rank_check_limit: 0,
+        rank_check: false,
         ..Settings::default()
     }
 }
