@@ -365,10 +365,9 @@ fn run_log(
     Ok(ExitCode::SUCCESS)
 }
 
-// TODO(scan_log): replace by olivar::io::scan_log::read_scan_log once it is on main.
 fn read_log(log: &std::path::Path) -> anyhow::Result<Vec<olivar::perception::LogRecord>> {
-    bail!(
-        "reading scan logs ({}) needs io::scan_log, not merged yet",
-        log.display()
-    )
+    let file = std::fs::File::open(log).with_context(|| format!("opening {}", log.display()))?;
+    let (_, records) = olivar::io::scan_log::read_scan_log(std::io::BufReader::new(file))
+        .with_context(|| format!("reading {}", log.display()))?;
+    Ok(records)
 }
