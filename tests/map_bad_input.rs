@@ -1,0 +1,179 @@
+#![allow(clippy::unwrap_used, missing_docs)]
+//! Bad input to the main job: clear errors naming the corridor or line.
+
+use olivar::grove::{CornerTrees, MeasurementSet, Point, corridor_obs_exact};
+use olivar::io::{Corners, CornersFile, Crs};
+use olivar::perception::{
+    CorridorView, DetectedTree, MeasureError, MeasureSettings, NavPhase, PerceptionSettings, Side,
+    measure_log,
+};
+use olivar::report::{PipelineError, PipelineSettings, check_corners, map_log};
+
+fn rows(r: usize, t: usize) -> Vec<Vec<Point>> {
+    (0..r)
+        .map(|j| (0..t).map(|n| [6.0 * j as f64, 4.0 * n as f64]).collect())
+        .collect()
+}
+
+fn exact_set(r: usize, t: usize) -> MeasurementSet {
+    let g = rows(r, t);
+    MeasurementSet {
+        rows: r,
+        trees_per_row: t,
+        corridors: (0..r - 1)
+            .map(|j| corridor_obs_exact(&g[j], &g[j + 1], 1e-6, 1e-6).unwrap())
+            .collect(),
+        fictitious: vec![],
+    }
+}
+
+fn corners(c: [Point; 4], r: usize, t: usize) -> Corners {
+    Corners {
+        rows: r,
+        trees_per_row: t,
+        trees: CornerTrees {
+            first_row_start: c[0],
+            first_row_end: c[1],
+            last_row_start: c[2],
+            last_row_end: c[3],
+        },
+        frame: None,
+    }
+}
+
+#[test]
+fn corners_far_from_the_scanned_grove_name_the_line() {
+    let ms = exact_set(4, 6);
+    let good = [[0.0, 0.0], [0.0, 20.0], [18.0, 0.0], [18.0, 20.0]];
+    check_corners(&ms, &corners(good, 4, 6), 0.05).unwrap();
+    // The last row's end surveyed 30 m too far.
+    let bad = [[0.0, 0.0], [0.0, 20.0], [18.0, 0.0], [18.0, 50.0]];
+    let e = check_corners(&ms, &corners(bad, 4, 6), 0.05)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("row 3") && e.contains("last_row_end"), "{e}");
+    // Tree line 0 too short (a corner of another grove).
+    let bad = [[0.0, 0.0], [0.0, 20.0], [5.0, 0.0], [5.0, 20.0]];
+    let e = check_corners(&ms, &corners(bad, 4, 6), 0.05)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("tree line 0"), "{e}");
+}
+
+#[test]
+fn corners_file_errors_name_the_corner() {
+    let f = CornersFile {
+        crs: Crs::Local,
+        rows: 1,
+        trees_per_row: 30,
+        first_row_start: [0.0, 0.0],
+        first_row_end: [0.0, 1.0],
+        last_row_start: [1.0, 0.0],
+        last_row_end: [1.0, 1.0],
+    };
+    assert!(
+        f.resolve()
+            .unwrap_err()
+            .to_string()
+            .contains("at least 2 rows")
+    );
+    let text =
+        r#"{"crs": "wgs84", "rows": 3, "trees_per_row": 4, "first_row_start": [-31.6, -68.5]}"#;
+    let dir = std::env::temp_dir().join(format!("olivar-corners-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join("c.json");
+    std::fs::write(&p, text).unwrap();
+    let e = olivar::io::read_corners(&p).unwrap_err().to_string();
+    assert!(e.contains("first_row_end") && e.contains("c.json"), "{e}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn empty_log_is_an_error() {
+    let c = corners([[0.0, 0.0], [0.0, 20.0], [18.0, 0.0], [18.0, 20.0]], 4, 6);
+    let e = map_log(
+        &[],
+        &c,
+        &PerceptionSettings::for_layout(6.0, 4.0, 0.15),
+        &PipelineSettings::default(),
+    )
+    .unwrap_err();
+    assert!(matches!(
+        e,
+        PipelineError::Measure(MeasureError::NoCorridorScans)
+    ));
+    assert!(format!("{:#}", anyhow::Error::from(e)).contains("no scans"));
+}
+
+/// Views of a straight corridor walk (robot on the centre line), exact positions.
+fn views(g: &[Vec<Point>], j: usize) -> Vec<(NavPhase, Option<CorridorView>)> {
+    let t = g[0].len();
+    let mut out = Vec::new();
+    for k in 0..(4 * t * 10) {
+        let y = -2.0 + 0.1 * k as f64;
+        let mut trees = Vec::new();
+        for (row, side) in [(j, Side::Left), (j + 1, Side::Right)] {
+            for p in &g[row] {
+                let rel = [p[1] - y, -(p[0] - (6.0 * j as f64 + 3.0))];
+                if rel[0] > 0.1 && rel[0] < 20.0 {
+                    trees.push(DetectedTree {
+                        pos: rel,
+                        side,
+                        virtual_tree: false,
+                    });
+                }
+            }
+        }
+        out.push((
+            NavPhase::Corridor {
+                index: j,
+                reversed: false,
+            },
+            Some(CorridorView {
+                stamp_s: k as f64 * 0.1,
+                trees,
+                row_heading_rad: 0.0,
+                spacing_m: 4.0,
+            }),
+        ));
+    }
+    out
+}
+
+#[test]
+fn a_corridor_never_traversed_is_named() {
+    let g = rows(4, 5);
+    let mut v = views(&g, 0);
+    v.extend(views(&g, 2));
+    let e = measure_log(
+        4,
+        5,
+        &MeasureSettings::default(),
+        v.iter().map(|(p, v)| (*p, v.as_ref())),
+    )
+    .unwrap_err();
+    assert_eq!(e, MeasureError::CorridorNotTraversed { corridor: 1 });
+    assert!(e.to_string().contains("corridor 1 (between rows 1 and 2)"));
+}
+
+#[test]
+fn a_truncated_walk_names_the_cell_never_seen() {
+    let g = rows(2, 6);
+    let mut v = views(&g, 0);
+    // The robot stops half way and its log ends: the far cells are never seen together
+    // with the near ones, and the exit end is wrongly anchored or missing.
+    v.truncate(30);
+    let r = measure_log(
+        2,
+        6,
+        &MeasureSettings::default(),
+        v.iter().map(|(p, v)| (*p, v.as_ref())),
+    );
+    // Either a cell quantity is reported missing or the set is complete; never a panic.
+    if let Err(e) = r {
+        assert!(
+            matches!(e, MeasureError::NotObserved { corridor: 0, .. }),
+            "{e}"
+        );
+    }
+}
