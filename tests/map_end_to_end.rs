@@ -1,0 +1,94 @@
+#![allow(clippy::unwrap_used, missing_docs)]
+//! The main job end to end: simulate, perceive, measure, adjust, compare with the truth.
+
+use olivar::grove::{Method, TreeId};
+use olivar::report::{PipelineSettings, simulate_and_map, write_outputs};
+use olivar::sim::{GrovePreset, SimSettings, generate_grove};
+
+fn settings(method: Method) -> PipelineSettings {
+    let mut s = PipelineSettings::default();
+    s.adjust.method = method;
+    s
+}
+
+#[test]
+fn missing_tree_is_removed_from_the_map_and_reported() {
+    let mut spec = GrovePreset::PaperRegular.spec();
+    spec.rows = 4;
+    spec.trees_per_row = 10;
+    let gone = TreeId { row: 2, pos: 5 };
+    spec.missing = vec![gone];
+    let grove = generate_grove(&spec, 3).unwrap();
+    let o = simulate_and_map(
+        &grove,
+        &SimSettings::default(),
+        3,
+        None,
+        &settings(Method::TwoStage),
+    )
+    .unwrap();
+    assert_eq!(o.removed, vec![gone]);
+    let map = &o.best().unwrap().map;
+    assert!(map.trees[gone.row * 10 + gone.pos].fictitious);
+    let acc = o.two_stage_accuracy.as_ref().unwrap();
+    assert!(acc.trees.iter().all(|t| t.id != gone));
+    let dir = std::env::temp_dir().join(format!("olivar-missing-{}", std::process::id()));
+    let files = write_outputs(&o, &dir, "missing").unwrap();
+    assert!(files.contains(&"map.csv".to_string()));
+    let csv = std::fs::read_to_string(dir.join("map.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 4 * 10 - 1);
+    assert!(!csv.lines().any(|l| l.starts_with("2-5,")));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// The paper's Section 6.1 and 6.2 figures, over three seeds. Ignored in the default run: the
+/// whole-grove adjustment of the 10 x 30 grove currently takes minutes (see the README);
+/// run with `cargo test --release --test map_end_to_end -- --ignored`.
+#[test]
+#[ignore = "slow: the global adjustment of 10 x 30 takes minutes at present"]
+fn paper_experiences_are_at_least_as_accurate_as_the_paper() {
+    for seed in 1..=3 {
+        let grove = generate_grove(&GrovePreset::PaperRegular.spec(), seed).unwrap();
+        let o = simulate_and_map(
+            &grove,
+            &SimSettings::default(),
+            seed,
+            None,
+            &settings(Method::Both),
+        )
+        .unwrap();
+        let g = o.global_accuracy.as_ref().unwrap();
+        let t = o.two_stage_accuracy.as_ref().unwrap();
+        assert!(
+            g.all.mean_m < 0.0430 && g.all.max_m < 0.1167,
+            "seed {seed}: {:?}",
+            g.all
+        );
+        assert!(
+            g.all.mean_m <= t.all.mean_m,
+            "seed {seed}: global {:?} two-stage {:?}",
+            g.all,
+            t.all
+        );
+        assert!(
+            g.extremal.mean_m <= 0.0130 && g.extremal.max_m <= 0.0261,
+            "seed {seed}: {:?}",
+            g.extremal
+        );
+        let grove = generate_grove(&GrovePreset::PaperIrregular.spec(), seed).unwrap();
+        let o = simulate_and_map(
+            &grove,
+            &SimSettings::default(),
+            seed,
+            None,
+            &settings(Method::Global),
+        )
+        .unwrap();
+        let g = o.global_accuracy.as_ref().unwrap();
+        assert!(
+            g.all.mean_m < 0.1376 && g.all.max_m < 0.3302,
+            "irregular seed {seed}: {:?}",
+            g.all
+        );
+    }
+}
