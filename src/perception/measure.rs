@@ -21,12 +21,12 @@
 //!    row's end trees are corner or border trees, which must exist). The robot's left
 //!    row is row `index` when driving forward and row `index + 1` when reversed (left and right
 //!    swap, and so do the cell indices).
-//! 3b. **Entry trees.** After a turn the robot enters the next corridor beside its first rung,
+//! 4. **Entry trees.** After a turn the robot enters the next corridor beside its first rung,
 //!    which it then sees only at the edge of its field of view. The trunk candidates of the
 //!    turn's scans ([`Measurer::push_turn`]) are therefore tracked *backwards* in time from the
 //!    pass's first scan; candidates that continue no track but lie on one of the corridor's two
 //!    rows, one or two spacings before its first tracked tree, become the entry trees.
-//! 4. **Samples.** In every scan, each quantity whose trees are all visible is computed from the
+//! 5. **Samples.** In every scan, each quantity whose trees are all visible is computed from the
 //!    robot-frame positions (every quantity is invariant under rigid motions) and pushed into a
 //!    running accumulator: Welford's mean and unbiased S^2, the sample count, and the lag-1
 //!    autocovariance of consecutive samples. Angles are unwrapped against the running mean.
