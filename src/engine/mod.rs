@@ -5,8 +5,46 @@
 //! variance `V_i > 0`), free (initial guess, no prior) or fixed (known value).
 //!
 //! Blocks are written once, generic over num-dual's `DualNum<Primitive = f64>`; the engine
-//! seeds dual numbers on each block's own variables to get exact Jacobians (and, with
-//! [`HessianMode::Exact`], second-order duals for the Lagrangian Hessian).
+//! seeds dual numbers on each block's own variables to get exact Jacobians (`DualSVec64<N>`
+//! for arities up to 8, chunks of 16 seeded variables beyond) and, with
+//! [`HessianMode::Exact`], hyper-dual numbers for the Lagrangian Hessian.
+//!
+//! # Algorithm
+//!
+//! SQP iterations (see `solver.rs`): evaluate residuals and Jacobians (rayon-parallel over
+//! block chunks), refill the KKT values through slots computed once, factor, step, l1 merit
+//! line search with one second-order correction. Stop on `|c|_inf <= feasibility_tol` and a
+//! scaled stationarity below `stationarity_tol`, both evaluated at `x_k` with the multiplier
+//! estimate from the KKT solve at `x_k` (so the factorisation at the returned point is kept
+//! for statistics and covariances).
+//!
+//! # KKT strategy ([`KktStrategy`])
+//!
+//! * **Reduced** (Gauss-Newton, chosen by `Auto` unless `J_m V J_m^T` would have more than 4x
+//!   the entries of `J`): the measured block `W = diag(1/V)` is eliminated in closed form,
+//!   `dx_m = -r - V J_m^T lambda`, leaving `[[0, J_f^T], [J_f, -J_m V J_m^T]]` in (free,
+//!   multipliers): the classic condition adjustment (with unknowns), of size free + rows.
+//! * **Full**: `[[H + rho J^T J, J^T], [J, 0]]` in (measured, free, multipliers), with the
+//!   right-hand side augmented by `rho J^T b`: an *equivalent* system (same step and
+//!   multipliers) whose (1,1) block is positive definite for any well-posed problem, so the
+//!   sign-regularised LDL^T is stable in any elimination order. `H = W` (Gauss-Newton) or
+//!   `W + sum lambda_k Hess c_k` (exact Hessian, which always uses this form).
+//!
+//! The reduced form's zero free block makes its LDL^T depend on the AMD order: when the
+//! factorisation breaks down or needs the LU fallback, the solver switches to the full form
+//! for the rest of the run (seen on the lifted horizontal corridor).
+//!
+//! Both are factored by `linalg.rs` (the only file that uses faer): symmetric Ruiz
+//! equilibration, `SymbolicCholesky` with AMD once per problem, `factorize_numeric_ldlt` with
+//! dynamic regularisation by expected sign (+1 variables, -1 multipliers), iterative
+//! refinement against the unregularised matrix, sparse LU if refinement stalls.
+//!
+//! # Rank and statistics
+//!
+//! Dependent constraint rows are found after solving by a dense elimination on tiny problems
+//! and otherwise by a sign-regularised LDL^T of the positive semi-definite Gram matrix
+//! `J C J^T` (a pivot vanishes exactly when its row depends on earlier ones, whatever the
+//! order). Statistics are in `stats.rs`.
 
 // Index-based loops read best in the sparse kernels (several arrays share one index).
 #![allow(clippy::needless_range_loop)]
