@@ -228,7 +228,10 @@ fn lang_vs_hand(c: &mut Criterion) {
     let hand = grove::corridor::horizontal(&obs, p0, pn, grove::Formulation::Lifted).unwrap();
     let mut g = c.benchmark_group("corridor_lifted_N1000_solve");
     g.sample_size(10);
-    for (name, problem) in [("model_language", &lang.problem), ("hand_coded", &hand.problem)] {
+    for (name, problem) in [
+        ("model_language", &lang.problem),
+        ("hand_coded", &hand.problem),
+    ] {
         match engine::solve(problem, &settings()) {
             Ok(s) if s.converged() => {
                 g.bench_function(name, |b| {
@@ -257,7 +260,11 @@ fn inline_vs_lifted(c: &mut Criterion) {
             if f == Formulation::Inline && n > inline_max {
                 continue;
             }
-            let name = if f == Formulation::Lifted { "lifted" } else { "inline" };
+            let name = if f == Formulation::Lifted {
+                "lifted"
+            } else {
+                "inline"
+            };
             let t = std::time::Instant::now();
             let inst = instance(n, f);
             eprintln!("{name} N = {n}: build {:?}", t.elapsed());

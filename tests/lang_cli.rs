@@ -4,7 +4,10 @@
 use std::process::Command;
 
 fn olivar(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_olivar")).args(args).output().unwrap()
+    Command::new(env!("CARGO_BIN_EXE_olivar"))
+        .args(args)
+        .output()
+        .unwrap()
 }
 
 #[test]
@@ -15,7 +18,10 @@ fn check_summarises_a_good_model() {
     assert!(text.contains("ok") && text.contains("N = 30"), "{text}");
     // 14N + 3 = 423 equations in the paper: 9N + 1 = 271 measured, 5N + 2 = 152 constraints
     // (plus the gauge unknown theta0).
-    assert!(text.contains("inline: 272 unknowns (271 measured), 152 constraint rows"), "{text}");
+    assert!(
+        text.contains("inline: 272 unknowns (271 measured), 152 constraint rows"),
+        "{text}"
+    );
 }
 
 #[test]
@@ -23,7 +29,12 @@ fn check_reports_all_errors_and_fails() {
     let out = olivar(&["check", "tests/lang/err/unknown_name.lsq"]);
     assert_eq!(out.status.code(), Some(1));
     let text = String::from_utf8(out.stderr).unwrap();
-    for needle in ["unknown name `alpah`", "unknown name `gama`", "unknown function `sinn`", "3 errors"] {
+    for needle in [
+        "unknown name `alpah`",
+        "unknown name `gama`",
+        "unknown function `sinn`",
+        "3 errors",
+    ] {
         assert!(text.contains(needle), "missing {needle}: {text}");
     }
     assert!(text.contains("unknown_name.lsq:4:30"), "{text}");
@@ -46,13 +57,23 @@ fn solve_writes_a_solution_file() {
             "--out",
             out_path.to_str().unwrap(),
         ]);
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         let sol: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(&out_path).unwrap()).unwrap();
         assert_eq!(sol["status"], "converged");
         assert_eq!(sol["formulation"], form);
         assert_eq!(sol["families"]["P"]["values"].as_array().unwrap().len(), 9);
-        assert_eq!(sol["multipliers"]["on_wire"]["instances"].as_array().unwrap().len(), 9);
+        assert_eq!(
+            sol["multipliers"]["on_wire"]["instances"]
+                .as_array()
+                .unwrap()
+                .len(),
+            9
+        );
         let phi = sol["families"]["phi"]["values"][0].as_f64().unwrap();
         assert!((phi - 0.35).abs() < 0.01, "{phi}");
     }
@@ -70,9 +91,18 @@ fn solve_reports_bad_data_by_family_and_index() {
             "s": {"values": [1, 1], "variances": [1e-4, -1]}}}"#,
     )
     .unwrap();
-    let out = olivar(&["solve", "--model", "models/vineyard_trellis.lsq", "--data", data.to_str().unwrap()]);
+    let out = olivar(&[
+        "solve",
+        "--model",
+        "models/vineyard_trellis.lsq",
+        "--data",
+        data.to_str().unwrap(),
+    ]);
     assert_eq!(out.status.code(), Some(1));
     let text = String::from_utf8(out.stderr).unwrap();
-    assert!(text.contains("s[2]") && text.contains("variance -1"), "{text}");
+    assert!(
+        text.contains("s[2]") && text.contains("variance -1"),
+        "{text}"
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -150,7 +150,11 @@ fn every_model_file_checks_and_expands() {
                 .map(|p| (p.name.name.clone(), p.min.max(n)))
                 .collect();
             let s = model::summary(&checked, &params).unwrap();
-            assert!(s.inline.1 > 0 && s.lifted.1 >= s.inline.1, "{}", path.display());
+            assert!(
+                s.inline.1 > 0 && s.lifted.1 >= s.inline.1,
+                "{}",
+                path.display()
+            );
             // Lifting adds one variable per lifted scalar and one row per definition.
             assert_eq!(
                 s.lifted.0 - s.inline.0,

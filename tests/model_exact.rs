@@ -51,7 +51,13 @@ fn check(model: &str, json: &str, expected_rows: usize) {
 
 #[test]
 fn horizontal_corridor_constraints_vanish_on_exact_geometry() {
-    for (n, jitter, seed) in [(1, 0.0, 1), (5, 0.0, 2), (30, 0.0, 3), (12, 0.4, 4), (30, 0.3, 5)] {
+    for (n, jitter, seed) in [
+        (1, 0.0, 1),
+        (5, 0.0, 2),
+        (30, 0.0, 3),
+        (12, 0.4, 4),
+        (30, 0.3, 5),
+    ] {
         let (p, q) = corridor(n, jitter, 0.7, seed);
         let obs = exact(&p, &q);
         // 5N + 2 constraint rows: basic N, framing 2N, alignment 2, rectification 2N.
@@ -65,7 +71,13 @@ fn horizontal_corridor_constraints_vanish_on_exact_geometry() {
 
 #[test]
 fn vertical_corridor_constraints_vanish_on_exact_geometry() {
-    for (n, jitter, seed) in [(1, 0.0, 6), (4, 0.0, 7), (30, 0.0, 8), (9, 0.4, 9), (30, 0.3, 10)] {
+    for (n, jitter, seed) in [
+        (1, 0.0, 6),
+        (4, 0.0, 7),
+        (30, 0.0, 8),
+        (9, 0.4, 9),
+        (30, 0.3, 10),
+    ] {
         let (p, q) = corridor(n, jitter, -2.1, seed);
         let obs = exact(&p, &q);
         // basic N, framing 2(N-1), framing_last 1, two alignments 4: 3N + 3 independent rows.
@@ -84,8 +96,10 @@ fn lifted_shares_tapes_and_inline_reads_whole_chains() {
     let obs = exact(&p, &q);
     let json = horizontal_json(&obs, p[0], p[n]);
     let src = model_source("horizontal_corridor.lsq");
-    let lifted = model::instantiate_files(&src, &json, &HashMap::new(), Formulation::Lifted).unwrap();
-    let inline = model::instantiate_files(&src, &json, &HashMap::new(), Formulation::Inline).unwrap();
+    let lifted =
+        model::instantiate_files(&src, &json, &HashMap::new(), Formulation::Lifted).unwrap();
+    let inline =
+        model::instantiate_files(&src, &json, &HashMap::new(), Formulation::Inline).unwrap();
     // Lifted: a handful of distinct tapes, independent of N.
     assert!(lifted.distinct_tapes <= 16, "{}", lifted.distinct_tapes);
     let widest = |inst: &Instance| {
