@@ -56,7 +56,7 @@ impl Default for PerceptionSettings {
 
 impl PerceptionSettings {
     /// Settings for a layout of the given nominal row and tree spacing and trunk radius; the
-    /// view range is three tree spacings, at least 8 m, at most 12 m (farther trunks get one
+    /// view range is three tree spacings, at least 8 m, at most 10 m (farther trunks get one
     /// or two beams of a 1 deg scanner and their centres are poor) unless 2.2 spacings need
     /// more.
     pub fn for_layout(row_spacing_m: f64, tree_spacing_m: f64, trunk_radius_m: f64) -> Self {
@@ -68,7 +68,7 @@ impl PerceptionSettings {
             max_trunk_radius_m: (3.0 * trunk_radius_m).max(0.1),
             segment_gap_m: (trunk_radius_m).clamp(0.05, 0.15),
             view_range_m: (3.0 * tree_spacing_m)
-                .clamp(8.0, 12.0)
+                .clamp(8.0, 10.0)
                 .max(2.2 * tree_spacing_m),
             ..PerceptionSettings::default()
         }
