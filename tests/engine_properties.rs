@@ -162,11 +162,11 @@ proptest! {
             let _ = p.add_block(format!("b{bi}"), &ids, Bilinear);
         }
         let settings = Settings { hessian, max_iterations: 20, ..Settings::default() };
-        if let Ok(sol) = solve(&p, &settings) {
-            if sol.converged() {
-                prop_assert!(sol.constraint_violation <= settings.feasibility_tol);
-                prop_assert!(sol.values.iter().all(|v| v.is_finite()));
-            }
+        if let Ok(sol) = solve(&p, &settings)
+            && sol.converged()
+        {
+            prop_assert!(sol.constraint_violation <= settings.feasibility_tol);
+            prop_assert!(sol.values.iter().all(|v| v.is_finite()));
         }
     }
 }

@@ -308,17 +308,15 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         runs,
         summary,
     };
-    if !args.no_files {
-        if let Some(o) = &first {
-            let title = format!("{} seed {}", preset.name(), args.seed);
-            let files = report::write_outputs(o, &args.out_dir, &title)?;
-            report::write_report(&report, &args.out_dir)?;
-            println!(
-                "wrote {} and report.json to {}",
-                files.join(", "),
-                args.out_dir.display()
-            );
-        }
+    if let (false, Some(o)) = (args.no_files, &first) {
+        let title = format!("{} seed {}", preset.name(), args.seed);
+        let files = report::write_outputs(o, &args.out_dir, &title)?;
+        report::write_report(&report, &args.out_dir)?;
+        println!(
+            "wrote {} and report.json to {}",
+            files.join(", "),
+            args.out_dir.display()
+        );
     }
     Ok(ExitCode::SUCCESS)
 }
