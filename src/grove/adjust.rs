@@ -431,7 +431,14 @@ fn run_two_stage(
     solver: SolveFn<'_>,
 ) -> Result<MethodResult, Error> {
     let start = Instant::now();
-    let ts = stages::two_stage_with(ms, corners, settings.formulation, solver, &settings.engine)?;
+    let ts = stages::two_stage_with(
+        settings.covariances,
+        ms,
+        corners,
+        settings.formulation,
+        solver,
+        &settings.engine,
+    )?;
     let (r, t) = (ms.rows, ms.trees_per_row);
     let nn = t - 1;
     let mut flagged = Vec::new();

@@ -136,6 +136,9 @@ pub struct CorridorProblem {
     pub p_vars: Vec<[VarId; 2]>,
     /// Lifted only: local position variables of `q_0..q_N`.
     pub q_vars: Vec<[VarId; 2]>,
+    /// Whether [`CorridorProblem::read`] computes position covariances (three KKT solves per
+    /// tree). Default true.
+    pub covariances: bool,
 }
 
 /// The result of a corridor adjustment.
@@ -665,6 +668,7 @@ pub fn build(
         heading,
         p_vars,
         q_vars,
+        covariances: true,
     })
 }
 
@@ -778,7 +782,7 @@ impl CorridorProblem {
     ) -> (Vec<Option<[[f64; 2]; 2]>>, Vec<Option<[[f64; 2]; 2]>>) {
         let n = p_loc.len();
         let none = || vec![None; n];
-        if self.formulation != Formulation::Lifted || !sol.converged() {
+        if self.formulation != Formulation::Lifted || !sol.converged() || !self.covariances {
             return (none(), none());
         }
         let is_free = |id: VarId| {

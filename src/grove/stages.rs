@@ -246,6 +246,7 @@ pub fn stage1(
     settings: &Settings,
 ) -> Result<Stage1, Error> {
     stage1_with(
+        true,
         ms,
         corners,
         side,
@@ -256,6 +257,7 @@ pub fn stage1(
 }
 
 pub(crate) fn stage1_with(
+    covariances: bool,
     ms: &MeasurementSet,
     corners: &CornerTrees,
     side: Side,
@@ -268,7 +270,8 @@ pub(crate) fn stage1_with(
         Side::Bottom => (corners.first_row_start, corners.last_row_start),
         Side::Top => (corners.last_row_end, corners.first_row_end),
     };
-    let cp: CorridorProblem = corridor::horizontal(&obs, mirror(a), mirror(b), formulation)?;
+    let mut cp: CorridorProblem = corridor::horizontal(&obs, mirror(a), mirror(b), formulation)?;
+    cp.covariances = covariances;
     let sol = cp.solve_with(solver, settings)?;
     let name = match side {
         Side::Bottom => "stage-1 bottom",
@@ -306,10 +309,18 @@ pub fn two_stage(
     formulation: Formulation,
     settings: &Settings,
 ) -> Result<TwoStage, Error> {
-    two_stage_with(ms, corners, formulation, &crate::engine::solve, settings)
+    two_stage_with(
+        true,
+        ms,
+        corners,
+        formulation,
+        &crate::engine::solve,
+        settings,
+    )
 }
 
 pub(crate) fn two_stage_with(
+    covariances: bool,
     ms: &MeasurementSet,
     corners: &CornerTrees,
     formulation: Formulation,
@@ -319,8 +330,24 @@ pub(crate) fn two_stage_with(
     super::measurements::check_shape(ms)?;
     let (r, t) = (ms.rows, ms.trees_per_row);
     let nn = t - 1;
-    let bottom = stage1_with(ms, corners, Side::Bottom, formulation, solver, settings)?;
-    let top = stage1_with(ms, corners, Side::Top, formulation, solver, settings)?;
+    let bottom = stage1_with(
+        covariances,
+        ms,
+        corners,
+        Side::Bottom,
+        formulation,
+        solver,
+        settings,
+    )?;
+    let top = stage1_with(
+        covariances,
+        ms,
+        corners,
+        Side::Top,
+        formulation,
+        solver,
+        settings,
+    )?;
     // Known extremal trees: bottom line (j, 0) = P'_j, top line (j, N) = P'_{R-1-j}.
     let b = |j: usize| bottom.line[j];
     let tp = |j: usize| top.line[r - 1 - j];
@@ -329,7 +356,8 @@ pub(crate) fn two_stage_with(
     let mut count = vec![0usize; r * t];
     let mut stage2 = Vec::with_capacity(r - 1);
     for (j, c) in ms.corridors.iter().enumerate() {
-        let cp = corridor::vertical(c, [b(j), b(j + 1), tp(j), tp(j + 1)], formulation)?;
+        let mut cp = corridor::vertical(c, [b(j), b(j + 1), tp(j), tp(j + 1)], formulation)?;
+        cp.covariances = covariances;
         let s = cp.solve_with(solver, settings)?;
         check(&format!("stage-2 corridor {j}"), &s, settings)?;
         for k in 1..nn {
