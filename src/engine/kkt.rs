@@ -179,8 +179,12 @@ pub(crate) struct Kkt {
     nv: usize,
     /// Per J entry of a non-fixed (Full) / free (Reduced) variable: its jac index.
     jac_list: Vec<u32>,
-    /// For the exact Hessian: per block, the (a, b) local pairs kept, flattened.
+    /// Full form: per block, the (a, b) local pairs kept (Hessian and augmentation pattern).
     hess_pairs: Vec<(u32, u32, u32)>,
+    /// Augmented-Lagrangian weight of the full form: `H + rho J^T J` (rhs `+ rho J^T b`), an
+    /// equivalent system whose (1,1) block is positive definite for a well-posed problem, so
+    /// the LDL^T is stable in any elimination order. Set by [`Kkt::fill`].
+    rho: f64,
 }
 
 impl Kkt {
@@ -222,7 +226,8 @@ impl Kkt {
                     }
                 }
             }
-            Form::Full { hessian: true } => {
+            Form::Full { .. } => {
+                // Pattern of the Hessian and of the augmentation J^T J: pairs within a block.
                 for bi in 0..s.num_blocks() {
                     let vars = &s.bvars[s.var_ptr[bi]..s.var_ptr[bi + 1]];
                     for a in 0..vars.len() {
@@ -236,7 +241,6 @@ impl Kkt {
                     }
                 }
             }
-            Form::Full { hessian: false } => {}
         }
         let signs: Vec<i8> = (0..dim).map(|i| if i < nv { 1 } else { -1 }).collect();
         let (sys, slots) = SymSystem::new(dim, &entries, signs)?;
@@ -247,6 +251,7 @@ impl Kkt {
             nv,
             jac_list,
             hess_pairs,
+            rho: 0.0,
         })
     }
 
@@ -254,6 +259,24 @@ impl Kkt {
     /// (row-major `k x k` per block at `hess_ptr[b]`).
     pub(crate) fn fill(&mut self, s: &Structure, jac: &[f64], hess: Option<(&[f64], &[usize])>) {
         let nv = self.nv;
+        if let Form::Full { .. } = self.form {
+            // rho ~ (largest weight) / (largest squared row norm of J), or 1/|J|^2 without
+            // weights, so that rho J^T J is on the scale of W.
+            let wmax = s.var.iter().map(|v| 1.0 / v).fold(0.0, f64::max);
+            let mut jmax = 0.0f64;
+            for bi in 0..s.num_blocks() {
+                let k = s.var_ptr[bi + 1] - s.var_ptr[bi];
+                for i in 0..(s.row_ptr[bi + 1] - s.row_ptr[bi]) {
+                    let r = &jac[s.jac_ptr[bi] + i * k..s.jac_ptr[bi] + (i + 1) * k];
+                    jmax = jmax.max(r.iter().map(|v| v * v).sum());
+                }
+            }
+            self.rho = if s.free.is_empty() || jmax == 0.0 {
+                0.0
+            } else {
+                wmax.max(1.0) / jmax
+            };
+        }
         let m = s.num_rows();
         let vals = self.sys.values_mut();
         vals.fill(0.0);
@@ -286,17 +309,24 @@ impl Kkt {
                     }
                 }
             }
-            Form::Full { hessian: true } => {
-                if let Some((h, hp)) = hess {
-                    for &(bi, a, b) in &self.hess_pairs {
-                        let bi = bi as usize;
-                        let k = s.var_ptr[bi + 1] - s.var_ptr[bi];
-                        vals[slots[e] as usize] += h[hp[bi] + a as usize * k + b as usize];
-                        e += 1;
+            Form::Full { .. } => {
+                let rho = self.rho;
+                for &(bi, a, b) in &self.hess_pairs {
+                    let bi = bi as usize;
+                    let k = s.var_ptr[bi + 1] - s.var_ptr[bi];
+                    let (a, b) = (a as usize, b as usize);
+                    let mut v = 0.0;
+                    if let Some((h, hp)) = hess {
+                        v += h[hp[bi] + a * k + b];
                     }
+                    let j0 = s.jac_ptr[bi];
+                    for i in 0..(s.row_ptr[bi + 1] - s.row_ptr[bi]) {
+                        v += rho * jac[j0 + i * k + a] * jac[j0 + i * k + b];
+                    }
+                    vals[slots[e] as usize] += v;
+                    e += 1;
                 }
             }
-            Form::Full { hessian: false } => {}
         }
     }
 
@@ -370,11 +400,156 @@ impl Kkt {
                 rhs[..nm].copy_from_slice(a_m);
                 rhs[nm..nm + nf].copy_from_slice(a_f);
                 rhs[nm + nf..].copy_from_slice(b);
+                if self.rho != 0.0 {
+                    // rhs_x += rho J^T b
+                    for bi in 0..s.num_blocks() {
+                        let vars = &s.bvars[s.var_ptr[bi]..s.var_ptr[bi + 1]];
+                        let k = vars.len();
+                        for i in 0..(s.row_ptr[bi + 1] - s.row_ptr[bi]) {
+                            let bv = self.rho * b[s.row_ptr[bi] + i];
+                            if bv == 0.0 {
+                                continue;
+                            }
+                            for (j, &v) in vars.iter().enumerate() {
+                                let c = s.col(v, self.form);
+                                if c != NONE {
+                                    rhs[c as usize] += jac[s.jac_ptr[bi] + i * k + j] * bv;
+                                }
+                            }
+                        }
+                    }
+                }
                 let info = self.sys.solve(&mut rhs, 1)?;
                 out_m.copy_from_slice(&rhs[..nm]);
                 out_f.copy_from_slice(&rhs[nm..nm + nf]);
                 out_l.copy_from_slice(&rhs[nm + nf..nm + nf + m]);
                 Ok(info)
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::engine::Block;
+    use num_dual::DualNum;
+    use proptest::prelude::*;
+
+    /// Two residuals mixing its three variables nonlinearly.
+    struct Mix(f64);
+    impl Block for Mix {
+        fn residuals(&self) -> usize {
+            2
+        }
+        fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+            out[0] = x[0] * x[1] * self.0 + x[2].sin();
+            out[1] = x[0] - x[2] * x[2] + x[1] * 0.5;
+        }
+    }
+
+    /// Random problem: kinds per variable (0 measured, 1 free, 2 fixed), blocks of 3 vars.
+    fn build(kinds: &[u8], blocks: &[[usize; 3]], x: &[f64]) -> Problem {
+        let mut p = Problem::new();
+        for (i, k) in kinds.iter().enumerate() {
+            match k {
+                0 => p.measured(format!("m{i}"), x[i], 0.5 + i as f64 * 0.1),
+                1 => p.free(format!("f{i}"), x[i]),
+                _ => p.fixed(format!("c{i}"), x[i]),
+            };
+        }
+        for (bi, b) in blocks.iter().enumerate() {
+            let vars: Vec<_> = b.iter().map(|&v| crate::engine::VarId(v)).collect();
+            p.add_block(format!("b{bi}"), &vars, Mix(1.0 + bi as f64))
+                .unwrap();
+        }
+        p
+    }
+
+    fn jacobian(p: &Problem, s: &Structure, x: &[f64]) -> Vec<f64> {
+        let mut jac = vec![0.0; s.jac_ptr[s.num_blocks()]];
+        for (bi, b) in p.blocks.iter().enumerate() {
+            let xb: Vec<f64> = b.vars.iter().map(|v| x[v.0]).collect();
+            let mut r = vec![0.0; 2];
+            b.block
+                .jacobian(&xb, &mut r, &mut jac[s.jac_ptr[bi]..s.jac_ptr[bi + 1]]);
+        }
+        jac
+    }
+
+    /// Dense J over (measured, free) columns.
+    fn dense_j(s: &Structure, jac: &[f64]) -> Vec<Vec<f64>> {
+        let nm = s.measured.len();
+        let mut d = vec![vec![0.0; nm + s.free.len()]; s.num_rows()];
+        for bi in 0..s.num_blocks() {
+            let vars = &s.bvars[s.var_ptr[bi]..s.var_ptr[bi + 1]];
+            let k = vars.len();
+            for i in 0..(s.row_ptr[bi + 1] - s.row_ptr[bi]) {
+                for (j, &v) in vars.iter().enumerate() {
+                    let c = match s.roles[v as usize] {
+                        Role::Measured(m) => m as usize,
+                        Role::Free(f) => nm + f as usize,
+                        Role::Fixed => continue,
+                    };
+                    d[s.row_ptr[bi] + i][c] += jac[s.jac_ptr[bi] + i * k + j];
+                }
+            }
+        }
+        d
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(32))]
+        #[test]
+        fn assembly_matches_dense_reference(
+            kinds in proptest::collection::vec(0u8..3, 6),
+            picks in proptest::collection::vec(proptest::sample::subsequence((0..6).collect::<Vec<_>>(), 3), 1..4),
+            x in proptest::collection::vec(-2.0f64..2.0, 6),
+        ) {
+            let blocks: Vec<[usize; 3]> = picks.iter().map(|v| [v[0], v[2], v[1]]).collect();
+            let p = build(&kinds, &blocks, &x);
+            let s = Structure::new(&p);
+            let jac = jacobian(&p, &s, &x);
+            let j = dense_j(&s, &jac);
+            let (nm, nf, m) = (s.measured.len(), s.free.len(), s.num_rows());
+            // Full: [[W, 0, J_m^T], [0, 0, J_f^T], [J_m, J_f, 0]].
+            let mut full = Kkt::new(&s, Form::Full { hessian: false }).unwrap();
+            full.fill(&s, &jac, None);
+            let d = full.sys.to_dense();
+            let nv = nm + nf;
+            for a in 0..nv + m {
+                for b in 0..nv + m {
+                    let want = if a < nv && b < nv {
+                        // W + rho J^T J (the augmented-Lagrangian form).
+                        let jtj: f64 = (0..m).map(|k| j[k][a] * j[k][b]).sum();
+                        full.rho * jtj + if a == b && a < nm { 1.0 / s.var[a] } else { 0.0 }
+                    } else if a < nv && b >= nv {
+                        j[b - nv][a]
+                    } else if a >= nv && b < nv {
+                        j[a - nv][b]
+                    } else {
+                        0.0
+                    };
+                    prop_assert!((d[a][b] - want).abs() < 1e-12, "full ({a},{b}) {} vs {want}", d[a][b]);
+                }
+            }
+            // Reduced: [[0, J_f^T], [J_f, -J_m V J_m^T]].
+            let mut red = Kkt::new(&s, Form::Reduced).unwrap();
+            red.fill(&s, &jac, None);
+            let d = red.sys.to_dense();
+            for a in 0..nf + m {
+                for b in 0..nf + m {
+                    let want = if a < nf && b < nf {
+                        0.0
+                    } else if a < nf {
+                        j[b - nf][nm + a]
+                    } else if b < nf {
+                        j[a - nf][nm + b]
+                    } else {
+                        -(0..nm).map(|i| j[a - nf][i] * s.var[i] * j[b - nf][i]).sum::<f64>()
+                    };
+                    prop_assert!((d[a][b] - want).abs() < 1e-12, "reduced ({a},{b}) {} vs {want}", d[a][b]);
+                }
             }
         }
     }

@@ -11,6 +11,7 @@
 mod corridor;
 mod cosine;
 mod error;
+mod measure;
 mod settings;
 mod trunks;
 mod types;
@@ -18,6 +19,9 @@ mod types;
 pub use corridor::{Perception, RowLines};
 pub use cosine::{CosineFit, fit_cosine_density};
 pub use error::Error;
+pub use measure::{
+    CorridorSummary, Error as MeasureError, MeasureSettings, MeasureSummary, Measurer, measure_log,
+};
 pub use settings::PerceptionSettings;
 pub use trunks::{Trunk, detect_trunks, fit_circle, validate_scan};
 pub use types::{CorridorView, DetectedTree, LaserScan, LogRecord, NavPhase, Side};

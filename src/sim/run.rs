@@ -10,11 +10,15 @@
 //!   ended and it becomes the pivot.
 //! - **Turn**: a virtual circular corridor of radius half the measured corridor width around
 //!   the pivot: lateral error `|pivot| - R` (sign by side), heading error against the circle's
-//!   tangent, the same law plus the curvature feed-forward `+-v / R`. The turn ends after a
-//!   half turn by odometry; the robot then follows the next corridor.
+//!   tangent, the same law plus the curvature feed-forward `+-v / R`. The turn ends when the
+//!   odometric heading is opposite to the corridor's direction (averaged, in the odometry
+//!   frame, over the scans that saw three trees ahead on each side); the robot then follows
+//!   the next corridor. Near a row end, with fewer than two trees ahead on a side, the heading
+//!   error is taken from that odometric corridor direction too (the local lines are poor).
 //!
 //! Termination: every corridor traversed (`Completed`), a trunk touched (`Collided`), no row
-//! seen for `lost_timeout_s` or a turn lasting three times its expected duration (`Lost`),
+//! seen for `lost_timeout_s`, standing still for twice that, or a turn lasting three times its
+//! expected duration (`Lost`),
 //! or the simulated-time bound (`TimedOut`).
 
 use super::lidar::{self, LidarSettings};
@@ -276,6 +280,8 @@ enum Mode {
         dir: f64,
         radius: f64,
         turned: f64,
+        /// Odometric heading that ends the turn (opposite to the corridor left), if known.
+        target: Option<f64>,
         elapsed: f64,
         expected: f64,
     },
@@ -387,6 +393,7 @@ pub fn simulate_into(
     };
     let mut v_now = 0.0;
     let mut time = 0.0;
+    let mut ticks: u64 = 0;
     let mut scans = 0usize;
     let mut distance = 0.0;
     let mut traversed = 0usize;
@@ -395,6 +402,8 @@ pub fn simulate_into(
     let (mut lat2, mut nlat) = (0.0, 0usize);
     let mut virtual_scans = 0usize;
     let mut lost_for = 0.0;
+    let mut stalled_for = 0.0;
+    let mut corridor_dir = (0.0f64, 0.0f64, 0usize);
     let mut pivot: Option<Point> = None;
     let mut width_sum = (0.0, 0usize);
     let mut next_progress = 0.0;
@@ -476,6 +485,28 @@ pub fn simulate_into(
                         if view.trees.iter().any(|tr| tr.virtual_tree) {
                             virtual_scans += 1;
                         }
+                        // Corridor direction in the odometry frame, from scans that see
+                        // at least three trees ahead on each side.
+                        let ahead = |side: Side| {
+                            view.trees
+                                .iter()
+                                .filter(|tr| tr.side == side && !tr.virtual_tree && tr.pos[0] > 0.0)
+                                .count()
+                        };
+                        let (l_ahead, r_ahead) = (ahead(Side::Left), ahead(Side::Right));
+                        if l_ahead >= 3 && r_ahead >= 3 {
+                            let th = odo[2] + lines.heading_rad;
+                            corridor_dir.0 += th.sin();
+                            corridor_dir.1 += th.cos();
+                            corridor_dir.2 += 1;
+                        }
+                        // Near the row end (fewer than two trees ahead on a side) the local
+                        // lines are poor: hold the corridor direction by odometry.
+                        let phi = if (l_ahead >= 2 && r_ahead >= 2) || corridor_dir.2 == 0 {
+                            lines.heading_error_rad()
+                        } else {
+                            crate::grove::wrap_angle(odo[2] - corridor_dir.0.atan2(corridor_dir.1))
+                        };
                         width_sum.0 += lines.width_m();
                         width_sum.1 += 1;
                         let spacing = view.spacing_m;
@@ -491,12 +522,7 @@ pub fn simulate_into(
                             }
                             _ => {}
                         }
-                        control(
-                            ctl,
-                            lines.lateral_error_m(),
-                            lines.heading_error_rad(),
-                            f64::MAX,
-                        )
+                        control(ctl, lines.lateral_error_m(), phi, f64::MAX)
                     }
                     _ => {
                         lost_for += dt;
@@ -544,6 +570,15 @@ pub fn simulate_into(
         };
         v_now = v;
         let w = w_cmd;
+        // A robot that stands still (after its start-up) is stuck.
+        if v < 0.02 && time > 2.0 {
+            stalled_for += dt;
+            if stalled_for > 2.0 * settings.lost_timeout_s {
+                break RunStatus::Lost { at_s: time, phase };
+            }
+        } else {
+            stalled_for = 0.0;
+        }
         let (dx, dy, dth) = arc(v, w, dt);
         let (s0, c0) = pose[2].sin_cos();
         pose = [
@@ -561,7 +596,8 @@ pub fn simulate_into(
             odo[1] + so * odo_motion.0 + co * odo_motion.1,
             crate::grove::wrap_angle(odo[2] + odo_motion.2),
         ];
-        time += dt;
+        ticks += 1;
+        time = ticks as f64 / settings.lidar.rate_hz;
         // The robot's bookkeeping (odometry only).
         if let Some(pv) = pivot {
             let mut q = carry(pv, odo_motion);
@@ -597,6 +633,9 @@ pub fn simulate_into(
                         row_m / 2.0
                     };
                     let dir = if *reversed { 1.0 } else { -1.0 };
+                    // Turn until the odometric heading is opposite to the corridor's.
+                    let target =
+                        (corridor_dir.2 > 0).then(|| corridor_dir.0.atan2(corridor_dir.1) + PI);
                     let (from, to) = (*index, *index + 1);
                     let expected = PI * radius / ctl.v_max_mps.min(0.8 * ctl.w_max_radps * radius);
                     mode = Mode::Turn {
@@ -605,6 +644,7 @@ pub fn simulate_into(
                         dir,
                         radius,
                         turned: 0.0,
+                        target,
                         elapsed: 0.0,
                         expected,
                     };
@@ -612,10 +652,21 @@ pub fn simulate_into(
                 }
             }
             Mode::Turn {
-                to, dir, turned, ..
+                to,
+                dir,
+                turned,
+                target,
+                ..
             } => {
                 *turned += odo_motion.2;
-                if *dir * *turned >= PI {
+                let done = match *target {
+                    Some(h) => {
+                        *dir * *turned >= PI / 2.0
+                            && *dir * crate::grove::wrap_angle(h - odo[2]) <= 0.0
+                    }
+                    None => *dir * *turned >= PI,
+                };
+                if done {
                     let to = *to;
                     mode = Mode::Corridor {
                         index: to,
@@ -623,6 +674,7 @@ pub fn simulate_into(
                     };
                     pivot = None;
                     lost_for = 0.0;
+                    corridor_dir = (0.0, 0.0, 0);
                 }
             }
         }
