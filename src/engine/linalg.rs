@@ -33,6 +33,9 @@ const MAX_REFINE: usize = 10;
 const REFINE_TOL: f64 = 1e-14;
 /// Accept a refined solution that misses `REFINE_TOL` if it is within this (else use LU).
 const ACCEPT_TOL: f64 = 1e-10;
+/// GMRES (after stalled refinement): Krylov dimension and restarts.
+const GMRES_DIM: usize = 40;
+const GMRES_RESTARTS: usize = 3;
 
 /// What happened in one solve.
 #[derive(Debug, Clone, Copy, Default)]
@@ -350,6 +353,16 @@ impl SymSystem {
                 }
                 steps += 1;
             }
+            if rel.is_finite() && rel > REFINE_TOL {
+                // Refinement stalls when the regularised pivots perturb the factor too much:
+                // GMRES preconditioned by the factor converges in a few more solves.
+                let (xg, rel_g, it) = self.gmres(&bs, &x, bnorm, &mut mem);
+                steps += it;
+                if rel_g < rel {
+                    x.copy_from_slice(&xg);
+                    rel = rel_g;
+                }
+            }
             info.refinements += steps;
             if (rel.is_nan() || rel > ACCEPT_TOL)
                 && let Some(lu) = self.lu()
@@ -381,6 +394,118 @@ impl SymSystem {
             }
         }
         Ok(info)
+    }
+}
+
+impl SymSystem {
+    /// Right-preconditioned restarted GMRES on the equilibrated system from `x0`, with the
+    /// regularised factor as preconditioner. Returns `(x, relative residual, solves)`.
+    fn gmres(
+        &self,
+        bs: &[f64],
+        x0: &[f64],
+        bnorm: f64,
+        mem: &mut MemBuffer,
+    ) -> (Vec<f64>, f64, usize) {
+        let n = self.dim;
+        let mut x = x0.to_vec();
+        let mut kx = vec![0.0; n];
+        let mut solves = 0;
+        let rel_of = |x: &[f64], kx: &mut Vec<f64>| {
+            self.matvec_scaled(x, kx);
+            let r: Vec<f64> = (0..n).map(|i| bs[i] - kx[i]).collect();
+            let denom = bnorm + self.norm_inf * inf_norm(x);
+            let rel = if denom > 0.0 {
+                inf_norm(&r) / denom
+            } else {
+                0.0
+            };
+            (r, rel)
+        };
+        let (mut r, mut rel) = rel_of(&x, &mut kx);
+        for _restart in 0..GMRES_RESTARTS {
+            if !rel.is_finite() || rel <= REFINE_TOL {
+                break;
+            }
+            let beta = r.iter().map(|v| v * v).sum::<f64>().sqrt();
+            if beta == 0.0 {
+                break;
+            }
+            let mut v: Vec<Vec<f64>> = vec![r.iter().map(|a| a / beta).collect()];
+            let mut h: Vec<Vec<f64>> = Vec::new();
+            let (mut cs, mut sn): (Vec<f64>, Vec<f64>) = (Vec::new(), Vec::new());
+            let mut g = vec![beta];
+            let mut z = vec![0.0; n];
+            let mut w = vec![0.0; n];
+            for j in 0..GMRES_DIM {
+                z.copy_from_slice(&v[j]);
+                self.ldlt_solve(MatMut::from_column_major_slice_mut(&mut z, n, 1), mem);
+                solves += 1;
+                self.matvec_scaled(&z, &mut w);
+                let mut hj = vec![0.0; j + 2];
+                for (i, vi) in v.iter().enumerate() {
+                    let d: f64 = vi.iter().zip(&w).map(|(a, b)| a * b).sum();
+                    hj[i] = d;
+                    for k in 0..n {
+                        w[k] -= d * vi[k];
+                    }
+                }
+                let wn = w.iter().map(|a| a * a).sum::<f64>().sqrt();
+                hj[j + 1] = wn;
+                for i in 0..j {
+                    let t = cs[i] * hj[i] + sn[i] * hj[i + 1];
+                    hj[i + 1] = -sn[i] * hj[i] + cs[i] * hj[i + 1];
+                    hj[i] = t;
+                }
+                let d = hj[j].hypot(hj[j + 1]);
+                let (c, s) = if d == 0.0 {
+                    (1.0, 0.0)
+                } else {
+                    (hj[j] / d, hj[j + 1] / d)
+                };
+                hj[j] = d;
+                hj[j + 1] = 0.0;
+                cs.push(c);
+                sn.push(s);
+                let gj = g[j];
+                g[j] = c * gj;
+                g.push(-s * gj);
+                h.push(hj);
+                let done =
+                    g[j + 1].abs() <= 0.1 * REFINE_TOL * (bnorm + self.norm_inf * inf_norm(&x));
+                if wn == 0.0 || done || j + 1 == GMRES_DIM {
+                    break;
+                }
+                v.push(w.iter().map(|a| a / wn).collect());
+            }
+            // Back substitution and update x += M^-1 V y.
+            let kdim = h.len();
+            let mut y = vec![0.0; kdim];
+            for i in (0..kdim).rev() {
+                let mut t = g[i];
+                for k in i + 1..kdim {
+                    t -= h[k][i] * y[k];
+                }
+                y[i] = if h[i][i] != 0.0 { t / h[i][i] } else { 0.0 };
+            }
+            z.fill(0.0);
+            for (k, yk) in y.iter().enumerate() {
+                for i in 0..n {
+                    z[i] += yk * v[k][i];
+                }
+            }
+            self.ldlt_solve(MatMut::from_column_major_slice_mut(&mut z, n, 1), mem);
+            solves += 1;
+            let xn: Vec<f64> = (0..n).map(|i| x[i] + z[i]).collect();
+            let (rn, reln) = rel_of(&xn, &mut kx);
+            if reln.is_nan() || reln >= rel {
+                break;
+            }
+            x = xn;
+            r = rn;
+            rel = reln;
+        }
+        (x, rel, solves)
     }
 }
 
