@@ -375,7 +375,7 @@ where
     let mut factored_at_x = false;
     let mut obj;
 
-    for k in 0..=settings.max_iterations {
+    'outer: for k in 0..=settings.max_iterations {
         iterations = k;
         let t = Instant::now();
         if let Err(bi) = ev.jacobian(&x, &mut res, &mut jac) {
@@ -412,7 +412,14 @@ where
                 // The reduced form has a zero free block; when its factorisation breaks down or
                 // needs LU, switch to the (augmented, stable) full form for good.
                 Err(_) if reduced => {}
-                Err(e) => return Err(e),
+                // A numeric breakdown of the full form is a status, never an error.
+                Err(_) => {
+                    status = Status::Stalled {
+                        constraint_violation: inf_norm(&res),
+                    };
+                    factored_at_x = false;
+                    break 'outer;
+                }
                 Ok(si) => {
                     tm.refinements += si.refinements;
                     tm.lu_fallbacks += usize::from(si.used_lu);
