@@ -30,7 +30,10 @@ pub enum KktStrategy {
 pub struct Settings {
     /// Maximum number of SQP iterations. Default 50.
     pub max_iterations: usize,
-    /// Tolerance on the infinity norm of the constraint residuals. Default 1e-10.
+    /// Tolerance on the constraint residuals. Default 1e-10. A row passes when
+    /// `|c_i| <= max(feasibility_tol, 1e-13 * sum_j |J_ij x_j|)`: absolute for well-scaled
+    /// problems, relative to the magnitude of the linearised terms when round-off makes the
+    /// absolute tolerance unreachable (e.g. coordinates of 1e6 m).
     pub feasibility_tol: f64,
     /// Tolerance on the scaled stationarity residual. Default 1e-8.
     pub stationarity_tol: f64,

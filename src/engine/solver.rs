@@ -238,6 +238,35 @@ impl Evaluator<'_> {
     }
 }
 
+/// Feasibility test: row i passes when `|c_i| <= max(tol, FEAS_FLOOR * sum_j |J_ij x_j|)`, i.e.
+/// the absolute tolerance, or the round-off floor of the terms of the linearised residual
+/// when that is larger (coordinates of 1e6 m). For well-scaled problems it is `|c|_inf <= tol`.
+fn feasible(s: &Structure, jac: &[f64], x: &[f64], res: &[f64], tol: f64) -> bool {
+    for bi in 0..s.num_blocks() {
+        let vars = &s.bvars[s.var_ptr[bi]..s.var_ptr[bi + 1]];
+        let k = vars.len();
+        for i in 0..(s.row_ptr[bi + 1] - s.row_ptr[bi]) {
+            let c = res[s.row_ptr[bi] + i].abs();
+            if c <= tol {
+                continue;
+            }
+            let row = &jac[s.jac_ptr[bi] + i * k..s.jac_ptr[bi] + (i + 1) * k];
+            let mag: f64 = row
+                .iter()
+                .zip(vars)
+                .map(|(a, &v)| (a * x[v as usize]).abs())
+                .sum();
+            if c.is_nan() || c > FEAS_FLOOR * mag {
+                return false;
+            }
+        }
+    }
+    true
+}
+
+/// Relative round-off floor of the feasibility test (about 450 ulp).
+const FEAS_FLOOR: f64 = 1e-13;
+
 fn inf_norm(v: &[f64]) -> f64 {
     v.iter().fold(0.0f64, |m, x| m.max(x.abs()))
 }
@@ -449,7 +478,9 @@ where
             break;
         }
         let step_norm = inf_norm(&dm).max(inf_norm(&df));
-        if viol <= settings.feasibility_tol && stat <= settings.stationarity_tol {
+        if feasible(&s, &jac, &x, &res, settings.feasibility_tol)
+            && stat <= settings.stationarity_tol
+        {
             lambda.copy_from_slice(&lam_new);
             status = Status::Converged;
             let info = IterationInfo {
@@ -566,7 +597,9 @@ where
             stat = stationarity(&s, &jac, &r, &lambda);
         }
     }
-    let optimal = viol <= settings.feasibility_tol && stat <= settings.stationarity_tol;
+    let optimal = stat <= settings.stationarity_tol
+        && (viol <= settings.feasibility_tol
+            || factored_at_x && feasible(&s, &jac, &x, &res, settings.feasibility_tol));
 
     // Linearisation at the optimum (Gauss-Newton) for statistics and covariances.
     let mut linearization = None;
