@@ -41,11 +41,12 @@ fn missing_tree_is_removed_from_the_map_and_reported() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
-/// The paper's Section 6.1 and 6.2 figures, over three seeds. Ignored in the default run: the
-/// whole-grove adjustment of the 10 x 30 grove currently takes minutes (see the README);
-/// run with `cargo test --release --test map_end_to_end -- --ignored`.
+/// The paper's Section 6.1 and 6.2 figures, over three seeds. KNOWN FAILURE, kept visible and
+/// ignored in the default run: the all-trees figures are beaten (global 2.60 / 6.34 cm against
+/// 4.30 / 11.67 cm, seed 1) but the extremal-tree thresholds are not (2.31 / 5.51 cm against
+/// 1.30 / 2.61 cm). Run with `cargo test --release --test map_end_to_end -- --ignored`.
 #[test]
-#[ignore = "slow: the global adjustment of 10 x 30 takes minutes at present"]
+#[ignore = "known failure: extremal-tree accuracy does not reach the paper yet"]
 fn paper_experiences_are_at_least_as_accurate_as_the_paper() {
     for seed in 1..=3 {
         let grove = generate_grove(&GrovePreset::PaperRegular.spec(), seed).unwrap();
