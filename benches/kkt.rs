@@ -7,11 +7,8 @@
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use olivar::engine;
-use olivar::grove::{
-    CorridorObs, Formulation, Obs, Point, ReducedSettings, ReducedStatus, corridor,
-    corridor_obs_exact, solve_reduced,
-};
-use std::f64::consts::PI;
+use olivar::grove::synth::noisy_corridor;
+use olivar::grove::{Formulation, ReducedSettings, ReducedStatus, corridor, solve_reduced};
 use std::hint::black_box;
 
 const SIZES: [usize; 6] = [10, 30, 100, 300, 1000, 3000];
@@ -28,53 +25,11 @@ fn limit(variant: &str) -> usize {
     }
 }
 
-struct Normal(u64);
-impl Normal {
-    fn uniform(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn sample(&mut self) -> f64 {
-        let u1 = self.uniform().max(1e-300);
-        (-2.0 * u1.ln()).sqrt() * (2.0 * PI * self.uniform()).cos()
-    }
-}
-
-/// A near-regular 6 x 4 m corridor (trees jittered by 5 cm) measured with 1 mrad / 1 cm noise.
-fn corridor(n: usize) -> (CorridorObs, Point, Point) {
-    let mut rng = Normal(n as u64);
-    let mut j = || 0.05 * (2.0 * rng.uniform() - 1.0);
-    let p: Vec<Point> = (0..=n).map(|k| [j(), 4.0 * k as f64 + j()]).collect();
-    let q: Vec<Point> = (0..=n).map(|k| [6.0 + j(), 4.0 * k as f64 + j()]).collect();
-    let mut obs = corridor_obs_exact(&p, &q, 1e-6, 1e-4).unwrap();
-    let mut jolt = |o: &mut Obs| o.mean += o.var.sqrt() * rng.sample();
-    jolt(&mut obs.ell0);
-    for c in &mut obs.cells {
-        for o in [
-            &mut c.alpha,
-            &mut c.beta,
-            &mut c.gamma,
-            &mut c.vartheta,
-            &mut c.varsigma,
-            &mut c.d1,
-            &mut c.d2,
-            &mut c.delta,
-            &mut c.ell,
-        ] {
-            jolt(o);
-        }
-    }
-    (obs, p[0], p[n])
-}
-
 fn corridor_kkt(c: &mut Criterion) {
     let mut group = c.benchmark_group("corridor_horizontal");
     group.sample_size(10);
     for &n in &SIZES {
-        let (obs, p0, pn) = corridor(n);
+        let (obs, p0, pn) = noisy_corridor(n, n as u64).unwrap();
         if n <= limit("reduced") {
             let settings = ReducedSettings::default();
             let check = solve_reduced(&obs, p0, pn, &settings).unwrap();

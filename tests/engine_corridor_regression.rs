@@ -5,51 +5,8 @@
 
 use olivar::engine::{self, KktStrategy, Settings, Status};
 use olivar::grove::corridor::{Formulation, horizontal, vertical};
-use olivar::grove::{CorridorObs, Obs, Point, corridor_obs_exact};
-use std::f64::consts::PI;
-
-/// SplitMix64 + Box-Muller (the generator of `benches/kkt.rs`).
-struct Normal(u64);
-impl Normal {
-    fn uniform(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn sample(&mut self) -> f64 {
-        let u1 = self.uniform().max(1e-300);
-        (-2.0 * u1.ln()).sqrt() * (2.0 * PI * self.uniform()).cos()
-    }
-}
-
-/// The bench's noisy near-regular 6 x 4 m corridor of `n` cells (1 mrad / 1 cm noise).
-fn noisy(n: usize) -> (CorridorObs, Point, Point) {
-    let mut rng = Normal(n as u64);
-    let mut j = || 0.05 * (2.0 * rng.uniform() - 1.0);
-    let p: Vec<Point> = (0..=n).map(|k| [j(), 4.0 * k as f64 + j()]).collect();
-    let q: Vec<Point> = (0..=n).map(|k| [6.0 + j(), 4.0 * k as f64 + j()]).collect();
-    let mut obs = corridor_obs_exact(&p, &q, 1e-6, 1e-4).unwrap();
-    let mut jolt = |o: &mut Obs| o.mean += o.var.sqrt() * rng.sample();
-    jolt(&mut obs.ell0);
-    for c in &mut obs.cells {
-        for o in [
-            &mut c.alpha,
-            &mut c.beta,
-            &mut c.gamma,
-            &mut c.vartheta,
-            &mut c.varsigma,
-            &mut c.d1,
-            &mut c.d2,
-            &mut c.delta,
-            &mut c.ell,
-        ] {
-            jolt(o);
-        }
-    }
-    (obs, p[0], p[n])
-}
+use olivar::grove::corridor_obs_exact;
+use olivar::grove::synth::noisy_corridor;
 
 /// Regression: at N = 300 the regularised LDL^T of the full form was too inaccurate for
 /// iterative refinement (it stalled, the LU fallback did not help), the Gauss-Newton steps
@@ -58,7 +15,7 @@ fn noisy(n: usize) -> (CorridorObs, Point, Point) {
 #[test]
 fn lifted_noisy_corridor_300_converges() {
     let n = 300;
-    let (obs, p0, pn) = noisy(n);
+    let (obs, p0, pn) = noisy_corridor(n, n as u64).unwrap();
     let h = horizontal(&obs, p0, pn, Formulation::Lifted).unwrap();
     let settings = Settings {
         statistics: false,

@@ -354,6 +354,48 @@ pub fn initial_positions(ms: &MeasurementSet, corners: &CornerTrees) -> Vec<Poin
     }
 }
 
+/// SplitMix64 uniforms and Box-Muller normals: a tiny generator independent of the rand crates,
+/// so that benchmarks and regression tests keep exactly the same data across dependency updates.
+struct SplitMix(u64);
+
+impl SplitMix {
+    fn uniform(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    fn normal(&mut self) -> f64 {
+        let u1 = self.uniform().max(1e-300);
+        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * self.uniform()).cos()
+    }
+}
+
+/// A noisy near-regular corridor of `n` cells: 6 m rungs, 4 m tree spacing, every tree
+/// displaced by up to 5 cm, measured with 1 mrad (angles) and 1 cm (lengths) Gaussian noise,
+/// reproducible from `seed`. Returns the measurements and the known ends `p_0`, `p_N`
+/// (the workload of the corridor benchmarks and regression tests).
+pub fn noisy_corridor(n: usize, seed: u64) -> Result<(CorridorObs, Point, Point), Error> {
+    let mut rng = SplitMix(seed);
+    let mut jitter = || 0.05 * (2.0 * rng.uniform() - 1.0);
+    let p: Vec<Point> = (0..=n)
+        .map(|k| [jitter(), 4.0 * k as f64 + jitter()])
+        .collect();
+    let q: Vec<Point> = (0..=n)
+        .map(|k| [6.0 + jitter(), 4.0 * k as f64 + jitter()])
+        .collect();
+    let mut obs = corridor_obs_exact(&p, &q, 1e-6, 1e-4)?;
+    obs.ell0.mean += obs.ell0.var.sqrt() * rng.normal();
+    for c in &mut obs.cells {
+        for o in c.quantities_mut() {
+            o.mean += o.var.sqrt() * rng.normal();
+        }
+    }
+    Ok((obs, p[0], p[n]))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

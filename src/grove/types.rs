@@ -109,6 +109,24 @@ pub struct CellObs {
     pub ell: Obs,
 }
 
+impl CellObs {
+    /// The nine quantities, mutably, in the order alpha, beta, gamma, vartheta, varsigma, d1,
+    /// d2, delta, ell.
+    pub fn quantities_mut(&mut self) -> [&mut Obs; 9] {
+        [
+            &mut self.alpha,
+            &mut self.beta,
+            &mut self.gamma,
+            &mut self.vartheta,
+            &mut self.varsigma,
+            &mut self.d1,
+            &mut self.d2,
+            &mut self.delta,
+            &mut self.ell,
+        ]
+    }
+}
+
 /// The measurements of one corridor: the base rung ell_0 and cells 1..=N.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CorridorObs {
