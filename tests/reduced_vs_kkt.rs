@@ -52,17 +52,7 @@ fn case(
     let mut jolt = |o: &mut Obs| o.mean += noise * o.var.sqrt() * rng.sample();
     jolt(&mut obs.ell0);
     for c in &mut obs.cells {
-        for o in [
-            &mut c.alpha,
-            &mut c.beta,
-            &mut c.gamma,
-            &mut c.vartheta,
-            &mut c.varsigma,
-            &mut c.d1,
-            &mut c.d2,
-            &mut c.delta,
-            &mut c.ell,
-        ] {
+        for o in c.quantities_mut() {
             jolt(o);
         }
     }
