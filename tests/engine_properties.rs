@@ -76,14 +76,12 @@ fn circle_fit(angles: &[f64], noise: &[f64], r0: f64) -> (Problem, Vec<VarId>) {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(24))]
+    #![proptest_config(ProptestConfig::with_cases(48))]
 
-    // KNOWN FAILURE, kept visible: on some generated circle fits one Gauss-Newton mode ends
-    // `MaxIterations` with stationarity hovering just above `stationarity_tol` (Gauss-Newton
-    // converges only linearly when the multipliers are nonzero, and the stopping test has no
-    // scale-aware floor yet). Run with `cargo test -- --ignored`; see the session note.
+    // Regression: near the optimum the merit function's predicted decrease falls below its
+    // round-off noise; the line search used to reject the full step there, and Gauss-Newton then
+    // ended MaxIterations with stationarity just above tolerance.
     #[test]
-    #[ignore = "known engine bug: Gauss-Newton stationarity stalls just above tolerance"]
     fn circle_fits_converge_and_hessian_modes_agree(
         raw in proptest::collection::vec(0.0f64..1.0, 6..20),
         noise in proptest::collection::vec(-0.05f64..0.05, 40),

@@ -264,6 +264,9 @@ fn feasible(s: &Structure, jac: &[f64], x: &[f64], res: &[f64], tol: f64) -> boo
     true
 }
 
+/// Relative round-off noise allowed in the merit function's sufficient-decrease test.
+const PHI_NOISE: f64 = 1e-13;
+
 /// Relative round-off floor of the feasibility test (about 450 ulp).
 const FEAS_FLOOR: f64 = 1e-13;
 
@@ -522,9 +525,11 @@ where
             if ok {
                 let ot = objective(&s, &xt, &mut rt);
                 let phit = 0.5 * ot + rho * res_t.iter().map(|v| v.abs()).sum::<f64>();
-                if phit <= phi0 + 1e-4 * alpha * dphi
-                    || (phit - phi0).abs() <= 1e-15 * phi0.abs().max(1e-300) && dphi >= -1e-300
-                {
+                // Armijo, with the round-off noise of evaluating phi allowed for: near the
+                // optimum the predicted decrease falls below it, and a plain comparison then
+                // rejects a good step on noise alone (the step length collapses, stationarity
+                // stays just above tolerance and the run ends MaxIterations).
+                if phit <= phi0 + 1e-4 * alpha * dphi + PHI_NOISE * phi0.abs() {
                     accepted = true;
                     break;
                 }
