@@ -3,7 +3,7 @@
 //! break down (a non-finite pivot from the zero free-variable block); the engine must now
 //! switch to the augmented full form by itself, for every strategy and formulation.
 
-use olivar::engine::{self, KktStrategy, Settings, Status};
+use olivar::engine::{self, HessianMode, KktStrategy, Settings, Status};
 use olivar::grove::corridor::{Formulation, horizontal, vertical};
 use olivar::grove::corridor_obs_exact;
 use olivar::grove::synth::noisy_corridor;
@@ -24,6 +24,32 @@ fn lifted_noisy_corridor_300_converges() {
     let s = engine::solve(&h.problem, &settings).unwrap();
     assert_eq!(s.status, Status::Converged, "{:?}", s.status);
     assert!(s.constraint_violation <= 1e-10);
+}
+
+/// Regression: on a 1000-cell lifted corridor Gauss-Newton converges linearly at ~3 % per
+/// step (the alignment constraint's multiplier times the curvature of the rotation over a
+/// 6 km chain is close to the weight); `HessianMode::Auto` detects the slow contraction and
+/// switches to the exact Hessian, which converges within a few more iterations.
+#[test]
+fn lifted_noisy_corridor_1000_converges_with_the_auto_hessian() {
+    let n = 1000;
+    let (obs, p0, pn) = noisy_corridor(n, n as u64).unwrap();
+    let h = horizontal(&obs, p0, pn, Formulation::Lifted).unwrap();
+    let run = |hessian| {
+        let settings = Settings {
+            statistics: false,
+            hessian,
+            max_iterations: 14,
+            ..Settings::default()
+        };
+        engine::solve(&h.problem, &settings).unwrap()
+    };
+    let auto = run(HessianMode::Auto);
+    assert_eq!(auto.status, Status::Converged, "{:?}", auto.status);
+    assert!(auto.constraint_violation <= 1e-10);
+    assert!(auto.timings.hessian_switch.is_some());
+    let gn = run(HessianMode::GaussNewton);
+    assert_eq!(gn.status, Status::MaxIterations, "{:?}", gn.status);
 }
 
 fn irregular(n: usize) -> (Vec<[f64; 2]>, Vec<[f64; 2]>) {

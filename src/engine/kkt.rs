@@ -16,6 +16,10 @@
 //!   adjustment. Its size is `free + rows`, but `J_m V J_m^T` couples every pair of rows that
 //!   read a common measured variable, so it fills in when measured variables are read by many
 //!   blocks (the "inline" formulations).
+//! * **Normal** (Gauss-Newton when every group of rows sharing measured variables is small,
+//!   e.g. observation equations): the multipliers are eliminated as well, leaving the
+//!   positive definite normal matrix `S = J_f^T (J_m V J_m^T)^{-1} J_f` in the free variables
+//!   only (see [`super::normal`]).
 //! * **Full**: `[[H, J^T], [J, 0]]` in (measured, free, multipliers); `H = W` (Gauss-Newton) or
 //!   `W + sum lambda_k Hess c_k` (exact Hessian, which always uses this form).
 //!
@@ -23,6 +27,7 @@
 //! matrix is computed once ([`SymSystem::new`]) and values are refilled per iteration.
 
 use super::linalg::{SolveInfo, SymSystem};
+use super::normal::Groups;
 use super::{Error, Problem, VarKind};
 
 /// Not a column of the system (fixed variable).
@@ -32,6 +37,7 @@ pub(crate) const NONE: u32 = u32::MAX;
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum Form {
     Reduced,
+    Normal,
     Full { hessian: bool },
 }
 
@@ -162,8 +168,8 @@ impl Structure {
     fn col(&self, v: u32, form: Form) -> u32 {
         match (self.roles[v as usize], form) {
             (Role::Fixed, _) => NONE,
-            (Role::Measured(_), Form::Reduced) => NONE,
-            (Role::Free(f), Form::Reduced) => f,
+            (Role::Measured(_), Form::Reduced | Form::Normal) => NONE,
+            (Role::Free(f), Form::Reduced | Form::Normal) => f,
             (Role::Measured(m), Form::Full { .. }) => m,
             (Role::Free(f), Form::Full { .. }) => self.measured.len() as u32 + f,
         }
@@ -185,13 +191,19 @@ pub(crate) struct Kkt {
     /// equivalent system whose (1,1) block is positive definite for a well-posed problem, so
     /// the LDL^T is stable in any elimination order. Set by [`Kkt::fill`].
     rho: f64,
+    /// Normal form: the row groups and their dense `Q_g` factors (refilled per iteration).
+    groups: Option<Groups>,
+    factors: Vec<f64>,
 }
 
 impl Kkt {
     pub(crate) fn new(s: &Structure, form: Form) -> Result<Self, Error> {
+        if form == Form::Normal {
+            return Self::new_normal(s);
+        }
         let m = s.num_rows();
         let nv = match form {
-            Form::Reduced => s.free.len(),
+            Form::Reduced | Form::Normal => s.free.len(),
             Form::Full { .. } => s.measured.len() + s.free.len(),
         };
         let dim = nv + m;
@@ -216,6 +228,7 @@ impl Kkt {
         }
         let mut hess_pairs = Vec::new();
         match form {
+            Form::Normal => {}
             Form::Reduced => {
                 for im in 0..s.measured.len() {
                     let l = &s.mt[s.mt_ptr[im]..s.mt_ptr[im + 1]];
@@ -252,13 +265,58 @@ impl Kkt {
             jac_list,
             hess_pairs,
             rho: 0.0,
+            groups: None,
+            factors: Vec::new(),
         })
     }
 
+    /// The normal form: a positive definite system in the free variables only.
+    fn new_normal(s: &Structure) -> Result<Self, Error> {
+        let groups = Groups::new(s).ok_or_else(|| {
+            Error::Factorization(
+                "the normal KKT form needs every constraint row to read a measured variable, \
+                 small groups of rows sharing measured variables, and free variables"
+                    .into(),
+            )
+        })?;
+        let nf = s.free.len();
+        let mut entries: Vec<(u32, u32)> = (0..nf as u32).map(|i| (i, i)).collect();
+        groups.pattern(&mut entries);
+        let (sys, slots) = SymSystem::new(nf, &entries, vec![1; nf])?;
+        let factors = vec![0.0; groups.factors_len()];
+        Ok(Self {
+            form: Form::Normal,
+            sys,
+            slots,
+            nv: nf,
+            jac_list: Vec::new(),
+            hess_pairs: Vec::new(),
+            rho: 0.0,
+            groups: Some(groups),
+            factors,
+        })
+    }
+
+    /// Whether the normal form applies to a structure.
+    pub(crate) fn normal_applies(s: &Structure) -> bool {
+        Groups::new(s).is_some()
+    }
+
     /// Refill the values: Jacobian `jac`; for the exact Hessian, per-block Hessians `hess`
-    /// (row-major `k x k` per block at `hess_ptr[b]`).
-    pub(crate) fn fill(&mut self, s: &Structure, jac: &[f64], hess: Option<(&[f64], &[usize])>) {
+    /// (row-major `k x k` per block at `hess_ptr[b]`). Fails only in the normal form, when a
+    /// group of rows is dependent in its measured variables at this point.
+    pub(crate) fn fill(
+        &mut self,
+        s: &Structure,
+        jac: &[f64],
+        hess: Option<(&[f64], &[usize])>,
+    ) -> Result<(), Error> {
         let nv = self.nv;
+        if let Some(groups) = &self.groups {
+            let vals = self.sys.values_mut();
+            vals.fill(0.0);
+            return groups.fill(s, jac, &mut self.factors, vals, &self.slots[nv..]);
+        }
         if let Form::Full { .. } = self.form {
             // rho ~ (largest weight) / (largest squared row norm of J), or 1/|J|^2 without
             // weights, so that rho J^T J is on the scale of W.
@@ -296,6 +354,7 @@ impl Kkt {
             e += 1;
         }
         match self.form {
+            Form::Normal => {}
             Form::Reduced => {
                 for im in 0..s.measured.len() {
                     let l = &s.mt[s.mt_ptr[im]..s.mt_ptr[im + 1]];
@@ -328,26 +387,29 @@ impl Kkt {
                 }
             }
         }
+        Ok(())
     }
 
     /// Solve for the Newton-KKT step. `r = x_m - z`, `c` residuals. Returns
     /// `(dx_m, dx_f, lambda)` in `out_m`, `out_f`, `out_l`.
     #[allow(clippy::too_many_arguments)]
+    /// With `stale`, the system's factor is of earlier values ([`SymSystem::refresh`]) and the
+    /// solve only refines with it, failing rather than falling back to GMRES or LU.
     pub(crate) fn step(
         &self,
         s: &Structure,
         jac: &[f64],
         r: &[f64],
         c: &[f64],
-        out_m: &mut [f64],
-        out_f: &mut [f64],
-        out_l: &mut [f64],
+        out: (&mut [f64], &mut [f64], &mut [f64]),
+        stale: bool,
     ) -> Result<SolveInfo, Error> {
+        let (out_m, out_f, out_l) = out;
         let nm = s.measured.len();
         let mut a_m: Vec<f64> = (0..nm).map(|i| -r[i] / s.var[i]).collect();
         let a_f = vec![0.0; s.free.len()];
         let mut b: Vec<f64> = c.iter().map(|v| -v).collect();
-        let info = self.apply(s, jac, &mut a_m, &a_f, &mut b, out_m, out_f, out_l)?;
+        let info = self.apply_with(s, jac, &mut a_m, &a_f, &mut b, out_m, out_f, out_l, stale)?;
         a_m.clear();
         Ok(info)
     }
@@ -366,11 +428,57 @@ impl Kkt {
         out_f: &mut [f64],
         out_l: &mut [f64],
     ) -> Result<SolveInfo, Error> {
+        self.apply_with(s, jac, a_m, a_f, b, out_m, out_f, out_l, false)
+    }
+
+    /// [`Kkt::apply`], with `stale` as in [`Kkt::step`].
+    #[allow(clippy::too_many_arguments)]
+    fn apply_with(
+        &self,
+        s: &Structure,
+        jac: &[f64],
+        a_m: &mut [f64],
+        a_f: &[f64],
+        b: &mut [f64],
+        out_m: &mut [f64],
+        out_f: &mut [f64],
+        out_l: &mut [f64],
+        stale: bool,
+    ) -> Result<SolveInfo, Error> {
+        let solve = |rhs: &mut [f64]| {
+            if stale {
+                self.sys.solve_stale(rhs)
+            } else {
+                self.sys.solve(rhs, 1)
+            }
+        };
         let nm = s.measured.len();
         let nf = s.free.len();
         let m = s.num_rows();
         let mut rhs = vec![0.0; self.sys.dim()];
         match self.form {
+            Form::Normal => {
+                let Some(groups) = &self.groups else {
+                    return Err(Error::Factorization("normal form without groups".into()));
+                };
+                // b' = b - J_m V a_m
+                for im in 0..nm {
+                    let va = s.var[im] * a_m[im];
+                    if va != 0.0 {
+                        for &(row, ji) in &s.mt[s.mt_ptr[im]..s.mt_ptr[im + 1]] {
+                            b[row as usize] -= jac[ji as usize] * va;
+                        }
+                    }
+                }
+                // S x_f = a_f + J_f^T Q^{-1} b'
+                rhs.copy_from_slice(a_f);
+                groups.add_jft_qinv(jac, &self.factors, b, &mut rhs);
+                let info = solve(&mut rhs)?;
+                out_f.copy_from_slice(&rhs);
+                groups.multipliers(jac, &self.factors, out_f, b, out_l);
+                dx_measured(s, jac, a_m, out_l, out_m);
+                Ok(info)
+            }
             Form::Reduced => {
                 // rhs = [a_f; b - J_m V a_m]
                 rhs[..nf].copy_from_slice(a_f);
@@ -383,17 +491,10 @@ impl Kkt {
                     }
                 }
                 rhs[nf..].copy_from_slice(b);
-                let info = self.sys.solve(&mut rhs, 1)?;
+                let info = solve(&mut rhs)?;
                 out_f.copy_from_slice(&rhs[..nf]);
                 out_l.copy_from_slice(&rhs[nf..]);
-                // dx_m = V (a_m - J_m^T lambda)
-                for im in 0..nm {
-                    let mut jtl = 0.0;
-                    for &(row, ji) in &s.mt[s.mt_ptr[im]..s.mt_ptr[im + 1]] {
-                        jtl += jac[ji as usize] * out_l[row as usize];
-                    }
-                    out_m[im] = s.var[im] * (a_m[im] - jtl);
-                }
+                dx_measured(s, jac, a_m, out_l, out_m);
                 Ok(info)
             }
             Form::Full { .. } => {
@@ -419,13 +520,24 @@ impl Kkt {
                         }
                     }
                 }
-                let info = self.sys.solve(&mut rhs, 1)?;
+                let info = solve(&mut rhs)?;
                 out_m.copy_from_slice(&rhs[..nm]);
                 out_f.copy_from_slice(&rhs[nm..nm + nf]);
                 out_l.copy_from_slice(&rhs[nm + nf..nm + nf + m]);
                 Ok(info)
             }
         }
+    }
+}
+
+/// `dx_m = V (a_m - J_m^T lambda)`.
+fn dx_measured(s: &Structure, jac: &[f64], a_m: &[f64], lambda: &[f64], out_m: &mut [f64]) {
+    for im in 0..s.measured.len() {
+        let mut jtl = 0.0;
+        for &(row, ji) in &s.mt[s.mt_ptr[im]..s.mt_ptr[im + 1]] {
+            jtl += jac[ji as usize] * lambda[row as usize];
+        }
+        out_m[im] = s.var[im] * (a_m[im] - jtl);
     }
 }
 
@@ -498,8 +610,86 @@ mod tests {
         d
     }
 
+    /// Observation-type block over `[m_a, m_b, m_c, f]`: two rows, three measured variables.
+    struct Obs2(f64);
+    impl Block for Obs2 {
+        fn residuals(&self) -> usize {
+            2
+        }
+        fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+            out[0] = x[0] * x[1] * self.0 + x[3].sin() + x[2];
+            out[1] = x[0] - x[3] * x[3] + x[1] * 0.5 - x[2] * 0.3;
+        }
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(32))]
+        /// The normal form's step (multipliers eliminated group by group) equals the full
+        /// form's on random problems whose blocks share measured variables in chains.
+        #[test]
+        fn normal_form_step_matches_full_form(
+            nblocks in 2usize..7,
+            shares in proptest::collection::vec(proptest::bool::ANY, 7),
+            frees in proptest::collection::vec(0usize..3, 7),
+            x in proptest::collection::vec(0.3f64..1.5, 40),
+            rhs in proptest::collection::vec(-1.0f64..1.0, 40),
+        ) {
+            let mut p = Problem::new();
+            let nf = 3;
+            let f: Vec<_> = (0..nf).map(|i| p.free(format!("f{i}"), x[30 + i])).collect();
+            let mut prev_c = None;
+            let mut xi = 0;
+            let mut meas = || {
+                xi += 1;
+                xi
+            };
+            for bi in 0..nblocks {
+                let a = p.measured(format!("a{bi}"), x[meas()], 0.5 + 0.1 * bi as f64);
+                let b = p.measured(format!("b{bi}"), x[meas()], 0.7);
+                let c = match prev_c {
+                    Some(c) if shares[bi] => c,
+                    _ => p.measured(format!("c{bi}"), x[meas()], 0.9),
+                };
+                prev_c = Some(c);
+                // Every free variable is read at least once.
+                let fv = if bi < nf { f[bi] } else { f[frees[bi]] };
+                p.add_block(format!("o{bi}"), &[a, b, c, fv], Obs2(1.0 + bi as f64)).unwrap();
+            }
+            let s = Structure::new(&p);
+            prop_assume!(nblocks >= nf);
+            let groups = Groups::new(&s);
+            prop_assert!(groups.is_some());
+            let mut jac = vec![0.0; s.jac_ptr[s.num_blocks()]];
+            let vals: Vec<f64> = p.vars.iter().map(|v| match v.kind {
+                VarKind::Measured { obs, .. } => obs,
+                VarKind::Free { init } | VarKind::Fixed { value: init } => init,
+            }).collect();
+            for (bi, b) in p.blocks.iter().enumerate() {
+                let xb: Vec<f64> = b.vars.iter().map(|v| vals[v.0]).collect();
+                let mut r = vec![0.0; 2];
+                b.block.jacobian(&xb, &mut r, &mut jac[s.jac_ptr[bi]..s.jac_ptr[bi + 1]]);
+            }
+            let (nm, m) = (s.measured.len(), s.num_rows());
+            let mut out = Vec::new();
+            for form in [Form::Full { hessian: false }, Form::Normal, Form::Reduced] {
+                let mut k = Kkt::new(&s, form).unwrap();
+                k.fill(&s, &jac, None).unwrap();
+                k.sys.factor().unwrap();
+                let mut a_m: Vec<f64> = rhs[..nm].to_vec();
+                let a_f: Vec<f64> = rhs[nm..nm + nf].to_vec();
+                let mut b: Vec<f64> = rhs[20..20 + m].to_vec();
+                let (mut om, mut of, mut ol) = (vec![0.0; nm], vec![0.0; nf], vec![0.0; m]);
+                k.apply(&s, &jac, &mut a_m, &a_f, &mut b, &mut om, &mut of, &mut ol).unwrap();
+                out.push([om, of, ol].concat());
+            }
+            let scale = out[0].iter().fold(1.0f64, |a, v| a.max(v.abs()));
+            for o in &out[1..] {
+                for (u, v) in o.iter().zip(&out[0]) {
+                    prop_assert!((u - v).abs() <= 1e-9 * scale, "{u} vs {v}");
+                }
+            }
+        }
+
         #[test]
         fn assembly_matches_dense_reference(
             kinds in proptest::collection::vec(0u8..3, 6),
@@ -514,7 +704,7 @@ mod tests {
             let (nm, nf, m) = (s.measured.len(), s.free.len(), s.num_rows());
             // Full: [[W, 0, J_m^T], [0, 0, J_f^T], [J_m, J_f, 0]].
             let mut full = Kkt::new(&s, Form::Full { hessian: false }).unwrap();
-            full.fill(&s, &jac, None);
+            full.fill(&s, &jac, None).unwrap();
             let d = full.sys.to_dense();
             let nv = nm + nf;
             for a in 0..nv + m {
@@ -535,7 +725,7 @@ mod tests {
             }
             // Reduced: [[0, J_f^T], [J_f, -J_m V J_m^T]].
             let mut red = Kkt::new(&s, Form::Reduced).unwrap();
-            red.fill(&s, &jac, None);
+            red.fill(&s, &jac, None).unwrap();
             let d = red.sys.to_dense();
             for a in 0..nf + m {
                 for b in 0..nf + m {

@@ -31,6 +31,8 @@ const REG_EPS: f64 = 1e-11;
 const MAX_REFINE: usize = 10;
 /// Refinement target: `|r|_inf <= REFINE_TOL * (|b|_inf + |K|_inf |x|_inf)`.
 const REFINE_TOL: f64 = 1e-14;
+/// Iterative refinement with a stale factor (modified Newton): at most this many corrections.
+const STALE_REFINE: usize = 12;
 /// Accept a refined solution that misses `REFINE_TOL` if it is within this (else use LU).
 const ACCEPT_TOL: f64 = 1e-10;
 /// GMRES (after stalled refinement): Krylov dimension and restarts.
@@ -62,6 +64,10 @@ pub(crate) struct SymSystem {
     l_vals: Vec<f64>,
     norm_inf: f64,
     factored: bool,
+    /// `l_vals` holds a factor of some earlier values (see [`SymSystem::refresh`]).
+    has_factor: bool,
+    /// The factor is of earlier values than the current ones.
+    stale: bool,
     lu: OnceLock<Option<Lu<usize, f64>>>,
     par: Par,
 }
@@ -97,6 +103,8 @@ impl SymSystem {
                 l_vals,
                 norm_inf: 0.0,
                 factored: false,
+                has_factor: false,
+                stale: false,
                 lu: OnceLock::new(),
                 par: faer::get_global_parallelism(),
             },
@@ -128,6 +136,8 @@ impl SymSystem {
     /// Equilibrate and factor the current values.
     pub(crate) fn factor(&mut self) -> Result<(), Error> {
         self.lu = OnceLock::new();
+        self.factored = false;
+        self.has_factor = false;
         self.equilibrate();
         let a = SparseColMatRef::new(self.pattern.as_ref(), &self.scaled);
         let reg = LdltRegularization {
@@ -152,7 +162,104 @@ impl SymSystem {
             )
             .map_err(|e| Error::Factorization(format!("numeric LDL^T: {e:?}")))?;
         self.factored = true;
+        self.has_factor = true;
+        self.stale = false;
         Ok(())
+    }
+
+    /// Keep the last factor for the current values (a modified-Newton step): the values are
+    /// scaled with the last equilibration and solves refine against them with the old factor
+    /// as preconditioner. Returns false (and changes nothing) when there is no earlier factor.
+    pub(crate) fn refresh(&mut self) -> bool {
+        if !self.has_factor {
+            return false;
+        }
+        self.lu = OnceLock::new();
+        let cp = self.pattern.col_ptr();
+        let ri = self.pattern.row_idx();
+        let d = &self.scale;
+        let mut rows = vec![0.0f64; self.dim];
+        for j in 0..self.dim {
+            for p in cp[j]..cp[j + 1] {
+                let i = ri[p];
+                let v = d[i] * self.values[p] * d[j];
+                self.scaled[p] = v;
+                rows[i] += v.abs();
+                if i != j {
+                    rows[j] += v.abs();
+                }
+            }
+        }
+        self.norm_inf = rows.iter().copied().fold(0.0, f64::max);
+        self.factored = true;
+        self.stale = true;
+        true
+    }
+
+    /// Whether the factor is of earlier values (after [`SymSystem::refresh`]).
+    pub(crate) fn is_stale(&self) -> bool {
+        self.stale
+    }
+
+    /// Solve `K x = b` (one column) by iterative refinement with the (stale) factor only: fails
+    /// when `STALE_REFINE` corrections do not reach the refinement target, so that the
+    /// caller refactors instead (no GMRES, no LU).
+    pub(crate) fn solve_stale(&self, b: &mut [f64]) -> Result<SolveInfo, Error> {
+        if !self.factored {
+            return Err(Error::Factorization("solve before factorisation".into()));
+        }
+        let n = self.dim;
+        let mut mem = MemBuffer::new(self.symbolic.solve_in_place_scratch::<f64>(1, self.par));
+        let bs: Vec<f64> = (0..n).map(|i| self.scale[i] * b[i]).collect();
+        let mut x = bs.clone();
+        self.ldlt_solve(MatMut::from_column_major_slice_mut(&mut x, n, 1), &mut mem);
+        let (rel, steps) = self.refine(&bs, &mut x, STALE_REFINE, &mut mem);
+        if rel.is_nan() || rel > REFINE_TOL {
+            return Err(Error::Factorization(format!(
+                "stale factor: refinement reached {rel:e} in {steps} steps"
+            )));
+        }
+        for i in 0..n {
+            b[i] = self.scale[i] * x[i];
+        }
+        Ok(SolveInfo {
+            refinements: steps,
+            used_lu: false,
+            residual: rel,
+        })
+    }
+
+    /// Iterative refinement of `x` for the scaled system `K_s x = bs`, at most `max` correction
+    /// solves, stopping when the relative residual reaches `REFINE_TOL` or stops decreasing.
+    /// Returns the final relative residual and the number of corrections.
+    fn refine(&self, bs: &[f64], x: &mut [f64], max: usize, mem: &mut MemBuffer) -> (f64, usize) {
+        let n = self.dim;
+        let bnorm = inf_norm(bs);
+        let mut r = vec![0.0; n];
+        let mut kx = vec![0.0; n];
+        let mut best = f64::INFINITY;
+        let mut steps = 0;
+        loop {
+            self.matvec_scaled(x, &mut kx);
+            for i in 0..n {
+                r[i] = bs[i] - kx[i];
+            }
+            let denom = bnorm + self.norm_inf * inf_norm(x);
+            let rel = if denom > 0.0 {
+                inf_norm(&r) / denom
+            } else {
+                0.0
+            };
+            if !rel.is_finite() || rel <= REFINE_TOL || steps >= max || rel > 0.9 * best {
+                return (rel, steps);
+            }
+            best = rel;
+            self.ldlt_solve(MatMut::from_column_major_slice_mut(&mut r, n, 1), mem);
+            for i in 0..n {
+                x[i] += r[i];
+            }
+            steps += 1;
+        }
     }
 
     /// Original indices of the pivots the factorisation had to regularise (their D entry is
@@ -320,6 +427,8 @@ impl SymSystem {
         let mut r = vec![0.0; n];
         let mut kx = vec![0.0; n];
         let mut bs = vec![0.0; n];
+        // A stale factor needs more corrections.
+        let max_refine = if self.stale { STALE_REFINE } else { MAX_REFINE };
         for c in 0..ncols {
             let col = &mut b[c * n..(c + 1) * n];
             for i in 0..n {
@@ -328,31 +437,7 @@ impl SymSystem {
             let bnorm = inf_norm(&bs);
             x.copy_from_slice(&bs);
             self.ldlt_solve(MatMut::from_column_major_slice_mut(&mut x, n, 1), &mut mem);
-            let mut best = f64::INFINITY;
-            let mut rel;
-            let mut steps = 0;
-            loop {
-                self.matvec_scaled(&x, &mut kx);
-                for i in 0..n {
-                    r[i] = bs[i] - kx[i];
-                }
-                let denom = bnorm + self.norm_inf * inf_norm(&x);
-                rel = if denom > 0.0 {
-                    inf_norm(&r) / denom
-                } else {
-                    0.0
-                };
-                if !rel.is_finite() || rel <= REFINE_TOL || steps >= MAX_REFINE || rel > 0.9 * best
-                {
-                    break;
-                }
-                best = rel;
-                self.ldlt_solve(MatMut::from_column_major_slice_mut(&mut r, n, 1), &mut mem);
-                for i in 0..n {
-                    x[i] += r[i];
-                }
-                steps += 1;
-            }
+            let (mut rel, mut steps) = self.refine(&bs, &mut x, max_refine, &mut mem);
             if rel.is_finite() && rel > REFINE_TOL {
                 // Refinement stalls when the regularised pivots perturb the factor too much:
                 // GMRES preconditioned by the factor converges in a few more solves.

@@ -53,6 +53,7 @@ mod error;
 mod eval;
 mod kkt;
 mod linalg;
+mod normal;
 mod observer;
 mod problem;
 mod settings;

@@ -5,8 +5,15 @@ use super::Error;
 /// Which Hessian the Newton-KKT step uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum HessianMode {
-    /// `H = W` (the weights of the measured variables): Gauss-Newton.
+    /// Gauss-Newton, switching to the exact Hessian for the remaining iterations when
+    /// Gauss-Newton converges slowly: three consecutive iterations that each reduce the scaled
+    /// stationarity by less than half. Gauss-Newton is linearly convergent at a rate set by
+    /// the multipliers times the constraints' curvature, which is close to 1 when a long chain
+    /// of measurements meets a far, known end (a 1000-cell corridor: 3 % per step), while the
+    /// exact Hessian converges quadratically there.
     #[default]
+    Auto,
+    /// `H = W` (the weights of the measured variables): Gauss-Newton throughout.
     GaussNewton,
     /// `H = W + sum_k lambda_k Hess c_k`, with second-order dual numbers.
     Exact,
@@ -15,12 +22,18 @@ pub enum HessianMode {
 /// Which KKT system the Gauss-Newton step factors (see the `engine` module docs).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum KktStrategy {
-    /// Reduced unless eliminating the measured block would fill the matrix badly
-    /// (`J_m V J_m^T` with more than 4x the entries of `J`).
+    /// Normal when it applies; else reduced unless eliminating the measured block would
+    /// fill the matrix badly (`J_m V J_m^T` with more than 4x the entries of `J`); else full.
     #[default]
     Auto,
     /// Eliminate the measured variables: a system in (free, multipliers).
     Reduced,
+    /// Eliminate the measured variables and the multipliers: the positive definite normal
+    /// matrix in the free variables only. Needs every constraint row to read a measured
+    /// variable and the rows sharing measured variables to form small groups (observation
+    /// equations `z - f(free) = 0` are the typical case); otherwise the solve fails at
+    /// set-up with [`crate::engine::Error::Factorization`] naming the condition.
+    Normal,
     /// The full system in (measured, free, multipliers).
     Full,
 }
@@ -37,7 +50,7 @@ pub struct Settings {
     pub feasibility_tol: f64,
     /// Tolerance on the scaled stationarity residual. Default 1e-8.
     pub stationarity_tol: f64,
-    /// Hessian used in the Newton-KKT system. Default Gauss-Newton.
+    /// Hessian used in the Newton-KKT system. Default [`HessianMode::Auto`].
     pub hessian: HessianMode,
     /// Compute adjustment statistics (variance factor, redundancy numbers, w-tests). Default true.
     pub statistics: bool,
@@ -57,6 +70,11 @@ pub struct Settings {
     /// problems use a dense elimination; others one extra sparse factorisation of `J C J^T`
     /// (about the cost of one iteration). Default true.
     pub rank_check: bool,
+    /// Modified Newton: in the normal KKT form, solve later iterations with the previous
+    /// factorisation (iterative refinement against the new matrix) and refactor only when that
+    /// fails to converge in a few corrections. The step is the same to round-off; only the
+    /// cost changes. Default true.
+    pub reuse_factorization: bool,
 }
 
 impl Default for Settings {
@@ -65,12 +83,13 @@ impl Default for Settings {
             max_iterations: 50,
             feasibility_tol: 1e-10,
             stationarity_tol: 1e-8,
-            hessian: HessianMode::GaussNewton,
+            hessian: HessianMode::Auto,
             statistics: true,
             confidence: 0.95,
             w_critical: 3.29,
             kkt: KktStrategy::Auto,
             redundancy_limit: 20_000,
+            reuse_factorization: true,
             rank_check: true,
         }
     }

@@ -27,6 +27,9 @@ pub struct Timings {
     pub total: Duration,
     /// Number of numeric factorisations.
     pub factorizations: usize,
+    /// Steps solved with an earlier factorisation
+    /// ([`crate::engine::Settings::reuse_factorization`]).
+    pub stale_steps: usize,
     /// Iterative-refinement correction solves (all steps).
     pub refinements: usize,
     /// Solves that fell back to sparse LU because refinement stalled.
@@ -37,6 +40,9 @@ pub struct Timings {
     pub kkt_nnz: usize,
     /// Stored nonzeros of the LDL^T factor.
     pub factor_nnz: usize,
+    /// [`crate::engine::HessianMode::Auto`]: the iteration from which the exact Hessian was
+    /// used (`None` when Gauss-Newton converged by itself).
+    pub hessian_switch: Option<usize>,
 }
 
 /// The linearisation kept for covariances (Gauss-Newton KKT factor at the final iterate).

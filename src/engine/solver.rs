@@ -264,6 +264,10 @@ fn feasible(s: &Structure, jac: &[f64], x: &[f64], res: &[f64], tol: f64) -> boo
     true
 }
 
+/// [`HessianMode::Auto`] switches to the exact Hessian after this many consecutive iterations
+/// that each reduce the scaled stationarity by less than half.
+const AUTO_SLOW_STEPS: usize = 3;
+
 /// Relative round-off noise allowed in the merit function's sufficient-decrease test.
 const PHI_NOISE: f64 = 1e-13;
 
@@ -339,13 +343,16 @@ where
     let m = s.num_rows();
     let nm = s.measured.len();
     let nf = s.free.len();
-    let exact = settings.hessian == HessianMode::Exact;
+    let mut exact = settings.hessian == HessianMode::Exact;
     let mut gn_form = match settings.kkt {
         KktStrategy::Reduced => Form::Reduced,
+        KktStrategy::Normal => Form::Normal,
         KktStrategy::Full => Form::Full { hessian: false },
         KktStrategy::Auto => {
             let jnnz = s.jac_ptr[s.num_blocks()];
-            if s.reduced_pairs() <= 4 * jnnz + m {
+            if Kkt::normal_applies(&s) {
+                Form::Normal
+            } else if s.reduced_pairs() <= 4 * jnnz + m {
                 Form::Reduced
             } else {
                 Form::Full { hessian: false }
@@ -383,20 +390,15 @@ where
     let mut lam_new = vec![0.0; m];
     let (mut dm, mut df) = (vec![0.0; nm], vec![0.0; nf]);
     let (mut sm, mut sf, mut sl) = (vec![0.0; nm], vec![0.0; nf], vec![0.0; m]);
-    let hp: Vec<usize> = if exact {
-        let mut acc = 0;
-        let mut v = Vec::with_capacity(s.num_blocks());
-        for bi in 0..s.num_blocks() {
-            v.push(acc);
-            let k = s.var_ptr[bi + 1] - s.var_ptr[bi];
-            acc += k * k;
-        }
-        v.push(acc);
-        v
+    let mut hp: Vec<usize> = if exact {
+        hessian_offsets(&s)
     } else {
         Vec::new()
     };
     let mut hess = vec![0.0; hp.last().copied().unwrap_or(0)];
+    // Auto mode: scaled stationarity at the previous iterate; consecutive slow iterations.
+    let mut prev_stat = f64::INFINITY;
+    let mut slow_steps = 0;
     let mut xt = x.clone();
     let mut rt = vec![0.0; nm];
     let mut res_t = vec![0.0; m];
@@ -418,55 +420,78 @@ where
             break;
         }
         obj = objective(&s, &x, &mut r);
-        if exact {
-            if let Err(bi) = ev.hessians(&x, &lambda, &mut hess, &hp) {
-                status = Status::NonFinite {
-                    block: problem.blocks[bi].name.clone(),
-                };
-                factored_at_x = false;
-                break;
-            }
-            kkt.fill(&s, &jac, Some((&hess, &hp)));
-        } else {
-            kkt.fill(&s, &jac, None);
+        if exact && let Err(bi) = ev.hessians(&x, &lambda, &mut hess, &hp) {
+            status = Status::NonFinite {
+                block: problem.blocks[bi].name.clone(),
+            };
+            factored_at_x = false;
+            break;
         }
+        let mut filled = if exact {
+            kkt.fill(&s, &jac, Some((&hess, &hp)))
+        } else {
+            kkt.fill(&s, &jac, None)
+        };
         tm.assembly += t.elapsed();
-        loop {
+        // Modified Newton: after the first iteration, try the previous factorisation of the
+        // normal matrix (refinement against the new values) before refactoring.
+        let mut reused = false;
+        if settings.reuse_factorization
+            && k > 0
+            && kkt.form == Form::Normal
+            && filled.is_ok()
+            && kkt.sys.refresh()
+        {
             let t = Instant::now();
-            let fr = kkt.sys.factor();
-            tm.numeric += t.elapsed();
-            tm.factorizations += 1;
-            let t = Instant::now();
-            let st = fr.and_then(|()| kkt.step(&s, &jac, &r, &res, &mut dm, &mut df, &mut lam_new));
+            let st = kkt.step(&s, &jac, &r, &res, (&mut dm, &mut df, &mut lam_new), true);
             tm.solve += t.elapsed();
-            let reduced = kkt.form == Form::Reduced;
-            match st {
-                // The reduced form has a zero free block; when its factorisation breaks down or
-                // needs LU, switch to the (augmented, stable) full form for good.
-                Err(_) if reduced => {}
-                // A numeric breakdown of the full form is a status, never an error.
-                Err(_) => {
-                    status = Status::Stalled {
-                        constraint_violation: inf_norm(&res),
-                    };
-                    factored_at_x = false;
-                    break 'outer;
-                }
-                Ok(si) => {
-                    tm.refinements += si.refinements;
-                    tm.lu_fallbacks += usize::from(si.used_lu);
-                    if !(si.used_lu && reduced) {
-                        break;
+            if let Ok(si) = st {
+                tm.refinements += si.refinements;
+                tm.stale_steps += 1;
+                reused = true;
+            }
+        }
+        if !reused {
+            loop {
+                let t = Instant::now();
+                let fr = filled.and_then(|()| kkt.sys.factor());
+                tm.numeric += t.elapsed();
+                tm.factorizations += 1;
+                let t = Instant::now();
+                let st = fr.and_then(|()| {
+                    kkt.step(&s, &jac, &r, &res, (&mut dm, &mut df, &mut lam_new), false)
+                });
+                tm.solve += t.elapsed();
+                let reduced = matches!(kkt.form, Form::Reduced | Form::Normal);
+                match st {
+                    // The reduced form has a zero free block, the normal form needs each group's
+                    // `Q_g` and `S` positive definite; when the factorisation breaks down or needs
+                    // LU, switch to the (augmented, stable) full form for good.
+                    Err(_) if reduced => {}
+                    // A numeric breakdown of the full form is a status, never an error.
+                    Err(_) => {
+                        status = Status::Stalled {
+                            constraint_violation: inf_norm(&res),
+                        };
+                        factored_at_x = false;
+                        break 'outer;
+                    }
+                    Ok(si) => {
+                        tm.refinements += si.refinements;
+                        tm.lu_fallbacks += usize::from(si.used_lu);
+                        if !(si.used_lu && reduced) {
+                            break;
+                        }
                     }
                 }
+                let t = Instant::now();
+                gn_form = Form::Full { hessian: false };
+                kkt = Kkt::new(&s, gn_form)?;
+                tm.symbolic += t.elapsed();
+                let t = Instant::now();
+                filled = kkt.fill(&s, &jac, None);
+                tm.assembly += t.elapsed();
             }
-            let t = Instant::now();
-            gn_form = Form::Full { hessian: false };
-            kkt = Kkt::new(&s, gn_form)?;
-            tm.symbolic += t.elapsed();
-            let t = Instant::now();
-            kkt.fill(&s, &jac, None);
-            tm.assembly += t.elapsed();
         }
         tm.kkt_dim = kkt.sys.dim();
         tm.kkt_nnz = kkt.sys.nnz();
@@ -481,6 +506,13 @@ where
             break;
         }
         let step_norm = inf_norm(&dm).max(inf_norm(&df));
+        if settings.hessian == HessianMode::Auto && !exact {
+            slow_steps = if stat > 0.5 * prev_stat {
+                slow_steps + 1
+            } else {
+                0
+            };
+        }
         if feasible(&s, &jac, &x, &res, settings.feasibility_tol)
             && stat <= settings.stationarity_tol
         {
@@ -570,6 +602,17 @@ where
         std::mem::swap(&mut x, &mut xt);
         lambda.copy_from_slice(&lam_new);
         factored_at_x = false;
+        prev_stat = stat;
+        if slow_steps >= AUTO_SLOW_STEPS && !exact {
+            // Slow linear convergence of Gauss-Newton: exact Hessian from here on.
+            let t = Instant::now();
+            exact = true;
+            hp = hessian_offsets(&s);
+            hess = vec![0.0; hp.last().copied().unwrap_or(0)];
+            kkt = Kkt::new(&s, Form::Full { hessian: true })?;
+            tm.symbolic += t.elapsed();
+            tm.hessian_switch = Some(k + 1);
+        }
         let info = IterationInfo {
             iteration: k,
             objective: obj,
@@ -614,11 +657,24 @@ where
         let t = Instant::now();
         let lin_kkt = if exact {
             let mut g = Kkt::new(&s, gn_form)?;
-            g.fill(&s, &jac, None);
-            g.sys.factor()?;
             tm.factorizations += 1;
+            if g.fill(&s, &jac, None)
+                .and_then(|()| g.sys.factor())
+                .is_err()
+            {
+                g = Kkt::new(&s, Form::Full { hessian: false })?;
+                g.fill(&s, &jac, None)?;
+                g.sys.factor()?;
+                tm.factorizations += 1;
+            }
             g
         } else {
+            if kkt.sys.is_stale() && settings.statistics {
+                // Statistics take many solves: refactor at the solution (a failure here leaves
+                // no factor, and the statistics report it as an error).
+                kkt.sys.factor()?;
+                tm.factorizations += 1;
+            }
             kkt
         };
         let dep = if settings.rank_check {
@@ -696,6 +752,19 @@ where
         dependent,
         linearization,
     })
+}
+
+/// Offsets of the per-block `k x k` Hessians in one flat buffer (and the total at the end).
+fn hessian_offsets(s: &Structure) -> Vec<usize> {
+    let mut acc = 0;
+    let mut v = Vec::with_capacity(s.num_blocks() + 1);
+    for bi in 0..s.num_blocks() {
+        v.push(acc);
+        let k = s.var_ptr[bi + 1] - s.var_ptr[bi];
+        acc += k * k;
+    }
+    v.push(acc);
+    v
 }
 
 /// Block name and row within the block of a global constraint row.

@@ -1,0 +1,219 @@
+#![allow(clippy::unwrap_used, missing_docs)]
+//! The normal KKT form (multipliers eliminated: a positive definite system in the free
+//! variables) against the reduced and full forms, and the modified-Newton reuse of its
+//! factorisation.
+
+use num_dual::DualNum;
+use olivar::engine::{
+    Block, Error, KktStrategy, Problem, Settings, Solution, Status, VarId, VarKind, solve,
+};
+
+/// `|b - a| - d` over `[ax, ay, bx, by, d]`.
+struct Dist;
+impl Block for Dist {
+    fn residuals(&self) -> usize {
+        1
+    }
+    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+        let (dx, dy) = (x[2] - x[0], x[3] - x[1]);
+        out[0] = (dx * dx + dy * dy).sqrt() - x[4];
+    }
+}
+
+/// Angle at `b` from `a` to `c` minus the measured one, over `[ax, ay, bx, by, cx, cy, t]`.
+struct Angle;
+impl Block for Angle {
+    fn residuals(&self) -> usize {
+        1
+    }
+    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+        let (ux, uy) = (x[0] - x[2], x[1] - x[3]);
+        let (vx, vy) = (x[4] - x[2], x[5] - x[3]);
+        out[0] = (ux * vy - uy * vx).atan2(ux * vx + uy * vy) - x[6];
+    }
+}
+
+/// A 4 x 3 grid of points, two of them fixed (or none), with every horizontal, vertical and
+/// diagonal distance and one angle per interior point measured with deterministic "noise";
+/// starts 0.3 m off.
+fn network(fix: bool) -> (Problem, Vec<(VarId, VarId)>) {
+    let mut p = Problem::new();
+    let truth: Vec<(f64, f64)> = (0..12)
+        .map(|k| {
+            let (i, j) = ((k % 4) as f64, (k / 4) as f64);
+            (
+                6.0 * i + 0.2 * (j * 1.7).sin(),
+                4.0 * j + 0.1 * (i * 2.3).cos(),
+            )
+        })
+        .collect();
+    let mut pts = Vec::new();
+    for (k, &(x, y)) in truth.iter().enumerate() {
+        if fix && (k == 0 || k == 3) {
+            pts.push((p.fixed(format!("x{k}"), x), p.fixed(format!("y{k}"), y)));
+        } else {
+            let off = 0.3 * ((k as f64) * 0.77).sin();
+            pts.push((
+                p.free(format!("x{k}"), x + off),
+                p.free(format!("y{k}"), y - off),
+            ));
+        }
+    }
+    let mut noise = 0.37f64;
+    let mut next = || {
+        noise = (noise * 7.13 + 0.19).fract();
+        noise - 0.5
+    };
+    let mut pairs = Vec::new();
+    for k in 0..12 {
+        let (i, j) = (k % 4, k / 4);
+        if i + 1 < 4 {
+            pairs.push((k, k + 1));
+        }
+        if j + 1 < 3 {
+            pairs.push((k, k + 4));
+        }
+        if i + 1 < 4 && j + 1 < 3 {
+            pairs.push((k, k + 5));
+        }
+    }
+    for (a, b) in pairs {
+        let d = (truth[b].0 - truth[a].0).hypot(truth[b].1 - truth[a].1);
+        let v = p.measured(format!("d{a}-{b}"), d + 0.02 * next(), 1e-4);
+        let (pa, pb) = (pts[a], pts[b]);
+        p.add_block(format!("dist{a}-{b}"), &[pa.0, pa.1, pb.0, pb.1, v], Dist)
+            .unwrap();
+    }
+    for k in [5, 6] {
+        let (a, b, c) = (k - 1, k, k + 4);
+        let (ux, uy) = (truth[a].0 - truth[b].0, truth[a].1 - truth[b].1);
+        let (vx, vy) = (truth[c].0 - truth[b].0, truth[c].1 - truth[b].1);
+        let t = (ux * vy - uy * vx).atan2(ux * vx + uy * vy);
+        let v = p.measured(format!("t{k}"), t + 2e-3 * next(), 1e-6);
+        let (pa, pb, pc) = (pts[a], pts[b], pts[c]);
+        p.add_block(
+            format!("angle{k}"),
+            &[pa.0, pa.1, pb.0, pb.1, pc.0, pc.1, v],
+            Angle,
+        )
+        .unwrap();
+    }
+    (p, pts)
+}
+
+fn with(kkt: KktStrategy, reuse: bool) -> Settings {
+    Settings {
+        kkt,
+        reuse_factorization: reuse,
+        ..Settings::default()
+    }
+}
+
+fn assert_same(a: &Solution, b: &Solution, pts: &[(VarId, VarId)]) {
+    assert_eq!(a.status, Status::Converged);
+    assert_eq!(b.status, Status::Converged);
+    for (x, y) in a.values.iter().zip(&b.values) {
+        assert!((x - y).abs() < 1e-9, "{x} vs {y}");
+    }
+    let (sa, sb) = (
+        a.statistics.as_ref().unwrap(),
+        b.statistics.as_ref().unwrap(),
+    );
+    assert_eq!(sa.dof, sb.dof);
+    assert!((sa.variance_factor - sb.variance_factor).abs() < 1e-9 * sa.variance_factor);
+    for (ra, rb) in sa.redundancy.iter().zip(&sb.redundancy) {
+        match (ra, rb) {
+            (Some(ra), Some(rb)) => assert!((ra - rb).abs() < 1e-9, "{ra} vs {rb}"),
+            (None, None) => {}
+            _ => panic!("redundancy present in one form only"),
+        }
+    }
+    let vars = [pts[6].0, pts[6].1, pts[9].0];
+    let (ca, cb) = (a.covariance(&vars).unwrap(), b.covariance(&vars).unwrap());
+    let scale = ca.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    assert!(scale > 0.0);
+    for (u, v) in ca.iter().zip(&cb) {
+        assert!((u - v).abs() < 1e-9 * scale, "{u} vs {v}");
+    }
+}
+
+#[test]
+fn normal_form_matches_reduced_and_full_forms() {
+    let (p, pts) = network(true);
+    let normal = solve(&p, &with(KktStrategy::Normal, false)).unwrap();
+    // The normal system has one row per free variable (10 points x 2).
+    assert_eq!(normal.timings.kkt_dim, 20);
+    for kkt in [KktStrategy::Reduced, KktStrategy::Full] {
+        let other = solve(&p, &with(kkt, false)).unwrap();
+        assert!(other.timings.kkt_dim > 20);
+        assert_same(&normal, &other, &pts);
+    }
+    // Observation equations: Auto picks the normal form.
+    let auto = solve(&p, &Settings::default()).unwrap();
+    assert_eq!(auto.timings.kkt_dim, 20);
+}
+
+#[test]
+fn reusing_the_factorisation_gives_the_same_solution() {
+    let (p, pts) = network(true);
+    let fresh = solve(&p, &with(KktStrategy::Normal, false)).unwrap();
+    let reused = solve(&p, &with(KktStrategy::Normal, true)).unwrap();
+    assert_eq!(fresh.timings.stale_steps, 0);
+    assert!(reused.timings.stale_steps > 0, "{:?}", reused.timings);
+    assert!(reused.timings.factorizations < fresh.timings.factorizations + 1);
+    assert_same(&fresh, &reused, &pts);
+}
+
+#[test]
+fn normal_form_refuses_rows_without_measurements() {
+    // A constraint on free variables only: no measured variable in its row.
+    let (mut p, pts) = network(true);
+    struct Sum;
+    impl Block for Sum {
+        fn residuals(&self) -> usize {
+            1
+        }
+        fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+            out[0] = x[0] + x[1] - 10.0;
+        }
+    }
+    p.add_block("sum", &[pts[5].0, pts[5].1], Sum).unwrap();
+    match solve(&p, &with(KktStrategy::Normal, true)) {
+        Err(Error::Factorization(msg)) => assert!(msg.contains("measured variable"), "{msg}"),
+        Err(e) => panic!("expected a factorisation error, got {e}"),
+        Ok(s) => panic!("expected a factorisation error, got {:?}", s.status),
+    }
+    // Auto falls back to another form and solves it.
+    let s = solve(&p, &Settings::default()).unwrap();
+    assert_eq!(s.status, Status::Converged);
+    assert!((s.value(pts[5].0) + s.value(pts[5].1) - 10.0).abs() < 1e-10);
+}
+
+#[test]
+fn datum_defect_ends_as_with_the_full_form() {
+    // No fixed points: the network can translate and rotate freely and the normal matrix is
+    // singular; the measured corrections are still determined. Auto (which tries the normal
+    // form first) must end as the full form does: same status, same corrections.
+    let (p, _) = network(false);
+    let auto = solve(&p, &Settings::default()).unwrap();
+    let full = solve(&p, &with(KktStrategy::Full, false)).unwrap();
+    assert_eq!(
+        std::mem::discriminant(&auto.status),
+        std::mem::discriminant(&full.status),
+        "{:?} vs {:?}",
+        auto.status,
+        full.status
+    );
+    if auto.status == Status::Converged {
+        assert!((auto.objective - full.objective).abs() <= 1e-9 * full.objective);
+        for (v, (a, b)) in p
+            .variables()
+            .iter()
+            .zip(auto.corrections.iter().zip(&full.corrections))
+        {
+            if matches!(v.kind, VarKind::Measured { .. }) {
+                assert!((a - b).abs() < 1e-8, "{a} vs {b}");
+            }
+        }
+    }
+}
