@@ -33,6 +33,20 @@ impl Block for Angle {
     }
 }
 
+/// Turn from direction `b - a` to `c - b` minus the measured one, over
+/// `[ax, ay, bx, by, cx, cy, t]`.
+struct Turn;
+impl Block for Turn {
+    fn residuals(&self) -> usize {
+        1
+    }
+    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+        let (ux, uy) = (x[2] - x[0], x[3] - x[1]);
+        let (vx, vy) = (x[4] - x[2], x[5] - x[3]);
+        out[0] = (ux * vy - uy * vx).atan2(ux * vx + uy * vy) - x[6];
+    }
+}
+
 /// A 4 x 3 grid of points, two of them fixed (or none), with every horizontal, vertical and
 /// diagonal distance and one angle per interior point measured with deterministic "noise";
 /// starts 0.3 m off.
@@ -216,4 +230,62 @@ fn datum_defect_ends_as_with_the_full_form() {
             }
         }
     }
+}
+
+#[test]
+fn ill_conditioned_normal_matrix_falls_back_to_the_reduced_form() {
+    // A 1000-point chain fixed at one end only (distances and turn angles): its normal matrix
+    // behaves like a free beam's, condition ~ n^4, beyond what the normal form may square.
+    let n = 1000;
+    let mut p = Problem::new();
+    let mut pts = vec![
+        (p.fixed("x0", -4.0), p.fixed("y0", 0.0)),
+        (p.fixed("x1", 0.0), p.fixed("y1", 0.0)),
+    ];
+    let truth: Vec<(f64, f64)> = (0..n)
+        .map(|i| {
+            let h = 0.01 * (i as f64 * 0.05).sin();
+            (
+                4.0 * (i as f64 + 1.0) * h.cos(),
+                4.0 * (i as f64 + 1.0) * h.sin(),
+            )
+        })
+        .collect();
+    let mut prev = (0.0, 0.0);
+    let mut prev2 = (-4.0, 0.0);
+    for (i, &(x, y)) in truth.iter().enumerate() {
+        let q = (
+            p.free(format!("x{}", i + 2), x + 0.03),
+            p.free(format!("y{}", i + 2), y - 0.02),
+        );
+        let d = (x - prev.0).hypot(y - prev.1);
+        let dv = p.measured(format!("d{i}"), d + 0.001 * (i as f64).sin(), 1e-4);
+        let a = pts[pts.len() - 1];
+        p.add_block(format!("dist{i}"), &[a.0, a.1, q.0, q.1, dv], Dist)
+            .unwrap();
+        let (ux, uy) = (prev.0 - prev2.0, prev.1 - prev2.1);
+        let (vx, vy) = (x - prev.0, y - prev.1);
+        let t = (ux * vy - uy * vx).atan2(ux * vx + uy * vy);
+        let tv = p.measured(format!("t{i}"), t + 1e-4 * (i as f64).cos(), 1e-6);
+        let b = pts[pts.len() - 2];
+        p.add_block(
+            format!("turn{i}"),
+            &[b.0, b.1, a.0, a.1, q.0, q.1, tv],
+            Turn,
+        )
+        .unwrap();
+        pts.push(q);
+        prev2 = prev;
+        prev = (x, y);
+    }
+    let s = solve(&p, &Settings::default()).unwrap();
+    assert_eq!(s.status, Status::Converged, "{:?}", s.status);
+    let c = s.timings.normal_condition.unwrap();
+    assert!(c > 1e12, "condition estimate {c:e}");
+    assert!(s.timings.kkt_dim > 2 * n, "still in the normal form");
+    // The well-conditioned network stays in the normal form.
+    let (p, _) = network(true);
+    let s = solve(&p, &Settings::default()).unwrap();
+    assert!(s.timings.normal_condition.unwrap() < 1e12);
+    assert_eq!(s.timings.kkt_dim, 20);
 }

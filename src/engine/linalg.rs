@@ -262,10 +262,65 @@ impl SymSystem {
         }
     }
 
-    /// Original indices of the pivots the factorisation had to regularise (their D entry is
-    /// exactly `+-REG_DELTA`): for the multiplier rows, constraints dependent on earlier ones
-    /// in the elimination order.
-    pub(crate) fn regularized_pivots(&self) -> Vec<usize> {
+    /// Estimate of the 1-norm condition number of the equilibrated matrix (what the factor
+    /// solves): `|K|_1` exactly, `|K^{-1}|_1` by Hager's estimator (a handful of solves with
+    /// the factor; a lower bound, usually within a factor 3). Infinite without a factor.
+    pub(crate) fn condition_estimate(&self) -> f64 {
+        let n = self.dim;
+        if !self.factored || n == 0 {
+            return f64::INFINITY;
+        }
+        let cp = self.pattern.col_ptr();
+        let ri = self.pattern.row_idx();
+        let mut colsum = vec![0.0f64; n];
+        for j in 0..n {
+            for p in cp[j]..cp[j + 1] {
+                let i = ri[p];
+                let a = self.scaled[p].abs();
+                colsum[j] += a;
+                if i != j {
+                    colsum[i] += a;
+                }
+            }
+        }
+        let knorm = colsum.iter().copied().fold(0.0, f64::max);
+        let mut mem = MemBuffer::new(self.symbolic.solve_in_place_scratch::<f64>(1, self.par));
+        let mut x = vec![1.0 / n as f64; n];
+        let mut est = 0.0f64;
+        let mut last_j = usize::MAX;
+        for _ in 0..5 {
+            let mut y = x.clone();
+            self.ldlt_solve(MatMut::from_column_major_slice_mut(&mut y, n, 1), &mut mem);
+            let y1: f64 = y.iter().map(|v| v.abs()).sum();
+            if !y1.is_finite() {
+                return f64::INFINITY;
+            }
+            est = est.max(y1);
+            let mut z: Vec<f64> = y
+                .iter()
+                .map(|v| if *v >= 0.0 { 1.0 } else { -1.0 })
+                .collect();
+            self.ldlt_solve(MatMut::from_column_major_slice_mut(&mut z, n, 1), &mut mem);
+            let (mut j, mut zmax) = (0, 0.0f64);
+            for (i, v) in z.iter().enumerate() {
+                if v.abs() > zmax {
+                    zmax = v.abs();
+                    j = i;
+                }
+            }
+            let ztx: f64 = z.iter().zip(&x).map(|(a, b)| a * b).sum();
+            if zmax <= ztx || j == last_j {
+                break;
+            }
+            last_j = j;
+            x.fill(0.0);
+            x[j] = 1.0;
+        }
+        knorm * est
+    }
+
+    /// The pivots `D_kk` in elimination order (empty before a factorisation).
+    fn pivots(&self) -> Vec<f64> {
         if !self.factored {
             return Vec::new();
         }
@@ -290,6 +345,14 @@ impl SymSystem {
                 }
             }
         }
+        d
+    }
+
+    /// Original indices of the pivots the factorisation had to regularise (their D entry is
+    /// exactly `+-REG_DELTA`): for the multiplier rows, constraints dependent on earlier ones
+    /// in the elimination order.
+    pub(crate) fn regularized_pivots(&self) -> Vec<usize> {
+        let d = self.pivots();
         let fwd: Option<Vec<usize>> = self.symbolic.perm().map(|p| p.arrays().0.to_vec());
         d.iter()
             .enumerate()

@@ -43,6 +43,9 @@ pub struct Timings {
     /// [`crate::engine::HessianMode::Auto`]: the iteration from which the exact Hessian was
     /// used (`None` when Gauss-Newton converged by itself).
     pub hessian_switch: Option<usize>,
+    /// Normal KKT form: the 1-norm condition estimate of its (equilibrated) matrix at the
+    /// first factorisation; above 1e12 the solver leaves the normal form.
+    pub normal_condition: Option<f64>,
 }
 
 /// The linearisation kept for covariances (Gauss-Newton KKT factor at the final iterate).

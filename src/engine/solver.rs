@@ -264,6 +264,10 @@ fn feasible(s: &Structure, jac: &[f64], x: &[f64], res: &[f64], tol: f64) -> boo
     true
 }
 
+/// The normal form is left for the reduced (or full) one when the 1-norm condition estimate
+/// of its equilibrated matrix exceeds this: its solves would keep about 4 digits.
+const NORMAL_MAX_CONDITION: f64 = 1e12;
+
 /// [`HessianMode::Auto`] switches to the exact Hessian after this many consecutive iterations
 /// that each reduce the scaled stationarity by less than half.
 const AUTO_SLOW_STEPS: usize = 3;
@@ -344,12 +348,12 @@ where
     let nm = s.measured.len();
     let nf = s.free.len();
     let mut exact = settings.hessian == HessianMode::Exact;
+    let jnnz = s.jac_ptr[s.num_blocks()];
     let mut gn_form = match settings.kkt {
         KktStrategy::Reduced => Form::Reduced,
         KktStrategy::Normal => Form::Normal,
         KktStrategy::Full => Form::Full { hessian: false },
         KktStrategy::Auto => {
-            let jnnz = s.jac_ptr[s.num_blocks()];
             if Kkt::normal_applies(&s) {
                 Form::Normal
             } else if s.reduced_pairs() <= 4 * jnnz + m {
@@ -455,6 +459,23 @@ where
             loop {
                 let t = Instant::now();
                 let fr = filled.and_then(|()| kkt.sys.factor());
+                // The normal matrix squares the conditioning of the reduced system: check it once
+                // and leave the normal form when its solves would lose too many digits (a long
+                // chain with a free end reaches 1e17).
+                let fr = match fr {
+                    Ok(()) if kkt.form == Form::Normal && tm.normal_condition.is_none() => {
+                        let c = kkt.sys.condition_estimate();
+                        tm.normal_condition = Some(c);
+                        if c > NORMAL_MAX_CONDITION {
+                            Err(Error::Factorization(format!(
+                                "normal matrix condition estimate {c:e}"
+                            )))
+                        } else {
+                            Ok(())
+                        }
+                    }
+                    other => other,
+                };
                 tm.numeric += t.elapsed();
                 tm.factorizations += 1;
                 let t = Instant::now();
@@ -465,8 +486,9 @@ where
                 let reduced = matches!(kkt.form, Form::Reduced | Form::Normal);
                 match st {
                     // The reduced form has a zero free block, the normal form needs each group's
-                    // `Q_g` and `S` positive definite; when the factorisation breaks down or needs
-                    // LU, switch to the (augmented, stable) full form for good.
+                    // `Q_g` and `S` positive definite and well conditioned; when the
+                    // factorisation breaks down or needs LU, switch for good: normal -> reduced
+                    // (unless it fills in) -> the augmented, stable full form.
                     Err(_) if reduced => {}
                     // A numeric breakdown of the full form is a status, never an error.
                     Err(_) => {
@@ -485,7 +507,11 @@ where
                     }
                 }
                 let t = Instant::now();
-                gn_form = Form::Full { hessian: false };
+                gn_form = if kkt.form == Form::Normal && s.reduced_pairs() <= 4 * jnnz + m {
+                    Form::Reduced
+                } else {
+                    Form::Full { hessian: false }
+                };
                 kkt = Kkt::new(&s, gn_form)?;
                 tm.symbolic += t.elapsed();
                 let t = Instant::now();
