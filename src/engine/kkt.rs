@@ -26,7 +26,7 @@
 //! Entries are generated in one canonical order; the slot of each entry in the compressed
 //! matrix is computed once ([`SymSystem::new`]) and values are refilled per iteration.
 
-use super::linalg::{SolveInfo, SymSystem};
+use super::linalg::{Ordering, SolveInfo, SymSystem};
 use super::normal::Groups;
 use super::{Error, Problem, VarKind};
 
@@ -176,6 +176,17 @@ impl Structure {
     }
 }
 
+/// Normal matrices at least this large are ordered by nested dissection, smaller ones by AMD.
+const ND_MIN_DIM: usize = 20_000;
+
+fn normal_ordering(dim: usize) -> Ordering {
+    if dim >= ND_MIN_DIM {
+        Ordering::NestedDissection
+    } else {
+        Ordering::Amd
+    }
+}
+
 /// A KKT system of one form over a structure.
 pub(crate) struct Kkt {
     pub(crate) form: Form,
@@ -256,7 +267,7 @@ impl Kkt {
             }
         }
         let signs: Vec<i8> = (0..dim).map(|i| if i < nv { 1 } else { -1 }).collect();
-        let (sys, slots) = SymSystem::new(dim, &entries, signs)?;
+        let (sys, slots) = SymSystem::new(dim, &entries, signs, Ordering::Amd)?;
         Ok(Self {
             form,
             sys,
@@ -282,7 +293,7 @@ impl Kkt {
         let nf = s.free.len();
         let mut entries: Vec<(u32, u32)> = (0..nf as u32).map(|i| (i, i)).collect();
         groups.pattern(&mut entries);
-        let (sys, slots) = SymSystem::new(nf, &entries, vec![1; nf])?;
+        let (sys, slots) = SymSystem::new(nf, &entries, vec![1; nf], normal_ordering(nf))?;
         let factors = vec![0.0; groups.factors_len()];
         Ok(Self {
             form: Form::Normal,
@@ -393,8 +404,9 @@ impl Kkt {
     /// Solve for the Newton-KKT step. `r = x_m - z`, `c` residuals. Returns
     /// `(dx_m, dx_f, lambda)` in `out_m`, `out_f`, `out_l`.
     #[allow(clippy::too_many_arguments)]
-    /// With `stale`, the system's factor is of earlier values ([`SymSystem::refresh`]) and the
-    /// solve only refines with it, failing rather than falling back to GMRES or LU.
+    /// With `stale = Some(tol)`, the system's factor is of earlier values
+    /// ([`SymSystem::refresh`]) and the solve only refines with it to the relative residual
+    /// `tol`, failing rather than falling back to GMRES or LU.
     pub(crate) fn step(
         &self,
         s: &Structure,
@@ -402,7 +414,7 @@ impl Kkt {
         r: &[f64],
         c: &[f64],
         out: (&mut [f64], &mut [f64], &mut [f64]),
-        stale: bool,
+        stale: Option<f64>,
     ) -> Result<SolveInfo, Error> {
         let (out_m, out_f, out_l) = out;
         let nm = s.measured.len();
@@ -428,7 +440,7 @@ impl Kkt {
         out_f: &mut [f64],
         out_l: &mut [f64],
     ) -> Result<SolveInfo, Error> {
-        self.apply_with(s, jac, a_m, a_f, b, out_m, out_f, out_l, false)
+        self.apply_with(s, jac, a_m, a_f, b, out_m, out_f, out_l, None)
     }
 
     /// [`Kkt::apply`], with `stale` as in [`Kkt::step`].
@@ -443,14 +455,11 @@ impl Kkt {
         out_m: &mut [f64],
         out_f: &mut [f64],
         out_l: &mut [f64],
-        stale: bool,
+        stale: Option<f64>,
     ) -> Result<SolveInfo, Error> {
-        let solve = |rhs: &mut [f64]| {
-            if stale {
-                self.sys.solve_stale(rhs)
-            } else {
-                self.sys.solve(rhs, 1)
-            }
+        let solve = |rhs: &mut [f64]| match stale {
+            Some(tol) => self.sys.solve_stale(rhs, tol),
+            None => self.sys.solve(rhs, 1),
         };
         let nm = s.measured.len();
         let nf = s.free.len();

@@ -12,6 +12,7 @@ use std::sync::OnceLock;
 
 use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
 use faer::linalg::cholesky::ldlt::factor::{LdltParams, LdltRegularization};
+use faer::perm::PermRef;
 use faer::prelude::Solve;
 use faer::sparse::linalg::cholesky::{
     CholeskySymbolicParams, LdltRef, SymbolicCholesky, SymbolicCholeskyRaw, SymmetricOrdering,
@@ -38,6 +39,93 @@ const ACCEPT_TOL: f64 = 1e-10;
 /// GMRES (after stalled refinement): Krylov dimension and restarts.
 const GMRES_DIM: usize = 40;
 const GMRES_RESTARTS: usize = 3;
+
+/// Fill-reducing ordering of a system's factorisation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Ordering {
+    /// faer's approximate minimum degree.
+    Amd,
+    /// METIS nested dissection (better on large grid-like graphs); AMD if METIS fails.
+    NestedDissection,
+}
+
+/// Nested-dissection ordering of the graph of a symmetric pattern (upper triangle, CSC) by
+/// METIS: `(fwd, inv)` with `fwd[new] = old`. `None` when the graph has no edges, does not fit
+/// METIS's 32-bit indices, or METIS reports an error.
+fn nested_dissection(
+    dim: usize,
+    col_ptr: &[usize],
+    row_idx: &[usize],
+) -> Option<(Vec<usize>, Vec<usize>)> {
+    use metis_sys::{
+        METIS_NOPTIONS, METIS_NodeND, METIS_SetDefaultOptions, idx_t,
+        moptions_et_METIS_OPTION_NUMBERING, rstatus_et_METIS_OK,
+    };
+    let mut degree = vec![0usize; dim + 1];
+    for j in 0..dim {
+        for &i in &row_idx[col_ptr[j]..col_ptr[j + 1]] {
+            if i != j {
+                degree[i + 1] += 1;
+                degree[j + 1] += 1;
+            }
+        }
+    }
+    for i in 0..dim {
+        degree[i + 1] += degree[i];
+    }
+    let nedges = degree[dim];
+    if nedges == 0 || nedges > idx_t::MAX as usize || dim > idx_t::MAX as usize {
+        return None;
+    }
+    let mut next = degree.clone();
+    let mut adjncy: Vec<idx_t> = vec![0; nedges];
+    for j in 0..dim {
+        for &i in &row_idx[col_ptr[j]..col_ptr[j + 1]] {
+            if i != j {
+                adjncy[next[i]] = j as idx_t;
+                next[i] += 1;
+                adjncy[next[j]] = i as idx_t;
+                next[j] += 1;
+            }
+        }
+    }
+    let mut xadj: Vec<idx_t> = degree.iter().map(|&d| d as idx_t).collect();
+    let mut nvtxs = dim as idx_t;
+    let mut options: Vec<idx_t> = vec![0; METIS_NOPTIONS as usize];
+    let mut perm: Vec<idx_t> = vec![0; dim];
+    let mut iperm: Vec<idx_t> = vec![0; dim];
+    // SAFETY: `options` has METIS_NOPTIONS entries; `xadj` has nvtxs + 1 entries and `adjncy`
+    // xadj[nvtxs] entries with every index in 0..nvtxs (a valid symmetric graph without
+    // self-loops); `perm` and `iperm` have nvtxs entries; `vwgt` may be null. METIS reads and
+    // writes only these arrays during the call and keeps no pointer to them.
+    let rc = unsafe {
+        METIS_SetDefaultOptions(options.as_mut_ptr());
+        options[moptions_et_METIS_OPTION_NUMBERING as usize] = 0;
+        METIS_NodeND(
+            &mut nvtxs,
+            xadj.as_mut_ptr(),
+            adjncy.as_mut_ptr(),
+            std::ptr::null_mut(),
+            options.as_mut_ptr(),
+            perm.as_mut_ptr(),
+            iperm.as_mut_ptr(),
+        )
+    };
+    if rc != rstatus_et_METIS_OK {
+        return None;
+    }
+    // METIS: row i of the permuted matrix is row perm[i] of the original.
+    let fwd: Vec<usize> = perm.iter().map(|&v| v as usize).collect();
+    let inv: Vec<usize> = iperm.iter().map(|&v| v as usize).collect();
+    let mut seen = vec![false; dim];
+    for (k, &o) in fwd.iter().enumerate() {
+        if o >= dim || seen[o] || inv[o] != k {
+            return None;
+        }
+        seen[o] = true;
+    }
+    Some((fwd, inv))
+}
 
 /// What happened in one solve.
 #[derive(Debug, Clone, Copy, Default)]
@@ -79,14 +167,23 @@ impl SymSystem {
         dim: usize,
         entries: &[(u32, u32)],
         signs: Vec<i8>,
+        ordering: Ordering,
     ) -> Result<(Self, Vec<u32>), Error> {
         let (col_ptr, row_idx, slots) = compress(dim, entries);
+        let nd = match ordering {
+            Ordering::NestedDissection => nested_dissection(dim, &col_ptr, &row_idx),
+            Ordering::Amd => None,
+        };
         let nnz = row_idx.len();
         let pattern = SymbolicSparseColMat::<usize>::new_checked(dim, dim, col_ptr, None, row_idx);
+        let order = match &nd {
+            Some((fwd, inv)) => SymmetricOrdering::Custom(PermRef::new_checked(fwd, inv, dim)),
+            None => SymmetricOrdering::Amd,
+        };
         let symbolic = factorize_symbolic_cholesky(
             pattern.as_ref(),
             Side::Upper,
-            SymmetricOrdering::Amd,
+            order,
             CholeskySymbolicParams::default(),
         )
         .map_err(|e| Error::Factorization(format!("symbolic analysis: {e:?}")))?;
@@ -201,10 +298,10 @@ impl SymSystem {
         self.stale
     }
 
-    /// Solve `K x = b` (one column) by iterative refinement with the (stale) factor only: fails
-    /// when `STALE_REFINE` corrections do not reach the refinement target, so that the
-    /// caller refactors instead (no GMRES, no LU).
-    pub(crate) fn solve_stale(&self, b: &mut [f64]) -> Result<SolveInfo, Error> {
+    /// Solve `K x = b` (one column) by iterative refinement with the (stale) factor only, to the
+    /// relative residual `tol`: fails when `STALE_REFINE` corrections do not reach it, so that
+    /// the caller refactors instead (no GMRES, no LU).
+    pub(crate) fn solve_stale(&self, b: &mut [f64], tol: f64) -> Result<SolveInfo, Error> {
         if !self.factored {
             return Err(Error::Factorization("solve before factorisation".into()));
         }
@@ -213,8 +310,8 @@ impl SymSystem {
         let bs: Vec<f64> = (0..n).map(|i| self.scale[i] * b[i]).collect();
         let mut x = bs.clone();
         self.ldlt_solve(MatMut::from_column_major_slice_mut(&mut x, n, 1), &mut mem);
-        let (rel, steps) = self.refine(&bs, &mut x, STALE_REFINE, &mut mem);
-        if rel.is_nan() || rel > REFINE_TOL {
+        let (rel, steps) = self.refine(&bs, &mut x, STALE_REFINE, tol, &mut mem);
+        if rel.is_nan() || rel > tol {
             return Err(Error::Factorization(format!(
                 "stale factor: refinement reached {rel:e} in {steps} steps"
             )));
@@ -230,9 +327,16 @@ impl SymSystem {
     }
 
     /// Iterative refinement of `x` for the scaled system `K_s x = bs`, at most `max` correction
-    /// solves, stopping when the relative residual reaches `REFINE_TOL` or stops decreasing.
+    /// solves, stopping when the relative residual reaches `tol` or stops decreasing.
     /// Returns the final relative residual and the number of corrections.
-    fn refine(&self, bs: &[f64], x: &mut [f64], max: usize, mem: &mut MemBuffer) -> (f64, usize) {
+    fn refine(
+        &self,
+        bs: &[f64],
+        x: &mut [f64],
+        max: usize,
+        tol: f64,
+        mem: &mut MemBuffer,
+    ) -> (f64, usize) {
         let n = self.dim;
         let bnorm = inf_norm(bs);
         let mut r = vec![0.0; n];
@@ -250,7 +354,7 @@ impl SymSystem {
             } else {
                 0.0
             };
-            if !rel.is_finite() || rel <= REFINE_TOL || steps >= max || rel > 0.9 * best {
+            if !rel.is_finite() || rel <= tol || steps >= max || rel > 0.9 * best {
                 return (rel, steps);
             }
             best = rel;
@@ -500,7 +604,7 @@ impl SymSystem {
             let bnorm = inf_norm(&bs);
             x.copy_from_slice(&bs);
             self.ldlt_solve(MatMut::from_column_major_slice_mut(&mut x, n, 1), &mut mem);
-            let (mut rel, mut steps) = self.refine(&bs, &mut x, max_refine, &mut mem);
+            let (mut rel, mut steps) = self.refine(&bs, &mut x, max_refine, REFINE_TOL, &mut mem);
             if rel.is_finite() && rel > REFINE_TOL {
                 // Refinement stalls when the regularised pivots perturb the factor too much:
                 // GMRES preconditioned by the factor converges in a few more solves.
@@ -721,7 +825,7 @@ mod tests {
     fn quasi_definite_solve_matches_dense() {
         // [[2, 0, 1], [0, 0, 1], [1, 1, -0]] : x = K^-1 b.
         let entries = [(0u32, 0u32), (1, 1), (2, 2), (0, 2), (1, 2), (0, 0)];
-        let (mut sys, slots) = SymSystem::new(3, &entries, vec![1, 1, -1]).unwrap();
+        let (mut sys, slots) = SymSystem::new(3, &entries, vec![1, 1, -1], Ordering::Amd).unwrap();
         let vals = [1.0, 0.0, 0.0, 1.0, 1.0, 1.0];
         let v = sys.values_mut();
         for (s, x) in slots.iter().zip(vals) {
@@ -734,6 +838,57 @@ mod tests {
         sys.matvec(&b, &mut kx);
         for (a, e) in kx.iter().zip([1.0, 2.0, 3.0]) {
             assert!((a - e).abs() < 1e-12, "{kx:?} {info:?}");
+        }
+    }
+
+    /// 5-point Laplacian plus identity on an `n x n` grid, with the exact solution of `K x = b`
+    /// for `x_i = sin(i)`.
+    fn grid(n: usize, ordering: Ordering) -> (SymSystem, Vec<f64>, Vec<f64>) {
+        let dim = n * n;
+        let mut entries = Vec::new();
+        let mut vals = Vec::new();
+        for j in 0..n {
+            for i in 0..n {
+                let k = (j * n + i) as u32;
+                entries.push((k, k));
+                vals.push(5.0);
+                if i + 1 < n {
+                    entries.push((k, k + 1));
+                    vals.push(-1.0);
+                }
+                if j + 1 < n {
+                    entries.push((k, k + n as u32));
+                    vals.push(-1.0);
+                }
+            }
+        }
+        let (mut sys, slots) = SymSystem::new(dim, &entries, vec![1; dim], ordering).unwrap();
+        let v = sys.values_mut();
+        for (s, x) in slots.iter().zip(&vals) {
+            v[*s as usize] += x;
+        }
+        let x: Vec<f64> = (0..dim).map(|i| (i as f64).sin()).collect();
+        let mut b = vec![0.0; dim];
+        sys.matvec(&x, &mut b);
+        (sys, x, b)
+    }
+
+    #[test]
+    fn nested_dissection_orders_a_grid_with_less_fill_than_amd() {
+        let n = 100;
+        let (mut amd, _, _) = grid(n, Ordering::Amd);
+        let (mut nd, x, mut b) = grid(n, Ordering::NestedDissection);
+        amd.factor().unwrap();
+        nd.factor().unwrap();
+        assert!(
+            nd.factor_nnz() < amd.factor_nnz(),
+            "nested dissection {} vs AMD {}",
+            nd.factor_nnz(),
+            amd.factor_nnz()
+        );
+        nd.solve(&mut b, 1).unwrap();
+        for (u, v) in b.iter().zip(&x) {
+            assert!((u - v).abs() < 1e-12);
         }
     }
 }

@@ -10,7 +10,8 @@ pub enum HessianMode {
     /// stationarity by less than half. Gauss-Newton is linearly convergent at a rate set by
     /// the multipliers times the constraints' curvature, which is close to 1 when a long chain
     /// of measurements meets a far, known end (a 1000-cell corridor: 3 % per step), while the
-    /// exact Hessian converges quadratically there.
+    /// exact Hessian converges quadratically there. Problems with a block of more than 32
+    /// variables never switch (their exact Hessians are too costly).
     #[default]
     Auto,
     /// `H = W` (the weights of the measured variables): Gauss-Newton throughout.

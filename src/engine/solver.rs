@@ -264,6 +264,14 @@ fn feasible(s: &Structure, jac: &[f64], x: &[f64], res: &[f64], tol: f64) -> boo
     true
 }
 
+/// [`HessianMode::Auto`] never switches when a block reads more variables than this: the
+/// exact Hessian costs `k (k + 1) / 2` hyper-dual evaluations of a block of arity `k` (an
+/// inline corridor's framing blocks read up to `4N + 3`).
+const AUTO_MAX_ARITY: usize = 32;
+
+/// Tightest relative residual asked of a solve with a stale factor.
+const STALE_TOL_MIN: f64 = 1e-14;
+
 /// The normal form is left for the reduced (or full) one when the 1-norm condition estimate
 /// of its equilibrated matrix exceeds this: its solves would keep about 4 digits.
 const NORMAL_MAX_CONDITION: f64 = 1e12;
@@ -447,7 +455,16 @@ where
             && kkt.sys.refresh()
         {
             let t = Instant::now();
-            let st = kkt.step(&s, &jac, &r, &res, (&mut dm, &mut df, &mut lam_new), true);
+            // Inexact Newton: far from the solution the step needs only a few digits.
+            let tol = (1e-4 * prev_stat).clamp(STALE_TOL_MIN, 1e-8);
+            let st = kkt.step(
+                &s,
+                &jac,
+                &r,
+                &res,
+                (&mut dm, &mut df, &mut lam_new),
+                Some(tol),
+            );
             tm.solve += t.elapsed();
             if let Ok(si) = st {
                 tm.refinements += si.refinements;
@@ -480,7 +497,7 @@ where
                 tm.factorizations += 1;
                 let t = Instant::now();
                 let st = fr.and_then(|()| {
-                    kkt.step(&s, &jac, &r, &res, (&mut dm, &mut df, &mut lam_new), false)
+                    kkt.step(&s, &jac, &r, &res, (&mut dm, &mut df, &mut lam_new), None)
                 });
                 tm.solve += t.elapsed();
                 let reduced = matches!(kkt.form, Form::Reduced | Form::Normal);
@@ -532,7 +549,7 @@ where
             break;
         }
         let step_norm = inf_norm(&dm).max(inf_norm(&df));
-        if settings.hessian == HessianMode::Auto && !exact {
+        if settings.hessian == HessianMode::Auto && !exact && s.max_arity <= AUTO_MAX_ARITY {
             slow_steps = if stat > 0.5 * prev_stat {
                 slow_steps + 1
             } else {
@@ -695,9 +712,9 @@ where
             }
             g
         } else {
-            if kkt.sys.is_stale() && settings.statistics {
-                // Statistics take many solves: refactor at the solution (a failure here leaves
-                // no factor, and the statistics report it as an error).
+            if kkt.sys.is_stale() && settings.statistics && nm <= settings.redundancy_limit {
+                // Redundancy numbers take one solve per measurement: refactor at the solution
+                // (a failure here leaves no factor, and the statistics report it as an error).
                 kkt.sys.factor()?;
                 tm.factorizations += 1;
             }

@@ -10,7 +10,7 @@
 use statrs::distribution::{ChiSquared, ContinuousCDF};
 
 use super::kkt::{Role, Structure};
-use super::linalg::SymSystem;
+use super::linalg::{Ordering, SymSystem};
 use super::solution::Linearization;
 use super::{Error, Settings, Statistics};
 
@@ -107,7 +107,7 @@ pub(crate) fn gram_dependent_rows(s: &Structure, jac: &[f64]) -> Result<Vec<usiz
             }
         }
     }
-    let (mut sys, slots) = SymSystem::new(m, &entries, vec![1; m])?;
+    let (mut sys, slots) = SymSystem::new(m, &entries, vec![1; m], Ordering::Amd)?;
     let vals = sys.values_mut();
     let mut e = m;
     for c in 0..n {
