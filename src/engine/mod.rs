@@ -51,6 +51,7 @@
 
 mod error;
 mod eval;
+pub mod func;
 mod kkt;
 mod linalg;
 mod observer;

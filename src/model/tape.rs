@@ -7,7 +7,7 @@ use std::sync::Arc;
 
 use num_dual::DualNum;
 
-use crate::engine::Block;
+use crate::engine::{Block, func};
 use crate::lang::{Graph, Op, is_binary, wrap_offset};
 
 /// One instruction: its result goes to the next free slot.
@@ -35,11 +35,26 @@ impl Tape {
         self.code.len()
     }
 
-    /// Evaluate with any scalar type. Small tapes use a stack buffer (no allocation).
+    /// Evaluate with any scalar type. Small tapes use stack buffers (no allocation).
+    ///
+    /// First-order dual numbers (the engine's Jacobians: `D::NDERIV == 1`) take
+    /// [`Tape::run_first_order`]; f64 and higher-order duals (exact Hessians) interpret the
+    /// tape over `D` directly.
     #[inline]
     pub(crate) fn run<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
         let slots = self.inputs + self.code.len();
-        if slots <= 16 {
+        if D::NDERIV == 1 {
+            if slots <= 16 {
+                self.run_first_order::<D, 16>(x, out);
+            } else if slots <= 32 {
+                self.run_first_order::<D, 32>(x, out);
+            } else if slots <= 64 {
+                self.run_first_order::<D, 64>(x, out);
+            } else {
+                let mut s = vec![[0.0; 4]; slots];
+                self.first_order_in(x, &mut s, out);
+            }
+        } else if slots <= 16 {
             let mut r = [D::from(0.0); 16];
             self.run_in(x, &mut r, out);
         } else if slots <= 32 {
@@ -48,6 +63,108 @@ impl Tape {
         } else {
             let mut r = vec![D::from(0.0); slots];
             self.run_in(x, &mut r, out);
+        }
+    }
+
+    #[inline]
+    fn run_first_order<D: DualNum<Primitive = f64> + Copy, const S: usize>(
+        &self,
+        x: &[D],
+        out: &mut [D],
+    ) {
+        let mut s = [[0.0; 4]; S];
+        self.first_order_in(x, &mut s, out);
+    }
+
+    /// Reverse-mode evaluation for first-order duals: one f64 forward pass storing each
+    /// instruction's value and local partials, then per output one f64 adjoint sweep, and the
+    /// output assembled as `f(x.re) + sum_i (df/dx_i) (x_i - x_i.re)`, which is exact for
+    /// first-order dual numbers (their infinitesimal parts multiply to zero). This costs a
+    /// few f64 operations per instruction plus one dual multiply-add per input, instead of a
+    /// dual operation (arity + 1 floats) per instruction.
+    ///
+    /// Scratch row `s[slot]` = `[value, d/da, d/db, adjoint]`.
+    #[inline]
+    fn first_order_in<D: DualNum<Primitive = f64> + Copy>(
+        &self,
+        x: &[D],
+        s: &mut [[f64; 4]],
+        out: &mut [D],
+    ) {
+        let n = self.inputs;
+        for (si, xi) in s.iter_mut().zip(&x[..n]) {
+            si[0] = xi.re();
+        }
+        for (k, ins) in self.code.iter().enumerate() {
+            let a = s[ins.a as usize][0];
+            let b = s[ins.b as usize][0];
+            let (v, da, db) = match ins.op {
+                Op::Const => (f64::from_bits(ins.c), 0.0, 0.0),
+                Op::Var => (a, 1.0, 0.0),
+                Op::Add => (a + b, 1.0, 1.0),
+                Op::Sub => (a - b, 1.0, -1.0),
+                Op::Mul => (a * b, b, a),
+                Op::Div => {
+                    let v = a / b;
+                    (v, 1.0 / b, -v / b)
+                }
+                Op::Neg => (-a, -1.0, 0.0),
+                Op::Sin => {
+                    let (sn, cs) = a.sin_cos();
+                    (sn, cs, 0.0)
+                }
+                Op::Cos => {
+                    let (sn, cs) = a.sin_cos();
+                    (cs, -sn, 0.0)
+                }
+                Op::Tan => {
+                    let v = a.tan();
+                    (v, 1.0 + v * v, 0.0)
+                }
+                Op::Atan2 => {
+                    // atan2(y = a, x = b): exact partials, finite at right angles.
+                    let r2 = a * a + b * b;
+                    (a.atan2(b), b / r2, -a / r2)
+                }
+                Op::Sqrt => {
+                    let v = a.sqrt();
+                    (v, 0.5 / v, 0.0)
+                }
+                Op::Hypot => {
+                    let v = (a * a + b * b).sqrt();
+                    (v, a / v, b / v)
+                }
+                Op::Wrap => (a - wrap_offset(a), 1.0, 0.0),
+            };
+            s[n + k] = [v, da, db, 0.0];
+        }
+        for (o, &slot) in out.iter_mut().zip(&self.outputs) {
+            let slot = slot as usize;
+            for si in s[..=slot].iter_mut() {
+                si[3] = 0.0;
+            }
+            s[slot][3] = 1.0;
+            // Instructions after the output's slot cannot feed it.
+            let last = if slot >= n { slot - n + 1 } else { 0 };
+            for k in (0..last).rev() {
+                let g = s[n + k][3];
+                if g == 0.0 {
+                    continue;
+                }
+                let ins = self.code[k];
+                let [_, da, db, _] = s[n + k];
+                s[ins.a as usize][3] += g * da;
+                if is_binary(ins.op) {
+                    s[ins.b as usize][3] += g * db;
+                }
+            }
+            let mut acc = D::from(s[slot][0]);
+            for (si, xi) in s[..n].iter().zip(&x[..n]) {
+                if si[3] != 0.0 {
+                    acc += (*xi - xi.re()) * si[3];
+                }
+            }
+            *o = acc;
         }
     }
 
@@ -68,7 +185,7 @@ impl Tape {
                 Op::Sin => a.sin(),
                 Op::Cos => a.cos(),
                 Op::Tan => a.tan(),
-                Op::Atan2 => a.atan2(r[ins.b as usize]),
+                Op::Atan2 => func::atan2(a, r[ins.b as usize]),
                 Op::Sqrt => a.sqrt(),
                 Op::Hypot => {
                     let b = r[ins.b as usize];
@@ -226,5 +343,173 @@ impl TapeBlock {
     /// Number of instructions of its tape.
     pub fn instructions(&self) -> usize {
         self.tape.len()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use num_dual::{Dual64, DualSVec64, DualStruct, HyperDual64};
+
+    /// A graph over 4 variables using every operation, with two outputs; it has more than
+    /// 16 slots so the 32-slot path runs too.
+    fn every_op(g: &mut Graph, x: [f64; 4]) -> Vec<u32> {
+        let v: Vec<u32> = (0..4).map(|i| g.var(i as u32, x[i])).collect();
+        let two = g.konst(2.0);
+        let s = g.un(Op::Sin, v[0]);
+        let c = g.un(Op::Cos, v[1]);
+        let t = g.un(Op::Tan, v[2]);
+        let m = g.bin(Op::Mul, s, v[3]);
+        let d = g.bin(Op::Div, c, two);
+        let e = g.bin(Op::Sub, d, t);
+        let n = g.un(Op::Neg, e);
+        let at = g.bin(Op::Atan2, v[0], v[1]);
+        let h = g.bin(Op::Hypot, v[2], v[3]);
+        let sq = g.un(Op::Sqrt, h);
+        let d2 = g.bin(Op::Div, m, h);
+        let w = g.un(Op::Wrap, at);
+        let w2 = g.bin(Op::Add, w, two);
+        let w3 = g.un(Op::Wrap, w2);
+        let r0 = g.bin(Op::Add, n, sq);
+        let r0 = g.bin(Op::Add, r0, w3);
+        let r1 = g.bin(Op::Mul, d2, at);
+        let r1 = g.bin(Op::Sub, r1, h);
+        vec![r0, r1]
+    }
+
+    fn compiled(x: [f64; 4]) -> (Graph, Tape, Vec<u32>) {
+        let mut g = Graph::default();
+        let roots = every_op(&mut g, x);
+        let c = Compiler::new(&g).compile(&roots);
+        let tape = (*c.block.tape).clone();
+        (g, tape, c.vars)
+    }
+
+    fn grad<const N: usize>(d: &DualSVec64<N>) -> [f64; N] {
+        let mut g = [0.0; N];
+        if let Some(v) = &d.eps.0 {
+            for (j, gj) in g.iter_mut().enumerate() {
+                *gj = v[j];
+            }
+        }
+        g
+    }
+
+    fn f64_eval(tape: &Tape, x: &[f64]) -> Vec<f64> {
+        let mut out = vec![0.0; tape.outputs.len()];
+        tape.run(x, &mut out);
+        out
+    }
+
+    #[test]
+    fn first_order_path_matches_interpreted_duals_and_finite_differences() {
+        // Includes a right angle for atan2 (x[1] = 0) and wraps away from the cut.
+        for x in [
+            [0.3, -1.2, 0.4, 2.0],
+            [1.0, 0.0, -0.7, 0.5],
+            [-0.8, -0.6, 1.1, -3.0],
+            [0.0, 2.5, 0.2, 0.9],
+        ] {
+            let (_, tape, vars) = compiled(x);
+            assert_eq!(vars, vec![0, 1, 2, 3]);
+            assert!(tape.inputs + tape.len() > 16);
+            let seeded: Vec<DualSVec64<4>> = (0..4)
+                .map(|i| DualSVec64::<4>::from_re(x[i]).derivative(i))
+                .collect();
+            let zero = DualSVec64::<4>::from_re(0.0);
+            let mut fast = [zero; 2];
+            tape.run(&seeded, &mut fast);
+            let mut slow = [zero; 2];
+            let mut r = vec![zero; tape.inputs + tape.len()];
+            tape.run_in(&seeded, &mut r, &mut slow);
+            let fx = f64_eval(&tape, &x);
+            let h = 1e-6;
+            for o in 0..2 {
+                assert_eq!(fast[o].re, fx[o], "value of output {o} at {x:?}");
+                assert!((fast[o].re - slow[o].re).abs() < 1e-14);
+                let gf = grad(&fast[o]);
+                let gs = grad(&slow[o]);
+                for j in 0..4 {
+                    let mut xp = x;
+                    let mut xm = x;
+                    xp[j] += h;
+                    xm[j] -= h;
+                    let fd = (f64_eval(&tape, &xp)[o] - f64_eval(&tape, &xm)[o]) / (2.0 * h);
+                    assert!(gf[j].is_finite(), "d{o}/dx{j} at {x:?}");
+                    assert!(
+                        (gf[j] - gs[j]).abs() < 1e-12 * (1.0 + gs[j].abs()),
+                        "d{o}/dx{j} at {x:?}: {} vs {}",
+                        gf[j],
+                        gs[j]
+                    );
+                    assert!(
+                        (gf[j] - fd).abs() < 1e-6 * (1.0 + fd.abs()),
+                        "d{o}/dx{j} at {x:?}: {} vs fd {fd}",
+                        gf[j]
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn scalar_duals_and_hyper_duals_agree_with_the_fast_path() {
+        let x = [1.0, 0.0, -0.7, 0.5];
+        let (_, tape, _) = compiled(x);
+        for j in 0..4 {
+            let d: Vec<Dual64> = (0..4)
+                .map(|i| {
+                    let v = Dual64::from(x[i]);
+                    if i == j { v.derivative() } else { v }
+                })
+                .collect();
+            let mut out = [Dual64::from(0.0); 2];
+            tape.run(&d, &mut out);
+            // Hyper-dual first derivatives (generic interpreter) agree.
+            let hd: Vec<HyperDual64> = (0..4)
+                .map(|i| {
+                    let v = HyperDual64::from(x[i]);
+                    if i == j { v.derivative1() } else { v }
+                })
+                .collect();
+            let mut hout = [HyperDual64::from(0.0); 2];
+            tape.run(&hd, &mut hout);
+            for o in 0..2 {
+                assert!((out[o].re() - hout[o].re()).abs() < 1e-14 * (1.0 + out[o].re().abs()));
+                assert!(out[o].eps.is_finite());
+                assert!((out[o].eps - hout[o].eps1).abs() < 1e-12 * (1.0 + out[o].eps.abs()));
+            }
+        }
+    }
+
+    #[test]
+    fn large_tapes_use_the_heap_path_and_agree() {
+        // A chain of 100 operations over 3 variables (more than 64 slots).
+        let x = [0.4, 1.3, -0.2];
+        let mut g = Graph::default();
+        let v: Vec<u32> = (0..3).map(|i| g.var(i as u32, x[i])).collect();
+        let mut acc = v[0];
+        for k in 0..100 {
+            let s = g.un(Op::Sin, acc);
+            acc = g.bin(Op::Add, s, v[1 + k % 2]);
+        }
+        let c = Compiler::new(&g).compile(&[acc]);
+        let tape = (*c.block.tape).clone();
+        assert!(tape.inputs + tape.len() > 64);
+        let seeded: Vec<DualSVec64<3>> = (0..3)
+            .map(|i| DualSVec64::<3>::from_re(x[i]).derivative(i))
+            .collect();
+        let zero = DualSVec64::<3>::from_re(0.0);
+        let mut fast = [zero];
+        tape.run(&seeded, &mut fast);
+        let mut slow = [zero];
+        let mut r = vec![zero; tape.inputs + tape.len()];
+        tape.run_in(&seeded, &mut r, &mut slow);
+        assert_eq!(fast[0].re, slow[0].re);
+        let gf = grad(&fast[0]);
+        let gs = grad(&slow[0]);
+        for j in 0..3 {
+            assert!((gf[j] - gs[j]).abs() < 1e-12 * (1.0 + gs[j].abs()), "{j}");
+        }
     }
 }
