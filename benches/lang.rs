@@ -14,20 +14,52 @@ use std::time::Duration;
 
 use common::*;
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
-use num_dual::{DualNum, DualSVec64};
-use olivar::engine::{self, Block, KktStrategy, Settings, VarKind};
+use num_dual::{DualNum, DualSVec64, HyperDual64};
+use olivar::engine::{self, Block, HessianMode, KktStrategy, Settings, VarKind};
 use olivar::grove;
 use olivar::lang::Formulation;
 use olivar::model;
 
-fn settings() -> Settings {
+fn settings(hessian: HessianMode) -> Settings {
     Settings {
         kkt: KktStrategy::Full,
+        hessian,
         statistics: false,
         // The dense rank check after convergence costs seconds at these sizes.
         rank_check: false,
         ..Settings::default()
     }
+}
+
+/// Gauss-Newton if it converges, else (when `exact` is allowed) the exact Hessian: the lifted
+/// N = 1000 corridor ends MaxIterations under Gauss-Newton with this engine. None if neither
+/// converges. Prints each attempt's status, iterations and time per iteration.
+fn converging(
+    problem: &engine::Problem,
+    what: &str,
+    exact: bool,
+) -> Option<(Settings, &'static str)> {
+    let modes = [
+        (HessianMode::GaussNewton, "gauss_newton"),
+        (HessianMode::Exact, "exact_hessian"),
+    ];
+    for (h, tag) in modes.into_iter().take(if exact { 2 } else { 1 }) {
+        let t = std::time::Instant::now();
+        match engine::solve(problem, &settings(h)) {
+            Ok(s) => {
+                let per = t.elapsed() / s.iterations.max(1) as u32;
+                eprintln!(
+                    "{what}: {tag} {:?} after {} iterations, {per:?} per iteration",
+                    s.status, s.iterations
+                );
+                if s.converged() {
+                    return Some((settings(h), tag));
+                }
+            }
+            Err(e) => eprintln!("{what}: {tag} engine error: {e}"),
+        }
+    }
+    None
 }
 
 fn case(n: usize) -> (olivar::grove::CorridorObs, [f64; 2], [f64; 2]) {
@@ -108,6 +140,16 @@ impl Block for Rectification {
     }
 }
 
+fn hand_hess(k: &Hand, x: &[f64]) -> f64 {
+    match k {
+        Hand::Heading => hess(&HeadingDef, x),
+        Hand::Position => hess(&PositionDef, x),
+        Hand::Basic => hess(&Basic, x),
+        Hand::Framing => hess(&Framing, x),
+        Hand::Rectification => hess(&Rectification, x),
+    }
+}
+
 enum Hand {
     Heading,
     Position,
@@ -132,15 +174,68 @@ fn hand_kind(name: &str) -> Option<Hand> {
     })
 }
 
-/// Residuals and full Jacobian of one block with static 8-wide duals (arity <= 8).
+/// Residuals and full Jacobian of one block with static duals as wide as its arity (as the
+/// engine's `eval::jacobian` seeds them, arity <= 8).
 #[inline]
-fn jac<B: Block>(b: &B, x: &[f64], out: &mut [DualSVec64<8>; 2]) -> f64 {
-    let mut xd = [DualSVec64::<8>::from_re(0.0); 8];
+fn jac_n<B: Block, const N: usize>(b: &B, x: &[f64], out: &mut [f64; 2 * 9]) -> f64 {
+    let mut xd = [DualSVec64::<N>::from_re(0.0); N];
     for (k, v) in x.iter().enumerate() {
-        xd[k] = DualSVec64::<8>::from_re(*v).derivative(k);
+        xd[k] = DualSVec64::<N>::from_re(*v).derivative(k);
     }
-    b.eval(&xd[..x.len()], &mut out[..b.residuals()]);
-    out[0].re
+    let mut o = [DualSVec64::<N>::from_re(0.0); 2];
+    let r = b.residuals();
+    b.eval(&xd, &mut o[..r]);
+    for (i, oi) in o[..r].iter().enumerate() {
+        out[i * 9] = oi.re;
+        if let Some(v) = &oi.eps.0 {
+            for j in 0..N {
+                out[i * 9 + 1 + j] = v[j];
+            }
+        }
+    }
+    out[0]
+}
+
+#[inline]
+fn jac<B: Block>(b: &B, x: &[f64], out: &mut [f64; 2 * 9]) -> f64 {
+    match x.len() {
+        1 => jac_n::<B, 1>(b, x, out),
+        2 => jac_n::<B, 2>(b, x, out),
+        3 => jac_n::<B, 3>(b, x, out),
+        4 => jac_n::<B, 4>(b, x, out),
+        5 => jac_n::<B, 5>(b, x, out),
+        6 => jac_n::<B, 6>(b, x, out),
+        7 => jac_n::<B, 7>(b, x, out),
+        _ => jac_n::<B, 8>(b, x, out),
+    }
+}
+
+/// Sum of all Lagrangian Hessian entries (one hyper-dual evaluation per pair of variables,
+/// as the engine's exact-Hessian mode does; multipliers all 1).
+#[inline]
+fn hess<B: Block>(b: &B, x: &[f64]) -> f64 {
+    let k = x.len();
+    let r = b.residuals();
+    let mut xs = [HyperDual64::from_re(0.0); 8];
+    let mut os = [HyperDual64::from_re(0.0); 2];
+    let mut s = 0.0;
+    for p in 0..k {
+        for q in p..k {
+            for (j, xj) in xs.iter_mut().enumerate().take(k) {
+                let mut d = HyperDual64::from_re(x[j]);
+                if j == p {
+                    d = d.derivative1();
+                }
+                if j == q {
+                    d = d.derivative2();
+                }
+                *xj = d;
+            }
+            b.eval(&xs[..k], &mut os[..r]);
+            s += os[..r].iter().map(|o| o.eps1eps2).sum::<f64>();
+        }
+    }
+    s
 }
 
 fn lang_vs_hand(c: &mut Criterion) {
@@ -174,13 +269,14 @@ fn lang_vs_hand(c: &mut Criterion) {
         })
         .collect();
     assert!(set.len() >= 7 * (n - 1));
-    // Both evaluate to the same residuals.
+    // Both evaluate to the same residuals and derivatives.
     {
-        let mut a = [DualSVec64::<8>::from_re(0.0); 2];
-        let mut h = [DualSVec64::<8>::from_re(0.0); 2];
+        let mut a = [0.0; 18];
+        let mut h = [0.0; 18];
         for (b, k) in &set {
             let x = &lang_inputs[*b];
             jac(&lang.blocks[*b], x, &mut a);
+            let hb = hand_hess(k, x);
             match k {
                 Hand::Heading => jac(&HeadingDef, x, &mut h),
                 Hand::Position => jac(&PositionDef, x, &mut h),
@@ -188,13 +284,17 @@ fn lang_vs_hand(c: &mut Criterion) {
                 Hand::Framing => jac(&Framing, x, &mut h),
                 Hand::Rectification => jac(&Rectification, x, &mut h),
             };
-            assert!((a[0].re - h[0].re).abs() < 1e-9, "block {b}");
+            for (i, (ai, hi)) in a.iter().zip(&h).enumerate() {
+                assert!((ai - hi).abs() < 1e-9, "block {b} entry {i}: {ai} vs {hi}");
+            }
+            let hl = hess(&lang.blocks[*b], x);
+            assert!((hl - hb).abs() < 1e-9, "block {b} Hessian: {hl} vs {hb}");
         }
     }
     let mut g = c.benchmark_group("corridor_lifted_N1000_jacobians");
     g.sample_size(20);
     g.bench_function("model_language", |b| {
-        let mut out = [DualSVec64::<8>::from_re(0.0); 2];
+        let mut out = [0.0; 18];
         b.iter(|| {
             let mut s = 0.0;
             for (blk, _) in &set {
@@ -204,7 +304,7 @@ fn lang_vs_hand(c: &mut Criterion) {
         })
     });
     g.bench_function("hand_coded", |b| {
-        let mut out = [DualSVec64::<8>::from_re(0.0); 2];
+        let mut out = [0.0; 18];
         b.iter(|| {
             let mut s = 0.0;
             for (blk, k) in &set {
@@ -222,6 +322,28 @@ fn lang_vs_hand(c: &mut Criterion) {
     });
     g.finish();
 
+    let mut g = c.benchmark_group("corridor_lifted_N1000_hessians");
+    g.sample_size(10);
+    g.bench_function("model_language", |b| {
+        b.iter(|| {
+            let mut s = 0.0;
+            for (blk, _) in &set {
+                s += hess(&lang.blocks[*blk], &lang_inputs[*blk]);
+            }
+            black_box(s)
+        })
+    });
+    g.bench_function("hand_coded", |b| {
+        b.iter(|| {
+            let mut s = 0.0;
+            for (blk, k) in &set {
+                s += hand_hess(k, &lang_inputs[*blk]);
+            }
+            black_box(s)
+        })
+    });
+    g.finish();
+
     // Whole solves, model language vs the grove's hand-coded corridor (same problem), when
     // the engine solves it.
     let (obs, p0, pn) = case(n);
@@ -232,14 +354,10 @@ fn lang_vs_hand(c: &mut Criterion) {
         ("model_language", &lang.problem),
         ("hand_coded", &hand.problem),
     ] {
-        match engine::solve(problem, &settings()) {
-            Ok(s) if s.converged() => {
-                g.bench_function(name, |b| {
-                    b.iter(|| black_box(engine::solve(problem, &settings()).unwrap()))
-                });
-            }
-            Ok(s) => eprintln!("{name}: solve skipped, engine status {:?}", s.status),
-            Err(e) => eprintln!("{name}: solve skipped, engine error: {e}"),
+        if let Some((set, tag)) = converging(problem, name, true) {
+            g.bench_function(format!("{name}_{tag}"), |b| {
+                b.iter(|| black_box(engine::solve(problem, &set).unwrap()))
+            });
         }
     }
     g.bench_function("model_language_build", |b| {
@@ -268,14 +386,12 @@ fn inline_vs_lifted(c: &mut Criterion) {
             let t = std::time::Instant::now();
             let inst = instance(n, f);
             eprintln!("{name} N = {n}: build {:?}", t.elapsed());
-            match engine::solve(&inst.problem, &settings()) {
-                Ok(s) if s.converged() => {
-                    g.bench_with_input(BenchmarkId::new(name, n), &n, |b, _| {
-                        b.iter(|| black_box(engine::solve(&inst.problem, &settings()).unwrap()))
-                    });
-                }
-                Ok(s) => eprintln!("{name} N = {n}: skipped, engine status {:?}", s.status),
-                Err(e) => eprintln!("{name} N = {n}: skipped, engine error: {e}"),
+            // Exact Hessians of inline blocks (arity ~4N) cost O(N^2) evaluations each.
+            let exact = f == Formulation::Lifted;
+            if let Some((set, tag)) = converging(&inst.problem, &format!("{name} N = {n}"), exact) {
+                g.bench_with_input(BenchmarkId::new(format!("{name}_{tag}"), n), &n, |b, _| {
+                    b.iter(|| black_box(engine::solve(&inst.problem, &set).unwrap()))
+                });
             }
         }
     }
