@@ -48,9 +48,17 @@ fn converging(
         match engine::solve(problem, &settings(h)) {
             Ok(s) => {
                 let per = t.elapsed() / s.iterations.max(1) as u32;
+                let tm = &s.timings;
                 eprintln!(
-                    "{what}: {tag} {:?} after {} iterations, {per:?} per iteration",
-                    s.status, s.iterations
+                    "{what}: {tag} {:?} after {} iterations, {per:?} per iteration \
+                     (assembly {:?}, numeric {:?}, solve {:?}, line search {:?}, total {:?})",
+                    s.status,
+                    s.iterations,
+                    tm.assembly,
+                    tm.numeric,
+                    tm.solve,
+                    tm.line_search,
+                    tm.total
                 );
                 if s.converged() {
                     return Some((settings(h), tag));
