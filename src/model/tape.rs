@@ -2,10 +2,12 @@
 //! evaluated generically over the engine's scalar (f64 or dual numbers). Instances with the
 //! same structure (e.g. every `basic[n]` of the lifted formulation) share one tape.
 
+use std::any::{Any, TypeId};
+use std::cell::RefCell;
 use std::collections::HashMap;
 use std::sync::Arc;
 
-use num_dual::DualNum;
+use num_dual::{DualNum, HyperDual64};
 
 use crate::engine::{Block, func};
 use crate::lang::{Graph, Op, is_binary, wrap_offset};
@@ -213,7 +215,159 @@ impl Block for TapeBlock {
     }
 
     fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
-        self.tape.run(x, out);
+        if TypeId::of::<D>() == TypeId::of::<HyperDual64>() {
+            SECOND_ORDER.with(|c| c.borrow_mut().run(&self.tape, x, out));
+        } else {
+            self.tape.run(x, out);
+        }
+    }
+}
+
+thread_local! {
+    static SECOND_ORDER: RefCell<SecondOrder> = RefCell::new(SecondOrder::default());
+}
+
+/// Hyper-dual evaluation (the engine's exact Hessians) from cached f64 partials.
+///
+/// The engine evaluates a block once per pair of its variables at the same point. The first
+/// call stores every instruction's value and first and second local partials (the only
+/// transcendental work); each call then propagates the three infinitesimal parts with the
+/// second-order chain rule, `e12 = f_a a12 + f_b b12 + f_aa a1 a2 + f_ab (a1 b2 + b1 a2) +
+/// f_bb b1 b2`, skipping instructions whose operands carry none. The cache (one per thread)
+/// holds the tape by `Arc` and the inputs' real parts bit for bit, so a hit is always exact.
+#[derive(Default)]
+struct SecondOrder {
+    tape: Option<Arc<Tape>>,
+    x: Vec<f64>,
+    /// Per slot: value, f_a, f_b, f_aa, f_ab, f_bb.
+    p: Vec<[f64; 6]>,
+    /// Per slot: eps1, eps2, eps1eps2 parts.
+    e: Vec<[f64; 3]>,
+}
+
+fn hyper<D: 'static>(d: &D) -> Option<&HyperDual64> {
+    (d as &dyn Any).downcast_ref::<HyperDual64>()
+}
+
+impl SecondOrder {
+    fn run<D: DualNum<Primitive = f64> + Copy>(
+        &mut self,
+        tape: &Arc<Tape>,
+        x: &[D],
+        out: &mut [D],
+    ) {
+        let n = tape.inputs;
+        let slots = n + tape.code.len();
+        let hit = self.tape.as_ref().is_some_and(|t| Arc::ptr_eq(t, tape))
+            && self.x.len() == n
+            && self
+                .x
+                .iter()
+                .zip(x)
+                .all(|(a, b)| a.to_bits() == b.re().to_bits());
+        if !hit {
+            self.tape = Some(tape.clone());
+            self.x.clear();
+            self.x.extend(x[..n].iter().map(|v| v.re()));
+            self.p.clear();
+            self.p.resize(slots, [0.0; 6]);
+            for (pi, xi) in self.p.iter_mut().zip(&self.x) {
+                pi[0] = *xi;
+            }
+            for (k, ins) in tape.code.iter().enumerate() {
+                self.p[n + k] =
+                    second_partials(ins, self.p[ins.a as usize][0], self.p[ins.b as usize][0]);
+            }
+        }
+        self.e.clear();
+        self.e.resize(slots, [0.0; 3]);
+        for (ei, xi) in self.e.iter_mut().zip(&x[..n]) {
+            match hyper(xi) {
+                Some(h) => *ei = [h.eps1, h.eps2, h.eps1eps2],
+                // Not reached: the caller checked the type.
+                None => return tape.run(x, out),
+            }
+        }
+        for (k, ins) in tape.code.iter().enumerate() {
+            let a = self.e[ins.a as usize];
+            let b = if is_binary(ins.op) {
+                self.e[ins.b as usize]
+            } else {
+                [0.0; 3]
+            };
+            if a == [0.0; 3] && b == [0.0; 3] {
+                continue;
+            }
+            let [_, fa, fb, faa, fab, fbb] = self.p[n + k];
+            self.e[n + k] = [
+                fa * a[0] + fb * b[0],
+                fa * a[1] + fb * b[1],
+                fa * a[2]
+                    + fb * b[2]
+                    + faa * a[0] * a[1]
+                    + fab * (a[0] * b[1] + b[0] * a[1])
+                    + fbb * b[0] * b[1],
+            ];
+        }
+        for (o, &slot) in out.iter_mut().zip(&tape.outputs) {
+            let slot = slot as usize;
+            let [e1, e2, e12] = self.e[slot];
+            if let Some(h) = (o as &mut dyn Any).downcast_mut::<HyperDual64>() {
+                *h = HyperDual64::new(self.p[slot][0], e1, e2, e12);
+            }
+        }
+    }
+}
+
+/// Value and first and second partials `[v, f_a, f_b, f_aa, f_ab, f_bb]` of one instruction.
+fn second_partials(ins: &Ins, a: f64, b: f64) -> [f64; 6] {
+    match ins.op {
+        Op::Const => [f64::from_bits(ins.c), 0.0, 0.0, 0.0, 0.0, 0.0],
+        Op::Var => [a, 1.0, 0.0, 0.0, 0.0, 0.0],
+        Op::Add => [a + b, 1.0, 1.0, 0.0, 0.0, 0.0],
+        Op::Sub => [a - b, 1.0, -1.0, 0.0, 0.0, 0.0],
+        Op::Mul => [a * b, b, a, 0.0, 1.0, 0.0],
+        Op::Div => {
+            let (v, r) = (a / b, 1.0 / b);
+            [v, r, -v * r, 0.0, -r * r, 2.0 * v * r * r]
+        }
+        Op::Neg => [-a, -1.0, 0.0, 0.0, 0.0, 0.0],
+        Op::Sin => {
+            let (sn, cs) = a.sin_cos();
+            [sn, cs, 0.0, -sn, 0.0, 0.0]
+        }
+        Op::Cos => {
+            let (sn, cs) = a.sin_cos();
+            [cs, -sn, 0.0, -cs, 0.0, 0.0]
+        }
+        Op::Tan => {
+            let v = a.tan();
+            let d = 1.0 + v * v;
+            [v, d, 0.0, 2.0 * v * d, 0.0, 0.0]
+        }
+        Op::Atan2 => {
+            // atan2(y = a, x = b).
+            let r2 = a * a + b * b;
+            let r4 = r2 * r2;
+            [
+                a.atan2(b),
+                b / r2,
+                -a / r2,
+                -2.0 * a * b / r4,
+                (a * a - b * b) / r4,
+                2.0 * a * b / r4,
+            ]
+        }
+        Op::Sqrt => {
+            let v = a.sqrt();
+            [v, 0.5 / v, 0.0, -0.25 / (v * v * v), 0.0, 0.0]
+        }
+        Op::Hypot => {
+            let v = (a * a + b * b).sqrt();
+            let v3 = v * v * v;
+            [v, a / v, b / v, b * b / v3, -a * b / v3, a * a / v3]
+        }
+        Op::Wrap => [a - wrap_offset(a), 1.0, 0.0, 0.0, 0.0, 0.0],
     }
 }
 
@@ -510,6 +664,74 @@ mod tests {
         let gs = grad(&slow[0]);
         for j in 0..3 {
             assert!((gf[j] - gs[j]).abs() < 1e-12 * (1.0 + gs[j].abs()), "{j}");
+        }
+    }
+
+    fn hyper_seeded(x: &[f64], a: usize, b: usize) -> Vec<HyperDual64> {
+        (0..x.len())
+            .map(|j| {
+                let mut d = HyperDual64::from(x[j]);
+                if j == a {
+                    d = d.derivative1();
+                }
+                if j == b {
+                    d = d.derivative2();
+                }
+                d
+            })
+            .collect()
+    }
+
+    #[test]
+    fn cached_second_order_path_matches_interpreted_hyper_duals() {
+        let points = [
+            [0.3, -1.2, 0.4, 2.0],
+            [1.0, 0.0, -0.7, 0.5],
+            [-0.8, -0.6, 1.1, -3.0],
+        ];
+        // A second, different tape over the same inputs, to alternate cache keys.
+        let mut g2 = Graph::default();
+        let v: Vec<u32> = (0..4).map(|i| g2.var(i as u32, 0.0)).collect();
+        let m = g2.bin(Op::Mul, v[0], v[3]);
+        let c = g2.un(Op::Cos, m);
+        let r = g2.bin(Op::Div, c, v[2]);
+        let other = Compiler::new(&g2).compile(&[r]).block;
+        let zero = HyperDual64::from(0.0);
+        // Twice over, so both cache misses and hits are exercised.
+        for _ in 0..2 {
+            for x in points {
+                let mut g = Graph::default();
+                let roots = every_op(&mut g, x);
+                let blk = Compiler::new(&g).compile(&roots).block;
+                for a in 0..4 {
+                    for b in 0..4 {
+                        let xs = hyper_seeded(&x, a, b);
+                        let mut fast = [zero; 2];
+                        blk.eval(&xs, &mut fast);
+                        let mut slow = [zero; 2];
+                        blk.tape.run(&xs, &mut slow);
+                        for o in 0..2 {
+                            let (f, s) = (fast[o], slow[o]);
+                            let close = |p: f64, q: f64| (p - q).abs() <= 1e-12 * (1.0 + q.abs());
+                            assert!(
+                                close(f.re, s.re)
+                                    && close(f.eps1, s.eps1)
+                                    && close(f.eps2, s.eps2)
+                                    && close(f.eps1eps2, s.eps1eps2),
+                                "output {o}, pair ({a}, {b}) at {x:?}: {f:?} vs {s:?}"
+                            );
+                        }
+                        // Interleave the other tape at a different point.
+                        let mut o2 = [zero];
+                        other.eval(&hyper_seeded(&[0.5, 0.1, 2.0, -1.0], a, b), &mut o2);
+                        let mut s2 = [zero];
+                        other
+                            .tape
+                            .run(&hyper_seeded(&[0.5, 0.1, 2.0, -1.0], a, b), &mut s2);
+                        assert!((o2[0].eps1eps2 - s2[0].eps1eps2).abs() < 1e-12);
+                    }
+                }
+            }
         }
     }
 }
