@@ -7,7 +7,8 @@ use std::cell::RefCell;
 use std::collections::HashMap;
 use std::sync::Arc;
 
-use num_dual::{DualNum, HyperDual64};
+use nalgebra::SVector;
+use num_dual::{Derivative, DualNum, DualSVec64, HyperDual64};
 
 use crate::engine::{Block, func};
 use crate::lang::{Graph, Op, is_binary, wrap_offset};
@@ -46,8 +47,12 @@ impl Tape {
     pub(crate) fn run<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
         let slots = self.inputs + self.code.len();
         if D::NDERIV == 1 {
-            if slots <= 16 {
+            if slots <= 8 {
+                self.run_first_order::<D, 8>(x, out);
+            } else if slots <= 16 {
                 self.run_first_order::<D, 16>(x, out);
+            } else if slots <= 24 {
+                self.run_first_order::<D, 24>(x, out);
             } else if slots <= 32 {
                 self.run_first_order::<D, 32>(x, out);
             } else if slots <= 64 {
@@ -97,6 +102,8 @@ impl Tape {
         for (si, xi) in s.iter_mut().zip(&x[..n]) {
             si[0] = xi.re();
         }
+        // dir(angle) and rot(angle, v) take sin and cos of one argument: compute them once.
+        let mut memo = None;
         for (k, ins) in self.code.iter().enumerate() {
             let a = s[ins.a as usize][0];
             let b = s[ins.b as usize][0];
@@ -112,11 +119,11 @@ impl Tape {
                 }
                 Op::Neg => (-a, -1.0, 0.0),
                 Op::Sin => {
-                    let (sn, cs) = a.sin_cos();
+                    let (sn, cs) = sin_cos(&mut memo, a);
                     (sn, cs, 0.0)
                 }
                 Op::Cos => {
-                    let (sn, cs) = a.sin_cos();
+                    let (sn, cs) = sin_cos(&mut memo, a);
                     (cs, -sn, 0.0)
                 }
                 Op::Tan => {
@@ -160,13 +167,26 @@ impl Tape {
                     s[ins.b as usize][3] += g * db;
                 }
             }
-            let mut acc = D::from(s[slot][0]);
-            for (si, xi) in s[..n].iter().zip(&x[..n]) {
-                if si[3] != 0.0 {
-                    acc += (*xi - xi.re()) * si[3];
+            let v = s[slot][0];
+            // The engine's static duals: sum the derivative vectors in place.
+            let done = compose_static::<D, 1>(x, s, v, o)
+                || compose_static::<D, 2>(x, s, v, o)
+                || compose_static::<D, 3>(x, s, v, o)
+                || compose_static::<D, 4>(x, s, v, o)
+                || compose_static::<D, 5>(x, s, v, o)
+                || compose_static::<D, 6>(x, s, v, o)
+                || compose_static::<D, 7>(x, s, v, o)
+                || compose_static::<D, 8>(x, s, v, o)
+                || compose_static::<D, 16>(x, s, v, o);
+            if !done {
+                let mut acc = D::from(v);
+                for (si, xi) in s[..n].iter().zip(&x[..n]) {
+                    if si[3] != 0.0 {
+                        acc += (*xi - xi.re()) * si[3];
+                    }
                 }
+                *o = acc;
             }
-            *o = acc;
         }
     }
 
@@ -200,6 +220,60 @@ impl Tape {
         for (o, &s) in out.iter_mut().zip(&self.outputs) {
             *o = r[s as usize];
         }
+    }
+}
+
+/// `(sin a, cos a)`, reusing the last result when `a` is bit-identical.
+#[inline]
+fn sin_cos(memo: &mut Option<(u64, f64, f64)>, a: f64) -> (f64, f64) {
+    match *memo {
+        Some((bits, sn, cs)) if bits == a.to_bits() => (sn, cs),
+        _ => {
+            let (sn, cs) = a.sin_cos();
+            *memo = Some((a.to_bits(), sn, cs));
+            (sn, cs)
+        }
+    }
+}
+
+/// When `D` is `DualSVec64<N>`: `o = v + sum_i adj_i eps(x_i)` with the adjoints in
+/// `s[i][3]`, summing the derivative vectors directly (no dual arithmetic). Returns false
+/// for any other type (the check is on types, so it folds away when monomorphised).
+#[inline]
+fn compose_static<D: Copy + 'static, const N: usize>(
+    x: &[D],
+    s: &[[f64; 4]],
+    v: f64,
+    o: &mut D,
+) -> bool {
+    if TypeId::of::<D>() != TypeId::of::<DualSVec64<N>>() {
+        return false;
+    }
+    let mut acc = SVector::<f64, N>::zeros();
+    let mut any = false;
+    for (xi, si) in x.iter().zip(s) {
+        if si[3] == 0.0 {
+            continue;
+        }
+        let Some(d) = (xi as &dyn Any).downcast_ref::<DualSVec64<N>>() else {
+            return false;
+        };
+        if let Some(e) = &d.eps.0 {
+            acc.axpy(si[3], e, 1.0);
+            any = true;
+        }
+    }
+    let eps = if any {
+        Derivative::some(acc)
+    } else {
+        Derivative::none()
+    };
+    match (o as &mut dyn Any).downcast_mut::<DualSVec64<N>>() {
+        Some(h) => {
+            *h = DualSVec64::new(v, eps);
+            true
+        }
+        None => false,
     }
 }
 
