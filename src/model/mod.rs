@@ -1,11 +1,12 @@
 //! Instantiation of checked models onto the engine (inline or lifted formulation).
 //!
-//! A [`lang::Program`](crate::lang::Program) (the model expanded for concrete parameters and
-//! data) becomes an [`engine::Problem`](crate::engine::Problem): one engine variable per
-//! measured, free or lifted scalar, and one [`TapeBlock`] per constraint instance. Each block
-//! evaluates a flat instruction tape compiled from the expression graph, generically over the
-//! engine's scalar, so dual numbers give exact Jacobians. Instances of equal structure share
-//! one tape.
+//! A [`lang::Program`] (the model expanded for concrete parameters and data) becomes an
+//! [`engine::Problem`]: one engine variable per measured, free or lifted scalar, and one
+//! [`TapeBlock`] per constraint instance. Each block
+//! evaluates a flat instruction tape compiled from the expression graph for any engine scalar,
+//! so dual numbers give exact Jacobians and Hessians (reverse-mode f64 sweeps for first-order
+//! duals, cached second partials for hyper-duals; see `tape.rs`). Instances of equal structure
+//! share one tape.
 
 mod data;
 mod solution;

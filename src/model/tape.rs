@@ -1,6 +1,10 @@
 //! Compiled constraint instances: a flat, slot-indexed instruction tape per instance,
-//! evaluated generically over the engine's scalar (f64 or dual numbers). Instances with the
-//! same structure (e.g. every `basic[n]` of the lifted formulation) share one tape.
+//! evaluated for any engine scalar (f64 or dual numbers). Instances with the same structure
+//! (e.g. every `basic[n]` of the lifted formulation) share one tape.
+//!
+//! First-order duals (Jacobians) take a reverse-mode f64 path ([`Tape::run`]), hyper-duals
+//! (exact Hessians) propagate through cached f64 second partials ([`SecondOrder`]); other
+//! scalars interpret the tape directly.
 
 use std::any::{Any, TypeId};
 use std::cell::RefCell;
