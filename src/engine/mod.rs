@@ -54,6 +54,7 @@ mod eval;
 pub mod func;
 mod kkt;
 mod linalg;
+mod normal;
 mod observer;
 mod problem;
 mod settings;
