@@ -31,19 +31,21 @@ fn settings(hessian: HessianMode) -> Settings {
     }
 }
 
-/// Gauss-Newton if it converges, else (when `exact` is allowed) the exact Hessian: the lifted
-/// N = 1000 corridor ends MaxIterations under Gauss-Newton with this engine. None if neither
-/// converges. Prints each attempt's status, iterations and time per iteration.
+/// The engine's default `HessianMode::Auto` (Gauss-Newton, switching to the exact Hessian on
+/// slow contraction, as the lifted N = 1000 corridor needs) when `exact` is allowed, else
+/// Gauss-Newton only (exact Hessians of inline blocks, arity ~4N, cost O(N^2) evaluations
+/// each). None if the solve does not converge. Prints the status, iterations and timings.
 fn converging(
     problem: &engine::Problem,
     what: &str,
     exact: bool,
 ) -> Option<(Settings, &'static str)> {
-    let modes = [
-        (HessianMode::GaussNewton, "gauss_newton"),
-        (HessianMode::Exact, "exact_hessian"),
-    ];
-    for (h, tag) in modes.into_iter().take(if exact { 2 } else { 1 }) {
+    let modes = if exact {
+        [(HessianMode::Auto, "auto_hessian")]
+    } else {
+        [(HessianMode::GaussNewton, "gauss_newton")]
+    };
+    for (h, tag) in modes {
         let t = std::time::Instant::now();
         match engine::solve(problem, &settings(h)) {
             Ok(s) => {
