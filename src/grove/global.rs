@@ -16,7 +16,7 @@ use num_dual::DualNum;
 
 use super::Error;
 use super::types::{CornerTrees, MeasurementSet, Obs, Point, TreeId};
-use crate::engine::{Block, Problem, Settings, Solution, VarId};
+use crate::engine::{Block, Problem, Settings, Solution, VarId, func};
 
 /// Which Fig. 3 quantity a measurement is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -94,22 +94,6 @@ enum Geom {
     Dist { a: u8, b: u8 },
 }
 
-/// `atan2(y, x)` for dual numbers with derivatives that stay finite wherever `(x, y) != 0`.
-///
-/// num-dual 0.15's `atan2` differentiates `atan(y / x)`, which is NaN at `x = 0` (a right
-/// angle: every interior angle of a regular grove). We differentiate `atan(y / x)` or
-/// `-atan(x / y)`, whichever divides by the larger component, and shift the value to the
-/// real `atan2` (the two differ from `atan2` by a locally constant offset).
-pub(crate) fn atan2_dual<D: DualNum<Primitive = f64> + Copy>(y: D, x: D) -> D {
-    let (yr, xr) = (y.re(), x.re());
-    let t = if xr.abs() >= yr.abs() {
-        (y / x).atan()
-    } else {
-        -(x / y).atan()
-    };
-    t + (yr.atan2(xr) - t.re())
-}
-
 /// `z - f(points) = 0`; vars `[z, x_0, y_0, x_1, y_1, ...]`.
 struct QuantityBlock {
     geom: Geom,
@@ -129,7 +113,9 @@ impl Block for QuantityBlock {
                 let (p0, p1, p2, p3) = (pt(a0), pt(a1), pt(b0), pt(b1));
                 let (ux, uy) = (p1.0 - p0.0, p1.1 - p0.1);
                 let (vx, vy) = (p3.0 - p2.0, p3.1 - p2.1);
-                let ang = atan2_dual(ux * vy - uy * vx, ux * vx + uy * vy);
+                // num-dual's own atan2 has NaN derivatives at right angles (every interior angle of a
+                // regular grove); the engine's does not.
+                let ang = func::atan2(ux * vy - uy * vx, ux * vx + uy * vy);
                 let r = x[0] - ang;
                 let two_pi = 2.0 * std::f64::consts::PI;
                 let k = (r.re() / two_pi).round();
@@ -406,27 +392,6 @@ impl GlobalProblem {
 mod tests {
     use super::*;
     use crate::grove::corridor_obs_exact;
-
-    #[test]
-    fn atan2_dual_has_finite_exact_derivatives_at_right_angles() {
-        use num_dual::{Dual64, DualStruct};
-        for (y, x) in [
-            (1.0, 0.0),
-            (0.0, 1.0),
-            (-2.0, 0.0),
-            (0.3, -0.4),
-            (-1.0, -1.0),
-        ] {
-            let a: f64 = y;
-            let b: f64 = x;
-            let dy = atan2_dual(Dual64::from(a).derivative(), Dual64::from(b));
-            let dx = atan2_dual(Dual64::from(a), Dual64::from(b).derivative());
-            let r2 = a * a + b * b;
-            assert!((dy.re() - a.atan2(b)).abs() < 1e-15);
-            assert!((dy.eps - b / r2).abs() < 1e-15, "d/dy at ({y}, {x})");
-            assert!((dx.eps + a / r2).abs() < 1e-15, "d/dx at ({y}, {x})");
-        }
-    }
 
     #[test]
     fn definitions_reproduce_corridor_geometry() {
