@@ -323,6 +323,10 @@ impl Groups {
         for g in 0..self.count() {
             let rows = &self.rows[self.ptr[g]..self.ptr[g + 1]];
             let n = rows.len();
+            if rows.iter().all(|&r| b[r as usize] == 0.0) {
+                // Unit right-hand sides (redundancy numbers, covariances) touch one group.
+                continue;
+            }
             for (i, &r) in rows.iter().enumerate() {
                 t[i] = b[r as usize];
             }
@@ -389,6 +393,10 @@ fn cholesky(a: &mut [f64], n: usize) -> Result<(), usize> {
 
 /// Solve `L L^T x = b` in place with the factor from [`cholesky`].
 fn cholesky_solve(l: &[f64], n: usize, b: &mut [f64]) {
+    if n == 1 {
+        b[0] /= l[0] * l[0];
+        return;
+    }
     for i in 0..n {
         let mut v = b[i];
         for k in 0..i {

@@ -67,17 +67,13 @@ impl Default for AdjustSettings {
     }
 }
 
-/// The engine settings the grove uses: the engine defaults, except
-/// - the stationarity tolerance 1e-6 (the remaining step in standard deviations of each
-///   measurement) instead of 1e-8, because on corridor and grove problems the engine's
-///   stationarity measure stalls at a round-off floor that grows with the size (observed
-///   1.1e-8 and 1.9e-8 on 15-cell corridors, 1.6e-7 on 99-cell ones) without converging;
-/// - no dense rank check (`rank_check = false`): the grove's constraint sets have full rank
-///   by construction (see [`super::corridor`] and [`super::global`]), and the dense
-///   elimination costs over a minute on the paper's 10 x 30 grove (2358 rows).
+/// The engine settings the grove uses: the engine defaults (stationarity 1e-8 in standard
+/// deviations of each measurement), except no dense rank check (`rank_check = false`): the
+/// grove's constraint sets have full rank by construction (see [`super::corridor`] and
+/// [`super::global`]), and the dense elimination costs over a minute on the paper's 10 x 30
+/// grove (2358 rows).
 pub fn grove_engine_settings() -> engine::Settings {
     engine::Settings {
-        stationarity_tol: 1e-6,
         rank_check: false,
         ..engine::Settings::default()
     }
