@@ -120,6 +120,7 @@ fn views(g: &[Vec<Point>], j: usize) -> Vec<(NavPhase, Option<CorridorView>)> {
                         pos: rel,
                         side,
                         virtual_tree: false,
+                        trunk: None,
                     });
                 }
             }

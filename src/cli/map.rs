@@ -7,8 +7,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 use olivar::grove::Method;
 use olivar::io::{LocalFrame, read_corners};
 use olivar::report::{
-    self, MapOutcome, MethodSummary, PAPER_IRREGULAR, PAPER_REGULAR, PaperRef, PipelineSettings,
-    Report, RunFigures, Spread,
+    self, ErrorGroup, MapOutcome, MethodSummary, PAPER_IRREGULAR, PAPER_REGULAR, PaperRef,
+    PipelineSettings, QuantityQuality, Report, RunFigures, Spread,
 };
 use olivar::sim::{GrovePreset, SensorPreset, SimSettings, generate_grove};
 use std::path::PathBuf;
@@ -60,6 +60,10 @@ pub struct Args {
     /// Skip the per-tree covariances (no sigmas or ellipses; faster on large groves).
     #[arg(long)]
     pub no_covariances: bool,
+    /// Also print the measurement set's per-quantity errors against the truth (bias, rms and
+    /// rms standardised error; simulated runs).
+    #[arg(long)]
+    pub quality: bool,
 }
 
 impl Default for Args {
@@ -79,6 +83,7 @@ impl Default for Args {
             out_dir: PathBuf::from("olivar-map"),
             no_files: false,
             no_covariances: false,
+            quality: false,
         }
     }
 }
@@ -201,6 +206,52 @@ fn print_run(o: &MapOutcome) {
     );
 }
 
+/// Per-quantity measurement errors, pooled over runs (counts-weighted).
+fn print_quality(runs: &[RunFigures]) {
+    let tables: Vec<&Vec<QuantityQuality>> = runs
+        .iter()
+        .filter_map(|r| r.measurement_quality.as_ref())
+        .collect();
+    let Some(first) = tables.first() else {
+        return;
+    };
+    println!();
+    println!(
+        "measurement vs truth (mm, mrad)   extremal cells: bias    rms  sigma  rms z   interior: bias    rms  sigma  rms z"
+    );
+    for (k, q) in first.iter().enumerate() {
+        let pool = |g: &dyn Fn(&QuantityQuality) -> ErrorGroup| {
+            let (mut n, mut e, mut e2, mut z2, mut v) = (0.0, 0.0, 0.0, 0.0, 0.0);
+            for t in &tables {
+                let x = g(&t[k]);
+                let c = x.count as f64;
+                n += c;
+                e += c * x.bias;
+                e2 += c * x.rms * x.rms;
+                z2 += c * x.rms_z * x.rms_z;
+                v += c * x.rms_sigma * x.rms_sigma;
+            }
+            let n = n.max(1.0);
+            [e / n, (e2 / n).sqrt(), (v / n).sqrt(), (z2 / n).sqrt()]
+        };
+        let ext = pool(&|q| q.extremal);
+        let int = pool(&|q| q.interior);
+        let u = 1000.0;
+        println!(
+            "{:<33} {:>6.2} {:>6.2} {:>6.2} {:>6.2}   {:>14.2} {:>6.2} {:>6.2} {:>6.2}",
+            q.name,
+            u * ext[0],
+            u * ext[1],
+            u * ext[2],
+            ext[3],
+            u * int[0],
+            u * int[1],
+            u * int[2],
+            int[3]
+        );
+    }
+}
+
 /// Run `olivar map`.
 pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let mut settings = PipelineSettings::default();
@@ -293,6 +344,9 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             println!("first run (seed {}):", args.seed);
         }
         print_run(o);
+    }
+    if args.quality {
+        print_quality(&runs);
     }
     let summary = report::summarize(&runs);
     print_table(paper.as_ref(), &summary, args.runs);

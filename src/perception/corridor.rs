@@ -272,11 +272,13 @@ impl Perception {
                         pos: a.trunk.centre,
                         side,
                         virtual_tree: false,
+                        trunk: Some(a.trunk),
                     }),
                     None => trees.push(DetectedTree {
                         pos: [site * u[0] + offset * nrm[0], site * u[1] + offset * nrm[1]],
                         side,
                         virtual_tree: true,
+                        trunk: None,
                     }),
                 }
             }

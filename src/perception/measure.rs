@@ -55,6 +55,7 @@
 //! `s^2 (2 / L1^2 + 2 / L2^2)` for arms `L1`, `L2`). A quantity seen in a single scan gets the
 //! floor. The adjustment's a-posteriori variance factor tells how good this a-priori scale is.
 
+use super::trunks::Trunk;
 use super::types::{CorridorView, DetectedTree, NavPhase, Side};
 use crate::grove::{CellObs, CorridorObs, MeasurementSet, Obs, Point, TreeId, wrap_angle};
 use serde::{Deserialize, Serialize};
@@ -125,8 +126,10 @@ pub enum Error {
 /// Settings of the measurement step.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MeasureSettings {
-    /// Floor on a tree centre's standard deviation per coordinate, metres (default 0.003, about
-    /// the LMS-200's range noise +-5 mm uniform: sigma = 2.9 mm).
+    /// Floor on a tree centre's standard deviation per coordinate, metres (default 0.001: a
+    /// mean over tens of scans of a centre fitted to several echoes of +-5 mm range noise is
+    /// better than the 2.9 mm of one echo, but the pooled radius leaves about 1 mm; with this
+    /// floor the global adjustment's variance factor on the paper's groves is 0.6-0.9).
     pub position_sigma_floor_m: f64,
     /// Matching gate as a fraction of the fitted tree spacing (default 0.35).
     pub gate_fraction: f64,
@@ -134,15 +137,25 @@ pub struct MeasureSettings {
     pub fallback_spacing_m: f64,
     /// Tracks seen in fewer scans than this are discarded as spurious (default 2).
     pub min_track_hits: usize,
+    /// A tree's trunk radius, pooled over a pass's detections, re-estimates the centres of
+    /// all its detections (the far ones are fitted with the prior radius) when the pooled
+    /// radius is known to this standard deviation or better, metres (default 0.005).
+    #[serde(default = "default_radius_sigma_max")]
+    pub radius_sigma_max_m: f64,
+}
+
+fn default_radius_sigma_max() -> f64 {
+    0.005
 }
 
 impl Default for MeasureSettings {
     fn default() -> Self {
         Self {
-            position_sigma_floor_m: 0.003,
+            position_sigma_floor_m: 0.001,
             gate_fraction: 0.35,
             fallback_spacing_m: 4.0,
             min_track_hits: 2,
+            radius_sigma_max_m: default_radius_sigma_max(),
         }
     }
 }
@@ -174,6 +187,13 @@ impl MeasureSettings {
             g.is_finite() && g > 0.0 && g < 0.5,
             "in (0, 0.5)",
             g,
+        )?;
+        let r = self.radius_sigma_max_m;
+        check(
+            "radius_sigma_max_m",
+            r.is_finite() && r > 0.0,
+            "finite and > 0",
+            r,
         )?;
         let f = self.fallback_spacing_m;
         check(
@@ -319,6 +339,42 @@ fn ccw(from: Point, to: Point) -> f64 {
     (ang(to) - ang(from)).rem_euclid(2.0 * PI)
 }
 
+/// One detection of a pass: its track, robot-frame centre, and the radius it was estimated
+/// with (with the echoes' information on it).
+#[derive(Debug, Clone, Copy)]
+struct Det {
+    track: usize,
+    pos: Point,
+    virt: bool,
+    /// Fitted radius, the echoes' information on it, the prior radius and d centre / d prior.
+    radius: f64,
+    info: f64,
+    prior: f64,
+    slope: Point,
+}
+
+impl Det {
+    fn new(track: usize, pos: Point, virt: bool, trunk: Option<&Trunk>) -> Self {
+        let (radius, info, prior, slope) = trunk.map_or((0.0, 0.0, 0.0, [0.0, 0.0]), |t| {
+            (
+                t.radius_m,
+                t.radius_info,
+                t.prior_radius_m,
+                t.centre_per_radius,
+            )
+        });
+        Self {
+            track,
+            pos,
+            virt,
+            radius,
+            info,
+            prior,
+            slope,
+        }
+    }
+}
+
 /// A physical tree followed through the scans of one pass.
 #[derive(Debug, Clone)]
 struct Track {
@@ -338,8 +394,8 @@ struct Track {
 struct Pass {
     corridor: usize,
     reversed: bool,
-    /// Per scan: (track id, robot-frame position, virtual) of every detection.
-    scans: Vec<Vec<(usize, Point, bool)>>,
+    /// Per scan: every detection.
+    scans: Vec<Vec<Det>>,
     tracks: Vec<Track>,
     /// Pose of the current scan in the pass frame: heading and translation.
     pose: (f64, Point),
@@ -348,9 +404,9 @@ struct Pass {
     spacing_sum: f64,
     spacing_n: usize,
     /// Trunk candidates of the turn scans just before the pass (time order).
-    pre: Vec<Vec<Point>>,
+    pre: Vec<Vec<Trunk>>,
     /// Backward-tracked detections of `pre`, like `scans`.
-    pre_scans: Vec<Vec<(usize, Point, bool)>>,
+    pre_scans: Vec<Vec<Det>>,
 }
 
 fn rot(th: f64, v: Point) -> Point {
@@ -445,7 +501,7 @@ impl Pass {
             let match_all = |pose: (f64, Point), back: &[Point]| -> Vec<Option<usize>> {
                 let mut cand: Vec<(f64, usize, usize)> = Vec::new();
                 for (i, d) in det.iter().enumerate() {
-                    let w = apply(pose, *d);
+                    let w = apply(pose, d.centre);
                     for (k, b) in back.iter().enumerate() {
                         let dist = norm(sub(w, *b));
                         if dist < gate {
@@ -469,7 +525,7 @@ impl Pass {
                 let pairs: Vec<(Point, Point)> = matches
                     .iter()
                     .enumerate()
-                    .filter_map(|(i, m)| m.map(|k| (det[i], back[k])))
+                    .filter_map(|(i, m)| m.map(|k| (det[i].centre, back[k])))
                     .collect();
                 match procrustes(&pairs) {
                     Some(p) => cur = p,
@@ -482,7 +538,7 @@ impl Pass {
             pose = cur;
             let mut rec = Vec::new();
             for (i, d) in det.iter().enumerate() {
-                let w = apply(pose, *d);
+                let w = apply(pose, d.centre);
                 let k = match matches[i] {
                     Some(k) => k,
                     None => {
@@ -514,10 +570,27 @@ impl Pass {
                 let t = &mut self.tracks[k];
                 t.sum = [t.sum[0] + w[0], t.sum[1] + w[1]];
                 t.hits += 1;
-                rec.push((k, *d, false));
+                rec.push(Det::new(k, d.centre, false, Some(d)));
             }
             self.pre_scans.push(rec);
         }
+    }
+
+    /// Every track's trunk radius pooled over its detections (weights: the echoes' radius
+    /// information), when it is known to `sigma_max` or better.
+    fn pooled_radii(&self, sigma_max: f64) -> Vec<Option<f64>> {
+        let mut sums = vec![(0.0, 0.0); self.tracks.len()];
+        for d in self.pre_scans.iter().chain(&self.scans).flatten() {
+            if !d.virt && d.info > 0.0 && d.radius > 0.0 {
+                let s = &mut sums[d.track];
+                s.0 += d.info * d.radius;
+                s.1 += d.info;
+            }
+        }
+        let min_info = 1.0 / (sigma_max * sigma_max);
+        sums.into_iter()
+            .map(|(wr, w)| (w >= min_info).then(|| wr / w))
+            .collect()
     }
 
     fn spacing(&self, fallback: f64) -> f64 {
@@ -606,7 +679,7 @@ impl Pass {
             if d.virtual_tree {
                 t.virtual_hits += 1;
             }
-            rec.push((k, d.pos, d.virtual_tree));
+            rec.push(Det::new(k, d.pos, d.virtual_tree, d.trunk.as_ref()));
         }
         self.scans.push(rec);
     }
@@ -689,7 +762,7 @@ pub struct Measurer {
     summaries: Vec<CorridorSummary>,
     pass: Option<Pass>,
     /// Trunk candidates of the current turn's scans.
-    turn: Vec<Vec<Point>>,
+    turn: Vec<Vec<Trunk>>,
     records: usize,
     skipped: usize,
 }
@@ -785,14 +858,14 @@ impl Measurer {
     /// Feed the trunk candidates (robot frame, trunk centres) of a scan taken while turning
     /// between corridors: they let the next corridor's entry trees be measured (see
     /// [`Measurer`]'s module docs). Turn scans without this call are simply skipped.
-    pub fn push_turn(&mut self, trunks: &[Point]) -> Result<(), Error> {
+    pub fn push_turn(&mut self, trunks: &[Trunk]) -> Result<(), Error> {
         let record = self.records;
         self.records += 1;
         self.flush();
         self.skipped += 1;
         if trunks
             .iter()
-            .any(|t| !t[0].is_finite() || !t[1].is_finite())
+            .any(|t| !t.centre[0].is_finite() || !t.centre[1].is_finite())
         {
             return Err(Error::NonFinite { record });
         }
@@ -853,10 +926,13 @@ impl Measurer {
         let s2 = self.settings.position_sigma_floor_m.powi(2);
         let mut p: Vec<Option<Point>> = vec![None; t];
         let mut q: Vec<Option<Point>> = vec![None; t];
+        let radius = pass.pooled_radii(self.settings.radius_sigma_max_m);
         for scan in pass.pre_scans.iter().chain(&pass.scans) {
             p.iter_mut().for_each(|x| *x = None);
             q.iter_mut().for_each(|x| *x = None);
-            for &(k, pos, virt) in scan {
+            for d in scan {
+                let (k, virt) = (d.track, d.virt);
+                let pos = corrected(d, radius[k]);
                 if let Some((is_p, n)) = site[k] {
                     let row = if is_p { j } else { j + 1 };
                     let seen = &mut self.seen[row * t + n];
@@ -973,6 +1049,19 @@ impl Measurer {
                 skipped_records: self.skipped,
             },
         ))
+    }
+}
+
+/// A detection's centre re-estimated, to first order, with its track's pooled radius instead
+/// of the prior radius it was fitted with (a far trunk hit by one or two beams has its centre
+/// one prior radius beyond the bark, so a 2 cm thicker trunk puts it 2-3 cm short).
+fn corrected(d: &Det, pooled: Option<f64>) -> Point {
+    match pooled {
+        Some(r) if !d.virt && d.prior > 0.0 => {
+            let dr = r - d.prior;
+            [d.pos[0] + dr * d.slope[0], d.pos[1] + dr * d.slope[1]]
+        }
+        _ => d.pos,
     }
 }
 
@@ -1160,6 +1249,7 @@ pub(crate) mod tests {
                                 ],
                                 side: if r[1] > 0.0 { Side::Left } else { Side::Right },
                                 virtual_tree: virt.contains(&(row, tn)),
+                                trunk: None,
                             });
                         }
                     }
@@ -1245,7 +1335,7 @@ pub(crate) mod tests {
         let v = views(&g, 0.01, 5, &[], &[]);
         let (set, _) = run(&g, &v).unwrap();
         assert_close(&set, &g, 0.005, 0.003);
-        let floor = 2.0 * 0.003f64.powi(2);
+        let floor = 2.0 * 0.001f64.powi(2);
         for c in &set.corridors {
             for cell in &c.cells {
                 assert!(cell.d1.var >= floor * (1.0 - 1e-12));

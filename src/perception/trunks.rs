@@ -21,6 +21,21 @@ pub struct Trunk {
     pub centre: Point,
     /// Estimated radius, metres.
     pub radius_m: f64,
+    /// Information the echoes alone carry on the radius (1 / m^2: the inverse variance of a
+    /// radius fitted without the prior, the centre being free); 0 when the radius is the prior
+    /// (one echo, or a degenerate fit). Lets later steps pool one trunk's radius over scans.
+    #[serde(default)]
+    pub radius_info: f64,
+    /// The prior trunk radius the centre was estimated with, metres.
+    #[serde(default)]
+    pub prior_radius_m: f64,
+    /// Derivative of the centre with respect to that prior radius, metres per metre: a better
+    /// radius `r` for this trunk (learnt from other scans) moves the centre to about
+    /// `centre + (r - prior_radius_m) * centre_per_radius`. About the unit bearing for a trunk
+    /// hit by one beam (more where the beam grazes it), near zero when the echoes fix the
+    /// radius themselves.
+    #[serde(default)]
+    pub centre_per_radius: Point,
     /// Number of echoes in the cluster.
     pub beams: usize,
     /// The cluster touches the edge of the field of view or a nearer object (partly hidden).
@@ -106,10 +121,16 @@ pub fn detect_trunks(scan: &LaserScan, settings: &PerceptionSettings) -> Result<
         let near_range = scan.ranges_m[start].min(scan.ranges_m[end]);
         let nearer = |k: usize| valid(scan.ranges_m[k]) && scan.ranges_m[k] < near_range;
         let partial = start == 0 || end == n - 1 || nearer(start - 1) || nearer(end + 1);
-        let fitted = if pts.len() <= FEW_BEAMS {
-            few_beam_centre(scan, start, end, settings)
-        } else {
-            None
+        let centre_at = |r0: f64| -> Option<(Point, f64, f64)> {
+            let s = PerceptionSettings {
+                trunk_radius_m: r0,
+                ..settings.clone()
+            };
+            if pts.len() <= FEW_BEAMS {
+                few_beam_centre(scan, start, end, &s).map(|(c, r)| (c, r, 0.0))
+            } else {
+                fit_circle_info(&pts, &s)
+            }
         };
         // Too few echoes for a trunk at this distance (a post or a weed stem), when the
         // distance allows judging: a trunk of the prior radius would give `expected` beams.
@@ -118,10 +139,22 @@ pub fn detect_trunks(scan: &LaserScan, settings: &PerceptionSettings) -> Result<
         if !partial && expected >= 3.0 && (pts.len() as f64) < 0.5 * expected {
             continue;
         }
-        if let Some(t) = fitted.or_else(|| fit_circle(&pts, settings)) {
+        let r0 = settings.trunk_radius_m;
+        if let Some(t) = centre_at(r0) {
+            // Central difference over +-10 % of the prior radius.
+            let h = 0.1 * r0;
+            let slope = match (centre_at(r0 + h), centre_at(r0 - h)) {
+                (Some(a), Some(b)) => {
+                    [(a.0[0] - b.0[0]) / (2.0 * h), (a.0[1] - b.0[1]) / (2.0 * h)]
+                }
+                _ => [0.0, 0.0],
+            };
             out.push(Trunk {
                 centre: t.0,
                 radius_m: t.1,
+                radius_info: t.2,
+                prior_radius_m: r0,
+                centre_per_radius: slope,
                 beams: pts.len(),
                 partial,
             });
@@ -191,6 +224,11 @@ fn few_beam_centre(
 
 /// MAP circle fit of a cluster (see the module docs); `None` if it degenerates.
 pub fn fit_circle(pts: &[Point], settings: &PerceptionSettings) -> Option<(Point, f64)> {
+    fit_circle_info(pts, settings).map(|(c, r, _)| (c, r))
+}
+
+/// [`fit_circle`] with the echoes' information on the radius ([`Trunk::radius_info`]).
+fn fit_circle_info(pts: &[Point], settings: &PerceptionSettings) -> Option<(Point, f64, f64)> {
     let m = pts.len() as f64;
     if pts.is_empty() {
         return None;
@@ -248,7 +286,7 @@ pub fn fit_circle(pts: &[Point], settings: &PerceptionSettings) -> Option<(Point
         && r <= settings.max_trunk_radius_m
         && centre_dist > dist;
     if ok {
-        Some((c, r))
+        Some((c, r, radius_information(pts, c, w)))
     } else {
         // Fixed-radius fallback: nearest echo plus r0 along its beam.
         let near = pts
@@ -256,8 +294,36 @@ pub fn fit_circle(pts: &[Point], settings: &PerceptionSettings) -> Option<(Point
             .min_by(|a, b| a[0].hypot(a[1]).total_cmp(&b[0].hypot(b[1])))?;
         let nd = near[0].hypot(near[1]);
         let k = (nd + r0) / nd;
-        Some(([near[0] * k, near[1] * k], r0))
+        Some(([near[0] * k, near[1] * k], r0, 0.0))
     }
+}
+
+/// The echoes' information on the radius at the fitted centre `c`: the Schur complement
+/// `A_rr - A_rc A_cc^-1 A_cr` of the data-only Gauss-Newton matrix (weight `w` per echo).
+fn radius_information(pts: &[Point], c: Point, w: f64) -> f64 {
+    let mut a = [[0.0f64; 3]; 3];
+    for p in pts {
+        let v = [p[0] - c[0], p[1] - c[1]];
+        let d = v[0].hypot(v[1]);
+        if d <= 1e-12 {
+            return 0.0;
+        }
+        let jac = [-v[0] / d, -v[1] / d, -1.0];
+        for k in 0..3 {
+            for l in 0..3 {
+                a[k][l] += w * jac[k] * jac[l];
+            }
+        }
+    }
+    let det = a[0][0] * a[1][1] - a[0][1] * a[1][0];
+    // Fewer than three echoes (or collinear ones) leave the centre and radius confounded.
+    if !(det.is_finite() && det > 1e-9 * (a[0][0] + a[1][1]).powi(2)) {
+        return 0.0;
+    }
+    let (b0, b1) = (a[0][2], a[1][2]);
+    let q = (a[1][1] * b0 * b0 - 2.0 * a[0][1] * b0 * b1 + a[0][0] * b1 * b1) / det;
+    let info = a[2][2] - q;
+    if info.is_finite() { info.max(0.0) } else { 0.0 }
 }
 
 fn solve3(a: [[f64; 3]; 3], b: [f64; 3]) -> Option<[f64; 3]> {

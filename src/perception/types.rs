@@ -1,5 +1,6 @@
 //! Scans in and detections out: the types perception shares with the simulator and measurement.
 
+use super::trunks::Trunk;
 use crate::grove::Point;
 use serde::{Deserialize, Serialize};
 
@@ -38,6 +39,11 @@ pub struct DetectedTree {
     pub side: Side,
     /// A virtual tree inserted where the fitted spacing expects one and none was seen.
     pub virtual_tree: bool,
+    /// The trunk candidate it was detected as (`None` for a virtual tree): its fitted radius
+    /// and how the centre depends on the radius let measurement re-estimate the centre with
+    /// the radius pooled over many scans.
+    #[serde(default)]
+    pub trunk: Option<Trunk>,
 }
 
 /// What perception reports for one scan: the current corridor's trees in the robot frame.

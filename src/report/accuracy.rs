@@ -24,6 +24,14 @@ pub enum Error {
         /// Truth trees per row.
         trees: usize,
     },
+    /// A corridor of the true grove is degenerate (its quantities are undefined).
+    #[error("true grove, corridor {corridor}: {message}")]
+    Truth {
+        /// Corridor index.
+        corridor: usize,
+        /// What is degenerate.
+        message: String,
+    },
     /// A picture could not be drawn or written.
     #[error("{path}: {message}")]
     Picture {

@@ -3,6 +3,7 @@
 mod accuracy;
 mod picture;
 mod pipeline;
+mod quality;
 
 pub use accuracy::{
     Accuracy, Error, ErrorStats, PAPER_IRREGULAR, PAPER_REGULAR, PaperFigures, TreeError, accuracy,
@@ -13,3 +14,4 @@ pub use pipeline::{
     RunFigures, Spread, Timings, check_corners, map_log, measure_records, perception_for_corners,
     simulate_and_map, summarize, write_outputs, write_report,
 };
+pub use quality::{ErrorGroup, QUANTITY_NAMES, QuantityQuality, measurement_quality};

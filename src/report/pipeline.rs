@@ -6,6 +6,7 @@
 //! [`MapOutcome`] that [`write_outputs`] turns into files. The library never prints.
 
 use super::accuracy::{Accuracy, ErrorStats, accuracy};
+use super::quality::{QuantityQuality, measurement_quality};
 use crate::grove::{
     self, AdjustSettings, Adjustment, Grove, MeasurementSet, Method, MethodResult, TreeId, TreeMap,
 };
@@ -221,8 +222,7 @@ pub fn measure_records(
             .map_err(|source| PipelineError::Perception { record, source })?;
         let t1 = Instant::now();
         if let perception::NavPhase::Turn { .. } = r.phase {
-            let trunks: Vec<[f64; 2]> = p.trunks().iter().map(|t| t.centre).collect();
-            m.push_turn(&trunks)?;
+            m.push_turn(p.trunks())?;
         } else {
             m.push(r.phase, view.as_ref())?;
         }
@@ -484,6 +484,8 @@ pub struct RunFigures {
     pub floored_variances: usize,
     /// Stage times.
     pub timings: Timings,
+    /// Per-quantity errors of the measurement set against the truth (simulated runs).
+    pub measurement_quality: Option<Vec<QuantityQuality>>,
 }
 
 /// Mean and spread of a statistic over runs.
@@ -547,6 +549,10 @@ impl RunFigures {
             misclosure_m: o.adjustment.misclosure_m,
             floored_variances: o.adjustment.validation.floored,
             timings: o.timings,
+            measurement_quality: o
+                .truth
+                .as_ref()
+                .and_then(|g| measurement_quality(&o.measurements, g).ok()),
         }
     }
 }
