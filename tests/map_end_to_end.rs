@@ -11,6 +11,12 @@ fn settings(method: Method) -> PipelineSettings {
     s
 }
 
+fn fast(method: Method) -> PipelineSettings {
+    let mut s = settings(method);
+    s.adjust.covariances = false;
+    s
+}
+
 #[test]
 fn missing_tree_is_removed_from_the_map_and_reported() {
     let mut spec = GrovePreset::PaperRegular.spec();
@@ -41,12 +47,10 @@ fn missing_tree_is_removed_from_the_map_and_reported() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
-/// The paper's Section 6.1 and 6.2 figures, over three seeds. KNOWN FAILURE, kept visible and
-/// ignored in the default run: the all-trees figures are beaten (global 2.60 / 6.34 cm against
-/// 4.30 / 11.67 cm, seed 1) but the extremal-tree thresholds are not (2.31 / 5.51 cm against
-/// 1.30 / 2.61 cm). Run with `cargo test --release --test map_end_to_end -- --ignored`.
+/// The paper's Section 6.1 and 6.2 figures, over three seeds: the paper's thresholds, for the
+/// whole-grove (global) method, which must also be at least as good as the paper's two-stage
+/// one. Per-tree covariances are skipped (they do not change the map) to keep the test fast.
 #[test]
-#[ignore = "known failure: extremal-tree accuracy does not reach the paper yet"]
 fn paper_experiences_are_at_least_as_accurate_as_the_paper() {
     for seed in 1..=3 {
         let grove = generate_grove(&GrovePreset::PaperRegular.spec(), seed).unwrap();
@@ -55,7 +59,7 @@ fn paper_experiences_are_at_least_as_accurate_as_the_paper() {
             &SimSettings::default(),
             seed,
             None,
-            &settings(Method::Both),
+            &fast(Method::Both),
         )
         .unwrap();
         let g = o.global_accuracy.as_ref().unwrap();
@@ -76,13 +80,19 @@ fn paper_experiences_are_at_least_as_accurate_as_the_paper() {
             "seed {seed}: {:?}",
             g.extremal
         );
+        assert!(
+            g.extremal.mean_m <= t.extremal.mean_m,
+            "seed {seed}: global {:?} two-stage {:?}",
+            g.extremal,
+            t.extremal
+        );
         let grove = generate_grove(&GrovePreset::PaperIrregular.spec(), seed).unwrap();
         let o = simulate_and_map(
             &grove,
             &SimSettings::default(),
             seed,
             None,
-            &settings(Method::Global),
+            &fast(Method::Global),
         )
         .unwrap();
         let g = o.global_accuracy.as_ref().unwrap();
@@ -92,4 +102,21 @@ fn paper_experiences_are_at_least_as_accurate_as_the_paper() {
             g.all
         );
     }
+}
+
+/// Irregular grove, seed 5: one tree's track breaks in two during the first corridor (the
+/// pass frame jumps); both pieces must be the same tree, or its turn angle is never observed.
+#[test]
+fn a_broken_track_is_one_tree() {
+    let grove = generate_grove(&GrovePreset::PaperIrregular.spec(), 5).unwrap();
+    let o = simulate_and_map(
+        &grove,
+        &SimSettings::default(),
+        5,
+        None,
+        &fast(Method::Global),
+    )
+    .unwrap();
+    let g = o.global_accuracy.as_ref().unwrap();
+    assert!(g.all.mean_m < 0.1376 && g.all.max_m < 0.3302, "{:?}", g.all);
 }

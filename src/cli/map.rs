@@ -154,6 +154,15 @@ fn print_table(paper: Option<&PaperRef>, summary: &[MethodSummary], runs: usize)
             spread(m.all_max_cm, runs)
         );
     }
+    for m in summary {
+        let v = m.variance_factor;
+        if runs > 1 {
+            println!(
+                "{} variance factor {:.2} +- {:.2} (min {:.2}, max {:.2})",
+                m.method, v.mean, v.std, v.min, v.max
+            );
+        }
+    }
     if runs > 1 {
         println!("(mean +- standard deviation over {runs} runs)");
     }

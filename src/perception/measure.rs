@@ -725,12 +725,12 @@ impl Pass {
             for (idx, &(s, k)) in items.iter().enumerate().skip(first_real) {
                 if idx > first_real {
                     let step = ((prev_s - s) / spacing).round();
-                    if step < 0.5 {
-                        // Same site as the previous track (a broken track): keep the first.
-                        continue;
+                    // A step of 0: the same site as the previous track (a track broken in two
+                    // when the pass frame jumped): both tracks are that tree.
+                    if step >= 0.5 {
+                        steps_back += step as usize;
+                        prev_s = s;
                     }
-                    steps_back += step as usize;
-                    prev_s = s;
                 }
                 if steps_back >= trees_per_row {
                     break;
@@ -924,8 +924,10 @@ impl Measurer {
             .trees_right_row
             .max(site.iter().flatten().filter(|s| !s.0).count());
         let s2 = self.settings.position_sigma_floor_m.powi(2);
-        let mut p: Vec<Option<Point>> = vec![None; t];
-        let mut q: Vec<Option<Point>> = vec![None; t];
+        let mut p: Vec<Option<(Point, usize)>> = vec![None; t];
+        let mut q: Vec<Option<(Point, usize)>> = vec![None; t];
+        let mut pp: Vec<Option<Point>> = vec![None; t];
+        let mut qq: Vec<Option<Point>> = vec![None; t];
         let radius = pass.pooled_radii(self.settings.radius_sigma_max_m);
         for scan in pass.pre_scans.iter().chain(&pass.scans) {
             p.iter_mut().for_each(|x| *x = None);
@@ -941,14 +943,18 @@ impl Measurer {
                     } else {
                         seen.0 += 1;
                     }
-                    if is_p {
-                        p[n] = Some(pos)
-                    } else {
-                        q[n] = Some(pos)
+                    // Two pieces of one broken track seen in the same scan: keep the longer.
+                    let hits = pass.tracks[k].hits;
+                    let slot = if is_p { &mut p[n] } else { &mut q[n] };
+                    if slot.is_none_or(|(_, h)| hits > h) {
+                        *slot = Some((pos, hits));
                     }
                 }
             }
-            sample_scan(&p, &q, s2, &mut self.acc[j], &mut self.ell0[j]);
+            for (out, inp) in pp.iter_mut().zip(&p).chain(qq.iter_mut().zip(&q)) {
+                *out = inp.map(|x| x.0);
+            }
+            sample_scan(&pp, &qq, s2, &mut self.acc[j], &mut self.ell0[j]);
         }
         for cell in self.acc[j].iter_mut() {
             cell.iter_mut().for_each(Acc::cut);
@@ -1287,7 +1293,9 @@ pub(crate) mod tests {
             let exact = corridor_obs_exact(&g[j], &g[j + 1], 1.0, 1.0).unwrap();
             assert!(
                 (c.ell0.mean - exact.ell0.mean).abs() < tol_len,
-                "corridor {j} ell0"
+                "corridor {j} ell0: {} vs {}",
+                c.ell0.mean,
+                exact.ell0.mean
             );
             for (n, (a, b)) in c.cells.iter().zip(&exact.cells).enumerate() {
                 let pairs = [
@@ -1342,6 +1350,62 @@ pub(crate) mod tests {
                 assert!(cell.d1.n > 10);
             }
         }
+    }
+
+    /// Give every detection a trunk of true radius `r_true`: near ones (within `near` m) fit
+    /// it exactly with high radius information and a centre independent of the prior, far ones
+    /// use the prior radius 0.15 m, so their centres sit `r_true - 0.15` short along the
+    /// bearing (as one-beam centres do).
+    fn with_trunks(v: &mut [(NavPhase, Option<CorridorView>)], r_true: f64, near: f64) {
+        for view in v.iter_mut().filter_map(|(_, v)| v.as_mut()) {
+            for t in view.trees.iter_mut() {
+                let len = norm(t.pos);
+                let u = [t.pos[0] / len, t.pos[1] / len];
+                let (radius, info, centre) = if len < near {
+                    (r_true, 1e6, t.pos)
+                } else {
+                    let short = r_true - 0.15;
+                    (
+                        0.15,
+                        0.0,
+                        [t.pos[0] - short * u[0], t.pos[1] - short * u[1]],
+                    )
+                };
+                t.pos = centre;
+                t.trunk = Some(Trunk {
+                    centre,
+                    radius_m: radius,
+                    radius_info: info,
+                    prior_radius_m: 0.15,
+                    // The echoes fix a near trunk's radius: its centre ignores the prior.
+                    centre_per_radius: if len < near { [0.0, 0.0] } else { u },
+                    beams: if len < near { 6 } else { 1 },
+                    partial: false,
+                });
+            }
+        }
+    }
+
+    #[test]
+    fn pooled_trunk_radius_removes_the_prior_radius_bias() {
+        let g = grid(3, 6, 0.2, 9);
+        let mut v = views(&g, 0.0, 1, &[], &[]);
+        with_trunks(&mut v, 0.18, 4.5);
+        let (set, _) = run(&g, &v).unwrap();
+        assert_close(&set, &g, 1e-9, 1e-9);
+        // Without enough radius information the far centres stay 3 cm short and the
+        // quantities are biased.
+        let mut v = views(&g, 0.0, 1, &[], &[]);
+        with_trunks(&mut v, 0.18, 0.0);
+        let (set, _) = run(&g, &v).unwrap();
+        let exact = corridor_obs_exact(&g[0], &g[1], 1.0, 1.0).unwrap();
+        let worst = set.corridors[0]
+            .cells
+            .iter()
+            .zip(&exact.cells)
+            .map(|(a, b)| (a.d1.mean - b.d1.mean).abs())
+            .fold(0.0, f64::max);
+        assert!(worst > 1e-3, "d1 error {worst}");
     }
 
     #[test]

@@ -346,3 +346,74 @@ fn solve3(a: [[f64; 3]; 3], b: [f64; 3]) -> Option<[f64; 3]> {
     }
     x.iter().all(|v| v.is_finite()).then_some(x)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A noise-free scan of one trunk of radius `r` centred at `c` (sensor at the origin).
+    fn scan_of(c: Point, r: f64, increment_deg: f64) -> LaserScan {
+        let inc = increment_deg.to_radians();
+        let n = (180.0 / increment_deg) as usize + 1;
+        let amin = -std::f64::consts::FRAC_PI_2;
+        let ranges = (0..n)
+            .map(|i| {
+                let a = amin + i as f64 * inc;
+                let u = [a.cos(), a.sin()];
+                // |t u - c| = r: t^2 - 2 t (u.c) + |c|^2 - r^2 = 0, nearest root.
+                let b = u[0] * c[0] + u[1] * c[1];
+                let disc = b * b - (c[0] * c[0] + c[1] * c[1] - r * r);
+                if disc >= 0.0 && b > 0.0 {
+                    b - disc.sqrt()
+                } else {
+                    f64::NAN
+                }
+            })
+            .collect();
+        LaserScan {
+            stamp_s: 0.0,
+            angle_min_rad: amin,
+            angle_increment_rad: inc,
+            range_min_m: 0.0,
+            range_max_m: 30.0,
+            ranges_m: ranges,
+        }
+    }
+
+    fn dist(a: Point, b: Point) -> f64 {
+        (a[0] - b[0]).hypot(a[1] - b[1])
+    }
+
+    #[test]
+    fn near_trunk_fixes_its_radius_and_far_one_reports_how_its_centre_moves() {
+        let s = PerceptionSettings::default();
+        // Near, many echoes: the radius is the data's, the prior hardly moves the centre.
+        let c = [2.0, 2.2];
+        let t = detect_trunks(&scan_of(c, 0.18, 1.0), &s).unwrap();
+        assert_eq!(t.len(), 1);
+        let t = t[0];
+        assert!(t.beams >= 4, "{} beams", t.beams);
+        assert!(t.radius_info > 1e4, "info {}", t.radius_info);
+        assert!((t.radius_m - 0.18).abs() < 0.005, "radius {}", t.radius_m);
+        let slope = t.centre_per_radius[0].hypot(t.centre_per_radius[1]);
+        assert!(slope < 0.3, "slope {slope}");
+        assert_eq!(t.prior_radius_m, 0.15);
+        // Far, one or two echoes: the prior radius sets the centre; moving to the true radius
+        // along the reported derivative brings it closer to the truth.
+        let c = [9.5, 1.3];
+        let t = detect_trunks(&scan_of(c, 0.18, 1.0), &s).unwrap();
+        assert_eq!(t.len(), 1);
+        let t = t[0];
+        assert!(t.beams <= 2, "{} beams", t.beams);
+        // Two echoes cannot separate the radius from the centre: (almost) no information.
+        assert!(t.radius_info < 100.0, "info {}", t.radius_info);
+        let slope = t.centre_per_radius;
+        assert!(slope[0] * c[0] + slope[1] * c[1] > 0.5 * dist(c, [0.0, 0.0]));
+        let moved = [t.centre[0] + 0.03 * slope[0], t.centre[1] + 0.03 * slope[1]];
+        assert!(
+            dist(moved, c) < dist(t.centre, c),
+            "{moved:?} vs {:?}",
+            t.centre
+        );
+    }
+}
