@@ -203,7 +203,81 @@ impl MapOutcome {
     }
 }
 
-/// Run perception and measurement over a log.
+/// Perception and measurement fed one log record at a time (a recorded log, or the
+/// simulator's scans as they are made, so a large run is never held in memory).
+struct MeasureStream {
+    perception: Perception,
+    measurer: Measurer,
+    record: usize,
+    perception_s: f64,
+    measure_s: f64,
+}
+
+impl MeasureStream {
+    fn new(
+        rows: usize,
+        trees_per_row: usize,
+        perception: &PerceptionSettings,
+        settings: &MeasureSettings,
+    ) -> Result<Self, PipelineError> {
+        Ok(Self {
+            perception: Perception::new(perception.clone())
+                .map_err(|source| PipelineError::Perception { record: 0, source })?,
+            measurer: Measurer::new(rows, trees_per_row, settings.clone())?,
+            record: 0,
+            perception_s: 0.0,
+            measure_s: 0.0,
+        })
+    }
+
+    fn push(&mut self, r: &LogRecord) -> Result<(), PipelineError> {
+        let record = self.record;
+        self.record += 1;
+        let t0 = Instant::now();
+        let view = self
+            .perception
+            .process_record(r)
+            .map_err(|source| PipelineError::Perception { record, source })?;
+        let t1 = Instant::now();
+        if let perception::NavPhase::Turn { .. } = r.phase {
+            self.measurer.push_turn(self.perception.trunks())?;
+        } else {
+            self.measurer.push(r.phase, view.as_ref())?;
+        }
+        self.perception_s += (t1 - t0).as_secs_f64();
+        self.measure_s += t1.elapsed().as_secs_f64();
+        Ok(())
+    }
+
+    fn finish(self) -> Result<(MeasurementSet, MeasureSummary, f64, f64), MeasureError> {
+        let t0 = Instant::now();
+        let (set, summary) = self.measurer.finish()?;
+        let tm = self.measure_s + t0.elapsed().as_secs_f64();
+        Ok((set, summary, self.perception_s, tm))
+    }
+}
+
+/// The simulator's sink: every scan goes straight to perception and measurement; the first
+/// error stops the run.
+struct StreamSink {
+    stream: MeasureStream,
+    error: Option<PipelineError>,
+}
+
+impl sim::RunSink for StreamSink {
+    fn record(&mut self, record: LogRecord, _: sim::Pose, _: sim::Pose) -> bool {
+        match self.stream.push(&record) {
+            Ok(()) => true,
+            Err(e) => {
+                self.error = Some(e);
+                false
+            }
+        }
+    }
+}
+
+/// Run perception and measurement over a log: the measurement set, what measurement saw, and
+/// the perception and measurement times (seconds).
 pub fn measure_records(
     records: &[LogRecord],
     rows: usize,
@@ -211,28 +285,11 @@ pub fn measure_records(
     perception: &PerceptionSettings,
     settings: &MeasureSettings,
 ) -> Result<(MeasurementSet, MeasureSummary, f64, f64), PipelineError> {
-    let mut p = Perception::new(perception.clone())
-        .map_err(|source| PipelineError::Perception { record: 0, source })?;
-    let mut m = Measurer::new(rows, trees_per_row, settings.clone())?;
-    let (mut tp, mut tm) = (0.0, 0.0);
-    for (record, r) in records.iter().enumerate() {
-        let t0 = Instant::now();
-        let view = p
-            .process_record(r)
-            .map_err(|source| PipelineError::Perception { record, source })?;
-        let t1 = Instant::now();
-        if let perception::NavPhase::Turn { .. } = r.phase {
-            m.push_turn(p.trunks())?;
-        } else {
-            m.push(r.phase, view.as_ref())?;
-        }
-        tp += (t1 - t0).as_secs_f64();
-        tm += t1.elapsed().as_secs_f64();
+    let mut stream = MeasureStream::new(rows, trees_per_row, perception, settings)?;
+    for r in records {
+        stream.push(r)?;
     }
-    let t0 = Instant::now();
-    let (set, summary) = m.finish()?;
-    tm += t0.elapsed().as_secs_f64();
-    Ok((set, summary, tp, tm))
+    Ok(stream.finish()?)
 }
 
 /// Check the surveyed corners against the scanned grove: the length of each extremal line
@@ -385,8 +442,6 @@ pub fn simulate_and_map(
     settings: &PipelineSettings,
 ) -> Result<MapOutcome, PipelineError> {
     let t0 = Instant::now();
-    let run = sim::simulate(grove, sim_settings, seed)?;
-    let simulate_s = t0.elapsed().as_secs_f64();
     let (row, tree, radius) = sim::nominal_layout(grove);
     let psettings = sim_settings
         .perception
@@ -401,23 +456,32 @@ pub fn simulate_and_map(
         trees: corner_trees,
         frame,
     };
-    let measured = measure_records(
-        &run.records,
-        grove.rows,
-        grove.trees_per_row,
-        &psettings,
-        &settings.measure,
-    );
-    let (ms, summary, tp, tm) = match measured {
+    // Perception and measurement run on each scan as the simulator makes it.
+    let mut sink = StreamSink {
+        stream: MeasureStream::new(
+            grove.rows,
+            grove.trees_per_row,
+            &psettings,
+            &settings.measure,
+        )?,
+        error: None,
+    };
+    let (report, _clutter) =
+        sim::simulate_into(grove, sim_settings, seed, &mut sink, &mut |_| true)?;
+    if let Some(e) = sink.error {
+        return Err(e);
+    }
+    let (ms, summary, tp, tm) = match sink.stream.finish() {
         Ok(x) => x,
-        Err(PipelineError::Measure(e)) if run.report.status != sim::RunStatus::Completed => {
+        Err(e) if report.status != sim::RunStatus::Completed => {
             return Err(PipelineError::SimEnded {
-                status: format!("{:?}", run.report.status),
+                status: format!("{:?}", report.status),
                 cause: e,
             });
         }
-        Err(e) => return Err(e),
+        Err(e) => return Err(e.into()),
     };
+    let simulate_s = (t0.elapsed().as_secs_f64() - tp - tm).max(0.0);
     let timings = Timings {
         simulate_s,
         perception_s: tp,
@@ -429,7 +493,7 @@ pub fn simulate_and_map(
         summary,
         corners,
         Some(grove.clone()),
-        Some(run.report),
+        Some(report),
         settings,
         timings,
     )
