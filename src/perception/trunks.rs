@@ -141,13 +141,22 @@ pub fn detect_trunks(scan: &LaserScan, settings: &PerceptionSettings) -> Result<
         }
         let r0 = settings.trunk_radius_m;
         if let Some(t) = centre_at(r0) {
-            // Central difference over +-10 % of the prior radius.
-            let h = 0.1 * r0;
-            let slope = match (centre_at(r0 + h), centre_at(r0 - h)) {
-                (Some(a), Some(b)) => {
-                    [(a.0[0] - b.0[0]) / (2.0 * h), (a.0[1] - b.0[1]) / (2.0 * h)]
+            let wr = 1.0 / settings.trunk_radius_sigma_m.powi(2);
+            let slope = if pts.len() > SLOPE_BY_DIFFERENCE && t.2 > 0.0 {
+                // The echoes fix the radius: the prior only shrinks it by wr / (info + wr),
+                // which moves the centre along the bearing by as much.
+                let d = t.0[0].hypot(t.0[1]).max(1e-9);
+                let k = wr / (t.2 + wr) / d;
+                [t.0[0] * k, t.0[1] * k]
+            } else {
+                // Central difference over +-10 % of the prior radius.
+                let h = 0.1 * r0;
+                match (centre_at(r0 + h), centre_at(r0 - h)) {
+                    (Some(a), Some(b)) => {
+                        [(a.0[0] - b.0[0]) / (2.0 * h), (a.0[1] - b.0[1]) / (2.0 * h)]
+                    }
+                    _ => [0.0, 0.0],
                 }
-                _ => [0.0, 0.0],
             };
             out.push(Trunk {
                 centre: t.0,
@@ -162,6 +171,10 @@ pub fn detect_trunks(scan: &LaserScan, settings: &PerceptionSettings) -> Result<
     }
     Ok(out)
 }
+
+/// Clusters of more echoes get [`Trunk::centre_per_radius`] in closed form (the radius is the
+/// data's); smaller ones by refitting with a perturbed prior radius.
+const SLOPE_BY_DIFFERENCE: usize = 4;
 
 /// Clusters of at most this many echoes use [`few_beam_centre`].
 const FEW_BEAMS: usize = 1;
