@@ -5,7 +5,7 @@
 
 use olivar::io::{CsvRow, LocalFrame};
 use olivar::sim::{GrovePreset, generate_grove};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::{Command, Output};
 
 fn ok(o: &Output) {
