@@ -142,6 +142,16 @@ pub struct MeasureSettings {
     /// radius is known to this standard deviation or better, metres (default 0.005).
     #[serde(default = "default_radius_sigma_max")]
     pub radius_sigma_max_m: f64,
+    /// Floor on the centre's standard deviation per coordinate for a partly hidden trunk (cut
+    /// by the edge of the view or a nearer object), metres (default 0.03). Such samples are
+    /// used only for quantities with fewer than two clean samples; an entry tree seen only at
+    /// the edge of the view while turning is 2-5 cm off.
+    #[serde(default = "default_partial_sigma_floor")]
+    pub partial_sigma_floor_m: f64,
+}
+
+fn default_partial_sigma_floor() -> f64 {
+    0.03
 }
 
 fn default_radius_sigma_max() -> f64 {
@@ -156,6 +166,7 @@ impl Default for MeasureSettings {
             fallback_spacing_m: 4.0,
             min_track_hits: 2,
             radius_sigma_max_m: default_radius_sigma_max(),
+            partial_sigma_floor_m: default_partial_sigma_floor(),
         }
     }
 }
@@ -187,6 +198,13 @@ impl MeasureSettings {
             g.is_finite() && g > 0.0 && g < 0.5,
             "in (0, 0.5)",
             g,
+        )?;
+        let ps = self.partial_sigma_floor_m;
+        check(
+            "partial_sigma_floor_m",
+            ps.is_finite() && ps > 0.0,
+            "finite and > 0",
+            ps,
         )?;
         let r = self.radius_sigma_max_m;
         check(
@@ -325,6 +343,39 @@ impl Acc {
     }
 }
 
+/// One quantity's samples, kept apart by whether a partly hidden trunk (cut by the field of
+/// view's edge or by a nearer object) took part: such centres are biased (seen at a turn, the
+/// entry rung's trunk can sit at the edge of the view for tens of scans, 5 cm off). Partial
+/// samples are used only when fewer than two clean ones exist.
+#[derive(Debug, Clone, Copy, Default)]
+struct Slot {
+    clean: Acc,
+    partial: Acc,
+}
+
+impl Slot {
+    fn push(&mut self, x: f64, floor: f64, is_angle: bool, partial: bool) {
+        if partial {
+            self.partial.push(x, floor, is_angle);
+        } else {
+            self.clean.push(x, floor, is_angle);
+        }
+    }
+
+    fn cut(&mut self) {
+        self.clean.cut();
+        self.partial.cut();
+    }
+
+    fn obs(&self) -> Option<Obs> {
+        if self.clean.n >= 2 || self.partial.n <= self.clean.n {
+            self.clean.obs()
+        } else {
+            self.partial.obs()
+        }
+    }
+}
+
 fn sub(a: Point, b: Point) -> Point {
     [a[0] - b[0], a[1] - b[1]]
 }
@@ -351,18 +402,22 @@ struct Det {
     info: f64,
     prior: f64,
     slope: Point,
+    /// The trunk was partly hidden ([`Trunk::partial`]).
+    partial: bool,
 }
 
 impl Det {
     fn new(track: usize, pos: Point, virt: bool, trunk: Option<&Trunk>) -> Self {
-        let (radius, info, prior, slope) = trunk.map_or((0.0, 0.0, 0.0, [0.0, 0.0]), |t| {
-            (
-                t.radius_m,
-                t.radius_info,
-                t.prior_radius_m,
-                t.centre_per_radius,
-            )
-        });
+        let (radius, info, prior, slope, partial) =
+            trunk.map_or((0.0, 0.0, 0.0, [0.0, 0.0], false), |t| {
+                (
+                    t.radius_m,
+                    t.radius_info,
+                    t.prior_radius_m,
+                    t.centre_per_radius,
+                    t.partial,
+                )
+            });
         Self {
             track,
             pos,
@@ -371,6 +426,7 @@ impl Det {
             info,
             prior,
             slope,
+            partial,
         }
     }
 }
@@ -754,9 +810,9 @@ pub struct Measurer {
     trees_per_row: usize,
     settings: MeasureSettings,
     /// `acc[corridor][cell n-1][slot]`.
-    acc: Vec<Vec<[Acc; SLOTS]>>,
+    acc: Vec<Vec<[Slot; SLOTS]>>,
     /// `ell0[corridor]`.
-    ell0: Vec<Acc>,
+    ell0: Vec<Slot>,
     /// Per site: (real detections, virtual detections).
     seen: Vec<(usize, usize)>,
     summaries: Vec<CorridorSummary>,
@@ -787,8 +843,8 @@ impl Measurer {
             rows,
             trees_per_row,
             settings,
-            acc: vec![vec![[Acc::default(); SLOTS]; cells]; corridors],
-            ell0: vec![Acc::default(); corridors],
+            acc: vec![vec![[Slot::default(); SLOTS]; cells]; corridors],
+            ell0: vec![Slot::default(); corridors],
             seen: vec![(0, 0); rows * trees_per_row],
             summaries: (0..corridors)
                 .map(|corridor| CorridorSummary {
@@ -924,10 +980,11 @@ impl Measurer {
             .trees_right_row
             .max(site.iter().flatten().filter(|s| !s.0).count());
         let s2 = self.settings.position_sigma_floor_m.powi(2);
-        let mut p: Vec<Option<(Point, usize)>> = vec![None; t];
-        let mut q: Vec<Option<(Point, usize)>> = vec![None; t];
-        let mut pp: Vec<Option<Point>> = vec![None; t];
-        let mut qq: Vec<Option<Point>> = vec![None; t];
+        let s2_partial = self.settings.partial_sigma_floor_m.powi(2).max(s2);
+        let mut p: Vec<Option<(Point, bool, usize)>> = vec![None; t];
+        let mut q: Vec<Option<(Point, bool, usize)>> = vec![None; t];
+        let mut pp: Vec<Option<(Point, bool)>> = vec![None; t];
+        let mut qq: Vec<Option<(Point, bool)>> = vec![None; t];
         let radius = pass.pooled_radii(self.settings.radius_sigma_max_m);
         for scan in pass.pre_scans.iter().chain(&pass.scans) {
             p.iter_mut().for_each(|x| *x = None);
@@ -946,18 +1003,24 @@ impl Measurer {
                     // Two pieces of one broken track seen in the same scan: keep the longer.
                     let hits = pass.tracks[k].hits;
                     let slot = if is_p { &mut p[n] } else { &mut q[n] };
-                    if slot.is_none_or(|(_, h)| hits > h) {
-                        *slot = Some((pos, hits));
+                    if slot.is_none_or(|(_, _, h)| hits > h) {
+                        *slot = Some((pos, d.partial, hits));
                     }
                 }
             }
             for (out, inp) in pp.iter_mut().zip(&p).chain(qq.iter_mut().zip(&q)) {
-                *out = inp.map(|x| x.0);
+                *out = inp.map(|x| (x.0, x.1));
             }
-            sample_scan(&pp, &qq, s2, &mut self.acc[j], &mut self.ell0[j]);
+            sample_scan(
+                &pp,
+                &qq,
+                [s2, s2_partial],
+                &mut self.acc[j],
+                &mut self.ell0[j],
+            );
         }
         for cell in self.acc[j].iter_mut() {
-            cell.iter_mut().for_each(Acc::cut);
+            cell.iter_mut().for_each(Slot::cut);
         }
         self.ell0[j].cut();
     }
@@ -1073,22 +1136,59 @@ fn corrected(d: &Det, pooled: Option<f64>) -> Point {
 
 /// Push every quantity computable from one scan's visible trees of a corridor.
 fn sample_scan(
-    p: &[Option<Point>],
-    q: &[Option<Point>],
-    s2: f64,
-    acc: &mut [[Acc; SLOTS]],
-    ell0: &mut Acc,
+    pf: &[Option<(Point, bool)>],
+    qf: &[Option<(Point, bool)>],
+    [s2, s2_partial]: [f64; 2],
+    acc: &mut [[Slot; SLOTS]],
+    ell0: &mut Slot,
 ) {
+    // Floors are proportional to the centre variance: a partly hidden trunk's is larger.
+    let widen = s2_partial / s2;
     let len_floor = 2.0 * s2;
     let ang_floor = |l1: f64, l2: f64| s2 * (2.0 / (l1 * l1).max(1e-6) + 2.0 / (l2 * l2).max(1e-6));
+    let hidden = |x: &[Option<(Point, bool)>], i: usize| x[i].is_some_and(|t| t.1);
+    let p: Vec<Option<Point>> = pf.iter().map(|x| x.map(|t| t.0)).collect();
+    let q: Vec<Option<Point>> = qf.iter().map(|x| x.map(|t| t.0)).collect();
     if let (Some(p0), Some(q0)) = (p[0], q[0]) {
-        ell0.push(norm(sub(q0, p0)), len_floor, false);
+        let partial = hidden(pf, 0) || hidden(qf, 0);
+        let floor = if partial {
+            len_floor * widen
+        } else {
+            len_floor
+        };
+        ell0.push(norm(sub(q0, p0)), floor, false, partial);
     }
     for n in 1..p.len() {
         let cell = &mut acc[n - 1];
         let (pa, pb, qa, qb) = (p[n - 1], p[n], q[n - 1], q[n]);
+        let (hpa, hpb, hqa, hqb) = (
+            hidden(pf, n - 1),
+            hidden(pf, n),
+            hidden(qf, n - 1),
+            hidden(qf, n),
+        );
+        let (hp2, hq2) = if n >= 2 {
+            (hidden(pf, n - 2), hidden(qf, n - 2))
+        } else {
+            (false, false)
+        };
         let mut put = |slot: S, x: f64, floor: f64, is_angle: bool| {
-            cell[slot as usize].push(x, floor, is_angle);
+            let partial = match slot {
+                S::D1 => hpa || hpb,
+                S::D2 => hqa || hqb,
+                S::Ell => hpb || hqb,
+                S::Delta => hpa || hqb,
+                S::Gamma => hpa || hpb || hqb,
+                S::Vartheta => hpb || hqa || hqb,
+                S::Varsigma | S::IntQ => hpa || hqa || hqb,
+                S::IntP => hpa || hpb || hqa,
+                S::Alpha if n == 1 => hpa || hpb || hqa,
+                S::Beta if n == 1 => hpa || hqa || hqb,
+                S::Alpha => hp2 || hpa || hpb,
+                S::Beta => hq2 || hqa || hqb,
+            };
+            let floor = if partial { floor * widen } else { floor };
+            cell[slot as usize].push(x, floor, is_angle, partial);
         };
         if let (Some(a), Some(b)) = (pa, pb) {
             put(S::D1, norm(sub(b, a)), len_floor, false);
@@ -1406,6 +1506,71 @@ pub(crate) mod tests {
             .map(|(a, b)| (a.d1.mean - b.d1.mean).abs())
             .fold(0.0, f64::max);
         assert!(worst > 1e-3, "d1 error {worst}");
+    }
+
+    /// Mark tree `n` of the left row of corridor 0 partly hidden and 5 cm off in every view
+    /// where `hide(robot-frame position)` holds.
+    fn hide_tree(
+        v: &mut [(NavPhase, Option<CorridorView>)],
+        g: &[Vec<Point>],
+        n: usize,
+        hide: impl Fn(Point) -> bool,
+    ) {
+        for (k, view) in v.iter_mut().enumerate() {
+            let (NavPhase::Corridor { index: 0, .. }, Some(view)) = (view.0, view.1.as_mut())
+            else {
+                continue;
+            };
+            let y = -2.0 + 0.1 * k as f64;
+            for t in view.trees.iter_mut().filter(|t| t.side == Side::Left) {
+                // Robot-frame position of the true tree n (see `views`).
+                let x = 3.0 + 0.1 * (0.3 * y).sin();
+                let th = PI / 2.0 + 0.02 * (0.2 * y).cos();
+                let want = rot(-th, [g[0][n][0] - x, g[0][n][1] - y]);
+                if norm(sub(t.pos, want)) < 1e-9 && hide(t.pos) {
+                    t.pos[0] += 0.05;
+                    t.trunk = Some(Trunk {
+                        centre: t.pos,
+                        radius_m: 0.15,
+                        radius_info: 0.0,
+                        prior_radius_m: 0.15,
+                        centre_per_radius: [0.0, 0.0],
+                        beams: 2,
+                        partial: true,
+                    });
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn partly_hidden_trunks_are_used_only_when_nothing_else_sees_the_tree() {
+        let g = grid(2, 6, 0.0, 1);
+        // Hidden at the edge of the view (beside the robot) only: the clean views alone give
+        // the truth.
+        let mut v = views(&g, 0.0, 1, &[], &[]);
+        hide_tree(&mut v, &g, 3, |p| p[0] < 1.0);
+        let (set, _) = run(&g, &v).unwrap();
+        assert_close(&set, &g, 1e-9, 1e-9);
+        // Hidden in every view: its quantities are biased, and their variances say so.
+        let mut v = views(&g, 0.0, 1, &[], &[]);
+        hide_tree(&mut v, &g, 3, |_| true);
+        let (set, _) = run(&g, &v).unwrap();
+        let exact = corridor_obs_exact(&g[0], &g[1], 1.0, 1.0).unwrap();
+        let (m, x) = (&set.corridors[0].cells[2], &exact.cells[2]);
+        assert!(
+            (m.d1.mean - x.d1.mean).abs() > 0.01,
+            "{} vs {}",
+            m.d1.mean,
+            x.d1.mean
+        );
+        assert!(
+            m.d1.var >= 2.0 * 0.03f64.powi(2) * (1.0 - 1e-12),
+            "var {}",
+            m.d1.var
+        );
+        // Quantities without that tree keep the clean floor.
+        assert!(set.corridors[0].cells[0].d1.var < 1e-4);
     }
 
     #[test]
