@@ -200,6 +200,12 @@ fn print_run(o: &MapOutcome) {
             f.seconds
         );
     }
+    for f in &o.failures {
+        println!(
+            "{:<9}: FAILED (the other map stands): {}",
+            f.method, f.error
+        );
+    }
     if !o.removed.is_empty() {
         let ids: Vec<String> = o
             .removed

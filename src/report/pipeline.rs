@@ -146,6 +146,8 @@ pub struct MapOutcome {
     pub measure_summary: MeasureSummary,
     /// The adjustment.
     pub adjustment: Adjustment,
+    /// Methods that failed while another one mapped the grove.
+    pub failures: Vec<MethodFailure>,
     /// Accuracy of the two-stage map (with a truth).
     pub two_stage_accuracy: Option<Accuracy>,
     /// Accuracy of the global map (with a truth).
@@ -350,6 +352,56 @@ pub fn check_corners(
     Ok(())
 }
 
+/// Run the requested methods. With both, a two-stage failure (e.g. a stage-2 corridor that
+/// does not converge on a large grove) is kept as a message and the global map stands; an
+/// error of the global method, or of the only method requested, is an error.
+fn adjust_methods(
+    ms: &MeasurementSet,
+    corners: &Corners,
+    settings: &AdjustSettings,
+) -> Result<(Adjustment, Vec<MethodFailure>), PipelineError> {
+    if settings.method != Method::Both {
+        return Ok((grove::adjust(ms, &corners.trees, settings)?, Vec::new()));
+    }
+    let one = |method| {
+        let s = AdjustSettings {
+            method,
+            ..settings.clone()
+        };
+        grove::adjust(ms, &corners.trees, &s)
+    };
+    let mut adjustment = one(Method::Global)?;
+    let mut failures = Vec::new();
+    match one(Method::TwoStage) {
+        Ok(a) => adjustment.two_stage = a.two_stage,
+        Err(e) => failures.push(MethodFailure {
+            method: "two-stage".into(),
+            error: error_chain(&e),
+        }),
+    }
+    Ok((adjustment, failures))
+}
+
+fn error_chain(e: &dyn std::error::Error) -> String {
+    let mut text = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        text.push_str(": ");
+        text.push_str(&c.to_string());
+        cause = c.source();
+    }
+    text
+}
+
+/// A method that failed while another one mapped the grove.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MethodFailure {
+    /// `two-stage`.
+    pub method: String,
+    /// The error, with its causes.
+    pub error: String,
+}
+
 /// Adjust measurements and compare with the truth when there is one.
 fn adjust_and_score(
     ms: MeasurementSet,
@@ -368,7 +420,7 @@ fn adjust_and_score(
     }
     check_corners(&ms, &corners, settings.corner_tolerance)?;
     let t0 = Instant::now();
-    let adjustment = grove::adjust(&ms, &corners.trees, &settings.adjust)?;
+    let (adjustment, failures) = adjust_methods(&ms, &corners, &settings.adjust)?;
     timings.adjust_s = t0.elapsed().as_secs_f64();
     let score = |r: &Option<MethodResult>| -> Result<Option<Accuracy>, PipelineError> {
         match (r, &truth) {
@@ -387,6 +439,7 @@ fn adjust_and_score(
         measurements: ms,
         measure_summary: summary,
         adjustment,
+        failures,
         two_stage_accuracy,
         global_accuracy,
         removed,
@@ -550,6 +603,8 @@ pub struct RunFigures {
     pub timings: Timings,
     /// Per-quantity errors of the measurement set against the truth (simulated runs).
     pub measurement_quality: Option<Vec<QuantityQuality>>,
+    /// Methods that failed while another one mapped the grove.
+    pub failures: Vec<MethodFailure>,
 }
 
 /// Mean and spread of a statistic over runs.
@@ -617,6 +672,7 @@ impl RunFigures {
                 .truth
                 .as_ref()
                 .and_then(|g| measurement_quality(&o.measurements, g).ok()),
+            failures: o.failures.clone(),
         }
     }
 }
