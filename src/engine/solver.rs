@@ -264,6 +264,18 @@ fn feasible(s: &Structure, jac: &[f64], x: &[f64], res: &[f64], tol: f64) -> boo
     true
 }
 
+/// [`HessianMode::Auto`] never switches when a block reads more variables than this: the
+/// exact Hessian costs `k (k + 1) / 2` hyper-dual evaluations of a block of arity `k` (an
+/// inline corridor's framing blocks read up to `4N + 3`).
+const AUTO_MAX_ARITY: usize = 32;
+
+/// Tightest relative residual asked of a solve with a stale factor.
+const STALE_TOL_MIN: f64 = 1e-14;
+
+/// The normal form is left for the reduced (or full) one when the 1-norm condition estimate
+/// of its equilibrated matrix exceeds this: its solves would keep about 4 digits.
+const NORMAL_MAX_CONDITION: f64 = 1e12;
+
 /// [`HessianMode::Auto`] switches to the exact Hessian after this many consecutive iterations
 /// that each reduce the scaled stationarity by less than half.
 const AUTO_SLOW_STEPS: usize = 3;
@@ -344,12 +356,12 @@ where
     let nm = s.measured.len();
     let nf = s.free.len();
     let mut exact = settings.hessian == HessianMode::Exact;
+    let jnnz = s.jac_ptr[s.num_blocks()];
     let mut gn_form = match settings.kkt {
         KktStrategy::Reduced => Form::Reduced,
         KktStrategy::Normal => Form::Normal,
         KktStrategy::Full => Form::Full { hessian: false },
         KktStrategy::Auto => {
-            let jnnz = s.jac_ptr[s.num_blocks()];
             if Kkt::normal_applies(&s) {
                 Form::Normal
             } else if s.reduced_pairs() <= 4 * jnnz + m {
@@ -443,7 +455,16 @@ where
             && kkt.sys.refresh()
         {
             let t = Instant::now();
-            let st = kkt.step(&s, &jac, &r, &res, (&mut dm, &mut df, &mut lam_new), true);
+            // Inexact Newton: far from the solution the step needs only a few digits.
+            let tol = (1e-4 * prev_stat).clamp(STALE_TOL_MIN, 1e-8);
+            let st = kkt.step(
+                &s,
+                &jac,
+                &r,
+                &res,
+                (&mut dm, &mut df, &mut lam_new),
+                Some(tol),
+            );
             tm.solve += t.elapsed();
             if let Ok(si) = st {
                 tm.refinements += si.refinements;
@@ -455,18 +476,36 @@ where
             loop {
                 let t = Instant::now();
                 let fr = filled.and_then(|()| kkt.sys.factor());
+                // The normal matrix squares the conditioning of the reduced system: check it once
+                // and leave the normal form when its solves would lose too many digits (a long
+                // chain with a free end reaches 1e17).
+                let fr = match fr {
+                    Ok(()) if kkt.form == Form::Normal && tm.normal_condition.is_none() => {
+                        let c = kkt.sys.condition_estimate();
+                        tm.normal_condition = Some(c);
+                        if c > NORMAL_MAX_CONDITION {
+                            Err(Error::Factorization(format!(
+                                "normal matrix condition estimate {c:e}"
+                            )))
+                        } else {
+                            Ok(())
+                        }
+                    }
+                    other => other,
+                };
                 tm.numeric += t.elapsed();
                 tm.factorizations += 1;
                 let t = Instant::now();
                 let st = fr.and_then(|()| {
-                    kkt.step(&s, &jac, &r, &res, (&mut dm, &mut df, &mut lam_new), false)
+                    kkt.step(&s, &jac, &r, &res, (&mut dm, &mut df, &mut lam_new), None)
                 });
                 tm.solve += t.elapsed();
                 let reduced = matches!(kkt.form, Form::Reduced | Form::Normal);
                 match st {
                     // The reduced form has a zero free block, the normal form needs each group's
-                    // `Q_g` and `S` positive definite; when the factorisation breaks down or needs
-                    // LU, switch to the (augmented, stable) full form for good.
+                    // `Q_g` and `S` positive definite and well conditioned; when the
+                    // factorisation breaks down or needs LU, switch for good: normal -> reduced
+                    // (unless it fills in) -> the augmented, stable full form.
                     Err(_) if reduced => {}
                     // A numeric breakdown of the full form is a status, never an error.
                     Err(_) => {
@@ -485,7 +524,11 @@ where
                     }
                 }
                 let t = Instant::now();
-                gn_form = Form::Full { hessian: false };
+                gn_form = if kkt.form == Form::Normal && s.reduced_pairs() <= 4 * jnnz + m {
+                    Form::Reduced
+                } else {
+                    Form::Full { hessian: false }
+                };
                 kkt = Kkt::new(&s, gn_form)?;
                 tm.symbolic += t.elapsed();
                 let t = Instant::now();
@@ -506,7 +549,7 @@ where
             break;
         }
         let step_norm = inf_norm(&dm).max(inf_norm(&df));
-        if settings.hessian == HessianMode::Auto && !exact {
+        if settings.hessian == HessianMode::Auto && !exact && s.max_arity <= AUTO_MAX_ARITY {
             slow_steps = if stat > 0.5 * prev_stat {
                 slow_steps + 1
             } else {
@@ -669,9 +712,9 @@ where
             }
             g
         } else {
-            if kkt.sys.is_stale() && settings.statistics {
-                // Statistics take many solves: refactor at the solution (a failure here leaves
-                // no factor, and the statistics report it as an error).
+            if kkt.sys.is_stale() && settings.statistics && nm <= settings.redundancy_limit {
+                // Redundancy numbers take one solve per measurement: refactor at the solution
+                // (a failure here leaves no factor, and the statistics report it as an error).
                 kkt.sys.factor()?;
                 tm.factorizations += 1;
             }
