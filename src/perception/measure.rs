@@ -55,6 +55,7 @@
 //! `s^2 (2 / L1^2 + 2 / L2^2)` for arms `L1`, `L2`). A quantity seen in a single scan gets the
 //! floor. The adjustment's a-posteriori variance factor tells how good this a-priori scale is.
 
+use super::trunks::Trunk;
 use super::types::{CorridorView, DetectedTree, NavPhase, Side};
 use crate::grove::{CellObs, CorridorObs, MeasurementSet, Obs, Point, TreeId, wrap_angle};
 use serde::{Deserialize, Serialize};
@@ -125,8 +126,10 @@ pub enum Error {
 /// Settings of the measurement step.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MeasureSettings {
-    /// Floor on a tree centre's standard deviation per coordinate, metres (default 0.003, about
-    /// the LMS-200's range noise +-5 mm uniform: sigma = 2.9 mm).
+    /// Floor on a tree centre's standard deviation per coordinate, metres (default 0.001: a
+    /// mean over tens of scans of a centre fitted to several echoes of +-5 mm range noise is
+    /// better than the 2.9 mm of one echo, but the pooled radius leaves about 1 mm; with this
+    /// floor the global adjustment's variance factor on the paper's groves is 0.6-0.9).
     pub position_sigma_floor_m: f64,
     /// Matching gate as a fraction of the fitted tree spacing (default 0.35).
     pub gate_fraction: f64,
@@ -134,15 +137,36 @@ pub struct MeasureSettings {
     pub fallback_spacing_m: f64,
     /// Tracks seen in fewer scans than this are discarded as spurious (default 2).
     pub min_track_hits: usize,
+    /// A tree's trunk radius, pooled over a pass's detections, re-estimates the centres of
+    /// all its detections (the far ones are fitted with the prior radius) when the pooled
+    /// radius is known to this standard deviation or better, metres (default 0.005).
+    #[serde(default = "default_radius_sigma_max")]
+    pub radius_sigma_max_m: f64,
+    /// Floor on the centre's standard deviation per coordinate for a partly hidden trunk (cut
+    /// by the edge of the view or a nearer object), metres (default 0.03). Such samples are
+    /// used only for quantities with fewer than two clean samples; an entry tree seen only at
+    /// the edge of the view while turning is 2-5 cm off.
+    #[serde(default = "default_partial_sigma_floor")]
+    pub partial_sigma_floor_m: f64,
+}
+
+fn default_partial_sigma_floor() -> f64 {
+    0.03
+}
+
+fn default_radius_sigma_max() -> f64 {
+    0.005
 }
 
 impl Default for MeasureSettings {
     fn default() -> Self {
         Self {
-            position_sigma_floor_m: 0.003,
+            position_sigma_floor_m: 0.001,
             gate_fraction: 0.35,
             fallback_spacing_m: 4.0,
             min_track_hits: 2,
+            radius_sigma_max_m: default_radius_sigma_max(),
+            partial_sigma_floor_m: default_partial_sigma_floor(),
         }
     }
 }
@@ -174,6 +198,20 @@ impl MeasureSettings {
             g.is_finite() && g > 0.0 && g < 0.5,
             "in (0, 0.5)",
             g,
+        )?;
+        let ps = self.partial_sigma_floor_m;
+        check(
+            "partial_sigma_floor_m",
+            ps.is_finite() && ps > 0.0,
+            "finite and > 0",
+            ps,
+        )?;
+        let r = self.radius_sigma_max_m;
+        check(
+            "radius_sigma_max_m",
+            r.is_finite() && r > 0.0,
+            "finite and > 0",
+            r,
         )?;
         let f = self.fallback_spacing_m;
         check(
@@ -305,6 +343,39 @@ impl Acc {
     }
 }
 
+/// One quantity's samples, kept apart by whether a partly hidden trunk (cut by the field of
+/// view's edge or by a nearer object) took part: such centres are biased (seen at a turn, the
+/// entry rung's trunk can sit at the edge of the view for tens of scans, 5 cm off). Partial
+/// samples are used only when fewer than two clean ones exist.
+#[derive(Debug, Clone, Copy, Default)]
+struct Slot {
+    clean: Acc,
+    partial: Acc,
+}
+
+impl Slot {
+    fn push(&mut self, x: f64, floor: f64, is_angle: bool, partial: bool) {
+        if partial {
+            self.partial.push(x, floor, is_angle);
+        } else {
+            self.clean.push(x, floor, is_angle);
+        }
+    }
+
+    fn cut(&mut self) {
+        self.clean.cut();
+        self.partial.cut();
+    }
+
+    fn obs(&self) -> Option<Obs> {
+        if self.clean.n >= 2 || self.partial.n <= self.clean.n {
+            self.clean.obs()
+        } else {
+            self.partial.obs()
+        }
+    }
+}
+
 fn sub(a: Point, b: Point) -> Point {
     [a[0] - b[0], a[1] - b[1]]
 }
@@ -317,6 +388,47 @@ fn ang(v: Point) -> f64 {
 /// Counter-clockwise angle from `from` to `to` in [0, 2 pi).
 fn ccw(from: Point, to: Point) -> f64 {
     (ang(to) - ang(from)).rem_euclid(2.0 * PI)
+}
+
+/// One detection of a pass: its track, robot-frame centre, and the radius it was estimated
+/// with (with the echoes' information on it).
+#[derive(Debug, Clone, Copy)]
+struct Det {
+    track: usize,
+    pos: Point,
+    virt: bool,
+    /// Fitted radius, the echoes' information on it, the prior radius and d centre / d prior.
+    radius: f64,
+    info: f64,
+    prior: f64,
+    slope: Point,
+    /// The trunk was partly hidden ([`Trunk::partial`]).
+    partial: bool,
+}
+
+impl Det {
+    fn new(track: usize, pos: Point, virt: bool, trunk: Option<&Trunk>) -> Self {
+        let (radius, info, prior, slope, partial) =
+            trunk.map_or((0.0, 0.0, 0.0, [0.0, 0.0], false), |t| {
+                (
+                    t.radius_m,
+                    t.radius_info,
+                    t.prior_radius_m,
+                    t.centre_per_radius,
+                    t.partial,
+                )
+            });
+        Self {
+            track,
+            pos,
+            virt,
+            radius,
+            info,
+            prior,
+            slope,
+            partial,
+        }
+    }
 }
 
 /// A physical tree followed through the scans of one pass.
@@ -338,8 +450,8 @@ struct Track {
 struct Pass {
     corridor: usize,
     reversed: bool,
-    /// Per scan: (track id, robot-frame position, virtual) of every detection.
-    scans: Vec<Vec<(usize, Point, bool)>>,
+    /// Per scan: every detection.
+    scans: Vec<Vec<Det>>,
     tracks: Vec<Track>,
     /// Pose of the current scan in the pass frame: heading and translation.
     pose: (f64, Point),
@@ -348,9 +460,9 @@ struct Pass {
     spacing_sum: f64,
     spacing_n: usize,
     /// Trunk candidates of the turn scans just before the pass (time order).
-    pre: Vec<Vec<Point>>,
+    pre: Vec<Vec<Trunk>>,
     /// Backward-tracked detections of `pre`, like `scans`.
-    pre_scans: Vec<Vec<(usize, Point, bool)>>,
+    pre_scans: Vec<Vec<Det>>,
 }
 
 fn rot(th: f64, v: Point) -> Point {
@@ -445,7 +557,7 @@ impl Pass {
             let match_all = |pose: (f64, Point), back: &[Point]| -> Vec<Option<usize>> {
                 let mut cand: Vec<(f64, usize, usize)> = Vec::new();
                 for (i, d) in det.iter().enumerate() {
-                    let w = apply(pose, *d);
+                    let w = apply(pose, d.centre);
                     for (k, b) in back.iter().enumerate() {
                         let dist = norm(sub(w, *b));
                         if dist < gate {
@@ -469,7 +581,7 @@ impl Pass {
                 let pairs: Vec<(Point, Point)> = matches
                     .iter()
                     .enumerate()
-                    .filter_map(|(i, m)| m.map(|k| (det[i], back[k])))
+                    .filter_map(|(i, m)| m.map(|k| (det[i].centre, back[k])))
                     .collect();
                 match procrustes(&pairs) {
                     Some(p) => cur = p,
@@ -482,7 +594,7 @@ impl Pass {
             pose = cur;
             let mut rec = Vec::new();
             for (i, d) in det.iter().enumerate() {
-                let w = apply(pose, *d);
+                let w = apply(pose, d.centre);
                 let k = match matches[i] {
                     Some(k) => k,
                     None => {
@@ -514,10 +626,27 @@ impl Pass {
                 let t = &mut self.tracks[k];
                 t.sum = [t.sum[0] + w[0], t.sum[1] + w[1]];
                 t.hits += 1;
-                rec.push((k, *d, false));
+                rec.push(Det::new(k, d.centre, false, Some(d)));
             }
             self.pre_scans.push(rec);
         }
+    }
+
+    /// Every track's trunk radius pooled over its detections (weights: the echoes' radius
+    /// information), when it is known to `sigma_max` or better.
+    fn pooled_radii(&self, sigma_max: f64) -> Vec<Option<f64>> {
+        let mut sums = vec![(0.0, 0.0); self.tracks.len()];
+        for d in self.pre_scans.iter().chain(&self.scans).flatten() {
+            if !d.virt && d.info > 0.0 && d.radius > 0.0 {
+                let s = &mut sums[d.track];
+                s.0 += d.info * d.radius;
+                s.1 += d.info;
+            }
+        }
+        let min_info = 1.0 / (sigma_max * sigma_max);
+        sums.into_iter()
+            .map(|(wr, w)| (w >= min_info).then(|| wr / w))
+            .collect()
     }
 
     fn spacing(&self, fallback: f64) -> f64 {
@@ -606,7 +735,7 @@ impl Pass {
             if d.virtual_tree {
                 t.virtual_hits += 1;
             }
-            rec.push((k, d.pos, d.virtual_tree));
+            rec.push(Det::new(k, d.pos, d.virtual_tree, d.trunk.as_ref()));
         }
         self.scans.push(rec);
     }
@@ -652,12 +781,12 @@ impl Pass {
             for (idx, &(s, k)) in items.iter().enumerate().skip(first_real) {
                 if idx > first_real {
                     let step = ((prev_s - s) / spacing).round();
-                    if step < 0.5 {
-                        // Same site as the previous track (a broken track): keep the first.
-                        continue;
+                    // A step of 0: the same site as the previous track (a track broken in two
+                    // when the pass frame jumped): both tracks are that tree.
+                    if step >= 0.5 {
+                        steps_back += step as usize;
+                        prev_s = s;
                     }
-                    steps_back += step as usize;
-                    prev_s = s;
                 }
                 if steps_back >= trees_per_row {
                     break;
@@ -681,15 +810,15 @@ pub struct Measurer {
     trees_per_row: usize,
     settings: MeasureSettings,
     /// `acc[corridor][cell n-1][slot]`.
-    acc: Vec<Vec<[Acc; SLOTS]>>,
+    acc: Vec<Vec<[Slot; SLOTS]>>,
     /// `ell0[corridor]`.
-    ell0: Vec<Acc>,
+    ell0: Vec<Slot>,
     /// Per site: (real detections, virtual detections).
     seen: Vec<(usize, usize)>,
     summaries: Vec<CorridorSummary>,
     pass: Option<Pass>,
     /// Trunk candidates of the current turn's scans.
-    turn: Vec<Vec<Point>>,
+    turn: Vec<Vec<Trunk>>,
     records: usize,
     skipped: usize,
 }
@@ -714,8 +843,8 @@ impl Measurer {
             rows,
             trees_per_row,
             settings,
-            acc: vec![vec![[Acc::default(); SLOTS]; cells]; corridors],
-            ell0: vec![Acc::default(); corridors],
+            acc: vec![vec![[Slot::default(); SLOTS]; cells]; corridors],
+            ell0: vec![Slot::default(); corridors],
             seen: vec![(0, 0); rows * trees_per_row],
             summaries: (0..corridors)
                 .map(|corridor| CorridorSummary {
@@ -785,14 +914,14 @@ impl Measurer {
     /// Feed the trunk candidates (robot frame, trunk centres) of a scan taken while turning
     /// between corridors: they let the next corridor's entry trees be measured (see
     /// [`Measurer`]'s module docs). Turn scans without this call are simply skipped.
-    pub fn push_turn(&mut self, trunks: &[Point]) -> Result<(), Error> {
+    pub fn push_turn(&mut self, trunks: &[Trunk]) -> Result<(), Error> {
         let record = self.records;
         self.records += 1;
         self.flush();
         self.skipped += 1;
         if trunks
             .iter()
-            .any(|t| !t[0].is_finite() || !t[1].is_finite())
+            .any(|t| !t.centre[0].is_finite() || !t.centre[1].is_finite())
         {
             return Err(Error::NonFinite { record });
         }
@@ -851,12 +980,18 @@ impl Measurer {
             .trees_right_row
             .max(site.iter().flatten().filter(|s| !s.0).count());
         let s2 = self.settings.position_sigma_floor_m.powi(2);
-        let mut p: Vec<Option<Point>> = vec![None; t];
-        let mut q: Vec<Option<Point>> = vec![None; t];
+        let s2_partial = self.settings.partial_sigma_floor_m.powi(2).max(s2);
+        let mut p: Vec<Option<(Point, bool, usize)>> = vec![None; t];
+        let mut q: Vec<Option<(Point, bool, usize)>> = vec![None; t];
+        let mut pp: Vec<Option<(Point, bool)>> = vec![None; t];
+        let mut qq: Vec<Option<(Point, bool)>> = vec![None; t];
+        let radius = pass.pooled_radii(self.settings.radius_sigma_max_m);
         for scan in pass.pre_scans.iter().chain(&pass.scans) {
             p.iter_mut().for_each(|x| *x = None);
             q.iter_mut().for_each(|x| *x = None);
-            for &(k, pos, virt) in scan {
+            for d in scan {
+                let (k, virt) = (d.track, d.virt);
+                let pos = corrected(d, radius[k]);
                 if let Some((is_p, n)) = site[k] {
                     let row = if is_p { j } else { j + 1 };
                     let seen = &mut self.seen[row * t + n];
@@ -865,17 +1000,27 @@ impl Measurer {
                     } else {
                         seen.0 += 1;
                     }
-                    if is_p {
-                        p[n] = Some(pos)
-                    } else {
-                        q[n] = Some(pos)
+                    // Two pieces of one broken track seen in the same scan: keep the longer.
+                    let hits = pass.tracks[k].hits;
+                    let slot = if is_p { &mut p[n] } else { &mut q[n] };
+                    if slot.is_none_or(|(_, _, h)| hits > h) {
+                        *slot = Some((pos, d.partial, hits));
                     }
                 }
             }
-            sample_scan(&p, &q, s2, &mut self.acc[j], &mut self.ell0[j]);
+            for (out, inp) in pp.iter_mut().zip(&p).chain(qq.iter_mut().zip(&q)) {
+                *out = inp.map(|x| (x.0, x.1));
+            }
+            sample_scan(
+                &pp,
+                &qq,
+                [s2, s2_partial],
+                &mut self.acc[j],
+                &mut self.ell0[j],
+            );
         }
         for cell in self.acc[j].iter_mut() {
-            cell.iter_mut().for_each(Acc::cut);
+            cell.iter_mut().for_each(Slot::cut);
         }
         self.ell0[j].cut();
     }
@@ -976,24 +1121,74 @@ impl Measurer {
     }
 }
 
+/// A detection's centre re-estimated, to first order, with its track's pooled radius instead
+/// of the prior radius it was fitted with (a far trunk hit by one or two beams has its centre
+/// one prior radius beyond the bark, so a 2 cm thicker trunk puts it 2-3 cm short).
+fn corrected(d: &Det, pooled: Option<f64>) -> Point {
+    match pooled {
+        Some(r) if !d.virt && d.prior > 0.0 => {
+            let dr = r - d.prior;
+            [d.pos[0] + dr * d.slope[0], d.pos[1] + dr * d.slope[1]]
+        }
+        _ => d.pos,
+    }
+}
+
 /// Push every quantity computable from one scan's visible trees of a corridor.
 fn sample_scan(
-    p: &[Option<Point>],
-    q: &[Option<Point>],
-    s2: f64,
-    acc: &mut [[Acc; SLOTS]],
-    ell0: &mut Acc,
+    pf: &[Option<(Point, bool)>],
+    qf: &[Option<(Point, bool)>],
+    [s2, s2_partial]: [f64; 2],
+    acc: &mut [[Slot; SLOTS]],
+    ell0: &mut Slot,
 ) {
+    // Floors are proportional to the centre variance: a partly hidden trunk's is larger.
+    let widen = s2_partial / s2;
     let len_floor = 2.0 * s2;
     let ang_floor = |l1: f64, l2: f64| s2 * (2.0 / (l1 * l1).max(1e-6) + 2.0 / (l2 * l2).max(1e-6));
+    let hidden = |x: &[Option<(Point, bool)>], i: usize| x[i].is_some_and(|t| t.1);
+    let p: Vec<Option<Point>> = pf.iter().map(|x| x.map(|t| t.0)).collect();
+    let q: Vec<Option<Point>> = qf.iter().map(|x| x.map(|t| t.0)).collect();
     if let (Some(p0), Some(q0)) = (p[0], q[0]) {
-        ell0.push(norm(sub(q0, p0)), len_floor, false);
+        let partial = hidden(pf, 0) || hidden(qf, 0);
+        let floor = if partial {
+            len_floor * widen
+        } else {
+            len_floor
+        };
+        ell0.push(norm(sub(q0, p0)), floor, false, partial);
     }
     for n in 1..p.len() {
         let cell = &mut acc[n - 1];
         let (pa, pb, qa, qb) = (p[n - 1], p[n], q[n - 1], q[n]);
+        let (hpa, hpb, hqa, hqb) = (
+            hidden(pf, n - 1),
+            hidden(pf, n),
+            hidden(qf, n - 1),
+            hidden(qf, n),
+        );
+        let (hp2, hq2) = if n >= 2 {
+            (hidden(pf, n - 2), hidden(qf, n - 2))
+        } else {
+            (false, false)
+        };
         let mut put = |slot: S, x: f64, floor: f64, is_angle: bool| {
-            cell[slot as usize].push(x, floor, is_angle);
+            let partial = match slot {
+                S::D1 => hpa || hpb,
+                S::D2 => hqa || hqb,
+                S::Ell => hpb || hqb,
+                S::Delta => hpa || hqb,
+                S::Gamma => hpa || hpb || hqb,
+                S::Vartheta => hpb || hqa || hqb,
+                S::Varsigma | S::IntQ => hpa || hqa || hqb,
+                S::IntP => hpa || hpb || hqa,
+                S::Alpha if n == 1 => hpa || hpb || hqa,
+                S::Beta if n == 1 => hpa || hqa || hqb,
+                S::Alpha => hp2 || hpa || hpb,
+                S::Beta => hq2 || hqa || hqb,
+            };
+            let floor = if partial { floor * widen } else { floor };
+            cell[slot as usize].push(x, floor, is_angle, partial);
         };
         if let (Some(a), Some(b)) = (pa, pb) {
             put(S::D1, norm(sub(b, a)), len_floor, false);
@@ -1160,6 +1355,7 @@ pub(crate) mod tests {
                                 ],
                                 side: if r[1] > 0.0 { Side::Left } else { Side::Right },
                                 virtual_tree: virt.contains(&(row, tn)),
+                                trunk: None,
                             });
                         }
                     }
@@ -1197,7 +1393,9 @@ pub(crate) mod tests {
             let exact = corridor_obs_exact(&g[j], &g[j + 1], 1.0, 1.0).unwrap();
             assert!(
                 (c.ell0.mean - exact.ell0.mean).abs() < tol_len,
-                "corridor {j} ell0"
+                "corridor {j} ell0: {} vs {}",
+                c.ell0.mean,
+                exact.ell0.mean
             );
             for (n, (a, b)) in c.cells.iter().zip(&exact.cells).enumerate() {
                 let pairs = [
@@ -1245,13 +1443,134 @@ pub(crate) mod tests {
         let v = views(&g, 0.01, 5, &[], &[]);
         let (set, _) = run(&g, &v).unwrap();
         assert_close(&set, &g, 0.005, 0.003);
-        let floor = 2.0 * 0.003f64.powi(2);
+        let floor = 2.0 * 0.001f64.powi(2);
         for c in &set.corridors {
             for cell in &c.cells {
                 assert!(cell.d1.var >= floor * (1.0 - 1e-12));
                 assert!(cell.d1.n > 10);
             }
         }
+    }
+
+    /// Give every detection a trunk of true radius `r_true`: near ones (within `near` m) fit
+    /// it exactly with high radius information and a centre independent of the prior, far ones
+    /// use the prior radius 0.15 m, so their centres sit `r_true - 0.15` short along the
+    /// bearing (as one-beam centres do).
+    fn with_trunks(v: &mut [(NavPhase, Option<CorridorView>)], r_true: f64, near: f64) {
+        for view in v.iter_mut().filter_map(|(_, v)| v.as_mut()) {
+            for t in view.trees.iter_mut() {
+                let len = norm(t.pos);
+                let u = [t.pos[0] / len, t.pos[1] / len];
+                let (radius, info, centre) = if len < near {
+                    (r_true, 1e6, t.pos)
+                } else {
+                    let short = r_true - 0.15;
+                    (
+                        0.15,
+                        0.0,
+                        [t.pos[0] - short * u[0], t.pos[1] - short * u[1]],
+                    )
+                };
+                t.pos = centre;
+                t.trunk = Some(Trunk {
+                    centre,
+                    radius_m: radius,
+                    radius_info: info,
+                    prior_radius_m: 0.15,
+                    // The echoes fix a near trunk's radius: its centre ignores the prior.
+                    centre_per_radius: if len < near { [0.0, 0.0] } else { u },
+                    beams: if len < near { 6 } else { 1 },
+                    partial: false,
+                });
+            }
+        }
+    }
+
+    #[test]
+    fn pooled_trunk_radius_removes_the_prior_radius_bias() {
+        let g = grid(3, 6, 0.2, 9);
+        let mut v = views(&g, 0.0, 1, &[], &[]);
+        with_trunks(&mut v, 0.18, 4.5);
+        let (set, _) = run(&g, &v).unwrap();
+        assert_close(&set, &g, 1e-9, 1e-9);
+        // Without enough radius information the far centres stay 3 cm short and the
+        // quantities are biased.
+        let mut v = views(&g, 0.0, 1, &[], &[]);
+        with_trunks(&mut v, 0.18, 0.0);
+        let (set, _) = run(&g, &v).unwrap();
+        let exact = corridor_obs_exact(&g[0], &g[1], 1.0, 1.0).unwrap();
+        let worst = set.corridors[0]
+            .cells
+            .iter()
+            .zip(&exact.cells)
+            .map(|(a, b)| (a.d1.mean - b.d1.mean).abs())
+            .fold(0.0, f64::max);
+        assert!(worst > 1e-3, "d1 error {worst}");
+    }
+
+    /// Mark tree `n` of the left row of corridor 0 partly hidden and 5 cm off in every view
+    /// where `hide(robot-frame position)` holds.
+    fn hide_tree(
+        v: &mut [(NavPhase, Option<CorridorView>)],
+        g: &[Vec<Point>],
+        n: usize,
+        hide: impl Fn(Point) -> bool,
+    ) {
+        for (k, view) in v.iter_mut().enumerate() {
+            let (NavPhase::Corridor { index: 0, .. }, Some(view)) = (view.0, view.1.as_mut())
+            else {
+                continue;
+            };
+            let y = -2.0 + 0.1 * k as f64;
+            for t in view.trees.iter_mut().filter(|t| t.side == Side::Left) {
+                // Robot-frame position of the true tree n (see `views`).
+                let x = 3.0 + 0.1 * (0.3 * y).sin();
+                let th = PI / 2.0 + 0.02 * (0.2 * y).cos();
+                let want = rot(-th, [g[0][n][0] - x, g[0][n][1] - y]);
+                if norm(sub(t.pos, want)) < 1e-9 && hide(t.pos) {
+                    t.pos[0] += 0.05;
+                    t.trunk = Some(Trunk {
+                        centre: t.pos,
+                        radius_m: 0.15,
+                        radius_info: 0.0,
+                        prior_radius_m: 0.15,
+                        centre_per_radius: [0.0, 0.0],
+                        beams: 2,
+                        partial: true,
+                    });
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn partly_hidden_trunks_are_used_only_when_nothing_else_sees_the_tree() {
+        let g = grid(2, 6, 0.0, 1);
+        // Hidden at the edge of the view (beside the robot) only: the clean views alone give
+        // the truth.
+        let mut v = views(&g, 0.0, 1, &[], &[]);
+        hide_tree(&mut v, &g, 3, |p| p[0] < 1.0);
+        let (set, _) = run(&g, &v).unwrap();
+        assert_close(&set, &g, 1e-9, 1e-9);
+        // Hidden in every view: its quantities are biased, and their variances say so.
+        let mut v = views(&g, 0.0, 1, &[], &[]);
+        hide_tree(&mut v, &g, 3, |_| true);
+        let (set, _) = run(&g, &v).unwrap();
+        let exact = corridor_obs_exact(&g[0], &g[1], 1.0, 1.0).unwrap();
+        let (m, x) = (&set.corridors[0].cells[2], &exact.cells[2]);
+        assert!(
+            (m.d1.mean - x.d1.mean).abs() > 0.01,
+            "{} vs {}",
+            m.d1.mean,
+            x.d1.mean
+        );
+        assert!(
+            m.d1.var >= 2.0 * 0.03f64.powi(2) * (1.0 - 1e-12),
+            "var {}",
+            m.d1.var
+        );
+        // Quantities without that tree keep the clean floor.
+        assert!(set.corridors[0].cells[0].d1.var < 1e-4);
     }
 
     #[test]

@@ -21,6 +21,21 @@ pub struct Trunk {
     pub centre: Point,
     /// Estimated radius, metres.
     pub radius_m: f64,
+    /// Information the echoes alone carry on the radius (1 / m^2: the inverse variance of a
+    /// radius fitted without the prior, the centre being free); 0 when the radius is the prior
+    /// (one echo, or a degenerate fit). Lets later steps pool one trunk's radius over scans.
+    #[serde(default)]
+    pub radius_info: f64,
+    /// The prior trunk radius the centre was estimated with, metres.
+    #[serde(default)]
+    pub prior_radius_m: f64,
+    /// Derivative of the centre with respect to that prior radius, metres per metre: a better
+    /// radius `r` for this trunk (learnt from other scans) moves the centre to about
+    /// `centre + (r - prior_radius_m) * centre_per_radius`. About the unit bearing for a trunk
+    /// hit by one beam (more where the beam grazes it), near zero when the echoes fix the
+    /// radius themselves.
+    #[serde(default)]
+    pub centre_per_radius: Point,
     /// Number of echoes in the cluster.
     pub beams: usize,
     /// The cluster touches the edge of the field of view or a nearer object (partly hidden).
@@ -106,10 +121,16 @@ pub fn detect_trunks(scan: &LaserScan, settings: &PerceptionSettings) -> Result<
         let near_range = scan.ranges_m[start].min(scan.ranges_m[end]);
         let nearer = |k: usize| valid(scan.ranges_m[k]) && scan.ranges_m[k] < near_range;
         let partial = start == 0 || end == n - 1 || nearer(start - 1) || nearer(end + 1);
-        let fitted = if pts.len() <= FEW_BEAMS {
-            few_beam_centre(scan, start, end, settings)
-        } else {
-            None
+        let centre_at = |r0: f64| -> Option<(Point, f64, f64)> {
+            let s = PerceptionSettings {
+                trunk_radius_m: r0,
+                ..settings.clone()
+            };
+            if pts.len() <= FEW_BEAMS {
+                few_beam_centre(scan, start, end, &s).map(|(c, r)| (c, r, 0.0))
+            } else {
+                fit_circle_info(&pts, &s)
+            }
         };
         // Too few echoes for a trunk at this distance (a post or a weed stem), when the
         // distance allows judging: a trunk of the prior radius would give `expected` beams.
@@ -118,10 +139,31 @@ pub fn detect_trunks(scan: &LaserScan, settings: &PerceptionSettings) -> Result<
         if !partial && expected >= 3.0 && (pts.len() as f64) < 0.5 * expected {
             continue;
         }
-        if let Some(t) = fitted.or_else(|| fit_circle(&pts, settings)) {
+        let r0 = settings.trunk_radius_m;
+        if let Some(t) = centre_at(r0) {
+            let wr = 1.0 / settings.trunk_radius_sigma_m.powi(2);
+            let slope = if pts.len() > SLOPE_BY_DIFFERENCE && t.2 > 0.0 {
+                // The echoes fix the radius: the prior only shrinks it by wr / (info + wr),
+                // which moves the centre along the bearing by as much.
+                let d = t.0[0].hypot(t.0[1]).max(1e-9);
+                let k = wr / (t.2 + wr) / d;
+                [t.0[0] * k, t.0[1] * k]
+            } else {
+                // Central difference over +-10 % of the prior radius.
+                let h = 0.1 * r0;
+                match (centre_at(r0 + h), centre_at(r0 - h)) {
+                    (Some(a), Some(b)) => {
+                        [(a.0[0] - b.0[0]) / (2.0 * h), (a.0[1] - b.0[1]) / (2.0 * h)]
+                    }
+                    _ => [0.0, 0.0],
+                }
+            };
             out.push(Trunk {
                 centre: t.0,
                 radius_m: t.1,
+                radius_info: t.2,
+                prior_radius_m: r0,
+                centre_per_radius: slope,
                 beams: pts.len(),
                 partial,
             });
@@ -129,6 +171,10 @@ pub fn detect_trunks(scan: &LaserScan, settings: &PerceptionSettings) -> Result<
     }
     Ok(out)
 }
+
+/// Clusters of more echoes get [`Trunk::centre_per_radius`] in closed form (the radius is the
+/// data's); smaller ones by refitting with a perturbed prior radius.
+const SLOPE_BY_DIFFERENCE: usize = 4;
 
 /// Clusters of at most this many echoes use [`few_beam_centre`].
 const FEW_BEAMS: usize = 1;
@@ -191,6 +237,11 @@ fn few_beam_centre(
 
 /// MAP circle fit of a cluster (see the module docs); `None` if it degenerates.
 pub fn fit_circle(pts: &[Point], settings: &PerceptionSettings) -> Option<(Point, f64)> {
+    fit_circle_info(pts, settings).map(|(c, r, _)| (c, r))
+}
+
+/// [`fit_circle`] with the echoes' information on the radius ([`Trunk::radius_info`]).
+fn fit_circle_info(pts: &[Point], settings: &PerceptionSettings) -> Option<(Point, f64, f64)> {
     let m = pts.len() as f64;
     if pts.is_empty() {
         return None;
@@ -248,7 +299,7 @@ pub fn fit_circle(pts: &[Point], settings: &PerceptionSettings) -> Option<(Point
         && r <= settings.max_trunk_radius_m
         && centre_dist > dist;
     if ok {
-        Some((c, r))
+        Some((c, r, radius_information(pts, c, w)))
     } else {
         // Fixed-radius fallback: nearest echo plus r0 along its beam.
         let near = pts
@@ -256,8 +307,36 @@ pub fn fit_circle(pts: &[Point], settings: &PerceptionSettings) -> Option<(Point
             .min_by(|a, b| a[0].hypot(a[1]).total_cmp(&b[0].hypot(b[1])))?;
         let nd = near[0].hypot(near[1]);
         let k = (nd + r0) / nd;
-        Some(([near[0] * k, near[1] * k], r0))
+        Some(([near[0] * k, near[1] * k], r0, 0.0))
     }
+}
+
+/// The echoes' information on the radius at the fitted centre `c`: the Schur complement
+/// `A_rr - A_rc A_cc^-1 A_cr` of the data-only Gauss-Newton matrix (weight `w` per echo).
+fn radius_information(pts: &[Point], c: Point, w: f64) -> f64 {
+    let mut a = [[0.0f64; 3]; 3];
+    for p in pts {
+        let v = [p[0] - c[0], p[1] - c[1]];
+        let d = v[0].hypot(v[1]);
+        if d <= 1e-12 {
+            return 0.0;
+        }
+        let jac = [-v[0] / d, -v[1] / d, -1.0];
+        for k in 0..3 {
+            for l in 0..3 {
+                a[k][l] += w * jac[k] * jac[l];
+            }
+        }
+    }
+    let det = a[0][0] * a[1][1] - a[0][1] * a[1][0];
+    // Fewer than three echoes (or collinear ones) leave the centre and radius confounded.
+    if !(det.is_finite() && det > 1e-9 * (a[0][0] + a[1][1]).powi(2)) {
+        return 0.0;
+    }
+    let (b0, b1) = (a[0][2], a[1][2]);
+    let q = (a[1][1] * b0 * b0 - 2.0 * a[0][1] * b0 * b1 + a[0][0] * b1 * b1) / det;
+    let info = a[2][2] - q;
+    if info.is_finite() { info.max(0.0) } else { 0.0 }
 }
 
 fn solve3(a: [[f64; 3]; 3], b: [f64; 3]) -> Option<[f64; 3]> {
@@ -279,4 +358,75 @@ fn solve3(a: [[f64; 3]; 3], b: [f64; 3]) -> Option<[f64; 3]> {
         *xk = det(m) / d;
     }
     x.iter().all(|v| v.is_finite()).then_some(x)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A noise-free scan of one trunk of radius `r` centred at `c` (sensor at the origin).
+    fn scan_of(c: Point, r: f64, increment_deg: f64) -> LaserScan {
+        let inc = increment_deg.to_radians();
+        let n = (180.0 / increment_deg) as usize + 1;
+        let amin = -std::f64::consts::FRAC_PI_2;
+        let ranges = (0..n)
+            .map(|i| {
+                let a = amin + i as f64 * inc;
+                let u = [a.cos(), a.sin()];
+                // |t u - c| = r: t^2 - 2 t (u.c) + |c|^2 - r^2 = 0, nearest root.
+                let b = u[0] * c[0] + u[1] * c[1];
+                let disc = b * b - (c[0] * c[0] + c[1] * c[1] - r * r);
+                if disc >= 0.0 && b > 0.0 {
+                    b - disc.sqrt()
+                } else {
+                    f64::NAN
+                }
+            })
+            .collect();
+        LaserScan {
+            stamp_s: 0.0,
+            angle_min_rad: amin,
+            angle_increment_rad: inc,
+            range_min_m: 0.0,
+            range_max_m: 30.0,
+            ranges_m: ranges,
+        }
+    }
+
+    fn dist(a: Point, b: Point) -> f64 {
+        (a[0] - b[0]).hypot(a[1] - b[1])
+    }
+
+    #[test]
+    fn near_trunk_fixes_its_radius_and_far_one_reports_how_its_centre_moves() {
+        let s = PerceptionSettings::default();
+        // Near, many echoes: the radius is the data's, the prior hardly moves the centre.
+        let c = [2.0, 2.2];
+        let t = detect_trunks(&scan_of(c, 0.18, 1.0), &s).unwrap();
+        assert_eq!(t.len(), 1);
+        let t = t[0];
+        assert!(t.beams >= 4, "{} beams", t.beams);
+        assert!(t.radius_info > 1e4, "info {}", t.radius_info);
+        assert!((t.radius_m - 0.18).abs() < 0.005, "radius {}", t.radius_m);
+        let slope = t.centre_per_radius[0].hypot(t.centre_per_radius[1]);
+        assert!(slope < 0.3, "slope {slope}");
+        assert_eq!(t.prior_radius_m, 0.15);
+        // Far, one or two echoes: the prior radius sets the centre; moving to the true radius
+        // along the reported derivative brings it closer to the truth.
+        let c = [9.5, 1.3];
+        let t = detect_trunks(&scan_of(c, 0.18, 1.0), &s).unwrap();
+        assert_eq!(t.len(), 1);
+        let t = t[0];
+        assert!(t.beams <= 2, "{} beams", t.beams);
+        // Two echoes cannot separate the radius from the centre: (almost) no information.
+        assert!(t.radius_info < 100.0, "info {}", t.radius_info);
+        let slope = t.centre_per_radius;
+        assert!(slope[0] * c[0] + slope[1] * c[1] > 0.5 * dist(c, [0.0, 0.0]));
+        let moved = [t.centre[0] + 0.03 * slope[0], t.centre[1] + 0.03 * slope[1]];
+        assert!(
+            dist(moved, c) < dist(t.centre, c),
+            "{moved:?} vs {:?}",
+            t.centre
+        );
+    }
 }

@@ -3,13 +3,15 @@
 mod accuracy;
 mod picture;
 mod pipeline;
+mod quality;
 
 pub use accuracy::{
     Accuracy, Error, ErrorStats, PAPER_IRREGULAR, PAPER_REGULAR, PaperFigures, TreeError, accuracy,
 };
 pub use picture::{Scene, histogram_scene, map_scene};
 pub use pipeline::{
-    MapOutcome, MethodFigures, MethodSummary, PaperRef, PipelineError, PipelineSettings, Report,
-    RunFigures, Spread, Timings, check_corners, map_log, measure_records, perception_for_corners,
-    simulate_and_map, summarize, write_outputs, write_report,
+    MapOutcome, MethodFailure, MethodFigures, MethodSummary, PaperRef, PipelineError,
+    PipelineSettings, Report, RunFigures, Spread, Timings, check_corners, map_log, measure_records,
+    perception_for_corners, simulate_and_map, summarize, write_outputs, write_report,
 };
+pub use quality::{ErrorGroup, QUANTITY_NAMES, QuantityQuality, measurement_quality};

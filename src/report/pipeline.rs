@@ -6,6 +6,7 @@
 //! [`MapOutcome`] that [`write_outputs`] turns into files. The library never prints.
 
 use super::accuracy::{Accuracy, ErrorStats, accuracy};
+use super::quality::{QuantityQuality, measurement_quality};
 use crate::grove::{
     self, AdjustSettings, Adjustment, Grove, MeasurementSet, Method, MethodResult, TreeId, TreeMap,
 };
@@ -145,6 +146,8 @@ pub struct MapOutcome {
     pub measure_summary: MeasureSummary,
     /// The adjustment.
     pub adjustment: Adjustment,
+    /// Methods that failed while another one mapped the grove.
+    pub failures: Vec<MethodFailure>,
     /// Accuracy of the two-stage map (with a truth).
     pub two_stage_accuracy: Option<Accuracy>,
     /// Accuracy of the global map (with a truth).
@@ -202,7 +205,81 @@ impl MapOutcome {
     }
 }
 
-/// Run perception and measurement over a log.
+/// Perception and measurement fed one log record at a time (a recorded log, or the
+/// simulator's scans as they are made, so a large run is never held in memory).
+struct MeasureStream {
+    perception: Perception,
+    measurer: Measurer,
+    record: usize,
+    perception_s: f64,
+    measure_s: f64,
+}
+
+impl MeasureStream {
+    fn new(
+        rows: usize,
+        trees_per_row: usize,
+        perception: &PerceptionSettings,
+        settings: &MeasureSettings,
+    ) -> Result<Self, PipelineError> {
+        Ok(Self {
+            perception: Perception::new(perception.clone())
+                .map_err(|source| PipelineError::Perception { record: 0, source })?,
+            measurer: Measurer::new(rows, trees_per_row, settings.clone())?,
+            record: 0,
+            perception_s: 0.0,
+            measure_s: 0.0,
+        })
+    }
+
+    fn push(&mut self, r: &LogRecord) -> Result<(), PipelineError> {
+        let record = self.record;
+        self.record += 1;
+        let t0 = Instant::now();
+        let view = self
+            .perception
+            .process_record(r)
+            .map_err(|source| PipelineError::Perception { record, source })?;
+        let t1 = Instant::now();
+        if let perception::NavPhase::Turn { .. } = r.phase {
+            self.measurer.push_turn(self.perception.trunks())?;
+        } else {
+            self.measurer.push(r.phase, view.as_ref())?;
+        }
+        self.perception_s += (t1 - t0).as_secs_f64();
+        self.measure_s += t1.elapsed().as_secs_f64();
+        Ok(())
+    }
+
+    fn finish(self) -> Result<(MeasurementSet, MeasureSummary, f64, f64), MeasureError> {
+        let t0 = Instant::now();
+        let (set, summary) = self.measurer.finish()?;
+        let tm = self.measure_s + t0.elapsed().as_secs_f64();
+        Ok((set, summary, self.perception_s, tm))
+    }
+}
+
+/// The simulator's sink: every scan goes straight to perception and measurement; the first
+/// error stops the run.
+struct StreamSink {
+    stream: MeasureStream,
+    error: Option<PipelineError>,
+}
+
+impl sim::RunSink for StreamSink {
+    fn record(&mut self, record: LogRecord, _: sim::Pose, _: sim::Pose) -> bool {
+        match self.stream.push(&record) {
+            Ok(()) => true,
+            Err(e) => {
+                self.error = Some(e);
+                false
+            }
+        }
+    }
+}
+
+/// Run perception and measurement over a log: the measurement set, what measurement saw, and
+/// the perception and measurement times (seconds).
 pub fn measure_records(
     records: &[LogRecord],
     rows: usize,
@@ -210,29 +287,11 @@ pub fn measure_records(
     perception: &PerceptionSettings,
     settings: &MeasureSettings,
 ) -> Result<(MeasurementSet, MeasureSummary, f64, f64), PipelineError> {
-    let mut p = Perception::new(perception.clone())
-        .map_err(|source| PipelineError::Perception { record: 0, source })?;
-    let mut m = Measurer::new(rows, trees_per_row, settings.clone())?;
-    let (mut tp, mut tm) = (0.0, 0.0);
-    for (record, r) in records.iter().enumerate() {
-        let t0 = Instant::now();
-        let view = p
-            .process_record(r)
-            .map_err(|source| PipelineError::Perception { record, source })?;
-        let t1 = Instant::now();
-        if let perception::NavPhase::Turn { .. } = r.phase {
-            let trunks: Vec<[f64; 2]> = p.trunks().iter().map(|t| t.centre).collect();
-            m.push_turn(&trunks)?;
-        } else {
-            m.push(r.phase, view.as_ref())?;
-        }
-        tp += (t1 - t0).as_secs_f64();
-        tm += t1.elapsed().as_secs_f64();
+    let mut stream = MeasureStream::new(rows, trees_per_row, perception, settings)?;
+    for r in records {
+        stream.push(r)?;
     }
-    let t0 = Instant::now();
-    let (set, summary) = m.finish()?;
-    tm += t0.elapsed().as_secs_f64();
-    Ok((set, summary, tp, tm))
+    Ok(stream.finish()?)
 }
 
 /// Check the surveyed corners against the scanned grove: the length of each extremal line
@@ -293,6 +352,56 @@ pub fn check_corners(
     Ok(())
 }
 
+/// Run the requested methods. With both, a two-stage failure (e.g. a stage-2 corridor that
+/// does not converge on a large grove) is kept as a message and the global map stands; an
+/// error of the global method, or of the only method requested, is an error.
+fn adjust_methods(
+    ms: &MeasurementSet,
+    corners: &Corners,
+    settings: &AdjustSettings,
+) -> Result<(Adjustment, Vec<MethodFailure>), PipelineError> {
+    if settings.method != Method::Both {
+        return Ok((grove::adjust(ms, &corners.trees, settings)?, Vec::new()));
+    }
+    let one = |method| {
+        let s = AdjustSettings {
+            method,
+            ..settings.clone()
+        };
+        grove::adjust(ms, &corners.trees, &s)
+    };
+    let mut adjustment = one(Method::Global)?;
+    let mut failures = Vec::new();
+    match one(Method::TwoStage) {
+        Ok(a) => adjustment.two_stage = a.two_stage,
+        Err(e) => failures.push(MethodFailure {
+            method: "two-stage".into(),
+            error: error_chain(&e),
+        }),
+    }
+    Ok((adjustment, failures))
+}
+
+fn error_chain(e: &dyn std::error::Error) -> String {
+    let mut text = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        text.push_str(": ");
+        text.push_str(&c.to_string());
+        cause = c.source();
+    }
+    text
+}
+
+/// A method that failed while another one mapped the grove.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MethodFailure {
+    /// `two-stage`.
+    pub method: String,
+    /// The error, with its causes.
+    pub error: String,
+}
+
 /// Adjust measurements and compare with the truth when there is one.
 fn adjust_and_score(
     ms: MeasurementSet,
@@ -311,7 +420,7 @@ fn adjust_and_score(
     }
     check_corners(&ms, &corners, settings.corner_tolerance)?;
     let t0 = Instant::now();
-    let adjustment = grove::adjust(&ms, &corners.trees, &settings.adjust)?;
+    let (adjustment, failures) = adjust_methods(&ms, &corners, &settings.adjust)?;
     timings.adjust_s = t0.elapsed().as_secs_f64();
     let score = |r: &Option<MethodResult>| -> Result<Option<Accuracy>, PipelineError> {
         match (r, &truth) {
@@ -330,6 +439,7 @@ fn adjust_and_score(
         measurements: ms,
         measure_summary: summary,
         adjustment,
+        failures,
         two_stage_accuracy,
         global_accuracy,
         removed,
@@ -385,8 +495,6 @@ pub fn simulate_and_map(
     settings: &PipelineSettings,
 ) -> Result<MapOutcome, PipelineError> {
     let t0 = Instant::now();
-    let run = sim::simulate(grove, sim_settings, seed)?;
-    let simulate_s = t0.elapsed().as_secs_f64();
     let (row, tree, radius) = sim::nominal_layout(grove);
     let psettings = sim_settings
         .perception
@@ -401,23 +509,32 @@ pub fn simulate_and_map(
         trees: corner_trees,
         frame,
     };
-    let measured = measure_records(
-        &run.records,
-        grove.rows,
-        grove.trees_per_row,
-        &psettings,
-        &settings.measure,
-    );
-    let (ms, summary, tp, tm) = match measured {
+    // Perception and measurement run on each scan as the simulator makes it.
+    let mut sink = StreamSink {
+        stream: MeasureStream::new(
+            grove.rows,
+            grove.trees_per_row,
+            &psettings,
+            &settings.measure,
+        )?,
+        error: None,
+    };
+    let (report, _clutter) =
+        sim::simulate_into(grove, sim_settings, seed, &mut sink, &mut |_| true)?;
+    if let Some(e) = sink.error {
+        return Err(e);
+    }
+    let (ms, summary, tp, tm) = match sink.stream.finish() {
         Ok(x) => x,
-        Err(PipelineError::Measure(e)) if run.report.status != sim::RunStatus::Completed => {
+        Err(e) if report.status != sim::RunStatus::Completed => {
             return Err(PipelineError::SimEnded {
-                status: format!("{:?}", run.report.status),
+                status: format!("{:?}", report.status),
                 cause: e,
             });
         }
-        Err(e) => return Err(e),
+        Err(e) => return Err(e.into()),
     };
+    let simulate_s = (t0.elapsed().as_secs_f64() - tp - tm).max(0.0);
     let timings = Timings {
         simulate_s,
         perception_s: tp,
@@ -429,7 +546,7 @@ pub fn simulate_and_map(
         summary,
         corners,
         Some(grove.clone()),
-        Some(run.report),
+        Some(report),
         settings,
         timings,
     )
@@ -484,6 +601,10 @@ pub struct RunFigures {
     pub floored_variances: usize,
     /// Stage times.
     pub timings: Timings,
+    /// Per-quantity errors of the measurement set against the truth (simulated runs).
+    pub measurement_quality: Option<Vec<QuantityQuality>>,
+    /// Methods that failed while another one mapped the grove.
+    pub failures: Vec<MethodFailure>,
 }
 
 /// Mean and spread of a statistic over runs.
@@ -547,6 +668,11 @@ impl RunFigures {
             misclosure_m: o.adjustment.misclosure_m,
             floored_variances: o.adjustment.validation.floored,
             timings: o.timings,
+            measurement_quality: o
+                .truth
+                .as_ref()
+                .and_then(|g| measurement_quality(&o.measurements, g).ok()),
+            failures: o.failures.clone(),
         }
     }
 }
