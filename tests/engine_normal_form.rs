@@ -289,3 +289,29 @@ fn ill_conditioned_normal_matrix_falls_back_to_the_reduced_form() {
     assert!(s.timings.normal_condition.unwrap() < 1e12);
     assert_eq!(s.timings.kkt_dim, 20);
 }
+
+#[test]
+fn blocked_covariances_equal_one_set_at_a_time() {
+    let (p, pts) = network(true);
+    for kkt in [KktStrategy::Normal, KktStrategy::Reduced] {
+        let s = solve(&p, &with(kkt, true)).unwrap();
+        assert_eq!(s.status, Status::Converged);
+        // Every free point, plus one set mixing two points (cross-covariances).
+        let mut sets: Vec<Vec<VarId>> = pts[1..3]
+            .iter()
+            .chain(&pts[4..])
+            .map(|&(x, y)| vec![x, y])
+            .collect();
+        sets.push(vec![pts[5].0, pts[10].1, pts[6].1]);
+        let blocked = s.covariances(&sets).unwrap();
+        assert_eq!(blocked.len(), sets.len());
+        for (set, c) in sets.iter().zip(&blocked) {
+            let one = s.covariance(set).unwrap();
+            let scale = one.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            assert!(scale > 0.0);
+            for (u, v) in c.iter().zip(&one) {
+                assert!((u - v).abs() <= 1e-10 * scale, "{kkt:?}: {u} vs {v}");
+            }
+        }
+    }
+}

@@ -426,6 +426,22 @@ impl Kkt {
         Ok(info)
     }
 
+    /// Normal form only: columns `cols` (free-variable indices) of `S^{-1}`, which for unit
+    /// right-hand sides on free variables is the free part of the inverse KKT matrix (the
+    /// cofactor matrix of the free variables). Column-major `nf x cols.len()`; `None` in the
+    /// other forms.
+    pub(crate) fn free_inverse_columns(&self, cols: &[u32]) -> Option<Result<Vec<f64>, Error>> {
+        if self.form != Form::Normal {
+            return None;
+        }
+        let nf = self.nv;
+        let mut x = vec![0.0; nf * cols.len()];
+        for (k, &c) in cols.iter().enumerate() {
+            x[k * nf + c as usize] = 1.0;
+        }
+        Some(self.sys.solve_many(&mut x, cols.len()).map(|_| x))
+    }
+
     /// Solve the full KKT system `[H J^T; J 0] [x; l] = [a_m; a_f; b]` (with `H = W` on the
     /// measured block in the reduced form).
     #[allow(clippy::too_many_arguments)]

@@ -32,6 +32,11 @@ const REG_EPS: f64 = 1e-11;
 const MAX_REFINE: usize = 10;
 /// Refinement target: `|r|_inf <= REFINE_TOL * (|b|_inf + |K|_inf |x|_inf)`.
 const REFINE_TOL: f64 = 1e-14;
+/// Triangular solves run sequentially: they are memory-bound, and faer's parallel solve spent
+/// a quarter of its time waking and parking threads on the grove's many small supernodes.
+/// The numeric factorisation keeps faer's global parallelism.
+const SOLVE_PAR: Par = Par::Seq;
+
 /// Iterative refinement with a stale factor (modified Newton): at most this many corrections.
 const STALE_REFINE: usize = 12;
 /// Accept a refined solution that misses `REFINE_TOL` if it is within this (else use LU).
@@ -306,7 +311,7 @@ impl SymSystem {
             return Err(Error::Factorization("solve before factorisation".into()));
         }
         let n = self.dim;
-        let mut mem = MemBuffer::new(self.symbolic.solve_in_place_scratch::<f64>(1, self.par));
+        let mut mem = MemBuffer::new(self.symbolic.solve_in_place_scratch::<f64>(1, SOLVE_PAR));
         let bs: Vec<f64> = (0..n).map(|i| self.scale[i] * b[i]).collect();
         let mut x = bs.clone();
         self.ldlt_solve(MatMut::from_column_major_slice_mut(&mut x, n, 1), &mut mem);
@@ -388,7 +393,7 @@ impl SymSystem {
             }
         }
         let knorm = colsum.iter().copied().fold(0.0, f64::max);
-        let mut mem = MemBuffer::new(self.symbolic.solve_in_place_scratch::<f64>(1, self.par));
+        let mut mem = MemBuffer::new(self.symbolic.solve_in_place_scratch::<f64>(1, SOLVE_PAR));
         let mut x = vec![1.0 / n as f64; n];
         let mut est = 0.0f64;
         let mut last_j = usize::MAX;
@@ -554,7 +559,7 @@ impl SymSystem {
 
     fn ldlt_solve(&self, x: MatMut<'_, f64>, mem: &mut MemBuffer) {
         let ldlt = LdltRef::new(&self.symbolic, &self.l_vals);
-        ldlt.solve_in_place_with_conj(Conj::No, x, self.par, MemStack::new(mem));
+        ldlt.solve_in_place_with_conj(Conj::No, x, SOLVE_PAR, MemStack::new(mem));
     }
 
     fn lu(&self) -> Option<&Lu<usize, f64>> {
@@ -580,6 +585,94 @@ impl SymSystem {
             .as_ref()
     }
 
+    /// Solve `K X = B` for many columns at once (column-major `dim x ncols`): the triangular
+    /// solves are blocked over the columns (the factor is streamed once per block instead of
+    /// once per column), with blocked iterative refinement; a column that refinement does not
+    /// bring to the target is re-solved alone by [`SymSystem::solve`] (GMRES, LU).
+    pub(crate) fn solve_many(&self, b: &mut [f64], ncols: usize) -> Result<SolveInfo, Error> {
+        if !self.factored {
+            return Err(Error::Factorization("solve before factorisation".into()));
+        }
+        let n = self.dim;
+        if n == 0 || ncols == 0 {
+            return Ok(SolveInfo::default());
+        }
+        let mut mem = MemBuffer::new(
+            self.symbolic
+                .solve_in_place_scratch::<f64>(ncols, SOLVE_PAR),
+        );
+        let mut bs = vec![0.0; n * ncols];
+        for c in 0..ncols {
+            for i in 0..n {
+                bs[c * n + i] = self.scale[i] * b[c * n + i];
+            }
+        }
+        let mut x = bs.clone();
+        self.ldlt_solve(
+            MatMut::from_column_major_slice_mut(&mut x, n, ncols),
+            &mut mem,
+        );
+        let mut info = SolveInfo::default();
+        let mut kx = vec![0.0; n];
+        let mut rel = vec![f64::INFINITY; ncols];
+        let mut best = vec![f64::INFINITY; ncols];
+        for step in 0..=MAX_REFINE {
+            let mut active = Vec::new();
+            let mut r = Vec::new();
+            for c in 0..ncols {
+                let xc = &x[c * n..(c + 1) * n];
+                let bc = &bs[c * n..(c + 1) * n];
+                self.matvec_scaled(xc, &mut kx);
+                let mut rn = 0.0f64;
+                let start = r.len();
+                r.extend((0..n).map(|i| bc[i] - kx[i]));
+                for v in &r[start..] {
+                    rn = rn.max(v.abs());
+                }
+                let denom = inf_norm(bc) + self.norm_inf * inf_norm(xc);
+                rel[c] = if denom > 0.0 { rn / denom } else { 0.0 };
+                if rel[c].is_finite()
+                    && rel[c] > REFINE_TOL
+                    && rel[c] <= 0.9 * best[c]
+                    && step < MAX_REFINE
+                {
+                    best[c] = rel[c];
+                    active.push(c);
+                } else {
+                    r.truncate(start);
+                }
+            }
+            if active.is_empty() {
+                break;
+            }
+            self.ldlt_solve(
+                MatMut::from_column_major_slice_mut(&mut r, n, active.len()),
+                &mut mem,
+            );
+            info.refinements += 1;
+            for (k, &c) in active.iter().enumerate() {
+                for i in 0..n {
+                    x[c * n + i] += r[k * n + i];
+                }
+            }
+        }
+        for c in 0..ncols {
+            let col = &mut b[c * n..(c + 1) * n];
+            if rel[c].is_nan() || rel[c] > ACCEPT_TOL {
+                let one = self.solve(col, 1)?;
+                info.used_lu |= one.used_lu;
+                info.refinements += one.refinements;
+                info.residual = info.residual.max(one.residual);
+            } else {
+                info.residual = info.residual.max(rel[c]);
+                for i in 0..n {
+                    col[i] = self.scale[i] * x[c * n + i];
+                }
+            }
+        }
+        Ok(info)
+    }
+
     /// Solve `K X = B` in place for the columns of `b` (column-major, `dim x ncols`).
     pub(crate) fn solve(&self, b: &mut [f64], ncols: usize) -> Result<SolveInfo, Error> {
         if !self.factored {
@@ -588,7 +681,7 @@ impl SymSystem {
         let n = self.dim;
         let mut mem = MemBuffer::new(StackReq::any_of(&[self
             .symbolic
-            .solve_in_place_scratch::<f64>(1, self.par)]));
+            .solve_in_place_scratch::<f64>(1, SOLVE_PAR)]));
         let mut info = SolveInfo::default();
         let mut x = vec![0.0; n];
         let mut r = vec![0.0; n];

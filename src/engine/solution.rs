@@ -48,6 +48,9 @@ pub struct Timings {
     pub normal_condition: Option<f64>,
 }
 
+/// Columns solved together by [`Solution::covariances`].
+const BLOCK_COLUMNS: usize = 64;
+
 /// The linearisation kept for covariances (Gauss-Newton KKT factor at the final iterate).
 pub(crate) struct Linearization {
     pub(crate) structure: Structure,
@@ -221,6 +224,67 @@ impl Solution {
             Status::RankDeficient { .. } => self.optimal,
             _ => false,
         }
+    }
+
+    /// The covariances of many small sets of variables (e.g. the `(x, y)` of every tree), each
+    /// row-major `k x k` as [`Solution::covariance`] returns it. When every variable is free
+    /// and the solve used the normal KKT form, the solves are blocked over 64 variables at a
+    /// time (several times faster on large problems); otherwise one
+    /// [`Solution::covariance`] per set.
+    pub fn covariances(&self, sets: &[Vec<VarId>]) -> Result<Vec<Vec<f64>>, Error> {
+        let lin = self.linearization.as_ref().ok_or_else(|| {
+            Error::Factorization("no factorisation kept: the solve did not reach an optimum".into())
+        })?;
+        let s = &lin.structure;
+        let all_free = sets
+            .iter()
+            .flatten()
+            .all(|v| matches!(s.roles.get(v.0), Some(Role::Free(_))));
+        if !all_free {
+            return sets.iter().map(|set| self.covariance(set)).collect();
+        }
+        let nf = s.free.len();
+        let mut out = Vec::with_capacity(sets.len());
+        let mut start = 0;
+        while start < sets.len() {
+            let mut end = start;
+            let mut cols: Vec<u32> = Vec::new();
+            while end < sets.len() && (cols.len() < BLOCK_COLUMNS || end == start) {
+                for v in &sets[end] {
+                    if let Role::Free(f) = s.roles[v.0] {
+                        cols.push(f);
+                    }
+                }
+                end += 1;
+            }
+            let Some(x) = lin.kkt.free_inverse_columns(&cols) else {
+                return sets.iter().map(|set| self.covariance(set)).collect();
+            };
+            let x = x?;
+            let mut col = 0;
+            for set in &sets[start..end] {
+                let k = set.len();
+                let mut c = vec![0.0; k * k];
+                for a in 0..k {
+                    for (b, vb) in set.iter().enumerate() {
+                        if let Role::Free(f) = s.roles[vb.0] {
+                            c[b * k + a] = x[(col + a) * nf + f as usize];
+                        }
+                    }
+                }
+                for a in 0..k {
+                    for b in a + 1..k {
+                        let m = 0.5 * (c[a * k + b] + c[b * k + a]);
+                        c[a * k + b] = m;
+                        c[b * k + a] = m;
+                    }
+                }
+                col += k;
+                out.push(c);
+            }
+            start = end;
+        }
+        Ok(out)
     }
 
     /// A-posteriori covariance (cofactor matrix scaled by the a-priori variance factor 1)

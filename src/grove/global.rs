@@ -372,18 +372,19 @@ impl GlobalProblem {
     pub fn estimate(&self, sol: &Solution, with_cov: bool) -> GlobalEstimate {
         let v = |id: VarId| sol.values.get(id.0).copied().unwrap_or(f64::NAN);
         let pos = self.tree_vars.iter().map(|[x, y]| [v(*x), v(*y)]).collect();
-        let cov = self
-            .tree_vars
-            .iter()
-            .zip(&self.is_corner)
-            .map(|([x, y], corner)| {
-                if *corner || !with_cov || !sol.converged() {
-                    return None;
+        let mut cov: Vec<Option<[[f64; 2]; 2]>> = vec![None; self.tree_vars.len()];
+        if with_cov && sol.converged() {
+            // Every non-corner tree's (x, y), in blocked solves.
+            let trees: Vec<usize> = (0..self.tree_vars.len())
+                .filter(|&t| !self.is_corner[t])
+                .collect();
+            let sets: Vec<Vec<VarId>> = trees.iter().map(|&t| self.tree_vars[t].to_vec()).collect();
+            if let Ok(cs) = sol.covariances(&sets) {
+                for (&t, c) in trees.iter().zip(cs) {
+                    cov[t] = Some([[c[0], c[1]], [c[2], c[3]]]);
                 }
-                let c = sol.covariance(&[*x, *y]).ok()?;
-                Some([[c[0], c[1]], [c[2], c[3]]])
-            })
-            .collect();
+            }
+        }
         GlobalEstimate { pos, cov }
     }
 }
