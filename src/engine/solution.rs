@@ -1,6 +1,7 @@
 //! The result of a solve: values, corrections, multipliers, status and statistics.
 
 use std::sync::Arc;
+use std::sync::{Mutex, MutexGuard};
 use std::time::Duration;
 
 use super::kkt::{Kkt, Role, Structure};
@@ -51,14 +52,29 @@ pub struct Timings {
 /// Columns solved together by [`Solution::covariances`].
 const BLOCK_COLUMNS: usize = 64;
 
-/// The linearisation kept for covariances (Gauss-Newton KKT factor at the final iterate).
+/// The linearisation kept for covariances (Gauss-Newton KKT at the final iterate).
 pub(crate) struct Linearization {
     pub(crate) structure: Structure,
-    pub(crate) kkt: Kkt,
+    /// Its factor may be of an earlier iterate (modified Newton); [`Linearization::kkt`]
+    /// refactors it once, on the first solve that needs it.
+    pub(crate) kkt: Mutex<Kkt>,
     pub(crate) jac: Vec<f64>,
 }
 
 impl Linearization {
+    /// The kept KKT system with a factor of its current values (refactored once if stale:
+    /// solves with a stale factor would each need many refinement steps).
+    pub(crate) fn kkt(&self) -> Result<MutexGuard<'_, Kkt>, Error> {
+        let mut k = self
+            .kkt
+            .lock()
+            .map_err(|_| Error::Factorization("kept KKT system: poisoned lock".into()))?;
+        if k.sys.is_stale() {
+            k.sys.factor()?;
+        }
+        Ok(k)
+    }
+
     /// Column `x`-part of the inverse KKT for a unit right-hand side at variable `role`.
     pub(crate) fn inverse_column(
         &self,
@@ -80,7 +96,7 @@ impl Linearization {
         }
         let mut b = vec![0.0; s.num_rows()];
         let mut l = vec![0.0; s.num_rows()];
-        self.kkt
+        self.kkt()?
             .apply(s, &self.jac, &mut a_m, &a_f, &mut b, out_m, out_f, &mut l)?;
         Ok(())
     }
@@ -257,7 +273,7 @@ impl Solution {
                 }
                 end += 1;
             }
-            let Some(x) = lin.kkt.free_inverse_columns(&cols) else {
+            let Some(x) = lin.kkt()?.free_inverse_columns(&cols) else {
                 return sets.iter().map(|set| self.covariance(set)).collect();
             };
             let x = x?;

@@ -712,12 +712,8 @@ where
             }
             g
         } else {
-            if kkt.sys.is_stale() && settings.statistics && nm <= settings.redundancy_limit {
-                // Redundancy numbers take one solve per measurement: refactor at the solution
-                // (a failure here leaves no factor, and the statistics report it as an error).
-                kkt.sys.factor()?;
-                tm.factorizations += 1;
-            }
+            // A stale factor (modified Newton) is refactored by the first solve that needs it
+            // (`Linearization::kkt`): statistics, covariances.
             kkt
         };
         let dep = if settings.rank_check {
@@ -729,7 +725,7 @@ where
         dependent = dep.iter().map(|&row| row_name(problem, &s, row)).collect();
         let lin = Linearization {
             structure: s,
-            kkt: lin_kkt,
+            kkt: std::sync::Mutex::new(lin_kkt),
             jac,
         };
         if settings.statistics {
