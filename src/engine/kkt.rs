@@ -308,11 +308,6 @@ impl Kkt {
         })
     }
 
-    /// Whether the normal form applies to a structure.
-    pub(crate) fn normal_applies(s: &Structure) -> bool {
-        Groups::new(s).is_some()
-    }
-
     /// Refill the values: Jacobian `jac`; for the exact Hessian, per-block Hessians `hess`
     /// (row-major `k x k` per block at `hess_ptr[b]`). Fails only in the normal form, when a
     /// group of rows is dependent in its measured variables at this point.
@@ -486,15 +481,7 @@ impl Kkt {
                 let Some(groups) = &self.groups else {
                     return Err(Error::Factorization("normal form without groups".into()));
                 };
-                // b' = b - J_m V a_m
-                for im in 0..nm {
-                    let va = s.var[im] * a_m[im];
-                    if va != 0.0 {
-                        for &(row, ji) in &s.mt[s.mt_ptr[im]..s.mt_ptr[im + 1]] {
-                            b[row as usize] -= jac[ji as usize] * va;
-                        }
-                    }
-                }
+                subtract_jm_v(s, jac, a_m, b);
                 // S x_f = a_f + J_f^T Q^{-1} b'
                 rhs.copy_from_slice(a_f);
                 groups.add_jft_qinv(jac, &self.factors, b, &mut rhs);
@@ -507,14 +494,7 @@ impl Kkt {
             Form::Reduced => {
                 // rhs = [a_f; b - J_m V a_m]
                 rhs[..nf].copy_from_slice(a_f);
-                for im in 0..nm {
-                    let va = s.var[im] * a_m[im];
-                    if va != 0.0 {
-                        for &(row, ji) in &s.mt[s.mt_ptr[im]..s.mt_ptr[im + 1]] {
-                            b[row as usize] -= jac[ji as usize] * va;
-                        }
-                    }
-                }
+                subtract_jm_v(s, jac, a_m, b);
                 rhs[nf..].copy_from_slice(b);
                 let info = solve(&mut rhs)?;
                 out_f.copy_from_slice(&rhs[..nf]);
@@ -550,6 +530,18 @@ impl Kkt {
                 out_f.copy_from_slice(&rhs[nm..nm + nf]);
                 out_l.copy_from_slice(&rhs[nm + nf..nm + nf + m]);
                 Ok(info)
+            }
+        }
+    }
+}
+
+/// `b -= J_m V a_m` (the measured block eliminated from the right-hand side).
+fn subtract_jm_v(s: &Structure, jac: &[f64], a_m: &[f64], b: &mut [f64]) {
+    for im in 0..s.measured.len() {
+        let va = s.var[im] * a_m[im];
+        if va != 0.0 {
+            for &(row, ji) in &s.mt[s.mt_ptr[im]..s.mt_ptr[im + 1]] {
+                b[row as usize] -= jac[ji as usize] * va;
             }
         }
     }

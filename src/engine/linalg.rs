@@ -277,22 +277,7 @@ impl SymSystem {
             return false;
         }
         self.lu = OnceLock::new();
-        let cp = self.pattern.col_ptr();
-        let ri = self.pattern.row_idx();
-        let d = &self.scale;
-        let mut rows = vec![0.0f64; self.dim];
-        for j in 0..self.dim {
-            for p in cp[j]..cp[j + 1] {
-                let i = ri[p];
-                let v = d[i] * self.values[p] * d[j];
-                self.scaled[p] = v;
-                rows[i] += v.abs();
-                if i != j {
-                    rows[j] += v.abs();
-                }
-            }
-        }
-        self.norm_inf = rows.iter().copied().fold(0.0, f64::max);
+        self.apply_scale();
         self.factored = true;
         self.stale = true;
         true
@@ -497,8 +482,16 @@ impl SymSystem {
                 }
             }
         }
-        let mut rows = vec![0.0f64; n];
-        for j in 0..n {
+        self.apply_scale();
+    }
+
+    /// `scaled = D K D` with the current scale `D`, and its infinity norm.
+    fn apply_scale(&mut self) {
+        let cp = self.pattern.col_ptr();
+        let ri = self.pattern.row_idx();
+        let d = &self.scale;
+        let mut rows = vec![0.0f64; self.dim];
+        for j in 0..self.dim {
             for p in cp[j]..cp[j + 1] {
                 let i = ri[p];
                 let v = d[i] * self.values[p] * d[j];

@@ -288,13 +288,7 @@ impl Solution {
                         }
                     }
                 }
-                for a in 0..k {
-                    for b in a + 1..k {
-                        let m = 0.5 * (c[a * k + b] + c[b * k + a]);
-                        c[a * k + b] = m;
-                        c[b * k + a] = m;
-                    }
-                }
+                symmetrize(&mut c, k);
                 col += k;
                 out.push(c);
             }
@@ -340,14 +334,19 @@ impl Solution {
                 };
             }
         }
-        // Symmetrise (the two triangles agree to the solve accuracy).
-        for a in 0..k {
-            for b in a + 1..k {
-                let m = 0.5 * (out[a * k + b] + out[b * k + a]);
-                out[a * k + b] = m;
-                out[b * k + a] = m;
-            }
-        }
+        symmetrize(&mut out, k);
         Ok(out)
+    }
+}
+
+/// Average the two triangles of a row-major `k x k` covariance (they agree to the solve
+/// accuracy).
+fn symmetrize(c: &mut [f64], k: usize) {
+    for a in 0..k {
+        for b in a + 1..k {
+            let m = 0.5 * (c[a * k + b] + c[b * k + a]);
+            c[a * k + b] = m;
+            c[b * k + a] = m;
+        }
     }
 }

@@ -357,28 +357,32 @@ where
     let nf = s.free.len();
     let mut exact = settings.hessian == HessianMode::Exact;
     let jnnz = s.jac_ptr[s.num_blocks()];
+    // Without the normal form: reduced unless eliminating the measured block fills it in.
+    let eliminated_form = if s.reduced_pairs() <= 4 * jnnz + m {
+        Form::Reduced
+    } else {
+        Form::Full { hessian: false }
+    };
     let mut gn_form = match settings.kkt {
         KktStrategy::Reduced => Form::Reduced,
-        KktStrategy::Normal => Form::Normal,
         KktStrategy::Full => Form::Full { hessian: false },
-        KktStrategy::Auto => {
-            if Kkt::normal_applies(&s) {
-                Form::Normal
-            } else if s.reduced_pairs() <= 4 * jnnz + m {
-                Form::Reduced
-            } else {
-                Form::Full { hessian: false }
-            }
-        }
+        // Auto tries the normal form first (`new_gn` falls back when it does not apply).
+        KktStrategy::Normal | KktStrategy::Auto => Form::Normal,
     };
-    let form = if exact {
-        Form::Full { hessian: true }
-    } else {
-        gn_form
+    let auto = settings.kkt == KktStrategy::Auto;
+    let new_gn = |form: Form| match Kkt::new(&s, form) {
+        Err(_) if auto && form == Form::Normal => Kkt::new(&s, eliminated_form),
+        r => r,
     };
     tm.setup = t_start.elapsed();
     let t = Instant::now();
-    let mut kkt = Kkt::new(&s, form)?;
+    let mut kkt = if exact {
+        Kkt::new(&s, Form::Full { hessian: true })?
+    } else {
+        let k = new_gn(gn_form)?;
+        gn_form = k.form;
+        k
+    };
     tm.symbolic += t.elapsed();
     tm.kkt_dim = kkt.sys.dim();
     tm.kkt_nnz = kkt.sys.nnz();
@@ -524,8 +528,8 @@ where
                     }
                 }
                 let t = Instant::now();
-                gn_form = if kkt.form == Form::Normal && s.reduced_pairs() <= 4 * jnnz + m {
-                    Form::Reduced
+                gn_form = if kkt.form == Form::Normal {
+                    eliminated_form
                 } else {
                     Form::Full { hessian: false }
                 };
@@ -699,7 +703,7 @@ where
     if optimal {
         let t = Instant::now();
         let lin_kkt = if exact {
-            let mut g = Kkt::new(&s, gn_form)?;
+            let mut g = new_gn(gn_form)?;
             tm.factorizations += 1;
             if g.fill(&s, &jac, None)
                 .and_then(|()| g.sys.factor())
