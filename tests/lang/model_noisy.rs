@@ -3,12 +3,9 @@
 //! The vineyard model recovers its generated truth within noise.
 #![allow(clippy::unwrap_used, missing_docs)]
 
-#[path = "lang/common.rs"]
-mod common;
-
 use std::collections::HashMap;
 
-use common::*;
+use crate::common::*;
 use olivar::engine::{KktStrategy, Settings};
 use olivar::grove::{self, CorridorObs};
 use olivar::lang::Formulation;

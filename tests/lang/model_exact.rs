@@ -3,12 +3,9 @@
 //! formulations.
 #![allow(clippy::unwrap_used, missing_docs)]
 
-#[path = "lang/common.rs"]
-mod common;
-
 use std::collections::HashMap;
 
-use common::*;
+use crate::common::*;
 use olivar::engine::{BlockId, VarKind};
 use olivar::lang::Formulation;
 use olivar::model::{self, Instance};

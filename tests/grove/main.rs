@@ -1,0 +1,13 @@
+//! Integration tests of the grove adjustment: two-stage, global, the 4N+1 fast path, CLI.
+//!
+//! One test binary per part of the crate (each links the whole library, so fewer
+//! binaries keep CI's link time and disk use down); each file is one module.
+#![allow(missing_docs)]
+
+mod bad_input;
+mod cli;
+mod exact;
+mod noise;
+mod props;
+mod reduced_exact;
+mod reduced_vs_kkt;

@@ -1,0 +1,14 @@
+//! Integration tests of the model language: front end, golden files, instantiation, CLI.
+//!
+//! One test binary per part of the crate (each links the whole library, so fewer
+//! binaries keep CI's link time and disk use down); each file is one module.
+#![allow(missing_docs)]
+
+mod cli;
+mod common;
+mod fuzz;
+mod golden;
+mod model_atan2;
+mod model_data;
+mod model_exact;
+mod model_noisy;
