@@ -10,7 +10,9 @@ use std::time::{Duration, Instant};
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use olivar::grove::synth::{NoiseModel, initial_positions, jittered_grove, noisy_measurements};
-use olivar::grove::{AdjustSettings, Method, adjust, global, grove_engine_settings};
+use olivar::grove::{
+    AdjustSettings, Method, VarianceFloor, adjust, global, grove_engine_settings, validate,
+};
 
 /// Adjustment only: no covariances, no statistics (redundancy numbers and w-tests cost one
 /// KKT solve per measurement; measured separately below).
@@ -71,8 +73,11 @@ fn huge() {
         .unwrap_or(1000usize);
     let t0 = Instant::now();
     let grove = jittered_grove(n, n, 6.0, 4.0, 0.2, 1);
-    let ms = noisy_measurements(&grove, &NoiseModel::default(), 2).unwrap();
+    let mut ms = noisy_measurements(&grove, &NoiseModel::default(), 2).unwrap();
     let corners = grove.corners().unwrap();
+    // As `adjust` does: variance floors (unfloored sample variances of a few samples can be
+    // tiny, which changes the problem's conditioning and the solver's path).
+    validate(&mut ms, &VarianceFloor::default()).unwrap();
     let t_data = t0.elapsed();
     let t1 = Instant::now();
     let init = initial_positions(&ms, &corners);

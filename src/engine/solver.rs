@@ -264,6 +264,24 @@ fn feasible(s: &Structure, jac: &[f64], x: &[f64], res: &[f64], tol: f64) -> boo
     true
 }
 
+/// Sum over all rows of the magnitudes of their linearised terms, `sum_k sum_j |J_kj x_j|`:
+/// the scale of the residuals' round-off.
+fn residual_scale(s: &Structure, jac: &[f64], x: &[f64]) -> f64 {
+    let mut total = 0.0;
+    for bi in 0..s.num_blocks() {
+        let vars = &s.bvars[s.var_ptr[bi]..s.var_ptr[bi + 1]];
+        let k = vars.len();
+        let rows = s.row_ptr[bi + 1] - s.row_ptr[bi];
+        for (a, &v) in jac[s.jac_ptr[bi]..s.jac_ptr[bi] + rows * k]
+            .iter()
+            .zip(vars.iter().cycle())
+        {
+            total += (a * x[v as usize]).abs();
+        }
+    }
+    total
+}
+
 /// [`HessianMode::Auto`] never switches when a block reads more variables than this: the
 /// exact Hessian costs `k (k + 1) / 2` hyper-dual evaluations of a block of arity `k` (an
 /// inline corridor's framing blocks read up to `4N + 3`).
@@ -589,6 +607,11 @@ where
         }
         let c1: f64 = res.iter().map(|v| v.abs()).sum();
         let phi0 = 0.5 * obj + rho * c1;
+        // Round-off of evaluating phi: relative noise of the objective, plus rho times each
+        // residual's own floor (its terms' magnitudes, as in the feasibility test). Near the
+        // optimum of a large problem rho |c|_1 is a sum of round-off over every row, and a
+        // test without it rejects the last, tiny steps on noise alone.
+        let phi_noise = PHI_NOISE * phi0.abs() + rho * FEAS_FLOOR * residual_scale(&s, &jac, &x);
         let gdx: f64 = (0..nm).map(|i| r[i] / s.var[i] * dm[i]).sum();
         let dphi = (gdx - rho * c1).min(0.0);
         let mut alpha = 1.0;
@@ -608,7 +631,7 @@ where
                 // optimum the predicted decrease falls below it, and a plain comparison then
                 // rejects a good step on noise alone (the step length collapses, stationarity
                 // stays just above tolerance and the run ends MaxIterations).
-                if phit <= phi0 + 1e-4 * alpha * dphi + PHI_NOISE * phi0.abs() {
+                if phit <= phi0 + 1e-4 * alpha * dphi + phi_noise {
                     accepted = true;
                     break;
                 }

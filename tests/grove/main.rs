@@ -7,6 +7,7 @@
 mod bad_input;
 mod cli;
 mod exact;
+mod line_search;
 mod noise;
 mod props;
 mod reduced_exact;
