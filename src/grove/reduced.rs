@@ -751,7 +751,7 @@ pub fn solve_reduced(
     };
     let mut norm = inf_norm(&current.residual);
     let mut jac = faer::Mat::<f64>::zeros(dim, dim);
-    let mut lu: Option<faer::linalg::solvers::PartialPivLu<f64>> = None;
+    let mut lu: Option<DenseLu> = None;
     let mut fresh = false; // whether `lu` factors the Jacobian at the current iterate
     let mut jacobians = 0;
     loop {
@@ -837,31 +837,74 @@ pub fn solve_reduced(
     Ok(sol)
 }
 
-/// Dense LU with partial pivoting; `None` if a pivot is tiny or not finite.
-fn factor(jac: &faer::Mat<f64>) -> Option<faer::linalg::solvers::PartialPivLu<f64>> {
-    let lu = jac.partial_piv_lu();
-    let u = lu.U();
+/// A dense LU factorisation with partial pivoting, computed and applied sequentially: the
+/// reduced system is small (4N + 1 = 121 unknowns at N = 30), where faer's default global
+/// (rayon) parallelism spends more time waking threads than computing.
+struct DenseLu {
+    lu: faer::Mat<f64>,
+    perm: Vec<usize>,
+    perm_inv: Vec<usize>,
+}
+
+/// Factor the Jacobian; `None` when it is singular to working precision (a pivot below
+/// `1e-14` times the largest).
+fn factor(jac: &faer::Mat<f64>) -> Option<DenseLu> {
+    use faer::dyn_stack::{MemBuffer, MemStack};
+    use faer::linalg::lu::partial_pivoting::factor::{lu_in_place, lu_in_place_scratch};
+    let n = jac.nrows();
+    let mut lu = jac.clone();
+    let mut perm = vec![0usize; n];
+    let mut perm_inv = vec![0usize; n];
+    let par = faer::Par::Seq;
+    let mut mem = MemBuffer::new(lu_in_place_scratch::<usize, f64>(
+        n,
+        n,
+        par,
+        Default::default(),
+    ));
+    lu_in_place(
+        lu.as_mut(),
+        &mut perm,
+        &mut perm_inv,
+        par,
+        MemStack::new(&mut mem),
+        Default::default(),
+    );
     let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
-    for i in 0..u.nrows() {
-        let d = u[(i, i)].abs();
+    for i in 0..n {
+        let d = lu[(i, i)].abs();
         lo = lo.min(d);
         hi = hi.max(d);
     }
     if !(lo.is_finite() && hi.is_finite()) || lo <= hi * 1e-14 {
         return None;
     }
-    Some(lu)
+    Some(DenseLu { lu, perm, perm_inv })
 }
 
 /// Solve `jac * step = -residual` with a factored Jacobian.
-fn newton_step(
-    lu: &faer::linalg::solvers::PartialPivLu<f64>,
-    residual: &[f64],
-) -> Option<Vec<f64>> {
-    use faer::linalg::solvers::Solve;
+fn newton_step(f: &DenseLu, residual: &[f64]) -> Option<Vec<f64>> {
+    use faer::dyn_stack::{MemBuffer, MemStack};
+    use faer::linalg::lu::partial_pivoting::solve::{
+        solve_in_place_scratch, solve_in_place_with_conj,
+    };
     let dim = residual.len();
+    let par = faer::Par::Seq;
     let mut rhs = faer::Mat::<f64>::from_fn(dim, 1, |i, _| -residual[i]);
-    lu.solve_in_place(&mut rhs);
+    let mut mem = MemBuffer::new(solve_in_place_scratch::<usize, f64>(dim, 1, par));
+    // The packed factor: the unit lower and the upper triangular solves each read only
+    // their own triangle.
+    let perm = faer::perm::PermRef::new_checked(&f.perm, &f.perm_inv, dim);
+    let lu = f.lu.as_ref();
+    solve_in_place_with_conj(
+        lu,
+        lu,
+        perm,
+        faer::Conj::No,
+        rhs.as_mut(),
+        par,
+        MemStack::new(&mut mem),
+    );
     let step: Vec<f64> = (0..dim).map(|i| rhs[(i, 0)]).collect();
     step.iter().all(|s| s.is_finite()).then_some(step)
 }
