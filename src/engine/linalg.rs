@@ -50,8 +50,30 @@ const GMRES_RESTARTS: usize = 3;
 pub(crate) enum Ordering {
     /// faer's approximate minimum degree.
     Amd,
-    /// METIS nested dissection (better on large grid-like graphs); AMD if METIS fails.
+    /// METIS nested dissection (better on large grid-like graphs); AMD if METIS fails, or if
+    /// the matrix is banded in its natural order (see [`is_banded`]).
     NestedDissection,
+}
+
+/// A natural-order envelope of at most this many times the stored entries counts as banded.
+const BANDED_ENVELOPE_RATIO: usize = 8;
+
+/// Whether a symmetric pattern (upper triangle, CSC) is banded in its natural order: its
+/// envelope `sum_j (j - min_i)` is at most [`BANDED_ENVELOPE_RATIO`] times its entries. Chains
+/// (a tree row, a free-end chain) are; grids in row-major order are not (their envelope is
+/// the row length per column). On banded graphs nested dissection only costs: METIS on the
+/// 67 000-variable normal matrix of the 10^5-row chain took longer than its factorisation,
+/// and AMD fills no more.
+fn is_banded(col_ptr: &[usize], row_idx: &[usize]) -> bool {
+    let envelope: usize = (0..col_ptr.len() - 1)
+        .map(|j| {
+            row_idx[col_ptr[j]..col_ptr[j + 1]]
+                .iter()
+                .min()
+                .map_or(0, |&i| j - i.min(j))
+        })
+        .sum();
+    envelope <= BANDED_ENVELOPE_RATIO * row_idx.len()
 }
 
 /// Nested-dissection ordering of the graph of a symmetric pattern (upper triangle, CSC) by
@@ -176,7 +198,10 @@ impl SymSystem {
     ) -> Result<(Self, Vec<u32>), Error> {
         let (col_ptr, row_idx, slots) = compress(dim, entries);
         let nd = match ordering {
-            Ordering::NestedDissection => nested_dissection(dim, &col_ptr, &row_idx),
+            Ordering::NestedDissection if !is_banded(&col_ptr, &row_idx) => {
+                nested_dissection(dim, &col_ptr, &row_idx)
+            }
+            Ordering::NestedDissection => None,
             Ordering::Amd => None,
         };
         let nnz = row_idx.len();
@@ -976,5 +1001,55 @@ mod tests {
         for (u, v) in b.iter().zip(&x) {
             assert!((u - v).abs() < 1e-12);
         }
+    }
+
+    /// Upper-triangle CSC pattern of a symmetric matrix from `(row, col)` pairs (row <= col).
+    fn pattern(dim: usize, entries: &[(u32, u32)]) -> (Vec<usize>, Vec<usize>) {
+        let (col_ptr, row_idx, _) = compress(dim, entries);
+        (col_ptr, row_idx)
+    }
+
+    #[test]
+    fn chains_are_banded_and_grids_are_not() {
+        // A chain of 2-D points, each coupled to its two predecessors (a tree row).
+        let n = 5000;
+        let mut chain = Vec::new();
+        for k in 0..n as u32 {
+            for d in 0..6u32 {
+                if d <= k {
+                    chain.push((k - d, k));
+                }
+            }
+        }
+        let (cp, ri) = pattern(n, &chain);
+        assert!(is_banded(&cp, &ri));
+        // The same chain numbered from both ends towards the middle is not banded.
+        let mut zig = vec![0u32; n];
+        for (k, z) in zig.iter_mut().enumerate() {
+            *z = if k % 2 == 0 { k / 2 } else { n - 1 - k / 2 } as u32;
+        }
+        let shuffled: Vec<(u32, u32)> = chain
+            .iter()
+            .map(|&(i, j)| {
+                let (a, b) = (zig[i as usize], zig[j as usize]);
+                (a.min(b), a.max(b))
+            })
+            .collect();
+        let (cp, ri) = pattern(n, &shuffled);
+        assert!(!is_banded(&cp, &ri));
+        // A 100 x 100 grid in row-major order.
+        let g = 100u32;
+        let mut grid_e = Vec::new();
+        for k in 0..g * g {
+            grid_e.push((k, k));
+            if k % g + 1 < g {
+                grid_e.push((k, k + 1));
+            }
+            if k + g < g * g {
+                grid_e.push((k, k + g));
+            }
+        }
+        let (cp, ri) = pattern((g * g) as usize, &grid_e);
+        assert!(!is_banded(&cp, &ri));
     }
 }
