@@ -73,10 +73,8 @@ pub struct Settings {
     pub rank_check: bool,
     /// Modified Newton: in the normal KKT form, solve later iterations with the previous
     /// factorisation (iterative refinement against the new matrix) and refactor only when that
-    /// fails to converge in a few corrections. The step is an inexact Newton step: its
-    /// relative residual is `1e-4` times the current stationarity (clamped to
-    /// `[1e-14, 1e-4]`), so the last iterations are solved to round-off and the optimum is the
-    /// same; only the cost changes. Default true.
+    /// fails to converge in a few corrections. The step is the same to round-off; only the
+    /// cost changes. Default true.
     pub reuse_factorization: bool,
 }
 

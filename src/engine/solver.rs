@@ -290,11 +290,6 @@ const AUTO_MAX_ARITY: usize = 32;
 /// Tightest relative residual asked of a solve with a stale factor.
 const STALE_TOL_MIN: f64 = 1e-14;
 
-/// Loosest relative residual asked of a solve with a stale factor (far from the optimum, where
-/// `1e-4` times the stationarity is larger). A tighter cap (1e-8) cost a 300 x 300 grove 40
-/// refinement solves instead of 23, in the same 5 iterations.
-const STALE_TOL_MAX: f64 = 1e-4;
-
 /// The normal form is left for the reduced (or full) one when the 1-norm condition estimate
 /// of its equilibrated matrix exceeds this: its solves would keep about 4 digits.
 const NORMAL_MAX_CONDITION: f64 = 1e12;
@@ -483,7 +478,7 @@ where
         {
             let t = Instant::now();
             // Inexact Newton: far from the solution the step needs only a few digits.
-            let tol = (1e-4 * prev_stat).clamp(STALE_TOL_MIN, STALE_TOL_MAX);
+            let tol = (1e-4 * prev_stat).clamp(STALE_TOL_MIN, 1e-8);
             let st = kkt.step(
                 &s,
                 &jac,
