@@ -89,6 +89,19 @@ pub enum Error {
         /// Number of variables.
         count: usize,
     },
+    /// A covariance of a free variable was requested from a [`crate::engine::Status::Underdetermined`]
+    /// solution: the free variables are not determined, their covariance is not defined.
+    #[error(
+        "covariance requested for free variable index {index}, but the free variables are not \
+         determined (datum defect; hold fixed: {})",
+        undetermined.join(", ")
+    )]
+    UndeterminedCovariance {
+        /// The requested variable's index.
+        index: usize,
+        /// The undetermined free variables named by the status.
+        undetermined: Vec<String>,
+    },
     /// Settings out of range.
     #[error("invalid setting `{field}`: {reason}")]
     InvalidSettings {

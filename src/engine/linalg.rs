@@ -415,6 +415,15 @@ impl SymSystem {
 
     /// The pivots `D_kk` in elimination order (empty before a factorisation).
     fn pivots(&self) -> Vec<f64> {
+        self.pivot_positions()
+            .into_iter()
+            .map(|p| self.l_vals[p])
+            .collect()
+    }
+
+    /// Where each pivot `D_kk` sits in the factor's values, in elimination order (empty before
+    /// a factorisation).
+    fn pivot_positions(&self) -> Vec<usize> {
         if !self.factored {
             return Vec::new();
         }
@@ -423,7 +432,7 @@ impl SymSystem {
             SymbolicCholeskyRaw::Simplicial(sym) => {
                 let cp = sym.col_ptr();
                 for k in 0..self.dim {
-                    d.push(self.l_vals[cp[k]]);
+                    d.push(cp[k]);
                 }
             }
             SymbolicCholeskyRaw::Supernodal(sym) => {
@@ -434,12 +443,35 @@ impl SymSystem {
                     let ncols = end[sn] - begin[sn];
                     let nrows = (cp[sn + 1] - cp[sn]) / ncols.max(1);
                     for j in 0..ncols {
-                        d.push(self.l_vals[cp[sn] + j * nrows + j]);
+                        d.push(cp[sn] + j * nrows + j);
                     }
                 }
             }
         }
         d
+    }
+
+    /// [`SymSystem::condition_estimate`] with the variables of the regularised pivots held
+    /// fixed (their `D^{-1}` entries taken as 0 for the estimate only): the conditioning of
+    /// what the factorisation determines. On a positive semi-definite matrix (the normal form)
+    /// the regularised pivots are its singular directions, whose `1 / REG_DELTA` would
+    /// otherwise dominate the estimate. Equal to the plain estimate when no pivot was
+    /// regularised; the factor is unchanged afterwards.
+    pub(crate) fn condition_estimate_fixing_regularized(&mut self) -> f64 {
+        let held: Vec<(usize, f64)> = self
+            .pivot_positions()
+            .into_iter()
+            .map(|p| (p, self.l_vals[p]))
+            .filter(|(_, d)| d.abs() == REG_DELTA)
+            .collect();
+        for &(p, _) in &held {
+            self.l_vals[p] = f64::INFINITY;
+        }
+        let c = self.condition_estimate();
+        for &(p, d) in &held {
+            self.l_vals[p] = d;
+        }
+        c
     }
 
     /// Original indices of the pivots the factorisation had to regularise (their D entry is

@@ -121,6 +121,31 @@ pub enum Status {
         /// Block name and row within the block of each dependent constraint row.
         dependent: Vec<(String, usize)>,
     },
+    /// The KKT tolerances are met, but the constraints do not determine every free variable
+    /// (a datum defect: the free columns of the constraint Jacobian are linearly dependent,
+    /// e.g. a network of measured distances with no fixed point can translate and rotate, a
+    /// free variable no residual depends on, two free variables read only as their sum). The
+    /// optimum is not unique: the returned free values are one point of a family, set by the
+    /// initial guesses and the solver, and mean nothing by themselves.
+    ///
+    /// Still valid (they do not depend on the choice within the family): the measured
+    /// variables' corrected values and corrections, the objective, the multipliers (when the
+    /// constraints are independent) and the statistics (the degrees of freedom count only the
+    /// determined free variables; redundancy numbers and w-tests are those of the measured
+    /// variables). Not valid: the free values, anything computed from them, and their
+    /// covariances ([`Solution::covariance`] refuses free variables).
+    ///
+    /// Found at the optimum, in the normal KKT form from the factorisation's regularised
+    /// pivots (no extra cost), otherwise by the rank check ([`crate::engine::Settings::rank_check`]:
+    /// a Gram factorisation of the free columns); with the rank check off and a form other than
+    /// the normal one, a defect is not detected.
+    Underdetermined {
+        /// Free variables (by [`crate::engine::Variable::name`]) that are undetermined given
+        /// the others: as many as the defect (3 for a 2-D network's translation and rotation),
+        /// each depending on free variables found before it; holding these fixed determines
+        /// all the others.
+        free: Vec<String>,
+    },
     /// A block returned NaN or infinity.
     NonFinite {
         /// Name of the block that returned a non-finite value.
@@ -133,7 +158,8 @@ pub enum Status {
 /// Adjustment statistics (as GNU Gama reports them).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Statistics {
-    /// Degrees of freedom (redundancy) r = rank of the constraints minus the free unknowns.
+    /// Degrees of freedom (redundancy) r = rank of the constraints minus the number of free
+    /// unknowns they determine (all of them unless [`Status::Underdetermined`]).
     pub dof: usize,
     /// Sum of weighted squared corrections, `[pvv] = sum dx^2 / V`.
     pub pvv: f64,
@@ -186,7 +212,8 @@ pub struct Solution {
     pub constraint_violation: f64,
     /// Infinity norm of the stationarity residual at the final iterate.
     pub stationarity: f64,
-    /// Statistics, when requested and the status is `Converged`.
+    /// Statistics, when requested and the KKT tolerances were met (`Converged`, or
+    /// `RankDeficient` / `Underdetermined` at an optimum).
     pub statistics: Option<Statistics>,
     /// Multipliers, flat, in block order (see [`Solution::multipliers`]).
     pub(crate) multipliers: Vec<f64>,
@@ -231,9 +258,10 @@ impl Solution {
         self.status == Status::Converged
     }
 
-    /// Whether the final iterate satisfies the KKT tolerances: `Converged`, or `RankDeficient`
-    /// with consistent dependent constraints (the estimate is still the optimum; only the
-    /// multipliers of the dependent rows are not unique).
+    /// Whether the final iterate is the optimum: `Converged`, or `RankDeficient` with
+    /// consistent dependent constraints (the estimate is still the optimum; only the
+    /// multipliers of the dependent rows are not unique). Never for `Underdetermined`: the
+    /// iterate meets the KKT tolerances but is one optimum of many.
     pub fn is_optimal(&self) -> bool {
         match &self.status {
             Status::Converged => true,
@@ -252,6 +280,7 @@ impl Solution {
             Error::Factorization("no factorisation kept: the solve did not reach an optimum".into())
         })?;
         let s = &lin.structure;
+        self.check_determined(s, sets.iter().flatten())?;
         let all_free = sets
             .iter()
             .flatten()
@@ -301,7 +330,9 @@ impl Solution {
     /// of the requested variables, row-major `k x k`, computed from the factorisation.
     ///
     /// Fixed variables have zero rows and columns. Costs one KKT solve per requested variable
-    /// with the factorisation kept from the final iterate (Gauss-Newton, `H = W`).
+    /// with the factorisation kept from the final iterate (Gauss-Newton, `H = W`). With
+    /// [`Status::Underdetermined`], free variables are refused
+    /// ([`Error::UndeterminedCovariance`]): their covariance depends on an arbitrary datum.
     pub fn covariance(&self, vars: &[VarId]) -> Result<Vec<f64>, Error> {
         let lin = self.linearization.as_ref().ok_or_else(|| {
             Error::Factorization("no factorisation kept: the solve did not reach an optimum".into())
@@ -316,6 +347,7 @@ impl Solution {
                 });
             }
         }
+        self.check_determined(s, vars.iter())?;
         let k = vars.len();
         let mut out = vec![0.0; k * k];
         let mut om = vec![0.0; s.measured.len()];
@@ -336,6 +368,24 @@ impl Solution {
         }
         symmetrize(&mut out, k);
         Ok(out)
+    }
+
+    /// With [`Status::Underdetermined`], the first free variable among `vars` as an error.
+    fn check_determined<'a>(
+        &self,
+        s: &Structure,
+        mut vars: impl Iterator<Item = &'a VarId>,
+    ) -> Result<(), Error> {
+        let Status::Underdetermined { free } = &self.status else {
+            return Ok(());
+        };
+        match vars.find(|v| matches!(s.roles.get(v.0), Some(Role::Free(_)))) {
+            Some(v) => Err(Error::UndeterminedCovariance {
+                index: v.0,
+                undetermined: free.clone(),
+            }),
+            None => Ok(()),
+        }
     }
 }
 

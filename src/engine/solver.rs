@@ -277,7 +277,9 @@ const STALE_TOL_MIN: f64 = 1e-14;
 const NORMAL_MAX_CONDITION: f64 = 1e12;
 
 /// [`HessianMode::Auto`] switches to the exact Hessian after this many consecutive iterations
-/// that each reduce the scaled stationarity by less than half.
+/// that each reduce the scaled stationarity by less than half after a full step (`alpha = 1`,
+/// possibly with its second-order correction). A damped step resets the count: slow progress
+/// while the line search damps is globalisation, not Gauss-Newton's linear rate.
 const AUTO_SLOW_STEPS: usize = 3;
 
 /// Relative round-off noise allowed in the merit function's sufficient-decrease test.
@@ -412,8 +414,10 @@ where
         Vec::new()
     };
     let mut hess = vec![0.0; hp.last().copied().unwrap_or(0)];
-    // Auto mode: scaled stationarity at the previous iterate; consecutive slow iterations.
+    // Auto mode: scaled stationarity at the previous iterate, the length of the step taken
+    // from it, and the number of consecutive slow full steps.
     let mut prev_stat = f64::INFINITY;
+    let mut prev_alpha = 0.0;
     let mut slow_steps = 0;
     let mut xt = x.clone();
     let mut rt = vec![0.0; nm];
@@ -482,10 +486,12 @@ where
                 let fr = filled.and_then(|()| kkt.sys.factor());
                 // The normal matrix squares the conditioning of the reduced system: check it once
                 // and leave the normal form when its solves would lose too many digits (a long
-                // chain with a free end reaches 1e17).
+                // chain with a free end reaches 1e17). The variables of regularised pivots (a
+                // datum defect: S is singular) are held fixed for the estimate: the question is
+                // whether the rest is well determined.
                 let fr = match fr {
                     Ok(()) if kkt.form == Form::Normal && tm.normal_condition.is_none() => {
-                        let c = kkt.sys.condition_estimate();
+                        let c = kkt.sys.condition_estimate_fixing_regularized();
                         tm.normal_condition = Some(c);
                         if c > NORMAL_MAX_CONDITION {
                             Err(Error::Factorization(format!(
@@ -554,7 +560,7 @@ where
         }
         let step_norm = inf_norm(&dm).max(inf_norm(&df));
         if settings.hessian == HessianMode::Auto && !exact && s.max_arity <= AUTO_MAX_ARITY {
-            slow_steps = if stat > 0.5 * prev_stat {
+            slow_steps = if prev_alpha == 1.0 && stat > 0.5 * prev_stat {
                 slow_steps + 1
             } else {
                 0
@@ -650,6 +656,7 @@ where
         lambda.copy_from_slice(&lam_new);
         factored_at_x = false;
         prev_stat = stat;
+        prev_alpha = alpha;
         if slow_steps >= AUTO_SLOW_STEPS && !exact {
             // Slow linear convergence of Gauss-Newton: exact Hessian from here on.
             let t = Instant::now();
@@ -702,7 +709,7 @@ where
     let mut dependent = Vec::new();
     if optimal {
         let t = Instant::now();
-        let lin_kkt = if exact {
+        let mut lin_kkt = if exact {
             let mut g = new_gn(gn_form)?;
             tm.factorizations += 1;
             if g.fill(&s, &jac, None)
@@ -727,6 +734,27 @@ where
         };
         let rank = m - dep.len();
         dependent = dep.iter().map(|&row| row_name(problem, &s, row)).collect();
+        // Datum defect: free columns of J dependent on the others. The normal form's matrix
+        // `S = J_f^T Q^{-1} J_f` is singular exactly then and its regularised pivots name them
+        // at no cost (a stale modified-Newton factor is refactored first when the statistics
+        // will need it anyway, else its pivots, of an earlier iterate, are used); the other
+        // forms factor the Gram matrix of J_f's columns under the rank check.
+        let undetermined = if lin_kkt.form == Form::Normal {
+            if settings.statistics && lin_kkt.sys.is_stale() {
+                lin_kkt.sys.factor()?;
+                tm.factorizations += 1;
+            }
+            lin_kkt.sys.regularized_pivots()
+        } else if settings.rank_check {
+            stats::undetermined_free(&s, &jac)?
+        } else {
+            Vec::new()
+        };
+        let free_names: Vec<String> = undetermined
+            .iter()
+            .map(|&f| problem.vars[s.free[f] as usize].name.clone())
+            .collect();
+        let free_rank = s.free.len() - undetermined.len();
         let lin = Linearization {
             structure: s,
             kkt: std::sync::Mutex::new(lin_kkt),
@@ -736,7 +764,7 @@ where
             statistics = Some(stats::statistics(
                 &lin,
                 &r,
-                rank,
+                (rank, free_rank),
                 settings,
                 problem.vars.len(),
             )?);
@@ -747,6 +775,12 @@ where
             status = Status::RankDeficient {
                 dependent: dependent.clone(),
             };
+        }
+        // An undetermined estimate outranks dependent (but consistent) constraints.
+        if !free_names.is_empty()
+            && matches!(status, Status::Converged | Status::RankDeficient { .. })
+        {
+            status = Status::Underdetermined { free: free_names };
         }
     } else if settings.rank_check
         && matches!(status, Status::Stalled { .. } | Status::MaxIterations)

@@ -55,10 +55,8 @@ pub(crate) fn dependent_rows(s: &Structure, jac: &[f64]) -> Vec<usize> {
     dependent
 }
 
-/// Dependent rows of a large Jacobian: sign-regularised LDL^T (Cholesky order, all pivots
-/// expected positive) of the Gram matrix `J C J^T` (C equilibrates the columns). For a positive
-/// semi-definite matrix a pivot vanishes exactly when its row depends on the rows eliminated
-/// before it, whatever the ordering, so the regularised pivots name a set of dependent rows.
+/// Dependent rows of a large Jacobian: the Gram matrix `J C J^T` (C equilibrates the columns:
+/// each column's largest entry scaled to 1) factored by [`gram_dependent`].
 pub(crate) fn gram_dependent_rows(s: &Structure, jac: &[f64]) -> Result<Vec<usize>, Error> {
     let m = s.num_rows();
     let nm = s.measured.len();
@@ -98,29 +96,90 @@ pub(crate) fn gram_dependent_rows(s: &Structure, jac: &[f64]) -> Result<Vec<usiz
             }
         }
     }
-    let mut entries: Vec<(u32, u32)> = (0..m as u32).map(|i| (i, i)).collect();
-    for c in 0..n {
-        let l = &t[ptr[c]..ptr[c + 1]];
+    let weights: Vec<f64> = (0..n)
+        .map(|c| {
+            let big = t[ptr[c]..ptr[c + 1]]
+                .iter()
+                .map(|&(_, ji)| jac[ji as usize].abs())
+                .fold(0.0, f64::max);
+            if big > 0.0 { 1.0 / (big * big) } else { 0.0 }
+        })
+        .collect();
+    gram_dependent(m, &ptr, &t, &weights, jac)
+}
+
+/// Free variables the constraints do not determine given the others (a datum defect: `J_f`
+/// lacks full column rank): the Gram matrix `J_f^T D J_f` of the free columns factored by
+/// [`gram_dependent`], with the statistical row weights `D_i = 1 / (J_m V J_m^T)_ii` (the
+/// normal matrix itself when each row reads its own measurements) or, for a row that reads
+/// no measured variable, `1 / max_j |J_f,ij|^2`. Returns free-variable indices: columns
+/// dependent on the columns eliminated before them, as many as the defect; holding them
+/// fixed determines the rest.
+pub(crate) fn undetermined_free(s: &Structure, jac: &[f64]) -> Result<Vec<usize>, Error> {
+    let m = s.num_rows();
+    let mut ptr = Vec::with_capacity(m + 1);
+    let mut lists = Vec::new();
+    let mut weights = Vec::with_capacity(m);
+    ptr.push(0);
+    for bi in 0..s.num_blocks() {
+        let vars = &s.bvars[s.var_ptr[bi]..s.var_ptr[bi + 1]];
+        let k = vars.len();
+        for i in 0..(s.row_ptr[bi + 1] - s.row_ptr[bi]) {
+            let (mut q, mut big) = (0.0f64, 0.0f64);
+            for (j, &v) in vars.iter().enumerate() {
+                let ji = s.jac_ptr[bi] + i * k + j;
+                match s.roles[v as usize] {
+                    Role::Measured(im) => q += s.var[im as usize] * jac[ji] * jac[ji],
+                    Role::Free(f) => {
+                        big = big.max(jac[ji].abs());
+                        lists.push((f, ji as u32));
+                    }
+                    Role::Fixed => {}
+                }
+            }
+            ptr.push(lists.len());
+            weights.push(if q > 0.0 {
+                1.0 / q
+            } else if big > 0.0 {
+                1.0 / (big * big)
+            } else {
+                0.0
+            });
+        }
+    }
+    gram_dependent(s.free.len(), &ptr, &lists, &weights, jac)
+}
+
+/// The dependent unknowns of a sparse Gram matrix `G = sum_l w_l a_l a_l^T` over `dim`
+/// unknowns, one term per list `l` (`lists[ptr[l]..ptr[l + 1]]`, each entry `(unknown, jac
+/// index)` with distinct unknowns, `a_l` holding `jac[jac index]` at each unknown): G's
+/// sign-regularised LDL^T (AMD order, all pivots expected positive). For a positive
+/// semi-definite matrix a pivot vanishes exactly when its unknown depends on those eliminated
+/// before it, whatever the order, so the regularised pivots name a set of dependent unknowns
+/// (ascending). The threshold is relative to G's diagonal: the factored matrix is Ruiz
+/// equilibrated, which brings a semi-definite matrix's diagonal to about 1 (`|g_ij| <=
+/// sqrt(g_ii g_jj)`).
+fn gram_dependent(
+    dim: usize,
+    ptr: &[usize],
+    lists: &[(u32, u32)],
+    weights: &[f64],
+    jac: &[f64],
+) -> Result<Vec<usize>, Error> {
+    let mut entries: Vec<(u32, u32)> = (0..dim as u32).map(|i| (i, i)).collect();
+    for l in 0..weights.len() {
+        let l = &lists[ptr[l]..ptr[l + 1]];
         for a in 0..l.len() {
             for b in a..l.len() {
-                entries.push((l[a].0, l[b].0));
+                entries.push((l[a].0.min(l[b].0), l[a].0.max(l[b].0)));
             }
         }
     }
-    let (mut sys, slots) = SymSystem::new(m, &entries, vec![1; m], Ordering::Amd)?;
+    let (mut sys, slots) = SymSystem::new(dim, &entries, vec![1; dim], Ordering::Amd)?;
     let vals = sys.values_mut();
-    let mut e = m;
-    for c in 0..n {
-        let l = &t[ptr[c]..ptr[c + 1]];
-        let big = l
-            .iter()
-            .map(|&(_, ji)| jac[ji as usize].abs())
-            .fold(0.0, f64::max);
-        if big == 0.0 {
-            e += l.len() * (l.len() + 1) / 2;
-            continue;
-        }
-        let w = 1.0 / (big * big);
+    let mut e = dim;
+    for (l, &w) in weights.iter().enumerate() {
+        let l = &lists[ptr[l]..ptr[l + 1]];
         for a in 0..l.len() {
             let ja = jac[l[a].1 as usize] * w;
             for b in a..l.len() {
@@ -146,18 +205,20 @@ pub(crate) fn find_dependent(s: &Structure, jac: &[f64]) -> Result<Vec<usize>, E
     gram_dependent_rows(s, jac)
 }
 
-/// Statistics at the optimum. `corrections[i]` is `x_m - z` per measured variable.
+/// Statistics at the optimum. `corrections[i]` is `x_m - z` per measured variable; `rank` is
+/// the rank of the constraints and `free_rank` the number of free variables they determine
+/// (all of them, less a datum defect).
 pub(crate) fn statistics(
     lin: &Linearization,
     corrections: &[f64],
-    rank: usize,
+    (rank, free_rank): (usize, usize),
     settings: &Settings,
     num_vars: usize,
 ) -> Result<Statistics, Error> {
     let s = &lin.structure;
     let nf = s.free.len();
     let pvv: f64 = corrections.iter().zip(&s.var).map(|(v, q)| v * v / q).sum();
-    let dof = rank.saturating_sub(nf);
+    let dof = rank.saturating_sub(free_rank);
     let (variance_factor, chi2_interval, chi2_passed) = if dof > 0 {
         let vf = pvv / dof as f64;
         let alpha = 1.0 - settings.confidence;

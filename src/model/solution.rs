@@ -114,6 +114,7 @@ pub(crate) fn report(inst: &Instance, sol: &Solution) -> SolutionReport {
                     .join(", "),
             ),
         ),
+        Status::Underdetermined { free } => ("underdetermined", Some(free.join(", "))),
         Status::NonFinite { block } => ("non_finite", Some(block.clone())),
         Status::Stopped => ("stopped", None),
     };

@@ -7,5 +7,6 @@
 mod behaviour;
 mod closed_form;
 mod corridor_regression;
+mod datum;
 mod normal_form;
 mod properties;

@@ -207,27 +207,25 @@ fn normal_form_refuses_rows_without_measurements() {
 fn datum_defect_ends_as_with_the_full_form() {
     // No fixed points: the network can translate and rotate freely and the normal matrix is
     // singular; the measured corrections are still determined. Auto (which tries the normal
-    // form first) must end as the full form does: same status, same corrections.
+    // form first) must end as the full form does: both `Underdetermined` naming 3
+    // coordinates, same objective and corrections.
     let (p, _) = network(false);
     let auto = solve(&p, &Settings::default()).unwrap();
     let full = solve(&p, &with(KktStrategy::Full, false)).unwrap();
-    assert_eq!(
-        std::mem::discriminant(&auto.status),
-        std::mem::discriminant(&full.status),
-        "{:?} vs {:?}",
-        auto.status,
-        full.status
-    );
-    if auto.status == Status::Converged {
-        assert!((auto.objective - full.objective).abs() <= 1e-9 * full.objective);
-        for (v, (a, b)) in p
-            .variables()
-            .iter()
-            .zip(auto.corrections.iter().zip(&full.corrections))
-        {
-            if matches!(v.kind, VarKind::Measured { .. }) {
-                assert!((a - b).abs() < 1e-8, "{a} vs {b}");
-            }
+    for s in [&auto, &full] {
+        match &s.status {
+            Status::Underdetermined { free } => assert_eq!(free.len(), 3, "{free:?}"),
+            other => panic!("expected Underdetermined, got {other:?}"),
+        }
+    }
+    assert!((auto.objective - full.objective).abs() <= 1e-9 * full.objective);
+    for (v, (a, b)) in p
+        .variables()
+        .iter()
+        .zip(auto.corrections.iter().zip(&full.corrections))
+    {
+        if matches!(v.kind, VarKind::Measured { .. }) {
+            assert!((a - b).abs() < 1e-8, "{a} vs {b}");
         }
     }
 }
