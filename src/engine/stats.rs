@@ -110,11 +110,11 @@ pub(crate) fn gram_dependent_rows(s: &Structure, jac: &[f64]) -> Result<Vec<usiz
 
 /// Free variables the constraints do not determine given the others (a datum defect: `J_f`
 /// lacks full column rank): the Gram matrix `J_f^T D J_f` of the free columns factored by
-/// [`gram_dependent`], with the statistical row weights `D_i = 1 / (J_m V J_m^T)_ii` (the
-/// normal matrix itself when each row reads its own measurements) or, for a row that reads
-/// no measured variable, `1 / max_j |J_f,ij|^2`. Returns free-variable indices: columns
-/// dependent on the columns eliminated before them, as many as the defect; holding them
-/// fixed determines the rest.
+/// [`gram_dependent`], with `D` equilibrating the rows (each row's largest free entry scaled
+/// to 1; statistical weights `1 / (J_m V J_m^T)_ii` spread over 20+ orders of magnitude on the
+/// lifted corridor, where the Gram then lost the light rows to round-off). Returns
+/// free-variable indices: columns dependent on the columns eliminated before them, as many as
+/// the defect; holding them fixed determines the rest.
 pub(crate) fn undetermined_free(s: &Structure, jac: &[f64]) -> Result<Vec<usize>, Error> {
     let m = s.num_rows();
     let mut ptr = Vec::with_capacity(m + 1);
@@ -125,26 +125,16 @@ pub(crate) fn undetermined_free(s: &Structure, jac: &[f64]) -> Result<Vec<usize>
         let vars = &s.bvars[s.var_ptr[bi]..s.var_ptr[bi + 1]];
         let k = vars.len();
         for i in 0..(s.row_ptr[bi + 1] - s.row_ptr[bi]) {
-            let (mut q, mut big) = (0.0f64, 0.0f64);
+            let mut big = 0.0f64;
             for (j, &v) in vars.iter().enumerate() {
-                let ji = s.jac_ptr[bi] + i * k + j;
-                match s.roles[v as usize] {
-                    Role::Measured(im) => q += s.var[im as usize] * jac[ji] * jac[ji],
-                    Role::Free(f) => {
-                        big = big.max(jac[ji].abs());
-                        lists.push((f, ji as u32));
-                    }
-                    Role::Fixed => {}
+                if let Role::Free(f) = s.roles[v as usize] {
+                    let ji = s.jac_ptr[bi] + i * k + j;
+                    big = big.max(jac[ji].abs());
+                    lists.push((f, ji as u32));
                 }
             }
             ptr.push(lists.len());
-            weights.push(if q > 0.0 {
-                1.0 / q
-            } else if big > 0.0 {
-                1.0 / (big * big)
-            } else {
-                0.0
-            });
+            weights.push(if big > 0.0 { 1.0 / (big * big) } else { 0.0 });
         }
     }
     gram_dependent(s.free.len(), &ptr, &lists, &weights, jac)

@@ -497,3 +497,44 @@ fn large_problem_names_dependent_row_and_matches_closed_form() {
         );
     }
 }
+
+/// `m - atan(x)` over `[m, x]`.
+struct Atan;
+impl Block for Atan {
+    fn residuals(&self) -> usize {
+        1
+    }
+    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+        out[0] = x[0] - x[1].atan();
+    }
+}
+
+#[test]
+fn auto_hessian_ignores_slow_progress_of_damped_steps() {
+    // Three observations of atan(x) ~ 1 from x = 1000: the Gauss-Newton steps overshoot and
+    // the line search damps them (alpha 1e-3, 4e-3, 0.25) while stationarity falls by less
+    // than half each time. That is globalisation, not Gauss-Newton's linear rate: `Auto` must
+    // not switch to the exact Hessian (it used to after three such iterations).
+    let mut p = Problem::new();
+    let x = p.free("x", 1000.0);
+    for k in 0..3 {
+        let m = p.measured(format!("m{k}"), 1.0 + 0.01 * k as f64, 1e-4);
+        p.add_block(format!("obs{k}"), &[m, x], Atan).unwrap();
+    }
+    let mut log = Vec::new();
+    let sol = solve_with_observer(&p, &Settings::default(), |i| {
+        log.push((i.stationarity, i.step_length));
+        ObserverAction::Continue
+    })
+    .unwrap();
+    assert_eq!(sol.status, Status::Converged);
+    assert!((sol.value(x) - 1.01f64.tan()).abs() < 1e-8);
+    // The precondition: three consecutive iterations, each after a damped step, each
+    // cutting stationarity by less than half (the old rule's trigger).
+    let slow_after_damped = |k: usize| log[k].0 > 0.5 * log[k - 1].0 && log[k - 1].1 < 1.0;
+    assert!(
+        (1..log.len() - 2).any(|k| (k..k + 3).all(slow_after_damped)),
+        "{log:?}"
+    );
+    assert_eq!(sol.timings.hessian_switch, None, "{log:?}");
+}
