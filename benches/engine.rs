@@ -3,11 +3,15 @@
 //! diagonals (3 constraint rows per point), solved to tolerance at 10^3 .. 10^6 rows.
 //!
 //! Besides criterion's wall-clock median, each size prints the engine's timing breakdown
-//! (assembly, symbolic, numeric, solve) of one solve.
+//! (assembly, symbolic, numeric, solve) of one solve. A second group times the global
+//! adjustment of a 100 x 100 grove and prints the datum check's share
+//! (`OLIVAR_BENCH_NO_GROVE=1` skips it).
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use num_dual::DualNum;
-use olivar::engine::{Block, Problem, Settings, solve};
+use olivar::engine::{Block, KktStrategy, Problem, Settings, solve};
+use olivar::grove::synth::{NoiseModel, initial_positions, jittered_grove, noisy_measurements};
+use olivar::grove::{global, grove_engine_settings};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
@@ -145,5 +149,95 @@ fn bench_chain(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench_chain);
+/// The datum check on the grove's path: global adjustment of a 100 x 100 grove (normal form,
+/// grove settings without statistics). The check reads the normal factorisation's pivots
+/// (`Timings::datum_check`, printed next to the solve's total); one extra run forces the
+/// reduced form with the rank check to show what the Gram factorisation of the free columns
+/// would cost instead.
+fn bench_grove_datum(c: &mut Criterion) {
+    if std::env::var("OLIVAR_BENCH_NO_GROVE").is_ok() {
+        return;
+    }
+    let grove = jittered_grove(100, 100, 6.0, 4.0, 0.2, 1);
+    let ms = noisy_measurements(&grove, &NoiseModel::default(), 2).unwrap();
+    let corners = grove.corners().unwrap();
+    let init = initial_positions(&ms, &corners);
+    let gp = global::build(&ms, &corners, &init).unwrap();
+    let settings = Settings {
+        statistics: false,
+        ..grove_engine_settings()
+    };
+    let show = |label: &str, s: &Settings| {
+        let sol = solve(&gp.problem, s).unwrap();
+        let t = sol.timings;
+        eprintln!(
+            "grove 100x100 {label}: status {:?}, kkt dim {}, total {:.4}s, datum check {:.6}s, rank/stats {:.4}s, normal condition {:?}",
+            sol.status,
+            t.kkt_dim,
+            t.total.as_secs_f64(),
+            t.datum_check.as_secs_f64(),
+            t.statistics.as_secs_f64(),
+            t.normal_condition
+        );
+    };
+    show("normal (grove settings)", &settings);
+    show(
+        "reduced + rank check (Gram)",
+        &Settings {
+            kkt: KktStrategy::Reduced,
+            rank_check: true,
+            ..settings.clone()
+        },
+    );
+    // A grove-sized network with a datum defect: 100 x 100 points, every horizontal, vertical
+    // and diagonal distance measured, nothing fixed (3 undetermined coordinates).
+    let n = 100;
+    let mut p = Problem::new();
+    let ids: Vec<_> = (0..n * n)
+        .map(|k| {
+            let (i, j) = ((k % n) as f64, (k / n) as f64);
+            let off = 0.05 * (k as f64 * 0.77).sin();
+            (
+                p.free(format!("x{k}"), 6.0 * i + off),
+                p.free(format!("y{k}"), 4.0 * j - off),
+            )
+        })
+        .collect();
+    for k in 0..n * n {
+        let (i, j) = (k % n, k / n);
+        let mut to = Vec::new();
+        if i + 1 < n {
+            to.push((k + 1, 6.0));
+        }
+        if j + 1 < n {
+            to.push((k + n, 4.0));
+        }
+        if i + 1 < n && j + 1 < n {
+            to.push((k + n + 1, 52f64.sqrt()));
+        }
+        for (b, d) in to {
+            let v = p.measured(format!("d{k}-{b}"), d, 1e-4);
+            let (pa, pb) = (ids[k], ids[b]);
+            p.add_block(format!("dist{k}-{b}"), &[pa.0, pa.1, pb.0, pb.1, v], Dist)
+                .unwrap();
+        }
+    }
+    let sol = solve(&p, &settings).unwrap();
+    eprintln!(
+        "network 100x100 without fixed points: status {:?}, kkt dim {}, total {:.4}s, datum check {:.6}s, normal condition {:?}",
+        sol.status,
+        sol.timings.kkt_dim,
+        sol.timings.total.as_secs_f64(),
+        sol.timings.datum_check.as_secs_f64(),
+        sol.timings.normal_condition
+    );
+    let mut g = c.benchmark_group("engine_grove");
+    g.sample_size(10);
+    g.bench_function("global/100x100", |b| {
+        b.iter(|| solve(&gp.problem, &settings).unwrap())
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench_chain, bench_grove_datum);
 criterion_main!(benches);

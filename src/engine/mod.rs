@@ -45,6 +45,18 @@
 //! and otherwise by a sign-regularised LDL^T of the positive semi-definite Gram matrix
 //! `J C J^T` (a pivot vanishes exactly when its row depends on earlier ones, whatever the
 //! order). Statistics are in `stats.rs`.
+//!
+//! # Datum defects
+//!
+//! The KKT matrix is nonsingular iff `J` has full row rank and `J_f` full column rank; when
+//! the free columns are dependent (no fixed point in a network, a free variable no residual
+//! depends on, free variables read only as a sum) the solve ends
+//! [`Status::Underdetermined`] naming a set of free variables whose fixing determines the
+//! rest (see its documentation for what remains valid). The normal form's `S` is positive
+//! semi-definite and singular exactly then, so the pivots its factorisation regularised name
+//! them at no cost (its condition estimate holds them fixed); the other forms factor the Gram
+//! matrix `J_f^T D J_f` of the free columns under `Settings::rank_check`, with the code of the
+//! row check.
 
 // Index-based loops read best in the sparse kernels (several arrays share one index).
 #![allow(clippy::needless_range_loop)]

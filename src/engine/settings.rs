@@ -7,7 +7,8 @@ use super::Error;
 pub enum HessianMode {
     /// Gauss-Newton, switching to the exact Hessian for the remaining iterations when
     /// Gauss-Newton converges slowly: three consecutive iterations that each reduce the scaled
-    /// stationarity by less than half. Gauss-Newton is linearly convergent at a rate set by
+    /// stationarity by less than half after a full step (a damped step, where the line search
+    /// is still globalising, resets the count). Gauss-Newton is linearly convergent at a rate set by
     /// the multipliers times the constraints' curvature, which is close to 1 when a long chain
     /// of measurements meets a far, known end (a 1000-cell corridor: 3 % per step), while the
     /// exact Hessian converges quadratically there. Problems with a block of more than 32
@@ -69,7 +70,10 @@ pub struct Settings {
     /// After solving, search linearly dependent constraint rows (reported in
     /// [`crate::engine::Status::RankDeficient`] and used for the degrees of freedom). Tiny
     /// problems use a dense elimination; others one extra sparse factorisation of `J C J^T`
-    /// (about the cost of one iteration). Default true.
+    /// (about the cost of one iteration). Outside the normal KKT form it also searches a datum
+    /// defect ([`crate::engine::Status::Underdetermined`]) by one sparse factorisation of the
+    /// Gram matrix of the free columns; the normal form finds a defect without it. Default
+    /// true.
     pub rank_check: bool,
     /// Modified Newton: in the normal KKT form, solve later iterations with the previous
     /// factorisation (iterative refinement against the new matrix) and refactor only when that

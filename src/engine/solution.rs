@@ -22,8 +22,12 @@ pub struct Timings {
     pub solve: Duration,
     /// Line search (f64 block evaluations at trial points).
     pub line_search: Duration,
-    /// Statistics (rank check, redundancy numbers).
+    /// Statistics (rank check, datum check, redundancy numbers).
     pub statistics: Duration,
+    /// The datum-defect check, part of `statistics` ([`Status::Underdetermined`]): reading the
+    /// normal factorisation's pivots, or the Gram factorisation of the free columns in the
+    /// other forms (under the rank check).
+    pub datum_check: Duration,
     /// Whole call.
     pub total: Duration,
     /// Number of numeric factorisations.
@@ -45,7 +49,8 @@ pub struct Timings {
     /// used (`None` when Gauss-Newton converged by itself).
     pub hessian_switch: Option<usize>,
     /// Normal KKT form: the 1-norm condition estimate of its (equilibrated) matrix at the
-    /// first factorisation; above 1e12 the solver leaves the normal form.
+    /// first factorisation, with the variables of regularised pivots (a datum defect) held
+    /// fixed; above 1e12 the solver leaves the normal form.
     pub normal_condition: Option<f64>,
 }
 

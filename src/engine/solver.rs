@@ -739,17 +739,19 @@ where
         // at no cost (a stale modified-Newton factor is refactored first when the statistics
         // will need it anyway, else its pivots, of an earlier iterate, are used); the other
         // forms factor the Gram matrix of J_f's columns under the rank check.
+        if lin_kkt.form == Form::Normal && settings.statistics && lin_kkt.sys.is_stale() {
+            lin_kkt.sys.factor()?;
+            tm.factorizations += 1;
+        }
+        let td = Instant::now();
         let undetermined = if lin_kkt.form == Form::Normal {
-            if settings.statistics && lin_kkt.sys.is_stale() {
-                lin_kkt.sys.factor()?;
-                tm.factorizations += 1;
-            }
             lin_kkt.sys.regularized_pivots()
         } else if settings.rank_check {
             stats::undetermined_free(&s, &jac)?
         } else {
             Vec::new()
         };
+        tm.datum_check = td.elapsed();
         let free_names: Vec<String> = undetermined
             .iter()
             .map(|&f| problem.vars[s.free[f] as usize].name.clone())
