@@ -58,7 +58,8 @@ pub struct StatisticsReport {
 /// A solved model.
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct SolutionReport {
-    /// `converged`, `max_iterations`, `stalled`, `rank_deficient`, `non_finite`, `stopped`.
+    /// `converged`, `max_iterations`, `stalled`, `rank_deficient`, `underdetermined` (detail:
+    /// the undetermined free variables), `non_finite`, `stopped`.
     pub status: String,
     /// Details of the status (dependent constraints, offending block, ...).
     #[serde(skip_serializing_if = "Option::is_none")]
