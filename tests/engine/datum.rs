@@ -278,10 +278,11 @@ fn sum_of_two_free_variables_names_one_of_them() {
     }
 }
 
-/// A chain of `n` links (distances, turn angles and diagonals, as in the engine bench) fixed
-/// at one end only: determined, but its normal matrix behaves like a cantilever's
-/// (condition ~ n^4).
-fn free_end_chain(n: usize) -> Problem {
+/// A chain of `n` links (distances, turn angles and diagonals, as in the engine bench). With
+/// `fixed_end`, its first two points are fixed: determined, but its normal matrix behaves like
+/// a cantilever's (condition ~ n^4). Without, every point is free (and the first link's
+/// distance measured too): a rigid chain that can translate and rotate.
+fn chain(n: usize, fixed_end: bool) -> Problem {
     let mut p = Problem::new();
     let mut pts = vec![(-4.0f64, 0.0f64), (0.0, 0.0)];
     let mut h = 0.0f64;
@@ -294,7 +295,7 @@ fn free_end_chain(n: usize) -> Problem {
         .iter()
         .enumerate()
         .map(|(i, &(x, y))| {
-            if i < 2 {
+            if i < 2 && fixed_end {
                 (p.fixed(format!("x{i}"), x), p.fixed(format!("y{i}"), y))
             } else {
                 let off = 0.02 * ((i as f64) * 0.37).sin();
@@ -326,6 +327,12 @@ fn free_end_chain(n: usize) -> Problem {
         p.add_block(format!("diag{i}"), &[pa.0, pa.1, pc.0, pc.1, dd], Dist)
             .unwrap();
     }
+    if !fixed_end {
+        let d = p.measured("d1", dist(pts[0], pts[1]), 1e-4);
+        let (a, b) = (ids[0], ids[1]);
+        p.add_block("dist1", &[a.0, a.1, b.0, b.1, d], Dist)
+            .unwrap();
+    }
     p
 }
 
@@ -340,7 +347,7 @@ fn ill_conditioned_but_determined_chains_are_not_flagged() {
         (2000, KktStrategy::Full),
     ] {
         let sol = solve(
-            &free_end_chain(n),
+            &chain(n, true),
             &Settings {
                 kkt,
                 statistics: false,
@@ -353,5 +360,26 @@ fn ill_conditioned_but_determined_chains_are_not_flagged() {
             let c = sol.timings.normal_condition.unwrap();
             assert!(c > 1e9 && c < 1e12, "{c:e}");
         }
+    }
+}
+
+#[test]
+fn long_free_chain_is_never_converged() {
+    // The rigid motions of a 500-point chain with no fixed point. The rotation's pivot carries
+    // round-off that grows with the chain's length (1e-9 of its diagonal in the Gram matrix,
+    // above the 1e-11 regularisation threshold), so the names may be incomplete (2 of 3);
+    // the status must still say the estimate is undetermined.
+    for kkt in [KktStrategy::Auto, KktStrategy::Full] {
+        let sol = solve(
+            &chain(500, false),
+            &Settings {
+                kkt,
+                statistics: false,
+                ..Settings::default()
+            },
+        )
+        .unwrap();
+        let names = undetermined(&sol);
+        assert!((1..=3).contains(&names.len()), "{kkt:?}: {names:?}");
     }
 }
