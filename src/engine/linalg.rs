@@ -451,6 +451,52 @@ impl SymSystem {
         d
     }
 
+    /// Original indices of the pivots that were regularised or are at most `rel` times their
+    /// diagonal entry in the equilibrated matrix.
+    pub(crate) fn small_pivots(&self, rel: f64) -> Vec<usize> {
+        let d = self.pivots();
+        let fwd: Option<Vec<usize>> = self.symbolic.perm().map(|p| p.arrays().0.to_vec());
+        let (cp, ri) = (self.pattern.col_ptr(), self.pattern.row_idx());
+        (0..d.len())
+            .filter_map(|k| {
+                let orig = fwd.as_ref().map_or(k, |f| f[k]);
+                if d[k].abs() == REG_DELTA {
+                    return Some(orig);
+                }
+                let diag = (cp[orig]..cp[orig + 1])
+                    .find(|&p| ri[p] == orig)
+                    .map_or(0.0, |p| self.scaled[p]);
+                (d[k].abs() <= rel * diag.abs()).then_some(orig)
+            })
+            .collect()
+    }
+
+    /// For each original index `i`: the Rayleigh quotient `|x^T K x| / (x^T x |K|_inf)` of
+    /// `x = (L D L^T)^{-1} e_i` in the equilibrated matrix (one solve with the factor each).
+    /// Inverse iteration from `e_i`: when `i`'s pivot is small, `x` is dominated by the
+    /// direction the factorisation found nearly singular there, and the quotient says how
+    /// singular `K` really is along it: round-off (~1e-16) for a null direction, at least
+    /// `1 / cond` for a merely ill-conditioned one.
+    pub(crate) fn pivot_rayleigh(&self, idx: &[usize]) -> Vec<f64> {
+        let n = self.dim;
+        if !self.factored || n == 0 {
+            return vec![f64::NAN; idx.len()];
+        }
+        let mut mem = MemBuffer::new(self.symbolic.solve_in_place_scratch::<f64>(1, SOLVE_PAR));
+        let mut y = vec![0.0; n];
+        idx.iter()
+            .map(|&i| {
+                let mut x = vec![0.0; n];
+                x[i] = 1.0;
+                self.ldlt_solve(MatMut::from_column_major_slice_mut(&mut x, n, 1), &mut mem);
+                self.matvec_scaled(&x, &mut y);
+                let xx: f64 = x.iter().map(|v| v * v).sum();
+                let xy: f64 = x.iter().zip(&y).map(|(a, b)| a * b).sum();
+                (xy / xx).abs() / self.norm_inf
+            })
+            .collect()
+    }
+
     /// [`SymSystem::condition_estimate`] with the variables of the regularised pivots held
     /// fixed (their `D^{-1}` entries taken as 0 for the estimate only): the conditioning of
     /// what the factorisation determines. On a positive semi-definite matrix (the normal form)

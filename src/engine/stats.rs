@@ -105,8 +105,22 @@ pub(crate) fn gram_dependent_rows(s: &Structure, jac: &[f64]) -> Result<Vec<usiz
             if big > 0.0 { 1.0 / (big * big) } else { 0.0 }
         })
         .collect();
-    gram_dependent(m, &ptr, &t, &weights, jac)
+    gram_dependent(m, &ptr, &t, &weights, jac, None)
 }
+
+/// Candidate undetermined free columns: Gram pivots at most this fraction of their
+/// (equilibrated) diagonal, regularised or not. A rotation's pivot carries round-off that grows
+/// with the network's extent: measured up to 2.4e-8 on a 2000-point free chain, above the
+/// factorisation's 1e-11 regularisation threshold.
+const FREE_CANDIDATE_PIVOT: f64 = 1e-6;
+
+/// A candidate is undetermined when the Gram matrix is singular along its inverse-iteration
+/// vector to this relative Rayleigh quotient ([`SymSystem::pivot_rayleigh`]). Measured: null
+/// directions of free networks, chains and grids 2.5e-19 to 2.3e-17; the determined lifted
+/// corridor's small pivot 4.6e-10 (N = 300) and 3.9e-12 (N = 1000), falling like N^-4 (so a
+/// corridor of ~7000 cells would be misjudged). Pivot sizes alone overlap (that pivot is
+/// 3e-9 of its diagonal at N = 1000).
+const NULL_RAYLEIGH: f64 = 1e-15;
 
 /// Free variables the constraints do not determine given the others (a datum defect: `J_f`
 /// lacks full column rank): the Gram matrix `J_f^T D J_f` of the free columns factored by
@@ -137,7 +151,14 @@ pub(crate) fn undetermined_free(s: &Structure, jac: &[f64]) -> Result<Vec<usize>
             weights.push(if big > 0.0 { 1.0 / (big * big) } else { 0.0 });
         }
     }
-    gram_dependent(s.free.len(), &ptr, &lists, &weights, jac)
+    gram_dependent(
+        s.free.len(),
+        &ptr,
+        &lists,
+        &weights,
+        jac,
+        Some((FREE_CANDIDATE_PIVOT, NULL_RAYLEIGH)),
+    )
 }
 
 /// The dependent unknowns of a sparse Gram matrix `G = sum_l w_l a_l a_l^T` over `dim`
@@ -148,13 +169,18 @@ pub(crate) fn undetermined_free(s: &Structure, jac: &[f64]) -> Result<Vec<usize>
 /// before it, whatever the order, so the regularised pivots name a set of dependent unknowns
 /// (ascending). The threshold is relative to G's diagonal: the factored matrix is Ruiz
 /// equilibrated, which brings a semi-definite matrix's diagonal to about 1 (`|g_ij| <=
-/// sqrt(g_ii g_jj)`).
+/// sqrt(g_ii g_jj)`). With `verify = Some((pivot, rayleigh))` the candidates are instead the
+/// pivots at most `pivot` times their diagonal (regularised or not), each kept only if G is
+/// singular along its inverse-iteration vector to the relative Rayleigh quotient `rayleigh`
+/// (one solve per candidate): round-off in a null direction's pivot can exceed the
+/// regularisation threshold, and a merely ill-conditioned direction's pivot can fall below it.
 fn gram_dependent(
     dim: usize,
     ptr: &[usize],
     lists: &[(u32, u32)],
     weights: &[f64],
     jac: &[f64],
+    verify: Option<(f64, f64)>,
 ) -> Result<Vec<usize>, Error> {
     let mut entries: Vec<(u32, u32)> = (0..dim as u32).map(|i| (i, i)).collect();
     for l in 0..weights.len() {
@@ -179,7 +205,18 @@ fn gram_dependent(
         }
     }
     sys.factor()?;
-    let mut dep = sys.regularized_pivots();
+    let mut dep = match verify {
+        None => sys.regularized_pivots(),
+        Some((pivot, rayleigh)) => {
+            let cand = sys.small_pivots(pivot);
+            let q = sys.pivot_rayleigh(&cand);
+            cand.into_iter()
+                .zip(q)
+                .filter(|&(_, q)| q <= rayleigh)
+                .map(|(c, _)| c)
+                .collect()
+        }
+    };
     dep.sort_unstable();
     Ok(dep)
 }

@@ -364,11 +364,11 @@ fn ill_conditioned_but_determined_chains_are_not_flagged() {
 }
 
 #[test]
-fn long_free_chain_is_never_converged() {
-    // The rigid motions of a 500-point chain with no fixed point. The rotation's pivot carries
-    // round-off that grows with the chain's length (1e-9 of its diagonal in the Gram matrix,
-    // above the 1e-11 regularisation threshold), so the names may be incomplete (2 of 3);
-    // the status must still say the estimate is undetermined.
+fn rotation_of_a_long_free_chain_is_found() {
+    // All three rigid motions of a 500-point chain with no fixed point. The rotation's pivot
+    // carries round-off that grows with the chain's length (1e-9 of its diagonal in the Gram
+    // matrix, above the factorisation's 1e-11 regularisation threshold); the check verifies
+    // small pivots by inverse iteration instead.
     for kkt in [KktStrategy::Auto, KktStrategy::Full] {
         let sol = solve(
             &chain(500, false),
@@ -379,7 +379,6 @@ fn long_free_chain_is_never_converged() {
             },
         )
         .unwrap();
-        let names = undetermined(&sol);
-        assert!((1..=3).contains(&names.len()), "{kkt:?}: {names:?}");
+        assert_eq!(undetermined(&sol).len(), 3, "{kkt:?}: {:?}", sol.status);
     }
 }
