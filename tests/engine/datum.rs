@@ -339,11 +339,12 @@ fn chain(n: usize, fixed_end: bool) -> Problem {
 #[test]
 fn ill_conditioned_but_determined_chains_are_not_flagged() {
     // 500 links: the normal matrix (condition ~1e11) stays in the normal form, whose pivots
-    // are checked; 2000 links (~4e13): the normal form is left for the reduced one and the
-    // rank check's Gram factorisation of the free columns decides. Neither is a defect.
+    // are checked; 2000 links (~4e13) and 3333 (10^4 rows, as the engine bench, ~3e14): the
+    // normal form is left for the reduced one and the rank check's Gram factorisation of the
+    // free columns decides. None is a defect.
     for (n, kkt) in [
         (500, KktStrategy::Normal),
-        (2000, KktStrategy::Auto),
+        (3333, KktStrategy::Auto),
         (2000, KktStrategy::Full),
     ] {
         let sol = solve(
@@ -356,9 +357,14 @@ fn ill_conditioned_but_determined_chains_are_not_flagged() {
         )
         .unwrap();
         assert_eq!(sol.status, Status::Converged, "{n} links, {kkt:?}");
-        if kkt == KktStrategy::Normal {
-            let c = sol.timings.normal_condition.unwrap();
-            assert!(c > 1e9 && c < 1e12, "{c:e}");
+        match kkt {
+            KktStrategy::Normal => {
+                let c = sol.timings.normal_condition.unwrap();
+                assert!(c > 1e9 && c < 1e12, "{c:e}");
+            }
+            // The normal form was tried and left: the Gram check decided.
+            KktStrategy::Auto => assert!(sol.timings.normal_condition.unwrap() > 1e12),
+            _ => {}
         }
     }
 }
