@@ -523,15 +523,16 @@ fn auto_hessian_ignores_slow_progress_of_damped_steps() {
     }
     let mut log = Vec::new();
     let sol = solve_with_observer(&p, &Settings::default(), |i| {
-        log.push((i.stationarity, i.step_length));
+        log.push((i.stationarity, i.step_length, i.constraint_violation));
         ObserverAction::Continue
     })
     .unwrap();
     assert_eq!(sol.status, Status::Converged);
     assert!((sol.value(x) - 1.01f64.tan()).abs() < 1e-8);
-    // The precondition: three consecutive iterations, each after a damped step, each
-    // cutting stationarity by less than half (the old rule's trigger).
-    let slow_after_damped = |k: usize| log[k].0 > 0.5 * log[k - 1].0 && log[k - 1].1 < 1.0;
+    // The precondition: three consecutive iterations, each after a damped step to a still
+    // infeasible point, each cutting stationarity by less than half (the old rule's trigger).
+    let slow_after_damped =
+        |k: usize| log[k].0 > 0.5 * log[k - 1].0 && log[k - 1].1 < 1.0 && log[k].2 > 1e-10;
     assert!(
         (1..log.len() - 2).any(|k| (k..k + 3).all(slow_after_damped)),
         "{log:?}"
