@@ -301,12 +301,8 @@ const NORMAL_MAX_CONDITION: f64 = 1e12;
 
 /// [`HessianMode::Auto`] switches to the exact Hessian after this many consecutive iterations
 /// that each reduce the scaled stationarity by less than half after a full step (`alpha = 1`,
-/// possibly with its second-order correction). A damped step from an infeasible point resets
-/// the count: slow progress while the line search damps is globalisation, not Gauss-Newton's
-/// linear rate. Damped steps from a feasible point still count: there the Gauss-Newton step
-/// has stopped decreasing the merit function just above the stationarity tolerance (seen on a
-/// grove's global adjustment after a snooping round: 46 steps of alpha ~5e-7 at stationarity
-/// 1.17e-8), and the exact Hessian resolves it.
+/// possibly with its second-order correction). A damped step resets the count: slow progress
+/// while the line search damps is globalisation, not Gauss-Newton's linear rate.
 const AUTO_SLOW_STEPS: usize = 3;
 
 /// Relative round-off noise allowed in the merit function's sufficient-decrease test.
@@ -586,18 +582,16 @@ where
             break;
         }
         let step_norm = inf_norm(&dm).max(inf_norm(&df));
-        let is_feasible = feasible(&s, &jac, &x, &res, settings.feasibility_tol);
         if settings.hessian == HessianMode::Auto && !exact && s.max_arity <= AUTO_MAX_ARITY {
-            // Slow after a full step, or after any step once feasible: there the line search
-            // damps because Gauss-Newton's step no longer decreases the merit function (a
-            // stall the exact Hessian resolves), not to globalise.
-            slow_steps = if (prev_alpha == 1.0 || is_feasible) && stat > 0.5 * prev_stat {
+            slow_steps = if prev_alpha == 1.0 && stat > 0.5 * prev_stat {
                 slow_steps + 1
             } else {
                 0
             };
         }
-        if is_feasible && stat <= settings.stationarity_tol {
+        if feasible(&s, &jac, &x, &res, settings.feasibility_tol)
+            && stat <= settings.stationarity_tol
+        {
             lambda.copy_from_slice(&lam_new);
             status = Status::Converged;
             let info = IterationInfo {

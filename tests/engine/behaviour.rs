@@ -529,8 +529,8 @@ fn auto_hessian_ignores_slow_progress_of_damped_steps() {
     .unwrap();
     assert_eq!(sol.status, Status::Converged);
     assert!((sol.value(x) - 1.01f64.tan()).abs() < 1e-8);
-    // The precondition: three consecutive iterations, each after a damped step to a still
-    // infeasible point, each cutting stationarity by less than half (the old rule's trigger).
+    // The precondition: three consecutive iterations, each after a damped step (to a still
+    // infeasible point), each cutting stationarity by less than half (the old rule's trigger).
     let slow_after_damped =
         |k: usize| log[k].0 > 0.5 * log[k - 1].0 && log[k - 1].1 < 1.0 && log[k].2 > 1e-10;
     assert!(
