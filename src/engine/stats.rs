@@ -55,10 +55,8 @@ pub(crate) fn dependent_rows(s: &Structure, jac: &[f64]) -> Vec<usize> {
     dependent
 }
 
-/// Dependent rows of a large Jacobian: sign-regularised LDL^T (Cholesky order, all pivots
-/// expected positive) of the Gram matrix `J C J^T` (C equilibrates the columns). For a positive
-/// semi-definite matrix a pivot vanishes exactly when its row depends on the rows eliminated
-/// before it, whatever the ordering, so the regularised pivots name a set of dependent rows.
+/// Dependent rows of a large Jacobian: the Gram matrix `J C J^T` (C equilibrates the columns:
+/// each column's largest entry scaled to 1) factored by [`gram_dependent`].
 pub(crate) fn gram_dependent_rows(s: &Structure, jac: &[f64]) -> Result<Vec<usize>, Error> {
     let m = s.num_rows();
     let nm = s.measured.len();
@@ -98,29 +96,106 @@ pub(crate) fn gram_dependent_rows(s: &Structure, jac: &[f64]) -> Result<Vec<usiz
             }
         }
     }
-    let mut entries: Vec<(u32, u32)> = (0..m as u32).map(|i| (i, i)).collect();
-    for c in 0..n {
-        let l = &t[ptr[c]..ptr[c + 1]];
+    let weights: Vec<f64> = (0..n)
+        .map(|c| {
+            let big = t[ptr[c]..ptr[c + 1]]
+                .iter()
+                .map(|&(_, ji)| jac[ji as usize].abs())
+                .fold(0.0, f64::max);
+            if big > 0.0 { 1.0 / (big * big) } else { 0.0 }
+        })
+        .collect();
+    gram_dependent(m, &ptr, &t, &weights, jac, None)
+}
+
+/// Candidate undetermined free columns: Gram pivots at most this fraction of their
+/// (equilibrated) diagonal, regularised or not. A rotation's pivot carries round-off that grows
+/// with the network's extent: measured up to 2.4e-8 on a 2000-point free chain, above the
+/// factorisation's 1e-11 regularisation threshold.
+const FREE_CANDIDATE_PIVOT: f64 = 1e-6;
+
+/// A candidate is undetermined when the Gram matrix is singular along its inverse-iteration
+/// vector to this relative Rayleigh quotient ([`SymSystem::pivot_rayleigh`]). Measured: null
+/// directions of free networks, chains and grids 2.5e-19 to 2.3e-17; the determined lifted
+/// corridor's small pivot 4.6e-10 (N = 300) and 3.9e-12 (N = 1000), falling like N^-4 (so a
+/// corridor of ~7000 cells would be misjudged). Pivot sizes alone overlap (that pivot is
+/// 3e-9 of its diagonal at N = 1000).
+const NULL_RAYLEIGH: f64 = 1e-15;
+
+/// Free variables the constraints do not determine given the others (a datum defect: `J_f`
+/// lacks full column rank): the Gram matrix `J_f^T D J_f` of the free columns factored by
+/// [`gram_dependent`], with `D` equilibrating the rows (each row's largest free entry scaled
+/// to 1; statistical weights `1 / (J_m V J_m^T)_ii` spread over 20+ orders of magnitude on the
+/// lifted corridor, where the Gram then lost the light rows to round-off). Returns
+/// free-variable indices: columns dependent on the columns eliminated before them, as many as
+/// the defect; holding them fixed determines the rest.
+pub(crate) fn undetermined_free(s: &Structure, jac: &[f64]) -> Result<Vec<usize>, Error> {
+    let m = s.num_rows();
+    let mut ptr = Vec::with_capacity(m + 1);
+    let mut lists = Vec::new();
+    let mut weights = Vec::with_capacity(m);
+    ptr.push(0);
+    for bi in 0..s.num_blocks() {
+        let vars = &s.bvars[s.var_ptr[bi]..s.var_ptr[bi + 1]];
+        let k = vars.len();
+        for i in 0..(s.row_ptr[bi + 1] - s.row_ptr[bi]) {
+            let mut big = 0.0f64;
+            for (j, &v) in vars.iter().enumerate() {
+                if let Role::Free(f) = s.roles[v as usize] {
+                    let ji = s.jac_ptr[bi] + i * k + j;
+                    big = big.max(jac[ji].abs());
+                    lists.push((f, ji as u32));
+                }
+            }
+            ptr.push(lists.len());
+            weights.push(if big > 0.0 { 1.0 / (big * big) } else { 0.0 });
+        }
+    }
+    gram_dependent(
+        s.free.len(),
+        &ptr,
+        &lists,
+        &weights,
+        jac,
+        Some((FREE_CANDIDATE_PIVOT, NULL_RAYLEIGH)),
+    )
+}
+
+/// The dependent unknowns of a sparse Gram matrix `G = sum_l w_l a_l a_l^T` over `dim`
+/// unknowns, one term per list `l` (`lists[ptr[l]..ptr[l + 1]]`, each entry `(unknown, jac
+/// index)` with distinct unknowns, `a_l` holding `jac[jac index]` at each unknown): G's
+/// sign-regularised LDL^T (AMD order, all pivots expected positive). For a positive
+/// semi-definite matrix a pivot vanishes exactly when its unknown depends on those eliminated
+/// before it, whatever the order, so the regularised pivots name a set of dependent unknowns
+/// (ascending). The threshold is relative to G's diagonal: the factored matrix is Ruiz
+/// equilibrated, which brings a semi-definite matrix's diagonal to about 1 (`|g_ij| <=
+/// sqrt(g_ii g_jj)`). With `verify = Some((pivot, rayleigh))` the candidates are instead the
+/// pivots at most `pivot` times their diagonal (regularised or not), each kept only if G is
+/// singular along its inverse-iteration vector to the relative Rayleigh quotient `rayleigh`
+/// (one solve per candidate): round-off in a null direction's pivot can exceed the
+/// regularisation threshold, and a merely ill-conditioned direction's pivot can fall below it.
+fn gram_dependent(
+    dim: usize,
+    ptr: &[usize],
+    lists: &[(u32, u32)],
+    weights: &[f64],
+    jac: &[f64],
+    verify: Option<(f64, f64)>,
+) -> Result<Vec<usize>, Error> {
+    let mut entries: Vec<(u32, u32)> = (0..dim as u32).map(|i| (i, i)).collect();
+    for l in 0..weights.len() {
+        let l = &lists[ptr[l]..ptr[l + 1]];
         for a in 0..l.len() {
             for b in a..l.len() {
-                entries.push((l[a].0, l[b].0));
+                entries.push((l[a].0.min(l[b].0), l[a].0.max(l[b].0)));
             }
         }
     }
-    let (mut sys, slots) = SymSystem::new(m, &entries, vec![1; m], Ordering::Amd)?;
+    let (mut sys, slots) = SymSystem::new(dim, &entries, vec![1; dim], Ordering::Amd)?;
     let vals = sys.values_mut();
-    let mut e = m;
-    for c in 0..n {
-        let l = &t[ptr[c]..ptr[c + 1]];
-        let big = l
-            .iter()
-            .map(|&(_, ji)| jac[ji as usize].abs())
-            .fold(0.0, f64::max);
-        if big == 0.0 {
-            e += l.len() * (l.len() + 1) / 2;
-            continue;
-        }
-        let w = 1.0 / (big * big);
+    let mut e = dim;
+    for (l, &w) in weights.iter().enumerate() {
+        let l = &lists[ptr[l]..ptr[l + 1]];
         for a in 0..l.len() {
             let ja = jac[l[a].1 as usize] * w;
             for b in a..l.len() {
@@ -130,7 +205,18 @@ pub(crate) fn gram_dependent_rows(s: &Structure, jac: &[f64]) -> Result<Vec<usiz
         }
     }
     sys.factor()?;
-    let mut dep = sys.regularized_pivots();
+    let mut dep = match verify {
+        None => sys.regularized_pivots(),
+        Some((pivot, rayleigh)) => {
+            let cand = sys.small_pivots(pivot);
+            let q = sys.pivot_rayleigh(&cand);
+            cand.into_iter()
+                .zip(q)
+                .filter(|&(_, q)| q <= rayleigh)
+                .map(|(c, _)| c)
+                .collect()
+        }
+    };
     dep.sort_unstable();
     Ok(dep)
 }
@@ -146,18 +232,20 @@ pub(crate) fn find_dependent(s: &Structure, jac: &[f64]) -> Result<Vec<usize>, E
     gram_dependent_rows(s, jac)
 }
 
-/// Statistics at the optimum. `corrections[i]` is `x_m - z` per measured variable.
+/// Statistics at the optimum. `corrections[i]` is `x_m - z` per measured variable; `rank` is
+/// the rank of the constraints and `free_rank` the number of free variables they determine
+/// (all of them, less a datum defect).
 pub(crate) fn statistics(
     lin: &Linearization,
     corrections: &[f64],
-    rank: usize,
+    (rank, free_rank): (usize, usize),
     settings: &Settings,
     num_vars: usize,
 ) -> Result<Statistics, Error> {
     let s = &lin.structure;
     let nf = s.free.len();
     let pvv: f64 = corrections.iter().zip(&s.var).map(|(v, q)| v * v / q).sum();
-    let dof = rank.saturating_sub(nf);
+    let dof = rank.saturating_sub(free_rank);
     let (variance_factor, chi2_interval, chi2_passed) = if dof > 0 {
         let vf = pvv / dof as f64;
         let alpha = 1.0 - settings.confidence;
