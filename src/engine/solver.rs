@@ -290,6 +290,13 @@ const AUTO_MAX_ARITY: usize = 32;
 /// Tightest relative residual asked of a solve with a stale factor.
 const STALE_TOL_MIN: f64 = 1e-14;
 
+/// Loosest relative residual asked of a solve with a stale factor, for a well-conditioned
+/// normal matrix (the bound is also `0.1 / cond`: the residual bounds the step's relative
+/// error only up to the condition number). A fixed 1e-4 made the ill-conditioned steps of a
+/// 1000-row chain (condition 4e10) no better than noise; a fixed 1e-8 over-solves the steps of
+/// well-conditioned groves far from their optimum.
+const STALE_TOL_MAX: f64 = 1e-4;
+
 /// The normal form is left for the reduced (or full) one when the 1-norm condition estimate
 /// of its equilibrated matrix exceeds this: its solves would keep about 4 digits.
 const NORMAL_MAX_CONDITION: f64 = 1e12;
@@ -476,13 +483,18 @@ where
         let mut reused = false;
         if settings.reuse_factorization
             && k > 0
+            && prev_alpha == 1.0
             && kkt.form == Form::Normal
             && filled.is_ok()
             && kkt.sys.refresh()
         {
             let t = Instant::now();
             // Inexact Newton: far from the solution the step needs only a few digits.
-            let tol = (1e-4 * prev_stat).clamp(STALE_TOL_MIN, 1e-8);
+            // The residual bounds the step's relative error only up to the condition number:
+            // the loosest tolerance keeps that error below 10 %.
+            let cond = tm.normal_condition.unwrap_or(f64::INFINITY).max(1.0);
+            let loosest = (0.1 / cond).clamp(STALE_TOL_MIN, STALE_TOL_MAX);
+            let tol = (1e-4 * prev_stat).clamp(STALE_TOL_MIN, loosest);
             let st = kkt.step(
                 &s,
                 &jac,

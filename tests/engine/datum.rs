@@ -283,6 +283,11 @@ fn sum_of_two_free_variables_names_one_of_them() {
 /// a cantilever's (condition ~ n^4). Without, every point is free (and the first link's
 /// distance measured too): a rigid chain that can translate and rotate.
 fn chain(n: usize, fixed_end: bool) -> Problem {
+    chain_with(n, fixed_end, 0.02)
+}
+
+/// [`chain`] with free points started `offset` (metres, at most) away from the truth.
+pub(crate) fn chain_with(n: usize, fixed_end: bool, offset: f64) -> Problem {
     let mut p = Problem::new();
     let mut pts = vec![(-4.0f64, 0.0f64), (0.0, 0.0)];
     let mut h = 0.0f64;
@@ -298,7 +303,7 @@ fn chain(n: usize, fixed_end: bool) -> Problem {
             if i < 2 && fixed_end {
                 (p.fixed(format!("x{i}"), x), p.fixed(format!("y{i}"), y))
             } else {
-                let off = 0.02 * ((i as f64) * 0.37).sin();
+                let off = offset * ((i as f64) * 0.37).sin();
                 (
                     p.free(format!("x{i}"), x + off),
                     p.free(format!("y{i}"), y - off),

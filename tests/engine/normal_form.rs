@@ -313,3 +313,25 @@ fn blocked_covariances_equal_one_set_at_a_time() {
         }
     }
 }
+
+#[test]
+fn modified_newton_keeps_ill_conditioned_normal_steps_accurate() {
+    // A 333-link chain fixed at one end, started up to 0.3 m off: its normal matrix has
+    // condition ~1e10 but stays in the normal form. Solves with a stale factor are inexact; a
+    // residual tolerance that ignores the conditioning (a fixed 1e-4 far from the optimum)
+    // made the steps no better than noise here and the run did not converge (18 iterations
+    // from 0.1 m off).
+    let p = crate::datum::chain_with(333, true, 0.3);
+    let sol = solve(
+        &p,
+        &Settings {
+            kkt: KktStrategy::Normal,
+            statistics: false,
+            ..Settings::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(sol.status, Status::Converged);
+    assert!(sol.iterations <= 6, "{} iterations", sol.iterations);
+    assert!(sol.timings.normal_condition.unwrap() > 1e9);
+}
