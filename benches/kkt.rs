@@ -2,7 +2,8 @@
 //! full KKT system (engine), inline and lifted, for N = 10 ... 3000 cells.
 //!
 //! Run: `cargo bench --bench kkt -- --warm-up-time 1 --measurement-time 3`.
-//! Variants are skipped where impractical (see `SKIP`); `OLIVAR_BENCH_ALL=1` runs them anyway.
+//! Variants are skipped where impractical (see `limit`); `OLIVAR_BENCH_ALL=1` runs them anyway,
+//! `OLIVAR_BENCH_ONLY=lifted` (comma-separated) runs only the listed ones.
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
@@ -14,7 +15,13 @@ use std::hint::black_box;
 const SIZES: [usize; 6] = [10, 30, 100, 300, 1000, 3000];
 
 /// Largest N run per variant (dense reduced: O(N^3) time, (4N+1)^2 doubles of memory).
+/// `OLIVAR_BENCH_ONLY=lifted,reduced` runs (and sets up) only the listed variants.
 fn limit(variant: &str) -> usize {
+    if let Ok(only) = std::env::var("OLIVAR_BENCH_ONLY")
+        && !only.split(',').any(|v| v.trim() == variant)
+    {
+        return 0;
+    }
     if std::env::var_os("OLIVAR_BENCH_ALL").is_some() {
         return usize::MAX;
     }
@@ -52,8 +59,11 @@ fn corridor_kkt(c: &mut Criterion) {
             let cp = corridor::horizontal(&obs, p0, pn, formulation).unwrap();
             let strategies = [engine::KktStrategy::Auto, engine::KktStrategy::Full];
             let settings = strategies.iter().find_map(|&kkt| {
+                // The solve only: no statistics and no rank check (on a 30-cell lifted
+                // corridor the dense rank check alone took 42 ms of 46).
                 let settings = engine::Settings {
                     statistics: false,
+                    rank_check: false,
                     kkt,
                     ..engine::Settings::default()
                 };

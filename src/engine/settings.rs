@@ -7,8 +7,8 @@ use super::Error;
 pub enum HessianMode {
     /// Gauss-Newton, switching to the exact Hessian for the remaining iterations when
     /// Gauss-Newton converges slowly: three consecutive iterations that each reduce the scaled
-    /// stationarity by less than half after a full step (a damped step, where the line search
-    /// is still globalising, resets the count). Gauss-Newton is linearly convergent at a rate set by
+    /// stationarity by less than half (damped steps included: counting only full steps left a
+    /// 3000-cell lifted corridor at `MaxIterations`). Gauss-Newton is linearly convergent at a rate set by
     /// the multipliers times the constraints' curvature, which is close to 1 when a long chain
     /// of measurements meets a far, known end (a 1000-cell corridor: 3 % per step), while the
     /// exact Hessian converges quadratically there. Problems with a block of more than 32

@@ -302,9 +302,10 @@ const STALE_TOL_MAX: f64 = 1e-4;
 const NORMAL_MAX_CONDITION: f64 = 1e12;
 
 /// [`HessianMode::Auto`] switches to the exact Hessian after this many consecutive iterations
-/// that each reduce the scaled stationarity by less than half after a full step (`alpha = 1`,
-/// possibly with its second-order correction). A damped step resets the count: slow progress
-/// while the line search damps is globalisation, not Gauss-Newton's linear rate.
+/// that each reduce the scaled stationarity by less than half, damped or not. (Counting only
+/// full steps, on the reasoning that slow progress while the line search damps is
+/// globalisation, left the 3000-cell lifted corridor at `MaxIterations`: its Gauss-Newton
+/// steps are damped because they overshoot, which the exact Hessian cures.)
 const AUTO_SLOW_STEPS: usize = 3;
 
 /// Relative round-off noise allowed in the merit function's sufficient-decrease test.
@@ -590,7 +591,7 @@ where
         }
         let step_norm = inf_norm(&dm).max(inf_norm(&df));
         if settings.hessian == HessianMode::Auto && !exact && s.max_arity <= AUTO_MAX_ARITY {
-            slow_steps = if prev_alpha == 1.0 && stat > 0.5 * prev_stat {
+            slow_steps = if stat > 0.5 * prev_stat {
                 slow_steps + 1
             } else {
                 0
