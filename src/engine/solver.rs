@@ -440,8 +440,9 @@ where
         Vec::new()
     };
     let mut hess = vec![0.0; hp.last().copied().unwrap_or(0)];
-    // Auto mode: scaled stationarity at the previous iterate, the length of the step taken
-    // from it, and the number of consecutive slow full steps.
+    // Scaled stationarity at the previous iterate and the length of the step taken from it
+    // (a stale factor is reused only after a full step); Auto mode: consecutive slow
+    // iterations.
     let mut prev_stat = f64::INFINITY;
     let mut prev_alpha = 0.0;
     let mut slow_steps = 0;
