@@ -27,6 +27,8 @@ enum Command {
     Solve(cli::solve::Args),
     /// Solve a small built-in example with the engine.
     Example(cli::example::Args),
+    /// Adjust a synthetic corridor by the reduced 4N+1 system and the full KKT systems.
+    Corridor(cli::corridor::Args),
 }
 
 fn main() -> ExitCode {
@@ -39,6 +41,7 @@ fn main() -> ExitCode {
         Some(Command::Check(a)) => cli::check::run(&a),
         Some(Command::Solve(a)) => cli::solve::run(&a),
         Some(Command::Example(a)) => cli::example::run(&a),
+        Some(Command::Corridor(a)) => cli::corridor::run(&a),
     };
     match result {
         Ok(code) => code,

@@ -2,6 +2,7 @@
 
 pub mod adjust;
 pub mod check;
+pub mod corridor;
 pub mod example;
 pub mod map;
 pub mod simulate;

@@ -50,3 +50,33 @@ fn adjust_writes_maps_and_report() {
     assert!(report.contains("[global]") && report.contains("[two_stage]"));
     assert!(report.contains("variance factor"));
 }
+
+#[test]
+fn corridor_command_compares_the_reduced_and_full_systems() {
+    let out = Command::new(env!("CARGO_BIN_EXE_olivar"))
+        .args(["corridor", "--cells", "12", "--seed", "3"])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}");
+    assert!(stdout.contains("4N+1 = 49 reduced unknowns"), "{stdout}");
+    // One line per system, each converged; the full systems' corrections match the reduced
+    // ones (the printed difference is parsed back).
+    for name in ["reduced", "lifted", "inline"] {
+        let line = stdout
+            .lines()
+            .find(|l| l.starts_with(name))
+            .unwrap_or_else(|| panic!("no {name} line in {stdout}"));
+        assert!(line.contains("Converged"), "{line}");
+        if name != "reduced" {
+            let diff: f64 = line.rsplit(' ').next().unwrap().parse().unwrap();
+            assert!(diff < 1e-8, "{line}");
+        }
+    }
+    let bad = Command::new(env!("CARGO_BIN_EXE_olivar"))
+        .args(["corridor", "--cells", "0"])
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--cells must be at least 1"));
+}
