@@ -10,31 +10,7 @@ use olivar::engine::{
     Block, Error, KktStrategy, Problem, Settings, Solution, Status, VarId, VarKind, solve,
 };
 
-/// `|b - a| - d` over `[ax, ay, bx, by, d]`.
-struct Dist;
-impl Block for Dist {
-    fn residuals(&self) -> usize {
-        1
-    }
-    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
-        let (dx, dy) = (x[2] - x[0], x[3] - x[1]);
-        out[0] = (dx * dx + dy * dy).sqrt() - x[4];
-    }
-}
-
-/// Turn from direction `b - a` to `c - b` minus the measured one, over
-/// `[ax, ay, bx, by, cx, cy, t]`.
-struct Turn;
-impl Block for Turn {
-    fn residuals(&self) -> usize {
-        1
-    }
-    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
-        let (ux, uy) = (x[2] - x[0], x[3] - x[1]);
-        let (vx, vy) = (x[4] - x[2], x[5] - x[3]);
-        out[0] = (ux * vy - uy * vx).atan2(ux * vx + uy * vy) - x[6];
-    }
-}
+use crate::normal_form::{Dist, Turn};
 
 /// `m - (x + y)` over `[m, x, y]`.
 struct Sum;

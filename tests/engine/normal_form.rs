@@ -8,8 +8,8 @@ use olivar::engine::{
     Block, Error, KktStrategy, Problem, Settings, Solution, Status, VarId, VarKind, solve,
 };
 
-/// `|b - a| - d` over `[ax, ay, bx, by, d]`.
-struct Dist;
+/// `|b - a| - d` over `[ax, ay, bx, by, d]` (also used by `datum.rs`).
+pub(crate) struct Dist;
 impl Block for Dist {
     fn residuals(&self) -> usize {
         1
@@ -34,8 +34,8 @@ impl Block for Angle {
 }
 
 /// Turn from direction `b - a` to `c - b` minus the measured one, over
-/// `[ax, ay, bx, by, cx, cy, t]`.
-struct Turn;
+/// `[ax, ay, bx, by, cx, cy, t]` (also used by `datum.rs`).
+pub(crate) struct Turn;
 impl Block for Turn {
     fn residuals(&self) -> usize {
         1
