@@ -34,7 +34,8 @@ const MAX_REFINE: usize = 10;
 const REFINE_TOL: f64 = 1e-14;
 /// Triangular solves run sequentially: they are memory-bound, and faer's parallel solve spent
 /// a quarter of its time waking and parking threads on the grove's many small supernodes.
-/// The numeric factorisation keeps faer's global parallelism.
+/// The numeric factorisation is sequential too unless asked otherwise
+/// ([`SymSystem::set_parallel`]).
 const SOLVE_PAR: Par = Par::Seq;
 
 /// Iterative refinement with a stale factor (modified Newton): at most this many corrections.
@@ -233,10 +234,20 @@ impl SymSystem {
                 has_factor: false,
                 stale: false,
                 lu: OnceLock::new(),
-                par: faer::get_global_parallelism(),
+                par: Par::Seq,
             },
             slots,
         ))
+    }
+
+    /// Run the numeric factorisation with faer's global parallelism (rayon) instead of
+    /// sequentially (the default; see [`crate::engine::Settings::parallel_factorization`]).
+    pub(crate) fn set_parallel(&mut self, parallel: bool) {
+        self.par = if parallel {
+            faer::get_global_parallelism()
+        } else {
+            Par::Seq
+        };
     }
 
     /// Dimension.

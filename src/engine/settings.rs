@@ -82,6 +82,12 @@ pub struct Settings {
     /// stationarity, at most `min(1e-4, 0.1 / cond)`; the last iterations are solved to
     /// round-off, so the optimum is the same and only the cost changes. Default true.
     pub reuse_factorization: bool,
+    /// Run the sparse numeric factorisations with faer's global parallelism (rayon threads)
+    /// instead of on the calling thread. Default false: on the 2-core reference machine the
+    /// parallel factorisation was slower at every size measured (the 100 x 100 grove's normal
+    /// matrix 146 ms against 36 ms, the 1000 x 1000 grove's whole solve 335 s against 125 s);
+    /// try it on a machine with more cores. Block evaluation is rayon-parallel either way.
+    pub parallel_factorization: bool,
 }
 
 impl Default for Settings {
@@ -98,6 +104,7 @@ impl Default for Settings {
             redundancy_limit: 20_000,
             reuse_factorization: true,
             rank_check: true,
+            parallel_factorization: false,
         }
     }
 }

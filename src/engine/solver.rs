@@ -398,14 +398,21 @@ where
         KktStrategy::Normal | KktStrategy::Auto => Form::Normal,
     };
     let auto = settings.kkt == KktStrategy::Auto;
-    let new_gn = |form: Form| match Kkt::new(&s, form) {
-        Err(_) if auto && form == Form::Normal => Kkt::new(&s, eliminated_form),
+    let par = settings.parallel_factorization;
+    let new_kkt = |form: Form| {
+        Kkt::new(&s, form).map(|mut k| {
+            k.sys.set_parallel(par);
+            k
+        })
+    };
+    let new_gn = |form: Form| match new_kkt(form) {
+        Err(_) if auto && form == Form::Normal => new_kkt(eliminated_form),
         r => r,
     };
     tm.setup = t_start.elapsed();
     let t = Instant::now();
     let mut kkt = if exact {
-        Kkt::new(&s, Form::Full { hessian: true })?
+        new_kkt(Form::Full { hessian: true })?
     } else {
         let k = new_gn(gn_form)?;
         gn_form = k.form;
@@ -571,7 +578,7 @@ where
                 } else {
                     Form::Full { hessian: false }
                 };
-                kkt = Kkt::new(&s, gn_form)?;
+                kkt = new_kkt(gn_form)?;
                 tm.symbolic += t.elapsed();
                 let t = Instant::now();
                 filled = kkt.fill(&s, &jac, None);
@@ -700,7 +707,7 @@ where
             exact = true;
             hp = hessian_offsets(&s);
             hess = vec![0.0; hp.last().copied().unwrap_or(0)];
-            kkt = Kkt::new(&s, Form::Full { hessian: true })?;
+            kkt = new_kkt(Form::Full { hessian: true })?;
             tm.symbolic += t.elapsed();
             tm.hessian_switch = Some(k + 1);
         }
@@ -753,7 +760,7 @@ where
                 .and_then(|()| g.sys.factor())
                 .is_err()
             {
-                g = Kkt::new(&s, Form::Full { hessian: false })?;
+                g = new_kkt(Form::Full { hessian: false })?;
                 g.fill(&s, &jac, None)?;
                 g.sys.factor()?;
                 tm.factorizations += 1;
