@@ -487,11 +487,15 @@ where
             kkt.fill(&s, &jac, None)
         };
         tm.assembly += t.elapsed();
-        // Modified Newton: after the first iteration, try the previous factorisation of the
-        // normal matrix (refinement against the new values) before refactoring.
+        // Modified Newton: from the third iteration on, after a full step, try the previous
+        // factorisation of the normal matrix (as the preconditioner of CG on the new values)
+        // before refactoring. Not the second: the first step, from the initial guess, is
+        // usually the longest, and the normal matrix at the initial guess preconditions the
+        // later ones poorly (100 x 100 grove: 5-12 CG steps per solve with the factor of
+        // iteration 0, 2-5 with that of iteration 1).
         let mut reused = false;
         if settings.reuse_factorization
-            && k > 0
+            && k > 1
             && prev_alpha == 1.0
             && kkt.form == Form::Normal
             && filled.is_ok()
