@@ -1,6 +1,8 @@
 #![allow(clippy::unwrap_used, clippy::needless_range_loop, missing_docs)]
 //! Chain benchmark: 2-D points of a tree row linked by measured distances, turn angles and
-//! diagonals (3 constraint rows per point), solved to tolerance at 10^3 .. 10^6 rows.
+//! diagonals (3 constraint rows per point), solved to tolerance at 10^3 .. 10^6 rows. The first
+//! two points are fixed, the far end is free, and the initial guess is dead reckoning along
+//! the measured distances and turns (what a user would start from).
 //!
 //! Besides criterion's wall-clock median, each size prints the engine's timing breakdown
 //! (assembly, symbolic, numeric, solve) of one solve. A second group times the global
@@ -53,31 +55,48 @@ fn chain(n: usize, seed: u64) -> Problem {
         let (x, y) = truth[truth.len() - 1];
         truth.push((x + 4.0 * h.cos(), y + 4.0 * h.sin()));
     }
-    let mut p = Problem::new();
-    let mut ids = Vec::new();
-    for (i, &(x, y)) in truth.iter().enumerate() {
-        if i < 2 {
-            ids.push((p.fixed(format!("x{i}"), x), p.fixed(format!("y{i}"), y)));
-        } else {
-            ids.push((
-                p.free(format!("x{i}"), x + 0.05 * nd.sample(&mut rng) / sd),
-                p.free(format!("y{i}"), y + 0.05 * nd.sample(&mut rng) / sd),
-            ));
-        }
-    }
+    // Measurements (distance, turn angle, diagonal per new point), then the initial guess a
+    // user would take: dead reckoning from the two fixed points along the measured distances
+    // and turns.
+    let mut meas = Vec::with_capacity(n);
     for i in 2..truth.len() {
         let (a, b, c) = (truth[i - 2], truth[i - 1], truth[i]);
         let d = ((c.0 - b.0).powi(2) + (c.1 - b.1).powi(2)).sqrt();
-        let dv = p.measured(format!("d{i}"), d + nd.sample(&mut rng), sd * sd);
+        let (ax, ay, bx, by) = (b.0 - a.0, b.1 - a.1, c.0 - b.0, c.1 - b.1);
+        let t = (ax * by - ay * bx).atan2(ax * bx + ay * by);
+        let dd = ((c.0 - a.0).powi(2) + (c.1 - a.1).powi(2)).sqrt();
+        meas.push((
+            d + nd.sample(&mut rng),
+            t + na.sample(&mut rng),
+            dd + nd.sample(&mut rng),
+        ));
+    }
+    let mut init = vec![truth[0], truth[1]];
+    let mut heading = (truth[1].1 - truth[0].1).atan2(truth[1].0 - truth[0].0);
+    for &(d, t, _) in &meas {
+        heading += t;
+        let (x, y) = init[init.len() - 1];
+        init.push((x + d * heading.cos(), y + d * heading.sin()));
+    }
+    let mut p = Problem::new();
+    let mut ids = Vec::new();
+    for (i, &(x, y)) in init.iter().enumerate() {
+        if i < 2 {
+            ids.push((p.fixed(format!("x{i}"), x), p.fixed(format!("y{i}"), y)));
+        } else {
+            ids.push((p.free(format!("x{i}"), x), p.free(format!("y{i}"), y)));
+        }
+    }
+    for (k, &(d, t, dd)) in meas.iter().enumerate() {
+        let i = k + 2;
+        let dv = p.measured(format!("d{i}"), d, sd * sd);
         p.add_block(
             format!("dist{i}"),
             &[ids[i - 1].0, ids[i - 1].1, ids[i].0, ids[i].1, dv],
             Dist,
         )
         .unwrap();
-        let (ax, ay, bx, by) = (b.0 - a.0, b.1 - a.1, c.0 - b.0, c.1 - b.1);
-        let t = (ax * by - ay * bx).atan2(ax * bx + ay * by);
-        let tv = p.measured(format!("t{i}"), t + na.sample(&mut rng), sa * sa);
+        let tv = p.measured(format!("t{i}"), t, sa * sa);
         p.add_block(
             format!("turn{i}"),
             &[
@@ -92,8 +111,7 @@ fn chain(n: usize, seed: u64) -> Problem {
             Turn,
         )
         .unwrap();
-        let dd = ((c.0 - a.0).powi(2) + (c.1 - a.1).powi(2)).sqrt();
-        let ddv = p.measured(format!("dd{i}"), dd + nd.sample(&mut rng), sd * sd);
+        let ddv = p.measured(format!("dd{i}"), dd, sd * sd);
         p.add_block(
             format!("diag{i}"),
             &[ids[i - 2].0, ids[i - 2].1, ids[i].0, ids[i].1, ddv],
