@@ -267,7 +267,22 @@ impl Kkt {
             }
         }
         let signs: Vec<i8> = (0..dim).map(|i| if i < nv { 1 } else { -1 }).collect();
-        let (sys, slots) = SymSystem::new(dim, &entries, signs, Ordering::Amd)?;
+        // Structurally zero diagonal entries, paired for elimination with a neighbour (see
+        // `SymSystem::with_pivot_pairs`): the free block of the reduced form (and rows that read
+        // no measured variable), the multiplier block of the full one (its (1,1) block carries
+        // W, and the augmentation `rho J^T J` on the free variables).
+        let zero: Vec<bool> = match form {
+            Form::Reduced | Form::Normal => {
+                let mut z = vec![true; dim];
+                for &(r, _) in &s.mt {
+                    z[nv + r as usize] = false;
+                }
+                z
+            }
+            Form::Full { .. } => (0..dim).map(|i| i >= nv).collect(),
+        };
+        let (sys, slots) =
+            SymSystem::with_pivot_pairs(dim, &entries, signs, Ordering::Amd, Some(&zero))?;
         Ok(Self {
             form,
             sys,

@@ -19,7 +19,9 @@ use faer::sparse::linalg::cholesky::{
     factorize_symbolic_cholesky,
 };
 use faer::sparse::linalg::solvers::Lu;
-use faer::sparse::{SparseColMat, SparseColMatRef, SymbolicSparseColMat, Triplet};
+use faer::sparse::{
+    SparseColMat, SparseColMatRef, SymbolicSparseColMat, SymbolicSparseColMatRef, Triplet,
+};
 use faer::{Conj, Mat, MatMut, Par, Side, Spec};
 
 use super::Error;
@@ -155,6 +157,158 @@ fn nested_dissection(
     Some((fwd, inv))
 }
 
+/// Both-direction adjacency lists (without the diagonal) of a symmetric pattern (upper
+/// triangle, CSC): `(xadj, adj)`, the neighbours of `i` being `adj[xadj[i]..xadj[i + 1]]`.
+fn adjacency(dim: usize, col_ptr: &[usize], row_idx: &[usize]) -> (Vec<usize>, Vec<u32>) {
+    let mut xadj = vec![0usize; dim + 1];
+    for j in 0..dim {
+        for &i in &row_idx[col_ptr[j]..col_ptr[j + 1]] {
+            if i != j {
+                xadj[i + 1] += 1;
+                xadj[j + 1] += 1;
+            }
+        }
+    }
+    for i in 0..dim {
+        xadj[i + 1] += xadj[i];
+    }
+    let mut next = xadj.clone();
+    let mut adj = vec![0u32; xadj[dim]];
+    for j in 0..dim {
+        for &i in &row_idx[col_ptr[j]..col_ptr[j + 1]] {
+            if i != j {
+                adj[next[i]] = j as u32;
+                next[i] += 1;
+                adj[next[j]] = i as u32;
+                next[j] += 1;
+            }
+        }
+    }
+    (xadj, adj)
+}
+
+/// The pivot-pair ordering of [`SymSystem::with_pivot_pairs`]: `(fwd, inv)` with
+/// `fwd[new] = old`, or `None` when no zero-diagonal index has a nonzero-diagonal neighbour
+/// (or the ordering of the paired graph fails; the caller then orders as usual).
+fn paired_ordering(
+    dim: usize,
+    col_ptr: &[usize],
+    row_idx: &[usize],
+    zero: &[bool],
+    ordering: Ordering,
+) -> Option<(Vec<usize>, Vec<usize>)> {
+    const NONE: u32 = u32::MAX;
+    let (xadj, adj) = adjacency(dim, col_ptr, row_idx);
+    // Greedy matching, lowest-degree partner first (it has the fewest other candidates).
+    let mut mate = vec![NONE; dim];
+    let mut pairs = 0usize;
+    for z in 0..dim {
+        if !zero[z] {
+            continue;
+        }
+        let best = adj[xadj[z]..xadj[z + 1]]
+            .iter()
+            .filter(|&&w| !zero[w as usize] && mate[w as usize] == NONE)
+            .min_by_key(|&&w| xadj[w as usize + 1] - xadj[w as usize]);
+        if let Some(&w) = best {
+            mate[z] = w;
+            mate[w as usize] = z as u32;
+            pairs += 1;
+        }
+    }
+    if pairs == 0 {
+        return None;
+    }
+    // Node of the paired graph per index (a pair shares its partner's node), and the first
+    // (nonzero-diagonal) member of each node.
+    let mut node = vec![NONE; dim];
+    let mut first = Vec::with_capacity(dim - pairs);
+    for i in 0..dim {
+        if node[i] != NONE {
+            continue;
+        }
+        let k = first.len() as u32;
+        node[i] = k;
+        let m = mate[i];
+        if m != NONE {
+            node[m as usize] = k;
+        }
+        // The nonzero-diagonal member goes first.
+        first.push(if zero[i] && m != NONE { m as usize } else { i });
+    }
+    let nq = first.len();
+    let mut entries: Vec<(u32, u32)> = (0..nq as u32).map(|k| (k, k)).collect();
+    for i in 0..dim {
+        for &j in &adj[xadj[i]..xadj[i + 1]] {
+            let (a, b) = (node[i], node[j as usize]);
+            if a < b {
+                entries.push((a, b));
+            }
+        }
+    }
+    drop(adj);
+    let (qcp, qri, _) = compress(nq, &entries);
+    drop(entries);
+    let qorder = match ordering {
+        Ordering::NestedDissection if !is_banded(&qcp, &qri) => nested_dissection(nq, &qcp, &qri),
+        _ => None,
+    };
+    let qfwd = match qorder {
+        Some((fwd, _)) => fwd,
+        None => {
+            let pattern = SymbolicSparseColMatRef::new_checked(nq, nq, &qcp, None, &qri);
+            let mut perm = vec![0usize; nq];
+            let mut perm_inv = vec![0usize; nq];
+            let mut mem = MemBuffer::new(faer::sparse::linalg::amd::order_scratch::<usize>(
+                nq,
+                qri.len(),
+            ));
+            faer::sparse::linalg::amd::order(
+                &mut perm,
+                &mut perm_inv,
+                pattern,
+                faer::sparse::linalg::amd::Control::default(),
+                MemStack::new(&mut mem),
+            )
+            .ok()?;
+            perm
+        }
+    };
+    let mut fwd = Vec::with_capacity(dim);
+    for &k in &qfwd {
+        let a = first[k];
+        fwd.push(a);
+        if mate[a] != NONE {
+            fwd.push(mate[a] as usize);
+        }
+    }
+    let mut inv = vec![0usize; dim];
+    for (k, &o) in fwd.iter().enumerate() {
+        inv[o] = k;
+    }
+    (fwd.len() == dim).then_some((fwd, inv))
+}
+
+/// Symbolic analysis of `pattern` (upper triangle) in the ordering `order` (`(fwd, inv)`), or
+/// faer's AMD without one.
+fn analyse(
+    pattern: &SymbolicSparseColMat<usize>,
+    order: Option<&(Vec<usize>, Vec<usize>)>,
+) -> Result<SymbolicCholesky<usize>, Error> {
+    let dim = pattern.nrows();
+    let order = match order {
+        Some((fwd, inv)) => SymmetricOrdering::Custom(PermRef::new_checked(fwd, inv, dim)),
+        None => SymmetricOrdering::Amd,
+    };
+    factorize_symbolic_cholesky(
+        pattern.as_ref(),
+        Side::Upper,
+        order,
+        CholeskySymbolicParams::default(),
+    )
+    .map_err(|e| Error::Factorization(format!("symbolic analysis: {e:?}")))
+}
+
 /// What happened in one solve.
 #[derive(Debug, Clone, Copy, Default)]
 pub(crate) struct SolveInfo {
@@ -186,6 +340,12 @@ pub(crate) struct SymSystem {
     stale: bool,
     lu: OnceLock<Option<Lu<usize, f64>>>,
     par: Par,
+    ordering: Ordering,
+    /// Structurally zero diagonal entries (for pivot pairing).
+    zero_diagonal: Option<Vec<bool>>,
+    /// Reordered with pivot pairs; the first factorisation was checked for them.
+    paired: bool,
+    checked: bool,
 }
 
 impl SymSystem {
@@ -197,6 +357,35 @@ impl SymSystem {
         signs: Vec<i8>,
         ordering: Ordering,
     ) -> Result<(Self, Vec<u32>), Error> {
+        Self::with_pivot_pairs(dim, entries, signs, ordering, None)
+    }
+
+    /// [`SymSystem::new`] for an indefinite system some of whose diagonal entries are zero by
+    /// structure (`zero_diagonal[i]`): the free variables of the reduced KKT form, the
+    /// multiplier rows of the full one. A 1x1 pivot on such an entry, taken before the entries
+    /// that make it nonzero, is regularised to `+-REG_DELTA`, and every such pivot perturbs the
+    /// factor. On the lifted corridor (N = 1000) the full form's plain AMD ordering regularised
+    /// 10 000 pivots per factorisation, iterative refinement stalled and each solve took about
+    /// 17 GMRES steps; the reduced form broke down altogether (the regularised pivots cascaded
+    /// to an infinite one).
+    ///
+    /// When the first factorisation with the plain ordering breaks down or regularises a
+    /// zero-diagonal pivot, the system is reordered once (see [`paired_ordering`]): each
+    /// zero-diagonal index is matched with a neighbour whose diagonal is not zero, and the pair
+    /// is ordered as one node and eliminated as a unit, the partner first. The zero diagonal
+    /// has then received `-a^2 / d` from the partner's pivot `d`: the 2x2 pivot
+    /// `[[d, a], [a, 0]]` of saddle-point factorisations, in 1x1 steps. Even a few regularised
+    /// pivots poison the factor: the 10^6-row chain's reduced form had 2, its solves took 28
+    /// GMRES steps and the third factorisation broke down. Pairing costs fill, so a plain
+    /// ordering that regularises nothing is kept (the 10^5-row chain's reduced form factors
+    /// 40 % larger paired).
+    pub(crate) fn with_pivot_pairs(
+        dim: usize,
+        entries: &[(u32, u32)],
+        signs: Vec<i8>,
+        ordering: Ordering,
+        zero_diagonal: Option<&[bool]>,
+    ) -> Result<(Self, Vec<u32>), Error> {
         let (col_ptr, row_idx, slots) = compress(dim, entries);
         let nd = match ordering {
             Ordering::NestedDissection if !is_banded(&col_ptr, &row_idx) => {
@@ -207,17 +396,7 @@ impl SymSystem {
         };
         let nnz = row_idx.len();
         let pattern = SymbolicSparseColMat::<usize>::new_checked(dim, dim, col_ptr, None, row_idx);
-        let order = match &nd {
-            Some((fwd, inv)) => SymmetricOrdering::Custom(PermRef::new_checked(fwd, inv, dim)),
-            None => SymmetricOrdering::Amd,
-        };
-        let symbolic = factorize_symbolic_cholesky(
-            pattern.as_ref(),
-            Side::Upper,
-            order,
-            CholeskySymbolicParams::default(),
-        )
-        .map_err(|e| Error::Factorization(format!("symbolic analysis: {e:?}")))?;
+        let symbolic = analyse(&pattern, nd.as_ref())?;
         let l_vals = vec![0.0; symbolic.len_val()];
         Ok((
             Self {
@@ -235,9 +414,59 @@ impl SymSystem {
                 stale: false,
                 lu: OnceLock::new(),
                 par: Par::Seq,
+                ordering,
+                zero_diagonal: zero_diagonal.map(<[bool]>::to_vec),
+                paired: false,
+                checked: false,
             },
             slots,
         ))
+    }
+
+    /// Whether the system can still be reordered with pivot pairs
+    /// ([`SymSystem::with_pivot_pairs`]; not yet done, and there are zero diagonals).
+    pub(crate) fn can_pair(&self) -> bool {
+        !self.paired && self.zero_diagonal.is_some()
+    }
+
+    /// Reorder with pivot pairs (once; the caller refactors). Returns whether the ordering
+    /// changed. For a caller whose solves with the plain ordering's factor went wrong (a
+    /// refinement that needed the LU fallback) although the first factorisation looked sound.
+    pub(crate) fn pair_pivots(&mut self) -> Result<bool, Error> {
+        if self.paired {
+            return Ok(false);
+        }
+        self.paired = true;
+        let Some(zero) = &self.zero_diagonal else {
+            return Ok(false);
+        };
+        let order = paired_ordering(
+            self.dim,
+            self.pattern.col_ptr(),
+            self.pattern.row_idx(),
+            zero,
+            self.ordering,
+        );
+        let Some(order) = order else {
+            return Ok(false);
+        };
+        self.symbolic = analyse(&self.pattern, Some(&order))?;
+        self.l_vals = vec![0.0; self.symbolic.len_val()];
+        self.factored = false;
+        self.has_factor = false;
+        self.stale = false;
+        self.lu = OnceLock::new();
+        Ok(true)
+    }
+
+    /// Number of regularised pivots at zero-diagonal indices.
+    fn regularized_zero_diagonal(&self, zero: &[bool]) -> usize {
+        let fwd: Option<Vec<usize>> = self.symbolic.perm().map(|p| p.arrays().0.to_vec());
+        self.pivots()
+            .iter()
+            .enumerate()
+            .filter(|&(k, d)| d.abs() == REG_DELTA && zero[fwd.as_ref().map_or(k, |f| f[k])])
+            .count()
     }
 
     /// Run the numeric factorisation with faer's global parallelism (rayon) instead of
@@ -271,8 +500,29 @@ impl SymSystem {
         &mut self.values
     }
 
-    /// Equilibrate and factor the current values.
+    /// Equilibrate and factor the current values; the first time, reorder with pivot pairs
+    /// and factor again when the plain ordering breaks down or regularises too many pivots
+    /// (see [`SymSystem::with_pivot_pairs`]).
     pub(crate) fn factor(&mut self) -> Result<(), Error> {
+        let r = self.factor_numeric();
+        if self.checked {
+            return r;
+        }
+        self.checked = true;
+        let Some(zero) = &self.zero_diagonal else {
+            return r;
+        };
+        let repair = match &r {
+            Err(_) => true,
+            Ok(()) => self.regularized_zero_diagonal(zero) > 0,
+        };
+        if repair && self.pair_pivots()? {
+            return self.factor_numeric();
+        }
+        r
+    }
+
+    fn factor_numeric(&mut self) -> Result<(), Error> {
         self.lu = OnceLock::new();
         self.factored = false;
         self.has_factor = false;
@@ -1154,13 +1404,90 @@ mod tests {
         sys.matvec(&x, &mut b);
         let info = sys.solve_stale(&mut b, 1e-12).unwrap();
         assert!(info.residual <= 1e-12 && info.refinements <= STALE_REFINE);
-        let err = b.iter().zip(&x).map(|(a, e)| (a - e).abs()).fold(0.0, f64::max);
-        assert!(err < 1e-9, "error {err:e} after {} CG steps", info.refinements);
+        let err = b
+            .iter()
+            .zip(&x)
+            .map(|(a, e)| (a - e).abs())
+            .fold(0.0, f64::max);
+        assert!(
+            err < 1e-9,
+            "error {err:e} after {} CG steps",
+            info.refinements
+        );
         // An indefinite matrix (diagonal flipped): CG must not report success.
         set(&mut sys, -1.0, 1.0);
         assert!(sys.refresh());
         let mut b2 = vec![1.0; dim];
         assert!(sys.solve_stale(&mut b2, 1e-12).is_err());
+    }
+
+    /// Reduced-form-like saddle point: `n` free variables (zero diagonal) and `n + 1` rows,
+    /// row 0 reading free 0 and row k reading frees k - 1 and k (row n reads free n - 1 only),
+    /// with `-Q` on the row block. Nonsingular: `J` has full column rank.
+    fn saddle(n: usize, pairs: bool) -> (SymSystem, Vec<bool>) {
+        let dim = 2 * n + 1;
+        let mut entries: Vec<(u32, u32)> = (0..dim as u32).map(|i| (i, i)).collect();
+        let mut vals = vec![0.0; dim];
+        for k in 0..=n {
+            vals[n + k] = -1.0;
+        }
+        // Consecutive rows share a measured variable: Q is tridiagonal (and positive
+        // definite), so rows have more neighbours than free variables and a minimum-degree
+        // ordering takes the free variables first.
+        for k in 0..n {
+            entries.push(((n + k) as u32, (n + k + 1) as u32));
+            vals.push(-0.3);
+        }
+        for k in 0..=n {
+            let row = (n + k) as u32;
+            for f in [k.wrapping_sub(1), k] {
+                if f < n {
+                    entries.push((f as u32, row));
+                    vals.push(1.0 + 0.1 * (f + k) as f64);
+                }
+            }
+        }
+        let zero: Vec<bool> = (0..dim).map(|i| i < n).collect();
+        let signs: Vec<i8> = (0..dim).map(|i| if i < n { 1 } else { -1 }).collect();
+        let (mut sys, slots) = SymSystem::with_pivot_pairs(
+            dim,
+            &entries,
+            signs,
+            Ordering::Amd,
+            pairs.then_some(zero.as_slice()),
+        )
+        .unwrap();
+        let v = sys.values_mut();
+        for (s, x) in slots.iter().zip(&vals) {
+            v[*s as usize] += x;
+        }
+        (sys, zero)
+    }
+
+    #[test]
+    fn pivot_pairs_keep_zero_diagonal_pivots_from_regularisation() {
+        let n = 200;
+        // The plain ordering eliminates free variables before their rows.
+        let (mut plain, zero) = saddle(n, false);
+        plain.factor().unwrap();
+        assert!(plain.regularized_zero_diagonal(&zero) > 0);
+        // With the mask, the first factorisation notices and reorders with pivot pairs.
+        let (mut sys, zero) = saddle(n, true);
+        sys.factor().unwrap();
+        assert!(!sys.can_pair(), "the system was not reordered");
+        assert_eq!(sys.regularized_zero_diagonal(&zero), 0);
+        let dim = 2 * n + 1;
+        let x: Vec<f64> = (0..dim).map(|i| (0.7 * i as f64).sin()).collect();
+        let mut b = vec![0.0; dim];
+        sys.matvec(&x, &mut b);
+        let info = sys.solve(&mut b, 1).unwrap();
+        let err = b
+            .iter()
+            .zip(&x)
+            .map(|(a, e)| (a - e).abs())
+            .fold(0.0, f64::max);
+        assert!(err < 1e-10, "error {err:e}");
+        assert!(info.refinements <= 2 && !info.used_lu, "{info:?}");
     }
 
     #[test]

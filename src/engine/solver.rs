@@ -576,6 +576,17 @@ where
                         }
                     }
                 }
+                // The reduced form broke down or its refinement failed: first try pivot pairs
+                // (a later factorisation may regularise where the first one did not).
+                if kkt.form == Form::Reduced && kkt.sys.can_pair() {
+                    let t = Instant::now();
+                    let paired = kkt.sys.pair_pivots();
+                    tm.symbolic += t.elapsed();
+                    if paired? {
+                        filled = Ok(());
+                        continue;
+                    }
+                }
                 let t = Instant::now();
                 gn_form = if kkt.form == Form::Normal {
                     eliminated_form
