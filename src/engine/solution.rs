@@ -1,10 +1,11 @@
 //! The result of a solve: values, corrections, multipliers, status and statistics.
 
 use std::sync::Arc;
-use std::sync::{Mutex, MutexGuard};
+use std::sync::{Mutex, MutexGuard, OnceLock};
 use std::time::Duration;
 
-use super::kkt::{Kkt, Role, Structure};
+use super::kkt::{Form, Kkt, Role, Structure};
+use super::solver::gauss_newton_kkt;
 use super::{BlockId, Error, VarId};
 
 /// Where the time of a solve went (wall clock).
@@ -61,17 +62,28 @@ const BLOCK_COLUMNS: usize = 64;
 pub(crate) struct Linearization {
     pub(crate) structure: Structure,
     /// Its factor may be of an earlier iterate (modified Newton); [`Linearization::kkt`]
-    /// refactors it once, on the first solve that needs it.
-    pub(crate) kkt: Mutex<Kkt>,
+    /// refactors it once, on the first solve that needs it. Empty until first use when the
+    /// solve ended with the exact Hessian and nothing needed the Gauss-Newton system yet.
+    pub(crate) kkt: OnceLock<Mutex<Kkt>>,
+    /// Form of the Gauss-Newton system to build on first use, and whether its factorisation
+    /// runs in parallel.
+    pub(crate) gn_form: (Form, bool),
     pub(crate) jac: Vec<f64>,
 }
 
 impl Linearization {
     /// The kept KKT system with a factor of its current values (refactored once if stale:
-    /// solves with a stale factor would each need many refinement steps).
+    /// solves with a stale factor would each need many refinement steps; built on first use
+    /// after an exact-Hessian solve).
     pub(crate) fn kkt(&self) -> Result<MutexGuard<'_, Kkt>, Error> {
-        let mut k = self
-            .kkt
+        let cell = match self.kkt.get() {
+            Some(c) => c,
+            None => {
+                let (k, _) = gauss_newton_kkt(&self.structure, &self.jac, self.gn_form)?;
+                self.kkt.get_or_init(|| Mutex::new(k))
+            }
+        };
+        let mut k = cell
             .lock()
             .map_err(|_| Error::Factorization("kept KKT system: poisoned lock".into()))?;
         if k.sys.is_stale() {

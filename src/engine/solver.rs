@@ -768,23 +768,18 @@ where
     let mut dependent = Vec::new();
     if optimal {
         let t = Instant::now();
-        let mut lin_kkt = if exact {
-            let mut g = new_gn(gn_form)?;
-            tm.factorizations += 1;
-            if g.fill(&s, &jac, None)
-                .and_then(|()| g.sys.factor())
-                .is_err()
-            {
-                g = new_kkt(Form::Full { hessian: false })?;
-                g.fill(&s, &jac, None)?;
-                g.sys.factor()?;
-                tm.factorizations += 1;
-            }
-            g
+        // After the exact Hessian, the Gauss-Newton system is built here when the statistics
+        // or the normal form's datum check need it, else by the first covariance query
+        // (`Linearization::kkt`). A stale factor (modified Newton) is refactored by the first
+        // solve that needs it.
+        let mut lin_kkt = if !exact {
+            Some(kkt)
+        } else if settings.statistics || gn_form == Form::Normal {
+            let (g, n) = gauss_newton_kkt(&s, &jac, (gn_form, par))?;
+            tm.factorizations += n;
+            Some(g)
         } else {
-            // A stale factor (modified Newton) is refactored by the first solve that needs it
-            // (`Linearization::kkt`): statistics, covariances.
-            kkt
+            None
         };
         let dep = if settings.rank_check {
             stats::find_dependent(&s, &jac)?
@@ -798,13 +793,17 @@ where
         // at no cost (a stale modified-Newton factor is refactored first when the statistics
         // will need it anyway, else its pivots, of an earlier iterate, are used); the other
         // forms factor the Gram matrix of J_f's columns under the rank check.
-        if lin_kkt.form == Form::Normal && settings.statistics && lin_kkt.sys.is_stale() {
-            lin_kkt.sys.factor()?;
+        if let Some(k) = lin_kkt.as_mut()
+            && k.form == Form::Normal
+            && settings.statistics
+            && k.sys.is_stale()
+        {
+            k.sys.factor()?;
             tm.factorizations += 1;
         }
         let td = Instant::now();
-        let undetermined = if lin_kkt.form == Form::Normal {
-            lin_kkt.sys.regularized_pivots()
+        let undetermined = if let Some(k) = lin_kkt.as_ref().filter(|k| k.form == Form::Normal) {
+            k.sys.regularized_pivots()
         } else if settings.rank_check {
             stats::undetermined_free(&s, &jac)?
         } else {
@@ -816,9 +815,14 @@ where
             .map(|&f| problem.vars[s.free[f] as usize].name.clone())
             .collect();
         let free_rank = s.free.len() - undetermined.len();
+        let kept = std::sync::OnceLock::new();
+        if let Some(k) = lin_kkt {
+            let _ = kept.set(std::sync::Mutex::new(k));
+        }
         let lin = Linearization {
             structure: s,
-            kkt: std::sync::Mutex::new(lin_kkt),
+            kkt: kept,
+            gn_form: (gn_form, par),
             jac,
         };
         if settings.statistics {
@@ -928,4 +932,32 @@ fn add_step(s: &Structure, dm: &[f64], df: &[f64], xt: &mut [f64]) {
     for (f, &v) in s.free.iter().enumerate() {
         xt[v as usize] += df[f];
     }
+}
+
+/// The Gauss-Newton KKT system of `form` at the Jacobian `jac`, factored (in the full form if
+/// `form` fails to factor), with `parallel` factorisation. Returns it and the number of
+/// factorisations run.
+pub(crate) fn gauss_newton_kkt(
+    s: &Structure,
+    jac: &[f64],
+    (form, parallel): (Form, bool),
+) -> Result<(Kkt, usize), Error> {
+    let build = |form: Form| {
+        Kkt::new(s, form).map(|mut k| {
+            k.sys.set_parallel(parallel);
+            k
+        })
+    };
+    let mut g = match build(form) {
+        Ok(g) => g,
+        Err(_) if form == Form::Normal => build(Form::Reduced)?,
+        Err(e) => return Err(e),
+    };
+    if g.fill(s, jac, None).and_then(|()| g.sys.factor()).is_ok() {
+        return Ok((g, 1));
+    }
+    let mut g = build(Form::Full { hessian: false })?;
+    g.fill(s, jac, None)?;
+    g.sys.factor()?;
+    Ok((g, 2))
 }

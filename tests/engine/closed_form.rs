@@ -158,3 +158,32 @@ fn point_projected_onto_circle() {
         assert!(sol.constraint_violation <= 1e-10);
     }
 }
+
+#[test]
+fn covariance_after_an_exact_hessian_solve_is_the_projection_onto_the_tangent() {
+    // The point of the circle test: Q_xhat = V (I - n n^T) with n = (0.6, 0.8) the normal at
+    // the optimum. With the exact Hessian and no statistics the Gauss-Newton system is built
+    // only when the covariance is asked for; with statistics, during the solve.
+    for statistics in [false, true] {
+        let mut p = Problem::new();
+        let px = p.measured("px", 3.0, 0.01);
+        let py = p.measured("py", 4.0, 0.01);
+        let cx = p.fixed("cx", 0.0);
+        let cy = p.fixed("cy", 0.0);
+        let r = p.fixed("r", 1.0);
+        p.add_block("on circle", &[px, py, cx, cy, r], Distance)
+            .unwrap();
+        let settings = Settings {
+            hessian: HessianMode::Exact,
+            statistics,
+            ..Settings::default()
+        };
+        let sol = solve(&p, &settings).unwrap();
+        assert_eq!(sol.status, Status::Converged);
+        let c = sol.covariance(&[px, py]).unwrap();
+        let expect = [0.0064, -0.0048, -0.0048, 0.0036];
+        for (a, e) in c.iter().zip(expect) {
+            assert!((a - e).abs() < 1e-12, "statistics {statistics}: {c:?}");
+        }
+    }
+}
