@@ -452,6 +452,20 @@ impl Kkt {
         Some(self.sys.solve_many(&mut x, cols.len()).map(|_| x))
     }
 
+    /// Normal form only: entries `(S^{-1})_{ab}` for pairs of free-variable indices, by
+    /// selected inversion of the factor (see [`SymSystem::selected_inverse`]; `None` for a pair
+    /// off the factor's pattern); `None` in the other forms or when selected inversion does
+    /// not apply.
+    pub(crate) fn free_inverse_entries(
+        &self,
+        pairs: &[(usize, usize)],
+    ) -> Option<Vec<Option<f64>>> {
+        if self.form != Form::Normal {
+            return None;
+        }
+        self.sys.selected_inverse(pairs)
+    }
+
     /// Solve the full KKT system `[H J^T; J 0] [x; l] = [a_m; a_f; b]` (with `H = W` on the
     /// measured block in the reduced form).
     #[allow(clippy::too_many_arguments)]

@@ -289,9 +289,11 @@ impl Solution {
 
     /// The covariances of many small sets of variables (e.g. the `(x, y)` of every tree), each
     /// row-major `k x k` as [`Solution::covariance`] returns it. When every variable is free
-    /// and the solve used the normal KKT form, the solves are blocked over 64 variables at a
-    /// time (several times faster on large problems); otherwise one
-    /// [`Solution::covariance`] per set.
+    /// and the solve used the normal KKT form, sets whose entries lie on the factor's pattern
+    /// (a tree's own `x, y`, neighbouring points) come from one selected inversion of the
+    /// factor (about the cost of a factorisation for all of them), the others from triangular
+    /// solves blocked over 64 variables at a time; otherwise one [`Solution::covariance`] per
+    /// set.
     pub fn covariances(&self, sets: &[Vec<VarId>]) -> Result<Vec<Vec<f64>>, Error> {
         let lin = self.linearization.as_ref().ok_or_else(|| {
             Error::Factorization("no factorisation kept: the solve did not reach an optimum".into())
@@ -305,6 +307,29 @@ impl Solution {
         if !all_free {
             return sets.iter().map(|set| self.covariance(set)).collect();
         }
+        let mut out: Vec<Option<Vec<f64>>> = self.covariances_selected(lin, sets)?;
+        let rest: Vec<usize> = (0..sets.len()).filter(|&i| out[i].is_none()).collect();
+        if !rest.is_empty() {
+            let rest_sets: Vec<Vec<VarId>> = rest.iter().map(|&i| sets[i].clone()).collect();
+            for (i, c) in rest
+                .into_iter()
+                .zip(self.covariances_blocked(lin, &rest_sets)?)
+            {
+                out[i] = Some(c);
+            }
+        }
+        Ok(out.into_iter().map(Option::unwrap_or_default).collect())
+    }
+
+    /// [`Solution::covariances`] of free variables by triangular solves blocked over
+    /// [`BLOCK_COLUMNS`] variables (one [`Solution::covariance`] per set outside the normal
+    /// form).
+    fn covariances_blocked(
+        &self,
+        lin: &Linearization,
+        sets: &[Vec<VarId>],
+    ) -> Result<Vec<Vec<f64>>, Error> {
+        let s = &lin.structure;
         let nf = s.free.len();
         let mut out = Vec::with_capacity(sets.len());
         let mut start = 0;
@@ -339,6 +364,54 @@ impl Solution {
                 out.push(c);
             }
             start = end;
+        }
+        Ok(out)
+    }
+
+    /// [`Solution::covariances`] of free variables by selected inversion of the normal
+    /// matrix's factor (about one factorisation for all sets; the 100 x 100 grove's 10 000
+    /// tree covariances took 30 s by blocked solves). A set is `None` when one of its pairs is
+    /// off the factor's pattern; all are when selected inversion does not apply (another KKT
+    /// form, a regularised pivot).
+    fn covariances_selected(
+        &self,
+        lin: &Linearization,
+        sets: &[Vec<VarId>],
+    ) -> Result<Vec<Option<Vec<f64>>>, Error> {
+        let s = &lin.structure;
+        let mut pairs = Vec::new();
+        for set in sets {
+            for (a, va) in set.iter().enumerate() {
+                for vb in &set[a..] {
+                    let (Some(Role::Free(fa)), Some(Role::Free(fb))) =
+                        (s.roles.get(va.0), s.roles.get(vb.0))
+                    else {
+                        return Ok(vec![None; sets.len()]);
+                    };
+                    pairs.push((*fa as usize, *fb as usize));
+                }
+            }
+        }
+        let Some(z) = lin.kkt()?.free_inverse_entries(&pairs) else {
+            return Ok(vec![None; sets.len()]);
+        };
+        let mut out = Vec::with_capacity(sets.len());
+        let mut next = z.into_iter();
+        for set in sets {
+            let k = set.len();
+            let mut c = Some(vec![0.0; k * k]);
+            for a in 0..k {
+                for b in a..k {
+                    match (next.next().flatten(), c.as_mut()) {
+                        (Some(v), Some(m)) => {
+                            m[a * k + b] = v;
+                            m[b * k + a] = v;
+                        }
+                        _ => c = None,
+                    }
+                }
+            }
+            out.push(c);
         }
         Ok(out)
     }
