@@ -65,9 +65,10 @@ pub(crate) struct Linearization {
     /// refactors it once, on the first solve that needs it. Empty until first use when the
     /// solve ended with the exact Hessian and nothing needed the Gauss-Newton system yet.
     pub(crate) kkt: OnceLock<Mutex<Kkt>>,
-    /// Form of the Gauss-Newton system to build on first use, and whether its factorisation
-    /// runs in parallel.
-    pub(crate) gn_form: (Form, bool),
+    /// Form of the Gauss-Newton system to build on first use, the form to use instead when
+    /// that is the normal form and it does not apply, and whether its factorisation runs in
+    /// parallel.
+    pub(crate) gn_form: (Form, Form, bool),
     pub(crate) jac: Vec<f64>,
 }
 

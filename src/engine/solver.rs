@@ -775,7 +775,7 @@ where
         let mut lin_kkt = if !exact {
             Some(kkt)
         } else if settings.statistics || gn_form == Form::Normal {
-            let (g, n) = gauss_newton_kkt(&s, &jac, (gn_form, par))?;
+            let (g, n) = gauss_newton_kkt(&s, &jac, (gn_form, eliminated_form, par))?;
             tm.factorizations += n;
             Some(g)
         } else {
@@ -822,7 +822,7 @@ where
         let lin = Linearization {
             structure: s,
             kkt: kept,
-            gn_form: (gn_form, par),
+            gn_form: (gn_form, eliminated_form, par),
             jac,
         };
         if settings.statistics {
@@ -934,13 +934,13 @@ fn add_step(s: &Structure, dm: &[f64], df: &[f64], xt: &mut [f64]) {
     }
 }
 
-/// The Gauss-Newton KKT system of `form` at the Jacobian `jac`, factored (in the full form if
-/// `form` fails to factor), with `parallel` factorisation. Returns it and the number of
-/// factorisations run.
+/// The Gauss-Newton KKT system of `form` (`fallback` when `form` is the normal form and does
+/// not apply) at the Jacobian `jac`, factored (in the full form if that fails), with
+/// `parallel` factorisation. Returns it and the number of factorisations run.
 pub(crate) fn gauss_newton_kkt(
     s: &Structure,
     jac: &[f64],
-    (form, parallel): (Form, bool),
+    (form, fallback, parallel): (Form, Form, bool),
 ) -> Result<(Kkt, usize), Error> {
     let build = |form: Form| {
         Kkt::new(s, form).map(|mut k| {
@@ -950,7 +950,7 @@ pub(crate) fn gauss_newton_kkt(
     };
     let mut g = match build(form) {
         Ok(g) => g,
-        Err(_) if form == Form::Normal => build(Form::Reduced)?,
+        Err(_) if form == Form::Normal => build(fallback)?,
         Err(e) => return Err(e),
     };
     if g.fill(s, jac, None).and_then(|()| g.sys.factor()).is_ok() {

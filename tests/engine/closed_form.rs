@@ -162,9 +162,15 @@ fn point_projected_onto_circle() {
 #[test]
 fn covariance_after_an_exact_hessian_solve_is_the_projection_onto_the_tangent() {
     // The point of the circle test: Q_xhat = V (I - n n^T) with n = (0.6, 0.8) the normal at
-    // the optimum. With the exact Hessian and no statistics the Gauss-Newton system is built
-    // only when the covariance is asked for; with statistics, during the solve.
-    for statistics in [false, true] {
+    // the optimum. With the exact Hessian, no statistics and a Gauss-Newton form other than
+    // the normal one, the Gauss-Newton system is built only when the covariance is asked for;
+    // otherwise during the solve.
+    for (statistics, kkt) in [
+        (false, KktStrategy::Reduced),
+        (false, KktStrategy::Full),
+        (false, KktStrategy::Auto),
+        (true, KktStrategy::Reduced),
+    ] {
         let mut p = Problem::new();
         let px = p.measured("px", 3.0, 0.01);
         let py = p.measured("py", 4.0, 0.01);
@@ -176,6 +182,7 @@ fn covariance_after_an_exact_hessian_solve_is_the_projection_onto_the_tangent() 
         let settings = Settings {
             hessian: HessianMode::Exact,
             statistics,
+            kkt,
             ..Settings::default()
         };
         let sol = solve(&p, &settings).unwrap();
@@ -183,7 +190,10 @@ fn covariance_after_an_exact_hessian_solve_is_the_projection_onto_the_tangent() 
         let c = sol.covariance(&[px, py]).unwrap();
         let expect = [0.0064, -0.0048, -0.0048, 0.0036];
         for (a, e) in c.iter().zip(expect) {
-            assert!((a - e).abs() < 1e-12, "statistics {statistics}: {c:?}");
+            assert!(
+                (a - e).abs() < 1e-12,
+                "statistics {statistics}, {kkt:?}: {c:?}"
+            );
         }
     }
 }
