@@ -1,9 +1,10 @@
 //! Whole groves: the paper's two-stage pipeline vs the global adjustment.
 //!
-//! `cargo bench --bench grove` runs 10 x 30 and 100 x 100 (both methods) with criterion (10
-//! samples). `OLIVAR_BENCH_HUGE=1` adds one timed run of the global adjustment of an
-//! `OLIVAR_BENCH_SIZE` x `OLIVAR_BENCH_SIZE` grove (default 1000; printed, with the engine's
-//! timing breakdown), since criterion needs at least 10 samples.
+//! `cargo bench --bench grove` runs 10 x 30 and 100 x 100 (both methods) and the 100 x 100
+//! grove's per-tree covariances with criterion (10 samples). `OLIVAR_BENCH_HUGE=1` adds one
+//! timed run of the global adjustment of an `OLIVAR_BENCH_SIZE` x `OLIVAR_BENCH_SIZE` grove
+//! (default 1000; printed, with the engine's timing breakdown), since criterion needs at
+//! least 10 samples.
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use std::time::{Duration, Instant};
@@ -66,6 +67,51 @@ fn groves(c: &mut Criterion) {
     g.finish();
 }
 
+/// Per-tree covariances of the 100 x 100 global adjustment (every non-corner tree's `(x, y)`):
+/// `Solution::covariances` (selected inversion of the normal matrix's factor) against
+/// `Solution::covariance` one tree at a time (two triangular solves per tree) on 64 trees.
+fn tree_covariances(c: &mut Criterion) {
+    let grove = jittered_grove(100, 100, 6.0, 4.0, 0.2, 1);
+    let mut ms = noisy_measurements(&grove, &NoiseModel::default(), 2).unwrap();
+    let corners = grove.corners().unwrap();
+    validate(&mut ms, &VarianceFloor::default()).unwrap();
+    let init = initial_positions(&ms, &corners);
+    let gp = global::build(&ms, &corners, &init).unwrap();
+    let settings = olivar::engine::Settings {
+        statistics: false,
+        ..grove_engine_settings()
+    };
+    let sol = gp.solve(&settings).unwrap();
+    let sets: Vec<Vec<olivar::engine::VarId>> = gp
+        .tree_vars
+        .iter()
+        .filter(|v| {
+            matches!(
+                gp.problem.variables()[v[0].0].kind,
+                olivar::engine::VarKind::Free { .. }
+            )
+        })
+        .map(|v| v.to_vec())
+        .collect();
+    // The first query refactors the last (modified-Newton) factor; keep that out of the loop.
+    sol.covariances(&sets[..1]).unwrap();
+    let mut g = c.benchmark_group("tree_covariances");
+    g.sample_size(10)
+        .warm_up_time(Duration::from_secs(1))
+        .measurement_time(Duration::from_secs(3));
+    g.bench_function("selected_inversion/100x100/all_9996", |b| {
+        b.iter(|| sol.covariances(&sets).unwrap())
+    });
+    g.bench_function("one_at_a_time/100x100/64_trees", |b| {
+        b.iter(|| {
+            for set in &sets[..64] {
+                sol.covariance(set).unwrap();
+            }
+        })
+    });
+    g.finish();
+}
+
 fn huge() {
     let n = std::env::var("OLIVAR_BENCH_SIZE")
         .ok()
@@ -111,5 +157,5 @@ fn maybe_huge(_: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, groves, maybe_huge);
+criterion_group!(benches, groves, tree_covariances, maybe_huge);
 criterion_main!(benches);
