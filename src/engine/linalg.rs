@@ -124,10 +124,19 @@ fn nested_dissection(
     let mut options: Vec<idx_t> = vec![0; METIS_NOPTIONS as usize];
     let mut perm: Vec<idx_t> = vec![0; dim];
     let mut iperm: Vec<idx_t> = vec![0; dim];
+    // METIS's random numbers come from GKlib's Mersenne twister, whose state is a C static:
+    // concurrent calls would race on it (undefined behaviour, and orderings that change from
+    // run to run: a lib test comparing nested dissection with AMD failed once when two tests
+    // ordered at the same time). One call at a time.
+    static METIS: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _one_at_a_time = METIS
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
     // SAFETY: `options` has METIS_NOPTIONS entries; `xadj` has nvtxs + 1 entries and `adjncy`
     // xadj[nvtxs] entries with every index in 0..nvtxs (a valid symmetric graph without
     // self-loops); `perm` and `iperm` have nvtxs entries; `vwgt` may be null. METIS reads and
-    // writes only these arrays during the call and keeps no pointer to them.
+    // writes only these arrays (and its own global random state, held by the lock above)
+    // during the call and keeps no pointer to them.
     let rc = unsafe {
         METIS_SetDefaultOptions(options.as_mut_ptr());
         options[moptions_et_METIS_OPTION_NUMBERING as usize] = 0;

@@ -260,6 +260,39 @@ impl Groups {
         for g in 0..self.count() {
             let n = self.ptr[g + 1] - self.ptr[g];
             let nc = self.fptr[g + 1] - self.fptr[g];
+            if n == 1 {
+                // One row (an observation equation): Q_g is the scalar sum of J_m^2 V and S_g
+                // the outer product of the free row over it.
+                let mut q = 0.0;
+                for &im in &self.mvars[self.mptr[g]..self.mptr[g + 1]] {
+                    let im = im as usize;
+                    for &(_, ja) in &s.mt[s.mt_ptr[im]..s.mt_ptr[im + 1]] {
+                        let j = jac[ja as usize];
+                        q += j * j * s.var[im];
+                    }
+                }
+                if !(q.is_finite() && q > 0.0) {
+                    let row = self.rows[self.ptr[g]];
+                    return Err(Error::Factorization(format!(
+                        "normal form: constraint row {row} is dependent in its measured variables"
+                    )));
+                }
+                factors[self.qptr[g]] = q.sqrt();
+                let y = &mut y[..nc];
+                y.fill(0.0);
+                for &(_, lc, ji) in &self.fent[self.eptr[g]..self.eptr[g + 1]] {
+                    y[lc as usize] += jac[ji as usize];
+                }
+                let inv = 1.0 / q;
+                for a in 0..nc {
+                    let ya = y[a] * inv;
+                    for &yb in &y[a..nc] {
+                        vals[slots[e] as usize] += ya * yb;
+                        e += 1;
+                    }
+                }
+                continue;
+            }
             let q = &mut factors[self.qptr[g]..self.qptr[g + 1]];
             q.fill(0.0);
             for &im in &self.mvars[self.mptr[g]..self.mptr[g + 1]] {
