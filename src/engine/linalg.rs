@@ -40,6 +40,12 @@ const REFINE_TOL: f64 = 1e-14;
 /// ([`SymSystem::set_parallel`]).
 const SOLVE_PAR: Par = Par::Seq;
 
+/// Iterations of Hager's condition estimator (each two solves, the last one). After two, the
+/// estimate was within 0.3 % of the fifth on the 100 x 100 and 300 x 300 groves' normal
+/// matrices and within a factor 4 on the 10^5-row chain's (1.3e17 vs 5.3e17, both far above
+/// the normal form's limit); each further iteration costs two solves (2.6 s at 1000 x 1000).
+const HAGER_ITERATIONS: usize = 2;
+
 /// Iterative refinement with a stale factor (modified Newton): at most this many corrections.
 const STALE_REFINE: usize = 12;
 /// Accept a refined solution that misses `REFINE_TOL` if it is within this (else use LU).
@@ -713,8 +719,9 @@ impl SymSystem {
     }
 
     /// Estimate of the 1-norm condition number of the equilibrated matrix (what the factor
-    /// solves): `|K|_1` exactly, `|K^{-1}|_1` by Hager's estimator (a handful of solves with
-    /// the factor; a lower bound, usually within a factor 3). Infinite without a factor.
+    /// solves): `|K|_1` exactly, `|K^{-1}|_1` by Hager's estimator ([`HAGER_ITERATIONS`]
+    /// iterations: three solves with the factor; a lower bound, usually within a factor 3).
+    /// Infinite without a factor.
     pub(crate) fn condition_estimate(&self) -> f64 {
         let n = self.dim;
         if !self.factored || n == 0 {
@@ -738,7 +745,7 @@ impl SymSystem {
         let mut x = vec![1.0 / n as f64; n];
         let mut est = 0.0f64;
         let mut last_j = usize::MAX;
-        for _ in 0..5 {
+        for it in 0..HAGER_ITERATIONS {
             let mut y = x.clone();
             self.ldlt_solve(MatMut::from_column_major_slice_mut(&mut y, n, 1), &mut mem);
             let y1: f64 = y.iter().map(|v| v.abs()).sum();
@@ -746,6 +753,9 @@ impl SymSystem {
                 return f64::INFINITY;
             }
             est = est.max(y1);
+            if it + 1 == HAGER_ITERATIONS {
+                break;
+            }
             let mut z: Vec<f64> = y
                 .iter()
                 .map(|v| if *v >= 0.0 { 1.0 } else { -1.0 })
