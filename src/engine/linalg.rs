@@ -46,7 +46,8 @@ const SOLVE_PAR: Par = Par::Seq;
 /// the normal form's limit); each further iteration costs two solves (2.6 s at 1000 x 1000).
 const HAGER_ITERATIONS: usize = 2;
 
-/// Iterative refinement with a stale factor (modified Newton): at most this many corrections.
+/// Solves with a stale factor (modified Newton): at most this many CG steps (or refinement
+/// corrections outside [`SymSystem::solve_stale`]).
 const STALE_REFINE: usize = 12;
 /// Accept a refined solution that misses `REFINE_TOL` if it is within this (else use LU).
 const ACCEPT_TOL: f64 = 1e-10;
@@ -576,8 +577,8 @@ impl SymSystem {
     }
 
     /// Keep the last factor for the current values (a modified-Newton step): the values are
-    /// scaled with the last equilibration and solves refine against them with the old factor
-    /// as preconditioner. Returns false (and changes nothing) when there is no earlier factor.
+    /// scaled with the last equilibration and [`SymSystem::solve_stale`] iterates on them with
+    /// the old factor as preconditioner. Returns false (and changes nothing) when there is no earlier factor.
     pub(crate) fn refresh(&mut self) -> bool {
         if !self.has_factor {
             return false;

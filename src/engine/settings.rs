@@ -75,9 +75,10 @@ pub struct Settings {
     /// Gram matrix of the free columns; the normal form finds a defect without it. Default
     /// true.
     pub rank_check: bool,
-    /// Modified Newton: in the normal KKT form, solve later iterations with the previous
-    /// factorisation (iterative refinement against the new matrix) and refactor only when that
-    /// fails to converge in a few corrections (and after a damped step). Far from the optimum
+    /// Modified Newton: in the normal KKT form, from the third iteration on, solve with the
+    /// previous factorisation (as the preconditioner of conjugate gradients on the new
+    /// matrix) and refactor only when that fails to converge in a few steps (and after a
+    /// damped step). Far from the optimum
     /// the step is an inexact Newton step, to a relative residual of `1e-4` times the
     /// stationarity, at most `min(1e-4, 0.1 / cond)`; the last iterations are solved to
     /// round-off, so the optimum is the same and only the cost changes. Default true.

@@ -242,7 +242,7 @@ pub struct Solution {
     /// KKT tolerances met at the final iterate.
     pub(crate) optimal: bool,
     /// Constraint rows found linearly dependent on earlier rows (block name, row in block),
-    /// when the rank check ran (see [`crate::engine::Settings::rank_check_limit`]).
+    /// when the rank check ran (see [`crate::engine::Settings::rank_check`]).
     pub dependent: Vec<(String, usize)>,
     /// Kept factorisation for [`Solution::covariance`].
     pub(crate) linearization: Option<Arc<Linearization>>,
