@@ -98,35 +98,16 @@ fn nested_dissection(
         METIS_NOPTIONS, METIS_NodeND, METIS_SetDefaultOptions, idx_t,
         moptions_et_METIS_OPTION_NUMBERING, rstatus_et_METIS_OK,
     };
-    let mut degree = vec![0usize; dim + 1];
-    for j in 0..dim {
-        for &i in &row_idx[col_ptr[j]..col_ptr[j + 1]] {
-            if i != j {
-                degree[i + 1] += 1;
-                degree[j + 1] += 1;
-            }
-        }
-    }
-    for i in 0..dim {
-        degree[i + 1] += degree[i];
-    }
-    let nedges = degree[dim];
-    if nedges == 0 || nedges > idx_t::MAX as usize || dim > idx_t::MAX as usize {
+    if dim > idx_t::MAX as usize {
         return None;
     }
-    let mut next = degree.clone();
-    let mut adjncy: Vec<idx_t> = vec![0; nedges];
-    for j in 0..dim {
-        for &i in &row_idx[col_ptr[j]..col_ptr[j + 1]] {
-            if i != j {
-                adjncy[next[i]] = j as idx_t;
-                next[i] += 1;
-                adjncy[next[j]] = i as idx_t;
-                next[j] += 1;
-            }
-        }
+    let (xadj, adj) = adjacency(dim, col_ptr, row_idx);
+    let nedges = xadj[dim];
+    if nedges == 0 || nedges > idx_t::MAX as usize {
+        return None;
     }
-    let mut xadj: Vec<idx_t> = degree.iter().map(|&d| d as idx_t).collect();
+    let mut adjncy: Vec<idx_t> = adj.into_iter().map(|v| v as idx_t).collect();
+    let mut xadj: Vec<idx_t> = xadj.into_iter().map(|d| d as idx_t).collect();
     let mut nvtxs = dim as idx_t;
     let mut options: Vec<idx_t> = vec![0; METIS_NOPTIONS as usize];
     let mut perm: Vec<idx_t> = vec![0; dim];
@@ -482,11 +463,9 @@ impl SymSystem {
 
     /// Number of regularised pivots at zero-diagonal indices.
     fn regularized_zero_diagonal(&self, zero: &[bool]) -> usize {
-        let fwd: Option<Vec<usize>> = self.symbolic.perm().map(|p| p.arrays().0.to_vec());
-        self.pivots()
-            .iter()
-            .enumerate()
-            .filter(|&(k, d)| d.abs() == REG_DELTA && zero[fwd.as_ref().map_or(k, |f| f[k])])
+        self.regularized_pivots()
+            .into_iter()
+            .filter(|&i| zero[i])
             .count()
     }
 

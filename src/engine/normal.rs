@@ -272,10 +272,7 @@ impl Groups {
                     }
                 }
                 if !(q.is_finite() && q > 0.0) {
-                    let row = self.rows[self.ptr[g]];
-                    return Err(Error::Factorization(format!(
-                        "normal form: constraint row {row} is dependent in its measured variables"
-                    )));
+                    return Err(self.dependent_row(g, 0));
                 }
                 factors[self.qptr[g]] = q.sqrt();
                 let y = &mut y[..nc];
@@ -310,12 +307,7 @@ impl Groups {
                     }
                 }
             }
-            cholesky(q, n).map_err(|k| {
-                let row = self.rows[self.ptr[g] + k];
-                Error::Factorization(format!(
-                    "normal form: constraint row {row} is dependent in its measured variables"
-                ))
-            })?;
+            cholesky(q, n).map_err(|k| self.dependent_row(g, k))?;
             let y = &mut y[..n * nc];
             y.fill(0.0);
             for &(lr, lc, ji) in &self.fent[self.eptr[g]..self.eptr[g + 1]] {
@@ -348,6 +340,15 @@ impl Groups {
             }
         }
         Ok(())
+    }
+
+    /// The error for row `k` of group `g` dependent on the group's earlier rows in its
+    /// measured variables.
+    fn dependent_row(&self, g: usize, k: usize) -> Error {
+        let row = self.rows[self.ptr[g] + k];
+        Error::Factorization(format!(
+            "normal form: constraint row {row} is dependent in its measured variables"
+        ))
     }
 
     /// `rhs_f += J_f^T Q^{-1} b` (group by group).

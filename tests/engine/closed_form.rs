@@ -2,7 +2,7 @@
 //! Closed-form checks of the engine: linear projection, triangle angles, a distance constraint.
 
 use num_dual::DualNum;
-use olivar::engine::{HessianMode, KktStrategy, Problem, Settings, Status, solve};
+use olivar::engine::{HessianMode, KktStrategy, Problem, Settings, Status, VarId, solve};
 use std::f64::consts::PI;
 
 /// Sum of the block's variables equals `target`.
@@ -138,19 +138,26 @@ impl olivar::engine::Block for Distance {
     }
 }
 
+/// Measured point (3, 4) with variances 0.01 that must lie on the unit circle about the fixed
+/// origin: the problem and the point's two variables.
+fn point_and_unit_circle() -> (Problem, VarId, VarId) {
+    let mut p = Problem::new();
+    let px = p.measured("px", 3.0, 0.01);
+    let py = p.measured("py", 4.0, 0.01);
+    let cx = p.fixed("cx", 0.0);
+    let cy = p.fixed("cy", 0.0);
+    let r = p.fixed("r", 1.0);
+    p.add_block("on circle", &[px, py, cx, cy, r], Distance)
+        .unwrap();
+    (p, px, py)
+}
+
 #[test]
 fn point_projected_onto_circle() {
     // Measured point (3, 4) with equal variances, fixed centre (0,0), fixed radius 1:
     // optimum is (0.6, 0.8).
     for settings in all_strategies() {
-        let mut p = Problem::new();
-        let px = p.measured("px", 3.0, 0.01);
-        let py = p.measured("py", 4.0, 0.01);
-        let cx = p.fixed("cx", 0.0);
-        let cy = p.fixed("cy", 0.0);
-        let r = p.fixed("r", 1.0);
-        p.add_block("on circle", &[px, py, cx, cy, r], Distance)
-            .unwrap();
+        let (p, px, py) = point_and_unit_circle();
         let sol = solve(&p, &settings).unwrap();
         assert_eq!(sol.status, Status::Converged, "{settings:?}");
         assert!((sol.value(px) - 0.6).abs() < 1e-10);
@@ -171,14 +178,7 @@ fn covariance_after_an_exact_hessian_solve_is_the_projection_onto_the_tangent() 
         (false, KktStrategy::Auto),
         (true, KktStrategy::Reduced),
     ] {
-        let mut p = Problem::new();
-        let px = p.measured("px", 3.0, 0.01);
-        let py = p.measured("py", 4.0, 0.01);
-        let cx = p.fixed("cx", 0.0);
-        let cy = p.fixed("cy", 0.0);
-        let r = p.fixed("r", 1.0);
-        p.add_block("on circle", &[px, py, cx, cy, r], Distance)
-            .unwrap();
+        let (p, px, py) = point_and_unit_circle();
         let settings = Settings {
             hessian: HessianMode::Exact,
             statistics,
