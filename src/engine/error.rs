@@ -55,6 +55,17 @@ pub enum Error {
         /// Variable name.
         name: String,
     },
+    /// An entry of [`Problem::set_elimination_order`](super::Problem::set_elimination_order)'s
+    /// order is not a variable or repeats one.
+    #[error("elimination order: entry {position} (variable index {index}) {problem}")]
+    InvalidEliminationOrder {
+        /// Position in the order.
+        position: usize,
+        /// The variable index given there.
+        index: usize,
+        /// What is wrong with it.
+        problem: &'static str,
+    },
     /// A block declares zero residuals or reads no variables.
     #[error(
         "block `{block}` is empty: it must read at least one variable and return at least one residual"

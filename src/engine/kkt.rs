@@ -66,6 +66,9 @@ pub(crate) struct Structure {
     /// Transpose of the measured part of J: per measured variable, (row, jac index).
     pub(crate) mt_ptr: Vec<usize>,
     pub(crate) mt: Vec<(u32, u32)>,
+    /// The caller's elimination order of the free variables, completed (see
+    /// [`Problem::set_elimination_order`]): `free_order[k]` is the free index eliminated k-th.
+    pub(crate) free_order: Option<Vec<usize>>,
 }
 
 impl Structure {
@@ -130,7 +133,22 @@ impl Structure {
                 }
             }
         }
+        let free_order = problem.elimination_order.as_ref().map(|order| {
+            let mut placed = vec![false; free.len()];
+            let mut fwd = Vec::with_capacity(free.len());
+            for v in order {
+                if let Some(&Role::Free(f)) = roles.get(v.0)
+                    && !placed[f as usize]
+                {
+                    placed[f as usize] = true;
+                    fwd.push(f as usize);
+                }
+            }
+            fwd.extend((0..free.len()).filter(|&f| !placed[f]));
+            fwd
+        });
         Self {
+            free_order,
             roles,
             measured,
             free,
@@ -308,7 +326,10 @@ impl Kkt {
         let nf = s.free.len();
         let mut entries: Vec<(u32, u32)> = (0..nf as u32).map(|i| (i, i)).collect();
         groups.pattern(&mut entries);
-        let (sys, slots) = SymSystem::new(nf, &entries, vec![1; nf], normal_ordering(nf))?;
+        let (sys, slots) = match &s.free_order {
+            Some(fwd) => SymSystem::with_order(nf, &entries, vec![1; nf], fwd.clone())?,
+            None => SymSystem::new(nf, &entries, vec![1; nf], normal_ordering(nf))?,
+        };
         let factors = vec![0.0; groups.factors_len()];
         Ok(Self {
             form: Form::Normal,

@@ -388,8 +388,48 @@ impl SymSystem {
         ordering: Ordering,
         zero_diagonal: Option<&[bool]>,
     ) -> Result<(Self, Vec<u32>), Error> {
+        Self::build(dim, entries, signs, ordering, zero_diagonal, None)
+    }
+
+    /// [`SymSystem::new`] in the caller's elimination order `fwd` (`fwd[k]` is the index
+    /// eliminated k-th, a permutation of `0..dim`) instead of a computed one.
+    pub(crate) fn with_order(
+        dim: usize,
+        entries: &[(u32, u32)],
+        signs: Vec<i8>,
+        fwd: Vec<usize>,
+    ) -> Result<(Self, Vec<u32>), Error> {
+        let mut inv = vec![usize::MAX; dim];
+        for (k, &o) in fwd.iter().enumerate() {
+            match inv.get_mut(o) {
+                Some(slot) if *slot == usize::MAX => *slot = k,
+                _ => {
+                    return Err(Error::Factorization(format!(
+                        "elimination order: entry {k} ({o}) is out of range or repeated"
+                    )));
+                }
+            }
+        }
+        if fwd.len() != dim {
+            return Err(Error::Factorization(format!(
+                "elimination order has {} entries for a system of dimension {dim}",
+                fwd.len()
+            )));
+        }
+        Self::build(dim, entries, signs, Ordering::Amd, None, Some((fwd, inv)))
+    }
+
+    fn build(
+        dim: usize,
+        entries: &[(u32, u32)],
+        signs: Vec<i8>,
+        ordering: Ordering,
+        zero_diagonal: Option<&[bool]>,
+        given: Option<(Vec<usize>, Vec<usize>)>,
+    ) -> Result<(Self, Vec<u32>), Error> {
         let (col_ptr, row_idx, slots) = compress(dim, entries);
         let nd = match ordering {
+            _ if given.is_some() => given,
             Ordering::NestedDissection if !is_banded(&col_ptr, &row_idx) => {
                 nested_dissection(dim, &col_ptr, &row_idx)
             }

@@ -107,6 +107,8 @@ pub(crate) struct PlacedBlock {
 pub struct Problem {
     pub(crate) vars: Vec<Variable>,
     pub(crate) blocks: Vec<PlacedBlock>,
+    /// The caller's elimination order (see [`Problem::set_elimination_order`]).
+    pub(crate) elimination_order: Option<Vec<VarId>>,
 }
 
 impl Problem {
@@ -175,6 +177,39 @@ impl Problem {
     /// All variables, indexed by [`VarId`].
     pub fn variables(&self) -> &[Variable] {
         &self.vars
+    }
+
+    /// Suggest the order in which the normal matrix's factorisation eliminates the free
+    /// variables, in place of the engine's own fill-reducing ordering (AMD, or METIS nested
+    /// dissection from 20 000 free variables). For a problem that knows its geometry: a
+    /// nested dissection of a grid by its grid lines is found in linear time, where METIS
+    /// takes most of the symbolic analysis on the largest groves. Entries that are not free
+    /// variables are skipped, and free variables the order leaves out are eliminated after
+    /// it, in index order. Only the normal KKT form (see
+    /// [`KktStrategy`](super::KktStrategy)) uses it; the other forms order themselves.
+    ///
+    /// # Errors
+    /// [`Error::InvalidEliminationOrder`] for an entry that is not a variable of the problem
+    /// or repeats an earlier one.
+    pub fn set_elimination_order(&mut self, order: &[VarId]) -> Result<(), Error> {
+        let mut seen = vec![false; self.vars.len()];
+        for (position, v) in order.iter().enumerate() {
+            let problem = match seen.get_mut(v.0) {
+                None => "is not a variable of the problem",
+                Some(true) => "repeats an earlier entry",
+                Some(s) => {
+                    *s = true;
+                    continue;
+                }
+            };
+            return Err(Error::InvalidEliminationOrder {
+                position,
+                index: v.0,
+                problem,
+            });
+        }
+        self.elimination_order = Some(order.to_vec());
+        Ok(())
     }
 
     /// Number of variables.

@@ -344,6 +344,11 @@ pub fn build(
             var: z,
         });
     }
+    let order: Vec<VarId> = grid_dissection(r, t, MEASUREMENT_REACH)
+        .into_iter()
+        .flat_map(|site| tree_vars[site])
+        .collect();
+    pb.set_elimination_order(&order)?;
     Ok(GlobalProblem {
         problem: pb,
         rows: r,
@@ -352,6 +357,56 @@ pub fn build(
         is_corner,
         measurements,
     })
+}
+
+/// Regions of at most this many sites are eliminated in row-major order.
+const DISSECTION_LEAF: usize = 4;
+
+/// How far apart (in rows, in positions along a row) two trees read by one measurement can
+/// be: a cell joins two rows, and a turn angle reads three consecutive trees of a row
+/// (`alpha_n`: p_{n-2}, p_{n-1}, p_n). The normal matrix joins every two trees one
+/// measurement reads, so a separator across the rows takes one grid line of trees and one
+/// across the positions two.
+pub(crate) const MEASUREMENT_REACH: (usize, usize) = (1, 2);
+
+/// A nested dissection of the `rows x trees` grid of sites (row-major indices), in
+/// elimination order: halve the region across its longer side, order each half, then the
+/// separator between them: `reach.0` grid lines of trees across the rows, `reach.1` across
+/// the positions, enough when no measurement reads two trees further apart than that (see
+/// [`MEASUREMENT_REACH`]). Linear time where METIS on the normal matrix's graph took most of
+/// the symbolic analysis on the largest groves.
+pub(crate) fn grid_dissection(rows: usize, trees: usize, reach: (usize, usize)) -> Vec<usize> {
+    let mut order = Vec::with_capacity(rows * trees);
+    // (row range, position range, whether it is a separator, ordered as it stands).
+    let mut stack = vec![(0..rows, 0..trees, false)];
+    while let Some((r, t, separator)) = stack.pop() {
+        let (wr, wt) = (reach.0.max(1), reach.1.max(1));
+        // The smaller separator: a line across the rows has t.len() sites per grid line.
+        let rows_split = t.len() * wr <= r.len() * wt;
+        let (len, w) = if rows_split {
+            (r.len(), wr)
+        } else {
+            (t.len(), wt)
+        };
+        if separator || r.len() * t.len() <= DISSECTION_LEAF || len < w + 2 {
+            order.extend(r.flat_map(|row| t.clone().map(move |pos| row * trees + pos)));
+            continue;
+        }
+        // Children are popped in reverse: first half, second half, then the separator.
+        let m = (len - w) / 2;
+        if rows_split {
+            let s = r.start + m..r.start + m + w;
+            stack.push((s.clone(), t.clone(), true));
+            stack.push((s.end..r.end, t.clone(), false));
+            stack.push((r.start..s.start, t, false));
+        } else {
+            let s = t.start + m..t.start + m + w;
+            stack.push((r.clone(), s.clone(), true));
+            stack.push((r.clone(), s.end..t.end, false));
+            stack.push((r, t.start..s.start, false));
+        }
+    }
+    order
 }
 
 /// Positions and (optionally) covariances of every grid site from a global solution.
@@ -393,6 +448,48 @@ impl GlobalProblem {
 mod tests {
     use super::*;
     use crate::grove::corridor_obs_exact;
+
+    #[test]
+    fn grid_dissection_orders_every_site_once_and_separates_what_it_splits() {
+        for (r, t) in [(1, 1), (1, 7), (2, 2), (5, 3), (13, 40), (64, 9)] {
+            let order = grid_dissection(r, t, MEASUREMENT_REACH);
+            let mut seen = vec![false; r * t];
+            for &s in &order {
+                assert!(!seen[s], "{r} x {t}: site {s} twice");
+                seen[s] = true;
+            }
+            assert!(seen.iter().all(|&v| v), "{r} x {t}: a site left out");
+        }
+        // The last sites eliminated in a 20 x 20 grid are its first separator, the smaller
+        // one: a single tree row (20 sites), not two grid lines across the positions (40).
+        let (r, t) = (20, 20);
+        let order = grid_dissection(r, t, MEASUREMENT_REACH);
+        let last: Vec<usize> = order[order.len() - t..].to_vec();
+        let row = last[0] / t;
+        assert!(last.iter().all(|&s| s / t == row), "{last:?}");
+        // Every measurement's trees lie within the reach the separators assume.
+        for q in [
+            Quantity::Alpha,
+            Quantity::Beta,
+            Quantity::Gamma,
+            Quantity::Vartheta,
+            Quantity::Varsigma,
+            Quantity::D1,
+            Quantity::D2,
+            Quantity::Delta,
+            Quantity::Ell,
+        ] {
+            for n in 1..5 {
+                let ids = trees_of(q, 2, n);
+                for a in &ids {
+                    for b in &ids {
+                        assert!(a.row.abs_diff(b.row) <= MEASUREMENT_REACH.0);
+                        assert!(a.pos.abs_diff(b.pos) <= MEASUREMENT_REACH.1);
+                    }
+                }
+            }
+        }
+    }
 
     #[test]
     fn definitions_reproduce_corridor_geometry() {

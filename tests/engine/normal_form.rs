@@ -335,3 +335,38 @@ fn modified_newton_keeps_ill_conditioned_normal_steps_accurate() {
     assert!(sol.iterations <= 6, "{} iterations", sol.iterations);
     assert!(sol.timings.normal_condition.unwrap() > 1e9);
 }
+
+#[test]
+fn an_elimination_order_changes_the_factor_not_the_solution() {
+    let (mut p, pts) = network(true);
+    let own = solve(&p, &with(KktStrategy::Normal, false)).unwrap();
+    // Points column by column, the fixed ones and a measured variable in between (skipped);
+    // point 11 left out (eliminated last).
+    let mut order: Vec<VarId> = Vec::new();
+    for i in 0..4 {
+        for j in 0..3 {
+            let k = 4 * j + i;
+            if k != 11 {
+                order.extend([pts[k].0, pts[k].1]);
+            }
+        }
+    }
+    order.push(VarId(p.num_vars() - 1));
+    p.set_elimination_order(&order).unwrap();
+    let given = solve(&p, &with(KktStrategy::Normal, false)).unwrap();
+    assert_same(&own, &given, &pts);
+    // The factor is the given order's, not AMD's.
+    assert_ne!(own.timings.factor_nnz, given.timings.factor_nnz);
+
+    let n = p.num_vars();
+    let err = p.set_elimination_order(&[pts[1].0, VarId(n)]).unwrap_err();
+    assert!(
+        matches!(err, Error::InvalidEliminationOrder { position: 1, index, .. } if index == n),
+        "{err}"
+    );
+    let err = p
+        .set_elimination_order(&[pts[1].0, pts[2].1, pts[1].0])
+        .unwrap_err();
+    assert!(err.to_string().contains("entry 2"), "{err}");
+    assert!(err.to_string().contains("repeats"), "{err}");
+}

@@ -136,3 +136,27 @@ fn horizontal_redundancy_is_5n_plus_1_and_vertical_3n_plus_4() {
     assert!((v.q[10][0] - q[10][0]).hypot(v.q[10][1] - q[10][1]) < 1e-9);
     assert!((v.p[10][0] - p[10][0]).hypot(v.p[10][1] - p[10][1]) < 1e-9);
 }
+
+#[test]
+fn global_problem_is_ordered_by_grid_dissection() {
+    use olivar::grove::synth::{NoiseModel, initial_positions, jittered_grove, noisy_measurements};
+    use olivar::grove::{VarianceFloor, global, validate};
+    let g = jittered_grove(40, 40, 6.0, 4.0, 0.2, 3);
+    let mut ms = noisy_measurements(&g, &NoiseModel::default(), 4).unwrap();
+    validate(&mut ms, &VarianceFloor::default()).unwrap();
+    let corners = g.corners().unwrap();
+    let mut gp = global::build(&ms, &corners, &initial_positions(&ms, &corners)).unwrap();
+    let mut s = grove_engine_settings();
+    s.statistics = false;
+    let dissected = gp.solve(&s).unwrap();
+    assert!(dissected.converged(), "{:?}", dissected.status);
+    // The same problem eliminated row by row: a banded factor, and the same solution.
+    let natural: Vec<_> = gp.tree_vars.iter().flatten().copied().collect();
+    gp.problem.set_elimination_order(&natural).unwrap();
+    let banded = gp.solve(&s).unwrap();
+    for (a, b) in dissected.values.iter().zip(&banded.values) {
+        assert!((a - b).abs() < 1e-9, "{a} vs {b}");
+    }
+    let (fd, fb) = (dissected.timings.factor_nnz, banded.timings.factor_nnz);
+    assert!(10 * fd < 8 * fb, "dissected factor {fd} vs banded {fb}");
+}
