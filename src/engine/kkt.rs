@@ -104,11 +104,11 @@ impl Structure {
             let k = b.vars.len();
             let r = b.block.residuals();
             max_arity = max_arity.max(k);
-            bvars.extend(b.vars.iter().map(|v| v.0 as u32));
+            bvars.extend(problem.vars_of(b).iter().map(|v| v.0 as u32));
             var_ptr.push(bvars.len());
             row_ptr.push(row_ptr[row_ptr.len() - 1] + r);
             jac_ptr.push(jac_ptr[jac_ptr.len() - 1] + r * k);
-            for v in &b.vars {
+            for v in problem.vars_of(b) {
                 if let Role::Measured(im) = roles[v.0] {
                     mcount[im as usize + 1] += r;
                 }
@@ -648,7 +648,7 @@ mod tests {
     fn jacobian(p: &Problem, s: &Structure, x: &[f64]) -> Vec<f64> {
         let mut jac = vec![0.0; s.jac_ptr[s.num_blocks()]];
         for (bi, b) in p.blocks.iter().enumerate() {
-            let xb: Vec<f64> = b.vars.iter().map(|v| x[v.0]).collect();
+            let xb: Vec<f64> = p.vars_of(b).iter().map(|v| x[v.0]).collect();
             let mut r = vec![0.0; 2];
             b.block
                 .jacobian(&xb, &mut r, &mut jac[s.jac_ptr[bi]..s.jac_ptr[bi + 1]]);
@@ -732,7 +732,7 @@ mod tests {
                 VarKind::Free { init } | VarKind::Fixed { value: init } => init,
             }).collect();
             for (bi, b) in p.blocks.iter().enumerate() {
-                let xb: Vec<f64> = b.vars.iter().map(|v| vals[v.0]).collect();
+                let xb: Vec<f64> = p.vars_of(b).iter().map(|v| vals[v.0]).collect();
                 let mut r = vec![0.0; 2];
                 b.block.jacobian(&xb, &mut r, &mut jac[s.jac_ptr[bi]..s.jac_ptr[bi + 1]]);
             }

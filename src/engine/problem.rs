@@ -98,7 +98,8 @@ impl<B: Block> ErasedBlock for B {
 #[derive(Clone)]
 pub(crate) struct PlacedBlock {
     pub(crate) name: String,
-    pub(crate) vars: Vec<VarId>,
+    /// Its variables: a range of [`Problem`]'s flat list (see [`Problem::vars_of`]).
+    pub(crate) vars: std::ops::Range<usize>,
     pub(crate) block: Arc<dyn ErasedBlock>,
 }
 
@@ -107,6 +108,8 @@ pub(crate) struct PlacedBlock {
 pub struct Problem {
     pub(crate) vars: Vec<Variable>,
     pub(crate) blocks: Vec<PlacedBlock>,
+    /// The variables of every block, one after the other.
+    pub(crate) block_vars: Vec<VarId>,
     /// The caller's elimination order (see [`Problem::set_elimination_order`]).
     pub(crate) elimination_order: Option<Vec<VarId>>,
 }
@@ -147,8 +150,28 @@ impl Problem {
         vars: &[VarId],
         block: B,
     ) -> Result<BlockId, Error> {
-        let name = name.into();
-        if vars.is_empty() || Block::residuals(&block) == 0 {
+        self.place(name.into(), vars, Arc::new(block))
+    }
+
+    /// [`Problem::add_block`] for a block object shared by many placements: one allocation
+    /// for all of them (a million-tree grove places about 8 million blocks of nine kinds).
+    pub fn add_shared_block<B: Block>(
+        &mut self,
+        name: impl Into<String>,
+        vars: &[VarId],
+        block: &Arc<B>,
+    ) -> Result<BlockId, Error> {
+        let block: Arc<dyn ErasedBlock> = block.clone();
+        self.place(name.into(), vars, block)
+    }
+
+    fn place(
+        &mut self,
+        name: String,
+        vars: &[VarId],
+        block: Arc<dyn ErasedBlock>,
+    ) -> Result<BlockId, Error> {
+        if vars.is_empty() || block.residuals() == 0 {
             return Err(Error::EmptyBlock { block: name });
         }
         for (k, v) in vars.iter().enumerate() {
@@ -166,12 +189,19 @@ impl Problem {
                 });
             }
         }
+        let start = self.block_vars.len();
+        self.block_vars.extend_from_slice(vars);
         self.blocks.push(PlacedBlock {
             name,
-            vars: vars.to_vec(),
-            block: Arc::new(block),
+            vars: start..self.block_vars.len(),
+            block,
         });
         Ok(BlockId(self.blocks.len() - 1))
+    }
+
+    /// The variables a placed block reads.
+    pub(crate) fn vars_of(&self, b: &PlacedBlock) -> &[VarId] {
+        &self.block_vars[b.vars.clone()]
     }
 
     /// All variables, indexed by [`VarId`].
@@ -234,14 +264,14 @@ impl Problem {
 
     /// Variables read by a block.
     pub fn block_vars(&self, id: BlockId) -> Option<&[VarId]> {
-        self.blocks.get(id.0).map(|b| b.vars.as_slice())
+        self.blocks.get(id.0).map(|b| self.vars_of(b))
     }
 
     /// Evaluate a block's residuals at the given full variable vector (f64).
     pub fn eval_block(&self, id: BlockId, values: &[f64]) -> Option<Vec<f64>> {
         let b = self.blocks.get(id.0)?;
-        let x: Vec<f64> = b
-            .vars
+        let x: Vec<f64> = self
+            .vars_of(b)
             .iter()
             .map(|v| values.get(v.0).copied())
             .collect::<Option<_>>()?;

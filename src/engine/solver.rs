@@ -73,7 +73,7 @@ fn validate(problem: &Problem) -> Result<(), Error> {
                 block: b.name.clone(),
             });
         }
-        for v in &b.vars {
+        for v in problem.vars_of(b) {
             if v.0 >= problem.vars.len() {
                 return Err(Error::UnknownVariable {
                     block: b.name.clone(),

@@ -29,7 +29,7 @@ pub(crate) fn solve(problem: &Problem, iters: usize) -> (Vec<f64>, f64) {
             .blocks
             .iter()
             .flat_map(|b| {
-                let xs: Vec<f64> = b.vars.iter().map(|v| x[v.0]).collect();
+                let xs: Vec<f64> = problem.vars_of(b).iter().map(|v| x[v.0]).collect();
                 let mut out = vec![0.0; b.block.residuals()];
                 b.block.eval_f64(&xs, &mut out);
                 out
@@ -51,8 +51,8 @@ pub(crate) fn solve(problem: &Problem, iters: usize) -> (Vec<f64>, f64) {
         let mut row = 0;
         for b in &problem.blocks {
             let r = b.block.residuals();
-            let xs: Vec<f64> = b.vars.iter().map(|v| x[v.0]).collect();
-            for (a, v) in b.vars.iter().enumerate() {
+            let xs: Vec<f64> = problem.vars_of(b).iter().map(|v| x[v.0]).collect();
+            for (a, v) in problem.vars_of(b).iter().enumerate() {
                 let k = col[v.0];
                 if k == usize::MAX {
                     continue;

@@ -88,7 +88,7 @@ impl MeasurementRef {
 
 /// The geometry of one quantity: points are numbered within the block; angles are from
 /// vector `a1 - a0` to vector `b1 - b0`, distances `|b - a|`.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 enum Geom {
     Angle { a0: u8, a1: u8, b0: u8, b1: u8 },
     Dist { a: u8, b: u8 },
@@ -327,6 +327,8 @@ pub fn build(
     let all = each_measurement(ms);
     let mut measurements = Vec::with_capacity(all.len());
     let mut vars = Vec::with_capacity(7);
+    // One block object per geometry (a handful), shared by every measurement of it.
+    let mut shared: Vec<(Geom, std::sync::Arc<QuantityBlock>)> = Vec::new();
     for (j, n, q, o) in all {
         let name = format!("{}[{j}][{n}]", q.name());
         let z = pb.measured(name.clone(), o.mean, o.var);
@@ -336,7 +338,14 @@ pub fn build(
         for id in &trees {
             vars.extend(tree_vars[id.row * t + id.pos]);
         }
-        pb.add_block(name, &vars, QuantityBlock { geom })?;
+        let block = match shared.iter().find(|(g, _)| *g == geom) {
+            Some((_, b)) => b,
+            None => {
+                shared.push((geom, std::sync::Arc::new(QuantityBlock { geom })));
+                &shared[shared.len() - 1].1
+            }
+        };
+        pb.add_shared_block(name, &vars, block)?;
         measurements.push(MeasurementRef {
             corridor: j,
             cell: n,

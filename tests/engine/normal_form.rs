@@ -370,3 +370,42 @@ fn an_elimination_order_changes_the_factor_not_the_solution() {
     assert!(err.to_string().contains("entry 2"), "{err}");
     assert!(err.to_string().contains("repeats"), "{err}");
 }
+
+#[test]
+fn a_shared_block_object_solves_as_separate_ones() {
+    // A point located from two fixed ones by two measured distances.
+    let build = |shared: bool| {
+        let mut p = Problem::new();
+        let a = [p.fixed("ax", 0.0), p.fixed("ay", 0.0)];
+        let b = [p.free("bx", 1.8), p.free("by", 0.2)];
+        let c = [p.fixed("cx", 3.0), p.fixed("cy", 2.5)];
+        let d1 = p.measured("d1", 2.07, 1e-4);
+        let d2 = p.measured("d2", 2.23, 4e-4);
+        let one = std::sync::Arc::new(Dist);
+        for (name, u, v, d) in [("ab", a, b, d1), ("bc", b, c, d2)] {
+            let vars = [u[0], u[1], v[0], v[1], d];
+            if shared {
+                p.add_shared_block(name, &vars, &one).unwrap();
+            } else {
+                p.add_block(name, &vars, Dist).unwrap();
+            }
+        }
+        (p, vec![(b[0], b[1])])
+    };
+    let ((own, pts), (shared, _)) = (build(false), build(true));
+    assert_eq!(
+        shared.block_vars(olivar::engine::BlockId(1)),
+        own.block_vars(olivar::engine::BlockId(1))
+    );
+    let s = Settings::default();
+    let (a, b) = (solve(&own, &s).unwrap(), solve(&shared, &s).unwrap());
+    assert_eq!(a.status, Status::Converged);
+    assert_eq!(a.values, b.values);
+    // Two distances, two unknowns: both met exactly.
+    let (bx, by) = (a.values[pts[0].0.0], a.values[pts[0].1.0]);
+    assert!((bx.hypot(by) - 2.07).abs() < 1e-9, "{bx} {by}");
+    assert!(
+        ((3.0 - bx).hypot(2.5 - by) - 2.23).abs() < 1e-9,
+        "{bx} {by}"
+    );
+}
