@@ -157,6 +157,27 @@ fn edit_distance(a: &str, b: &str) -> usize {
     prev[b.len()]
 }
 
+/// The candidate closest to `name` for "did you mean" hints: one differing only in case, else
+/// the closest by edit distance (at most 2 edits, and fewer than the name's length; the first
+/// of equally close candidates).
+pub fn closest_name<'c>(
+    name: &str,
+    candidates: impl IntoIterator<Item = &'c str>,
+) -> Option<&'c str> {
+    let mut best: Option<(usize, &str)> = None;
+    for cand in candidates {
+        // A difference of case only (`n` for `N`) is the best hint, whatever the length.
+        if cand != name && cand.eq_ignore_ascii_case(name) {
+            return Some(cand);
+        }
+        let d = edit_distance(name, cand);
+        if d <= 2 && d < name.len().max(1) && best.is_none_or(|(bd, _)| d < bd) {
+            best = Some((d, cand));
+        }
+    }
+    best.map(|(_, c)| c)
+}
+
 pub(crate) struct Checker<'a> {
     pub(crate) symbols: HashMap<String, Sym>,
     pub(crate) model: &'a CheckedModel,
@@ -178,20 +199,16 @@ impl Checker<'_> {
     }
 
     fn suggest(&self, name: &str) -> Option<String> {
-        let mut best: Option<(usize, &str)> = None;
-        let names = self
+        // Sorted, so that a tie between equally close names resolves the same way every run.
+        let mut names: Vec<&str> = self
             .symbols
             .keys()
             .map(String::as_str)
             .chain(FUNCTIONS.iter().map(|f| f.0))
-            .chain(["pi"]);
-        for cand in names {
-            let d = edit_distance(name, cand);
-            if d <= 2 && d < name.len().max(1) && best.is_none_or(|(bd, _)| d < bd) {
-                best = Some((d, cand));
-            }
-        }
-        best.map(|(_, c)| format!("did you mean `{c}`?"))
+            .chain(["pi"])
+            .collect();
+        names.sort_unstable();
+        closest_name(name, names).map(|c| format!("did you mean `{c}`?"))
     }
 
     fn unknown_name(&mut self, id: &Ident) {

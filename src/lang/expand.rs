@@ -136,7 +136,7 @@ impl Program {
 }
 
 /// Largest number of instances one family or case may have.
-const MAX_INSTANCES: i64 = 10_000_000;
+pub const MAX_INSTANCES: i64 = 10_000_000;
 /// Deepest let recursion followed.
 const MAX_LET_DEPTH: usize = 400;
 

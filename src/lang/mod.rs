@@ -21,11 +21,11 @@ pub use ast::{
     BinOp, Case, Expr, ExprKind, FamilyDecl, Ident, IndexPat, Item, Kind, Model, ParamDecl, Range,
     Role, Unit,
 };
-pub use check::{CheckedModel, ConstraintFamily, Dim, LetFamily, Ty, check};
+pub use check::{CheckedModel, ConstraintFamily, Dim, LetFamily, Ty, check, closest_name};
 pub use diag::{Diagnostic, Source, Span, render_plain, render_with};
 pub use expand::{
-    FamilyValues, Formulation, Inputs, Instance, Output, OutputRole, ProgConstraintFamily, ProgVar,
-    Program, VarRole, expand,
+    FamilyValues, Formulation, Inputs, Instance, MAX_INSTANCES, Output, OutputRole,
+    ProgConstraintFamily, ProgVar, Program, VarRole, expand,
 };
 pub use graph::{Graph, Node, Op, apply, is_binary, wrap_offset};
 pub use lexer::{Tok, Token, lex};

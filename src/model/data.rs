@@ -6,7 +6,7 @@ use std::collections::HashMap;
 use serde_json::Value;
 
 use super::Error;
-use crate::lang::{CheckedModel, FamilyValues, Inputs, Kind, Role};
+use crate::lang::{CheckedModel, FamilyValues, Inputs, Kind, MAX_INSTANCES, Role};
 
 const SECTIONS: &[(&str, Role)] = &[
     ("measured", Role::Measured),
@@ -53,7 +53,24 @@ pub fn parse_data(
         }
     }
     for (k, v) in params {
+        if !model.params.iter().any(|d| d.name.name == *k) {
+            return Err(unknown_param_given(model, k));
+        }
         inputs.params.insert(k.clone(), *v);
+    }
+    // Every value must respect its declared minimum before anything is sized from it.
+    for d in &model.params {
+        if let Some(&value) = inputs.params.get(&d.name.name)
+            && value < d.min
+        {
+            let (line, _) = model.source.line_col(d.name.span.offset);
+            return Err(Error::ParamBelowMinimum {
+                name: d.name.name.clone(),
+                value,
+                min: d.min,
+                declared: format!("{}:{line}", model.source.name),
+            });
+        }
     }
     for &(section, role) in SECTIONS {
         let Some(sec) = root.get(section) else {
@@ -152,7 +169,32 @@ fn index_text(indexed: bool, lo: i64, flat: usize, rows: usize) -> String {
     }
 }
 
-/// First index and instance count of a family for the given parameters.
+/// The error for a parameter given to a model that does not declare it, with the closest
+/// declared name as a hint.
+pub fn unknown_param_given(model: &CheckedModel, name: &str) -> Error {
+    let suggestion =
+        crate::lang::closest_name(name, model.params.iter().map(|p| p.name.name.as_str()))
+            .map(str::to_string);
+    Error::UnknownParamGiven {
+        name: name.into(),
+        file: model.source.name.clone(),
+        suggestion,
+    }
+}
+
+fn param_text(params: &HashMap<String, i64>) -> String {
+    let mut v: Vec<_> = params.iter().collect();
+    v.sort();
+    let t: Vec<String> = v.iter().map(|(k, v)| format!("{k} = {v}")).collect();
+    if t.is_empty() {
+        "no parameters".into()
+    } else {
+        t.join(", ")
+    }
+}
+
+/// First index and instance count of a family for the given parameters, with checked
+/// arithmetic and at most [`MAX_INSTANCES`] instances (so that nothing huge is allocated).
 fn family_extent(
     model: &CheckedModel,
     name: &str,
@@ -167,18 +209,75 @@ fn family_extent(
     let Some(r) = &fam.range else {
         return Ok((0, 1));
     };
-    let lo = int_value(&r.lo, params).ok_or_else(|| Error::MissingParams(name.into()))?;
-    let hi = int_value(&r.hi, params).ok_or_else(|| Error::MissingParams(name.into()))?;
-    let hi = if r.inclusive { hi } else { hi - 1 };
-    Ok((lo, if hi >= lo { (hi - lo + 1) as usize } else { 0 }))
+    let range = model
+        .source
+        .text
+        .get(r.span.offset..r.span.offset + r.span.len)
+        .unwrap_or("?")
+        .to_string();
+    let bound = |e: &crate::lang::Expr| {
+        int_value(e, params).map_err(|err| match err {
+            IntError::Missing(param) => Error::MissingParams {
+                family: name.into(),
+                range: range.clone(),
+                param,
+            },
+            IntError::Overflow => Error::RangeOverflow {
+                family: name.into(),
+                range: range.clone(),
+                params: param_text(params),
+            },
+        })
+    };
+    let lo = bound(&r.lo)?;
+    let hi = bound(&r.hi)?;
+    // An exclusive range ending at i64::MIN is empty.
+    let last = if r.inclusive {
+        Some(hi)
+    } else {
+        hi.checked_sub(1)
+    };
+    let count = match last {
+        Some(h) if h >= lo => i128::from(h) - i128::from(lo) + 1,
+        _ => 0,
+    };
+    if count > i128::from(MAX_INSTANCES) {
+        return Err(Error::TooManyInstances {
+            family: name.into(),
+            range,
+            lo,
+            hi: last.unwrap_or(hi),
+            count,
+            max: MAX_INSTANCES,
+            params: param_text(params),
+        });
+    }
+    Ok((lo, count as usize))
 }
 
-fn int_value(e: &crate::lang::Expr, params: &HashMap<String, i64>) -> Option<i64> {
+enum IntError {
+    /// The expression reads a parameter without a value.
+    Missing(String),
+    /// The arithmetic overflows i64.
+    Overflow,
+}
+
+fn int_value(e: &crate::lang::Expr, params: &HashMap<String, i64>) -> Result<i64, IntError> {
     use crate::lang::{BinOp, ExprKind};
     match &e.kind {
-        ExprKind::Num { value, .. } => Some(*value as i64),
-        ExprKind::Name(id) => params.get(&id.name).copied(),
-        ExprKind::Neg(a) => int_value(a, params)?.checked_neg(),
+        ExprKind::Num { value, .. } => {
+            if value.abs() > 1e15 {
+                return Err(IntError::Overflow);
+            }
+            Ok(*value as i64)
+        }
+        ExprKind::Name(id) => params
+            .get(&id.name)
+            .copied()
+            .ok_or_else(|| IntError::Missing(id.name.clone())),
+        ExprKind::Neg(a) => int_value(a, params)?
+            .checked_neg()
+            .ok_or(IntError::Overflow),
         ExprKind::Bin(op, a, b) => {
             let (x, y) = (int_value(a, params)?, int_value(b, params)?);
             match op {
@@ -186,8 +285,10 @@ fn int_value(e: &crate::lang::Expr, params: &HashMap<String, i64>) -> Option<i64
                 BinOp::Sub => x.checked_sub(y),
                 _ => x.checked_mul(y),
             }
+            .ok_or(IntError::Overflow)
         }
-        _ => None,
+        // The checker admits only the forms above in a range.
+        _ => Err(IntError::Overflow),
     }
 }
 
@@ -258,8 +359,8 @@ fn flatten(
     rows: usize,
     what: &str,
 ) -> Result<Vec<f64>, Error> {
-    let mut out = Vec::with_capacity(count * rows);
     if !indexed {
+        let mut out = Vec::with_capacity(rows);
         one(name, v, "", rows, what, &mut out)?;
         return Ok(out);
     }
@@ -279,6 +380,8 @@ fn flatten(
             first: lo,
         });
     }
+    // Sized only now that the array is known to hold `count` entries.
+    let mut out = Vec::with_capacity(count * rows);
     for (k, x) in a.iter().enumerate() {
         one(
             name,

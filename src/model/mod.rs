@@ -65,13 +65,76 @@ pub enum Error {
         /// The section it appears in.
         section: String,
     },
-    /// Parameters needed to size a family are missing.
-    #[error("data file: cannot size `{0}`: its range needs parameters that have no value")]
-    MissingParams(String),
+    /// A parameter needed to size a family has no value.
+    #[error(
+        "data file: cannot size `{family}[{range}]`: parameter `{param}` has no value (give it in \"params\" or with --param {param}=...)"
+    )]
+    MissingParams {
+        /// Family.
+        family: String,
+        /// Its declared range, as written.
+        range: String,
+        /// The parameter without a value.
+        param: String,
+    },
+    /// A parameter value below the minimum the model declares for it.
+    #[error(
+        "parameter `{name}` = {value} is below its declared minimum {min} ({declared}: `param {name} >= {min}`)"
+    )]
+    ParamBelowMinimum {
+        /// Parameter.
+        name: String,
+        /// The value given.
+        value: i64,
+        /// Its declared minimum.
+        min: i64,
+        /// Where it is declared (`file:line`).
+        declared: String,
+    },
+    /// A parameter given (e.g. with `--param`) that the model does not declare.
+    #[error("the model {file} has no parameter `{name}`{}", did_you_mean(.suggestion))]
+    UnknownParamGiven {
+        /// The name given.
+        name: String,
+        /// The model file.
+        file: String,
+        /// A declared parameter with a similar name.
+        suggestion: Option<String>,
+    },
+    /// A family's index range overflows 64-bit integers for the given parameters.
+    #[error("data file: the range of `{family}[{range}]` overflows 64-bit integers with {params}")]
+    RangeOverflow {
+        /// Family.
+        family: String,
+        /// Its declared range, as written.
+        range: String,
+        /// The parameter values, `N = ...`.
+        params: String,
+    },
+    /// A family with more instances than a model may have.
+    #[error(
+        "data file: `{family}[{range}]` would have {count} instances (indices {lo}..={hi}) with {params}; a family may have at most {max}"
+    )]
+    TooManyInstances {
+        /// Family.
+        family: String,
+        /// Its declared range, as written.
+        range: String,
+        /// First index.
+        lo: i64,
+        /// Last index.
+        hi: i64,
+        /// Instances it would have.
+        count: i128,
+        /// The largest instance count allowed.
+        max: i64,
+        /// The parameter values, `N = ...`.
+        params: String,
+    },
     /// An array of the wrong length.
     #[error(
         "data file: `{family}` {what} has {found} entries, but the model needs {expected} (indices {first}..={})",
-        *first + *expected as i64 - 1
+        i128::from(*first) + *expected as i128 - 1
     )]
     WrongLength {
         /// Family.
@@ -113,6 +176,12 @@ pub enum Error {
         /// Its residual.
         residual: f64,
     },
+}
+
+fn did_you_mean(s: &Option<String>) -> String {
+    s.as_ref()
+        .map(|c| format!("; did you mean `{c}`?"))
+        .unwrap_or_default()
 }
 
 /// A model instantiated onto the engine.

@@ -134,7 +134,10 @@ fn missing_params_and_bad_params_are_reported() {
     let mut j = good();
     j["params"] = serde_json::json!({});
     let e = run(&j.to_string()).err().unwrap();
-    assert!(matches!(&e, Error::MissingParams(f) if f == "alpha"), "{e}");
+    assert!(
+        matches!(&e, Error::MissingParams { family, param, .. } if family == "alpha" && param == "N"),
+        "{e}"
+    );
     let mut j = good();
     j["params"]["N"] = serde_json::json!(1.5);
     assert!(matches!(run(&j.to_string()), Err(Error::BadParam { name, .. }) if name == "N"));
@@ -143,9 +146,13 @@ fn missing_params_and_bad_params_are_reported() {
     j["measured"]["alpha"]["values"] = serde_json::json!([]);
     j["measured"]["x"]["values"] = serde_json::json!([[0, 0]]);
     j["measured"]["x"]["variances"] = serde_json::json!([1.0]);
+    // Below the declared minimum (`param N` means N >= 1): rejected before any sizing.
     let e = run(&j.to_string()).err().unwrap();
-    let text = e.to_string();
-    assert!(matches!(e, Error::Lang(_)), "{text}");
+    assert!(
+        matches!(&e, Error::ParamBelowMinimum { name, value: 0, min: 1, .. } if name == "N"),
+        "{e}"
+    );
+    assert!(e.to_string().contains("test.lsq:1"), "{e}");
 }
 
 #[test]
@@ -162,4 +169,125 @@ fn a_constant_constraint_that_fails_is_named() {
         matches!(&e, Error::ConstantConstraint { name, residual } if name == "k" && *residual == 1.0),
         "{e}"
     );
+}
+
+fn trellis(params: &str) -> Result<model::Instance, Error> {
+    let src = Source::new(
+        "models/vineyard_trellis.lsq",
+        std::fs::read_to_string("models/vineyard_trellis.lsq").unwrap(),
+    );
+    let json = format!(
+        r#"{{"params":{{"M":{params}}},"measured":{{"P":{{"values":[[0,0]],"variance":1e-4}}}}}}"#
+    );
+    model::instantiate_files(&src, &json, &HashMap::new(), Formulation::Lifted)
+}
+
+#[test]
+fn huge_params_are_errors_not_overflows_or_huge_allocations() {
+    // i64::MAX used to overflow `hi - lo + 1` (a panic in debug builds).
+    let e = trellis("9223372036854775807").err().unwrap();
+    assert!(
+        matches!(&e, Error::TooManyInstances { family, lo: 0, hi: i64::MAX, .. } if family == "P"),
+        "{e}"
+    );
+    let text = e.to_string();
+    assert!(
+        text.contains("`P[0..=M]`") && text.contains("M = 9223372036854775807"),
+        "{text}"
+    );
+    assert!(text.contains("at most 10000000"), "{text}");
+    // 10^12 used to abort allocating 16 TB before the array's length was compared.
+    let e = trellis("1000000000000").err().unwrap();
+    assert!(
+        matches!(
+            &e,
+            Error::TooManyInstances {
+                count: 1_000_000_000_001,
+                ..
+            }
+        ),
+        "{e}"
+    );
+    // Just above the limit; and just below it, the short array is a length error (nothing
+    // sized from M before the comparison).
+    let e = trellis("10000000").err().unwrap();
+    assert!(matches!(&e, Error::TooManyInstances { .. }), "{e}");
+    let e = trellis("9999999").err().unwrap();
+    assert!(
+        matches!(&e, Error::WrongLength { family, expected: 10_000_000, found: 1, .. } if family == "P"),
+        "{e}"
+    );
+}
+
+#[test]
+fn params_below_their_minimum_are_named_with_the_declaration() {
+    for v in ["-9223372036854775808", "0", "-3"] {
+        let e = trellis(v).err().unwrap();
+        assert!(
+            matches!(&e, Error::ParamBelowMinimum { name, min: 1, .. } if name == "M"),
+            "{e}"
+        );
+        let text = e.to_string();
+        assert!(
+            text.contains(&format!("`M` = {v}"))
+                && text.contains("models/vineyard_trellis.lsq:9")
+                && text.contains("param M >= 1"),
+            "{text}"
+        );
+    }
+    // A --param override is checked the same way.
+    let src = Source::new("test.lsq", MODEL);
+    let p: HashMap<String, i64> = [("N".to_string(), -1)].into();
+    let e = model::instantiate_files(&src, &good().to_string(), &p, Formulation::Lifted)
+        .err()
+        .unwrap();
+    assert!(
+        matches!(&e, Error::ParamBelowMinimum { name, value: -1, .. } if name == "N"),
+        "{e}"
+    );
+}
+
+#[test]
+fn range_overflow_and_missing_params_name_the_family_and_the_parameter() {
+    let src = Source::new(
+        "big.lsq",
+        "param N\nmeasured x[0..=2*N] : length\nconstraint c: x[0] = 1 m\n",
+    );
+    let json = r#"{"params": {"N": 9223372036854775807}, "measured": {"x": {"values": [1], "variance": 1}}}"#;
+    let e = model::instantiate_files(&src, json, &HashMap::new(), Formulation::Lifted)
+        .err()
+        .unwrap();
+    assert!(
+        matches!(&e, Error::RangeOverflow { family, range, .. } if family == "x" && range == "0..=2*N"),
+        "{e}"
+    );
+    assert!(e.to_string().contains("N = 9223372036854775807"), "{e}");
+    let json = r#"{"measured": {"x": {"values": [1], "variance": 1}}}"#;
+    let e = model::instantiate_files(&src, json, &HashMap::new(), Formulation::Lifted)
+        .err()
+        .unwrap();
+    assert!(
+        matches!(&e, Error::MissingParams { family, param, .. } if family == "x" && param == "N"),
+        "{e}"
+    );
+    assert!(e.to_string().contains("--param N="), "{e}");
+}
+
+#[test]
+fn an_unknown_override_is_named_with_a_hint() {
+    let src = Source::new("test.lsq", MODEL);
+    for (given, hint) in [("X", None), ("n", Some("N"))] {
+        let p: HashMap<String, i64> = [(given.to_string(), 3)].into();
+        let e = model::instantiate_files(&src, &good().to_string(), &p, Formulation::Lifted)
+            .err()
+            .unwrap();
+        assert!(
+            matches!(&e, Error::UnknownParamGiven { name, suggestion, .. } if name == given && suggestion.as_deref() == hint),
+            "{e}"
+        );
+        assert!(
+            e.to_string().contains(&format!("no parameter `{given}`")),
+            "{e}"
+        );
+    }
 }
