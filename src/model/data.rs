@@ -23,7 +23,7 @@ pub fn parse_data(
     json: &str,
     params: &HashMap<String, i64>,
 ) -> Result<Inputs, Error> {
-    let root: Value = serde_json::from_str(json).map_err(|e| Error::Json(e.to_string()))?;
+    let root = read_json(model, json, params)?;
     let Value::Object(root) = root else {
         return Err(Error::Json("the data file must hold a JSON object".into()));
     };
@@ -154,6 +154,122 @@ pub fn parse_data(
         }
     }
     Ok(inputs)
+}
+
+/// Parse the JSON text; a syntax error inside a family's entry is reported with the family and
+/// index (and the JSON path, line and column), not by line and column only.
+fn read_json(
+    model: &CheckedModel,
+    json: &str,
+    params: &HashMap<String, i64>,
+) -> Result<Value, Error> {
+    let mut de = serde_json::Deserializer::from_str(json);
+    let err = match serde_path_to_error::deserialize::<_, Value>(&mut de) {
+        Ok(v) => match de.end() {
+            Ok(()) => return Ok(v),
+            Err(e) => return Err(Error::Json(e.to_string())),
+        },
+        Err(e) => e,
+    };
+    let path = err.path().clone();
+    let inner = err.into_inner();
+    let (line, column) = (inner.line(), inner.column());
+    let text = inner.to_string();
+    let mut reason = text
+        .strip_suffix(&format!(" at line {line} column {column}"))
+        .unwrap_or(&text)
+        .to_string();
+    // The token where parsing stopped (serde_json's column is 1-based and points at it or just
+    // past it).
+    let rest = json
+        .lines()
+        .nth(line.saturating_sub(1))
+        .and_then(|l| l.get(column.saturating_sub(1)..))
+        .unwrap_or("");
+    let bare = ["NaN", "Infinity", "-Infinity", "inf", "-inf", "nan"];
+    if reason.starts_with("number out of range") {
+        reason = "number out of range: not representable as a finite 64-bit float (values must be finite)".into();
+    } else if bare
+        .iter()
+        .any(|b| rest.starts_with(b) || rest.get(1..).is_some_and(|r| r.starts_with(b)))
+    {
+        reason =
+            format!("{reason}: JSON has no NaN or Infinity, and values must be finite numbers");
+    }
+    use serde_path_to_error::Segment;
+    let segs: Vec<&Segment> = path.iter().collect();
+    let key = |i: usize| match segs.get(i) {
+        Some(Segment::Map { key }) => Some(key.as_str()),
+        _ => None,
+    };
+    let seq = |i: usize| match segs.get(i) {
+        Some(Segment::Seq { index }) => Some(*index),
+        _ => None,
+    };
+    let located = (|| {
+        let section = key(0)?;
+        let role = SECTIONS.iter().find(|s| s.0 == section)?.1;
+        let family = key(1)?;
+        let fam = model.family(family)?;
+        let (what, at) = if role == Role::Measured {
+            (key(2)?.to_string(), 3)
+        } else {
+            ("values".to_string(), 2)
+        };
+        let rows = if fam.kind == Kind::Point { 2 } else { 1 };
+        let (entry, comp) = match &fam.range {
+            Some(_) if what != "variance" => (seq(at), seq(at + 1)),
+            _ => (None, seq(at)),
+        };
+        let comp = match (rows, comp) {
+            (2, Some(0)) => ".x",
+            (2, Some(1)) => ".y",
+            _ => "",
+        };
+        let index = match (&fam.range, entry) {
+            (Some(r), Some(k)) => match int_value(&r.lo, &lenient_params(json, params)) {
+                Ok(lo) => format!("[{}]{comp}", i128::from(lo) + k as i128),
+                Err(_) => format!("[entry {k}]{comp}"),
+            },
+            _ => comp.to_string(),
+        };
+        Some((family.to_string(), index, section.to_string(), what))
+    })();
+    match located {
+        Some((family, index, section, what)) => Err(Error::BadNumber {
+            family,
+            index,
+            section,
+            path: path.to_string(),
+            reason: format!("{what}: {reason}"),
+            line,
+            column,
+        }),
+        None => Err(Error::Json(format!("{text} (at {path})"))),
+    }
+}
+
+/// The file's integer params (overridden by `params`) read from a document that does not
+/// fully parse: the other sections are skipped unconverted, so a number out of f64 range
+/// elsewhere does not stop it (a bare `NaN` does: then only `params` are returned).
+fn lenient_params(json: &str, params: &HashMap<String, i64>) -> HashMap<String, i64> {
+    // Unknown fields of a derived struct are skipped with `IgnoredAny`, which scans numbers
+    // without converting them.
+    #[derive(serde::Deserialize)]
+    struct Params {
+        #[serde(default)]
+        params: HashMap<String, Value>,
+    }
+    let mut out = HashMap::new();
+    if let Ok(p) = serde_json::from_str::<Params>(json) {
+        for (k, v) in p.params {
+            if let Some(i) = v.as_i64() {
+                out.insert(k, i);
+            }
+        }
+    }
+    out.extend(params.iter().map(|(k, v)| (k.clone(), *v)));
+    out
 }
 
 fn index_text(indexed: bool, lo: i64, flat: usize, rows: usize) -> String {

@@ -148,6 +148,28 @@ pub enum Error {
         /// First index.
         first: i64,
     },
+    /// The JSON text does not parse inside a family's entry (e.g. `1e999`, out of f64 range,
+    /// or a bare `NaN`, which JSON does not have).
+    #[error(
+        "data file: `{family}{index}`: {reason} (in \"{section}\" at {path}, line {line} column {column})"
+    )]
+    BadNumber {
+        /// Family.
+        family: String,
+        /// Index text, e.g. `[3]` or `[2].x` (empty for an unindexed family; `[entry k]` when
+        /// the first index needs parameters that could not be read).
+        index: String,
+        /// The data file's section.
+        section: String,
+        /// JSON path, e.g. `measured.x.values[1][1]`.
+        path: String,
+        /// What is wrong.
+        reason: String,
+        /// 1-based line.
+        line: usize,
+        /// 1-based column.
+        column: usize,
+    },
     /// A value that is not a finite number of the right shape.
     #[error("data file: `{family}{index}`: {reason}")]
     BadValue {

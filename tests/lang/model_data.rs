@@ -85,14 +85,67 @@ fn unknown_family_and_wrong_section_are_named() {
 
 #[test]
 fn non_finite_and_malformed_values_name_the_index() {
-    // JSON has no NaN literal; a huge exponent overflows to infinity.
+    // JSON has no NaN literal, and a huge exponent is out of f64 range: serde_json rejects
+    // both tokens while parsing, and the error still names the family and the index (and the
+    // JSON path, line and column).
     let text = good()
         .to_string()
         .replace("[[0,0],[1,1],[2,2]]", "[[0,0],[1,1e999],[2,2]]");
     assert!(text.contains("1e999"));
     let e = run(&text).err().unwrap();
-    // serde_json rejects the overflowing literal itself: a clear JSON error.
-    assert!(matches!(&e, Error::Json(_) | Error::BadValue { .. }), "{e}");
+    assert!(
+        matches!(&e, Error::BadNumber { family, index, section, path, line: 1, .. }
+            if family == "x" && index == "[1].y" && section == "measured" && path == "measured.x.values[1][1]"),
+        "{e}"
+    );
+    let msg = e.to_string();
+    assert!(
+        msg.contains("`x[1].y`") && msg.contains("out of range") && msg.contains("line 1 column"),
+        "{msg}"
+    );
+    // A bare NaN (alpha is indexed from 1: its second value is alpha[2]).
+    let text = good().to_string().replace("[0.7,0.8]", "[0.7,NaN]");
+    assert!(text.contains("NaN"));
+    let e = run(&text).err().unwrap();
+    assert!(
+        matches!(&e, Error::BadNumber { family, index, .. } if family == "alpha" && index == "[2]"),
+        "{e}"
+    );
+    assert!(e.to_string().contains("`alpha[2]`: values"), "{e}");
+    assert!(e.to_string().contains("no NaN"), "{e}");
+    // Infinity in a variance, and in an unindexed data point: the whole path is resolved.
+    let text = good()
+        .to_string()
+        .replace("[0.01,0.02]", "[0.01,-Infinity]");
+    let e = run(&text).err().unwrap();
+    assert!(
+        matches!(&e, Error::BadNumber { family, index, .. } if family == "x" && index == "[2].y"),
+        "{e}"
+    );
+    assert!(e.to_string().contains("variances"), "{e}");
+    let text = good()
+        .to_string()
+        .replace("\"target\":[1,1]", "\"target\":[1,1e400]");
+    assert!(text.contains("1e400"), "{text}");
+    let e = run(&text).err().unwrap();
+    assert!(
+        matches!(&e, Error::BadNumber { family, index, section, .. } if family == "target" && index == ".y" && section == "data"),
+        "{e}"
+    );
+    // A first index that needs a parameter: read from the file's params despite the bad number.
+    let src = Source::new(
+        "shift.lsq",
+        "param K\nmeasured z[K..=K+2] : length\nconstraint c: z[K] = 1 m\n",
+    );
+    let json =
+        r#"{"params": {"K": 5}, "measured": {"z": {"values": [1, 2, 3e999], "variance": 1}}}"#;
+    let e = model::instantiate_files(&src, json, &HashMap::new(), Formulation::Lifted)
+        .err()
+        .unwrap();
+    assert!(
+        matches!(&e, Error::BadNumber { family, index, .. } if family == "z" && index == "[7]"),
+        "{e}"
+    );
     let mut j = good();
     j["measured"]["x"]["values"][1] = serde_json::json!([1]);
     let e = run(&j.to_string()).err().unwrap();
