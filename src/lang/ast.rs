@@ -214,4 +214,7 @@ pub enum Item {
 pub struct Model {
     /// Statements in order.
     pub items: Vec<Item>,
+    /// Names of the statements that failed to parse (the name after the keyword, where there
+    /// is one), so that later phases neither call them unknown nor use their other cases.
+    pub failed: Vec<Ident>,
 }

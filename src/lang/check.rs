@@ -185,6 +185,8 @@ pub(crate) struct Checker<'a> {
     report: bool,
     pub(crate) diags: Vec<Diagnostic>,
     let_tys: Vec<Ty>,
+    /// Names of statements that failed to parse.
+    failed: &'a [Ident],
 }
 
 fn kind_error(message: String, span: Span, label: String) -> Diagnostic {
@@ -212,6 +214,10 @@ impl Checker<'_> {
     }
 
     fn unknown_name(&mut self, id: &Ident) {
+        // Declared by a statement that failed to parse: that statement's error says enough.
+        if self.failed.iter().any(|f| f.name == id.name) {
+            return;
+        }
         let help = self
             .suggest(&id.name)
             .unwrap_or_else(|| "declare it with param, measured, free, fixed, data or let".into());
@@ -782,6 +788,7 @@ pub fn check(model: &Model, source: &Source) -> (CheckedModel, Vec<Diagnostic>) 
         report: false,
         diags: Vec::new(),
         let_tys: vec![Ty::Unknown; n_lets],
+        failed: &model.failed,
     };
     // Infer let types: a few silent passes, then one that reports.
     for pass in 0..4 {

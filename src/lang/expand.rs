@@ -288,11 +288,10 @@ impl<'a> Ex<'a> {
             .filter(|&i| m.families[i].role != Role::Free)
             .chain((0..m.families.len()).filter(|&i| m.families[i].role == Role::Free))
             .collect();
+        // A family that cannot be declared (its diagnostic is recorded) is left out: its uses
+        // evaluate to nothing, and the rest of the model is still expanded for more errors.
         for fi in order {
             self.declare_family(fi);
-        }
-        if !self.diags.is_empty() {
-            return None;
         }
         for (ci, c) in m.constraints.iter().enumerate() {
             let _ = ci;
@@ -348,16 +347,21 @@ impl<'a> Ex<'a> {
                 if self.inputs.families.contains_key(&f.name.name) {
                     continue;
                 }
-                let v = self.eval(init, None)?;
+                let Some(v) = self.eval(init, None) else {
+                    continue;
+                };
+                let Some((_, fam)) = self.fams.get(f.name.name.as_str()) else {
+                    continue;
+                };
+                let nodes = match &fam.nodes[0] {
+                    Val::S(n) => vec![*n],
+                    Val::P(a, b) => vec![*a, *b],
+                    Val::Int(_) => vec![],
+                };
                 let vals: Vec<f64> = match v {
                     Val::S(n) => vec![self.g.node(n).val],
                     Val::P(a, b) => vec![self.g.node(a).val, self.g.node(b).val],
                     Val::Int(i) => vec![i as f64],
-                };
-                let nodes = match &self.fams[f.name.name.as_str()].1.nodes[0] {
-                    Val::S(n) => vec![*n],
-                    Val::P(a, b) => vec![*a, *b],
-                    Val::Int(_) => vec![],
                 };
                 for (n, v) in nodes.into_iter().zip(vals) {
                     let vi = self.g.node(n).a as usize;
@@ -442,7 +446,9 @@ impl<'a> Ex<'a> {
         // Outputs.
         let mut outputs = Vec::new();
         for f in &m.families {
-            let (_, fi) = &self.fams[f.name.name.as_str()];
+            let Some((_, fi)) = self.fams.get(f.name.name.as_str()) else {
+                continue;
+            };
             let entries = fi
                 .nodes
                 .iter()
@@ -546,7 +552,25 @@ impl<'a> Ex<'a> {
     fn range_bounds(&mut self, r: &Range) -> Option<(i64, i64)> {
         let lo = self.int(&r.lo, None)?;
         let hi = self.int(&r.hi, None)?;
-        let hi = if r.inclusive { hi } else { hi.checked_sub(1)? };
+        let hi = if r.inclusive {
+            hi
+        } else if let Some(h) = hi.checked_sub(1) {
+            h
+        } else {
+            self.diags.push(
+                Diagnostic::new(
+                    "olivar::lang::index",
+                    format!(
+                        "index range ends below the smallest integer{}",
+                        self.with_params()
+                    ),
+                    r.span,
+                    "overflows",
+                )
+                .with_help("use smaller parameter values or an inclusive range `..=`"),
+            );
+            return None;
+        };
         if hi.saturating_sub(lo) >= MAX_INSTANCES {
             self.diags.push(
                 Diagnostic::new(

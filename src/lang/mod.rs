@@ -56,20 +56,23 @@ fn attach(source: &Source, diags: Vec<Diagnostic>) -> Error {
 /// Parse and check a model. With `params`, it is also expanded for those values (with
 /// placeholder data); without, for each parameter at its minimum and a few values above, so
 /// that index-range errors, undefined lets and circular lets are reported at check time.
+///
+/// Every error is reported at once: when parsing or checking fails, the statements that
+/// parsed and checked cleanly are still expanded (the failed ones are left out, and a let with
+/// a failed case is left out whole), so that their range, circularity and duplicate-case
+/// errors join the others.
 pub fn load(source: &Source, params: Option<&HashMap<String, i64>>) -> Result<CheckedModel, Error> {
     let (model, mut diags) = parse(&source.text);
     let (checked, cdiags) = check(&model, source);
     diags.extend(cdiags);
-    if !diags.is_empty() {
-        diags.sort_by_key(|d| d.span().offset);
-        return Err(attach(source, diags));
-    }
+    let pruned = (!diags.is_empty()).then(|| clean_part(&checked, &model.failed, &diags));
+    let target = pruned.as_ref().unwrap_or(&checked);
     let samples: Vec<HashMap<String, i64>> = match params {
         Some(p) => vec![p.clone()],
         None => [0i64, 1, 2, 5]
             .iter()
             .map(|k| {
-                checked
+                target
                     .params
                     .iter()
                     .map(|p| (p.name.name.clone(), p.min.saturating_add(*k)))
@@ -82,9 +85,40 @@ pub fn load(source: &Source, params: Option<&HashMap<String, i64>>) -> Result<Ch
             params: p,
             families: HashMap::new(),
         };
-        if let Err(d) = expand(&checked, &inputs, Formulation::Inline, true) {
-            return Err(attach(source, d));
+        // The first parameter values that show errors are enough (the same error for larger
+        // values would only repeat).
+        if let Err(d) = expand(target, &inputs, Formulation::Inline, true) {
+            diags.extend(d);
+            break;
         }
     }
-    Ok(checked)
+    if diags.is_empty() {
+        Ok(checked)
+    } else {
+        diags.sort_by_key(|d| d.span().offset);
+        Err(attach(source, diags))
+    }
+}
+
+/// The part of a checked model that has no diagnostic: families, let families and constraint
+/// cases whose statement contains none of `diags`' primary spans. A let family goes whole if
+/// any of its cases failed to check or to parse (its other cases alone would report its
+/// indices as undefined).
+fn clean_part(checked: &CheckedModel, failed: &[Ident], diags: &[Diagnostic]) -> CheckedModel {
+    let bad = |span: Span| {
+        diags.iter().any(|d| {
+            let at = d.span().offset;
+            at >= span.offset && at < span.offset + span.len.max(1)
+        })
+    };
+    let parse_failed = |name: &str| failed.iter().any(|f| f.name == name);
+    let mut out = checked.clone();
+    out.families.retain(|f| !bad(f.span));
+    out.lets
+        .retain(|l| !parse_failed(&l.name) && !l.cases.iter().any(|c| bad(c.span)));
+    for c in &mut out.constraints {
+        c.cases.retain(|case| !bad(case.span));
+    }
+    out.constraints.retain(|c| !c.cases.is_empty());
+    out
 }

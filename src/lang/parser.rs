@@ -42,6 +42,16 @@ pub fn parse(src: &str) -> (Model, Vec<Diagnostic>) {
             Ok(()) => {}
             Err(d) => {
                 p.diags.push(*d);
+                if let (true, Tok::Ident(name)) = (
+                    Parser::is_keyword(&p.tokens[start].tok),
+                    &p.tokens[(start + 1).min(p.tokens.len() - 1)].tok,
+                ) && !KEYWORDS.contains(&name.as_str())
+                {
+                    model.failed.push(Ident {
+                        name: name.clone(),
+                        span: p.tokens[start + 1].span,
+                    });
+                }
                 p.recover(start);
             }
         }

@@ -165,3 +165,30 @@ fn every_model_file_checks_and_expands() {
         }
     }
 }
+
+#[test]
+fn every_error_class_is_reported_in_one_run() {
+    let src = source(Path::new("tests/lang/err/every_class.lsq"));
+    let Err(lang::Error::Diagnostics { diagnostics, .. }) = lang::load(&src, None) else {
+        panic!("expected errors");
+    };
+    let found: Vec<(&str, usize)> = diagnostics
+        .iter()
+        .map(|d| (d.code_str(), src.line_col(d.span().offset).0))
+        .collect();
+    // Parse and check errors (lines 13-16) and expansion errors of the clean statements:
+    // circular let (10), duplicate let case (12), index out of range (17), undefined let
+    // index (19), duplicate constraint case (21).
+    let expected = [
+        ("olivar::lang::circular", 10),
+        ("olivar::lang::duplicate", 12),
+        ("olivar::lang::syntax", 13),
+        ("olivar::lang::unknown-name", 14),
+        ("olivar::lang::arity", 15),
+        ("olivar::lang::kind", 16),
+        ("olivar::lang::index", 17),
+        ("olivar::lang::index", 19),
+        ("olivar::lang::duplicate", 21),
+    ];
+    assert_eq!(found, expected, "{}", lang::render_plain(&diagnostics));
+}
