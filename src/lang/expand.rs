@@ -137,8 +137,6 @@ impl Program {
 
 /// Largest number of instances one family or case may have.
 pub const MAX_INSTANCES: i64 = 10_000_000;
-/// Deepest let recursion followed.
-const MAX_LET_DEPTH: usize = 400;
 
 #[derive(Clone, Debug)]
 enum Val {
@@ -174,7 +172,6 @@ struct Ex<'a> {
     let_state: HashMap<(usize, i64), LetState>,
     let_domains: Vec<HashMap<i64, usize>>,
     let_order: Vec<Vec<i64>>,
-    depth: usize,
     diags: Vec<Diagnostic>,
     instances: Vec<Instance>,
     families: Vec<ProgConstraintFamily>,
@@ -216,7 +213,6 @@ pub fn expand(
         let_state: HashMap::new(),
         let_domains: vec![HashMap::new(); m.lets.len()],
         let_order: vec![Vec::new(); m.lets.len()],
-        depth: 0,
         diags: Vec::new(),
         instances: Vec::new(),
         families: Vec::new(),
@@ -713,31 +709,37 @@ impl<'a> Ex<'a> {
         }
     }
 
-    fn let_value(&mut self, li: usize, idx: i64, use_span: Span) -> Option<Val> {
+    fn circular(&mut self, li: usize, idx: i64, use_span: Span) {
         let l = &self.m.lets[li];
+        let d = Diagnostic::new(
+            "olivar::lang::circular",
+            format!(
+                "circular definition: {} depends on itself{}",
+                show_index(&l.name, idx),
+                self.with_params()
+            ),
+            use_span,
+            "used here while being defined",
+        )
+        .with_label(l.span, "defined here")
+        .with_help("a let may only use earlier indices of itself, e.g. p[n-1] in p[n]");
+        self.diags.push(d);
+        self.let_state.insert((li, idx), LetState::Failed);
+    }
+
+    /// The value of `li[idx]`, evaluating it (and whatever it needs) first if need be.
+    fn let_value(&mut self, li: usize, idx: i64, use_span: Span) -> Option<Val> {
         match self.let_state.get(&(li, idx)) {
             Some(LetState::Done(v)) => return Some(v.clone()),
             Some(LetState::Failed) => return None,
             Some(LetState::InProgress) => {
-                let d = Diagnostic::new(
-                    "olivar::lang::circular",
-                    format!(
-                        "circular definition: {} depends on itself{}",
-                        show_index(&l.name, idx),
-                        self.with_params()
-                    ),
-                    use_span,
-                    "used here while being defined",
-                )
-                .with_label(l.span, "defined here")
-                .with_help("a let may only use earlier indices of itself, e.g. p[n-1] in p[n]");
-                self.diags.push(d);
-                self.let_state.insert((li, idx), LetState::Failed);
+                self.circular(li, idx, use_span);
                 return None;
             }
             None => {}
         }
-        let Some(&ki) = self.let_domains[li].get(&idx) else {
+        if !self.let_domains[li].contains_key(&idx) {
+            let l = &self.m.lets[li];
             let covered = describe_domain(&self.let_order[li]);
             self.diags.push(
                 Diagnostic::new(
@@ -754,42 +756,147 @@ impl<'a> Ex<'a> {
                 .with_help("add a case for this index, or use an index inside the let's cases"),
             );
             return None;
-        };
-        if self.depth >= MAX_LET_DEPTH {
-            self.diags.push(
-                Diagnostic::new(
-                    "olivar::lang::circular",
-                    format!("let recursion deeper than {MAX_LET_DEPTH} levels"),
-                    use_span,
-                    "here",
-                )
-                .with_help("define recursive lets over increasing indices (p[n] from p[n-1])"),
-            );
-            return None;
         }
-        self.let_state.insert((li, idx), LetState::InProgress);
-        self.depth += 1;
+        self.force(li, idx);
+        match self.let_state.get(&(li, idx)) {
+            Some(LetState::Done(v)) => Some(v.clone()),
+            _ => None,
+        }
+    }
+
+    /// Evaluate `li[idx]` and every let value it depends on, depth first with an explicit
+    /// work stack (no recursion, so chains of any length work: `s[n] = s[n+1] + x[n]` for
+    /// N = 10^5 is a 10^5-deep dependency chain). A dependency on a value still being
+    /// evaluated, i.e. one on the current path, is a real cycle.
+    fn force(&mut self, li: usize, idx: i64) {
+        // (let, index, dependencies already pushed)
+        let mut stack: Vec<(usize, i64, bool)> = vec![(li, idx, false)];
+        while let Some(&(l, i, expanded)) = stack.last() {
+            match self.let_state.get(&(l, i)) {
+                Some(LetState::Done(_) | LetState::Failed) => {
+                    stack.pop();
+                    continue;
+                }
+                // Only the expanded entry of a value is ever in progress at the top.
+                Some(LetState::InProgress) if !expanded => {
+                    stack.pop();
+                    continue;
+                }
+                _ => {}
+            }
+            if expanded {
+                stack.pop();
+                self.evaluate_let(l, i);
+                continue;
+            }
+            if let Some(top) = stack.last_mut() {
+                top.2 = true;
+            }
+            self.let_state.insert((l, i), LetState::InProgress);
+            let deps = self.let_deps(l, i);
+            // Reversed, so that dependencies are evaluated in the order they are written.
+            for (l2, i2, span) in deps.into_iter().rev() {
+                match self.let_state.get(&(l2, i2)) {
+                    Some(LetState::InProgress) => self.circular(l2, i2, span),
+                    Some(_) => {}
+                    None => {
+                        // An index outside the let's cases is reported when the value is
+                        // evaluated.
+                        if self.let_domains[l2].contains_key(&i2) {
+                            stack.push((l2, i2, false));
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Evaluate one let value whose dependencies are all evaluated (or failed).
+    fn evaluate_let(&mut self, li: usize, idx: i64) {
+        let l = &self.m.lets[li];
+        let Some(&ki) = self.let_domains[li].get(&idx) else {
+            self.let_state.insert((li, idx), LetState::Failed);
+            return;
+        };
         let case = &l.cases[ki];
         let env = match &case.pat {
             Some(IndexPat::Over { var, .. }) => Some((var.name.as_str(), idx)),
             _ => None,
         };
         let v = self.eval(&case.rhs, env);
-        self.depth -= 1;
         if matches!(self.let_state.get(&(li, idx)), Some(LetState::Failed)) {
-            return None;
+            return;
         }
         let Some(v) = v else {
             self.let_state.insert((li, idx), LetState::Failed);
-            return None;
+            return;
         };
         let v = if self.formulation == Formulation::Lifted {
             self.lift(li, idx, v)
         } else {
             v
         };
-        self.let_state.insert((li, idx), LetState::Done(v.clone()));
-        Some(v)
+        self.let_state.insert((li, idx), LetState::Done(v));
+    }
+
+    /// The let values that `li[idx]`'s definition reads, with the span of each use (names
+    /// resolve as in [`Ex::eval`]).
+    fn let_deps(&mut self, li: usize, idx: i64) -> Vec<(usize, i64, Span)> {
+        let l = &self.m.lets[li];
+        let Some(&ki) = self.let_domains[li].get(&idx) else {
+            return Vec::new();
+        };
+        let case = &l.cases[ki];
+        let env = match &case.pat {
+            Some(IndexPat::Over { var, .. }) => Some((var.name.as_str(), idx)),
+            _ => None,
+        };
+        let mut out = Vec::new();
+        self.collect_deps(&case.rhs, env, &mut out);
+        out
+    }
+
+    fn collect_deps(
+        &mut self,
+        e: &Expr,
+        env: Option<(&str, i64)>,
+        out: &mut Vec<(usize, i64, Span)>,
+    ) {
+        match &e.kind {
+            ExprKind::Num { .. } => {}
+            ExprKind::Name(id) => {
+                if env.is_some_and(|(v, _)| v == id.name)
+                    || self.params.contains_key(id.name.as_str())
+                    || self.fams.contains_key(id.name.as_str())
+                {
+                    return;
+                }
+                if let Some(&l2) = self.lets.get(id.name.as_str()) {
+                    out.push((l2, NO_INDEX, id.span));
+                }
+            }
+            ExprKind::Index(id, idx) => {
+                if self.fams.contains_key(id.name.as_str()) {
+                    return;
+                }
+                let Some(&l2) = self.lets.get(id.name.as_str()) else {
+                    return;
+                };
+                if let Some(i) = self.int(idx, env) {
+                    out.push((l2, i, e.span));
+                }
+            }
+            ExprKind::Tuple(a, b) | ExprKind::Bin(_, a, b) => {
+                self.collect_deps(a, env, out);
+                self.collect_deps(b, env, out);
+            }
+            ExprKind::Neg(a) | ExprKind::Component(a, _) => self.collect_deps(a, env, out),
+            ExprKind::Call(_, args) => {
+                for a in args {
+                    self.collect_deps(a, env, out);
+                }
+            }
+        }
     }
 
     fn lift(&mut self, li: usize, idx: i64, v: Val) -> Val {

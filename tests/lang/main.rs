@@ -6,6 +6,7 @@
 
 mod cli;
 mod common;
+mod deep_lets;
 mod fuzz;
 mod golden;
 mod model_atan2;
