@@ -422,12 +422,17 @@ impl Checker<'_> {
                         self.let_tys[l]
                     }
                     Some(Sym::Constraint(_)) => {
-                        self.err(Diagnostic::new(
-                            "olivar::lang::unknown-name",
-                            format!("`{}` is a constraint, not a value", id.name),
-                            id.span,
-                            "a constraint",
-                        ));
+                        self.err(
+                            Diagnostic::new(
+                                "olivar::lang::unknown-name",
+                                format!("`{}` is a constraint, not a value", id.name),
+                                id.span,
+                                "a constraint",
+                            )
+                            .with_help(
+                                "a constraint cannot be read; define the value with a let and use the let in both places",
+                            ),
+                        );
                         Ty::Unknown
                     }
                 }
@@ -468,13 +473,26 @@ impl Checker<'_> {
                         }
                         self.let_tys[l]
                     }
-                    Some(_) => {
-                        self.err(Diagnostic::new(
-                            "olivar::lang::index",
-                            format!("`{}` cannot be indexed", id.name),
-                            id.span,
-                            "not a family or let",
-                        ));
+                    Some(sym) => {
+                        let help = match sym {
+                            Sym::Param(_) => format!(
+                                "`{}` is a parameter, an integer: write it without an index (e.g. x[{}]); only families and lets take an index",
+                                id.name, id.name
+                            ),
+                            _ => format!(
+                                "`{}` is a constraint and cannot be read; define the value with a let and index the let",
+                                id.name
+                            ),
+                        };
+                        self.err(
+                            Diagnostic::new(
+                                "olivar::lang::index",
+                                format!("`{}` cannot be indexed", id.name),
+                                id.span,
+                                "not a family or let",
+                            )
+                            .with_help(help),
+                        );
                         Ty::Unknown
                     }
                 }

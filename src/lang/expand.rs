@@ -508,12 +508,17 @@ impl<'a> Ex<'a> {
     /// Evaluate a parameter-only integer expression.
     fn int(&mut self, e: &Expr, env: Option<(&str, i64)>) -> Option<i64> {
         let overflow = |s: &mut Self| {
-            s.diags.push(Diagnostic::new(
+            let d = Diagnostic::new(
                 "olivar::lang::index",
-                "index arithmetic overflows",
+                format!(
+                    "index arithmetic overflows 64-bit integers{}",
+                    s.with_params()
+                ),
                 e.span,
                 "too large",
-            ));
+            )
+            .with_help("use smaller parameter values or literals (at most 10^15)");
+            s.diags.push(d);
             None
         };
         match &e.kind {

@@ -157,7 +157,26 @@ pub fn lex(src: &str, diags: &mut Vec<Diagnostic>) -> Vec<Token> {
                 }
                 let text = &src[i..j];
                 match text.parse::<f64>() {
-                    Ok(value) => (Tok::Number { value, integer }, j - i),
+                    Ok(value) if value.is_finite() => (Tok::Number { value, integer }, j - i),
+                    Ok(_) => {
+                        diags.push(
+                            Diagnostic::new(
+                                "olivar::lang::number",
+                                format!("`{text}` is out of range (larger than any finite number)"),
+                                Span::new(i, j - i),
+                                "this literal",
+                            )
+                            .with_help("write a finite number, at most about 1.8e308"),
+                        );
+                        // Still a number, so that a unit after it is not a stray name.
+                        (
+                            Tok::Number {
+                                value: 0.0,
+                                integer,
+                            },
+                            j - i,
+                        )
+                    }
                     Err(_) => {
                         diags.push(
                             Diagnostic::new(

@@ -68,14 +68,18 @@ struct Parser {
     depth: usize,
 }
 
-fn syntax(message: impl Into<String>, span: Span, label: impl Into<String>) -> Box<Diagnostic> {
-    Box::new(Diagnostic::new(
-        "olivar::lang::syntax",
-        message,
-        span,
-        label,
-    ))
+/// A syntax error with its help line (what to write instead).
+fn syntax(
+    message: impl Into<String>,
+    span: Span,
+    label: impl Into<String>,
+    help: impl Into<String>,
+) -> Box<Diagnostic> {
+    Box::new(Diagnostic::new("olivar::lang::syntax", message, span, label).with_help(help))
 }
+
+const TOO_DEEP_HELP: &str =
+    "split the expression into lets (e.g. `let part = ...`) and combine them";
 
 impl Parser {
     fn peek(&self) -> &Token {
@@ -117,7 +121,7 @@ impl Parser {
         Span::new(t.span.offset + t.span.len, 0)
     }
 
-    fn expect(&mut self, t: Tok, what: &str) -> PResult<Span> {
+    fn expect(&mut self, t: Tok, what: &str, help: &str) -> PResult<Span> {
         if self.peek().tok == t {
             Ok(self.bump().span)
         } else {
@@ -130,6 +134,7 @@ impl Parser {
                 ),
                 found.span,
                 format!("expected {}", t.describe()),
+                help,
             ))
         }
     }
@@ -173,6 +178,7 @@ impl Parser {
                 format!("expected {what}, found {}", t.tok.describe()),
                 t.span,
                 format!("expected {what}"),
+                "names start with a letter or `_` and go on with letters, digits and `_`, e.g. alpha, d1, p_0",
             )),
         }
     }
@@ -235,6 +241,10 @@ impl Parser {
                             ),
                             t.span,
                             "expected an integer",
+                            format!(
+                                "write a whole number from 0 to 10^9, e.g. `param {} >= 1`",
+                                name.name
+                            ),
                         ));
                     }
                 }
@@ -252,7 +262,11 @@ impl Parser {
             let name = self.ident("a family name")?;
             let range = if self.eat(&Tok::LBracket) {
                 let r = self.range()?;
-                self.expect(Tok::RBracket, "after the index range")?;
+                self.expect(
+                    Tok::RBracket,
+                    "after the index range",
+                    "close the range with `]`, e.g. `measured alpha[1..=N] : angle`",
+                )?;
                 Some(r)
             } else {
                 None
@@ -262,7 +276,11 @@ impl Parser {
                 break;
             }
         }
-        self.expect(Tok::Colon, "before the kind")?;
+        self.expect(
+            Tok::Colon,
+            "before the kind",
+            "write the kind after a colon, e.g. `measured alpha[1..=N] : angle`",
+        )?;
         let kt = self.bump();
         let kind = match &kt.tok {
             Tok::Ident(s) if s == "angle" => Kind::Angle,
@@ -366,18 +384,34 @@ impl Parser {
             } else {
                 IndexPat::At(self.expr()?)
             };
-            self.expect(Tok::RBracket, "after the index")?;
+            self.expect(
+                Tok::RBracket,
+                "after the index",
+                "close the index with `]`, e.g. `let p[n in 1..=N] = ...` or `let p[0] = ...`",
+            )?;
             Some(pat)
         } else {
             None
         };
         let (lhs, rhs) = if constraint {
-            self.expect(Tok::Colon, "after the constraint's name")?;
+            self.expect(
+                Tok::Colon,
+                "after the constraint's name",
+                "write a constraint as `constraint name[n in 1..=N]: lhs = rhs`",
+            )?;
             let lhs = self.expr()?;
-            self.expect(Tok::Eq, "between the two sides of the constraint")?;
+            self.expect(
+                Tok::Eq,
+                "between the two sides of the constraint",
+                "a constraint is an equation `lhs = rhs`",
+            )?;
             (Some(lhs), self.expr()?)
         } else {
-            self.expect(Tok::Eq, "after the let's name")?;
+            self.expect(
+                Tok::Eq,
+                "after the let's name",
+                "write a let as `let name = expr` or `let name[n in 1..=N] = expr`",
+            )?;
             (None, self.expr()?)
         };
         let span = kw.join(self.prev_end());
@@ -398,6 +432,7 @@ impl Parser {
                 "expression nested too deeply",
                 t.span,
                 format!("more than {MAX_DEPTH} levels"),
+                TOO_DEEP_HELP,
             ))
         } else {
             self.additive()
@@ -422,6 +457,7 @@ impl Parser {
                     "expression nested too deeply",
                     at,
                     format!("more than {MAX_DEPTH} levels"),
+                    TOO_DEEP_HELP,
                 ));
             }
             let rhs = match self.multiplicative() {
@@ -454,6 +490,7 @@ impl Parser {
                     "expression nested too deeply",
                     at,
                     format!("more than {MAX_DEPTH} levels"),
+                    TOO_DEEP_HELP,
                 ));
             }
             let rhs = match self.unary() {
@@ -479,6 +516,7 @@ impl Parser {
                     "expression nested too deeply",
                     start,
                     format!("more than {MAX_DEPTH} levels"),
+                    TOO_DEEP_HELP,
                 ))
             } else {
                 self.unary()
@@ -558,7 +596,11 @@ impl Parser {
                             if self.eat(&Tok::Comma) {
                                 continue;
                             }
-                            self.expect(Tok::RParen, "after the function's arguments")?;
+                            self.expect(
+                                Tok::RParen,
+                                "after the function's arguments",
+                                "separate the arguments with `,` and close the call with `)`, e.g. atan2(y, x)",
+                            )?;
                             break;
                         }
                     }
@@ -569,7 +611,11 @@ impl Parser {
                     })
                 } else if self.eat(&Tok::LBracket) {
                     let idx = self.expr()?;
-                    self.expect(Tok::RBracket, "after the index")?;
+                    self.expect(
+                        Tok::RBracket,
+                        "after the index",
+                        "close the index with `]`, e.g. alpha[n-1]",
+                    )?;
                     let span = name.span.join(self.prev_end());
                     Ok(Expr {
                         kind: ExprKind::Index(name, Box::new(idx)),
@@ -588,14 +634,22 @@ impl Parser {
                 let a = self.expr()?;
                 if self.eat(&Tok::Comma) {
                     let b = self.expr()?;
-                    self.expect(Tok::RParen, "to close the point")?;
+                    self.expect(
+                        Tok::RParen,
+                        "to close the point",
+                        "a point is written `(x, y)`",
+                    )?;
                     let span = t.span.join(self.prev_end());
                     Ok(Expr {
                         kind: ExprKind::Tuple(Box::new(a), Box::new(b)),
                         span,
                     })
                 } else {
-                    self.expect(Tok::RParen, "to close the parenthesis")?;
+                    self.expect(
+                        Tok::RParen,
+                        "to close the parenthesis",
+                        "close it with `)`, or write a point as `(x, y)`",
+                    )?;
                     let span = t.span.join(self.prev_end());
                     Ok(Expr { kind: a.kind, span })
                 }
@@ -604,6 +658,8 @@ impl Parser {
                 format!("expected an expression, found {}", other.describe()),
                 t.span,
                 "expected an expression",
+                "write an operand here: a number with its unit (e.g. 0 rad, 4 m), a name, \
+                 name[i], a call such as sin(a), or a point (x, y)",
             )),
         }
     }

@@ -83,6 +83,12 @@ fn front_end(text: &str) {
                 text.len()
             );
             assert!(text.is_char_boundary(s.offset) && text.is_char_boundary(s.offset + s.len));
+            // Every diagnostic says what to write instead.
+            assert!(
+                d.help_text().is_some_and(|h| !h.is_empty()),
+                "no help: {}",
+                d.message()
+            );
         }
         let rendered = lang::render_plain(&diagnostics);
         assert!(!rendered.is_empty());

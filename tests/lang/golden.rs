@@ -116,6 +116,14 @@ fn err_files_render_the_recorded_diagnostics() {
             }
         };
         assert!(!diags.is_empty());
+        for d in &diags {
+            assert!(
+                d.help_text().is_some_and(|h| !h.is_empty()),
+                "{}: no help line for `{}`",
+                path.display(),
+                d.message()
+            );
+        }
         compare(&path, &lang::render_plain(&diags));
     }
 }
