@@ -15,8 +15,9 @@ use olivar::model;
 pub struct Args {
     /// The model file (`models/*.lsq`).
     pub file: PathBuf,
-    /// Parameter values, e.g. `--param N=30` (repeatable). Default: each parameter at
-    /// max(10, its minimum) for the summary.
+    /// Parameter values, e.g. `--param N=30` (repeatable). Each parameter not given is at
+    /// max(10, its minimum). Without any, the model is also test-expanded at each
+    /// parameter's minimum and a few values above.
     #[arg(long = "param", value_parser = parse_param)]
     pub params: Vec<(String, i64)>,
 }
@@ -31,6 +32,30 @@ pub fn parse_param(s: &str) -> Result<(String, i64), String> {
         .parse()
         .map_err(|_| format!("`{v}` is not an integer"))?;
     Ok((k.trim().to_string(), v))
+}
+
+/// Fail on a `--param` name the model does not declare (names of statements that failed to
+/// parse are let through: their own error is reported).
+pub fn check_param_names(
+    source: &Source,
+    declared: &[&lang::ParamDecl],
+    failed: &[lang::Ident],
+    given: &HashMap<String, i64>,
+) -> Result<(), model::Error> {
+    let mut names: Vec<&String> = given.keys().collect();
+    names.sort();
+    for name in names {
+        if declared.iter().any(|p| p.name.name == *name) || failed.iter().any(|f| f.name == *name) {
+            continue;
+        }
+        return Err(model::Error::UnknownParamGiven {
+            name: name.clone(),
+            file: source.name.clone(),
+            suggestion: lang::closest_name(name, declared.iter().map(|p| p.name.name.as_str()))
+                .map(str::to_string),
+        });
+    }
+    Ok(())
 }
 
 /// Render language diagnostics for the terminal (colour only on a terminal).
@@ -54,7 +79,23 @@ pub fn read_source(path: &PathBuf) -> anyhow::Result<Source> {
 pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let source = read_source(&args.file)?;
     let given: HashMap<String, i64> = args.params.iter().cloned().collect();
-    let checked = match lang::load(&source, (!given.is_empty()).then_some(&given)) {
+    // The declared parameters, to reject unknown names and to default the missing ones
+    // before expanding with the given values.
+    let (parsed, _) = lang::parse(&source.text);
+    let declared: Vec<&lang::ParamDecl> = parsed
+        .items
+        .iter()
+        .filter_map(|i| match i {
+            lang::Item::Param(p) => Some(p),
+            _ => None,
+        })
+        .collect();
+    check_param_names(&source, &declared, &parsed.failed, &given)?;
+    let mut filled = given.clone();
+    for p in &declared {
+        filled.entry(p.name.name.clone()).or_insert(p.min.max(10));
+    }
+    let checked = match lang::load(&source, (!given.is_empty()).then_some(&filled)) {
         Ok(c) => c,
         Err(lang::Error::Diagnostics { file, diagnostics }) => {
             eprint!("{}", render(&diagnostics));

@@ -106,3 +106,71 @@ fn solve_reports_bad_data_by_family_and_index() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn check_defaults_each_missing_param() {
+    let out = olivar(&["check", "tests/lang/ok/two_params.lsq", "--param", "R=4"]);
+    let (stdout, stderr) = (
+        String::from_utf8(out.stdout).unwrap(),
+        String::from_utf8(out.stderr).unwrap(),
+    );
+    assert!(out.status.success(), "{stderr}");
+    // T was not given: max(10, its minimum 2).
+    assert!(stdout.contains("for R = 4, T = 10:"), "{stdout}");
+    assert!(
+        stdout.contains("inline: 14 unknowns (14 measured), 1 constraint rows"),
+        "{stdout}"
+    );
+    // A given value below its minimum is still an error.
+    let out = olivar(&["check", "tests/lang/ok/two_params.lsq", "--param", "T=1"]);
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8(out.stderr).unwrap();
+    assert!(
+        stderr.contains("parameter `T` = 1 is below its minimum 2"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn unknown_params_are_errors_in_check_and_solve() {
+    let out = olivar(&["check", "tests/lang/ok/two_params.lsq", "--param", "X=3"]);
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8(out.stderr).unwrap();
+    assert!(
+        stderr.contains("tests/lang/ok/two_params.lsq has no parameter `X`"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("did you mean"), "{stderr}");
+    let out = olivar(&["check", "tests/lang/ok/two_params.lsq", "--param", "r=3"]);
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8(out.stderr).unwrap();
+    assert!(
+        stderr.contains("no parameter `r`; did you mean `R`?"),
+        "{stderr}"
+    );
+    for bad in ["X=3", "m=3"] {
+        let out = olivar(&[
+            "solve",
+            "--model",
+            "models/vineyard_trellis.lsq",
+            "--data",
+            "models/examples/vineyard_trellis.json",
+            "--param",
+            bad,
+        ]);
+        assert_eq!(out.status.code(), Some(1));
+        let stderr = String::from_utf8(out.stderr).unwrap();
+        let name = &bad[..1];
+        assert!(
+            stderr.contains(&format!(
+                "models/vineyard_trellis.lsq has no parameter `{name}`"
+            )),
+            "{stderr}"
+        );
+        assert_eq!(
+            stderr.contains("did you mean `M`?"),
+            name == "m",
+            "{stderr}"
+        );
+    }
+}
