@@ -190,6 +190,16 @@ pub enum Error {
         /// The value.
         value: f64,
     },
+    /// A constraint instance reads no variable and evaluates to NaN or an infinity.
+    #[error(
+        "constraint `{name}` reads no measured or free quantity and evaluates to {residual}: check the fixed and data values it reads (e.g. sqrt of a negative number, a division by zero)"
+    )]
+    NonFiniteConstraint {
+        /// Instance name, e.g. `k` or `k[3]`.
+        name: String,
+        /// Its residual (NaN or infinite).
+        residual: f64,
+    },
     /// A constraint instance reads no variable and does not hold.
     #[error("constraint `{name}` reads no measured or free quantity and has residual {residual}")]
     ConstantConstraint {
@@ -285,11 +295,16 @@ pub fn build(program: Program) -> Result<Instance, Error> {
     let mut family_blocks = vec![Vec::new(); program.constraint_families.len()];
     for (k, inst) in program.instances.iter().enumerate() {
         if inst.rows.iter().all(|&r| program.graph.is_const(r)) {
-            let residual = inst
-                .rows
-                .iter()
-                .map(|&r| program.graph.node(r).c)
-                .fold(0.0f64, |m, x| m.max(x.abs()));
+            let values: Vec<f64> = inst.rows.iter().map(|&r| program.graph.node(r).c).collect();
+            // NaN compares false both ways, so it is looked for first (`f64::max` would skip it
+            // and the constraint would be dropped as satisfied).
+            if let Some(&residual) = values.iter().find(|x| !x.is_finite()) {
+                return Err(Error::NonFiniteConstraint {
+                    name: instance_name(&program, k),
+                    residual,
+                });
+            }
+            let residual = values.iter().fold(0.0f64, |m, x| m.max(x.abs()));
             if residual <= 1e-9 {
                 continue;
             }

@@ -344,3 +344,45 @@ fn an_unknown_override_is_named_with_a_hint() {
         );
     }
 }
+
+#[test]
+fn a_constant_constraint_that_is_nan_is_named_not_dropped() {
+    // `/tmp/audit/nanc.lsq`: sqrt(-1) is NaN, and NaN used to pass as "satisfied".
+    let src = Source::new(
+        "nanc.lsq",
+        "measured a : angle\ndata t : length\nconstraint k: sqrt(t) = 1 m\nconstraint u: a = 0 rad\n",
+    );
+    let json = r#"{"measured":{"a":{"values":0.1,"variance":1}},"data":{"t":-1}}"#;
+    for f in [Formulation::Lifted, Formulation::Inline] {
+        let e = model::instantiate_files(&src, json, &HashMap::new(), f)
+            .err()
+            .unwrap();
+        assert!(
+            matches!(&e, Error::NonFiniteConstraint { name, residual } if name == "k" && residual.is_nan()),
+            "{e}"
+        );
+        assert!(
+            e.to_string().contains("`k`") && e.to_string().contains("NaN"),
+            "{e}"
+        );
+    }
+    // An indexed instance is named with its index, also for infinities (1 / 0).
+    let src = Source::new(
+        "inf.lsq",
+        "param N\nmeasured a : angle\ndata t[1..=N] : length\nconstraint k[n in 1..=N]: 1 m / t[n] = 1 m\nconstraint u: a = 0 rad\n",
+    );
+    let json =
+        r#"{"params":{"N":3},"measured":{"a":{"values":0.1,"variance":1}},"data":{"t":[1,0,1]}}"#;
+    let e = model::instantiate_files(&src, json, &HashMap::new(), Formulation::Lifted)
+        .err()
+        .unwrap();
+    assert!(
+        matches!(&e, Error::NonFiniteConstraint { name, residual } if name == "k[2]" && residual.is_infinite()),
+        "{e}"
+    );
+    // With t = 1 everywhere, k holds and is dropped as a constant.
+    let json =
+        r#"{"params":{"N":3},"measured":{"a":{"values":0.1,"variance":1}},"data":{"t":[1,1,1]}}"#;
+    let inst = model::instantiate_files(&src, json, &HashMap::new(), Formulation::Lifted).unwrap();
+    assert_eq!(inst.problem.num_constraints(), 1);
+}
