@@ -1,12 +1,16 @@
 //! On noisy data, the model-language corridor gives the same corrections in the inline and
-//! lifted formulations, and the same as the hand-coded Rust blocks of `grove::corridor`.
-//! The vineyard model recovers its generated truth within noise.
+//! lifted formulations, and the same as the hand-coded Rust blocks of `grove::corridor`
+//! (horizontal) or of this file (vertical: the model's exact problem written as engine
+//! blocks). The vertical model and `grove::corridor`'s vertical (another parametrisation of
+//! the same adjustment) give the same adjusted trees. The vineyard model recovers its generated
+//! truth within noise.
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use std::collections::HashMap;
 
 use crate::common::*;
-use olivar::engine::{KktStrategy, Settings};
+use num_dual::DualNum;
+use olivar::engine::{Block, KktStrategy, Problem, Settings, VarId, VarKind};
 use olivar::grove::{self, CorridorObs};
 use olivar::lang::Formulation;
 use olivar::model::{self, SolutionReport};
@@ -272,4 +276,306 @@ fn hedgerow_with_known_azimuth_recovers_its_truth_within_noise() {
         err_raw += (x_obs[k][0] - t[0]).powi(2) + (x_obs[k][1] - t[1]).powi(2);
     }
     assert!(err_adj < 0.5 * err_raw, "adjusted {err_adj} raw {err_raw}");
+}
+
+// ---------------------------------------------------------------------------------------------
+// `models/vertical_corridor.lsq` written by hand as engine blocks, in the inline form (the
+// constraints read only measured quantities; the chains are summed inside the blocks).
+// ---------------------------------------------------------------------------------------------
+
+fn dir<D: DualNum<Primitive = f64> + Copy>(h: D) -> [D; 2] {
+    [h.cos(), h.sin()]
+}
+
+/// End of a chain from `(x0, 0)`: heading `sum turns`, position `sum len_k dir(h_k)`.
+fn chain_end<D: DualNum<Primitive = f64> + Copy>(turns: &[D], lens: &[D], x0: f64) -> (D, [D; 2]) {
+    let mut h = D::from(0.0);
+    let mut p = [D::from(x0), D::from(0.0)];
+    for (t, l) in turns.iter().zip(lens) {
+        h += *t;
+        let u = dir(h);
+        p = [p[0] + *l * u[0], p[1] + *l * u[1]];
+    }
+    (h, p)
+}
+
+/// basic (3): vars `[alpha, beta, gamma, vartheta]` (+ `[gamma, vartheta]` of the cell before).
+struct HandBasic {
+    first: bool,
+}
+impl Block for HandBasic {
+    fn residuals(&self) -> usize {
+        1
+    }
+    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+        let s = x[0] - x[1] + x[2] + x[3];
+        out[0] = if self.first {
+            s - D::from(std::f64::consts::PI)
+        } else {
+            s - x[4] - x[5]
+        };
+    }
+}
+
+/// framing (4) at an inner rung n: `p[n] - ell[n] dir(hp[n] + gamma[n]) = q[n]`;
+/// vars `[alpha(n), d1(n), beta(n), d2(n), ell[n], gamma[n]]`.
+struct HandFraming {
+    n: usize,
+    ell0: f64,
+}
+impl Block for HandFraming {
+    fn residuals(&self) -> usize {
+        2
+    }
+    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+        let n = self.n;
+        let (hp, p) = chain_end(&x[..n], &x[n..2 * n], 0.0);
+        let (_, q) = chain_end(&x[2 * n..3 * n], &x[3 * n..4 * n], self.ell0);
+        let (ell, gamma) = (x[4 * n], x[4 * n + 1]);
+        let u = dir(hp + gamma);
+        out[0] = p[0] - ell * u[0] - q[0];
+        out[1] = p[1] - ell * u[1] - q[1];
+    }
+}
+
+/// framing_last: `wrap(theta0 + hp[N] + gamma[N] - heading of pN - qN) = 0`;
+/// vars `[alpha(N), gamma[N]]`.
+struct HandFramingLast {
+    n: usize,
+    /// theta0 minus the heading of the known rung pNw - qNw.
+    offset: f64,
+}
+impl Block for HandFramingLast {
+    fn residuals(&self) -> usize {
+        1
+    }
+    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+        let mut a = x[self.n] + D::from(self.offset);
+        for t in &x[..self.n] {
+            a += *t;
+        }
+        // To (-pi, pi] by a constant multiple of 2 pi (derivative 1).
+        let tau = 2.0 * std::f64::consts::PI;
+        let k = ((a.re() + std::f64::consts::PI) / tau).ceil() - 1.0;
+        out[0] = a - D::from(k * tau);
+    }
+}
+
+/// alignment (5) / (9): `p0w + rot(theta0, chain end) = target`; vars `[turns(N), lens(N)]`.
+struct HandAlign {
+    n: usize,
+    x0: f64,
+    theta0: f64,
+    p0w: [f64; 2],
+    target: [f64; 2],
+}
+impl Block for HandAlign {
+    fn residuals(&self) -> usize {
+        2
+    }
+    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+        let (_, e) = chain_end(&x[..self.n], &x[self.n..2 * self.n], self.x0);
+        let (c, s) = (self.theta0.cos(), self.theta0.sin());
+        out[0] = e[0] * c - e[1] * s + self.p0w[0] - self.target[0];
+        out[1] = e[0] * s + e[1] * c + self.p0w[1] - self.target[1];
+    }
+}
+
+struct HandVertical {
+    problem: Problem,
+    /// Measured ids per family, in index order (ell: 1..N-1).
+    ids: HashMap<&'static str, Vec<VarId>>,
+    theta0: f64,
+    ell0: f64,
+}
+
+fn hand_vertical(obs: &CorridorObs, [p0w, q0w, pnw, qnw]: [[f64; 2]; 4]) -> HandVertical {
+    let n = obs.cells.len();
+    let mut pb = Problem::new();
+    let mut ids: HashMap<&'static str, Vec<VarId>> = HashMap::new();
+    let fams: [(
+        &'static str,
+        fn(&olivar::grove::CellObs) -> olivar::grove::Obs,
+    ); 7] = [
+        ("alpha", |c| c.alpha),
+        ("beta", |c| c.beta),
+        ("gamma", |c| c.gamma),
+        ("vartheta", |c| c.vartheta),
+        ("d1", |c| c.d1),
+        ("d2", |c| c.d2),
+        ("ell", |c| c.ell),
+    ];
+    for (name, get) in fams {
+        let last = if name == "ell" { n - 1 } else { n };
+        let v = obs.cells[..last]
+            .iter()
+            .enumerate()
+            .map(|(k, c)| {
+                let o = get(c);
+                pb.measured(format!("{name}[{}]", k + 1), o.mean, o.var)
+            })
+            .collect();
+        ids.insert(name, v);
+    }
+    let theta0 = (q0w[1] - p0w[1]).atan2(q0w[0] - p0w[0]);
+    let ell0 = (q0w[0] - p0w[0]).hypot(q0w[1] - p0w[1]);
+    let id = |f: &str, k: usize| ids[f][k];
+    for k in 0..n {
+        let mut v = vec![
+            id("alpha", k),
+            id("beta", k),
+            id("gamma", k),
+            id("vartheta", k),
+        ];
+        if k > 0 {
+            v.extend([id("gamma", k - 1), id("vartheta", k - 1)]);
+        }
+        pb.add_block(format!("basic[{}]", k + 1), &v, HandBasic { first: k == 0 })
+            .unwrap();
+    }
+    for m in 1..n {
+        let mut v: Vec<VarId> = Vec::new();
+        for f in ["alpha", "d1", "beta", "d2"] {
+            v.extend(&ids[f][..m]);
+        }
+        v.extend([id("ell", m - 1), id("gamma", m - 1)]);
+        pb.add_block(format!("framing[{m}]"), &v, HandFraming { n: m, ell0 })
+            .unwrap();
+    }
+    let mut v: Vec<VarId> = ids["alpha"].clone();
+    v.push(id("gamma", n - 1));
+    let rung = (pnw[1] - qnw[1]).atan2(pnw[0] - qnw[0]);
+    pb.add_block(
+        "framing_last",
+        &v,
+        HandFramingLast {
+            n,
+            offset: theta0 - rung,
+        },
+    )
+    .unwrap();
+    for (row, turns, lens, x0, target) in [
+        ("alignment_p", "alpha", "d1", 0.0, pnw),
+        ("alignment_q", "beta", "d2", ell0, qnw),
+    ] {
+        let mut v: Vec<VarId> = ids[turns].clone();
+        v.extend(&ids[lens]);
+        pb.add_block(
+            row,
+            &v,
+            HandAlign {
+                n,
+                x0,
+                theta0,
+                p0w,
+                target,
+            },
+        )
+        .unwrap();
+    }
+    HandVertical {
+        problem: pb,
+        ids,
+        theta0,
+        ell0,
+    }
+}
+
+fn point(v: &Value) -> [f64; 2] {
+    let a: Vec<f64> = serde_json::from_value(v.clone()).unwrap();
+    [a[0], a[1]]
+}
+
+#[test]
+fn vertical_model_matches_hand_coded_engine_blocks_and_grove_corridor_trees() {
+    let n = 12;
+    let (obs, p, q) = noisy_case(n, 31);
+    let known = [p[0], q[0], p[n], q[n]];
+    let json = vertical_json(&obs, known);
+    let inline = solve("vertical_corridor.lsq", &json, Formulation::Inline);
+    let lifted = solve("vertical_corridor.lsq", &json, Formulation::Lifted);
+    let hand = hand_vertical(&obs, known);
+    // 6N measured + N - 1 rung lengths; N basic, 2(N - 1) framing, 1 + 4 closing rows.
+    assert_eq!(hand.problem.num_vars(), 7 * n - 1);
+    assert_eq!(hand.problem.num_constraints(), 3 * n + 3);
+    let sol = olivar::engine::solve(&hand.problem, &settings()).unwrap();
+    assert!(sol.converged(), "{:?}", sol.status);
+    assert!(sol.objective > 0.0);
+    let value = |id: VarId| sol.values[id.0];
+    let mut max_diff: f64 = 0.0;
+    for (fam, ids) in &hand.ids {
+        let obs_of = |k: usize| match hand.problem.variables()[ids[k].0].kind {
+            VarKind::Measured { obs, .. } => obs,
+            _ => panic!("{fam}[{}] is not measured", k + 1),
+        };
+        for rep in [&inline, &lifted] {
+            let model = corrections(rep, fam);
+            assert_eq!(model.len(), ids.len(), "{fam}");
+            for (k, m) in model.iter().enumerate() {
+                let h = value(ids[k]) - obs_of(k);
+                max_diff = max_diff.max((m - h).abs());
+                assert!(
+                    (m - h).abs() < 1e-9,
+                    "{fam}[{}]: model {m:e} hand-coded {h:e}",
+                    k + 1
+                );
+            }
+        }
+    }
+    assert!(
+        (lifted.objective - sol.objective).abs() < 1e-9 * (1.0 + sol.objective),
+        "objective {} vs {}",
+        lifted.objective,
+        sol.objective
+    );
+    // Adjusted trees in world coordinates: from the model's lets, from the hand-coded
+    // chains, and from grove::corridor's vertical adjustment. grove keeps ell[N] measured
+    // with the full framing constraint f_N; with p_N, q_N known, its radial row only fixes
+    // ell[N] = |q_N - p_N| (ell[N] is in no other constraint), so the other unknowns, and the
+    // trees, are those of the model's problem.
+    let grove = grove::corridor::vertical(&obs, known, grove::Formulation::Lifted)
+        .unwrap()
+        .solve(&settings())
+        .unwrap();
+    assert!(grove.solution.converged());
+    let world = |local: [f64; 2]| {
+        let (c, s) = (hand.theta0.cos(), hand.theta0.sin());
+        [
+            p[0][0] + c * local[0] - s * local[1],
+            p[0][1] + s * local[0] + c * local[1],
+        ]
+    };
+    let vals = |f: &str| -> Vec<f64> { hand.ids[f].iter().map(|&i| value(i)).collect() };
+    let (alpha, d1, beta, d2) = (vals("alpha"), vals("d1"), vals("beta"), vals("d2"));
+    let mut max_tree: f64 = 0.0;
+    for k in 0..=n {
+        let (_, hp) = chain_end(&alpha[..k], &d1[..k], 0.0);
+        let (_, hq) = chain_end(&beta[..k], &d2[..k], hand.ell0);
+        let model_p = world(point(&lifted.families["p"].values[k]));
+        let model_q = world(point(&lifted.families["q"].values[k]));
+        for (who, a, b) in [
+            ("hand p", model_p, world(hp)),
+            ("hand q", model_q, world(hq)),
+            ("grove p", model_p, grove.p[k]),
+            ("grove q", model_q, grove.q[k]),
+        ] {
+            let d = (a[0] - b[0]).hypot(a[1] - b[1]);
+            max_tree = max_tree.max(d);
+            assert!(d < 1e-9, "tree {k}: model {a:?} {who} {b:?} ({d:e} m)");
+        }
+    }
+    // The corrections of every quantity but ell[N] agree with grove's too.
+    for (k, (c, o)) in grove.corrected.cells.iter().zip(&obs.cells).enumerate() {
+        let m = corrections(&lifted, "alpha")[k];
+        assert!(
+            (m - (c.alpha.mean - o.alpha.mean)).abs() < 1e-9,
+            "alpha[{}]",
+            k + 1
+        );
+        let m = corrections(&lifted, "d2")[k];
+        assert!((m - (c.d2.mean - o.d2.mean)).abs() < 1e-9, "d2[{}]", k + 1);
+    }
+    let ell_n = (q[n][0] - p[n][0]).hypot(q[n][1] - p[n][1]);
+    assert!((grove.corrected.cells[n - 1].ell.mean - ell_n).abs() < 1e-9);
+    eprintln!("vertical: corrections within {max_diff:e}, trees within {max_tree:e} m");
 }
