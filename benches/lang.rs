@@ -34,7 +34,9 @@ fn settings(hessian: HessianMode) -> Settings {
 /// The engine's default `HessianMode::Auto` (Gauss-Newton, switching to the exact Hessian on
 /// slow contraction, as the lifted N = 1000 corridor needs) when `exact` is allowed, else
 /// Gauss-Newton only (exact Hessians of inline blocks, arity ~4N, cost O(N^2) evaluations
-/// each). None if the solve does not converge. Prints the status, iterations and timings.
+/// each). None if the solve does not converge. Prints the status, iterations and timings,
+/// and a `NOT BENCHMARKED` line naming the case and its status when it is skipped, so that no
+/// figure disappears silently.
 fn converging(
     problem: &engine::Problem,
     what: &str,
@@ -65,8 +67,13 @@ fn converging(
                 if s.converged() {
                     return Some((settings(h), tag));
                 }
+                eprintln!(
+                    "NOT BENCHMARKED: {what} ({tag}): the solve ended {:?} after {} iterations, \
+                     not converged",
+                    s.status, s.iterations
+                );
             }
-            Err(e) => eprintln!("{what}: {tag} engine error: {e}"),
+            Err(e) => eprintln!("NOT BENCHMARKED: {what} ({tag}): engine error: {e}"),
         }
     }
     None
@@ -386,6 +393,9 @@ fn inline_vs_lifted(c: &mut Criterion) {
     for n in [10usize, 30, 100, 300, 1000] {
         for f in [Formulation::Lifted, Formulation::Inline] {
             if f == Formulation::Inline && n > inline_max {
+                eprintln!(
+                    "NOT BENCHMARKED: inline N = {n}: above LANG_BENCH_INLINE_MAX = {inline_max}"
+                );
                 continue;
             }
             let name = if f == Formulation::Lifted {
