@@ -41,7 +41,7 @@ pub fn check_param_names(
     declared: &[&lang::ParamDecl],
     failed: &[lang::Ident],
     given: &HashMap<String, i64>,
-) -> Result<(), model::Error> {
+) -> anyhow::Result<()> {
     let mut names: Vec<&String> = given.keys().collect();
     names.sort();
     for name in names {
@@ -53,7 +53,8 @@ pub fn check_param_names(
             file: source.name.clone(),
             suggestion: lang::closest_name(name, declared.iter().map(|p| p.name.name.as_str()))
                 .map(str::to_string),
-        });
+        }
+        .into());
     }
     Ok(())
 }

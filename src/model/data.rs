@@ -233,13 +233,12 @@ fn read_json(
             },
             _ => comp.to_string(),
         };
-        Some((family.to_string(), index, section.to_string(), what))
+        Some((family.to_string(), index, what))
     })();
     match located {
-        Some((family, index, section, what)) => Err(Error::BadNumber {
+        Some((family, index, what)) => Err(Error::BadNumber {
             family,
             index,
-            section,
             path: path.to_string(),
             reason: format!("{what}: {reason}"),
             line,
@@ -363,8 +362,6 @@ fn family_extent(
             range,
             lo,
             hi: last.unwrap_or(hi),
-            count,
-            max: MAX_INSTANCES,
             params: param_text(params),
         });
     }

@@ -113,7 +113,9 @@ pub enum Error {
     },
     /// A family with more instances than a model may have.
     #[error(
-        "data file: `{family}[{range}]` would have {count} instances (indices {lo}..={hi}) with {params}; a family may have at most {max}"
+        "data file: `{family}[{range}]` would have {} instances (indices {lo}..={hi}) with {params}; a family may have at most {}",
+        i128::from(*hi) - i128::from(*lo) + 1,
+        lang::MAX_INSTANCES
     )]
     TooManyInstances {
         /// Family.
@@ -124,10 +126,6 @@ pub enum Error {
         lo: i64,
         /// Last index.
         hi: i64,
-        /// Instances it would have.
-        count: i128,
-        /// The largest instance count allowed.
-        max: i64,
         /// The parameter values, `N = ...`.
         params: String,
     },
@@ -150,18 +148,14 @@ pub enum Error {
     },
     /// The JSON text does not parse inside a family's entry (e.g. `1e999`, out of f64 range,
     /// or a bare `NaN`, which JSON does not have).
-    #[error(
-        "data file: `{family}{index}`: {reason} (in \"{section}\" at {path}, line {line} column {column})"
-    )]
+    #[error("data file: `{family}{index}`: {reason} (at {path}, line {line} column {column})")]
     BadNumber {
         /// Family.
         family: String,
         /// Index text, e.g. `[3]` or `[2].x` (empty for an unindexed family; `[entry k]` when
         /// the first index needs parameters that could not be read).
         index: String,
-        /// The data file's section.
-        section: String,
-        /// JSON path, e.g. `measured.x.values[1][1]`.
+        /// JSON path from the data file's section, e.g. `measured.x.values[1][1]`.
         path: String,
         /// What is wrong.
         reason: String,

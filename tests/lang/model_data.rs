@@ -94,8 +94,8 @@ fn non_finite_and_malformed_values_name_the_index() {
     assert!(text.contains("1e999"));
     let e = run(&text).err().unwrap();
     assert!(
-        matches!(&e, Error::BadNumber { family, index, section, path, line: 1, .. }
-            if family == "x" && index == "[1].y" && section == "measured" && path == "measured.x.values[1][1]"),
+        matches!(&e, Error::BadNumber { family, index, path, line: 1, .. }
+            if family == "x" && index == "[1].y" && path == "measured.x.values[1][1]"),
         "{e}"
     );
     let msg = e.to_string();
@@ -129,7 +129,7 @@ fn non_finite_and_malformed_values_name_the_index() {
     assert!(text.contains("1e400"), "{text}");
     let e = run(&text).err().unwrap();
     assert!(
-        matches!(&e, Error::BadNumber { family, index, section, .. } if family == "target" && index == ".y" && section == "data"),
+        matches!(&e, Error::BadNumber { family, index, path, .. } if family == "target" && index == ".y" && path == "data.target[1]"),
         "{e}"
     );
     // A first index that needs a parameter: read from the file's params despite the bad number.
@@ -255,12 +255,14 @@ fn huge_params_are_errors_not_overflows_or_huge_allocations() {
         matches!(
             &e,
             Error::TooManyInstances {
-                count: 1_000_000_000_001,
+                lo: 0,
+                hi: 1_000_000_000_000,
                 ..
             }
         ),
         "{e}"
     );
+    assert!(e.to_string().contains("1000000000001 instances"), "{e}");
     // Just above the limit; and just below it, the short array is a length error (nothing
     // sized from M before the comparison).
     let e = trellis("10000000").err().unwrap();

@@ -389,14 +389,14 @@ struct HandVertical {
     ell0: f64,
 }
 
+/// One measured quantity of a cell.
+type CellQuantity = fn(&olivar::grove::CellObs) -> olivar::grove::Obs;
+
 fn hand_vertical(obs: &CorridorObs, [p0w, q0w, pnw, qnw]: [[f64; 2]; 4]) -> HandVertical {
     let n = obs.cells.len();
     let mut pb = Problem::new();
     let mut ids: HashMap<&'static str, Vec<VarId>> = HashMap::new();
-    let fams: [(
-        &'static str,
-        fn(&olivar::grove::CellObs) -> olivar::grove::Obs,
-    ); 7] = [
+    let fams: [(&'static str, CellQuantity); 7] = [
         ("alpha", |c| c.alpha),
         ("beta", |c| c.beta),
         ("gamma", |c| c.gamma),
