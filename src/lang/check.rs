@@ -157,6 +157,27 @@ fn edit_distance(a: &str, b: &str) -> usize {
     prev[b.len()]
 }
 
+/// The candidate closest to `name` for "did you mean" hints: one differing only in case, else
+/// the closest by edit distance (at most 2 edits, and fewer than the name's length; the first
+/// of equally close candidates).
+pub fn closest_name<'c>(
+    name: &str,
+    candidates: impl IntoIterator<Item = &'c str>,
+) -> Option<&'c str> {
+    let mut best: Option<(usize, &str)> = None;
+    for cand in candidates {
+        // A difference of case only (`n` for `N`) is the best hint, whatever the length.
+        if cand != name && cand.eq_ignore_ascii_case(name) {
+            return Some(cand);
+        }
+        let d = edit_distance(name, cand);
+        if d <= 2 && d < name.len().max(1) && best.is_none_or(|(bd, _)| d < bd) {
+            best = Some((d, cand));
+        }
+    }
+    best.map(|(_, c)| c)
+}
+
 pub(crate) struct Checker<'a> {
     pub(crate) symbols: HashMap<String, Sym>,
     pub(crate) model: &'a CheckedModel,
@@ -164,6 +185,8 @@ pub(crate) struct Checker<'a> {
     report: bool,
     pub(crate) diags: Vec<Diagnostic>,
     let_tys: Vec<Ty>,
+    /// Names of statements that failed to parse.
+    failed: &'a [Ident],
 }
 
 fn kind_error(message: String, span: Span, label: String) -> Diagnostic {
@@ -178,23 +201,23 @@ impl Checker<'_> {
     }
 
     fn suggest(&self, name: &str) -> Option<String> {
-        let mut best: Option<(usize, &str)> = None;
-        let names = self
+        // Sorted, so that a tie between equally close names resolves the same way every run.
+        let mut names: Vec<&str> = self
             .symbols
             .keys()
             .map(String::as_str)
             .chain(FUNCTIONS.iter().map(|f| f.0))
-            .chain(["pi"]);
-        for cand in names {
-            let d = edit_distance(name, cand);
-            if d <= 2 && d < name.len().max(1) && best.is_none_or(|(bd, _)| d < bd) {
-                best = Some((d, cand));
-            }
-        }
-        best.map(|(_, c)| format!("did you mean `{c}`?"))
+            .chain(["pi"])
+            .collect();
+        names.sort_unstable();
+        closest_name(name, names).map(|c| format!("did you mean `{c}`?"))
     }
 
     fn unknown_name(&mut self, id: &Ident) {
+        // Declared by a statement that failed to parse: that statement's error says enough.
+        if self.failed.iter().any(|f| f.name == id.name) {
+            return;
+        }
         let help = self
             .suggest(&id.name)
             .unwrap_or_else(|| "declare it with param, measured, free, fixed, data or let".into());
@@ -399,12 +422,17 @@ impl Checker<'_> {
                         self.let_tys[l]
                     }
                     Some(Sym::Constraint(_)) => {
-                        self.err(Diagnostic::new(
-                            "olivar::lang::unknown-name",
-                            format!("`{}` is a constraint, not a value", id.name),
-                            id.span,
-                            "a constraint",
-                        ));
+                        self.err(
+                            Diagnostic::new(
+                                "olivar::lang::unknown-name",
+                                format!("`{}` is a constraint, not a value", id.name),
+                                id.span,
+                                "a constraint",
+                            )
+                            .with_help(
+                                "a constraint cannot be read; define the value with a let and use the let in both places",
+                            ),
+                        );
                         Ty::Unknown
                     }
                 }
@@ -445,13 +473,26 @@ impl Checker<'_> {
                         }
                         self.let_tys[l]
                     }
-                    Some(_) => {
-                        self.err(Diagnostic::new(
-                            "olivar::lang::index",
-                            format!("`{}` cannot be indexed", id.name),
-                            id.span,
-                            "not a family or let",
-                        ));
+                    Some(sym) => {
+                        let help = match sym {
+                            Sym::Param(_) => format!(
+                                "`{}` is a parameter, an integer: write it without an index (e.g. x[{}]); only families and lets take an index",
+                                id.name, id.name
+                            ),
+                            _ => format!(
+                                "`{}` is a constraint and cannot be read; define the value with a let and index the let",
+                                id.name
+                            ),
+                        };
+                        self.err(
+                            Diagnostic::new(
+                                "olivar::lang::index",
+                                format!("`{}` cannot be indexed", id.name),
+                                id.span,
+                                "not a family or let",
+                            )
+                            .with_help(help),
+                        );
                         Ty::Unknown
                     }
                 }
@@ -765,6 +806,7 @@ pub fn check(model: &Model, source: &Source) -> (CheckedModel, Vec<Diagnostic>) 
         report: false,
         diags: Vec::new(),
         let_tys: vec![Ty::Unknown; n_lets],
+        failed: &model.failed,
     };
     // Infer let types: a few silent passes, then one that reports.
     for pass in 0..4 {

@@ -6,7 +6,7 @@ use std::collections::HashMap;
 use serde_json::Value;
 
 use super::Error;
-use crate::lang::{CheckedModel, FamilyValues, Inputs, Kind, Role};
+use crate::lang::{CheckedModel, FamilyValues, Inputs, Kind, MAX_INSTANCES, Role};
 
 const SECTIONS: &[(&str, Role)] = &[
     ("measured", Role::Measured),
@@ -23,7 +23,7 @@ pub fn parse_data(
     json: &str,
     params: &HashMap<String, i64>,
 ) -> Result<Inputs, Error> {
-    let root: Value = serde_json::from_str(json).map_err(|e| Error::Json(e.to_string()))?;
+    let root = read_json(model, json, params)?;
     let Value::Object(root) = root else {
         return Err(Error::Json("the data file must hold a JSON object".into()));
     };
@@ -53,7 +53,24 @@ pub fn parse_data(
         }
     }
     for (k, v) in params {
+        if !model.params.iter().any(|d| d.name.name == *k) {
+            return Err(unknown_param_given(model, k));
+        }
         inputs.params.insert(k.clone(), *v);
+    }
+    // Every value must respect its declared minimum before anything is sized from it.
+    for d in &model.params {
+        if let Some(&value) = inputs.params.get(&d.name.name)
+            && value < d.min
+        {
+            let (line, _) = model.source.line_col(d.name.span.offset);
+            return Err(Error::ParamBelowMinimum {
+                name: d.name.name.clone(),
+                value,
+                min: d.min,
+                declared: format!("{}:{line}", model.source.name),
+            });
+        }
     }
     for &(section, role) in SECTIONS {
         let Some(sec) = root.get(section) else {
@@ -139,6 +156,121 @@ pub fn parse_data(
     Ok(inputs)
 }
 
+/// Parse the JSON text; a syntax error inside a family's entry is reported with the family and
+/// index (and the JSON path, line and column), not by line and column only.
+fn read_json(
+    model: &CheckedModel,
+    json: &str,
+    params: &HashMap<String, i64>,
+) -> Result<Value, Error> {
+    let mut de = serde_json::Deserializer::from_str(json);
+    let err = match serde_path_to_error::deserialize::<_, Value>(&mut de) {
+        Ok(v) => match de.end() {
+            Ok(()) => return Ok(v),
+            Err(e) => return Err(Error::Json(e.to_string())),
+        },
+        Err(e) => e,
+    };
+    let path = err.path().clone();
+    let inner = err.into_inner();
+    let (line, column) = (inner.line(), inner.column());
+    let text = inner.to_string();
+    let mut reason = text
+        .strip_suffix(&format!(" at line {line} column {column}"))
+        .unwrap_or(&text)
+        .to_string();
+    // The token where parsing stopped (serde_json's column is 1-based and points at it or just
+    // past it).
+    let rest = json
+        .lines()
+        .nth(line.saturating_sub(1))
+        .and_then(|l| l.get(column.saturating_sub(1)..))
+        .unwrap_or("");
+    let bare = ["NaN", "Infinity", "-Infinity", "inf", "-inf", "nan"];
+    if reason.starts_with("number out of range") {
+        reason = "number out of range: not representable as a finite 64-bit float (values must be finite)".into();
+    } else if bare
+        .iter()
+        .any(|b| rest.starts_with(b) || rest.get(1..).is_some_and(|r| r.starts_with(b)))
+    {
+        reason =
+            format!("{reason}: JSON has no NaN or Infinity, and values must be finite numbers");
+    }
+    use serde_path_to_error::Segment;
+    let segs: Vec<&Segment> = path.iter().collect();
+    let key = |i: usize| match segs.get(i) {
+        Some(Segment::Map { key }) => Some(key.as_str()),
+        _ => None,
+    };
+    let seq = |i: usize| match segs.get(i) {
+        Some(Segment::Seq { index }) => Some(*index),
+        _ => None,
+    };
+    let located = (|| {
+        let section = key(0)?;
+        let role = SECTIONS.iter().find(|s| s.0 == section)?.1;
+        let family = key(1)?;
+        let fam = model.family(family)?;
+        let (what, at) = if role == Role::Measured {
+            (key(2)?.to_string(), 3)
+        } else {
+            ("values".to_string(), 2)
+        };
+        let rows = if fam.kind == Kind::Point { 2 } else { 1 };
+        let (entry, comp) = match &fam.range {
+            Some(_) if what != "variance" => (seq(at), seq(at + 1)),
+            _ => (None, seq(at)),
+        };
+        let comp = match (rows, comp) {
+            (2, Some(0)) => ".x",
+            (2, Some(1)) => ".y",
+            _ => "",
+        };
+        let index = match (&fam.range, entry) {
+            (Some(r), Some(k)) => match int_value(&r.lo, &lenient_params(json, params)) {
+                Ok(lo) => format!("[{}]{comp}", i128::from(lo) + k as i128),
+                Err(_) => format!("[entry {k}]{comp}"),
+            },
+            _ => comp.to_string(),
+        };
+        Some((family.to_string(), index, what))
+    })();
+    match located {
+        Some((family, index, what)) => Err(Error::BadNumber {
+            family,
+            index,
+            path: path.to_string(),
+            reason: format!("{what}: {reason}"),
+            line,
+            column,
+        }),
+        None => Err(Error::Json(format!("{text} (at {path})"))),
+    }
+}
+
+/// The file's integer params (overridden by `params`) read from a document that does not
+/// fully parse: the other sections are skipped unconverted, so a number out of f64 range
+/// elsewhere does not stop it (a bare `NaN` does: then only `params` are returned).
+fn lenient_params(json: &str, params: &HashMap<String, i64>) -> HashMap<String, i64> {
+    // Unknown fields of a derived struct are skipped with `IgnoredAny`, which scans numbers
+    // without converting them.
+    #[derive(serde::Deserialize)]
+    struct Params {
+        #[serde(default)]
+        params: HashMap<String, Value>,
+    }
+    let mut out = HashMap::new();
+    if let Ok(p) = serde_json::from_str::<Params>(json) {
+        for (k, v) in p.params {
+            if let Some(i) = v.as_i64() {
+                out.insert(k, i);
+            }
+        }
+    }
+    out.extend(params.iter().map(|(k, v)| (k.clone(), *v)));
+    out
+}
+
 fn index_text(indexed: bool, lo: i64, flat: usize, rows: usize) -> String {
     let comp = if rows == 2 {
         if flat.is_multiple_of(2) { ".x" } else { ".y" }
@@ -152,7 +284,32 @@ fn index_text(indexed: bool, lo: i64, flat: usize, rows: usize) -> String {
     }
 }
 
-/// First index and instance count of a family for the given parameters.
+/// The error for a parameter given to a model that does not declare it, with the closest
+/// declared name as a hint.
+pub fn unknown_param_given(model: &CheckedModel, name: &str) -> Error {
+    let suggestion =
+        crate::lang::closest_name(name, model.params.iter().map(|p| p.name.name.as_str()))
+            .map(str::to_string);
+    Error::UnknownParamGiven {
+        name: name.into(),
+        file: model.source.name.clone(),
+        suggestion,
+    }
+}
+
+fn param_text(params: &HashMap<String, i64>) -> String {
+    let mut v: Vec<_> = params.iter().collect();
+    v.sort();
+    let t: Vec<String> = v.iter().map(|(k, v)| format!("{k} = {v}")).collect();
+    if t.is_empty() {
+        "no parameters".into()
+    } else {
+        t.join(", ")
+    }
+}
+
+/// First index and instance count of a family for the given parameters, with checked
+/// arithmetic and at most [`MAX_INSTANCES`] instances (so that nothing huge is allocated).
 fn family_extent(
     model: &CheckedModel,
     name: &str,
@@ -167,18 +324,73 @@ fn family_extent(
     let Some(r) = &fam.range else {
         return Ok((0, 1));
     };
-    let lo = int_value(&r.lo, params).ok_or_else(|| Error::MissingParams(name.into()))?;
-    let hi = int_value(&r.hi, params).ok_or_else(|| Error::MissingParams(name.into()))?;
-    let hi = if r.inclusive { hi } else { hi - 1 };
-    Ok((lo, if hi >= lo { (hi - lo + 1) as usize } else { 0 }))
+    let range = model
+        .source
+        .text
+        .get(r.span.offset..r.span.offset + r.span.len)
+        .unwrap_or("?")
+        .to_string();
+    let bound = |e: &crate::lang::Expr| {
+        int_value(e, params).map_err(|err| match err {
+            IntError::Missing(param) => Error::MissingParams {
+                family: name.into(),
+                range: range.clone(),
+                param,
+            },
+            IntError::Overflow => Error::RangeOverflow {
+                family: name.into(),
+                range: range.clone(),
+                params: param_text(params),
+            },
+        })
+    };
+    let lo = bound(&r.lo)?;
+    let hi = bound(&r.hi)?;
+    // An exclusive range ending at i64::MIN is empty.
+    let last = if r.inclusive {
+        Some(hi)
+    } else {
+        hi.checked_sub(1)
+    };
+    let count = match last {
+        Some(h) if h >= lo => i128::from(h) - i128::from(lo) + 1,
+        _ => 0,
+    };
+    if count > i128::from(MAX_INSTANCES) {
+        return Err(Error::TooManyInstances {
+            family: name.into(),
+            range,
+            lo,
+            hi: last.unwrap_or(hi),
+            params: param_text(params),
+        });
+    }
+    Ok((lo, count as usize))
 }
 
-fn int_value(e: &crate::lang::Expr, params: &HashMap<String, i64>) -> Option<i64> {
+enum IntError {
+    /// The expression reads a parameter without a value.
+    Missing(String),
+    /// The arithmetic overflows i64.
+    Overflow,
+}
+
+fn int_value(e: &crate::lang::Expr, params: &HashMap<String, i64>) -> Result<i64, IntError> {
     use crate::lang::{BinOp, ExprKind};
     match &e.kind {
-        ExprKind::Num { value, .. } => Some(*value as i64),
-        ExprKind::Name(id) => params.get(&id.name).copied(),
-        ExprKind::Neg(a) => int_value(a, params)?.checked_neg(),
+        ExprKind::Num { value, .. } => {
+            if value.abs() > 1e15 {
+                return Err(IntError::Overflow);
+            }
+            Ok(*value as i64)
+        }
+        ExprKind::Name(id) => params
+            .get(&id.name)
+            .copied()
+            .ok_or_else(|| IntError::Missing(id.name.clone())),
+        ExprKind::Neg(a) => int_value(a, params)?
+            .checked_neg()
+            .ok_or(IntError::Overflow),
         ExprKind::Bin(op, a, b) => {
             let (x, y) = (int_value(a, params)?, int_value(b, params)?);
             match op {
@@ -186,8 +398,10 @@ fn int_value(e: &crate::lang::Expr, params: &HashMap<String, i64>) -> Option<i64
                 BinOp::Sub => x.checked_sub(y),
                 _ => x.checked_mul(y),
             }
+            .ok_or(IntError::Overflow)
         }
-        _ => None,
+        // The checker admits only the forms above in a range.
+        _ => Err(IntError::Overflow),
     }
 }
 
@@ -258,8 +472,8 @@ fn flatten(
     rows: usize,
     what: &str,
 ) -> Result<Vec<f64>, Error> {
-    let mut out = Vec::with_capacity(count * rows);
     if !indexed {
+        let mut out = Vec::with_capacity(rows);
         one(name, v, "", rows, what, &mut out)?;
         return Ok(out);
     }
@@ -279,6 +493,8 @@ fn flatten(
             first: lo,
         });
     }
+    // Sized only now that the array is known to hold `count` entries.
+    let mut out = Vec::with_capacity(count * rows);
     for (k, x) in a.iter().enumerate() {
         one(
             name,

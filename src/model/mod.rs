@@ -65,13 +65,74 @@ pub enum Error {
         /// The section it appears in.
         section: String,
     },
-    /// Parameters needed to size a family are missing.
-    #[error("data file: cannot size `{0}`: its range needs parameters that have no value")]
-    MissingParams(String),
+    /// A parameter needed to size a family has no value.
+    #[error(
+        "data file: cannot size `{family}[{range}]`: parameter `{param}` has no value (give it in \"params\" or with --param {param}=...)"
+    )]
+    MissingParams {
+        /// Family.
+        family: String,
+        /// Its declared range, as written.
+        range: String,
+        /// The parameter without a value.
+        param: String,
+    },
+    /// A parameter value below the minimum the model declares for it.
+    #[error(
+        "parameter `{name}` = {value} is below its declared minimum {min} ({declared}: `param {name} >= {min}`)"
+    )]
+    ParamBelowMinimum {
+        /// Parameter.
+        name: String,
+        /// The value given.
+        value: i64,
+        /// Its declared minimum.
+        min: i64,
+        /// Where it is declared (`file:line`).
+        declared: String,
+    },
+    /// A parameter given (e.g. with `--param`) that the model does not declare.
+    #[error("the model {file} has no parameter `{name}`{}", did_you_mean(.suggestion))]
+    UnknownParamGiven {
+        /// The name given.
+        name: String,
+        /// The model file.
+        file: String,
+        /// A declared parameter with a similar name.
+        suggestion: Option<String>,
+    },
+    /// A family's index range overflows 64-bit integers for the given parameters.
+    #[error("data file: the range of `{family}[{range}]` overflows 64-bit integers with {params}")]
+    RangeOverflow {
+        /// Family.
+        family: String,
+        /// Its declared range, as written.
+        range: String,
+        /// The parameter values, `N = ...`.
+        params: String,
+    },
+    /// A family with more instances than a model may have.
+    #[error(
+        "data file: `{family}[{range}]` would have {} instances (indices {lo}..={hi}) with {params}; a family may have at most {}",
+        i128::from(*hi) - i128::from(*lo) + 1,
+        lang::MAX_INSTANCES
+    )]
+    TooManyInstances {
+        /// Family.
+        family: String,
+        /// Its declared range, as written.
+        range: String,
+        /// First index.
+        lo: i64,
+        /// Last index.
+        hi: i64,
+        /// The parameter values, `N = ...`.
+        params: String,
+    },
     /// An array of the wrong length.
     #[error(
         "data file: `{family}` {what} has {found} entries, but the model needs {expected} (indices {first}..={})",
-        *first + *expected as i64 - 1
+        i128::from(*first) + *expected as i128 - 1
     )]
     WrongLength {
         /// Family.
@@ -84,6 +145,24 @@ pub enum Error {
         found: usize,
         /// First index.
         first: i64,
+    },
+    /// The JSON text does not parse inside a family's entry (e.g. `1e999`, out of f64 range,
+    /// or a bare `NaN`, which JSON does not have).
+    #[error("data file: `{family}{index}`: {reason} (at {path}, line {line} column {column})")]
+    BadNumber {
+        /// Family.
+        family: String,
+        /// Index text, e.g. `[3]` or `[2].x` (empty for an unindexed family; `[entry k]` when
+        /// the first index needs parameters that could not be read).
+        index: String,
+        /// JSON path from the data file's section, e.g. `measured.x.values[1][1]`.
+        path: String,
+        /// What is wrong.
+        reason: String,
+        /// 1-based line.
+        line: usize,
+        /// 1-based column.
+        column: usize,
     },
     /// A value that is not a finite number of the right shape.
     #[error("data file: `{family}{index}`: {reason}")]
@@ -105,6 +184,16 @@ pub enum Error {
         /// The value.
         value: f64,
     },
+    /// A constraint instance reads no variable and evaluates to NaN or an infinity.
+    #[error(
+        "constraint `{name}` reads no measured or free quantity and evaluates to {residual}: check the fixed and data values it reads (e.g. sqrt of a negative number, a division by zero)"
+    )]
+    NonFiniteConstraint {
+        /// Instance name, e.g. `k` or `k[3]`.
+        name: String,
+        /// Its residual (NaN or infinite).
+        residual: f64,
+    },
     /// A constraint instance reads no variable and does not hold.
     #[error("constraint `{name}` reads no measured or free quantity and has residual {residual}")]
     ConstantConstraint {
@@ -113,6 +202,12 @@ pub enum Error {
         /// Its residual.
         residual: f64,
     },
+}
+
+fn did_you_mean(s: &Option<String>) -> String {
+    s.as_ref()
+        .map(|c| format!("; did you mean `{c}`?"))
+        .unwrap_or_default()
 }
 
 /// A model instantiated onto the engine.
@@ -194,11 +289,16 @@ pub fn build(program: Program) -> Result<Instance, Error> {
     let mut family_blocks = vec![Vec::new(); program.constraint_families.len()];
     for (k, inst) in program.instances.iter().enumerate() {
         if inst.rows.iter().all(|&r| program.graph.is_const(r)) {
-            let residual = inst
-                .rows
-                .iter()
-                .map(|&r| program.graph.node(r).c)
-                .fold(0.0f64, |m, x| m.max(x.abs()));
+            let values: Vec<f64> = inst.rows.iter().map(|&r| program.graph.node(r).c).collect();
+            // NaN compares false both ways, so it is looked for first (`f64::max` would skip it
+            // and the constraint would be dropped as satisfied).
+            if let Some(&residual) = values.iter().find(|x| !x.is_finite()) {
+                return Err(Error::NonFiniteConstraint {
+                    name: instance_name(&program, k),
+                    residual,
+                });
+            }
+            let residual = values.iter().fold(0.0f64, |m, x| m.max(x.abs()));
             if residual <= 1e-9 {
                 continue;
             }

@@ -85,14 +85,67 @@ fn unknown_family_and_wrong_section_are_named() {
 
 #[test]
 fn non_finite_and_malformed_values_name_the_index() {
-    // JSON has no NaN literal; a huge exponent overflows to infinity.
+    // JSON has no NaN literal, and a huge exponent is out of f64 range: serde_json rejects
+    // both tokens while parsing, and the error still names the family and the index (and the
+    // JSON path, line and column).
     let text = good()
         .to_string()
         .replace("[[0,0],[1,1],[2,2]]", "[[0,0],[1,1e999],[2,2]]");
     assert!(text.contains("1e999"));
     let e = run(&text).err().unwrap();
-    // serde_json rejects the overflowing literal itself: a clear JSON error.
-    assert!(matches!(&e, Error::Json(_) | Error::BadValue { .. }), "{e}");
+    assert!(
+        matches!(&e, Error::BadNumber { family, index, path, line: 1, .. }
+            if family == "x" && index == "[1].y" && path == "measured.x.values[1][1]"),
+        "{e}"
+    );
+    let msg = e.to_string();
+    assert!(
+        msg.contains("`x[1].y`") && msg.contains("out of range") && msg.contains("line 1 column"),
+        "{msg}"
+    );
+    // A bare NaN (alpha is indexed from 1: its second value is alpha[2]).
+    let text = good().to_string().replace("[0.7,0.8]", "[0.7,NaN]");
+    assert!(text.contains("NaN"));
+    let e = run(&text).err().unwrap();
+    assert!(
+        matches!(&e, Error::BadNumber { family, index, .. } if family == "alpha" && index == "[2]"),
+        "{e}"
+    );
+    assert!(e.to_string().contains("`alpha[2]`: values"), "{e}");
+    assert!(e.to_string().contains("no NaN"), "{e}");
+    // Infinity in a variance, and in an unindexed data point: the whole path is resolved.
+    let text = good()
+        .to_string()
+        .replace("[0.01,0.02]", "[0.01,-Infinity]");
+    let e = run(&text).err().unwrap();
+    assert!(
+        matches!(&e, Error::BadNumber { family, index, .. } if family == "x" && index == "[2].y"),
+        "{e}"
+    );
+    assert!(e.to_string().contains("variances"), "{e}");
+    let text = good()
+        .to_string()
+        .replace("\"target\":[1,1]", "\"target\":[1,1e400]");
+    assert!(text.contains("1e400"), "{text}");
+    let e = run(&text).err().unwrap();
+    assert!(
+        matches!(&e, Error::BadNumber { family, index, path, .. } if family == "target" && index == ".y" && path == "data.target[1]"),
+        "{e}"
+    );
+    // A first index that needs a parameter: read from the file's params despite the bad number.
+    let src = Source::new(
+        "shift.lsq",
+        "param K\nmeasured z[K..=K+2] : length\nconstraint c: z[K] = 1 m\n",
+    );
+    let json =
+        r#"{"params": {"K": 5}, "measured": {"z": {"values": [1, 2, 3e999], "variance": 1}}}"#;
+    let e = model::instantiate_files(&src, json, &HashMap::new(), Formulation::Lifted)
+        .err()
+        .unwrap();
+    assert!(
+        matches!(&e, Error::BadNumber { family, index, .. } if family == "z" && index == "[7]"),
+        "{e}"
+    );
     let mut j = good();
     j["measured"]["x"]["values"][1] = serde_json::json!([1]);
     let e = run(&j.to_string()).err().unwrap();
@@ -134,7 +187,10 @@ fn missing_params_and_bad_params_are_reported() {
     let mut j = good();
     j["params"] = serde_json::json!({});
     let e = run(&j.to_string()).err().unwrap();
-    assert!(matches!(&e, Error::MissingParams(f) if f == "alpha"), "{e}");
+    assert!(
+        matches!(&e, Error::MissingParams { family, param, .. } if family == "alpha" && param == "N"),
+        "{e}"
+    );
     let mut j = good();
     j["params"]["N"] = serde_json::json!(1.5);
     assert!(matches!(run(&j.to_string()), Err(Error::BadParam { name, .. }) if name == "N"));
@@ -143,9 +199,13 @@ fn missing_params_and_bad_params_are_reported() {
     j["measured"]["alpha"]["values"] = serde_json::json!([]);
     j["measured"]["x"]["values"] = serde_json::json!([[0, 0]]);
     j["measured"]["x"]["variances"] = serde_json::json!([1.0]);
+    // Below the declared minimum (`param N` means N >= 1): rejected before any sizing.
     let e = run(&j.to_string()).err().unwrap();
-    let text = e.to_string();
-    assert!(matches!(e, Error::Lang(_)), "{text}");
+    assert!(
+        matches!(&e, Error::ParamBelowMinimum { name, value: 0, min: 1, .. } if name == "N"),
+        "{e}"
+    );
+    assert!(e.to_string().contains("test.lsq:1"), "{e}");
 }
 
 #[test]
@@ -162,4 +222,169 @@ fn a_constant_constraint_that_fails_is_named() {
         matches!(&e, Error::ConstantConstraint { name, residual } if name == "k" && *residual == 1.0),
         "{e}"
     );
+}
+
+fn trellis(params: &str) -> Result<model::Instance, Error> {
+    let src = Source::new(
+        "models/vineyard_trellis.lsq",
+        std::fs::read_to_string("models/vineyard_trellis.lsq").unwrap(),
+    );
+    let json = format!(
+        r#"{{"params":{{"M":{params}}},"measured":{{"P":{{"values":[[0,0]],"variance":1e-4}}}}}}"#
+    );
+    model::instantiate_files(&src, &json, &HashMap::new(), Formulation::Lifted)
+}
+
+#[test]
+fn huge_params_are_errors_not_overflows_or_huge_allocations() {
+    // i64::MAX used to overflow `hi - lo + 1` (a panic in debug builds).
+    let e = trellis("9223372036854775807").err().unwrap();
+    assert!(
+        matches!(&e, Error::TooManyInstances { family, lo: 0, hi: i64::MAX, .. } if family == "P"),
+        "{e}"
+    );
+    let text = e.to_string();
+    assert!(
+        text.contains("`P[0..=M]`") && text.contains("M = 9223372036854775807"),
+        "{text}"
+    );
+    assert!(text.contains("at most 10000000"), "{text}");
+    // 10^12 used to abort allocating 16 TB before the array's length was compared.
+    let e = trellis("1000000000000").err().unwrap();
+    assert!(
+        matches!(
+            &e,
+            Error::TooManyInstances {
+                lo: 0,
+                hi: 1_000_000_000_000,
+                ..
+            }
+        ),
+        "{e}"
+    );
+    assert!(e.to_string().contains("1000000000001 instances"), "{e}");
+    // Just above the limit; and just below it, the short array is a length error (nothing
+    // sized from M before the comparison).
+    let e = trellis("10000000").err().unwrap();
+    assert!(matches!(&e, Error::TooManyInstances { .. }), "{e}");
+    let e = trellis("9999999").err().unwrap();
+    assert!(
+        matches!(&e, Error::WrongLength { family, expected: 10_000_000, found: 1, .. } if family == "P"),
+        "{e}"
+    );
+}
+
+#[test]
+fn params_below_their_minimum_are_named_with_the_declaration() {
+    for v in ["-9223372036854775808", "0", "-3"] {
+        let e = trellis(v).err().unwrap();
+        assert!(
+            matches!(&e, Error::ParamBelowMinimum { name, min: 1, .. } if name == "M"),
+            "{e}"
+        );
+        let text = e.to_string();
+        assert!(
+            text.contains(&format!("`M` = {v}"))
+                && text.contains("models/vineyard_trellis.lsq:9")
+                && text.contains("param M >= 1"),
+            "{text}"
+        );
+    }
+    // A --param override is checked the same way.
+    let src = Source::new("test.lsq", MODEL);
+    let p: HashMap<String, i64> = [("N".to_string(), -1)].into();
+    let e = model::instantiate_files(&src, &good().to_string(), &p, Formulation::Lifted)
+        .err()
+        .unwrap();
+    assert!(
+        matches!(&e, Error::ParamBelowMinimum { name, value: -1, .. } if name == "N"),
+        "{e}"
+    );
+}
+
+#[test]
+fn range_overflow_and_missing_params_name_the_family_and_the_parameter() {
+    let src = Source::new(
+        "big.lsq",
+        "param N\nmeasured x[0..=2*N] : length\nconstraint c: x[0] = 1 m\n",
+    );
+    let json = r#"{"params": {"N": 9223372036854775807}, "measured": {"x": {"values": [1], "variance": 1}}}"#;
+    let e = model::instantiate_files(&src, json, &HashMap::new(), Formulation::Lifted)
+        .err()
+        .unwrap();
+    assert!(
+        matches!(&e, Error::RangeOverflow { family, range, .. } if family == "x" && range == "0..=2*N"),
+        "{e}"
+    );
+    assert!(e.to_string().contains("N = 9223372036854775807"), "{e}");
+    let json = r#"{"measured": {"x": {"values": [1], "variance": 1}}}"#;
+    let e = model::instantiate_files(&src, json, &HashMap::new(), Formulation::Lifted)
+        .err()
+        .unwrap();
+    assert!(
+        matches!(&e, Error::MissingParams { family, param, .. } if family == "x" && param == "N"),
+        "{e}"
+    );
+    assert!(e.to_string().contains("--param N="), "{e}");
+}
+
+#[test]
+fn an_unknown_override_is_named_with_a_hint() {
+    let src = Source::new("test.lsq", MODEL);
+    for (given, hint) in [("X", None), ("n", Some("N"))] {
+        let p: HashMap<String, i64> = [(given.to_string(), 3)].into();
+        let e = model::instantiate_files(&src, &good().to_string(), &p, Formulation::Lifted)
+            .err()
+            .unwrap();
+        assert!(
+            matches!(&e, Error::UnknownParamGiven { name, suggestion, .. } if name == given && suggestion.as_deref() == hint),
+            "{e}"
+        );
+        assert!(
+            e.to_string().contains(&format!("no parameter `{given}`")),
+            "{e}"
+        );
+    }
+}
+
+#[test]
+fn a_constant_constraint_that_is_nan_is_named_not_dropped() {
+    // `/tmp/audit/nanc.lsq`: sqrt(-1) is NaN, and NaN used to pass as "satisfied".
+    let src = Source::new(
+        "nanc.lsq",
+        "measured a : angle\ndata t : length\nconstraint k: sqrt(t) = 1 m\nconstraint u: a = 0 rad\n",
+    );
+    let json = r#"{"measured":{"a":{"values":0.1,"variance":1}},"data":{"t":-1}}"#;
+    for f in [Formulation::Lifted, Formulation::Inline] {
+        let e = model::instantiate_files(&src, json, &HashMap::new(), f)
+            .err()
+            .unwrap();
+        assert!(
+            matches!(&e, Error::NonFiniteConstraint { name, residual } if name == "k" && residual.is_nan()),
+            "{e}"
+        );
+        assert!(
+            e.to_string().contains("`k`") && e.to_string().contains("NaN"),
+            "{e}"
+        );
+    }
+    // An indexed instance is named with its index, also for infinities (1 / 0).
+    let src = Source::new(
+        "inf.lsq",
+        "param N\nmeasured a : angle\ndata t[1..=N] : length\nconstraint k[n in 1..=N]: 1 m / t[n] = 1 m\nconstraint u: a = 0 rad\n",
+    );
+    let json =
+        r#"{"params":{"N":3},"measured":{"a":{"values":0.1,"variance":1}},"data":{"t":[1,0,1]}}"#;
+    let e = model::instantiate_files(&src, json, &HashMap::new(), Formulation::Lifted)
+        .err()
+        .unwrap();
+    assert!(
+        matches!(&e, Error::NonFiniteConstraint { name, residual } if name == "k[2]" && residual.is_infinite()),
+        "{e}"
+    );
+    // With t = 1 everywhere, k holds and is dropped as a constant.
+    let json =
+        r#"{"params":{"N":3},"measured":{"a":{"values":0.1,"variance":1}},"data":{"t":[1,1,1]}}"#;
+    let inst = model::instantiate_files(&src, json, &HashMap::new(), Formulation::Lifted).unwrap();
+    assert_eq!(inst.problem.num_constraints(), 1);
 }
