@@ -31,7 +31,20 @@ enum Command {
     Corridor(cli::corridor::Args),
 }
 
+/// Let a closed pipe end the process as it ends any Unix filter (`olivar check M | head`),
+/// instead of every `println!` after it panicking with "Broken pipe".
+#[cfg(unix)]
+fn default_sigpipe() {
+    // SAFETY: called first thing in main, before any thread exists; SIG_DFL is a valid
+    // disposition for SIGPIPE, and nothing in the process installed its own handler.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
 fn main() -> ExitCode {
+    #[cfg(unix)]
+    default_sigpipe();
     let cli = Cli::parse();
     let result = match cli.command {
         None => cli::map::run(&cli::map::Args::default()),
