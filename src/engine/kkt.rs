@@ -94,7 +94,7 @@ impl Structure {
         let mut var_ptr = Vec::with_capacity(nb + 1);
         let mut row_ptr = Vec::with_capacity(nb + 1);
         let mut jac_ptr = Vec::with_capacity(nb + 1);
-        let mut bvars = Vec::new();
+        let mut bvars = Vec::with_capacity(problem.block_vars.len());
         var_ptr.push(0);
         row_ptr.push(0);
         jac_ptr.push(0);

@@ -142,10 +142,18 @@ impl Groups {
                 bnext[g] += 1;
             }
         }
-        let (mut fptr, mut fcols) = (vec![0usize], Vec::new());
-        let (mut eptr, mut fent) = (vec![0usize], Vec::new());
-        let (mut mptr, mut mvars) = (vec![0usize], Vec::new());
-        let mut qptr = vec![0usize];
+        // Sized up front (the Jacobian's entry count bounds each list): growing them by
+        // doubling copied and faulted in several GB on the largest groves.
+        let jnnz = s.jac_ptr[nb];
+        let with = |n: usize| {
+            let mut v = Vec::with_capacity(n);
+            v.push(0usize);
+            v
+        };
+        let (mut fptr, mut fcols) = (with(ng + 1), Vec::with_capacity(jnnz));
+        let (mut eptr, mut fent) = (with(ng + 1), Vec::with_capacity(jnnz));
+        let (mut mptr, mut mvars) = (with(ng + 1), Vec::with_capacity(jnnz));
+        let mut qptr = with(ng + 1);
         let mut max_cols = 0;
         let mut pairs = 0usize;
         let mut cols: Vec<u32> = Vec::new();
@@ -200,7 +208,6 @@ impl Groups {
             mptr.push(mvars.len());
             qptr.push(qptr[g] + n * n);
         }
-        let jnnz = s.jac_ptr[nb];
         if pairs > MAX_FILL_PER_JNZ * jnnz + s.free.len() {
             return None;
         }
@@ -233,6 +240,14 @@ impl Groups {
     /// The pattern of `S`: `(row, col)` with `row <= col` per group pair, in the order
     /// [`Groups::fill`] produces values.
     pub(crate) fn pattern(&self, out: &mut Vec<(u32, u32)>) {
+        out.reserve(
+            (0..self.count())
+                .map(|g| {
+                    let n = self.fptr[g + 1] - self.fptr[g];
+                    n * (n + 1) / 2
+                })
+                .sum(),
+        );
         for g in 0..self.count() {
             let cols = &self.fcols[self.fptr[g]..self.fptr[g + 1]];
             for a in 0..cols.len() {

@@ -141,6 +141,15 @@ impl Problem {
         VarId(self.vars.len() - 1)
     }
 
+    /// Reserve room for `vars` more variables and `blocks` more blocks reading `block_vars`
+    /// variables in all, so that building a large problem does not regrow (and copy) its
+    /// lists: the million-tree grove's build faulted in 4.6 GB for 2.6 GB kept.
+    pub fn reserve(&mut self, vars: usize, blocks: usize, block_vars: usize) {
+        self.vars.reserve(vars);
+        self.blocks.reserve(blocks);
+        self.block_vars.reserve(block_vars);
+    }
+
     /// Add a constraint block reading `vars` (in that order).
     ///
     /// Errors if a variable id is unknown, repeated, or the block is empty.

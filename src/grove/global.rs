@@ -288,6 +288,7 @@ pub fn build(
     super::measurements::check_shape(ms)?;
     let (r, t) = (ms.rows, ms.trees_per_row);
     let mut pb = Problem::new();
+    pb.reserve(2 * r * t, 0, 0);
     let corner_at = |row: usize, pos: usize| -> Option<Point> {
         match (row, pos) {
             (0, 0) => Some(corners.first_row_start),
@@ -325,6 +326,8 @@ pub fn build(
         }
     }
     let all = each_measurement(ms);
+    // A measurement and its block reading it and at most three trees.
+    pb.reserve(all.len(), all.len(), 7 * all.len());
     let mut measurements = Vec::with_capacity(all.len());
     let mut vars = Vec::with_capacity(7);
     // One block object per geometry (a handful), shared by every measurement of it.
