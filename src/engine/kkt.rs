@@ -194,6 +194,10 @@ impl Structure {
     }
 }
 
+/// Largest factor (in entries) whose selected inverse the statistics compute: its values
+/// take as much memory again (10^8: 0.8 GB, a grove of about 470 x 470 trees).
+const SELECTED_INVERSE_MAX_ENTRIES: usize = 100_000_000;
+
 /// Normal matrices at least this large are ordered by nested dissection, smaller ones by AMD.
 const ND_MIN_DIM: usize = 20_000;
 
@@ -485,6 +489,31 @@ impl Kkt {
             return None;
         }
         self.sys.selected_inverse(pairs)
+    }
+
+    /// The normal form's cofactors `Q_vv` of every measured variable's correction (see
+    /// [`Groups::correction_cofactors`]), from one selected inversion of its factor: the
+    /// redundancy numbers of all measurements at about the cost of a factorisation, where
+    /// the other forms need one solve per measurement. `None` outside the normal form, when
+    /// the factor is stale or regularised, or its inverse would not fit in memory comfortably
+    /// (more than [`SELECTED_INVERSE_MAX_ENTRIES`] factor entries).
+    pub(crate) fn correction_cofactors(&self, s: &Structure, jac: &[f64]) -> Option<Vec<f64>> {
+        let groups = self.groups.as_ref()?;
+        if self.form != Form::Normal || self.sys.factor_nnz() > SELECTED_INVERSE_MAX_ENTRIES {
+            return None;
+        }
+        let mut pairs = Vec::new();
+        groups.pattern(&mut pairs);
+        let pairs: Vec<(usize, usize)> = pairs
+            .into_iter()
+            .map(|(a, b)| (a as usize, b as usize))
+            .collect();
+        let sinv: Vec<f64> = self
+            .sys
+            .selected_inverse(&pairs)?
+            .into_iter()
+            .collect::<Option<_>>()?;
+        Some(groups.correction_cofactors(s, jac, &self.factors, &sinv))
     }
 
     /// Solve the full KKT system `[H J^T; J 0] [x; l] = [a_m; a_f; b]` (with `H = W` on the

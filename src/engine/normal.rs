@@ -366,6 +366,81 @@ impl Groups {
         ))
     }
 
+    /// The cofactors `Q_vv` of the corrections of every measured variable (indexed as
+    /// `s.measured`): `Q_vv,i = V_i - (Q_xx)_ii`, from `sinv`, the entries of `S^{-1}` on
+    /// [`Groups::pattern`] (in its order). With `u = V_i J_m,g e_i` over the rows of the
+    /// group `g` reading `i`, `w = L_g^{-1} u` (`Q_g = L_g L_g^T`) and `t = Y_g^T w`
+    /// (`Y_g = L_g^{-1} J_f,g`), the KKT system's inverse gives
+    /// `Q_vv,i = |w|^2 - t^T (S^{-1})_gg t`: the group's own reduction minus what the free
+    /// variables absorb. Measured variables read by no row get 0.
+    pub(crate) fn correction_cofactors(
+        &self,
+        s: &Structure,
+        jac: &[f64],
+        factors: &[f64],
+        sinv: &[f64],
+    ) -> Vec<f64> {
+        let mut qvv = vec![0.0; s.measured.len()];
+        let mut y = vec![0.0; self.max_rows * self.max_cols];
+        let mut si = vec![0.0; self.max_cols * self.max_cols];
+        let (mut w, mut t) = (vec![0.0; self.max_rows], vec![0.0; self.max_cols]);
+        let mut e = 0usize;
+        for g in 0..self.count() {
+            let n = self.ptr[g + 1] - self.ptr[g];
+            let nc = self.fptr[g + 1] - self.fptr[g];
+            let l = &factors[self.qptr[g]..self.qptr[g + 1]];
+            // Y = L^{-1} J_f,g.
+            let y = &mut y[..n * nc];
+            y.fill(0.0);
+            for &(lr, lc, ji) in &self.fent[self.eptr[g]..self.eptr[g + 1]] {
+                y[lr as usize * nc + lc as usize] += jac[ji as usize];
+            }
+            for r in 0..n {
+                for k in 0..r {
+                    let lrk = l[r * n + k];
+                    for c in 0..nc {
+                        y[r * nc + c] -= lrk * y[k * nc + c];
+                    }
+                }
+                for c in 0..nc {
+                    y[r * nc + c] /= l[r * n + r];
+                }
+            }
+            // The group's block of S^{-1}, symmetric.
+            let si = &mut si[..nc * nc];
+            for a in 0..nc {
+                for b in a..nc {
+                    si[a * nc + b] = sinv[e];
+                    si[b * nc + a] = sinv[e];
+                    e += 1;
+                }
+            }
+            for &im in &self.mvars[self.mptr[g]..self.mptr[g + 1]] {
+                let im = im as usize;
+                let w = &mut w[..n];
+                w.fill(0.0);
+                for &(row, ja) in &s.mt[s.mt_ptr[im]..s.mt_ptr[im + 1]] {
+                    w[self.local[row as usize] as usize] += s.var[im] * jac[ja as usize];
+                }
+                for r in 0..n {
+                    for k in 0..r {
+                        w[r] -= l[r * n + k] * w[k];
+                    }
+                    w[r] /= l[r * n + r];
+                }
+                let t = &mut t[..nc];
+                for (c, tc) in t.iter_mut().enumerate() {
+                    *tc = (0..n).map(|r| y[r * nc + c] * w[r]).sum();
+                }
+                let absorbed: f64 = (0..nc)
+                    .map(|a| t[a] * (0..nc).map(|b| si[a * nc + b] * t[b]).sum::<f64>())
+                    .sum();
+                qvv[im] = w.iter().map(|v| v * v).sum::<f64>() - absorbed;
+            }
+        }
+        qvv
+    }
+
     /// `rhs_f += J_f^T Q^{-1} b` (group by group).
     pub(crate) fn add_jft_qinv(&self, jac: &[f64], factors: &[f64], b: &[f64], rhs_f: &mut [f64]) {
         let mut t = vec![0.0; self.max_rows];

@@ -262,7 +262,18 @@ pub(crate) fn statistics(
     };
     let mut redundancy = vec![None; num_vars];
     let mut w = vec![None; num_vars];
-    if s.measured.len() <= settings.redundancy_limit {
+    let cofactors = lin.kkt()?.correction_cofactors(s, &lin.jac);
+    if let Some(qvv) = cofactors {
+        for (im, &vid) in s.measured.iter().enumerate() {
+            let v = s.var[im];
+            let qvv = qvv[im].max(0.0);
+            let ri = qvv / v;
+            redundancy[vid as usize] = Some(ri);
+            if ri > 1e-10 {
+                w[vid as usize] = Some(corrections[im] / qvv.sqrt());
+            }
+        }
+    } else if s.measured.len() <= settings.redundancy_limit {
         let mut om = vec![0.0; s.measured.len()];
         let mut of = vec![0.0; nf];
         for (im, &vid) in s.measured.iter().enumerate() {

@@ -260,17 +260,29 @@ fn finish_flags(mut flagged: Vec<FlaggedMeasurement>) -> (Vec<FlaggedMeasurement
     (flagged, blamed)
 }
 
-/// The tree touched by the largest total |w| of the flagged measurements.
+/// A tree is blamed by data snooping only when at least this many flagged measurements
+/// touch it. A misdetected tree fails most of the measurements it enters (dozens for 0.5 m);
+/// a chance exceedance of the critical value (0.1 % of all w-tests: ~20 on a 45 x 55 grove)
+/// touches each of its trees once. Blaming on one flag down-weighted three innocent trees
+/// there.
+const SNOOP_MIN_FLAGS: usize = 2;
+
+/// The tree touched by the largest total |w| of the flagged measurements, among those touched
+/// by at least [`SNOOP_MIN_FLAGS`] of them.
 fn top_tree(flagged: &[FlaggedMeasurement]) -> Option<TreeId> {
-    let mut score: std::collections::HashMap<TreeId, f64> = std::collections::HashMap::new();
+    let mut score: std::collections::HashMap<TreeId, (f64, usize)> =
+        std::collections::HashMap::new();
     for f in flagged {
         for t in &f.trees {
-            *score.entry(*t).or_default() += f.w.abs();
+            let e = score.entry(*t).or_default();
+            e.0 += f.w.abs();
+            e.1 += 1;
         }
     }
     score
         .into_iter()
-        .max_by(|a, b| a.1.total_cmp(&b.1).then_with(|| b.0.cmp(&a.0)))
+        .filter(|(_, (_, n))| *n >= SNOOP_MIN_FLAGS)
+        .max_by(|a, b| a.1.0.total_cmp(&b.1.0).then_with(|| b.0.cmp(&a.0)))
         .map(|(t, _)| t)
 }
 

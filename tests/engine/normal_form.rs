@@ -409,3 +409,65 @@ fn a_shared_block_object_solves_as_separate_ones() {
         "{bx} {by}"
     );
 }
+
+/// `[d1 + d2 - (|p - a| + |p - b|), d1 - d2 - (|p - a| - |p - b|)]` over
+/// `[px, py, ax, ay, bx, by, d1, d2]`: two rows sharing two measured variables (a group whose
+/// `Q_g` is a full 2 x 2 matrix).
+struct SumDiff;
+impl Block for SumDiff {
+    fn residuals(&self) -> usize {
+        2
+    }
+    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+        let ra = ((x[0] - x[2]) * (x[0] - x[2]) + (x[1] - x[3]) * (x[1] - x[3])).sqrt();
+        let rb = ((x[0] - x[4]) * (x[0] - x[4]) + (x[1] - x[5]) * (x[1] - x[5])).sqrt();
+        out[0] = x[6] + x[7] - (ra + rb);
+        out[1] = x[6] - x[7] - (ra - rb);
+    }
+}
+
+#[test]
+fn selected_inversion_gives_the_redundancy_numbers_of_every_measurement() {
+    let (mut p, pts) = network(true);
+    // A group of two rows: point 5 against fixed points 0 and 3.
+    let (a, b, q) = (pts[0], pts[3], pts[5]);
+    let d1 = p.measured("sd1", 6.3, 1e-4);
+    let d2 = p.measured("sd2", 13.1, 2e-4);
+    p.add_block("sumdiff", &[q.0, q.1, a.0, a.1, b.0, b.1, d1, d2], SumDiff)
+        .unwrap();
+    // The normal form with no measurement under the per-measurement limit: all from the
+    // selected inverse; the reduced form's one solve per measurement as the reference.
+    let normal = solve(
+        &p,
+        &Settings {
+            redundancy_limit: 0,
+            ..with(KktStrategy::Normal, false)
+        },
+    )
+    .unwrap();
+    let reduced = solve(&p, &with(KktStrategy::Reduced, false)).unwrap();
+    assert_same(&normal, &reduced, &pts);
+    let st = normal.statistics.as_ref().unwrap();
+    for v in [d1, d2] {
+        let r = st.redundancy[v.0].unwrap();
+        assert!(r > 1e-3 && r < 1.0, "redundancy {r}");
+    }
+    // Outside the normal form the limit still applies.
+    let limited = solve(
+        &p,
+        &Settings {
+            redundancy_limit: 0,
+            ..with(KktStrategy::Reduced, false)
+        },
+    )
+    .unwrap();
+    assert!(
+        limited
+            .statistics
+            .as_ref()
+            .unwrap()
+            .redundancy
+            .iter()
+            .all(Option::is_none)
+    );
+}

@@ -119,3 +119,41 @@ fn a_misdetected_tree_is_flagged() {
     let out = adjust(&clean, &g.corners().unwrap(), &AdjustSettings::default()).unwrap();
     assert!(out.global.unwrap().flagged.len() <= 2);
 }
+
+#[test]
+fn a_misdetected_tree_is_flagged_in_a_grove_of_over_20_000_measurements() {
+    // Above the engine's per-measurement limit: the w-tests come from the selected inverse
+    // of the normal matrix's factor.
+    let noise = NoiseModel::default();
+    let g = jittered_grove(45, 55, 6.0, 4.0, 0.25, 4);
+    let bad = TreeId { row: 20, pos: 31 };
+    let mut moved = g.clone();
+    moved.trees[bad.row * g.trees_per_row + bad.pos].pos[1] += 0.5;
+    let seed = 8;
+    let mut ms = noisy_measurements(&g, &noise, seed).unwrap();
+    let ms_moved = noisy_measurements(&moved, &noise, seed).unwrap();
+    ms.corridors[20] = ms_moved.corridors[20].clone();
+    let count: usize = ms.corridors.iter().map(|c| 9 * c.cells.len() + 1).sum();
+    assert!(
+        count > olivar::engine::Settings::default().redundancy_limit,
+        "{count}"
+    );
+    let settings = AdjustSettings {
+        method: Method::Global,
+        covariances: false,
+        ..AdjustSettings::default()
+    };
+    let glob = adjust(&ms, &g.corners().unwrap(), &settings)
+        .unwrap()
+        .global
+        .unwrap();
+    let flagged: Vec<TreeId> = glob
+        .map
+        .trees
+        .iter()
+        .filter(|t| t.flagged)
+        .map(|t| t.id)
+        .collect();
+    assert!(flagged.contains(&bad), "flagged {flagged:?}");
+    assert!(flagged.len() <= 3, "too many trees flagged: {flagged:?}");
+}
