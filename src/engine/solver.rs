@@ -15,6 +15,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use super::kkt::{Form, Kkt, Role, Structure};
+use super::linalg::SolveInfo;
 use super::solution::{Linearization, Timings};
 use super::stats;
 use super::{
@@ -517,7 +518,7 @@ where
                 Some(tol),
             );
             tm.solve += t.elapsed();
-            if let Ok(si) = st {
+            if let Ok(si) = st.and_then(|si| finite_step(si, &dm, &df, &lam_new)) {
                 tm.refinements += si.refinements;
                 tm.stale_steps += 1;
                 reused = true;
@@ -549,9 +550,11 @@ where
                 tm.numeric += t.elapsed();
                 tm.factorizations += 1;
                 let t = Instant::now();
-                let st = fr.and_then(|()| {
-                    kkt.step(&s, &jac, &r, &res, (&mut dm, &mut df, &mut lam_new), None)
-                });
+                let st = fr
+                    .and_then(|()| {
+                        kkt.step(&s, &jac, &r, &res, (&mut dm, &mut df, &mut lam_new), None)
+                    })
+                    .and_then(|si| finite_step(si, &dm, &df, &lam_new));
                 tm.solve += t.elapsed();
                 let reduced = matches!(kkt.form, Form::Reduced | Form::Normal);
                 match st {
@@ -897,6 +900,19 @@ where
 }
 
 /// Offsets of the per-block `k x k` Hessians in one flat buffer (and the total at the end).
+/// A solve whose step or multipliers are not finite failed, even when the factorisation
+/// reported none: a pivot the regularisation let through as (near) zero. Seen on a stage-1
+/// corridor of a 5 x 10 grove, whose reduced form's third factorisation gave an infinite step;
+/// taken as a breakdown, the solver pairs pivots or moves to the full form instead of ending
+/// `Stalled`.
+fn finite_step(si: SolveInfo, dm: &[f64], df: &[f64], lambda: &[f64]) -> Result<SolveInfo, Error> {
+    if dm.iter().chain(df).chain(lambda).all(|v| v.is_finite()) {
+        Ok(si)
+    } else {
+        Err(Error::Factorization("the step is not finite".into()))
+    }
+}
+
 fn hessian_offsets(s: &Structure) -> Vec<usize> {
     let mut acc = 0;
     let mut v = Vec::with_capacity(s.num_blocks() + 1);

@@ -157,3 +157,28 @@ fn a_misdetected_tree_is_flagged_in_a_grove_of_over_20_000_measurements() {
     assert!(flagged.contains(&bad), "flagged {flagged:?}");
     assert!(flagged.len() <= 3, "too many trees flagged: {flagged:?}");
 }
+
+#[test]
+fn two_stage_adjusts_regular_groves_on_every_seed() {
+    // Regular groves (parallel rows: the stage-1 corridors' hardest case). Some seeds used
+    // to end `Stalled` in stage 1: a reduced-form factorisation let a near-zero pivot
+    // through and the step came out infinite.
+    let g = jittered_grove(5, 10, 6.0, 4.0, 0.0, 1);
+    let corners = g.corners().unwrap();
+    let settings = AdjustSettings {
+        method: Method::TwoStage,
+        covariances: false,
+        ..AdjustSettings::default()
+    };
+    for seed in 1..=60 {
+        let ms = noisy_measurements(&g, &NoiseModel::default(), seed).unwrap();
+        let out = adjust(&ms, &corners, &settings);
+        let two = out
+            .unwrap_or_else(|e| panic!("seed {seed}: {e}"))
+            .two_stage
+            .unwrap();
+        let pos: Vec<Point> = two.map.trees.iter().map(|t| t.pos).collect();
+        let e = mean_error(&g, &pos);
+        assert!(e < 0.05, "seed {seed}: mean error {e} m");
+    }
+}
