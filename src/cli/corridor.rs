@@ -27,9 +27,16 @@ pub struct Args {
     pub inline_max: usize,
 }
 
+/// A synthetic corridor's size limit (its lifted KKT system at 10^6 cells is ~26 M rows).
+const MAX_CELLS: usize = 1_000_000;
+
 /// Run `olivar corridor`.
 pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
-    anyhow::ensure!(args.cells >= 1, "--cells must be at least 1");
+    anyhow::ensure!(
+        (1..=MAX_CELLS).contains(&args.cells),
+        "--cells must be between 1 and {MAX_CELLS} (got {})",
+        args.cells
+    );
     let (obs, p0, pn) = noisy_corridor(args.cells, args.seed)
         .with_context(|| format!("generating a corridor of {} cells", args.cells))?;
     println!(

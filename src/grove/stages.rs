@@ -47,7 +47,7 @@ fn fuse(a: Obs, b: Obs) -> Obs {
     Obs {
         mean: (wa * a.mean + wb * b.mean) / (wa + wb),
         var: 1.0 / (wa + wb),
-        n: a.n + b.n,
+        n: a.n.saturating_add(b.n),
     }
 }
 
@@ -413,6 +413,24 @@ mod tests {
     use crate::grove::corridor_obs_exact;
     use crate::grove::synth::{exact_measurements, jittered_grove};
     use crate::grove::types::TreeId;
+
+    #[test]
+    fn fusing_weights_by_inverse_variance_and_saturates_the_sample_count() {
+        let a = Obs {
+            mean: 1.0,
+            var: 1.0,
+            n: u32::MAX,
+        };
+        let b = Obs {
+            mean: 4.0,
+            var: 2.0,
+            n: 7,
+        };
+        let f = fuse(a, b);
+        assert!((f.mean - 2.0).abs() < 1e-15, "{}", f.mean);
+        assert!((f.var - 2.0 / 3.0).abs() < 1e-15, "{}", f.var);
+        assert_eq!(f.n, u32::MAX);
+    }
 
     fn close(a: &Obs, b: &Obs, what: &str) {
         let d = crate::grove::wrap_angle(a.mean - b.mean);

@@ -78,5 +78,13 @@ fn corridor_command_compares_the_reduced_and_full_systems() {
         .output()
         .unwrap();
     assert!(!bad.status.success());
-    assert!(String::from_utf8_lossy(&bad.stderr).contains("--cells must be at least 1"));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--cells must be between 1 and"));
+    // Far too large: refused before anything is allocated (was a capacity-overflow panic).
+    let huge = Command::new(env!("CARGO_BIN_EXE_olivar"))
+        .args(["corridor", "--cells", "18446744073709551615"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&huge.stderr);
+    assert_eq!(huge.status.code(), Some(1), "{err}");
+    assert!(err.contains("--cells must be between 1 and"), "{err}");
 }
