@@ -168,16 +168,25 @@ fn report(adj: &Adjustment) -> String {
             .filter(|t| t.flagged)
             .map(|t| format!("({}, {})", t.id.row, t.id.pos))
             .collect();
-        let _ = writeln!(
-            s,
-            "  measurements failing the w-test: {}; trees flagged: {}",
-            res.flagged.len(),
-            if flagged_trees.is_empty() {
-                "none".to_string()
-            } else {
-                flagged_trees.join(" ")
-            }
-        );
+        if res.w_tested == 0 {
+            let _ = writeln!(
+                s,
+                "  w-tests not computed (statistics off, or the problem is too large for them): \
+                 blunders not searched"
+            );
+        } else {
+            let _ = writeln!(
+                s,
+                "  measurements failing the w-test: {} of {} tested; trees flagged: {}",
+                res.flagged.len(),
+                res.w_tested,
+                if flagged_trees.is_empty() {
+                    "none".to_string()
+                } else {
+                    flagged_trees.join(" ")
+                }
+            );
+        }
         for f in res.flagged.iter().take(10) {
             let _ = writeln!(s, "    {}  w = {:.2}", f.label, f.w);
         }

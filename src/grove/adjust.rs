@@ -127,6 +127,9 @@ pub struct MethodResult {
     /// Measurements with |w| above the critical value in the adjustment of the data as
     /// given, largest first.
     pub flagged: Vec<FlaggedMeasurement>,
+    /// How many measurements got a w-test (0 when the engine computed none: statistics off,
+    /// or a problem too large for them, see `engine::Settings::redundancy_limit`).
+    pub w_tested: usize,
     /// Global method: measurements down-weighted by data snooping (variance x 1e6) because
     /// they touch a tree blamed for flagged measurements; the map comes from the final,
     /// cleaned adjustment. Empty for the two-stage method.
@@ -321,7 +324,7 @@ fn run_global(
     let init = initial_positions(ms, corners);
     let mut work = ms.clone();
     let mut blamed = Vec::new();
-    let mut first: Option<(usize, f64, bool, Vec<FlaggedMeasurement>)> = None;
+    let mut first: Option<(usize, f64, bool, Vec<FlaggedMeasurement>, usize)> = None;
     let mut downweighted = Vec::new();
     let mut iterations = 0;
     loop {
@@ -340,7 +343,13 @@ fn run_global(
             let (dof, vf, passed) = sol.statistics.as_ref().map_or((0, f64::NAN, false), |s| {
                 (s.dof, s.variance_factor, s.chi2_passed)
             });
-            first = Some((dof, vf, passed, flagged.clone()));
+            let tested = sol.statistics.as_ref().map_or(0, |st| {
+                gp.measurements
+                    .iter()
+                    .filter(|m| matches!(st.w.get(m.var.0), Some(Some(_))))
+                    .count()
+            });
+            first = Some((dof, vf, passed, flagged.clone(), tested));
         }
         let top = if blamed.len() < settings.snooping_rounds {
             top_tree(&flagged)
@@ -351,8 +360,8 @@ fn run_global(
             let est = gp.estimate(&sol, settings.covariances);
             let estimates = vec![1; ms.rows * ms.trees_per_row];
             let map = map_from(ms, &est.pos, &est.cov, &estimates, &blamed);
-            let (dof, variance_factor, chi2_passed, flagged) =
-                first.unwrap_or((0, f64::NAN, false, Vec::new()));
+            let (dof, variance_factor, chi2_passed, flagged, w_tested) =
+                first.unwrap_or((0, f64::NAN, false, Vec::new(), 0));
             return Ok(MethodResult {
                 method: Method::Global,
                 map,
@@ -360,6 +369,7 @@ fn run_global(
                 variance_factor,
                 chi2_passed,
                 flagged,
+                w_tested,
                 downweighted,
                 iterations,
                 seconds: start.elapsed().as_secs_f64(),
@@ -450,6 +460,7 @@ fn run_two_stage(
     let (r, t) = (ms.rows, ms.trees_per_row);
     let nn = t - 1;
     let mut flagged = Vec::new();
+    let mut w_tested = 0usize;
     let mut pvv = 0.0;
     let mut dof = 0usize;
     let mut iterations = 0usize;
@@ -477,7 +488,9 @@ fn run_two_stage(
             Side::Top => "stage-1 top",
         };
         for (m, q, var) in corridor_quantities(&s1.solution.cells, s1.solution.ell0) {
-            if let Some((w, crit)) = w_of(&s1.solution.solution, var)
+            let wc = w_of(&s1.solution.solution, var);
+            w_tested += usize::from(wc.is_some());
+            if let Some((w, crit)) = wc
                 && w.abs() > crit
             {
                 let trees = if m == 0 {
@@ -504,7 +517,9 @@ fn run_two_stage(
             if n == 0 {
                 continue; // ell_0 is fixed in stage 2
             }
-            if let Some((w, crit)) = w_of(&s.solution, var)
+            let wc = w_of(&s.solution, var);
+            w_tested += usize::from(wc.is_some());
+            if let Some((w, crit)) = wc
                 && w.abs() > crit
             {
                 let trees = global_trees(q, j, n);
@@ -526,6 +541,7 @@ fn run_two_stage(
         variance_factor: vf,
         chi2_passed: chi2(dof, vf, settings.engine.confidence),
         flagged,
+        w_tested,
         downweighted: Vec::new(),
         iterations,
         seconds: start.elapsed().as_secs_f64(),

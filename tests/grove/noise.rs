@@ -156,6 +156,17 @@ fn a_misdetected_tree_is_flagged_in_a_grove_of_over_20_000_measurements() {
         .collect();
     assert!(flagged.contains(&bad), "flagged {flagged:?}");
     assert!(flagged.len() <= 3, "too many trees flagged: {flagged:?}");
+    // Every measurement was tested.
+    assert_eq!(glob.w_tested, count);
+    // With the engine's statistics off none is, and the result says so.
+    let mut off = settings.clone();
+    off.engine.statistics = false;
+    let quiet = adjust(&ms, &g.corners().unwrap(), &off)
+        .unwrap()
+        .global
+        .unwrap();
+    assert_eq!(quiet.w_tested, 0);
+    assert!(quiet.flagged.is_empty());
 }
 
 #[test]
