@@ -71,6 +71,10 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             &args.out_dir.join(format!("map_{stem}.csv")),
             &map_csv(&res.map),
         )?;
+        write(
+            &args.out_dir.join(format!("residuals_{stem}.csv")),
+            &residuals_csv(res),
+        )?;
     }
     let report = report(&adj);
     write(&args.out_dir.join("report.txt"), &report)?;
@@ -88,6 +92,28 @@ fn stem(res: &MethodResult) -> &'static str {
 
 fn write(path: &Path, text: &str) -> anyhow::Result<()> {
     std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+}
+
+/// Every measurement's correction, redundancy number and standardized residual as CSV
+/// (empty fields where the engine computed no statistics); `flagged` for the measurements
+/// whose |w| passed the critical value.
+pub fn residuals_csv(res: &MethodResult) -> String {
+    let mut s = String::from("measurement,correction,redundancy,w,flagged\n");
+    let flagged: std::collections::HashSet<&str> =
+        res.flagged.iter().map(|f| f.label.as_str()).collect();
+    for r in &res.residuals {
+        let opt = |v: Option<f64>| v.map_or(String::new(), |v| format!("{v:.6}"));
+        let flagged = flagged.contains(r.label.as_str());
+        let _ = writeln!(
+            s,
+            "{},{:.9},{},{},{flagged}",
+            r.label,
+            r.correction,
+            opt(r.redundancy),
+            opt(r.w)
+        );
+    }
+    s
 }
 
 /// The map as CSV: one line per grid site.

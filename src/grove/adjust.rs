@@ -110,6 +110,20 @@ pub struct FlaggedMeasurement {
     pub trees: Vec<TreeId>,
 }
 
+/// One measurement's correction and test statistics in a method's adjustment of the data as
+/// given.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MeasurementResidual {
+    /// Where it comes from, as in [`FlaggedMeasurement::label`].
+    pub label: String,
+    /// Its correction `v` (adjusted minus observed; metres or radians).
+    pub correction: f64,
+    /// Its redundancy number `r_i`, when the engine computed statistics.
+    pub redundancy: Option<f64>,
+    /// Its standardized residual `w_i = v_i / sigma_v,i`, when computed (and `r_i > 0`).
+    pub w: Option<f64>,
+}
+
 /// The result of one method.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MethodResult {
@@ -127,6 +141,9 @@ pub struct MethodResult {
     /// Measurements with |w| above the critical value in the adjustment of the data as
     /// given, largest first.
     pub flagged: Vec<FlaggedMeasurement>,
+    /// Every measurement's correction and standardized residual (for the two-stage method,
+    /// per stage: stage-1 quantities are the turned corridors').
+    pub residuals: Vec<MeasurementResidual>,
     /// How many measurements got a w-test (0 when the engine computed none: statistics off,
     /// or a problem too large for them, see `engine::Settings::redundancy_limit`).
     pub w_tested: usize,
@@ -299,7 +316,7 @@ fn global_flags(gp: &global::GlobalProblem, sol: &Solution) -> Vec<(usize, Flagg
                 flagged.push((
                     i,
                     FlaggedMeasurement {
-                        label: format!("corridor {} {}[{}]", m.corridor, m.quantity.name(), m.cell),
+                        label: global_label(m),
                         w: *w,
                         trees: m.trees(),
                     },
@@ -324,7 +341,15 @@ fn run_global(
     let init = initial_positions(ms, corners);
     let mut work = ms.clone();
     let mut blamed = Vec::new();
-    let mut first: Option<(usize, f64, bool, Vec<FlaggedMeasurement>, usize)> = None;
+    type First = (
+        usize,
+        f64,
+        bool,
+        Vec<FlaggedMeasurement>,
+        usize,
+        Vec<MeasurementResidual>,
+    );
+    let mut first: Option<First> = None;
     let mut downweighted = Vec::new();
     let mut iterations = 0;
     loop {
@@ -343,13 +368,13 @@ fn run_global(
             let (dof, vf, passed) = sol.statistics.as_ref().map_or((0, f64::NAN, false), |s| {
                 (s.dof, s.variance_factor, s.chi2_passed)
             });
-            let tested = sol.statistics.as_ref().map_or(0, |st| {
-                gp.measurements
-                    .iter()
-                    .filter(|m| matches!(st.w.get(m.var.0), Some(Some(_))))
-                    .count()
-            });
-            first = Some((dof, vf, passed, flagged.clone(), tested));
+            let residuals: Vec<MeasurementResidual> = gp
+                .measurements
+                .iter()
+                .map(|m| residual_of(global_label(m), &sol, m.var))
+                .collect();
+            let tested = residuals.iter().filter(|r| r.w.is_some()).count();
+            first = Some((dof, vf, passed, flagged.clone(), tested, residuals));
         }
         let top = if blamed.len() < settings.snooping_rounds {
             top_tree(&flagged)
@@ -360,8 +385,8 @@ fn run_global(
             let est = gp.estimate(&sol, settings.covariances);
             let estimates = vec![1; ms.rows * ms.trees_per_row];
             let map = map_from(ms, &est.pos, &est.cov, &estimates, &blamed);
-            let (dof, variance_factor, chi2_passed, flagged, w_tested) =
-                first.unwrap_or((0, f64::NAN, false, Vec::new(), 0));
+            let (dof, variance_factor, chi2_passed, flagged, w_tested, residuals) =
+                first.unwrap_or((0, f64::NAN, false, Vec::new(), 0, Vec::new()));
             return Ok(MethodResult {
                 method: Method::Global,
                 map,
@@ -369,6 +394,7 @@ fn run_global(
                 variance_factor,
                 chi2_passed,
                 flagged,
+                residuals,
                 w_tested,
                 downweighted,
                 iterations,
@@ -436,6 +462,20 @@ fn corridor_quantities(cells: &[CellVars], ell0: VarId) -> Vec<(usize, Quantity,
     out
 }
 
+fn global_label(m: &global::MeasurementRef) -> String {
+    format!("corridor {} {}[{}]", m.corridor, m.quantity.name(), m.cell)
+}
+
+fn residual_of(label: String, sol: &Solution, var: VarId) -> MeasurementResidual {
+    let st = sol.statistics.as_ref();
+    MeasurementResidual {
+        label,
+        correction: sol.corrections.get(var.0).copied().unwrap_or(f64::NAN),
+        redundancy: st.and_then(|st| st.redundancy.get(var.0).copied().flatten()),
+        w: st.and_then(|st| st.w.get(var.0).copied().flatten()),
+    }
+}
+
 fn w_of(sol: &Solution, var: VarId) -> Option<(f64, f64)> {
     let st = sol.statistics.as_ref()?;
     let w = (*st.w.get(var.0)?)?;
@@ -460,6 +500,7 @@ fn run_two_stage(
     let (r, t) = (ms.rows, ms.trees_per_row);
     let nn = t - 1;
     let mut flagged = Vec::new();
+    let mut residuals = Vec::new();
     let mut w_tested = 0usize;
     let mut pvv = 0.0;
     let mut dof = 0usize;
@@ -488,6 +529,11 @@ fn run_two_stage(
             Side::Top => "stage-1 top",
         };
         for (m, q, var) in corridor_quantities(&s1.solution.cells, s1.solution.ell0) {
+            residuals.push(residual_of(
+                format!("{name} {}'[{m}]", q.name()),
+                &s1.solution.solution,
+                var,
+            ));
             let wc = w_of(&s1.solution.solution, var);
             w_tested += usize::from(wc.is_some());
             if let Some((w, crit)) = wc
@@ -517,6 +563,11 @@ fn run_two_stage(
             if n == 0 {
                 continue; // ell_0 is fixed in stage 2
             }
+            residuals.push(residual_of(
+                format!("corridor {j} {}[{n}]", q.name()),
+                &s.solution,
+                var,
+            ));
             let wc = w_of(&s.solution, var);
             w_tested += usize::from(wc.is_some());
             if let Some((w, crit)) = wc
@@ -541,6 +592,7 @@ fn run_two_stage(
         variance_factor: vf,
         chi2_passed: chi2(dof, vf, settings.engine.confidence),
         flagged,
+        residuals,
         w_tested,
         downweighted: Vec::new(),
         iterations,

@@ -21,8 +21,8 @@ pub mod synth;
 mod types;
 
 pub use adjust::{
-    AdjustSettings, Adjustment, FlaggedMeasurement, Method, MethodResult, adjust,
-    grove_engine_settings,
+    AdjustSettings, Adjustment, FlaggedMeasurement, MeasurementResidual, Method, MethodResult,
+    adjust, grove_engine_settings,
 };
 pub use corridor::{
     CellVars, CorridorKind, CorridorProblem, CorridorSolution, Formulation, dead_reckoning_local,

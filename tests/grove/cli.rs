@@ -45,7 +45,37 @@ fn adjust_writes_maps_and_report() {
         for (m, t) in map.trees.iter().zip(&g.trees) {
             assert!((m.pos[0] - t.pos[0]).hypot(m.pos[1] - t.pos[1]) < 0.2);
         }
+        // Sigmas and ellipses are filled for every adjusted (non-corner) tree.
+        let filled = csv
+            .lines()
+            .skip(1)
+            .filter(|l| l.split(',').nth(4).is_some_and(|v| !v.is_empty()))
+            .count();
+        assert!(filled >= 18 - 4, "{stem}: {filled} trees with sigmas");
+        // One line per measurement with its correction, redundancy and w.
+        let res = std::fs::read_to_string(out_dir.join(format!("residuals_{stem}.csv"))).unwrap();
+        let mut lines = res.lines();
+        assert_eq!(
+            lines.next(),
+            Some("measurement,correction,redundancy,w,flagged")
+        );
+        let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+        assert!(rows.len() > 5 * 9, "{stem}: {} residual rows", rows.len());
+        for r in &rows {
+            assert_eq!(r.len(), 5, "{r:?}");
+            let red: f64 = r[2].parse().unwrap();
+            assert!((0.0..=1.0 + 1e-9).contains(&red), "{r:?}");
+            let w: f64 = r[3].parse().unwrap();
+            assert_eq!(r[4] == "true", w.abs() > 3.29, "{r:?}");
+        }
     }
+    assert_eq!(
+        std::fs::read_to_string(out_dir.join("residuals_global.csv"))
+            .unwrap()
+            .lines()
+            .count(),
+        1 + 2 * (1 + 9 * 5)
+    );
     let report = std::fs::read_to_string(out_dir.join("report.txt")).unwrap();
     assert!(report.contains("[global]") && report.contains("[two_stage]"));
     assert!(report.contains("variance factor"));
