@@ -119,9 +119,10 @@ proptest! {
         seed in 0u64..10_000,
     ) {
         let (obs, p0, pn) = case(n, tilt, jitter, rot, noise, seed);
-        // Where the engine does not report convergence (seen for the lifted formulation on
-        // a few irregular cases; an engine issue) that formulation is not compared, but at
-        // least one of the two must converge and agree.
+        // Both formulations must converge and agree. (Until session 5 the lifted one ended
+        // `Stalled` on a few irregular cases, an infinite step from the reduced KKT form taken
+        // for a stall, and was skipped; 400 cases pass since the engine treats it as a
+        // breakdown.)
         let mut compared = 0;
         for formulation in [Formulation::Lifted, Formulation::Inline] {
             if let Some((dx, dp)) = max_differences(&obs, p0, pn, formulation) {
@@ -130,6 +131,6 @@ proptest! {
                 compared += 1;
             }
         }
-        prop_assert!(compared > 0, "the engine converged in neither formulation");
+        prop_assert!(compared == 2, "the engine did not converge in both formulations");
     }
 }
