@@ -111,6 +111,9 @@ pub enum Error {
     /// Reading or writing a measurement set as JSON failed.
     #[error("measurement set JSON: {0}")]
     Json(String),
+    /// Reading the corner trees as JSON failed.
+    #[error("corner trees JSON: {0}")]
+    CornersJson(String),
     /// The engine refused the problem.
     #[error(transparent)]
     Engine(#[from] crate::engine::Error),

@@ -154,10 +154,28 @@ pub fn validate(ms: &mut MeasurementSet, floor: &VarianceFloor) -> Result<Valida
     Ok(report)
 }
 
+/// Deserialize JSON, an error naming where in the document it happened (e.g.
+/// `corridors[2].cells[4].gamma.mean: invalid type: null, expected f64 at line 1 column 1655`:
+/// JSON has no NaN, so a NaN written as `null` or a string is reported by its quantity).
+fn from_json_at_path<T: serde::de::DeserializeOwned>(text: &str) -> Result<T, String> {
+    let mut de = serde_json::Deserializer::from_str(text);
+    let value: T = serde_path_to_error::deserialize(&mut de).map_err(|e| {
+        let path = e.path().to_string();
+        let inner = e.into_inner();
+        if path == "." {
+            inner.to_string()
+        } else {
+            format!("{path}: {inner}")
+        }
+    })?;
+    de.end().map_err(|e| e.to_string())?;
+    Ok(value)
+}
+
 impl MeasurementSet {
     /// Parse a measurement set from JSON (not yet validated; see [`validate`]).
     pub fn from_json(text: &str) -> Result<Self, Error> {
-        serde_json::from_str(text).map_err(|e| Error::Json(e.to_string()))
+        from_json_at_path(text).map_err(Error::Json)
     }
 
     /// Write a measurement set as pretty JSON.
@@ -171,7 +189,7 @@ impl CornerTrees {
     /// (`{"first_row_start": [x, y], "first_row_end": ..., "last_row_start": ...,
     /// "last_row_end": ...}`, metres in the local frame).
     pub fn from_json(text: &str) -> Result<Self, Error> {
-        let c: CornerTrees = serde_json::from_str(text).map_err(|e| Error::Json(e.to_string()))?;
+        let c: CornerTrees = from_json_at_path(text).map_err(Error::CornersJson)?;
         let all: [Point; 4] = [
             c.first_row_start,
             c.first_row_end,

@@ -102,3 +102,21 @@ fn cli_rejects_bad_json_with_a_message() {
     assert!(err.contains("m.json"), "{err}");
     assert!(!err.contains("panicked"), "{err}");
 }
+
+#[test]
+fn json_errors_name_the_quantity_and_the_file_kind() {
+    let (ms, _) = set();
+    // JSON has no NaN: written as null it is named by corridor, cell and quantity.
+    let mut v: serde_json::Value = serde_json::from_str(&ms.to_json().unwrap()).unwrap();
+    v["corridors"][1]["cells"][2]["gamma"]["mean"] = serde_json::Value::Null;
+    let e = MeasurementSet::from_json(&v.to_string()).unwrap_err();
+    let msg = e.to_string();
+    assert!(msg.contains("corridors[1].cells[2].gamma.mean"), "{msg}");
+    assert!(msg.starts_with("measurement set JSON"), "{msg}");
+    let e = CornerTrees::from_json("{\"first_row_start\": [0, 0]}").unwrap_err();
+    let msg = e.to_string();
+    assert!(msg.starts_with("corner trees JSON"), "{msg}");
+    assert!(msg.contains("first_row_end"), "{msg}");
+    // Trailing garbage after a valid document is still an error.
+    assert!(MeasurementSet::from_json(&format!("{} x", ms.to_json().unwrap())).is_err());
+}
