@@ -11,7 +11,14 @@ use super::global::{self, Quantity};
 use super::measurements::{ValidationReport, VarianceFloor, validate};
 use super::precision::blame;
 use super::stages::{self, Side};
-use super::synth::{corner_misclosure, initial_positions};
+use super::synth::{corner_misclosure, corner_misclosure_spread, initial_positions};
+
+/// Monte Carlo draws for the dead-reckoned corner misclosure's spread.
+const MISCLOSURE_DRAWS: usize = 24;
+/// The corner misclosure is accepted up to this many times its spread from the measurement
+/// variances ([`corner_misclosure_spread`]), or the absolute-plus-relative tolerance of
+/// [`AdjustSettings`], whichever is larger.
+const MISCLOSURE_SIGMAS: f64 = 4.0;
 use super::types::{CornerTrees, MappedTree, MeasurementSet, Point, TreeId, TreeMap};
 use crate::engine::{self, Solution, VarId};
 
@@ -153,7 +160,8 @@ pub struct Adjustment {
 /// Adjust a measurement set with the four surveyed corners.
 ///
 /// Validates (and floors) the set, checks the corners against dead reckoning (an error names
-/// the misclosure when it exceeds `misclosure_abs_m + misclosure_rel * extent`), then runs
+/// the misclosure when it exceeds both `misclosure_abs_m + misclosure_rel * extent` and four
+/// times the misclosure's spread propagated from the measurement variances), then runs
 /// the requested methods. A method that does not converge is an error naming its stage.
 pub fn adjust(
     ms: &MeasurementSet,
@@ -186,7 +194,12 @@ pub(crate) fn adjust_with(
         .flat_map(|a| cs.iter().map(move |b| (a[0] - b[0]).hypot(a[1] - b[1])))
         .fold(0.0, f64::max);
     let misclosure_m = corner_misclosure(&ms, corners);
-    let tolerance_m = settings.misclosure_abs_m + settings.misclosure_rel * extent;
+    // Over a long chain of small cells dead reckoning itself drifts by metres (a 12 x 100
+    // vineyard: 8-11 m at the a-priori variances), so the tolerance is never below what the
+    // measurements' own variances explain.
+    let spread_m = corner_misclosure_spread(&ms, corners, MISCLOSURE_DRAWS);
+    let tolerance_m = (settings.misclosure_abs_m + settings.misclosure_rel * extent)
+        .max(MISCLOSURE_SIGMAS * spread_m);
     if misclosure_m.is_nan() || misclosure_m > tolerance_m {
         return Err(Error::CornerMisclosure {
             what: "dead-reckoned corner".into(),

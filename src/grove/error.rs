@@ -57,8 +57,10 @@ pub enum Error {
         /// The variance.
         var: f64,
     },
-    /// A quantity was averaged from fewer than 2 samples, so its variance is unknown.
-    #[error("corridor {corridor}, {quantity}: {n} sample(s); at least 2 are needed for a variance")]
+    /// A quantity was never observed (`n = 0`).
+    #[error(
+        "corridor {corridor}, {quantity}: {n} samples; a quantity must be observed at least once"
+    )]
     TooFewSamples {
         /// Corridor index.
         corridor: usize,

@@ -7,9 +7,12 @@
 //! tree).
 //!
 //! [`validate`] checks the shape (grove at least 2 x 2, R - 1 corridors, T - 1 cells each),
-//! finite means and variances, positive lengths, at least 2 samples per quantity, fictitious
+//! finite means and variances, positive lengths, at least 1 sample per quantity, fictitious
 //! sites inside the grid, and **floors** variances below the sensor minimum
 //! ([`VarianceFloor`]; zero and negative variances included), counting how many it floored.
+//! A quantity seen in a single scan (`n = 1`) has no sample variance: measurement reports the
+//! sensor model's variance for it, validation accepts it (floored like any other) and counts
+//! it in [`ValidationReport::single_sample`]; `n = 0` (never seen) is an error.
 
 use super::Error;
 use super::synth::for_each_obs;
@@ -44,6 +47,9 @@ impl Default for VarianceFloor {
 pub struct ValidationReport {
     /// Number of variances raised to the floor.
     pub floored: usize,
+    /// Number of quantities seen in a single scan (`n = 1`), whose variance is the sensor
+    /// model's (at least the floor) rather than a sample variance.
+    pub single_sample: usize,
 }
 
 fn quantity_names(n_cells: usize) -> Vec<String> {
@@ -121,7 +127,7 @@ pub fn validate(ms: &mut MeasurementSet, floor: &VarianceFloor) -> Result<Valida
                         mean: o.mean,
                         var: o.var,
                     });
-                } else if o.n < 2 {
+                } else if o.n == 0 {
                     err = Some(Error::TooFewSamples {
                         corridor: j,
                         quantity: name(),
@@ -134,6 +140,7 @@ pub fn validate(ms: &mut MeasurementSet, floor: &VarianceFloor) -> Result<Valida
                         mean: o.mean,
                     });
                 } else {
+                    report.single_sample += usize::from(o.n == 1);
                     let f = if angle {
                         floor.angle_var
                     } else {
@@ -235,14 +242,20 @@ mod tests {
             }
             other => panic!("{other:?}"),
         }
-        for n in [0, 1] {
-            let mut ms = set();
-            ms.corridors[1].cells[0].d2.n = n;
-            match validate(&mut ms, &f) {
-                Err(Error::TooFewSamples { quantity, .. }) => assert_eq!(quantity, "d2[1]"),
-                other => panic!("{other:?}"),
-            }
+        let mut ms = set();
+        ms.corridors[1].cells[0].d2.n = 0;
+        match validate(&mut ms, &f) {
+            Err(Error::TooFewSamples { quantity, .. }) => assert_eq!(quantity, "d2[1]"),
+            other => panic!("{other:?}"),
         }
+        // A single sample is accepted with its (floored) sensor-model variance and counted.
+        let mut ms = set();
+        ms.corridors[1].cells[0].d2.n = 1;
+        ms.corridors[1].cells[0].d2.var = 0.0;
+        ms.corridors[0].cells[1].beta.n = 1;
+        let report = validate(&mut ms, &f).unwrap();
+        assert_eq!(report.single_sample, 2);
+        assert_eq!(ms.corridors[1].cells[0].d2.var, f.length_var);
         let mut ms = set();
         ms.corridors[0].ell0.mean = -1.0;
         assert!(matches!(

@@ -260,6 +260,43 @@ pub fn corner_misclosure(ms: &MeasurementSet, corners: &CornerTrees) -> f64 {
     .fold(0.0, f64::max)
 }
 
+/// The spread of [`corner_misclosure`] expected from the measurements' own variances: the
+/// root-mean-square displacement of the dead-reckoned corners (0, T-1), (R-1, 0), (R-1, T-1)
+/// when every measurement is perturbed by its stated standard deviation, over `samples`
+/// seeded Monte Carlo draws (linear propagation through a chain of every cell would cost
+/// O(measurements x trees); a draw costs one dead reckoning). Metres, the largest corner's.
+pub fn corner_misclosure_spread(ms: &MeasurementSet, corners: &CornerTrees, samples: usize) -> f64 {
+    let (r, t) = (ms.rows, ms.trees_per_row);
+    let base = dead_reckoning(ms, corners);
+    let idx = [t - 1, (r - 1) * t, r * t - 1];
+    let mut sum2 = [0.0; 3];
+    let mut rng = ChaCha8Rng::seed_from_u64(0x6f6c_6976);
+    let mut draw = ms.clone();
+    for _ in 0..samples {
+        for (c, c0) in draw.corridors.iter_mut().zip(&ms.corridors) {
+            let mut orig: Vec<f64> = Vec::new();
+            let mut c0 = c0.clone();
+            for_each_obs(&mut c0, |o, _| orig.push(o.mean));
+            let mut k = 0;
+            for_each_obs(c, |o, _| {
+                let z: f64 = rand_distr::StandardNormal.sample(&mut rng);
+                o.mean = orig[k] + o.var.max(0.0).sqrt() * z;
+                k += 1;
+            });
+        }
+        let dr = dead_reckoning(&draw, corners);
+        for (s2, &i) in sum2.iter_mut().zip(&idx) {
+            let (a, b) = (dr.get(i), base.get(i));
+            if let (Some(a), Some(b)) = (a, b) {
+                *s2 += (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2);
+            }
+        }
+    }
+    sum2.iter()
+        .map(|s2| (s2 / samples.max(1) as f64).sqrt())
+        .fold(0.0, f64::max)
+}
+
 /// Dead reckoning warped onto all four surveyed corners by a bilinear correction over the
 /// grid indices: a starting point for the global adjustment (exact at the corners).
 pub fn dead_reckoning_warped(ms: &MeasurementSet, corners: &CornerTrees) -> Vec<Point> {

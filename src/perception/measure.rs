@@ -11,16 +11,32 @@
 //!    of 35 % of the fitted spacing) to the tracks of earlier scans, and the rigid motion is the
 //!    2-D Procrustes fit of the matches. This gives every detection a track, i.e. a physical
 //!    tree. No odometry or ground truth is used.
-//! 3. **Grid indices.** The tracks of each side are ordered along the row direction. The robot
-//!    drives past the last rung of the corridor before it turns, so the *exit* end is always
-//!    seen: the farthest real (non-virtual) track is tree `T - 1` (forward pass) or tree `0`
-//!    (reversed pass), and every other track is placed by counting spacings back from it
-//!    (`round(gap / spacing)`, at least one, so a tree that perception neither saw nor
-//!    replaced by a virtual one leaves a hole instead of shifting the rest). Virtual tracks
-//!    beyond the last real tree are discarded (perception cannot know where a row ends; the
-//!    row's end trees are corner or border trees, which must exist). The robot's left
-//!    row is row `index` when driving forward and row `index + 1` when reversed (left and right
-//!    swap, and so do the cell indices).
+//! 3. **Grid indices.** The tracks of *both* rows are ordered along the row direction (the
+//!    right row's shifted by the grid's rung skew, [`Measurer::with_rung_offset`], so tree `n`
+//!    of both rows falls on one rung) and grouped into rungs: tracks within half a spacing of a
+//!    rung's mean are on it. The robot drives past the last rung of the corridor before it
+//!    turns, so the *exit* end is always seen: the farthest rung holding a real (non-virtual)
+//!    track on *either* row is rung `T - 1` (forward pass) or rung `0` (reversed pass), and
+//!    every other rung is placed by counting spacings back from it (`round(gap / spacing)`, at
+//!    least one), so a missing tree anywhere in a row, at its ends or in a run, leaves its site
+//!    empty instead of shifting the rest. Virtual-only rungs beyond the exit rung are past the
+//!    row's end and are discarded. Only a rung missing from *both* rows at a corridor's exit end
+//!    cannot be told from the row's end (never in a grove whose corner trees exist and whose
+//!    interior rows keep one tree of each end rung). The robot's left row is row `index` when
+//!    driving forward and row `index + 1` when reversed (left and right swap, and so do the
+//!    cell indices). Two pieces of one track broken when the pass frame jumped fall on the same
+//!    rung and side: both are that tree.
+//!
+//!    **Missing trees** become virtual trees: a site of the grid that no track of a pass stands
+//!    on, while its rung partner on the other row is seen, gets in each scan the parallelogram
+//!    completion from a neighbouring rung seen on both rows (`p_n = p_m + q_n - q_m`,
+//!    `m = n -+ 1`; repeated outwards through a run of missing trees). Such a site counts as
+//!    virtual (a site seen more often virtual than real is reported fictitious and removed
+//!    from the map, the paper's A.2) and its samples carry the partly-hidden floor, so they
+//!    only close the cells' geometry. A missing **corner** tree: the corners are surveyed grid
+//!    sites, fixed in the adjustment whatever perception sees there; the site is measured like
+//!    any other (a virtual tree) but is never reported fictitious: the map keeps the surveyed
+//!    position.
 //! 4. **Entry trees.** After a turn the robot enters the next corridor beside its first rung,
 //!    which it then sees only at the edge of its field of view. The trunk candidates of the
 //!    turn's scans ([`Measurer::push_turn`]) are therefore tracked *backwards* in time from the
@@ -36,9 +52,10 @@
 //! `alpha_n = hp_n - hp_{n-1}` is a turn between two consecutive segments of the left row and
 //! needs the three trees `p_{n-2}, p_{n-1}, p_n`, which a cell's four corners do not contain.
 //! Perception reports every tree of the corridor it sees, so the turn is measured **directly**,
-//! in each scan where the three trees are visible together. Only where that never happens (a
-//! perception that reports just the nearest cell) is it **derived** from the cells' interior
-//! angles: with `a_n` the interior angle of cell `n` at `p_{n-1}` (measured in-cell),
+//! in each scan where the three trees are visible together. Where that happens in fewer than
+//! two scans (a perception that reports just the nearest cell; a single sample has no sample
+//! variance) it is **derived** from the cells' interior angles, when they were observed (else
+//! the single direct sample stands, with the floor as its variance): with `a_n` the interior angle of cell `n` at `p_{n-1}` (measured in-cell),
 //! `alpha_n = a_n - pi + gamma_{n-1}`; likewise `beta_n = pi - b_n - vartheta_{n-1}` with `b_n`
 //! the interior angle at `q_{n-1}`. The derived variance is the sum of the two variances (their
 //! correlation with `gamma_{n-1}` is ignored, as the paper's independent-observation model must).
@@ -741,11 +758,16 @@ impl Pass {
     }
 
     /// Grid position along the row of every track (None: discarded), and the discard count.
+    ///
+    /// Both rows are indexed together, rung by rung (module docs, step 3): `rung_offset` is
+    /// how far the right row's tree `n` lies ahead of the left row's tree `n` along the travel
+    /// direction (0 for a rectangular grid; a skewed grid's rungs are oblique).
     fn assign(
         &self,
         trees_per_row: usize,
         min_hits: usize,
         fallback: f64,
+        rung_offset: f64,
     ) -> (Vec<Option<usize>>, usize) {
         let spacing = self.spacing(fallback);
         let mut out = vec![None; self.tracks.len()];
@@ -758,44 +780,64 @@ impl Pass {
                 rot(self.pose.0, [1.0, 0.0])
             }
         };
-        for side in [Side::Left, Side::Right] {
-            let mut items: Vec<(f64, usize)> = self
-                .tracks
-                .iter()
-                .enumerate()
-                .filter(|(_, t)| t.side == side && t.hits >= min_hits)
-                .map(|(k, t)| {
-                    let m = [t.sum[0] / t.hits as f64, t.sum[1] / t.hits as f64];
-                    (m[0] * travel[0] + m[1] * travel[1], k)
-                })
-                .collect();
-            // Farthest along travel first.
-            items.sort_by(|a, b| b.0.total_cmp(&a.0));
-            // Drop virtual-only tracks beyond the exit end.
-            let real = |k: usize| self.tracks[k].virtual_hits * 2 < self.tracks[k].hits;
-            let Some(first_real) = items.iter().position(|&(_, k)| real(k)) else {
-                continue;
-            };
-            let mut steps_back = 0usize;
-            let mut prev_s = items[first_real].0;
-            for (idx, &(s, k)) in items.iter().enumerate().skip(first_real) {
-                if idx > first_real {
-                    let step = ((prev_s - s) / spacing).round();
-                    // A step of 0: the same site as the previous track (a track broken in two
-                    // when the pass frame jumped): both tracks are that tree.
-                    if step >= 0.5 {
-                        steps_back += step as usize;
-                        prev_s = s;
-                    }
+        // Every kept track of both rows at its along-row coordinate, the right row's shifted
+        // onto the left row's rungs.
+        let mut items: Vec<(f64, usize)> = self
+            .tracks
+            .iter()
+            .enumerate()
+            .filter(|(_, t)| t.hits >= min_hits)
+            .map(|(k, t)| {
+                let m = [t.sum[0] / t.hits as f64, t.sum[1] / t.hits as f64];
+                let s = m[0] * travel[0] + m[1] * travel[1];
+                let shift = if t.side == Side::Right {
+                    rung_offset
+                } else {
+                    0.0
+                };
+                (s - shift, k)
+            })
+            .collect();
+        // Farthest along travel first.
+        items.sort_by(|a, b| b.0.total_cmp(&a.0));
+        // Rungs: tracks within half a spacing of a rung's mean are on it (two pieces of one
+        // track broken when the pass frame jumped are on the same rung and side, so both are
+        // that tree). Each rung records its steps back from the farthest rung.
+        let real = |k: usize| self.tracks[k].virtual_hits * 2 < self.tracks[k].hits;
+        let mut rungs: Vec<(f64, usize, bool, Vec<usize>)> = Vec::new();
+        for &(s, k) in &items {
+            match rungs.last_mut() {
+                Some((mean, _, any_real, members)) if *mean - s < 0.5 * spacing => {
+                    let n = members.len() as f64;
+                    *mean = (*mean * n + s) / (n + 1.0);
+                    *any_real |= real(k);
+                    members.push(k);
                 }
-                if steps_back >= trees_per_row {
+                _ => {
+                    let steps = rungs.last().map_or(0, |(mean, steps, _, _)| {
+                        steps + (((mean - s) / spacing).round() as usize).max(1)
+                    });
+                    rungs.push((s, steps, real(k), vec![k]));
+                }
+            }
+        }
+        // The exit rung is the farthest with a real tree on either row (the robot drives past
+        // it before turning); virtual-only rungs beyond it are past the row's end.
+        if let Some(exit) = rungs.iter().position(|r| r.2) {
+            let base = rungs[exit].1;
+            for (_, steps, _, members) in &rungs[exit..] {
+                let back = steps - base;
+                if back >= trees_per_row {
                     break;
                 }
-                out[k] = Some(if self.reversed {
-                    steps_back
+                let pos = if self.reversed {
+                    back
                 } else {
-                    trees_per_row - 1 - steps_back
-                });
+                    trees_per_row - 1 - back
+                };
+                for &k in members {
+                    out[k] = Some(pos);
+                }
             }
         }
         let kept = out.iter().filter(|o| o.is_some()).count();
@@ -821,6 +863,8 @@ pub struct Measurer {
     turn: Vec<Vec<Trunk>>,
     records: usize,
     skipped: usize,
+    /// Along-row offset of a corridor's right-row tree `n` ahead of its left-row tree `n`.
+    rung_offset_m: f64,
 }
 
 impl Measurer {
@@ -861,7 +905,21 @@ impl Measurer {
             turn: Vec::new(),
             records: 0,
             skipped: 0,
+            rung_offset_m: 0.0,
         })
+    }
+
+    /// The grid's rung skew: how far, along the direction of travel, a corridor's right-row
+    /// tree `n` stands ahead of its left-row tree `n`, metres (default 0, a rectangular grid).
+    /// For rows along `u` (tree 0 to T-1) and the rung vector `w` from a row's tree `n` to the
+    /// next row's, it is `w . u` in both directions of travel; [`crate::report`] derives it
+    /// from the surveyed corners. Trees are indexed rung by rung across both rows (module
+    /// docs, step 3), so an oblique rung must be known.
+    pub fn with_rung_offset(mut self, offset_m: f64) -> Self {
+        if offset_m.is_finite() {
+            self.rung_offset_m = offset_m;
+        }
+        self
     }
 
     /// Feed one log record: the robot's phase and perception's view of the scan (if any).
@@ -946,6 +1004,7 @@ impl Measurer {
             t,
             self.settings.min_track_hits,
             self.settings.fallback_spacing_m,
+            self.rung_offset_m,
         );
         let j = pass.corridor;
         let (left_row, right_row) = if pass.reversed {
@@ -986,6 +1045,12 @@ impl Measurer {
         let mut pp: Vec<Option<(Point, bool)>> = vec![None; t];
         let mut qq: Vec<Option<(Point, bool)>> = vec![None; t];
         let radius = pass.pooled_radii(self.settings.radius_sigma_max_m);
+        // Sites no track of this pass stands on (missing trees perception did not replace by
+        // virtual ones, e.g. at a row's end): `absent[0]` row j, `absent[1]` row j + 1.
+        let mut absent = [vec![true; t], vec![true; t]];
+        for &(is_p, n) in site.iter().flatten() {
+            absent[usize::from(!is_p)][n] = false;
+        }
         for scan in pass.pre_scans.iter().chain(&pass.scans) {
             p.iter_mut().for_each(|x| *x = None);
             q.iter_mut().for_each(|x| *x = None);
@@ -1007,6 +1072,10 @@ impl Measurer {
                         *slot = Some((pos, d.partial, hits));
                     }
                 }
+            }
+            for (is_p, n) in complete_rungs(&mut p, &mut q, &absent) {
+                let row = if is_p { j } else { j + 1 };
+                self.seen[row * t + n].1 += 1;
             }
             for (out, inp) in pp.iter_mut().zip(&p).chain(qq.iter_mut().zip(&q)) {
                 *out = inp.map(|x| (x.0, x.1));
@@ -1096,6 +1165,10 @@ impl Measurer {
             corridors.push(CorridorObs { ell0, cells: out });
         }
         let t = self.trees_per_row;
+        let r = self.rows;
+        // A corner site is surveyed: it stays in the map even if no trunk stands there.
+        let corner =
+            |id: &TreeId| (id.row == 0 || id.row == r - 1) && (id.pos == 0 || id.pos == t - 1);
         let fictitious = self
             .seen
             .iter()
@@ -1105,6 +1178,7 @@ impl Measurer {
                 row: i / t,
                 pos: i % t,
             })
+            .filter(|id| !corner(id))
             .collect();
         Ok((
             MeasurementSet {
@@ -1118,6 +1192,55 @@ impl Measurer {
                 skipped_records: self.skipped,
             },
         ))
+    }
+}
+
+/// Virtual trees for one scan (module docs, step 4b): every absent site `n` of one row whose
+/// partner `n` on the other row is seen gets the parallelogram completion from a neighbouring
+/// rung `m = n -+ 1` seen on both rows, `x_n = x_m + (y_n - y_m)` (averaged over both
+/// neighbours), repeated so a run of missing trees is filled outwards. They are marked partly
+/// hidden: they carry the partial floor and are used only where nothing cleaner exists.
+/// Returns the sites filled, `(is row j, n)`.
+#[allow(clippy::type_complexity)]
+fn complete_rungs(
+    p: &mut [Option<(Point, bool, usize)>],
+    q: &mut [Option<(Point, bool, usize)>],
+    absent: &[Vec<bool>; 2],
+) -> Vec<(bool, usize)> {
+    let t = p.len();
+    let mut filled = Vec::new();
+    loop {
+        let mut new: Vec<(bool, usize, Point)> = Vec::new();
+        for n in 0..t {
+            for is_p in [true, false] {
+                let (me, other): (&[Option<(Point, bool, usize)>], &[_]) =
+                    if is_p { (p, q) } else { (q, p) };
+                if !absent[usize::from(!is_p)][n] || me[n].is_some() {
+                    continue;
+                }
+                let Some((o, _, _)) = other[n] else { continue };
+                let (mut sum, mut k) = ([0.0, 0.0], 0.0);
+                for m in [n.wrapping_sub(1), n + 1] {
+                    if let (Some(Some((a, _, _))), Some(Some((b, _, _)))) =
+                        (me.get(m), other.get(m))
+                    {
+                        sum = [sum[0] + a[0] + o[0] - b[0], sum[1] + a[1] + o[1] - b[1]];
+                        k += 1.0;
+                    }
+                }
+                if k > 0.0 {
+                    new.push((is_p, n, [sum[0] / k, sum[1] / k]));
+                }
+            }
+        }
+        if new.is_empty() {
+            return filled;
+        }
+        for (is_p, n, x) in new {
+            let me = if is_p { &mut *p } else { &mut *q };
+            me[n] = Some((x, true, 0));
+            filled.push((is_p, n));
+        }
     }
 }
 
@@ -1323,6 +1446,18 @@ pub(crate) mod tests {
         skip: &[usize],
         virt: &[(usize, usize)],
     ) -> Vec<(NavPhase, Option<CorridorView>)> {
+        views_without(g, noise_m, seed, skip, virt, &[])
+    }
+
+    /// [`views`] of a grove whose sites `gone` (row, pos) hold no tree (and no virtual one).
+    pub(crate) fn views_without(
+        g: &[Vec<Point>],
+        noise_m: f64,
+        seed: u64,
+        skip: &[usize],
+        virt: &[(usize, usize)],
+        gone: &[(usize, usize)],
+    ) -> Vec<(NavPhase, Option<CorridorView>)> {
         let mut s = seed;
         let rows = g.len();
         let t = g[0].len();
@@ -1345,6 +1480,9 @@ pub(crate) mod tests {
                 let mut trees = Vec::new();
                 for row in [j, j + 1] {
                     for (tn, tp) in g[row].iter().enumerate() {
+                        if gone.contains(&(row, tn)) {
+                            continue;
+                        }
                         let d = [tp[0] - x, tp[1] - y];
                         let r = rot(-th, d);
                         if r[0] > 0.05 && norm(r) < 20.0 {
@@ -1623,6 +1761,41 @@ pub(crate) mod tests {
             Error::CorridorOutOfRange { corridor: 5, .. }
         ));
         assert!(Measurer::new(1, 5, MeasureSettings::default()).is_err());
+    }
+
+    #[test]
+    fn missing_trees_at_row_ends_and_in_runs_become_fictitious_sites() {
+        // Ends of interior rows (entry and exit of both directions), and a run of two.
+        let g = grid(4, 7, 0.1, 5);
+        let gone = [(1, 0), (2, 6), (1, 3), (1, 4)];
+        let v = views_without(&g, 0.0, 1, &[], &[], &gone);
+        let (set, summary) = run(&g, &v).unwrap();
+        let mut want: Vec<TreeId> = gone.iter().map(|&(row, pos)| TreeId { row, pos }).collect();
+        want.sort();
+        let mut got = set.fictitious.clone();
+        got.sort();
+        assert_eq!(got, want);
+        // The real trees are indexed right: cells without a missing tree are exact.
+        let exact = corridor_obs_exact(&g[0], &g[1], 1.0, 1.0).unwrap();
+        let c = &set.corridors[0];
+        for n in [2, 6] {
+            let (a, b) = (&c.cells[n - 1], &exact.cells[n - 1]);
+            assert!((a.d1.mean - b.d1.mean).abs() < 1e-9, "cell {n}");
+            assert!((a.gamma.mean - b.gamma.mean).abs() < 1e-9, "cell {n}");
+        }
+        let exact = corridor_obs_exact(&g[2], &g[3], 1.0, 1.0).unwrap();
+        for (a, b) in set.corridors[2].cells.iter().zip(&exact.cells).take(5) {
+            assert!((a.ell.mean - b.ell.mean).abs() < 1e-9);
+        }
+        assert!(summary.corridors.iter().all(|s| s.passes == 1));
+    }
+
+    #[test]
+    fn a_missing_corner_tree_is_not_fictitious() {
+        let g = grid(3, 5, 0.0, 1);
+        let v = views_without(&g, 0.0, 1, &[], &[], &[(0, 4)]);
+        let (set, _) = run(&g, &v).unwrap();
+        assert!(set.fictitious.is_empty(), "{:?}", set.fictitious);
     }
 
     #[test]

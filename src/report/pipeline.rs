@@ -599,6 +599,8 @@ pub struct RunFigures {
     pub misclosure_m: f64,
     /// Variances raised to the grove's floor.
     pub floored_variances: usize,
+    /// Quantities seen in a single scan (`n = 1`, variance from the sensor model).
+    pub single_sample_quantities: usize,
     /// Stage times.
     pub timings: Timings,
     /// Per-quantity errors of the measurement set against the truth (simulated runs).
@@ -667,6 +669,7 @@ impl RunFigures {
             measurement: o.measure_summary.clone(),
             misclosure_m: o.adjustment.misclosure_m,
             floored_variances: o.adjustment.validation.floored,
+            single_sample_quantities: o.adjustment.validation.single_sample,
             timings: o.timings,
             measurement_quality: o
                 .truth

@@ -6,8 +6,10 @@
 //! - **Corridor**: the Section 3.2 law on the perception's row lines. The robot keeps the
 //!   farthest tree seen ahead on the side it will turn to (right after an up corridor, left
 //!   after a down one), carried between scans by odometry and refreshed by fully seen trunk
-//!   detections. When that tree comes abeam and no farther one has appeared, the row has
-//!   ended and it becomes the pivot.
+//!   detections. When that tree comes abeam, no farther one has appeared and no real tree of
+//!   the other row lies more than half a spacing ahead (a gap of missing trees in the pivot
+//!   row, or its missing end tree, is not the row's end), the row has ended and it becomes the
+//!   pivot.
 //! - **Turn**: a virtual circular corridor of radius half the measured corridor width around
 //!   the pivot: lateral error `|pivot| - R` (sign by side), heading error against the circle's
 //!   tangent, the same law plus the curvature feed-forward `+-v / R`. The turn ends when the
@@ -476,6 +478,7 @@ pub fn simulate_into(
             break RunStatus::Aborted { at_s: time };
         }
         // Decide.
+        let mut other_row_continues = false;
         let (v_cmd, w_cmd) = match &mut mode {
             Mode::Corridor { reversed, .. } => {
                 let pivot_side = if *reversed { Side::Left } else { Side::Right };
@@ -515,6 +518,11 @@ pub fn simulate_into(
                             .iter()
                             .filter(|tr| tr.side == pivot_side && !tr.virtual_tree)
                             .max_by(|a, b| a.pos[0].total_cmp(&b.pos[0]));
+                        // A gap in the pivot row (missing trees) is not its end while the
+                        // other row goes on ahead.
+                        other_row_continues = view.trees.iter().any(|tr| {
+                            tr.side != pivot_side && !tr.virtual_tree && tr.pos[0] > 0.5 * spacing
+                        });
                         match (pivot, farthest) {
                             (None, Some(f)) => pivot = Some(f.pos),
                             (Some(pv), Some(f)) if f.pos[0] > pv[0] + 0.5 * spacing => {
@@ -622,6 +630,7 @@ pub fn simulate_into(
             Mode::Corridor { index, reversed } => {
                 if let Some(pv) = pivot
                     && pv[0] <= 0.0
+                    && !other_row_continues
                 {
                     traversed += 1;
                     if *index + 1 >= corridors {

@@ -120,3 +120,46 @@ fn a_broken_track_is_one_tree() {
     let g = o.global_accuracy.as_ref().unwrap();
     assert!(g.all.mean_m < 0.1376 && g.all.max_m < 0.3302, "{:?}", g.all);
 }
+
+/// Map a 4 x 10 paper-regular grove with the given sites empty by both methods; every empty
+/// site must come out fictitious and removed, and the kept trees as accurate as the paper's.
+fn map_with_missing(missing: &[TreeId], seed: u64) {
+    let mut spec = GrovePreset::PaperRegular.spec();
+    spec.rows = 4;
+    spec.trees_per_row = 10;
+    spec.missing = missing.to_vec();
+    let grove = generate_grove(&spec, seed).unwrap();
+    let o = simulate_and_map(
+        &grove,
+        &SimSettings::default(),
+        seed,
+        None,
+        &fast(Method::Both),
+    )
+    .unwrap_or_else(|e| {
+        let cause = std::error::Error::source(&e).map(|s| s.to_string());
+        panic!("missing {missing:?}: {e}: {cause:?}")
+    });
+    let mut want = missing.to_vec();
+    want.sort();
+    assert_eq!(o.removed, want);
+    for acc in [&o.two_stage_accuracy, &o.global_accuracy] {
+        let acc = acc.as_ref().unwrap();
+        // The four corners are fixed and left out, like the missing sites.
+        assert_eq!(acc.trees.len(), 40 - 4 - missing.len());
+        assert!(acc.trees.iter().all(|t| !missing.contains(&t.id)));
+        assert!(acc.all.max_m < 0.1167, "missing {missing:?}: {:?}", acc.all);
+    }
+}
+
+#[test]
+fn missing_tree_at_a_row_end_is_fictitious() {
+    map_with_missing(&[TreeId { row: 2, pos: 9 }], 3);
+    map_with_missing(&[TreeId { row: 1, pos: 0 }], 4);
+}
+
+#[test]
+fn neighbouring_missing_trees_are_fictitious() {
+    map_with_missing(&[TreeId { row: 1, pos: 4 }, TreeId { row: 1, pos: 5 }], 3);
+    map_with_missing(&[TreeId { row: 2, pos: 8 }, TreeId { row: 2, pos: 9 }], 5);
+}
