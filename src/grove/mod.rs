@@ -36,6 +36,6 @@ pub use reduced::{
     ReducedStatus, corridor_obs_flat, solve_reduced,
 };
 pub use types::{
-    CellObs, CornerTrees, CorridorObs, Grove, MappedTree, MeasurementSet, Obs, Point, Tree, TreeId,
-    TreeMap,
+    CellObs, CornerTrees, CorridorObs, Grove, MAX_TREES, MappedTree, MeasurementSet, Obs, Point,
+    Tree, TreeId, TreeMap, grove_size,
 };

@@ -27,6 +27,15 @@ pub struct Tree {
     pub missing: bool,
 }
 
+/// The largest grove olivar maps: 10^7 grid sites (rows x trees per row; a 1000 x 1000 grove
+/// takes minutes and gigabytes, and sizes beyond this only come from mistyped input).
+pub const MAX_TREES: usize = 10_000_000;
+
+/// `rows x trees_per_row` when it is at most [`MAX_TREES`] (checked: no overflow).
+pub fn grove_size(rows: usize, trees_per_row: usize) -> Option<usize> {
+    rows.checked_mul(trees_per_row).filter(|&n| n <= MAX_TREES)
+}
+
 /// A grove of `rows x trees_per_row` grid sites (row-major in `trees`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Grove {

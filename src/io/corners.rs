@@ -60,6 +60,9 @@ pub struct Corners {
     pub frame: Option<LocalFrame>,
 }
 
+/// Smallest tree or row spacing a corners file may imply, metres (vines stand >= 0.5 m apart).
+pub const MIN_SPACING_M: f64 = 0.25;
+
 const NAMES: [&str; 4] = [
     "first_row_start",
     "first_row_end",
@@ -74,6 +77,14 @@ impl CornersFile {
             return Err(GisError::Corners(format!(
                 "the grove needs at least 2 rows of 2 trees (got rows = {}, trees_per_row = {})",
                 self.rows, self.trees_per_row
+            )));
+        }
+        if crate::grove::grove_size(self.rows, self.trees_per_row).is_none() {
+            return Err(GisError::Corners(format!(
+                "rows = {} x trees_per_row = {} exceeds the maximum of {} trees",
+                self.rows,
+                self.trees_per_row,
+                crate::grove::MAX_TREES
             )));
         }
         let raw = [
@@ -122,6 +133,30 @@ impl CornersFile {
                         d / 1000.0
                     )));
                 }
+            }
+        }
+        // The shape must fit the corners: no two trees closer than MIN_SPACING_M.
+        let d = |a: usize, b: usize| (pts[a][0] - pts[b][0]).hypot(pts[a][1] - pts[b][1]);
+        for (what, count, steps, line) in [
+            (
+                "trees_per_row",
+                self.trees_per_row,
+                d(0, 1).max(d(2, 3)),
+                "rows",
+            ),
+            (
+                "rows",
+                self.rows,
+                d(0, 2).max(d(1, 3)),
+                "tree lines 0 and T-1",
+            ),
+        ] {
+            let spacing = steps / (count - 1) as f64;
+            if spacing < MIN_SPACING_M {
+                return Err(GisError::Corners(format!(
+                    "{what} = {count} does not fit the corners: the {line} are at most {steps:.2} m long, \
+                     which puts neighbouring trees {spacing:.3} m apart (at least {MIN_SPACING_M} m)"
+                )));
             }
         }
         Ok(Corners {

@@ -27,8 +27,9 @@
 //!    cell indices). Two pieces of one track broken when the pass frame jumped fall on the same
 //!    rung and side: both are that tree.
 //!
-//!    **Missing trees** become virtual trees: a site of the grid that no track of a pass stands
-//!    on, while its rung partner on the other row is seen, gets in each scan the parallelogram
+//!    **Missing trees** become virtual trees: a site of the grid that no real track of a pass
+//!    stands on (none, or only perception's virtual trees), while its rung partner on the other
+//!    row is seen, gets in each scan without a detection there the parallelogram
 //!    completion from a neighbouring rung seen on both rows (`p_n = p_m + q_n - q_m`,
 //!    `m = n -+ 1`; repeated outwards through a run of missing trees). Such a site counts as
 //!    virtual (a site seen more often virtual than real is reported fictitious and removed
@@ -88,6 +89,18 @@ pub enum Error {
         rows: usize,
         /// Trees per row T.
         trees_per_row: usize,
+    },
+    /// The grove has more sites than olivar maps.
+    #[error(
+        "a grove of {rows} rows x {trees_per_row} trees per row exceeds the maximum of {max} trees"
+    )]
+    GroveTooLarge {
+        /// Rows R.
+        rows: usize,
+        /// Trees per row T.
+        trees_per_row: usize,
+        /// [`crate::grove::MAX_TREES`].
+        max: usize,
     },
     /// A setting is out of range.
     #[error("measurement setting `{name}` must be {expected} (got {value})")]
@@ -880,6 +893,13 @@ impl Measurer {
                 trees_per_row,
             });
         }
+        if crate::grove::grove_size(rows, trees_per_row).is_none() {
+            return Err(Error::GroveTooLarge {
+                rows,
+                trees_per_row,
+                max: crate::grove::MAX_TREES,
+            });
+        }
         settings.validate()?;
         let corridors = rows - 1;
         let cells = trees_per_row - 1;
@@ -1045,11 +1065,17 @@ impl Measurer {
         let mut pp: Vec<Option<(Point, bool)>> = vec![None; t];
         let mut qq: Vec<Option<(Point, bool)>> = vec![None; t];
         let radius = pass.pooled_radii(self.settings.radius_sigma_max_m);
-        // Sites no track of this pass stands on (missing trees perception did not replace by
-        // virtual ones, e.g. at a row's end): `absent[0]` row j, `absent[1]` row j + 1.
+        // Sites no real track of this pass stands on (missing trees, which perception replaces
+        // by virtual ones only between seen trees of a row and within its view, so never at a
+        // row's end): `absent[0]` row j, `absent[1]` row j + 1.
         let mut absent = [vec![true; t], vec![true; t]];
-        for &(is_p, n) in site.iter().flatten() {
-            absent[usize::from(!is_p)][n] = false;
+        for (k, s) in site.iter().enumerate() {
+            let tr = &pass.tracks[k];
+            if let Some((is_p, n)) = *s
+                && tr.virtual_hits * 2 < tr.hits
+            {
+                absent[usize::from(!is_p)][n] = false;
+            }
         }
         for scan in pass.pre_scans.iter().chain(&pass.scans) {
             p.iter_mut().for_each(|x| *x = None);

@@ -221,11 +221,13 @@ impl MeasureStream {
         trees_per_row: usize,
         perception: &PerceptionSettings,
         settings: &MeasureSettings,
+        rung_offset_m: f64,
     ) -> Result<Self, PipelineError> {
         Ok(Self {
             perception: Perception::new(perception.clone())
                 .map_err(|source| PipelineError::Perception { record: 0, source })?,
-            measurer: Measurer::new(rows, trees_per_row, settings.clone())?,
+            measurer: Measurer::new(rows, trees_per_row, settings.clone())?
+                .with_rung_offset(rung_offset_m),
             record: 0,
             perception_s: 0.0,
             measure_s: 0.0,
@@ -278,8 +280,28 @@ impl sim::RunSink for StreamSink {
     }
 }
 
+/// The grid's rung skew seen from the corridors ([`Measurer::with_rung_offset`]): the mean rung
+/// vector (first row's start to last row's start over R - 1) projected on the first row's
+/// direction, metres (0 for a rectangular grid or degenerate corners).
+pub fn rung_offset(corners: &Corners) -> f64 {
+    let c = &corners.trees;
+    let u = [
+        c.first_row_end[0] - c.first_row_start[0],
+        c.first_row_end[1] - c.first_row_start[1],
+    ];
+    let len = u[0].hypot(u[1]);
+    let steps = corners.rows.saturating_sub(1).max(1) as f64;
+    let w = [
+        (c.last_row_start[0] - c.first_row_start[0]) / steps,
+        (c.last_row_start[1] - c.first_row_start[1]) / steps,
+    ];
+    let off = (w[0] * u[0] + w[1] * u[1]) / len;
+    if off.is_finite() { off } else { 0.0 }
+}
+
 /// Run perception and measurement over a log: the measurement set, what measurement saw, and
-/// the perception and measurement times (seconds).
+/// the perception and measurement times (seconds). The grid is taken as rectangular (rung
+/// skew 0); [`map_log`] takes the skew from the corners.
 pub fn measure_records(
     records: &[LogRecord],
     rows: usize,
@@ -287,7 +309,18 @@ pub fn measure_records(
     perception: &PerceptionSettings,
     settings: &MeasureSettings,
 ) -> Result<(MeasurementSet, MeasureSummary, f64, f64), PipelineError> {
-    let mut stream = MeasureStream::new(rows, trees_per_row, perception, settings)?;
+    measure_records_skewed(records, rows, trees_per_row, perception, settings, 0.0)
+}
+
+fn measure_records_skewed(
+    records: &[LogRecord],
+    rows: usize,
+    trees_per_row: usize,
+    perception: &PerceptionSettings,
+    settings: &MeasureSettings,
+    rung_offset_m: f64,
+) -> Result<(MeasurementSet, MeasureSummary, f64, f64), PipelineError> {
+    let mut stream = MeasureStream::new(rows, trees_per_row, perception, settings, rung_offset_m)?;
     for r in records {
         stream.push(r)?;
     }
@@ -457,12 +490,13 @@ pub fn map_log(
     if records.is_empty() {
         return Err(MeasureError::NoCorridorScans.into());
     }
-    let (ms, summary, tp, tm) = measure_records(
+    let (ms, summary, tp, tm) = measure_records_skewed(
         records,
         corners.rows,
         corners.trees_per_row,
         perception,
         &settings.measure,
+        rung_offset(corners),
     )?;
     let timings = Timings {
         perception_s: tp,
@@ -516,6 +550,7 @@ pub fn simulate_and_map(
             grove.trees_per_row,
             &psettings,
             &settings.measure,
+            rung_offset(&corners),
         )?,
         error: None,
     };

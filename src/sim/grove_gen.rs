@@ -178,6 +178,17 @@ impl GroveSpec {
                 ),
             ));
         }
+        if crate::grove::grove_size(self.rows, self.trees_per_row).is_none() {
+            return Err(bad(
+                "rows",
+                format!(
+                    "{} rows x {} trees per row exceeds the maximum of {} trees",
+                    self.rows,
+                    self.trees_per_row,
+                    crate::grove::MAX_TREES
+                ),
+            ));
+        }
         let finite_pos = |v: f64| v.is_finite() && v > 0.0;
         if !finite_pos(self.trunk_radius_m) {
             return Err(bad(
@@ -294,6 +305,17 @@ pub fn validate_grove(grove: &Grove) -> Result<(), Error> {
             format!(
                 "{} x {}: a grove needs at least 2 rows of 2 trees",
                 grove.rows, grove.trees_per_row
+            ),
+        ));
+    }
+    if crate::grove::grove_size(grove.rows, grove.trees_per_row).is_none() {
+        return Err(bad(
+            "rows",
+            format!(
+                "{} x {} exceeds the maximum of {} trees",
+                grove.rows,
+                grove.trees_per_row,
+                crate::grove::MAX_TREES
             ),
         ));
     }

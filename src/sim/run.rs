@@ -9,7 +9,9 @@
 //!   detections. When that tree comes abeam, no farther one has appeared and no real tree of
 //!   the other row lies more than half a spacing ahead (a gap of missing trees in the pivot
 //!   row, or its missing end tree, is not the row's end), the row has ended and it becomes the
-//!   pivot.
+//!   pivot. When the pivot is less than half a spacing ahead and the other row's farthest tree
+//!   stands one rung beyond it, the pivot moves to the empty site across from that tree on the
+//!   pivot row's line (a missing end tree is turned around where it would stand).
 //! - **Turn**: a virtual circular corridor of radius half the measured corridor width around
 //!   the pivot: lateral error `|pivot| - R` (sign by side), heading error against the circle's
 //!   tangent, the same law plus the curvature feed-forward `+-v / R`. The turn ends when the
@@ -529,6 +531,32 @@ pub fn simulate_into(
                                 pivot = Some(f.pos)
                             }
                             _ => {}
+                        }
+                        // The pivot row's end tree is missing while the other row's is seen:
+                        // pivot on the empty site (the other row's farthest tree carried
+                        // across the corridor onto the pivot row's line), not on the last
+                        // tree a spacing behind.
+                        let other_far = view
+                            .trees
+                            .iter()
+                            .filter(|tr| tr.side != pivot_side && !tr.virtual_tree)
+                            .max_by(|a, b| a.pos[0].total_cmp(&b.pos[0]));
+                        if let (Some(pv), Some(o)) = (pivot, other_far)
+                            && pv[0] <= 0.5 * spacing
+                            && o.pos[0] > pv[0] + 0.5 * spacing
+                            && o.pos[0] < pv[0] + 1.5 * spacing
+                        {
+                            let h = lines.heading_rad;
+                            let (u, nrm) = ([h.cos(), h.sin()], [-h.sin(), h.cos()]);
+                            let along = o.pos[0] * u[0] + o.pos[1] * u[1];
+                            let offset = match pivot_side {
+                                Side::Left => lines.left_offset_m,
+                                Side::Right => lines.right_offset_m,
+                            };
+                            pivot = Some([
+                                along * u[0] + offset * nrm[0],
+                                along * u[1] + offset * nrm[1],
+                            ]);
                         }
                         control(ctl, lines.lateral_error_m(), phi, f64::MAX)
                     }

@@ -178,3 +178,36 @@ fn a_truncated_walk_names_the_cell_never_seen() {
         );
     }
 }
+
+#[test]
+fn huge_groves_are_refused_up_front() {
+    let c = |rows, trees_per_row| CornersFile {
+        crs: Crs::Local,
+        rows,
+        trees_per_row,
+        first_row_start: [0.0, 0.0],
+        first_row_end: [0.0, 36.0],
+        last_row_start: [54.0, 0.0],
+        last_row_end: [54.0, 36.0],
+    };
+    // rows x trees past the maximum, and a product that overflows usize.
+    for (r, t) in [(1_000_000_000_000, 30), (4, 4_611_686_018_427_387_904)] {
+        let e = c(r, t).resolve().unwrap_err().to_string();
+        assert!(e.contains("exceeds the maximum of 10000000 trees"), "{e}");
+        let e = olivar::perception::Measurer::new(r, t, MeasureSettings::default())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("exceeds the maximum"), "{e}");
+        let mut spec = olivar::sim::GrovePreset::PaperRegular.spec();
+        spec.rows = r;
+        spec.trees_per_row = t;
+        let e = olivar::sim::generate_grove(&spec, 1).unwrap_err().to_string();
+        assert!(e.contains("exceeds the maximum"), "{e}");
+    }
+    // Within the maximum but not a fit for the corners: 100 000 trees along a 36 m row.
+    let e = c(10, 100_000).resolve().unwrap_err().to_string();
+    assert!(e.contains("trees_per_row = 100000 does not fit the corners"), "{e}");
+    let e = c(1000, 10).resolve().unwrap_err().to_string();
+    assert!(e.contains("rows = 1000 does not fit the corners"), "{e}");
+    c(10, 10).resolve().unwrap();
+}

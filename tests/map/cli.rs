@@ -176,3 +176,22 @@ fn simulated_log_is_mapped_from_the_cli_with_wgs84_corners() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("--corners"));
 }
+
+#[test]
+fn huge_simulated_groves_are_refused_with_a_message() {
+    for args in [
+        ["--rows", "1099511627776", "--trees", "30"],
+        ["--rows", "4", "--trees", "4611686018427387904"],
+    ] {
+        let o = Command::new(env!("CARGO_BIN_EXE_olivar"))
+            .arg("map")
+            .args(args)
+            .arg("--no-files")
+            .output()
+            .unwrap();
+        assert!(!o.status.success());
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains("exceeds the maximum of 10000000 trees"), "{err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+}
