@@ -201,12 +201,17 @@ fn huge_groves_are_refused_up_front() {
         let mut spec = olivar::sim::GrovePreset::PaperRegular.spec();
         spec.rows = r;
         spec.trees_per_row = t;
-        let e = olivar::sim::generate_grove(&spec, 1).unwrap_err().to_string();
+        let e = olivar::sim::generate_grove(&spec, 1)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("exceeds the maximum"), "{e}");
     }
     // Within the maximum but not a fit for the corners: 100 000 trees along a 36 m row.
     let e = c(10, 100_000).resolve().unwrap_err().to_string();
-    assert!(e.contains("trees_per_row = 100000 does not fit the corners"), "{e}");
+    assert!(
+        e.contains("trees_per_row = 100000 does not fit the corners"),
+        "{e}"
+    );
     let e = c(1000, 10).resolve().unwrap_err().to_string();
     assert!(e.contains("rows = 1000 does not fit the corners"), "{e}");
     c(10, 10).resolve().unwrap();

@@ -191,7 +191,10 @@ fn huge_simulated_groves_are_refused_with_a_message() {
             .unwrap();
         assert!(!o.status.success());
         let err = String::from_utf8_lossy(&o.stderr);
-        assert!(err.contains("exceeds the maximum of 10000000 trees"), "{err}");
+        assert!(
+            err.contains("exceeds the maximum of 10000000 trees"),
+            "{err}"
+        );
         assert!(!err.contains("panicked"), "{err}");
     }
 }

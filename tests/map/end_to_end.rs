@@ -47,11 +47,13 @@ fn missing_tree_is_removed_from_the_map_and_reported() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
-/// The paper's Section 6.1 and 6.2 figures, over three seeds: the paper's thresholds, for the
-/// whole-grove (global) method, which must also be at least as good as the paper's two-stage
-/// one. Per-tree covariances are skipped (they do not change the map) to keep the test fast.
+/// The paper's Section 6.1 and 6.2 figures, over three seeds: the paper's thresholds for both
+/// the paper's two-stage method and the whole-grove (global) one, and the global map at least
+/// as good as the two-stage one (means and maxima). Per-tree covariances are skipped (they do
+/// not change the map) to keep the test fast.
 #[test]
 fn paper_experiences_are_at_least_as_accurate_as_the_paper() {
+    let mut figures = Vec::new();
     for seed in 1..=3 {
         let grove = generate_grove(&GrovePreset::PaperRegular.spec(), seed).unwrap();
         let o = simulate_and_map(
@@ -64,44 +66,58 @@ fn paper_experiences_are_at_least_as_accurate_as_the_paper() {
         .unwrap();
         let g = o.global_accuracy.as_ref().unwrap();
         let t = o.two_stage_accuracy.as_ref().unwrap();
-        assert!(
-            g.all.mean_m < 0.0430 && g.all.max_m < 0.1167,
-            "seed {seed}: {:?}",
-            g.all
-        );
-        assert!(
-            g.all.mean_m <= t.all.mean_m,
-            "seed {seed}: global {:?} two-stage {:?}",
-            g.all,
-            t.all
-        );
-        assert!(
-            g.extremal.mean_m <= 0.0130 && g.extremal.max_m <= 0.0261,
-            "seed {seed}: {:?}",
-            g.extremal
-        );
-        assert!(
-            g.extremal.mean_m <= t.extremal.mean_m,
-            "seed {seed}: global {:?} two-stage {:?}",
-            g.extremal,
-            t.extremal
-        );
+        figures.push(format!(
+            "regular seed {seed}: two-stage {:?} / {:?}, global {:?} / {:?}",
+            t.all, t.extremal, g.all, g.extremal
+        ));
+        for (name, a) in [("two-stage", t), ("global", g)] {
+            assert!(
+                a.all.mean_m < 0.0430 && a.all.max_m < 0.1167,
+                "seed {seed} {name}: {:?}",
+                a.all
+            );
+            assert!(
+                a.extremal.mean_m <= 0.0130 && a.extremal.max_m <= 0.0261,
+                "seed {seed} {name}: {:?}",
+                a.extremal
+            );
+        }
+        for (what, gs, ts) in [("all", g.all, t.all), ("extremal", g.extremal, t.extremal)] {
+            assert!(
+                gs.mean_m <= ts.mean_m && gs.max_m <= ts.max_m,
+                "seed {seed} {what}: global {gs:?} two-stage {ts:?}"
+            );
+        }
         let grove = generate_grove(&GrovePreset::PaperIrregular.spec(), seed).unwrap();
         let o = simulate_and_map(
             &grove,
             &SimSettings::default(),
             seed,
             None,
-            &fast(Method::Global),
+            &fast(Method::Both),
         )
         .unwrap();
         let g = o.global_accuracy.as_ref().unwrap();
+        let t = o.two_stage_accuracy.as_ref().unwrap();
+        figures.push(format!(
+            "irregular seed {seed}: two-stage {:?}, global {:?}",
+            t.all, g.all
+        ));
+        for (name, a) in [("two-stage", t), ("global", g)] {
+            assert!(
+                a.all.mean_m < 0.1376 && a.all.max_m < 0.3302,
+                "irregular seed {seed} {name}: {:?}",
+                a.all
+            );
+        }
         assert!(
-            g.all.mean_m < 0.1376 && g.all.max_m < 0.3302,
-            "irregular seed {seed}: {:?}",
-            g.all
+            g.all.mean_m <= t.all.mean_m && g.all.max_m <= t.all.max_m,
+            "irregular seed {seed}: global {:?} two-stage {:?}",
+            g.all,
+            t.all
         );
     }
+    eprintln!("{}", figures.join("\n"));
 }
 
 /// Irregular grove, seed 5: one tree's track breaks in two during the first corridor (the
