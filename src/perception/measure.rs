@@ -29,12 +29,13 @@
 //!
 //!    **Missing trees** become virtual trees: a site of the grid that no real track of a pass
 //!    stands on (none, or only perception's virtual trees), while its rung partner on the other
-//!    row is seen, gets in each scan without a detection there the parallelogram
-//!    completion from a neighbouring rung seen on both rows (`p_n = p_m + q_n - q_m`,
-//!    `m = n -+ 1`; repeated outwards through a run of missing trees). Such a site counts as
-//!    virtual (a site seen more often virtual than real is reported fictitious and removed
-//!    from the map, the paper's A.2) and its samples carry the partly-hidden floor, so they
-//!    only close the cells' geometry. A missing **corner** tree: the corners are surveyed grid
+//!    row is known, gets a pass-frame position: perception's virtual tree if it made one, else
+//!    the parallelogram completion from a neighbouring rung's mean positions
+//!    (`p_n = p_m + q_n - q_m`, `m = n -+ 1`; repeated outwards through a run of missing
+//!    trees). It joins, in the robot frame of each scan, every scan that sees a tree of its own
+//!    or a neighbouring rung. Such a site counts as virtual (a site seen more often virtual
+//!    than real is reported fictitious and removed from the map, the paper's A.2) and its
+//!    samples carry the partly-hidden floor, so they only close the cells' geometry. A missing **corner** tree: the corners are surveyed grid
 //!    sites, fixed in the adjustment whatever perception sees there; the site is measured like
 //!    any other (a virtual tree) but is never reported fictitious: the map keeps the surveyed
 //!    position.
@@ -493,6 +494,9 @@ struct Pass {
     pre: Vec<Vec<Trunk>>,
     /// Backward-tracked detections of `pre`, like `scans`.
     pre_scans: Vec<Vec<Det>>,
+    /// Pose (robot to pass frame) of every scan of `pre_scans`, then of `scans`.
+    poses: Vec<(f64, Point)>,
+    pre_poses: Vec<(f64, Point)>,
 }
 
 fn rot(th: f64, v: Point) -> Point {
@@ -548,6 +552,8 @@ impl Pass {
             spacing_n: 0,
             pre: Vec::new(),
             pre_scans: Vec::new(),
+            poses: Vec::new(),
+            pre_poses: Vec::new(),
         }
     }
 
@@ -659,6 +665,7 @@ impl Pass {
                 rec.push(Det::new(k, d.centre, false, Some(d)));
             }
             self.pre_scans.push(rec);
+            self.pre_poses.push(pose);
         }
     }
 
@@ -768,6 +775,7 @@ impl Pass {
             rec.push(Det::new(k, d.pos, d.virtual_tree, d.trunk.as_ref()));
         }
         self.scans.push(rec);
+        self.poses.push(pose);
     }
 
     /// Grid position along the row of every track (None: discarded), and the discard count.
@@ -1067,17 +1075,27 @@ impl Measurer {
         let radius = pass.pooled_radii(self.settings.radius_sigma_max_m);
         // Sites no real track of this pass stands on (missing trees, which perception replaces
         // by virtual ones only between seen trees of a row and within its view, so never at a
-        // row's end): `absent[0]` row j, `absent[1]` row j + 1.
+        // row's end): `absent[0]` row j, `absent[1]` row j + 1. Their pass-frame positions:
+        // perception's virtual tree when there is one, else completed from the neighbouring
+        // rungs' mean positions (module docs, step 3).
         let mut absent = [vec![true; t], vec![true; t]];
+        type Site = Option<(Point, bool, usize)>;
+        let (mut mean_p, mut mean_q): (Vec<Site>, Vec<Site>) = (vec![None; t], vec![None; t]);
         for (k, s) in site.iter().enumerate() {
             let tr = &pass.tracks[k];
-            if let Some((is_p, n)) = *s
-                && tr.virtual_hits * 2 < tr.hits
-            {
+            let Some((is_p, n)) = *s else { continue };
+            if tr.virtual_hits * 2 < tr.hits {
                 absent[usize::from(!is_p)][n] = false;
             }
+            let m = [tr.sum[0] / tr.hits as f64, tr.sum[1] / tr.hits as f64];
+            let slot = if is_p { &mut mean_p[n] } else { &mut mean_q[n] };
+            if slot.is_none_or(|(_, _, h)| tr.hits > h) {
+                *slot = Some((m, false, tr.hits));
+            }
         }
-        for scan in pass.pre_scans.iter().chain(&pass.scans) {
+        complete_rungs(&mut mean_p, &mut mean_q, &[vec![true; t], vec![true; t]]);
+        let poses: Vec<(f64, Point)> = pass.pre_poses.iter().chain(&pass.poses).copied().collect();
+        for (scan, pose) in pass.pre_scans.iter().chain(&pass.scans).zip(&poses) {
             p.iter_mut().for_each(|x| *x = None);
             q.iter_mut().for_each(|x| *x = None);
             for d in scan {
@@ -1099,7 +1117,34 @@ impl Measurer {
                     }
                 }
             }
-            for (is_p, n) in complete_rungs(&mut p, &mut q, &absent) {
+            // Only beside trees seen in this scan: the virtual tree takes part in the samples
+            // of its own cells, and is counted where it would have been seen.
+            let near: [Vec<bool>; 2] = [&p, &q].map(|x| {
+                (0..t)
+                    .map(|n| {
+                        (n.saturating_sub(1)..(n + 2).min(t)).any(|m| x[m].is_some_and(|d| d.2 > 0))
+                    })
+                    .collect()
+            });
+            for (is_p, n) in [true, false]
+                .into_iter()
+                .flat_map(|b| (0..t).map(move |n| (b, n)))
+            {
+                if !(near[0][n] || near[1][n]) {
+                    continue;
+                }
+                let (slot, mean) = if is_p {
+                    (&mut p[n], mean_p[n])
+                } else {
+                    (&mut q[n], mean_q[n])
+                };
+                if !absent[usize::from(!is_p)][n] || slot.is_some() {
+                    continue;
+                }
+                let Some((w, _, _)) = mean else { continue };
+                // Pass frame to this scan's robot frame.
+                let v = rot(-pose.0, sub(w, pose.1));
+                *slot = Some((v, true, 0));
                 let row = if is_p { j } else { j + 1 };
                 self.seen[row * t + n].1 += 1;
             }
@@ -1221,12 +1266,11 @@ impl Measurer {
     }
 }
 
-/// Virtual trees for one scan (module docs, step 4b): every absent site `n` of one row whose
-/// partner `n` on the other row is seen gets the parallelogram completion from a neighbouring
-/// rung `m = n -+ 1` seen on both rows, `x_n = x_m + (y_n - y_m)` (averaged over both
-/// neighbours), repeated so a run of missing trees is filled outwards. They are marked partly
-/// hidden: they carry the partial floor and are used only where nothing cleaner exists.
-/// Returns the sites filled, `(is row j, n)`.
+/// Virtual positions for the absent sites of a pass (module docs, step 3): every site `n` of
+/// one row that is empty (and allowed by `absent`) whose partner `n` on the other row is known
+/// gets the parallelogram completion from a neighbouring rung `m = n -+ 1` known on both rows,
+/// `x_n = x_m + (y_n - y_m)` (averaged over both neighbours), repeated so a run of missing
+/// trees is filled outwards. Returns the sites filled, `(is row j, n)`.
 #[allow(clippy::type_complexity)]
 fn complete_rungs(
     p: &mut [Option<(Point, bool, usize)>],

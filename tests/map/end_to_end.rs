@@ -179,3 +179,47 @@ fn neighbouring_missing_trees_are_fictitious() {
     map_with_missing(&[TreeId { row: 1, pos: 4 }, TreeId { row: 1, pos: 5 }], 3);
     map_with_missing(&[TreeId { row: 2, pos: 8 }, TreeId { row: 2, pos: 9 }], 5);
 }
+
+/// The presets with missing trees, shrunk to release-cheap sizes with 5 % of the non-corner
+/// trees missing: every map succeeds, with exactly the missing sites removed.
+#[test]
+fn presets_with_missing_trees_are_mapped() {
+    let cases = [
+        (GrovePreset::TraditionalOlive, 6, 10),
+        (GrovePreset::IntensiveOlive, 5, 16),
+        (GrovePreset::SuperIntensive, 4, 30),
+        (GrovePreset::Vineyard, 4, 30),
+    ];
+    for (preset, rows, trees) in cases {
+        for seed in 1..=3 {
+            let mut spec = preset.spec();
+            spec.rows = rows;
+            spec.trees_per_row = trees;
+            spec.missing_fraction = 0.05;
+            let grove = generate_grove(&spec, seed).unwrap();
+            let mut want: Vec<TreeId> = grove
+                .trees
+                .iter()
+                .filter(|t| t.missing)
+                .map(|t| t.id)
+                .collect();
+            want.sort();
+            let o = simulate_and_map(
+                &grove,
+                &SimSettings::default(),
+                seed,
+                None,
+                &fast(Method::Both),
+            )
+            .unwrap_or_else(|e| {
+                let cause = std::error::Error::source(&e).map(|s| s.to_string());
+                panic!(
+                    "{} seed {seed}, missing {want:?}: {e}: {cause:?}",
+                    preset.name()
+                )
+            });
+            assert_eq!(o.removed, want, "{} seed {seed}", preset.name());
+            assert!(o.global_accuracy.is_some() && o.two_stage_accuracy.is_some());
+        }
+    }
+}
