@@ -70,6 +70,54 @@ const NAMES: [&str; 4] = [
     "last_row_end",
 ];
 
+/// The corners must be in grid order: both rows run the same way (tree 0 to T-1), both
+/// extremal tree lines run the same way (row 0 to R-1), and row R-1 lies to the *right* of row
+/// 0 when driving along a row from tree 0 to tree T-1 (the serpentine's corridor 0 has row 0 on
+/// its left: olivar's numbering). Otherwise the pair of corners whose exchange restores the
+/// order is named.
+fn check_order(pts: &[Point; 4]) -> Result<(), GisError> {
+    let v = |a: Point, b: Point| [b[0] - a[0], b[1] - a[1]];
+    let dot = |a: Point, b: Point| a[0] * b[0] + a[1] * b[1];
+    let cross = |a: Point, b: Point| a[0] * b[1] - a[1] * b[0];
+    let ordered = |p: &[Point; 4]| {
+        let (u0, u1) = (v(p[0], p[1]), v(p[2], p[3]));
+        let (w0, w1) = (v(p[0], p[2]), v(p[1], p[3]));
+        dot(u0, u1) > 0.0 && dot(w0, w1) > 0.0 && cross(u0, w0) < 0.0 && cross(u1, w1) < 0.0
+    };
+    if ordered(pts) {
+        return Ok(());
+    }
+    let (u0, u1) = (v(pts[0], pts[1]), v(pts[2], pts[3]));
+    let (w0, w1) = (v(pts[0], pts[2]), v(pts[1], pts[3]));
+    if dot(u0, u1) > 0.0 && dot(w0, w1) > 0.0 && cross(u0, w0) > 0.0 && cross(u1, w1) > 0.0 {
+        return Err(GisError::Corners(
+            "the corners are mirrored: row R-1 lies to the left of row 0 when looking from tree \
+             0 to tree T-1 (olivar numbers rows so that corridor 0 has row 0 on its left); \
+             exchange first_row_* with last_row_*"
+                .into(),
+        ));
+    }
+    let mut fixes = Vec::new();
+    for a in 0..4 {
+        for b in a + 1..4 {
+            let mut q = *pts;
+            q.swap(a, b);
+            if ordered(&q) {
+                fixes.push(format!("`{}` and `{}`", NAMES[a], NAMES[b]));
+            }
+        }
+    }
+    let what = if fixes.is_empty() {
+        "the corners are not in grid order (tree (0,0), (0,T-1), (R-1,0), (R-1,T-1))".to_string()
+    } else {
+        format!(
+            "the corners are not in grid order: {} appear swapped",
+            fixes.join(", or ")
+        )
+    };
+    Err(GisError::Corners(what))
+}
+
 impl CornersFile {
     /// Validate and convert to the local frame.
     pub fn resolve(&self) -> Result<Corners, GisError> {
@@ -135,6 +183,7 @@ impl CornersFile {
                 }
             }
         }
+        check_order(&pts)?;
         // The shape must fit the corners: no two trees closer than MIN_SPACING_M.
         let d = |a: usize, b: usize| (pts[a][0] - pts[b][0]).hypot(pts[a][1] - pts[b][1]);
         for (what, count, steps, line) in [

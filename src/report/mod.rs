@@ -11,7 +11,8 @@ pub use accuracy::{
 pub use picture::{Scene, histogram_scene, map_scene};
 pub use pipeline::{
     MapOutcome, MethodFailure, MethodFigures, MethodSummary, PaperRef, PipelineError,
-    PipelineSettings, Report, RunFigures, Spread, Timings, check_corners, map_log, measure_records,
-    perception_for_corners, simulate_and_map, summarize, write_outputs, write_report,
+    PipelineSettings, Report, RunFigures, Spread, SuspectCorner, Timings, check_corners, map_log,
+    measure_records, perception_for_corners, simulate_and_map, summarize, suspect_corner,
+    write_outputs, write_report,
 };
 pub use quality::{ErrorGroup, QUANTITY_NAMES, QuantityQuality, measurement_quality};

@@ -329,7 +329,8 @@ fn measure_records_skewed(
 
 /// Check the surveyed corners against the scanned grove: the length of each extremal line
 /// (rows 0 and R-1, tree lines 0 and T-1) between its two corners against the sum of its
-/// measured segments.
+/// measured segments (a gross check), then each corner against the other three and the
+/// measurements ([`suspect_corner`]); an error names the line and the suspect corner.
 pub fn check_corners(
     ms: &MeasurementSet,
     corners: &Corners,
@@ -377,12 +378,131 @@ pub fn check_corners(
             && surveyed <= scanned + tol
             && surveyed >= scanned - tol - 0.05 * scanned)
         {
+            let suspect = suspect_corner(ms, corners).map_or(String::new(), |s| format!("; {s}"));
             return Err(PipelineError::Corners(format!(
-                "{name}: the surveyed corners are {surveyed:.2} m apart but the scans measure {scanned:.2} m along the line (corners far from the scanned grove, or the wrong grove?)"
+                "{name}: the surveyed corners are {surveyed:.2} m apart but the scans measure {scanned:.2} m along the line (corners far from the scanned grove, or the wrong grove?){suspect}"
             )));
         }
     }
+    if let Some(s) = suspect_corner(ms, corners) {
+        return Err(PipelineError::Corners(s.to_string()));
+    }
     Ok(())
+}
+
+/// A corner that disagrees with the measurements while the other three agree.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SuspectCorner {
+    /// `first_row_start`, `first_row_end`, `last_row_start` or `last_row_end`.
+    pub corner: String,
+    /// Distance from where the measurements and the other three corners put it, metres.
+    pub misclosure_m: f64,
+    /// Largest misfit of the other three after a rigid fit of the grid to them, metres.
+    pub others_m: f64,
+    /// The misclosure allowed (from the measurement variances), metres.
+    pub tolerance_m: f64,
+}
+
+impl std::fmt::Display for SuspectCorner {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "corner `{}` is {:.2} m from where the measurements and the other three corners put \
+             it (they agree within {:.2} m; allowed {:.2} m): check its survey",
+            self.corner, self.misclosure_m, self.others_m, self.tolerance_m
+        )
+    }
+}
+
+/// Leave-one-out test of the corners against dead reckoning: the dead-reckoned grid is fitted
+/// (rigid motion, least squares) to three surveyed corners and the fourth's distance from its
+/// fitted position is its misclosure. A corner is suspect when its misclosure exceeds
+/// `0.5 m + 5 s` (`s` the misclosure's spread propagated from the measurement variances,
+/// [`grove::synth::corner_misclosure_spread`]) while the other three fit within that
+/// tolerance. On long rows of small cells dead reckoning drifts by metres and `s` with it, so
+/// a displaced corner there is caught only by the adjustment's variance factor.
+pub fn suspect_corner(ms: &MeasurementSet, corners: &Corners) -> Option<SuspectCorner> {
+    const NAMES: [&str; 4] = [
+        "first_row_start",
+        "first_row_end",
+        "last_row_start",
+        "last_row_end",
+    ];
+    let (r, t) = (ms.rows, ms.trees_per_row);
+    let c = &corners.trees;
+    let surveyed = [
+        c.first_row_start,
+        c.first_row_end,
+        c.last_row_start,
+        c.last_row_end,
+    ];
+    let dr = grove::synth::dead_reckoning(ms, c);
+    let at = |i: usize| dr.get(i).copied();
+    let reckoned = [at(0)?, at(t - 1)?, at((r - 1) * t)?, at(r * t - 1)?];
+    if reckoned.iter().flatten().any(|x| !x.is_finite()) {
+        return None;
+    }
+    let spread = grove::synth::corner_misclosure_spread(ms, c, 16);
+    let tolerance_m = 0.5 + 5.0 * spread;
+    let mut worst: Option<SuspectCorner> = None;
+    for k in 0..4 {
+        let others: Vec<usize> = (0..4).filter(|&i| i != k).collect();
+        let (th, tr) = rigid_fit(
+            &others
+                .iter()
+                .map(|&i| (reckoned[i], surveyed[i]))
+                .collect::<Vec<_>>(),
+        );
+        let place = |p: [f64; 2]| {
+            let (s, co) = th.sin_cos();
+            [co * p[0] - s * p[1] + tr[0], s * p[0] + co * p[1] + tr[1]]
+        };
+        let miss = |i: usize| {
+            let p = place(reckoned[i]);
+            (p[0] - surveyed[i][0]).hypot(p[1] - surveyed[i][1])
+        };
+        let others_m = others.iter().map(|&i| miss(i)).fold(0.0, f64::max);
+        let misclosure_m = miss(k);
+        if misclosure_m > tolerance_m
+            && others_m <= tolerance_m
+            && worst
+                .as_ref()
+                .is_none_or(|w| misclosure_m - others_m > w.misclosure_m - w.others_m)
+        {
+            worst = Some(SuspectCorner {
+                corner: NAMES[k].into(),
+                misclosure_m,
+                others_m,
+                tolerance_m,
+            });
+        }
+    }
+    worst
+}
+
+/// Rigid motion (rotation, translation) with `R a + t ~ b` in least squares.
+fn rigid_fit(pairs: &[([f64; 2], [f64; 2])]) -> (f64, [f64; 2]) {
+    let k = pairs.len().max(1) as f64;
+    let (mut ca, mut cb) = ([0.0; 2], [0.0; 2]);
+    for (a, b) in pairs {
+        ca = [ca[0] + a[0] / k, ca[1] + a[1] / k];
+        cb = [cb[0] + b[0] / k, cb[1] + b[1] / k];
+    }
+    let (mut sd, mut sc) = (0.0, 0.0);
+    for (a, b) in pairs {
+        let (u, v) = ([a[0] - ca[0], a[1] - ca[1]], [b[0] - cb[0], b[1] - cb[1]]);
+        sd += u[0] * v[0] + u[1] * v[1];
+        sc += u[0] * v[1] - u[1] * v[0];
+    }
+    let th = sc.atan2(sd);
+    let (s, c) = th.sin_cos();
+    (
+        th,
+        [
+            cb[0] - (c * ca[0] - s * ca[1]),
+            cb[1] - (s * ca[0] + c * ca[1]),
+        ],
+    )
 }
 
 /// Run the requested methods. With both, a two-stage failure (e.g. a stage-2 corridor that

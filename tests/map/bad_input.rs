@@ -216,3 +216,58 @@ fn huge_groves_are_refused_up_front() {
     assert!(e.contains("rows = 1000 does not fit the corners"), "{e}");
     c(10, 10).resolve().unwrap();
 }
+
+#[test]
+fn a_corner_moved_3_m_is_named() {
+    let ms = exact_set(4, 6);
+    let good = [[0.0, 0.0], [0.0, 20.0], [18.0, 0.0], [18.0, 20.0]];
+    assert_eq!(
+        olivar::report::suspect_corner(&ms, &corners(good, 4, 6)),
+        None
+    );
+    // 3 m along its row and 3 m across the rows: both name the corner.
+    for moved in [[18.0, 23.0], [21.0, 20.0]] {
+        let bad = [good[0], good[1], good[2], moved];
+        let e = check_corners(&ms, &corners(bad, 4, 6), 0.05)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("corner `last_row_end` is 3.0"), "{e}");
+    }
+    let bad = [good[0], [2.0, 22.0], good[2], good[3]];
+    let s = olivar::report::suspect_corner(&ms, &corners(bad, 4, 6)).unwrap();
+    assert_eq!(s.corner, "first_row_end");
+}
+
+#[test]
+fn swapped_or_mirrored_corners_are_named() {
+    let f = |c: [[f64; 2]; 4]| CornersFile {
+        crs: Crs::Local,
+        rows: 4,
+        trees_per_row: 6,
+        first_row_start: c[0],
+        first_row_end: c[1],
+        last_row_start: c[2],
+        last_row_end: c[3],
+    };
+    let good = [[0.0, 0.0], [0.0, 20.0], [18.0, 0.0], [18.0, 20.0]];
+    f(good).resolve().unwrap();
+    let e = f([good[1], good[0], good[2], good[3]])
+        .resolve()
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("`first_row_start` and `first_row_end` appear swapped"),
+        "{e}"
+    );
+    let e = f([good[0], good[1], good[3], good[2]])
+        .resolve()
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("`last_row_start` and `last_row_end`"), "{e}");
+    // Rows numbered from the other side: a mirror image of the grid.
+    let e = f([good[2], good[3], good[0], good[1]])
+        .resolve()
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("mirrored"), "{e}");
+}
