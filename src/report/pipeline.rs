@@ -8,7 +8,8 @@
 use super::accuracy::{Accuracy, ErrorStats, accuracy};
 use super::quality::{QuantityQuality, measurement_quality};
 use crate::grove::{
-    self, AdjustSettings, Adjustment, Grove, MeasurementSet, Method, MethodResult, TreeId, TreeMap,
+    self, AdjustSettings, Adjustment, CornerTrees, Grove, MeasurementSet, Method, MethodResult,
+    TreeId, TreeMap,
 };
 use crate::io::{Corners, GisError, LocalFrame};
 use crate::perception::{
@@ -505,34 +506,50 @@ fn rigid_fit(pairs: &[([f64; 2], [f64; 2])]) -> (f64, [f64; 2]) {
     )
 }
 
-/// Run the requested methods. With both, a two-stage failure (e.g. a stage-2 corridor that
-/// does not converge on a large grove) is kept as a message and the global map stands; an
-/// error of the global method, or of the only method requested, is an error.
+/// Run the requested methods. With both, either method's failure (a two-stage corridor that
+/// does not converge on a large grove, a global problem that does not) is kept as a message
+/// while the other method's map stands; both failing, or the only method requested failing,
+/// is an error (the global method's, when both fail).
 fn adjust_methods(
     ms: &MeasurementSet,
     corners: &Corners,
     settings: &AdjustSettings,
 ) -> Result<(Adjustment, Vec<MethodFailure>), PipelineError> {
+    adjust_methods_with(ms, corners, settings, &grove::adjust)
+}
+
+type AdjustFn<'a> =
+    &'a dyn Fn(&MeasurementSet, &CornerTrees, &AdjustSettings) -> Result<Adjustment, grove::Error>;
+
+fn adjust_methods_with(
+    ms: &MeasurementSet,
+    corners: &Corners,
+    settings: &AdjustSettings,
+    adjust: AdjustFn<'_>,
+) -> Result<(Adjustment, Vec<MethodFailure>), PipelineError> {
     if settings.method != Method::Both {
-        return Ok((grove::adjust(ms, &corners.trees, settings)?, Vec::new()));
+        return Ok((adjust(ms, &corners.trees, settings)?, Vec::new()));
     }
     let one = |method| {
         let s = AdjustSettings {
             method,
             ..settings.clone()
         };
-        grove::adjust(ms, &corners.trees, &s)
+        adjust(ms, &corners.trees, &s)
     };
-    let mut adjustment = one(Method::Global)?;
-    let mut failures = Vec::new();
-    match one(Method::TwoStage) {
-        Ok(a) => adjustment.two_stage = a.two_stage,
-        Err(e) => failures.push(MethodFailure {
-            method: "two-stage".into(),
-            error: error_chain(&e),
-        }),
+    let failure = |method: &str, e: &grove::Error| MethodFailure {
+        method: method.into(),
+        error: error_chain(e),
+    };
+    match (one(Method::Global), one(Method::TwoStage)) {
+        (Ok(mut adjustment), Ok(a)) => {
+            adjustment.two_stage = a.two_stage;
+            Ok((adjustment, Vec::new()))
+        }
+        (Ok(adjustment), Err(e)) => Ok((adjustment, vec![failure("two-stage", &e)])),
+        (Err(e), Ok(adjustment)) => Ok((adjustment, vec![failure("global", &e)])),
+        (Err(e), Err(_)) => Err(e.into()),
     }
-    Ok((adjustment, failures))
 }
 
 fn error_chain(e: &dyn std::error::Error) -> String {
@@ -549,7 +566,7 @@ fn error_chain(e: &dyn std::error::Error) -> String {
 /// A method that failed while another one mapped the grove.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MethodFailure {
-    /// `two-stage`.
+    /// `two-stage` or `global`.
     pub method: String,
     /// The error, with its causes.
     pub error: String,
@@ -942,4 +959,58 @@ pub fn write_report(report: &Report, dir: &Path) -> Result<(), PipelineError> {
     let p = dir.join("report.json");
     let text = serde_json::to_string_pretty(report).map_err(|e| write_err(&p, e))?;
     std::fs::write(&p, text).map_err(|e| write_err(&p, e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::grove::synth::{exact_measurements, regular_grove};
+
+    fn setup() -> (MeasurementSet, Corners) {
+        let g = regular_grove(3, 5, 6.0, 4.0);
+        let ms = exact_measurements(&g, 1e-6, 1e-8, 20).unwrap();
+        let corners = Corners {
+            rows: 3,
+            trees_per_row: 5,
+            trees: g.corners().unwrap(),
+            frame: None,
+        };
+        (ms, corners)
+    }
+
+    #[test]
+    fn either_method_failing_leaves_the_other_map() {
+        let (ms, corners) = setup();
+        let settings = AdjustSettings {
+            method: Method::Both,
+            covariances: false,
+            ..AdjustSettings::default()
+        };
+        for broken in [Method::Global, Method::TwoStage] {
+            let adjust = |ms: &MeasurementSet, c: &CornerTrees, s: &AdjustSettings| {
+                if s.method == broken {
+                    Err(grove::Error::NotConverged {
+                        stage: "test".into(),
+                        status: "MaxIterations".into(),
+                    })
+                } else {
+                    grove::adjust(ms, c, s)
+                }
+            };
+            let (a, failures) = adjust_methods_with(&ms, &corners, &settings, &adjust).unwrap();
+            assert_eq!(failures.len(), 1);
+            let (name, kept) = match broken {
+                Method::Global => ("global", a.two_stage.is_some() && a.global.is_none()),
+                _ => ("two-stage", a.global.is_some() && a.two_stage.is_none()),
+            };
+            assert_eq!(failures[0].method, name);
+            assert!(failures[0].error.contains("did not converge"));
+            assert!(kept, "{name} failed: the other map must stand");
+        }
+        // Both failing is an error.
+        let fail = |_: &MeasurementSet, _: &CornerTrees, _: &AdjustSettings| {
+            Err(grove::Error::NonFiniteKnown)
+        };
+        assert!(adjust_methods_with(&ms, &corners, &settings, &fail).is_err());
+    }
 }
