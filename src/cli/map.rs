@@ -334,23 +334,37 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     } else {
         None
     };
-    let mut runs = Vec::new();
-    let mut seeds = Vec::new();
-    let mut first: Option<MapOutcome> = None;
-    for k in 0..args.runs {
-        let seed = args.seed + k as u64;
-        let grove = generate_grove(&spec, seed)?;
-        let o = report::simulate_and_map(&grove, &sim_settings, seed, Some(frame), &settings)
-            .with_context(|| format!("run with seed {seed}"))?;
-        runs.push(RunFigures::of(&o, Some(seed)));
-        seeds.push(seed);
-        if first.is_none() {
-            first = Some(o);
-        }
+    let collected = report::collect_runs((0..args.runs).map(|k| args.seed + k as u64), |seed| {
+        let r = generate_grove(&spec, seed)
+            .map_err(report::PipelineError::from)
+            .and_then(|grove| {
+                report::simulate_and_map(&grove, &sim_settings, seed, Some(frame), &settings)
+            });
         if let Some(b) = &bar {
             b.inc(1);
         }
+        r
+    });
+    if args.runs == 1
+        && let Some(f) = collected.failed.first()
+    {
+        bail!("run with seed {}: {}", f.seed, f.error);
     }
+    for f in &collected.failed {
+        eprintln!(
+            "warning: run with seed {} failed (left out of the summary): {}",
+            f.seed, f.error
+        );
+    }
+    if collected.runs.is_empty() {
+        bail!("all {} runs failed", args.runs);
+    }
+    let report::Runs {
+        runs,
+        seeds,
+        failed,
+        first,
+    } = collected;
     if let Some(b) = bar {
         b.finish_and_clear();
     }
@@ -376,6 +390,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         paper,
         runs,
         summary,
+        failed_runs: failed,
     };
     if let (false, Some(o)) = (args.no_files, &first) {
         let title = format!("{} seed {}", preset.name(), args.seed);
@@ -419,6 +434,7 @@ fn run_log(
         paper: None,
         runs,
         summary,
+        failed_runs: vec![],
     };
     if !args.no_files {
         let files = report::write_outputs(&o, &args.out_dir, &log.display().to_string())?;

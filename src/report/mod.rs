@@ -10,9 +10,9 @@ pub use accuracy::{
 };
 pub use picture::{Scene, histogram_scene, map_scene};
 pub use pipeline::{
-    MapOutcome, MethodFailure, MethodFigures, MethodSummary, PaperRef, PipelineError,
-    PipelineSettings, Report, RunFigures, Spread, SuspectCorner, Timings, check_corners, map_log,
-    measure_records, perception_for_corners, simulate_and_map, summarize, suspect_corner,
-    write_outputs, write_report,
+    FailedRun, MapOutcome, MethodFailure, MethodFigures, MethodSummary, PaperRef, PipelineError,
+    PipelineSettings, Report, RunFigures, Runs, Spread, SuspectCorner, Timings, check_corners,
+    collect_runs, map_log, measure_records, perception_for_corners, simulate_and_map, summarize,
+    suspect_corner, write_outputs, write_report,
 };
 pub use quality::{ErrorGroup, QUANTITY_NAMES, QuantityQuality, measurement_quality};

@@ -737,6 +737,60 @@ pub struct Report {
     pub runs: Vec<RunFigures>,
     /// Over runs: per method, mean and spread of each statistic (cm).
     pub summary: Vec<MethodSummary>,
+    /// Runs that failed (`--runs K` goes on past them; the summary is over the others).
+    #[serde(default)]
+    pub failed_runs: Vec<FailedRun>,
+}
+
+/// A run of `--runs K` that failed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FailedRun {
+    /// Its seed.
+    pub seed: u64,
+    /// The error, with its causes.
+    pub error: String,
+}
+
+/// The runs of `--runs K`, failed ones set aside.
+#[derive(Debug)]
+pub struct Runs {
+    /// Figures of every successful run, in seed order.
+    pub runs: Vec<RunFigures>,
+    /// Seeds of the successful runs.
+    pub seeds: Vec<u64>,
+    /// The failed runs.
+    pub failed: Vec<FailedRun>,
+    /// The first successful run's outcome (for the map files).
+    pub first: Option<MapOutcome>,
+}
+
+/// Run `map(seed)` for every seed; a failing seed is recorded and the others go on.
+pub fn collect_runs<E: std::error::Error>(
+    seeds: impl IntoIterator<Item = u64>,
+    mut map: impl FnMut(u64) -> Result<MapOutcome, E>,
+) -> Runs {
+    let mut out = Runs {
+        runs: Vec::new(),
+        seeds: Vec::new(),
+        failed: Vec::new(),
+        first: None,
+    };
+    for seed in seeds {
+        match map(seed) {
+            Ok(o) => {
+                out.runs.push(RunFigures::of(&o, Some(seed)));
+                out.seeds.push(seed);
+                if out.first.is_none() {
+                    out.first = Some(o);
+                }
+            }
+            Err(e) => out.failed.push(FailedRun {
+                seed,
+                error: error_chain(&e),
+            }),
+        }
+    }
+    out
 }
 
 /// The paper's figures, centimetres.
@@ -976,6 +1030,36 @@ mod tests {
             frame: None,
         };
         (ms, corners)
+    }
+
+    #[test]
+    fn a_failed_seed_is_recorded_and_the_others_go_on() {
+        let mut spec = crate::sim::GrovePreset::PaperRegular.spec();
+        spec.rows = 3;
+        spec.trees_per_row = 5;
+        let mut settings = PipelineSettings::default();
+        settings.adjust.covariances = false;
+        let runs = collect_runs([1, 2, 3], |seed| {
+            if seed == 2 {
+                return Err(PipelineError::Corners("test failure".into()));
+            }
+            let grove = crate::sim::generate_grove(&spec, seed)?;
+            simulate_and_map(&grove, &SimSettings::default(), seed, None, &settings)
+        });
+        assert_eq!(runs.seeds, vec![1, 3]);
+        assert_eq!(runs.runs.len(), 2);
+        assert_eq!(runs.failed.len(), 1);
+        assert_eq!(runs.failed[0].seed, 2);
+        assert!(runs.failed[0].error.contains("test failure"));
+        assert_eq!(
+            runs.first
+                .as_ref()
+                .and_then(|o| o.sim_report.as_ref())
+                .map(|_| ()),
+            Some(())
+        );
+        let summary = summarize(&runs.runs);
+        assert!(summary.iter().all(|m| m.variance_factor.mean.is_finite()));
     }
 
     #[test]
