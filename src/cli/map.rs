@@ -450,7 +450,15 @@ fn run_log(
 
 fn read_log(log: &std::path::Path) -> anyhow::Result<Vec<olivar::perception::LogRecord>> {
     let file = std::fs::File::open(log).with_context(|| format!("opening {}", log.display()))?;
-    let (_, records) = olivar::io::scan_log::read_scan_log(std::io::BufReader::new(file))
-        .with_context(|| format!("reading {}", log.display()))?;
+    let (_, records, truncated) =
+        olivar::io::scan_log::read_scan_log_keeping_complete(std::io::BufReader::new(file))
+            .with_context(|| format!("reading {}", log.display()))?;
+    if let Some(w) = truncated {
+        eprintln!(
+            "warning: {}: {w}; mapping the {} complete records before it",
+            log.display(),
+            records.len()
+        );
+    }
     Ok(records)
 }

@@ -427,6 +427,31 @@ pub fn read_scan_log<R: BufRead>(input: R) -> Result<(ScanLogHeader, Vec<LogReco
     Ok((header, records))
 }
 
+/// Read a whole scan log, keeping the complete records before a truncated **final** line (a
+/// recording cut off mid-write): the truncation comes back as a warning beside the records. A
+/// truncated or malformed line with more lines after it is an error, as in [`read_scan_log`].
+pub fn read_scan_log_keeping_complete<R: BufRead>(
+    input: R,
+) -> Result<(ScanLogHeader, Vec<LogRecord>, Option<Error>), Error> {
+    let mut reader = ScanLogReader::new(input)?;
+    let header = reader.header().clone();
+    let mut records = Vec::new();
+    while let Some(r) = reader.next() {
+        match r {
+            Ok(rec) => records.push(rec),
+            Err(e @ Error::Truncated { .. }) => {
+                // Only blank lines may follow a cut-off final record.
+                return match reader.next() {
+                    None => Ok((header, records, Some(e))),
+                    Some(_) => Err(e),
+                };
+            }
+            Err(e) => return Err(e),
+        }
+    }
+    Ok((header, records, None))
+}
+
 /// Write a whole scan log; `beams` is taken from the first record (0 when empty).
 pub fn write_scan_log<W: Write>(out: W, records: &[LogRecord], source: &str) -> Result<W, Error> {
     let beams = records.first().map_or(0, |r| r.scan.ranges_m.len());
@@ -435,4 +460,45 @@ pub fn write_scan_log<W: Write>(out: W, records: &[LogRecord], source: &str) -> 
         w.write(r)?;
     }
     w.finish()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn log(lines: &[&str]) -> String {
+        let rec = r#"{"stamp_s":0.0,"angle_min_rad":-1.0,"angle_increment_rad":1.0,"range_min_m":0.0,"range_max_m":30.0,"ranges_m":[1.0,2.0,3.0],"phase":{"Corridor":{"index":0,"reversed":false}}}"#;
+        let mut out =
+            String::from(r#"{"format":"olivar-scan-log","version":1,"beams":3,"source":"test"}"#);
+        out.push('\n');
+        for l in lines {
+            out.push_str(if *l == "rec" { rec } else { l });
+            out.push('\n');
+        }
+        out
+    }
+
+    #[test]
+    fn a_truncated_final_line_keeps_the_records_before_it() {
+        let mut text = log(&["rec", "rec"]);
+        text.push_str(r#"{"stamp_s":0.2,"angle_min_rad":-1.0,"ang"#);
+        let (_, records, warning) =
+            read_scan_log_keeping_complete(std::io::Cursor::new(text.clone())).unwrap();
+        assert_eq!(records.len(), 2);
+        let w = warning.unwrap().to_string();
+        assert!(w.contains("line 4 is truncated"), "{w}");
+        // The strict reader refuses it.
+        assert!(read_scan_log(std::io::Cursor::new(text)).is_err());
+        // A complete log has no warning.
+        let (_, records, warning) =
+            read_scan_log_keeping_complete(std::io::Cursor::new(log(&["rec"]))).unwrap();
+        assert_eq!((records.len(), warning.is_none()), (1, true));
+    }
+
+    #[test]
+    fn a_corrupted_line_in_the_middle_stays_an_error() {
+        let text = log(&["rec", r#"{"stamp_s":0.1,"angle_min"#, "rec"]);
+        let e = read_scan_log_keeping_complete(std::io::Cursor::new(text)).unwrap_err();
+        assert!(e.to_string().contains("line 3"), "{e}");
+    }
 }
