@@ -272,6 +272,11 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let mut settings = PipelineSettings::default();
     settings.adjust.method = parse_method(&args.method)?;
     settings.adjust.covariances = !args.no_covariances;
+    // measurements.json is written as soon as measurement succeeds, so a failing corner check
+    // or adjustment still leaves it (a later success rewrites it with the first run's).
+    if !args.no_files {
+        settings.measurements_dir = Some(args.out_dir.clone());
+    }
     if args.runs == 0 {
         bail!("--runs must be at least 1");
     }

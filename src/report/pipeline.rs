@@ -79,6 +79,9 @@ pub struct PipelineSettings {
     /// Corner trees whose surveyed distance disagrees with the scanned one by more than
     /// this fraction (plus 1 m) are rejected. Default 0.05.
     pub corner_tolerance: f64,
+    /// Write `measurements.json` into this directory as soon as measurement succeeds (before
+    /// the corner check and the adjustment, so a failure later still leaves it). Default none.
+    pub measurements_dir: Option<std::path::PathBuf>,
 }
 
 impl Default for PipelineSettings {
@@ -90,6 +93,7 @@ impl Default for PipelineSettings {
                 ..AdjustSettings::default()
             },
             corner_tolerance: 0.05,
+            measurements_dir: None,
         }
     }
 }
@@ -582,6 +586,9 @@ fn adjust_and_score(
     settings: &PipelineSettings,
     mut timings: Timings,
 ) -> Result<MapOutcome, PipelineError> {
+    if let Some(dir) = &settings.measurements_dir {
+        write_measurements(&ms, dir)?;
+    }
     if corners.rows != ms.rows || corners.trees_per_row != ms.trees_per_row {
         return Err(PipelineError::Corners(format!(
             "the corners file describes a {} x {} grove but the measurements are {} x {}",
@@ -974,10 +981,7 @@ pub fn write_outputs(
     }
     crate::io::write_csv(&path("map.csv"), map, o.corners.frame.as_ref())?;
     written.push("map.csv".into());
-    let ms_json = serde_json::to_string(&o.measurements)
-        .map_err(|e| write_err(&path("measurements.json"), e))?;
-    std::fs::write(path("measurements.json"), ms_json)
-        .map_err(|e| write_err(&path("measurements.json"), e))?;
+    write_measurements(&o.measurements, dir)?;
     written.push("measurements.json".into());
     let method = if o.adjustment.global.is_some() {
         "global"
@@ -1006,6 +1010,14 @@ pub fn write_outputs(
         written.extend(["errors.svg".to_string(), "errors.png".to_string()]);
     }
     Ok(written)
+}
+
+/// Write `measurements.json` (the measurement set) into `dir`.
+pub fn write_measurements(ms: &MeasurementSet, dir: &Path) -> Result<(), PipelineError> {
+    std::fs::create_dir_all(dir).map_err(|e| write_err(dir, e))?;
+    let p = dir.join("measurements.json");
+    let text = serde_json::to_string(ms).map_err(|e| write_err(&p, e))?;
+    std::fs::write(&p, text).map_err(|e| write_err(&p, e))
 }
 
 /// Write `report.json`.
@@ -1060,6 +1072,35 @@ mod tests {
         );
         let summary = summarize(&runs.runs);
         assert!(summary.iter().all(|m| m.variance_factor.mean.is_finite()));
+    }
+
+    #[test]
+    fn measurements_are_written_even_when_the_corner_check_fails() {
+        let mut spec = crate::sim::GrovePreset::PaperRegular.spec();
+        spec.rows = 3;
+        spec.trees_per_row = 5;
+        let grove = crate::sim::generate_grove(&spec, 1).unwrap();
+        let dir = std::env::temp_dir().join(format!("olivar-ms-early-{}", std::process::id()));
+        let mut settings = PipelineSettings::default();
+        settings.measurements_dir = Some(dir.clone());
+        // Corners 40 m off: measurement succeeds, the corner check fails.
+        let run = sim::simulate(&grove, &SimSettings::default(), 1).unwrap();
+        let mut c = grove.corners().unwrap();
+        c.last_row_end[1] += 40.0;
+        let corners = Corners {
+            rows: 3,
+            trees_per_row: 5,
+            trees: c,
+            frame: None,
+        };
+        let (row, tree, radius) = sim::nominal_layout(&grove);
+        let perception = PerceptionSettings::for_layout(row, tree, radius);
+        let e = map_log(&run.records, &corners, &perception, &settings).unwrap_err();
+        assert!(matches!(e, PipelineError::Corners(_)), "{e}");
+        let text = std::fs::read_to_string(dir.join("measurements.json")).unwrap();
+        let ms = MeasurementSet::from_json(&text).unwrap();
+        assert_eq!((ms.rows, ms.trees_per_row), (3, 5));
+        std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]
