@@ -140,6 +140,14 @@ pub enum Error {
         /// Corridor index.
         corridor: usize,
     },
+    /// Several corridors were never traversed (all of them named at once).
+    #[error("{} never traversed{}", which(corridors), tail_hint(corridors, *corridors_total))]
+    CorridorsNotTraversed {
+        /// Corridor indices, ascending.
+        corridors: Vec<usize>,
+        /// Corridors in the grove (R - 1).
+        corridors_total: usize,
+    },
     /// A corridor was traversed but one of its quantities was never seen.
     #[error(
         "corridor {corridor}, cell {cell}: `{quantity}` was never observed (its trees were never seen together)"
@@ -152,6 +160,51 @@ pub enum Error {
         /// Quantity name.
         quantity: &'static str,
     },
+}
+
+/// `0, 2-5, 7` for ascending indices.
+fn ranges(v: &[usize]) -> String {
+    let mut out: Vec<String> = Vec::new();
+    let mut i = 0;
+    while i < v.len() {
+        let mut j = i;
+        while j + 1 < v.len() && v[j + 1] == v[j] + 1 {
+            j += 1;
+        }
+        out.push(if j > i {
+            format!("{}-{}", v[i], v[j])
+        } else {
+            v[i].to_string()
+        });
+        i = j + 1;
+    }
+    out.join(", ")
+}
+
+/// `corridor 5 was` or `corridors 1, 3-5 were`.
+fn which(v: &[usize]) -> String {
+    match v {
+        [j] => format!("corridor {j} was"),
+        _ => format!("corridors {} were", ranges(v)),
+    }
+}
+
+/// When the corridors never traversed are exactly the grove's last ones, the grove's shape
+/// (rows of the corners file) may be wrong rather than the log.
+fn tail_hint(v: &[usize], total: usize) -> String {
+    let tail = v
+        .first()
+        .is_some_and(|&f| f > 0 && v.iter().copied().eq(f..total));
+    if tail {
+        format!(
+            " (the log ends after corridor {}: if the grove has {} rows, not {}, fix `rows` in the corners file)",
+            v[0] - 1,
+            v[0] + 1,
+            total + 1
+        )
+    } else {
+        String::new()
+    }
 }
 
 /// Settings of the measurement step.
@@ -1171,11 +1224,23 @@ impl Measurer {
         if self.summaries.iter().all(|s| s.scans == 0) {
             return Err(Error::NoCorridorScans);
         }
+        let never: Vec<usize> = (0..self.rows - 1)
+            .filter(|&j| self.summaries[j].scans == 0)
+            .collect();
+        match never.as_slice() {
+            [] => {}
+            [j] if tail_hint(&never, self.rows - 1).is_empty() => {
+                return Err(Error::CorridorNotTraversed { corridor: *j });
+            }
+            _ => {
+                return Err(Error::CorridorsNotTraversed {
+                    corridors: never,
+                    corridors_total: self.rows - 1,
+                });
+            }
+        }
         let mut corridors = Vec::with_capacity(self.rows - 1);
         for (j, cells) in self.acc.iter().enumerate() {
-            if self.summaries[j].scans == 0 {
-                return Err(Error::CorridorNotTraversed { corridor: j });
-            }
             let missing = |cell, slot: usize| Error::NotObserved {
                 corridor: j,
                 cell,
@@ -1808,10 +1873,25 @@ pub(crate) mod tests {
     #[test]
     fn never_traversed_corridor_is_named() {
         let g = grid(4, 5, 0.0, 1);
-        let v = views(&g, 0.0, 1, &[2], &[]);
+        let v = views(&g, 0.0, 1, &[1], &[]);
         assert_eq!(
             run(&g, &v).unwrap_err(),
-            Error::CorridorNotTraversed { corridor: 2 }
+            Error::CorridorNotTraversed { corridor: 1 }
+        );
+    }
+
+    #[test]
+    fn every_corridor_never_traversed_is_named_at_once() {
+        let g = grid(7, 5, 0.0, 1);
+        let v = views(&g, 0.0, 1, &[1, 3, 4, 5], &[]);
+        let e = run(&g, &v).unwrap_err();
+        assert_eq!(e.to_string(), "corridors 1, 3-5 were never traversed");
+        // The last corridors only: perhaps the corners file's rows are too many.
+        let v = views(&g, 0.0, 1, &[5], &[]);
+        let e = run(&g, &v).unwrap_err().to_string();
+        assert!(
+            e.starts_with("corridor 5 was never traversed (the log ends after corridor 4: if the grove has 6 rows, not 7"),
+            "{e}"
         );
     }
 
