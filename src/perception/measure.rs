@@ -1881,6 +1881,40 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn welford_mean_and_s2_match_a_two_pass_computation() {
+        let mut state = 42;
+        // Large offset, small spread: where a naive sum of squares loses digits.
+        let xs: Vec<f64> = (0..500).map(|_| 1e4 + 0.01 * noise(&mut state)).collect();
+        let mut acc = Acc::default();
+        for &x in &xs {
+            acc.push(x, 0.0, false);
+        }
+        let n = xs.len() as f64;
+        let mean = xs.iter().sum::<f64>() / n;
+        let s2 = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0);
+        assert_eq!(acc.n, 500);
+        assert!((acc.mean - mean).abs() < 1e-10, "{} vs {mean}", acc.mean);
+        let s2_welford = acc.m2 / (n - 1.0);
+        assert!((s2_welford - s2).abs() < 1e-9 * s2, "{s2_welford} vs {s2}");
+        // Angles across +-pi are unwrapped against the running mean.
+        let mut acc = Acc::default();
+        let angles = [PI - 0.01, -PI + 0.01, PI - 0.02, -PI + 0.02];
+        for a in angles {
+            acc.push(a, 0.0, true);
+        }
+        let o = acc.obs().unwrap();
+        assert!(wrap_angle(o.mean - PI).abs() < 1e-12, "{}", o.mean);
+        let unwrapped = [PI - 0.01, PI + 0.01, PI - 0.02, PI + 0.02];
+        let m = unwrapped.iter().sum::<f64>() / 4.0;
+        let s2 = unwrapped.iter().map(|x| (x - m).powi(2)).sum::<f64>() / 3.0;
+        assert!(
+            (acc.m2 / 3.0 - s2).abs() < 1e-15,
+            "{} vs {s2}",
+            acc.m2 / 3.0
+        );
+    }
+
+    #[test]
     fn every_corridor_never_traversed_is_named_at_once() {
         let g = grid(7, 5, 0.0, 1);
         let v = views(&g, 0.0, 1, &[1, 3, 4, 5], &[]);

@@ -159,24 +159,24 @@ fn a_corridor_never_traversed_is_named() {
 
 #[test]
 fn a_truncated_walk_names_the_cell_never_seen() {
-    let g = rows(2, 6);
+    // A 44 m corridor; the robot stops after 3 m and its log ends, so the trees beyond its
+    // 20 m view (and the exit end) are never seen.
+    let g = rows(2, 12);
     let mut v = views(&g, 0);
-    // The robot stops half way and its log ends: the far cells are never seen together
-    // with the near ones, and the exit end is wrongly anchored or missing.
     v.truncate(30);
     let r = measure_log(
         2,
-        6,
+        12,
         &MeasureSettings::default(),
         v.iter().map(|(p, v)| (*p, v.as_ref())),
     );
-    // Either a cell quantity is reported missing or the set is complete; never a panic.
-    if let Err(e) = r {
-        assert!(
-            matches!(e, MeasureError::NotObserved { corridor: 0, .. }),
-            "{e}"
-        );
-    }
+    // The far cells' quantities were never seen, and measurement must say so.
+    let e = r.unwrap_err();
+    assert!(
+        matches!(e, MeasureError::NotObserved { corridor: 0, .. }),
+        "{e}"
+    );
+    assert!(e.to_string().starts_with("corridor 0, cell "), "{e}");
 }
 
 #[test]

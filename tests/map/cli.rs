@@ -198,3 +198,31 @@ fn huge_simulated_groves_are_refused_with_a_message() {
         assert!(!err.contains("panicked"), "{err}");
     }
 }
+
+#[test]
+fn an_empty_log_file_is_refused_with_a_message() {
+    let dir = Dir(std::env::temp_dir().join(format!("olivar-map-empty-{}", std::process::id())));
+    let d = &dir.0;
+    std::fs::create_dir_all(d).unwrap();
+    std::fs::write(d.join("empty.jsonl"), "").unwrap();
+    std::fs::write(
+        d.join("c.json"),
+        r#"{"crs": "local", "rows": 4, "trees_per_row": 6, "first_row_start": [0, 0],
+            "first_row_end": [0, 20], "last_row_start": [18, 0], "last_row_end": [18, 20]}"#,
+    )
+    .unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_olivar"))
+        .args(["map", "--no-files", "--log"])
+        .arg(d.join("empty.jsonl"))
+        .arg("--corners")
+        .arg(d.join("c.json"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("empty.jsonl") && err.contains("scan log is empty"),
+        "{err}"
+    );
+    assert!(!err.contains("panicked"), "{err}");
+}

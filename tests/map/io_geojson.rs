@@ -4,13 +4,17 @@
 use olivar::grove::{MappedTree, TreeId, TreeMap};
 use olivar::io::{LocalFrame, csv_rows, write_csv, write_geojson};
 
-fn map() -> TreeMap {
+/// A 3 x 4 map whose trees reach `far` metres from the frame's origin (east and north, and
+/// negative ones).
+fn map_reaching(far: f64) -> TreeMap {
     let mut trees = Vec::new();
     for row in 0..3 {
         for pos in 0..4 {
+            let east = 6.0 * row as f64 + far * (row as f64 - 1.0);
+            let north = 4.0 * pos as f64 + far * (pos as f64 - 1.5) / 1.5;
             trees.push(MappedTree {
                 id: TreeId { row, pos },
-                pos: [6.0 * row as f64 + 0.0123, 4.0 * pos as f64 - 0.0456],
+                pos: [east + 0.0123, north - 0.0456],
                 cov: Some([[1e-4, 2e-5], [2e-5, 4e-4]]),
                 estimates: 1,
                 fictitious: row == 1 && pos == 2,
@@ -25,13 +29,19 @@ fn map() -> TreeMap {
     }
 }
 
+fn map() -> TreeMap {
+    map_reaching(0.0)
+}
+
 #[test]
 fn geojson_is_valid_rfc7946_and_round_trips_to_millimetres() {
     let dir = std::env::temp_dir().join(format!("olivar-io-geojson-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("map.geojson");
     let frame = LocalFrame::new(-31.62, -68.54).unwrap();
-    let m = map();
+    // Trees up to 5 km from the origin: the tangent-plane conversion must stay exact there.
+    let m = map_reaching(5000.0);
+    assert!(m.trees.iter().any(|t| t.pos[0].hypot(t.pos[1]) > 7000.0));
     write_geojson(&path, &m, &frame).unwrap();
     let text = std::fs::read_to_string(&path).unwrap();
     let gj: geojson::GeoJson = text.parse().unwrap();
