@@ -17,10 +17,10 @@ use std::process::ExitCode;
 /// Arguments of `olivar map`.
 #[derive(clap::Args, Debug, Clone)]
 pub struct Args {
-    /// Grove preset to simulate: paper-regular (Section 6.1), paper-irregular (Section 6.2),
-    /// traditional-olive, intensive-olive, super-intensive, vineyard.
-    #[arg(long, default_value = "paper-regular")]
-    pub preset: String,
+    /// Grove preset to simulate: paper-regular (Section 6.1, default), paper-irregular
+    /// (Section 6.2), traditional-olive, intensive-olive, super-intensive, vineyard.
+    #[arg(long)]
+    pub preset: Option<String>,
     /// Override the preset's rows.
     #[arg(long)]
     pub rows: Option<usize>,
@@ -28,14 +28,14 @@ pub struct Args {
     #[arg(long)]
     pub trees: Option<usize>,
     /// Sensor: lms200 (MobileSim's SICK LMS-200, default), lms1xx, utm30lx.
-    #[arg(long, default_value = "lms200")]
-    pub sensor: String,
-    /// Seed of the first run (grove and simulation).
-    #[arg(long, default_value_t = 1)]
-    pub seed: u64,
-    /// Number of runs (seeds seed, seed+1, ...): mean and spread are reported.
-    #[arg(long, default_value_t = 1)]
-    pub runs: usize,
+    #[arg(long)]
+    pub sensor: Option<String>,
+    /// Seed of the first run (grove and simulation). Default 1.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Number of runs (seeds seed, seed+1, ...): mean and spread are reported. Default 1.
+    #[arg(long)]
+    pub runs: Option<usize>,
     /// Adjustment: two-stage (the paper's), global, or both.
     #[arg(long, default_value = "both")]
     pub method: String,
@@ -48,9 +48,12 @@ pub struct Args {
     /// Mean trunk radius of a recorded grove, metres (perception's prior).
     #[arg(long, default_value_t = 0.15)]
     pub trunk_radius: f64,
-    /// WGS84 origin "LAT,LON" of a simulated grove (tree (0, 0)), for the GeoJSON output.
-    #[arg(long, default_value = "-31.62,-68.54")]
-    pub origin: String,
+    /// WGS84 origin "LAT,LON" of the grove's local frame (its point (0, 0) m, not a tree), for
+    /// the GeoJSON and the CSV's lat/lon: of a simulated grove (default -31.62,-68.54, where
+    /// the simulator puts tree (0, 0) up to its position jitter) or of a recorded log's
+    /// local-frame corners file (a WGS84 corners file carries its own frame).
+    #[arg(long)]
+    pub origin: Option<String>,
     /// Output directory.
     #[arg(long, default_value = "olivar-map")]
     pub out_dir: PathBuf,
@@ -69,17 +72,17 @@ pub struct Args {
 impl Default for Args {
     fn default() -> Self {
         Self {
-            preset: "paper-regular".into(),
+            preset: None,
             rows: None,
             trees: None,
-            sensor: "lms200".into(),
-            seed: 1,
-            runs: 1,
+            sensor: None,
+            seed: None,
+            runs: None,
             method: "both".into(),
             log: None,
             corners: None,
             trunk_radius: 0.15,
-            origin: "-31.62,-68.54".into(),
+            origin: None,
             out_dir: PathBuf::from("olivar-map"),
             no_files: false,
             no_covariances: false,
@@ -277,30 +280,48 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     if !args.no_files {
         settings.measurements_dir = Some(args.out_dir.clone());
     }
-    if args.runs == 0 {
-        bail!("--runs must be at least 1");
-    }
     if let Some(log) = &args.log {
+        let given: Vec<&str> = [
+            ("--preset", args.preset.is_some()),
+            ("--rows", args.rows.is_some()),
+            ("--trees", args.trees.is_some()),
+            ("--sensor", args.sensor.is_some()),
+            ("--seed", args.seed.is_some()),
+            ("--runs", args.runs.is_some()),
+            ("--quality", args.quality),
+        ]
+        .into_iter()
+        .filter_map(|(name, on)| on.then_some(name))
+        .collect();
+        if !given.is_empty() {
+            bail!(
+                "{} only apply to a simulated grove, not to --log (the grove's shape comes from --corners)",
+                given.join(", ")
+            );
+        }
         return run_log(args, log, &settings);
     }
+    let runs_n = args.runs.unwrap_or(1);
+    let seed0 = args.seed.unwrap_or(1);
+    if runs_n == 0 {
+        bail!("--runs must be at least 1");
+    }
+    let preset_name = args.preset.as_deref().unwrap_or("paper-regular");
+    let sensor_name = args.sensor.as_deref().unwrap_or("lms200");
     if args.corners.is_some() {
         bail!("--corners needs --log (a simulated grove knows its corners)");
     }
-    let preset = GrovePreset::from_name(&args.preset).with_context(|| {
+    let preset = GrovePreset::from_name(preset_name).with_context(|| {
         let names: Vec<&str> = GrovePreset::ALL.iter().map(|p| p.name()).collect();
         format!(
             "unknown --preset `{}` (one of {})",
-            args.preset,
+            preset_name,
             names.join(", ")
         )
     })?;
-    let sensor = SensorPreset::from_name(&args.sensor).with_context(|| {
-        format!(
-            "unknown --sensor `{}` (lms200, lms1xx, utm30lx)",
-            args.sensor
-        )
-    })?;
-    let frame = parse_origin(&args.origin)?;
+    let sensor = SensorPreset::from_name(sensor_name)
+        .with_context(|| format!("unknown --sensor `{sensor_name}` (lms200, lms1xx, utm30lx)"))?;
+    let frame = parse_origin(args.origin.as_deref().unwrap_or("-31.62,-68.54"))?;
     let mut spec = preset.spec();
     if let Some(r) = args.rows {
         spec.rows = r;
@@ -327,11 +348,11 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         spec.rows,
         spec.trees_per_row,
         sensor.name(),
-        args.runs,
-        args.seed
+        runs_n,
+        seed0
     );
-    let bar = if args.runs > 1 {
-        let b = ProgressBar::new(args.runs as u64);
+    let bar = if runs_n > 1 {
+        let b = ProgressBar::new(runs_n as u64);
         if let Ok(style) = ProgressStyle::with_template("{bar:40} {pos}/{len} runs {elapsed}") {
             b.set_style(style);
         }
@@ -339,7 +360,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     } else {
         None
     };
-    let collected = report::collect_runs((0..args.runs).map(|k| args.seed + k as u64), |seed| {
+    let collected = report::collect_runs((0..runs_n).map(|k| seed0 + k as u64), |seed| {
         let r = generate_grove(&spec, seed)
             .map_err(report::PipelineError::from)
             .and_then(|grove| {
@@ -350,7 +371,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         }
         r
     });
-    if args.runs == 1
+    if runs_n == 1
         && let Some(f) = collected.failed.first()
     {
         bail!("run with seed {}: {}", f.seed, f.error);
@@ -362,7 +383,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         );
     }
     if collected.runs.is_empty() {
-        bail!("all {} runs failed", args.runs);
+        bail!("all {} runs failed", runs_n);
     }
     let report::Runs {
         runs,
@@ -374,8 +395,8 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         b.finish_and_clear();
     }
     if let Some(o) = &first {
-        if args.runs > 1 {
-            println!("first run (seed {}):", args.seed);
+        if runs_n > 1 {
+            println!("first run (seed {}):", seed0);
         }
         print_run(o);
     }
@@ -383,7 +404,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         print_quality(&runs);
     }
     let summary = report::summarize(&runs);
-    print_table(paper.as_ref(), &summary, args.runs);
+    print_table(paper.as_ref(), &summary, runs_n);
     let report = Report {
         source: format!(
             "simulated {} ({} x {})",
@@ -398,7 +419,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         failed_runs: failed,
     };
     if let (false, Some(o)) = (args.no_files, &first) {
-        let title = format!("{} seed {}", preset.name(), args.seed);
+        let title = format!("{} seed {}", preset.name(), seed0);
         let files = report::write_outputs(o, &args.out_dir, &title)?;
         report::write_report(&report, &args.out_dir)?;
         println!(
@@ -418,7 +439,16 @@ fn run_log(
     let Some(cpath) = &args.corners else {
         bail!("--log needs --corners C.json (the four surveyed corner trees)");
     };
-    let corners = read_corners(cpath)?;
+    let mut corners = read_corners(cpath)?;
+    if let Some(origin) = &args.origin {
+        if corners.frame.is_some() {
+            bail!(
+                "--origin applies to a local-frame corners file; {} is in WGS84 and carries its own frame",
+                cpath.display()
+            );
+        }
+        corners.frame = Some(parse_origin(origin)?);
+    }
     let records = read_log(log)?;
     let perception = report::perception_for_corners(&corners, args.trunk_radius);
     let o = report::map_log(&records, &corners, &perception, settings)
@@ -444,6 +474,11 @@ fn run_log(
     if !args.no_files {
         let files = report::write_outputs(&o, &args.out_dir, &log.display().to_string())?;
         report::write_report(&report, &args.out_dir)?;
+        if o.corners.frame.is_none() {
+            println!(
+                "map.geojson not written: the corners are in a local frame; give --origin LAT,LON (the WGS84 position of the frame's point (0, 0))"
+            );
+        }
         println!(
             "wrote {} and report.json to {}",
             files.join(", "),

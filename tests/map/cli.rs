@@ -151,6 +151,66 @@ fn simulated_log_is_mapped_from_the_cli_with_wgs84_corners() {
         assert!(m["extremal"].is_null(), "no truth, no accuracy: {m}");
     }
 
+    // The same corners in the local frame: no GeoJSON (and the reason printed) unless
+    // --origin places the frame, which then gives the same lat/lon.
+    let local = serde_json::json!({
+        "crs": "local", "rows": 4, "trees_per_row": 8,
+        "first_row_start": [0.0, 0.0],
+        "first_row_end": [c.first_row_end[0] - origin[0], c.first_row_end[1] - origin[1]],
+        "last_row_start": [c.last_row_start[0] - origin[0], c.last_row_start[1] - origin[1]],
+        "last_row_end": [c.last_row_end[0] - origin[0], c.last_row_end[1] - origin[1]],
+    });
+    std::fs::write(d.join("local.json"), local.to_string()).unwrap();
+    for (origin_arg, geojson) in [(None, false), (Some("-31.62,-68.54"), true)] {
+        let out_l = d.join(format!("out-local-{geojson}"));
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_olivar"));
+        cmd.args(["map", "--no-covariances", "--log"])
+            .arg(&log)
+            .arg("--corners")
+            .arg(d.join("local.json"))
+            .arg("--out-dir")
+            .arg(&out_l);
+        if let Some(a) = origin_arg {
+            cmd.arg(format!("--origin={a}"));
+        }
+        let o = cmd.output().unwrap();
+        ok(&o);
+        let stdout = String::from_utf8_lossy(&o.stdout);
+        assert_eq!(out_l.join("map.geojson").is_file(), geojson);
+        assert_eq!(
+            stdout.contains("map.geojson not written: the corners are in a local frame"),
+            !geojson,
+            "{stdout}"
+        );
+        if geojson {
+            let mut rdr = csv::Reader::from_path(out_l.join("map.csv")).unwrap();
+            let rows: Vec<CsvRow> = rdr.deserialize().map(Result::unwrap).collect();
+            for r in &rows {
+                let (lat, lon) = from_geojson[&r.tree_id];
+                assert!((r.lat.unwrap() - lat).abs() < 1e-6 && (r.lon.unwrap() - lon).abs() < 1e-6);
+            }
+        }
+    }
+
+    // Simulation-only flags are refused with --log; --origin with WGS84 corners too.
+    for extra in [
+        vec!["--seed", "3"],
+        vec!["--runs", "2", "--preset", "vineyard"],
+        vec!["--origin", "1,2"],
+    ] {
+        let o = Command::new(env!("CARGO_BIN_EXE_olivar"))
+            .args(["map", "--no-files", "--log"])
+            .arg(&log)
+            .arg("--corners")
+            .arg(d.join("corners.json"))
+            .args(&extra)
+            .output()
+            .unwrap();
+        assert!(!o.status.success(), "{extra:?}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains(extra[0]), "{extra:?}: {err}");
+    }
+
     // A truncated log (the first half of its lines) names what was never traversed or seen.
     let text = std::fs::read_to_string(&log).unwrap();
     let lines: Vec<&str> = text.lines().collect();
