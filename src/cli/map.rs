@@ -451,6 +451,18 @@ fn run_log(
     }
     let records = read_log(log)?;
     let perception = report::perception_for_corners(&corners, args.trunk_radius);
+    let r = args.trunk_radius;
+    let closest = perception.tree_spacing_m.min(perception.row_spacing_m);
+    if !(r.is_finite() && r > 0.0 && 4.0 * r < closest) {
+        bail!(
+            "--trunk-radius {r} m: must be positive and below a quarter of the closest spacing \
+             of the grove in {} ({closest:.2} m between trees)",
+            cpath.display()
+        );
+    }
+    perception
+        .validate()
+        .with_context(|| format!("perception settings from {}", cpath.display()))?;
     let o = report::map_log(&records, &corners, &perception, settings)
         .with_context(|| format!("mapping {}", log.display()))?;
     println!(

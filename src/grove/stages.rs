@@ -2,7 +2,7 @@
 //! of tree lines as "turned" horizontal corridors, stage 2 adjusts every corridor vertically
 //! with its four extremal trees known, and fusion averages multiple estimates.
 //!
-//! # Stage 1: turned corridors (`notes/turned-corridor.md`)
+//! # Stage 1: turned corridors (`docs/turned-corridor.md` in the repository)
 //!
 //! The turned corridor has `M = R - 1` cells; its left row `P'_0..P'_M` is an extremal tree
 //! line (trees `(m, 0)` for the bottom pair, `(R-1-m, N)` for the top pair) and its right row

@@ -8,7 +8,7 @@ mod quality;
 pub use accuracy::{
     Accuracy, Error, ErrorStats, PAPER_IRREGULAR, PAPER_REGULAR, PaperFigures, TreeError, accuracy,
 };
-pub use picture::{Scene, histogram_scene, map_scene};
+pub use picture::{Scene, histogram_bin_cm, histogram_scene, map_exaggeration, map_scene};
 pub use pipeline::{
     FailedRun, MapOutcome, MethodFailure, MethodFigures, MethodSummary, PaperRef, PipelineError,
     PipelineSettings, Report, RunFigures, Runs, Spread, SuspectCorner, Timings, check_corners,

@@ -188,6 +188,53 @@ const RED: Rgb = (200, 30, 30);
 const BLUE: Rgb = (30, 80, 200);
 const BLACK_: Rgb = (0, 0, 0);
 
+/// `x` rounded to a "nice" number 1, 2, 2.5 or 5 times a power of ten (at least `x`'s
+/// order of magnitude; 1 for a non-positive or non-finite `x`).
+fn nice(x: f64) -> f64 {
+    if !(x.is_finite() && x > 0.0) {
+        return 1.0;
+    }
+    let p = 10f64.powf(x.log10().floor());
+    let m = x / p;
+    let k = [1.0, 2.0, 2.5, 5.0, 10.0]
+        .into_iter()
+        .min_by(|a, b| (a - m).abs().total_cmp(&(b - m).abs()))
+        .unwrap_or(1.0);
+    k * p
+}
+
+/// The exaggeration of error vectors and ellipses in [`map_scene`], chosen from the data: the
+/// 95th percentile of `lengths_m` (error vector lengths and 95 % ellipse semi-major axes)
+/// drawn at 20 % of the tree spacing, rounded to a nice number (at least 1).
+pub fn map_exaggeration(lengths_m: &[f64], spacing_m: f64) -> f64 {
+    let mut v: Vec<f64> = lengths_m
+        .iter()
+        .copied()
+        .filter(|x| x.is_finite() && *x > 0.0)
+        .collect();
+    if v.is_empty() || !(spacing_m.is_finite() && spacing_m > 0.0) {
+        return 1.0;
+    }
+    v.sort_by(f64::total_cmp);
+    let p95 = v[((v.len() - 1) as f64 * 0.95).round() as usize];
+    nice(0.2 * spacing_m / p95).max(1.0)
+}
+
+/// The bin width of [`histogram_scene`] chosen from the data, centimetres: about 15 bins from
+/// 0 to the largest error, rounded to a nice width.
+pub fn histogram_bin_cm(errors_m: &[f64]) -> f64 {
+    let max_cm = errors_m
+        .iter()
+        .copied()
+        .filter(|x| x.is_finite())
+        .fold(0.0, f64::max)
+        * 100.0;
+    if max_cm <= 0.0 {
+        return 0.5;
+    }
+    nice(max_cm / 15.0)
+}
+
 /// The map picture: true trees (grey circles), estimates (red dots), error vectors (red lines)
 /// and 95 % error ellipses (blue), both exaggerated by `exaggeration`.
 pub fn map_scene(truth: Option<&Grove>, map: &TreeMap, exaggeration: f64, title: &str) -> Scene {
@@ -359,6 +406,13 @@ pub fn histogram_scene(errors_m: &[f64], bin_cm: f64, title: &str) -> Scene {
             });
         }
     }
+    // The last edge.
+    items.push(Item::Text {
+        at: (left + bins as f64 * bw, top + ph + 16.0),
+        text: format!("{}", bins as f64 * bin_cm),
+        size: 11.0,
+        anchor: "middle",
+    });
     Scene {
         width: w as u32,
         height: h as u32,
@@ -369,6 +423,33 @@ pub fn histogram_scene(errors_m: &[f64], bin_cm: f64, title: &str) -> Scene {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn exaggeration_puts_the_95th_percentile_at_a_fifth_of_the_spacing() {
+        // Errors of 1-10 mm on a 4 m grid: the 95th percentile (~1 cm) drawn at 0.8 m.
+        let lengths: Vec<f64> = (1..=20).map(|k| 0.0005 * k as f64).collect();
+        let x = map_exaggeration(&lengths, 4.0);
+        assert_eq!(x, 100.0);
+        let p95 = 0.0095;
+        assert!((0.1..0.4).contains(&(x * p95 / 4.0)), "{}", x * p95 / 4.0);
+        // Huge errors are never shrunk; no data gives 1.
+        assert_eq!(map_exaggeration(&[10.0], 4.0), 1.0);
+        assert_eq!(map_exaggeration(&[], 4.0), 1.0);
+    }
+
+    #[test]
+    fn histogram_bins_follow_the_range() {
+        // Default-run errors of 0-1 cm: 0.5 cm bins made 2 bars; now ~15 bins.
+        let errs: Vec<f64> = (0..100).map(|k| 0.0001 * k as f64).collect();
+        let b = histogram_bin_cm(&errs);
+        assert_eq!(b, 0.05);
+        let bins = (0.99 / b).floor() as usize + 1;
+        assert!((10..=25).contains(&bins), "{bins}");
+        assert_eq!(histogram_bin_cm(&[0.3]), 2.0);
+        // The last edge is labelled.
+        let svg = histogram_scene(&errs, b, "t").to_svg();
+        assert!(svg.contains(">1<"), "{svg}");
+    }
 
     #[test]
     fn histogram_counts_every_error() {

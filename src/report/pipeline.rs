@@ -988,10 +988,36 @@ pub fn write_outputs(
     } else {
         "two-stage"
     };
+    // Exaggeration from the data (the 95th-percentile error or 95 % ellipse at a fifth of the
+    // tree spacing), spacing from the map's own rows.
+    let mut lengths: Vec<f64> = map
+        .trees
+        .iter()
+        .filter_map(|m| m.cov.and_then(crate::io::ellipse))
+        .map(|e| 2.448 * e.semi_major_m)
+        .collect();
+    if let Some(g) = &o.truth {
+        lengths.extend(map.trees.iter().filter(|m| !m.fictitious).filter_map(|m| {
+            g.tree(m.id)
+                .map(|t| (m.pos[0] - t.pos[0]).hypot(m.pos[1] - t.pos[1]))
+        }));
+    }
+    let t = map.trees_per_row.max(1);
+    let mut steps: Vec<f64> = map
+        .trees
+        .windows(2)
+        .enumerate()
+        .filter(|(i, _)| (i + 1) % t != 0)
+        .map(|(_, w)| (w[1].pos[0] - w[0].pos[0]).hypot(w[1].pos[1] - w[0].pos[1]))
+        .filter(|d| d.is_finite())
+        .collect();
+    steps.sort_by(f64::total_cmp);
+    let spacing = steps.get(steps.len() / 2).copied().unwrap_or(1.0);
+    let exaggeration = super::map_exaggeration(&lengths, spacing);
     let scene = super::map_scene(
         o.truth.as_ref(),
         map,
-        50.0,
+        exaggeration,
         &format!("{title}: {method} adjustment"),
     );
     scene.write_svg(&path("map.svg"))?;
@@ -1004,7 +1030,12 @@ pub fn write_outputs(
     };
     if let Some(acc) = acc {
         let errs: Vec<f64> = acc.trees.iter().map(|t| t.error_m).collect();
-        let h = super::histogram_scene(&errs, 0.5, &format!("{title}: {method} position errors"));
+        let bin_cm = super::histogram_bin_cm(&errs);
+        let h = super::histogram_scene(
+            &errs,
+            bin_cm,
+            &format!("{title}: {method} position errors ({bin_cm} cm bins)"),
+        );
         h.write_svg(&path("errors.svg"))?;
         h.write_png(&path("errors.png"))?;
         written.extend(["errors.svg".to_string(), "errors.png".to_string()]);

@@ -8,7 +8,8 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
-/// Named grove layouts (`design.md` section 6, `notes/domain.md` section 2.2).
+/// Named grove layouts: the paper's two experiences and common olive and vine plantings
+/// (spacings and trunk sizes as listed in the README's simulator section).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum GrovePreset {
     /// The paper's first experience: 10 rows x 30 trees, regular 6 m x 4 m grid.

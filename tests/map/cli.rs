@@ -197,6 +197,7 @@ fn simulated_log_is_mapped_from_the_cli_with_wgs84_corners() {
         vec!["--seed", "3"],
         vec!["--runs", "2", "--preset", "vineyard"],
         vec!["--origin", "1,2"],
+        vec!["--trunk-radius", "1e300"],
     ] {
         let o = Command::new(env!("CARGO_BIN_EXE_olivar"))
             .args(["map", "--no-files", "--log"])
