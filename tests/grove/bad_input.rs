@@ -33,11 +33,16 @@ fn missing_cell_is_named() {
 }
 
 #[test]
-fn one_sample_nan_and_one_row_are_errors() {
+fn zero_samples_nan_and_one_row_are_errors() {
     let (mut ms, c) = set();
-    ms.corridors[0].cells[1].vartheta.n = 1;
+    ms.corridors[0].cells[1].vartheta.n = 0;
     let e = adjust(&ms, &c, &AdjustSettings::default()).unwrap_err();
     assert!(e.to_string().contains("vartheta[2]"), "{e}");
+    // A quantity seen once is accepted with its sensor-model variance, and counted.
+    let (mut ms, c) = set();
+    ms.corridors[0].cells[1].vartheta.n = 1;
+    let a = adjust(&ms, &c, &AdjustSettings::default()).unwrap();
+    assert_eq!(a.validation.single_sample, 1);
     let (mut ms, c) = set();
     ms.corridors[1].cells[0].delta.var = f64::NAN;
     assert!(matches!(
