@@ -98,12 +98,12 @@ fn check_order(pts: &[Point; 4]) -> Result<(), GisError> {
         ));
     }
     let mut fixes = Vec::new();
-    for a in 0..4 {
-        for b in a + 1..4 {
+    for (a, name_a) in NAMES.iter().enumerate() {
+        for (b, name_b) in NAMES.iter().enumerate().skip(a + 1) {
             let mut q = *pts;
             q.swap(a, b);
             if ordered(&q) {
-                fixes.push(format!("`{}` and `{}`", NAMES[a], NAMES[b]));
+                fixes.push(format!("`{name_a}` and `{name_b}`"));
             }
         }
     }

@@ -450,7 +450,7 @@ pub fn suspect_corner(ms: &MeasurementSet, corners: &Corners) -> Option<SuspectC
     let spread = grove::synth::corner_misclosure_spread(ms, c, 16);
     let tolerance_m = 0.5 + 5.0 * spread;
     let mut worst: Option<SuspectCorner> = None;
-    for k in 0..4 {
+    for (k, name) in NAMES.iter().enumerate() {
         let others: Vec<usize> = (0..4).filter(|&i| i != k).collect();
         let (th, tr) = rigid_fit(
             &others
@@ -475,7 +475,7 @@ pub fn suspect_corner(ms: &MeasurementSet, corners: &Corners) -> Option<SuspectC
                 .is_none_or(|w| misclosure_m - others_m > w.misclosure_m - w.others_m)
         {
             worst = Some(SuspectCorner {
-                corner: NAMES[k].into(),
+                corner: (*name).into(),
                 misclosure_m,
                 others_m,
                 tolerance_m,
@@ -1112,8 +1112,10 @@ mod tests {
         spec.trees_per_row = 5;
         let grove = crate::sim::generate_grove(&spec, 1).unwrap();
         let dir = std::env::temp_dir().join(format!("olivar-ms-early-{}", std::process::id()));
-        let mut settings = PipelineSettings::default();
-        settings.measurements_dir = Some(dir.clone());
+        let settings = PipelineSettings {
+            measurements_dir: Some(dir.clone()),
+            ..PipelineSettings::default()
+        };
         // Corners 40 m off: measurement succeeds, the corner check fails.
         let run = sim::simulate(&grove, &SimSettings::default(), 1).unwrap();
         let mut c = grove.corners().unwrap();
