@@ -7,8 +7,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 use olivar::grove::Method;
 use olivar::io::{LocalFrame, read_corners};
 use olivar::report::{
-    self, ErrorGroup, MapOutcome, MethodSummary, PAPER_IRREGULAR, PAPER_REGULAR, PaperRef,
-    PipelineSettings, QuantityQuality, Report, RunFigures, Spread,
+    self, MapOutcome, MethodSummary, PAPER_IRREGULAR, PAPER_REGULAR, PaperRef, PipelineSettings,
+    Report, RunFigures, Spread,
 };
 use olivar::sim::{GrovePreset, SensorPreset, SimSettings, generate_grove};
 use std::path::PathBuf;
@@ -226,46 +226,27 @@ fn print_run(o: &MapOutcome) {
 
 /// Per-quantity measurement errors, pooled over runs (counts-weighted).
 fn print_quality(runs: &[RunFigures]) {
-    let tables: Vec<&Vec<QuantityQuality>> = runs
-        .iter()
-        .filter_map(|r| r.measurement_quality.as_ref())
-        .collect();
-    let Some(first) = tables.first() else {
+    let Some(pooled) = report::pooled_quality(runs) else {
         return;
     };
     println!();
     println!(
         "measurement vs truth (mm, mrad)   extremal cells: bias    rms  sigma  rms z   interior: bias    rms  sigma  rms z"
     );
-    for (k, q) in first.iter().enumerate() {
-        let pool = |g: &dyn Fn(&QuantityQuality) -> ErrorGroup| {
-            let (mut n, mut e, mut e2, mut z2, mut v) = (0.0, 0.0, 0.0, 0.0, 0.0);
-            for t in &tables {
-                let x = g(&t[k]);
-                let c = x.count as f64;
-                n += c;
-                e += c * x.bias;
-                e2 += c * x.rms * x.rms;
-                z2 += c * x.rms_z * x.rms_z;
-                v += c * x.rms_sigma * x.rms_sigma;
-            }
-            let n = n.max(1.0);
-            [e / n, (e2 / n).sqrt(), (v / n).sqrt(), (z2 / n).sqrt()]
-        };
-        let ext = pool(&|q| q.extremal);
-        let int = pool(&|q| q.interior);
+    for q in &pooled {
+        let (ext, int) = (q.extremal, q.interior);
         let u = 1000.0;
         println!(
             "{:<33} {:>6.2} {:>6.2} {:>6.2} {:>6.2}   {:>14.2} {:>6.2} {:>6.2} {:>6.2}",
             q.name,
-            u * ext[0],
-            u * ext[1],
-            u * ext[2],
-            ext[3],
-            u * int[0],
-            u * int[1],
-            u * int[2],
-            int[3]
+            u * ext.bias,
+            u * ext.rms,
+            u * ext.rms_sigma,
+            ext.rms_z,
+            u * int.bias,
+            u * int.rms,
+            u * int.rms_sigma,
+            int.rms_z
         );
     }
 }
@@ -404,6 +385,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         print_quality(&runs);
     }
     let summary = report::summarize(&runs);
+    let pooled_measurement_quality = report::pooled_quality(&runs);
     print_table(paper.as_ref(), &summary, runs_n);
     let report = Report {
         source: format!(
@@ -417,6 +399,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         runs,
         summary,
         failed_runs: failed,
+        pooled_measurement_quality,
     };
     if let (false, Some(o)) = (args.no_files, &first) {
         let title = format!("{} seed {}", preset.name(), seed0);
@@ -482,6 +465,7 @@ fn run_log(
         runs,
         summary,
         failed_runs: vec![],
+        pooled_measurement_quality: None,
     };
     if !args.no_files {
         let files = report::write_outputs(&o, &args.out_dir, &log.display().to_string())?;

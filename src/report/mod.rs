@@ -12,7 +12,7 @@ pub use picture::{Scene, histogram_bin_cm, histogram_scene, map_exaggeration, ma
 pub use pipeline::{
     FailedRun, MapOutcome, MethodFailure, MethodFigures, MethodSummary, PaperRef, PipelineError,
     PipelineSettings, Report, RunFigures, Runs, Spread, SuspectCorner, Timings, check_corners,
-    collect_runs, map_log, measure_records, perception_for_corners, simulate_and_map, summarize,
-    suspect_corner, write_outputs, write_report,
+    collect_runs, map_log, measure_records, perception_for_corners, pooled_quality,
+    simulate_and_map, summarize, suspect_corner, write_outputs, write_report,
 };
-pub use quality::{ErrorGroup, QUANTITY_NAMES, QuantityQuality, measurement_quality};
+pub use quality::{ErrorGroup, QUANTITY_NAMES, QuantityQuality, measurement_quality, pool_quality};

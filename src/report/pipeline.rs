@@ -747,6 +747,9 @@ pub struct Report {
     /// Runs that failed (`--runs K` goes on past them; the summary is over the others).
     #[serde(default)]
     pub failed_runs: Vec<FailedRun>,
+    /// Per-quantity measurement errors against the truth pooled over the runs (simulated).
+    #[serde(default)]
+    pub pooled_measurement_quality: Option<Vec<QuantityQuality>>,
 }
 
 /// A run of `--runs K` that failed.
@@ -915,6 +918,19 @@ impl RunFigures {
 
 /// Summaries over runs.
 pub fn summarize(runs: &[RunFigures]) -> Vec<MethodSummary> {
+    summarize_methods(runs)
+}
+
+/// [`super::pool_quality`] over the runs' measurement-quality tables.
+pub fn pooled_quality(runs: &[RunFigures]) -> Option<Vec<QuantityQuality>> {
+    let tables: Vec<&[QuantityQuality]> = runs
+        .iter()
+        .filter_map(|r| r.measurement_quality.as_deref())
+        .collect();
+    super::pool_quality(&tables)
+}
+
+fn summarize_methods(runs: &[RunFigures]) -> Vec<MethodSummary> {
     let mut out = Vec::new();
     for name in ["two-stage", "global"] {
         let ms: Vec<&MethodFigures> = runs

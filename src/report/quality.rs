@@ -44,6 +44,47 @@ pub struct QuantityQuality {
     pub interior: ErrorGroup,
 }
 
+/// Per-quantity errors pooled over runs (count-weighted: bias and mean squares), in the order
+/// of the first table; `None` when no run has a table or their quantities differ.
+pub fn pool_quality(tables: &[&[QuantityQuality]]) -> Option<Vec<QuantityQuality>> {
+    let first = tables.first()?;
+    if tables.iter().any(|t| t.len() != first.len()) {
+        return None;
+    }
+    let pool = |k: usize, g: &dyn Fn(&QuantityQuality) -> ErrorGroup| {
+        let (mut n, mut e, mut e2, mut z2, mut v) = (0usize, 0.0, 0.0, 0.0, 0.0);
+        for t in tables {
+            let x = g(&t[k]);
+            let c = x.count as f64;
+            n += x.count;
+            e += c * x.bias;
+            e2 += c * x.rms * x.rms;
+            z2 += c * x.rms_z * x.rms_z;
+            v += c * x.rms_sigma * x.rms_sigma;
+        }
+        let d = (n as f64).max(1.0);
+        ErrorGroup {
+            count: n,
+            bias: e / d,
+            rms: (e2 / d).sqrt(),
+            rms_z: (z2 / d).sqrt(),
+            rms_sigma: (v / d).sqrt(),
+        }
+    };
+    Some(
+        first
+            .iter()
+            .enumerate()
+            .map(|(k, q)| QuantityQuality {
+                name: q.name.clone(),
+                is_angle: q.is_angle,
+                extremal: pool(k, &|q| q.extremal),
+                interior: pool(k, &|q| q.interior),
+            })
+            .collect(),
+    )
+}
+
 #[derive(Default, Clone, Copy)]
 struct Sums {
     n: usize,
@@ -140,6 +181,31 @@ pub fn measurement_quality(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn pooled_quality_weights_runs_by_count() {
+        let g = |count, bias: f64, rms: f64| ErrorGroup {
+            count,
+            bias,
+            rms,
+            rms_z: rms * 10.0,
+            rms_sigma: 0.1,
+        };
+        let q = |e: ErrorGroup| QuantityQuality {
+            name: "d1".into(),
+            is_angle: false,
+            extremal: e,
+            interior: e,
+        };
+        let a = [q(g(1, 1.0, 1.0))];
+        let b = [q(g(3, 0.0, 3.0f64.sqrt()))];
+        let p = pool_quality(&[&a, &b]).unwrap();
+        // bias (1 * 1 + 3 * 0) / 4, rms sqrt((1 + 3 * 3) / 4).
+        assert_eq!(p[0].extremal.count, 4);
+        assert!((p[0].extremal.bias - 0.25).abs() < 1e-15);
+        assert!((p[0].interior.rms - 2.5f64.sqrt()).abs() < 1e-15);
+        assert!(pool_quality(&[]).is_none());
+    }
     use crate::grove::{Tree, TreeId};
 
     fn grove(rows: usize, trees: usize, shift: f64) -> Grove {
