@@ -209,6 +209,9 @@ fn print_run(o: &MapOutcome) {
             f.method, f.error
         );
     }
+    if let Some(s) = &o.suspect_corner {
+        eprintln!("warning: {s}");
+    }
     if !o.removed.is_empty() {
         let ids: Vec<String> = o
             .removed

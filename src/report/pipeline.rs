@@ -159,6 +159,9 @@ pub struct MapOutcome {
     pub global_accuracy: Option<Accuracy>,
     /// Fictitious (missing) trees removed from the maps.
     pub removed: Vec<TreeId>,
+    /// A corner that disagrees with the other three, when the preferred map's variance factor
+    /// exceeds [`SUSPECT_VARIANCE_FACTOR`].
+    pub suspect_corner: Option<SuspectCorner>,
     /// Stage times.
     pub timings: Timings,
 }
@@ -334,8 +337,8 @@ fn measure_records_skewed(
 
 /// Check the surveyed corners against the scanned grove: the length of each extremal line
 /// (rows 0 and R-1, tree lines 0 and T-1) between its two corners against the sum of its
-/// measured segments (a gross check), then each corner against the other three and the
-/// measurements ([`suspect_corner`]); an error names the line and the suspect corner.
+/// measured segments (a gross check); an error names the line (and the corner that disagrees
+/// with the other three, [`suspect_corner`], if one does).
 pub fn check_corners(
     ms: &MeasurementSet,
     corners: &Corners,
@@ -389,34 +392,74 @@ pub fn check_corners(
             )));
         }
     }
-    if let Some(s) = suspect_corner(ms, corners) {
-        return Err(PipelineError::Corners(s.to_string()));
-    }
     Ok(())
 }
+
+/// Above this a-posteriori variance factor of the preferred map, a corner that disagrees with
+/// the other three ([`suspect_corner`]) is reported ([`MapOutcome::suspect_corner`]). The
+/// corners stay fixed and the map is kept: dead reckoning is only as good as the a-priori
+/// variances, and on the traditional-olive preset (seed 2) it put a true corner 9.6 m off
+/// while the global map was within 2.6 cm.
+pub const SUSPECT_VARIANCE_FACTOR: f64 = 5.0;
 
 /// A corner that disagrees with the measurements while the other three agree.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SuspectCorner {
     /// `first_row_start`, `first_row_end`, `last_row_start` or `last_row_end`.
     pub corner: String,
-    /// Distance from where the measurements and the other three corners put it, metres.
-    pub misclosure_m: f64,
-    /// Largest misfit of the other three after a rigid fit of the grid to them, metres.
-    pub others_m: f64,
-    /// The misclosure allowed (from the measurement variances), metres.
-    pub tolerance_m: f64,
+    /// The evidence, a sentence continuing "corner `name` ...".
+    pub evidence: String,
 }
 
 impl std::fmt::Display for SuspectCorner {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "corner `{}` is {:.2} m from where the measurements and the other three corners put \
-             it (they agree within {:.2} m; allowed {:.2} m): check its survey",
-            self.corner, self.misclosure_m, self.others_m, self.tolerance_m
+            "corner `{}` {}: check its survey",
+            self.corner, self.evidence
         )
     }
+}
+
+/// The corner whose quarter of the grid (rows and positions nearer to it than to the other
+/// end) holds most of the trees the adjustment's w-tests flagged: at least 3 and more than
+/// twice any other corner's. A surveyed corner held fixed in the wrong place bends the grid
+/// around it, so the flagged measurements gather there.
+pub fn suspect_from_flags(map: &TreeMap, variance_factor: f64) -> Option<SuspectCorner> {
+    const NAMES: [&str; 4] = [
+        "first_row_start",
+        "first_row_end",
+        "last_row_start",
+        "last_row_end",
+    ];
+    let (r, t) = (map.rows, map.trees_per_row);
+    let mut counts = [0usize; 4];
+    let mut total = 0;
+    for m in map.trees.iter().filter(|m| m.flagged) {
+        total += 1;
+        let far_row = 2 * m.id.row + 1 > r;
+        let far_pos = 2 * m.id.pos + 1 > t;
+        let k = usize::from(far_row) * 2 + usize::from(far_pos);
+        let centre = 2 * m.id.row + 1 == r || 2 * m.id.pos + 1 == t;
+        if !centre {
+            counts[k] += 1;
+        }
+    }
+    let (best, &n) = counts.iter().enumerate().max_by_key(|(_, c)| **c)?;
+    let second = counts
+        .iter()
+        .enumerate()
+        .filter(|(k, _)| *k != best)
+        .map(|(_, c)| *c)
+        .max()
+        .unwrap_or(0);
+    (n >= 3 && n > 2 * second).then(|| SuspectCorner {
+        corner: NAMES[best].into(),
+        evidence: format!(
+            "is suspect: {n} of the {total} trees flagged by the adjustment's w-tests are in its \
+             quarter of the grove (variance factor {variance_factor:.1})"
+        ),
+    })
 }
 
 /// Leave-one-out test of the corners against dead reckoning: the dead-reckoned grid is fitted
@@ -450,6 +493,7 @@ pub fn suspect_corner(ms: &MeasurementSet, corners: &Corners) -> Option<SuspectC
     let spread = grove::synth::corner_misclosure_spread(ms, c, 16);
     let tolerance_m = 0.5 + 5.0 * spread;
     let mut worst: Option<SuspectCorner> = None;
+    let mut margin = f64::NEG_INFINITY;
     for (k, name) in NAMES.iter().enumerate() {
         let others: Vec<usize> = (0..4).filter(|&i| i != k).collect();
         let (th, tr) = rigid_fit(
@@ -468,18 +512,16 @@ pub fn suspect_corner(ms: &MeasurementSet, corners: &Corners) -> Option<SuspectC
         };
         let others_m = others.iter().map(|&i| miss(i)).fold(0.0, f64::max);
         let misclosure_m = miss(k);
-        if misclosure_m > tolerance_m
-            && others_m <= tolerance_m
-            && worst
-                .as_ref()
-                .is_none_or(|w| misclosure_m - others_m > w.misclosure_m - w.others_m)
+        if misclosure_m > tolerance_m && others_m <= tolerance_m && misclosure_m - others_m > margin
         {
             worst = Some(SuspectCorner {
                 corner: (*name).into(),
-                misclosure_m,
-                others_m,
-                tolerance_m,
+                evidence: format!(
+                    "is {misclosure_m:.2} m from where the measurements and the other three \
+                     corners put it (they agree within {others_m:.2} m; allowed {tolerance_m:.2} m)"
+                ),
             });
+            margin = misclosure_m - others_m;
         }
     }
     worst
@@ -609,6 +651,22 @@ fn adjust_and_score(
     let global_accuracy = score(&adjustment.global)?;
     let mut removed = ms.fictitious.clone();
     removed.sort();
+    let vf = adjustment
+        .global
+        .as_ref()
+        .or(adjustment.two_stage.as_ref())
+        .map_or(0.0, |r| r.variance_factor);
+    let suspect_corner = if vf > SUSPECT_VARIANCE_FACTOR {
+        suspect_corner(&ms, &corners).or_else(|| {
+            adjustment
+                .global
+                .as_ref()
+                .or(adjustment.two_stage.as_ref())
+                .and_then(|r| suspect_from_flags(&r.map, vf))
+        })
+    } else {
+        None
+    };
     Ok(MapOutcome {
         corners,
         truth,
@@ -620,6 +678,7 @@ fn adjust_and_score(
         two_stage_accuracy,
         global_accuracy,
         removed,
+        suspect_corner,
         timings,
     })
 }
@@ -843,6 +902,8 @@ pub struct RunFigures {
     pub measurement_quality: Option<Vec<QuantityQuality>>,
     /// Methods that failed while another one mapped the grove.
     pub failures: Vec<MethodFailure>,
+    /// A corner that disagrees with the other three (see [`MapOutcome::suspect_corner`]).
+    pub suspect_corner: Option<SuspectCorner>,
 }
 
 /// Mean and spread of a statistic over runs.
@@ -912,6 +973,7 @@ impl RunFigures {
                 .as_ref()
                 .and_then(|g| measurement_quality(&o.measurements, g).ok()),
             failures: o.failures.clone(),
+            suspect_corner: o.suspect_corner.clone(),
         }
     }
 }
@@ -1150,6 +1212,35 @@ mod tests {
         let ms = MeasurementSet::from_json(&text).unwrap();
         assert_eq!((ms.rows, ms.trees_per_row), (3, 5));
         std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn a_corner_surveyed_3_m_off_is_named_after_the_adjustment() {
+        let mut spec = crate::sim::GrovePreset::PaperRegular.spec();
+        spec.rows = 4;
+        spec.trees_per_row = 16;
+        let grove = crate::sim::generate_grove(&spec, 2).unwrap();
+        let run = sim::simulate(&grove, &SimSettings::default(), 2).unwrap();
+        let (row, tree, radius) = sim::nominal_layout(&grove);
+        let perception = PerceptionSettings::for_layout(row, tree, radius);
+        let mut settings = PipelineSettings::default();
+        settings.adjust.covariances = false;
+        let mut c = grove.corners().unwrap();
+        let corners = |c| Corners {
+            rows: 4,
+            trees_per_row: 16,
+            trees: c,
+            frame: None,
+        };
+        let o = map_log(&run.records, &corners(c), &perception, &settings).unwrap();
+        assert_eq!(o.suspect_corner, None);
+        // 3 m along row 0 (60 m): within the gross line check's 1 m + 5 %.
+        c.first_row_end[1] += 3.0;
+        let o = map_log(&run.records, &corners(c), &perception, &settings).unwrap();
+        let vf = o.best().unwrap().variance_factor;
+        assert!(vf > SUSPECT_VARIANCE_FACTOR, "{vf}");
+        let s = o.suspect_corner.unwrap();
+        assert_eq!(s.corner, "first_row_end", "{s}");
     }
 
     #[test]

@@ -228,11 +228,21 @@ fn a_corner_moved_3_m_is_named() {
     // 3 m along its row and 3 m across the rows: both name the corner.
     for moved in [[18.0, 23.0], [21.0, 20.0]] {
         let bad = [good[0], good[1], good[2], moved];
-        let e = check_corners(&ms, &corners(bad, 4, 6), 0.05)
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("corner `last_row_end` is 3.0"), "{e}");
+        let s = olivar::report::suspect_corner(&ms, &corners(bad, 4, 6)).unwrap();
+        assert!(
+            s.to_string().contains("corner `last_row_end` is 3.0"),
+            "{s}"
+        );
     }
+    // A corner 5 m off across the rows also fails the gross line check, which names it.
+    let bad = [good[0], good[1], good[2], [23.0, 20.0]];
+    let e = check_corners(&ms, &corners(bad, 4, 6), 0.05)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("tree line 5") && e.contains("corner `last_row_end`"),
+        "{e}"
+    );
     let bad = [good[0], [2.0, 22.0], good[2], good[3]];
     let s = olivar::report::suspect_corner(&ms, &corners(bad, 4, 6)).unwrap();
     assert_eq!(s.corner, "first_row_end");
