@@ -60,12 +60,63 @@ pub struct Corners {
     pub frame: Option<LocalFrame>,
 }
 
+/// Smallest tree or row spacing a corners file may imply, metres (vines stand >= 0.5 m apart).
+pub const MIN_SPACING_M: f64 = 0.25;
+
 const NAMES: [&str; 4] = [
     "first_row_start",
     "first_row_end",
     "last_row_start",
     "last_row_end",
 ];
+
+/// The corners must be in grid order: both rows run the same way (tree 0 to T-1), both
+/// extremal tree lines run the same way (row 0 to R-1), and row R-1 lies to the *right* of row
+/// 0 when driving along a row from tree 0 to tree T-1 (the serpentine's corridor 0 has row 0 on
+/// its left: olivar's numbering). Otherwise the pair of corners whose exchange restores the
+/// order is named.
+fn check_order(pts: &[Point; 4]) -> Result<(), GisError> {
+    let v = |a: Point, b: Point| [b[0] - a[0], b[1] - a[1]];
+    let dot = |a: Point, b: Point| a[0] * b[0] + a[1] * b[1];
+    let cross = |a: Point, b: Point| a[0] * b[1] - a[1] * b[0];
+    let ordered = |p: &[Point; 4]| {
+        let (u0, u1) = (v(p[0], p[1]), v(p[2], p[3]));
+        let (w0, w1) = (v(p[0], p[2]), v(p[1], p[3]));
+        dot(u0, u1) > 0.0 && dot(w0, w1) > 0.0 && cross(u0, w0) < 0.0 && cross(u1, w1) < 0.0
+    };
+    if ordered(pts) {
+        return Ok(());
+    }
+    let (u0, u1) = (v(pts[0], pts[1]), v(pts[2], pts[3]));
+    let (w0, w1) = (v(pts[0], pts[2]), v(pts[1], pts[3]));
+    if dot(u0, u1) > 0.0 && dot(w0, w1) > 0.0 && cross(u0, w0) > 0.0 && cross(u1, w1) > 0.0 {
+        return Err(GisError::Corners(
+            "the corners are mirrored: row R-1 lies to the left of row 0 when looking from tree \
+             0 to tree T-1 (olivar numbers rows so that corridor 0 has row 0 on its left); \
+             exchange first_row_* with last_row_*"
+                .into(),
+        ));
+    }
+    let mut fixes = Vec::new();
+    for (a, name_a) in NAMES.iter().enumerate() {
+        for (b, name_b) in NAMES.iter().enumerate().skip(a + 1) {
+            let mut q = *pts;
+            q.swap(a, b);
+            if ordered(&q) {
+                fixes.push(format!("`{name_a}` and `{name_b}`"));
+            }
+        }
+    }
+    let what = if fixes.is_empty() {
+        "the corners are not in grid order (tree (0,0), (0,T-1), (R-1,0), (R-1,T-1))".to_string()
+    } else {
+        format!(
+            "the corners are not in grid order: {} appear swapped",
+            fixes.join(", or ")
+        )
+    };
+    Err(GisError::Corners(what))
+}
 
 impl CornersFile {
     /// Validate and convert to the local frame.
@@ -74,6 +125,14 @@ impl CornersFile {
             return Err(GisError::Corners(format!(
                 "the grove needs at least 2 rows of 2 trees (got rows = {}, trees_per_row = {})",
                 self.rows, self.trees_per_row
+            )));
+        }
+        if crate::grove::grove_size(self.rows, self.trees_per_row).is_none() {
+            return Err(GisError::Corners(format!(
+                "rows = {} x trees_per_row = {} exceeds the maximum of {} trees",
+                self.rows,
+                self.trees_per_row,
+                crate::grove::MAX_TREES
             )));
         }
         let raw = [
@@ -122,6 +181,31 @@ impl CornersFile {
                         d / 1000.0
                     )));
                 }
+            }
+        }
+        check_order(&pts)?;
+        // The shape must fit the corners: no two trees closer than MIN_SPACING_M.
+        let d = |a: usize, b: usize| (pts[a][0] - pts[b][0]).hypot(pts[a][1] - pts[b][1]);
+        for (what, count, steps, line) in [
+            (
+                "trees_per_row",
+                self.trees_per_row,
+                d(0, 1).max(d(2, 3)),
+                "rows",
+            ),
+            (
+                "rows",
+                self.rows,
+                d(0, 2).max(d(1, 3)),
+                "tree lines 0 and T-1",
+            ),
+        ] {
+            let spacing = steps / (count - 1) as f64;
+            if spacing < MIN_SPACING_M {
+                return Err(GisError::Corners(format!(
+                    "{what} = {count} does not fit the corners: the {line} are at most {steps:.2} m long, \
+                     which puts neighbouring trees {spacing:.3} m apart (at least {MIN_SPACING_M} m)"
+                )));
             }
         }
         Ok(Corners {

@@ -8,10 +8,12 @@ mod quality;
 pub use accuracy::{
     Accuracy, Error, ErrorStats, PAPER_IRREGULAR, PAPER_REGULAR, PaperFigures, TreeError, accuracy,
 };
-pub use picture::{Scene, histogram_scene, map_scene};
+pub use picture::{Scene, histogram_bin_cm, histogram_scene, map_exaggeration, map_scene};
 pub use pipeline::{
-    MapOutcome, MethodFailure, MethodFigures, MethodSummary, PaperRef, PipelineError,
-    PipelineSettings, Report, RunFigures, Spread, Timings, check_corners, map_log, measure_records,
-    perception_for_corners, simulate_and_map, summarize, write_outputs, write_report,
+    FailedRun, MapOutcome, MethodFailure, MethodFigures, MethodSummary, PaperRef, PipelineError,
+    PipelineSettings, Report, RunFigures, Runs, SUSPECT_VARIANCE_FACTOR, Spread, SuspectCorner,
+    Timings, check_corners, collect_runs, map_log, measure_records, perception_for_corners,
+    pooled_quality, simulate_and_map, summarize, suspect_corner, suspect_from_flags, write_outputs,
+    write_report,
 };
-pub use quality::{ErrorGroup, QUANTITY_NAMES, QuantityQuality, measurement_quality};
+pub use quality::{ErrorGroup, QUANTITY_NAMES, QuantityQuality, measurement_quality, pool_quality};

@@ -8,7 +8,8 @@
 use super::accuracy::{Accuracy, ErrorStats, accuracy};
 use super::quality::{QuantityQuality, measurement_quality};
 use crate::grove::{
-    self, AdjustSettings, Adjustment, Grove, MeasurementSet, Method, MethodResult, TreeId, TreeMap,
+    self, AdjustSettings, Adjustment, CornerTrees, Grove, MeasurementSet, Method, MethodResult,
+    TreeId, TreeMap,
 };
 use crate::io::{Corners, GisError, LocalFrame};
 use crate::perception::{
@@ -78,6 +79,9 @@ pub struct PipelineSettings {
     /// Corner trees whose surveyed distance disagrees with the scanned one by more than
     /// this fraction (plus 1 m) are rejected. Default 0.05.
     pub corner_tolerance: f64,
+    /// Write `measurements.json` into this directory as soon as measurement succeeds (before
+    /// the corner check and the adjustment, so a failure later still leaves it). Default none.
+    pub measurements_dir: Option<std::path::PathBuf>,
 }
 
 impl Default for PipelineSettings {
@@ -89,6 +93,7 @@ impl Default for PipelineSettings {
                 ..AdjustSettings::default()
             },
             corner_tolerance: 0.05,
+            measurements_dir: None,
         }
     }
 }
@@ -154,6 +159,9 @@ pub struct MapOutcome {
     pub global_accuracy: Option<Accuracy>,
     /// Fictitious (missing) trees removed from the maps.
     pub removed: Vec<TreeId>,
+    /// A corner that disagrees with the other three, when the preferred map's variance factor
+    /// exceeds [`SUSPECT_VARIANCE_FACTOR`].
+    pub suspect_corner: Option<SuspectCorner>,
     /// Stage times.
     pub timings: Timings,
 }
@@ -221,11 +229,13 @@ impl MeasureStream {
         trees_per_row: usize,
         perception: &PerceptionSettings,
         settings: &MeasureSettings,
+        rung_offset_m: f64,
     ) -> Result<Self, PipelineError> {
         Ok(Self {
             perception: Perception::new(perception.clone())
                 .map_err(|source| PipelineError::Perception { record: 0, source })?,
-            measurer: Measurer::new(rows, trees_per_row, settings.clone())?,
+            measurer: Measurer::new(rows, trees_per_row, settings.clone())?
+                .with_rung_offset(rung_offset_m),
             record: 0,
             perception_s: 0.0,
             measure_s: 0.0,
@@ -278,8 +288,28 @@ impl sim::RunSink for StreamSink {
     }
 }
 
+/// The grid's rung skew seen from the corridors ([`Measurer::with_rung_offset`]): the mean rung
+/// vector (first row's start to last row's start over R - 1) projected on the first row's
+/// direction, metres (0 for a rectangular grid or degenerate corners).
+pub fn rung_offset(corners: &Corners) -> f64 {
+    let c = &corners.trees;
+    let u = [
+        c.first_row_end[0] - c.first_row_start[0],
+        c.first_row_end[1] - c.first_row_start[1],
+    ];
+    let len = u[0].hypot(u[1]);
+    let steps = corners.rows.saturating_sub(1).max(1) as f64;
+    let w = [
+        (c.last_row_start[0] - c.first_row_start[0]) / steps,
+        (c.last_row_start[1] - c.first_row_start[1]) / steps,
+    ];
+    let off = (w[0] * u[0] + w[1] * u[1]) / len;
+    if off.is_finite() { off } else { 0.0 }
+}
+
 /// Run perception and measurement over a log: the measurement set, what measurement saw, and
-/// the perception and measurement times (seconds).
+/// the perception and measurement times (seconds). The grid is taken as rectangular (rung
+/// skew 0); [`map_log`] takes the skew from the corners.
 pub fn measure_records(
     records: &[LogRecord],
     rows: usize,
@@ -287,7 +317,18 @@ pub fn measure_records(
     perception: &PerceptionSettings,
     settings: &MeasureSettings,
 ) -> Result<(MeasurementSet, MeasureSummary, f64, f64), PipelineError> {
-    let mut stream = MeasureStream::new(rows, trees_per_row, perception, settings)?;
+    measure_records_skewed(records, rows, trees_per_row, perception, settings, 0.0)
+}
+
+fn measure_records_skewed(
+    records: &[LogRecord],
+    rows: usize,
+    trees_per_row: usize,
+    perception: &PerceptionSettings,
+    settings: &MeasureSettings,
+    rung_offset_m: f64,
+) -> Result<(MeasurementSet, MeasureSummary, f64, f64), PipelineError> {
+    let mut stream = MeasureStream::new(rows, trees_per_row, perception, settings, rung_offset_m)?;
     for r in records {
         stream.push(r)?;
     }
@@ -296,7 +337,8 @@ pub fn measure_records(
 
 /// Check the surveyed corners against the scanned grove: the length of each extremal line
 /// (rows 0 and R-1, tree lines 0 and T-1) between its two corners against the sum of its
-/// measured segments.
+/// measured segments (a gross check); an error names the line (and the corner that disagrees
+/// with the other three, [`suspect_corner`], if one does).
 pub fn check_corners(
     ms: &MeasurementSet,
     corners: &Corners,
@@ -344,42 +386,216 @@ pub fn check_corners(
             && surveyed <= scanned + tol
             && surveyed >= scanned - tol - 0.05 * scanned)
         {
+            let suspect = suspect_corner(ms, corners).map_or(String::new(), |s| format!("; {s}"));
             return Err(PipelineError::Corners(format!(
-                "{name}: the surveyed corners are {surveyed:.2} m apart but the scans measure {scanned:.2} m along the line (corners far from the scanned grove, or the wrong grove?)"
+                "{name}: the surveyed corners are {surveyed:.2} m apart but the scans measure {scanned:.2} m along the line (corners far from the scanned grove, or the wrong grove?){suspect}"
             )));
         }
     }
     Ok(())
 }
 
-/// Run the requested methods. With both, a two-stage failure (e.g. a stage-2 corridor that
-/// does not converge on a large grove) is kept as a message and the global map stands; an
-/// error of the global method, or of the only method requested, is an error.
+/// Above this a-posteriori variance factor of the preferred map, a corner that disagrees with
+/// the other three ([`suspect_corner`]) is reported ([`MapOutcome::suspect_corner`]). The
+/// corners stay fixed and the map is kept: dead reckoning is only as good as the a-priori
+/// variances, and on the traditional-olive preset (seed 2) it put a true corner 9.6 m off
+/// while the global map was within 2.6 cm.
+pub const SUSPECT_VARIANCE_FACTOR: f64 = 5.0;
+
+/// A corner that disagrees with the measurements while the other three agree.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SuspectCorner {
+    /// `first_row_start`, `first_row_end`, `last_row_start` or `last_row_end`.
+    pub corner: String,
+    /// The evidence, a sentence continuing "corner `name` ...".
+    pub evidence: String,
+}
+
+impl std::fmt::Display for SuspectCorner {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "corner `{}` {}: check its survey",
+            self.corner, self.evidence
+        )
+    }
+}
+
+/// The corner whose quarter of the grid (rows and positions nearer to it than to the other
+/// end) holds most of the trees the adjustment's w-tests flagged: at least 3 and more than
+/// twice any other corner's. A surveyed corner held fixed in the wrong place bends the grid
+/// around it, so the flagged measurements gather there.
+pub fn suspect_from_flags(map: &TreeMap, variance_factor: f64) -> Option<SuspectCorner> {
+    const NAMES: [&str; 4] = [
+        "first_row_start",
+        "first_row_end",
+        "last_row_start",
+        "last_row_end",
+    ];
+    let (r, t) = (map.rows, map.trees_per_row);
+    let mut counts = [0usize; 4];
+    let mut total = 0;
+    for m in map.trees.iter().filter(|m| m.flagged) {
+        total += 1;
+        let far_row = 2 * m.id.row + 1 > r;
+        let far_pos = 2 * m.id.pos + 1 > t;
+        let k = usize::from(far_row) * 2 + usize::from(far_pos);
+        let centre = 2 * m.id.row + 1 == r || 2 * m.id.pos + 1 == t;
+        if !centre {
+            counts[k] += 1;
+        }
+    }
+    let (best, &n) = counts.iter().enumerate().max_by_key(|(_, c)| **c)?;
+    let second = counts
+        .iter()
+        .enumerate()
+        .filter(|(k, _)| *k != best)
+        .map(|(_, c)| *c)
+        .max()
+        .unwrap_or(0);
+    (n >= 3 && n > 2 * second).then(|| SuspectCorner {
+        corner: NAMES[best].into(),
+        evidence: format!(
+            "is suspect: {n} of the {total} trees flagged by the adjustment's w-tests are in its \
+             quarter of the grove (variance factor {variance_factor:.1})"
+        ),
+    })
+}
+
+/// Leave-one-out test of the corners against dead reckoning: the dead-reckoned grid is fitted
+/// (rigid motion, least squares) to three surveyed corners and the fourth's distance from its
+/// fitted position is its misclosure. A corner is suspect when its misclosure exceeds
+/// `0.5 m + 5 s` (`s` the misclosure's spread propagated from the measurement variances,
+/// [`grove::synth::corner_misclosure_spread`]) while the other three fit within that
+/// tolerance. On long rows of small cells dead reckoning drifts by metres and `s` with it, so
+/// a displaced corner there is caught only by the adjustment's variance factor.
+pub fn suspect_corner(ms: &MeasurementSet, corners: &Corners) -> Option<SuspectCorner> {
+    const NAMES: [&str; 4] = [
+        "first_row_start",
+        "first_row_end",
+        "last_row_start",
+        "last_row_end",
+    ];
+    let (r, t) = (ms.rows, ms.trees_per_row);
+    let c = &corners.trees;
+    let surveyed = [
+        c.first_row_start,
+        c.first_row_end,
+        c.last_row_start,
+        c.last_row_end,
+    ];
+    let dr = grove::synth::dead_reckoning(ms, c);
+    let at = |i: usize| dr.get(i).copied();
+    let reckoned = [at(0)?, at(t - 1)?, at((r - 1) * t)?, at(r * t - 1)?];
+    if reckoned.iter().flatten().any(|x| !x.is_finite()) {
+        return None;
+    }
+    let spread = grove::synth::corner_misclosure_spread(ms, c, 16);
+    let tolerance_m = 0.5 + 5.0 * spread;
+    let mut worst: Option<SuspectCorner> = None;
+    let mut margin = f64::NEG_INFINITY;
+    for (k, name) in NAMES.iter().enumerate() {
+        let others: Vec<usize> = (0..4).filter(|&i| i != k).collect();
+        let (th, tr) = rigid_fit(
+            &others
+                .iter()
+                .map(|&i| (reckoned[i], surveyed[i]))
+                .collect::<Vec<_>>(),
+        );
+        let place = |p: [f64; 2]| {
+            let (s, co) = th.sin_cos();
+            [co * p[0] - s * p[1] + tr[0], s * p[0] + co * p[1] + tr[1]]
+        };
+        let miss = |i: usize| {
+            let p = place(reckoned[i]);
+            (p[0] - surveyed[i][0]).hypot(p[1] - surveyed[i][1])
+        };
+        let others_m = others.iter().map(|&i| miss(i)).fold(0.0, f64::max);
+        let misclosure_m = miss(k);
+        if misclosure_m > tolerance_m && others_m <= tolerance_m && misclosure_m - others_m > margin
+        {
+            worst = Some(SuspectCorner {
+                corner: (*name).into(),
+                evidence: format!(
+                    "is {misclosure_m:.2} m from where the measurements and the other three \
+                     corners put it (they agree within {others_m:.2} m; allowed {tolerance_m:.2} m)"
+                ),
+            });
+            margin = misclosure_m - others_m;
+        }
+    }
+    worst
+}
+
+/// Rigid motion (rotation, translation) with `R a + t ~ b` in least squares.
+fn rigid_fit(pairs: &[([f64; 2], [f64; 2])]) -> (f64, [f64; 2]) {
+    let k = pairs.len().max(1) as f64;
+    let (mut ca, mut cb) = ([0.0; 2], [0.0; 2]);
+    for (a, b) in pairs {
+        ca = [ca[0] + a[0] / k, ca[1] + a[1] / k];
+        cb = [cb[0] + b[0] / k, cb[1] + b[1] / k];
+    }
+    let (mut sd, mut sc) = (0.0, 0.0);
+    for (a, b) in pairs {
+        let (u, v) = ([a[0] - ca[0], a[1] - ca[1]], [b[0] - cb[0], b[1] - cb[1]]);
+        sd += u[0] * v[0] + u[1] * v[1];
+        sc += u[0] * v[1] - u[1] * v[0];
+    }
+    let th = sc.atan2(sd);
+    let (s, c) = th.sin_cos();
+    (
+        th,
+        [
+            cb[0] - (c * ca[0] - s * ca[1]),
+            cb[1] - (s * ca[0] + c * ca[1]),
+        ],
+    )
+}
+
+/// Run the requested methods. With both, either method's failure (a two-stage corridor that
+/// does not converge on a large grove, a global problem that does not) is kept as a message
+/// while the other method's map stands; both failing, or the only method requested failing,
+/// is an error (the global method's, when both fail).
 fn adjust_methods(
     ms: &MeasurementSet,
     corners: &Corners,
     settings: &AdjustSettings,
 ) -> Result<(Adjustment, Vec<MethodFailure>), PipelineError> {
+    adjust_methods_with(ms, corners, settings, &grove::adjust)
+}
+
+type AdjustFn<'a> =
+    &'a dyn Fn(&MeasurementSet, &CornerTrees, &AdjustSettings) -> Result<Adjustment, grove::Error>;
+
+fn adjust_methods_with(
+    ms: &MeasurementSet,
+    corners: &Corners,
+    settings: &AdjustSettings,
+    adjust: AdjustFn<'_>,
+) -> Result<(Adjustment, Vec<MethodFailure>), PipelineError> {
     if settings.method != Method::Both {
-        return Ok((grove::adjust(ms, &corners.trees, settings)?, Vec::new()));
+        return Ok((adjust(ms, &corners.trees, settings)?, Vec::new()));
     }
     let one = |method| {
         let s = AdjustSettings {
             method,
             ..settings.clone()
         };
-        grove::adjust(ms, &corners.trees, &s)
+        adjust(ms, &corners.trees, &s)
     };
-    let mut adjustment = one(Method::Global)?;
-    let mut failures = Vec::new();
-    match one(Method::TwoStage) {
-        Ok(a) => adjustment.two_stage = a.two_stage,
-        Err(e) => failures.push(MethodFailure {
-            method: "two-stage".into(),
-            error: error_chain(&e),
-        }),
+    let failure = |method: &str, e: &grove::Error| MethodFailure {
+        method: method.into(),
+        error: error_chain(e),
+    };
+    match (one(Method::Global), one(Method::TwoStage)) {
+        (Ok(mut adjustment), Ok(a)) => {
+            adjustment.two_stage = a.two_stage;
+            Ok((adjustment, Vec::new()))
+        }
+        (Ok(adjustment), Err(e)) => Ok((adjustment, vec![failure("two-stage", &e)])),
+        (Err(e), Ok(adjustment)) => Ok((adjustment, vec![failure("global", &e)])),
+        (Err(e), Err(_)) => Err(e.into()),
     }
-    Ok((adjustment, failures))
 }
 
 fn error_chain(e: &dyn std::error::Error) -> String {
@@ -396,7 +612,7 @@ fn error_chain(e: &dyn std::error::Error) -> String {
 /// A method that failed while another one mapped the grove.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MethodFailure {
-    /// `two-stage`.
+    /// `two-stage` or `global`.
     pub method: String,
     /// The error, with its causes.
     pub error: String,
@@ -412,6 +628,9 @@ fn adjust_and_score(
     settings: &PipelineSettings,
     mut timings: Timings,
 ) -> Result<MapOutcome, PipelineError> {
+    if let Some(dir) = &settings.measurements_dir {
+        write_measurements(&ms, dir)?;
+    }
     if corners.rows != ms.rows || corners.trees_per_row != ms.trees_per_row {
         return Err(PipelineError::Corners(format!(
             "the corners file describes a {} x {} grove but the measurements are {} x {}",
@@ -432,6 +651,22 @@ fn adjust_and_score(
     let global_accuracy = score(&adjustment.global)?;
     let mut removed = ms.fictitious.clone();
     removed.sort();
+    let vf = adjustment
+        .global
+        .as_ref()
+        .or(adjustment.two_stage.as_ref())
+        .map_or(0.0, |r| r.variance_factor);
+    let suspect_corner = if vf > SUSPECT_VARIANCE_FACTOR {
+        suspect_corner(&ms, &corners).or_else(|| {
+            adjustment
+                .global
+                .as_ref()
+                .or(adjustment.two_stage.as_ref())
+                .and_then(|r| suspect_from_flags(&r.map, vf))
+        })
+    } else {
+        None
+    };
     Ok(MapOutcome {
         corners,
         truth,
@@ -443,6 +678,7 @@ fn adjust_and_score(
         two_stage_accuracy,
         global_accuracy,
         removed,
+        suspect_corner,
         timings,
     })
 }
@@ -457,12 +693,13 @@ pub fn map_log(
     if records.is_empty() {
         return Err(MeasureError::NoCorridorScans.into());
     }
-    let (ms, summary, tp, tm) = measure_records(
+    let (ms, summary, tp, tm) = measure_records_skewed(
         records,
         corners.rows,
         corners.trees_per_row,
         perception,
         &settings.measure,
+        rung_offset(corners),
     )?;
     let timings = Timings {
         perception_s: tp,
@@ -516,6 +753,7 @@ pub fn simulate_and_map(
             grove.trees_per_row,
             &psettings,
             &settings.measure,
+            rung_offset(&corners),
         )?,
         error: None,
     };
@@ -565,6 +803,63 @@ pub struct Report {
     pub runs: Vec<RunFigures>,
     /// Over runs: per method, mean and spread of each statistic (cm).
     pub summary: Vec<MethodSummary>,
+    /// Runs that failed (`--runs K` goes on past them; the summary is over the others).
+    #[serde(default)]
+    pub failed_runs: Vec<FailedRun>,
+    /// Per-quantity measurement errors against the truth pooled over the runs (simulated).
+    #[serde(default)]
+    pub pooled_measurement_quality: Option<Vec<QuantityQuality>>,
+}
+
+/// A run of `--runs K` that failed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FailedRun {
+    /// Its seed.
+    pub seed: u64,
+    /// The error, with its causes.
+    pub error: String,
+}
+
+/// The runs of `--runs K`, failed ones set aside.
+#[derive(Debug)]
+pub struct Runs {
+    /// Figures of every successful run, in seed order.
+    pub runs: Vec<RunFigures>,
+    /// Seeds of the successful runs.
+    pub seeds: Vec<u64>,
+    /// The failed runs.
+    pub failed: Vec<FailedRun>,
+    /// The first successful run's outcome (for the map files).
+    pub first: Option<MapOutcome>,
+}
+
+/// Run `map(seed)` for every seed; a failing seed is recorded and the others go on.
+pub fn collect_runs<E: std::error::Error>(
+    seeds: impl IntoIterator<Item = u64>,
+    mut map: impl FnMut(u64) -> Result<MapOutcome, E>,
+) -> Runs {
+    let mut out = Runs {
+        runs: Vec::new(),
+        seeds: Vec::new(),
+        failed: Vec::new(),
+        first: None,
+    };
+    for seed in seeds {
+        match map(seed) {
+            Ok(o) => {
+                out.runs.push(RunFigures::of(&o, Some(seed)));
+                out.seeds.push(seed);
+                if out.first.is_none() {
+                    out.first = Some(o);
+                }
+            }
+            Err(e) => out.failed.push(FailedRun {
+                seed,
+                error: error_chain(&e),
+            }),
+        }
+    }
+    out
 }
 
 /// The paper's figures, centimetres.
@@ -599,12 +894,16 @@ pub struct RunFigures {
     pub misclosure_m: f64,
     /// Variances raised to the grove's floor.
     pub floored_variances: usize,
+    /// Quantities seen in a single scan (`n = 1`, variance from the sensor model).
+    pub single_sample_quantities: usize,
     /// Stage times.
     pub timings: Timings,
     /// Per-quantity errors of the measurement set against the truth (simulated runs).
     pub measurement_quality: Option<Vec<QuantityQuality>>,
     /// Methods that failed while another one mapped the grove.
     pub failures: Vec<MethodFailure>,
+    /// A corner that disagrees with the other three (see [`MapOutcome::suspect_corner`]).
+    pub suspect_corner: Option<SuspectCorner>,
 }
 
 /// Mean and spread of a statistic over runs.
@@ -667,18 +966,33 @@ impl RunFigures {
             measurement: o.measure_summary.clone(),
             misclosure_m: o.adjustment.misclosure_m,
             floored_variances: o.adjustment.validation.floored,
+            single_sample_quantities: o.adjustment.validation.single_sample,
             timings: o.timings,
             measurement_quality: o
                 .truth
                 .as_ref()
                 .and_then(|g| measurement_quality(&o.measurements, g).ok()),
             failures: o.failures.clone(),
+            suspect_corner: o.suspect_corner.clone(),
         }
     }
 }
 
 /// Summaries over runs.
 pub fn summarize(runs: &[RunFigures]) -> Vec<MethodSummary> {
+    summarize_methods(runs)
+}
+
+/// [`super::pool_quality`] over the runs' measurement-quality tables.
+pub fn pooled_quality(runs: &[RunFigures]) -> Option<Vec<QuantityQuality>> {
+    let tables: Vec<&[QuantityQuality]> = runs
+        .iter()
+        .filter_map(|r| r.measurement_quality.as_deref())
+        .collect();
+    super::pool_quality(&tables)
+}
+
+fn summarize_methods(runs: &[RunFigures]) -> Vec<MethodSummary> {
     let mut out = Vec::new();
     for name in ["two-stage", "global"] {
         let ms: Vec<&MethodFigures> = runs
@@ -745,20 +1059,43 @@ pub fn write_outputs(
     }
     crate::io::write_csv(&path("map.csv"), map, o.corners.frame.as_ref())?;
     written.push("map.csv".into());
-    let ms_json = serde_json::to_string(&o.measurements)
-        .map_err(|e| write_err(&path("measurements.json"), e))?;
-    std::fs::write(path("measurements.json"), ms_json)
-        .map_err(|e| write_err(&path("measurements.json"), e))?;
+    write_measurements(&o.measurements, dir)?;
     written.push("measurements.json".into());
     let method = if o.adjustment.global.is_some() {
         "global"
     } else {
         "two-stage"
     };
+    // Exaggeration from the data (the 95th-percentile error or 95 % ellipse at a fifth of the
+    // tree spacing), spacing from the map's own rows.
+    let mut lengths: Vec<f64> = map
+        .trees
+        .iter()
+        .filter_map(|m| m.cov.and_then(crate::io::ellipse))
+        .map(|e| 2.448 * e.semi_major_m)
+        .collect();
+    if let Some(g) = &o.truth {
+        lengths.extend(map.trees.iter().filter(|m| !m.fictitious).filter_map(|m| {
+            g.tree(m.id)
+                .map(|t| (m.pos[0] - t.pos[0]).hypot(m.pos[1] - t.pos[1]))
+        }));
+    }
+    let t = map.trees_per_row.max(1);
+    let mut steps: Vec<f64> = map
+        .trees
+        .windows(2)
+        .enumerate()
+        .filter(|(i, _)| (i + 1) % t != 0)
+        .map(|(_, w)| (w[1].pos[0] - w[0].pos[0]).hypot(w[1].pos[1] - w[0].pos[1]))
+        .filter(|d| d.is_finite())
+        .collect();
+    steps.sort_by(f64::total_cmp);
+    let spacing = steps.get(steps.len() / 2).copied().unwrap_or(1.0);
+    let exaggeration = super::map_exaggeration(&lengths, spacing);
     let scene = super::map_scene(
         o.truth.as_ref(),
         map,
-        50.0,
+        exaggeration,
         &format!("{title}: {method} adjustment"),
     );
     scene.write_svg(&path("map.svg"))?;
@@ -771,7 +1108,12 @@ pub fn write_outputs(
     };
     if let Some(acc) = acc {
         let errs: Vec<f64> = acc.trees.iter().map(|t| t.error_m).collect();
-        let h = super::histogram_scene(&errs, 0.5, &format!("{title}: {method} position errors"));
+        let bin_cm = super::histogram_bin_cm(&errs);
+        let h = super::histogram_scene(
+            &errs,
+            bin_cm,
+            &format!("{title}: {method} position errors ({bin_cm} cm bins)"),
+        );
         h.write_svg(&path("errors.svg"))?;
         h.write_png(&path("errors.png"))?;
         written.extend(["errors.svg".to_string(), "errors.png".to_string()]);
@@ -779,9 +1121,161 @@ pub fn write_outputs(
     Ok(written)
 }
 
+/// Write `measurements.json` (the measurement set) into `dir`.
+pub fn write_measurements(ms: &MeasurementSet, dir: &Path) -> Result<(), PipelineError> {
+    std::fs::create_dir_all(dir).map_err(|e| write_err(dir, e))?;
+    let p = dir.join("measurements.json");
+    let text = serde_json::to_string(ms).map_err(|e| write_err(&p, e))?;
+    std::fs::write(&p, text).map_err(|e| write_err(&p, e))
+}
+
 /// Write `report.json`.
 pub fn write_report(report: &Report, dir: &Path) -> Result<(), PipelineError> {
     let p = dir.join("report.json");
     let text = serde_json::to_string_pretty(report).map_err(|e| write_err(&p, e))?;
     std::fs::write(&p, text).map_err(|e| write_err(&p, e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::grove::synth::{exact_measurements, regular_grove};
+
+    fn setup() -> (MeasurementSet, Corners) {
+        let g = regular_grove(3, 5, 6.0, 4.0);
+        let ms = exact_measurements(&g, 1e-6, 1e-8, 20).unwrap();
+        let corners = Corners {
+            rows: 3,
+            trees_per_row: 5,
+            trees: g.corners().unwrap(),
+            frame: None,
+        };
+        (ms, corners)
+    }
+
+    #[test]
+    fn a_failed_seed_is_recorded_and_the_others_go_on() {
+        let mut spec = crate::sim::GrovePreset::PaperRegular.spec();
+        spec.rows = 3;
+        spec.trees_per_row = 5;
+        let mut settings = PipelineSettings::default();
+        settings.adjust.covariances = false;
+        let runs = collect_runs([1, 2, 3], |seed| {
+            if seed == 2 {
+                return Err(PipelineError::Corners("test failure".into()));
+            }
+            let grove = crate::sim::generate_grove(&spec, seed)?;
+            simulate_and_map(&grove, &SimSettings::default(), seed, None, &settings)
+        });
+        assert_eq!(runs.seeds, vec![1, 3]);
+        assert_eq!(runs.runs.len(), 2);
+        assert_eq!(runs.failed.len(), 1);
+        assert_eq!(runs.failed[0].seed, 2);
+        assert!(runs.failed[0].error.contains("test failure"));
+        assert_eq!(
+            runs.first
+                .as_ref()
+                .and_then(|o| o.sim_report.as_ref())
+                .map(|_| ()),
+            Some(())
+        );
+        let summary = summarize(&runs.runs);
+        assert!(summary.iter().all(|m| m.variance_factor.mean.is_finite()));
+    }
+
+    #[test]
+    fn measurements_are_written_even_when_the_corner_check_fails() {
+        let mut spec = crate::sim::GrovePreset::PaperRegular.spec();
+        spec.rows = 3;
+        spec.trees_per_row = 5;
+        let grove = crate::sim::generate_grove(&spec, 1).unwrap();
+        let dir = std::env::temp_dir().join(format!("olivar-ms-early-{}", std::process::id()));
+        let settings = PipelineSettings {
+            measurements_dir: Some(dir.clone()),
+            ..PipelineSettings::default()
+        };
+        // Corners 40 m off: measurement succeeds, the corner check fails.
+        let run = sim::simulate(&grove, &SimSettings::default(), 1).unwrap();
+        let mut c = grove.corners().unwrap();
+        c.last_row_end[1] += 40.0;
+        let corners = Corners {
+            rows: 3,
+            trees_per_row: 5,
+            trees: c,
+            frame: None,
+        };
+        let (row, tree, radius) = sim::nominal_layout(&grove);
+        let perception = PerceptionSettings::for_layout(row, tree, radius);
+        let e = map_log(&run.records, &corners, &perception, &settings).unwrap_err();
+        assert!(matches!(e, PipelineError::Corners(_)), "{e}");
+        let text = std::fs::read_to_string(dir.join("measurements.json")).unwrap();
+        let ms = MeasurementSet::from_json(&text).unwrap();
+        assert_eq!((ms.rows, ms.trees_per_row), (3, 5));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn a_corner_surveyed_3_m_off_is_named_after_the_adjustment() {
+        let mut spec = crate::sim::GrovePreset::PaperRegular.spec();
+        spec.rows = 4;
+        spec.trees_per_row = 16;
+        let grove = crate::sim::generate_grove(&spec, 2).unwrap();
+        let run = sim::simulate(&grove, &SimSettings::default(), 2).unwrap();
+        let (row, tree, radius) = sim::nominal_layout(&grove);
+        let perception = PerceptionSettings::for_layout(row, tree, radius);
+        let mut settings = PipelineSettings::default();
+        settings.adjust.covariances = false;
+        let mut c = grove.corners().unwrap();
+        let corners = |c| Corners {
+            rows: 4,
+            trees_per_row: 16,
+            trees: c,
+            frame: None,
+        };
+        let o = map_log(&run.records, &corners(c), &perception, &settings).unwrap();
+        assert_eq!(o.suspect_corner, None);
+        // 3 m along row 0 (60 m): within the gross line check's 1 m + 5 %.
+        c.first_row_end[1] += 3.0;
+        let o = map_log(&run.records, &corners(c), &perception, &settings).unwrap();
+        let vf = o.best().unwrap().variance_factor;
+        assert!(vf > SUSPECT_VARIANCE_FACTOR, "{vf}");
+        let s = o.suspect_corner.unwrap();
+        assert_eq!(s.corner, "first_row_end", "{s}");
+    }
+
+    #[test]
+    fn either_method_failing_leaves_the_other_map() {
+        let (ms, corners) = setup();
+        let settings = AdjustSettings {
+            method: Method::Both,
+            covariances: false,
+            ..AdjustSettings::default()
+        };
+        for broken in [Method::Global, Method::TwoStage] {
+            let adjust = |ms: &MeasurementSet, c: &CornerTrees, s: &AdjustSettings| {
+                if s.method == broken {
+                    Err(grove::Error::NotConverged {
+                        stage: "test".into(),
+                        status: "MaxIterations".into(),
+                    })
+                } else {
+                    grove::adjust(ms, c, s)
+                }
+            };
+            let (a, failures) = adjust_methods_with(&ms, &corners, &settings, &adjust).unwrap();
+            assert_eq!(failures.len(), 1);
+            let (name, kept) = match broken {
+                Method::Global => ("global", a.two_stage.is_some() && a.global.is_none()),
+                _ => ("two-stage", a.global.is_some() && a.two_stage.is_none()),
+            };
+            assert_eq!(failures[0].method, name);
+            assert!(failures[0].error.contains("did not converge"));
+            assert!(kept, "{name} failed: the other map must stand");
+        }
+        // Both failing is an error.
+        let fail = |_: &MeasurementSet, _: &CornerTrees, _: &AdjustSettings| {
+            Err(grove::Error::NonFiniteKnown)
+        };
+        assert!(adjust_methods_with(&ms, &corners, &settings, &fail).is_err());
+    }
 }

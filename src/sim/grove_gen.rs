@@ -8,7 +8,8 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
-/// Named grove layouts (`design.md` section 6, `notes/domain.md` section 2.2).
+/// Named grove layouts: the paper's two experiences and common olive and vine plantings
+/// (spacings and trunk sizes as listed in the README's simulator section).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum GrovePreset {
     /// The paper's first experience: 10 rows x 30 trees, regular 6 m x 4 m grid.
@@ -178,6 +179,17 @@ impl GroveSpec {
                 ),
             ));
         }
+        if crate::grove::grove_size(self.rows, self.trees_per_row).is_none() {
+            return Err(bad(
+                "rows",
+                format!(
+                    "{} rows x {} trees per row exceeds the maximum of {} trees",
+                    self.rows,
+                    self.trees_per_row,
+                    crate::grove::MAX_TREES
+                ),
+            ));
+        }
         let finite_pos = |v: f64| v.is_finite() && v > 0.0;
         if !finite_pos(self.trunk_radius_m) {
             return Err(bad(
@@ -294,6 +306,17 @@ pub fn validate_grove(grove: &Grove) -> Result<(), Error> {
             format!(
                 "{} x {}: a grove needs at least 2 rows of 2 trees",
                 grove.rows, grove.trees_per_row
+            ),
+        ));
+    }
+    if crate::grove::grove_size(grove.rows, grove.trees_per_row).is_none() {
+        return Err(bad(
+            "rows",
+            format!(
+                "{} x {} exceeds the maximum of {} trees",
+                grove.rows,
+                grove.trees_per_row,
+                crate::grove::MAX_TREES
             ),
         ));
     }

@@ -159,22 +159,125 @@ fn a_corridor_never_traversed_is_named() {
 
 #[test]
 fn a_truncated_walk_names_the_cell_never_seen() {
-    let g = rows(2, 6);
+    // A 44 m corridor; the robot stops after 3 m and its log ends, so the trees beyond its
+    // 20 m view (and the exit end) are never seen.
+    let g = rows(2, 12);
     let mut v = views(&g, 0);
-    // The robot stops half way and its log ends: the far cells are never seen together
-    // with the near ones, and the exit end is wrongly anchored or missing.
     v.truncate(30);
     let r = measure_log(
         2,
-        6,
+        12,
         &MeasureSettings::default(),
         v.iter().map(|(p, v)| (*p, v.as_ref())),
     );
-    // Either a cell quantity is reported missing or the set is complete; never a panic.
-    if let Err(e) = r {
+    // The far cells' quantities were never seen, and measurement must say so.
+    let e = r.unwrap_err();
+    assert!(
+        matches!(e, MeasureError::NotObserved { corridor: 0, .. }),
+        "{e}"
+    );
+    assert!(e.to_string().starts_with("corridor 0, cell "), "{e}");
+}
+
+#[test]
+fn huge_groves_are_refused_up_front() {
+    let c = |rows, trees_per_row| CornersFile {
+        crs: Crs::Local,
+        rows,
+        trees_per_row,
+        first_row_start: [0.0, 0.0],
+        first_row_end: [0.0, 36.0],
+        last_row_start: [54.0, 0.0],
+        last_row_end: [54.0, 36.0],
+    };
+    // rows x trees past the maximum, and a product that overflows usize.
+    for (r, t) in [(1_000_000_000_000, 30), (4, 4_611_686_018_427_387_904)] {
+        let e = c(r, t).resolve().unwrap_err().to_string();
+        assert!(e.contains("exceeds the maximum of 10000000 trees"), "{e}");
+        let e = olivar::perception::Measurer::new(r, t, MeasureSettings::default())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("exceeds the maximum"), "{e}");
+        let mut spec = olivar::sim::GrovePreset::PaperRegular.spec();
+        spec.rows = r;
+        spec.trees_per_row = t;
+        let e = olivar::sim::generate_grove(&spec, 1)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("exceeds the maximum"), "{e}");
+    }
+    // Within the maximum but not a fit for the corners: 100 000 trees along a 36 m row.
+    let e = c(10, 100_000).resolve().unwrap_err().to_string();
+    assert!(
+        e.contains("trees_per_row = 100000 does not fit the corners"),
+        "{e}"
+    );
+    let e = c(1000, 10).resolve().unwrap_err().to_string();
+    assert!(e.contains("rows = 1000 does not fit the corners"), "{e}");
+    c(10, 10).resolve().unwrap();
+}
+
+#[test]
+fn a_corner_moved_3_m_is_named() {
+    let ms = exact_set(4, 6);
+    let good = [[0.0, 0.0], [0.0, 20.0], [18.0, 0.0], [18.0, 20.0]];
+    assert_eq!(
+        olivar::report::suspect_corner(&ms, &corners(good, 4, 6)),
+        None
+    );
+    // 3 m along its row and 3 m across the rows: both name the corner.
+    for moved in [[18.0, 23.0], [21.0, 20.0]] {
+        let bad = [good[0], good[1], good[2], moved];
+        let s = olivar::report::suspect_corner(&ms, &corners(bad, 4, 6)).unwrap();
         assert!(
-            matches!(e, MeasureError::NotObserved { corridor: 0, .. }),
-            "{e}"
+            s.to_string().contains("corner `last_row_end` is 3.0"),
+            "{s}"
         );
     }
+    // A corner 5 m off across the rows also fails the gross line check, which names it.
+    let bad = [good[0], good[1], good[2], [23.0, 20.0]];
+    let e = check_corners(&ms, &corners(bad, 4, 6), 0.05)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("tree line 5") && e.contains("corner `last_row_end`"),
+        "{e}"
+    );
+    let bad = [good[0], [2.0, 22.0], good[2], good[3]];
+    let s = olivar::report::suspect_corner(&ms, &corners(bad, 4, 6)).unwrap();
+    assert_eq!(s.corner, "first_row_end");
+}
+
+#[test]
+fn swapped_or_mirrored_corners_are_named() {
+    let f = |c: [[f64; 2]; 4]| CornersFile {
+        crs: Crs::Local,
+        rows: 4,
+        trees_per_row: 6,
+        first_row_start: c[0],
+        first_row_end: c[1],
+        last_row_start: c[2],
+        last_row_end: c[3],
+    };
+    let good = [[0.0, 0.0], [0.0, 20.0], [18.0, 0.0], [18.0, 20.0]];
+    f(good).resolve().unwrap();
+    let e = f([good[1], good[0], good[2], good[3]])
+        .resolve()
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("`first_row_start` and `first_row_end` appear swapped"),
+        "{e}"
+    );
+    let e = f([good[0], good[1], good[3], good[2]])
+        .resolve()
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("`last_row_start` and `last_row_end`"), "{e}");
+    // Rows numbered from the other side: a mirror image of the grid.
+    let e = f([good[2], good[3], good[0], good[1]])
+        .resolve()
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("mirrored"), "{e}");
 }

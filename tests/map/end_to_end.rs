@@ -47,11 +47,13 @@ fn missing_tree_is_removed_from_the_map_and_reported() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
-/// The paper's Section 6.1 and 6.2 figures, over three seeds: the paper's thresholds, for the
-/// whole-grove (global) method, which must also be at least as good as the paper's two-stage
-/// one. Per-tree covariances are skipped (they do not change the map) to keep the test fast.
+/// The paper's Section 6.1 and 6.2 figures, over three seeds: the paper's thresholds for both
+/// the paper's two-stage method and the whole-grove (global) one, and the global map at least
+/// as good as the two-stage one (means and maxima). Per-tree covariances are skipped (they do
+/// not change the map) to keep the test fast.
 #[test]
 fn paper_experiences_are_at_least_as_accurate_as_the_paper() {
+    let mut figures = Vec::new();
     for seed in 1..=3 {
         let grove = generate_grove(&GrovePreset::PaperRegular.spec(), seed).unwrap();
         let o = simulate_and_map(
@@ -64,44 +66,58 @@ fn paper_experiences_are_at_least_as_accurate_as_the_paper() {
         .unwrap();
         let g = o.global_accuracy.as_ref().unwrap();
         let t = o.two_stage_accuracy.as_ref().unwrap();
-        assert!(
-            g.all.mean_m < 0.0430 && g.all.max_m < 0.1167,
-            "seed {seed}: {:?}",
-            g.all
-        );
-        assert!(
-            g.all.mean_m <= t.all.mean_m,
-            "seed {seed}: global {:?} two-stage {:?}",
-            g.all,
-            t.all
-        );
-        assert!(
-            g.extremal.mean_m <= 0.0130 && g.extremal.max_m <= 0.0261,
-            "seed {seed}: {:?}",
-            g.extremal
-        );
-        assert!(
-            g.extremal.mean_m <= t.extremal.mean_m,
-            "seed {seed}: global {:?} two-stage {:?}",
-            g.extremal,
-            t.extremal
-        );
+        figures.push(format!(
+            "regular seed {seed}: two-stage {:?} / {:?}, global {:?} / {:?}",
+            t.all, t.extremal, g.all, g.extremal
+        ));
+        for (name, a) in [("two-stage", t), ("global", g)] {
+            assert!(
+                a.all.mean_m < 0.0430 && a.all.max_m < 0.1167,
+                "seed {seed} {name}: {:?}",
+                a.all
+            );
+            assert!(
+                a.extremal.mean_m <= 0.0130 && a.extremal.max_m <= 0.0261,
+                "seed {seed} {name}: {:?}",
+                a.extremal
+            );
+        }
+        for (what, gs, ts) in [("all", g.all, t.all), ("extremal", g.extremal, t.extremal)] {
+            assert!(
+                gs.mean_m <= ts.mean_m && gs.max_m <= ts.max_m,
+                "seed {seed} {what}: global {gs:?} two-stage {ts:?}"
+            );
+        }
         let grove = generate_grove(&GrovePreset::PaperIrregular.spec(), seed).unwrap();
         let o = simulate_and_map(
             &grove,
             &SimSettings::default(),
             seed,
             None,
-            &fast(Method::Global),
+            &fast(Method::Both),
         )
         .unwrap();
         let g = o.global_accuracy.as_ref().unwrap();
+        let t = o.two_stage_accuracy.as_ref().unwrap();
+        figures.push(format!(
+            "irregular seed {seed}: two-stage {:?}, global {:?}",
+            t.all, g.all
+        ));
+        for (name, a) in [("two-stage", t), ("global", g)] {
+            assert!(
+                a.all.mean_m < 0.1376 && a.all.max_m < 0.3302,
+                "irregular seed {seed} {name}: {:?}",
+                a.all
+            );
+        }
         assert!(
-            g.all.mean_m < 0.1376 && g.all.max_m < 0.3302,
-            "irregular seed {seed}: {:?}",
-            g.all
+            g.all.mean_m <= t.all.mean_m && g.all.max_m <= t.all.max_m,
+            "irregular seed {seed}: global {:?} two-stage {:?}",
+            g.all,
+            t.all
         );
     }
+    eprintln!("{}", figures.join("\n"));
 }
 
 /// Irregular grove, seed 5: one tree's track breaks in two during the first corridor (the
@@ -119,4 +135,91 @@ fn a_broken_track_is_one_tree() {
     .unwrap();
     let g = o.global_accuracy.as_ref().unwrap();
     assert!(g.all.mean_m < 0.1376 && g.all.max_m < 0.3302, "{:?}", g.all);
+}
+
+/// Map a 4 x 10 paper-regular grove with the given sites empty by both methods; every empty
+/// site must come out fictitious and removed, and the kept trees as accurate as the paper's.
+fn map_with_missing(missing: &[TreeId], seed: u64) {
+    let mut spec = GrovePreset::PaperRegular.spec();
+    spec.rows = 4;
+    spec.trees_per_row = 10;
+    spec.missing = missing.to_vec();
+    let grove = generate_grove(&spec, seed).unwrap();
+    let o = simulate_and_map(
+        &grove,
+        &SimSettings::default(),
+        seed,
+        None,
+        &fast(Method::Both),
+    )
+    .unwrap_or_else(|e| {
+        let cause = std::error::Error::source(&e).map(|s| s.to_string());
+        panic!("missing {missing:?}: {e}: {cause:?}")
+    });
+    let mut want = missing.to_vec();
+    want.sort();
+    assert_eq!(o.removed, want);
+    for acc in [&o.two_stage_accuracy, &o.global_accuracy] {
+        let acc = acc.as_ref().unwrap();
+        // The four corners are fixed and left out, like the missing sites.
+        assert_eq!(acc.trees.len(), 40 - 4 - missing.len());
+        assert!(acc.trees.iter().all(|t| !missing.contains(&t.id)));
+        assert!(acc.all.max_m < 0.1167, "missing {missing:?}: {:?}", acc.all);
+    }
+}
+
+#[test]
+fn missing_tree_at_a_row_end_is_fictitious() {
+    map_with_missing(&[TreeId { row: 2, pos: 9 }], 3);
+    map_with_missing(&[TreeId { row: 1, pos: 0 }], 4);
+}
+
+#[test]
+fn neighbouring_missing_trees_are_fictitious() {
+    map_with_missing(&[TreeId { row: 1, pos: 4 }, TreeId { row: 1, pos: 5 }], 3);
+    map_with_missing(&[TreeId { row: 2, pos: 8 }, TreeId { row: 2, pos: 9 }], 5);
+}
+
+/// The presets with missing trees, shrunk to release-cheap sizes with 5 % of the non-corner
+/// trees missing: every map succeeds, with exactly the missing sites removed.
+#[test]
+fn presets_with_missing_trees_are_mapped() {
+    let cases = [
+        (GrovePreset::TraditionalOlive, 6, 10),
+        (GrovePreset::IntensiveOlive, 5, 16),
+        (GrovePreset::SuperIntensive, 4, 30),
+        (GrovePreset::Vineyard, 4, 30),
+    ];
+    for (preset, rows, trees) in cases {
+        for seed in 1..=3 {
+            let mut spec = preset.spec();
+            spec.rows = rows;
+            spec.trees_per_row = trees;
+            spec.missing_fraction = 0.05;
+            let grove = generate_grove(&spec, seed).unwrap();
+            let mut want: Vec<TreeId> = grove
+                .trees
+                .iter()
+                .filter(|t| t.missing)
+                .map(|t| t.id)
+                .collect();
+            want.sort();
+            let o = simulate_and_map(
+                &grove,
+                &SimSettings::default(),
+                seed,
+                None,
+                &fast(Method::Both),
+            )
+            .unwrap_or_else(|e| {
+                let cause = std::error::Error::source(&e).map(|s| s.to_string());
+                panic!(
+                    "{} seed {seed}, missing {want:?}: {e}: {cause:?}",
+                    preset.name()
+                )
+            });
+            assert_eq!(o.removed, want, "{} seed {seed}", preset.name());
+            assert!(o.global_accuracy.is_some() && o.two_stage_accuracy.is_some());
+        }
+    }
 }
