@@ -1039,8 +1039,8 @@ fn write_err(path: &Path, e: impl std::fmt::Display) -> PipelineError {
 }
 
 /// Write the map files of one outcome into `dir`: `map.geojson` (when the frame is
-/// geographic), `map.csv`, `map.svg`/`map.png`, `errors.svg`/`errors.png` (with a truth), and
-/// `measurements.json`. Returns the paths written.
+/// geographic), `map.csv`, `map.svg`/`map.png`, `errors.svg`/`errors.png` (with a truth),
+/// `measurements.json` and `corners_local.json`. Returns the paths written.
 pub fn write_outputs(
     o: &MapOutcome,
     dir: &Path,
@@ -1061,6 +1061,8 @@ pub fn write_outputs(
     written.push("map.csv".into());
     write_measurements(&o.measurements, dir)?;
     written.push("measurements.json".into());
+    write_local_corners(&o.corners.trees, dir)?;
+    written.push("corners_local.json".into());
     let method = if o.adjustment.global.is_some() {
         "global"
     } else {
@@ -1126,6 +1128,15 @@ pub fn write_measurements(ms: &MeasurementSet, dir: &Path) -> Result<(), Pipelin
     std::fs::create_dir_all(dir).map_err(|e| write_err(dir, e))?;
     let p = dir.join("measurements.json");
     let text = serde_json::to_string(ms).map_err(|e| write_err(&p, e))?;
+    std::fs::write(&p, text).map_err(|e| write_err(&p, e))
+}
+
+/// Write `corners_local.json`: the corner trees in the local metric frame of
+/// `measurements.json`, so that `olivar adjust --measurements measurements.json --corners
+/// corners_local.json` adjusts the same set again.
+pub fn write_local_corners(c: &CornerTrees, dir: &Path) -> Result<(), PipelineError> {
+    let p = dir.join("corners_local.json");
+    let text = serde_json::to_string_pretty(c).map_err(|e| write_err(&p, e))?;
     std::fs::write(&p, text).map_err(|e| write_err(&p, e))
 }
 

@@ -82,6 +82,7 @@ fn simulated_log_is_mapped_from_the_cli_with_wgs84_corners() {
         "map.csv",
         "report.json",
         "measurements.json",
+        "corners_local.json",
         "map.svg",
         "map.png",
     ] {
@@ -89,6 +90,19 @@ fn simulated_log_is_mapped_from_the_cli_with_wgs84_corners() {
     }
     // No truth for a recorded log: no error histogram.
     assert!(!out.join("errors.svg").exists());
+    // The measurement set and the local corners adjust again with `olivar adjust`.
+    let again = out.join("again");
+    let a = Command::new(env!("CARGO_BIN_EXE_olivar"))
+        .args(["adjust", "--measurements"])
+        .arg(out.join("measurements.json"))
+        .arg("--corners")
+        .arg(out.join("corners_local.json"))
+        .arg("--out-dir")
+        .arg(&again)
+        .output()
+        .unwrap();
+    ok(&a);
+    assert!(again.join("map_global.csv").is_file());
 
     // GeoJSON: a FeatureCollection of 32 points near the corners.
     let text = std::fs::read_to_string(out.join("map.geojson")).unwrap();
