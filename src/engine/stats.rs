@@ -9,7 +9,7 @@
 
 use statrs::distribution::{ChiSquared, ContinuousCDF};
 
-use super::kkt::{Role, Structure};
+use super::kkt::{Form, Role, Structure};
 use super::linalg::{Ordering, SymSystem};
 use super::solution::Linearization;
 use super::{Error, Settings, Statistics};
@@ -262,7 +262,15 @@ pub(crate) fn statistics(
     };
     let mut redundancy = vec![None; num_vars];
     let mut w = vec![None; num_vars];
-    let cofactors = lin.kkt()?.correction_cofactors(s, &lin.jac);
+    // The normal form's selected inversion, when the kept system is (or will be built in) the
+    // normal form; a failure there leaves the per-measurement path below.
+    let cofactors = if lin.gn_form.0 == Form::Normal || lin.kkt.get().is_some() {
+        lin.kkt()
+            .ok()
+            .and_then(|k| k.correction_cofactors(s, &lin.jac))
+    } else {
+        None
+    };
     if let Some(qvv) = cofactors {
         for (im, &vid) in s.measured.iter().enumerate() {
             let v = s.var[im];
