@@ -324,25 +324,7 @@ impl Groups {
             }
             cholesky(q, n).map_err(|k| self.dependent_row(g, k))?;
             let y = &mut y[..n * nc];
-            y.fill(0.0);
-            for &(lr, lc, ji) in &self.fent[self.eptr[g]..self.eptr[g + 1]] {
-                y[lr as usize * nc + lc as usize] += jac[ji as usize];
-            }
-            // Y = L^{-1} J_f,g, row by row.
-            for r in 0..n {
-                for k in 0..r {
-                    let lrk = q[r * n + k];
-                    if lrk != 0.0 {
-                        for c in 0..nc {
-                            y[r * nc + c] -= lrk * y[k * nc + c];
-                        }
-                    }
-                }
-                let d = q[r * n + r];
-                for c in 0..nc {
-                    y[r * nc + c] /= d;
-                }
-            }
+            self.lower_solve_free(g, q, jac, y);
             for a in 0..nc {
                 for b in a..nc {
                     let mut acc = 0.0;
@@ -355,6 +337,18 @@ impl Groups {
             }
         }
         Ok(())
+    }
+
+    /// `Y = L_g^{-1} J_f,g` into `y` (`n x nc`, row-major) for group `g`, with `l` the group's
+    /// Cholesky factor `L_g`.
+    fn lower_solve_free(&self, g: usize, l: &[f64], jac: &[f64], y: &mut [f64]) {
+        let n = self.ptr[g + 1] - self.ptr[g];
+        let nc = self.fptr[g + 1] - self.fptr[g];
+        y.fill(0.0);
+        for &(lr, lc, ji) in &self.fent[self.eptr[g]..self.eptr[g + 1]] {
+            y[lr as usize * nc + lc as usize] += jac[ji as usize];
+        }
+        lower_solve(l, n, nc, y);
     }
 
     /// The error for row `k` of group `g` dependent on the group's earlier rows in its
@@ -389,23 +383,8 @@ impl Groups {
             let n = self.ptr[g + 1] - self.ptr[g];
             let nc = self.fptr[g + 1] - self.fptr[g];
             let l = &factors[self.qptr[g]..self.qptr[g + 1]];
-            // Y = L^{-1} J_f,g.
             let y = &mut y[..n * nc];
-            y.fill(0.0);
-            for &(lr, lc, ji) in &self.fent[self.eptr[g]..self.eptr[g + 1]] {
-                y[lr as usize * nc + lc as usize] += jac[ji as usize];
-            }
-            for r in 0..n {
-                for k in 0..r {
-                    let lrk = l[r * n + k];
-                    for c in 0..nc {
-                        y[r * nc + c] -= lrk * y[k * nc + c];
-                    }
-                }
-                for c in 0..nc {
-                    y[r * nc + c] /= l[r * n + r];
-                }
-            }
+            self.lower_solve_free(g, l, jac, y);
             // The group's block of S^{-1}, symmetric.
             let si = &mut si[..nc * nc];
             for a in 0..nc {
@@ -422,12 +401,7 @@ impl Groups {
                 for &(row, ja) in &s.mt[s.mt_ptr[im]..s.mt_ptr[im + 1]] {
                     w[self.local[row as usize] as usize] += s.var[im] * jac[ja as usize];
                 }
-                for r in 0..n {
-                    for k in 0..r {
-                        w[r] -= l[r * n + k] * w[k];
-                    }
-                    w[r] /= l[r * n + r];
-                }
+                lower_solve(l, n, 1, w);
                 let t = &mut t[..nc];
                 for (c, tc) in t.iter_mut().enumerate() {
                     *tc = (0..n).map(|r| y[r * nc + c] * w[r]).sum();
@@ -486,6 +460,25 @@ impl Groups {
             for (i, &r) in rows.iter().enumerate() {
                 lambda[r as usize] = t[i];
             }
+        }
+    }
+}
+
+/// Forward substitution `Y <- L^{-1} Y` in place, `L` the lower triangle of the row-major
+/// `n x n` matrix `l`, `Y` row-major `n x m`.
+fn lower_solve(l: &[f64], n: usize, m: usize, y: &mut [f64]) {
+    for r in 0..n {
+        for k in 0..r {
+            let lrk = l[r * n + k];
+            if lrk != 0.0 {
+                for c in 0..m {
+                    y[r * m + c] -= lrk * y[k * m + c];
+                }
+            }
+        }
+        let d = l[r * n + r];
+        for c in 0..m {
+            y[r * m + c] /= d;
         }
     }
 }

@@ -390,9 +390,9 @@ pub(crate) const MEASUREMENT_REACH: (usize, usize) = (1, 2);
 pub(crate) fn grid_dissection(rows: usize, trees: usize, reach: (usize, usize)) -> Vec<usize> {
     let mut order = Vec::with_capacity(rows * trees);
     // (row range, position range, whether it is a separator, ordered as it stands).
+    let (wr, wt) = (reach.0.max(1), reach.1.max(1));
     let mut stack = vec![(0..rows, 0..trees, false)];
     while let Some((r, t, separator)) = stack.pop() {
-        let (wr, wt) = (reach.0.max(1), reach.1.max(1));
         // The smaller separator: a line across the rows has t.len() sites per grid line.
         let rows_split = t.len() * wr <= r.len() * wt;
         let (len, w) = if rows_split {

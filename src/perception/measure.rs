@@ -568,7 +568,7 @@ fn apply(pose: (f64, Point), v: Point) -> Point {
 }
 
 /// Rigid motion (heading, translation) with `R a_i + t ~ b_i` in least squares.
-fn procrustes(pairs: &[(Point, Point)]) -> Option<(f64, Point)> {
+pub(crate) fn procrustes(pairs: &[(Point, Point)]) -> Option<(f64, Point)> {
     if pairs.len() < 2 {
         return None;
     }

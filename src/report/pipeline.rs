@@ -496,12 +496,10 @@ pub fn suspect_corner(ms: &MeasurementSet, corners: &Corners) -> Option<SuspectC
     let mut margin = f64::NEG_INFINITY;
     for (k, name) in NAMES.iter().enumerate() {
         let others: Vec<usize> = (0..4).filter(|&i| i != k).collect();
-        let (th, tr) = rigid_fit(
-            &others
-                .iter()
-                .map(|&i| (reckoned[i], surveyed[i]))
-                .collect::<Vec<_>>(),
-        );
+        let pairs: Vec<_> = others.iter().map(|&i| (reckoned[i], surveyed[i])).collect();
+        let Some((th, tr)) = crate::perception::procrustes(&pairs) else {
+            continue;
+        };
         let place = |p: [f64; 2]| {
             let (s, co) = th.sin_cos();
             [co * p[0] - s * p[1] + tr[0], s * p[0] + co * p[1] + tr[1]]
@@ -525,31 +523,6 @@ pub fn suspect_corner(ms: &MeasurementSet, corners: &Corners) -> Option<SuspectC
         }
     }
     worst
-}
-
-/// Rigid motion (rotation, translation) with `R a + t ~ b` in least squares.
-fn rigid_fit(pairs: &[([f64; 2], [f64; 2])]) -> (f64, [f64; 2]) {
-    let k = pairs.len().max(1) as f64;
-    let (mut ca, mut cb) = ([0.0; 2], [0.0; 2]);
-    for (a, b) in pairs {
-        ca = [ca[0] + a[0] / k, ca[1] + a[1] / k];
-        cb = [cb[0] + b[0] / k, cb[1] + b[1] / k];
-    }
-    let (mut sd, mut sc) = (0.0, 0.0);
-    for (a, b) in pairs {
-        let (u, v) = ([a[0] - ca[0], a[1] - ca[1]], [b[0] - cb[0], b[1] - cb[1]]);
-        sd += u[0] * v[0] + u[1] * v[1];
-        sc += u[0] * v[1] - u[1] * v[0];
-    }
-    let th = sc.atan2(sd);
-    let (s, c) = th.sin_cos();
-    (
-        th,
-        [
-            cb[0] - (c * ca[0] - s * ca[1]),
-            cb[1] - (s * ca[0] + c * ca[1]),
-        ],
-    )
 }
 
 /// Run the requested methods. With both, either method's failure (a two-stage corridor that

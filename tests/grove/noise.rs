@@ -6,6 +6,14 @@
 use olivar::grove::synth::{NoiseModel, dead_reckoning, jittered_grove, noisy_measurements};
 use olivar::grove::{AdjustSettings, Grove, Method, Point, TreeId, adjust};
 
+fn flagged_trees(map: &olivar::grove::TreeMap) -> Vec<TreeId> {
+    map.trees
+        .iter()
+        .filter(|t| t.flagged)
+        .map(|t| t.id)
+        .collect()
+}
+
 fn mean_error(g: &Grove, pos: &[Point]) -> f64 {
     g.trees
         .iter()
@@ -103,13 +111,7 @@ fn a_misdetected_tree_is_flagged() {
     let out = adjust(&ms, &g.corners().unwrap(), &settings).unwrap();
     let glob = out.global.unwrap();
     assert!(!glob.flagged.is_empty());
-    let flagged: Vec<TreeId> = glob
-        .map
-        .trees
-        .iter()
-        .filter(|t| t.flagged)
-        .map(|t| t.id)
-        .collect();
+    let flagged = flagged_trees(&glob.map);
     assert!(flagged.contains(&bad), "flagged {flagged:?}");
     assert!(flagged.len() <= 3, "too many trees flagged: {flagged:?}");
     assert!(!glob.chi2_passed);
@@ -147,13 +149,7 @@ fn a_misdetected_tree_is_flagged_in_a_grove_of_over_20_000_measurements() {
         .unwrap()
         .global
         .unwrap();
-    let flagged: Vec<TreeId> = glob
-        .map
-        .trees
-        .iter()
-        .filter(|t| t.flagged)
-        .map(|t| t.id)
-        .collect();
+    let flagged = flagged_trees(&glob.map);
     assert!(flagged.contains(&bad), "flagged {flagged:?}");
     assert!(flagged.len() <= 3, "too many trees flagged: {flagged:?}");
     // Every measurement was tested.
