@@ -831,6 +831,66 @@ impl Pass {
         self.poses.push(pose);
     }
 
+    /// Every track's coordinate along `travel` (pass frame), for numbering.
+    ///
+    /// From the pass's own scans when the track has any: the poses of the turn's scans
+    /// (tracked backwards from the pass's first scan) are rough, a vineyard's entry trees came
+    /// out 0.2-0.7 m off along the row while their positions within each turn scan are good
+    /// to centimetres, and one such tree was numbered a rung too far. A track seen only while
+    /// turning (an entry tree) is placed from the trees of its own row seen with it in each
+    /// turn scan that the pass itself placed: their along-row coordinate plus the in-scan
+    /// distance between the two (trees of one row are collinear), signed by the turn pose,
+    /// the median over all such pairs. The turn pose's heading error, which shifts the two
+    /// rows along in opposite directions, then only decides the sign.
+    /// A track with neither keeps its mean position.
+    fn along_row(&self, travel: Point) -> Vec<f64> {
+        let along_of = |w: Point| w[0] * travel[0] + w[1] * travel[1];
+        let n = self.tracks.len();
+        let mut sums = vec![(0.0, 0usize); n];
+        for (scan, pose) in self.scans.iter().zip(&self.poses) {
+            for d in scan {
+                let e = &mut sums[d.track];
+                e.0 += along_of(apply(*pose, d.pos));
+                e.1 += 1;
+            }
+        }
+        let in_pass: Vec<Option<f64>> = sums
+            .iter()
+            .map(|&(s, c)| (c > 0).then(|| s / c as f64))
+            .collect();
+        let mut from_turn: Vec<Vec<f64>> = vec![Vec::new(); n];
+        for (scan, pose) in self.pre_scans.iter().zip(&self.pre_poses) {
+            for d in scan.iter().filter(|d| in_pass[d.track].is_none()) {
+                let side = self.tracks[d.track].side;
+                for r in scan {
+                    if let Some(sr) = in_pass[r.track]
+                        && self.tracks[r.track].side == side
+                    {
+                        // Trees of one row are collinear: their in-scan distance is their
+                        // along-row distance whatever the pose's heading; it gives the sign.
+                        let v = sub(d.pos, r.pos);
+                        let sign = along_of(rot(pose.0, v)).signum();
+                        from_turn[d.track].push(sr + sign * norm(v));
+                    }
+                }
+            }
+        }
+        (0..n)
+            .map(|k| {
+                if let Some(s) = in_pass[k] {
+                    return s;
+                }
+                let v = &mut from_turn[k];
+                if v.is_empty() {
+                    let t = &self.tracks[k];
+                    return along_of([t.sum[0] / t.hits as f64, t.sum[1] / t.hits as f64]);
+                }
+                v.sort_by(f64::total_cmp);
+                v[v.len() / 2]
+            })
+            .collect()
+    }
+
     /// Grid position along the row of every track (None: discarded), and the discard count.
     ///
     /// Both rows are indexed together, rung by rung (module docs, step 3): `rung_offset` is
@@ -854,6 +914,7 @@ impl Pass {
                 rot(self.pose.0, [1.0, 0.0])
             }
         };
+        let along = self.along_row(travel);
         // Every kept track of both rows at its along-row coordinate, the right row's shifted
         // onto the left row's rungs.
         let mut items: Vec<(f64, usize)> = self
@@ -862,8 +923,7 @@ impl Pass {
             .enumerate()
             .filter(|(_, t)| t.hits >= min_hits)
             .map(|(k, t)| {
-                let m = [t.sum[0] / t.hits as f64, t.sum[1] / t.hits as f64];
-                let s = m[0] * travel[0] + m[1] * travel[1];
+                let s = along[k];
                 let shift = if t.side == Side::Right {
                     rung_offset
                 } else {
@@ -1546,6 +1606,85 @@ where
 pub(crate) mod tests {
     use super::*;
     use crate::grove::corridor_obs_exact;
+
+    /// An entry tree seen only while turning, through turn poses with a 14 degree heading
+    /// error: its mean pass-frame position is over a fifth of a spacing off along the row (a
+    /// vineyard's was 0.7 m, over half a spacing, and went on the next rung), while
+    /// `along_row` places it from its row's trees seen with it to a centimetre.
+    #[test]
+    fn an_entry_tree_is_placed_from_its_row_not_from_the_turn_poses() {
+        let spacing = 1.2;
+        // Travel along +x; left row at y = 1.2, right row at y = -1.2; sites x = k * spacing.
+        let tree = |side: Side, k: usize| {
+            let y = if side == Side::Left { 1.2 } else { -1.2 };
+            [k as f64 * spacing, y]
+        };
+        let mut pass = Pass::new(0, false);
+        // Tracks 0..6: left then right, sites 1..=3; track 6: the right row's entry tree, site 0.
+        let mut sites = Vec::new();
+        for side in [Side::Left, Side::Right] {
+            for k in 1..=3 {
+                sites.push((side, k));
+            }
+        }
+        sites.push((Side::Right, 0));
+        for &(side, _) in &sites {
+            pass.tracks.push(Track {
+                side,
+                last: [0.0; 2],
+                sum: [0.0; 2],
+                first: [0.0; 2],
+                hits: 0,
+                virtual_hits: 0,
+            });
+        }
+        let record = |pass: &mut Pass, turn: bool, truth: (f64, Point), est: (f64, Point)| {
+            let mut scan = Vec::new();
+            for (k, &(side, site)) in sites.iter().enumerate() {
+                if !turn && k == 6 {
+                    continue;
+                }
+                // Robot-frame detection from the true pose; pass frame from the estimated one.
+                let w = tree(side, site);
+                let d = rot(-truth.0, sub(w, truth.1));
+                let t = &mut pass.tracks[k];
+                let e = apply(est, d);
+                t.sum = [t.sum[0] + e[0], t.sum[1] + e[1]];
+                t.hits += 1;
+                scan.push(Det::new(k, d, false, None));
+            }
+            if turn {
+                pass.pre_scans.push(scan);
+                pass.pre_poses.push(est);
+            } else {
+                pass.scans.push(scan);
+                pass.poses.push(est);
+            }
+        };
+        for i in 0..5 {
+            let x = -1.0 + 0.1 * i as f64;
+            record(&mut pass, true, (0.0, [x, 0.0]), (0.25, [x, 0.0]));
+        }
+        for i in 0..10 {
+            let at = (0.0, [0.2 * i as f64, 0.0]);
+            record(&mut pass, false, at, at);
+        }
+        let along = pass.along_row([1.0, 0.0]);
+        let t = &pass.tracks[6];
+        let naive = t.sum[0] / t.hits as f64;
+        assert!(
+            naive.abs() > 0.2 * spacing,
+            "the turn poses must mislead: {naive}"
+        );
+        assert!(along[6].abs() < 0.01, "entry tree along {}", along[6]);
+        for (k, &(side, site)) in sites.iter().enumerate().take(6) {
+            assert!(
+                (along[k] - tree(side, site)[0]).abs() < 1e-9,
+                "track {k}: {}",
+                along[k]
+            );
+        }
+    }
 
     /// Small deterministic noise in [-1, 1).
     fn noise(state: &mut u64) -> f64 {
