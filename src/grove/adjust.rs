@@ -389,8 +389,25 @@ fn run_global(
             let tested = residuals.iter().filter(|r| r.w.is_some()).count();
             first = Some((dof, vf, passed, flagged.clone(), tested, residuals));
         }
+        // Snooping tests against the a-posteriori variance when the a-priori one is too
+        // optimistic (Pope's tau test in effect): with a variance factor of 15 (intensive-olive
+        // seed 2, whose perception reads every row spacing 6 cm long) nearly every measurement
+        // fails the a-priori w-test, and down-weighting all of a blamed tree's measurements
+        // left it 2.4 m off.
+        let scale = sol
+            .statistics
+            .as_ref()
+            .map_or(1.0, |s| s.variance_factor)
+            .max(1.0)
+            .sqrt();
+        let critical = settings.engine.w_critical * scale;
+        let suspects: Vec<&(usize, FlaggedMeasurement)> = indexed
+            .iter()
+            .filter(|(_, f)| f.w.abs() > critical)
+            .collect();
         let top = if blamed.len() < settings.snooping_rounds {
-            top_tree(&flagged)
+            let list: Vec<FlaggedMeasurement> = suspects.iter().map(|x| x.1.clone()).collect();
+            top_tree(&list)
         } else {
             None
         };
@@ -415,7 +432,7 @@ fn run_global(
             });
         };
         blamed.push(tree);
-        for (i, f) in &indexed {
+        for (i, f) in suspects {
             if f.trees.contains(&tree) {
                 downweighted.push(f.label.clone());
                 let m = &gp.measurements[*i];
@@ -627,6 +644,71 @@ mod tests {
         assert!(!chi2(100, 2.0, 0.95));
         assert!(!chi2(100, 0.5, 0.95));
         assert!(!chi2(0, 1.0, 0.95));
+    }
+
+    /// Measurements 4x noisier than their stated sigmas and no blunder: the plain w-test fails
+    /// for about 40 % of them, and snooping on it blamed trees and down-weighted nearly all
+    /// of their measurements. Against the a-posteriori variance it blames none, and the map
+    /// is the plain adjustment's (a uniform variance scale does not move the estimate).
+    #[test]
+    fn snooping_ignores_uniformly_understated_variances() {
+        use super::super::synth::{NoiseModel, jittered_grove, noisy_measurements};
+        let g = jittered_grove(8, 20, 6.0, 4.0, 0.2, 3);
+        let loud = NoiseModel {
+            angle_sigma_rad: 0.008,
+            length_sigma_m: 0.04,
+            ..NoiseModel::default()
+        };
+        let mut ms = noisy_measurements(&g, &loud, 5).unwrap();
+        for c in &mut ms.corridors {
+            c.ell0.var /= 16.0;
+            for cell in &mut c.cells {
+                for o in [
+                    &mut cell.alpha,
+                    &mut cell.beta,
+                    &mut cell.gamma,
+                    &mut cell.vartheta,
+                    &mut cell.varsigma,
+                    &mut cell.d1,
+                    &mut cell.d2,
+                    &mut cell.delta,
+                    &mut cell.ell,
+                ] {
+                    o.var /= 16.0;
+                }
+            }
+        }
+        let corners = g.corners().unwrap();
+        let settings = AdjustSettings {
+            covariances: false,
+            ..AdjustSettings::default()
+        };
+        let snooped = adjust(&ms, &corners, &settings).unwrap().global.unwrap();
+        assert!(snooped.variance_factor > 8.0, "{}", snooped.variance_factor);
+        assert!(snooped.flagged.len() > 100, "{}", snooped.flagged.len());
+        let plain = adjust(
+            &ms,
+            &corners,
+            &AdjustSettings {
+                snooping_rounds: 0,
+                ..settings
+            },
+        )
+        .unwrap()
+        .global
+        .unwrap();
+        let blamed: Vec<TreeId> = snooped
+            .map
+            .trees
+            .iter()
+            .filter(|t| t.flagged)
+            .map(|t| t.id)
+            .collect();
+        assert!(blamed.is_empty(), "blamed {blamed:?}");
+        for (a, b) in snooped.map.trees.iter().zip(&plain.map.trees) {
+            let d = (a.pos[0] - b.pos[0]).hypot(a.pos[1] - b.pos[1]);
+            assert!(d < 1e-9, "tree {:?} moved {d} m", a.id);
+        }
     }
 
     #[test]
