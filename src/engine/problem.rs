@@ -1,5 +1,6 @@
 //! Problem definition: variables (measured, free, fixed) and constraint blocks.
 
+use compact_str::CompactString;
 use num_dual::DualNum;
 use std::sync::Arc;
 
@@ -39,7 +40,7 @@ pub enum VarKind {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Variable {
     /// Human-readable name used in errors and reports (e.g. `alpha[3]`).
-    pub name: String,
+    pub name: CompactString,
     /// Kind and data.
     pub kind: VarKind,
 }
@@ -97,7 +98,7 @@ impl<B: Block> ErasedBlock for B {
 /// A constraint block placed in a problem.
 #[derive(Clone)]
 pub(crate) struct PlacedBlock {
-    pub(crate) name: String,
+    pub(crate) name: CompactString,
     /// Its variables: a range of [`Problem`]'s flat list (see [`Problem::vars_of`]).
     pub(crate) vars: std::ops::Range<usize>,
     pub(crate) block: Arc<dyn ErasedBlock>,
@@ -122,21 +123,21 @@ impl Problem {
 
     /// Add a measured variable (observation `obs`, variance `var`). Values are validated by
     /// the solver, which names the variable in its error.
-    pub fn measured(&mut self, name: impl Into<String>, obs: f64, var: f64) -> VarId {
+    pub fn measured(&mut self, name: impl Into<CompactString>, obs: f64, var: f64) -> VarId {
         self.push(name.into(), VarKind::Measured { obs, var })
     }
 
     /// Add a free (unmeasured) variable with an initial guess.
-    pub fn free(&mut self, name: impl Into<String>, init: f64) -> VarId {
+    pub fn free(&mut self, name: impl Into<CompactString>, init: f64) -> VarId {
         self.push(name.into(), VarKind::Free { init })
     }
 
     /// Add a fixed (known) variable.
-    pub fn fixed(&mut self, name: impl Into<String>, value: f64) -> VarId {
+    pub fn fixed(&mut self, name: impl Into<CompactString>, value: f64) -> VarId {
         self.push(name.into(), VarKind::Fixed { value })
     }
 
-    fn push(&mut self, name: String, kind: VarKind) -> VarId {
+    fn push(&mut self, name: CompactString, kind: VarKind) -> VarId {
         self.vars.push(Variable { name, kind });
         VarId(self.vars.len() - 1)
     }
@@ -155,7 +156,7 @@ impl Problem {
     /// Errors if a variable id is unknown, repeated, or the block is empty.
     pub fn add_block<B: Block>(
         &mut self,
-        name: impl Into<String>,
+        name: impl Into<CompactString>,
         vars: &[VarId],
         block: B,
     ) -> Result<BlockId, Error> {
@@ -166,7 +167,7 @@ impl Problem {
     /// for all of them (a million-tree grove places about 8 million blocks of nine kinds).
     pub fn add_shared_block<B: Block>(
         &mut self,
-        name: impl Into<String>,
+        name: impl Into<CompactString>,
         vars: &[VarId],
         block: &Arc<B>,
     ) -> Result<BlockId, Error> {
@@ -176,25 +177,27 @@ impl Problem {
 
     fn place(
         &mut self,
-        name: String,
+        name: CompactString,
         vars: &[VarId],
         block: Arc<dyn ErasedBlock>,
     ) -> Result<BlockId, Error> {
         if vars.is_empty() || block.residuals() == 0 {
-            return Err(Error::EmptyBlock { block: name });
+            return Err(Error::EmptyBlock {
+                block: name.to_string(),
+            });
         }
         for (k, v) in vars.iter().enumerate() {
             if v.0 >= self.vars.len() {
                 return Err(Error::UnknownVariable {
-                    block: name,
+                    block: name.to_string(),
                     index: v.0,
                     count: self.vars.len(),
                 });
             }
             if vars[..k].contains(v) {
                 return Err(Error::RepeatedVariable {
-                    block: name,
-                    name: self.vars[v.0].name.clone(),
+                    block: name.to_string(),
+                    name: self.vars[v.0].name.to_string(),
                 });
             }
         }

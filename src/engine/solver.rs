@@ -37,14 +37,14 @@ fn validate(problem: &Problem) -> Result<(), Error> {
                 any_measured = true;
                 if !obs.is_finite() {
                     return Err(Error::NonFiniteObservation {
-                        name: v.name.clone(),
+                        name: v.name.to_string(),
                         index,
                         value: obs,
                     });
                 }
                 if !(var.is_finite() && var > 0.0) {
                     return Err(Error::BadVariance {
-                        name: v.name.clone(),
+                        name: v.name.to_string(),
                         index,
                         variance: var,
                     });
@@ -53,7 +53,7 @@ fn validate(problem: &Problem) -> Result<(), Error> {
             VarKind::Free { init: value } | VarKind::Fixed { value } => {
                 if !value.is_finite() {
                     return Err(Error::NonFiniteValue {
-                        name: v.name.clone(),
+                        name: v.name.to_string(),
                         index,
                         value,
                     });
@@ -71,13 +71,13 @@ fn validate(problem: &Problem) -> Result<(), Error> {
     for b in &problem.blocks {
         if b.vars.is_empty() || b.block.residuals() == 0 {
             return Err(Error::EmptyBlock {
-                block: b.name.clone(),
+                block: b.name.to_string(),
             });
         }
         for v in problem.vars_of(b) {
             if v.0 >= problem.vars.len() {
                 return Err(Error::UnknownVariable {
-                    block: b.name.clone(),
+                    block: b.name.to_string(),
                     index: v.0,
                     count: problem.vars.len(),
                 });
@@ -88,7 +88,7 @@ fn validate(problem: &Problem) -> Result<(), Error> {
     for (index, v) in problem.vars.iter().enumerate() {
         if matches!(v.kind, VarKind::Free { .. }) && !read[index] {
             return Err(Error::UnconstrainedFree {
-                name: v.name.clone(),
+                name: v.name.to_string(),
                 index,
             });
         }
@@ -469,7 +469,7 @@ where
         let t = Instant::now();
         if let Err(bi) = ev.jacobian(&x, &mut res, &mut jac) {
             status = Status::NonFinite {
-                block: problem.blocks[bi].name.clone(),
+                block: problem.blocks[bi].name.to_string(),
             };
             factored_at_x = false;
             break;
@@ -477,7 +477,7 @@ where
         obj = objective(&s, &x, &mut r);
         if exact && let Err(bi) = ev.hessians(&x, &lambda, &mut hess, &hp) {
             status = Status::NonFinite {
-                block: problem.blocks[bi].name.clone(),
+                block: problem.blocks[bi].name.to_string(),
             };
             factored_at_x = false;
             break;
@@ -750,7 +750,7 @@ where
         Ok(()) => inf_norm(&res),
         Err(bi) => {
             status = Status::NonFinite {
-                block: problem.blocks[bi].name.clone(),
+                block: problem.blocks[bi].name.to_string(),
             };
             f64::NAN
         }
@@ -815,7 +815,7 @@ where
         tm.datum_check = td.elapsed();
         let free_names: Vec<String> = undetermined
             .iter()
-            .map(|&f| problem.vars[s.free[f] as usize].name.clone())
+            .map(|&f| problem.vars[s.free[f] as usize].name.to_string())
             .collect();
         let free_rank = s.free.len() - undetermined.len();
         let kept = std::sync::OnceLock::new();
@@ -928,7 +928,7 @@ fn hessian_offsets(s: &Structure) -> Vec<usize> {
 /// Block name and row within the block of a global constraint row.
 fn row_name(problem: &Problem, s: &Structure, row: usize) -> (String, usize) {
     let bi = s.row_ptr.partition_point(|&p| p <= row) - 1;
-    (problem.blocks[bi].name.clone(), row - s.row_ptr[bi])
+    (problem.blocks[bi].name.to_string(), row - s.row_ptr[bi])
 }
 
 fn set_trial(s: &Structure, x: &[f64], alpha: f64, dm: &[f64], df: &[f64], xt: &mut [f64]) {

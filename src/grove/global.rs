@@ -12,6 +12,7 @@
 //!
 //! Redundancy: `9N + 1` quantities per corridor (`N = T - 1`), `2 (R T - 4)` unknowns.
 
+use compact_str::CompactString;
 use num_dual::DualNum;
 
 use super::Error;
@@ -130,15 +131,43 @@ impl Block for QuantityBlock {
     }
 }
 
+/// The two or three trees one quantity reads, without allocating (the global problem's build
+/// and its starting-point misfit look up ~17 million of them on a million-tree grove).
+#[derive(Debug, Clone, Copy)]
+struct Reads {
+    ids: [TreeId; 3],
+    len: usize,
+}
+
+impl Reads {
+    fn two(a: TreeId, b: TreeId) -> Self {
+        Self {
+            ids: [a, b, b],
+            len: 2,
+        }
+    }
+
+    fn three(a: TreeId, b: TreeId, c: TreeId) -> Self {
+        Self {
+            ids: [a, b, c],
+            len: 3,
+        }
+    }
+
+    fn as_slice(&self) -> &[TreeId] {
+        &self.ids[..self.len]
+    }
+}
+
 /// Trees and geometry of quantity `q` of cell `n` of corridor `j` (`n = 0` only for ell).
-fn definition(q: Quantity, j: usize, n: usize) -> (Vec<TreeId>, Geom) {
+fn definition(q: Quantity, j: usize, n: usize) -> (Reads, Geom) {
     let p = |k: usize| TreeId { row: j, pos: k };
     let qq = |k: usize| TreeId { row: j + 1, pos: k };
     use Geom::{Angle, Dist};
     match q {
         Quantity::Alpha if n == 1 => (
             // from q0 - p0 to p1 - p0
-            vec![p(0), qq(0), p(1)],
+            Reads::three(p(0), qq(0), p(1)),
             Angle {
                 a0: 0,
                 a1: 1,
@@ -147,7 +176,7 @@ fn definition(q: Quantity, j: usize, n: usize) -> (Vec<TreeId>, Geom) {
             },
         ),
         Quantity::Alpha => (
-            vec![p(n - 2), p(n - 1), p(n)],
+            Reads::three(p(n - 2), p(n - 1), p(n)),
             Angle {
                 a0: 0,
                 a1: 1,
@@ -157,7 +186,7 @@ fn definition(q: Quantity, j: usize, n: usize) -> (Vec<TreeId>, Geom) {
         ),
         Quantity::Beta if n == 1 => (
             // from q0 - p0 to q1 - q0
-            vec![p(0), qq(0), qq(1)],
+            Reads::three(p(0), qq(0), qq(1)),
             Angle {
                 a0: 0,
                 a1: 1,
@@ -166,7 +195,7 @@ fn definition(q: Quantity, j: usize, n: usize) -> (Vec<TreeId>, Geom) {
             },
         ),
         Quantity::Beta => (
-            vec![qq(n - 2), qq(n - 1), qq(n)],
+            Reads::three(qq(n - 2), qq(n - 1), qq(n)),
             Angle {
                 a0: 0,
                 a1: 1,
@@ -176,7 +205,7 @@ fn definition(q: Quantity, j: usize, n: usize) -> (Vec<TreeId>, Geom) {
         ),
         Quantity::Gamma => (
             // at p_n from p_{n-1} - p_n to q_n - p_n
-            vec![p(n), p(n - 1), qq(n)],
+            Reads::three(p(n), p(n - 1), qq(n)),
             Angle {
                 a0: 0,
                 a1: 1,
@@ -186,7 +215,7 @@ fn definition(q: Quantity, j: usize, n: usize) -> (Vec<TreeId>, Geom) {
         ),
         Quantity::Vartheta => (
             // at q_n from p_n - q_n to q_{n-1} - q_n
-            vec![qq(n), p(n), qq(n - 1)],
+            Reads::three(qq(n), p(n), qq(n - 1)),
             Angle {
                 a0: 0,
                 a1: 1,
@@ -196,7 +225,7 @@ fn definition(q: Quantity, j: usize, n: usize) -> (Vec<TreeId>, Geom) {
         ),
         Quantity::Varsigma => (
             // at p_{n-1} from q_{n-1} - p_{n-1} to q_n - p_{n-1}
-            vec![p(n - 1), qq(n - 1), qq(n)],
+            Reads::three(p(n - 1), qq(n - 1), qq(n)),
             Angle {
                 a0: 0,
                 a1: 1,
@@ -204,44 +233,63 @@ fn definition(q: Quantity, j: usize, n: usize) -> (Vec<TreeId>, Geom) {
                 b1: 2,
             },
         ),
-        Quantity::D1 => (vec![p(n - 1), p(n)], Dist { a: 0, b: 1 }),
-        Quantity::D2 => (vec![qq(n - 1), qq(n)], Dist { a: 0, b: 1 }),
-        Quantity::Delta => (vec![p(n - 1), qq(n)], Dist { a: 0, b: 1 }),
-        Quantity::Ell => (vec![p(n), qq(n)], Dist { a: 0, b: 1 }),
+        Quantity::D1 => (Reads::two(p(n - 1), p(n)), Dist { a: 0, b: 1 }),
+        Quantity::D2 => (Reads::two(qq(n - 1), qq(n)), Dist { a: 0, b: 1 }),
+        Quantity::Delta => (Reads::two(p(n - 1), qq(n)), Dist { a: 0, b: 1 }),
+        Quantity::Ell => (Reads::two(p(n), qq(n)), Dist { a: 0, b: 1 }),
     }
+}
+
+/// `base[a,b]` (`sep` ',') or `base[a][b]` (`sep` ']'), inline and without the formatting
+/// machinery, which took a fifth of the million-tree build.
+fn indexed_name(base: &str, a: usize, b: usize, sep: char) -> CompactString {
+    let mut s = CompactString::with_capacity(base.len() + 16);
+    let mut buf = itoa::Buffer::new();
+    s.push_str(base);
+    s.push('[');
+    s.push_str(buf.format(a));
+    if sep == ',' {
+        s.push(',');
+    } else {
+        s.push_str("][");
+    }
+    s.push_str(buf.format(b));
+    s.push(']');
+    s
 }
 
 /// The trees whose positions define quantity `q` of cell `n` of corridor `j`.
 pub fn trees_of(q: Quantity, j: usize, n: usize) -> Vec<TreeId> {
-    definition(q, j, n).0
+    definition(q, j, n).0.as_slice().to_vec()
 }
 
 /// The value of quantity `q` of cell `n` of corridor `j` at the given tree positions
 /// (row-major, as [`super::Grove::trees`]); used for misclosures and tests.
 pub fn evaluate(q: Quantity, j: usize, n: usize, trees_per_row: usize, pos: &[Point]) -> f64 {
     let (ids, geom) = definition(q, j, n);
-    let mut x = vec![0.0];
-    for id in &ids {
+    let mut x = [0.0; 7];
+    for (k, id) in ids.as_slice().iter().enumerate() {
         let p = pos
             .get(id.row * trees_per_row + id.pos)
             .copied()
             .unwrap_or([f64::NAN; 2]);
-        x.extend(p);
+        x[1 + 2 * k] = p[0];
+        x[2 + 2 * k] = p[1];
     }
     let mut out = [0.0];
-    QuantityBlock { geom }.eval(&x, &mut out);
+    QuantityBlock { geom }.eval(&x[..1 + 2 * ids.len], &mut out);
     -out[0]
 }
 
 /// All measurements of a set, in a fixed order: per corridor `ell_0`, then per cell the nine
-/// quantities in [`super::CellObs`] order.
-pub(crate) fn each_measurement(ms: &MeasurementSet) -> Vec<(usize, usize, Quantity, Obs)> {
-    let mut out = Vec::with_capacity(ms.corridors.len() * (9 * ms.trees_per_row + 1));
-    for (j, c) in ms.corridors.iter().enumerate() {
-        out.push((j, 0, Quantity::Ell, c.ell0));
-        for (k, cell) in c.cells.iter().enumerate() {
-            let n = k + 1;
-            for (q, o) in [
+/// quantities in [`super::CellObs`] order. An iterator: collected, the million-tree grove's
+/// 8 million entries took 380 MB for the length of the build.
+pub(crate) fn each_measurement(
+    ms: &MeasurementSet,
+) -> impl Iterator<Item = (usize, usize, Quantity, Obs)> + '_ {
+    ms.corridors.iter().enumerate().flat_map(|(j, c)| {
+        let cells = c.cells.iter().enumerate().flat_map(move |(k, cell)| {
+            [
                 (Quantity::Alpha, cell.alpha),
                 (Quantity::Beta, cell.beta),
                 (Quantity::Gamma, cell.gamma),
@@ -251,12 +299,12 @@ pub(crate) fn each_measurement(ms: &MeasurementSet) -> Vec<(usize, usize, Quanti
                 (Quantity::D2, cell.d2),
                 (Quantity::Delta, cell.delta),
                 (Quantity::Ell, cell.ell),
-            ] {
-                out.push((j, n, q, o));
-            }
-        }
-    }
-    out
+            ]
+            .into_iter()
+            .map(move |(q, o)| (j, k + 1, q, o))
+        });
+        std::iter::once((j, 0, Quantity::Ell, c.ell0)).chain(cells)
+    })
 }
 
 /// The global problem and the ids to read it back.
@@ -309,36 +357,40 @@ pub fn build(
                     }
                     is_corner.push(true);
                     [
-                        pb.fixed(format!("x[{row},{pos}]"), c[0]),
-                        pb.fixed(format!("y[{row},{pos}]"), c[1]),
+                        pb.fixed(indexed_name("x", row, pos, ','), c[0]),
+                        pb.fixed(indexed_name("y", row, pos, ','), c[1]),
                     ]
                 }
                 None => {
                     let s = init.get(row * t + pos).copied().unwrap_or([0.0, 0.0]);
                     is_corner.push(false);
                     [
-                        pb.free(format!("x[{row},{pos}]"), s[0]),
-                        pb.free(format!("y[{row},{pos}]"), s[1]),
+                        pb.free(indexed_name("x", row, pos, ','), s[0]),
+                        pb.free(indexed_name("y", row, pos, ','), s[1]),
                     ]
                 }
             };
             tree_vars.push(vars);
         }
     }
-    let all = each_measurement(ms);
-    // A measurement and its block reading it and at most three trees.
-    pb.reserve(all.len(), all.len(), 7 * all.len());
-    let mut measurements = Vec::with_capacity(all.len());
+    // Per measurement a variable and a block reading it and two or three trees.
+    let (mut count, mut reads) = (0, 0);
+    for (j, n, q, _) in each_measurement(ms) {
+        count += 1;
+        reads += 1 + 2 * definition(q, j, n).0.len;
+    }
+    pb.reserve(count, count, reads);
+    let mut measurements = Vec::with_capacity(count);
     let mut vars = Vec::with_capacity(7);
     // One block object per geometry (a handful), shared by every measurement of it.
     let mut shared: Vec<(Geom, std::sync::Arc<QuantityBlock>)> = Vec::new();
-    for (j, n, q, o) in all {
-        let name = format!("{}[{j}][{n}]", q.name());
+    for (j, n, q, o) in each_measurement(ms) {
+        let name = indexed_name(q.name(), j, n, ']');
         let z = pb.measured(name.clone(), o.mean, o.var);
         let (trees, geom) = definition(q, j, n);
         vars.clear();
         vars.push(z);
-        for id in &trees {
+        for id in trees.as_slice() {
             vars.extend(tree_vars[id.row * t + id.pos]);
         }
         let block = match shared.iter().find(|(g, _)| *g == geom) {

@@ -205,7 +205,7 @@ pub(crate) fn report(inst: &Instance, sol: &Solution) -> SolutionReport {
             flagged: st
                 .flagged()
                 .into_iter()
-                .map(|(v, w)| (names[v.0].name.clone(), w))
+                .map(|(v, w)| (names[v.0].name.to_string(), w))
                 .collect(),
         }
     });
