@@ -8,8 +8,8 @@
 use super::accuracy::{Accuracy, ErrorStats, accuracy};
 use super::quality::{QuantityQuality, measurement_quality};
 use crate::grove::{
-    self, AdjustSettings, Adjustment, CornerTrees, Grove, MeasurementSet, Method, MethodResult,
-    TreeId, TreeMap,
+    self, AdjustSettings, Adjustment, CornerTrees, FlaggedMeasurement, Grove, MeasurementSet,
+    Method, MethodResult, TreeId, TreeMap,
 };
 use crate::io::{Corners, GisError, LocalFrame};
 use crate::perception::{
@@ -422,29 +422,45 @@ impl std::fmt::Display for SuspectCorner {
 }
 
 /// The corner whose quarter of the grid (rows and positions nearer to it than to the other
-/// end) holds most of the trees the adjustment's w-tests flagged: at least 3 and more than
-/// twice any other corner's. A surveyed corner held fixed in the wrong place bends the grid
-/// around it, so the flagged measurements gather there.
-pub fn suspect_from_flags(map: &TreeMap, variance_factor: f64) -> Option<SuspectCorner> {
+/// end) holds most of the trees touched by the measurements that fail the adjustment's
+/// w-tests against the a-posteriori variance (`|w| > w_critical sqrt(max(1, vf))`, as data
+/// snooping tests): at least 3 and more than twice any other corner's. A surveyed corner held
+/// fixed in the wrong place bends the grid around it, so the worst measurements gather there
+/// (a corner 3 m off a 4 x 16 grove failed 365 of its 408 plain w-tests, all over the grove;
+/// of the ten beyond the a-posteriori threshold, nine lie along its row's far half).
+pub fn suspect_from_flags(
+    rows: usize,
+    trees_per_row: usize,
+    flagged: &[FlaggedMeasurement],
+    w_critical: f64,
+    variance_factor: f64,
+) -> Option<SuspectCorner> {
+    let critical = w_critical * variance_factor.max(1.0).sqrt();
     const NAMES: [&str; 4] = [
         "first_row_start",
         "first_row_end",
         "last_row_start",
         "last_row_end",
     ];
-    let (r, t) = (map.rows, map.trees_per_row);
+    let (r, t) = (rows, trees_per_row);
+    let mut touched: Vec<TreeId> = flagged
+        .iter()
+        .filter(|f| f.w.abs() > critical)
+        .flat_map(|f| f.trees.iter().copied())
+        .collect();
+    touched.sort();
+    touched.dedup();
     let mut counts = [0usize; 4];
-    let mut total = 0;
-    for m in map.trees.iter().filter(|m| m.flagged) {
-        total += 1;
-        let far_row = 2 * m.id.row + 1 > r;
-        let far_pos = 2 * m.id.pos + 1 > t;
+    for id in &touched {
+        let far_row = 2 * id.row + 1 > r;
+        let far_pos = 2 * id.pos + 1 > t;
         let k = usize::from(far_row) * 2 + usize::from(far_pos);
-        let centre = 2 * m.id.row + 1 == r || 2 * m.id.pos + 1 == t;
+        let centre = 2 * id.row + 1 == r || 2 * id.pos + 1 == t;
         if !centre {
             counts[k] += 1;
         }
     }
+    let total = touched.len();
     let (best, &n) = counts.iter().enumerate().max_by_key(|(_, c)| **c)?;
     let second = counts
         .iter()
@@ -456,8 +472,9 @@ pub fn suspect_from_flags(map: &TreeMap, variance_factor: f64) -> Option<Suspect
     (n >= 3 && n > 2 * second).then(|| SuspectCorner {
         corner: NAMES[best].into(),
         evidence: format!(
-            "is suspect: {n} of the {total} trees flagged by the adjustment's w-tests are in its \
-             quarter of the grove (variance factor {variance_factor:.1})"
+            "is suspect: {n} of the {total} trees touched by the measurements worst failing \
+             the adjustment's w-tests are in its quarter of the grove (variance factor \
+             {variance_factor:.1})"
         ),
     })
 }
@@ -635,7 +652,15 @@ fn adjust_and_score(
                 .global
                 .as_ref()
                 .or(adjustment.two_stage.as_ref())
-                .and_then(|r| suspect_from_flags(&r.map, vf))
+                .and_then(|r| {
+                    suspect_from_flags(
+                        r.map.rows,
+                        r.map.trees_per_row,
+                        &r.flagged,
+                        settings.adjust.engine.w_critical,
+                        vf,
+                    )
+                })
         })
     } else {
         None
