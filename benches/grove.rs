@@ -1,10 +1,12 @@
 //! Whole groves: the paper's two-stage pipeline vs the global adjustment.
 //!
-//! `cargo bench --bench grove` runs 10 x 30 and 100 x 100 (both methods) and the 100 x 100
-//! grove's per-tree covariances with criterion (10 samples). `OLIVAR_BENCH_HUGE=1` adds one
-//! timed run of the global adjustment of an `OLIVAR_BENCH_SIZE` x `OLIVAR_BENCH_SIZE` grove
-//! (default 1000; printed, with the engine's timing breakdown), since criterion needs at
-//! least 10 samples.
+//! `cargo bench --bench grove` runs 10 x 30, 100 x 100 and 300 x 300 (both methods) and the
+//! 100 x 100 grove's per-tree covariances with criterion (10 samples). `OLIVAR_BENCH_HUGE=1`
+//! adds one timed run of each method through `adjust` (validation, corner check, statistics,
+//! snooping where w-tests exist; no covariances) on an `OLIVAR_BENCH_SIZE` x
+//! `OLIVAR_BENCH_SIZE` grove (default 1000; printed with the peak resident memory), since
+//! criterion needs at least 10 samples; `OLIVAR_BENCH_BREAKDOWN=1` adds a direct engine solve
+//! of the global problem with the engine's timing breakdown.
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use std::time::{Duration, Instant};
@@ -32,7 +34,7 @@ fn groves(c: &mut Criterion) {
     g.sample_size(10)
         .warm_up_time(Duration::from_secs(1))
         .measurement_time(Duration::from_secs(3));
-    for (r, t, two_stage) in [(10, 30, true), (100, 100, true)] {
+    for (r, t, two_stage) in [(10, 30, true), (100, 100, true), (300, 300, true)] {
         let grove = jittered_grove(r, t, 6.0, 4.0, 0.2, 1);
         let ms = noisy_measurements(&grove, &NoiseModel::default(), 2).unwrap();
         let corners = grove.corners().unwrap();
@@ -112,6 +114,14 @@ fn tree_covariances(c: &mut Criterion) {
     g.finish();
 }
 
+/// Peak resident memory of this process so far, GiB (Linux; `None` elsewhere).
+fn peak_gib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / (1024.0 * 1024.0))
+}
+
 fn huge() {
     let n = std::env::var("OLIVAR_BENCH_SIZE")
         .ok()
@@ -119,36 +129,71 @@ fn huge() {
         .unwrap_or(1000usize);
     let t0 = Instant::now();
     let grove = jittered_grove(n, n, 6.0, 4.0, 0.2, 1);
-    let mut ms = noisy_measurements(&grove, &NoiseModel::default(), 2).unwrap();
+    let ms = noisy_measurements(&grove, &NoiseModel::default(), 2).unwrap();
     let corners = grove.corners().unwrap();
-    // As `adjust` does: variance floors (unfloored sample variances of a few samples can be
-    // tiny, which changes the problem's conditioning and the solver's path).
-    validate(&mut ms, &VarianceFloor::default()).unwrap();
-    let t_data = t0.elapsed();
-    let t1 = Instant::now();
-    let init = initial_positions(&ms, &corners);
-    let gp = global::build(&ms, &corners, &init).unwrap();
-    let t_build = t1.elapsed();
-    let t2 = Instant::now();
-    let sol = gp.solve(&grove_engine_settings()).unwrap();
-    let t_solve = t2.elapsed();
     println!(
-        "grove/global/{n}x{n}: data {:.2} s, build {:.2} s, solve {:.2} s ({:?}, {} iterations)",
-        t_data.as_secs_f64(),
-        t_build.as_secs_f64(),
-        t_solve.as_secs_f64(),
-        sol.status,
-        sol.iterations
+        "grove/{n}x{n}: data {:.2} s, peak so far {:.2} GiB",
+        t0.elapsed().as_secs_f64(),
+        peak_gib().unwrap_or(f64::NAN)
     );
-    println!("  engine timings: {:?}", sol.timings);
-    let est = gp.estimate(&sol, false);
-    let err = grove
-        .trees
-        .iter()
-        .zip(&est.pos)
-        .map(|(t, p)| (t.pos[0] - p[0]).hypot(t.pos[1] - p[1]))
-        .fold(0.0, f64::max);
-    println!("  max position error {err:.4} m");
+    let max_error = |pos: &mut dyn Iterator<Item = [f64; 2]>| {
+        grove
+            .trees
+            .iter()
+            .zip(pos)
+            .map(|(t, p)| (t.pos[0] - p[0]).hypot(t.pos[1] - p[1]))
+            .fold(0.0, f64::max)
+    };
+    for method in [Method::Global, Method::TwoStage] {
+        let settings = AdjustSettings {
+            method,
+            covariances: false,
+            ..AdjustSettings::default()
+        };
+        let t = Instant::now();
+        let out = adjust(&ms, &corners, &settings).unwrap();
+        let wall = t.elapsed().as_secs_f64();
+        let r = match method {
+            Method::Global => out.global,
+            _ => out.two_stage,
+        }
+        .unwrap();
+        println!(
+            "grove/{:?}/{n}x{n}: adjust {wall:.2} s ({} iterations, variance factor {:.3}, \
+             {} w-tests), max position error {:.4} m, peak so far {:.2} GiB",
+            method,
+            r.iterations,
+            r.variance_factor,
+            r.w_tested,
+            max_error(&mut r.map.trees.iter().map(|t| t.pos)),
+            peak_gib().unwrap_or(f64::NAN)
+        );
+    }
+    if std::env::var("OLIVAR_BENCH_BREAKDOWN").is_ok() {
+        let mut ms = ms;
+        // As `adjust` does: variance floors (unfloored sample variances of a few samples can
+        // be tiny, which changes the problem's conditioning and the solver's path).
+        validate(&mut ms, &VarianceFloor::default()).unwrap();
+        let t1 = Instant::now();
+        let init = initial_positions(&ms, &corners);
+        let gp = global::build(&ms, &corners, &init).unwrap();
+        let t_build = t1.elapsed();
+        let t2 = Instant::now();
+        let sol = gp.solve(&grove_engine_settings()).unwrap();
+        println!(
+            "grove/global/{n}x{n} engine: build {:.2} s, solve {:.2} s ({:?}, {} iterations)",
+            t_build.as_secs_f64(),
+            t2.elapsed().as_secs_f64(),
+            sol.status,
+            sol.iterations
+        );
+        println!("  engine timings: {:?}", sol.timings);
+        let est = gp.estimate(&sol, false);
+        println!(
+            "  max position error {:.4} m",
+            max_error(&mut est.pos.iter().copied())
+        );
+    }
 }
 
 fn maybe_huge(_: &mut Criterion) {
