@@ -58,7 +58,13 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         },
         ..AdjustSettings::default()
     };
-    let adj = grove::adjust(&ms, &corners, &settings)?;
+    let adj = grove::adjust(&ms, &corners, &settings).with_context(|| {
+        format!(
+            "adjusting {} with the corners {}",
+            args.measurements.display(),
+            args.corners.display()
+        )
+    })?;
     std::fs::create_dir_all(&args.out_dir)
         .with_context(|| format!("creating {}", args.out_dir.display()))?;
     for res in [&adj.two_stage, &adj.global].into_iter().flatten() {

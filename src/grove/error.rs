@@ -79,6 +79,51 @@ pub enum Error {
         /// The mean.
         mean: f64,
     },
+    /// An angle's mean lies outside the accepted range (see [`super::angle_range`]): most
+    /// likely given in degrees.
+    #[error(
+        "corridor {corridor}, cell {cell}, {q} ({path}.mean): {mean} is outside the range of \
+         an angle in radians, [{min_rad:.4}, {max_rad:.4}]; angles must be radians \
+         ({mean} degrees would be {rad:.6} rad)",
+        q = .quantity.name(),
+        rad = .mean.to_radians()
+    )]
+    AngleOutOfRange {
+        /// Corridor index.
+        corridor: usize,
+        /// Cell index n (1-based).
+        cell: usize,
+        /// Which angle.
+        quantity: super::global::Quantity,
+        /// Where it is in the measurement-set JSON, e.g. `corridors[1].cells[2].gamma`.
+        path: String,
+        /// The mean as given.
+        mean: f64,
+        /// Smallest accepted mean, radians (tolerance included).
+        min_rad: f64,
+        /// Largest accepted mean, radians (tolerance included).
+        max_rad: f64,
+    },
+    /// An angle's variance is implausibly large (standard deviation above pi).
+    #[error(
+        "corridor {corridor}, cell {cell}, {q} ({path}.var): variance {var} rad^2 is a \
+         standard deviation of {sigma:.4} rad, more than pi; angle variances must be rad^2 \
+         (a variance in deg^2 is 3283 times too large)",
+        q = .quantity.name(),
+        sigma = .var.sqrt()
+    )]
+    AngleVarianceTooLarge {
+        /// Corridor index.
+        corridor: usize,
+        /// Cell index n (1-based).
+        cell: usize,
+        /// Which angle.
+        quantity: super::global::Quantity,
+        /// Where it is in the measurement-set JSON.
+        path: String,
+        /// The variance as given.
+        var: f64,
+    },
     /// A fictitious tree lies outside the grid.
     #[error("fictitious tree (row {}, pos {}) lies outside the grid", .0.row, .0.pos)]
     FictitiousOutside(TreeId),

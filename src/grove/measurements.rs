@@ -7,16 +7,19 @@
 //! tree).
 //!
 //! [`validate`] checks the shape (grove at least 2 x 2, R - 1 corridors, T - 1 cells each),
-//! finite means and variances, positive lengths, at least 1 sample per quantity, fictitious
-//! sites inside the grid, and **floors** variances below the sensor minimum
+//! finite means and variances, positive lengths, at least 1 sample per quantity, angles in
+//! radians ([`angle_range`]: a mean outside its range, or a standard deviation above pi, is an
+//! error), fictitious sites inside the grid, and **floors** variances below the sensor minimum
 //! ([`VarianceFloor`]; zero and negative variances included), counting how many it floored.
 //! A quantity seen in a single scan (`n = 1`) has no sample variance: measurement reports the
 //! sensor model's variance for it, validation accepts it (floored like any other) and counts
 //! it in [`ValidationReport::single_sample`]; `n = 0` (never seen) is an error.
 
+use std::f64::consts::PI;
+
 use super::Error;
-use super::synth::for_each_obs;
-use super::types::{CornerTrees, MeasurementSet, Point};
+use super::global::Quantity;
+use super::types::{CellObs, CornerTrees, MeasurementSet, Obs, Point};
 
 /// Minimum variances of a reported mean (documented sensor minimum).
 ///
@@ -42,6 +45,48 @@ impl Default for VarianceFloor {
     }
 }
 
+/// How far an angle mean may lie outside its convention's range, radians (about 5.7 deg):
+/// noise added to a mean that sits at a wrap boundary (synthetic noise is added after the
+/// exact value was wrapped) stays inside; an angle in degrees (a right angle is 90) does not.
+pub const ANGLE_TOLERANCE_RAD: f64 = 0.1;
+
+/// The largest plausible standard deviation of an angle mean, radians: a wider one says
+/// nothing about the angle (and is what a variance in deg^2 looks like).
+pub const ANGLE_SIGMA_MAX_RAD: f64 = PI;
+
+/// The accepted range `[min, max]` of an angle quantity's mean in radians, tolerance
+/// [`ANGLE_TOLERANCE_RAD`] included; `None` for a length.
+///
+/// - Turns `alpha`, `beta`: `(-pi, pi]` (both olivar producers wrap them so:
+///   [`super::corridor_obs_exact`] and perception's measurement).
+/// - `gamma`, `vartheta`, `varsigma`: `(-pi, 2 pi)`, the union of the two conventions olivar
+///   writes: [`super::corridor_obs_exact`] gives `gamma`, `vartheta` counter-clockwise in
+///   `[0, 2 pi)` and `varsigma` in `(-pi, pi]`; perception reports every angle's mean wrapped
+///   to `(-pi, pi]` (a reflex interior angle comes out negative). The adjustment reads an
+///   angle modulo 2 pi, so both are the same measurement.
+pub fn angle_range(q: Quantity) -> Option<(f64, f64)> {
+    let t = ANGLE_TOLERANCE_RAD;
+    match q {
+        Quantity::Alpha | Quantity::Beta => Some((-PI - t, PI + t)),
+        Quantity::Gamma | Quantity::Vartheta | Quantity::Varsigma => Some((-PI - t, 2.0 * PI + t)),
+        Quantity::D1 | Quantity::D2 | Quantity::Delta | Quantity::Ell => None,
+    }
+}
+
+/// Where a quantity sits in the measurement-set JSON, e.g. `corridors[1].cells[2].gamma`
+/// (cell 3) or `corridors[0].ell0` (`cell = 0`).
+pub(crate) fn json_path(corridor: usize, cell: usize, quantity: Quantity) -> String {
+    if cell == 0 {
+        format!("corridors[{corridor}].ell0")
+    } else {
+        format!(
+            "corridors[{corridor}].cells[{}].{}",
+            cell - 1,
+            quantity.name()
+        )
+    }
+}
+
 /// What validation changed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct ValidationReport {
@@ -52,16 +97,85 @@ pub struct ValidationReport {
     pub single_sample: usize,
 }
 
-fn quantity_names(n_cells: usize) -> Vec<String> {
-    let mut v = vec!["ell[0]".to_string()];
-    for n in 1..=n_cells {
-        for q in [
-            "alpha", "beta", "gamma", "vartheta", "varsigma", "d1", "d2", "delta", "ell",
-        ] {
-            v.push(format!("{q}[{n}]"));
-        }
+/// The nine quantities of a cell with their kind, in JSON order.
+fn cell_quantities(c: &mut CellObs) -> [(Quantity, &mut Obs); 9] {
+    [
+        (Quantity::Alpha, &mut c.alpha),
+        (Quantity::Beta, &mut c.beta),
+        (Quantity::Gamma, &mut c.gamma),
+        (Quantity::Vartheta, &mut c.vartheta),
+        (Quantity::Varsigma, &mut c.varsigma),
+        (Quantity::D1, &mut c.d1),
+        (Quantity::D2, &mut c.d2),
+        (Quantity::Delta, &mut c.delta),
+        (Quantity::Ell, &mut c.ell),
+    ]
+}
+
+/// Check one quantity and floor its variance.
+fn check_obs(
+    (corridor, cell, q): (usize, usize, Quantity),
+    o: &mut Obs,
+    floor: &VarianceFloor,
+    report: &mut ValidationReport,
+) -> Result<(), Error> {
+    let name = || format!("{}[{cell}]", q.name());
+    if !(o.mean.is_finite() && !o.var.is_nan() && o.var != f64::INFINITY) {
+        return Err(Error::NonFinite {
+            corridor,
+            quantity: name(),
+            mean: o.mean,
+            var: o.var,
+        });
     }
-    v
+    if o.n == 0 {
+        return Err(Error::TooFewSamples {
+            corridor,
+            quantity: name(),
+            n: o.n,
+        });
+    }
+    let f = match angle_range(q) {
+        Some((min_rad, max_rad)) => {
+            if !(min_rad..=max_rad).contains(&o.mean) {
+                return Err(Error::AngleOutOfRange {
+                    corridor,
+                    cell,
+                    quantity: q,
+                    path: json_path(corridor, cell, q),
+                    mean: o.mean,
+                    min_rad,
+                    max_rad,
+                });
+            }
+            if o.var > ANGLE_SIGMA_MAX_RAD * ANGLE_SIGMA_MAX_RAD {
+                return Err(Error::AngleVarianceTooLarge {
+                    corridor,
+                    cell,
+                    quantity: q,
+                    path: json_path(corridor, cell, q),
+                    var: o.var,
+                });
+            }
+            floor.angle_var
+        }
+        None => {
+            if o.mean <= 0.0 {
+                return Err(Error::NonPositiveLength {
+                    corridor,
+                    quantity: name(),
+                    mean: o.mean,
+                });
+            }
+            floor.length_var
+        }
+    };
+    report.single_sample += usize::from(o.n == 1);
+    if o.var < f {
+        report.floored += 1;
+        o.var = f;
+    }
+    Ok(())
 }
 
 /// The shape checks of [`validate`] alone (grove at least 2 x 2, R - 1 corridors of T - 1
@@ -114,48 +228,11 @@ pub fn validate(ms: &mut MeasurementSet, floor: &VarianceFloor) -> Result<Valida
     }
     let mut report = ValidationReport::default();
     for (j, c) in ms.corridors.iter_mut().enumerate() {
-        let names = quantity_names(c.cells.len());
-        let mut k = 0usize;
-        let mut err = None;
-        for_each_obs(c, |o, angle| {
-            let name = || names.get(k).cloned().unwrap_or_default();
-            if err.is_none() {
-                if !(o.mean.is_finite() && !o.var.is_nan() && o.var != f64::INFINITY) {
-                    err = Some(Error::NonFinite {
-                        corridor: j,
-                        quantity: name(),
-                        mean: o.mean,
-                        var: o.var,
-                    });
-                } else if o.n == 0 {
-                    err = Some(Error::TooFewSamples {
-                        corridor: j,
-                        quantity: name(),
-                        n: o.n,
-                    });
-                } else if !angle && o.mean <= 0.0 {
-                    err = Some(Error::NonPositiveLength {
-                        corridor: j,
-                        quantity: name(),
-                        mean: o.mean,
-                    });
-                } else {
-                    report.single_sample += usize::from(o.n == 1);
-                    let f = if angle {
-                        floor.angle_var
-                    } else {
-                        floor.length_var
-                    };
-                    if o.var < f {
-                        o.var = f;
-                        report.floored += 1;
-                    }
-                }
+        check_obs((j, 0, Quantity::Ell), &mut c.ell0, floor, &mut report)?;
+        for (k, cell) in c.cells.iter_mut().enumerate() {
+            for (q, o) in cell_quantities(cell) {
+                check_obs((j, k + 1, q), o, floor, &mut report)?;
             }
-            k += 1;
-        });
-        if let Some(e) = err {
-            return Err(e);
         }
     }
     Ok(report)
@@ -311,5 +388,114 @@ mod tests {
         let mut ok = set();
         assert_eq!(validate(&mut ok, &f).unwrap().floored, 0);
         assert_eq!(ok, set());
+    }
+
+    #[test]
+    fn an_angle_in_degrees_is_rejected_naming_corridor_cell_and_quantity() {
+        let f = VarianceFloor::default();
+        let mut ms = set();
+        ms.corridors[1].cells[2].gamma.mean = 90.0;
+        let e = validate(&mut ms, &f).unwrap_err();
+        match &e {
+            Error::AngleOutOfRange {
+                corridor,
+                cell,
+                quantity,
+                path,
+                ..
+            } => assert_eq!(
+                (*corridor, *cell, *quantity, path.as_str()),
+                (1, 3, Quantity::Gamma, "corridors[1].cells[2].gamma")
+            ),
+            other => panic!("{other:?}"),
+        }
+        let msg = e.to_string();
+        for part in [
+            "corridor 1, cell 3, gamma",
+            "corridors[1].cells[2].gamma.mean",
+            "radians",
+            "1.570796 rad",
+        ] {
+            assert!(msg.contains(part), "{part:?} not in {msg}");
+        }
+        // A turn in degrees, even a small one.
+        let mut ms = set();
+        ms.corridors[0].cells[0].alpha.mean = 90.0;
+        assert!(matches!(
+            validate(&mut ms, &f),
+            Err(Error::AngleOutOfRange {
+                quantity: Quantity::Alpha,
+                cell: 1,
+                ..
+            })
+        ));
+        let mut ms = set();
+        ms.corridors[0].cells[1].beta.mean = -4.0;
+        assert!(matches!(
+            validate(&mut ms, &f),
+            Err(Error::AngleOutOfRange {
+                quantity: Quantity::Beta,
+                ..
+            })
+        ));
+    }
+
+    #[test]
+    fn angle_ranges_accept_both_of_olivars_conventions_up_to_the_tolerance() {
+        let f = VarianceFloor::default();
+        let tol = ANGLE_TOLERANCE_RAD;
+        let accepted = |q: Quantity, mean: f64| {
+            let mut ms = set();
+            for (k, o) in cell_quantities(&mut ms.corridors[0].cells[1]) {
+                if k == q {
+                    o.mean = mean;
+                }
+            }
+            validate(&mut ms, &f).is_ok()
+        };
+        // Turns: (-pi, pi] and the tolerance, nothing beyond.
+        for q in [Quantity::Alpha, Quantity::Beta] {
+            assert!(accepted(q, PI + 0.9 * tol) && accepted(q, -PI - 0.9 * tol));
+            assert!(!accepted(q, PI + 1.1 * tol) && !accepted(q, -PI - 1.1 * tol));
+        }
+        // Interior angles: [0, 2 pi) (synthetic sets) and (-pi, pi] (perception's means).
+        for q in [Quantity::Gamma, Quantity::Vartheta, Quantity::Varsigma] {
+            assert!(accepted(q, 2.0 * PI + 0.9 * tol) && accepted(q, -PI - 0.9 * tol));
+            assert!(!accepted(q, 2.0 * PI + 1.1 * tol) && !accepted(q, -PI - 1.1 * tol));
+        }
+        // Lengths have no range beyond > 0.
+        let mut ms = set();
+        ms.corridors[0].cells[0].d1.mean = 90.0;
+        assert!(validate(&mut ms, &f).is_ok());
+    }
+
+    #[test]
+    fn an_angle_variance_above_pi_squared_is_rejected() {
+        let f = VarianceFloor::default();
+        let mut ms = set();
+        ms.corridors[0].cells[1].vartheta.var = 0.99 * PI * PI;
+        assert!(validate(&mut ms, &f).is_ok());
+        // A standard deviation of 4 degrees written as a variance in deg^2.
+        ms.corridors[0].cells[1].vartheta.var = 4.0 * 4.0;
+        let e = validate(&mut ms, &f).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                Error::AngleVarianceTooLarge {
+                    corridor: 0,
+                    cell: 2,
+                    quantity: Quantity::Vartheta,
+                    ..
+                }
+            ),
+            "{e:?}"
+        );
+        let msg = e.to_string();
+        assert!(msg.contains("corridors[0].cells[1].vartheta.var"), "{msg}");
+        assert!(msg.contains("rad^2"), "{msg}");
+        // A length's variance has no such bound.
+        let mut ms = set();
+        ms.corridors[0].cells[1].d2.var = 16.0;
+        assert!(validate(&mut ms, &f).is_ok());
     }
 }

@@ -5,6 +5,7 @@
 use std::path::PathBuf;
 use std::process::Command;
 
+use olivar::grove::global::Quantity;
 use olivar::grove::synth::{exact_measurements, regular_grove};
 use olivar::grove::{AdjustSettings, CornerTrees, Error, MeasurementSet, adjust};
 
@@ -72,6 +73,50 @@ fn zero_variances_are_floored_and_reported() {
     ms.corridors[2].ell0.var = -1.0;
     let out = adjust(&ms, &c, &AdjustSettings::default()).unwrap();
     assert_eq!(out.validation.floored, 2);
+}
+
+#[test]
+fn an_angle_in_degrees_is_refused_naming_where() {
+    let (mut ms, c) = set();
+    ms.corridors[2].cells[3].vartheta.mean = 90.0;
+    let e = adjust(&ms, &c, &AdjustSettings::default()).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            Error::AngleOutOfRange {
+                corridor: 2,
+                cell: 4,
+                quantity: Quantity::Vartheta,
+                ..
+            }
+        ),
+        "{e:?}"
+    );
+    // Through the CLI: the file, the place in it and the unit, never a panic.
+    let d = tmp("degrees");
+    std::fs::write(d.join("m.json"), ms.to_json().unwrap()).unwrap();
+    std::fs::write(d.join("c.json"), serde_json::to_string(&c).unwrap()).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_olivar"))
+        .args(["adjust", "--measurements"])
+        .arg(d.join("m.json"))
+        .arg("--corners")
+        .arg(d.join("c.json"))
+        .arg("--out-dir")
+        .arg(d.join("out"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    for part in [
+        "m.json",
+        "corridor 2, cell 4, vartheta",
+        "corridors[2].cells[3].vartheta.mean",
+        "radians",
+    ] {
+        assert!(err.contains(part), "{part:?} not in {err}");
+    }
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(!d.join("out").exists());
 }
 
 #[test]

@@ -1,9 +1,36 @@
 #![allow(clippy::unwrap_used, missing_docs)]
 //! The main job end to end: simulate, perceive, measure, adjust, compare with the truth.
 
-use olivar::grove::{Method, TreeId};
-use olivar::report::{PipelineSettings, simulate_and_map, write_outputs};
+use std::f64::consts::PI;
+
+use olivar::grove::{Method, TreeId, VarianceFloor, validate};
+use olivar::report::{MapOutcome, PipelineSettings, simulate_and_map, write_outputs};
 use olivar::sim::{GrovePreset, SimSettings, generate_grove};
+
+/// The simulator path's measurement set validates (angles in radians, see
+/// `olivar::grove::angle_range`), with every angle mean in perception's own convention,
+/// `(-pi, pi]`, strictly inside the accepted ranges.
+fn check_measurements(o: &MapOutcome) {
+    let mut ms = o.measurements.clone();
+    validate(&mut ms, &VarianceFloor::default()).unwrap();
+    for (j, c) in o.measurements.corridors.iter().enumerate() {
+        for (k, cell) in c.cells.iter().enumerate() {
+            for a in [
+                cell.alpha,
+                cell.beta,
+                cell.gamma,
+                cell.vartheta,
+                cell.varsigma,
+            ] {
+                assert!(
+                    a.mean > -PI && a.mean <= PI && a.var <= PI * PI,
+                    "corridor {j}, cell {}: {a:?}",
+                    k + 1
+                );
+            }
+        }
+    }
+}
 
 fn settings(method: Method) -> PipelineSettings {
     let mut s = PipelineSettings::default();
@@ -33,6 +60,7 @@ fn missing_tree_is_removed_from_the_map_and_reported() {
         &settings(Method::TwoStage),
     )
     .unwrap();
+    check_measurements(&o);
     assert_eq!(o.removed, vec![gone]);
     let map = &o.best().unwrap().map;
     assert!(map.trees[gone.row * 10 + gone.pos].fictitious);
@@ -64,6 +92,7 @@ fn paper_experiences_are_at_least_as_accurate_as_the_paper() {
             &fast(Method::Both),
         )
         .unwrap();
+        check_measurements(&o);
         let g = o.global_accuracy.as_ref().unwrap();
         let t = o.two_stage_accuracy.as_ref().unwrap();
         figures.push(format!(
@@ -97,6 +126,7 @@ fn paper_experiences_are_at_least_as_accurate_as_the_paper() {
             &fast(Method::Both),
         )
         .unwrap();
+        check_measurements(&o);
         let g = o.global_accuracy.as_ref().unwrap();
         let t = o.two_stage_accuracy.as_ref().unwrap();
         figures.push(format!(
@@ -133,6 +163,7 @@ fn a_broken_track_is_one_tree() {
         &fast(Method::Global),
     )
     .unwrap();
+    check_measurements(&o);
     let g = o.global_accuracy.as_ref().unwrap();
     assert!(g.all.mean_m < 0.1376 && g.all.max_m < 0.3302, "{:?}", g.all);
 }
@@ -156,6 +187,7 @@ fn map_with_missing(missing: &[TreeId], seed: u64) {
         let cause = std::error::Error::source(&e).map(|s| s.to_string());
         panic!("missing {missing:?}: {e}: {cause:?}")
     });
+    check_measurements(&o);
     let mut want = missing.to_vec();
     want.sort();
     assert_eq!(o.removed, want);
@@ -218,6 +250,7 @@ fn presets_with_missing_trees_are_mapped() {
                     preset.name()
                 )
             });
+            check_measurements(&o);
             assert_eq!(o.removed, want, "{} seed {seed}", preset.name());
             assert!(o.global_accuracy.is_some() && o.two_stage_accuracy.is_some());
         }
