@@ -6,8 +6,8 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use olivar::grove::{
-    self, AdjustSettings, Adjustment, CornerTrees, MeasurementSet, MethodResult, TreeMap,
-    error_ellipse, sigmas,
+    self, AdjustSettings, Adjustment, CornerTrees, FLOORED_LISTED, MeasurementSet, MethodResult,
+    TreeId, TreeMap, ValidationReport, error_ellipse, sigmas,
 };
 
 /// Which adjustment to run.
@@ -84,6 +84,10 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     }
     let report = report(&adj);
     write(&args.out_dir.join("report.txt"), &report)?;
+    write(
+        &args.out_dir.join("report.json"),
+        &serde_json::to_string_pretty(&JsonReport::of(&adj, args))?,
+    )?;
     print!("{report}");
     println!("wrote {}", args.out_dir.display());
     Ok(ExitCode::SUCCESS)
@@ -154,11 +158,7 @@ pub fn map_csv(map: &TreeMap) -> String {
 fn report(adj: &Adjustment) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "olivar adjust report");
-    let _ = writeln!(
-        s,
-        "variances floored to the sensor minimum: {}",
-        adj.validation.floored
-    );
+    floored_lines(&mut s, &adj.validation);
     let _ = writeln!(
         s,
         "corner misclosure of dead reckoning: {:.3} m",
@@ -223,7 +223,65 @@ fn report(adj: &Adjustment) -> String {
             let _ = writeln!(s, "    {}  w = {:.2}", f.label, f.w);
         }
     }
-    if let (Some(a), Some(b)) = (&adj.two_stage, &adj.global) {
+    if let Some(d) = MapDistance::of(adj) {
+        let _ = writeln!(
+            s,
+            "\ntwo-stage vs global: mean distance {:.4} m, max {:.4} m",
+            d.mean_m, d.max_m
+        );
+    }
+    s
+}
+
+/// How many floored variances the printed report lists (report.json has
+/// [`FLOORED_LISTED`]).
+const FLOORED_PRINTED: usize = 10;
+
+fn floored_lines(s: &mut String, v: &ValidationReport) {
+    let _ = writeln!(
+        s,
+        "variances floored to the sensor minimum: {}{}",
+        v.floored,
+        if v.floored > 0 {
+            format!(
+                " (report.json lists the first {}: corridor, cell, quantity, given and floored variance)",
+                FLOORED_LISTED.min(v.floored)
+            )
+        } else {
+            String::new()
+        }
+    );
+    for f in v.floored_variances.iter().take(FLOORED_PRINTED) {
+        let unit = if f.quantity.is_angle() {
+            "rad^2"
+        } else {
+            "m^2"
+        };
+        let _ = writeln!(
+            s,
+            "  corridor {}, cell {}, {}: {:e} -> {:e} {unit}",
+            f.corridor,
+            f.cell,
+            f.quantity.name(),
+            f.given_var,
+            f.floored_var
+        );
+    }
+    if v.floored > FLOORED_PRINTED {
+        let _ = writeln!(s, "  ... and {} more", v.floored - FLOORED_PRINTED);
+    }
+}
+
+/// The distance between the two methods' maps, metres.
+#[derive(serde::Serialize)]
+struct MapDistance {
+    mean_m: f64,
+    max_m: f64,
+}
+
+impl MapDistance {
+    fn of(adj: &Adjustment) -> Option<Self> {
+        let (a, b) = (adj.two_stage.as_ref()?, adj.global.as_ref()?);
         let d: Vec<f64> = a
             .map
             .trees
@@ -231,12 +289,70 @@ fn report(adj: &Adjustment) -> String {
             .zip(&b.map.trees)
             .map(|(x, y)| (x.pos[0] - y.pos[0]).hypot(x.pos[1] - y.pos[1]))
             .collect();
-        let mean = d.iter().sum::<f64>() / d.len().max(1) as f64;
-        let max = d.iter().copied().fold(0.0, f64::max);
-        let _ = writeln!(
-            s,
-            "\ntwo-stage vs global: mean distance {mean:.4} m, max {max:.4} m"
-        );
+        Some(Self {
+            mean_m: d.iter().sum::<f64>() / d.len().max(1) as f64,
+            max_m: d.iter().copied().fold(0.0, f64::max),
+        })
     }
-    s
+}
+
+/// One method's figures in report.json.
+#[derive(serde::Serialize)]
+struct JsonMethod {
+    method: &'static str,
+    dof: usize,
+    variance_factor: f64,
+    chi2_passed: bool,
+    iterations: usize,
+    seconds: f64,
+    w_tested: usize,
+    failed_w_test: usize,
+    flagged_trees: Vec<TreeId>,
+    downweighted: usize,
+}
+
+/// `report.json`: the printed report's figures, with the floored variances listed.
+#[derive(serde::Serialize)]
+struct JsonReport<'a> {
+    measurements: String,
+    corners: String,
+    validation: &'a ValidationReport,
+    misclosure_m: f64,
+    methods: Vec<JsonMethod>,
+    two_stage_vs_global: Option<MapDistance>,
+}
+
+impl<'a> JsonReport<'a> {
+    fn of(adj: &'a Adjustment, args: &Args) -> Self {
+        let methods = [&adj.two_stage, &adj.global]
+            .into_iter()
+            .flatten()
+            .map(|res| JsonMethod {
+                method: stem(res),
+                dof: res.dof,
+                variance_factor: res.variance_factor,
+                chi2_passed: res.chi2_passed,
+                iterations: res.iterations,
+                seconds: res.seconds,
+                w_tested: res.w_tested,
+                failed_w_test: res.flagged.len(),
+                flagged_trees: res
+                    .map
+                    .trees
+                    .iter()
+                    .filter(|t| t.flagged)
+                    .map(|t| t.id)
+                    .collect(),
+                downweighted: res.downweighted.len(),
+            })
+            .collect();
+        Self {
+            measurements: args.measurements.display().to_string(),
+            corners: args.corners.display().to_string(),
+            validation: &adj.validation,
+            misclosure_m: adj.misclosure_m,
+            methods,
+            two_stage_vs_global: MapDistance::of(adj),
+        }
+    }
 }

@@ -192,6 +192,14 @@ fn print_run(o: &MapOutcome) {
         derived,
         o.adjustment.misclosure_m
     );
+    let v = &o.adjustment.validation;
+    if v.floored > 0 {
+        println!(
+            "variances floored to the sensor minimum: {} (report.json lists the first {} as floored_variance_list)",
+            v.floored,
+            v.floored_variances.len()
+        );
+    }
     for f in o.figures() {
         println!(
             "{:<9}: variance factor {:.3} (chi-square {}), {} iterations, {} flagged measurements, {:.3} s",

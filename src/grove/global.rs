@@ -18,8 +18,9 @@ use super::Error;
 use super::types::{CornerTrees, MeasurementSet, Obs, Point, TreeId};
 use crate::engine::{Block, Problem, Settings, Solution, VarId, func};
 
-/// Which Fig. 3 quantity a measurement is.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+/// Which Fig. 3 quantity a measurement is (serialized by its [`Quantity::name`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Quantity {
     /// Left turn alpha_n.
     Alpha,

@@ -10,12 +10,15 @@
 //! finite means and variances, positive lengths, at least 1 sample per quantity, angles in
 //! radians ([`angle_range`]: a mean outside its range, or a standard deviation above pi, is an
 //! error), fictitious sites inside the grid, and **floors** variances below the sensor minimum
-//! ([`VarianceFloor`]; zero and negative variances included), counting how many it floored.
+//! ([`VarianceFloor`]; zero and negative variances included), counting how many it floored
+//! and listing the first [`FLOORED_LISTED`] of them ([`FlooredVariance`]).
 //! A quantity seen in a single scan (`n = 1`) has no sample variance: measurement reports the
 //! sensor model's variance for it, validation accepts it (floored like any other) and counts
 //! it in [`ValidationReport::single_sample`]; `n = 0` (never seen) is an error.
 
 use std::f64::consts::PI;
+
+use serde::{Deserialize, Serialize};
 
 use super::Error;
 use super::global::Quantity;
@@ -54,6 +57,10 @@ pub const ANGLE_TOLERANCE_RAD: f64 = 0.1;
 /// nothing about the angle (and is what a variance in deg^2 looks like).
 pub const ANGLE_SIGMA_MAX_RAD: f64 = PI;
 
+/// How many floored variances [`ValidationReport::floored_variances`] lists (the count is
+/// [`ValidationReport::floored`]).
+pub const FLOORED_LISTED: usize = 100;
+
 /// The accepted range `[min, max]` of an angle quantity's mean in radians, tolerance
 /// [`ANGLE_TOLERANCE_RAD`] included; `None` for a length.
 ///
@@ -87,11 +94,28 @@ pub(crate) fn json_path(corridor: usize, cell: usize, quantity: Quantity) -> Str
     }
 }
 
+/// One variance that validation raised to the floor.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct FlooredVariance {
+    /// Corridor index.
+    pub corridor: usize,
+    /// Cell index n (1..=N; 0 for the base rung `ell_0`).
+    pub cell: usize,
+    /// Which quantity.
+    pub quantity: Quantity,
+    /// The variance as given (rad^2 or m^2; may be zero or negative).
+    pub given_var: f64,
+    /// The floor it was raised to.
+    pub floored_var: f64,
+}
+
 /// What validation changed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct ValidationReport {
     /// Number of variances raised to the floor.
     pub floored: usize,
+    /// The first [`FLOORED_LISTED`] of them, in measurement-set order (corridor, then cell).
+    pub floored_variances: Vec<FlooredVariance>,
     /// Number of quantities seen in a single scan (`n = 1`), whose variance is the sensor
     /// model's (at least the floor) rather than a sample variance.
     pub single_sample: usize,
@@ -172,6 +196,15 @@ fn check_obs(
     };
     report.single_sample += usize::from(o.n == 1);
     if o.var < f {
+        if report.floored_variances.len() < FLOORED_LISTED {
+            report.floored_variances.push(FlooredVariance {
+                corridor,
+                cell,
+                quantity: q,
+                given_var: o.var,
+                floored_var: f,
+            });
+        }
         report.floored += 1;
         o.var = f;
     }
@@ -373,21 +406,55 @@ mod tests {
     }
 
     #[test]
-    fn tiny_zero_and_negative_variances_are_floored() {
+    fn tiny_zero_and_negative_variances_are_floored_and_listed() {
         let f = VarianceFloor::default();
         let mut ms = set();
         ms.corridors[0].cells[0].alpha.var = 0.0;
         ms.corridors[0].cells[0].d1.var = -3.0;
         ms.corridors[1].cells[1].varsigma.var = 1e-20;
+        ms.corridors[1].ell0.var = 1e-7;
         let rep = validate(&mut ms, &f).unwrap();
-        assert_eq!(rep.floored, 3);
+        assert_eq!(rep.floored, 4);
         assert_eq!(ms.corridors[0].cells[0].alpha.var, f.angle_var);
         assert_eq!(ms.corridors[0].cells[0].d1.var, f.length_var);
         assert_eq!(ms.corridors[1].cells[1].varsigma.var, f.angle_var);
+        let listed: Vec<(usize, usize, Quantity, f64, f64)> = rep
+            .floored_variances
+            .iter()
+            .map(|v| (v.corridor, v.cell, v.quantity, v.given_var, v.floored_var))
+            .collect();
+        assert_eq!(
+            listed,
+            [
+                (0, 1, Quantity::Alpha, 0.0, f.angle_var),
+                (0, 1, Quantity::D1, -3.0, f.length_var),
+                (1, 0, Quantity::Ell, 1e-7, f.length_var),
+                (1, 2, Quantity::Varsigma, 1e-20, f.angle_var),
+            ]
+        );
         // Already valid sets are untouched.
         let mut ok = set();
-        assert_eq!(validate(&mut ok, &f).unwrap().floored, 0);
+        let rep = validate(&mut ok, &f).unwrap();
+        assert_eq!((rep.floored, rep.floored_variances.len()), (0, 0));
         assert_eq!(ok, set());
+    }
+
+    #[test]
+    fn the_floored_list_is_bounded_and_the_count_is_not() {
+        let f = VarianceFloor::default();
+        // 3 x 40 grove: 2 corridors of 1 + 9 * 39 quantities, every variance zero.
+        let mut ms = exact_measurements(&regular_grove(3, 40, 6.0, 4.0), 0.0, 0.0, 20).unwrap();
+        let rep = validate(&mut ms, &f).unwrap();
+        assert_eq!(rep.floored, 2 * (1 + 9 * 39));
+        assert_eq!(rep.floored_variances.len(), FLOORED_LISTED);
+        assert_eq!(
+            (
+                rep.floored_variances[0].cell,
+                rep.floored_variances[0].quantity
+            ),
+            (0, Quantity::Ell)
+        );
+        assert!(rep.floored_variances.iter().all(|v| v.corridor == 0));
     }
 
     #[test]

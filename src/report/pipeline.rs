@@ -8,8 +8,8 @@
 use super::accuracy::{Accuracy, ErrorStats, accuracy};
 use super::quality::{QuantityQuality, measurement_quality};
 use crate::grove::{
-    self, AdjustSettings, Adjustment, CornerTrees, Grove, MeasurementSet, Method, MethodResult,
-    TreeId, TreeMap,
+    self, AdjustSettings, Adjustment, CornerTrees, FlooredVariance, Grove, MeasurementSet, Method,
+    MethodResult, TreeId, TreeMap,
 };
 use crate::io::{Corners, GisError, LocalFrame};
 use crate::perception::{
@@ -867,6 +867,10 @@ pub struct RunFigures {
     pub misclosure_m: f64,
     /// Variances raised to the grove's floor.
     pub floored_variances: usize,
+    /// The first [`crate::grove::FLOORED_LISTED`] of them: corridor, cell, quantity, the
+    /// variance given and the floor it was raised to.
+    #[serde(default)]
+    pub floored_variance_list: Vec<FlooredVariance>,
     /// Quantities seen in a single scan (`n = 1`, variance from the sensor model).
     pub single_sample_quantities: usize,
     /// Stage times.
@@ -939,6 +943,7 @@ impl RunFigures {
             measurement: o.measure_summary.clone(),
             misclosure_m: o.adjustment.misclosure_m,
             floored_variances: o.adjustment.validation.floored,
+            floored_variance_list: o.adjustment.validation.floored_variances.clone(),
             single_sample_quantities: o.adjustment.validation.single_sample,
             timings: o.timings,
             measurement_quality: o
@@ -1225,6 +1230,41 @@ mod tests {
         assert!(vf > SUSPECT_VARIANCE_FACTOR, "{vf}");
         let s = o.suspect_corner.unwrap();
         assert_eq!(s.corner, "first_row_end", "{s}");
+    }
+
+    #[test]
+    fn floored_variances_are_listed_in_the_run_figures() {
+        // setup()'s lengths have variance 1e-8 m^2, below the 1e-6 floor: 2 corridors of
+        // 1 + 4 * 4 lengths.
+        let (ms, corners) = setup();
+        let mut settings = PipelineSettings::default();
+        settings.adjust.covariances = false;
+        let summary = MeasureSummary {
+            corridors: Vec::new(),
+            skipped_records: 0,
+        };
+        let o = adjust_and_score(
+            ms,
+            summary,
+            corners,
+            None,
+            None,
+            &settings,
+            Timings::default(),
+        )
+        .unwrap();
+        let f = RunFigures::of(&o, None);
+        assert_eq!(f.floored_variances, 2 * 17);
+        assert_eq!(f.floored_variance_list.len(), 2 * 17);
+        assert_eq!(
+            f.floored_variance_list,
+            o.adjustment.validation.floored_variances
+        );
+        let first = f.floored_variance_list[0];
+        assert_eq!((first.corridor, first.cell), (0, 0));
+        assert_eq!((first.given_var, first.floored_var), (1e-8, 1e-6));
+        let json = serde_json::to_value(&f).unwrap();
+        assert_eq!(json["floored_variance_list"][0]["quantity"], "ell");
     }
 
     #[test]

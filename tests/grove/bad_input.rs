@@ -73,6 +73,16 @@ fn zero_variances_are_floored_and_reported() {
     ms.corridors[2].ell0.var = -1.0;
     let out = adjust(&ms, &c, &AdjustSettings::default()).unwrap();
     assert_eq!(out.validation.floored, 2);
+    let listed: Vec<(usize, usize, Quantity, f64)> = out
+        .validation
+        .floored_variances
+        .iter()
+        .map(|f| (f.corridor, f.cell, f.quantity, f.given_var))
+        .collect();
+    assert_eq!(
+        listed,
+        [(0, 1, Quantity::Gamma, 0.0), (2, 0, Quantity::Ell, -1.0)]
+    );
 }
 
 #[test]

@@ -3,8 +3,8 @@
 
 use std::process::Command;
 
-use olivar::grove::TreeMap;
 use olivar::grove::synth::{NoiseModel, jittered_grove, noisy_measurements};
+use olivar::grove::{CornerTrees, FLOORED_LISTED, MeasurementSet, TreeMap};
 
 #[test]
 fn adjust_writes_maps_and_report() {
@@ -79,6 +79,117 @@ fn adjust_writes_maps_and_report() {
     let report = std::fs::read_to_string(out_dir.join("report.txt")).unwrap();
     assert!(report.contains("[global]") && report.contains("[two_stage]"));
     assert!(report.contains("variance factor"));
+    assert!(report.contains("variances floored to the sensor minimum: 0\n"));
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out_dir.join("report.json")).unwrap())
+            .unwrap();
+    let methods: Vec<&str> = json["methods"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| m["method"].as_str().unwrap())
+        .collect();
+    assert_eq!(methods, ["two_stage", "global"]);
+    assert_eq!(json["validation"]["floored"], 0);
+}
+
+/// Runs `olivar adjust` on a set and returns (report.txt, report.json).
+fn adjust_cli(
+    name: &str,
+    ms: &MeasurementSet,
+    corners: &CornerTrees,
+) -> (String, serde_json::Value) {
+    let d = std::env::temp_dir().join(format!("olivar-grove-cli-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    std::fs::write(d.join("m.json"), ms.to_json().unwrap()).unwrap();
+    std::fs::write(d.join("c.json"), serde_json::to_string(corners).unwrap()).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_olivar"))
+        .args(["adjust", "--measurements"])
+        .arg(d.join("m.json"))
+        .arg("--corners")
+        .arg(d.join("c.json"))
+        .arg("--out-dir")
+        .arg(d.join("out"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let txt = std::fs::read_to_string(d.join("out/report.txt")).unwrap();
+    assert_eq!(
+        String::from_utf8_lossy(&out.stdout).lines().next(),
+        txt.lines().next()
+    );
+    let json =
+        serde_json::from_str(&std::fs::read_to_string(d.join("out/report.json")).unwrap()).unwrap();
+    std::fs::remove_dir_all(&d).ok();
+    (txt, json)
+}
+
+#[test]
+fn floored_variances_are_listed_in_the_reports() {
+    let g = jittered_grove(3, 6, 6.0, 4.0, 0.2, 4);
+    let corners = g.corners().unwrap();
+    let mut ms = noisy_measurements(&g, &NoiseModel::default(), 8).unwrap();
+    ms.corridors[1].cells[2].gamma.var = 0.0;
+    ms.corridors[0].ell0.var = -2.0;
+    let (txt, json) = adjust_cli("floored", &ms, &corners);
+    assert!(
+        txt.contains("variances floored to the sensor minimum: 2 (report.json lists the first 2"),
+        "{txt}"
+    );
+    assert!(
+        txt.contains("  corridor 0, cell 0, ell: -2e0 -> 1e-6 m^2\n"),
+        "{txt}"
+    );
+    assert!(
+        txt.contains("  corridor 1, cell 3, gamma: 0e0 -> 1e-8 rad^2\n"),
+        "{txt}"
+    );
+    let v = &json["validation"];
+    assert_eq!(v["floored"], 2);
+    assert_eq!(
+        v["floored_variances"],
+        serde_json::json!([
+            {"corridor": 0, "cell": 0, "quantity": "ell", "given_var": -2.0, "floored_var": 1e-6},
+            {"corridor": 1, "cell": 3, "quantity": "gamma", "given_var": 0.0, "floored_var": 1e-8},
+        ])
+    );
+    // Every variance zero: the count is all of them, the lists are bounded.
+    let g = jittered_grove(3, 13, 6.0, 4.0, 0.2, 4);
+    let corners = g.corners().unwrap();
+    let mut ms = noisy_measurements(&g, &NoiseModel::default(), 8).unwrap();
+    for c in &mut ms.corridors {
+        c.ell0.var = 0.0;
+        for cell in &mut c.cells {
+            for o in cell.quantities_mut() {
+                o.var = 0.0;
+            }
+        }
+    }
+    let total = 2 * (1 + 9 * 12);
+    assert!(total > FLOORED_LISTED);
+    let (txt, json) = adjust_cli("floored-all", &ms, &corners);
+    assert!(
+        txt.contains(&format!(
+            "variances floored to the sensor minimum: {total} (report.json lists the first {FLOORED_LISTED}"
+        )),
+        "{txt}"
+    );
+    assert!(
+        txt.contains(&format!("  ... and {} more\n", total - 10)),
+        "{txt}"
+    );
+    assert_eq!(json["validation"]["floored"], total);
+    assert_eq!(
+        json["validation"]["floored_variances"]
+            .as_array()
+            .unwrap()
+            .len(),
+        FLOORED_LISTED
+    );
 }
 
 #[test]
