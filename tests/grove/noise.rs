@@ -1,6 +1,6 @@
 //! Synthetic noise over many seeds: adjusted maps beat dead reckoning, the global method is
-//! not worse than the two-stage one, the variance factor is near 1 and the chi-square test
-//! passes; an injected blunder is flagged by the w-test.
+//! not worse than the two-stage one, both methods' variance factors are near 1 and their
+//! chi-square tests pass; an injected blunder is flagged by the w-test.
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use olivar::grove::synth::{NoiseModel, dead_reckoning, jittered_grove, noisy_measurements};
@@ -31,8 +31,9 @@ fn noisy_groves_over_many_seeds() {
         ..AdjustSettings::default()
     };
     let seeds = 20u64;
-    let (mut e_dr, mut e_two, mut e_glob, mut vf_sum) = (0.0, 0.0, 0.0, 0.0);
-    let mut chi2_failures = 0;
+    let (mut e_dr, mut e_two, mut e_glob) = (0.0, 0.0, 0.0);
+    let (mut vf_sum, mut vf_two_sum) = (0.0, 0.0);
+    let (mut chi2_failures, mut chi2_two_failures) = (0, 0);
     for seed in 0..seeds {
         let g = jittered_grove(5, 10, 6.0, 4.0, 0.25, 1000 + seed);
         let ms = noisy_measurements(&g, &noise, seed).unwrap();
@@ -53,16 +54,33 @@ fn noisy_groves_over_many_seeds() {
         if !glob.chi2_passed {
             chi2_failures += 1;
         }
+        vf_two_sum += two.variance_factor;
+        if !two.chi2_passed {
+            chi2_two_failures += 1;
+        }
     }
     let n = seeds as f64;
     let (e_dr, e_two, e_glob) = (e_dr / n, e_two / n, e_glob / n);
     assert!(e_two < e_dr, "two-stage {e_two} vs dead reckoning {e_dr}");
     assert!(e_glob <= e_two, "global {e_glob} vs two-stage {e_two}");
     let vf = vf_sum / n;
-    // 20 seeds x ~290 dof: the mean variance factor has sd ~0.02.
+    // 20 seeds x 236 dof: the mean variance factor has sd ~0.02.
     assert!((vf - 1.0).abs() < 0.1, "mean variance factor {vf}");
     // The 95 % test fails 1 seed in 20 on average; 4 or more failures has probability ~1.6 %.
     assert!(chi2_failures <= 3, "{chi2_failures} chi-square failures");
+    // The same for the two-stage method (20 seeds x 166 dof: sd ~0.025). Its variance factor
+    // pools stages whose own factors are not 1 (README, "Two-stage variance factor"): stage 1
+    // ~0.89 (its turned quantities share cell quantities, correlations ignored), stage 2
+    // ~1.02 (conditional on stage 1's ends); pooled, ~0.99.
+    let vf_two = vf_two_sum / n;
+    assert!(
+        (vf_two - 1.0).abs() < 0.1,
+        "two-stage mean variance factor {vf_two}"
+    );
+    assert!(
+        chi2_two_failures <= 3,
+        "{chi2_two_failures} two-stage chi-square failures"
+    );
 }
 
 #[test]
@@ -187,5 +205,79 @@ fn two_stage_adjusts_regular_groves_on_every_seed() {
         let pos: Vec<Point> = two.map.trees.iter().map(|t| t.pos).collect();
         let e = mean_error(&g, &pos);
         assert!(e < 0.05, "seed {seed}: mean error {e} m");
+    }
+}
+
+#[test]
+fn each_stage_has_variance_factor_one_where_its_model_holds() {
+    // The two-stage variance factor pools stage 1 (~0.89 on correctly modelled cell noise,
+    // because its turned quantities share cell quantities and the correlations are ignored)
+    // and stage 2 (~1.02, conditional on stage 1's ends). Where each stage's model holds --
+    // stage 1 on independent noise of the turned quantities' own variances, stage 2 with the
+    // true ends -- its variance factor is 1.
+    use olivar::grove::corridor::{horizontal, vertical};
+    use olivar::grove::stages::{Side, turned_corridor};
+    use olivar::grove::synth::exact_measurements;
+    use olivar::grove::{Formulation, Obs, grove_engine_settings};
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, StandardNormal};
+
+    let noise = NoiseModel::default();
+    let es = grove_engine_settings();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+    let (mut pvv1, mut dof1, mut pvv2, mut dof2) = (0.0, 0usize, 0.0, 0usize);
+    for seed in 0..100u64 {
+        let g = jittered_grove(5, 10, 6.0, 4.0, 0.25, 1000 + seed);
+        let corners = g.corners().unwrap();
+        let ms = noisy_measurements(&g, &noise, seed).unwrap();
+        let at = |row, pos| g.tree(TreeId { row, pos }).unwrap().pos;
+        for (j, c) in ms.corridors.iter().enumerate() {
+            let ends = [at(j, 0), at(j + 1, 0), at(j, 9), at(j + 1, 9)];
+            let s = vertical(c, ends, Formulation::Lifted)
+                .unwrap()
+                .solve(&es)
+                .unwrap();
+            let st = s.solution.statistics.unwrap();
+            pvv2 += st.pvv;
+            dof2 += st.dof;
+        }
+        let av = noise.angle_sigma_rad.powi(2);
+        let lv = noise.length_sigma_m.powi(2);
+        let exact = exact_measurements(&g, av, lv, noise.samples).unwrap();
+        for side in [Side::Bottom, Side::Top] {
+            let mut obs = turned_corridor(&exact, side).unwrap();
+            let mut perturb = |o: &mut Obs| {
+                let z: f64 = StandardNormal.sample(&mut rng);
+                o.mean += o.var.sqrt() * z;
+            };
+            perturb(&mut obs.ell0);
+            for cell in &mut obs.cells {
+                for o in cell.quantities_mut() {
+                    perturb(o);
+                }
+            }
+            // The turned corridor is written in the mirrored frame (y -> -y).
+            let m = |p: Point| [p[0], -p[1]];
+            let (a, b) = match side {
+                Side::Bottom => (corners.first_row_start, corners.last_row_start),
+                Side::Top => (corners.last_row_end, corners.first_row_end),
+            };
+            let s = horizontal(&obs, m(a), m(b), Formulation::Lifted)
+                .unwrap()
+                .solve(&es)
+                .unwrap();
+            let st = s.solution.statistics.unwrap();
+            pvv1 += st.pvv;
+            dof1 += st.dof;
+        }
+    }
+    // Pooled chi-square / dof: sd sqrt(2 / dof), 0.022 (stage 1) and 0.013 (stage 2); 4 sd.
+    for (what, pvv, dof) in [("stage 1", pvv1, dof1), ("stage 2", pvv2, dof2)] {
+        let vf = pvv / dof as f64;
+        let sd = (2.0 / dof as f64).sqrt();
+        assert!(
+            (vf - 1.0).abs() < 4.0 * sd,
+            "{what}: variance factor {vf} over {dof} dof"
+        );
     }
 }
