@@ -154,7 +154,9 @@ pub struct MeasurementSet {
     pub trees_per_row: usize,
     /// `corridors[j]` lies between row j and row j + 1 (R - 1 corridors).
     pub corridors: Vec<CorridorObs>,
-    /// Sites where perception inserted a virtual tree (to be removed from the map).
+    /// Sites where perception inserted a virtual tree (missing trees). They are adjusted like
+    /// the others and stay in the [`TreeMap`], marked [`MappedTree::fictitious`]; the map
+    /// exports leave them out.
     pub fictitious: Vec<TreeId>,
 }
 
@@ -169,13 +171,24 @@ pub struct MappedTree {
     pub cov: Option<[[f64; 2]; 2]>,
     /// How many position estimates were fused into `pos`.
     pub estimates: usize,
-    /// Whether the tree is fictitious (removed from exported maps).
+    /// Whether the site is fictitious (a missing tree: listed in
+    /// [`MeasurementSet::fictitious`]). Its position is the adjusted virtual tree's, not a
+    /// tree's; exports (GeoJSON, GIS CSV, pictures, accuracy) leave it out.
     pub fictitious: bool,
     /// Whether a measurement touching this tree failed the w-test.
     pub flagged: bool,
 }
 
-/// A grove map: every grid site's estimate.
+/// A grove map: every grid site's estimate, fictitious (missing) trees included.
+///
+/// The paper's fusion step removes fictitious trees; this map keeps them, marked
+/// [`MappedTree::fictitious`], so that it stays a full row-major grid
+/// (`trees[row * trees_per_row + pos]` is site `(row, pos)`, as in [`Grove`]) that can be
+/// zipped with the truth or with another method's map. The removal happens at the edges:
+/// `io::to_geojson` / `io::csv_rows`, the map pictures and `report::accuracy` skip them
+/// (`olivar map`'s outputs, whose `report.json` lists them as `removed_trees`), while
+/// `olivar adjust`'s `map_*.json` / `map_*.csv` keep every site with its `fictitious` flag.
+/// Filter on `!t.fictitious` for the trees that exist.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TreeMap {
     /// Number of tree rows R.

@@ -4,7 +4,9 @@
 use std::process::Command;
 
 use olivar::grove::synth::{NoiseModel, jittered_grove, noisy_measurements};
-use olivar::grove::{CornerTrees, FLOORED_LISTED, MeasurementSet, TreeMap};
+use olivar::grove::{
+    AdjustSettings, CornerTrees, FLOORED_LISTED, MeasurementSet, Method, TreeId, TreeMap, adjust,
+};
 
 #[test]
 fn adjust_writes_maps_and_report() {
@@ -228,4 +230,77 @@ fn corridor_command_compares_the_reduced_and_full_systems() {
     let err = String::from_utf8_lossy(&huge.stderr);
     assert_eq!(huge.status.code(), Some(1), "{err}");
     assert!(err.contains("--cells must be between 1 and"), "{err}");
+}
+
+#[test]
+fn fictitious_sites_stay_in_the_map_flagged_and_only_exports_drop_them() {
+    let mut g = jittered_grove(4, 7, 6.0, 4.0, 0.2, 5);
+    let gone = [TreeId { row: 1, pos: 3 }, TreeId { row: 2, pos: 6 }];
+    for id in gone {
+        g.trees[id.row * 7 + id.pos].missing = true;
+    }
+    let ms = noisy_measurements(&g, &NoiseModel::default(), 2).unwrap();
+    assert_eq!(ms.fictitious, gone);
+    let settings = AdjustSettings {
+        method: Method::Both,
+        ..AdjustSettings::default()
+    };
+    let out = adjust(&ms, &g.corners().unwrap(), &settings).unwrap();
+    for res in [out.global.unwrap(), out.two_stage.unwrap()] {
+        // The library's map is the full row-major grid; the missing sites are in it, adjusted
+        // and marked.
+        let map = &res.map;
+        assert_eq!(map.trees.len(), 4 * 7);
+        for (i, t) in map.trees.iter().enumerate() {
+            assert_eq!(
+                t.id,
+                TreeId {
+                    row: i / 7,
+                    pos: i % 7
+                }
+            );
+            assert_eq!(t.fictitious, gone.contains(&t.id), "{:?}", t.id);
+            assert!(t.pos.iter().all(|x| x.is_finite()) && t.estimates >= 1);
+        }
+        // GIS exports leave them out.
+        let rows = olivar::io::csv_rows(map, None);
+        assert_eq!(rows.len(), 4 * 7 - gone.len());
+        assert!(
+            !rows
+                .iter()
+                .any(|r| r.tree_id == "1-3" || r.tree_id == "2-6")
+        );
+    }
+    // `olivar adjust` writes every site, with the flag.
+    let d = std::env::temp_dir().join(format!("olivar-grove-cli-fict-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    std::fs::write(d.join("m.json"), ms.to_json().unwrap()).unwrap();
+    std::fs::write(
+        d.join("c.json"),
+        serde_json::to_string(&g.corners().unwrap()).unwrap(),
+    )
+    .unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_olivar"))
+        .args(["adjust", "--measurements"])
+        .arg(d.join("m.json"))
+        .arg("--corners")
+        .arg(d.join("c.json"))
+        .arg("--out-dir")
+        .arg(d.join("out"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let csv = std::fs::read_to_string(d.join("out/map_global.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 4 * 7);
+    let fict: Vec<&str> = csv
+        .lines()
+        .skip(1)
+        .filter(|l| l.split(',').nth(10) == Some("true"))
+        .collect();
+    assert_eq!(fict.len(), 2, "{csv}");
+    assert!(
+        fict[0].starts_with("1,3,") && fict[1].starts_with("2,6,"),
+        "{fict:?}"
+    );
+    std::fs::remove_dir_all(&d).ok();
 }
