@@ -3,8 +3,10 @@
 
 use std::process::Command;
 
-use olivar::grove::TreeMap;
 use olivar::grove::synth::{NoiseModel, jittered_grove, noisy_measurements};
+use olivar::grove::{
+    AdjustSettings, CornerTrees, FLOORED_LISTED, MeasurementSet, Method, TreeId, TreeMap, adjust,
+};
 
 #[test]
 fn adjust_writes_maps_and_report() {
@@ -79,6 +81,117 @@ fn adjust_writes_maps_and_report() {
     let report = std::fs::read_to_string(out_dir.join("report.txt")).unwrap();
     assert!(report.contains("[global]") && report.contains("[two_stage]"));
     assert!(report.contains("variance factor"));
+    assert!(report.contains("variances floored to the sensor minimum: 0\n"));
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out_dir.join("report.json")).unwrap())
+            .unwrap();
+    let methods: Vec<&str> = json["methods"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| m["method"].as_str().unwrap())
+        .collect();
+    assert_eq!(methods, ["two_stage", "global"]);
+    assert_eq!(json["validation"]["floored"], 0);
+}
+
+/// Runs `olivar adjust` on a set and returns (report.txt, report.json).
+fn adjust_cli(
+    name: &str,
+    ms: &MeasurementSet,
+    corners: &CornerTrees,
+) -> (String, serde_json::Value) {
+    let d = std::env::temp_dir().join(format!("olivar-grove-cli-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    std::fs::write(d.join("m.json"), ms.to_json().unwrap()).unwrap();
+    std::fs::write(d.join("c.json"), serde_json::to_string(corners).unwrap()).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_olivar"))
+        .args(["adjust", "--measurements"])
+        .arg(d.join("m.json"))
+        .arg("--corners")
+        .arg(d.join("c.json"))
+        .arg("--out-dir")
+        .arg(d.join("out"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let txt = std::fs::read_to_string(d.join("out/report.txt")).unwrap();
+    assert_eq!(
+        String::from_utf8_lossy(&out.stdout).lines().next(),
+        txt.lines().next()
+    );
+    let json =
+        serde_json::from_str(&std::fs::read_to_string(d.join("out/report.json")).unwrap()).unwrap();
+    std::fs::remove_dir_all(&d).ok();
+    (txt, json)
+}
+
+#[test]
+fn floored_variances_are_listed_in_the_reports() {
+    let g = jittered_grove(3, 6, 6.0, 4.0, 0.2, 4);
+    let corners = g.corners().unwrap();
+    let mut ms = noisy_measurements(&g, &NoiseModel::default(), 8).unwrap();
+    ms.corridors[1].cells[2].gamma.var = 0.0;
+    ms.corridors[0].ell0.var = -2.0;
+    let (txt, json) = adjust_cli("floored", &ms, &corners);
+    assert!(
+        txt.contains("variances floored to the sensor minimum: 2 (report.json lists the first 2"),
+        "{txt}"
+    );
+    assert!(
+        txt.contains("  corridor 0, cell 0, ell: -2e0 -> 1e-6 m^2\n"),
+        "{txt}"
+    );
+    assert!(
+        txt.contains("  corridor 1, cell 3, gamma: 0e0 -> 1e-8 rad^2\n"),
+        "{txt}"
+    );
+    let v = &json["validation"];
+    assert_eq!(v["floored"], 2);
+    assert_eq!(
+        v["floored_variances"],
+        serde_json::json!([
+            {"corridor": 0, "cell": 0, "quantity": "ell", "given_var": -2.0, "floored_var": 1e-6},
+            {"corridor": 1, "cell": 3, "quantity": "gamma", "given_var": 0.0, "floored_var": 1e-8},
+        ])
+    );
+    // Every variance zero: the count is all of them, the lists are bounded.
+    let g = jittered_grove(3, 13, 6.0, 4.0, 0.2, 4);
+    let corners = g.corners().unwrap();
+    let mut ms = noisy_measurements(&g, &NoiseModel::default(), 8).unwrap();
+    for c in &mut ms.corridors {
+        c.ell0.var = 0.0;
+        for cell in &mut c.cells {
+            for o in cell.quantities_mut() {
+                o.var = 0.0;
+            }
+        }
+    }
+    let total = 2 * (1 + 9 * 12);
+    assert!(total > FLOORED_LISTED);
+    let (txt, json) = adjust_cli("floored-all", &ms, &corners);
+    assert!(
+        txt.contains(&format!(
+            "variances floored to the sensor minimum: {total} (report.json lists the first {FLOORED_LISTED}"
+        )),
+        "{txt}"
+    );
+    assert!(
+        txt.contains(&format!("  ... and {} more\n", total - 10)),
+        "{txt}"
+    );
+    assert_eq!(json["validation"]["floored"], total);
+    assert_eq!(
+        json["validation"]["floored_variances"]
+            .as_array()
+            .unwrap()
+            .len(),
+        FLOORED_LISTED
+    );
 }
 
 #[test]
@@ -117,4 +230,77 @@ fn corridor_command_compares_the_reduced_and_full_systems() {
     let err = String::from_utf8_lossy(&huge.stderr);
     assert_eq!(huge.status.code(), Some(1), "{err}");
     assert!(err.contains("--cells must be between 1 and"), "{err}");
+}
+
+#[test]
+fn fictitious_sites_stay_in_the_map_flagged_and_only_exports_drop_them() {
+    let mut g = jittered_grove(4, 7, 6.0, 4.0, 0.2, 5);
+    let gone = [TreeId { row: 1, pos: 3 }, TreeId { row: 2, pos: 6 }];
+    for id in gone {
+        g.trees[id.row * 7 + id.pos].missing = true;
+    }
+    let ms = noisy_measurements(&g, &NoiseModel::default(), 2).unwrap();
+    assert_eq!(ms.fictitious, gone);
+    let settings = AdjustSettings {
+        method: Method::Both,
+        ..AdjustSettings::default()
+    };
+    let out = adjust(&ms, &g.corners().unwrap(), &settings).unwrap();
+    for res in [out.global.unwrap(), out.two_stage.unwrap()] {
+        // The library's map is the full row-major grid; the missing sites are in it, adjusted
+        // and marked.
+        let map = &res.map;
+        assert_eq!(map.trees.len(), 4 * 7);
+        for (i, t) in map.trees.iter().enumerate() {
+            assert_eq!(
+                t.id,
+                TreeId {
+                    row: i / 7,
+                    pos: i % 7
+                }
+            );
+            assert_eq!(t.fictitious, gone.contains(&t.id), "{:?}", t.id);
+            assert!(t.pos.iter().all(|x| x.is_finite()) && t.estimates >= 1);
+        }
+        // GIS exports leave them out.
+        let rows = olivar::io::csv_rows(map, None);
+        assert_eq!(rows.len(), 4 * 7 - gone.len());
+        assert!(
+            !rows
+                .iter()
+                .any(|r| r.tree_id == "1-3" || r.tree_id == "2-6")
+        );
+    }
+    // `olivar adjust` writes every site, with the flag.
+    let d = std::env::temp_dir().join(format!("olivar-grove-cli-fict-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    std::fs::write(d.join("m.json"), ms.to_json().unwrap()).unwrap();
+    std::fs::write(
+        d.join("c.json"),
+        serde_json::to_string(&g.corners().unwrap()).unwrap(),
+    )
+    .unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_olivar"))
+        .args(["adjust", "--measurements"])
+        .arg(d.join("m.json"))
+        .arg("--corners")
+        .arg(d.join("c.json"))
+        .arg("--out-dir")
+        .arg(d.join("out"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let csv = std::fs::read_to_string(d.join("out/map_global.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 4 * 7);
+    let fict: Vec<&str> = csv
+        .lines()
+        .skip(1)
+        .filter(|l| l.split(',').nth(10) == Some("true"))
+        .collect();
+    assert_eq!(fict.len(), 2, "{csv}");
+    assert!(
+        fict[0].starts_with("1,3,") && fict[1].starts_with("2,6,"),
+        "{fict:?}"
+    );
+    std::fs::remove_dir_all(&d).ok();
 }
