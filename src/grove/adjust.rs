@@ -10,7 +10,8 @@ use super::corridor::{CellVars, CorridorSolution, Formulation, SolveFn};
 use super::global::{self, Quantity};
 use super::measurements::{ValidationReport, VarianceFloor, validate};
 use super::precision::blame;
-use super::stages::{self, Side};
+use super::reduced::ReducedSettings;
+use super::stages::{self, Side, Stage1, Stage1Solver, StageOptions};
 use super::synth::{corner_misclosure, corner_misclosure_spread, initial_positions};
 
 /// Monte Carlo draws for the dead-reckoned corner misclosure's spread.
@@ -19,7 +20,9 @@ const MISCLOSURE_DRAWS: usize = 24;
 /// variances ([`corner_misclosure_spread`]), or the absolute-plus-relative tolerance of
 /// [`AdjustSettings`], whichever is larger.
 const MISCLOSURE_SIGMAS: f64 = 4.0;
-use super::types::{CornerTrees, MappedTree, MeasurementSet, Point, TreeId, TreeMap};
+use super::types::{
+    CornerTrees, CorridorObs, MappedTree, MeasurementSet, Obs, Point, TreeId, TreeMap,
+};
 use crate::engine::{self, Solution, VarId};
 
 /// Which adjustment to run.
@@ -39,8 +42,17 @@ pub enum Method {
 pub struct AdjustSettings {
     /// Which adjustment. Default [`Method::Global`].
     pub method: Method,
-    /// Corridor formulation of the two-stage pipeline. Default [`Formulation::Lifted`].
+    /// Corridor formulation of the two-stage pipeline's KKT solves. Default
+    /// [`Formulation::Lifted`].
     pub formulation: Formulation,
+    /// Solver of the two-stage pipeline's stage 1 (the two turned horizontal corridors).
+    /// Default [`Stage1Solver::Kkt`]. [`Stage1Solver::Reduced`] gives the same positions from
+    /// the Appendix A.1 4N+1 system, without covariances, redundancy numbers or w-tests for
+    /// stage 1 (see [`Stage1Report`]).
+    pub stage1_solver: Stage1Solver,
+    /// Settings of the reduced 4N+1 solver, used with [`Stage1Solver::Reduced`]. Default
+    /// [`ReducedSettings::default`].
+    pub reduced: ReducedSettings,
     /// Engine settings (tolerances, iteration limit, w-test critical value). Default
     /// [`grove_engine_settings`].
     pub engine: engine::Settings,
@@ -64,6 +76,8 @@ impl Default for AdjustSettings {
         Self {
             method: Method::Global,
             formulation: Formulation::Lifted,
+            stage1_solver: Stage1Solver::Kkt,
+            reduced: ReducedSettings::default(),
             engine: grove_engine_settings(),
             floor: VarianceFloor::default(),
             covariances: true,
@@ -90,6 +104,15 @@ impl AdjustSettings {
     /// Check every field's range.
     pub fn validate(&self) -> Result<(), Error> {
         self.engine.validate()?;
+        self.reduced
+            .validate()
+            .map_err(|e| Error::InvalidSettings {
+                field: "reduced",
+                reason: match e {
+                    super::ReducedError::Settings(reason) => reason,
+                    other => other.to_string(),
+                },
+            })?;
         if !(self.misclosure_abs_m.is_finite() && self.misclosure_abs_m >= 0.0) {
             return Err(Error::InvalidSettings {
                 field: "misclosure_abs_m",
@@ -158,10 +181,64 @@ pub struct MethodResult {
     /// they touch a tree blamed for flagged measurements; the map comes from the final,
     /// cleaned adjustment. Empty for the two-stage method.
     pub downweighted: Vec<String>,
-    /// SQP iterations (summed over the stages).
+    /// SQP iterations (summed over the stages; a stage 1 solved by the reduced system counts
+    /// its Newton iterations).
     pub iterations: usize,
     /// Wall time of the adjustment, seconds (solves and covariances).
     pub seconds: f64,
+    /// Two-stage method: how each stage-1 corridor was solved (bottom, then top). Empty for
+    /// the global method.
+    pub stage1: Vec<Stage1Report>,
+}
+
+/// How one stage-1 corridor of the two-stage method was solved.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Stage1Report {
+    /// Which extremal pair of tree lines.
+    pub side: Side,
+    /// The solver asked for ([`AdjustSettings::stage1_solver`]).
+    pub requested: Stage1Solver,
+    /// The solver whose positions the map holds.
+    pub used: Stage1Solver,
+    /// When [`Stage1Solver::Reduced`] was asked for and the engine's KKT solve was used
+    /// instead: why, in words (how the reduced system ended, or that the corridor was too
+    /// long for it, see [`stages::REDUCED_MAX_CELLS`]).
+    pub fallback: Option<String>,
+    /// Cells of the turned corridor (rows - 1).
+    pub cells: usize,
+    /// Iterations taken (reduced Newton and engine SQP, both after a fallback).
+    pub iterations: usize,
+}
+
+impl Stage1Report {
+    fn of(s: &Stage1, requested: Stage1Solver) -> Self {
+        Self {
+            side: s.side,
+            requested,
+            used: s.used(),
+            fallback: s.fallback.clone(),
+            cells: s.obs.cells.len(),
+            iterations: s.iterations(),
+        }
+    }
+
+    /// A one-line note for reports; `None` for the default path (KKT asked for and used).
+    pub fn note(&self) -> Option<String> {
+        let name = stages::stage1_name(self.side);
+        match (self.requested, self.used, &self.fallback) {
+            (Stage1Solver::Kkt, _, _) => None,
+            (Stage1Solver::Reduced, Stage1Solver::Reduced, _) => Some(format!(
+                "{name}: solved by the reduced 4N+1 system ({} cells, {} Newton iterations): \
+                 positions and corrections only (no covariances for its trees, no w-tests for \
+                 its quantities)",
+                self.cells, self.iterations
+            )),
+            (Stage1Solver::Reduced, Stage1Solver::Kkt, reason) => Some(format!(
+                "{name}: the reduced 4N+1 system was {}; solved by the engine's KKT instead",
+                reason.as_deref().unwrap_or("without converging")
+            )),
+        }
+    }
 }
 
 /// The result of [`adjust`].
@@ -412,6 +489,7 @@ fn run_global(
                 downweighted,
                 iterations,
                 seconds: start.elapsed().as_secs_f64(),
+                stage1: Vec::new(),
             });
         };
         blamed.push(tree);
@@ -449,6 +527,27 @@ fn obs_mut(
         Quantity::Delta => &mut x.delta,
         Quantity::Ell => &mut x.ell,
     })
+}
+
+/// A corridor's observations with their cell index (0 for ell_0), in the order of
+/// [`corridor_quantities`] for a horizontal corridor.
+fn obs_quantities(obs: &CorridorObs) -> Vec<(usize, Quantity, Obs)> {
+    let mut out = vec![(0, Quantity::Ell, obs.ell0)];
+    for (k, c) in obs.cells.iter().enumerate() {
+        let n = k + 1;
+        out.extend([
+            (n, Quantity::Alpha, c.alpha),
+            (n, Quantity::Beta, c.beta),
+            (n, Quantity::Gamma, c.gamma),
+            (n, Quantity::Vartheta, c.vartheta),
+            (n, Quantity::D1, c.d1),
+            (n, Quantity::D2, c.d2),
+            (n, Quantity::Ell, c.ell),
+            (n, Quantity::Varsigma, c.varsigma),
+            (n, Quantity::Delta, c.delta),
+        ]);
+    }
+    out
 }
 
 /// The measured quantities of a corridor solution with their cell index (0 for ell_0).
@@ -503,12 +602,17 @@ fn run_two_stage(
 ) -> Result<MethodResult, Error> {
     let start = Instant::now();
     let ts = stages::two_stage_with(
-        settings.covariances,
         ms,
         corners,
-        settings.formulation,
-        solver,
-        &settings.engine,
+        &StageOptions {
+            covariances: settings.covariances,
+            formulation: settings.formulation,
+            stage1_solver: settings.stage1_solver,
+            reduced: &settings.reduced,
+            reduced_max_cells: stages::REDUCED_MAX_CELLS,
+            solver,
+            engine: &settings.engine,
+        },
     )?;
     let (r, t) = (ms.rows, ms.trees_per_row);
     let nn = t - 1;
@@ -518,15 +622,42 @@ fn run_two_stage(
     let mut pvv = 0.0;
     let mut dof = 0usize;
     let mut iterations = 0usize;
-    let mut add_stats = |s: &CorridorSolution| {
-        iterations += s.solution.iterations;
-        if let Some(st) = &s.solution.statistics {
-            pvv += st.pvv;
-            dof += st.dof;
-        }
+    let mut stage1 = Vec::with_capacity(2);
+    let stats = |s: &CorridorSolution| {
+        s.solution
+            .statistics
+            .as_ref()
+            .map_or((0.0, 0), |st| (st.pvv, st.dof))
     };
     for s1 in &ts.stage1 {
-        add_stats(&s1.solution);
+        iterations += s1.iterations();
+        stage1.push(Stage1Report::of(s1, settings.stage1_solver));
+        let name = stages::stage1_name(s1.side);
+        let Some(kkt) = &s1.kkt else {
+            // Solved by the reduced system: the same minimiser as the engine's, so its
+            // corrections and their [pvv] are the adjustment's (redundancy 5M + 1: 5M + 2
+            // constraint rows, one free base heading); redundancy numbers and w need the
+            // inverse of the KKT matrix, which it does not form.
+            if settings.engine.statistics
+                && let Some(red) = &s1.reduced
+            {
+                pvv += red.pvv(&s1.obs);
+                dof += 5 * s1.obs.cells.len() + 1;
+            }
+            let corrected = obs_quantities(&s1.corrected);
+            for ((m, q, o), (_, _, c)) in obs_quantities(&s1.obs).into_iter().zip(corrected) {
+                residuals.push(MeasurementResidual {
+                    label: format!("{name} {}'[{m}]", q.name()),
+                    correction: c.mean - o.mean,
+                    redundancy: None,
+                    w: None,
+                });
+            }
+            continue;
+        };
+        let (p, d) = stats(kkt);
+        pvv += p;
+        dof += d;
         let site = |m: usize, second: bool| match s1.side {
             Side::Bottom => TreeId {
                 row: m,
@@ -537,17 +668,13 @@ fn run_two_stage(
                 pos: if second { nn - 1 } else { nn },
             },
         };
-        let name = match s1.side {
-            Side::Bottom => "stage-1 bottom",
-            Side::Top => "stage-1 top",
-        };
-        for (m, q, var) in corridor_quantities(&s1.solution.cells, s1.solution.ell0) {
+        for (m, q, var) in corridor_quantities(&kkt.cells, kkt.ell0) {
             residuals.push(residual_of(
                 format!("{name} {}'[{m}]", q.name()),
-                &s1.solution.solution,
+                &kkt.solution,
                 var,
             ));
-            let wc = w_of(&s1.solution.solution, var);
+            let wc = w_of(&kkt.solution, var);
             w_tested += usize::from(wc.is_some());
             if let Some((w, crit)) = wc
                 && w.abs() > crit
@@ -571,7 +698,10 @@ fn run_two_stage(
         }
     }
     for (j, s) in ts.stage2.iter().enumerate() {
-        add_stats(s);
+        iterations += s.solution.iterations;
+        let (p, d) = stats(s);
+        pvv += p;
+        dof += d;
         for (n, q, var) in corridor_quantities(&s.cells, s.ell0) {
             if n == 0 {
                 continue; // ell_0 is fixed in stage 2
@@ -610,6 +740,7 @@ fn run_two_stage(
         downweighted: Vec::new(),
         iterations,
         seconds: start.elapsed().as_secs_f64(),
+        stage1,
     })
 }
 

@@ -116,6 +116,14 @@ pub enum Error {
     /// Reading the corner trees as JSON failed.
     #[error("corner trees JSON: {0}")]
     CornersJson(String),
+    /// The reduced 4N+1 solver refused a stage-1 corridor's input.
+    #[error("{stage}: the reduced 4N+1 solver refused the corridor: {source}")]
+    Reduced {
+        /// Which stage (`stage-1 bottom` or `stage-1 top`).
+        stage: String,
+        /// Its error.
+        source: super::ReducedError,
+    },
     /// The engine refused the problem.
     #[error(transparent)]
     Engine(#[from] crate::engine::Error),

@@ -22,7 +22,7 @@ mod types;
 
 pub use adjust::{
     AdjustSettings, Adjustment, FlaggedMeasurement, MeasurementResidual, Method, MethodResult,
-    adjust, grove_engine_settings,
+    Stage1Report, adjust, grove_engine_settings,
 };
 pub use corridor::{
     CellVars, CorridorKind, CorridorProblem, CorridorSolution, Formulation, dead_reckoning_local,
@@ -35,6 +35,7 @@ pub use reduced::{
     CHUNK, Elimination, ReducedError, ReducedMultipliers, ReducedSettings, ReducedSolution,
     ReducedStatus, corridor_obs_flat, solve_reduced,
 };
+pub use stages::Stage1Solver;
 pub use types::{
     CellObs, CornerTrees, CorridorObs, Grove, MAX_TREES, MappedTree, MeasurementSet, Obs, Point,
     Tree, TreeId, TreeMap, grove_size,

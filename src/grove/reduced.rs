@@ -163,6 +163,17 @@ pub enum ReducedStatus {
     },
 }
 
+impl std::fmt::Display for ReducedStatus {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Converged => write!(f, "converged"),
+            Self::MaxIterations => write!(f, "at its iteration limit"),
+            Self::Singular { reason } => write!(f, "singular: {reason}"),
+            Self::Stalled { residual } => write!(f, "stalled at scaled residual {residual:.3e}"),
+        }
+    }
+}
+
 /// Lagrange multipliers of the full problem recovered from the reduced solution, for the
 /// Lagrangian `sum dx^2 / V + sum lambda^T c` (the paper's convention, eq. (7)).
 #[derive(Debug, Clone, PartialEq)]

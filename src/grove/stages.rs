@@ -17,6 +17,22 @@
 //! ignores (e.g. `alpha'_m` and `gamma'_{m-1}` share `beta_1`) are the paper's simplification
 //! too; the global adjustment has no such approximation.
 //!
+//! # Which solver for stage 1 ([`Stage1Solver`])
+//!
+//! Each stage-1 corridor is exactly the problem of the Appendix A.1 reduced system (one
+//! horizontal corridor, its left row's two end trees known, the base heading free), so it can
+//! be solved by the engine's sparse KKT ([`Stage1Solver::Kkt`], the default) or by
+//! [`solve_reduced`] ([`Stage1Solver::Reduced`]), in the same mirrored frame: the reduced
+//! solution's world rows are the mirrored frame's, mapped back with `S` like the engine's.
+//! The reduced system gives the corrected quantities and the positions, nothing else: no
+//! covariances, redundancy numbers or w-tests (those need the inverse of the KKT matrix,
+//! which only the engine forms), so the extremal lines' trees of a reduced stage 1 have no
+//! covariance. When the reduced Newton iterations end in any status but
+//! [`ReducedStatus::Converged`] (singular, stalled, iteration limit), or when the corridor
+//! has more than [`REDUCED_MAX_CELLS`] cells (a dense Jacobian of `(4M+1)^2` doubles, twice:
+//! 2.3 GB at 3000 cells), stage 1 is solved by the engine instead and [`Stage1::fallback`]
+//! says why.
+//!
 //! # Stage 2 and fusion
 //!
 //! Corridor `j` is adjusted vertically with `p_0 = (j, 0)`, `q_0 = (j+1, 0)`, `p_N = (j, N)`,
@@ -28,6 +44,7 @@
 use std::f64::consts::PI;
 
 use super::corridor::{self, CorridorSolution, Formulation, SolveFn};
+use super::reduced::{ReducedSettings, ReducedSolution, ReducedStatus, solve_reduced};
 use super::types::{CellObs, CornerTrees, CorridorObs, MeasurementSet, Obs, Point};
 use super::{Error, corridor::CorridorProblem};
 use crate::engine::{Settings, Status};
@@ -205,17 +222,87 @@ fn mirror_cov(c: [[f64; 2]; 2]) -> [[f64; 2]; 2] {
     [[c[0][0], -c[0][1]], [-c[1][0], c[1][1]]]
 }
 
+/// Which solver adjusts the two stage-1 (turned horizontal) corridors.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Stage1Solver {
+    /// The engine's sparse KKT solve of the corridor problem (in the pipeline's
+    /// [`Formulation`]): positions, covariances of the extremal lines' trees, redundancy
+    /// numbers and w-tests.
+    #[default]
+    Kkt,
+    /// The Appendix A.1 reduced 4N+1 system ([`solve_reduced`]): positions and corrected
+    /// quantities only (no covariances, redundancy numbers or w-tests for stage 1). Falls
+    /// back to [`Stage1Solver::Kkt`] when its Newton iterations do not converge. Dense: it
+    /// is faster than the lifted KKT only for short stage-1 corridors (groves of up to a few
+    /// dozen rows), and its Jacobian takes `(4(R-1)+1)^2` doubles.
+    Reduced,
+}
+
+/// The longest stage-1 corridor (cells, rows - 1) given to the dense reduced system; longer
+/// ones are solved by the engine's KKT (its Jacobian and LU factor hold `2 (4M+1)^2`
+/// doubles: 2.3 GB at M = 3000, where one solve took 12 minutes on the shared 2-core VM).
+pub const REDUCED_MAX_CELLS: usize = 3000;
+
+/// How the two-stage pipeline solves its corridors.
+#[derive(Clone, Copy)]
+pub(crate) struct StageOptions<'a> {
+    /// Compute position covariances (KKT solves).
+    pub covariances: bool,
+    /// Corridor formulation of the KKT solves.
+    pub formulation: Formulation,
+    /// Solver of stage 1.
+    pub stage1_solver: Stage1Solver,
+    /// Settings of the reduced solver (with [`Stage1Solver::Reduced`]).
+    pub reduced: &'a ReducedSettings,
+    /// Longest corridor given to the reduced solver ([`REDUCED_MAX_CELLS`]).
+    pub reduced_max_cells: usize,
+    /// The engine (or a test oracle).
+    pub solver: SolveFn<'a>,
+    /// Engine settings.
+    pub engine: &'a Settings,
+}
+
 /// Stage 1 of one side: the extremal line's trees (P', left row) and the next line's (Q'),
 /// unmirrored to the grove frame, with covariances.
 pub struct Stage1 {
     /// Which pair.
     pub side: Side,
-    /// The turned corridor's solution (mirrored frame).
-    pub solution: CorridorSolution,
+    /// The turned corridor's observations (mirrored frame), as given to the adjustment.
+    pub obs: CorridorObs,
+    /// The engine's solution (mirrored frame): with [`Stage1Solver::Kkt`], or after the
+    /// reduced system failed. `None` when the reduced system solved stage 1.
+    pub kkt: Option<CorridorSolution>,
+    /// The reduced system's solution (mirrored frame), when [`Stage1Solver::Reduced`] was
+    /// asked for and attempted; kept after a fallback, with the status that caused it.
+    pub reduced: Option<ReducedSolution>,
+    /// When [`Stage1Solver::Reduced`] was asked for but the engine's KKT solve gave the
+    /// positions: why, in words (the reduced system's status, or the corridor's size).
+    pub fallback: Option<String>,
+    /// The corrected turned quantities of the solution the positions come from.
+    pub corrected: CorridorObs,
     /// P'_0..P'_M in the grove frame.
     pub line: Vec<Point>,
-    /// Covariances of `line` in the grove frame.
+    /// Covariances of `line` in the grove frame (`None` where the engine gives none, e.g. the
+    /// fixed first tree, and for every tree when the reduced system solved stage 1).
     pub line_cov: Vec<Option<[[f64; 2]; 2]>>,
+}
+
+impl Stage1 {
+    /// The solver whose positions [`Stage1::line`] holds.
+    pub fn used(&self) -> Stage1Solver {
+        if self.kkt.is_some() {
+            Stage1Solver::Kkt
+        } else {
+            Stage1Solver::Reduced
+        }
+    }
+
+    /// Iterations taken: the engine's SQP iterations and the reduced system's Newton
+    /// iterations (both after a fallback).
+    pub fn iterations(&self) -> usize {
+        self.kkt.as_ref().map_or(0, |s| s.solution.iterations)
+            + self.reduced.as_ref().map_or(0, |r| r.iterations)
+    }
 }
 
 /// A corridor solution is usable when it converged, or when the engine stopped (stalled or
@@ -237,7 +324,7 @@ fn check(stage: &str, s: &CorridorSolution, settings: &Settings) -> Result<(), E
     }
 }
 
-/// Run stage 1 for one side.
+/// Run stage 1 for one side with the engine's KKT solve.
 pub fn stage1(
     ms: &MeasurementSet,
     corners: &CornerTrees,
@@ -246,43 +333,96 @@ pub fn stage1(
     settings: &Settings,
 ) -> Result<Stage1, Error> {
     stage1_with(
-        true,
         ms,
         corners,
         side,
-        formulation,
-        &crate::engine::solve,
-        settings,
+        &StageOptions {
+            covariances: true,
+            formulation,
+            stage1_solver: Stage1Solver::Kkt,
+            reduced: &ReducedSettings::default(),
+            reduced_max_cells: REDUCED_MAX_CELLS,
+            solver: &crate::engine::solve,
+            engine: settings,
+        },
     )
 }
 
+/// Human-readable name of a stage-1 side, as in errors and labels.
+pub(crate) fn stage1_name(side: Side) -> &'static str {
+    match side {
+        Side::Bottom => "stage-1 bottom",
+        Side::Top => "stage-1 top",
+    }
+}
+
 pub(crate) fn stage1_with(
-    covariances: bool,
     ms: &MeasurementSet,
     corners: &CornerTrees,
     side: Side,
-    formulation: Formulation,
-    solver: SolveFn<'_>,
-    settings: &Settings,
+    opts: &StageOptions<'_>,
 ) -> Result<Stage1, Error> {
     let obs = turned_corridor(ms, side)?;
     let (a, b) = match side {
         Side::Bottom => (corners.first_row_start, corners.last_row_start),
         Side::Top => (corners.last_row_end, corners.first_row_end),
     };
-    let mut cp: CorridorProblem = corridor::horizontal(&obs, mirror(a), mirror(b), formulation)?;
-    cp.covariances = covariances;
-    let sol = cp.solve_with(solver, settings)?;
-    let name = match side {
-        Side::Bottom => "stage-1 bottom",
-        Side::Top => "stage-1 top",
+    let (p0, pn) = (mirror(a), mirror(b));
+    let name = stage1_name(side);
+    let cells = obs.cells.len();
+    let (reduced, fallback) = match opts.stage1_solver {
+        Stage1Solver::Kkt => (None, None),
+        Stage1Solver::Reduced if cells > opts.reduced_max_cells => {
+            let gib = 2.0 * ((4 * cells + 1) as f64).powi(2) * 8.0 / f64::from(1u32 << 30);
+            let why = format!(
+                "not attempted: {cells} cells, above its limit of {} \
+                 (the dense Jacobian and its factor would take {gib:.1} GiB)",
+                opts.reduced_max_cells
+            );
+            (None, Some(why))
+        }
+        Stage1Solver::Reduced => {
+            let r = solve_reduced(&obs, p0, pn, opts.reduced).map_err(|source| Error::Reduced {
+                stage: name.to_string(),
+                source,
+            })?;
+            if r.status == ReducedStatus::Converged {
+                // Same frame as the engine's solution: the mirrored one, mapped back with S.
+                let line = r.p.iter().map(|p| mirror(*p)).collect();
+                return Ok(Stage1 {
+                    side,
+                    corrected: r.adjusted.clone(),
+                    obs,
+                    kkt: None,
+                    line,
+                    line_cov: vec![None; r.p.len()],
+                    reduced: Some(r),
+                    fallback: None,
+                });
+            }
+            let why = r.status.to_string();
+            (Some(r), Some(why))
+        }
     };
-    check(name, &sol, settings)?;
+    let mut cp: CorridorProblem = corridor::horizontal(&obs, p0, pn, opts.formulation)?;
+    cp.covariances = opts.covariances;
+    let sol = cp.solve_with(opts.solver, opts.engine)?;
+    check(name, &sol, opts.engine).map_err(|e| match (e, &fallback) {
+        (Error::NotConverged { stage, status }, Some(why)) => Error::NotConverged {
+            stage,
+            status: format!("{status} (the KKT fallback; the reduced 4N+1 system: {why})"),
+        },
+        (e, _) => e,
+    })?;
     let line = sol.p.iter().map(|p| mirror(*p)).collect();
     let line_cov = sol.p_cov.iter().map(|c| c.map(mirror_cov)).collect();
     Ok(Stage1 {
         side,
-        solution: sol,
+        obs,
+        corrected: sol.corrected.clone(),
+        kkt: Some(sol),
+        reduced,
+        fallback,
         line,
         line_cov,
     })
@@ -302,7 +442,8 @@ pub struct TwoStage {
     pub estimates: Vec<usize>,
 }
 
-/// Run the whole two-stage pipeline (validated measurement set).
+/// Run the whole two-stage pipeline (validated measurement set), stage 1 by the engine's
+/// KKT solve.
 pub fn two_stage(
     ms: &MeasurementSet,
     corners: &CornerTrees,
@@ -310,44 +451,30 @@ pub fn two_stage(
     settings: &Settings,
 ) -> Result<TwoStage, Error> {
     two_stage_with(
-        true,
         ms,
         corners,
-        formulation,
-        &crate::engine::solve,
-        settings,
+        &StageOptions {
+            covariances: true,
+            formulation,
+            stage1_solver: Stage1Solver::Kkt,
+            reduced: &ReducedSettings::default(),
+            reduced_max_cells: REDUCED_MAX_CELLS,
+            solver: &crate::engine::solve,
+            engine: settings,
+        },
     )
 }
 
 pub(crate) fn two_stage_with(
-    covariances: bool,
     ms: &MeasurementSet,
     corners: &CornerTrees,
-    formulation: Formulation,
-    solver: SolveFn<'_>,
-    settings: &Settings,
+    opts: &StageOptions<'_>,
 ) -> Result<TwoStage, Error> {
     super::measurements::check_shape(ms)?;
     let (r, t) = (ms.rows, ms.trees_per_row);
     let nn = t - 1;
-    let bottom = stage1_with(
-        covariances,
-        ms,
-        corners,
-        Side::Bottom,
-        formulation,
-        solver,
-        settings,
-    )?;
-    let top = stage1_with(
-        covariances,
-        ms,
-        corners,
-        Side::Top,
-        formulation,
-        solver,
-        settings,
-    )?;
+    let bottom = stage1_with(ms, corners, Side::Bottom, opts)?;
+    let top = stage1_with(ms, corners, Side::Top, opts)?;
     // Known extremal trees: bottom line (j, 0) = P'_j, top line (j, N) = P'_{R-1-j}.
     let b = |j: usize| bottom.line[j];
     let tp = |j: usize| top.line[r - 1 - j];
@@ -356,10 +483,10 @@ pub(crate) fn two_stage_with(
     let mut count = vec![0usize; r * t];
     let mut stage2 = Vec::with_capacity(r - 1);
     for (j, c) in ms.corridors.iter().enumerate() {
-        let mut cp = corridor::vertical(c, [b(j), b(j + 1), tp(j), tp(j + 1)], formulation)?;
-        cp.covariances = covariances;
-        let s = cp.solve_with(solver, settings)?;
-        check(&format!("stage-2 corridor {j}"), &s, settings)?;
+        let mut cp = corridor::vertical(c, [b(j), b(j + 1), tp(j), tp(j + 1)], opts.formulation)?;
+        cp.covariances = opts.covariances;
+        let s = cp.solve_with(opts.solver, opts.engine)?;
+        check(&format!("stage-2 corridor {j}"), &s, opts.engine)?;
         for k in 1..nn {
             for (row, x, cv) in [(j, s.p[k], s.p_cov[k]), (j + 1, s.q[k], s.q_cov[k])] {
                 let i = row * t + k;
@@ -467,6 +594,62 @@ mod tests {
                     close(&a.delta, &b.delta, &format!("{w} delta"));
                     close(&a.ell, &b.ell, &format!("{w} ell"));
                 }
+            }
+        }
+    }
+
+    fn options<'a>(
+        reduced: &'a ReducedSettings,
+        max_cells: usize,
+        engine: &'a Settings,
+    ) -> StageOptions<'a> {
+        StageOptions {
+            covariances: false,
+            formulation: Formulation::Lifted,
+            stage1_solver: Stage1Solver::Reduced,
+            reduced,
+            reduced_max_cells: max_cells,
+            solver: &crate::engine::solve,
+            engine,
+        }
+    }
+
+    /// The reduced and the KKT stage 1 agree; a corridor above the size limit is not given to
+    /// the reduced system, and the fallback says why.
+    #[test]
+    fn reduced_stage1_matches_kkt_and_long_corridors_fall_back() {
+        let g = jittered_grove(6, 4, 6.0, 4.0, 0.3, 5);
+        let ms = crate::grove::synth::noisy_measurements(&g, &Default::default(), 3).unwrap();
+        let corners = g.corners().unwrap();
+        let engine = crate::grove::grove_engine_settings();
+        let reduced = ReducedSettings::default();
+        for side in [Side::Bottom, Side::Top] {
+            let kkt = stage1(&ms, &corners, side, Formulation::Lifted, &engine).unwrap();
+            let red = stage1_with(&ms, &corners, side, &options(&reduced, 5, &engine)).unwrap();
+            assert_eq!(
+                (red.used(), red.fallback.as_deref()),
+                (Stage1Solver::Reduced, None)
+            );
+            assert!(red.kkt.is_none() && red.line_cov.iter().all(Option::is_none));
+            for (a, b) in kkt.line.iter().zip(&red.line) {
+                assert!(
+                    (a[0] - b[0]).hypot(a[1] - b[1]) < 1e-8,
+                    "{side:?} {a:?} {b:?}"
+                );
+            }
+            let long = stage1_with(&ms, &corners, side, &options(&reduced, 4, &engine)).unwrap();
+            assert_eq!(long.used(), Stage1Solver::Kkt);
+            assert!(long.reduced.is_none());
+            let why = long.fallback.unwrap();
+            assert!(
+                why.starts_with("not attempted: 5 cells, above its limit of 4"),
+                "{why}"
+            );
+            for (a, b) in kkt.line.iter().zip(&long.line) {
+                assert!(
+                    (a[0] - b[0]).hypot(a[1] - b[1]) < 1e-12,
+                    "{side:?} {a:?} {b:?}"
+                );
             }
         }
     }

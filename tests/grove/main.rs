@@ -12,3 +12,4 @@ mod noise;
 mod props;
 mod reduced_exact;
 mod reduced_vs_kkt;
+mod stage1_reduced;
