@@ -22,6 +22,41 @@ pub enum MethodArg {
     Both,
 }
 
+/// Solver of the two-stage method's stage 1.
+#[derive(clap::ValueEnum, Debug, Default, Clone, Copy, PartialEq, Eq)]
+pub enum Stage1SolverArg {
+    /// The engine's sparse KKT solve (default): positions, covariances and w-tests.
+    #[default]
+    Kkt,
+    /// The Appendix A.1 reduced 4N+1 system: positions and corrections only (no stage-1
+    /// covariances or w-tests); falls back to kkt, with a note, when it does not converge.
+    Reduced,
+}
+
+impl Stage1SolverArg {
+    /// The library's choice.
+    pub fn solver(self) -> grove::Stage1Solver {
+        match self {
+            Self::Kkt => grove::Stage1Solver::Kkt,
+            Self::Reduced => grove::Stage1Solver::Reduced,
+        }
+    }
+}
+
+/// The stage-1 solver of `--stage1-solver`, refused with a method that has no stage 1.
+pub fn stage1_solver(
+    arg: Option<Stage1SolverArg>,
+    method: grove::Method,
+) -> anyhow::Result<grove::Stage1Solver> {
+    match (arg, method) {
+        (Some(_), grove::Method::Global) => anyhow::bail!(
+            "--stage1-solver applies to the two-stage method (--method two-stage or both); \
+             the global method has no stage 1"
+        ),
+        (arg, _) => Ok(arg.unwrap_or_default().solver()),
+    }
+}
+
 /// Arguments of `olivar adjust`.
 #[derive(clap::Args, Debug, Default, Clone)]
 pub struct Args {
@@ -35,6 +70,9 @@ pub struct Args {
     /// Adjustment method.
     #[arg(long, value_enum, default_value_t = MethodArg::Global)]
     pub method: MethodArg,
+    /// Solver of the two-stage method's stage 1 (default kkt).
+    #[arg(long, value_enum, value_name = "SOLVER")]
+    pub stage1_solver: Option<Stage1SolverArg>,
     /// Output directory (created if missing).
     #[arg(long, value_name = "DIR", default_value = "olivar-adjust")]
     pub out_dir: PathBuf,
@@ -50,12 +88,14 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         .with_context(|| format!("reading {}", args.corners.display()))?;
     let corners = CornerTrees::from_json(&text)
         .with_context(|| format!("parsing {}", args.corners.display()))?;
+    let method = match args.method {
+        MethodArg::TwoStage => grove::Method::TwoStage,
+        MethodArg::Global => grove::Method::Global,
+        MethodArg::Both => grove::Method::Both,
+    };
     let settings = AdjustSettings {
-        method: match args.method {
-            MethodArg::TwoStage => grove::Method::TwoStage,
-            MethodArg::Global => grove::Method::Global,
-            MethodArg::Both => grove::Method::Both,
-        },
+        method,
+        stage1_solver: stage1_solver(args.stage1_solver, method)?,
         ..AdjustSettings::default()
     };
     let adj = grove::adjust(&ms, &corners, &settings)?;
@@ -172,6 +212,9 @@ fn report(adj: &Adjustment) -> String {
             "  iterations {}  time {:.3} s",
             res.iterations, res.seconds
         );
+        for note in res.stage1.iter().filter_map(grove::Stage1Report::note) {
+            let _ = writeln!(s, "  note: {note}");
+        }
         let sig: Vec<f64> = res
             .map
             .trees

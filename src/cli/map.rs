@@ -39,6 +39,10 @@ pub struct Args {
     /// Adjustment: two-stage (the paper's), global, or both.
     #[arg(long, default_value = "both")]
     pub method: String,
+    /// Solver of the two-stage method's stage 1: kkt (default) or reduced (the Appendix A.1
+    /// 4N+1 system: positions only, no stage-1 covariances or w-tests; see `olivar adjust`).
+    #[arg(long, value_enum, value_name = "SOLVER")]
+    pub stage1_solver: Option<super::adjust::Stage1SolverArg>,
     /// Map a recorded scan log instead of simulating (needs --corners).
     #[arg(long)]
     pub log: Option<PathBuf>,
@@ -79,6 +83,7 @@ impl Default for Args {
             seed: None,
             runs: None,
             method: "both".into(),
+            stage1_solver: None,
             log: None,
             corners: None,
             trunk_radius: 0.15,
@@ -202,6 +207,9 @@ fn print_run(o: &MapOutcome) {
             f.flagged_measurements,
             f.seconds
         );
+        for note in &f.notes {
+            println!("{:<9}  note: {note}", "");
+        }
     }
     for f in &o.failures {
         println!(
@@ -258,6 +266,8 @@ fn print_quality(runs: &[RunFigures]) {
 pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let mut settings = PipelineSettings::default();
     settings.adjust.method = parse_method(&args.method)?;
+    settings.adjust.stage1_solver =
+        super::adjust::stage1_solver(args.stage1_solver, settings.adjust.method)?;
     settings.adjust.covariances = !args.no_covariances;
     // measurements.json is written as soon as measurement succeeds, so a failing corner check
     // or adjustment still leaves it (a later success rewrites it with the first run's).

@@ -134,6 +134,10 @@ pub struct MethodFigures {
     pub flagged_trees: Vec<TreeId>,
     /// Adjustment time, seconds.
     pub seconds: f64,
+    /// How the method's parts were solved, when not by the default path (e.g. a stage 1 by
+    /// the reduced 4N+1 system, or its fallback to the KKT solve).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub notes: Vec<String>,
 }
 
 /// Everything one run of the main job produced.
@@ -207,6 +211,7 @@ impl MapOutcome {
                 flagged_measurements: r.flagged.len(),
                 flagged_trees: trees,
                 seconds: r.seconds,
+                notes: r.stage1.iter().filter_map(|s| s.note()).collect(),
             });
         }
         out

@@ -118,3 +118,88 @@ fn corridor_command_compares_the_reduced_and_full_systems() {
     assert_eq!(huge.status.code(), Some(1), "{err}");
     assert!(err.contains("--cells must be between 1 and"), "{err}");
 }
+
+#[test]
+fn adjust_with_the_reduced_stage1_solver_gives_the_kkt_map() {
+    let g = jittered_grove(4, 7, 6.0, 4.0, 0.2, 11);
+    let ms = noisy_measurements(&g, &NoiseModel::default(), 12).unwrap();
+    let d = std::env::temp_dir().join(format!("olivar-grove-cli-s1-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    std::fs::write(d.join("m.json"), ms.to_json().unwrap()).unwrap();
+    std::fs::write(
+        d.join("c.json"),
+        serde_json::to_string(&g.corners().unwrap()).unwrap(),
+    )
+    .unwrap();
+    let run = |extra: &[&str], out: &str| {
+        Command::new(env!("CARGO_BIN_EXE_olivar"))
+            .args(["adjust", "--measurements"])
+            .arg(d.join("m.json"))
+            .arg("--corners")
+            .arg(d.join("c.json"))
+            .arg("--out-dir")
+            .arg(d.join(out))
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let kkt = run(&["--method", "two-stage"], "kkt");
+    let red = run(
+        &["--method", "two-stage", "--stage1-solver", "reduced"],
+        "reduced",
+    );
+    for o in [&kkt, &red] {
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let map = |dir: &str| -> TreeMap {
+        let p = d.join(dir).join("map_two_stage.json");
+        serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+    };
+    let (a, b) = (map("kkt"), map("reduced"));
+    for (x, y) in a.trees.iter().zip(&b.trees) {
+        let dist = (x.pos[0] - y.pos[0]).hypot(x.pos[1] - y.pos[1]);
+        assert!(dist < 1e-8, "tree {:?}: {dist:e} m", x.id);
+    }
+    // The report says how stage 1 was solved; the default path has no note.
+    let report = String::from_utf8_lossy(&red.stdout);
+    for side in ["bottom", "top"] {
+        assert!(
+            report.contains(&format!(
+                "note: stage-1 {side}: solved by the reduced 4N+1 system"
+            )),
+            "{report}"
+        );
+    }
+    assert!(!String::from_utf8_lossy(&kkt.stdout).contains("note:"));
+    let file = std::fs::read_to_string(d.join("reduced").join("report.txt")).unwrap();
+    assert!(file.contains("no covariances for its trees"), "{file}");
+    // Stage-1 rows: corrections, no redundancy or w (not computed, left empty).
+    let res = std::fs::read_to_string(d.join("reduced").join("residuals_two_stage.csv")).unwrap();
+    let stage1: Vec<&str> = res.lines().filter(|l| l.starts_with("stage-1")).collect();
+    assert_eq!(stage1.len(), 2 * (1 + 9 * 3));
+    for l in &stage1 {
+        let f: Vec<&str> = l.split(',').collect();
+        assert!(f[1].parse::<f64>().unwrap().is_finite(), "{l}");
+        assert_eq!((f[2], f[3], f[4]), ("", "", "false"), "{l}");
+    }
+    // Map CSV: no sigmas on the stage-1 lines (first and last tree of each row), sigmas on
+    // the stage-2 trees.
+    let csv = std::fs::read_to_string(d.join("reduced").join("map_two_stage.csv")).unwrap();
+    for l in csv.lines().skip(1) {
+        let f: Vec<&str> = l.split(',').collect();
+        let pos: usize = f[1].parse().unwrap();
+        assert_eq!(f[4].is_empty(), pos == 0 || pos == 6, "{l}");
+    }
+    // A method without stage 1 refuses the flag; an unknown solver is a usage error.
+    let bad = run(&["--method", "global", "--stage1-solver", "reduced"], "bad");
+    assert_eq!(bad.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(
+        err.contains("--stage1-solver applies to the two-stage method"),
+        "{err}"
+    );
+    let unknown = run(&["--method", "both", "--stage1-solver", "dense"], "bad");
+    assert!(!unknown.status.success());
+    assert!(String::from_utf8_lossy(&unknown.stderr).contains("invalid value 'dense'"));
+    std::fs::remove_dir_all(&d).ok();
+}

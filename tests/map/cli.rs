@@ -301,3 +301,48 @@ fn an_empty_log_file_is_refused_with_a_message() {
     );
     assert!(!err.contains("panicked"), "{err}");
 }
+
+#[test]
+fn map_takes_the_reduced_stage1_solver_and_notes_it() {
+    let map = |extra: &[&str]| {
+        let o = Command::new(env!("CARGO_BIN_EXE_olivar"))
+            .args([
+                "map",
+                "--rows",
+                "4",
+                "--trees",
+                "6",
+                "--method",
+                "two-stage",
+            ])
+            .arg("--no-files")
+            .args(extra)
+            .output()
+            .unwrap();
+        ok(&o);
+        String::from_utf8_lossy(&o.stdout).into_owned()
+    };
+    let kkt = map(&[]);
+    let reduced = map(&["--stage1-solver", "reduced"]);
+    for side in ["bottom", "top"] {
+        let note = format!("note: stage-1 {side}: solved by the reduced 4N+1 system");
+        assert!(reduced.contains(&note), "{reduced}");
+    }
+    assert!(!kkt.contains("note:"), "{kkt}");
+    // The same map: the accuracy table's two-stage line is the same.
+    let row = |s: &str| {
+        s.lines()
+            .find(|l| l.starts_with("two-stage  "))
+            .map(str::to_string)
+    };
+    assert!(row(&kkt).is_some(), "{kkt}");
+    assert_eq!(row(&kkt), row(&reduced));
+    let o = Command::new(env!("CARGO_BIN_EXE_olivar"))
+        .args(["map", "--rows", "4", "--trees", "6", "--no-files"])
+        .args(["--method", "global", "--stage1-solver", "reduced"])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("the global method has no stage 1"), "{err}");
+}
