@@ -1,34 +1,68 @@
 //! Corridor horizontal adjustment: the paper's reduced 4N+1 system (dense Newton) against the
 //! full KKT system (engine), inline and lifted, for N = 10 ... 3000 cells.
 //!
-//! Run: `cargo bench --bench kkt -- --warm-up-time 1 --measurement-time 3`.
-//! Variants are skipped where impractical (see `limit`); `OLIVAR_BENCH_ALL=1` runs them anyway,
-//! `OLIVAR_BENCH_ONLY=lifted` (comma-separated) runs only the listed ones.
+//! Run: `cargo bench --bench kkt -- --warm-up-time 1 --measurement-time 3` (N >= 1000 use
+//! their own short warm-up and measurement times, see `LONG`).
+//! Variants are skipped where impractical (see `impractical`), each with a `NOT BENCHMARKED`
+//! line; `OLIVAR_BENCH_ALL=1` runs them anyway, `OLIVAR_BENCH_ONLY=lifted` (comma-separated)
+//! runs only the listed ones.
 #![allow(clippy::unwrap_used, missing_docs)]
 
-use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use criterion::{BenchmarkId, Criterion, SamplingMode, criterion_group, criterion_main};
 use olivar::engine;
 use olivar::grove::synth::noisy_corridor;
 use olivar::grove::{Formulation, ReducedSettings, ReducedStatus, corridor, solve_reduced};
 use std::hint::black_box;
+use std::time::Duration;
 
 const SIZES: [usize; 6] = [10, 30, 100, 300, 1000, 3000];
 
-/// Largest N run per variant (dense reduced: O(N^3) time, (4N+1)^2 doubles of memory).
-/// `OLIVAR_BENCH_ONLY=lifted,reduced` runs (and sets up) only the listed variants.
-fn limit(variant: &str) -> usize {
-    if let Ok(only) = std::env::var("OLIVAR_BENCH_ONLY")
-        && !only.split(',').any(|v| v.trim() == variant)
-    {
-        return 0;
-    }
+/// From this N on, a solve takes seconds (reduced at 1000: 13 s, lifted at 3000: 3-7 s):
+/// criterion's minimum of 10 samples of one iteration each (flat sampling), after a short
+/// warm-up, is all the bench spends on them.
+const LONG: usize = 1000;
+
+/// Whether `OLIVAR_BENCH_ONLY=lifted,reduced` (if set) lists `variant`: only the listed ones
+/// are run (and set up), without a note for the others.
+fn selected(variant: &str) -> bool {
+    std::env::var("OLIVAR_BENCH_ONLY")
+        .map_or(true, |only| only.split(',').any(|v| v.trim() == variant))
+}
+
+/// Why `variant` is not run at `n`, when it is impractical there (`OLIVAR_BENCH_ALL=1` runs
+/// it anyway). Dense reduced: O(N^3) time, `2 (4N+1)^2` doubles; one N = 3000 solve took
+/// 12 min (8 Jacobians and LU factorisations of 12001 x 12001) and 2.3 GB on the 2-core VM,
+/// so its 10 samples would take two hours. Inline: framing blocks of 4N+3 variables, 17 s
+/// (quiet) to 30 s (loaded) per solve at N = 300.
+fn impractical(variant: &str, n: usize) -> Option<&'static str> {
     if std::env::var_os("OLIVAR_BENCH_ALL").is_some() {
-        return usize::MAX;
+        return None;
     }
     match variant {
-        "reduced" => 300,
-        "inline" => 300,
-        _ => usize::MAX,
+        "reduced" if n > 1000 => Some(
+            "one dense solve took 12 min and 2.3 GB at N = 3000 (10 samples: ~2 h); \
+             OLIVAR_BENCH_ALL=1 runs it",
+        ),
+        "inline" if n > 300 => Some(
+            "O(N^2) Jacobian entries and a dense block (17-30 s per solve at N = 300); \
+             OLIVAR_BENCH_ALL=1 runs it",
+        ),
+        _ => None,
+    }
+}
+
+/// Whether to run `variant` at `n`; prints a `NOT BENCHMARKED` line when it is skipped as
+/// impractical, so no figure disappears silently.
+fn run(variant: &str, n: usize) -> bool {
+    if !selected(variant) {
+        return false;
+    }
+    match impractical(variant, n) {
+        Some(why) => {
+            eprintln!("NOT BENCHMARKED: {variant} N = {n}: {why}");
+            false
+        }
+        None => true,
     }
 }
 
@@ -36,8 +70,14 @@ fn corridor_kkt(c: &mut Criterion) {
     let mut group = c.benchmark_group("corridor_horizontal");
     group.sample_size(10);
     for &n in &SIZES {
+        if n >= LONG {
+            group
+                .sampling_mode(SamplingMode::Flat)
+                .warm_up_time(Duration::from_millis(500))
+                .measurement_time(Duration::from_secs(1));
+        }
         let (obs, p0, pn) = noisy_corridor(n, n as u64).unwrap();
-        if n <= limit("reduced") {
+        if run("reduced", n) {
             let settings = ReducedSettings::default();
             let check = solve_reduced(&obs, p0, pn, &settings).unwrap();
             assert_eq!(check.status, ReducedStatus::Converged, "reduced N = {n}");
@@ -53,7 +93,7 @@ fn corridor_kkt(c: &mut Criterion) {
             ("lifted", Formulation::Lifted),
             ("inline", Formulation::Inline),
         ] {
-            if n > limit(name) {
+            if !run(name, n) {
                 continue;
             }
             let cp = corridor::horizontal(&obs, p0, pn, formulation).unwrap();
