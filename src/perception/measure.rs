@@ -44,6 +44,9 @@
 //!    turn's scans ([`Measurer::push_turn`]) are therefore tracked *backwards* in time from the
 //!    pass's first scan; candidates that continue no track but lie on one of the corridor's two
 //!    rows, one or two spacings before its first tracked tree, become the entry trees.
+//!    The turn's poses are rough (0.2-0.7 m along the row), so numbering (step 3) places a
+//!    track by its positions in the pass's own scans, and an entry tree seen only while
+//!    turning by its in-scan distance to its own row's trees seen with it (`Pass::along_row`).
 //! 5. **Samples.** In every scan, each quantity whose trees are all visible is computed from the
 //!    robot-frame positions (every quantity is invariant under rigid motions) and pushed into a
 //!    running accumulator: Welford's mean and unbiased S^2, the sample count, and the lag-1
