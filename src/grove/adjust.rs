@@ -785,7 +785,7 @@ mod tests {
     /// is the plain adjustment's (a uniform variance scale does not move the estimate).
     #[test]
     fn snooping_ignores_uniformly_understated_variances() {
-        use super::super::synth::{NoiseModel, jittered_grove, noisy_measurements};
+        use super::super::synth::{NoiseModel, for_each_obs, jittered_grove, noisy_measurements};
         let g = jittered_grove(8, 20, 6.0, 4.0, 0.2, 3);
         let loud = NoiseModel {
             angle_sigma_rad: 0.008,
@@ -794,22 +794,7 @@ mod tests {
         };
         let mut ms = noisy_measurements(&g, &loud, 5).unwrap();
         for c in &mut ms.corridors {
-            c.ell0.var /= 16.0;
-            for cell in &mut c.cells {
-                for o in [
-                    &mut cell.alpha,
-                    &mut cell.beta,
-                    &mut cell.gamma,
-                    &mut cell.vartheta,
-                    &mut cell.varsigma,
-                    &mut cell.d1,
-                    &mut cell.d2,
-                    &mut cell.delta,
-                    &mut cell.ell,
-                ] {
-                    o.var /= 16.0;
-                }
-            }
+            for_each_obs(c, |o, _| o.var /= 16.0);
         }
         let corners = g.corners().unwrap();
         let settings = AdjustSettings {
