@@ -71,3 +71,13 @@ pub mod model;
 pub mod perception;
 pub mod report;
 pub mod sim;
+
+/// The Rust examples of the README and of `docs/`, compiled and run as doctests so that they
+/// cannot drift from the API.
+#[cfg(doctest)]
+mod doc_examples {
+    #[doc = include_str!("../README.md")]
+    struct Readme;
+    #[doc = include_str!("../docs/language.md")]
+    struct Language;
+}

@@ -60,7 +60,7 @@ pub fn stage1_solver(
 /// Arguments of `olivar adjust`.
 #[derive(clap::Args, Debug, Default, Clone)]
 pub struct Args {
-    /// Measurement set (JSON; see the README's grove section).
+    /// Measurement set (JSON; see docs/formats.md).
     #[arg(long, value_name = "M.json")]
     pub measurements: PathBuf,
     /// The four surveyed corner trees (JSON: first_row_start, first_row_end, last_row_start,

@@ -46,7 +46,7 @@ pub struct Args {
     /// Map a recorded scan log instead of simulating (needs --corners).
     #[arg(long)]
     pub log: Option<PathBuf>,
-    /// Corner trees file (JSON, WGS84 or local; see the README).
+    /// Corner trees file (JSON, WGS84 or local; see docs/mapping.md).
     #[arg(long)]
     pub corners: Option<PathBuf>,
     /// Mean trunk radius of a recorded grove, metres (perception's prior).

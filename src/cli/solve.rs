@@ -27,7 +27,7 @@ pub struct Args {
     /// The model file.
     #[arg(long)]
     pub model: PathBuf,
-    /// The data file (JSON; see the README).
+    /// The data file (JSON; see docs/formats.md).
     #[arg(long)]
     pub data: PathBuf,
     /// Formulation.

@@ -166,7 +166,7 @@ pub struct MethodResult {
     /// A-posteriori variance factor `[pvv] / dof` of the data as given (the two-stage value sums all stages'
     /// `[pvv]` and `dof`: an approximation, as stage 1 reuses stage-2 cells; on correctly
     /// modelled noise stage 1 alone comes out near 0.89 and stage 2 near 1.02, see the
-    /// README's "Two-stage variance factor").
+    /// docs/grove.md, "Two-stage variance factor").
     pub variance_factor: f64,
     /// Whether the variance factor passes the two-sided chi-square test.
     pub chi2_passed: bool,

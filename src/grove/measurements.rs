@@ -1,7 +1,7 @@
 //! Measurement-set JSON and validation.
 //!
-//! A measurement set is the serde form of [`MeasurementSet`] (documented in the README, grove
-//! section): `rows`, `trees_per_row`, `corridors` (R - 1 of them, each `ell0` plus T - 1
+//! A measurement set is the serde form of [`MeasurementSet`] (documented in docs/formats.md):
+//! `rows`, `trees_per_row`, `corridors` (R - 1 of them, each `ell0` plus T - 1
 //! `cells` with the nine Fig. 3 quantities, each `{mean, var, n}` in radians / metres and
 //! rad^2 / m^2), and `fictitious` (grid sites `{row, pos}` where perception inserted a virtual
 //! tree).

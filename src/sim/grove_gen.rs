@@ -9,7 +9,7 @@ use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
 /// Named grove layouts: the paper's two experiences and common olive and vine plantings
-/// (spacings and trunk sizes as listed in the README's simulator section).
+/// (spacings and trunk sizes as listed in docs/simulator.md).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum GrovePreset {
     /// The paper's first experience: 10 rows x 30 trees, regular 6 m x 4 m grid.

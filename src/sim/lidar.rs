@@ -61,8 +61,8 @@ impl Noise {
     }
 }
 
-/// Named scanner models (figures from the vendors' data sheets, as listed in the README's
-/// simulator section).
+/// Named scanner models (figures from the vendors' data sheets, as listed in
+/// docs/simulator.md).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum SensorPreset {
     /// MobileSim's SICK LMS-200 (the paper's): 181 beams over 180 deg, 32.767 m, uniform
