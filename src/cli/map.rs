@@ -424,7 +424,11 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     };
     if let (false, Some(o)) = (args.no_files, &first) {
         let title = format!("{} seed {}", preset.name(), seed0);
-        let files = report::write_outputs(o, &args.out_dir, &title)?;
+        let mut files = report::write_outputs(o, &args.out_dir, &title)?;
+        if runs_n > 1 {
+            let title = format!("{}: errors per seed", preset.name());
+            files.extend(report::write_seed_plot(&report.runs, &args.out_dir, &title)?);
+        }
         report::write_report(&report, &args.out_dir)?;
         println!(
             "wrote {} and report.json to {}",

@@ -1,7 +1,7 @@
 //! Accuracy reports and pictures (SVG/PNG).
 
 mod accuracy;
-mod picture;
+pub mod picture;
 mod pipeline;
 mod quality;
 
@@ -14,6 +14,7 @@ pub use pipeline::{
     PipelineSettings, Report, RunFigures, Runs, SUSPECT_VARIANCE_FACTOR, Spread, SuspectCorner,
     Timings, check_corners, collect_runs, map_log, measure_records, perception_for_corners,
     pooled_quality, simulate_and_map, summarize, suspect_corner, suspect_from_flags, write_outputs,
+    write_seed_plot,
     write_report,
 };
 pub use quality::{ErrorGroup, QUANTITY_NAMES, QuantityQuality, measurement_quality, pool_quality};

@@ -1,25 +1,45 @@
 //! Pictures: the map with true and estimated trees and error ellipses (like the paper's Fig.
-//! 11a) and the error histogram (Fig. 11b), as SVG and PNG.
+//! 11a), the error histogram (Fig. 11b), the w-test plot of the standardized residuals, the
+//! per-seed errors of repeated runs, and a general line plot (linear or log-log axes).
 //!
-//! A picture is first built as a [`Scene`] of pixel-space primitives, then rendered twice: to
-//! SVG by hand (with text) and to PNG with plotters' bitmap backend (shapes only: plotters
-//! would need system fonts for text, so the PNG has no labels; the SVG has them).
+//! A picture is built once as a [`Scene`] of pixel-space primitives, text included. The SVG
+//! file is that scene written out; the PNG is the same SVG rendered by resvg with the DejaVu
+//! Sans font embedded in the binary, so the two files show the same content and no system
+//! font is needed.
 
 use super::accuracy::Error;
 use crate::grove::{Grove, TreeMap};
-use plotters::prelude::*;
+use resvg::{tiny_skia, usvg};
 use std::fmt::Write as _;
 use std::path::Path;
 
 /// RGB colour.
-type Rgb = (u8, u8, u8);
+pub type Rgb = (u8, u8, u8);
+
+/// Grey: true trees, grid lines' text.
+pub const GREY: Rgb = (140, 140, 140);
+/// Red: estimates, errors, flagged values, critical values.
+pub const RED: Rgb = (200, 30, 30);
+/// Blue: ellipses, bars, accepted values.
+pub const BLUE: Rgb = (30, 80, 200);
+/// Green: a third series.
+pub const GREEN: Rgb = (20, 140, 60);
+/// Orange: a fourth series.
+pub const ORANGE: Rgb = (225, 120, 0);
+/// Purple: a fifth series.
+pub const PURPLE: Rgb = (120, 50, 160);
+const BLACK: Rgb = (0, 0, 0);
+const LIGHT: Rgb = (225, 225, 225);
+
+/// Colours given to series in order by [`line_plot`] callers that have no preference.
+pub const PALETTE: [Rgb; 5] = [BLUE, RED, GREEN, ORANGE, PURPLE];
 
 #[derive(Debug, Clone)]
 enum Item {
     Circle {
         c: (f64, f64),
         r: f64,
-        stroke: Rgb,
+        stroke: Option<Rgb>,
         fill: Option<Rgb>,
     },
     Line {
@@ -27,22 +47,47 @@ enum Item {
         b: (f64, f64),
         color: Rgb,
         width: f64,
+        dashed: bool,
     },
-    Polygon {
+    Path {
         pts: Vec<(f64, f64)>,
-        stroke: Rgb,
+        color: Rgb,
+        width: f64,
+        closed: bool,
+        dashed: bool,
     },
     Rect {
         a: (f64, f64),
         b: (f64, f64),
-        fill: Rgb,
+        fill: Option<Rgb>,
+        stroke: Option<Rgb>,
     },
     Text {
         at: (f64, f64),
         text: String,
         size: f64,
-        anchor: &'static str,
+        anchor: Anchor,
+        bold: bool,
+        vertical: bool,
     },
+}
+
+/// Horizontal anchoring of a text.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Anchor {
+    Start,
+    Middle,
+    End,
+}
+
+impl Anchor {
+    fn svg(self) -> &'static str {
+        match self {
+            Anchor::Start => "start",
+            Anchor::Middle => "middle",
+            Anchor::End => "end",
+        }
+    }
 }
 
 /// A picture in pixel coordinates (origin top left).
@@ -57,23 +102,117 @@ fn hex(c: Rgb) -> String {
     format!("#{:02x}{:02x}{:02x}", c.0, c.1, c.2)
 }
 
+fn paint(c: Option<Rgb>) -> String {
+    c.map_or_else(|| "none".to_string(), hex)
+}
+
 fn esc(s: &str) -> String {
     s.replace('&', "&amp;")
         .replace('<', "&lt;")
         .replace('>', "&gt;")
 }
 
+/// The one font of every picture: DejaVu Sans (regular and bold), embedded.
+struct EmbeddedFont;
+
+impl usvg::FontResolver for EmbeddedFont {
+    fn select_font(&self, font: &usvg::Font) -> Option<usvg::FontKey> {
+        Some(usvg::FontKey(u64::from(font.weight() >= 600)))
+    }
+
+    fn select_fallback(
+        &self,
+        _: char,
+        _: &usvg::Font,
+        _: &[usvg::FontKey],
+    ) -> Option<usvg::FontKey> {
+        None
+    }
+
+    fn load(&self, key: usvg::FontKey) -> Option<usvg::FontData> {
+        let data = if key.0 == 1 {
+            dejavu::sans::bold()
+        } else {
+            dejavu::sans::regular()
+        };
+        Some(usvg::FontData::new(data, 0))
+    }
+}
+
+/// Largest side of a picture, pixels (the PNG's buffer is sized from it).
+const MAX_SIDE: u32 = 8192;
+
 impl Scene {
+    fn new(width: f64, height: f64) -> Self {
+        let side = |v: f64| (v.ceil().max(1.0) as u32).min(MAX_SIDE);
+        Scene {
+            width: side(width),
+            height: side(height),
+            items: Vec::new(),
+        }
+    }
+
+    /// Width in pixels.
+    pub fn width(&self) -> u32 {
+        self.width
+    }
+
+    /// Height in pixels.
+    pub fn height(&self) -> u32 {
+        self.height
+    }
+
+    /// Every text of the picture, in drawing order.
+    pub fn texts(&self) -> impl Iterator<Item = &str> {
+        self.items.iter().filter_map(|i| match i {
+            Item::Text { text, .. } => Some(text.as_str()),
+            _ => None,
+        })
+    }
+
+    fn text(&mut self, at: (f64, f64), text: impl Into<String>, size: f64, anchor: Anchor) {
+        self.items.push(Item::Text {
+            at,
+            text: text.into(),
+            size,
+            anchor,
+            bold: false,
+            vertical: false,
+        });
+    }
+
+    fn title(&mut self, at: (f64, f64), text: impl Into<String>) {
+        self.items.push(Item::Text {
+            at,
+            text: text.into(),
+            size: 17.0,
+            anchor: Anchor::Start,
+            bold: true,
+            vertical: false,
+        });
+    }
+
+    fn line(&mut self, a: (f64, f64), b: (f64, f64), color: Rgb, width: f64, dashed: bool) {
+        self.items.push(Item::Line {
+            a,
+            b,
+            color,
+            width,
+            dashed,
+        });
+    }
+
     /// The SVG document.
     pub fn to_svg(&self) -> String {
         let mut s = String::new();
         let _ = writeln!(
             s,
-            r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="sans-serif">"#,
+            r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="DejaVu Sans, sans-serif">"#,
             w = self.width,
             h = self.height
         );
         let _ = writeln!(s, r#"<rect width="100%" height="100%" fill="white"/>"#);
+        let dash = |d: bool| if d { r#" stroke-dasharray="6 4""# } else { "" };
         for it in &self.items {
             let _ = match it {
                 Item::Circle { c, r, stroke, fill } => writeln!(
@@ -82,96 +221,114 @@ impl Scene {
                     c.0,
                     c.1,
                     r,
-                    hex(*stroke),
-                    fill.map_or("none".to_string(), hex)
+                    paint(*stroke),
+                    paint(*fill)
                 ),
-                Item::Line { a, b, color, width } => writeln!(
+                Item::Line {
+                    a,
+                    b,
+                    color,
+                    width,
+                    dashed,
+                } => writeln!(
                     s,
-                    r#"<line x1="{:.2}" y1="{:.2}" x2="{:.2}" y2="{:.2}" stroke="{}" stroke-width="{width}"/>"#,
+                    r#"<line x1="{:.2}" y1="{:.2}" x2="{:.2}" y2="{:.2}" stroke="{}" stroke-width="{width}"{}/>"#,
                     a.0,
                     a.1,
                     b.0,
                     b.1,
-                    hex(*color)
+                    hex(*color),
+                    dash(*dashed)
                 ),
-                Item::Polygon { pts, stroke } => {
+                Item::Path {
+                    pts,
+                    color,
+                    width,
+                    closed,
+                    dashed,
+                } => {
                     let p: Vec<String> = pts
                         .iter()
                         .map(|p| format!("{:.2},{:.2}", p.0, p.1))
                         .collect();
                     writeln!(
                         s,
-                        r#"<polygon points="{}" stroke="{}" fill="none"/>"#,
+                        r#"<{} points="{}" stroke="{}" stroke-width="{width}" fill="none"{}/>"#,
+                        if *closed { "polygon" } else { "polyline" },
                         p.join(" "),
-                        hex(*stroke)
+                        hex(*color),
+                        dash(*dashed)
                     )
                 }
-                Item::Rect { a, b, fill } => writeln!(
+                Item::Rect { a, b, fill, stroke } => writeln!(
                     s,
-                    r#"<rect x="{:.2}" y="{:.2}" width="{:.2}" height="{:.2}" fill="{}"/>"#,
+                    r#"<rect x="{:.2}" y="{:.2}" width="{:.2}" height="{:.2}" fill="{}" stroke="{}"/>"#,
                     a.0.min(b.0),
                     a.1.min(b.1),
                     (b.0 - a.0).abs(),
                     (b.1 - a.1).abs(),
-                    hex(*fill)
+                    paint(*fill),
+                    paint(*stroke)
                 ),
                 Item::Text {
                     at,
                     text,
                     size,
                     anchor,
-                } => writeln!(
-                    s,
-                    r#"<text x="{:.2}" y="{:.2}" font-size="{size}" text-anchor="{anchor}">{}</text>"#,
-                    at.0,
-                    at.1,
-                    esc(text)
-                ),
+                    bold,
+                    vertical,
+                } => {
+                    let weight = if *bold { r#" font-weight="bold""# } else { "" };
+                    let rotate = if *vertical {
+                        format!(r#" transform="rotate(-90 {:.2} {:.2})""#, at.0, at.1)
+                    } else {
+                        String::new()
+                    };
+                    writeln!(
+                        s,
+                        r#"<text x="{:.2}" y="{:.2}" font-size="{size}" text-anchor="{}"{weight}{rotate}>{}</text>"#,
+                        at.0,
+                        at.1,
+                        anchor.svg(),
+                        esc(text)
+                    )
+                }
             };
         }
         s.push_str("</svg>\n");
         s
     }
 
-    /// Render to a PNG file (shapes only).
-    pub fn write_png(&self, path: &Path) -> Result<(), Error> {
-        let err = |e: &dyn std::fmt::Display| Error::Picture {
-            path: path.display().to_string(),
-            message: e.to_string(),
+    /// The PNG file's bytes: [`Scene::to_svg`] rendered with the embedded font.
+    pub fn to_png(&self) -> Result<Vec<u8>, String> {
+        let opt = usvg::Options {
+            font_family: "DejaVu Sans".into(),
+            ..Default::default()
         };
-        let root = BitMapBackend::new(path, (self.width, self.height)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| err(&e))?;
-        let col = |c: Rgb| RGBColor(c.0, c.1, c.2);
-        let px = |p: (f64, f64)| (p.0.round() as i32, p.1.round() as i32);
-        for it in &self.items {
-            let r = match it {
-                Item::Circle { c, r, stroke, fill } => {
-                    let rad = r.round().max(1.0) as i32;
-                    if let Some(f) = fill {
-                        root.draw(&Circle::new(px(*c), rad, col(*f).filled()))
-                            .map_err(|e| err(&e))?;
-                    }
-                    root.draw(&Circle::new(px(*c), rad, col(*stroke)))
-                }
-                Item::Line { a, b, color, width } => root.draw(&PathElement::new(
-                    vec![px(*a), px(*b)],
-                    col(*color).stroke_width(width.round().max(1.0) as u32),
-                )),
-                Item::Polygon { pts, stroke } => {
-                    let mut v: Vec<(i32, i32)> = pts.iter().map(|p| px(*p)).collect();
-                    if let Some(&f) = v.first() {
-                        v.push(f);
-                    }
-                    root.draw(&PathElement::new(v, col(*stroke)))
-                }
-                Item::Rect { a, b, fill } => {
-                    root.draw(&Rectangle::new([px(*a), px(*b)], col(*fill).filled()))
-                }
-                Item::Text { .. } => Ok(()),
-            };
-            r.map_err(|e| err(&e))?;
-        }
-        root.present().map_err(|e| err(&e))
+        let resolvers = usvg::Resolvers {
+            font: &EmbeddedFont,
+            ..Default::default()
+        };
+        let tree = usvg::Tree::from_str(&self.to_svg(), &opt, &resolvers)
+            .map_err(|e| format!("the picture's SVG did not parse: {e}"))?;
+        let mut pixmap = tiny_skia::Pixmap::new(self.width, self.height).ok_or_else(|| {
+            format!(
+                "a {} x {} pixel picture cannot be allocated",
+                self.width, self.height
+            )
+        })?;
+        resvg::render(&tree, tiny_skia::Transform::identity(), &mut pixmap.as_mut());
+        pixmap.encode_png().map_err(|e| e.to_string())
+    }
+
+    /// Render to a PNG file (the same content as the SVG).
+    pub fn write_png(&self, path: &Path) -> Result<(), Error> {
+        let err = |message: String| Error::Picture {
+            path: path.display().to_string(),
+            message,
+        };
+        let bytes = self.to_png().map_err(err)?;
+        std::fs::write(path, bytes).map_err(|e| err(e.to_string()))
     }
 
     /// Write the SVG to a file.
@@ -182,11 +339,6 @@ impl Scene {
         })
     }
 }
-
-const GREY: Rgb = (150, 150, 150);
-const RED: Rgb = (200, 30, 30);
-const BLUE: Rgb = (30, 80, 200);
-const BLACK_: Rgb = (0, 0, 0);
 
 /// `x` rounded to a "nice" number 1, 2, 2.5 or 5 times a power of ten (at least `x`'s
 /// order of magnitude; 1 for a non-positive or non-finite `x`).
@@ -201,6 +353,290 @@ fn nice(x: f64) -> f64 {
         .min_by(|a, b| (a - m).abs().total_cmp(&(b - m).abs()))
         .unwrap_or(1.0);
     k * p
+}
+
+/// Decimals that print every multiple of `step` exactly (`0.25` -> 2, `5` -> 0).
+fn decimals(step: f64) -> usize {
+    (0..=9)
+        .find(|&d| {
+            let s = step * 10f64.powi(d);
+            (s - s.round()).abs() < 1e-6 * s.abs().max(1.0)
+        })
+        .unwrap_or(9) as usize
+}
+
+/// `v` printed with `d` decimals, without a negative zero.
+fn label(v: f64, d: usize) -> String {
+    let s = format!("{v:.d$}");
+    if s.trim_start_matches('-').chars().all(|c| c == '0' || c == '.') {
+        s.trim_start_matches('-').to_string()
+    } else {
+        s
+    }
+}
+
+/// Ticks of a linear axis over `[lo, hi]`: about `target` multiples of a nice step, with
+/// their labels (as many decimals as the step needs, the same for all).
+pub fn linear_ticks(lo: f64, hi: f64, target: usize) -> Vec<(f64, String)> {
+    if !(lo.is_finite() && hi.is_finite() && hi > lo) {
+        return Vec::new();
+    }
+    let step = nice((hi - lo) / target.max(1) as f64);
+    let d = decimals(step);
+    let first = (lo / step - 1e-9).ceil() as i64;
+    let last = (hi / step + 1e-9).floor() as i64;
+    (first..=last)
+        .map(|k| {
+            let v = k as f64 * step;
+            (v, label(v, d))
+        })
+        .collect()
+}
+
+/// Ticks of a log10 axis over `[lo, hi]` (both > 0): the powers of ten inside, labelled
+/// (`0.01`, `1`, `1000`, `1e6`); when fewer than two fall inside, also 2 and 5 times them.
+pub fn log_ticks(lo: f64, hi: f64) -> Vec<(f64, String)> {
+    if !(lo.is_finite() && hi.is_finite() && lo > 0.0 && hi > lo) {
+        return Vec::new();
+    }
+    let (a, b) = (lo.log10().floor() as i32, hi.log10().ceil() as i32);
+    let fmt = |v: f64, e: i32| {
+        if (-3..0).contains(&e) {
+            label(v, (-e) as usize)
+        } else if (0..6).contains(&e) {
+            label(v, 0)
+        } else {
+            let m = v / 10f64.powi(e);
+            if (m - 1.0).abs() < 1e-9 {
+                format!("1e{e}")
+            } else {
+                format!("{}e{e}", label(m, 0))
+            }
+        }
+    };
+    let inside = |v: f64| v >= lo * (1.0 - 1e-9) && v <= hi * (1.0 + 1e-9);
+    let decades: Vec<(f64, String)> = (a..=b)
+        .map(|e| (10f64.powi(e), e))
+        .filter(|(v, _)| inside(*v))
+        .map(|(v, e)| (v, fmt(v, e)))
+        .collect();
+    if decades.len() >= 2 {
+        return decades;
+    }
+    let mut v: Vec<(f64, String)> = (a..=b)
+        .flat_map(|e| [1.0, 2.0, 5.0].map(|m| (m * 10f64.powi(e), e)))
+        .filter(|(v, _)| inside(*v))
+        .map(|(v, e)| (v, fmt(v, e)))
+        .collect();
+    v.dedup_by(|x, y| x.1 == y.1);
+    v
+}
+
+/// One axis of a plot: its label (with the unit) and range; log10 when `log`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Axis {
+    /// Label, with the unit in parentheses.
+    pub label: String,
+    /// Lower end of the range (> 0 when `log`).
+    pub lo: f64,
+    /// Upper end of the range.
+    pub hi: f64,
+    /// Logarithmic (base 10).
+    pub log: bool,
+}
+
+impl Axis {
+    /// A linear axis.
+    pub fn linear(label: impl Into<String>, lo: f64, hi: f64) -> Self {
+        Axis {
+            label: label.into(),
+            lo,
+            hi,
+            log: false,
+        }
+    }
+
+    /// A log10 axis.
+    pub fn log(label: impl Into<String>, lo: f64, hi: f64) -> Self {
+        Axis {
+            label: label.into(),
+            lo,
+            hi,
+            log: true,
+        }
+    }
+
+    /// The range made usable: finite, non-empty, positive when logarithmic.
+    fn sane(&self) -> Axis {
+        let mut a = self.clone();
+        if a.log {
+            if !(a.lo.is_finite() && a.lo > 0.0) {
+                a.lo = if a.hi.is_finite() && a.hi > 0.0 {
+                    a.hi / 10.0
+                } else {
+                    1.0
+                };
+            }
+            if !(a.hi.is_finite() && a.hi > a.lo) {
+                a.hi = a.lo * 10.0;
+            }
+        } else {
+            if !a.lo.is_finite() {
+                a.lo = 0.0;
+            }
+            if !(a.hi.is_finite() && a.hi > a.lo) {
+                a.hi = a.lo + 1.0;
+            }
+        }
+        a
+    }
+
+    fn t(&self, v: f64) -> f64 {
+        if self.log {
+            (v.max(f64::MIN_POSITIVE).log10() - self.lo.log10())
+                / (self.hi.log10() - self.lo.log10())
+        } else {
+            (v - self.lo) / (self.hi - self.lo)
+        }
+    }
+
+    fn ticks(&self, target: usize) -> Vec<(f64, String)> {
+        if self.log {
+            log_ticks(self.lo, self.hi)
+        } else {
+            linear_ticks(self.lo, self.hi, target)
+        }
+    }
+}
+
+/// A plot frame: the pixel rectangle of the data area and its two axes.
+struct Frame {
+    left: f64,
+    top: f64,
+    width: f64,
+    height: f64,
+    x: Axis,
+    y: Axis,
+}
+
+impl Frame {
+    fn new(left: f64, top: f64, width: f64, height: f64, x: &Axis, y: &Axis) -> Self {
+        Frame {
+            left,
+            top,
+            width,
+            height,
+            x: x.sane(),
+            y: y.sane(),
+        }
+    }
+
+    fn px(&self, x: f64, y: f64) -> (f64, f64) {
+        (
+            self.left + self.x.t(x) * self.width,
+            self.top + (1.0 - self.y.t(y)) * self.height,
+        )
+    }
+
+    fn bottom(&self) -> f64 {
+        self.top + self.height
+    }
+
+    /// Grid lines, the box, ticks with labels and both axis labels.
+    fn draw(&self, s: &mut Scene) {
+        let (l, t, r, b) = (self.left, self.top, self.left + self.width, self.bottom());
+        let xt = self.x.ticks(((self.width / 90.0) as usize).clamp(2, 10));
+        let yt = self.y.ticks(((self.height / 60.0) as usize).clamp(2, 8));
+        for (v, text) in &xt {
+            let (x, _) = self.px(*v, self.y.lo);
+            s.line((x, t), (x, b), LIGHT, 1.0, false);
+            s.line((x, b), (x, b + 5.0), BLACK, 1.0, false);
+            s.text((x, b + 18.0), text.clone(), 12.0, Anchor::Middle);
+        }
+        for (v, text) in &yt {
+            let (_, y) = self.px(self.x.lo, *v);
+            s.line((l, y), (r, y), LIGHT, 1.0, false);
+            s.line((l - 5.0, y), (l, y), BLACK, 1.0, false);
+            s.text((l - 8.0, y + 4.0), text.clone(), 12.0, Anchor::End);
+        }
+        s.items.push(Item::Rect {
+            a: (l, t),
+            b: (r, b),
+            fill: None,
+            stroke: Some(BLACK),
+        });
+        s.text(
+            (l + self.width / 2.0, b + 38.0),
+            self.x.label.clone(),
+            13.0,
+            Anchor::Middle,
+        );
+        s.items.push(Item::Text {
+            at: (l - 52.0, t + self.height / 2.0),
+            text: self.y.label.clone(),
+            size: 13.0,
+            anchor: Anchor::Middle,
+            bold: false,
+            vertical: true,
+        });
+    }
+}
+
+/// How a legend entry is drawn.
+#[derive(Debug, Clone, Copy)]
+enum Mark {
+    Ring(Rgb),
+    Dot(Rgb),
+    Line(Rgb, bool),
+    Ellipse(Rgb),
+    Bar(Rgb),
+}
+
+/// A legend, one entry per line from `(x, y)` (the first line's baseline); returns the
+/// baseline below the last entry.
+fn legend(s: &mut Scene, x: f64, y: f64, entries: &[(Mark, String)]) -> f64 {
+    let mut y = y;
+    for (mark, text) in entries {
+        let c = (x + 10.0, y - 4.0);
+        match *mark {
+            Mark::Ring(col) => s.items.push(Item::Circle {
+                c,
+                r: 5.0,
+                stroke: Some(col),
+                fill: None,
+            }),
+            Mark::Dot(col) => s.items.push(Item::Circle {
+                c,
+                r: 3.0,
+                stroke: None,
+                fill: Some(col),
+            }),
+            Mark::Line(col, dashed) => {
+                s.line((x, c.1), (x + 20.0, c.1), col, 2.0, dashed);
+            }
+            Mark::Ellipse(col) => s.items.push(Item::Path {
+                pts: (0..24)
+                    .map(|i| {
+                        let a = i as f64 * std::f64::consts::PI / 12.0;
+                        (c.0 + 9.0 * a.cos(), c.1 + 4.5 * a.sin())
+                    })
+                    .collect(),
+                color: col,
+                width: 1.0,
+                closed: true,
+                dashed: false,
+            }),
+            Mark::Bar(col) => s.items.push(Item::Rect {
+                a: (x + 3.0, c.1 - 5.0),
+                b: (x + 17.0, c.1 + 5.0),
+                fill: Some(col),
+                stroke: None,
+            }),
+        }
+        s.text((x + 28.0, y), text.clone(), 12.0, Anchor::Start);
+        y += 18.0;
+    }
+    y
 }
 
 /// The exaggeration of error vectors and ellipses in [`map_scene`], chosen from the data: the
@@ -235,8 +671,12 @@ pub fn histogram_bin_cm(errors_m: &[f64]) -> f64 {
     nice(max_cm / 15.0)
 }
 
-/// The map picture: true trees (grey circles), estimates (red dots), error vectors (red lines)
-/// and 95 % error ellipses (blue), both exaggerated by `exaggeration`.
+/// Chi-square quantile of a 2-D error ellipse at 95 %: `sqrt(-2 ln 0.05)`.
+const ELLIPSE_95: f64 = 2.447_746_830_680_816;
+
+/// The map picture: true trees (grey rings), estimates (red dots), error vectors (red lines)
+/// and 95 % error ellipses (blue), both exaggerated by `exaggeration`; axes in metres of the
+/// local frame, a scale bar, and a legend that states the exaggeration.
 pub fn map_scene(truth: Option<&Grove>, map: &TreeMap, exaggeration: f64, title: &str) -> Scene {
     let mut pts: Vec<[f64; 2]> = map.trees.iter().map(|t| t.pos).collect();
     if let Some(g) = truth {
@@ -252,35 +692,52 @@ pub fn map_scene(truth: Option<&Grove>, map: &TreeMap, exaggeration: f64, title:
     if x0 > x1 {
         (x0, x1, y0, y1) = (0.0, 1.0, 0.0, 1.0);
     }
+    // Equal scales on both axes; the short side padded to at least a quarter of the long one.
     let pad = 0.05 * (x1 - x0).max(y1 - y0).max(1.0);
-    let (x0, x1, y0, y1) = (x0 - pad, x1 + pad, y0 - pad, y1 + pad);
-    let long = 900.0;
-    let scale = long / (x1 - x0).max(y1 - y0);
-    let top = 50.0;
-    let (w, h) = ((x1 - x0) * scale, (y1 - y0) * scale);
-    let to = |p: [f64; 2]| ((p[0] - x0) * scale + 10.0, top + (y1 - p[1]) * scale);
-    let mut items = vec![
-        Item::Text {
-            at: (10.0, 20.0),
-            text: title.to_string(),
-            size: 16.0,
-            anchor: "start",
-        },
-        Item::Text {
-            at: (10.0, 40.0),
-            text: format!(
-                "grey: true trees; red: estimates and error vectors; blue: 95 % error ellipses; errors and ellipses x{exaggeration}"
-            ),
-            size: 12.0,
-            anchor: "start",
-        },
-    ];
+    let (mut x0, mut x1, mut y0, mut y1) = (x0 - pad, x1 + pad, y0 - pad, y1 + pad);
+    let long = (x1 - x0).max(y1 - y0);
+    if x1 - x0 < long / 4.0 {
+        let c = 0.5 * (x0 + x1);
+        (x0, x1) = (c - long / 8.0, c + long / 8.0);
+    }
+    if y1 - y0 < long / 4.0 {
+        let c = 0.5 * (y0 + y1);
+        (y0, y1) = (c - long / 8.0, c + long / 8.0);
+    }
+    let scale = 900.0 / long;
+    let (pw, ph) = ((x1 - x0) * scale, (y1 - y0) * scale);
+    let (left, top) = (80.0, 60.0);
+    let width = (left + pw + 30.0).max(560.0);
+    let legend_rows = if truth.is_some() { 4.0 } else { 2.0 };
+    let height = top + ph + 60.0 + 18.0 * legend_rows + 20.0;
+    let mut s = Scene::new(width, height);
+    s.title((left, 28.0), title);
+    let placed = map.trees.iter().filter(|t| !t.fictitious).count();
+    s.text(
+        (left, 46.0),
+        format!(
+            "{placed} trees, {} rows x {} per row; local frame",
+            map.rows, map.trees_per_row
+        ),
+        12.0,
+        Anchor::Start,
+    );
+    let f = Frame::new(
+        left,
+        top,
+        pw,
+        ph,
+        &Axis::linear("x (m)", x0, x1),
+        &Axis::linear("y (m)", y0, y1),
+    );
+    f.draw(&mut s);
+    let to = |p: [f64; 2]| f.px(p[0], p[1]);
     if let Some(g) = truth {
         for t in g.trees.iter().filter(|t| !t.missing) {
-            items.push(Item::Circle {
+            s.items.push(Item::Circle {
                 c: to(t.pos),
                 r: (t.radius_m * scale).max(3.0),
-                stroke: GREY,
+                stroke: Some(GREY),
                 fill: None,
             });
         }
@@ -292,132 +749,319 @@ pub fn map_scene(truth: Option<&Grove>, map: &TreeMap, exaggeration: f64, title:
                 tr.pos[0] + exaggeration * e[0],
                 tr.pos[1] + exaggeration * e[1],
             ];
-            items.push(Item::Line {
-                a: to(tr.pos),
-                b: to(tip),
-                color: RED,
-                width: 1.5,
-            });
+            s.line(to(tr.pos), to(tip), RED, 1.5, false);
         }
         if let Some(el) = m.cov.and_then(crate::io::ellipse) {
-            let k = 2.448 * exaggeration;
-            let (s, c) = el.orientation_rad.sin_cos();
-            let poly = (0..36)
+            let k = ELLIPSE_95 * exaggeration;
+            let (sn, cs) = el.orientation_rad.sin_cos();
+            let pts = (0..36)
                 .map(|i| {
                     let t = i as f64 * std::f64::consts::PI / 18.0;
                     let (u, v) = (k * el.semi_major_m * t.cos(), k * el.semi_minor_m * t.sin());
-                    to([m.pos[0] + c * u - s * v, m.pos[1] + s * u + c * v])
+                    to([m.pos[0] + cs * u - sn * v, m.pos[1] + sn * u + cs * v])
                 })
                 .collect();
-            items.push(Item::Polygon {
-                pts: poly,
-                stroke: BLUE,
+            s.items.push(Item::Path {
+                pts,
+                color: BLUE,
+                width: 1.0,
+                closed: true,
+                dashed: false,
             });
         }
-        items.push(Item::Circle {
+        s.items.push(Item::Circle {
             c: to(m.pos),
-            r: 1.5,
-            stroke: RED,
+            r: 1.8,
+            stroke: None,
             fill: Some(RED),
         });
     }
-    Scene {
-        width: (w + 20.0).ceil() as u32,
-        height: (h + top + 10.0).ceil() as u32,
-        items,
+    // Scale bar, bottom left inside the frame: a nice length near a fifth of the width.
+    let bar_m = nice((x1 - x0) / 5.0);
+    let (bx, by) = (left + 12.0, top + ph - 14.0);
+    s.items.push(Item::Rect {
+        a: (bx - 4.0, by - 18.0),
+        b: (bx + bar_m * scale + 4.0, by + 6.0),
+        fill: Some((255, 255, 255)),
+        stroke: None,
+    });
+    s.line((bx, by), (bx + bar_m * scale, by), BLACK, 3.0, false);
+    s.line((bx, by - 5.0), (bx, by + 3.0), BLACK, 1.0, false);
+    let bx1 = bx + bar_m * scale;
+    s.line((bx1, by - 5.0), (bx1, by + 3.0), BLACK, 1.0, false);
+    s.text(
+        (bx + bar_m * scale / 2.0, by - 7.0),
+        format!("{} m", label(bar_m, decimals(bar_m))),
+        12.0,
+        Anchor::Middle,
+    );
+    // Legend below the axis label.
+    let x_str = label(exaggeration, decimals(exaggeration));
+    let cm_on_map = exaggeration / 100.0;
+    let mut entries = Vec::new();
+    if truth.is_some() {
+        entries.push((Mark::Ring(GREY), "true trunk (to scale)".to_string()));
     }
+    entries.push((Mark::Dot(RED), "estimated trunk centre".to_string()));
+    if truth.is_some() {
+        entries.push((
+            Mark::Line(RED, false),
+            format!(
+                "error vector, drawn x{x_str} (1 cm of error = {} m on the map)",
+                label(cm_on_map, decimals(cm_on_map))
+            ),
+        ));
+    }
+    entries.push((
+        Mark::Ellipse(BLUE),
+        format!("95 % error ellipse, drawn x{x_str}"),
+    ));
+    legend(&mut s, left, top + ph + 62.0, &entries);
+    s
 }
 
-/// The error histogram: counts of tree errors per bin of `bin_cm` centimetres.
+/// The error histogram: counts of tree errors per bin of `bin_cm` centimetres, with the
+/// number of trees, their mean and largest error in the subtitle.
 pub fn histogram_scene(errors_m: &[f64], bin_cm: f64, title: &str) -> Scene {
-    let (w, h) = (800.0, 450.0);
-    let (left, right, top, bottom) = (60.0, 20.0, 50.0, 50.0);
-    let max_cm = errors_m.iter().copied().fold(0.0, f64::max) * 100.0;
-    let bins = ((max_cm / bin_cm).floor() as usize + 1).max(1);
+    let bin_cm = if bin_cm.is_finite() && bin_cm > 0.0 {
+        bin_cm
+    } else {
+        histogram_bin_cm(errors_m)
+    };
+    let errs: Vec<f64> = errors_m
+        .iter()
+        .copied()
+        .filter(|e| e.is_finite())
+        .collect();
+    let max_cm = errs.iter().copied().fold(0.0, f64::max) * 100.0;
+    let bins = ((max_cm / bin_cm).floor() as usize + 1).clamp(1, 1000);
     let mut counts = vec![0usize; bins];
-    for e in errors_m {
+    for e in &errs {
         let b = ((e * 100.0 / bin_cm).floor().max(0.0) as usize).min(bins - 1);
         counts[b] += 1;
     }
     let cmax = counts.iter().copied().max().unwrap_or(1).max(1) as f64;
-    let (pw, ph) = (w - left - right, h - top - bottom);
-    let bw = pw / bins as f64;
-    let mut items = vec![
-        Item::Text {
-            at: (left, 25.0),
-            text: title.to_string(),
-            size: 16.0,
-            anchor: "start",
-        },
-        Item::Line {
-            a: (left, top + ph),
-            b: (left + pw, top + ph),
-            color: BLACK_,
-            width: 1.0,
-        },
-        Item::Line {
-            a: (left, top),
-            b: (left, top + ph),
-            color: BLACK_,
-            width: 1.0,
-        },
-        Item::Text {
-            at: (left + pw / 2.0, h - 10.0),
-            text: "position error (cm)".into(),
-            size: 13.0,
-            anchor: "middle",
-        },
-        Item::Text {
-            at: (15.0, top - 10.0),
-            text: "trees".into(),
-            size: 13.0,
-            anchor: "start",
-        },
-        Item::Text {
-            at: (left - 5.0, top + 5.0),
-            text: format!("{cmax}"),
-            size: 11.0,
-            anchor: "end",
-        },
-        Item::Text {
-            at: (left - 5.0, top + ph),
-            text: "0".into(),
-            size: 11.0,
-            anchor: "end",
-        },
-    ];
-    let label_every = (bins / 10).max(1);
+    let (w, h) = (800.0, 470.0);
+    let (left, top) = (80.0, 70.0);
+    let (pw, ph) = (w - left - 30.0, h - top - 60.0);
+    let mut s = Scene::new(w, h);
+    s.title((left, 28.0), title);
+    let mean = if errs.is_empty() {
+        0.0
+    } else {
+        errs.iter().sum::<f64>() / errs.len() as f64 * 100.0
+    };
+    s.text(
+        (left, 48.0),
+        format!(
+            "{} trees; mean {:.2} cm, max {:.2} cm; bins of {} cm",
+            errs.len(),
+            mean,
+            max_cm,
+            label(bin_cm, decimals(bin_cm))
+        ),
+        12.0,
+        Anchor::Start,
+    );
+    let f = Frame::new(
+        left,
+        top,
+        pw,
+        ph,
+        &Axis::linear("position error (cm)", 0.0, bins as f64 * bin_cm),
+        &Axis::linear("trees", 0.0, cmax * 1.05),
+    );
+    f.draw(&mut s);
     for (i, &c) in counts.iter().enumerate() {
-        let x = left + i as f64 * bw;
-        let y = top + ph - ph * c as f64 / cmax;
         if c > 0 {
-            items.push(Item::Rect {
-                a: (x + 1.0, y),
-                b: (x + bw - 1.0, top + ph),
-                fill: BLUE,
-            });
-        }
-        if i % label_every == 0 {
-            items.push(Item::Text {
-                at: (x, top + ph + 16.0),
-                text: format!("{}", i as f64 * bin_cm),
-                size: 11.0,
-                anchor: "middle",
+            let a = f.px(i as f64 * bin_cm, c as f64);
+            let b = f.px((i + 1) as f64 * bin_cm, 0.0);
+            s.items.push(Item::Rect {
+                a: (a.0 + 1.0, a.1),
+                b: (b.0 - 1.0, b.1),
+                fill: Some(BLUE),
+                stroke: None,
             });
         }
     }
-    // The last edge.
-    items.push(Item::Text {
-        at: (left + bins as f64 * bw, top + ph + 16.0),
-        text: format!("{}", bins as f64 * bin_cm),
-        size: 11.0,
-        anchor: "middle",
-    });
-    Scene {
-        width: w as u32,
-        height: h as u32,
-        items,
+    s
+}
+
+/// The w-test plot: each measurement's standardized residual `w` (in the order given), the
+/// critical value `+-critical` as dashed lines, the values beyond it in red. `critical_note`
+/// says what the critical value is (e.g. its level and how it is scaled).
+pub fn wtest_scene(w: &[f64], critical: f64, critical_note: &str, title: &str) -> Scene {
+    let (wd, h) = (900.0, 500.0);
+    let (left, top) = (80.0, 70.0);
+    let (pw, ph) = (wd - left - 30.0, h - top - 60.0 - 3.0 * 18.0);
+    let mut s = Scene::new(wd, h);
+    s.title((left, 28.0), title);
+    let finite: Vec<(usize, f64)> = w
+        .iter()
+        .copied()
+        .enumerate()
+        .filter(|(_, v)| v.is_finite())
+        .collect();
+    let beyond = finite.iter().filter(|(_, v)| v.abs() > critical).count();
+    s.text(
+        (left, 48.0),
+        format!(
+            "{} measurements tested, {beyond} beyond the critical value",
+            finite.len()
+        ),
+        12.0,
+        Anchor::Start,
+    );
+    let wmax = finite
+        .iter()
+        .map(|(_, v)| v.abs())
+        .fold(critical.abs() * 1.25, f64::max)
+        .max(1.0);
+    let f = Frame::new(
+        left,
+        top,
+        pw,
+        ph,
+        &Axis::linear("measurement (in measurement-set order)", 0.0, w.len().max(1) as f64),
+        &Axis::linear("w (standardized residual)", -wmax, wmax),
+    );
+    f.draw(&mut s);
+    for &(i, v) in &finite {
+        let out = v.abs() > critical;
+        s.items.push(Item::Circle {
+            c: f.px(i as f64 + 0.5, v),
+            r: if out { 2.5 } else { 1.5 },
+            stroke: None,
+            fill: Some(if out { RED } else { BLUE }),
+        });
     }
+    if critical.is_finite() && critical > 0.0 {
+        for c in [critical, -critical] {
+            let (a, b) = (f.px(0.0, c), f.px(w.len().max(1) as f64, c));
+            s.line(a, b, RED, 1.5, true);
+        }
+    }
+    let c_str = format!("{critical:.2}");
+    legend(
+        &mut s,
+        left,
+        f.bottom() + 62.0,
+        &[
+            (Mark::Dot(BLUE), "within the critical value".to_string()),
+            (Mark::Dot(RED), "beyond it (flagged)".to_string()),
+            (
+                Mark::Line(RED, true),
+                format!("critical value +-{c_str}: {critical_note}"),
+            ),
+        ],
+    );
+    s
+}
+
+/// One series of a [`line_plot`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Series {
+    /// Legend text.
+    pub label: String,
+    /// Points `(x, y)` in data units, joined in order; non-finite points are skipped.
+    pub points: Vec<(f64, f64)>,
+    /// Colour.
+    pub color: Rgb,
+    /// Dashed line.
+    pub dashed: bool,
+}
+
+/// A line plot of `series` on two axes (linear or log10), with markers at the points and a
+/// legend below; `subtitle` is a line under the title (empty for none).
+pub fn line_plot(title: &str, subtitle: &str, x: &Axis, y: &Axis, series: &[Series]) -> Scene {
+    let (w, ph) = (800.0, 380.0);
+    let (left, top) = (80.0, 70.0);
+    let pw = w - left - 30.0;
+    let h = top + ph + 62.0 + 18.0 * series.len() as f64 + 10.0;
+    let mut s = Scene::new(w, h);
+    s.title((left, 28.0), title);
+    if !subtitle.is_empty() {
+        s.text((left, 48.0), subtitle, 12.0, Anchor::Start);
+    }
+    let f = Frame::new(left, top, pw, ph, x, y);
+    f.draw(&mut s);
+    let ok = |&(a, b): &(f64, f64)| {
+        a.is_finite() && b.is_finite() && (!f.x.log || a > 0.0) && (!f.y.log || b > 0.0)
+    };
+    for se in series {
+        let pts: Vec<(f64, f64)> = se
+            .points
+            .iter()
+            .filter(|p| ok(p))
+            .map(|&(a, b)| f.px(a, b))
+            .collect();
+        if pts.len() > 1 {
+            s.items.push(Item::Path {
+                pts: pts.clone(),
+                color: se.color,
+                width: 2.0,
+                closed: false,
+                dashed: se.dashed,
+            });
+        }
+        for c in pts {
+            s.items.push(Item::Circle {
+                c,
+                r: 3.0,
+                stroke: None,
+                fill: Some(se.color),
+            });
+        }
+    }
+    let entries: Vec<(Mark, String)> = series
+        .iter()
+        .map(|se| (Mark::Line(se.color, se.dashed), se.label.clone()))
+        .collect();
+    legend(&mut s, left, f.bottom() + 62.0, &entries);
+    s
+}
+
+/// Per-seed errors of repeated runs: for each method, the mean (solid) and largest (dashed)
+/// tree error in centimetres against the seed. `methods` holds `(name, [(seed, mean_cm,
+/// max_cm)])`.
+pub fn seeds_scene(title: &str, methods: &[(String, Vec<(u64, f64, f64)>)]) -> Scene {
+    let seeds: Vec<u64> = methods
+        .iter()
+        .flat_map(|(_, v)| v.iter().map(|r| r.0))
+        .collect();
+    let (smin, smax) = (
+        seeds.iter().copied().min().unwrap_or(0) as f64,
+        seeds.iter().copied().max().unwrap_or(1) as f64,
+    );
+    let ymax = methods
+        .iter()
+        .flat_map(|(_, v)| v.iter().map(|r| r.2.max(r.1)))
+        .filter(|v| v.is_finite())
+        .fold(0.0, f64::max);
+    let mut series = Vec::new();
+    for (k, (name, runs)) in methods.iter().enumerate() {
+        let color = PALETTE[k % PALETTE.len()];
+        series.push(Series {
+            label: format!("{name}: mean error"),
+            points: runs.iter().map(|r| (r.0 as f64, r.1)).collect(),
+            color,
+            dashed: false,
+        });
+        series.push(Series {
+            label: format!("{name}: largest error"),
+            points: runs.iter().map(|r| (r.0 as f64, r.2)).collect(),
+            color,
+            dashed: true,
+        });
+    }
+    let pad = if smax > smin { 0.0 } else { 1.0 };
+    line_plot(
+        title,
+        &format!("{} runs", seeds.len() / methods.len().max(1)),
+        &Axis::linear("seed", smin - pad - 0.25, smax + pad + 0.25),
+        &Axis::linear("tree position error (cm)", 0.0, (ymax * 1.1).max(0.1)),
+        &series,
+    )
 }
 
 #[cfg(test)]
@@ -439,16 +1083,12 @@ mod tests {
 
     #[test]
     fn histogram_bins_follow_the_range() {
-        // Default-run errors of 0-1 cm: 0.5 cm bins made 2 bars; now ~15 bins.
         let errs: Vec<f64> = (0..100).map(|k| 0.0001 * k as f64).collect();
         let b = histogram_bin_cm(&errs);
         assert_eq!(b, 0.05);
         let bins = (0.99 / b).floor() as usize + 1;
         assert!((10..=25).contains(&bins), "{bins}");
         assert_eq!(histogram_bin_cm(&[0.3]), 2.0);
-        // The last edge is labelled.
-        let svg = histogram_scene(&errs, b, "t").to_svg();
-        assert!(svg.contains(">1<"), "{svg}");
     }
 
     #[test]
@@ -458,12 +1098,79 @@ mod tests {
         let bars = s
             .items
             .iter()
-            .filter(|i| matches!(i, Item::Rect { .. }))
+            .filter(|i| matches!(i, Item::Rect { fill: Some(_), .. }))
             .count();
         // Bins of 0.5 cm: [0, 0.5): 2, [0.5, 1): 1, [1, 1.5): 1, [1.5, 2): 1.
         assert_eq!(bars, 4);
         let svg = s.to_svg();
         assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"));
         assert!(svg.contains("position error (cm)"));
+        assert!(svg.contains("5 trees; mean 0.82 cm, max 1.90 cm"), "{svg}");
+    }
+
+    #[test]
+    fn tick_labels_are_rounded_and_evenly_spaced() {
+        // The old axis printed 0.30000000000000004.
+        let t = linear_ticks(0.0, 0.95, 4);
+        let labels: Vec<&str> = t.iter().map(|x| x.1.as_str()).collect();
+        assert_eq!(labels, ["0.0", "0.2", "0.4", "0.6", "0.8"]);
+        let t = linear_ticks(-3.7, 3.7, 6);
+        let labels: Vec<&str> = t.iter().map(|x| x.1.as_str()).collect();
+        assert_eq!(labels, ["-3", "-2", "-1", "0", "1", "2", "3"]);
+        let t = linear_ticks(0.0, 1.0, 4);
+        assert_eq!(t[1].1, "0.25");
+        assert!(linear_ticks(1.0, 1.0, 4).is_empty());
+        assert!(linear_ticks(0.0, f64::NAN, 4).is_empty());
+        let t = log_ticks(0.004, 2000.0);
+        let labels: Vec<&str> = t.iter().map(|x| x.1.as_str()).collect();
+        assert_eq!(labels, ["0.01", "0.1", "1", "10", "100", "1000"]);
+        let t = log_ticks(3.0, 60.0);
+        let labels: Vec<&str> = t.iter().map(|x| x.1.as_str()).collect();
+        assert_eq!(labels, ["5", "10", "20", "50"]);
+        let t = log_ticks(1e5, 1e8);
+        let labels: Vec<&str> = t.iter().map(|x| x.1.as_str()).collect();
+        assert_eq!(labels, ["100000", "1e6", "1e7", "1e8"]);
+    }
+
+    /// Dark pixels (text, lines, marks) in the PNG inside the pixel box `[x0, x1) x [y0, y1)`.
+    fn dark_pixels(png: &[u8], (x0, y0, x1, y1): (u32, u32, u32, u32)) -> usize {
+        let pm = tiny_skia::Pixmap::decode_png(png).expect("a PNG");
+        let mut n = 0;
+        for y in y0..y1.min(pm.height()) {
+            for x in x0..x1.min(pm.width()) {
+                let p = pm.pixel(x, y).expect("inside");
+                if (p.red() as u32 + p.green() as u32 + p.blue() as u32) < 300 {
+                    n += 1;
+                }
+            }
+        }
+        n
+    }
+
+    #[test]
+    fn png_shows_the_text_of_the_svg() {
+        let s = line_plot(
+            "Title in bold",
+            "",
+            &Axis::log("cells", 10.0, 1000.0),
+            &Axis::log("time (s)", 1e-4, 10.0),
+            &[Series {
+                label: "reduced".into(),
+                points: vec![(10.0, 2e-4), (100.0, 1e-2), (1000.0, 5.0)],
+                color: BLUE,
+                dashed: false,
+            }],
+        );
+        let png = s.to_png().expect("renders");
+        // The title's box holds glyphs; the same box of a scene without the text is empty.
+        let title_box = (80, 10, 300, 34);
+        assert!(dark_pixels(&png, title_box) > 100);
+        let mut bare = s.clone();
+        bare.items.retain(|i| !matches!(i, Item::Text { .. }));
+        assert_eq!(dark_pixels(&bare.to_png().expect("renders"), title_box), 0);
+        let texts: Vec<&str> = s.texts().collect();
+        for t in ["Title in bold", "cells", "time (s)", "reduced", "0.001", "1000"] {
+            assert!(texts.contains(&t), "{t} missing from {texts:?}");
+        }
     }
 }

@@ -7,6 +7,7 @@
 
 use super::accuracy::{Accuracy, ErrorStats, accuracy};
 use super::quality::{QuantityQuality, measurement_quality};
+use super::picture;
 use crate::grove::{
     self, AdjustSettings, Adjustment, CornerTrees, FlaggedMeasurement, FlooredVariance, Grove,
     MeasurementSet, Method, MethodResult, TreeId, TreeMap,
@@ -168,6 +169,8 @@ pub struct MapOutcome {
     pub suspect_corner: Option<SuspectCorner>,
     /// Stage times.
     pub timings: Timings,
+    /// The w-test's critical value the adjustment used (`engine::Settings::w_critical`).
+    pub w_critical: f64,
 }
 
 impl MapOutcome {
@@ -683,6 +686,7 @@ fn adjust_and_score(
         removed,
         suspect_corner,
         timings,
+        w_critical: settings.adjust.engine.w_critical,
     })
 }
 
@@ -1048,7 +1052,8 @@ fn write_err(path: &Path, e: impl std::fmt::Display) -> PipelineError {
 
 /// Write the map files of one outcome into `dir`: `map.geojson` (when the frame is
 /// geographic), `map.csv`, `map.svg`/`map.png`, `errors.svg`/`errors.png` (with a truth),
-/// `measurements.json` and `corners_local.json`. Returns the paths written.
+/// `wtest.svg`/`wtest.png` (when the adjustment computed w-tests), `measurements.json` and
+/// `corners_local.json`. Returns the paths written.
 pub fn write_outputs(
     o: &MapOutcome,
     dir: &Path,
@@ -1128,7 +1133,63 @@ pub fn write_outputs(
         h.write_png(&path("errors.png"))?;
         written.extend(["errors.svg".to_string(), "errors.png".to_string()]);
     }
+    if best.w_tested > 0 {
+        let w: Vec<f64> = best
+            .residuals
+            .iter()
+            .map(|r| r.w.unwrap_or(f64::NAN))
+            .collect();
+        // As data snooping tests: against the a-posteriori variance when it exceeds 1.
+        let scale = best.variance_factor.max(1.0).sqrt();
+        let note = if scale > 1.0 {
+            format!(
+                "{} x sqrt(variance factor {:.2}), as data snooping tests",
+                o.w_critical, best.variance_factor
+            )
+        } else {
+            format!("{} (Baarda, alpha = 0.1 % per test)", o.w_critical)
+        };
+        let s = picture::wtest_scene(
+            &w,
+            o.w_critical * scale,
+            &note,
+            &format!("{title}: {method} adjustment, w-tests of the data as given"),
+        );
+        s.write_svg(&path("wtest.svg"))?;
+        s.write_png(&path("wtest.png"))?;
+        written.extend(["wtest.svg".to_string(), "wtest.png".to_string()]);
+    }
     Ok(written)
+}
+
+/// Write `seeds.svg`/`seeds.png` into `dir`: each method's mean and largest tree error per
+/// seed of repeated simulated runs (runs without a truth or a seed are left out). Returns the
+/// paths written (none when no run has errors to show).
+pub fn write_seed_plot(
+    runs: &[RunFigures],
+    dir: &Path,
+    title: &str,
+) -> Result<Vec<String>, PipelineError> {
+    let mut methods: Vec<(String, Vec<(u64, f64, f64)>)> = Vec::new();
+    for r in runs {
+        let Some(seed) = r.seed else { continue };
+        for m in &r.methods {
+            let Some(all) = &m.all else { continue };
+            let row = (seed, all.mean_m * 100.0, all.max_m * 100.0);
+            match methods.iter_mut().find(|(n, _)| *n == m.method) {
+                Some((_, v)) => v.push(row),
+                None => methods.push((m.method.clone(), vec![row])),
+            }
+        }
+    }
+    if methods.is_empty() {
+        return Ok(Vec::new());
+    }
+    std::fs::create_dir_all(dir).map_err(|e| write_err(dir, e))?;
+    let s = picture::seeds_scene(title, &methods);
+    s.write_svg(&dir.join("seeds.svg"))?;
+    s.write_png(&dir.join("seeds.png"))?;
+    Ok(vec!["seeds.svg".to_string(), "seeds.png".to_string()])
 }
 
 /// Write `measurements.json` (the measurement set) into `dir`.
