@@ -121,6 +121,20 @@ pub enum Error {
         /// What is wrong with it.
         reason: String,
     },
+    /// Invalid bounds on a variable.
+    #[error("bounds [{lower}, {upper}] on variable `{name}` (index {index}): {reason}")]
+    InvalidBound {
+        /// Variable name.
+        name: String,
+        /// Variable index.
+        index: usize,
+        /// Lower bound given.
+        lower: f64,
+        /// Upper bound given.
+        upper: f64,
+        /// What is wrong.
+        reason: String,
+    },
     /// The sparse factorisation failed in a way that is not a status (symbolic phase).
     #[error("sparse factorisation failed: {0}")]
     Factorization(String),

@@ -113,6 +113,22 @@ pub struct Problem {
     pub(crate) block_vars: Vec<VarId>,
     /// The caller's elimination order (see [`Problem::set_elimination_order`]).
     pub(crate) elimination_order: Option<Vec<VarId>>,
+    /// Inequality blocks `g(x_S) <= 0` (see [`Problem::add_inequality`]).
+    pub(crate) inequalities: Vec<PlacedBlock>,
+    /// Simple bounds on variables (see [`Problem::set_bounds`]).
+    pub(crate) bounds: Vec<Bound>,
+}
+
+/// Index of an inequality block in a [`Problem`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct InequalityId(pub usize);
+
+/// Bounds `lower <= x <= upper` on one variable (either side may be infinite).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Bound {
+    pub(crate) var: VarId,
+    pub(crate) lower: f64,
+    pub(crate) upper: f64,
 }
 
 impl Problem {
@@ -163,6 +179,109 @@ impl Problem {
         self.place(name.into(), vars, Arc::new(block))
     }
 
+    /// Add an inequality block `g(x_S) <= 0` reading `vars` (every residual row of the block
+    /// is one inequality; write `a >= b` as `b - a <= 0`). A problem with any inequality or
+    /// bound is solved by SQP with convex QP subproblems (see `docs/inequalities.md`).
+    ///
+    /// Errors as [`Problem::add_block`].
+    pub fn add_inequality<B: Block>(
+        &mut self,
+        name: impl Into<CompactString>,
+        vars: &[VarId],
+        block: B,
+    ) -> Result<InequalityId, Error> {
+        self.add_inequality_erased(name.into(), vars, Arc::new(block))
+    }
+
+    /// [`Problem::add_inequality`] for a block object shared by many placements.
+    pub fn add_shared_inequality<B: Block>(
+        &mut self,
+        name: impl Into<CompactString>,
+        vars: &[VarId],
+        block: &Arc<B>,
+    ) -> Result<InequalityId, Error> {
+        let block: Arc<dyn ErasedBlock> = block.clone();
+        self.add_inequality_erased(name.into(), vars, block)
+    }
+
+    fn add_inequality_erased(
+        &mut self,
+        name: CompactString,
+        vars: &[VarId],
+        block: Arc<dyn ErasedBlock>,
+    ) -> Result<InequalityId, Error> {
+        let id = self.place(name, vars, block)?;
+        // `place` appends to the equality blocks: move it to the inequalities.
+        let placed = self.blocks.swap_remove(id.0);
+        self.inequalities.push(placed);
+        Ok(InequalityId(self.inequalities.len() - 1))
+    }
+
+    /// Bound variable `var` to `lower <= x <= upper` (use `f64::INFINITY` /
+    /// `f64::NEG_INFINITY` for a one-sided bound). Setting bounds again on the same variable
+    /// replaces them.
+    ///
+    /// # Errors
+    /// [`Error::InvalidBound`] for an unknown or fixed variable, a NaN bound, `lower > upper`,
+    /// or `lower = +inf` / `upper = -inf`.
+    pub fn set_bounds(&mut self, var: VarId, lower: f64, upper: f64) -> Result<(), Error> {
+        let name = |p: &Self| {
+            p.vars
+                .get(var.0)
+                .map_or_else(|| format!("#{}", var.0), |v| v.name.to_string())
+        };
+        let bad = |p: &Self, reason: &str| {
+            Err(Error::InvalidBound {
+                name: name(p),
+                index: var.0,
+                lower,
+                upper,
+                reason: reason.to_string(),
+            })
+        };
+        let Some(v) = self.vars.get(var.0) else {
+            return bad(self, "is not a variable of the problem");
+        };
+        if matches!(v.kind, VarKind::Fixed { .. }) {
+            return bad(self, "is fixed: a fixed variable cannot be bounded");
+        }
+        if lower.is_nan() || upper.is_nan() {
+            return bad(self, "a bound is NaN");
+        }
+        if lower > upper {
+            return bad(self, "the lower bound exceeds the upper bound");
+        }
+        if lower == f64::INFINITY || upper == f64::NEG_INFINITY {
+            return bad(self, "no value satisfies the bounds");
+        }
+        self.bounds.retain(|b| b.var != var);
+        self.bounds.push(Bound { var, lower, upper });
+        Ok(())
+    }
+
+    /// Whether the problem has inequality blocks or bounds (and is solved through QPs).
+    pub fn has_inequalities(&self) -> bool {
+        !(self.inequalities.is_empty() && self.bounds.is_empty())
+    }
+
+    /// Number of inequality blocks.
+    pub fn num_inequalities(&self) -> usize {
+        self.inequalities.len()
+    }
+
+    /// Name of an inequality block.
+    pub fn inequality_name(&self, id: InequalityId) -> Option<&str> {
+        self.inequalities.get(id.0).map(|b| b.name.as_str())
+    }
+
+    /// Bounds `(lower, upper)` of a variable, when set.
+    pub fn bounds(&self, var: VarId) -> Option<(f64, f64)> {
+        self.bounds
+            .iter()
+            .find(|b| b.var == var)
+            .map(|b| (b.lower, b.upper))
+    }
+
     /// [`Problem::add_block`] for a block object shared by many placements: one allocation
     /// for all of them (a million-tree grove places about 8 million blocks of nine kinds).
     pub fn add_shared_block<B: Block>(
@@ -175,7 +294,7 @@ impl Problem {
         self.place(name.into(), vars, block)
     }
 
-    fn place(
+    pub(crate) fn place(
         &mut self,
         name: CompactString,
         vars: &[VarId],

@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use super::kkt::{Form, Kkt, Role, Structure};
 use super::solver::gauss_newton_kkt;
-use super::{BlockId, Error, VarId};
+use super::{BlockId, Error, InequalityRow, VarId};
 
 /// Where the time of a solve went (wall clock).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -171,6 +171,15 @@ pub enum Status {
     },
     /// The observer asked to stop.
     Stopped,
+    /// A problem with inequalities: the convex QP of an SQP iteration (the constraints
+    /// linearised at the iterate) has no feasible point. For linear constraints the problem
+    /// itself is infeasible. Found from the QP solver's certificate of infeasibility: a
+    /// nonnegative combination of the rows that proves them inconsistent.
+    Infeasible {
+        /// The constraints with a nonzero weight in the certificate: block names (with the row
+        /// when a block has several, `name (row r)`) and bounds (`lower bound of x`).
+        constraints: Vec<String>,
+    },
 }
 
 /// Adjustment statistics (as GNU Gama reports them).
@@ -246,6 +255,9 @@ pub struct Solution {
     pub dependent: Vec<(String, usize)>,
     /// Kept factorisation for [`Solution::covariance`].
     pub(crate) linearization: Option<Arc<Linearization>>,
+    /// Every inequality row and bound of the problem at the final iterate, with its value,
+    /// multiplier and whether it is active (empty for a problem without inequalities).
+    pub inequalities: Vec<InequalityRow>,
 }
 
 impl Solution {

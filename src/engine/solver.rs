@@ -376,6 +376,9 @@ pub fn solve_with_observer<F>(
 where
     F: FnMut(&IterationInfo) -> ObserverAction,
 {
+    if problem.has_inequalities() {
+        return super::qp::solve(problem, settings, observer);
+    }
     let t_start = Instant::now();
     settings.validate()?;
     validate(problem)?;
@@ -896,6 +899,7 @@ where
         optimal,
         dependent,
         linearization,
+        inequalities: Vec::new(),
     })
 }
 

@@ -136,6 +136,7 @@ pub(crate) fn solver(problem: &Problem, _: &Settings) -> Result<Solution, engine
         optimal: viol < 1e-9,
         dependent: vec![],
         linearization: None,
+        inequalities: Vec::new(),
     })
 }
 

@@ -118,6 +118,7 @@ pub(crate) fn report(inst: &Instance, sol: &Solution) -> SolutionReport {
         Status::Underdetermined { free } => ("underdetermined", Some(free.join(", "))),
         Status::NonFinite { block } => ("non_finite", Some(block.clone())),
         Status::Stopped => ("stopped", None),
+        Status::Infeasible { constraints } => ("infeasible", Some(constraints.join(", "))),
     };
     let mut families = BTreeMap::new();
     for o in &prog.outputs {

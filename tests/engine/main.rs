@@ -8,5 +8,6 @@ mod behaviour;
 mod closed_form;
 mod corridor_regression;
 mod datum;
+mod inequalities;
 mod normal_form;
 mod properties;
