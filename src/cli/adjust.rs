@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use olivar::grove::{
     self, AdjustSettings, Adjustment, CornerTrees, FLOORED_LISTED, MeasurementSet, MethodResult,
-    TreeId, TreeMap, ValidationReport, error_ellipse, sigmas,
+    TreeId, TreeMap, ValidationReport, VarianceFloor, error_ellipse, sigmas,
 };
 
 /// Which adjustment to run.
@@ -76,6 +76,10 @@ pub struct Args {
     /// Output directory (created if missing).
     #[arg(long, value_name = "DIR", default_value = "olivar-adjust")]
     pub out_dir: PathBuf,
+    /// No data snooping: the global map is the adjustment of the data as given (trees failing
+    /// the family-wise blunder test are still flagged).
+    #[arg(long)]
+    pub no_snooping: bool,
 }
 
 /// Run `olivar adjust`.
@@ -96,6 +100,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let settings = AdjustSettings {
         method,
         stage1_solver: stage1_solver(args.stage1_solver, method)?,
+        snooping: !args.no_snooping,
         ..AdjustSettings::default()
     };
     let adj = grove::adjust(&ms, &corners, &settings).with_context(|| {
@@ -198,7 +203,7 @@ pub fn map_csv(map: &TreeMap) -> String {
 fn report(adj: &Adjustment) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "olivar adjust report");
-    floored_lines(&mut s, &adj.validation);
+    floored_lines(&mut s, &adj.validation, &adj.floor);
     let _ = writeln!(
         s,
         "corner misclosure of dead reckoning: {:.3} m",
@@ -206,65 +211,7 @@ fn report(adj: &Adjustment) -> String {
     );
     for res in [&adj.two_stage, &adj.global].into_iter().flatten() {
         let _ = writeln!(s, "\n[{}]", stem(res));
-        let _ = writeln!(
-            s,
-            "  dof {}  variance factor {:.4}  chi-square test {}",
-            res.dof,
-            res.variance_factor,
-            if res.chi2_passed { "passed" } else { "FAILED" }
-        );
-        let _ = writeln!(
-            s,
-            "  iterations {}  time {:.3} s",
-            res.iterations, res.seconds
-        );
-        for note in res.stage1.iter().filter_map(grove::Stage1Report::note) {
-            let _ = writeln!(s, "  note: {note}");
-        }
-        let sig: Vec<f64> = res
-            .map
-            .trees
-            .iter()
-            .filter_map(|t| t.cov.map(|c| error_ellipse(c).semi_major_m))
-            .collect();
-        if !sig.is_empty() {
-            let mean = sig.iter().sum::<f64>() / sig.len() as f64;
-            let max = sig.iter().copied().fold(0.0, f64::max);
-            let _ = writeln!(
-                s,
-                "  error ellipse semi-major axis: mean {:.4} m, max {:.4} m",
-                mean, max
-            );
-        }
-        let flagged_trees: Vec<String> = res
-            .map
-            .trees
-            .iter()
-            .filter(|t| t.flagged)
-            .map(|t| format!("({}, {})", t.id.row, t.id.pos))
-            .collect();
-        if res.w_tested == 0 {
-            let _ = writeln!(
-                s,
-                "  w-tests not computed (statistics off, or the problem is too large for them): \
-                 blunders not searched"
-            );
-        } else {
-            let _ = writeln!(
-                s,
-                "  measurements failing the w-test: {} of {} tested; trees flagged: {}",
-                res.flagged.len(),
-                res.w_tested,
-                if flagged_trees.is_empty() {
-                    "none".to_string()
-                } else {
-                    flagged_trees.join(" ")
-                }
-            );
-        }
-        for f in res.flagged.iter().take(10) {
-            let _ = writeln!(s, "    {}  w = {:.2}", f.label, f.w);
-        }
+        method_lines(&mut s, res);
     }
     if let Some(d) = MapDistance::of(adj) {
         let _ = writeln!(
@@ -276,11 +223,128 @@ fn report(adj: &Adjustment) -> String {
     s
 }
 
+/// The report lines of one method: fit, precision, blunder tests and data snooping.
+pub fn method_lines(s: &mut String, res: &MethodResult) {
+    let snooped = res.final_fit.is_some();
+    let _ = writeln!(
+        s,
+        "  {}[pvv] {:.4}  dof {}  variance factor {:.4}  chi-square interval [{:.4}, {:.4}]: {}",
+        if snooped {
+            "adjustment of the data as given: "
+        } else {
+            ""
+        },
+        res.pvv,
+        res.dof,
+        res.variance_factor,
+        res.chi2_interval.0,
+        res.chi2_interval.1,
+        if res.chi2_passed { "passed" } else { "FAILED" }
+    );
+    let _ = writeln!(
+        s,
+        "  iterations {}  time {:.3} s",
+        res.iterations, res.seconds
+    );
+    for note in res.stage1.iter().filter_map(grove::Stage1Report::note) {
+        let _ = writeln!(s, "  note: {note}");
+    }
+    let sig: Vec<f64> = res
+        .map
+        .trees
+        .iter()
+        .filter_map(|t| t.cov.map(|c| error_ellipse(c).semi_major_m))
+        .collect();
+    if !sig.is_empty() {
+        let mean = sig.iter().sum::<f64>() / sig.len() as f64;
+        let max = sig.iter().copied().fold(0.0, f64::max);
+        let _ = writeln!(
+            s,
+            "  error ellipse semi-major axis: mean {:.4} m, max {:.4} m",
+            mean, max
+        );
+    }
+    let flagged_trees: Vec<String> = res
+        .map
+        .trees
+        .iter()
+        .filter(|t| t.flagged)
+        .map(|t| format!("({}, {})", t.id.row, t.id.pos))
+        .collect();
+    if res.w_tested == 0 {
+        let _ = writeln!(
+            s,
+            "  w-tests not computed (statistics off, or the problem is too large for them): \
+             blunders not searched"
+        );
+    } else {
+        let _ = writeln!(
+            s,
+            "  measurements beyond Baarda's per-measurement w-test: {} of {} tested (about 0.1 % \
+             by chance)",
+            res.flagged.len(),
+            res.w_tested,
+        );
+        let _ = writeln!(
+            s,
+            "  trees blamed (family-wise critical |w| {:.2}): {}",
+            res.blame_critical_w,
+            if flagged_trees.is_empty() {
+                "none".to_string()
+            } else {
+                flagged_trees.join(" ")
+            }
+        );
+    }
+    for f in res.flagged.iter().take(10) {
+        let _ = writeln!(s, "    {}  w = {:.2}", f.label, f.w);
+    }
+    if let Some(fit) = &res.final_fit {
+        let _ = writeln!(
+            s,
+            "  data snooping down-weighted {} measurements (variance x 1e6):",
+            res.downweighted.len()
+        );
+        for d in &res.downweighted {
+            let _ = writeln!(
+                s,
+                "    round {}: {}  w = {:.2}  (tree ({}, {}))",
+                d.round, d.label, d.w, d.tree.row, d.tree.pos
+            );
+        }
+        let _ = writeln!(
+            s,
+            "  final adjustment (the map's): [pvv] {:.4} (before {:.4})  dof {}  variance factor \
+             {:.4}  chi-square interval [{:.4}, {:.4}]: {}",
+            fit.pvv,
+            res.pvv,
+            fit.dof,
+            fit.variance_factor,
+            fit.chi2_interval.0,
+            fit.chi2_interval.1,
+            if fit.chi2_passed { "passed" } else { "FAILED" }
+        );
+        let _ = writeln!(
+            s,
+            "  residuals and w above (and residuals_*.csv) are the adjustment of the data as given"
+        );
+    }
+}
+
 /// How many floored variances the printed report lists (report.json has
 /// [`FLOORED_LISTED`]).
 const FLOORED_PRINTED: usize = 10;
 
-fn floored_lines(s: &mut String, v: &ValidationReport) {
+/// The variance-floor lines of a report.
+pub fn floored_lines(s: &mut String, v: &ValidationReport, floor: &VarianceFloor) {
+    let _ = writeln!(
+        s,
+        "variance floors: angles {:e} rad^2 (sigma {:.3} mrad), lengths {:e} m^2 (sigma {:.2} mm)",
+        floor.angle_var,
+        1e3 * floor.angle_var.sqrt(),
+        floor.length_var,
+        1e3 * floor.length_var.sqrt()
+    );
     let _ = writeln!(
         s,
         "variances floored to the sensor minimum: {}{}",
@@ -343,15 +407,23 @@ impl MapDistance {
 #[derive(serde::Serialize)]
 struct JsonMethod {
     method: &'static str,
+    /// Of the adjustment of the data as given.
+    pvv: f64,
     dof: usize,
     variance_factor: f64,
+    chi2_interval: (f64, f64),
     chi2_passed: bool,
     iterations: usize,
     seconds: f64,
     w_tested: usize,
     failed_w_test: usize,
+    blame_critical_w: f64,
     flagged_trees: Vec<TreeId>,
-    downweighted: usize,
+    downweighted: Vec<grove::DownWeighted>,
+    /// The final adjustment's fit, when snooping down-weighted measurements.
+    final_fit: Option<grove::Fit>,
+    /// Which adjustment residuals_*.csv holds.
+    residuals_of: &'static str,
 }
 
 /// `report.json`: the printed report's figures, with the floored variances listed.
@@ -360,6 +432,7 @@ struct JsonReport<'a> {
     measurements: String,
     corners: String,
     validation: &'a ValidationReport,
+    variance_floor: VarianceFloor,
     misclosure_m: f64,
     methods: Vec<JsonMethod>,
     two_stage_vs_global: Option<MapDistance>,
@@ -372,13 +445,16 @@ impl<'a> JsonReport<'a> {
             .flatten()
             .map(|res| JsonMethod {
                 method: stem(res),
+                pvv: res.pvv,
                 dof: res.dof,
                 variance_factor: res.variance_factor,
+                chi2_interval: res.chi2_interval,
                 chi2_passed: res.chi2_passed,
                 iterations: res.iterations,
                 seconds: res.seconds,
                 w_tested: res.w_tested,
                 failed_w_test: res.flagged.len(),
+                blame_critical_w: res.blame_critical_w,
                 flagged_trees: res
                     .map
                     .trees
@@ -386,13 +462,16 @@ impl<'a> JsonReport<'a> {
                     .filter(|t| t.flagged)
                     .map(|t| t.id)
                     .collect(),
-                downweighted: res.downweighted.len(),
+                downweighted: res.downweighted.clone(),
+                final_fit: res.final_fit,
+                residuals_of: "data as given",
             })
             .collect();
         Self {
             measurements: args.measurements.display().to_string(),
             corners: args.corners.display().to_string(),
             validation: &adj.validation,
+            variance_floor: adj.floor,
             misclosure_m: adj.misclosure_m,
             methods,
             two_stage_vs_global: MapDistance::of(adj),

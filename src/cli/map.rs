@@ -71,6 +71,10 @@ pub struct Args {
     /// rms standardised error; simulated runs).
     #[arg(long)]
     pub quality: bool,
+    /// No data snooping: the global map is the adjustment of the data as given (trees failing
+    /// the family-wise blunder test are still flagged).
+    #[arg(long)]
+    pub no_snooping: bool,
 }
 
 impl Default for Args {
@@ -92,6 +96,7 @@ impl Default for Args {
             no_files: false,
             no_covariances: false,
             quality: false,
+            no_snooping: false,
         }
     }
 }
@@ -178,8 +183,21 @@ fn print_table(paper: Option<&PaperRef>, summary: &[MethodSummary], runs: usize)
 }
 
 fn print_run(o: &MapOutcome) {
+    print!("{}", run_text(o));
+    if let Some(s) = &o.suspect_corner {
+        eprintln!("warning: {s}");
+    }
+}
+
+/// One run's report: the simulated run, measurement, variance floors, and per method the
+/// fit ([pvv], dof, variance factor with its chi-square interval), blunder tests and data
+/// snooping, as `olivar adjust` prints them. Printed, and written as report.txt.
+fn run_text(o: &MapOutcome) -> String {
+    use std::fmt::Write as _;
+    let mut s = String::new();
     if let Some(r) = &o.sim_report {
-        println!(
+        let _ = writeln!(
+            s,
             "simulated run: {:?}, {} scans, {:.0} s simulated, {:.0} m driven, min clearance {:.2} m, max lateral error {:.2} m",
             r.status, r.scans, r.duration_s, r.distance_m, r.min_clearance_m, r.max_lateral_error_m
         );
@@ -190,23 +208,18 @@ fn print_run(o: &MapOutcome) {
         .iter()
         .map(|c| c.derived_turns)
         .sum();
-    println!(
+    let _ = writeln!(
+        s,
         "measurement: {} corridors, {} cells each, {} turn angles derived from interior angles, dead-reckoning corner misclosure {:.2} m",
         o.measurements.corridors.len(),
         o.measurements.trees_per_row - 1,
         derived,
         o.adjustment.misclosure_m
     );
-    let v = &o.adjustment.validation;
-    if v.floored > 0 {
-        println!(
-            "variances floored to the sensor minimum: {} (report.json lists the first {} as floored_variance_list)",
-            v.floored,
-            v.floored_variances.len()
-        );
-    }
+    super::adjust::floored_lines(&mut s, &o.adjustment.validation, &o.adjustment.floor);
     for f in o.figures() {
-        println!(
+        let _ = writeln!(
+            s,
             "{:<9}: variance factor {:.3} (chi-square {}), {} iterations, {} flagged measurements, {:.3} s",
             f.method,
             f.variance_factor,
@@ -215,18 +228,26 @@ fn print_run(o: &MapOutcome) {
             f.flagged_measurements,
             f.seconds
         );
-        for note in &f.notes {
-            println!("{:<9}  note: {note}", "");
+    }
+    let methods = [
+        ("two-stage", &o.adjustment.two_stage),
+        ("global", &o.adjustment.global),
+    ];
+    for (name, res) in methods {
+        if let Some(res) = res {
+            let _ = writeln!(s, "[{name}]");
+            super::adjust::method_lines(&mut s, res);
         }
     }
     for f in &o.failures {
-        println!(
+        let _ = writeln!(
+            s,
             "{:<9}: FAILED (the other map stands): {}",
             f.method, f.error
         );
     }
-    if let Some(s) = &o.suspect_corner {
-        eprintln!("warning: {s}");
+    if let Some(c) = &o.suspect_corner {
+        let _ = writeln!(s, "suspect corner: {c}");
     }
     if !o.removed.is_empty() {
         let ids: Vec<String> = o
@@ -234,13 +255,20 @@ fn print_run(o: &MapOutcome) {
             .iter()
             .map(|t| format!("{}-{}", t.row, t.pos))
             .collect();
-        println!("missing trees removed from the map: {}", ids.join(", "));
+        let _ = writeln!(s, "missing trees removed from the map: {}", ids.join(", "));
     }
     let t = o.timings;
-    println!(
+    let _ = writeln!(
+        s,
         "time: simulate {:.2} s, perception {:.2} s, measure {:.2} s, adjust {:.2} s",
         t.simulate_s, t.perception_s, t.measure_s, t.adjust_s
     );
+    s
+}
+
+fn write_run_text(o: &MapOutcome, dir: &std::path::Path) -> anyhow::Result<()> {
+    let p = dir.join("report.txt");
+    std::fs::write(&p, run_text(o)).with_context(|| format!("writing {}", p.display()))
 }
 
 /// Per-quantity measurement errors, pooled over runs (counts-weighted).
@@ -277,6 +305,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     settings.adjust.stage1_solver =
         super::adjust::stage1_solver(args.stage1_solver, settings.adjust.method)?;
     settings.adjust.covariances = !args.no_covariances;
+    settings.adjust.snooping = !args.no_snooping;
     // measurements.json is written as soon as measurement succeeds, so a failing corner check
     // or adjustment still leaves it (a later success rewrites it with the first run's).
     if !args.no_files {
@@ -426,8 +455,9 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         let title = format!("{} seed {}", preset.name(), seed0);
         let files = report::write_outputs(o, &args.out_dir, &title)?;
         report::write_report(&report, &args.out_dir)?;
+        write_run_text(o, &args.out_dir)?;
         println!(
-            "wrote {} and report.json to {}",
+            "wrote {}, report.txt (first run) and report.json to {}",
             files.join(", "),
             args.out_dir.display()
         );
@@ -491,13 +521,14 @@ fn run_log(
     if !args.no_files {
         let files = report::write_outputs(&o, &args.out_dir, &log.display().to_string())?;
         report::write_report(&report, &args.out_dir)?;
+        write_run_text(&o, &args.out_dir)?;
         if o.corners.frame.is_none() {
             println!(
                 "map.geojson not written: the corners are in a local frame; give --origin LAT,LON (the WGS84 position of the frame's point (0, 0))"
             );
         }
         println!(
-            "wrote {} and report.json to {}",
+            "wrote {}, report.txt and report.json to {}",
             files.join(", "),
             args.out_dir.display()
         );

@@ -3,7 +3,7 @@
 
 use std::time::Instant;
 
-use statrs::distribution::{ChiSquared, ContinuousCDF};
+use statrs::distribution::{ChiSquared, ContinuousCDF, Normal};
 
 use super::Error;
 use super::corridor::{CellVars, CorridorSolution, Formulation, SolveFn};
@@ -62,10 +62,20 @@ pub struct AdjustSettings {
     pub covariances: bool,
     /// Absolute part of the corner misclosure tolerance, metres. Default 1.0.
     pub misclosure_abs_m: f64,
+    /// Global method: run data snooping (blame a tree, down-weight the measurements touching
+    /// it that fail the family-wise test, re-adjust). When false the map is the adjustment of
+    /// the data as given; trees are still flagged from that adjustment's family-wise tests.
+    /// Default true.
+    pub snooping: bool,
     /// Global method: at most this many rounds of data snooping; each blames the tree touched
-    /// by the largest total |w| of the flagged measurements, down-weights the flagged
-    /// measurements touching it and re-adjusts. Default 5 (0 disables).
+    /// by the largest total |w| of the measurements failing the family-wise test,
+    /// down-weights those touching it and re-adjusts. Default 5 (0 disables, as `snooping =
+    /// false`).
     pub snooping_rounds: usize,
+    /// Family-wise level of the blunder tests that blame trees: the probability that a clean
+    /// grove has any measurement beyond the critical value [`family_critical_w`]. Default
+    /// 0.05.
+    pub snooping_alpha: f64,
     /// Relative part of the corner misclosure tolerance (times the largest corner distance).
     /// Default 0.05.
     pub misclosure_rel: f64,
@@ -82,7 +92,9 @@ impl Default for AdjustSettings {
             floor: VarianceFloor::default(),
             covariances: true,
             misclosure_abs_m: 1.0,
+            snooping: true,
             snooping_rounds: 5,
+            snooping_alpha: 0.05,
             misclosure_rel: 0.05,
         }
     }
@@ -117,6 +129,12 @@ impl AdjustSettings {
             return Err(Error::InvalidSettings {
                 field: "misclosure_abs_m",
                 reason: "must be finite and >= 0".into(),
+            });
+        }
+        if !(self.snooping_alpha > 0.0 && self.snooping_alpha < 1.0) {
+            return Err(Error::InvalidSettings {
+                field: "snooping_alpha",
+                reason: "must lie strictly between 0 and 1".into(),
             });
         }
         if !(self.misclosure_rel.is_finite() && self.misclosure_rel >= 0.0) {
@@ -154,6 +172,34 @@ pub struct MeasurementResidual {
     pub w: Option<f64>,
 }
 
+/// A measurement data snooping down-weighted.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct DownWeighted {
+    /// Where it comes from, as in [`FlaggedMeasurement::label`].
+    pub label: String,
+    /// Its standardized residual in the round that blamed the tree.
+    pub w: f64,
+    /// The tree blamed.
+    pub tree: TreeId,
+    /// The snooping round (1-based) that down-weighted it.
+    pub round: usize,
+}
+
+/// The fit figures of one adjustment.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Fit {
+    /// The objective `[pvv]`.
+    pub pvv: f64,
+    /// Degrees of freedom.
+    pub dof: usize,
+    /// A-posteriori variance factor `[pvv] / dof`.
+    pub variance_factor: f64,
+    /// The chi-square acceptance interval of the variance factor.
+    pub chi2_interval: (f64, f64),
+    /// Whether the variance factor lies in it.
+    pub chi2_passed: bool,
+}
+
 /// The result of one method.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MethodResult {
@@ -168,11 +214,23 @@ pub struct MethodResult {
     /// modelled noise stage 1 alone comes out near 0.89 and stage 2 near 1.02, see the
     /// README's "Two-stage variance factor").
     pub variance_factor: f64,
+    /// The objective `[pvv]` (sum of squared corrections over variances) of the adjustment of
+    /// the data as given (summed over the stages for the two-stage method).
+    pub pvv: f64,
+    /// The two-sided chi-square acceptance interval of the variance factor at the engine's
+    /// confidence (`engine::Settings::confidence`); `(NaN, NaN)` for 0 degrees of freedom.
+    pub chi2_interval: (f64, f64),
     /// Whether the variance factor passes the two-sided chi-square test.
     pub chi2_passed: bool,
-    /// Measurements with |w| above the critical value in the adjustment of the data as
-    /// given, largest first.
+    /// Measurements with |w| above the engine's per-measurement critical value (Baarda's
+    /// 3.29) in the adjustment of the data as given, largest first. On a clean grove about
+    /// 0.1 % of the measurements land here by chance; trees are blamed only on
+    /// [`MethodResult::blame_critical_w`].
     pub flagged: Vec<FlaggedMeasurement>,
+    /// The critical |w| against which trees are blamed: the family-wise value
+    /// [`family_critical_w`] for the `w_tested` tests, times `sqrt(max(1, variance
+    /// factor))` (the w-test against the a-posteriori variance). NaN when nothing was tested.
+    pub blame_critical_w: f64,
     /// Every measurement's correction and standardized residual (for the two-stage method,
     /// per stage: stage-1 quantities are the turned corridors').
     pub residuals: Vec<MeasurementResidual>,
@@ -180,9 +238,15 @@ pub struct MethodResult {
     /// or a problem too large for them, see `engine::Settings::redundancy_limit`).
     pub w_tested: usize,
     /// Global method: measurements down-weighted by data snooping (variance x 1e6) because
-    /// they touch a tree blamed for flagged measurements; the map comes from the final,
-    /// cleaned adjustment. Empty for the two-stage method.
-    pub downweighted: Vec<String>,
+    /// they fail the family-wise test and touch a tree blamed for it; the map comes from the
+    /// final, cleaned adjustment ([`MethodResult::final_fit`]). Empty for the two-stage method
+    /// and when snooping found nothing.
+    pub downweighted: Vec<DownWeighted>,
+    /// Global method, when snooping down-weighted measurements: the fit of the final
+    /// adjustment, whose map this is. The other figures of this result (`dof`,
+    /// `variance_factor`, `pvv`, `residuals`, `flagged`) are the adjustment of the data as
+    /// given.
+    pub final_fit: Option<Fit>,
     /// SQP iterations (summed over the stages; a stage 1 solved by the reduced system counts
     /// its Newton iterations).
     pub iterations: usize,
@@ -248,6 +312,8 @@ impl Stage1Report {
 pub struct Adjustment {
     /// What validation changed (floored variances).
     pub validation: ValidationReport,
+    /// The variance floors validation applied ([`AdjustSettings::floor`]).
+    pub floor: VarianceFloor,
     /// Largest distance between a surveyed corner and its dead-reckoned position, metres.
     pub misclosure_m: f64,
     /// The two-stage result, when requested.
@@ -316,22 +382,65 @@ pub(crate) fn adjust_with(
     };
     Ok(Adjustment {
         validation,
+        floor: settings.floor,
         misclosure_m,
         two_stage,
         global,
     })
 }
 
-fn chi2(dof: usize, vf: f64, confidence: f64) -> bool {
-    if dof == 0 || !vf.is_finite() {
-        return false;
-    }
+/// The two-sided chi-square acceptance interval of a variance factor with `dof` degrees of
+/// freedom at `confidence`: `(chi2_{(1-c)/2}, chi2_{(1+c)/2}) / dof`; NaNs for 0 dof.
+pub fn chi2_interval(dof: usize, confidence: f64) -> (f64, f64) {
     let Ok(d) = ChiSquared::new(dof as f64) else {
-        return false;
+        return (f64::NAN, f64::NAN);
     };
-    let lo = d.inverse_cdf(0.5 * (1.0 - confidence)) / dof as f64;
-    let hi = d.inverse_cdf(0.5 * (1.0 + confidence)) / dof as f64;
-    vf >= lo && vf <= hi
+    if dof == 0 {
+        return (f64::NAN, f64::NAN);
+    }
+    (
+        d.inverse_cdf(0.5 * (1.0 - confidence)) / dof as f64,
+        d.inverse_cdf(0.5 * (1.0 + confidence)) / dof as f64,
+    )
+}
+
+fn chi2(dof: usize, vf: f64, confidence: f64) -> bool {
+    let (lo, hi) = chi2_interval(dof, confidence);
+    vf.is_finite() && vf >= lo && vf <= hi
+}
+
+/// The family-wise critical value of `tests` standardized residuals at level `alpha`: the
+/// Bonferroni-adjusted two-sided normal quantile `z_{1 - alpha / (2 tests)}`, never below
+/// `per_test` (Baarda's per-measurement value, 3.29 at 0.1 %). A clean adjustment then has
+/// any |w| beyond it with probability at most `alpha` (Bonferroni is conservative for the
+/// correlated w of an adjustment). 1000 tests at 5 %: 4.06; 10^5 tests: 5.03. NaN for no
+/// tests.
+pub fn family_critical_w(tests: usize, alpha: f64, per_test: f64) -> f64 {
+    if tests == 0 {
+        return f64::NAN;
+    }
+    let Ok(n) = Normal::new(0.0, 1.0) else {
+        return per_test;
+    };
+    let z = n.inverse_cdf(1.0 - alpha / (2.0 * tests as f64));
+    if z.is_finite() {
+        z.max(per_test)
+    } else {
+        per_test
+    }
+}
+
+impl Fit {
+    fn of(pvv: f64, dof: usize, confidence: f64) -> Self {
+        let variance_factor = if dof > 0 { pvv / dof as f64 } else { f64::NAN };
+        Self {
+            pvv,
+            dof,
+            variance_factor,
+            chi2_interval: chi2_interval(dof, confidence),
+            chi2_passed: chi2(dof, variance_factor, confidence),
+        }
+    }
 }
 
 fn map_from(
@@ -365,11 +474,33 @@ fn map_from(
     }
 }
 
-fn finish_flags(mut flagged: Vec<FlaggedMeasurement>) -> (Vec<FlaggedMeasurement>, Vec<TreeId>) {
+/// Sort the flagged measurements (largest |w| first) and blame trees for those beyond
+/// `critical` ([`blame`]).
+fn finish_flags(
+    mut flagged: Vec<FlaggedMeasurement>,
+    critical: f64,
+) -> (Vec<FlaggedMeasurement>, Vec<TreeId>) {
     flagged.sort_by(|a, b| b.w.abs().total_cmp(&a.w.abs()));
-    let pairs: Vec<(f64, &[TreeId])> = flagged.iter().map(|f| (f.w, &f.trees[..])).collect();
+    let pairs: Vec<(f64, &[TreeId])> = flagged
+        .iter()
+        .filter(|f| f.w.abs() > critical)
+        .map(|f| (f.w, &f.trees[..]))
+        .collect();
     let blamed = blame(&pairs);
     (flagged, blamed)
+}
+
+/// The critical |w| trees are blamed on: [`family_critical_w`] scaled by the a-posteriori
+/// sigma when the variance factor exceeds 1 (the w-test against the a-posteriori variance,
+/// Pope's tau test in effect): with a variance factor of 15 nearly every measurement fails
+/// the a-priori test, and down-weighting all of a blamed tree's measurements left it 2.4 m off.
+fn blame_critical(tests: usize, variance_factor: f64, settings: &AdjustSettings) -> f64 {
+    let scale = if variance_factor.is_finite() {
+        variance_factor.max(1.0).sqrt()
+    } else {
+        1.0
+    };
+    family_critical_w(tests, settings.snooping_alpha, settings.engine.w_critical) * scale
 }
 
 /// A tree is blamed by data snooping only when at least this many flagged measurements
@@ -433,17 +564,22 @@ fn run_global(
     let init = initial_positions(ms, corners);
     let mut work = ms.clone();
     let mut blamed = Vec::new();
-    type First = (
-        usize,
-        f64,
-        bool,
-        Vec<FlaggedMeasurement>,
-        usize,
-        Vec<MeasurementResidual>,
-    );
+    struct First {
+        fit: Fit,
+        flagged: Vec<FlaggedMeasurement>,
+        tested: usize,
+        residuals: Vec<MeasurementResidual>,
+        critical: f64,
+    }
     let mut first: Option<First> = None;
-    let mut downweighted = Vec::new();
+    let mut downweighted: Vec<DownWeighted> = Vec::new();
     let mut iterations = 0;
+    let rounds = if settings.snooping {
+        settings.snooping_rounds
+    } else {
+        0
+    };
+    let confidence = settings.engine.confidence;
     loop {
         let gp = global::build(&work, corners, &init)?;
         let sol = solver(&gp.problem, &settings.engine)?;
@@ -455,66 +591,110 @@ fn run_global(
             });
         }
         let indexed = global_flags(&gp, &sol);
-        let flagged: Vec<FlaggedMeasurement> = indexed.iter().map(|x| x.1.clone()).collect();
+        let fit = sol.statistics.as_ref().map_or(
+            Fit {
+                pvv: f64::NAN,
+                dof: 0,
+                variance_factor: f64::NAN,
+                chi2_interval: (f64::NAN, f64::NAN),
+                chi2_passed: false,
+            },
+            |s| Fit {
+                pvv: s.pvv,
+                dof: s.dof,
+                variance_factor: s.variance_factor,
+                chi2_interval: s.chi2_interval,
+                chi2_passed: s.chi2_passed,
+            },
+        );
+        let tested = gp
+            .measurements
+            .iter()
+            .filter(|m| {
+                sol.statistics
+                    .as_ref()
+                    .is_some_and(|st| matches!(st.w.get(m.var.0), Some(Some(_))))
+            })
+            .count();
+        // Every round tests against the family-wise value of the first adjustment's tests,
+        // scaled by this round's a-posteriori sigma.
+        let n_tests = first.as_ref().map_or(tested, |f| f.tested);
+        let critical = blame_critical(n_tests, fit.variance_factor, settings);
         if first.is_none() {
-            let (dof, vf, passed) = sol.statistics.as_ref().map_or((0, f64::NAN, false), |s| {
-                (s.dof, s.variance_factor, s.chi2_passed)
-            });
             let residuals: Vec<MeasurementResidual> = gp
                 .measurements
                 .iter()
                 .map(|m| residual_of(global_label(m), &sol, m.var))
                 .collect();
-            let tested = residuals.iter().filter(|r| r.w.is_some()).count();
-            first = Some((dof, vf, passed, flagged.clone(), tested, residuals));
+            first = Some(First {
+                fit,
+                flagged: indexed.iter().map(|x| x.1.clone()).collect(),
+                tested,
+                residuals,
+                critical,
+            });
         }
-        // Snooping tests against the a-posteriori variance when the a-priori one is too
-        // optimistic (Pope's tau test in effect): with a variance factor of 15 (intensive-olive
-        // seed 2, whose perception reads every row spacing 6 cm long) nearly every measurement
-        // fails the a-priori w-test, and down-weighting all of a blamed tree's measurements
-        // left it 2.4 m off.
-        let scale = sol
-            .statistics
-            .as_ref()
-            .map_or(1.0, |s| s.variance_factor)
-            .max(1.0)
-            .sqrt();
-        let critical = settings.engine.w_critical * scale;
         let suspects: Vec<&(usize, FlaggedMeasurement)> = indexed
             .iter()
             .filter(|(_, f)| f.w.abs() > critical)
             .collect();
-        let top = if blamed.len() < settings.snooping_rounds {
-            let list: Vec<FlaggedMeasurement> = suspects.iter().map(|x| x.1.clone()).collect();
+        let list: Vec<FlaggedMeasurement> = suspects.iter().map(|x| x.1.clone()).collect();
+        let top = if blamed.len() < rounds {
             top_tree(&list)
         } else {
             None
         };
         let Some(tree) = top else {
+            if rounds == 0 {
+                // No snooping: flag the trees the first adjustment's family-wise tests blame.
+                let pairs: Vec<(f64, &[TreeId])> =
+                    list.iter().map(|f| (f.w, &f.trees[..])).collect();
+                blamed = blame(&pairs);
+            }
             let est = gp.estimate(&sol, settings.covariances);
             let estimates = vec![1; ms.rows * ms.trees_per_row];
             let map = map_from(ms, &est.pos, &est.cov, &estimates, &blamed);
-            let (dof, variance_factor, chi2_passed, flagged, w_tested, residuals) =
-                first.unwrap_or((0, f64::NAN, false, Vec::new(), 0, Vec::new()));
+            let final_fit = (!downweighted.is_empty()).then_some(fit);
+            let f = first.unwrap_or(First {
+                fit,
+                flagged: Vec::new(),
+                tested: 0,
+                residuals: Vec::new(),
+                critical: f64::NAN,
+            });
             return Ok(MethodResult {
                 method: Method::Global,
                 map,
-                dof,
-                variance_factor,
-                chi2_passed,
-                flagged,
-                residuals,
-                w_tested,
+                dof: f.fit.dof,
+                variance_factor: f.fit.variance_factor,
+                pvv: f.fit.pvv,
+                chi2_interval: if f.fit.dof > 0 {
+                    f.fit.chi2_interval
+                } else {
+                    chi2_interval(0, confidence)
+                },
+                chi2_passed: f.fit.chi2_passed,
+                flagged: f.flagged,
+                blame_critical_w: f.critical,
+                residuals: f.residuals,
+                w_tested: f.tested,
                 downweighted,
+                final_fit,
                 iterations,
                 seconds: start.elapsed().as_secs_f64(),
                 stage1: Vec::new(),
             });
         };
         blamed.push(tree);
+        let round = blamed.len();
         for (i, f) in suspects {
             if f.trees.contains(&tree) {
-                downweighted.push(f.label.clone());
+                downweighted.push(DownWeighted {
+                    label: f.label.clone(),
+                    w: f.w,
+                    tree,
+                    round,
+                });
                 let m = &gp.measurements[*i];
                 if let Some(o) = obs_mut(&mut work, m.corridor, m.cell, m.quantity) {
                     o.var *= DOWNWEIGHT;
@@ -744,19 +924,24 @@ fn run_two_stage(
             }
         }
     }
-    let (flagged, blamed) = finish_flags(flagged);
+    let fit = Fit::of(pvv, dof, settings.engine.confidence);
+    let critical = blame_critical(w_tested, fit.variance_factor, settings);
+    let (flagged, blamed) = finish_flags(flagged, critical);
     let map = map_from(ms, &ts.pos, &ts.cov, &ts.estimates, &blamed);
-    let vf = if dof > 0 { pvv / dof as f64 } else { f64::NAN };
     Ok(MethodResult {
         method: Method::TwoStage,
         map,
         dof,
-        variance_factor: vf,
-        chi2_passed: chi2(dof, vf, settings.engine.confidence),
+        variance_factor: fit.variance_factor,
+        pvv,
+        chi2_interval: fit.chi2_interval,
+        chi2_passed: fit.chi2_passed,
         flagged,
+        blame_critical_w: critical,
         residuals,
         w_tested,
         downweighted: Vec::new(),
+        final_fit: None,
         iterations,
         seconds: start.elapsed().as_secs_f64(),
         stage1,
@@ -808,7 +993,7 @@ mod tests {
             &ms,
             &corners,
             &AdjustSettings {
-                snooping_rounds: 0,
+                snooping: false,
                 ..settings
             },
         )

@@ -31,7 +31,7 @@ use super::types::{CellObs, CornerTrees, MeasurementSet, Obs, Point};
 /// correlated scans are not much better than one scan, so no variance may claim more than
 /// sigma = 1 mm for a length or 0.1 mrad for an angle: the defaults are `1e-6` m^2 and `1e-8`
 /// rad^2. Smaller (including zero or negative) variances are raised to the floor.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct VarianceFloor {
     /// Minimum variance of an angle, rad^2. Default 1e-8 (sigma 0.1 mrad).
     pub angle_var: f64,

@@ -21,8 +21,8 @@ pub mod synth;
 mod types;
 
 pub use adjust::{
-    AdjustSettings, Adjustment, FlaggedMeasurement, MeasurementResidual, Method, MethodResult,
-    Stage1Report, adjust, grove_engine_settings,
+    AdjustSettings, Adjustment, DownWeighted, Fit, FlaggedMeasurement, MeasurementResidual, Method,
+    MethodResult, Stage1Report, adjust, chi2_interval, family_critical_w, grove_engine_settings,
 };
 pub use corridor::{
     CellVars, CorridorKind, CorridorProblem, CorridorSolution, Formulation, dead_reckoning_local,

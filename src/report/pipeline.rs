@@ -8,8 +8,8 @@
 use super::accuracy::{Accuracy, ErrorStats, accuracy};
 use super::quality::{QuantityQuality, measurement_quality};
 use crate::grove::{
-    self, AdjustSettings, Adjustment, CornerTrees, FlaggedMeasurement, FlooredVariance, Grove,
-    MeasurementSet, Method, MethodResult, TreeId, TreeMap,
+    self, AdjustSettings, Adjustment, CornerTrees, DownWeighted, Fit, FlaggedMeasurement,
+    FlooredVariance, Grove, MeasurementSet, Method, MethodResult, TreeId, TreeMap, VarianceFloor,
 };
 use crate::io::{Corners, GisError, LocalFrame};
 use crate::perception::{
@@ -120,24 +120,48 @@ pub struct MethodFigures {
     pub extremal: Option<ErrorStats>,
     /// All trees' errors (with a truth).
     pub all: Option<ErrorStats>,
-    /// A-posteriori variance factor.
+    /// A-posteriori variance factor of the adjustment of the data as given.
     pub variance_factor: f64,
     /// Chi-square test of the variance factor passed.
     pub chi2_passed: bool,
+    /// The variance factor's chi-square acceptance interval.
+    #[serde(default = "nan_pair")]
+    pub chi2_interval: (f64, f64),
+    /// The objective `[pvv]` of the adjustment of the data as given.
+    #[serde(default)]
+    pub pvv: f64,
     /// Degrees of freedom.
     pub dof: usize,
     /// SQP iterations.
     pub iterations: usize,
-    /// Measurements failing the w-test.
+    /// Measurements failing the per-measurement w-test (Baarda's 3.29).
     pub flagged_measurements: usize,
-    /// Trees blamed for them.
+    /// Measurements w-tested.
+    #[serde(default)]
+    pub w_tested: usize,
+    /// The family-wise critical |w| trees were blamed on (see
+    /// [`MethodResult::blame_critical_w`]).
+    #[serde(default)]
+    pub blame_critical_w: f64,
+    /// Trees blamed.
     pub flagged_trees: Vec<TreeId>,
+    /// Measurements data snooping down-weighted (global method).
+    #[serde(default)]
+    pub downweighted: Vec<DownWeighted>,
+    /// The final adjustment's fit, when snooping down-weighted measurements (the map is
+    /// its; the figures above are the adjustment of the data as given).
+    #[serde(default)]
+    pub final_fit: Option<Fit>,
     /// Adjustment time, seconds.
     pub seconds: f64,
     /// How the method's parts were solved, when not by the default path (e.g. a stage 1 by
     /// the reduced 4N+1 system, or its fallback to the KKT solve).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub notes: Vec<String>,
+}
+
+fn nan_pair() -> (f64, f64) {
+    (f64::NAN, f64::NAN)
 }
 
 /// Everything one run of the main job produced.
@@ -206,10 +230,16 @@ impl MapOutcome {
                 all: acc.as_ref().map(|a| a.all),
                 variance_factor: r.variance_factor,
                 chi2_passed: r.chi2_passed,
+                chi2_interval: r.chi2_interval,
+                pvv: r.pvv,
                 dof: r.dof,
                 iterations: r.iterations,
                 flagged_measurements: r.flagged.len(),
+                w_tested: r.w_tested,
+                blame_critical_w: r.blame_critical_w,
                 flagged_trees: trees,
+                downweighted: r.downweighted.clone(),
+                final_fit: r.final_fit,
                 seconds: r.seconds,
                 notes: r.stage1.iter().filter_map(|s| s.note()).collect(),
             });
@@ -903,6 +933,9 @@ pub struct RunFigures {
     pub floored_variance_list: Vec<FlooredVariance>,
     /// Quantities seen in a single scan (`n = 1`, variance from the sensor model).
     pub single_sample_quantities: usize,
+    /// The variance floors applied.
+    #[serde(default)]
+    pub variance_floor: VarianceFloor,
     /// Stage times.
     pub timings: Timings,
     /// Per-quantity errors of the measurement set against the truth (simulated runs).
@@ -975,6 +1008,7 @@ impl RunFigures {
             floored_variances: o.adjustment.validation.floored,
             floored_variance_list: o.adjustment.validation.floored_variances.clone(),
             single_sample_quantities: o.adjustment.validation.single_sample,
+            variance_floor: o.adjustment.floor,
             timings: o.timings,
             measurement_quality: o
                 .truth

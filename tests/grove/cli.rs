@@ -101,6 +101,16 @@ fn adjust_cli(
     ms: &MeasurementSet,
     corners: &CornerTrees,
 ) -> (String, serde_json::Value) {
+    adjust_cli_with(name, ms, corners, &[])
+}
+
+/// [`adjust_cli`] with extra arguments.
+fn adjust_cli_with(
+    name: &str,
+    ms: &MeasurementSet,
+    corners: &CornerTrees,
+    extra: &[&str],
+) -> (String, serde_json::Value) {
     let d = std::env::temp_dir().join(format!("olivar-grove-cli-{name}-{}", std::process::id()));
     std::fs::create_dir_all(&d).unwrap();
     std::fs::write(d.join("m.json"), ms.to_json().unwrap()).unwrap();
@@ -112,6 +122,7 @@ fn adjust_cli(
         .arg(d.join("c.json"))
         .arg("--out-dir")
         .arg(d.join("out"))
+        .args(extra)
         .output()
         .unwrap();
     assert!(
@@ -388,4 +399,49 @@ fn adjust_with_the_reduced_stage1_solver_gives_the_kkt_map() {
     assert!(!unknown.status.success());
     assert!(String::from_utf8_lossy(&unknown.stderr).contains("invalid value 'dense'"));
     std::fs::remove_dir_all(&d).ok();
+}
+
+#[test]
+fn reports_carry_the_fit_and_what_snooping_down_weighted() {
+    let g = jittered_grove(5, 10, 6.0, 4.0, 0.25, 9);
+    let noise = NoiseModel::default();
+    let bad = TreeId { row: 2, pos: 4 };
+    let mut moved = g.clone();
+    moved.trees[bad.row * g.trees_per_row + bad.pos].pos[0] += 0.5;
+    let mut ms = noisy_measurements(&g, &noise, 3).unwrap();
+    ms.corridors[2] = noisy_measurements(&moved, &noise, 3).unwrap().corridors[2].clone();
+    let corners = g.corners().unwrap();
+    let (txt, json) = adjust_cli("snoop", &ms, &corners);
+    let m = &json["methods"][0];
+    assert_eq!(m["method"], "global");
+    let (pvv, dof) = (m["pvv"].as_f64().unwrap(), m["dof"].as_u64().unwrap());
+    assert!((pvv / dof as f64 - m["variance_factor"].as_f64().unwrap()).abs() < 1e-9);
+    let lo = m["chi2_interval"][0].as_f64().unwrap();
+    let hi = m["chi2_interval"][1].as_f64().unwrap();
+    assert!(lo < 1.0 && 1.0 < hi, "{lo} {hi}");
+    assert_eq!(json["variance_floor"]["length_var"], 1e-6);
+    assert_eq!(json["variance_floor"]["angle_var"], 1e-8);
+    assert_eq!(m["flagged_trees"][0]["row"], 2);
+    let down = m["downweighted"].as_array().unwrap();
+    assert!(!down.is_empty());
+    assert!(down.iter().all(|d| d["tree"]["pos"] == 4));
+    let fin = &m["final_fit"];
+    assert!(fin["pvv"].as_f64().unwrap() < pvv);
+    assert_eq!(m["residuals_of"], "data as given");
+    assert!(txt.contains("variance floors: angles 1e-8 rad^2"), "{txt}");
+    assert!(
+        txt.contains("adjustment of the data as given: [pvv]"),
+        "{txt}"
+    );
+    assert!(txt.contains("final adjustment (the map's): [pvv]"), "{txt}");
+    let label = down[0]["label"].as_str().unwrap();
+    assert!(txt.contains(&format!("round 1: {label}")), "{txt}");
+    // --no-snooping: the map is the first adjustment's, the tree is still flagged.
+    let (txt, json) = adjust_cli_with("nosnoop", &ms, &corners, &["--no-snooping"]);
+    let m = &json["methods"][0];
+    assert_eq!(m["pvv"].as_f64().unwrap(), pvv);
+    assert!(m["downweighted"].as_array().unwrap().is_empty());
+    assert!(m["final_fit"].is_null());
+    assert_eq!(m["flagged_trees"][0]["row"], 2);
+    assert!(!txt.contains("final adjustment"), "{txt}");
 }

@@ -12,4 +12,5 @@ mod noise;
 mod props;
 mod reduced_exact;
 mod reduced_vs_kkt;
+mod snooping;
 mod stage1_reduced;

@@ -163,7 +163,31 @@ fn simulated_log_is_mapped_from_the_cli_with_wgs84_corners() {
         let vf = m["variance_factor"].as_f64().unwrap();
         assert!(vf.is_finite() && vf > 0.0, "{m}");
         assert!(m["extremal"].is_null(), "no truth, no accuracy: {m}");
+        // The surveyor's figures: [pvv] / dof is the variance factor, with its interval.
+        let (pvv, dof) = (m["pvv"].as_f64().unwrap(), m["dof"].as_f64().unwrap());
+        assert!((pvv / dof - vf).abs() < 1e-9 * vf, "{m}");
+        let (lo, hi) = (
+            m["chi2_interval"][0].as_f64().unwrap(),
+            m["chi2_interval"][1].as_f64().unwrap(),
+        );
+        assert!(lo < 1.0 && 1.0 < hi, "{m}");
+        assert_eq!(
+            m["chi2_passed"].as_bool().unwrap(),
+            lo <= vf && vf <= hi,
+            "{m}"
+        );
     }
+    assert_eq!(report["runs"][0]["variance_floor"]["length_var"], 1e-6);
+    // report.txt: the same run as printed, per method.
+    let txt = std::fs::read_to_string(out.join("report.txt")).unwrap();
+    assert!(
+        txt.contains("[two-stage]") && txt.contains("[global]"),
+        "{txt}"
+    );
+    assert!(
+        txt.contains("chi-square interval [") && txt.contains("variance floors:"),
+        "{txt}"
+    );
 
     // The same corners in the local frame: no GeoJSON (and the reason printed) unless
     // --origin places the frame, which then gives the same lat/lon.
