@@ -14,6 +14,9 @@ use olivar::sim::{GrovePreset, SensorPreset, SimSettings, generate_grove};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+/// Most runs `olivar map --runs` accepts (each simulates and adjusts a whole grove).
+pub const MAX_RUNS: usize = 10_000;
+
 /// Arguments of `olivar map`.
 #[derive(clap::Args, Debug, Clone)]
 pub struct Args {
@@ -33,7 +36,8 @@ pub struct Args {
     /// Seed of the first run (grove and simulation). Default 1.
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Number of runs (seeds seed, seed+1, ...): mean and spread are reported. Default 1.
+    /// Number of runs (seeds seed, seed+1, ...): mean and spread are reported. Default 1, at
+    /// most 10000.
     #[arg(long)]
     pub runs: Option<usize>,
     /// Adjustment: two-stage (the paper's), global, or both.
@@ -305,8 +309,15 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     }
     let runs_n = args.runs.unwrap_or(1);
     let seed0 = args.seed.unwrap_or(1);
-    if runs_n == 0 {
-        bail!("--runs must be at least 1");
+    if runs_n == 0 || runs_n > MAX_RUNS {
+        bail!("--runs {runs_n}: must be between 1 and {MAX_RUNS} (each run simulates and adjusts a whole grove)");
+    }
+    // Seeds are seed, seed + 1, ..., seed + runs - 1: refuse a range that would wrap.
+    if seed0.checked_add(runs_n as u64 - 1).is_none() {
+        bail!(
+            "--seed {seed0} with --runs {runs_n}: the run seeds would pass the largest seed {} (use a smaller --seed)",
+            u64::MAX
+        );
     }
     let preset_name = args.preset.as_deref().unwrap_or("paper-regular");
     let sensor_name = args.sensor.as_deref().unwrap_or("lms200");
@@ -362,7 +373,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     } else {
         None
     };
-    let collected = report::collect_runs((0..runs_n).map(|k| seed0 + k as u64), |seed| {
+    let collected = report::collect_runs((0..runs_n as u64).map(|k| seed0 + k), |seed| {
         let r = generate_grove(&spec, seed)
             .map_err(report::PipelineError::from)
             .and_then(|grove| {

@@ -1075,11 +1075,13 @@ impl Measurer {
             self.skipped += 1;
             return Ok(());
         };
-        if index + 1 >= self.rows {
+        // Corridor `index` lies between rows `index` and `index + 1` (no `+ 1`: a logged index
+        // near `usize::MAX` must not overflow).
+        if index >= self.rows.saturating_sub(1) {
             return Err(Error::CorridorOutOfRange {
                 record,
                 corridor: index,
-                corridors: self.rows - 1,
+                corridors: self.rows.saturating_sub(1),
             });
         }
         let same = self

@@ -298,7 +298,8 @@ pub fn generate_grove(spec: &GroveSpec, seed: u64) -> Result<Grove, Error> {
 }
 
 /// Check a grove read from a file: shape, ids in row-major order, finite positions, positive
-/// radii, and no two trunks overlapping within a row or between neighbouring rows.
+/// radii, coordinates within [`MAX_COORDINATE_M`], radii within [`MAX_TRUNK_RADIUS_M`], and no
+/// two present trunks overlapping anywhere in the grove.
 pub fn validate_grove(grove: &Grove) -> Result<(), Error> {
     if grove.rows < 2 || grove.trees_per_row < 2 {
         return Err(bad(
@@ -354,42 +355,80 @@ pub fn validate_grove(grove: &Grove) -> Result<(), Error> {
                 ),
             ));
         }
-        if !(tree.missing || tree.radius_m.is_finite() && tree.radius_m > 0.0) {
+        if !tree.pos.iter().all(|v| v.abs() <= MAX_COORDINATE_M) {
             return Err(bad(
                 "trees",
                 format!(
-                    "tree (row {}, pos {}) has radius {} m",
+                    "tree (row {}, pos {}) is at ({}, {}) m: coordinates are metres in the \
+                     grove's local frame and must lie within +-{MAX_COORDINATE_M:e} m \
+                     (check the units, or subtract a local origin)",
+                    want.row, want.pos, tree.pos[0], tree.pos[1]
+                ),
+            ));
+        }
+        if !(tree.missing
+            || tree.radius_m.is_finite()
+                && tree.radius_m > 0.0
+                && tree.radius_m <= MAX_TRUNK_RADIUS_M)
+        {
+            return Err(bad(
+                "trees",
+                format!(
+                    "tree (row {}, pos {}) has radius {} m: a present trunk's radius must be \
+                     in (0, {MAX_TRUNK_RADIUS_M}] m",
                     want.row, want.pos, tree.radius_m
                 ),
             ));
         }
     }
-    let at = |row: usize, pos: usize| &grove.trees[row * grove.trees_per_row + pos];
-    for row in 0..grove.rows {
-        for pos in 0..grove.trees_per_row {
-            let a = at(row, pos);
-            let mut neighbours = Vec::with_capacity(2);
-            if pos + 1 < grove.trees_per_row {
-                neighbours.push(at(row, pos + 1));
+    check_overlaps(&grove.trees)
+}
+
+/// Largest coordinate magnitude accepted in a grove file, metres (1000 km: a local frame
+/// spans one grove, and the simulator's spatial grid is sized from the extent).
+pub const MAX_COORDINATE_M: f64 = 1.0e6;
+
+/// Largest trunk radius accepted in a grove file, metres.
+pub const MAX_TRUNK_RADIUS_M: f64 = 5.0;
+
+/// Every pair of present trunks is compared (an R*-tree of their bounding boxes finds the
+/// candidates), not only grid neighbours: a tree misplaced into another row still overlaps.
+fn check_overlaps(trees: &[Tree]) -> Result<(), Error> {
+    use rstar::primitives::{GeomWithData, Rectangle};
+    use rstar::{AABB, RTree};
+    let boxes: Vec<GeomWithData<Rectangle<[f64; 2]>, usize>> = trees
+        .iter()
+        .enumerate()
+        .filter(|(_, t)| !t.missing)
+        .map(|(i, t)| {
+            let r = t.radius_m;
+            GeomWithData::new(
+                Rectangle::from_corners([t.pos[0] - r, t.pos[1] - r], [t.pos[0] + r, t.pos[1] + r]),
+                i,
+            )
+        })
+        .collect();
+    let tree = RTree::bulk_load(boxes);
+    for (i, a) in trees.iter().enumerate().filter(|(_, t)| !t.missing) {
+        let r = a.radius_m;
+        let env = AABB::from_corners([a.pos[0] - r, a.pos[1] - r], [a.pos[0] + r, a.pos[1] + r]);
+        for hit in tree.locate_in_envelope_intersecting(env) {
+            let j = hit.data;
+            if j <= i {
+                continue;
             }
-            if row + 1 < grove.rows {
-                neighbours.push(at(row + 1, pos));
-            }
-            for b in neighbours {
-                if a.missing || b.missing {
-                    continue;
-                }
-                let d = (a.pos[0] - b.pos[0]).hypot(a.pos[1] - b.pos[1]);
-                if d <= a.radius_m + b.radius_m {
-                    return Err(bad(
-                        "trees",
-                        format!(
-                            "trunks (row {}, pos {}) and (row {}, pos {}) overlap: centres {d:.3} m \
-                             apart, radii {} and {} m (spacing smaller than trunks)",
-                            a.id.row, a.id.pos, b.id.row, b.id.pos, a.radius_m, b.radius_m
-                        ),
-                    ));
-                }
+            let b = &trees[j];
+            let d = (a.pos[0] - b.pos[0]).hypot(a.pos[1] - b.pos[1]);
+            if d <= a.radius_m + b.radius_m {
+                return Err(bad(
+                    "trees",
+                    format!(
+                        "trunks (row {}, pos {}) and (row {}, pos {}) overlap: centres {d:.3} m \
+                         apart, radii {} and {} m (two trees at one place, or spacing smaller \
+                         than the trunks)",
+                        a.id.row, a.id.pos, b.id.row, b.id.pos, a.radius_m, b.radius_m
+                    ),
+                ));
             }
         }
     }

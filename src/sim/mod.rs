@@ -16,7 +16,9 @@ mod robot;
 mod run;
 mod world;
 
-pub use grove_gen::{GrovePreset, GroveSpec, generate_grove, validate_grove};
+pub use grove_gen::{
+    GrovePreset, GroveSpec, MAX_COORDINATE_M, MAX_TRUNK_RADIUS_M, generate_grove, validate_grove,
+};
 pub use lidar::{LidarSettings, Noise, SensorPreset, cast, ray_circle, scan};
 pub use robot::{ControllerSettings, OdometrySettings, Pose, control};
 pub use run::{

@@ -73,6 +73,9 @@ impl ClutterSettings {
     }
 }
 
+/// Most cells the world's uniform grid may have (the grid coarsens beyond it).
+const MAX_GRID_CELLS: usize = 1 << 24;
+
 /// All obstacles, bucketed in a uniform grid.
 #[derive(Debug, Clone)]
 pub struct World {
@@ -171,9 +174,25 @@ impl World {
             lo = [0.0; 2];
             hi = [0.0; 2];
         }
-        let cell_m = 4.0;
-        let nx = (((hi[0] - lo[0]) / cell_m).floor() as usize) + 1;
-        let ny = (((hi[1] - lo[1]) / cell_m).floor() as usize) + 1;
+        // Cells of 4 m, coarsened (doubled) until the grid has at most `limit` cells, so a
+        // huge or wrongly scaled extent cannot size an enormous allocation; a non-finite
+        // extent (only reachable by calling this directly) gets a single cell.
+        let ext = [hi[0] - lo[0], hi[1] - lo[1]];
+        let limit = circles.len().saturating_mul(4).clamp(1024, MAX_GRID_CELLS) as f64;
+        let cells_at = |c: f64| ((ext[0] / c).floor() + 1.0) * ((ext[1] / c).floor() + 1.0);
+        let mut cell_m: f64 = 4.0;
+        let (nx, ny) = if ext.iter().all(|e| e.is_finite()) {
+            while cells_at(cell_m) > limit {
+                cell_m *= 2.0;
+            }
+            (
+                (ext[0] / cell_m).floor() as usize + 1,
+                (ext[1] / cell_m).floor() as usize + 1,
+            )
+        } else {
+            cell_m = f64::INFINITY;
+            (1, 1)
+        };
         let mut cells = vec![Vec::new(); nx * ny];
         for (i, c) in circles.iter().enumerate() {
             let ix = (((c.centre[0] - lo[0]) / cell_m) as usize).min(nx - 1);

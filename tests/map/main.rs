@@ -7,4 +7,5 @@
 mod bad_input;
 mod cli;
 mod end_to_end;
+mod hostile;
 mod io_geojson;

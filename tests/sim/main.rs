@@ -5,6 +5,7 @@
 #![allow(missing_docs)]
 
 mod bad_input;
+mod hostile;
 mod lidar;
 mod navigation;
 mod perception_cosine;
