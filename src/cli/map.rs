@@ -310,7 +310,9 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let runs_n = args.runs.unwrap_or(1);
     let seed0 = args.seed.unwrap_or(1);
     if runs_n == 0 || runs_n > MAX_RUNS {
-        bail!("--runs {runs_n}: must be between 1 and {MAX_RUNS} (each run simulates and adjusts a whole grove)");
+        bail!(
+            "--runs {runs_n}: must be between 1 and {MAX_RUNS} (each run simulates and adjusts a whole grove)"
+        );
     }
     // Seeds are seed, seed + 1, ..., seed + runs - 1: refuse a range that would wrap.
     if seed0.checked_add(runs_n as u64 - 1).is_none() {

@@ -19,7 +19,10 @@ fn olivar(args: &[&str]) -> (bool, String) {
 fn a_billion_runs_are_refused_before_starting() {
     let (ok, err) = olivar(&["map", "--runs", "1000000000", "--no-files"]);
     assert!(!ok);
-    assert!(err.contains("--runs 1000000000") && err.contains("10000"), "{err}");
+    assert!(
+        err.contains("--runs 1000000000") && err.contains("10000"),
+        "{err}"
+    );
 }
 
 #[test]

@@ -5,8 +5,8 @@
 
 use olivar::perception::{MeasureError, MeasureSettings, Measurer, NavPhase};
 use olivar::sim::{
-    Circle, GrovePreset, GroveSpec, MAX_COORDINATE_M, SimSettings, World, generate_grove,
-    simulate, validate_grove,
+    Circle, GrovePreset, GroveSpec, MAX_COORDINATE_M, SimSettings, World, generate_grove, simulate,
+    validate_grove,
 };
 use proptest::prelude::*;
 
@@ -49,7 +49,10 @@ fn trunks_overlapping_far_apart_in_the_grid_are_found() {
     let mut grove = small();
     grove.trees[14].pos = grove.trees[0].pos;
     let e = validate_grove(&grove).unwrap_err().to_string();
-    assert!(e.contains("(row 0, pos 0)") && e.contains("(row 2, pos 4)"), "{e}");
+    assert!(
+        e.contains("(row 0, pos 0)") && e.contains("(row 2, pos 4)"),
+        "{e}"
+    );
     // A missing tree may sit anywhere.
     let mut grove = small();
     grove.trees[14].pos = grove.trees[0].pos;
