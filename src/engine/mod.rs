@@ -34,7 +34,7 @@
 //! factorisation breaks down or needs the LU fallback, the solver switches to the full form
 //! for the rest of the run (seen on the lifted horizontal corridor).
 //!
-//! Both are factored by `linalg.rs` (the only file that uses faer): symmetric Ruiz
+//! Both are factored by `linalg/` (the only module that uses faer): symmetric Ruiz
 //! equilibration, `SymbolicCholesky` with AMD once per problem, `factorize_numeric_ldlt` with
 //! dynamic regularisation by expected sign (+1 variables, -1 multipliers), iterative
 //! refinement against the unregularised matrix, sparse LU if refinement stalls.
@@ -76,6 +76,7 @@ mod stats;
 
 pub use error::Error;
 pub use eval::{JacobianCheck, check_jacobian};
+pub(crate) use linalg::DenseLu;
 pub use observer::{IterationInfo, ObserverAction};
 pub use problem::{Block, BlockId, Problem, VarId, VarKind, Variable};
 pub use settings::{HessianMode, KktStrategy, Settings};

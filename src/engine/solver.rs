@@ -379,306 +379,505 @@ where
     let t_start = Instant::now();
     settings.validate()?;
     validate(problem)?;
-    let mut tm = Timings::default();
     let s = Structure::new(problem);
-    let m = s.num_rows();
-    let nm = s.measured.len();
-    let nf = s.free.len();
-    let mut exact = settings.hessian == HessianMode::Exact;
-    let jnnz = s.jac_ptr[s.num_blocks()];
-    // Without the normal form: reduced unless eliminating the measured block fills it in.
-    let eliminated_form = if s.reduced_pairs() <= 4 * jnnz + m {
-        Form::Reduced
-    } else {
-        Form::Full { hessian: false }
-    };
-    let mut gn_form = match settings.kkt {
-        KktStrategy::Reduced => Form::Reduced,
-        KktStrategy::Full => Form::Full { hessian: false },
-        // Auto tries the normal form first (`new_gn` falls back when it does not apply).
-        KktStrategy::Normal | KktStrategy::Auto => Form::Normal,
-    };
-    let auto = settings.kkt == KktStrategy::Auto;
-    let par = settings.parallel_factorization;
-    let new_kkt = |form: Form| {
-        Kkt::new(&s, form).map(|mut k| {
-            k.sys.set_parallel(par);
-            k
-        })
-    };
-    let new_gn = |form: Form| match new_kkt(form) {
-        Err(_) if auto && form == Form::Normal => new_kkt(eliminated_form),
-        r => r,
-    };
-    tm.setup = t_start.elapsed();
-    let t = Instant::now();
-    let mut kkt = if exact {
-        new_kkt(Form::Full { hessian: true })?
-    } else {
-        let k = new_gn(gn_form)?;
-        gn_form = k.form;
-        k
-    };
-    tm.symbolic += t.elapsed();
-    tm.kkt_dim = kkt.sys.dim();
-    tm.kkt_nnz = kkt.sys.nnz();
-    tm.factor_nnz = kkt.sys.factor_nnz();
+    let mut sqp = Sqp::new(problem, settings, &s, t_start)?;
+    let (status, iterations) = sqp.iterate(&mut observer)?;
+    let end = sqp.into_end(status, iterations);
+    finish(problem, settings, s, end, t_start)
+}
 
-    let mut x: Vec<f64> = problem
-        .vars
-        .iter()
-        .map(|v| match v.kind {
-            VarKind::Measured { obs, .. } => obs,
-            VarKind::Free { init } => init,
-            VarKind::Fixed { value } => value,
-        })
-        .collect();
-    let x0 = x.clone();
-    let ev = Evaluator { problem, s: &s };
-    let mut res = vec![0.0; m];
-    let mut jac = vec![0.0; s.jac_ptr[s.num_blocks()]];
-    let mut r = vec![0.0; nm];
-    let mut lambda = vec![0.0; m];
-    let mut lam_new = vec![0.0; m];
-    let (mut dm, mut df) = (vec![0.0; nm], vec![0.0; nf]);
-    let (mut sm, mut sf, mut sl) = (vec![0.0; nm], vec![0.0; nf], vec![0.0; m]);
-    let mut hp: Vec<usize> = if exact {
-        hessian_offsets(&s)
-    } else {
-        Vec::new()
-    };
-    let mut hess = vec![0.0; hp.last().copied().unwrap_or(0)];
-    // Scaled stationarity at the previous iterate and the length of the step taken from it
-    // (a stale factor is reused only after a full step); Auto mode: consecutive slow
-    // iterations.
-    let mut prev_stat = f64::INFINITY;
-    let mut prev_alpha = 0.0;
-    let mut slow_steps = 0;
-    let mut xt = x.clone();
-    let mut rt = vec![0.0; nm];
-    let mut res_t = vec![0.0; m];
-    let mut rho = 0.0f64;
-    let mut status = Status::MaxIterations;
-    let mut iterations = 0;
-    let mut stat = f64::INFINITY;
-    let mut factored_at_x = false;
-    let mut obj;
+/// Why an iteration's factorisation and step ended the run.
+enum StepFailure {
+    /// A status to end with (the factorisation at `x_k` is not usable).
+    Status(Status),
+    /// A set-up error (building another KKT form).
+    Error(Error),
+}
 
-    'outer: for k in 0..=settings.max_iterations {
-        iterations = k;
-        let t = Instant::now();
-        if let Err(bi) = ev.jacobian(&x, &mut res, &mut jac) {
-            status = Status::NonFinite {
-                block: problem.blocks[bi].name.to_string(),
-            };
-            factored_at_x = false;
-            break;
-        }
-        obj = objective(&s, &x, &mut r);
-        if exact && let Err(bi) = ev.hessians(&x, &lambda, &mut hess, &hp) {
-            status = Status::NonFinite {
-                block: problem.blocks[bi].name.to_string(),
-            };
-            factored_at_x = false;
-            break;
-        }
-        let mut filled = if exact {
-            kkt.fill(&s, &jac, Some((&hess, &hp)))
+/// The SQP loop's state: the problem's structure, the KKT system and its form, the iterate
+/// `x_k` with its residuals, Jacobian and multipliers, and the work buffers of the step and
+/// the line search.
+struct Sqp<'a> {
+    problem: &'a Problem,
+    settings: &'a Settings,
+    s: &'a Structure,
+    ev: Evaluator<'a>,
+    tm: Timings,
+    kkt: Kkt,
+    /// The Gauss-Newton form in use, and the form without the normal one.
+    gn_form: Form,
+    eliminated_form: Form,
+    /// Parallel factorisation.
+    par: bool,
+    /// Whether the exact Hessian is used.
+    exact: bool,
+    x: Vec<f64>,
+    x0: Vec<f64>,
+    res: Vec<f64>,
+    jac: Vec<f64>,
+    /// Measured corrections `x_m - z`.
+    r: Vec<f64>,
+    lambda: Vec<f64>,
+    lam_new: Vec<f64>,
+    dm: Vec<f64>,
+    df: Vec<f64>,
+    /// Second-order correction (measured, free, multipliers).
+    sm: Vec<f64>,
+    sf: Vec<f64>,
+    sl: Vec<f64>,
+    /// Exact Hessian: per-block offsets and values.
+    hp: Vec<usize>,
+    hess: Vec<f64>,
+    /// Line-search trial point, its corrections and residuals.
+    xt: Vec<f64>,
+    rt: Vec<f64>,
+    res_t: Vec<f64>,
+    /// Scaled stationarity at the previous iterate and the length of the step taken from it
+    /// (a stale factor is reused only after a full step); Auto mode: consecutive slow
+    /// iterations.
+    prev_stat: f64,
+    prev_alpha: f64,
+    slow_steps: usize,
+    /// l1 merit penalty.
+    rho: f64,
+    obj: f64,
+    stat: f64,
+    /// Whether `kkt` holds a factorisation at `x` (kept for statistics).
+    factored_at_x: bool,
+}
+
+/// What the loop hands to [`finish`].
+struct LoopEnd {
+    tm: Timings,
+    kkt: Kkt,
+    gn_form: Form,
+    eliminated_form: Form,
+    par: bool,
+    exact: bool,
+    x: Vec<f64>,
+    x0: Vec<f64>,
+    res: Vec<f64>,
+    jac: Vec<f64>,
+    r: Vec<f64>,
+    lambda: Vec<f64>,
+    stat: f64,
+    factored_at_x: bool,
+    status: Status,
+    iterations: usize,
+}
+
+impl<'a> Sqp<'a> {
+    /// Choose the KKT form, run its symbolic analysis and start from the observations, the
+    /// free variables' initial guesses and the fixed values.
+    fn new(
+        problem: &'a Problem,
+        settings: &'a Settings,
+        s: &'a Structure,
+        t_start: Instant,
+    ) -> Result<Self, Error> {
+        let mut tm = Timings::default();
+        let m = s.num_rows();
+        let nm = s.measured.len();
+        let nf = s.free.len();
+        let exact = settings.hessian == HessianMode::Exact;
+        let jnnz = s.jac_ptr[s.num_blocks()];
+        // Without the normal form: reduced unless eliminating the measured block fills it in.
+        let eliminated_form = if s.reduced_pairs() <= 4 * jnnz + m {
+            Form::Reduced
         } else {
-            kkt.fill(&s, &jac, None)
+            Form::Full { hessian: false }
         };
-        tm.assembly += t.elapsed();
-        // Modified Newton: from the third iteration on, after a full step, try the previous
-        // factorisation of the normal matrix (as the preconditioner of CG on the new values)
-        // before refactoring. Not the second: the first step, from the initial guess, is
-        // usually the longest, and the normal matrix at the initial guess preconditions the
-        // later ones poorly (100 x 100 grove: 5-12 CG steps per solve with the factor of
-        // iteration 0, 2-5 with that of iteration 1).
-        let mut reused = false;
-        if settings.reuse_factorization
-            && k > 1
-            && prev_alpha == 1.0
-            && kkt.form == Form::Normal
-            && filled.is_ok()
-            && kkt.sys.refresh()
-        {
-            let t = Instant::now();
-            // Inexact Newton: far from the solution the step needs only a few digits.
-            // The residual bounds the step's relative error only up to the condition number:
-            // the loosest tolerance keeps that error below 10 %.
-            let cond = tm.normal_condition.unwrap_or(f64::INFINITY).max(1.0);
-            let loosest = (0.1 / cond).clamp(STALE_TOL_MIN, STALE_TOL_MAX);
-            let tol = (1e-4 * prev_stat).clamp(STALE_TOL_MIN, loosest);
-            let st = kkt.step(
-                &s,
-                &jac,
-                &r,
-                &res,
-                (&mut dm, &mut df, &mut lam_new),
-                Some(tol),
-            );
-            tm.solve += t.elapsed();
-            if let Ok(si) = st.and_then(|si| finite_step(si, &dm, &df, &lam_new)) {
-                tm.refinements += si.refinements;
-                tm.stale_steps += 1;
-                reused = true;
-            }
-        }
-        if !reused {
-            loop {
-                let t = Instant::now();
-                let fr = filled.and_then(|()| kkt.sys.factor());
-                // The normal matrix squares the conditioning of the reduced system: check it once
-                // and leave the normal form when its solves would lose too many digits (a long
-                // chain with a free end reaches 1e17). The variables of regularised pivots (a
-                // datum defect: S is singular) are held fixed for the estimate: the question is
-                // whether the rest is well determined.
-                let fr = match fr {
-                    Ok(()) if kkt.form == Form::Normal && tm.normal_condition.is_none() => {
-                        let c = kkt.sys.condition_estimate_fixing_regularized();
-                        tm.normal_condition = Some(c);
-                        if c > NORMAL_MAX_CONDITION {
-                            Err(Error::Factorization(format!(
-                                "normal matrix condition estimate {c:e}"
-                            )))
-                        } else {
-                            Ok(())
-                        }
-                    }
-                    other => other,
-                };
-                tm.numeric += t.elapsed();
-                tm.factorizations += 1;
-                let t = Instant::now();
-                let st = fr
-                    .and_then(|()| {
-                        kkt.step(&s, &jac, &r, &res, (&mut dm, &mut df, &mut lam_new), None)
-                    })
-                    .and_then(|si| finite_step(si, &dm, &df, &lam_new));
-                tm.solve += t.elapsed();
-                let reduced = matches!(kkt.form, Form::Reduced | Form::Normal);
-                match st {
-                    // The reduced form has a zero free block, the normal form needs each group's
-                    // `Q_g` and `S` positive definite and well conditioned; when the
-                    // factorisation breaks down or needs LU, switch for good: normal -> reduced
-                    // (unless it fills in) -> the augmented, stable full form.
-                    Err(_) if reduced => {}
-                    // A numeric breakdown of the full form is a status, never an error.
-                    Err(_) => {
-                        status = Status::Stalled {
-                            constraint_violation: inf_norm(&res),
-                        };
-                        factored_at_x = false;
-                        break 'outer;
-                    }
-                    Ok(si) => {
-                        tm.refinements += si.refinements;
-                        tm.lu_fallbacks += usize::from(si.used_lu);
-                        if !(si.used_lu && reduced) {
-                            break;
-                        }
-                    }
-                }
-                // The reduced form broke down or its refinement failed: first try pivot pairs
-                // (a later factorisation may regularise where the first one did not).
-                if kkt.form == Form::Reduced && kkt.sys.can_pair() {
-                    let t = Instant::now();
-                    let paired = kkt.sys.pair_pivots();
-                    tm.symbolic += t.elapsed();
-                    if paired? {
-                        filled = Ok(());
-                        continue;
-                    }
-                }
-                let t = Instant::now();
-                gn_form = if kkt.form == Form::Normal {
-                    eliminated_form
-                } else {
-                    Form::Full { hessian: false }
-                };
-                kkt = new_kkt(gn_form)?;
-                tm.symbolic += t.elapsed();
-                let t = Instant::now();
-                filled = kkt.fill(&s, &jac, None);
-                tm.assembly += t.elapsed();
-            }
-        }
+        let mut gn_form = match settings.kkt {
+            KktStrategy::Reduced => Form::Reduced,
+            KktStrategy::Full => Form::Full { hessian: false },
+            // Auto tries the normal form first (`new_gn` falls back when it does not apply).
+            KktStrategy::Normal | KktStrategy::Auto => Form::Normal,
+        };
+        let auto = settings.kkt == KktStrategy::Auto;
+        let par = settings.parallel_factorization;
+        tm.setup = t_start.elapsed();
+        let t = Instant::now();
+        let kkt = if exact {
+            new_kkt(s, Form::Full { hessian: true }, par)?
+        } else {
+            let k = match new_kkt(s, gn_form, par) {
+                Err(_) if auto && gn_form == Form::Normal => new_kkt(s, eliminated_form, par),
+                r => r,
+            }?;
+            gn_form = k.form;
+            k
+        };
+        tm.symbolic += t.elapsed();
         tm.kkt_dim = kkt.sys.dim();
         tm.kkt_nnz = kkt.sys.nnz();
         tm.factor_nnz = kkt.sys.factor_nnz();
-        factored_at_x = true;
-        let viol = inf_norm(&res);
-        stat = stationarity(&s, &jac, &r, &lam_new);
-        if !stat.is_finite() || dm.iter().chain(&df).any(|v| !v.is_finite()) {
-            status = Status::Stalled {
-                constraint_violation: viol,
+        let x: Vec<f64> = problem
+            .vars
+            .iter()
+            .map(|v| match v.kind {
+                VarKind::Measured { obs, .. } => obs,
+                VarKind::Free { init } => init,
+                VarKind::Fixed { value } => value,
+            })
+            .collect();
+        let hp: Vec<usize> = if exact {
+            hessian_offsets(s)
+        } else {
+            Vec::new()
+        };
+        Ok(Self {
+            problem,
+            settings,
+            s,
+            ev: Evaluator { problem, s },
+            tm,
+            kkt,
+            gn_form,
+            eliminated_form,
+            par,
+            exact,
+            x0: x.clone(),
+            xt: x.clone(),
+            x,
+            res: vec![0.0; m],
+            jac: vec![0.0; jnnz],
+            r: vec![0.0; nm],
+            lambda: vec![0.0; m],
+            lam_new: vec![0.0; m],
+            dm: vec![0.0; nm],
+            df: vec![0.0; nf],
+            sm: vec![0.0; nm],
+            sf: vec![0.0; nf],
+            sl: vec![0.0; m],
+            hess: vec![0.0; hp.last().copied().unwrap_or(0)],
+            hp,
+            rt: vec![0.0; nm],
+            res_t: vec![0.0; m],
+            prev_stat: f64::INFINITY,
+            prev_alpha: 0.0,
+            slow_steps: 0,
+            rho: 0.0,
+            obj: 0.0,
+            stat: f64::INFINITY,
+            factored_at_x: false,
+        })
+    }
+
+    /// The iterations: returns the status the loop ended with and the iteration count.
+    fn iterate<F>(&mut self, observer: &mut F) -> Result<(Status, usize), Error>
+    where
+        F: FnMut(&IterationInfo) -> ObserverAction,
+    {
+        let settings = self.settings;
+        for k in 0..=settings.max_iterations {
+            if let Some(status) = self.evaluate() {
+                self.factored_at_x = false;
+                return Ok((status, k));
+            }
+            let t = Instant::now();
+            let filled = self.assemble();
+            self.tm.assembly += t.elapsed();
+            let reused = self.stale_step(k, filled.is_ok());
+            if !reused {
+                match self.factor_and_step(filled) {
+                    Ok(()) => {}
+                    Err(StepFailure::Status(status)) => {
+                        self.factored_at_x = false;
+                        return Ok((status, k));
+                    }
+                    Err(StepFailure::Error(e)) => return Err(e),
+                }
+            }
+            self.tm.kkt_dim = self.kkt.sys.dim();
+            self.tm.kkt_nnz = self.kkt.sys.nnz();
+            self.tm.factor_nnz = self.kkt.sys.factor_nnz();
+            self.factored_at_x = true;
+            let viol = inf_norm(&self.res);
+            self.stat = stationarity(self.s, &self.jac, &self.r, &self.lam_new);
+            if !self.stat.is_finite() || self.dm.iter().chain(&self.df).any(|v| !v.is_finite()) {
+                return Ok((
+                    Status::Stalled {
+                        constraint_violation: viol,
+                    },
+                    k,
+                ));
+            }
+            let step_norm = inf_norm(&self.dm).max(inf_norm(&self.df));
+            self.count_slow_step();
+            if self.converged_at_x() {
+                self.lambda.copy_from_slice(&self.lam_new);
+                let info = IterationInfo {
+                    iteration: k,
+                    objective: self.obj,
+                    constraint_violation: viol,
+                    stationarity: self.stat,
+                    step_length: 0.0,
+                    step_norm: 0.0,
+                };
+                let _ = observer(&info);
+                return Ok((Status::Converged, k));
+            }
+            if k == settings.max_iterations {
+                self.lambda.copy_from_slice(&self.lam_new);
+                return Ok((Status::MaxIterations, k));
+            }
+            let t = Instant::now();
+            let alpha = self.line_search();
+            self.tm.line_search += t.elapsed();
+            let Some(alpha) = alpha else {
+                self.lambda.copy_from_slice(&self.lam_new);
+                return Ok((
+                    Status::Stalled {
+                        constraint_violation: viol,
+                    },
+                    k,
+                ));
             };
-            break;
+            self.accept_step(alpha);
+            self.maybe_switch_to_exact(k)?;
+            let info = IterationInfo {
+                iteration: k,
+                objective: self.obj,
+                constraint_violation: viol,
+                stationarity: self.stat,
+                step_length: alpha,
+                step_norm: alpha * step_norm,
+            };
+            if observer(&info) == ObserverAction::Stop {
+                return Ok((Status::Stopped, k + 1));
+            }
         }
-        let step_norm = inf_norm(&dm).max(inf_norm(&df));
-        if settings.hessian == HessianMode::Auto && !exact && s.max_arity <= AUTO_MAX_ARITY {
-            slow_steps = if stat > 0.5 * prev_stat {
-                slow_steps + 1
+        Ok((Status::MaxIterations, settings.max_iterations))
+    }
+
+    /// Residuals, Jacobian and objective at `x_k` (and the Lagrangian's Hessians with the
+    /// exact Hessian); `Some(status)` ends the run on a non-finite value.
+    fn evaluate(&mut self) -> Option<Status> {
+        let t = Instant::now();
+        let non_finite = |bi: usize| Status::NonFinite {
+            block: self.problem.blocks[bi].name.to_string(),
+        };
+        if let Err(bi) = self.ev.jacobian(&self.x, &mut self.res, &mut self.jac) {
+            return Some(non_finite(bi));
+        }
+        self.obj = objective(self.s, &self.x, &mut self.r);
+        if self.exact
+            && let Err(bi) = self
+                .ev
+                .hessians(&self.x, &self.lambda, &mut self.hess, &self.hp)
+        {
+            return Some(non_finite(bi));
+        }
+        self.tm.assembly += t.elapsed();
+        None
+    }
+
+    /// Refill the KKT values at `x_k`.
+    fn assemble(&mut self) -> Result<(), Error> {
+        if self.exact {
+            self.kkt
+                .fill(self.s, &self.jac, Some((&self.hess, &self.hp)))
+        } else {
+            self.kkt.fill(self.s, &self.jac, None)
+        }
+    }
+
+    /// Modified Newton: from the third iteration on, after a full step, try the previous
+    /// factorisation of the normal matrix (as the preconditioner of CG on the new values)
+    /// before refactoring. Not the second: the first step, from the initial guess, is usually
+    /// the longest, and the normal matrix at the initial guess preconditions the later ones
+    /// poorly (100 x 100 grove: 5-12 CG steps per solve with the factor of iteration 0, 2-5
+    /// with that of iteration 1). Returns whether the step was solved so.
+    fn stale_step(&mut self, k: usize, filled: bool) -> bool {
+        if !(self.settings.reuse_factorization
+            && k > 1
+            && self.prev_alpha == 1.0
+            && self.kkt.form == Form::Normal
+            && filled
+            && self.kkt.sys.refresh())
+        {
+            return false;
+        }
+        let t = Instant::now();
+        // Inexact Newton: far from the solution the step needs only a few digits. The
+        // residual bounds the step's relative error only up to the condition number: the
+        // loosest tolerance keeps that error below 10 %.
+        let cond = self.tm.normal_condition.unwrap_or(f64::INFINITY).max(1.0);
+        let loosest = (0.1 / cond).clamp(STALE_TOL_MIN, STALE_TOL_MAX);
+        let tol = (1e-4 * self.prev_stat).clamp(STALE_TOL_MIN, loosest);
+        let st = self.kkt.step(
+            self.s,
+            &self.jac,
+            &self.r,
+            &self.res,
+            (&mut self.dm, &mut self.df, &mut self.lam_new),
+            Some(tol),
+        );
+        self.tm.solve += t.elapsed();
+        match st.and_then(|si| finite_step(si, &self.dm, &self.df, &self.lam_new)) {
+            Ok(si) => {
+                self.tm.refinements += si.refinements;
+                self.tm.stale_steps += 1;
+                true
+            }
+            Err(_) => false,
+        }
+    }
+
+    /// Factor the KKT matrix at `x_k` and solve for the step and the new multipliers. When
+    /// the normal or reduced form breaks down (or its solve needs LU), pivot pairs are tried
+    /// and then the next form for good: normal -> reduced (unless it fills in) -> the
+    /// augmented, stable full form.
+    fn factor_and_step(&mut self, mut filled: Result<(), Error>) -> Result<(), StepFailure> {
+        let s = self.s;
+        loop {
+            let t = Instant::now();
+            let fr = filled.and_then(|()| self.kkt.sys.factor());
+            // The normal matrix squares the conditioning of the reduced system: check it once
+            // and leave the normal form when its solves would lose too many digits (a long
+            // chain with a free end reaches 1e17). The variables of regularised pivots (a
+            // datum defect: S is singular) are held fixed for the estimate: the question is
+            // whether the rest is well determined.
+            let fr = match fr {
+                Ok(()) if self.kkt.form == Form::Normal && self.tm.normal_condition.is_none() => {
+                    let c = self.kkt.sys.condition_estimate_fixing_regularized();
+                    self.tm.normal_condition = Some(c);
+                    if c > NORMAL_MAX_CONDITION {
+                        Err(Error::Factorization(format!(
+                            "normal matrix condition estimate {c:e}"
+                        )))
+                    } else {
+                        Ok(())
+                    }
+                }
+                other => other,
+            };
+            self.tm.numeric += t.elapsed();
+            self.tm.factorizations += 1;
+            let t = Instant::now();
+            let st = fr
+                .and_then(|()| {
+                    self.kkt.step(
+                        s,
+                        &self.jac,
+                        &self.r,
+                        &self.res,
+                        (&mut self.dm, &mut self.df, &mut self.lam_new),
+                        None,
+                    )
+                })
+                .and_then(|si| finite_step(si, &self.dm, &self.df, &self.lam_new));
+            self.tm.solve += t.elapsed();
+            let reduced = matches!(self.kkt.form, Form::Reduced | Form::Normal);
+            match st {
+                // The reduced form has a zero free block, the normal form needs each group's
+                // `Q_g` and `S` positive definite and well conditioned: switch below.
+                Err(_) if reduced => {}
+                // A numeric breakdown of the full form is a status, never an error.
+                Err(_) => {
+                    return Err(StepFailure::Status(Status::Stalled {
+                        constraint_violation: inf_norm(&self.res),
+                    }));
+                }
+                Ok(si) => {
+                    self.tm.refinements += si.refinements;
+                    self.tm.lu_fallbacks += usize::from(si.used_lu);
+                    if !(si.used_lu && reduced) {
+                        return Ok(());
+                    }
+                }
+            }
+            // The reduced form broke down or its refinement failed: first try pivot pairs
+            // (a later factorisation may regularise where the first one did not).
+            if self.kkt.form == Form::Reduced && self.kkt.sys.can_pair() {
+                let t = Instant::now();
+                let paired = self.kkt.sys.pair_pivots();
+                self.tm.symbolic += t.elapsed();
+                if paired.map_err(StepFailure::Error)? {
+                    filled = Ok(());
+                    continue;
+                }
+            }
+            let t = Instant::now();
+            self.gn_form = if self.kkt.form == Form::Normal {
+                self.eliminated_form
+            } else {
+                Form::Full { hessian: false }
+            };
+            self.kkt = new_kkt(s, self.gn_form, self.par).map_err(StepFailure::Error)?;
+            self.tm.symbolic += t.elapsed();
+            let t = Instant::now();
+            filled = self.kkt.fill(s, &self.jac, None);
+            self.tm.assembly += t.elapsed();
+        }
+    }
+
+    /// [`HessianMode::Auto`]: count consecutive iterations that reduce the scaled
+    /// stationarity by less than half.
+    fn count_slow_step(&mut self) {
+        if self.settings.hessian == HessianMode::Auto
+            && !self.exact
+            && self.s.max_arity <= AUTO_MAX_ARITY
+        {
+            self.slow_steps = if self.stat > 0.5 * self.prev_stat {
+                self.slow_steps + 1
             } else {
                 0
             };
         }
-        if feasible(&s, &jac, &x, &res, settings.feasibility_tol)
-            && stat <= settings.stationarity_tol
-        {
-            lambda.copy_from_slice(&lam_new);
-            status = Status::Converged;
-            let info = IterationInfo {
-                iteration: k,
-                objective: obj,
-                constraint_violation: viol,
-                stationarity: stat,
-                step_length: 0.0,
-                step_norm: 0.0,
-            };
-            let _ = observer(&info);
-            break;
+    }
+
+    /// The convergence test at `x_k` with the multipliers of the step from it.
+    fn converged_at_x(&self) -> bool {
+        feasible(
+            self.s,
+            &self.jac,
+            &self.x,
+            &self.res,
+            self.settings.feasibility_tol,
+        ) && self.stat <= self.settings.stationarity_tol
+    }
+
+    /// Armijo backtracking on the l1 merit function `phi = obj/2 + rho |c|_1`, with one
+    /// second-order correction when the full step is rejected. Leaves the accepted point in
+    /// `xt` and returns its step length, or `None` when no step length is accepted.
+    fn line_search(&mut self) -> Option<f64> {
+        let s = self.s;
+        let nm = s.measured.len();
+        let nf = s.free.len();
+        let lnorm = inf_norm(&self.lam_new);
+        if self.rho < 1.1 * lnorm {
+            self.rho = 2.0 * lnorm;
         }
-        if k == settings.max_iterations {
-            lambda.copy_from_slice(&lam_new);
-            status = Status::MaxIterations;
-            break;
-        }
-        // Line search on phi = obj/2 + rho |c|_1.
-        let t = Instant::now();
-        let lnorm = inf_norm(&lam_new);
-        if rho < 1.1 * lnorm {
-            rho = 2.0 * lnorm;
-        }
-        let c1: f64 = res.iter().map(|v| v.abs()).sum();
-        let phi0 = 0.5 * obj + rho * c1;
+        let rho = self.rho;
+        let c1: f64 = self.res.iter().map(|v| v.abs()).sum();
+        let phi0 = 0.5 * self.obj + rho * c1;
         // Round-off of evaluating phi: relative noise of the objective, plus rho times each
         // residual's own floor (its terms' magnitudes, as in the feasibility test). Near the
         // optimum of a large problem rho |c|_1 is a sum of round-off over every row, and a
         // test without it rejects the last, tiny steps on noise alone.
-        let phi_noise = PHI_NOISE * phi0.abs() + rho * FEAS_FLOOR * residual_scale(&s, &jac, &x);
-        let gdx: f64 = (0..nm).map(|i| r[i] / s.var[i] * dm[i]).sum();
+        let phi_noise =
+            PHI_NOISE * phi0.abs() + rho * FEAS_FLOOR * residual_scale(s, &self.jac, &self.x);
+        let gdx: f64 = (0..nm).map(|i| self.r[i] / s.var[i] * self.dm[i]).sum();
         let dphi = (gdx - rho * c1).min(0.0);
         let mut alpha = 1.0;
-        let mut accepted = false;
         let mut tried_soc = false;
         let mut use_soc = false;
         loop {
-            set_trial(&s, &x, alpha, &dm, &df, &mut xt);
+            set_trial(s, &self.x, alpha, &self.dm, &self.df, &mut self.xt);
             if use_soc {
-                add_step(&s, &sm, &sf, &mut xt);
+                add_step(s, &self.sm, &self.sf, &mut self.xt);
             }
-            let ok = ev.residuals(&xt, &mut res_t).is_ok();
+            let ok = self.ev.residuals(&self.xt, &mut self.res_t).is_ok();
             if ok {
-                let ot = objective(&s, &xt, &mut rt);
-                let phit = 0.5 * ot + rho * res_t.iter().map(|v| v.abs()).sum::<f64>();
+                let ot = objective(s, &self.xt, &mut self.rt);
+                let phit = 0.5 * ot + rho * self.res_t.iter().map(|v| v.abs()).sum::<f64>();
                 // Armijo, with the round-off noise of evaluating phi allowed for: near the
                 // optimum the predicted decrease falls below it, and a plain comparison then
                 // rejects a good step on noise alone (the step length collapses, stationarity
                 // stays just above tolerance and the run ends MaxIterations).
                 if phit <= phi0 + 1e-4 * alpha * dphi + phi_noise {
-                    accepted = true;
-                    break;
+                    return Some(alpha);
                 }
             }
             if alpha == 1.0 && !tried_soc && ok {
@@ -686,15 +885,24 @@ where
                 tried_soc = true;
                 let mut am = vec![0.0; nm];
                 let af = vec![0.0; nf];
-                let mut b: Vec<f64> = res_t.iter().map(|v| -v).collect();
+                let mut b: Vec<f64> = self.res_t.iter().map(|v| -v).collect();
                 let ts = Instant::now();
-                let soc = kkt.apply(&s, &jac, &mut am, &af, &mut b, &mut sm, &mut sf, &mut sl);
+                let soc = self.kkt.apply(
+                    s,
+                    &self.jac,
+                    &mut am,
+                    &af,
+                    &mut b,
+                    &mut self.sm,
+                    &mut self.sf,
+                    &mut self.sl,
+                );
                 if let Ok(si) = &soc {
-                    tm.refinements += si.refinements;
-                    tm.lu_fallbacks += usize::from(si.used_lu);
+                    self.tm.refinements += si.refinements;
+                    self.tm.lu_fallbacks += usize::from(si.used_lu);
                 }
-                let ok_soc = soc.is_ok() && sm.iter().chain(&sf).all(|v| v.is_finite());
-                tm.solve += ts.elapsed();
+                let ok_soc = soc.is_ok() && self.sm.iter().chain(&self.sf).all(|v| v.is_finite());
+                self.tm.solve += ts.elapsed();
                 if ok_soc {
                     use_soc = true;
                     continue;
@@ -703,49 +911,98 @@ where
             use_soc = false;
             alpha *= 0.5;
             if alpha < 1e-10 {
-                break;
+                return None;
             }
-        }
-        tm.line_search += t.elapsed();
-        if !accepted {
-            lambda.copy_from_slice(&lam_new);
-            status = Status::Stalled {
-                constraint_violation: viol,
-            };
-            break;
-        }
-        std::mem::swap(&mut x, &mut xt);
-        lambda.copy_from_slice(&lam_new);
-        factored_at_x = false;
-        prev_stat = stat;
-        prev_alpha = alpha;
-        if slow_steps >= AUTO_SLOW_STEPS && !exact {
-            // Slow linear convergence of Gauss-Newton: exact Hessian from here on.
-            let t = Instant::now();
-            exact = true;
-            hp = hessian_offsets(&s);
-            hess = vec![0.0; hp.last().copied().unwrap_or(0)];
-            kkt = new_kkt(Form::Full { hessian: true })?;
-            tm.symbolic += t.elapsed();
-            tm.hessian_switch = Some(k + 1);
-        }
-        let info = IterationInfo {
-            iteration: k,
-            objective: obj,
-            constraint_violation: viol,
-            stationarity: stat,
-            step_length: alpha,
-            step_norm: alpha * step_norm,
-        };
-        if observer(&info) == ObserverAction::Stop {
-            status = Status::Stopped;
-            iterations = k + 1;
-            break;
         }
     }
 
+    /// Move to the line search's point and take the step's multipliers.
+    fn accept_step(&mut self, alpha: f64) {
+        std::mem::swap(&mut self.x, &mut self.xt);
+        self.lambda.copy_from_slice(&self.lam_new);
+        self.factored_at_x = false;
+        self.prev_stat = self.stat;
+        self.prev_alpha = alpha;
+    }
+
+    /// Slow linear convergence of Gauss-Newton ([`HessianMode::Auto`]): exact Hessian from
+    /// the next iteration on.
+    fn maybe_switch_to_exact(&mut self, k: usize) -> Result<(), Error> {
+        if self.slow_steps < AUTO_SLOW_STEPS || self.exact {
+            return Ok(());
+        }
+        let t = Instant::now();
+        self.exact = true;
+        self.hp = hessian_offsets(self.s);
+        self.hess = vec![0.0; self.hp.last().copied().unwrap_or(0)];
+        self.kkt = new_kkt(self.s, Form::Full { hessian: true }, self.par)?;
+        self.tm.symbolic += t.elapsed();
+        self.tm.hessian_switch = Some(k + 1);
+        Ok(())
+    }
+
+    fn into_end(self, status: Status, iterations: usize) -> LoopEnd {
+        LoopEnd {
+            tm: self.tm,
+            kkt: self.kkt,
+            gn_form: self.gn_form,
+            eliminated_form: self.eliminated_form,
+            par: self.par,
+            exact: self.exact,
+            x: self.x,
+            x0: self.x0,
+            res: self.res,
+            jac: self.jac,
+            r: self.r,
+            lambda: self.lambda,
+            stat: self.stat,
+            factored_at_x: self.factored_at_x,
+            status,
+            iterations,
+        }
+    }
+}
+
+/// A KKT system of `form` with `parallel` factorisation (symbolic analysis done).
+fn new_kkt(s: &Structure, form: Form, parallel: bool) -> Result<Kkt, Error> {
+    Kkt::new(s, form).map(|mut k| {
+        k.sys.set_parallel(parallel);
+        k
+    })
+}
+
+/// After the loop: the final residuals and stationarity at `x`, the optimality claim, and at
+/// an optimum the linearisation kept for covariances, the rank and datum checks and the
+/// statistics.
+fn finish(
+    problem: &Problem,
+    settings: &Settings,
+    s: Structure,
+    end: LoopEnd,
+    t_start: Instant,
+) -> Result<Solution, Error> {
+    let LoopEnd {
+        mut tm,
+        kkt,
+        gn_form,
+        eliminated_form,
+        par,
+        exact,
+        x,
+        x0,
+        mut res,
+        mut jac,
+        mut r,
+        lambda,
+        mut stat,
+        factored_at_x,
+        mut status,
+        iterations,
+    } = end;
+    let m = s.num_rows();
+    let ev = Evaluator { problem, s: &s };
     // Final residuals at x (the loop may have ended after a step).
-    obj = objective(&s, &x, &mut r);
+    let obj = objective(&s, &x, &mut r);
     let viol = match ev.residuals(&x, &mut res) {
         Ok(()) => inf_norm(&res),
         Err(bi) => {
@@ -899,7 +1156,6 @@ where
     })
 }
 
-/// Offsets of the per-block `k x k` Hessians in one flat buffer (and the total at the end).
 /// A solve whose step or multipliers are not finite failed, even when the factorisation
 /// reported none: a pivot the regularisation let through as (near) zero. Seen on a stage-1
 /// corridor of a 5 x 10 grove, whose reduced form's third factorisation gave an infinite step;
@@ -913,6 +1169,7 @@ fn finite_step(si: SolveInfo, dm: &[f64], df: &[f64], lambda: &[f64]) -> Result<
     }
 }
 
+/// Offsets of the per-block `k x k` Hessians in one flat buffer (and the total at the end).
 fn hessian_offsets(s: &Structure) -> Vec<usize> {
     let mut acc = 0;
     let mut v = Vec::with_capacity(s.num_blocks() + 1);

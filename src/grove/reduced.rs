@@ -22,8 +22,9 @@
 //! The 4N+1 remaining equations are the stationarity conditions in `alpha`, `gamma`, `ell`
 //! and either `d1` (orthogonal elimination) or `beta` (the paper's). They are solved by
 //! Newton's method; the dense Jacobian comes from num-dual dual numbers seeded in chunks of
-//! [`CHUNK`] directions, and each step is a dense LU solve (faer). The derivation, each
-//! equation's correspondence to the paper and the paper's typos are in `docs/reduced.md`.
+//! [`CHUNK`] directions, and each step is a dense LU solve (the engine's `DenseLu`). The
+//! derivation, each equation's correspondence to the paper and the paper's typos are in
+//! `docs/reduced.md`.
 //!
 //! The paper's elimination of `lambda_f` solves, per cell, a 2x2 system with determinant
 //! `sin(hq_i - hp_i)`: exactly zero for parallel rows. The default orthogonal elimination
@@ -35,6 +36,7 @@ use std::f64::consts::PI;
 
 use super::geometry::wrap_angle;
 use super::types::{CellObs, CorridorObs, Obs, Point};
+use crate::engine::DenseLu;
 
 /// Number of Jacobian columns seeded per dual-number pass.
 pub const CHUNK: usize = 8;
@@ -694,7 +696,7 @@ fn jacobian(
     g: &[f64],
     elimination: Elimination,
     min_det: f64,
-    jac: &mut faer::Mat<f64>,
+    jac: &mut [f64],
 ) -> Result<(), Breakdown> {
     let dim = g.len();
     let mut start = 0;
@@ -716,11 +718,11 @@ fn jacobian(
         for (row, r) in e.residual.iter().enumerate() {
             if let Some(m) = r.eps.0.as_ref() {
                 for k in 0..width {
-                    jac[(row, start + k)] = m[k];
+                    jac[(start + k) * dim + row] = m[k];
                 }
             } else {
                 for k in 0..width {
-                    jac[(row, start + k)] = 0.0;
+                    jac[(start + k) * dim + row] = 0.0;
                 }
             }
         }
@@ -761,7 +763,7 @@ pub fn solve_reduced(
         }
     };
     let mut norm = inf_norm(&current.residual);
-    let mut jac = faer::Mat::<f64>::zeros(dim, dim);
+    let mut jac = vec![0.0; dim * dim];
     let mut lu: Option<DenseLu> = None;
     let mut fresh = false; // whether `lu` factors the Jacobian at the current iterate
     let mut jacobians = 0;
@@ -781,10 +783,10 @@ pub fn solve_reduced(
                 break;
             }
             jacobians += 1;
-            lu = factor(&jac);
+            lu = DenseLu::factor(&jac, dim);
             fresh = true;
         }
-        let Some(step) = lu.as_ref().and_then(|f| newton_step(f, &current.residual)) else {
+        let Some(step) = lu.as_ref().and_then(|f| f.solve(&neg(&current.residual))) else {
             status = ReducedStatus::Singular {
                 reason: "the reduced Jacobian is numerically singular".into(),
             };
@@ -848,76 +850,9 @@ pub fn solve_reduced(
     Ok(sol)
 }
 
-/// A dense LU factorisation with partial pivoting, computed and applied sequentially: the
-/// reduced system is small (4N + 1 = 121 unknowns at N = 30), where faer's default global
-/// (rayon) parallelism spends more time waking threads than computing.
-struct DenseLu {
-    lu: faer::Mat<f64>,
-    perm: Vec<usize>,
-    perm_inv: Vec<usize>,
-}
-
-/// Factor the Jacobian; `None` when it is singular to working precision (a pivot below
-/// `1e-14` times the largest).
-fn factor(jac: &faer::Mat<f64>) -> Option<DenseLu> {
-    use faer::dyn_stack::{MemBuffer, MemStack};
-    use faer::linalg::lu::partial_pivoting::factor::{lu_in_place, lu_in_place_scratch};
-    let n = jac.nrows();
-    let mut lu = jac.clone();
-    let mut perm = vec![0usize; n];
-    let mut perm_inv = vec![0usize; n];
-    let par = faer::Par::Seq;
-    let mut mem = MemBuffer::new(lu_in_place_scratch::<usize, f64>(
-        n,
-        n,
-        par,
-        Default::default(),
-    ));
-    lu_in_place(
-        lu.as_mut(),
-        &mut perm,
-        &mut perm_inv,
-        par,
-        MemStack::new(&mut mem),
-        Default::default(),
-    );
-    let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
-    for i in 0..n {
-        let d = lu[(i, i)].abs();
-        lo = lo.min(d);
-        hi = hi.max(d);
-    }
-    if !(lo.is_finite() && hi.is_finite()) || lo <= hi * 1e-14 {
-        return None;
-    }
-    Some(DenseLu { lu, perm, perm_inv })
-}
-
-/// Solve `jac * step = -residual` with a factored Jacobian.
-fn newton_step(f: &DenseLu, residual: &[f64]) -> Option<Vec<f64>> {
-    use faer::dyn_stack::{MemBuffer, MemStack};
-    use faer::linalg::lu::partial_pivoting::solve::{
-        solve_in_place_scratch, solve_in_place_with_conj,
-    };
-    let dim = residual.len();
-    let par = faer::Par::Seq;
-    let mut rhs = faer::Mat::<f64>::from_fn(dim, 1, |i, _| -residual[i]);
-    let mut mem = MemBuffer::new(solve_in_place_scratch::<usize, f64>(dim, 1, par));
-    // The packed factor: the unit lower and the upper triangular solves each read only
-    // their own triangle.
-    let perm = faer::perm::PermRef::new_checked(&f.perm, &f.perm_inv, dim);
-    let lu = f.lu.as_ref();
-    solve_in_place_with_conj(
-        lu,
-        lu,
-        perm,
-        faer::Conj::No,
-        rhs.as_mut(),
-        par,
-        MemStack::new(&mut mem),
-    );
-    let step: Vec<f64> = (0..dim).map(|i| rhs[(i, 0)]).collect();
-    step.iter().all(|s| s.is_finite()).then_some(step)
+/// `-v`: the right-hand side of the Newton step `jac * step = -residual`.
+fn neg(v: &[f64]) -> Vec<f64> {
+    v.iter().map(|a| -a).collect()
 }
 
 fn singular_start(

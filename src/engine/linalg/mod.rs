@@ -1,0 +1,576 @@
+//! The only module that speaks faer: a symmetric quasi-definite sparse system with a fixed
+//! pattern, and the dense LU of the reduced corridor path. By job:
+//!
+//! * `ordering.rs`: fill-reducing orderings, pivot pairs, the pattern, symbolic analysis;
+//! * `factor.rs`: sign-regularised sparse LDL^T (numeric, per call), the LU fallback, pivots
+//!   and condition estimates;
+//! * `solve.rs`: iterative refinement against the unregularised matrix, blocked solves,
+//!   preconditioned CG with a stale factor, GMRES;
+//! * `selinv.rs`: selected inversion (entries of `K^{-1}` on the factor's pattern);
+//! * `scaling.rs`: symmetric Ruiz equilibration;
+//! * `dense.rs`: dense LU with partial pivoting.
+//!
+//! The matrix is stored as its upper triangle in compressed columns. The caller assembles
+//! values through "contribution slots": [`SymSystem::new`] takes the list of `(row, col)`
+//! positions (duplicates allowed, summed) in a fixed order and returns, for each, the index of
+//! its nonzero in [`SymSystem::values_mut`].
+
+mod dense;
+mod factor;
+mod ordering;
+mod scaling;
+mod selinv;
+mod solve;
+
+use std::sync::OnceLock;
+
+use faer::Par;
+use faer::sparse::SymbolicSparseColMat;
+use faer::sparse::linalg::cholesky::SymbolicCholesky;
+use faer::sparse::linalg::solvers::Lu;
+
+pub(crate) use dense::DenseLu;
+pub(crate) use ordering::Ordering;
+use ordering::{analyse, compress, is_banded, nested_dissection};
+
+use super::Error;
+
+/// Dynamic regularisation: pivots of the equilibrated matrix with the wrong sign or smaller
+/// than `REG_EPS` in magnitude are replaced by `+-REG_DELTA`.
+const REG_DELTA: f64 = 1e-8;
+const REG_EPS: f64 = 1e-11;
+/// Iterative refinement: at most this many correction solves before falling back to LU.
+const MAX_REFINE: usize = 10;
+/// Refinement target: `|r|_inf <= REFINE_TOL * (|b|_inf + |K|_inf |x|_inf)`.
+const REFINE_TOL: f64 = 1e-14;
+/// Triangular solves run sequentially: they are memory-bound, and faer's parallel solve spent
+/// a quarter of its time waking and parking threads on the grove's many small supernodes.
+/// The numeric factorisation is sequential too unless asked otherwise
+/// ([`SymSystem::set_parallel`]).
+const SOLVE_PAR: Par = Par::Seq;
+
+/// Iterations of Hager's condition estimator (each two solves, the last one). After two, the
+/// estimate was within 0.3 % of the fifth on the 100 x 100 and 300 x 300 groves' normal
+/// matrices and within a factor 4 on the 10^5-row chain's (1.3e17 vs 5.3e17, both far above
+/// the normal form's limit); each further iteration costs two solves (2.6 s at 1000 x 1000).
+const HAGER_ITERATIONS: usize = 2;
+
+/// Solves with a stale factor (modified Newton): at most this many CG steps (or refinement
+/// corrections outside [`SymSystem::solve_stale`]).
+const STALE_REFINE: usize = 12;
+/// Accept a refined solution that misses `REFINE_TOL` if it is within this (else use LU).
+const ACCEPT_TOL: f64 = 1e-10;
+/// GMRES (after stalled refinement): Krylov dimension and restarts.
+const GMRES_DIM: usize = 40;
+const GMRES_RESTARTS: usize = 3;
+
+/// What happened in one solve.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct SolveInfo {
+    /// Correction solves taken.
+    pub(crate) refinements: usize,
+    /// Whether the LU fallback was used.
+    pub(crate) used_lu: bool,
+    /// Final scaled relative residual.
+    pub(crate) residual: f64,
+}
+
+/// A symmetric sparse system `K x = b` with a fixed pattern.
+pub(crate) struct SymSystem {
+    dim: usize,
+    pattern: SymbolicSparseColMat<usize>,
+    symbolic: SymbolicCholesky<usize>,
+    signs: Vec<i8>,
+    /// Values of K as assembled (upper triangle).
+    values: Vec<f64>,
+    /// Equilibration: the factored matrix is `D K D`.
+    scale: Vec<f64>,
+    scaled: Vec<f64>,
+    l_vals: Vec<f64>,
+    norm_inf: f64,
+    factored: bool,
+    /// `l_vals` holds a factor of some earlier values (see [`SymSystem::refresh`]).
+    has_factor: bool,
+    /// The factor is of earlier values than the current ones.
+    stale: bool,
+    lu: OnceLock<Option<Lu<usize, f64>>>,
+    par: Par,
+    ordering: Ordering,
+    /// Structurally zero diagonal entries (for pivot pairing).
+    zero_diagonal: Option<Vec<bool>>,
+    /// Reordered with pivot pairs; the first factorisation was checked for them.
+    paired: bool,
+    checked: bool,
+}
+
+impl SymSystem {
+    /// Build the pattern from `(row, col)` contributions (each with `row <= col`, < dim) and run
+    /// the symbolic analysis. Returns the system and the slot of every contribution.
+    pub(crate) fn new(
+        dim: usize,
+        entries: &[(u32, u32)],
+        signs: Vec<i8>,
+        ordering: Ordering,
+    ) -> Result<(Self, Vec<u32>), Error> {
+        Self::with_pivot_pairs(dim, entries, signs, ordering, None)
+    }
+
+    /// [`SymSystem::new`] for an indefinite system some of whose diagonal entries are zero by
+    /// structure (`zero_diagonal[i]`): the free variables of the reduced KKT form, the
+    /// multiplier rows of the full one. A 1x1 pivot on such an entry, taken before the entries
+    /// that make it nonzero, is regularised to `+-REG_DELTA`, and every such pivot perturbs the
+    /// factor. On the lifted corridor (N = 1000) the full form's plain AMD ordering regularised
+    /// 10 000 pivots per factorisation, iterative refinement stalled and each solve took about
+    /// 17 GMRES steps; the reduced form broke down altogether (the regularised pivots cascaded
+    /// to an infinite one).
+    ///
+    /// When the first factorisation with the plain ordering breaks down or regularises a
+    /// zero-diagonal pivot, the system is reordered once (see [`paired_ordering`]): each
+    /// zero-diagonal index is matched with a neighbour whose diagonal is not zero, and the pair
+    /// is ordered as one node and eliminated as a unit, the partner first. The zero diagonal
+    /// has then received `-a^2 / d` from the partner's pivot `d`: the 2x2 pivot
+    /// `[[d, a], [a, 0]]` of saddle-point factorisations, in 1x1 steps. Even a few regularised
+    /// pivots poison the factor: the 10^6-row chain's reduced form had 2, its solves took 28
+    /// GMRES steps and the third factorisation broke down. Pairing costs fill, so a plain
+    /// ordering that regularises nothing is kept (the 10^5-row chain's reduced form factors
+    /// 40 % larger paired).
+    pub(crate) fn with_pivot_pairs(
+        dim: usize,
+        entries: &[(u32, u32)],
+        signs: Vec<i8>,
+        ordering: Ordering,
+        zero_diagonal: Option<&[bool]>,
+    ) -> Result<(Self, Vec<u32>), Error> {
+        Self::build(dim, entries, signs, ordering, zero_diagonal, None)
+    }
+
+    /// [`SymSystem::new`] in the caller's elimination order `fwd` (`fwd[k]` is the index
+    /// eliminated k-th, a permutation of `0..dim`) instead of a computed one.
+    pub(crate) fn with_order(
+        dim: usize,
+        entries: &[(u32, u32)],
+        signs: Vec<i8>,
+        fwd: Vec<usize>,
+    ) -> Result<(Self, Vec<u32>), Error> {
+        let mut inv = vec![usize::MAX; dim];
+        for (k, &o) in fwd.iter().enumerate() {
+            match inv.get_mut(o) {
+                Some(slot) if *slot == usize::MAX => *slot = k,
+                _ => {
+                    return Err(Error::Factorization(format!(
+                        "elimination order: entry {k} ({o}) is out of range or repeated"
+                    )));
+                }
+            }
+        }
+        if fwd.len() != dim {
+            return Err(Error::Factorization(format!(
+                "elimination order has {} entries for a system of dimension {dim}",
+                fwd.len()
+            )));
+        }
+        Self::build(dim, entries, signs, Ordering::Amd, None, Some((fwd, inv)))
+    }
+
+    fn build(
+        dim: usize,
+        entries: &[(u32, u32)],
+        signs: Vec<i8>,
+        ordering: Ordering,
+        zero_diagonal: Option<&[bool]>,
+        given: Option<(Vec<usize>, Vec<usize>)>,
+    ) -> Result<(Self, Vec<u32>), Error> {
+        let (col_ptr, row_idx, slots) = compress(dim, entries);
+        let nd = match ordering {
+            _ if given.is_some() => given,
+            Ordering::NestedDissection if !is_banded(&col_ptr, &row_idx) => {
+                nested_dissection(dim, &col_ptr, &row_idx)
+            }
+            Ordering::NestedDissection => None,
+            Ordering::Amd => None,
+        };
+        let nnz = row_idx.len();
+        let pattern = SymbolicSparseColMat::<usize>::new_checked(dim, dim, col_ptr, None, row_idx);
+        let symbolic = analyse(&pattern, nd.as_ref())?;
+        let l_vals = vec![0.0; symbolic.len_val()];
+        Ok((
+            Self {
+                dim,
+                pattern,
+                symbolic,
+                signs,
+                values: vec![0.0; nnz],
+                scale: vec![1.0; dim],
+                scaled: vec![0.0; nnz],
+                l_vals,
+                norm_inf: 0.0,
+                factored: false,
+                has_factor: false,
+                stale: false,
+                lu: OnceLock::new(),
+                par: Par::Seq,
+                ordering,
+                zero_diagonal: zero_diagonal.map(<[bool]>::to_vec),
+                paired: false,
+                checked: false,
+            },
+            slots,
+        ))
+    }
+
+    /// Run the numeric factorisation with faer's global parallelism (rayon) instead of
+    /// sequentially (the default; see [`crate::engine::Settings::parallel_factorization`]).
+    pub(crate) fn set_parallel(&mut self, parallel: bool) {
+        self.par = if parallel {
+            faer::get_global_parallelism()
+        } else {
+            Par::Seq
+        };
+    }
+
+    /// Dimension.
+    pub(crate) fn dim(&self) -> usize {
+        self.dim
+    }
+
+    /// Number of stored (upper-triangle) nonzeros of K.
+    pub(crate) fn nnz(&self) -> usize {
+        self.values.len()
+    }
+
+    /// Number of stored nonzeros of the factor L.
+    pub(crate) fn factor_nnz(&self) -> usize {
+        self.l_vals.len()
+    }
+
+    /// Values to assemble into (indexed by slot). Invalidates the factorisation.
+    pub(crate) fn values_mut(&mut self) -> &mut [f64] {
+        self.factored = false;
+        &mut self.values
+    }
+}
+
+#[cfg(test)]
+impl SymSystem {
+    /// Dense symmetric matrix of the assembled values (tests).
+    pub(crate) fn to_dense(&self) -> Vec<Vec<f64>> {
+        let mut d = vec![vec![0.0; self.dim]; self.dim];
+        let cp = self.pattern.col_ptr();
+        let ri = self.pattern.row_idx();
+        for j in 0..self.dim {
+            for p in cp[j]..cp[j + 1] {
+                d[ri[p]][j] = self.values[p];
+                d[j][ri[p]] = self.values[p];
+            }
+        }
+        d
+    }
+}
+
+fn inf_norm(v: &[f64]) -> f64 {
+    v.iter().fold(0.0f64, |m, x| m.max(x.abs()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use faer::sparse::linalg::cholesky::SymbolicCholeskyRaw;
+
+    #[test]
+    fn quasi_definite_solve_matches_dense() {
+        // [[2, 0, 1], [0, 0, 1], [1, 1, -0]] : x = K^-1 b.
+        let entries = [(0u32, 0u32), (1, 1), (2, 2), (0, 2), (1, 2), (0, 0)];
+        let (mut sys, slots) = SymSystem::new(3, &entries, vec![1, 1, -1], Ordering::Amd).unwrap();
+        let vals = [1.0, 0.0, 0.0, 1.0, 1.0, 1.0];
+        let v = sys.values_mut();
+        for (s, x) in slots.iter().zip(vals) {
+            v[*s as usize] += x;
+        }
+        sys.factor().unwrap();
+        let mut b = vec![1.0, 2.0, 3.0];
+        let info = sys.solve(&mut b, 1).unwrap();
+        let mut kx = vec![0.0; 3];
+        sys.matvec(&b, &mut kx);
+        for (a, e) in kx.iter().zip([1.0, 2.0, 3.0]) {
+            assert!((a - e).abs() < 1e-12, "{kx:?} {info:?}");
+        }
+    }
+
+    /// 5-point Laplacian plus identity on an `n x n` grid, with the exact solution of `K x = b`
+    /// for `x_i = sin(i)`.
+    fn grid(n: usize, ordering: Ordering) -> (SymSystem, Vec<f64>, Vec<f64>) {
+        let dim = n * n;
+        let mut entries = Vec::new();
+        let mut vals = Vec::new();
+        for j in 0..n {
+            for i in 0..n {
+                let k = (j * n + i) as u32;
+                entries.push((k, k));
+                vals.push(5.0);
+                if i + 1 < n {
+                    entries.push((k, k + 1));
+                    vals.push(-1.0);
+                }
+                if j + 1 < n {
+                    entries.push((k, k + n as u32));
+                    vals.push(-1.0);
+                }
+            }
+        }
+        let (mut sys, slots) = SymSystem::new(dim, &entries, vec![1; dim], ordering).unwrap();
+        let v = sys.values_mut();
+        for (s, x) in slots.iter().zip(&vals) {
+            v[*s as usize] += x;
+        }
+        let x: Vec<f64> = (0..dim).map(|i| (i as f64).sin()).collect();
+        let mut b = vec![0.0; dim];
+        sys.matvec(&x, &mut b);
+        (sys, x, b)
+    }
+
+    #[test]
+    fn stale_factor_preconditions_cg_on_new_values_and_refuses_indefinite_ones() {
+        let n = 30;
+        let (mut sys, _, _) = grid(n, Ordering::Amd);
+        sys.factor().unwrap();
+        let dim = n * n;
+        // New values, as after a Newton step: the diagonal 5 % larger, the couplings 3 % smaller.
+        let old: Vec<f64> = sys.values.clone();
+        let cp = sys.pattern.col_ptr().to_vec();
+        let ri = sys.pattern.row_idx().to_vec();
+        let set = |sys: &mut SymSystem, diag: f64, off: f64| {
+            let v = sys.values_mut();
+            for j in 0..dim {
+                for p in cp[j]..cp[j + 1] {
+                    v[p] = old[p] * if ri[p] == j { diag } else { off };
+                }
+            }
+        };
+        set(&mut sys, 1.05, 0.97);
+        assert!(sys.refresh() && sys.is_stale());
+        let x: Vec<f64> = (0..dim).map(|i| (0.3 * i as f64).cos()).collect();
+        let mut b = vec![0.0; dim];
+        sys.matvec(&x, &mut b);
+        let info = sys.solve_stale(&mut b, 1e-12).unwrap();
+        assert!(info.residual <= 1e-12 && info.refinements <= STALE_REFINE);
+        let err = b
+            .iter()
+            .zip(&x)
+            .map(|(a, e)| (a - e).abs())
+            .fold(0.0, f64::max);
+        assert!(
+            err < 1e-9,
+            "error {err:e} after {} CG steps",
+            info.refinements
+        );
+        // An indefinite matrix (diagonal flipped): CG must not report success.
+        set(&mut sys, -1.0, 1.0);
+        assert!(sys.refresh());
+        let mut b2 = vec![1.0; dim];
+        assert!(sys.solve_stale(&mut b2, 1e-12).is_err());
+    }
+
+    /// Reduced-form-like saddle point: `n` free variables (zero diagonal) and `n + 1` rows,
+    /// row 0 reading free 0 and row k reading frees k - 1 and k (row n reads free n - 1 only),
+    /// with `-Q` on the row block. Nonsingular: `J` has full column rank.
+    fn saddle(n: usize, pairs: bool) -> (SymSystem, Vec<bool>) {
+        let dim = 2 * n + 1;
+        let mut entries: Vec<(u32, u32)> = (0..dim as u32).map(|i| (i, i)).collect();
+        let mut vals = vec![0.0; dim];
+        for k in 0..=n {
+            vals[n + k] = -1.0;
+        }
+        // Consecutive rows share a measured variable: Q is tridiagonal (and positive
+        // definite), so rows have more neighbours than free variables and a minimum-degree
+        // ordering takes the free variables first.
+        for k in 0..n {
+            entries.push(((n + k) as u32, (n + k + 1) as u32));
+            vals.push(-0.3);
+        }
+        for k in 0..=n {
+            let row = (n + k) as u32;
+            for f in [k.wrapping_sub(1), k] {
+                if f < n {
+                    entries.push((f as u32, row));
+                    vals.push(1.0 + 0.1 * (f + k) as f64);
+                }
+            }
+        }
+        let zero: Vec<bool> = (0..dim).map(|i| i < n).collect();
+        let signs: Vec<i8> = (0..dim).map(|i| if i < n { 1 } else { -1 }).collect();
+        let (mut sys, slots) = SymSystem::with_pivot_pairs(
+            dim,
+            &entries,
+            signs,
+            Ordering::Amd,
+            pairs.then_some(zero.as_slice()),
+        )
+        .unwrap();
+        let v = sys.values_mut();
+        for (s, x) in slots.iter().zip(&vals) {
+            v[*s as usize] += x;
+        }
+        (sys, zero)
+    }
+
+    #[test]
+    fn pivot_pairs_keep_zero_diagonal_pivots_from_regularisation() {
+        let n = 200;
+        // The plain ordering eliminates free variables before their rows.
+        let (mut plain, zero) = saddle(n, false);
+        plain.factor().unwrap();
+        assert!(plain.regularized_zero_diagonal(&zero) > 0);
+        // With the mask, the first factorisation notices and reorders with pivot pairs.
+        let (mut sys, zero) = saddle(n, true);
+        sys.factor().unwrap();
+        assert!(!sys.can_pair(), "the system was not reordered");
+        assert_eq!(sys.regularized_zero_diagonal(&zero), 0);
+        let dim = 2 * n + 1;
+        let x: Vec<f64> = (0..dim).map(|i| (0.7 * i as f64).sin()).collect();
+        let mut b = vec![0.0; dim];
+        sys.matvec(&x, &mut b);
+        let info = sys.solve(&mut b, 1).unwrap();
+        let err = b
+            .iter()
+            .zip(&x)
+            .map(|(a, e)| (a - e).abs())
+            .fold(0.0, f64::max);
+        assert!(err < 1e-10, "error {err:e}");
+        assert!(info.refinements <= 2 && !info.used_lu, "{info:?}");
+    }
+
+    /// SPD system like a grove's normal matrix: an `n x n` grid of nodes with 2 unknowns each,
+    /// every unknown coupled to those of the nodes in its 3 x 3 neighbourhood.
+    fn block_grid(n: usize, ordering: Ordering) -> SymSystem {
+        let dim = 2 * n * n;
+        let mut entries = Vec::new();
+        let mut vals = Vec::new();
+        for a in 0..dim {
+            let (node, ca) = (a / 2, a % 2);
+            let (ia, ja) = (node % n, node / n);
+            // Neighbours lie within one grid row (2n + 3 unknowns) ahead.
+            for b in a..dim.min(a + 2 * n + 4) {
+                let (nb, cb) = (b / 2, b % 2);
+                let (ib, jb) = (nb % n, nb / n);
+                if ib.abs_diff(ia) <= 1 && jb.abs_diff(ja) <= 1 {
+                    entries.push((a as u32, b as u32));
+                    vals.push(if a == b {
+                        20.0 + (a % 7) as f64
+                    } else {
+                        -0.5 - 0.1 * (ca + cb) as f64
+                    });
+                }
+            }
+        }
+        let (mut sys, slots) = SymSystem::new(dim, &entries, vec![1; dim], ordering).unwrap();
+        let v = sys.values_mut();
+        for (s, x) in slots.iter().zip(&vals) {
+            v[*s as usize] += x;
+        }
+        sys
+    }
+
+    #[test]
+    fn selected_inverse_matches_solves_for_unit_columns() {
+        // A small system (simplicial factor) and a grove-like one (supernodal).
+        for (n, ordering) in [(6, Ordering::Amd), (70, Ordering::NestedDissection)] {
+            let mut sys = block_grid(n, ordering);
+            sys.factor().unwrap();
+            let supernodal = matches!(sys.symbolic.raw(), SymbolicCholeskyRaw::Supernodal(_));
+            assert_eq!(supernodal, n == 70, "layout of the {n} x {n} grid");
+            let dim = 2 * n * n;
+            let mut pairs = Vec::new();
+            for c in (0..dim).step_by(dim / 23) {
+                // A node's two unknowns and its neighbour along the row: all on the pattern.
+                let c = c & !1;
+                pairs.extend([(c, c), (c + 1, c), (c, c + 1), (c + 1, c + 1)]);
+                if c + 2 < dim {
+                    pairs.push((c, c + 2));
+                }
+            }
+            let z = sys
+                .selected_inverse(&pairs)
+                .expect("a fresh, unregularised factor");
+            for (&(i, j), zij) in pairs.iter().zip(&z) {
+                let zij = zij.expect("a pair on the pattern");
+                let mut e = vec![0.0; dim];
+                e[j] = 1.0;
+                sys.solve(&mut e, 1).unwrap();
+                assert!(
+                    (zij - e[i]).abs() < 1e-12 * e[j].abs(),
+                    "({i}, {j}): {zij} vs {}",
+                    e[i]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn nested_dissection_orders_a_grid_with_less_fill_than_amd() {
+        let n = 100;
+        let (mut amd, _, _) = grid(n, Ordering::Amd);
+        let (mut nd, x, mut b) = grid(n, Ordering::NestedDissection);
+        amd.factor().unwrap();
+        nd.factor().unwrap();
+        assert!(
+            nd.factor_nnz() < amd.factor_nnz(),
+            "nested dissection {} vs AMD {}",
+            nd.factor_nnz(),
+            amd.factor_nnz()
+        );
+        nd.solve(&mut b, 1).unwrap();
+        for (u, v) in b.iter().zip(&x) {
+            assert!((u - v).abs() < 1e-12);
+        }
+    }
+
+    /// Upper-triangle CSC pattern of a symmetric matrix from `(row, col)` pairs (row <= col).
+    fn pattern(dim: usize, entries: &[(u32, u32)]) -> (Vec<usize>, Vec<usize>) {
+        let (col_ptr, row_idx, _) = compress(dim, entries);
+        (col_ptr, row_idx)
+    }
+
+    #[test]
+    fn chains_are_banded_and_grids_are_not() {
+        // A chain of 2-D points, each coupled to its two predecessors (a tree row).
+        let n = 5000;
+        let mut chain = Vec::new();
+        for k in 0..n as u32 {
+            for d in 0..6u32 {
+                if d <= k {
+                    chain.push((k - d, k));
+                }
+            }
+        }
+        let (cp, ri) = pattern(n, &chain);
+        assert!(is_banded(&cp, &ri));
+        // The same chain numbered from both ends towards the middle is not banded.
+        let mut zig = vec![0u32; n];
+        for (k, z) in zig.iter_mut().enumerate() {
+            *z = if k % 2 == 0 { k / 2 } else { n - 1 - k / 2 } as u32;
+        }
+        let shuffled: Vec<(u32, u32)> = chain
+            .iter()
+            .map(|&(i, j)| {
+                let (a, b) = (zig[i as usize], zig[j as usize]);
+                (a.min(b), a.max(b))
+            })
+            .collect();
+        let (cp, ri) = pattern(n, &shuffled);
+        assert!(!is_banded(&cp, &ri));
+        // A 100 x 100 grid in row-major order.
+        let g = 100u32;
+        let mut grid_e = Vec::new();
+        for k in 0..g * g {
+            grid_e.push((k, k));
+            if k % g + 1 < g {
+                grid_e.push((k, k + 1));
+            }
+            if k + g < g * g {
+                grid_e.push((k, k + g));
+            }
+        }
+        let (cp, ri) = pattern((g * g) as usize, &grid_e);
+        assert!(!is_banded(&cp, &ri));
+    }
+}
