@@ -443,6 +443,8 @@ pub struct Axis {
     pub hi: f64,
     /// Logarithmic (base 10).
     pub log: bool,
+    /// Ticks at whole numbers only (a linear axis of counts or seeds).
+    pub integer: bool,
 }
 
 impl Axis {
@@ -453,6 +455,15 @@ impl Axis {
             lo,
             hi,
             log: false,
+            integer: false,
+        }
+    }
+
+    /// A linear axis with ticks at whole numbers only.
+    pub fn integer(label: impl Into<String>, lo: f64, hi: f64) -> Self {
+        Axis {
+            integer: true,
+            ..Axis::linear(label, lo, hi)
         }
     }
 
@@ -463,6 +474,7 @@ impl Axis {
             lo,
             hi,
             log: true,
+            integer: false,
         }
     }
 
@@ -503,6 +515,15 @@ impl Axis {
     fn ticks(&self, target: usize) -> Vec<(f64, String)> {
         if self.log {
             log_ticks(self.lo, self.hi)
+        } else if self.integer {
+            let step = nice((self.hi - self.lo) / target.max(1) as f64).max(1.0).round();
+            let (a, b) = ((self.lo / step).ceil() as i64, (self.hi / step).floor() as i64);
+            (a..=b)
+                .map(|k| {
+                    let v = k as f64 * step;
+                    (v, label(v, 0))
+                })
+                .collect()
         } else {
             linear_ticks(self.lo, self.hi, target)
         }
@@ -589,7 +610,6 @@ enum Mark {
     Dot(Rgb),
     Line(Rgb, bool),
     Ellipse(Rgb),
-    Bar(Rgb),
 }
 
 /// A legend, one entry per line from `(x, y)` (the first line's baseline); returns the
@@ -625,12 +645,6 @@ fn legend(s: &mut Scene, x: f64, y: f64, entries: &[(Mark, String)]) -> f64 {
                 width: 1.0,
                 closed: true,
                 dashed: false,
-            }),
-            Mark::Bar(col) => s.items.push(Item::Rect {
-                a: (x + 3.0, c.1 - 5.0),
-                b: (x + 17.0, c.1 + 5.0),
-                fill: Some(col),
-                stroke: None,
             }),
         }
         s.text((x + 28.0, y), text.clone(), 12.0, Anchor::Start);
@@ -708,7 +722,7 @@ pub fn map_scene(truth: Option<&Grove>, map: &TreeMap, exaggeration: f64, title:
     let (pw, ph) = ((x1 - x0) * scale, (y1 - y0) * scale);
     let (left, top) = (80.0, 60.0);
     let width = (left + pw + 30.0).max(560.0);
-    let legend_rows = if truth.is_some() { 4.0 } else { 2.0 };
+    let legend_rows = 2.0 + if truth.is_some() { 2.0 } else { 0.0 };
     let height = top + ph + 60.0 + 18.0 * legend_rows + 20.0;
     let mut s = Scene::new(width, height);
     s.title((left, 28.0), title);
@@ -812,10 +826,12 @@ pub fn map_scene(truth: Option<&Grove>, map: &TreeMap, exaggeration: f64, title:
             ),
         ));
     }
-    entries.push((
-        Mark::Ellipse(BLUE),
-        format!("95 % error ellipse, drawn x{x_str}"),
-    ));
+    if map.trees.iter().any(|m| !m.fictitious && m.cov.is_some()) {
+        entries.push((
+            Mark::Ellipse(BLUE),
+            format!("95 % error ellipse, drawn x{x_str}"),
+        ));
+    }
     legend(&mut s, left, top + ph + 62.0, &entries);
     s
 }
@@ -887,13 +903,15 @@ pub fn histogram_scene(errors_m: &[f64], bin_cm: f64, title: &str) -> Scene {
     s
 }
 
-/// The w-test plot: each measurement's standardized residual `w` (in the order given), the
-/// critical value `+-critical` as dashed lines, the values beyond it in red. `critical_note`
-/// says what the critical value is (e.g. its level and how it is scaled).
-pub fn wtest_scene(w: &[f64], critical: f64, critical_note: &str, title: &str) -> Scene {
-    let (wd, h) = (900.0, 500.0);
+/// The w-test plot: each measurement's standardized residual `w` (in the order given), with
+/// Baarda's per-measurement critical value `+-per_test` (dashed orange) and, when given, the
+/// family-wise critical value `+-family` that trees are blamed on (dashed red); values beyond
+/// the per-measurement one are orange, beyond the family-wise one red.
+pub fn wtest_scene(w: &[f64], per_test: f64, family: Option<f64>, title: &str) -> Scene {
+    let family = family.filter(|f| f.is_finite() && *f > 0.0);
+    let (wd, h) = (900.0, 520.0);
     let (left, top) = (80.0, 70.0);
-    let (pw, ph) = (wd - left - 30.0, h - top - 60.0 - 3.0 * 18.0);
+    let (pw, ph) = (wd - left - 30.0, h - top - 60.0 - 4.0 * 18.0);
     let mut s = Scene::new(wd, h);
     s.title((left, 28.0), title);
     let finite: Vec<(usize, f64)> = w
@@ -902,59 +920,69 @@ pub fn wtest_scene(w: &[f64], critical: f64, critical_note: &str, title: &str) -
         .enumerate()
         .filter(|(_, v)| v.is_finite())
         .collect();
-    let beyond = finite.iter().filter(|(_, v)| v.abs() > critical).count();
-    s.text(
-        (left, 48.0),
-        format!(
-            "{} measurements tested, {beyond} beyond the critical value",
-            finite.len()
-        ),
-        12.0,
-        Anchor::Start,
+    let count = |c: f64| finite.iter().filter(|(_, v)| v.abs() > c).count();
+    let mut sub = format!(
+        "{} measurements tested; {} beyond the per-measurement value",
+        finite.len(),
+        count(per_test)
     );
+    if let Some(f) = family {
+        let _ = write!(sub, ", {} beyond the family-wise value", count(f));
+    }
+    s.text((left, 48.0), sub, 12.0, Anchor::Start);
     let wmax = finite
         .iter()
         .map(|(_, v)| v.abs())
-        .fold(critical.abs() * 1.25, f64::max)
+        .fold(per_test.max(family.unwrap_or(0.0)) * 1.2, f64::max)
         .max(1.0);
+    let n = w.len().max(1) as f64;
     let f = Frame::new(
         left,
         top,
         pw,
         ph,
-        &Axis::linear("measurement (in measurement-set order)", 0.0, w.len().max(1) as f64),
+        &Axis::linear("measurement (in measurement-set order)", 0.0, n),
         &Axis::linear("w (standardized residual)", -wmax, wmax),
     );
     f.draw(&mut s);
+    let beyond_family = |v: f64| family.is_some_and(|c| v.abs() > c);
     for &(i, v) in &finite {
-        let out = v.abs() > critical;
+        let color = if beyond_family(v) {
+            RED
+        } else if v.abs() > per_test {
+            ORANGE
+        } else {
+            BLUE
+        };
         s.items.push(Item::Circle {
             c: f.px(i as f64 + 0.5, v),
-            r: if out { 2.5 } else { 1.5 },
+            r: if color == BLUE { 1.5 } else { 2.5 },
             stroke: None,
-            fill: Some(if out { RED } else { BLUE }),
+            fill: Some(color),
         });
     }
-    if critical.is_finite() && critical > 0.0 {
-        for c in [critical, -critical] {
-            let (a, b) = (f.px(0.0, c), f.px(w.len().max(1) as f64, c));
-            s.line(a, b, RED, 1.5, true);
+    let mut entries = vec![(Mark::Dot(BLUE), "within the critical values".to_string())];
+    let mut hline = |c: f64, color: Rgb, text: String| {
+        if c.is_finite() && c > 0.0 {
+            for v in [c, -c] {
+                s.line(f.px(0.0, v), f.px(n, v), color, 1.5, true);
+            }
+            entries.push((Mark::Line(color, true), text));
         }
-    }
-    let c_str = format!("{critical:.2}");
-    legend(
-        &mut s,
-        left,
-        f.bottom() + 62.0,
-        &[
-            (Mark::Dot(BLUE), "within the critical value".to_string()),
-            (Mark::Dot(RED), "beyond it (flagged)".to_string()),
-            (
-                Mark::Line(RED, true),
-                format!("critical value +-{c_str}: {critical_note}"),
-            ),
-        ],
+    };
+    hline(
+        per_test,
+        ORANGE,
+        format!("per-measurement critical value +-{per_test:.2} (Baarda, alpha = 0.1 % per test)"),
     );
+    if let Some(c) = family {
+        hline(
+            c,
+            RED,
+            format!("family-wise critical value +-{c:.2}: trees are blamed beyond it"),
+        );
+    }
+    legend(&mut s, left, f.bottom() + 62.0, &entries);
     s
 }
 
@@ -1058,7 +1086,7 @@ pub fn seeds_scene(title: &str, methods: &[(String, Vec<(u64, f64, f64)>)]) -> S
     line_plot(
         title,
         &format!("{} runs", seeds.len() / methods.len().max(1)),
-        &Axis::linear("seed", smin - pad - 0.25, smax + pad + 0.25),
+        &Axis::integer("seed", smin - pad - 0.25, smax + pad + 0.25),
         &Axis::linear("tree position error (cm)", 0.0, (ymax * 1.1).max(0.1)),
         &series,
     )
@@ -1127,6 +1155,11 @@ mod tests {
         let t = log_ticks(3.0, 60.0);
         let labels: Vec<&str> = t.iter().map(|x| x.1.as_str()).collect();
         assert_eq!(labels, ["5", "10", "20", "50"]);
+        let seeds = Axis::integer("seed", 0.75, 3.25).ticks(8);
+        let labels: Vec<&str> = seeds.iter().map(|x| x.1.as_str()).collect();
+        assert_eq!(labels, ["1", "2", "3"]);
+        let seeds = Axis::integer("seed", 0.0, 100.0).ticks(8);
+        assert!(seeds.iter().all(|(v, _)| v.fract() == 0.0), "{seeds:?}");
         let t = log_ticks(1e5, 1e8);
         let labels: Vec<&str> = t.iter().map(|x| x.1.as_str()).collect();
         assert_eq!(labels, ["100000", "1e6", "1e7", "1e8"]);

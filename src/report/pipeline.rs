@@ -1161,7 +1161,7 @@ pub fn write_outputs(
         let h = super::histogram_scene(
             &errs,
             bin_cm,
-            &format!("{title}: {method} position errors ({bin_cm} cm bins)"),
+            &format!("{title}: {method} position errors"),
         );
         h.write_svg(&path("errors.svg"))?;
         h.write_png(&path("errors.png"))?;
@@ -1173,20 +1173,10 @@ pub fn write_outputs(
             .iter()
             .map(|r| r.w.unwrap_or(f64::NAN))
             .collect();
-        // As data snooping tests: against the a-posteriori variance when it exceeds 1.
-        let scale = best.variance_factor.max(1.0).sqrt();
-        let note = if scale > 1.0 {
-            format!(
-                "{} x sqrt(variance factor {:.2}), as data snooping tests",
-                o.w_critical, best.variance_factor
-            )
-        } else {
-            format!("{} (Baarda, alpha = 0.1 % per test)", o.w_critical)
-        };
         let s = picture::wtest_scene(
             &w,
-            o.w_critical * scale,
-            &note,
+            o.w_critical,
+            Some(best.blame_critical_w),
             &format!("{title}: {method} adjustment, w-tests of the data as given"),
         );
         s.write_svg(&path("wtest.svg"))?;

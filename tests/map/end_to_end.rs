@@ -72,7 +72,54 @@ fn missing_tree_is_removed_from_the_map_and_reported() {
     let csv = std::fs::read_to_string(dir.join("map.csv")).unwrap();
     assert_eq!(csv.lines().count(), 1 + 4 * 10 - 1);
     assert!(!csv.lines().any(|l| l.starts_with("2-5,")));
+    check_pictures(&dir, &files, "missing");
     std::fs::remove_dir_all(&dir).ok();
+}
+
+/// Every picture written is an SVG whose texts include the title and axis labels, and a PNG
+/// of the same size that shows text where the SVG has its title (dark pixels in that box,
+/// none in the blank margin above it).
+fn check_pictures(dir: &std::path::Path, files: &[String], title: &str) {
+    let expected: &[(&str, &[&str])] = &[
+        ("map", &["x (m)", "y (m)", "estimated trunk centre", "error vector, drawn x"]),
+        ("errors", &["position error (cm)", "trees"]),
+        ("wtest", &["w (standardized residual)", "per-measurement critical value"]),
+    ];
+    for (name, texts) in expected {
+        let svg_name = format!("{name}.svg");
+        if *name != "wtest" {
+            assert!(files.contains(&svg_name), "{svg_name} not written: {files:?}");
+        }
+        if !files.contains(&svg_name) {
+            continue;
+        }
+        assert!(files.contains(&format!("{name}.png")));
+        let svg = std::fs::read_to_string(dir.join(&svg_name)).unwrap();
+        assert!(svg.contains(&format!(">{title}:")), "{name}: no title");
+        for t in *texts {
+            assert!(svg.contains(t), "{name}.svg lacks {t:?}");
+        }
+        let png = std::fs::read(dir.join(format!("{name}.png"))).unwrap();
+        let pm = resvg::tiny_skia::Pixmap::decode_png(&png).unwrap();
+        let width: u32 = svg
+            .split("width=\"")
+            .nth(1)
+            .and_then(|s| s.split('"').next())
+            .and_then(|s| s.parse().ok())
+            .unwrap();
+        assert_eq!(pm.width(), width, "{name}: PNG and SVG sizes differ");
+        let dark = |y0: u32, y1: u32| {
+            (y0..y1)
+                .flat_map(|y| (80..240).map(move |x| (x, y)))
+                .filter(|&(x, y)| {
+                    let p = pm.pixel(x, y).unwrap();
+                    u32::from(p.red()) + u32::from(p.green()) + u32::from(p.blue()) < 300
+                })
+                .count()
+        };
+        assert_eq!(dark(0, 8), 0, "{name}.png: marks above the title");
+        assert!(dark(12, 32) > 100, "{name}.png: no title text");
+    }
 }
 
 /// The paper's Section 6.1 and 6.2 figures, over three seeds: the paper's thresholds for both
