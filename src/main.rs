@@ -21,6 +21,8 @@ enum Command {
     Simulate(cli::simulate::Args),
     /// Adjust a measurement set into a tree map.
     Adjust(cli::adjust::Args),
+    /// Inspect a ROS 2 bag (MCAP).
+    Bag(cli::bag::Args),
     /// Check a model file and print its diagnostics or a summary.
     Check(cli::check::Args),
     /// Solve a model file against a data file.
@@ -51,6 +53,7 @@ fn main() -> ExitCode {
         Some(Command::Map(a)) => cli::map::run(&a),
         Some(Command::Simulate(a)) => cli::simulate::run(&a),
         Some(Command::Adjust(a)) => cli::adjust::run(&a),
+        Some(Command::Bag(a)) => cli::bag::run(&a),
         Some(Command::Check(a)) => cli::check::run(&a),
         Some(Command::Solve(a)) => cli::solve::run(&a),
         Some(Command::Example(a)) => cli::example::run(&a),

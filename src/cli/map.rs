@@ -46,6 +46,20 @@ pub struct Args {
     /// Map a recorded scan log instead of simulating (needs --corners).
     #[arg(long)]
     pub log: Option<PathBuf>,
+    /// Map a ROS 2 bag (.mcap with sensor_msgs/LaserScan and nav_msgs/Odometry; needs
+    /// --corners; see docs/bags.md).
+    #[arg(long, conflicts_with = "log")]
+    pub bag: Option<PathBuf>,
+    /// The bag's LaserScan topic (default: the only one).
+    #[arg(long, requires = "bag")]
+    pub scan_topic: Option<String>,
+    /// The bag's Odometry topic (default: the only one not named *ground_truth, or /odom).
+    #[arg(long, requires = "bag")]
+    pub odom_topic: Option<String>,
+    /// Segment the run into corridor passes and turns from the data even when the bag
+    /// carries olivar's own phases (/olivar/phase).
+    #[arg(long, requires = "bag")]
+    pub segment: bool,
     /// Corner trees file (JSON, WGS84 or local; see the README).
     #[arg(long)]
     pub corners: Option<PathBuf>,
@@ -85,6 +99,10 @@ impl Default for Args {
             method: "both".into(),
             stage1_solver: None,
             log: None,
+            bag: None,
+            scan_topic: None,
+            odom_topic: None,
+            segment: false,
             corners: None,
             trunk_radius: 0.15,
             origin: None,
@@ -282,7 +300,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     if !args.no_files {
         settings.measurements_dir = Some(args.out_dir.clone());
     }
-    if let Some(log) = &args.log {
+    if let Some(log) = args.log.as_ref().or(args.bag.as_ref()) {
         let given: Vec<&str> = [
             ("--preset", args.preset.is_some()),
             ("--rows", args.rows.is_some()),
@@ -297,7 +315,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         .collect();
         if !given.is_empty() {
             bail!(
-                "{} only apply to a simulated grove, not to --log (the grove's shape comes from --corners)",
+                "{} only apply to a simulated grove, not to --log or --bag (the grove's shape comes from --corners)",
                 given.join(", ")
             );
         }
@@ -311,7 +329,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let preset_name = args.preset.as_deref().unwrap_or("paper-regular");
     let sensor_name = args.sensor.as_deref().unwrap_or("lms200");
     if args.corners.is_some() {
-        bail!("--corners needs --log (a simulated grove knows its corners)");
+        bail!("--corners needs --log or --bag (a simulated grove knows its corners)");
     }
     let preset = GrovePreset::from_name(preset_name).with_context(|| {
         let names: Vec<&str> = GrovePreset::ALL.iter().map(|p| p.name()).collect();
@@ -440,8 +458,9 @@ fn run_log(
     log: &std::path::Path,
     settings: &PipelineSettings,
 ) -> anyhow::Result<ExitCode> {
+    let flag = if args.bag.is_some() { "--bag" } else { "--log" };
     let Some(cpath) = &args.corners else {
-        bail!("--log needs --corners C.json (the four surveyed corner trees)");
+        bail!("{flag} needs --corners C.json (the four surveyed corner trees)");
     };
     let mut corners = read_corners(cpath)?;
     if let Some(origin) = &args.origin {
@@ -453,7 +472,6 @@ fn run_log(
         }
         corners.frame = Some(parse_origin(origin)?);
     }
-    let records = read_log(log)?;
     let perception = report::perception_for_corners(&corners, args.trunk_radius);
     let r = args.trunk_radius;
     let closest = perception.tree_spacing_m.min(perception.row_spacing_m);
@@ -467,15 +485,42 @@ fn run_log(
     perception
         .validate()
         .with_context(|| format!("perception settings from {}", cpath.display()))?;
-    let o = report::map_log(&records, &corners, &perception, settings)
-        .with_context(|| format!("mapping {}", log.display()))?;
-    println!(
-        "olivar map: {} ({} records), {} rows x {} trees",
-        log.display(),
-        records.len(),
-        corners.rows,
-        corners.trees_per_row
-    );
+    let o = if args.bag.is_some() {
+        let bag_settings = olivar::io::bag::BagSettings {
+            scan_topic: args.scan_topic.clone(),
+            odom_topic: args.odom_topic.clone(),
+            use_phase_topic: !args.segment,
+            ..Default::default()
+        };
+        let m = report::map_bag(log, &corners, &perception, settings, &bag_settings)
+            .with_context(|| format!("mapping {}", log.display()))?;
+        for w in &m.warnings {
+            eprintln!("warning: {w}");
+        }
+        println!(
+            "olivar map: {} ({} scans on {}, odometry {}, phases from the {}), {} rows x {} trees",
+            log.display(),
+            m.scans,
+            m.selection.scan,
+            m.selection.odom.as_deref().unwrap_or("none"),
+            m.phases,
+            corners.rows,
+            corners.trees_per_row
+        );
+        m.outcome
+    } else {
+        let records = read_log(log)?;
+        let o = report::map_log(&records, &corners, &perception, settings)
+            .with_context(|| format!("mapping {}", log.display()))?;
+        println!(
+            "olivar map: {} ({} records), {} rows x {} trees",
+            log.display(),
+            records.len(),
+            corners.rows,
+            corners.trees_per_row
+        );
+        o
+    };
     print_run(&o);
     let runs = vec![RunFigures::of(&o, None)];
     let summary = report::summarize(&runs);

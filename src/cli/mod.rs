@@ -1,6 +1,7 @@
 //! Subcommands of the `olivar` binary, one file each.
 
 pub mod adjust;
+pub mod bag;
 pub mod check;
 pub mod corridor;
 pub mod example;

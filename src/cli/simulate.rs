@@ -2,6 +2,7 @@
 
 use anyhow::Context;
 use olivar::grove::Grove;
+use olivar::io::bag::{BagWriter, BagWriterSettings, PlanarPose};
 use olivar::io::scan_log::ScanLogWriter;
 use olivar::perception::LogRecord;
 use olivar::sim::{
@@ -35,6 +36,19 @@ pub struct Args {
     /// Output directory (created).
     #[arg(long, default_value = "sim-out")]
     pub out_dir: PathBuf,
+    /// Output format: jsonl (scans.jsonl, truth_poses.jsonl, odometry.jsonl) or mcap (a ROS 2
+    /// bag run.mcap: /scan, /odom, /ground_truth and /olivar/phase; see docs/bags.md).
+    #[arg(long, value_enum, default_value_t = Format::Jsonl)]
+    pub format: Format,
+}
+
+/// Output format of `olivar simulate`.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Format {
+    /// olivar's scan log and pose files (JSON lines).
+    Jsonl,
+    /// A ROS 2 bag (MCAP, CDR messages).
+    Mcap,
 }
 
 impl Default for Args {
@@ -46,23 +60,49 @@ impl Default for Args {
             seed: 1,
             clutter: 0.0,
             out_dir: PathBuf::from("sim-out"),
+            format: Format::Jsonl,
         }
     }
 }
 
+enum Output {
+    Jsonl {
+        scans: ScanLogWriter<BufWriter<File>>,
+        truth: BufWriter<File>,
+        odometry: BufWriter<File>,
+    },
+    Mcap(BagWriter<BufWriter<File>>),
+}
+
 struct FileSink {
-    scans: ScanLogWriter<BufWriter<File>>,
-    truth: BufWriter<File>,
-    odometry: BufWriter<File>,
+    out: Output,
     error: Option<anyhow::Error>,
+}
+
+fn planar(p: Pose) -> PlanarPose {
+    PlanarPose {
+        stamp_s: p.stamp_s,
+        x_m: p.x_m,
+        y_m: p.y_m,
+        heading_rad: p.heading_rad,
+    }
 }
 
 impl RunSink for FileSink {
     fn record(&mut self, record: LogRecord, truth: Pose, odometry: Pose) -> bool {
         let result = (|| -> anyhow::Result<()> {
-            self.scans.write(&record)?;
-            writeln!(self.truth, "{}", serde_json::to_string(&truth)?)?;
-            writeln!(self.odometry, "{}", serde_json::to_string(&odometry)?)?;
+            match &mut self.out {
+                Output::Jsonl {
+                    scans,
+                    truth: t,
+                    odometry: o,
+                } => {
+                    scans.write(&record)?;
+                    writeln!(t, "{}", serde_json::to_string(&truth)?)?;
+                    writeln!(o, "{}", serde_json::to_string(&odometry)?)?;
+                }
+                Output::Mcap(bag) => bag.write(&record, planar(truth), planar(odometry))?,
+            }
             Ok(())
         })();
         match result {
@@ -123,16 +163,22 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let mut grove_out = create(dir, "grove.json")?;
     serde_json::to_writer_pretty(&mut grove_out, &grove)?;
     grove_out.flush()?;
-    let mut sink = FileSink {
-        scans: ScanLogWriter::new(
-            create(dir, "scans.jsonl")?,
-            settings.lidar.beams,
-            "olivar simulate",
-        )?,
-        truth: create(dir, "truth_poses.jsonl")?,
-        odometry: create(dir, "odometry.jsonl")?,
-        error: None,
+    let out = match args.format {
+        Format::Jsonl => Output::Jsonl {
+            scans: ScanLogWriter::new(
+                create(dir, "scans.jsonl")?,
+                settings.lidar.beams,
+                "olivar simulate",
+            )?,
+            truth: create(dir, "truth_poses.jsonl")?,
+            odometry: create(dir, "odometry.jsonl")?,
+        },
+        Format::Mcap => Output::Mcap(BagWriter::new(
+            create(dir, "run.mcap")?,
+            BagWriterSettings::default(),
+        )?),
     };
+    let mut sink = FileSink { out, error: None };
     let bar = indicatif::ProgressBar::new((grove.rows - 1) as u64);
     bar.set_style(
         indicatif::ProgressStyle::with_template(
@@ -149,9 +195,22 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     if let Some(e) = sink.error {
         return Err(e.context("writing the simulation output failed"));
     }
-    sink.scans.finish()?;
-    sink.truth.flush()?;
-    sink.odometry.flush()?;
+    let written = match sink.out {
+        Output::Jsonl {
+            scans,
+            mut truth,
+            mut odometry,
+        } => {
+            scans.finish()?;
+            truth.flush()?;
+            odometry.flush()?;
+            "scans.jsonl, truth_poses.jsonl, odometry.jsonl"
+        }
+        Output::Mcap(bag) => {
+            bag.finish()?.flush()?;
+            "run.mcap"
+        }
+    };
     let mut out = create(dir, "clutter.json")?;
     serde_json::to_writer(&mut out, &clutter)?;
     out.flush()?;
@@ -172,7 +231,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         report.rms_lateral_error_m
     );
     println!(
-        "wrote grove.json, scans.jsonl, truth_poses.jsonl, odometry.jsonl, clutter.json, report.json to {}",
+        "wrote grove.json, {written}, clutter.json, report.json to {}",
         dir.display()
     );
     Ok(if report.status == RunStatus::Completed {

@@ -1,5 +1,6 @@
-//! File formats: scan logs, GeoJSON, CSV.
+//! File formats: scan logs, ROS 2 bags, GeoJSON, CSV.
 
+pub mod bag;
 mod corners;
 mod geodesy;
 mod gis;

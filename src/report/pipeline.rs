@@ -59,6 +59,9 @@ pub enum PipelineError {
     /// Accuracy or pictures.
     #[error(transparent)]
     Report(#[from] super::Error),
+    /// A ROS 2 bag could not be read.
+    #[error(transparent)]
+    Bag(#[from] crate::io::bag::Error),
     /// An output file could not be written.
     #[error("{path}: {message}")]
     Write {
@@ -693,17 +696,42 @@ pub fn map_log(
     perception: &PerceptionSettings,
     settings: &PipelineSettings,
 ) -> Result<MapOutcome, PipelineError> {
-    if records.is_empty() {
-        return Err(MeasureError::NoCorridorScans.into());
-    }
-    let (ms, summary, tp, tm) = measure_records_skewed(
-        records,
+    map_log_stream(
+        records.iter().map(Ok::<_, PipelineError>),
+        corners,
+        perception,
+        settings,
+    )
+}
+
+/// Map a log streamed record by record (a bag of hours is never held in memory); the first
+/// `Err` of the stream stops the job and is returned.
+pub fn map_log_stream<R, E>(
+    records: impl IntoIterator<Item = Result<R, E>>,
+    corners: &Corners,
+    perception: &PerceptionSettings,
+    settings: &PipelineSettings,
+) -> Result<MapOutcome, PipelineError>
+where
+    R: std::borrow::Borrow<LogRecord>,
+    PipelineError: From<E>,
+{
+    let mut stream = MeasureStream::new(
         corners.rows,
         corners.trees_per_row,
         perception,
         &settings.measure,
         rung_offset(corners),
     )?;
+    let mut any = false;
+    for r in records {
+        stream.push(r?.borrow())?;
+        any = true;
+    }
+    if !any {
+        return Err(MeasureError::NoCorridorScans.into());
+    }
+    let (ms, summary, tp, tm) = stream.finish()?;
     let timings = Timings {
         perception_s: tp,
         measure_s: tm,

@@ -5,6 +5,7 @@
 #![allow(missing_docs)]
 
 mod bad_input;
+mod bags;
 mod cli;
 mod end_to_end;
 mod io_geojson;
