@@ -4,7 +4,7 @@
 use super::pipeline::{MapOutcome, PipelineError, PipelineSettings, map_log_stream};
 use crate::io::Corners;
 use crate::io::bag::{self, BagInfo, BagSettings, ScanStream, Selection};
-use crate::perception::{LogRecord, PerceptionSettings};
+use crate::perception::{LogRecord, PerceptionSettings, PlanarPose2, SegmentSettings, segment};
 use std::path::Path;
 
 /// A bag's map with what was read.
@@ -18,7 +18,7 @@ pub struct BagMap {
     pub selection: Selection,
     /// Scans mapped.
     pub scans: usize,
-    /// How the phases were obtained: `phase topic` or `segmented`.
+    /// How the phases were obtained: `phase topic` or `segmentation`.
     pub phases: &'static str,
     /// Warnings (where the file stopped, odometry out of step with the scans).
     pub warnings: Vec<String>,
@@ -34,7 +34,7 @@ pub fn map_bag(
     bag_settings: &BagSettings,
 ) -> Result<BagMap, PipelineError> {
     let info = bag::read_info(path, bag_settings)?;
-    let selection = info.select(bag_settings)?;
+    let mut selection = info.select(bag_settings)?;
     let mut warnings = Vec::new();
     if let Some(s) = &info.stopped {
         warnings.push(format!(
@@ -42,21 +42,51 @@ pub fn map_bag(
             path.display()
         ));
     }
-    let Some(_) = &selection.phase else {
-        return Err(PipelineError::Corners(format!(
-            "{}: the bag carries no navigation phases ({} topic) and segmentation is not available",
-            path.display(),
-            bag::PHASE_TOPIC
-        )));
+    let segmented = match &selection.phase {
+        Some(_) => None,
+        None => {
+            let no_odom = || {
+                PipelineError::Segment(format!(
+                    "{}: the bag carries no navigation phases and no odometry to segment the run \
+                     from (name the odometry topic with --odom-topic)",
+                    path.display()
+                ))
+            };
+            let odom = selection
+                .odom
+                .as_deref()
+                .and_then(|t| info.topic(t))
+                .ok_or_else(no_odom)?;
+            if let Some(e) = selection.odometry_gap.take() {
+                return Err(e.into());
+            }
+            let scan = info.topic(&selection.scan).ok_or_else(no_odom)?;
+            let poses: Vec<PlanarPose2> = scan
+                .scan_stamps_s
+                .iter()
+                .filter_map(|&t| odom.odometry_at(t))
+                .map(|o| PlanarPose2 {
+                    x_m: o.x_m,
+                    y_m: o.y_m,
+                    heading_rad: o.heading_rad,
+                })
+                .collect();
+            let s = SegmentSettings::new(corners.rows.saturating_sub(1), perception.row_spacing_m);
+            Some(segment(&poses, &s).map_err(|e| PipelineError::Segment(e.to_string()))?)
+        }
     };
     if let Some(e) = &selection.odometry_gap {
-        warnings.push(format!("warning: {e}"));
+        warnings.push(e.to_string());
     }
     let mut scans = 0usize;
     let stream = ScanStream::open(path, &selection, bag_settings)?.map(|r| {
         let s = r?;
         scans += 1;
-        let phase = s.phase.ok_or_else(|| bag::Error::Message {
+        let phase = match &segmented {
+            Some(p) => p.get(s.index).copied(),
+            None => s.phase,
+        };
+        let phase = phase.ok_or_else(|| bag::Error::Message {
             topic: selection.scan.clone(),
             index: s.index,
             time_s: s.scan.stamp_s,
@@ -73,7 +103,11 @@ pub fn map_bag(
         info,
         selection,
         scans,
-        phases: "phase topic",
+        phases: if segmented.is_some() {
+            "segmentation"
+        } else {
+            "phase topic"
+        },
         warnings,
     })
 }

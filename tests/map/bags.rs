@@ -588,3 +588,188 @@ fn odometry_out_of_time_with_the_scans_is_reported() {
     );
     std::fs::remove_file(&path).ok();
 }
+
+mod segmentation {
+    use super::*;
+    use olivar::perception::{NavPhase, PlanarPose2, SegmentSettings, segment};
+
+    fn pose(p: &Pose) -> PlanarPose2 {
+        PlanarPose2 {
+            x_m: p.x_m,
+            y_m: p.y_m,
+            heading_rad: p.heading_rad,
+        }
+    }
+
+    /// (first scan, phase) of every run of equal phases.
+    fn runs(phases: &[NavPhase]) -> Vec<(usize, NavPhase)> {
+        let mut out: Vec<(usize, NavPhase)> = Vec::new();
+        for (k, p) in phases.iter().enumerate() {
+            if out.last().is_none_or(|l| l.1 != *p) {
+                out.push((k, *p));
+            }
+        }
+        out
+    }
+
+    fn assert_matches(found: &[NavPhase], truth: &[NavPhase], what: &str) {
+        let (f, t) = (runs(found), runs(truth));
+        let fp: Vec<NavPhase> = f.iter().map(|x| x.1).collect();
+        let tp: Vec<NavPhase> = t.iter().map(|x| x.1).collect();
+        assert_eq!(fp, tp, "{what}: phase sequence");
+        for (a, b) in f.iter().zip(&t) {
+            assert!(
+                a.0.abs_diff(b.0) <= 1,
+                "{what}: boundary {} vs {} ({:?})",
+                a.0,
+                b.0,
+                b.1
+            );
+        }
+    }
+
+    #[test]
+    fn segmentation_finds_the_simulators_passes_on_every_preset() {
+        for preset in GrovePreset::ALL {
+            for seed in [1, 2] {
+                let mut spec = preset.spec();
+                spec.rows = 4;
+                spec.trees_per_row = 8;
+                let grove = generate_grove(&spec, seed).unwrap();
+                let run = sim::simulate(&grove, &SimSettings::default(), seed).unwrap();
+                let poses: Vec<PlanarPose2> = run.odometry.iter().map(pose).collect();
+                let spacing = perception_of(&grove).row_spacing_m;
+                let found = segment(&poses, &SegmentSettings::new(3, spacing)).unwrap();
+                let truth: Vec<NavPhase> = run.records.iter().map(|r| r.phase).collect();
+                assert_matches(&found, &truth, &format!("{} seed {seed}", preset.name()));
+            }
+        }
+    }
+
+    #[test]
+    fn pauses_and_brief_reversals_stay_in_their_pass() {
+        let (grove, run) = small_run(4, 10, 3);
+        let mut poses: Vec<PlanarPose2> = run.odometry.iter().map(pose).collect();
+        let mut truth: Vec<NavPhase> = run.records.iter().map(|r| r.phase).collect();
+        // Find the middle of pass 1.
+        let first = truth
+            .iter()
+            .position(|p| matches!(p, NavPhase::Corridor { index: 1, .. }))
+            .unwrap();
+        let k = first + 60;
+        // A 3 s pause, then 1 m back and forward again along the same line.
+        let mut extra: Vec<PlanarPose2> = vec![poses[k]; 30];
+        extra.extend((0..10).rev().map(|j| poses[k - j]));
+        extra.extend((0..10).map(|j| poses[k - 9 + j]));
+        let n = extra.len();
+        poses.splice(k..k, extra);
+        truth.splice(k..k, std::iter::repeat_n(truth[k], n));
+        let spacing = perception_of(&grove).row_spacing_m;
+        let found = segment(&poses, &SegmentSettings::new(3, spacing)).unwrap();
+        assert_matches(&found, &truth, "pause and reversal");
+    }
+
+    /// Corridors 0, 2, 1, 3 of a 5-row grove 6 m apart: a skipped corridor driven later.
+    #[test]
+    fn a_skipped_corridor_driven_later_gets_its_index() {
+        let mut poses = Vec::new();
+        let mut truth = Vec::new();
+        use std::f64::consts::PI;
+        let straight = |poses: &mut Vec<PlanarPose2>, y: f64, fwd: bool| {
+            for k in 0..300 {
+                let s = 0.1 * k as f64;
+                let x = if fwd { s } else { 30.0 - s };
+                poses.push(PlanarPose2 {
+                    x_m: x,
+                    y_m: y,
+                    heading_rad: if fwd { 0.0 } else { PI },
+                });
+            }
+        };
+        let corridor = |index, reversed| NavPhase::Corridor { index, reversed };
+        // Turns: right-hand semicircles (clockwise) between passes.
+        let turn = |poses: &mut Vec<PlanarPose2>,
+                    truth: &mut Vec<NavPhase>,
+                    centre: [f64; 2],
+                    r: f64,
+                    h0: f64,
+                    ph: NavPhase| {
+            let steps = (PI * r / 0.1).round() as usize;
+            for k in 0..steps {
+                let h = h0 - PI * k as f64 / steps as f64;
+                // On a clockwise circle the centre is to the right of the heading.
+                poses.push(PlanarPose2 {
+                    x_m: centre[0] - r * h.sin(),
+                    y_m: centre[1] + r * h.cos(),
+                    heading_rad: h,
+                });
+                truth.push(ph);
+            }
+        };
+        straight(&mut poses, 0.0, true);
+        truth.extend(std::iter::repeat_n(corridor(0, false), 300));
+        turn(
+            &mut poses,
+            &mut truth,
+            [30.0, -6.0],
+            6.0,
+            0.0,
+            NavPhase::Turn { from: 0, to: 2 },
+        );
+        straight(&mut poses, -12.0, false);
+        truth.extend(std::iter::repeat_n(corridor(2, true), 300));
+        turn(
+            &mut poses,
+            &mut truth,
+            [0.0, -9.0],
+            3.0,
+            PI,
+            NavPhase::Turn { from: 2, to: 1 },
+        );
+        straight(&mut poses, -6.0, true);
+        truth.extend(std::iter::repeat_n(corridor(1, false), 300));
+        turn(
+            &mut poses,
+            &mut truth,
+            [30.0, -12.0],
+            6.0,
+            0.0,
+            NavPhase::Turn { from: 1, to: 3 },
+        );
+        straight(&mut poses, -18.0, false);
+        truth.extend(std::iter::repeat_n(corridor(3, true), 300));
+        assert_eq!(poses.len(), truth.len());
+        let found = segment(&poses, &SegmentSettings::new(4, 6.0)).unwrap();
+        assert_matches(&found, &truth, "skipped corridor");
+        // With only 3 corridors, the last pass is outside the grove.
+        let e = segment(&poses, &SegmentSettings::new(3, 6.0))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("corridor +3") && e.contains("pass 3"), "{e}");
+    }
+
+    #[test]
+    fn a_bag_without_phases_maps_like_the_simulators_phases() {
+        let (grove, run) = small_run(4, 10, 5);
+        let path = temp("nophase.mcap");
+        let settings = BagWriterSettings {
+            phases: false,
+            ..BagWriterSettings::default()
+        };
+        write_bag(&run, &path, settings);
+        let (corners, perception, pipeline) = (corners_of(&grove), perception_of(&grove), fast());
+        let m = map_bag(
+            &path,
+            &corners,
+            &perception,
+            &pipeline,
+            &BagSettings::default(),
+        )
+        .unwrap();
+        assert_eq!(m.phases, "segmentation");
+        let from_log = map_log(&run.records, &corners, &perception, &pipeline).unwrap();
+        let d = max_diff(&m.outcome, &from_log);
+        assert!(d < 1e-3, "{d}");
+        std::fs::remove_file(&path).ok();
+    }
+}

@@ -8,4 +8,5 @@ mod bad_input;
 mod bags;
 mod cli;
 mod end_to_end;
+mod hostile;
 mod io_geojson;

@@ -82,6 +82,8 @@ pub struct TopicInfo {
     pub beams: Option<(usize, usize)>,
     /// The planar odometry (Odometry topics), in file order.
     pub odometry: Vec<OdomSample>,
+    /// The header stamps of the scans (LaserScan topics), seconds, in file order.
+    pub scan_stamps_s: Vec<f64>,
     problem: Option<Problem>,
 }
 
@@ -460,6 +462,7 @@ pub fn read_info(path: &Path, settings: &BagSettings) -> Result<BagInfo, Error> 
                 stamps_s: None,
                 beams: None,
                 odometry: Vec::new(),
+                scan_stamps_s: Vec::new(),
                 problem: None,
             });
             topics.len() - 1
@@ -504,6 +507,7 @@ pub fn read_info(path: &Path, settings: &BagSettings) -> Result<BagInfo, Error> 
                             )),
                             _ => {
                                 t.beams = Some((n, n));
+                                t.scan_stamps_s.push(scan.stamp_s);
                                 Ok(Some(scan.stamp_s))
                             }
                         }
@@ -543,9 +547,6 @@ pub fn read_info(path: &Path, settings: &BagSettings) -> Result<BagInfo, Error> 
                 None => t.stamps_s = Some((s, s)),
             },
         }
-    }
-    if messages == 0 && stopped.is_none() {
-        // An MCAP file with no message at all: treat as readable but empty.
     }
     Ok(BagInfo {
         path: path.to_path_buf(),
@@ -644,5 +645,30 @@ impl Iterator for ScanStream {
             return Some(out);
         }
         None
+    }
+}
+
+impl TopicInfo {
+    /// The odometry interpolated at time `t` (clamped to the first and last pose); the
+    /// samples must be in time order (as [`read_info`] checks).
+    pub fn odometry_at(&self, t: f64) -> Option<OdomSample> {
+        let o = &self.odometry;
+        let k = o.partition_point(|s| s.stamp_s <= t);
+        match (k.checked_sub(1).and_then(|i| o.get(i)), o.get(k)) {
+            (Some(a), Some(b)) if b.stamp_s > a.stamp_s => {
+                let w = (t - a.stamp_s) / (b.stamp_s - a.stamp_s);
+                let dh = (b.heading_rad - a.heading_rad)
+                    .sin()
+                    .atan2((b.heading_rad - a.heading_rad).cos());
+                Some(OdomSample {
+                    stamp_s: t,
+                    x_m: a.x_m + w * (b.x_m - a.x_m),
+                    y_m: a.y_m + w * (b.y_m - a.y_m),
+                    heading_rad: a.heading_rad + w * dh,
+                })
+            }
+            (Some(a), _) => Some(*a),
+            (None, b) => b.copied(),
+        }
     }
 }
