@@ -71,7 +71,7 @@ enum Output {
         truth: BufWriter<File>,
         odometry: BufWriter<File>,
     },
-    Mcap(BagWriter<BufWriter<File>>),
+    Mcap(Box<BagWriter<BufWriter<File>>>),
 }
 
 struct FileSink {
@@ -173,10 +173,10 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             truth: create(dir, "truth_poses.jsonl")?,
             odometry: create(dir, "odometry.jsonl")?,
         },
-        Format::Mcap => Output::Mcap(BagWriter::new(
+        Format::Mcap => Output::Mcap(Box::new(BagWriter::new(
             create(dir, "run.mcap")?,
             BagWriterSettings::default(),
-        )?),
+        )?)),
     };
     let mut sink = FileSink { out, error: None };
     let bar = indicatif::ProgressBar::new((grove.rows - 1) as u64);

@@ -1,3 +1,4 @@
+#![allow(clippy::unwrap_used, missing_docs)]
 //! ROS 2 bags: olivar's writer and reader, a bag laid out by hand (an independent MCAP writer
 //! with CDR bytes written from the message definitions), and bad bags.
 
@@ -232,7 +233,7 @@ pub mod hand {
             Cdr(Vec::new())
         }
         fn align(&mut self, n: usize) {
-            while self.0.len() % n != 0 {
+            while !self.0.len().is_multiple_of(n) {
                 self.0.push(0);
             }
         }
@@ -420,8 +421,9 @@ fn a_truncated_bag_keeps_the_complete_messages_and_says_where_it_stopped() {
     let sel = info.select(&BagSettings::default()).unwrap();
     let n = ScanStream::open(&path, &sel, &BagSettings::default())
         .unwrap()
-        .map(|s| s.unwrap())
-        .count();
+        .collect::<Result<Vec<_>, _>>()
+        .unwrap()
+        .len();
     assert_eq!(n, 7);
     std::fs::remove_file(&path).ok();
 }
