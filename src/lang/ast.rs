@@ -181,7 +181,31 @@ pub struct FamilyDecl {
     pub span: Span,
 }
 
-/// One case of a `let` (no `lhs`) or of a `constraint` (`lhs = rhs`).
+/// How a constraint's two sides relate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Relation {
+    /// `lhs = rhs`.
+    #[default]
+    Eq,
+    /// `lhs <= rhs`.
+    Le,
+    /// `lhs >= rhs`.
+    Ge,
+}
+
+impl Relation {
+    /// The operator as written.
+    pub fn symbol(self) -> &'static str {
+        match self {
+            Relation::Eq => "=",
+            Relation::Le => "<=",
+            Relation::Ge => ">=",
+        }
+    }
+}
+
+/// One case of a `let` (no `lhs`) or of a `constraint` (`lhs = rhs`, `lhs <= rhs`,
+/// `lhs >= rhs`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Case {
     /// Family name.
@@ -192,6 +216,8 @@ pub struct Case {
     pub lhs: Option<Expr>,
     /// Definition of a let, right side of a constraint.
     pub rhs: Expr,
+    /// A constraint's relation (`Eq` for lets).
+    pub rel: Relation,
     /// The whole statement.
     pub span: Span,
 }

@@ -6,7 +6,7 @@ use std::collections::HashMap;
 
 use super::ast::{
     BinOp, Case, Expr, ExprKind, FamilyDecl, Ident, IndexPat, Item, Kind, Model, ParamDecl, Range,
-    Role, Unit,
+    Relation, Role, Unit,
 };
 use super::diag::{Diagnostic, Source, Span};
 
@@ -90,6 +90,8 @@ pub struct ConstraintFamily {
     pub indexed: bool,
     /// Rows per instance (1 scalar, 2 for a point equation).
     pub rows: usize,
+    /// `=`, `<=` or `>=` (every case of a family has the same).
+    pub rel: Relation,
     /// Cases in file order.
     pub cases: Vec<Case>,
 }
@@ -754,7 +756,26 @@ pub fn check(model: &Model, source: &Source) -> (CheckedModel, Vec<Diagnostic>) 
             Item::Constraint(c) => {
                 let existing = out.constraints.iter().position(|l| l.name == c.name.name);
                 match existing {
-                    Some(i) => out.constraints[i].cases.push(c.clone()),
+                    Some(i) => {
+                        let first = &out.constraints[i];
+                        if first.rel != c.rel {
+                            diags.push(
+                                kind_error(
+                                    format!(
+                                        "constraint `{}` mixes `{}` and `{}` between its cases",
+                                        c.name.name,
+                                        first.rel.symbol(),
+                                        c.rel.symbol()
+                                    ),
+                                    c.span,
+                                    format!("`{}` here", c.rel.symbol()),
+                                )
+                                .with_label(first.cases[0].span, format!("`{}` here", first.rel.symbol()))
+                                .with_help("every case of a constraint family is an equation, or every case the same inequality; give the other a name of its own"),
+                            );
+                        }
+                        out.constraints[i].cases.push(c.clone())
+                    }
                     None => {
                         if declare(&c.name, Sym::Constraint(out.constraints.len()), &mut diags) {
                             out.constraints.push(ConstraintFamily {
@@ -762,6 +783,7 @@ pub fn check(model: &Model, source: &Source) -> (CheckedModel, Vec<Diagnostic>) 
                                 span: c.name.span,
                                 indexed: c.pat.is_some(),
                                 rows: 1,
+                                rel: c.rel,
                                 cases: vec![c.clone()],
                             });
                         }
@@ -867,14 +889,24 @@ pub fn check(model: &Model, source: &Source) -> (CheckedModel, Vec<Diagnostic>) 
             } else {
                 tr
             };
-            let t = ck.unify_add(
-                tl,
-                tr,
-                case.lhs
-                    .as_ref()
-                    .map_or(case.rhs.span, |l| l.span.join(case.rhs.span)),
-                "=",
-            );
+            let span = case
+                .lhs
+                .as_ref()
+                .map_or(case.rhs.span, |l| l.span.join(case.rhs.span));
+            let t = ck.unify_add(tl, tr, span, case.rel.symbol());
+            if case.rel != Relation::Eq && t == Ty::Point {
+                ck.err(
+                    kind_error(
+                        format!(
+                            "inequality `{}` compares points: only scalars are ordered",
+                            c.name
+                        ),
+                        span,
+                        "point sides".into(),
+                    )
+                    .with_help("compare a scalar of the points instead, e.g. `norm(p - q) <= 1 m` or `p.x >= q.x`"),
+                );
+            }
             r = r.max(t.rows());
         }
         rows.push(r);

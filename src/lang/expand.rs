@@ -5,7 +5,7 @@
 
 use std::collections::HashMap;
 
-use super::ast::{BinOp, Case, Expr, ExprKind, IndexPat, Range, Role};
+use super::ast::{BinOp, Case, Expr, ExprKind, IndexPat, Range, Relation, Role};
 use super::check::{CheckedModel, FUNCTIONS, Ty, unit_factor};
 use super::diag::{Diagnostic, Span};
 use super::graph::{Graph, Op};
@@ -83,6 +83,9 @@ pub struct ProgConstraintFamily {
     pub name: String,
     /// Whether it is the defining constraint of a lifted let.
     pub definition: bool,
+    /// Whether its instances are inequalities `row <= 0` (declared `<=` or `>=`; the rows
+    /// are `lhs - rhs`, respectively `rhs - lhs`).
+    pub inequality: bool,
 }
 
 /// What kind of quantity a reported family holds.
@@ -294,6 +297,7 @@ impl<'a> Ex<'a> {
             self.families.push(ProgConstraintFamily {
                 name: c.name.clone(),
                 definition: false,
+                inequality: c.rel != Relation::Eq,
             });
         }
         // Let domains.
@@ -416,6 +420,12 @@ impl<'a> Ex<'a> {
                     let (Some(l), Some(r)) = (self.eval(lhs, env), self.eval(&case.rhs, env))
                     else {
                         continue;
+                    };
+                    // An inequality's row is `lhs - rhs <= 0`; `>=` swaps the sides.
+                    let (l, r) = if case.rel == Relation::Ge {
+                        (r, l)
+                    } else {
+                        (l, r)
                     };
                     let rows = match (l, r) {
                         (Val::P(a, b), Val::P(c2, d)) => {
@@ -923,6 +933,7 @@ impl<'a> Ex<'a> {
                 self.families.push(ProgConstraintFamily {
                     name: name.clone(),
                     definition: true,
+                    inequality: false,
                 });
                 self.def_family.insert(li, f);
                 f

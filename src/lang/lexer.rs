@@ -46,6 +46,8 @@ pub enum Tok {
     DotDotEq,
     /// `>=`
     Ge,
+    /// `<=`
+    Le,
     /// End of input.
     Eof,
 }
@@ -72,6 +74,7 @@ impl Tok {
             Tok::DotDot => "`..`".into(),
             Tok::DotDotEq => "`..=`".into(),
             Tok::Ge => "`>=`".into(),
+            Tok::Le => "`<=`".into(),
             Tok::Eof => "end of file".into(),
         }
     }
@@ -120,6 +123,7 @@ pub fn lex(src: &str, diags: &mut Vec<Diagnostic>) -> Vec<Token> {
             b'*' => single(Tok::Star),
             b'/' => single(Tok::Slash),
             b'>' if bytes.get(i + 1) == Some(&b'=') => (Tok::Ge, 2),
+            b'<' if bytes.get(i + 1) == Some(&b'=') => (Tok::Le, 2),
             b'.' if bytes.get(i + 1) == Some(&b'.') => {
                 if bytes.get(i + 2) == Some(&b'=') {
                     (Tok::DotDotEq, 3)

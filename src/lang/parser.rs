@@ -3,7 +3,7 @@
 
 use super::ast::{
     BinOp, Case, Expr, ExprKind, FamilyDecl, Ident, IndexPat, Item, Kind, Model, ParamDecl, Range,
-    Role, Unit,
+    Relation, Role, Unit,
 };
 use super::diag::{Diagnostic, Span};
 use super::lexer::{Tok, Token, lex};
@@ -365,7 +365,22 @@ impl Parser {
         })
     }
 
+    /// A diagnostic when the next token is a comparison (`<=`, `>=`, `=`) that does not belong.
+    fn no_comparison(&mut self, message: &str, help: &str) -> PResult<()> {
+        let t = self.peek().clone();
+        if matches!(t.tok, Tok::Le | Tok::Ge | Tok::Eq) {
+            return Err(syntax(
+                format!("{message}: unexpected {}", t.tok.describe()),
+                t.span,
+                "comparison here",
+                help,
+            ));
+        }
+        Ok(())
+    }
+
     fn case(&mut self, kw: Span, constraint: bool) -> PResult<Case> {
+        let mut rel = Relation::Eq;
         let name = self.ident(if constraint {
             "a constraint name"
         } else {
@@ -400,19 +415,36 @@ impl Parser {
                 "write a constraint as `constraint name[n in 1..=N]: lhs = rhs`",
             )?;
             let lhs = self.expr()?;
-            self.expect(
-                Tok::Eq,
-                "between the two sides of the constraint",
-                "a constraint is an equation `lhs = rhs`",
+            rel = if self.eat(&Tok::Le) {
+                Relation::Le
+            } else if self.eat(&Tok::Ge) {
+                Relation::Ge
+            } else {
+                self.expect(
+                    Tok::Eq,
+                    "between the two sides of the constraint",
+                    "a constraint is an equation `lhs = rhs` or an inequality `lhs <= rhs`, `lhs >= rhs`",
+                )?;
+                Relation::Eq
+            };
+            let rhs = self.expr()?;
+            self.no_comparison(
+                "a constraint compares two sides once",
+                "write `a <= b` and `b <= c` as two constraints (or bounds on the family: `in [lo, hi]`)",
             )?;
-            (Some(lhs), self.expr()?)
+            (Some(lhs), rhs)
         } else {
             self.expect(
                 Tok::Eq,
                 "after the let's name",
                 "write a let as `let name = expr` or `let name[n in 1..=N] = expr`",
             )?;
-            (None, self.expr()?)
+            let rhs = self.expr()?;
+            self.no_comparison(
+                "an inequality cannot stand inside a let",
+                "a let defines a value; state the inequality as `constraint name: lhs <= rhs`",
+            )?;
+            (None, rhs)
         };
         let span = kw.join(self.prev_end());
         Ok(Case {
@@ -420,6 +452,7 @@ impl Parser {
             pat,
             lhs,
             rhs,
+            rel,
             span,
         })
     }

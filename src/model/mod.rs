@@ -18,7 +18,7 @@ pub use tape::TapeBlock;
 
 use std::collections::HashMap;
 
-use crate::engine::{self, BlockId, Problem, Settings, VarId};
+use crate::engine::{self, BlockId, InequalityId, Problem, Settings, VarId};
 use crate::lang::{self, CheckedModel, Formulation, Inputs, Program, Source, VarRole};
 
 /// Errors of instantiation and of data files.
@@ -220,8 +220,12 @@ pub struct Instance {
     pub var_ids: Vec<VarId>,
     /// For each engine block: the program instance it came from.
     pub block_instance: Vec<usize>,
-    /// Engine blocks of each program constraint family.
+    /// Engine blocks of each program constraint family (empty for inequality families).
     pub family_blocks: Vec<Vec<BlockId>>,
+    /// For each engine inequality block: the program instance it came from.
+    pub inequality_instance: Vec<usize>,
+    /// Engine inequality blocks of each program constraint family (empty for equalities).
+    pub family_inequalities: Vec<Vec<InequalityId>>,
     /// Number of distinct compiled tapes.
     pub distinct_tapes: usize,
     /// The compiled block of each engine block (tapes are shared, so this is cheap).
@@ -287,7 +291,10 @@ pub fn build(program: Program) -> Result<Instance, Error> {
     let mut block_instance = Vec::new();
     let mut blocks = Vec::new();
     let mut family_blocks = vec![Vec::new(); program.constraint_families.len()];
+    let mut family_inequalities = vec![Vec::new(); program.constraint_families.len()];
+    let mut inequality_instance = Vec::new();
     for (k, inst) in program.instances.iter().enumerate() {
+        let inequality = program.constraint_families[inst.family].inequality;
         if inst.rows.iter().all(|&r| program.graph.is_const(r)) {
             let values: Vec<f64> = inst.rows.iter().map(|&r| program.graph.node(r).c).collect();
             // NaN compares false both ways, so it is looked for first (`f64::max` would skip it
@@ -298,7 +305,12 @@ pub fn build(program: Program) -> Result<Instance, Error> {
                     residual,
                 });
             }
-            let residual = values.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+            let residual = if inequality {
+                // A constant inequality `g <= 0` holds or does not: only a violation counts.
+                values.iter().fold(0.0f64, |m, x| m.max(*x))
+            } else {
+                values.iter().fold(0.0f64, |m, x| m.max(x.abs()))
+            };
             if residual <= 1e-9 {
                 continue;
             }
@@ -309,6 +321,12 @@ pub fn build(program: Program) -> Result<Instance, Error> {
         }
         let c = compiler.compile(&inst.rows);
         let vars: Vec<VarId> = c.vars.iter().map(|&v| var_ids[v as usize]).collect();
+        if inequality {
+            let id = problem.add_inequality(instance_name(&program, k), &vars, c.block)?;
+            inequality_instance.push(k);
+            family_inequalities[inst.family].push(id);
+            continue;
+        }
         blocks.push(c.block.clone());
         let id = problem.add_block(instance_name(&program, k), &vars, c.block)?;
         block_instance.push(k);
@@ -321,6 +339,8 @@ pub fn build(program: Program) -> Result<Instance, Error> {
         var_ids,
         block_instance,
         family_blocks,
+        inequality_instance,
+        family_inequalities,
         distinct_tapes,
         blocks,
     })
@@ -402,7 +422,11 @@ pub fn summary(checked: &CheckedModel, params: &HashMap<String, i64>) -> Result<
         let insts: Vec<_> = inline.instances.iter().filter(|i| i.family == fi).collect();
         families.push(FamilyCount {
             name: f.name.clone(),
-            what: "constraint",
+            what: if f.inequality {
+                "inequality"
+            } else {
+                "constraint"
+            },
             kind: if checked.constraints.get(fi).is_some_and(|c| c.rows == 2) {
                 "point".into()
             } else {

@@ -38,6 +38,28 @@ pub struct MultiplierResult {
     pub instances: Vec<(Option<i64>, Vec<f64>)>,
 }
 
+/// One inequality family at the solution.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct InequalityResult {
+    /// Per instance: its index (if any), the row's value `g` (`lhs - rhs` for `<=`, `rhs -
+    /// lhs` for `>=`: `<= 0` when satisfied, 0 on the boundary), its multiplier (`>= 0`,
+    /// 0 when inactive) and whether it is active at the solution.
+    pub instances: Vec<InequalityInstance>,
+}
+
+/// One inequality instance at the solution.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct InequalityInstance {
+    /// Index of the instance, if the family is indexed.
+    pub index: Option<i64>,
+    /// Value of the row `g` (`<= 0` when satisfied).
+    pub value: f64,
+    /// Multiplier (Lagrangian `objective/2 + lambda^T c + mu^T g`, so `mu >= 0`).
+    pub multiplier: f64,
+    /// Held as an equality at the solution.
+    pub active: bool,
+}
+
 /// Statistics of the adjustment.
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct StatisticsReport {
@@ -59,7 +81,8 @@ pub struct StatisticsReport {
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct SolutionReport {
     /// `converged`, `max_iterations`, `stalled`, `rank_deficient`, `underdetermined` (detail:
-    /// the undetermined free variables), `non_finite`, `stopped`.
+    /// the undetermined free variables), `non_finite`, `stopped`, `infeasible` (detail: the
+    /// constraints of the certificate).
     pub status: String,
     /// Details of the status (dependent constraints, offending block, ...).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -78,6 +101,9 @@ pub struct SolutionReport {
     pub families: BTreeMap<String, FamilyResult>,
     /// Multipliers per constraint family.
     pub multipliers: BTreeMap<String, MultiplierResult>,
+    /// Inequality families: value, multiplier and active mark per instance.
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub inequalities: BTreeMap<String, InequalityResult>,
     /// Statistics, when computed.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub statistics: Option<StatisticsReport>,
@@ -195,6 +221,28 @@ pub(crate) fn report(inst: &Instance, sol: &Solution) -> SolutionReport {
             },
         );
     }
+    let mut inequalities = BTreeMap::new();
+    for (fi, f) in prog.constraint_families.iter().enumerate() {
+        if !f.inequality {
+            continue;
+        }
+        // The engine lists inequality blocks' rows first, in the order they were added, one
+        // row per (scalar) instance.
+        let instances = inst.family_inequalities[fi]
+            .iter()
+            .filter_map(|&id| {
+                let k = inst.inequality_instance[id.0];
+                let row = sol.inequalities.get(id.0)?;
+                Some(InequalityInstance {
+                    index: prog.instances[k].index,
+                    value: row.value,
+                    multiplier: row.multiplier,
+                    active: row.active,
+                })
+            })
+            .collect();
+        inequalities.insert(f.name.clone(), InequalityResult { instances });
+    }
     let statistics = sol.statistics.as_ref().map(|st| {
         let names = inst.problem.variables();
         StatisticsReport {
@@ -224,6 +272,7 @@ pub(crate) fn report(inst: &Instance, sol: &Solution) -> SolutionReport {
         params: prog.params.iter().cloned().collect(),
         families,
         multipliers,
+        inequalities,
         statistics,
     }
 }
