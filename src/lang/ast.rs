@@ -177,6 +177,8 @@ pub struct FamilyDecl {
     pub kind_span: Span,
     /// Initial-value expression (only for `free`).
     pub init: Option<Expr>,
+    /// Bounds `in [lower, upper]` on every member (measured and free scalar families).
+    pub bounds: Option<(Expr, Expr)>,
     /// The whole declaration.
     pub span: Span,
 }

@@ -915,6 +915,44 @@ pub fn check(model: &Model, source: &Source) -> (CheckedModel, Vec<Diagnostic>) 
         if let Some(r) = &f.range {
             ck.range(r);
         }
+        if let Some((lower, upper)) = &f.bounds {
+            let span = lower.span.join(upper.span);
+            if !matches!(f.role, Role::Measured | Role::Free) {
+                ck.err(
+                    kind_error(
+                        format!(
+                            "{} family `{}` cannot be bounded: its values are known",
+                            f.role.keyword(),
+                            f.name.name
+                        ),
+                        span,
+                        "bounds".into(),
+                    )
+                    .with_help("bound measured or free families; check known values in the data"),
+                );
+            } else if f.kind == Kind::Point {
+                ck.err(
+                    kind_error(
+                        format!("point family `{}` cannot be bounded", f.name.name),
+                        span,
+                        "bounds".into(),
+                    )
+                    .with_help(
+                        "bound a scalar family, or write inequalities on `.x`, `.y` or `norm`",
+                    ),
+                );
+            } else {
+                for e in [lower, upper] {
+                    let t = ck.ty(e, None);
+                    let t = if t == Ty::Int {
+                        Ty::Scalar(Dim::Num)
+                    } else {
+                        t
+                    };
+                    ck.unify_add(Ty::of_kind(f.kind), t, e.span, "in");
+                }
+            }
+        }
         if let Some(init) = &f.init {
             if f.range.is_some() {
                 ck.err(

@@ -63,6 +63,8 @@ pub struct ProgVar {
     pub value: f64,
     /// Variance (measured only, else 0).
     pub variance: f64,
+    /// Bounds `(lower, upper)` from the family's `in [lower, upper]`.
+    pub bounds: Option<(f64, f64)>,
 }
 
 /// One constraint instance: residual nodes that must vanish.
@@ -626,6 +628,14 @@ impl<'a> Ex<'a> {
             },
         };
         let count = if hi >= lo { (hi - lo + 1) as usize } else { 0 };
+        let bounds = match f.bounds.clone() {
+            None => None,
+            Some(b) => match self.family_bounds(name, &b) {
+                Some(b) => Some(b),
+                None => return,
+            },
+        };
+        let f = &self.m.families[fi];
         let rows = if f.kind == super::ast::Kind::Point {
             2
         } else {
@@ -690,6 +700,7 @@ impl<'a> Ex<'a> {
                             } else {
                                 0.0
                             },
+                            bounds,
                         });
                         self.g.var(vi, value)
                     }
@@ -714,6 +725,61 @@ impl<'a> Ex<'a> {
                 },
             ),
         );
+    }
+
+    /// The values of a family's `in [lower, upper]`: constants (numbers, parameters, fixed
+    /// and data values), not NaN, `lower <= upper`; otherwise a diagnostic and `None`.
+    fn family_bounds(&mut self, name: &str, (lower, upper): &(Expr, Expr)) -> Option<(f64, f64)> {
+        let mut vals = [0.0; 2];
+        for (v, e) in vals.iter_mut().zip([lower, upper]) {
+            let value = match self.eval(e, None)? {
+                Val::Int(i) => i as f64,
+                Val::S(n) if self.g.is_const(n) => self.g.node(n).c,
+                _ => {
+                    self.diags.push(
+                        Diagnostic::new(
+                            "olivar::lang::bounds",
+                            format!("a bound of `{name}` is not a constant"),
+                            e.span,
+                            "reads a measured or free quantity",
+                        )
+                        .with_help("bounds are numbers, parameters, fixed or data values; write an inequality constraint for anything else"),
+                    );
+                    return None;
+                }
+            };
+            if value.is_nan() {
+                self.diags.push(
+                    Diagnostic::new(
+                        "olivar::lang::bounds",
+                        format!("a bound of `{name}` is NaN{}", self.with_params()),
+                        e.span,
+                        "NaN",
+                    )
+                    .with_help("check the data values the bound reads"),
+                );
+                return None;
+            }
+            *v = value;
+        }
+        if vals[0] > vals[1] {
+            self.diags.push(
+                Diagnostic::new(
+                    "olivar::lang::bounds",
+                    format!(
+                        "the bounds of `{name}` are empty: lower {} > upper {}{}",
+                        vals[0],
+                        vals[1],
+                        self.with_params()
+                    ),
+                    lower.span.join(upper.span),
+                    "lower > upper",
+                )
+                .with_help("write the smaller bound first: `in [lower, upper]`"),
+            );
+            return None;
+        }
+        Some((vals[0], vals[1]))
     }
 
     fn scalar(&mut self, v: Val) -> Option<u32> {
@@ -953,6 +1019,7 @@ impl<'a> Ex<'a> {
                 role: VarRole::Lifted,
                 value: init,
                 variance: 0.0,
+                bounds: None,
             });
             let var = self.g.var(vi, init);
             self.g.define(vi, n);

@@ -299,6 +299,18 @@ impl Parser {
                 ));
             }
         };
+        let bounds = if matches!(&self.peek().tok, Tok::Ident(s) if s == "in") {
+            self.bump();
+            let help = "write bounds as `in [lower, upper]`, e.g. `free s[k in 1..=N] : length in [0.5 m, 3 m]`";
+            self.expect(Tok::LBracket, "after `in`", help)?;
+            let lower = self.expr()?;
+            self.expect(Tok::Comma, "between the bounds", help)?;
+            let upper = self.expr()?;
+            self.expect(Tok::RBracket, "after the bounds", help)?;
+            Some((lower, upper))
+        } else {
+            None
+        };
         let init = if self.eat(&Tok::Eq) {
             let e = self.expr()?;
             if role != Role::Free {
@@ -328,6 +340,7 @@ impl Parser {
                 kind,
                 kind_span: kt.span,
                 init: init.clone(),
+                bounds: bounds.clone(),
                 span: kw.join(end),
             }));
         }

@@ -287,6 +287,11 @@ pub fn build(program: Program) -> Result<Instance, Error> {
             VarRole::Free | VarRole::Lifted => problem.free(v.name.clone(), v.value),
         })
         .collect();
+    for (v, &id) in program.vars.iter().zip(&var_ids) {
+        if let Some((lower, upper)) = v.bounds {
+            problem.set_bounds(id, lower, upper)?;
+        }
+    }
     let mut compiler = tape::Compiler::new(&program.graph);
     let mut block_instance = Vec::new();
     let mut blocks = Vec::new();

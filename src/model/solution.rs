@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use serde::Serialize;
 
 use super::{Instance, kind_name};
-use crate::engine::{Solution, Status};
+use crate::engine::{InequalityKind, Solution, Status};
 use crate::lang::{OutputRole, VarRole};
 
 /// One family's results.
@@ -60,6 +60,21 @@ pub struct InequalityInstance {
     pub active: bool,
 }
 
+/// One side of a bounded variable at the solution.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct BoundResult {
+    /// The variable, e.g. `s[3]`.
+    pub variable: String,
+    /// `lower` or `upper`.
+    pub side: &'static str,
+    /// The row: `lower - x` or `x - upper` (`<= 0` when satisfied).
+    pub value: f64,
+    /// Multiplier (`>= 0`, 0 when inactive).
+    pub multiplier: f64,
+    /// Held at the bound at the solution.
+    pub active: bool,
+}
+
 /// Statistics of the adjustment.
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct StatisticsReport {
@@ -104,6 +119,9 @@ pub struct SolutionReport {
     /// Inequality families: value, multiplier and active mark per instance.
     #[serde(skip_serializing_if = "BTreeMap::is_empty")]
     pub inequalities: BTreeMap<String, InequalityResult>,
+    /// Bounds of bounded families (`in [lower, upper]`): every finite side.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub bounds: Vec<BoundResult>,
     /// Statistics, when computed.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub statistics: Option<StatisticsReport>,
@@ -243,6 +261,24 @@ pub(crate) fn report(inst: &Instance, sol: &Solution) -> SolutionReport {
             .collect();
         inequalities.insert(f.name.clone(), InequalityResult { instances });
     }
+    let bounds = sol
+        .inequalities
+        .iter()
+        .filter_map(|r| {
+            let side = match r.kind {
+                InequalityKind::LowerBound => "lower",
+                InequalityKind::UpperBound => "upper",
+                InequalityKind::Constraint => return None,
+            };
+            Some(BoundResult {
+                variable: r.name.clone(),
+                side,
+                value: r.value,
+                multiplier: r.multiplier,
+                active: r.active,
+            })
+        })
+        .collect();
     let statistics = sol.statistics.as_ref().map(|st| {
         let names = inst.problem.variables();
         StatisticsReport {
@@ -273,6 +309,7 @@ pub(crate) fn report(inst: &Instance, sol: &Solution) -> SolutionReport {
         families,
         multipliers,
         inequalities,
+        bounds,
         statistics,
     }
 }

@@ -186,3 +186,42 @@ fn infeasible_model_names_its_inequalities() {
     }
     assert!(rep.statistics.is_none());
 }
+
+#[test]
+fn family_bounds_hold_a_correction_at_the_bound() {
+    // s1 + s2 = 1.5 m with s = (1.2, 0.3) observed holds already; s <= 1 m moves the excess
+    // to s2: s = (1.0, 0.5), lambda = -0.2 / V, mu = 0.4 / V on the upper bound of s[1].
+    let text = "measured s[1..=2] : length in [0 m, 1 m]\n\
+        constraint sum: s[1] + s[2] = 1.5 m\n";
+    let data = serde_json::json!({
+        "measured": {"s": {"values": [1.2, 0.3], "variance": 0.01}},
+    });
+    let rep = solve_text("bounds.lsq", text, &data);
+    let s: Vec<f64> = rep.families["s"]
+        .values
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert!(
+        (s[0] - 1.0).abs() < 1e-12 && (s[1] - 0.5).abs() < 1e-12,
+        "{s:?}"
+    );
+    assert_eq!(rep.bounds.len(), 4);
+    for b in &rep.bounds {
+        if b.variable == "s[1]" && b.side == "upper" {
+            assert!(b.active && b.value.abs() < 1e-12);
+            assert!((b.multiplier - 40.0).abs() < 1e-8, "{}", b.multiplier);
+        } else {
+            assert!(!b.active && b.multiplier == 0.0 && b.value < 0.0, "{b:?}");
+        }
+    }
+    // The same model with bounds every value meets: the unbounded answer bit for bit.
+    let loose = solve_text(
+        "loose.lsq",
+        &text.replace("[0 m, 1 m]", "[0 m, 10 m]"),
+        &data,
+    );
+    let plain = solve_text("plain.lsq", &text.replace(" in [0 m, 1 m]", ""), &data);
+    assert_eq!(values_bits(&loose, "s"), values_bits(&plain, "s"));
+    assert!(plain.bounds.is_empty());
+}
