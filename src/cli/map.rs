@@ -10,7 +10,7 @@ use olivar::report::{
     self, MapOutcome, MethodSummary, PAPER_IRREGULAR, PAPER_REGULAR, PaperRef, PipelineSettings,
     Report, RunFigures, Spread,
 };
-use olivar::sim::{GrovePreset, SensorPreset, SimSettings, generate_grove};
+use olivar::sim::{GrovePreset, RealismPreset, SensorPreset, SimSettings, generate_grove};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -79,6 +79,14 @@ pub struct Args {
     /// the family-wise blunder test are still flagged).
     #[arg(long)]
     pub no_snooping: bool,
+    /// Error sources of a real grove in the simulation: none (the ideal simulator), typical
+    /// (default) or harsh; see docs/simulator.md.
+    #[arg(long, value_name = "PRESET")]
+    pub realism: Option<String>,
+    /// Turn these error sources off (comma-separated: trunk-shape, lean, slope, suckers,
+    /// weeds, mixed-pixels, slip, gnss), e.g. for an error budget.
+    #[arg(long, value_name = "SOURCES", value_delimiter = ',')]
+    pub realism_off: Vec<String>,
 }
 
 impl Default for Args {
@@ -101,6 +109,8 @@ impl Default for Args {
             no_covariances: false,
             quality: false,
             no_snooping: false,
+            realism: None,
+            realism_off: Vec::new(),
         }
     }
 }
@@ -324,6 +334,8 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             ("--seed", args.seed.is_some()),
             ("--runs", args.runs.is_some()),
             ("--quality", args.quality),
+            ("--realism", args.realism.is_some()),
+            ("--realism-off", !args.realism_off.is_empty()),
         ]
         .into_iter()
         .filter_map(|(name, on)| on.then_some(name))
@@ -373,8 +385,19 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     if let Some(t) = args.trees {
         spec.trees_per_row = t;
     }
+    let realism_name = args.realism.as_deref().unwrap_or("typical");
+    let realism_preset = RealismPreset::from_name(realism_name).with_context(|| {
+        format!("unknown --realism `{realism_name}` (one of none, typical, harsh)")
+    })?;
+    let mut realism = realism_preset.settings();
+    for source in &args.realism_off {
+        realism
+            .turn_off(source.trim())
+            .with_context(|| format!("--realism-off {source}"))?;
+    }
     let sim_settings = SimSettings {
         lidar: sensor.settings(),
+        realism,
         ..SimSettings::default()
     };
     let paper = match preset {
@@ -386,12 +409,18 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         }
         _ => None,
     };
+    let off = if args.realism_off.is_empty() {
+        String::new()
+    } else {
+        format!(" without {}", args.realism_off.join(", "))
+    };
     println!(
-        "olivar map: {} grove of {} rows x {} trees, sensor {}, {} run(s) from seed {}",
+        "olivar map: {} grove of {} rows x {} trees, sensor {}, realism {}{off}, {} run(s) from seed {}",
         preset.name(),
         spec.rows,
         spec.trees_per_row,
         sensor.name(),
+        realism_preset.name(),
         runs_n,
         seed0
     );
@@ -452,10 +481,11 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     print_table(paper.as_ref(), &summary, runs_n);
     let report = Report {
         source: format!(
-            "simulated {} ({} x {})",
+            "simulated {} ({} x {}), realism {}{off}",
             preset.name(),
             spec.rows,
-            spec.trees_per_row
+            spec.trees_per_row,
+            realism_preset.name()
         ),
         seeds,
         paper,

@@ -773,6 +773,8 @@ pub fn simulate_and_map(
     let corner_trees = grove
         .corners()
         .ok_or_else(|| PipelineError::Corners("the simulated grove has no corners".into()))?;
+    sim_settings.validate()?;
+    let corner_trees = sim::survey_corners(corner_trees, &sim_settings.realism, seed);
     let corners = Corners {
         rows: grove.rows,
         trees_per_row: grove.trees_per_row,

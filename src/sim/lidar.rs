@@ -374,3 +374,168 @@ pub fn scan<R: Rng + ?Sized>(
         ranges_m,
     }
 }
+
+/// One beam's nearest exact hits and its nearest edge straddled by the beam footprint.
+#[derive(Clone, Copy)]
+struct BeamHits {
+    /// Nearest and second-nearest exact hits `(horizontal distance, circle index)`.
+    first: Option<(f64, usize)>,
+    second: Option<(f64, usize)>,
+    /// Nearest object whose edge the footprint straddles: `(distance, coverage, index)`.
+    edge: Option<(f64, f64, usize)>,
+}
+
+impl BeamHits {
+    fn push(&mut self, t: f64, i: usize) {
+        match self.first {
+            Some((t1, _)) if t >= t1 => {
+                if self.second.is_none_or(|(t2, _)| t < t2) {
+                    self.second = Some((t, i));
+                }
+            }
+            _ => {
+                self.second = self.first;
+                self.first = Some((t, i));
+            }
+        }
+    }
+}
+
+/// Take one scan with the error sources of `realism` (the world built by
+/// [`World::with_realism`]): the scan plane tilted by `tilt` (every beam cast along its
+/// horizontal projection, its range the slant distance), non-circular leaning trunks cut at
+/// the beam's height, and mixed pixels where the beam footprint (`beam_divergence_mrad`)
+/// straddles an edge: the range returned is the coverage-weighted mean of the edge and the
+/// nearest surface behind it (no surface behind: the edge's range when it covers at least half
+/// the footprint, else no echo).
+pub fn scan_realistic<R: Rng + ?Sized>(
+    settings: &LidarSettings,
+    world: &World,
+    pose: [f64; 3],
+    stamp_s: f64,
+    tilt: &super::Tilt,
+    realism: &super::Realism,
+    rng: &mut R,
+) -> LaserScan {
+    let (roll, pitch) = tilt.total();
+    let n = settings.beams;
+    let o = [pose[0], pose[1]];
+    let h = realism.scan_height_m;
+    let div = realism.beam_divergence_mrad * 1e-3;
+    // Per beam: world direction, slant factor, height gain per horizontal metre.
+    let beams: Vec<([f64; 2], f64, f64)> = (0..n)
+        .map(|i| {
+            let beta = settings.angle_min_rad
+                + i as f64 * settings.angle_increment_rad
+                + settings.angle_noise.sample(rng);
+            let (bh, s, dz) = super::tilted_beam(beta, roll, pitch);
+            let (_, s0, dz0) = super::tilted_beam(beta, tilt.base_roll_rad, tilt.base_pitch_rad);
+            let a = pose[2] + bh;
+            ([a.cos(), a.sin()], s, dz / s - dz0 / s0)
+        })
+        .collect();
+    let a0 = settings.angle_min_rad;
+    let inc = settings.angle_increment_rad;
+    let range_max = settings.range_max_m;
+    let mut hits = vec![
+        BeamHits {
+            first: None,
+            second: None,
+            edge: None,
+        };
+        n
+    ];
+    world.for_each_near_indexed(o, range_max, |ci, c| {
+        let shape = world.shape(ci);
+        let centre = shape.map_or(c.centre, |s| s.centre_at(h));
+        let reach = shape.map_or(c.radius_m, |s| s.max_radius());
+        let f = [centre[0] - o[0], centre[1] - o[1]];
+        let d = f[0].hypot(f[1]);
+        if d <= reach || d - reach >= range_max {
+            return;
+        }
+        let margin = reach + 0.5 * div * d;
+        let half = (margin / d).min(1.0).asin() + roll.abs().max(pitch.abs()) + 0.02;
+        let bearing = crate::grove::wrap_angle(f[1].atan2(f[0]) - pose[2]);
+        for shift in [0.0, 2.0 * PI, -2.0 * PI] {
+            let b = bearing + shift;
+            let lo = (((b - half - a0) / inc).floor() as i64 - 1).max(0);
+            let hi = (((b + half - a0) / inc).ceil() as i64 + 1).min(n as i64 - 1);
+            for i in lo..=hi {
+                let i = i as usize;
+                let (u, _, gain) = beams[i];
+                let z = h + d * gain;
+                let exact = match shape {
+                    Some(s) => s.hit(o, u, z).map(|(t, _)| t),
+                    None => ray_circle(o, u, c.centre, c.radius_m),
+                };
+                if let Some(t) = exact
+                    && t < range_max
+                {
+                    hits[i].push(t, ci);
+                }
+                if div > 0.0 {
+                    let cz = shape.map_or(c.centre, |s| s.centre_at(z));
+                    let g = [cz[0] - o[0], cz[1] - o[1]];
+                    let t_ca = g[0] * u[0] + g[1] * u[1];
+                    if t_ca <= 0.0 {
+                        continue;
+                    }
+                    let dca = (g[0] * g[0] + g[1] * g[1] - t_ca * t_ca).max(0.0).sqrt();
+                    let w = 0.5 * div * t_ca;
+                    let cover = 0.5 + (c.radius_m - dca) / (2.0 * w);
+                    if cover > 0.0 && cover < 1.0 {
+                        let t_edge = exact.unwrap_or(t_ca);
+                        if hits[i].edge.is_none_or(|(te, _, _)| t_edge < te) {
+                            hits[i].edge = Some((t_edge, cover, ci));
+                        }
+                    }
+                }
+            }
+        }
+    });
+    let quantum = settings.range_resolution_m;
+    let ranges_m = hits
+        .iter()
+        .zip(&beams)
+        .map(|(bh, (_, s, _))| {
+            let noise = settings.range_noise.sample(rng);
+            let drop = settings.dropout_prob > 0.0 && rng.random::<f64>() < settings.dropout_prob;
+            // The horizontal distance seen, after mixed pixels.
+            let seen = match bh.edge {
+                Some((te, cover, ci)) if bh.first.is_none_or(|(t1, _)| te <= t1 + 1e-9) => {
+                    let behind = [bh.first, bh.second]
+                        .into_iter()
+                        .flatten()
+                        .find(|(_, j)| *j != ci)
+                        .map(|(t, _)| t);
+                    match behind {
+                        Some(tb) => Some(cover * te + (1.0 - cover) * tb),
+                        None => (cover >= 0.5).then_some(te),
+                    }
+                }
+                _ => bh.first.map(|(t, _)| t),
+            };
+            match seen {
+                Some(t) if !drop => {
+                    let r = (t / s + settings.range_bias_m + noise).max(0.0);
+                    let r = if quantum > 0.0 {
+                        (r / quantum).round() * quantum
+                    } else {
+                        r
+                    };
+                    r.min(settings.range_max_m)
+                }
+                _ => settings.range_max_m,
+            }
+        })
+        .collect();
+    LaserScan {
+        stamp_s,
+        angle_min_rad: settings.angle_min_rad,
+        angle_increment_rad: settings.angle_increment_rad,
+        range_min_m: settings.range_min_m,
+        range_max_m: settings.range_max_m,
+        ranges_m,
+    }
+}

@@ -27,6 +27,7 @@
 
 use super::lidar::{self, LidarSettings};
 use super::robot::{ControllerSettings, OdometrySettings, Pose, control};
+use super::realism::{Realism, Tilt};
 use super::world::{Circle, ClutterSettings, World};
 use super::{Error, grove_gen::validate_grove};
 use crate::grove::{Grove, Point, TreeId};
@@ -47,6 +48,10 @@ pub struct SimSettings {
     pub odometry: OdometrySettings,
     /// Clutter along the rows. Default none.
     pub clutter: ClutterSettings,
+    /// Error sources of a real grove (trunk shapes, lean, slope, suckers, weeds, mixed
+    /// pixels, wheel slip, GNSS-surveyed corners). Default [`Realism::none`].
+    #[serde(default)]
+    pub realism: Realism,
     /// Perception settings; `None` (default): [`PerceptionSettings::for_layout`] with the
     /// grove's nominal spacings and mean trunk radius ([`nominal_layout`]).
     pub perception: Option<PerceptionSettings>,
@@ -66,6 +71,7 @@ impl Default for SimSettings {
             controller: ControllerSettings::default(),
             odometry: OdometrySettings::default(),
             clutter: ClutterSettings::default(),
+            realism: Realism::none(),
             perception: None,
             start_offset_m: 2.0,
             lost_timeout_s: 3.0,
@@ -80,6 +86,7 @@ impl SimSettings {
         self.lidar.validate()?;
         self.controller.validate()?;
         self.clutter.validate()?;
+        self.realism.validate()?;
         if let Some(p) = &self.perception {
             p.validate()?;
         }
@@ -352,7 +359,9 @@ pub fn simulate_into(
         .clone()
         .unwrap_or_else(|| PerceptionSettings::for_layout(row_m, tree_m, radius_m));
     let mut perception = Perception::new(psettings)?;
-    let world = World::new(grove, &settings.clutter, seed)?;
+    let world = World::with_realism(grove, &settings.clutter, &settings.realism, seed)?;
+    let realistic = !settings.realism.is_none();
+    let mut tilt = Tilt::default();
     let clutter: Vec<Circle> = world
         .circles()
         .iter()
@@ -458,10 +467,22 @@ pub fn simulate_into(
             Mode::Corridor { index, reversed } => NavPhase::Corridor { index, reversed },
             Mode::Turn { from, to, .. } => NavPhase::Turn { from, to },
         };
-        let record = LogRecord {
-            scan: lidar::scan(&settings.lidar, &world, pose, time, &mut rng),
-            phase,
+        let scan = if realistic {
+            tilt.set_heading(&settings.realism, pose[2]);
+            tilt.step(&settings.realism, dt, &mut rng);
+            lidar::scan_realistic(
+                &settings.lidar,
+                &world,
+                pose,
+                time,
+                &tilt,
+                &settings.realism,
+                &mut rng,
+            )
+        } else {
+            lidar::scan(&settings.lidar, &world, pose, time, &mut rng)
         };
+        let record = LogRecord { scan, phase };
         let view = perception.process_record(&record)?;
         let truth = Pose {
             stamp_s: time,
@@ -615,7 +636,13 @@ pub fn simulate_into(
         } else {
             stalled_for = 0.0;
         }
-        let (dx, dy, dth) = arc(v, w, dt);
+        // Wheel slip while turning at a row end: the body turns less than the wheels say
+        // (odometry below integrates the commanded motion).
+        let slip = match mode {
+            Mode::Turn { .. } => settings.realism.turn_slip,
+            Mode::Corridor { .. } => 0.0,
+        };
+        let (dx, dy, dth) = arc(v, w * (1.0 - slip), dt);
         let (s0, c0) = pose[2].sin_cos();
         pose = [
             pose[0] + c0 * dx - s0 * dy,

@@ -1,6 +1,7 @@
 //! The simulated world: trunk and clutter circles in a uniform grid for fast ray casting.
 
 use super::Error;
+use super::realism::{Realism, TrunkShape};
 use crate::grove::{Grove, Point};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -87,6 +88,9 @@ pub struct World {
     /// `cells[iy * nx + ix]` lists indices into `circles`.
     cells: Vec<Vec<u32>>,
     max_radius_m: f64,
+    /// Per circle, its non-circular or leaning trunk shape ([`World::with_realism`]); empty
+    /// for an ideal world.
+    shapes: Vec<Option<TrunkShape>>,
 }
 
 impl World {
@@ -207,6 +211,97 @@ impl World {
             ny,
             cells,
             max_radius_m,
+            shapes: Vec::new(),
+        }
+    }
+
+    /// The world of [`World::new`] with the error sources of `realism`: weeds added to the
+    /// clutter, suckers and low branches beside the trunks, and every trunk's shape and lean
+    /// (seeded). With every source off it is [`World::new`].
+    pub fn with_realism(
+        grove: &Grove,
+        clutter: &ClutterSettings,
+        realism: &Realism,
+        seed: u64,
+    ) -> Result<World, Error> {
+        realism.validate()?;
+        let mut clutter = clutter.clone();
+        if realism.weeds_per_site > 0.0 {
+            clutter.per_site += realism.weeds_per_site;
+            clutter.min_radius_m = clutter.min_radius_m.min(0.005);
+        }
+        let base = World::new(grove, &clutter, seed)?;
+        if realism.is_none() {
+            return Ok(base);
+        }
+        let mut circles = base.circles;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5EA1u64.rotate_left(24));
+        let shaped = realism.ellipticity_sigma > 0.0
+            || realism.bark_relief_m > 0.0
+            || realism.lean_sigma_deg > 0.0;
+        let mut shapes: Vec<Option<TrunkShape>> = circles
+            .iter()
+            .map(|c| {
+                (c.trunk && shaped)
+                    .then(|| TrunkShape::random(c.centre, c.radius_m, realism, &mut rng))
+            })
+            .collect();
+        if realism.suckers_per_tree > 0.0 {
+            let trunks: Vec<Circle> = circles.iter().filter(|c| c.trunk).copied().collect();
+            for t in trunks {
+                let k = poisson(realism.suckers_per_tree, &mut rng);
+                for _ in 0..k {
+                    let r: f64 = rng.random_range(0.01..=0.03);
+                    let gap: f64 = rng.random_range(0.05..=0.5);
+                    let az: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+                    let d = t.radius_m + r + gap;
+                    circles.push(Circle {
+                        centre: [t.centre[0] + d * az.cos(), t.centre[1] + d * az.sin()],
+                        radius_m: r,
+                        trunk: false,
+                    });
+                    shapes.push(None);
+                }
+            }
+        }
+        let mut w = World::from_circles(circles);
+        w.max_radius_m = shapes
+            .iter()
+            .flatten()
+            .map(|s| s.max_radius() + 2.0 * s.lean_per_m[0].hypot(s.lean_per_m[1]))
+            .fold(w.max_radius_m, f64::max);
+        w.shapes = shapes;
+        Ok(w)
+    }
+
+    /// The trunk shape of circle `i`, when the world has realism.
+    pub fn shape(&self, i: usize) -> Option<&TrunkShape> {
+        self.shapes.get(i).and_then(Option::as_ref)
+    }
+
+    /// [`World::for_each_near`] with each circle's index.
+    pub fn for_each_near_indexed(&self, p: Point, radius: f64, mut f: impl FnMut(usize, &Circle)) {
+        let r = radius + self.max_radius_m;
+        let to_cell = |v: f64, o: f64, n: usize| -> Option<(usize, usize)> {
+            let lo = ((v - r - o) / self.cell_m).floor();
+            let hi = ((v + r - o) / self.cell_m).floor();
+            if hi < 0.0 || lo > (n - 1) as f64 {
+                return None;
+            }
+            Some((lo.max(0.0) as usize, (hi as usize).min(n - 1)))
+        };
+        let (Some((x0, x1)), Some((y0, y1))) = (
+            to_cell(p[0], self.origin[0], self.nx),
+            to_cell(p[1], self.origin[1], self.ny),
+        ) else {
+            return;
+        };
+        for iy in y0..=y1 {
+            for ix in x0..=x1 {
+                for &i in &self.cells[iy * self.nx + ix] {
+                    f(i as usize, &self.circles[i as usize]);
+                }
+            }
         }
     }
 
@@ -256,4 +351,18 @@ impl World {
         });
         best
     }
+}
+
+/// A Poisson count by inversion (small means).
+fn poisson(mean: f64, rng: &mut ChaCha8Rng) -> usize {
+    let mut k = 0;
+    let mut p = (-mean).exp();
+    let mut cum = p;
+    let draw: f64 = rng.random();
+    while draw > cum && k < 50 {
+        k += 1;
+        p *= mean / k as f64;
+        cum += p;
+    }
+    k
 }
