@@ -21,9 +21,7 @@ pub use grove_gen::{
     GrovePreset, GroveSpec, MAX_COORDINATE_M, MAX_TRUNK_RADIUS_M, generate_grove, validate_grove,
 };
 pub use lidar::{LidarSettings, Noise, SensorPreset, cast, ray_circle, scan, scan_realistic};
-pub use realism::{
-    Realism, RealismPreset, SOURCES, Tilt, TrunkShape, survey_corners, tilted_beam,
-};
+pub use realism::{Realism, RealismPreset, SOURCES, Tilt, TrunkShape, survey_corners, tilted_beam};
 pub use robot::{ControllerSettings, OdometrySettings, Pose, control};
 pub use run::{
     Progress, RunReport, RunSink, RunStatus, SimRun, SimSettings, nominal_layout, simulate,

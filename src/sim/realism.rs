@@ -111,8 +111,9 @@ pub struct Realism {
     /// (odometry still integrates the commanded one). Typical 0.03, harsh 0.1.
     pub turn_slip: f64,
     /// Standard deviation of each coordinate of the RTK-GNSS survey of the corner trees,
-    /// metres (0: surveyed exactly). Typical 0.014 (2 cm horizontal rms), harsh 0.03.
-    pub corner_gnss_sigma_m: f64,
+    /// metres, in (0, 1]; `None`: surveyed exactly. Typical 0.014 (2 cm horizontal rms),
+    /// harsh 0.03.
+    pub corner_gnss_sigma_m: Option<f64>,
 }
 
 impl Default for Realism {
@@ -136,7 +137,7 @@ impl Realism {
             weeds_per_site: 0.0,
             beam_divergence_mrad: 0.0,
             turn_slip: 0.0,
-            corner_gnss_sigma_m: 0.0,
+            corner_gnss_sigma_m: None,
         }
     }
 
@@ -154,7 +155,7 @@ impl Realism {
             weeds_per_site: 0.2,
             beam_divergence_mrad: 4.4,
             turn_slip: 0.03,
-            corner_gnss_sigma_m: 0.014,
+            corner_gnss_sigma_m: Some(0.014),
         }
     }
 
@@ -172,7 +173,7 @@ impl Realism {
             weeds_per_site: 1.0,
             beam_divergence_mrad: 8.7,
             turn_slip: 0.1,
-            corner_gnss_sigma_m: 0.03,
+            corner_gnss_sigma_m: Some(0.03),
         }
     }
 
@@ -202,7 +203,7 @@ impl Realism {
             "weeds" => self.weeds_per_site = 0.0,
             "mixed-pixels" => self.beam_divergence_mrad = 0.0,
             "slip" => self.turn_slip = 0.0,
-            "gnss" => self.corner_gnss_sigma_m = 0.0,
+            "gnss" => self.corner_gnss_sigma_m = None,
             other => {
                 return Err(Error::InvalidSettings {
                     what: "realism source",
@@ -233,7 +234,13 @@ impl Realism {
             "",
         )?;
         check("realism.bark_relief_m", self.bark_relief_m, 0.0, 0.03, " m")?;
-        check("realism.lean_sigma_deg", self.lean_sigma_deg, 0.0, 20.0, " deg")?;
+        check(
+            "realism.lean_sigma_deg",
+            self.lean_sigma_deg,
+            0.0,
+            20.0,
+            " deg",
+        )?;
         check("realism.scan_height_m", self.scan_height_m, 0.05, 2.0, " m")?;
         check(
             "realism.cross_slope_deg",
@@ -272,21 +279,14 @@ impl Realism {
             " mrad",
         )?;
         check("realism.turn_slip", self.turn_slip, 0.0, 0.5, "")?;
-        if !(self.corner_gnss_sigma_m.is_finite() && self.corner_gnss_sigma_m >= 0.0) {
+        if let Some(sigma) = self.corner_gnss_sigma_m
+            && !(sigma.is_finite() && sigma > 0.0 && sigma <= 1.0)
+        {
             return Err(Error::InvalidSettings {
                 what: "realism.corner_gnss_sigma_m",
                 why: format!(
-                    "{} m: must be >= 0 (0: corners surveyed exactly)",
-                    self.corner_gnss_sigma_m
-                ),
-            });
-        }
-        if self.corner_gnss_sigma_m > 1.0 {
-            return Err(Error::InvalidSettings {
-                what: "realism.corner_gnss_sigma_m",
-                why: format!(
-                    "{} m: an RTK survey is good to centimetres; above 1 m is not a survey",
-                    self.corner_gnss_sigma_m
+                    "{sigma} m: must be in (0, 1] m (an RTK survey is good to centimetres; \
+                     None for corners surveyed exactly)"
                 ),
             });
         }
@@ -334,7 +334,10 @@ impl TrunkShape {
             h.1 = realism.bark_relief_m;
             h.2 = rng.random_range(0.0..std::f64::consts::TAU);
         }
-        let lean = (realism.lean_sigma_deg * gauss(rng)).abs().to_radians().tan();
+        let lean = (realism.lean_sigma_deg * gauss(rng))
+            .abs()
+            .to_radians()
+            .tan();
         let az = rng.random_range(0.0..std::f64::consts::TAU);
         Self {
             centre,
@@ -442,7 +445,8 @@ impl Tilt {
         }
         let rho = (-dt / 0.5f64).exp();
         let k = sigma * (1.0 - rho * rho).sqrt();
-        let mut g = || -> f64 { rand_distr::Distribution::sample(&rand_distr::StandardNormal, rng) };
+        let mut g =
+            || -> f64 { rand_distr::Distribution::sample(&rand_distr::StandardNormal, rng) };
         self.jitter_roll_rad = rho * self.jitter_roll_rad + k * g();
         self.jitter_pitch_rad = rho * self.jitter_pitch_rad + k * g();
     }
@@ -470,23 +474,21 @@ pub fn tilted_beam(beta: f64, roll_rad: f64, pitch_rad: f64) -> (f64, f64, f64) 
 }
 
 /// The four corner trees as an RTK-GNSS survey gives them: each coordinate off by a seeded
-/// Gaussian error of `corner_gnss_sigma_m` (exact when 0).
+/// Gaussian error of `corner_gnss_sigma_m` (exact when `None`).
 pub fn survey_corners(
     corners: crate::grove::CornerTrees,
     realism: &Realism,
     seed: u64,
 ) -> crate::grove::CornerTrees {
-    let sigma = realism.corner_gnss_sigma_m;
-    if sigma <= 0.0 {
+    let Some(sigma) = realism.corner_gnss_sigma_m else {
         return corners;
-    }
+    };
     let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(
         seed ^ 0x6E55u64.rotate_left(36),
     );
     let mut off = |p: Point| -> Point {
-        let mut g = || -> f64 {
-            rand_distr::Distribution::sample(&rand_distr::StandardNormal, &mut rng)
-        };
+        let mut g =
+            || -> f64 { rand_distr::Distribution::sample(&rand_distr::StandardNormal, &mut rng) };
         [p[0] + sigma * g(), p[1] + sigma * g()]
     };
     crate::grove::CornerTrees {

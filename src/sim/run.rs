@@ -26,8 +26,8 @@
 //! or the simulated-time bound (`TimedOut`).
 
 use super::lidar::{self, LidarSettings};
-use super::robot::{ControllerSettings, OdometrySettings, Pose, control};
 use super::realism::{Realism, Tilt};
+use super::robot::{ControllerSettings, OdometrySettings, Pose, control};
 use super::world::{Circle, ClutterSettings, World};
 use super::{Error, grove_gen::validate_grove};
 use crate::grove::{Grove, Point, TreeId};

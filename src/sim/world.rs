@@ -264,14 +264,19 @@ impl World {
                 }
             }
         }
-        let mut w = World::from_circles(circles);
-        w.max_radius_m = shapes
+        Ok(World::from_circles(circles).with_shapes(shapes))
+    }
+
+    /// Give circle `i` the trunk shape `shapes[i]` (`None`: its circle), for
+    /// [`super::scan_realistic`]; missing entries are circles.
+    pub fn with_shapes(mut self, shapes: Vec<Option<TrunkShape>>) -> World {
+        self.max_radius_m = shapes
             .iter()
             .flatten()
             .map(|s| s.max_radius() + 2.0 * s.lean_per_m[0].hypot(s.lean_per_m[1]))
-            .fold(w.max_radius_m, f64::max);
-        w.shapes = shapes;
-        Ok(w)
+            .fold(self.max_radius_m, f64::max);
+        self.shapes = shapes;
+        self
     }
 
     /// The trunk shape of circle `i`, when the world has realism.

@@ -256,3 +256,48 @@ fn presets_with_missing_trees_are_mapped() {
         }
     }
 }
+
+/// A small grove under every error source of the `typical` and `harsh` presets: the run
+/// completes, the map stands and its errors grow with the preset, the corners are surveyed
+/// with GNSS noise (fixed where the survey put them, not at the truth).
+#[test]
+fn realistic_groves_are_mapped_and_cost_accuracy() {
+    let mut spec = GrovePreset::PaperRegular.spec();
+    spec.rows = 4;
+    spec.trees_per_row = 8;
+    let grove = generate_grove(&spec, 2).unwrap();
+    let mut mean = Vec::new();
+    for preset in [
+        olivar::sim::RealismPreset::None,
+        olivar::sim::RealismPreset::Typical,
+        olivar::sim::RealismPreset::Harsh,
+    ] {
+        let sim = SimSettings {
+            realism: preset.settings(),
+            ..SimSettings::default()
+        };
+        let o = simulate_and_map(&grove, &sim, 2, None, &settings(Method::Both)).unwrap();
+        check_measurements(&o);
+        assert_eq!(
+            o.sim_report.as_ref().unwrap().status,
+            olivar::sim::RunStatus::Completed
+        );
+        let acc = o.global_accuracy.as_ref().unwrap();
+        let corner = o.corners.trees.first_row_start;
+        let truth = grove.trees[0].pos;
+        let off = (corner[0] - truth[0]).hypot(corner[1] - truth[1]);
+        match preset {
+            olivar::sim::RealismPreset::None => assert_eq!(off, 0.0),
+            _ => assert!(off > 0.0 && off < 0.2, "{off}"),
+        }
+        eprintln!(
+            "{}: global mean {:.4} max {:.4} vf {:.3}",
+            preset.name(),
+            acc.all.mean_m,
+            acc.all.max_m,
+            o.adjustment.global.as_ref().unwrap().variance_factor
+        );
+        mean.push(acc.all.mean_m);
+    }
+    assert!(mean[0] < mean[1] && mean[1] < mean[2], "{mean:?}");
+}

@@ -10,5 +10,6 @@ mod lidar;
 mod navigation;
 mod perception_cosine;
 mod perception_detection;
+mod realism;
 mod reproducible;
 mod scan_log;
