@@ -370,3 +370,20 @@ fn map_takes_the_reduced_stage1_solver_and_notes_it() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("the global method has no stage 1"), "{err}");
 }
+
+#[test]
+fn bad_realism_options_are_named() {
+    for (args, needle) in [
+        (&["--realism", "bogus"][..], "--realism `bogus`"),
+        (&["--realism-off", "lean,bogus"][..], "bogus"),
+    ] {
+        let o = Command::new(env!("CARGO_BIN_EXE_olivar"))
+            .args(["map", "--no-files", "--rows", "3", "--trees", "4"])
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(!o.status.success());
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains(needle), "{err}");
+    }
+}

@@ -290,13 +290,6 @@ fn realistic_groves_are_mapped_and_cost_accuracy() {
             olivar::sim::RealismPreset::None => assert_eq!(off, 0.0),
             _ => assert!(off > 0.0 && off < 0.2, "{off}"),
         }
-        eprintln!(
-            "{}: global mean {:.4} max {:.4} vf {:.3}",
-            preset.name(),
-            acc.all.mean_m,
-            acc.all.max_m,
-            o.adjustment.global.as_ref().unwrap().variance_factor
-        );
         mean.push(acc.all.mean_m);
     }
     assert!(mean[0] < mean[1] && mean[1] < mean[2], "{mean:?}");
