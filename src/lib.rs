@@ -31,6 +31,7 @@
 //! - [`perception`]: scans to trunk detections (Appendix A.2 filter) and cell measurements.
 //! - [`sim`]: grove generator, 2-D LiDAR and the robot's corridor-following navigation.
 //! - [`io`]: file formats (scan logs, GeoJSON, CSV).
+//! - [`json`]: the strict JSON reading every JSON reader shares (duplicate and unknown keys).
 //! - [`report`]: accuracy reports and pictures.
 //!
 //! ## Example: three measured angles of a triangle must sum to pi
@@ -66,6 +67,7 @@
 pub mod engine;
 pub mod grove;
 pub mod io;
+pub mod json;
 pub mod lang;
 pub mod model;
 pub mod perception;

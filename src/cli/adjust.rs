@@ -6,8 +6,8 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use olivar::grove::{
-    self, AdjustSettings, Adjustment, CornerTrees, FLOORED_LISTED, MeasurementSet, MethodResult,
-    TreeId, TreeMap, ValidationReport, error_ellipse, sigmas,
+    self, AdjustSettings, Adjustment, FLOORED_LISTED, MeasurementSet, MethodResult, TreeId,
+    TreeMap, ValidationReport, error_ellipse, sigmas,
 };
 
 /// Which adjustment to run.
@@ -63,8 +63,9 @@ pub struct Args {
     /// Measurement set (JSON; see docs/formats.md).
     #[arg(long, value_name = "M.json")]
     pub measurements: PathBuf,
-    /// The four surveyed corner trees (JSON: first_row_start, first_row_end, last_row_start,
-    /// last_row_end, each [x, y] in metres).
+    /// The four surveyed corner trees: the corners file of `olivar map` (see
+    /// docs/formats.md), whose `rows` and `trees_per_row` may be left out (the measurement set
+    /// has them) and whose `crs` defaults to local metres.
     #[arg(long, value_name = "C.json")]
     pub corners: PathBuf,
     /// Adjustment method.
@@ -84,10 +85,29 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         .with_context(|| format!("reading {}", args.measurements.display()))?;
     let ms = MeasurementSet::from_json(&text)
         .with_context(|| format!("parsing {}", args.measurements.display()))?;
-    let text = std::fs::read_to_string(&args.corners)
-        .with_context(|| format!("reading {}", args.corners.display()))?;
-    let corners = CornerTrees::from_json(&text)
-        .with_context(|| format!("parsing {}", args.corners.display()))?;
+    // The corners file is read by the same reader as `olivar map`'s, with the same checks
+    // (coincident, out-of-order or degree-valued corners, a shape that does not fit), the
+    // grove's shape taken from the measurement set.
+    let corners = olivar::io::read_corners_for(&args.corners, Some((ms.rows, ms.trees_per_row)))
+        .with_context(|| format!("corners file {}", args.corners.display()))?;
+    // Measurements first (a bad value is the measurement set's fault, not the corners'),
+    // then the corners against what the scans measured along the grove's edges.
+    let mut checked = ms.clone();
+    grove::validate(&mut checked, &AdjustSettings::default().floor)
+        .with_context(|| format!("measurement set {}", args.measurements.display()))?;
+    olivar::report::check_corners(
+        &checked,
+        &corners,
+        olivar::report::PipelineSettings::default().corner_tolerance,
+    )
+    .with_context(|| {
+        format!(
+            "the corners {} do not fit the measurements {}",
+            args.corners.display(),
+            args.measurements.display()
+        )
+    })?;
+    let corners = corners.trees;
     let method = match args.method {
         MethodArg::TwoStage => grove::Method::TwoStage,
         MethodArg::Global => grove::Method::Global,

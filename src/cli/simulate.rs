@@ -88,8 +88,11 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         Some(path) => {
             let text = std::fs::read_to_string(path)
                 .with_context(|| format!("cannot read grove file {}", path.display()))?;
-            serde_json::from_str(&text)
-                .with_context(|| format!("{} is not a grove JSON file", path.display()))?
+            let grove: Grove = olivar::json::from_str(&text)
+                .with_context(|| format!("{} is not a grove JSON file", path.display()))?;
+            olivar::sim::validate_grove(&grove)
+                .with_context(|| format!("grove file {}", path.display()))?;
+            grove
         }
         None => {
             let preset = GrovePreset::from_name(&args.preset).with_context(|| {

@@ -124,6 +124,48 @@ pub enum Error {
         /// The variance as given.
         var: f64,
     },
+    /// A length is beyond any distance between neighbouring trees (most likely the wrong
+    /// unit, or a corrupt value).
+    #[error(
+        "corridor {corridor}, cell {cell}, {q} ({path}.mean): {mean} m is beyond the largest \
+         plausible distance between neighbouring trees ({max} m); lengths must be metres",
+        q = .quantity.name(),
+        max = super::measurements::LENGTH_MAX_M
+    )]
+    LengthTooLarge {
+        /// Corridor index.
+        corridor: usize,
+        /// Cell index n (0 for the base rung `ell_0`).
+        cell: usize,
+        /// Which length.
+        quantity: super::global::Quantity,
+        /// Where it is in the measurement-set JSON.
+        path: String,
+        /// The mean as given.
+        mean: f64,
+    },
+    /// A length's variance is implausibly large (a standard deviation beyond
+    /// [`super::measurements::LENGTH_SIGMA_MAX_M`]).
+    #[error(
+        "corridor {corridor}, cell {cell}, {q} ({path}.var): variance {var} m^2 (a standard \
+         deviation of {sigma:.3e} m) is beyond the largest plausible, {max} m; variances are \
+         m^2",
+        q = .quantity.name(),
+        sigma = .var.sqrt(),
+        max = super::measurements::LENGTH_SIGMA_MAX_M
+    )]
+    LengthVarianceTooLarge {
+        /// Corridor index.
+        corridor: usize,
+        /// Cell index n (0 for the base rung `ell_0`).
+        cell: usize,
+        /// Which length.
+        quantity: super::global::Quantity,
+        /// Where it is in the measurement-set JSON.
+        path: String,
+        /// The variance as given.
+        var: f64,
+    },
     /// A fictitious tree lies outside the grid.
     #[error("fictitious tree (row {}, pos {}) lies outside the grid", .0.row, .0.pos)]
     FictitiousOutside(TreeId),

@@ -57,6 +57,14 @@ pub const ANGLE_TOLERANCE_RAD: f64 = 0.1;
 /// nothing about the angle (and is what a variance in deg^2 looks like).
 pub const ANGLE_SIGMA_MAX_RAD: f64 = PI;
 
+/// Largest length accepted in a measurement set, metres: every measured length (`d1`, `d2`,
+/// `delta`, `ell`) spans neighbouring trees or rows, far below a kilometre.
+pub const LENGTH_MAX_M: f64 = 1000.0;
+
+/// Largest standard deviation accepted for a measured length, metres (variances above its
+/// square are refused: no scan measures a tree spacing that badly).
+pub const LENGTH_SIGMA_MAX_M: f64 = 100.0;
+
 /// How many floored variances [`ValidationReport::floored_variances`] lists (the count is
 /// [`ValidationReport::floored`]).
 pub const FLOORED_LISTED: usize = 100;
@@ -191,6 +199,24 @@ fn check_obs(
                     mean: o.mean,
                 });
             }
+            if o.mean > LENGTH_MAX_M {
+                return Err(Error::LengthTooLarge {
+                    corridor,
+                    cell,
+                    quantity: q,
+                    path: json_path(corridor, cell, q),
+                    mean: o.mean,
+                });
+            }
+            if o.var > LENGTH_SIGMA_MAX_M * LENGTH_SIGMA_MAX_M {
+                return Err(Error::LengthVarianceTooLarge {
+                    corridor,
+                    cell,
+                    quantity: q,
+                    path: json_path(corridor, cell, q),
+                    var: o.var,
+                });
+            }
             floor.length_var
         }
     };
@@ -271,22 +297,12 @@ pub fn validate(ms: &mut MeasurementSet, floor: &VarianceFloor) -> Result<Valida
     Ok(report)
 }
 
-/// Deserialize JSON, an error naming where in the document it happened (e.g.
-/// `corridors[2].cells[4].gamma.mean: invalid type: null, expected f64 at line 1 column 1655`:
-/// JSON has no NaN, so a NaN written as `null` or a string is reported by its quantity).
+/// Read JSON strictly (see [`crate::json`]): the error names where in the document it
+/// happened (e.g. `corridors[2].cells[4].gamma.mean: invalid type: null, expected f64 at line 1
+/// column 1655`: JSON has no NaN, so a NaN written as `null` or a string is reported by its
+/// quantity), a repeated key, or an unknown one with the nearest valid name.
 fn from_json_at_path<T: serde::de::DeserializeOwned>(text: &str) -> Result<T, String> {
-    let mut de = serde_json::Deserializer::from_str(text);
-    let value: T = serde_path_to_error::deserialize(&mut de).map_err(|e| {
-        let path = e.path().to_string();
-        let inner = e.into_inner();
-        if path == "." {
-            inner.to_string()
-        } else {
-            format!("{path}: {inner}")
-        }
-    })?;
-    de.end().map_err(|e| e.to_string())?;
-    Ok(value)
+    crate::json::from_str(text).map_err(|e| e.to_string())
 }
 
 impl MeasurementSet {

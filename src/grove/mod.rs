@@ -30,8 +30,8 @@ pub use corridor::{
 pub use error::Error;
 pub use geometry::{CorridorGeometryError, corridor_obs_exact, wrap_angle};
 pub use measurements::{
-    ANGLE_SIGMA_MAX_RAD, ANGLE_TOLERANCE_RAD, FLOORED_LISTED, FlooredVariance, ValidationReport,
-    VarianceFloor, angle_range, validate,
+    ANGLE_SIGMA_MAX_RAD, ANGLE_TOLERANCE_RAD, FLOORED_LISTED, FlooredVariance, LENGTH_MAX_M,
+    LENGTH_SIGMA_MAX_M, ValidationReport, VarianceFloor, angle_range, validate,
 };
 pub use precision::{ErrorEllipse, blame, error_ellipse, sigmas};
 pub use reduced::{

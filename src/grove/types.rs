@@ -7,6 +7,7 @@ pub type Point = [f64; 2];
 
 /// A tree's place in the grove: row `0..R`, position along the row `0..T`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct TreeId {
     /// Row index, 0-based.
     pub row: usize,
@@ -16,6 +17,7 @@ pub struct TreeId {
 
 /// A tree of a (true or simulated) grove.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Tree {
     /// Where it stands in the grid.
     pub id: TreeId,
@@ -24,7 +26,13 @@ pub struct Tree {
     /// Trunk radius, metres.
     pub radius_m: f64,
     /// A missing tree: the grid site is empty (a fictitious tree for the adjustment).
+    /// Optional in files (default `false`).
+    #[serde(default)]
     pub missing: bool,
+}
+
+fn one_sample() -> u32 {
+    1
 }
 
 /// The largest grove olivar maps: 10^7 grid sites (rows x trees per row; a 1000 x 1000 grove
@@ -38,6 +46,7 @@ pub fn grove_size(rows: usize, trees_per_row: usize) -> Option<usize> {
 
 /// A grove of `rows x trees_per_row` grid sites (row-major in `trees`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Grove {
     /// Number of tree rows R.
     pub rows: usize,
@@ -73,6 +82,7 @@ impl Grove {
 
 /// The four surveyed corner trees (the paper's P_{i,1}, P_{f,1}, P_{i,2}, P_{f,2}).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct CornerTrees {
     /// Tree (0, 0).
     pub first_row_start: Point,
@@ -86,17 +96,21 @@ pub struct CornerTrees {
 
 /// One measured quantity: the mean of `n` samples and its variance (SI units).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Obs {
     /// Mean value (radians or metres).
     pub mean: f64,
     /// Variance used as the weight's inverse (rad^2 or m^2).
     pub var: f64,
-    /// Number of samples averaged.
+    /// Number of samples averaged. Optional in files (default 1: a single sample, whose
+    /// variance is the sensor model's).
+    #[serde(default = "one_sample")]
     pub n: u32,
 }
 
 /// The Fig. 3 quantities of cell `n` of a corridor (quadrilateral p_{n-1} q_{n-1} q_n p_n).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct CellObs {
     /// Left turn hp_n - hp_{n-1}.
     pub alpha: Obs,
@@ -138,6 +152,7 @@ impl CellObs {
 
 /// The measurements of one corridor: the base rung ell_0 and cells 1..=N.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct CorridorObs {
     /// Base rung ell_0 = |q_0 - p_0|.
     pub ell0: Obs,
@@ -147,6 +162,7 @@ pub struct CorridorObs {
 
 /// Every corridor's measurements for a grove of `rows x trees_per_row` sites.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct MeasurementSet {
     /// Number of tree rows R.
     pub rows: usize,
@@ -156,7 +172,8 @@ pub struct MeasurementSet {
     pub corridors: Vec<CorridorObs>,
     /// Sites where perception inserted a virtual tree (missing trees). They are adjusted like
     /// the others and stay in the [`TreeMap`], marked [`MappedTree::fictitious`]; the map
-    /// exports leave them out.
+    /// exports leave them out. Optional in files (default: none).
+    #[serde(default)]
     pub fictitious: Vec<TreeId>,
 }
 

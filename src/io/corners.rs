@@ -18,12 +18,13 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// Coordinate reference of a corners file.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Crs {
     /// `[lat, lon]` degrees on WGS84.
     Wgs84,
-    /// `[east, north]` metres in a local metric frame.
+    /// `[east, north]` metres in a local metric frame (the default when `crs` is absent).
+    #[default]
     Local,
 }
 
@@ -31,12 +32,16 @@ pub enum Crs {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CornersFile {
-    /// Coordinate reference of the four corners.
+    /// Coordinate reference of the four corners (optional: default `local`).
+    #[serde(default)]
     pub crs: Crs,
-    /// Number of tree rows R.
-    pub rows: usize,
-    /// Trees per row T.
-    pub trees_per_row: usize,
+    /// Number of tree rows R (optional when the grove's shape comes from elsewhere, as in
+    /// `olivar adjust`, whose measurement set has it; then it must agree).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rows: Option<usize>,
+    /// Trees per row T (optional like `rows`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trees_per_row: Option<usize>,
     /// Tree (0, 0).
     pub first_row_start: [f64; 2],
     /// Tree (0, T-1).
@@ -119,19 +124,37 @@ fn check_order(pts: &[Point; 4]) -> Result<(), GisError> {
 }
 
 impl CornersFile {
-    /// Validate and convert to the local frame.
+    /// Validate and convert to the local frame; the file must give `rows` and
+    /// `trees_per_row`.
     pub fn resolve(&self) -> Result<Corners, GisError> {
-        if self.rows < 2 || self.trees_per_row < 2 {
+        self.resolve_for(None)
+    }
+
+    /// Validate and convert to the local frame, for a grove whose shape `(rows,
+    /// trees_per_row)` is known from elsewhere (a measurement set): the file may then leave
+    /// `rows` and `trees_per_row` out, and where it gives them they must agree.
+    pub fn resolve_for(&self, shape: Option<(usize, usize)>) -> Result<Corners, GisError> {
+        let pick = |name: &str, file: Option<usize>, known: Option<usize>| match (file, known) {
+            (Some(f), Some(k)) if f != k => Err(GisError::Corners(format!(
+                "`{name}` = {f} in the corners file, but the measurement set has {name} = {k} \
+                 (the corners of another grove?)"
+            ))),
+            (Some(v), _) | (None, Some(v)) => Ok(v),
+            (None, None) => Err(GisError::Corners(format!(
+                "`{name}` is missing: the corners file must give the grove's `rows` and \
+                 `trees_per_row`"
+            ))),
+        };
+        let rows = pick("rows", self.rows, shape.map(|s| s.0))?;
+        let trees_per_row = pick("trees_per_row", self.trees_per_row, shape.map(|s| s.1))?;
+        if rows < 2 || trees_per_row < 2 {
             return Err(GisError::Corners(format!(
-                "the grove needs at least 2 rows of 2 trees (got rows = {}, trees_per_row = {})",
-                self.rows, self.trees_per_row
+                "the grove needs at least 2 rows of 2 trees (got rows = {rows}, trees_per_row = {trees_per_row})"
             )));
         }
-        if crate::grove::grove_size(self.rows, self.trees_per_row).is_none() {
+        if crate::grove::grove_size(rows, trees_per_row).is_none() {
             return Err(GisError::Corners(format!(
-                "rows = {} x trees_per_row = {} exceeds the maximum of {} trees",
-                self.rows,
-                self.trees_per_row,
+                "rows = {rows} x trees_per_row = {trees_per_row} exceeds the maximum of {} trees",
                 crate::grove::MAX_TREES
             )));
         }
@@ -187,18 +210,8 @@ impl CornersFile {
         // The shape must fit the corners: no two trees closer than MIN_SPACING_M.
         let d = |a: usize, b: usize| (pts[a][0] - pts[b][0]).hypot(pts[a][1] - pts[b][1]);
         for (what, count, steps, line) in [
-            (
-                "trees_per_row",
-                self.trees_per_row,
-                d(0, 1).max(d(2, 3)),
-                "rows",
-            ),
-            (
-                "rows",
-                self.rows,
-                d(0, 2).max(d(1, 3)),
-                "tree lines 0 and T-1",
-            ),
+            ("trees_per_row", trees_per_row, d(0, 1).max(d(2, 3)), "rows"),
+            ("rows", rows, d(0, 2).max(d(1, 3)), "tree lines 0 and T-1"),
         ] {
             let spacing = steps / (count - 1) as f64;
             if spacing < MIN_SPACING_M {
@@ -209,8 +222,8 @@ impl CornersFile {
             }
         }
         Ok(Corners {
-            rows: self.rows,
-            trees_per_row: self.trees_per_row,
+            rows,
+            trees_per_row,
             trees: CornerTrees {
                 first_row_start: pts[0],
                 first_row_end: pts[1],
@@ -222,17 +235,35 @@ impl CornersFile {
     }
 }
 
-/// Read and resolve a corners file.
+/// Read and resolve a corners file (`olivar map --corners`): it must give the grove's shape.
 pub fn read_corners(path: &Path) -> Result<Corners, GisError> {
+    read_corners_for(path, None)
+}
+
+/// Read and resolve a corners file for a grove of known shape `(rows, trees_per_row)`
+/// (`olivar adjust`, whose measurement set gives it): one reader, the same checks, for both
+/// commands. The JSON is read strictly ([`crate::json`]).
+pub fn read_corners_for(path: &Path, shape: Option<(usize, usize)>) -> Result<Corners, GisError> {
     let text = std::fs::read_to_string(path).map_err(|e| GisError::Io {
         path: path.display().to_string(),
         message: e.to_string(),
     })?;
-    let file: CornersFile = serde_json::from_str(&text).map_err(|e| GisError::Parse {
-        path: path.display().to_string(),
+    parse_corners(&text, shape).map_err(|e| match e {
+        GisError::Parse { message, .. } => GisError::Parse {
+            path: path.display().to_string(),
+            message,
+        },
+        other => other,
+    })
+}
+
+/// Parse and resolve a corners file's text (see [`read_corners_for`]).
+pub fn parse_corners(text: &str, shape: Option<(usize, usize)>) -> Result<Corners, GisError> {
+    let file: CornersFile = crate::json::from_str(text).map_err(|e| GisError::Parse {
+        path: "corners file".into(),
         message: e.to_string(),
     })?;
-    file.resolve()
+    file.resolve_for(shape)
 }
 
 #[cfg(test)]
@@ -242,8 +273,8 @@ mod tests {
     fn file(crs: Crs, pts: [[f64; 2]; 4]) -> CornersFile {
         CornersFile {
             crs,
-            rows: 10,
-            trees_per_row: 30,
+            rows: Some(10),
+            trees_per_row: Some(30),
             first_row_start: pts[0],
             first_row_end: pts[1],
             last_row_start: pts[2],

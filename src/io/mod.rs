@@ -5,7 +5,9 @@ mod geodesy;
 mod gis;
 pub mod scan_log;
 
-pub use corners::{Corners, CornersFile, Crs, MIN_SPACING_M, read_corners};
+pub use corners::{
+    Corners, CornersFile, Crs, MIN_SPACING_M, parse_corners, read_corners, read_corners_for,
+};
 pub use geodesy::LocalFrame;
 pub use gis::{CsvRow, csv_rows, ellipse, to_geojson, write_csv, write_geojson};
 

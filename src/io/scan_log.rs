@@ -104,6 +104,7 @@ pub enum Error {
 
 /// The first line of a scan log.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ScanLogHeader {
     /// Always [`SCAN_LOG_FORMAT`].
     pub format: String,
@@ -255,7 +256,7 @@ impl<R: BufRead> ScanLogReader<R> {
             return Err(Error::Empty);
         }
         let header: ScanLogHeader =
-            serde_json::from_str(buf.trim()).map_err(|e| Error::Header { why: e.to_string() })?;
+            crate::json::from_str(buf.trim()).map_err(|e| Error::Header { why: e.to_string() })?;
         if header.format != SCAN_LOG_FORMAT {
             return Err(Error::Header {
                 why: format!(

@@ -163,10 +163,16 @@ fn read_json(
     json: &str,
     params: &HashMap<String, i64>,
 ) -> Result<Value, Error> {
+    // A byte-order mark is accepted; a repeated key (which `Value` would keep the last of)
+    // is refused naming it.
+    let json = crate::json::strip_bom(json);
     let mut de = serde_json::Deserializer::from_str(json);
     let err = match serde_path_to_error::deserialize::<_, Value>(&mut de) {
         Ok(v) => match de.end() {
-            Ok(()) => return Ok(v),
+            Ok(()) => {
+                crate::json::check_no_duplicates(json).map_err(|e| Error::Json(e.to_string()))?;
+                return Ok(v);
+            }
             Err(e) => return Err(Error::Json(e.to_string())),
         },
         Err(e) => e,

@@ -7,6 +7,7 @@
 mod bad_input;
 mod cli;
 mod exact;
+mod hostile;
 mod line_search;
 mod noise;
 mod props;

@@ -388,3 +388,20 @@ fn a_constant_constraint_that_is_nan_is_named_not_dropped() {
     let inst = model::instantiate_files(&src, json, &HashMap::new(), Formulation::Lifted).unwrap();
     assert_eq!(inst.problem.num_constraints(), 1);
 }
+
+#[test]
+fn a_byte_order_mark_is_accepted_and_duplicate_keys_are_named() {
+    let text = format!("\u{feff}{}", good());
+    assert!(run(&text).is_ok(), "{:?}", run(&text).err());
+    // `alpha` given twice: serde_json would keep the second silently.
+    let text = good().to_string().replacen(
+        "\"alpha\":",
+        "\"alpha\":{\"values\":[0.1,0.2],\"variance\":1.0},\"alpha\":",
+        1,
+    );
+    let Err(e) = run(&text) else {
+        panic!("a repeated family was accepted")
+    };
+    let e = e.to_string();
+    assert!(e.contains("duplicate key `alpha`"), "{e}");
+}

@@ -64,8 +64,8 @@ fn corners_far_from_the_scanned_grove_name_the_line() {
 fn corners_file_errors_name_the_corner() {
     let f = CornersFile {
         crs: Crs::Local,
-        rows: 1,
-        trees_per_row: 30,
+        rows: Some(1),
+        trees_per_row: Some(30),
         first_row_start: [0.0, 0.0],
         first_row_end: [0.0, 1.0],
         last_row_start: [1.0, 0.0],
@@ -183,8 +183,8 @@ fn a_truncated_walk_names_the_cell_never_seen() {
 fn huge_groves_are_refused_up_front() {
     let c = |rows, trees_per_row| CornersFile {
         crs: Crs::Local,
-        rows,
-        trees_per_row,
+        rows: Some(rows),
+        trees_per_row: Some(trees_per_row),
         first_row_start: [0.0, 0.0],
         first_row_end: [0.0, 36.0],
         last_row_start: [54.0, 0.0],
@@ -252,8 +252,8 @@ fn a_corner_moved_3_m_is_named() {
 fn swapped_or_mirrored_corners_are_named() {
     let f = |c: [[f64; 2]; 4]| CornersFile {
         crs: Crs::Local,
-        rows: 4,
-        trees_per_row: 6,
+        rows: Some(4),
+        trees_per_row: Some(6),
         first_row_start: c[0],
         first_row_end: c[1],
         last_row_start: c[2],

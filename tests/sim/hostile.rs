@@ -122,3 +122,57 @@ proptest! {
         prop_assert_eq!(validate_grove(&grove).is_err(), far);
     }
 }
+
+#[test]
+fn a_scan_log_header_is_read_strictly() {
+    use olivar::io::scan_log::read_scan_log;
+    let good = "{\"format\":\"olivar-scan-log\",\"version\":1,\"beams\":3}\n";
+    let rd = |t: &str| read_scan_log(std::io::Cursor::new(t.to_string()));
+    // The real header line, with a BOM in front, is accepted.
+    let header = olivar::io::scan_log::SCAN_LOG_FORMAT;
+    let good = good.replace("olivar-scan-log", header);
+    assert!(
+        rd(&format!("\u{feff}{good}")).is_ok(),
+        "{:?}",
+        rd(&format!("\u{feff}{good}")).err()
+    );
+    let e = rd(&good.replace("\"beams\"", "\"beam\""))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("`beam`") && e.contains("did you mean `beams`"),
+        "{e}"
+    );
+    let e = rd(&good.replace("\"beams\":3", "\"beams\":3,\"beams\":4"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("duplicate key `beams`"), "{e}");
+}
+
+#[test]
+fn simulate_reads_grove_files_strictly_and_checks_them() {
+    let d = std::env::temp_dir().join(format!("olivar-sim-hostile-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    let text = serde_json::to_string(&small()).unwrap();
+    let run = |grove: &str| {
+        std::fs::write(d.join("g.json"), grove).unwrap();
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_olivar"))
+            .args(["simulate", "--grove"])
+            .arg(d.join("g.json"))
+            .arg("--out-dir")
+            .arg(d.join("out"))
+            .output()
+            .unwrap();
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let err = run(&text.replacen("\"missing\"", "\"mising\"", 1));
+    assert!(err.contains("did you mean `missing`"), "{err}");
+    let err = run(&text.replacen("\"trees_per_row\":5", "\"trees_per_row\":5,\"rows\":4", 1));
+    assert!(err.contains("duplicate key `rows`"), "{err}");
+    let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    v["trees"][3]["pos"][0] = 1e300.into();
+    let err = run(&v.to_string());
+    assert!(err.contains("row 0, pos 3") && err.contains("1e6"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    std::fs::remove_dir_all(&d).ok();
+}
