@@ -107,6 +107,8 @@ pub struct CheckedModel {
     pub lets: Vec<LetFamily>,
     /// Constraint families.
     pub constraints: Vec<ConstraintFamily>,
+    /// `families` by name, built on the first [`CheckedModel::family`] lookup.
+    family_index: std::sync::OnceLock<HashMap<String, usize>>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -691,7 +693,11 @@ pub fn check(model: &Model, source: &Source) -> (CheckedModel, Vec<Diagnostic>) 
         families: Vec::new(),
         lets: Vec::new(),
         constraints: Vec::new(),
+        family_index: std::sync::OnceLock::new(),
     };
+    // Let and constraint families by name (cases of one family may be spread over the file).
+    let mut let_at: HashMap<String, usize> = HashMap::new();
+    let mut constraint_at: HashMap<String, usize> = HashMap::new();
     let mut symbols: HashMap<String, (Sym, Span)> = HashMap::new();
     let mut declare = |name: &Ident, sym: Sym, diags: &mut Vec<Diagnostic>| -> bool {
         if FUNCTIONS.iter().any(|f| f.0 == name.name) || name.name == "pi" {
@@ -735,11 +741,12 @@ pub fn check(model: &Model, source: &Source) -> (CheckedModel, Vec<Diagnostic>) 
                 }
             }
             Item::Let(c) => {
-                let existing = out.lets.iter().position(|l| l.name == c.name.name);
+                let existing = let_at.get(&c.name.name).copied();
                 match existing {
                     Some(i) => out.lets[i].cases.push(c.clone()),
                     None => {
                         if declare(&c.name, Sym::Let(out.lets.len()), &mut diags) {
+                            let_at.insert(c.name.name.clone(), out.lets.len());
                             out.lets.push(LetFamily {
                                 name: c.name.name.clone(),
                                 span: c.name.span,
@@ -752,11 +759,12 @@ pub fn check(model: &Model, source: &Source) -> (CheckedModel, Vec<Diagnostic>) 
                 }
             }
             Item::Constraint(c) => {
-                let existing = out.constraints.iter().position(|l| l.name == c.name.name);
+                let existing = constraint_at.get(&c.name.name).copied();
                 match existing {
                     Some(i) => out.constraints[i].cases.push(c.clone()),
                     None => {
                         if declare(&c.name, Sym::Constraint(out.constraints.len()), &mut diags) {
+                            constraint_at.insert(c.name.name.clone(), out.constraints.len());
                             out.constraints.push(ConstraintFamily {
                                 name: c.name.name.clone(),
                                 span: c.name.span,
@@ -944,9 +952,25 @@ fn pattern<'c>(ck: &mut Checker<'_>, c: &'c Case) -> Option<&'c str> {
 }
 
 impl CheckedModel {
-    /// Look a family up by name.
+    /// Look a family up by name (a hash lookup: models may declare 10^5 families).
     pub fn family(&self, name: &str) -> Option<&FamilyDecl> {
-        self.families.iter().find(|f| f.name.name == name)
+        let index = self.family_index.get_or_init(|| {
+            let mut m = HashMap::with_capacity(self.families.len());
+            for (i, f) in self.families.iter().enumerate() {
+                m.entry(f.name.name.clone()).or_insert(i);
+            }
+            m
+        });
+        match index.get(name).and_then(|&i| self.families.get(i)) {
+            Some(f) if f.name.name == name => Some(f),
+            // `families` was changed after the index was built: look it up the slow way.
+            _ => self.families.iter().find(|f| f.name.name == name),
+        }
+    }
+
+    /// Forget the name index (after `families` was edited).
+    pub(crate) fn reset_index(&mut self) {
+        self.family_index = std::sync::OnceLock::new();
     }
 
     /// Families of one role.

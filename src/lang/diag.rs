@@ -173,18 +173,31 @@ pub fn render_plain(diags: &[Diagnostic]) -> String {
     render_with(diags, GraphicalTheme::none())
 }
 
-/// Render diagnostics with a miette theme.
+/// Most diagnostics [`render_with`] renders; the rest are counted in one closing line
+/// (rendering one locates its line in the source, so rendering 10^5 would be quadratic, and
+/// nobody reads past the first screens).
+pub const MAX_RENDERED: usize = 50;
+
+/// Render diagnostics with a miette theme: the first [`MAX_RENDERED`], then a line counting
+/// the others.
 pub fn render_with(diags: &[Diagnostic], theme: GraphicalTheme) -> String {
     let handler = GraphicalReportHandler::new_themed(theme)
         .with_width(100)
         .with_links(false);
     let mut out = String::new();
-    for d in diags {
+    for d in diags.iter().take(MAX_RENDERED) {
         let mut one = String::new();
         if handler.render_report(&mut one, d).is_err() {
             one = format!("{}\n", d.message);
         }
         out.push_str(&one);
+    }
+    if let Some(rest) = diags.len().checked_sub(MAX_RENDERED).filter(|&r| r > 0) {
+        out.push_str(&format!(
+            "... and {rest} more error{} not shown ({} in all; fix the first ones and check again)\n",
+            if rest == 1 { "" } else { "s" },
+            diags.len()
+        ));
     }
     out
 }

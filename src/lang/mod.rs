@@ -22,7 +22,7 @@ pub use ast::{
     Role, Unit,
 };
 pub use check::{CheckedModel, ConstraintFamily, Dim, LetFamily, Ty, check, closest_name};
-pub use diag::{Diagnostic, Source, Span, render_plain, render_with};
+pub use diag::{Diagnostic, MAX_RENDERED, Source, Span, render_plain, render_with};
 pub use expand::{
     FamilyValues, Formulation, Inputs, Instance, MAX_INSTANCES, Output, OutputRole,
     ProgConstraintFamily, ProgVar, Program, VarRole, expand,
@@ -105,14 +105,19 @@ pub fn load(source: &Source, params: Option<&HashMap<String, i64>>) -> Result<Ch
 /// any of its cases failed to check or to parse (its other cases alone would report its
 /// indices as undefined).
 fn clean_part(checked: &CheckedModel, failed: &[Ident], diags: &[Diagnostic]) -> CheckedModel {
+    // Sorted offsets and a name set: each test is a binary search or a hash lookup, not a
+    // scan of every diagnostic (a file of 10^5 bad lines has as many).
+    let mut at: Vec<usize> = diags.iter().map(|d| d.span().offset).collect();
+    at.sort_unstable();
     let bad = |span: Span| {
-        diags.iter().any(|d| {
-            let at = d.span().offset;
-            at >= span.offset && at < span.offset + span.len.max(1)
-        })
+        let first = at.partition_point(|&a| a < span.offset);
+        at.get(first)
+            .is_some_and(|&a| a < span.offset.saturating_add(span.len.max(1)))
     };
-    let parse_failed = |name: &str| failed.iter().any(|f| f.name == name);
+    let failed: std::collections::HashSet<&str> = failed.iter().map(|f| f.name.as_str()).collect();
+    let parse_failed = |name: &str| failed.contains(name);
     let mut out = checked.clone();
+    out.reset_index();
     out.families.retain(|f| !bad(f.span));
     out.lets
         .retain(|l| !parse_failed(&l.name) && !l.cases.iter().any(|c| bad(c.span)));

@@ -22,6 +22,43 @@ const KEYWORDS: &[&str] = &[
 /// Deepest expression nesting accepted (guards the stack against hostile input).
 const MAX_DEPTH: usize = 256;
 
+/// A `+`/`-` chain of at least this many terms is grouped as a balanced tree.
+const BALANCE_FROM: usize = 32;
+
+/// `first op1 t1 op2 t2 ...` as a balanced tree of the same value: each node carries the sign
+/// its group has in the whole sum, and two neighbouring groups combine with `+` when their
+/// signs agree and `-` when they differ (`-x + y = -(x - y)`, `-x - y = -(x + y)`). The first
+/// group's sign is `+`, so the root is the sum itself.
+fn balanced_sum(first: Expr, terms: Vec<(BinOp, Expr)>) -> Expr {
+    let mut level: Vec<(bool, Expr)> = std::iter::once((true, first))
+        .chain(terms.into_iter().map(|(op, e)| (op == BinOp::Add, e)))
+        .collect();
+    while level.len() > 1 {
+        let mut next = Vec::with_capacity(level.len().div_ceil(2));
+        let mut it = level.into_iter();
+        while let Some((sa, a)) = it.next() {
+            match it.next() {
+                Some((sb, b)) => {
+                    let op = if sa == sb { BinOp::Add } else { BinOp::Sub };
+                    let span = a.span.join(b.span);
+                    next.push((
+                        sa,
+                        Expr {
+                            kind: ExprKind::Bin(op, Box::new(a), Box::new(b)),
+                            span,
+                        },
+                    ));
+                }
+                None => next.push((sa, a)),
+            }
+        }
+        level = next;
+    }
+    // Exactly one group is left (the level starts with `first`, and pairing never empties
+    // it), whose sign is the first term's, `+`: the sum itself.
+    level.swap_remove(0).1
+}
+
 /// Parse a model file. Returns the statements that parsed and every diagnostic found.
 pub fn parse(src: &str) -> (Model, Vec<Diagnostic>) {
     let mut diags = Vec::new();
@@ -442,16 +479,20 @@ impl Parser {
     }
 
     fn additive(&mut self) -> PResult<Expr> {
-        let mut lhs = self.multiplicative()?;
+        let first = self.multiplicative()?;
         let base = self.depth;
+        // The terms of a flat `a + b - c ...`, each parsed one level down. A chain is one
+        // level of nesting, not one per `+`: a long one is regrouped into a balanced tree
+        // (depth log2 of its length), so the passes that recurse over the tree stay shallow.
+        self.depth += 1;
+        let mut terms: Vec<(BinOp, Expr)> = Vec::new();
         let r = loop {
             let op = match self.peek().tok {
                 Tok::Plus => BinOp::Add,
                 Tok::Minus => BinOp::Sub,
-                _ => break Ok(lhs),
+                _ => break Ok(()),
             };
             let at = self.bump().span;
-            self.depth += 1;
             if self.depth > MAX_DEPTH {
                 break Err(syntax(
                     "expression nested too deeply",
@@ -460,18 +501,26 @@ impl Parser {
                     TOO_DEEP_HELP,
                 ));
             }
-            let rhs = match self.multiplicative() {
-                Ok(r) => r,
+            match self.multiplicative() {
+                Ok(rhs) => terms.push((op, rhs)),
                 Err(e) => break Err(e),
-            };
-            let span = lhs.span.join(rhs.span);
-            lhs = Expr {
-                kind: ExprKind::Bin(op, Box::new(lhs), Box::new(rhs)),
-                span,
-            };
+            }
         };
         self.depth = base;
-        r
+        r?;
+        if terms.len() < BALANCE_FROM {
+            // Short chains keep the usual left-to-right grouping.
+            let mut lhs = first;
+            for (op, rhs) in terms {
+                let span = lhs.span.join(rhs.span);
+                lhs = Expr {
+                    kind: ExprKind::Bin(op, Box::new(lhs), Box::new(rhs)),
+                    span,
+                };
+            }
+            return Ok(lhs);
+        }
+        Ok(balanced_sum(first, terms))
     }
 
     fn multiplicative(&mut self) -> PResult<Expr> {

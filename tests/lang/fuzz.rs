@@ -191,23 +191,69 @@ fn deep_nesting_is_an_error_not_a_stack_overflow() {
     assert!(lang::load(&src, None).is_err());
 }
 
+/// The residual of the only constraint of `text`, at the observations and initial values.
+fn only_residual(text: String, json: &str) -> f64 {
+    use olivar::engine::{BlockId, VarKind};
+    let src = Source::new("long.lsq", text);
+    let inst = model::instantiate_files(&src, json, &HashMap::new(), Formulation::Inline)
+        .unwrap_or_else(|e| panic!("{e}"));
+    let x: Vec<f64> = inst
+        .problem
+        .variables()
+        .iter()
+        .map(|v| match v.kind {
+            VarKind::Measured { obs, .. } => obs,
+            VarKind::Free { init } => init,
+            VarKind::Fixed { value } => value,
+        })
+        .collect();
+    assert_eq!(inst.problem.num_blocks(), 1);
+    inst.problem.eval_block(BlockId(0), &x).unwrap()[0]
+}
+
 #[test]
-fn very_long_sums_are_an_error_not_a_stack_overflow() {
+fn a_flat_sum_of_20001_terms_is_one_level_of_nesting() {
+    // 20001 terms, no stack overflow, and the value is right: 1 + 20000 * 1.5.
+    let text = format!(
+        "measured x : length\nconstraint c: 1 m{} = 0 m\n",
+        " + x".repeat(20000)
+    );
+    let json = r#"{"measured": {"x": {"values": 1.5, "variance": 1.0}}}"#;
+    let r = only_residual(text, json);
+    assert!((r - 30001.0).abs() < 1e-9, "{r}");
+    // Deep nesting is still refused.
     let text = format!(
         "measured a : angle\nconstraint c: a{} = 0 rad\n",
-        " + a".repeat(20000)
+        " + (a".repeat(300) + &")".repeat(300)
     );
-    let src = Source::new("long.lsq", text);
-    let Err(lang::Error::Diagnostics { diagnostics, .. }) = lang::load(&src, None) else {
+    let Err(lang::Error::Diagnostics { diagnostics, .. }) =
+        lang::load(&Source::new("deep.lsq", text), None)
+    else {
         panic!("expected an error");
     };
     assert!(diagnostics[0].message().contains("nested too deeply"));
-    // A sum of 100 terms is fine.
-    let text = format!(
-        "measured a : angle\nconstraint c: a{} = 0 rad\n",
-        " + a".repeat(99)
-    );
-    assert!(lang::load(&Source::new("ok.lsq", text), None).is_ok());
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
+
+    /// A long `+`/`-` chain (regrouped as a balanced tree past 32 terms) keeps its value: the
+    /// residual equals the sum computed term by term.
+    #[test]
+    fn long_signed_sums_keep_their_value(
+        terms in proptest::collection::vec((any::<bool>(), 1u32..9), 1..300),
+    ) {
+        let mut text = String::from("measured x : length\nconstraint c: 0 m");
+        let mut want = 0.0f64;
+        for &(plus, k) in &terms {
+            text.push_str(&format!(" {} {k} * x", if plus { '+' } else { '-' }));
+            want += if plus { 1.0 } else { -1.0 } * f64::from(k) * 0.25;
+        }
+        text.push_str(" = 0 m\n");
+        let json = r#"{"measured": {"x": {"values": 0.25, "variance": 1.0}}}"#;
+        let r = only_residual(text, json);
+        prop_assert!((r - want).abs() < 1e-9, "{} vs {}", r, want);
+    }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -401,4 +447,46 @@ fn the_hang_guard_fails_a_case_that_does_not_finish() {
         msg.contains("sleeper: not finished after 50ms (a hang)"),
         "{msg}"
     );
+}
+
+#[test]
+fn ten_thousand_bad_lines_render_a_capped_report() {
+    finishes("10^4 bad lines", || {
+        let text = "constraint : = \n".repeat(10_000);
+        let src = Source::new("bad.lsq", text);
+        let Err(lang::Error::Diagnostics { diagnostics, .. }) = lang::load(&src, None) else {
+            panic!("expected errors");
+        };
+        assert!(diagnostics.len() > lang::MAX_RENDERED);
+        let out = lang::render_plain(&diagnostics);
+        let rest = diagnostics.len() - lang::MAX_RENDERED;
+        assert!(
+            out.contains(&format!("... and {rest} more errors not shown")),
+            "{}",
+            &out[out.len().saturating_sub(300)..]
+        );
+    });
+}
+
+#[test]
+fn twenty_thousand_families_are_declared_and_given_data() {
+    finishes("2 x 10^4 families", || {
+        let n = 20_000;
+        let mut text = String::new();
+        let mut measured = serde_json::Map::new();
+        for i in 0..n {
+            text.push_str(&format!("measured x{i} : length\n"));
+            measured.insert(format!("x{i}"), json!({"values": 1.0, "variance": 1.0}));
+        }
+        text.push_str("constraint c: x0 + x19999 = 2 m\n");
+        let json = json!({ "measured": measured }).to_string();
+        let inst = model::instantiate_files(
+            &Source::new("many.lsq", text),
+            &json,
+            &HashMap::new(),
+            Formulation::Inline,
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(inst.problem.num_constraints(), 1);
+    });
 }
