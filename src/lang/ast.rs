@@ -177,11 +177,37 @@ pub struct FamilyDecl {
     pub kind_span: Span,
     /// Initial-value expression (only for `free`).
     pub init: Option<Expr>,
+    /// Bounds `in [lower, upper]` on every member (measured and free scalar families).
+    pub bounds: Option<(Expr, Expr)>,
     /// The whole declaration.
     pub span: Span,
 }
 
-/// One case of a `let` (no `lhs`) or of a `constraint` (`lhs = rhs`).
+/// How a constraint's two sides relate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Relation {
+    /// `lhs = rhs`.
+    #[default]
+    Eq,
+    /// `lhs <= rhs`.
+    Le,
+    /// `lhs >= rhs`.
+    Ge,
+}
+
+impl Relation {
+    /// The operator as written.
+    pub fn symbol(self) -> &'static str {
+        match self {
+            Relation::Eq => "=",
+            Relation::Le => "<=",
+            Relation::Ge => ">=",
+        }
+    }
+}
+
+/// One case of a `let` (no `lhs`) or of a `constraint` (`lhs = rhs`, `lhs <= rhs`,
+/// `lhs >= rhs`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Case {
     /// Family name.
@@ -192,6 +218,8 @@ pub struct Case {
     pub lhs: Option<Expr>,
     /// Definition of a let, right side of a constraint.
     pub rhs: Expr,
+    /// A constraint's relation (`Eq` for lets).
+    pub rel: Relation,
     /// The whole statement.
     pub span: Span,
 }
