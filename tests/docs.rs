@@ -114,7 +114,10 @@ fn every_relative_link_resolves() {
             if let Some(a) = anchor {
                 let t = std::fs::read_to_string(&path).unwrap_or_default();
                 if !anchors(&t).contains(a) {
-                    broken.push(format!("{}:{line}: {target} (no such heading)", doc.display()));
+                    broken.push(format!(
+                        "{}:{line}: {target} (no such heading)",
+                        doc.display()
+                    ));
                 }
             }
         }
@@ -124,7 +127,9 @@ fn every_relative_link_resolves() {
 
 #[test]
 fn anchors_follow_github() {
-    let a = anchors("# The engine in a few lines\n## Quick start (fresh machine)\n## A, b\n## A, b\n```\n# not a heading\n```\n");
+    let a = anchors(
+        "# The engine in a few lines\n## Quick start (fresh machine)\n## A, b\n## A, b\n```\n# not a heading\n```\n",
+    );
     for s in [
         "the-engine-in-a-few-lines",
         "quick-start-fresh-machine",
@@ -140,7 +145,10 @@ fn anchors_follow_github() {
 fn readme_is_a_landing_page() {
     let text = std::fs::read_to_string(root().join("README.md")).expect("README.md");
     let words = text.split_whitespace().count();
-    assert!(words <= 1200, "README.md has {words} words: details belong in docs/");
+    assert!(
+        words <= 1200,
+        "README.md has {words} words: details belong in docs/"
+    );
     // The two commands a fresh machine runs, as CI runs them.
     assert!(text.contains("```sh\ncargo run --release\n```"));
     assert!(text.contains("```sh\ncargo test\n```"));

@@ -10,7 +10,7 @@ use olivar::report::{
     self, MapOutcome, MethodSummary, PAPER_IRREGULAR, PAPER_REGULAR, PaperRef, PipelineSettings,
     Report, RunFigures, Spread,
 };
-use olivar::sim::{GrovePreset, SensorPreset, SimSettings, generate_grove};
+use olivar::sim::{GrovePreset, RealismPreset, SensorPreset, SimSettings, generate_grove};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -50,6 +50,20 @@ pub struct Args {
     /// Map a recorded scan log instead of simulating (needs --corners).
     #[arg(long)]
     pub log: Option<PathBuf>,
+    /// Map a ROS 2 bag (.mcap with sensor_msgs/LaserScan and nav_msgs/Odometry; needs
+    /// --corners; see docs/bags.md).
+    #[arg(long, conflicts_with = "log")]
+    pub bag: Option<PathBuf>,
+    /// The bag's LaserScan topic (default: the only one).
+    #[arg(long, requires = "bag")]
+    pub scan_topic: Option<String>,
+    /// The bag's Odometry topic (default: the only one not named *ground_truth, or /odom).
+    #[arg(long, requires = "bag")]
+    pub odom_topic: Option<String>,
+    /// Segment the run into corridor passes and turns from the data even when the bag
+    /// carries olivar's own phases (/olivar/phase).
+    #[arg(long, requires = "bag")]
+    pub segment: bool,
     /// Corner trees file (JSON, WGS84 or local; see docs/mapping.md).
     #[arg(long)]
     pub corners: Option<PathBuf>,
@@ -79,6 +93,14 @@ pub struct Args {
     /// the family-wise blunder test are still flagged).
     #[arg(long)]
     pub no_snooping: bool,
+    /// Error sources of a real grove in the simulation: none (the ideal simulator), typical
+    /// (default) or harsh; see docs/simulator.md.
+    #[arg(long, value_name = "PRESET")]
+    pub realism: Option<String>,
+    /// Turn these error sources off (comma-separated: trunk-shape, lean, slope, suckers,
+    /// weeds, mixed-pixels, slip, gnss), e.g. for an error budget.
+    #[arg(long, value_name = "SOURCES", value_delimiter = ',')]
+    pub realism_off: Vec<String>,
 }
 
 impl Default for Args {
@@ -93,6 +115,10 @@ impl Default for Args {
             method: "both".into(),
             stage1_solver: None,
             log: None,
+            bag: None,
+            scan_topic: None,
+            odom_topic: None,
+            segment: false,
             corners: None,
             trunk_radius: 0.15,
             origin: None,
@@ -101,6 +127,8 @@ impl Default for Args {
             no_covariances: false,
             quality: false,
             no_snooping: false,
+            realism: None,
+            realism_off: Vec::new(),
         }
     }
 }
@@ -315,7 +343,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     if !args.no_files {
         settings.measurements_dir = Some(args.out_dir.clone());
     }
-    if let Some(log) = &args.log {
+    if let Some(log) = args.log.as_ref().or(args.bag.as_ref()) {
         let given: Vec<&str> = [
             ("--preset", args.preset.is_some()),
             ("--rows", args.rows.is_some()),
@@ -324,13 +352,15 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             ("--seed", args.seed.is_some()),
             ("--runs", args.runs.is_some()),
             ("--quality", args.quality),
+            ("--realism", args.realism.is_some()),
+            ("--realism-off", !args.realism_off.is_empty()),
         ]
         .into_iter()
         .filter_map(|(name, on)| on.then_some(name))
         .collect();
         if !given.is_empty() {
             bail!(
-                "{} only apply to a simulated grove, not to --log (the grove's shape comes from --corners)",
+                "{} only apply to a simulated grove, not to --log or --bag (the grove's shape comes from --corners)",
                 given.join(", ")
             );
         }
@@ -353,7 +383,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let preset_name = args.preset.as_deref().unwrap_or("paper-regular");
     let sensor_name = args.sensor.as_deref().unwrap_or("lms200");
     if args.corners.is_some() {
-        bail!("--corners needs --log (a simulated grove knows its corners)");
+        bail!("--corners needs --log or --bag (a simulated grove knows its corners)");
     }
     let preset = GrovePreset::from_name(preset_name).with_context(|| {
         let names: Vec<&str> = GrovePreset::ALL.iter().map(|p| p.name()).collect();
@@ -373,8 +403,19 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     if let Some(t) = args.trees {
         spec.trees_per_row = t;
     }
+    let realism_name = args.realism.as_deref().unwrap_or("typical");
+    let realism_preset = RealismPreset::from_name(realism_name).with_context(|| {
+        format!("unknown --realism `{realism_name}` (one of none, typical, harsh)")
+    })?;
+    let mut realism = realism_preset.settings();
+    for source in &args.realism_off {
+        realism
+            .turn_off(source.trim())
+            .with_context(|| format!("--realism-off {source}"))?;
+    }
     let sim_settings = SimSettings {
         lidar: sensor.settings(),
+        realism,
         ..SimSettings::default()
     };
     let paper = match preset {
@@ -386,12 +427,18 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         }
         _ => None,
     };
+    let off = if args.realism_off.is_empty() {
+        String::new()
+    } else {
+        format!(" without {}", args.realism_off.join(", "))
+    };
     println!(
-        "olivar map: {} grove of {} rows x {} trees, sensor {}, {} run(s) from seed {}",
+        "olivar map: {} grove of {} rows x {} trees, sensor {}, realism {}{off}, {} run(s) from seed {}",
         preset.name(),
         spec.rows,
         spec.trees_per_row,
         sensor.name(),
+        realism_preset.name(),
         runs_n,
         seed0
     );
@@ -452,10 +499,11 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     print_table(paper.as_ref(), &summary, runs_n);
     let report = Report {
         source: format!(
-            "simulated {} ({} x {})",
+            "simulated {} ({} x {}), realism {}{off}",
             preset.name(),
             spec.rows,
-            spec.trees_per_row
+            spec.trees_per_row,
+            realism_preset.name()
         ),
         seeds,
         paper,
@@ -469,7 +517,11 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         let mut files = report::write_outputs(o, &args.out_dir, &title)?;
         if runs_n > 1 {
             let title = format!("{}: errors per seed", preset.name());
-            files.extend(report::write_seed_plot(&report.runs, &args.out_dir, &title)?);
+            files.extend(report::write_seed_plot(
+                &report.runs,
+                &args.out_dir,
+                &title,
+            )?);
         }
         report::write_report(&report, &args.out_dir)?;
         write_run_text(o, &args.out_dir)?;
@@ -487,8 +539,9 @@ fn run_log(
     log: &std::path::Path,
     settings: &PipelineSettings,
 ) -> anyhow::Result<ExitCode> {
+    let flag = if args.bag.is_some() { "--bag" } else { "--log" };
     let Some(cpath) = &args.corners else {
-        bail!("--log needs --corners C.json (the four surveyed corner trees)");
+        bail!("{flag} needs --corners C.json (the four surveyed corner trees)");
     };
     let mut corners = read_corners(cpath)?;
     if let Some(origin) = &args.origin {
@@ -500,7 +553,6 @@ fn run_log(
         }
         corners.frame = Some(parse_origin(origin)?);
     }
-    let records = read_log(log)?;
     let perception = report::perception_for_corners(&corners, args.trunk_radius);
     let r = args.trunk_radius;
     let closest = perception.tree_spacing_m.min(perception.row_spacing_m);
@@ -514,15 +566,42 @@ fn run_log(
     perception
         .validate()
         .with_context(|| format!("perception settings from {}", cpath.display()))?;
-    let o = report::map_log(&records, &corners, &perception, settings)
-        .with_context(|| format!("mapping {}", log.display()))?;
-    println!(
-        "olivar map: {} ({} records), {} rows x {} trees",
-        log.display(),
-        records.len(),
-        corners.rows,
-        corners.trees_per_row
-    );
+    let o = if args.bag.is_some() {
+        let bag_settings = olivar::io::bag::BagSettings {
+            scan_topic: args.scan_topic.clone(),
+            odom_topic: args.odom_topic.clone(),
+            use_phase_topic: !args.segment,
+            ..Default::default()
+        };
+        let m = report::map_bag(log, &corners, &perception, settings, &bag_settings)
+            .with_context(|| format!("mapping {}", log.display()))?;
+        for w in &m.warnings {
+            eprintln!("warning: {w}");
+        }
+        println!(
+            "olivar map: {} ({} scans on {}, odometry {}, phases from the {}), {} rows x {} trees",
+            log.display(),
+            m.scans,
+            m.selection.scan,
+            m.selection.odom.as_deref().unwrap_or("none"),
+            m.phases,
+            corners.rows,
+            corners.trees_per_row
+        );
+        m.outcome
+    } else {
+        let records = read_log(log)?;
+        let o = report::map_log(&records, &corners, &perception, settings)
+            .with_context(|| format!("mapping {}", log.display()))?;
+        println!(
+            "olivar map: {} ({} records), {} rows x {} trees",
+            log.display(),
+            records.len(),
+            corners.rows,
+            corners.trees_per_row
+        );
+        o
+    };
     print_run(&o);
     let runs = vec![RunFigures::of(&o, None)];
     let summary = report::summarize(&runs);

@@ -1,11 +1,14 @@
-//! File formats: scan logs, GeoJSON, CSV.
+//! File formats: scan logs, ROS 2 bags, GeoJSON, CSV.
 
+pub mod bag;
 mod corners;
 mod geodesy;
 mod gis;
 pub mod scan_log;
 
-pub use corners::{Corners, CornersFile, Crs, MIN_SPACING_M, read_corners};
+pub use corners::{
+    Corners, CornersFile, Crs, MIN_SPACING_M, parse_corners, read_corners, read_corners_for,
+};
 pub use geodesy::LocalFrame;
 pub use gis::{CsvRow, csv_rows, ellipse, to_geojson, write_csv, write_geojson};
 

@@ -317,7 +317,11 @@ impl Scene {
                 self.width, self.height
             )
         })?;
-        resvg::render(&tree, tiny_skia::Transform::identity(), &mut pixmap.as_mut());
+        resvg::render(
+            &tree,
+            tiny_skia::Transform::identity(),
+            &mut pixmap.as_mut(),
+        );
         pixmap.encode_png().map_err(|e| e.to_string())
     }
 
@@ -368,7 +372,10 @@ fn decimals(step: f64) -> usize {
 /// `v` printed with `d` decimals, without a negative zero.
 fn label(v: f64, d: usize) -> String {
     let s = format!("{v:.d$}");
-    if s.trim_start_matches('-').chars().all(|c| c == '0' || c == '.') {
+    if s.trim_start_matches('-')
+        .chars()
+        .all(|c| c == '0' || c == '.')
+    {
         s.trim_start_matches('-').to_string()
     } else {
         s
@@ -516,8 +523,13 @@ impl Axis {
         if self.log {
             log_ticks(self.lo, self.hi)
         } else if self.integer {
-            let step = nice((self.hi - self.lo) / target.max(1) as f64).max(1.0).round();
-            let (a, b) = ((self.lo / step).ceil() as i64, (self.hi / step).floor() as i64);
+            let step = nice((self.hi - self.lo) / target.max(1) as f64)
+                .max(1.0)
+                .round();
+            let (a, b) = (
+                (self.lo / step).ceil() as i64,
+                (self.hi / step).floor() as i64,
+            );
             (a..=b)
                 .map(|k| {
                     let v = k as f64 * step;
@@ -844,11 +856,7 @@ pub fn histogram_scene(errors_m: &[f64], bin_cm: f64, title: &str) -> Scene {
     } else {
         histogram_bin_cm(errors_m)
     };
-    let errs: Vec<f64> = errors_m
-        .iter()
-        .copied()
-        .filter(|e| e.is_finite())
-        .collect();
+    let errs: Vec<f64> = errors_m.iter().copied().filter(|e| e.is_finite()).collect();
     let max_cm = errs.iter().copied().fold(0.0, f64::max) * 100.0;
     let bins = ((max_cm / bin_cm).floor() as usize + 1).clamp(1, 1000);
     let mut counts = vec![0usize; bins];
@@ -1202,7 +1210,14 @@ mod tests {
         bare.items.retain(|i| !matches!(i, Item::Text { .. }));
         assert_eq!(dark_pixels(&bare.to_png().expect("renders"), title_box), 0);
         let texts: Vec<&str> = s.texts().collect();
-        for t in ["Title in bold", "cells", "time (s)", "reduced", "0.001", "1000"] {
+        for t in [
+            "Title in bold",
+            "cells",
+            "time (s)",
+            "reduced",
+            "0.001",
+            "1000",
+        ] {
             assert!(texts.contains(&t), "{t} missing from {texts:?}");
         }
     }

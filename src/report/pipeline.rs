@@ -6,8 +6,8 @@
 //! [`MapOutcome`] that [`write_outputs`] turns into files. The library never prints.
 
 use super::accuracy::{Accuracy, ErrorStats, accuracy};
-use super::quality::{QuantityQuality, measurement_quality};
 use super::picture;
+use super::quality::{QuantityQuality, measurement_quality};
 use crate::grove::{
     self, AdjustSettings, Adjustment, CornerTrees, DownWeighted, Fit, FlaggedMeasurement,
     FlooredVariance, Grove, MeasurementSet, Method, MethodResult, TreeId, TreeMap, VarianceFloor,
@@ -60,6 +60,12 @@ pub enum PipelineError {
     /// Accuracy or pictures.
     #[error(transparent)]
     Report(#[from] super::Error),
+    /// A log without navigation phases could not be segmented.
+    #[error("{0}")]
+    Segment(String),
+    /// A ROS 2 bag could not be read.
+    #[error(transparent)]
+    Bag(#[from] crate::io::bag::Error),
     /// An output file could not be written.
     #[error("{path}: {message}")]
     Write {
@@ -727,17 +733,42 @@ pub fn map_log(
     perception: &PerceptionSettings,
     settings: &PipelineSettings,
 ) -> Result<MapOutcome, PipelineError> {
-    if records.is_empty() {
-        return Err(MeasureError::NoCorridorScans.into());
-    }
-    let (ms, summary, tp, tm) = measure_records_skewed(
-        records,
+    map_log_stream(
+        records.iter().map(Ok::<_, PipelineError>),
+        corners,
+        perception,
+        settings,
+    )
+}
+
+/// Map a log streamed record by record (a bag of hours is never held in memory); the first
+/// `Err` of the stream stops the job and is returned.
+pub fn map_log_stream<R, E>(
+    records: impl IntoIterator<Item = Result<R, E>>,
+    corners: &Corners,
+    perception: &PerceptionSettings,
+    settings: &PipelineSettings,
+) -> Result<MapOutcome, PipelineError>
+where
+    R: std::borrow::Borrow<LogRecord>,
+    PipelineError: From<E>,
+{
+    let mut stream = MeasureStream::new(
         corners.rows,
         corners.trees_per_row,
         perception,
         &settings.measure,
         rung_offset(corners),
     )?;
+    let mut any = false;
+    for r in records {
+        stream.push(r?.borrow())?;
+        any = true;
+    }
+    if !any {
+        return Err(MeasureError::NoCorridorScans.into());
+    }
+    let (ms, summary, tp, tm) = stream.finish()?;
     let timings = Timings {
         perception_s: tp,
         measure_s: tm,
@@ -777,6 +808,8 @@ pub fn simulate_and_map(
     let corner_trees = grove
         .corners()
         .ok_or_else(|| PipelineError::Corners("the simulated grove has no corners".into()))?;
+    sim_settings.validate()?;
+    let corner_trees = sim::survey_corners(corner_trees, &sim_settings.realism, seed);
     let corners = Corners {
         rows: grove.rows,
         trees_per_row: grove.trees_per_row,
@@ -1158,11 +1191,8 @@ pub fn write_outputs(
     if let Some(acc) = acc {
         let errs: Vec<f64> = acc.trees.iter().map(|t| t.error_m).collect();
         let bin_cm = super::histogram_bin_cm(&errs);
-        let h = super::histogram_scene(
-            &errs,
-            bin_cm,
-            &format!("{title}: {method} position errors"),
-        );
+        let h =
+            super::histogram_scene(&errs, bin_cm, &format!("{title}: {method} position errors"));
         h.write_svg(&path("errors.svg"))?;
         h.write_png(&path("errors.png"))?;
         written.extend(["errors.svg".to_string(), "errors.png".to_string()]);
