@@ -994,6 +994,10 @@ pub fn wtest_scene(w: &[f64], per_test: f64, family: Option<f64>, title: &str) -
     s
 }
 
+/// One method's per-seed figures for [`seeds_scene`]: its name and `(seed, mean_cm, max_cm)`
+/// for each run.
+pub type SeedErrors = (String, Vec<(u64, f64, f64)>);
+
 /// One series of a [`line_plot`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct Series {
@@ -1058,9 +1062,9 @@ pub fn line_plot(title: &str, subtitle: &str, x: &Axis, y: &Axis, series: &[Seri
 }
 
 /// Per-seed errors of repeated runs: for each method, the mean (solid) and largest (dashed)
-/// tree error in centimetres against the seed. `methods` holds `(name, [(seed, mean_cm,
+/// tree error in centimetres against the seed, one [`SeedErrors`] per method.
 /// max_cm)])`.
-pub fn seeds_scene(title: &str, methods: &[(String, Vec<(u64, f64, f64)>)]) -> Scene {
+pub fn seeds_scene(title: &str, methods: &[SeedErrors]) -> Scene {
     let seeds: Vec<u64> = methods
         .iter()
         .flat_map(|(_, v)| v.iter().map(|r| r.0))

@@ -1224,7 +1224,7 @@ pub fn write_seed_plot(
     dir: &Path,
     title: &str,
 ) -> Result<Vec<String>, PipelineError> {
-    let mut methods: Vec<(String, Vec<(u64, f64, f64)>)> = Vec::new();
+    let mut methods: Vec<picture::SeedErrors> = Vec::new();
     for r in runs {
         let Some(seed) = r.seed else { continue };
         for m in &r.methods {
