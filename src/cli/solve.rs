@@ -77,6 +77,9 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         }
         None => println!("{json}"),
     }
+    if let Some(detail) = &report.status_detail {
+        eprintln!("{}: {}: {detail}", source.name, report.status);
+    }
     Ok(if report.status == "converged" {
         ExitCode::SUCCESS
     } else {

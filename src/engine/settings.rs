@@ -45,10 +45,11 @@ pub enum KktStrategy {
 pub struct Settings {
     /// Maximum number of SQP iterations. Default 50.
     pub max_iterations: usize,
-    /// Tolerance on the constraint residuals. Default 1e-10. A row passes when
-    /// `|c_i| <= max(feasibility_tol, 1e-13 * sum_j |J_ij x_j|)`: absolute for well-scaled
-    /// problems, relative to the magnitude of the linearised terms when round-off makes the
-    /// absolute tolerance unreachable (e.g. coordinates of 1e6 m).
+    /// Tolerance on the constraint residuals, in each row's own units (metres, radians):
+    /// `Converged` means `|c_i| <= feasibility_tol` for every row. Default 1e-10. A variable
+    /// whose value exceeds `feasibility_tol / f64::EPSILON` in magnitude (4.5e5 at the
+    /// default) is refused before solving ([`crate::engine::Error::ValueTooLarge`]): rows
+    /// reading it could not be verified to the tolerance.
     pub feasibility_tol: f64,
     /// Tolerance on the scaled stationarity residual. Default 1e-8.
     pub stationarity_tol: f64,

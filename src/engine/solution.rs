@@ -134,10 +134,25 @@ pub enum Status {
         constraint_violation: f64,
     },
     /// The constraint Jacobian is rank-deficient: the named constraint rows are linearly
-    /// dependent on the others (duplicated or redundant constraints).
+    /// dependent on the others (duplicated or redundant constraints). With
+    /// [`Solution::is_optimal`] the dependent rows are consistent (they hold with the others:
+    /// the estimate is the optimum, only the multipliers of the dependent rows are not
+    /// unique); otherwise the line search stalled at a feasible point.
     RankDeficient {
         /// Block name and row within the block of each dependent constraint row.
         dependent: Vec<(String, usize)>,
+    },
+    /// The constraints contradict each other: the named rows are linearly dependent on the
+    /// others, and the solve ended (stalled or at the iteration limit) with the constraints
+    /// violated by more than the feasibility tolerance, so the dependent rows cannot hold
+    /// together with the rows they depend on (e.g. `a = 1` and `a = 2`). What tells this
+    /// apart from [`Status::RankDeficient`] (dependent but consistent rows) is the
+    /// residual of the constraints: zero to tolerance there, `constraint_violation` here.
+    Inconsistent {
+        /// Block name and row within the block of each dependent constraint row.
+        dependent: Vec<(String, usize)>,
+        /// Constraint violation (infinity norm, in the rows' units) at the last iterate.
+        constraint_violation: f64,
     },
     /// The KKT tolerances are met, but the constraints do not determine every free variable
     /// (a datum defect: the free columns of the constraint Jacobian are linearly dependent,

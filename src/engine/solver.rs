@@ -28,10 +28,28 @@ pub fn solve(problem: &Problem, settings: &Settings) -> Result<Solution, Error> 
     solve_with_observer(problem, settings, |_| ObserverAction::Continue)
 }
 
-/// Check the problem's data before solving.
-fn validate(problem: &Problem) -> Result<(), Error> {
+/// Check the problem's data before solving: finite values and variances, magnitudes whose
+/// `f64` spacing is within the feasibility tolerance `tol` (see [`Error::ValueTooLarge`]),
+/// constraints that read known variables, free variables that some block reads.
+fn validate(problem: &Problem, tol: f64) -> Result<(), Error> {
     let mut any_measured = false;
+    let limit = tol / f64::EPSILON;
     for (index, v) in problem.vars.iter().enumerate() {
+        let value = match v.kind {
+            VarKind::Measured { obs, .. } => obs,
+            VarKind::Free { init } => init,
+            VarKind::Fixed { value } => value,
+        };
+        if value.is_finite() && value.abs() > limit {
+            return Err(Error::ValueTooLarge {
+                name: v.name.to_string(),
+                index,
+                value,
+                spacing: f64::EPSILON * value.abs(),
+                tolerance: tol,
+                limit,
+            });
+        }
         match v.kind {
             VarKind::Measured { obs, var } => {
                 any_measured = true;
@@ -239,30 +257,11 @@ impl Evaluator<'_> {
     }
 }
 
-/// Feasibility test: row i passes when `|c_i| <= max(tol, FEAS_FLOOR * sum_j |J_ij x_j|)`, i.e.
-/// the absolute tolerance, or the round-off floor of the terms of the linearised residual
-/// when that is larger (coordinates of 1e6 m). For well-scaled problems it is `|c|_inf <= tol`.
-fn feasible(s: &Structure, jac: &[f64], x: &[f64], res: &[f64], tol: f64) -> bool {
-    for bi in 0..s.num_blocks() {
-        let vars = &s.bvars[s.var_ptr[bi]..s.var_ptr[bi + 1]];
-        let k = vars.len();
-        for i in 0..(s.row_ptr[bi + 1] - s.row_ptr[bi]) {
-            let c = res[s.row_ptr[bi] + i].abs();
-            if c <= tol {
-                continue;
-            }
-            let row = &jac[s.jac_ptr[bi] + i * k..s.jac_ptr[bi] + (i + 1) * k];
-            let mag: f64 = row
-                .iter()
-                .zip(vars)
-                .map(|(a, &v)| (a * x[v as usize]).abs())
-                .sum();
-            if c.is_nan() || c > FEAS_FLOOR * mag {
-                return false;
-            }
-        }
-    }
-    true
+/// Feasibility test, in the rows' own units: every `|c_i| <= tol`. (No allowance relative to
+/// the magnitude of a row's terms: one let a violated row pass next to a huge value; values
+/// whose `f64` spacing exceeds `tol` are refused by [`validate`] instead.)
+fn feasible(res: &[f64], tol: f64) -> bool {
+    res.iter().all(|c| c.abs() <= tol)
 }
 
 /// Sum over all rows of the magnitudes of their linearised terms, `sum_k sum_j |J_kj x_j|`:
@@ -312,7 +311,8 @@ const AUTO_SLOW_STEPS: usize = 3;
 /// Relative round-off noise allowed in the merit function's sufficient-decrease test.
 const PHI_NOISE: f64 = 1e-13;
 
-/// Relative round-off floor of the feasibility test (about 450 ulp).
+/// Relative round-off floor of a residual's evaluation (about 450 ulp of its terms), for the
+/// merit function's noise allowance.
 const FEAS_FLOOR: f64 = 1e-13;
 
 fn inf_norm(v: &[f64]) -> f64 {
@@ -378,7 +378,7 @@ where
 {
     let t_start = Instant::now();
     settings.validate()?;
-    validate(problem)?;
+    validate(problem, settings.feasibility_tol)?;
     let s = Structure::new(problem);
     let mut sqp = Sqp::new(problem, settings, &s, t_start)?;
     let (status, iterations) = sqp.iterate(&mut observer)?;
@@ -829,13 +829,8 @@ impl<'a> Sqp<'a> {
 
     /// The convergence test at `x_k` with the multipliers of the step from it.
     fn converged_at_x(&self) -> bool {
-        feasible(
-            self.s,
-            &self.jac,
-            &self.x,
-            &self.res,
-            self.settings.feasibility_tol,
-        ) && self.stat <= self.settings.stationarity_tol
+        feasible(&self.res, self.settings.feasibility_tol)
+            && self.stat <= self.settings.stationarity_tol
     }
 
     /// Armijo backtracking on the l1 merit function `phi = obj/2 + rho |c|_1`, with one
@@ -1018,9 +1013,7 @@ fn finish(
             stat = stationarity(&s, &jac, &r, &lambda);
         }
     }
-    let optimal = stat <= settings.stationarity_tol
-        && (viol <= settings.feasibility_tol
-            || factored_at_x && feasible(&s, &jac, &x, &res, settings.feasibility_tol));
+    let optimal = stat <= settings.stationarity_tol && feasible(&res, settings.feasibility_tol);
 
     // Linearisation at the optimum (Gauss-Newton) for statistics and covariances.
     let mut linearization = None;
@@ -1113,7 +1106,14 @@ fn finish(
         && !d.is_empty()
     {
         dependent = d.iter().map(|&row| row_name(problem, &s, row)).collect();
-        if matches!(status, Status::Stalled { .. }) {
+        // Dependent rows and violated constraints: contradictory. Dependent rows at a
+        // feasible point that stalled: merely dependent (not the optimum).
+        if viol.is_nan() || viol > settings.feasibility_tol {
+            status = Status::Inconsistent {
+                dependent: dependent.clone(),
+                constraint_violation: viol,
+            };
+        } else if matches!(status, Status::Stalled { .. }) {
             status = Status::RankDeficient {
                 dependent: dependent.clone(),
             };

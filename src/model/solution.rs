@@ -58,8 +58,10 @@ pub struct StatisticsReport {
 /// A solved model.
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct SolutionReport {
-    /// `converged`, `max_iterations`, `stalled`, `rank_deficient`, `underdetermined` (detail:
-    /// the undetermined free variables), `non_finite`, `stopped`.
+    /// `converged`, `max_iterations`, `stalled`, `rank_deficient` (detail: the dependent,
+    /// consistent rows), `inconsistent` (detail: the dependent rows of contradictory
+    /// constraints and the violation), `underdetermined` (detail: the undetermined free
+    /// variables), `non_finite`, `stopped`.
     pub status: String,
     /// Details of the status (dependent constraints, offending block, ...).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -107,13 +109,34 @@ pub(crate) fn report(inst: &Instance, sol: &Solution) -> SolutionReport {
         ),
         Status::RankDeficient { dependent } => (
             "rank_deficient",
-            Some(
+            Some(format!(
+                "dependent constraints: {} depend on the others{}",
                 dependent
                     .iter()
                     .map(|(b, r)| format!("{b} row {r}"))
                     .collect::<Vec<_>>()
                     .join(", "),
-            ),
+                if sol.is_optimal() {
+                    " and hold with them (consistent; the estimate is the optimum)"
+                } else {
+                    " (the line search stalled at a feasible point)"
+                }
+            )),
+        ),
+        Status::Inconsistent {
+            dependent,
+            constraint_violation,
+        } => (
+            "inconsistent",
+            Some(format!(
+                "contradictory constraints: {} depend on the others but cannot hold with them \
+                 (constraint violation {constraint_violation:e})",
+                dependent
+                    .iter()
+                    .map(|(b, r)| format!("{b} row {r}"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )),
         ),
         Status::Underdetermined { free } => ("underdetermined", Some(free.join(", "))),
         Status::NonFinite { block } => ("non_finite", Some(block.clone())),

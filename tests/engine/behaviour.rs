@@ -5,8 +5,10 @@
 use num_dual::DualNum;
 use olivar::engine::{
     Block, Error, HessianMode, KktStrategy, ObserverAction, Problem, Settings, Status, VarId,
-    solve, solve_with_observer,
+    solve_with_observer,
 };
+
+use crate::checked::solve;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
@@ -247,15 +249,135 @@ fn inconsistent_constraints_are_not_reported_converged() {
     p.add_block("a is 2", &[a], Pin(2.0)).unwrap();
     let sol = solve(&p, &Settings::default()).unwrap();
     assert!(!sol.is_optimal(), "{:?}", sol.status);
-    assert!(
-        matches!(
-            sol.status,
-            Status::RankDeficient { .. } | Status::Stalled { .. }
-        ),
-        "{:?}",
-        sol.status
-    );
+    // Contradictory, not merely dependent: named, with the violation.
+    match &sol.status {
+        Status::Inconsistent {
+            dependent,
+            constraint_violation,
+        } => {
+            assert_eq!(dependent.len(), 1, "{dependent:?}");
+            assert!(dependent[0].0 == "a is 1" || dependent[0].0 == "a is 2");
+            assert!(*constraint_violation > 0.1, "{constraint_violation}");
+        }
+        other => panic!("expected Inconsistent, got {other:?}"),
+    }
     assert!(sol.constraint_violation > 0.1);
+}
+
+/// `y = x` (two variables), for dependent-but-consistent rows.
+struct Same;
+impl Block for Same {
+    fn residuals(&self) -> usize {
+        1
+    }
+    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+        out[0] = x[1] - x[0];
+    }
+}
+
+#[test]
+fn dependent_constraints_are_told_apart_from_contradictory_ones() {
+    // a = b, b = c, a = c: the third row is the difference of the first two. Consistent
+    // (a = b = c holds all three): rank-deficient at the optimum. With c = a + 1 instead the
+    // rows contradict: inconsistent, the violation reported.
+    for kkt in [KktStrategy::Reduced, KktStrategy::Full] {
+        let settings = Settings {
+            kkt,
+            ..Settings::default()
+        };
+        let mut p = Problem::new();
+        let a = p.measured("a", 1.0, 1.0);
+        let b = p.measured("b", 2.0, 1.0);
+        let c = p.measured("c", 4.0, 1.0);
+        p.add_block("a=b", &[a, b], Same).unwrap();
+        p.add_block("b=c", &[b, c], Same).unwrap();
+        p.add_block("a=c", &[a, c], Same).unwrap();
+        let sol = solve(&p, &settings).unwrap();
+        assert!(sol.is_optimal(), "{:?}", sol.status);
+        match &sol.status {
+            Status::RankDeficient { dependent } => assert_eq!(dependent.len(), 1),
+            other => panic!("expected RankDeficient, got {other:?}"),
+        }
+        for v in [a, b, c] {
+            assert!((sol.value(v) - 7.0 / 3.0).abs() < 1e-9, "{}", sol.value(v));
+        }
+        let mut q = Problem::new();
+        let a = q.measured("a", 1.0, 1.0);
+        let b = q.measured("b", 2.0, 1.0);
+        let c = q.measured("c", 4.0, 1.0);
+        q.add_block("a=b", &[a, b], Same).unwrap();
+        q.add_block("b=c", &[b, c], Same).unwrap();
+        q.add_block("a+1=c", &[a, c], Offset(1.0)).unwrap();
+        let sol = solve(&q, &settings).unwrap();
+        assert!(!sol.is_optimal(), "{:?}", sol.status);
+        match &sol.status {
+            Status::Inconsistent {
+                dependent,
+                constraint_violation,
+            } => {
+                assert_eq!(dependent.len(), 1, "{dependent:?}");
+                assert!(*constraint_violation > 0.1, "{constraint_violation}");
+            }
+            other => panic!("expected Inconsistent, got {other:?}"),
+        }
+    }
+}
+
+/// `y = x + d`.
+struct Offset(f64);
+impl Block for Offset {
+    fn residuals(&self) -> usize {
+        1
+    }
+    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+        out[0] = x[1] - x[0] - self.0;
+    }
+}
+
+/// `m = sin(theta)`: a measured length against a free angle.
+struct SinOf;
+impl Block for SinOf {
+    fn residuals(&self) -> usize {
+        1
+    }
+    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+        out[0] = x[0] - x[1].sin();
+    }
+}
+
+#[test]
+fn a_start_too_large_to_check_is_refused_by_name() {
+    // A free angle started at 1e15 rad: f64 values there are 0.125 apart, so no constraint
+    // reading it can be verified to 1e-10. Refused, naming the variable and the bound.
+    let mut p = Problem::new();
+    let m = p.measured("m", 0.36, 1e-4);
+    let _ = p.free("theta", 1e15);
+    let theta = VarId(1);
+    p.add_block("m=sin", &[m, theta], SinOf).unwrap();
+    match solve(&p, &Settings::default()) {
+        Err(e @ Error::ValueTooLarge { .. }) => {
+            let Error::ValueTooLarge {
+                name, index, limit, ..
+            } = &e
+            else {
+                unreachable!()
+            };
+            assert_eq!((name.as_str(), *index), ("theta", 1));
+            assert!((*limit - 1e-10 / f64::EPSILON).abs() < 1.0);
+            assert!(e.to_string().contains("theta"), "{e}");
+        }
+        Err(e) => panic!("expected ValueTooLarge, got {e:?}"),
+        Ok(sol) => panic!("expected ValueTooLarge, got {:?}", sol.status),
+    }
+    // A looser tolerance admits a larger value; a value under the bound solves and the
+    // claim holds in the row's units (checked by `solve`).
+    let mut p = Problem::new();
+    let m = p.measured("m", 0.36, 1e-4);
+    let theta = p.free("theta", 1e5 + 0.3);
+    p.add_block("m=sin", &[m, theta], SinOf).unwrap();
+    let sol = solve(&p, &Settings::default()).unwrap();
+    assert_eq!(sol.status, Status::Converged, "{:?}", sol.status);
+    assert!((sol.value(theta).sin() - 0.36).abs() < 1e-9);
 }
 
 #[test]

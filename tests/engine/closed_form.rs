@@ -2,7 +2,9 @@
 //! Closed-form checks of the engine: linear projection, triangle angles, a distance constraint.
 
 use num_dual::DualNum;
-use olivar::engine::{HessianMode, KktStrategy, Problem, Settings, Status, VarId, solve};
+use olivar::engine::{HessianMode, KktStrategy, Problem, Settings, Status, VarId};
+
+use crate::checked::solve;
 use std::f64::consts::PI;
 
 /// Sum of the block's variables equals `target`.

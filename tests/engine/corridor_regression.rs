@@ -3,7 +3,7 @@
 //! break down (a non-finite pivot from the zero free-variable block); the engine must now
 //! switch to the augmented full form by itself, for every strategy and formulation.
 
-use olivar::engine::{self, HessianMode, KktStrategy, Settings, Status};
+use olivar::engine::{HessianMode, KktStrategy, Settings, Status};
 use olivar::grove::corridor::{Formulation, horizontal, vertical};
 use olivar::grove::corridor_obs_exact;
 use olivar::grove::synth::noisy_corridor;
@@ -21,7 +21,7 @@ fn lifted_noisy_corridor_300_converges() {
         statistics: false,
         ..Settings::default()
     };
-    let s = engine::solve(&h.problem, &settings).unwrap();
+    let s = crate::checked::solve(&h.problem, &settings).unwrap();
     assert_eq!(s.status, Status::Converged, "{:?}", s.status);
     assert!(s.constraint_violation <= 1e-10);
 }
@@ -42,7 +42,7 @@ fn lifted_noisy_corridor_1000_converges_with_the_auto_hessian() {
             max_iterations: 14,
             ..Settings::default()
         };
-        engine::solve(&h.problem, &settings).unwrap()
+        crate::checked::solve(&h.problem, &settings).unwrap()
     };
     let auto = run(HessianMode::Auto);
     assert_eq!(auto.status, Status::Converged, "{:?}", auto.status);
@@ -86,11 +86,11 @@ fn lifted_corridors_solve_with_every_kkt_strategy() {
                 ..Settings::default()
             };
             let h = horizontal(&obs, p[0], p[n], f).unwrap();
-            let s = engine::solve(&h.problem, &settings).unwrap();
+            let s = crate::checked::solve(&h.problem, &settings).unwrap();
             assert_eq!(s.status, Status::Converged, "horizontal {f:?} {kkt:?}");
             assert!(s.constraint_violation <= 1e-10);
             let v = vertical(&obs, [p[0], q[0], p[n], q[n]], f).unwrap();
-            let s = engine::solve(&v.problem, &settings).unwrap();
+            let s = crate::checked::solve(&v.problem, &settings).unwrap();
             assert!(s.is_optimal(), "vertical {f:?} {kkt:?}: {:?}", s.status);
         }
     }

@@ -7,8 +7,10 @@
 
 use num_dual::DualNum;
 use olivar::engine::{
-    Block, Error, KktStrategy, Problem, Settings, Solution, Status, VarId, VarKind, solve,
+    Block, Error, KktStrategy, Problem, Settings, Solution, Status, VarId, VarKind,
 };
+
+use crate::checked::solve;
 
 use crate::normal_form::{Dist, Turn};
 

@@ -5,6 +5,7 @@
 #![allow(missing_docs)]
 
 mod behaviour;
+mod checked;
 mod closed_form;
 mod corridor_regression;
 mod datum;

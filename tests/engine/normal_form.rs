@@ -5,8 +5,10 @@
 
 use num_dual::DualNum;
 use olivar::engine::{
-    Block, Error, KktStrategy, Problem, Settings, Solution, Status, VarId, VarKind, solve,
+    Block, Error, KktStrategy, Problem, Settings, Solution, Status, VarId, VarKind,
 };
+
+use crate::checked::solve;
 
 /// `|b - a| - d` over `[ax, ay, bx, by, d]` (also used by `datum.rs`).
 pub(crate) struct Dist;

@@ -4,8 +4,10 @@
 
 use num_dual::DualNum;
 use olivar::engine::{
-    Block, HessianMode, KktStrategy, Problem, Settings, Status, VarId, check_jacobian, solve,
+    Block, HessianMode, KktStrategy, Problem, Settings, Status, VarId, check_jacobian,
 };
+
+use crate::checked::solve;
 use proptest::prelude::*;
 
 /// A random smooth block of any arity >= 3 with coefficients `a`.
