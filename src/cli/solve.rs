@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
-use olivar::engine::Settings;
+use olivar::engine::{HessianMode, IterationInfo, ObserverAction, Settings};
 use olivar::lang::{self, Formulation};
 use olivar::model;
 
@@ -19,6 +19,18 @@ pub enum FormulationArg {
     /// Lets as free variables with defining constraints (banded KKT). The default.
     #[default]
     Lifted,
+}
+
+/// Which Hessian the Newton-KKT steps use.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum HessianArg {
+    /// Gauss-Newton, switching to the exact Hessian when it converges slowly (the default).
+    #[default]
+    Auto,
+    /// Gauss-Newton throughout.
+    GaussNewton,
+    /// The exact Lagrangian Hessian throughout.
+    Exact,
 }
 
 /// Arguments of `olivar solve`.
@@ -39,6 +51,58 @@ pub struct Args {
     /// Where to write the solution JSON (default: standard output).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Maximum SQP iterations (engine default 50).
+    #[arg(long)]
+    pub max_iterations: Option<usize>,
+    /// Tolerance on the scaled stationarity (engine default 1e-8).
+    #[arg(long)]
+    pub tolerance: Option<f64>,
+    /// Tolerance on the constraint residuals, in the rows' units (engine default 1e-10).
+    #[arg(long)]
+    pub feasibility_tolerance: Option<f64>,
+    /// Hessian of the Newton-KKT steps.
+    #[arg(long, value_enum, default_value_t = HessianArg::Auto)]
+    pub hessian: HessianArg,
+    /// Print the iteration log to standard error (iteration, objective, violation,
+    /// stationarity, step, factorisations).
+    #[arg(long)]
+    pub log: bool,
+    /// Skip the statistics (variance factor, redundancy numbers, w-tests): the bare solve.
+    #[arg(long)]
+    pub no_statistics: bool,
+}
+
+impl Args {
+    /// The engine settings these arguments ask for (validated by the engine).
+    pub fn settings(&self) -> Settings {
+        let d = Settings::default();
+        Settings {
+            max_iterations: self.max_iterations.unwrap_or(d.max_iterations),
+            stationarity_tol: self.tolerance.unwrap_or(d.stationarity_tol),
+            feasibility_tol: self.feasibility_tolerance.unwrap_or(d.feasibility_tol),
+            hessian: match self.hessian {
+                HessianArg::Auto => HessianMode::Auto,
+                HessianArg::GaussNewton => HessianMode::GaussNewton,
+                HessianArg::Exact => HessianMode::Exact,
+            },
+            statistics: !self.no_statistics,
+            ..d
+        }
+    }
+}
+
+/// One line of the iteration log.
+fn log_line(i: &IterationInfo) -> String {
+    format!(
+        "{:>4}  {:>13.6e}  {:>10.3e}  {:>10.3e}  {:>8.2e}  {:>10.3e}  {:>5}",
+        i.iteration,
+        i.objective,
+        i.constraint_violation,
+        i.stationarity,
+        i.step_length,
+        i.step_norm,
+        i.factorizations
+    )
 }
 
 /// Run `olivar solve`.
@@ -60,7 +124,20 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         }
         Err(e) => return Err(e.into()),
     };
-    let report = model::solve(&inst, &Settings::default())?;
+    let settings = args.settings();
+    if args.log {
+        eprintln!(
+            "{:>4}  {:>13}  {:>10}  {:>10}  {:>8}  {:>10}  {:>5}",
+            "iter", "objective", "violation", "stationary", "alpha", "step", "facts"
+        );
+    }
+    let log = args.log;
+    let report = model::solve_with_observer(&inst, &settings, |i| {
+        if log {
+            eprintln!("{}", log_line(i));
+        }
+        ObserverAction::Continue
+    })?;
     let json = serde_json::to_string_pretty(&report)?;
     match &args.out {
         Some(p) => {

@@ -36,15 +36,15 @@ pub enum Error {
         value: f64,
     },
     /// A variable's value (observation, initial guess or fixed value) is so large that the
-    /// spacing of `f64` numbers there exceeds the feasibility tolerance: no constraint reading
-    /// it could be verified to that tolerance (a free angle started at 1e15 rad, coordinates
-    /// far from a local frame). Reduce it (wrap the angle, subtract an offset) or raise
-    /// [`crate::engine::Settings::feasibility_tol`].
+    /// round-off of the rows reading it would exceed what the feasibility test accepts: no
+    /// constraint reading it could be verified (a free angle started at 1e15 rad). The bound
+    /// is `max(feasibility_tol / f64::EPSILON, 1e7)`. Reduce the value (wrap the angle,
+    /// subtract an offset) or raise [`crate::engine::Settings::feasibility_tol`].
     #[error(
-        "variable `{name}` (index {index}) has the value {value:e}, too large for the feasibility \
-         tolerance {tolerance:e}: f64 values there are {spacing:e} apart (at most |value| = \
-         {limit:e} can be checked to that tolerance); reduce it (wrap an angle, work in a local \
-         frame) or raise the tolerance"
+        "variable `{name}` (index {index}) has the value {value:e}, too large to check the \
+         constraints reading it to {tolerance:e} (f64 values there are {spacing:e} apart; at \
+         most |value| = {limit:e} is accepted): reduce it (wrap an angle, work in a local \
+         frame) or raise the feasibility tolerance"
     )]
     ValueTooLarge {
         /// Variable name.
@@ -55,9 +55,9 @@ pub enum Error {
         value: f64,
         /// Spacing of f64 numbers at that value (`f64::EPSILON * |value|`).
         spacing: f64,
-        /// The feasibility tolerance.
+        /// The largest violation the feasibility test accepts.
         tolerance: f64,
-        /// The largest magnitude accepted (`tolerance / f64::EPSILON`).
+        /// The largest magnitude accepted.
         limit: f64,
     },
     /// A block reads a variable id that the problem does not have.

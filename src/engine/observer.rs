@@ -15,6 +15,8 @@ pub struct IterationInfo {
     pub step_length: f64,
     /// Infinity norm of the primal step.
     pub step_norm: f64,
+    /// Numeric factorisations so far (all iterations, this one included).
+    pub factorizations: usize,
 }
 
 /// What the observer wants the solver to do next.

@@ -45,11 +45,12 @@ pub enum KktStrategy {
 pub struct Settings {
     /// Maximum number of SQP iterations. Default 50.
     pub max_iterations: usize,
-    /// Tolerance on the constraint residuals, in each row's own units (metres, radians):
-    /// `Converged` means `|c_i| <= feasibility_tol` for every row. Default 1e-10. A variable
-    /// whose value exceeds `feasibility_tol / f64::EPSILON` in magnitude (4.5e5 at the
-    /// default) is refused before solving ([`crate::engine::Error::ValueTooLarge`]): rows
-    /// reading it could not be verified to the tolerance.
+    /// Tolerance on the constraint residuals, in each row's own units (metres, radians).
+    /// Default 1e-10. `Converged` means every row has `|c_i| <= feasibility_tol`, or, when the
+    /// round-off of its terms makes that unreachable (coordinates of 1e6 m),
+    /// `|c_i| <= min(1e-13 sum_j |J_ij x_j|, 1e-6)`: never more than 1e-6 in the row's units.
+    /// A value above `max(feasibility_tol / f64::EPSILON, 1e7)` in magnitude is refused before
+    /// solving ([`crate::engine::Error::ValueTooLarge`]).
     pub feasibility_tol: f64,
     /// Tolerance on the scaled stationarity residual. Default 1e-8.
     pub stationarity_tol: f64,

@@ -29,11 +29,11 @@ pub fn solve(problem: &Problem, settings: &Settings) -> Result<Solution, Error> 
 }
 
 /// Check the problem's data before solving: finite values and variances, magnitudes whose
-/// `f64` spacing is within the feasibility tolerance `tol` (see [`Error::ValueTooLarge`]),
-/// constraints that read known variables, free variables that some block reads.
+/// round-off the feasibility test can absorb (see [`Error::ValueTooLarge`]), constraints that
+/// read known variables, free variables that some block reads.
 fn validate(problem: &Problem, tol: f64) -> Result<(), Error> {
     let mut any_measured = false;
-    let limit = tol / f64::EPSILON;
+    let limit = (tol / f64::EPSILON).max(FEAS_CAP / FEAS_FLOOR);
     for (index, v) in problem.vars.iter().enumerate() {
         let value = match v.kind {
             VarKind::Measured { obs, .. } => obs,
@@ -46,7 +46,7 @@ fn validate(problem: &Problem, tol: f64) -> Result<(), Error> {
                 index,
                 value,
                 spacing: f64::EPSILON * value.abs(),
-                tolerance: tol,
+                tolerance: tol.max(FEAS_CAP),
                 limit,
             });
         }
@@ -257,11 +257,32 @@ impl Evaluator<'_> {
     }
 }
 
-/// Feasibility test, in the rows' own units: every `|c_i| <= tol`. (No allowance relative to
-/// the magnitude of a row's terms: one let a violated row pass next to a huge value; values
-/// whose `f64` spacing exceeds `tol` are refused by [`validate`] instead.)
-fn feasible(res: &[f64], tol: f64) -> bool {
-    res.iter().all(|c| c.abs() <= tol)
+/// Feasibility test, in the rows' own units: row i passes when `|c_i| <= tol`, or, when
+/// round-off makes that unreachable, `|c_i| <= min(FEAS_FLOOR * sum_j |J_ij x_j|, FEAS_CAP)`
+/// (its terms' round-off floor, never above [`FEAS_CAP`]). An uncapped floor let a violated
+/// row (0.36 m) pass next to a free angle of 1e15 rad; values that large are refused by
+/// [`validate`].
+fn feasible(s: &Structure, jac: &[f64], x: &[f64], res: &[f64], tol: f64) -> bool {
+    for bi in 0..s.num_blocks() {
+        let vars = &s.bvars[s.var_ptr[bi]..s.var_ptr[bi + 1]];
+        let k = vars.len();
+        for i in 0..(s.row_ptr[bi + 1] - s.row_ptr[bi]) {
+            let c = res[s.row_ptr[bi] + i].abs();
+            if c <= tol {
+                continue;
+            }
+            let row = &jac[s.jac_ptr[bi] + i * k..s.jac_ptr[bi] + (i + 1) * k];
+            let mag: f64 = row
+                .iter()
+                .zip(vars)
+                .map(|(a, &v)| (a * x[v as usize]).abs())
+                .sum();
+            if c.is_nan() || c > (FEAS_FLOOR * mag).min(FEAS_CAP) {
+                return false;
+            }
+        }
+    }
+    true
 }
 
 /// Sum over all rows of the magnitudes of their linearised terms, `sum_k sum_j |J_kj x_j|`:
@@ -311,9 +332,15 @@ const AUTO_SLOW_STEPS: usize = 3;
 /// Relative round-off noise allowed in the merit function's sufficient-decrease test.
 const PHI_NOISE: f64 = 1e-13;
 
-/// Relative round-off floor of a residual's evaluation (about 450 ulp of its terms), for the
-/// merit function's noise allowance.
+/// Relative round-off floor of a residual's evaluation (about 450 ulp of its terms): the
+/// feasibility test's allowance beyond the tolerance (capped at [`FEAS_CAP`]) and the merit
+/// function's noise allowance.
 const FEAS_FLOOR: f64 = 1e-13;
+
+/// The largest violation, in a row's own units, that the feasibility test ever accepts as
+/// round-off (when its terms are large); values above `FEAS_CAP / FEAS_FLOOR` (1e7) are
+/// refused before solving, so the cap is reachable.
+pub(crate) const FEAS_CAP: f64 = 1e-6;
 
 fn inf_norm(v: &[f64]) -> f64 {
     v.iter().fold(0.0f64, |m, x| m.max(x.abs()))
@@ -613,6 +640,7 @@ impl<'a> Sqp<'a> {
                     stationarity: self.stat,
                     step_length: 0.0,
                     step_norm: 0.0,
+                    factorizations: self.tm.factorizations,
                 };
                 let _ = observer(&info);
                 return Ok((Status::Converged, k));
@@ -642,6 +670,7 @@ impl<'a> Sqp<'a> {
                 stationarity: self.stat,
                 step_length: alpha,
                 step_norm: alpha * step_norm,
+                factorizations: self.tm.factorizations,
             };
             if observer(&info) == ObserverAction::Stop {
                 return Ok((Status::Stopped, k + 1));
@@ -829,8 +858,13 @@ impl<'a> Sqp<'a> {
 
     /// The convergence test at `x_k` with the multipliers of the step from it.
     fn converged_at_x(&self) -> bool {
-        feasible(&self.res, self.settings.feasibility_tol)
-            && self.stat <= self.settings.stationarity_tol
+        feasible(
+            self.s,
+            &self.jac,
+            &self.x,
+            &self.res,
+            self.settings.feasibility_tol,
+        ) && self.stat <= self.settings.stationarity_tol
     }
 
     /// Armijo backtracking on the l1 merit function `phi = obj/2 + rho |c|_1`, with one
@@ -1013,7 +1047,9 @@ fn finish(
             stat = stationarity(&s, &jac, &r, &lambda);
         }
     }
-    let optimal = stat <= settings.stationarity_tol && feasible(&res, settings.feasibility_tol);
+    let optimal = stat <= settings.stationarity_tol
+        && (viol <= settings.feasibility_tol
+            || factored_at_x && feasible(&s, &jac, &x, &res, settings.feasibility_tol));
 
     // Linearisation at the optimum (Gauss-Newton) for statistics and covariances.
     let mut linearization = None;

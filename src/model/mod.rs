@@ -13,7 +13,9 @@ mod solution;
 mod tape;
 
 pub use data::parse_data;
-pub use solution::{FamilyResult, MultiplierResult, SolutionReport, StatisticsReport};
+pub use solution::{
+    FamilyResult, MultiplierResult, SettingsReport, SolutionReport, StatisticsReport,
+};
 pub use tape::TapeBlock;
 
 use std::collections::HashMap;
@@ -328,8 +330,20 @@ pub fn build(program: Program) -> Result<Instance, Error> {
 
 /// Solve an instance and build the report.
 pub fn solve(instance: &Instance, settings: &Settings) -> Result<SolutionReport, Error> {
-    let sol = engine::solve(&instance.problem, settings)?;
-    Ok(solution::report(instance, &sol))
+    solve_with_observer(instance, settings, |_| engine::ObserverAction::Continue)
+}
+
+/// [`solve`], reporting each SQP iteration to `observer` (the iteration log).
+pub fn solve_with_observer<F>(
+    instance: &Instance,
+    settings: &Settings,
+    observer: F,
+) -> Result<SolutionReport, Error>
+where
+    F: FnMut(&engine::IterationInfo) -> engine::ObserverAction,
+{
+    let sol = engine::solve_with_observer(&instance.problem, settings, observer)?;
+    Ok(solution::report(instance, &sol, settings))
 }
 
 /// Counts of one family for a summary.

@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use serde::Serialize;
 
 use super::{Instance, kind_name};
-use crate::engine::{Solution, Status};
+use crate::engine::{HessianMode, KktStrategy, Settings, Solution, Status};
 use crate::lang::{OutputRole, VarRole};
 
 /// One family's results.
@@ -66,6 +66,8 @@ pub struct SolutionReport {
     /// Details of the status (dependent constraints, offending block, ...).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub status_detail: Option<String>,
+    /// The solver settings used.
+    pub settings: SettingsReport,
     /// `inline` or `lifted`.
     pub formulation: String,
     /// Objective sum (x - z)^2 / V.
@@ -85,6 +87,46 @@ pub struct SolutionReport {
     pub statistics: Option<StatisticsReport>,
 }
 
+/// The engine settings a solution was computed with (recorded in the solution file).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SettingsReport {
+    /// Maximum SQP iterations.
+    pub max_iterations: usize,
+    /// Feasibility tolerance (rows' own units).
+    pub feasibility_tol: f64,
+    /// Scaled stationarity tolerance.
+    pub stationarity_tol: f64,
+    /// `auto`, `gauss-newton` or `exact`.
+    pub hessian: &'static str,
+    /// `auto`, `normal`, `reduced` or `full`.
+    pub kkt: &'static str,
+    /// Whether statistics were asked for.
+    pub statistics: bool,
+}
+
+impl SettingsReport {
+    /// The report of `settings`.
+    pub fn of(settings: &Settings) -> Self {
+        Self {
+            max_iterations: settings.max_iterations,
+            feasibility_tol: settings.feasibility_tol,
+            stationarity_tol: settings.stationarity_tol,
+            hessian: match settings.hessian {
+                HessianMode::Auto => "auto",
+                HessianMode::GaussNewton => "gauss-newton",
+                HessianMode::Exact => "exact",
+            },
+            kkt: match settings.kkt {
+                KktStrategy::Auto => "auto",
+                KktStrategy::Normal => "normal",
+                KktStrategy::Reduced => "reduced",
+                KktStrategy::Full => "full",
+            },
+            statistics: settings.statistics,
+        }
+    }
+}
+
 fn json_val(v: &[f64]) -> serde_json::Value {
     if v.len() == 1 {
         serde_json::json!(v[0])
@@ -93,7 +135,7 @@ fn json_val(v: &[f64]) -> serde_json::Value {
     }
 }
 
-pub(crate) fn report(inst: &Instance, sol: &Solution) -> SolutionReport {
+pub(crate) fn report(inst: &Instance, sol: &Solution, settings: &Settings) -> SolutionReport {
     let prog = &inst.program;
     let x: Vec<f64> = inst.var_ids.iter().map(|&v| sol.values[v.0]).collect();
     let node_vals = prog.graph.values_at(&x);
@@ -236,6 +278,7 @@ pub(crate) fn report(inst: &Instance, sol: &Solution) -> SolutionReport {
     SolutionReport {
         status: status.into(),
         status_detail: detail,
+        settings: SettingsReport::of(settings),
         formulation: match prog.formulation {
             crate::lang::Formulation::Inline => "inline".into(),
             crate::lang::Formulation::Lifted => "lifted".into(),

@@ -363,14 +363,14 @@ fn a_start_too_large_to_check_is_refused_by_name() {
                 unreachable!()
             };
             assert_eq!((name.as_str(), *index), ("theta", 1));
-            assert!((*limit - 1e-10 / f64::EPSILON).abs() < 1.0);
+            assert_eq!(*limit, 1e7);
             assert!(e.to_string().contains("theta"), "{e}");
         }
         Err(e) => panic!("expected ValueTooLarge, got {e:?}"),
         Ok(sol) => panic!("expected ValueTooLarge, got {:?}", sol.status),
     }
-    // A looser tolerance admits a larger value; a value under the bound solves and the
-    // claim holds in the row's units (checked by `solve`).
+    // A value under the bound solves and the claim holds in the row's units (checked by
+    // `solve`).
     let mut p = Problem::new();
     let m = p.measured("m", 0.36, 1e-4);
     let theta = p.free("theta", 1e5 + 0.3);

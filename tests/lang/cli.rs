@@ -204,3 +204,70 @@ fn a_closed_pipe_ends_the_output_quietly() {
         out.status
     );
 }
+
+#[test]
+fn solve_controls_are_honoured_logged_and_recorded() {
+    let dir = std::env::temp_dir().join(format!("olivar-lang-ctl-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out_path = dir.join("ctl.sol.json");
+    let out = olivar(&[
+        "solve",
+        "--model",
+        "models/vineyard_trellis.lsq",
+        "--data",
+        "models/examples/vineyard_trellis.json",
+        "--max-iterations",
+        "7",
+        "--tolerance",
+        "1e-7",
+        "--feasibility-tolerance",
+        "1e-9",
+        "--hessian",
+        "exact",
+        "--log",
+        "--no-statistics",
+        "--out",
+        out_path.to_str().unwrap(),
+    ]);
+    let stderr = String::from_utf8(out.stderr).unwrap();
+    assert!(out.status.success(), "{stderr}");
+    let sol: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out_path).unwrap()).unwrap();
+    assert_eq!(sol["status"], "converged");
+    let s = &sol["settings"];
+    assert_eq!(s["max_iterations"], 7);
+    assert_eq!(s["stationarity_tol"], 1e-7);
+    assert_eq!(s["feasibility_tol"], 1e-9);
+    assert_eq!(s["hessian"], "exact");
+    assert_eq!(s["statistics"], false);
+    assert!(sol.get("statistics").is_none(), "{sol}");
+    // The log: a header and one line per iteration (0 ..= iterations).
+    let iterations = sol["iterations"].as_u64().unwrap() as usize;
+    assert!(
+        stderr.contains("objective") && stderr.contains("facts"),
+        "{stderr}"
+    );
+    let lines = stderr
+        .lines()
+        .filter(|l| {
+            l.split_whitespace()
+                .next()
+                .is_some_and(|w| w.parse::<usize>().is_ok())
+        })
+        .count();
+    assert_eq!(lines, iterations + 1, "{stderr}");
+    // Out-of-range controls are refused by name.
+    let out = olivar(&[
+        "solve",
+        "--model",
+        "models/vineyard_trellis.lsq",
+        "--data",
+        "models/examples/vineyard_trellis.json",
+        "--max-iterations",
+        "0",
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8(out.stderr).unwrap();
+    assert!(stderr.contains("max_iterations"), "{stderr}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
