@@ -403,6 +403,9 @@ pub fn solve_with_observer<F>(
 where
     F: FnMut(&IterationInfo) -> ObserverAction,
 {
+    if problem.has_inequalities() {
+        return super::qp::solve(problem, settings, observer);
+    }
     let t_start = Instant::now();
     settings.validate()?;
     validate(problem, settings.feasibility_tol)?;
@@ -1189,6 +1192,7 @@ fn finish(
         optimal,
         dependent,
         linearization,
+        inequalities: Vec::new(),
     })
 }
 

@@ -9,5 +9,6 @@ mod checked;
 mod closed_form;
 mod corridor_regression;
 mod datum;
+mod inequalities;
 mod normal_form;
 mod properties;
