@@ -15,6 +15,9 @@ pub struct IterationInfo {
     pub step_length: f64,
     /// Infinity norm of the primal step.
     pub step_norm: f64,
+    /// Numeric factorisations of the KKT system so far (all iterations, this one included);
+    /// 0 on the inequality path, whose QP subproblems clarabel factors internally.
+    pub factorizations: usize,
 }
 
 /// What the observer wants the solver to do next.

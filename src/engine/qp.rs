@@ -760,6 +760,8 @@ where
             stationarity: step_scaled,
             step_length: alpha,
             step_norm: d.iter().fold(0.0f64, |m, v| m.max(v.abs())) * alpha,
+            // The QP subproblems are factored inside clarabel, not counted here.
+            factorizations: 0,
         };
         if observer(&info) == ObserverAction::Stop {
             return Ok(phase_solution(

@@ -28,10 +28,28 @@ pub fn solve(problem: &Problem, settings: &Settings) -> Result<Solution, Error> 
     solve_with_observer(problem, settings, |_| ObserverAction::Continue)
 }
 
-/// Check the problem's data before solving.
-fn validate(problem: &Problem) -> Result<(), Error> {
+/// Check the problem's data before solving: finite values and variances, magnitudes whose
+/// round-off the feasibility test can absorb (see [`Error::ValueTooLarge`]), constraints that
+/// read known variables, free variables that some block reads.
+fn validate(problem: &Problem, tol: f64) -> Result<(), Error> {
     let mut any_measured = false;
+    let limit = (tol / f64::EPSILON).max(FEAS_CAP / FEAS_FLOOR);
     for (index, v) in problem.vars.iter().enumerate() {
+        let value = match v.kind {
+            VarKind::Measured { obs, .. } => obs,
+            VarKind::Free { init } => init,
+            VarKind::Fixed { value } => value,
+        };
+        if value.is_finite() && value.abs() > limit {
+            return Err(Error::ValueTooLarge {
+                name: v.name.to_string(),
+                index,
+                value,
+                spacing: f64::EPSILON * value.abs(),
+                tolerance: tol.max(FEAS_CAP),
+                limit,
+            });
+        }
         match v.kind {
             VarKind::Measured { obs, var } => {
                 any_measured = true;
@@ -239,9 +257,11 @@ impl Evaluator<'_> {
     }
 }
 
-/// Feasibility test: row i passes when `|c_i| <= max(tol, FEAS_FLOOR * sum_j |J_ij x_j|)`, i.e.
-/// the absolute tolerance, or the round-off floor of the terms of the linearised residual
-/// when that is larger (coordinates of 1e6 m). For well-scaled problems it is `|c|_inf <= tol`.
+/// Feasibility test, in the rows' own units: row i passes when `|c_i| <= tol`, or, when
+/// round-off makes that unreachable, `|c_i| <= min(FEAS_FLOOR * sum_j |J_ij x_j|, FEAS_CAP)`
+/// (its terms' round-off floor, never above [`FEAS_CAP`]). An uncapped floor let a violated
+/// row (0.36 m) pass next to a free angle of 1e15 rad; values that large are refused by
+/// [`validate`].
 fn feasible(s: &Structure, jac: &[f64], x: &[f64], res: &[f64], tol: f64) -> bool {
     for bi in 0..s.num_blocks() {
         let vars = &s.bvars[s.var_ptr[bi]..s.var_ptr[bi + 1]];
@@ -257,7 +277,7 @@ fn feasible(s: &Structure, jac: &[f64], x: &[f64], res: &[f64], tol: f64) -> boo
                 .zip(vars)
                 .map(|(a, &v)| (a * x[v as usize]).abs())
                 .sum();
-            if c.is_nan() || c > FEAS_FLOOR * mag {
+            if c.is_nan() || c > (FEAS_FLOOR * mag).min(FEAS_CAP) {
                 return false;
             }
         }
@@ -312,8 +332,15 @@ const AUTO_SLOW_STEPS: usize = 3;
 /// Relative round-off noise allowed in the merit function's sufficient-decrease test.
 const PHI_NOISE: f64 = 1e-13;
 
-/// Relative round-off floor of the feasibility test (about 450 ulp).
+/// Relative round-off floor of a residual's evaluation (about 450 ulp of its terms): the
+/// feasibility test's allowance beyond the tolerance (capped at [`FEAS_CAP`]) and the merit
+/// function's noise allowance.
 const FEAS_FLOOR: f64 = 1e-13;
+
+/// The largest violation, in a row's own units, that the feasibility test ever accepts as
+/// round-off (when its terms are large); values above `FEAS_CAP / FEAS_FLOOR` (1e7) are
+/// refused before solving, so the cap is reachable.
+pub(crate) const FEAS_CAP: f64 = 1e-6;
 
 fn inf_norm(v: &[f64]) -> f64 {
     v.iter().fold(0.0f64, |m, x| m.max(x.abs()))
@@ -381,7 +408,7 @@ where
     }
     let t_start = Instant::now();
     settings.validate()?;
-    validate(problem)?;
+    validate(problem, settings.feasibility_tol)?;
     let s = Structure::new(problem);
     let mut sqp = Sqp::new(problem, settings, &s, t_start)?;
     let (status, iterations) = sqp.iterate(&mut observer)?;
@@ -616,6 +643,7 @@ impl<'a> Sqp<'a> {
                     stationarity: self.stat,
                     step_length: 0.0,
                     step_norm: 0.0,
+                    factorizations: self.tm.factorizations,
                 };
                 let _ = observer(&info);
                 return Ok((Status::Converged, k));
@@ -645,6 +673,7 @@ impl<'a> Sqp<'a> {
                 stationarity: self.stat,
                 step_length: alpha,
                 step_norm: alpha * step_norm,
+                factorizations: self.tm.factorizations,
             };
             if observer(&info) == ObserverAction::Stop {
                 return Ok((Status::Stopped, k + 1));
@@ -1116,7 +1145,14 @@ fn finish(
         && !d.is_empty()
     {
         dependent = d.iter().map(|&row| row_name(problem, &s, row)).collect();
-        if matches!(status, Status::Stalled { .. }) {
+        // Dependent rows and violated constraints: contradictory. Dependent rows at a
+        // feasible point that stalled: merely dependent (not the optimum).
+        if viol.is_nan() || viol > settings.feasibility_tol {
+            status = Status::Inconsistent {
+                dependent: dependent.clone(),
+                constraint_violation: viol,
+            };
+        } else if matches!(status, Status::Stalled { .. }) {
             status = Status::RankDeficient {
                 dependent: dependent.clone(),
             };
