@@ -381,6 +381,16 @@ pub fn validate_grove(grove: &Grove) -> Result<(), Error> {
             ));
         }
     }
+    if grove.trees.iter().all(|t| t.missing) {
+        return Err(bad(
+            "trees",
+            format!(
+                "every one of the {} trees is marked missing: there is nothing to scan (check \
+                 the `missing` flags)",
+                grove.trees.len()
+            ),
+        ));
+    }
     check_overlaps(&grove.trees)
 }
 

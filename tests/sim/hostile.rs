@@ -176,3 +176,19 @@ fn simulate_reads_grove_files_strictly_and_checks_them() {
     assert!(!err.contains("panicked"), "{err}");
     std::fs::remove_dir_all(&d).ok();
 }
+
+#[test]
+fn a_grove_with_every_tree_missing_is_named_as_such() {
+    let mut grove = small();
+    for t in &mut grove.trees {
+        t.missing = true;
+    }
+    let e = simulate(&grove, &SimSettings::default(), 1)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("every one of the 15 trees is marked missing"),
+        "{e}"
+    );
+    assert!(!e.contains("trunk_radius_m"), "{e}");
+}
