@@ -1063,7 +1063,6 @@ pub fn line_plot(title: &str, subtitle: &str, x: &Axis, y: &Axis, series: &[Seri
 
 /// Per-seed errors of repeated runs: for each method, the mean (solid) and largest (dashed)
 /// tree error in centimetres against the seed, one [`SeedErrors`] per method.
-/// max_cm)])`.
 pub fn seeds_scene(title: &str, methods: &[SeedErrors]) -> Scene {
     let seeds: Vec<u64> = methods
         .iter()
