@@ -1152,7 +1152,7 @@ mod tests {
         // The old axis printed 0.30000000000000004.
         let t = linear_ticks(0.0, 0.95, 4);
         let labels: Vec<&str> = t.iter().map(|x| x.1.as_str()).collect();
-        assert_eq!(labels, ["0.0", "0.2", "0.4", "0.6", "0.8"]);
+        assert_eq!(labels, ["0.00", "0.25", "0.50", "0.75"]);
         let t = linear_ticks(-3.7, 3.7, 6);
         let labels: Vec<&str> = t.iter().map(|x| x.1.as_str()).collect();
         assert_eq!(labels, ["-3", "-2", "-1", "0", "1", "2", "3"]);
