@@ -497,46 +497,6 @@ fn eq_block_of_row(problem: &Problem, row: usize) -> usize {
     problem.blocks.len().saturating_sub(1)
 }
 
-fn check_variables(problem: &Problem) -> Result<(), Error> {
-    for (index, v) in problem.vars.iter().enumerate() {
-        match v.kind {
-            VarKind::Measured { obs, var } => {
-                if !obs.is_finite() {
-                    return Err(Error::NonFiniteObservation {
-                        name: v.name.to_string(),
-                        index,
-                        value: obs,
-                    });
-                }
-                if !(var.is_finite() && var > 0.0) {
-                    return Err(Error::BadVariance {
-                        name: v.name.to_string(),
-                        index,
-                        variance: var,
-                    });
-                }
-            }
-            VarKind::Free { init: value } | VarKind::Fixed { value } => {
-                if !value.is_finite() {
-                    return Err(Error::NonFiniteValue {
-                        name: v.name.to_string(),
-                        index,
-                        value,
-                    });
-                }
-            }
-        }
-    }
-    if !problem
-        .vars
-        .iter()
-        .any(|v| matches!(v.kind, VarKind::Measured { .. }))
-    {
-        return Err(Error::NoMeasurements);
-    }
-    Ok(())
-}
-
 /// A solution from the SQP phase alone (infeasible, stopped, not converged).
 #[allow(clippy::too_many_arguments)]
 fn phase_solution(
@@ -612,7 +572,9 @@ where
 {
     let t_start = Instant::now();
     settings.validate()?;
-    check_variables(problem)?;
+    if !super::solver::validate_variables(problem, settings.feasibility_tol)? {
+        return Err(Error::NoMeasurements);
+    }
     let lay = Layout::new(problem);
     let rows = inequality_rows(problem);
     let x0: Vec<f64> = problem

@@ -28,10 +28,10 @@ pub fn solve(problem: &Problem, settings: &Settings) -> Result<Solution, Error> 
     solve_with_observer(problem, settings, |_| ObserverAction::Continue)
 }
 
-/// Check the problem's data before solving: finite values and variances, magnitudes whose
-/// round-off the feasibility test can absorb (see [`Error::ValueTooLarge`]), constraints that
-/// read known variables, free variables that some block reads.
-fn validate(problem: &Problem, tol: f64) -> Result<(), Error> {
+/// The variables' part of [`validate`]: finite values and variances, magnitudes the
+/// feasibility test can resolve. Returns whether any variable is measured. The inequality
+/// path calls it too.
+pub(super) fn validate_variables(problem: &Problem, tol: f64) -> Result<bool, Error> {
     let mut any_measured = false;
     let limit = (tol / f64::EPSILON).max(FEAS_CAP / FEAS_FLOOR);
     for (index, v) in problem.vars.iter().enumerate() {
@@ -79,6 +79,14 @@ fn validate(problem: &Problem, tol: f64) -> Result<(), Error> {
             }
         }
     }
+    Ok(any_measured)
+}
+
+/// Check the problem's data before solving: finite values and variances, magnitudes whose
+/// round-off the feasibility test can absorb (see [`Error::ValueTooLarge`]), constraints that
+/// read known variables, free variables that some block reads.
+fn validate(problem: &Problem, tol: f64) -> Result<(), Error> {
+    let any_measured = validate_variables(problem, tol)?;
     if problem.blocks.is_empty() {
         return Err(Error::NoConstraints);
     }

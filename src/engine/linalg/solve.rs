@@ -138,29 +138,17 @@ impl SymSystem {
 
     /// `y = K_scaled x` (full symmetric product from the upper triangle).
     pub(super) fn matvec_scaled(&self, x: &[f64], y: &mut [f64]) {
-        y.fill(0.0);
-        let cp = self.pattern.col_ptr();
-        let ri = self.pattern.row_idx();
-        for j in 0..self.dim {
-            let xj = x[j];
-            let mut acc = 0.0;
-            for p in cp[j]..cp[j + 1] {
-                let i = ri[p];
-                let v = self.scaled[p];
-                if i == j {
-                    acc += v * xj;
-                } else {
-                    y[i] += v * xj;
-                    acc += v * x[i];
-                }
-            }
-            y[j] += acc;
-        }
+        self.sym_matvec(&self.scaled, x, y);
     }
 
     /// `y = K x` with the assembled (unscaled) values.
     #[cfg(test)]
     pub(crate) fn matvec(&self, x: &[f64], y: &mut [f64]) {
+        self.sym_matvec(&self.values, x, y);
+    }
+
+    /// `y = A x` for the symmetric `A` whose upper triangle holds `values` on the pattern.
+    fn sym_matvec(&self, values: &[f64], x: &[f64], y: &mut [f64]) {
         y.fill(0.0);
         let cp = self.pattern.col_ptr();
         let ri = self.pattern.row_idx();
@@ -169,7 +157,7 @@ impl SymSystem {
             let mut acc = 0.0;
             for p in cp[j]..cp[j + 1] {
                 let i = ri[p];
-                let v = self.values[p];
+                let v = values[p];
                 if i == j {
                     acc += v * xj;
                 } else {
