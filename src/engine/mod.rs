@@ -61,6 +61,7 @@
 // Index-based loops read best in the sparse kernels (several arrays share one index).
 #![allow(clippy::needless_range_loop)]
 
+mod claim;
 mod error;
 mod eval;
 pub mod func;

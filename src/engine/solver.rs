@@ -343,7 +343,7 @@ const PHI_NOISE: f64 = 1e-13;
 /// Relative round-off floor of a residual's evaluation (about 450 ulp of its terms): the
 /// feasibility test's allowance beyond the tolerance (capped at [`FEAS_CAP`]) and the merit
 /// function's noise allowance.
-const FEAS_FLOOR: f64 = 1e-13;
+pub(crate) const FEAS_FLOOR: f64 = 1e-13;
 
 /// The largest violation, in a row's own units, that the feasibility test ever accepts as
 /// round-off (when its terms are large); values above `FEAS_CAP / FEAS_FLOOR` (1e7) are
@@ -406,14 +406,29 @@ fn stationarity(s: &Structure, jac: &[f64], r: &[f64], lambda: &[f64]) -> f64 {
 pub fn solve_with_observer<F>(
     problem: &Problem,
     settings: &Settings,
+    observer: F,
+) -> Result<Solution, Error>
+where
+    F: FnMut(&IterationInfo) -> ObserverAction,
+{
+    let sol = if problem.has_inequalities() {
+        super::qp::solve(problem, settings, observer)?
+    } else {
+        solve_equalities(problem, settings, observer)?
+    };
+    super::claim::debug_check(problem, settings, &sol);
+    Ok(sol)
+}
+
+/// [`solve_with_observer`] of a problem without inequalities.
+fn solve_equalities<F>(
+    problem: &Problem,
+    settings: &Settings,
     mut observer: F,
 ) -> Result<Solution, Error>
 where
     F: FnMut(&IterationInfo) -> ObserverAction,
 {
-    if problem.has_inequalities() {
-        return super::qp::solve(problem, settings, observer);
-    }
     let t_start = Instant::now();
     settings.validate()?;
     validate(problem, settings.feasibility_tol)?;

@@ -143,6 +143,10 @@ impl Program {
 /// Largest number of instances one family or case may have.
 pub const MAX_INSTANCES: i64 = 10_000_000;
 
+/// Largest number of instances a whole model may have: declared families, let cases and
+/// constraint cases together (checked before anything is allocated from the parameters).
+pub const MAX_TOTAL_INSTANCES: i64 = 50_000_000;
+
 #[derive(Clone, Debug)]
 enum Val {
     S(u32),
@@ -280,7 +284,7 @@ impl<'a> Ex<'a> {
                 ),
             }
         }
-        if !self.diags.is_empty() {
+        if !self.diags.is_empty() || !self.total_within_cap() {
             return None;
         }
         // Declared families: free ones last, so that their initial-value expressions can
@@ -597,6 +601,59 @@ impl<'a> Ex<'a> {
             return None;
         }
         Some((lo, hi))
+    }
+
+    /// Count every instance the model would have (declared families, let cases, constraint
+    /// cases) from the index ranges alone, and refuse more than [`MAX_TOTAL_INSTANCES`] before
+    /// anything is allocated. A range that cannot be evaluated counts as empty here (its own
+    /// diagnostic comes when it is expanded).
+    fn total_within_cap(&mut self) -> bool {
+        let m = self.m;
+        let mut parts: Vec<(i64, Span)> = Vec::new();
+        for f in &m.families {
+            let n = match &f.range {
+                None => 1,
+                Some(r) => self.range_bounds(r).map_or(0, |(lo, hi)| count(lo, hi)),
+            };
+            parts.push((n, f.name.span));
+        }
+        let cases = m
+            .lets
+            .iter()
+            .flat_map(|l| &l.cases)
+            .chain(m.constraints.iter().flat_map(|c| &c.cases));
+        for case in cases {
+            let n = match &case.pat {
+                Some(IndexPat::Over { range, .. }) => {
+                    self.range_bounds(range).map_or(0, |(lo, hi)| count(lo, hi))
+                }
+                _ => 1,
+            };
+            parts.push((n, case.name.span.join(pat_span(case))));
+        }
+        // Each part is below MAX_INSTANCES, so the sum of any realistic number of parts fits.
+        let total: i128 = parts.iter().map(|&(n, _)| i128::from(n)).sum();
+        if total <= i128::from(MAX_TOTAL_INSTANCES) {
+            return true;
+        }
+        let Some(&(largest, span)) = parts.iter().max_by_key(|p| p.0) else {
+            return true;
+        };
+        self.diags.push(
+            Diagnostic::new(
+                "olivar::lang::size",
+                format!(
+                    "the model would have {total} instances in all{}, more than the {MAX_TOTAL_INSTANCES} a model may have",
+                    self.with_params()
+                ),
+                span,
+                format!("the largest part: {largest} instances"),
+            )
+            .with_help(format!(
+                "use smaller parameter values or split the problem (at most {MAX_INSTANCES} instances per family and {MAX_TOTAL_INSTANCES} in all, families, let cases and constraint cases together)"
+            )),
+        );
+        false
     }
 
     fn case_indices(&mut self, case: &Case) -> Option<Vec<i64>> {
@@ -1251,6 +1308,11 @@ fn show_index(name: &str, i: i64) -> String {
     } else {
         format!("`{name}[{i}]`")
     }
+}
+
+/// Number of indices in `lo..=hi` (0 when empty); `hi - lo` is below [`MAX_INSTANCES`].
+fn count(lo: i64, hi: i64) -> i64 {
+    if hi >= lo { hi - lo + 1 } else { 0 }
 }
 
 fn pat_span(c: &Case) -> Span {

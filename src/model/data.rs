@@ -6,7 +6,9 @@ use std::collections::HashMap;
 use serde_json::Value;
 
 use super::Error;
-use crate::lang::{CheckedModel, FamilyValues, Inputs, Kind, MAX_INSTANCES, Role};
+use crate::lang::{
+    CheckedModel, FamilyValues, Inputs, Kind, MAX_INSTANCES, MAX_TOTAL_INSTANCES, Role,
+};
 
 const SECTIONS: &[(&str, Role)] = &[
     ("measured", Role::Measured),
@@ -71,6 +73,20 @@ pub fn parse_data(
                 declared: format!("{}:{line}", model.source.name),
             });
         }
+    }
+    // The families together, before any section is read (a uniform "variance" is spread
+    // over every instance).
+    let mut total = 0i128;
+    for fam in &model.families {
+        if let Ok((_, count)) = family_extent(model, &fam.name.name, &inputs.params) {
+            total += count as i128;
+        }
+    }
+    if total > i128::from(MAX_TOTAL_INSTANCES) {
+        return Err(Error::TooManyInstancesInAll {
+            total,
+            params: param_text(&inputs.params),
+        });
     }
     for &(section, role) in SECTIONS {
         let Some(sec) = root.get(section) else {

@@ -131,6 +131,17 @@ pub enum Error {
         /// The parameter values, `N = ...`.
         params: String,
     },
+    /// Declared families with more instances together than a model may have.
+    #[error(
+        "data file: the model's families would have {total} instances in all with {params}; a model may have at most {}",
+        lang::MAX_TOTAL_INSTANCES
+    )]
+    TooManyInstancesInAll {
+        /// Instances of all declared families together.
+        total: i128,
+        /// The parameter values, `N = ...`.
+        params: String,
+    },
     /// An array of the wrong length.
     #[error(
         "data file: `{family}` {what} has {found} entries, but the model needs {expected} (indices {first}..={})",

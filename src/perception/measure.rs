@@ -137,6 +137,15 @@ pub enum Error {
     /// The log held no corridor scans at all.
     #[error("the log holds no scans taken inside a corridor (empty or truncated log?)")]
     NoCorridorScans,
+    /// The log has corridor scans, but in none of them could perception make out the two
+    /// rows of trees (no trunk detected, or none where the rows should be).
+    #[error(
+        "none of the log's {scans} scans taken inside a corridor shows the rows of trees (no trunk detected where the rows should be): check that the LiDAR sees the trunks and that the grove's row spacing, tree spacing and trunk radius are right"
+    )]
+    NoTreesDetected {
+        /// Scans taken inside a corridor.
+        scans: usize,
+    },
     /// A corridor was never traversed.
     #[error("corridor {corridor} (between rows {corridor} and {next}) was never traversed", next = corridor + 1)]
     CorridorNotTraversed {
@@ -1000,6 +1009,8 @@ pub struct Measurer {
     turn: Vec<Vec<Trunk>>,
     records: usize,
     skipped: usize,
+    /// Records taken inside a corridor (with a view or not).
+    corridor_records: usize,
     /// Along-row offset of a corridor's right-row tree `n` ahead of its left-row tree `n`.
     rung_offset_m: f64,
 }
@@ -1049,6 +1060,7 @@ impl Measurer {
             turn: Vec::new(),
             records: 0,
             skipped: 0,
+            corridor_records: 0,
             rung_offset_m: 0.0,
         })
     }
@@ -1084,6 +1096,7 @@ impl Measurer {
                 corridors: self.rows.saturating_sub(1),
             });
         }
+        self.corridor_records += 1;
         let same = self
             .pass
             .as_ref()
@@ -1287,7 +1300,13 @@ impl Measurer {
     pub fn finish(mut self) -> Result<(MeasurementSet, MeasureSummary), Error> {
         self.flush();
         if self.summaries.iter().all(|s| s.scans == 0) {
-            return Err(Error::NoCorridorScans);
+            return Err(if self.corridor_records == 0 {
+                Error::NoCorridorScans
+            } else {
+                Error::NoTreesDetected {
+                    scans: self.corridor_records,
+                }
+            });
         }
         let never: Vec<usize> = (0..self.rows - 1)
             .filter(|&j| self.summaries[j].scans == 0)
@@ -2089,6 +2108,32 @@ pub(crate) mod tests {
             Error::CorridorOutOfRange { corridor: 5, .. }
         ));
         assert!(Measurer::new(1, 5, MeasureSettings::default()).is_err());
+    }
+
+    #[test]
+    fn a_complete_log_without_trees_says_so() {
+        // Both corridors driven, perception never made out the rows: not an empty log.
+        let g = grid(3, 5, 0.0, 1);
+        let blind: Vec<_> = (0..2)
+            .flat_map(|index| {
+                (0..10).map(move |_| {
+                    (
+                        NavPhase::Corridor {
+                            index,
+                            reversed: false,
+                        },
+                        None,
+                    )
+                })
+            })
+            .collect();
+        let e = run(&g, &blind).unwrap_err();
+        assert_eq!(e, Error::NoTreesDetected { scans: 20 });
+        let text = e.to_string();
+        assert!(
+            text.contains("20 scans taken inside a corridor") && !text.contains("truncated"),
+            "{text}"
+        );
     }
 
     #[test]

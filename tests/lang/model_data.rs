@@ -274,6 +274,67 @@ fn huge_params_are_errors_not_overflows_or_huge_allocations() {
     );
 }
 
+/// Twenty families, each just under the per-family cap: every one is allowed alone, together
+/// they are 200 million instances.
+fn twenty_big_families() -> String {
+    let mut text = String::from("param N >= 1\n");
+    for k in 0..20 {
+        text.push_str(&format!("measured a{k}[1..=N] : length\n"));
+    }
+    text.push_str("constraint c[n in 1..=N]: a0[n] = a1[n]\n");
+    text
+}
+
+#[test]
+fn many_families_under_the_per_family_cap_are_refused_in_all() {
+    let src = Source::new("big.lsq", twenty_big_families());
+    let checked = olivar::lang::load(&src, None).unwrap();
+    let n = olivar::lang::MAX_INSTANCES - 1;
+    let params = HashMap::from([("N".to_string(), n)]);
+    // Checking (`olivar check --param N=...`) expands with placeholders: refused up front,
+    // naming the total (20 families and one constraint case, each N instances) and the bound.
+    let start = std::time::Instant::now();
+    let e = model::summary(&checked, &params).err().unwrap();
+    let Error::Lang(olivar::lang::Error::Diagnostics { diagnostics, .. }) = &e else {
+        panic!("{e}");
+    };
+    assert_eq!(diagnostics.len(), 1);
+    let text = format!(
+        "{} {}",
+        diagnostics[0].message(),
+        diagnostics[0].help_text().unwrap_or_default()
+    );
+    let total = 21 * n;
+    assert!(
+        text.contains(&format!("{total} instances in all")) && text.contains("N = 9999999"),
+        "{text}"
+    );
+    assert!(
+        text.contains("50000000 a model may have")
+            && text.contains("10000000 instances per family"),
+        "{text}"
+    );
+    // A data file: refused before any section is read (a uniform variance would otherwise be
+    // spread over every instance).
+    let json = format!(
+        r#"{{"params": {{"N": {n}}}, "measured": {{"a0": {{"values": [1], "variance": 1}}}}}}"#
+    );
+    let e = model::parse_data(&checked, &json, &HashMap::new())
+        .err()
+        .unwrap();
+    assert!(
+        matches!(&e, Error::TooManyInstancesInAll { total, .. } if *total == 20 * i128::from(n)),
+        "{e}"
+    );
+    assert!(e.to_string().contains("at most 50000000"), "{e}");
+    // Nothing was allocated from N: both refusals are immediate.
+    assert!(start.elapsed() < std::time::Duration::from_secs(5));
+    // Below the total the same model expands.
+    let params = HashMap::from([("N".to_string(), 3)]);
+    let s = model::summary(&checked, &params).unwrap();
+    assert_eq!(s.inline.2, 60);
+}
+
 #[test]
 fn params_below_their_minimum_are_named_with_the_declaration() {
     for v in ["-9223372036854775808", "0", "-3"] {
