@@ -556,6 +556,21 @@ fn run_log(
     let perception = report::perception_for_corners(&corners, args.trunk_radius);
     let r = args.trunk_radius;
     let closest = perception.tree_spacing_m.min(perception.row_spacing_m);
+    // With the default radius (a plausible trunk) the spacings are what is wrong: they come
+    // from the corners file, so that is what the message blames.
+    if r == Args::default().trunk_radius && (4.0 * r >= closest || closest.is_nan()) {
+        bail!(
+            "the corners file {} puts neighbouring rows {:.2} m and neighbouring trees {:.2} m \
+             apart ({} rows of {} trees between its corners), too close for trunks of {r} m \
+             radius (the --trunk-radius default): check its corner coordinates, `rows` and \
+             `trees_per_row`",
+            cpath.display(),
+            perception.row_spacing_m,
+            perception.tree_spacing_m,
+            corners.rows,
+            corners.trees_per_row
+        );
+    }
     if !(r.is_finite() && r > 0.0 && 4.0 * r < closest) {
         bail!(
             "--trunk-radius {r} m: must be positive and below a quarter of the closest spacing \

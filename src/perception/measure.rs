@@ -140,7 +140,7 @@ pub enum Error {
     /// The log has corridor scans, but in none of them could perception make out the two
     /// rows of trees (no trunk detected, or none where the rows should be).
     #[error(
-        "none of the log's {scans} scans taken inside a corridor shows the rows of trees (no trunk detected where the rows should be): check that the LiDAR sees the trunks and that the grove's row spacing, tree spacing and trunk radius are right"
+        "none of the log's {scans} scans taken inside a corridor shows the rows of trees (no trunk detected where the rows should be): check that the LiDAR sees the trunks, and the grove's row and tree spacing (for a recorded log, from its corners file) and trunk radius"
     )]
     NoTreesDetected {
         /// Scans taken inside a corridor.

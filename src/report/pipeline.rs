@@ -54,6 +54,24 @@ pub enum PipelineError {
     /// The corner trees do not fit the scanned grove.
     #[error("corner trees: {0}")]
     Corners(String),
+    /// Measurement of a recorded log failed in a way a wrong corners file causes (a quantity
+    /// never observed): the grove the corners describe is named.
+    #[error(
+        "the scans do not fit the grove the corners file describes ({rows} rows of {trees_per_row} trees, rows {row_spacing_m:.2} m and trees {tree_spacing_m:.2} m apart): check its corner coordinates, `rows` and `trees_per_row`"
+    )]
+    CornersMisfit {
+        /// Rows R from the corners file.
+        rows: usize,
+        /// Trees per row T from the corners file.
+        trees_per_row: usize,
+        /// Row spacing the corners imply, metres.
+        row_spacing_m: f64,
+        /// Tree spacing the corners imply, metres.
+        tree_spacing_m: f64,
+        /// The measurement error.
+        #[source]
+        cause: MeasureError,
+    },
     /// An input or output file.
     #[error(transparent)]
     Gis(#[from] GisError),
@@ -768,7 +786,16 @@ where
     if !any {
         return Err(MeasureError::NoCorridorScans.into());
     }
-    let (ms, summary, tp, tm) = stream.finish()?;
+    let (ms, summary, tp, tm) = stream.finish().map_err(|cause| match cause {
+        MeasureError::NotObserved { .. } => PipelineError::CornersMisfit {
+            rows: corners.rows,
+            trees_per_row: corners.trees_per_row,
+            row_spacing_m: perception.row_spacing_m,
+            tree_spacing_m: perception.tree_spacing_m,
+            cause,
+        },
+        cause => cause.into(),
+    })?;
     let timings = Timings {
         perception_s: tp,
         measure_s: tm,

@@ -380,6 +380,39 @@ fn a_start_too_large_to_check_is_refused_by_name() {
     assert!((sol.value(theta).sin() - 0.36).abs() < 1e-9);
 }
 
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(32))]
+
+    /// Starts of every magnitude from 1 to 1e16 rad: above the documented bound the start is
+    /// refused by name; below it, a `Converged` solve satisfies the row in radians (asserted
+    /// by `solve`, and here on the angle itself). Never a violated row reported converged.
+    #[test]
+    fn starts_of_any_magnitude_are_refused_or_solved_in_the_rows_units(
+        exponent in 0.0f64..16.0,
+        negative in proptest::bool::ANY,
+    ) {
+        let start = if negative { -1.0 } else { 1.0 } * 10f64.powf(exponent);
+        let mut p = Problem::new();
+        let m = p.measured("m", 0.36, 1e-4);
+        let theta = p.free("theta", start);
+        p.add_block("m=sin", &[m, theta], SinOf).unwrap();
+        match solve(&p, &Settings::default()) {
+            Err(Error::ValueTooLarge { name, limit, .. }) => {
+                proptest::prop_assert_eq!(name.as_str(), "theta");
+                proptest::prop_assert!(start.abs() > limit, "{} refused under {}", start, limit);
+            }
+            Err(e) => proptest::prop_assert!(false, "{}", e),
+            Ok(sol) => {
+                proptest::prop_assert!(start.abs() <= 1e7, "{} accepted", start);
+                if sol.status == Status::Converged {
+                    let r = sol.value(m) - sol.value(theta).sin();
+                    proptest::prop_assert!(r.abs() <= 1e-9, "row off by {:e} at start {:e}", r, start);
+                }
+            }
+        }
+    }
+}
+
 #[test]
 fn observer_sees_iterations_and_can_stop() {
     let mut p = Problem::new();

@@ -248,7 +248,11 @@ proptest! {
         let mutated = format!("{}{}{}", &text[..at], JUNK[tok], &text[end..]);
         match MeasurementSet::from_json(&mutated) {
             Err(e) => prop_assert!(!e.to_string().trim().is_empty()),
-            Ok(mut got) => match validate(&mut got, &VarianceFloor::default()) {
+            Ok(mut got) => {
+                // What was read prints and reads back to the same set.
+                let again = MeasurementSet::from_json(&got.to_json().unwrap()).unwrap();
+                prop_assert_eq!(&again, &got);
+                match validate(&mut got, &VarianceFloor::default()) {
                 Err(e) => prop_assert!(!e.to_string().trim().is_empty()),
                 Ok(_) => {
                     for c in &got.corridors {
@@ -259,7 +263,8 @@ proptest! {
                         }
                     }
                 }
-            },
+                }
+            }
         }
     }
 

@@ -271,3 +271,74 @@ fn solve_controls_are_honoured_logged_and_recorded() {
     assert!(stderr.contains("max_iterations"), "{stderr}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// `olivar solve` on a one-line model: (exit code, stderr).
+fn solve_text(name: &str, model: &str, data: &str) -> (Option<i32>, String) {
+    let dir = std::env::temp_dir().join(format!("olivar-lang-cli-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("m.lsq"), model).unwrap();
+    std::fs::write(dir.join("d.json"), data).unwrap();
+    let out = olivar(&[
+        "solve",
+        "--model",
+        dir.join("m.lsq").to_str().unwrap(),
+        "--data",
+        dir.join("d.json").to_str().unwrap(),
+        "--out",
+        dir.join("s.json").to_str().unwrap(),
+    ]);
+    std::fs::remove_dir_all(&dir).ok();
+    (out.status.code(), String::from_utf8(out.stderr).unwrap())
+}
+
+#[test]
+fn solve_names_contradictory_and_dependent_constraints() {
+    let data = r#"{"measured": {"a": {"values": 1.0, "variance": 1e-2}, "b": {"values": 2.1, "variance": 1e-2}}}"#;
+    // The same sum required twice with different values: contradictory.
+    let (_, err) = solve_text(
+        "contradictory",
+        "measured a, b : length\nconstraint s1: a + b = 3 m\nconstraint s2: a + b = 3.5 m\n",
+        data,
+    );
+    assert!(
+        err.contains("inconsistent") && err.contains("contradictory constraints"),
+        "{err}"
+    );
+    assert!(err.contains("s1") || err.contains("s2"), "{err}");
+    // Twice the same requirement: dependent, consistent, the optimum.
+    let (_, err) = solve_text(
+        "dependent",
+        "measured a, b : length\nconstraint s1: a + b = 3 m\nconstraint s2: 2 * a + 2 * b = 6 m\n",
+        data,
+    );
+    assert!(
+        err.contains("rank_deficient") && err.contains("consistent"),
+        "{err}"
+    );
+    assert!(
+        err.contains("s1 row 0") || err.contains("s2 row 0"),
+        "{err}"
+    );
+    assert!(!err.contains("contradictory"), "{err}");
+}
+
+#[test]
+fn check_refuses_a_model_too_large_in_all() {
+    let dir = std::env::temp_dir().join(format!("olivar-lang-cli-{}-big", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut text = String::from("param N >= 1\n");
+    for k in 0..20 {
+        text.push_str(&format!("measured a{k}[1..=N] : length\n"));
+    }
+    text.push_str("constraint c[n in 1..=N]: a0[n] = a1[n]\n");
+    std::fs::write(dir.join("big.lsq"), text).unwrap();
+    let path = dir.join("big.lsq");
+    let out = olivar(&["check", path.to_str().unwrap(), "--param", "N=9999999"]);
+    std::fs::remove_dir_all(&dir).ok();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(
+        err.contains("209999979 instances in all") && err.contains("50000000"),
+        "{err}"
+    );
+}

@@ -168,6 +168,18 @@ proptest! {
         while !base.is_char_boundary(end) { end -= 1; }
         let text = format!("{}{}{}", &base[..cut], VOCAB[tok], &base[end..]);
         front_end(&text);
+        // The text before the mutation is unchanged and declares before it uses, so an error
+        // must involve the mutated part: some diagnostic ends at or after it.
+        if let Err(lang::Error::Diagnostics { diagnostics, .. }) =
+            lang::load(&Source::new("fuzz.lsq", text.clone()), None)
+        {
+            prop_assert!(
+                diagnostics.iter().any(|d| d.span().offset + d.span().len >= cut),
+                "every diagnostic lies before the mutation at byte {}: {}",
+                cut,
+                lang::render_plain(&diagnostics)
+            );
+        }
     }
 }
 

@@ -8,5 +8,6 @@ mod bad_input;
 mod bags;
 mod cli;
 mod end_to_end;
+mod fuzz_bag;
 mod hostile;
 mod io_geojson;

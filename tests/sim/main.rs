@@ -5,6 +5,7 @@
 #![allow(missing_docs)]
 
 mod bad_input;
+mod fuzz_readers;
 mod hostile;
 mod lidar;
 mod navigation;
