@@ -112,8 +112,8 @@ pub enum ExprKind {
     },
     /// A plain name: parameter, index variable, unindexed family or let, or `pi`.
     Name(Ident),
-    /// `name[index]`.
-    Index(Ident, Box<Expr>),
+    /// `name[i]` or `name[i, j]`: one index expression per dimension.
+    Index(Ident, Vec<Expr>),
     /// `f(args)`.
     Call(Ident, Vec<Expr>),
     /// `(x, y)`.
@@ -139,7 +139,7 @@ pub struct Range {
     pub span: Span,
 }
 
-/// The index part of a `let` or `constraint` case.
+/// One dimension of the index part of a `let` or `constraint` case (`[j in 0..R, 0]` has two).
 #[derive(Debug, Clone, PartialEq)]
 pub enum IndexPat {
     /// `[e]`: one index given by a constant expression (e.g. `[0]`, `[N]`).
@@ -169,8 +169,8 @@ pub struct FamilyDecl {
     pub role: Role,
     /// Name.
     pub name: Ident,
-    /// Index range, if indexed.
-    pub range: Option<Range>,
+    /// Index ranges, one per dimension (empty: not indexed).
+    pub ranges: Vec<Range>,
     /// Kind.
     pub kind: Kind,
     /// Span of the kind keyword.
@@ -186,8 +186,8 @@ pub struct FamilyDecl {
 pub struct Case {
     /// Family name.
     pub name: Ident,
-    /// Index pattern, if indexed.
-    pub pat: Option<IndexPat>,
+    /// Index pattern, one entry per dimension (empty: not indexed).
+    pub pat: Vec<IndexPat>,
     /// Left side of a constraint.
     pub lhs: Option<Expr>,
     /// Definition of a let, right side of a constraint.
@@ -207,6 +207,34 @@ pub enum Item {
     Let(Case),
     /// `constraint`.
     Constraint(Case),
+    /// `fn name(a, b) = expr`.
+    Function(FnDecl),
+    /// `fixed x[0, 0], theta0`: members (or all) of free families held at their data value.
+    Hold(Vec<HoldDecl>),
+}
+
+/// A user function: `fn ang(u) = atan2(u.y, u.x)`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FnDecl {
+    /// Name.
+    pub name: Ident,
+    /// Parameter names.
+    pub params: Vec<Ident>,
+    /// Body.
+    pub body: Expr,
+    /// The whole statement.
+    pub span: Span,
+}
+
+/// One member (or a whole family) named in a `fixed` override statement.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HoldDecl {
+    /// The free family.
+    pub name: Ident,
+    /// Index of the member, one expression per dimension (empty: every member).
+    pub index: Vec<Expr>,
+    /// Where the member is written.
+    pub span: Span,
 }
 
 /// A parsed model file.

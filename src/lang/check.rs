@@ -5,8 +5,8 @@
 use std::collections::HashMap;
 
 use super::ast::{
-    BinOp, Case, Expr, ExprKind, FamilyDecl, Ident, IndexPat, Item, Kind, Model, ParamDecl, Range,
-    Role, Unit,
+    BinOp, Case, Expr, ExprKind, FamilyDecl, FnDecl, HoldDecl, Ident, IndexPat, Item, Kind, Model,
+    ParamDecl, Range, Role, Unit,
 };
 use super::diag::{Diagnostic, Source, Span};
 
@@ -73,6 +73,8 @@ pub struct LetFamily {
     pub span: Span,
     /// Whether the cases carry an index.
     pub indexed: bool,
+    /// Number of index dimensions (0 when not indexed).
+    pub dims: usize,
     /// Inferred type.
     pub ty: Ty,
     /// Cases in file order.
@@ -88,6 +90,8 @@ pub struct ConstraintFamily {
     pub span: Span,
     /// Whether the cases carry an index.
     pub indexed: bool,
+    /// Number of index dimensions (0 when not indexed).
+    pub dims: usize,
     /// Rows per instance (1 scalar, 2 for a point equation).
     pub rows: usize,
     /// Cases in file order.
@@ -107,6 +111,10 @@ pub struct CheckedModel {
     pub lets: Vec<LetFamily>,
     /// Constraint families.
     pub constraints: Vec<ConstraintFamily>,
+    /// User functions.
+    pub functions: Vec<FnDecl>,
+    /// Members of free families held fixed (`fixed x[0, 0]`).
+    pub holds: Vec<HoldDecl>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -115,6 +123,25 @@ pub(crate) enum Sym {
     Family(usize),
     Let(usize),
     Constraint(usize),
+    Function(usize),
+}
+
+/// What names mean inside an expression besides the model's declarations: the case's index
+/// variables (integers) and, inside a function's body, its parameters (values of a type).
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Scope<'s> {
+    pub(crate) ints: Vec<&'s str>,
+    pub(crate) vals: Vec<(&'s str, Ty)>,
+}
+
+impl Scope<'_> {
+    fn is_int(&self, name: &str) -> bool {
+        self.ints.contains(&name)
+    }
+
+    fn val(&self, name: &str) -> Option<Ty> {
+        self.vals.iter().find(|v| v.0 == name).map(|v| v.1)
+    }
 }
 
 /// A built-in function: name, arity.
@@ -187,6 +214,8 @@ pub(crate) struct Checker<'a> {
     let_tys: Vec<Ty>,
     /// Names of statements that failed to parse.
     failed: &'a [Ident],
+    /// User functions being checked (innermost last): a call to one of them is recursion.
+    calls: Vec<usize>,
 }
 
 fn kind_error(message: String, span: Span, label: String) -> Diagnostic {
@@ -233,14 +262,14 @@ impl Checker<'_> {
     }
 
     /// Check an integer (index) expression.
-    pub(crate) fn int_expr(&mut self, e: &Expr, scope: Option<&str>) {
+    pub(crate) fn int_expr(&mut self, e: &Expr, scope: &Scope<'_>) {
         match &e.kind {
             ExprKind::Num {
                 integer: true,
                 unit: None,
                 ..
             } => {}
-            ExprKind::Name(id) if Some(id.name.as_str()) == scope => {}
+            ExprKind::Name(id) if scope.is_int(&id.name) => {}
             ExprKind::Name(id) => match self.symbols.get(&id.name) {
                 Some(Sym::Param(_)) => {}
                 None => self.unknown_name(id),
@@ -270,8 +299,8 @@ impl Checker<'_> {
     }
 
     fn range(&mut self, r: &Range) {
-        self.int_expr(&r.lo, None);
-        self.int_expr(&r.hi, None);
+        self.int_expr(&r.lo, &Scope::default());
+        self.int_expr(&r.hi, &Scope::default());
     }
 
     fn unify_add(&mut self, a: Ty, b: Ty, span: Span, op: &str) -> Ty {
@@ -359,8 +388,9 @@ impl Checker<'_> {
         }
     }
 
-    /// Type of an expression; `scope` names the case's index variable.
-    pub(crate) fn ty(&mut self, e: &Expr, scope: Option<&str>) -> Ty {
+    /// Type of an expression; `scope` names the case's index variables and a function's
+    /// parameters.
+    pub(crate) fn ty(&mut self, e: &Expr, scope: &Scope<'_>) -> Ty {
         match &e.kind {
             ExprKind::Num { unit, .. } => match unit {
                 None => Ty::Scalar(Dim::Num),
@@ -368,8 +398,11 @@ impl Checker<'_> {
                 Some(_) => Ty::Scalar(Dim::Length),
             },
             ExprKind::Name(id) => {
-                if Some(id.name.as_str()) == scope {
+                if scope.is_int(&id.name) {
                     return Ty::Int;
+                }
+                if let Some(t) = scope.val(&id.name) {
+                    return t;
                 }
                 if id.name == "pi" && !self.symbols.contains_key("pi") {
                     return Ty::Scalar(Dim::Num);
@@ -391,10 +424,22 @@ impl Checker<'_> {
                         }
                         Ty::Unknown
                     }
+                    Some(Sym::Function(_)) => {
+                        self.err(
+                            Diagnostic::new(
+                                "olivar::lang::arity",
+                                format!("`{}` is a function: call it with arguments", id.name),
+                                id.span,
+                                "a function",
+                            )
+                            .with_help(format!("write {}(...)", id.name)),
+                        );
+                        Ty::Unknown
+                    }
                     Some(Sym::Param(_)) => Ty::Int,
                     Some(Sym::Family(f)) => {
                         let fam = &self.model.families[f];
-                        if let Some(r) = &fam.range {
+                        if let Some(r) = fam.ranges.first() {
                             let d = Diagnostic::new(
                                 "olivar::lang::index",
                                 format!("`{}` is indexed and needs an index", id.name),
@@ -438,7 +483,25 @@ impl Checker<'_> {
                 }
             }
             ExprKind::Index(id, idx) => {
-                self.int_expr(idx, scope);
+                for i in idx {
+                    self.int_expr(i, scope);
+                }
+                let idx_span = match (idx.first(), idx.last()) {
+                    (Some(a), Some(b)) => a.span.join(b.span),
+                    _ => id.span,
+                };
+                if scope.val(&id.name).is_some() {
+                    self.err(
+                        Diagnostic::new(
+                            "olivar::lang::index",
+                            format!("the function parameter `{}` cannot be indexed", id.name),
+                            id.span,
+                            "a function parameter",
+                        )
+                        .with_help("pass the member itself as the argument, e.g. f(x[j, n])"),
+                    );
+                    return Ty::Unknown;
+                }
                 match self.symbols.get(&id.name).copied() {
                     None => {
                         self.unknown_name(id);
@@ -446,30 +509,37 @@ impl Checker<'_> {
                     }
                     Some(Sym::Family(f)) => {
                         let fam = &self.model.families[f];
-                        if fam.range.is_none() {
+                        if fam.ranges.is_empty() {
                             let d = Diagnostic::new(
                                 "olivar::lang::index",
                                 format!("`{}` is not indexed", id.name),
-                                idx.span,
+                                idx_span,
                                 "unexpected index",
                             )
                             .with_label(fam.name.span, "declared without a range")
                             .with_help(format!("write plain `{}`", id.name));
                             self.err(d);
+                        } else if fam.ranges.len() != idx.len() {
+                            let (want, decl) = (fam.ranges.len(), fam.name.span);
+                            self.err(dims_error(&id.name, want, idx.len(), idx_span, Some(decl)));
                         }
                         Ty::of_kind(fam.kind)
                     }
                     Some(Sym::Let(l)) => {
-                        if !self.model.lets[l].indexed {
+                        let lf = &self.model.lets[l];
+                        if !lf.indexed {
                             self.err(
                                 Diagnostic::new(
                                     "olivar::lang::index",
                                     format!("`{}` is not indexed", id.name),
-                                    idx.span,
+                                    idx_span,
                                     "unexpected index",
                                 )
                                 .with_help(format!("write plain `{}`", id.name)),
                             );
+                        } else if lf.dims != idx.len() {
+                            let (want, decl) = (lf.dims, lf.span);
+                            self.err(dims_error(&id.name, want, idx.len(), idx_span, Some(decl)));
                         }
                         self.let_tys[l]
                     }
@@ -477,6 +547,10 @@ impl Checker<'_> {
                         let help = match sym {
                             Sym::Param(_) => format!(
                                 "`{}` is a parameter, an integer: write it without an index (e.g. x[{}]); only families and lets take an index",
+                                id.name, id.name
+                            ),
+                            Sym::Function(_) => format!(
+                                "`{}` is a function: call it with parentheses, {}(...)",
                                 id.name, id.name
                             ),
                             _ => format!(
@@ -569,7 +643,10 @@ impl Checker<'_> {
         }
     }
 
-    fn call(&mut self, e: &Expr, f: &Ident, args: &[Expr], scope: Option<&str>) -> Ty {
+    fn call(&mut self, e: &Expr, f: &Ident, args: &[Expr], scope: &Scope<'_>) -> Ty {
+        if let Some(Sym::Function(fi)) = self.symbols.get(&f.name).copied() {
+            return self.user_call(e, f, fi, args, scope);
+        }
         let Some(&(_, arity)) = FUNCTIONS.iter().find(|x| x.0 == f.name) else {
             for a in args {
                 self.ty(a, scope);
@@ -665,6 +742,106 @@ impl Checker<'_> {
     }
 }
 
+impl Checker<'_> {
+    /// A call of user function `fi`: arity, recursion, and the body's type with the
+    /// parameters bound to the arguments' types.
+    fn user_call(
+        &mut self,
+        e: &Expr,
+        f: &Ident,
+        fi: usize,
+        args: &[Expr],
+        scope: &Scope<'_>,
+    ) -> Ty {
+        let tys: Vec<Ty> = args.iter().map(|a| self.ty(a, scope)).collect();
+        let model = self.model;
+        let decl = &model.functions[fi];
+        if args.len() != decl.params.len() {
+            let arity = decl.params.len();
+            let names: Vec<&str> = decl.params.iter().map(|p| p.name.as_str()).collect();
+            self.err(
+                Diagnostic::new(
+                    "olivar::lang::arity",
+                    format!(
+                        "`{}` takes {arity} argument{}, but {} {} given",
+                        f.name,
+                        if arity == 1 { "" } else { "s" },
+                        args.len(),
+                        if args.len() == 1 { "was" } else { "were" }
+                    ),
+                    e.span,
+                    format!(
+                        "{} argument{}",
+                        args.len(),
+                        if args.len() == 1 { "" } else { "s" }
+                    ),
+                )
+                .with_label(decl.name.span, "defined here")
+                .with_help(format!("usage: {}({})", f.name, names.join(", "))),
+            );
+            return Ty::Unknown;
+        }
+        if let Some(pos) = self.calls.iter().position(|&c| c == fi) {
+            let chain: Vec<String> = self.calls[pos..]
+                .iter()
+                .map(|&c| format!("`{}`", model.functions[c].name.name))
+                .chain([format!("`{}`", f.name)])
+                .collect();
+            self.err(
+                Diagnostic::new(
+                    "olivar::lang::recursion",
+                    format!("recursive function: {}", chain.join(" calls ")),
+                    f.span,
+                    "called again while being evaluated",
+                )
+                .with_label(decl.name.span, "defined here")
+                .with_help("functions may not call themselves, directly or through others; write a recursion over an index as a `let` (e.g. `let s[n in 1..=N] = s[n-1] + x[n]`)"),
+            );
+            return Ty::Unknown;
+        }
+        let inner = Scope {
+            ints: Vec::new(),
+            vals: decl
+                .params
+                .iter()
+                .map(|p| p.name.as_str())
+                .zip(tys.iter().map(|&t| {
+                    if t == Ty::Int {
+                        Ty::Scalar(Dim::Num)
+                    } else {
+                        t
+                    }
+                }))
+                .collect(),
+        };
+        self.calls.push(fi);
+        let t = self.ty(&decl.body, &inner);
+        self.calls.pop();
+        t
+    }
+}
+
+fn dims_error(name: &str, want: usize, found: usize, span: Span, decl: Option<Span>) -> Diagnostic {
+    let mut d = Diagnostic::new(
+        "olivar::lang::index",
+        format!(
+            "`{name}` has {want} index dimension{}, but {found} {} given",
+            if want == 1 { "" } else { "s" },
+            if found == 1 { "is" } else { "are" }
+        ),
+        span,
+        format!("{found} ind{}", if found == 1 { "ex" } else { "ices" }),
+    )
+    .with_help(format!(
+        "write one index per dimension, e.g. {name}[{}]",
+        ["i", "j", "k", "l"][..want.min(4)].join(", ")
+    ));
+    if let Some(s) = decl {
+        d = d.with_label(s, "declared here");
+    }
+    d
+}
+
 fn signature(name: &str) -> String {
     let s = match name {
         "sin" | "cos" | "tan" => "(angle) -> scalar",
@@ -691,6 +868,8 @@ pub fn check(model: &Model, source: &Source) -> (CheckedModel, Vec<Diagnostic>) 
         families: Vec::new(),
         lets: Vec::new(),
         constraints: Vec::new(),
+        functions: Vec::new(),
+        holds: Vec::new(),
     };
     let mut symbols: HashMap<String, (Sym, Span)> = HashMap::new();
     let mut declare = |name: &Ident, sym: Sym, diags: &mut Vec<Diagnostic>| -> bool {
@@ -743,7 +922,8 @@ pub fn check(model: &Model, source: &Source) -> (CheckedModel, Vec<Diagnostic>) 
                             out.lets.push(LetFamily {
                                 name: c.name.name.clone(),
                                 span: c.name.span,
-                                indexed: c.pat.is_some(),
+                                indexed: !c.pat.is_empty(),
+                                dims: c.pat.len(),
                                 ty: Ty::Unknown,
                                 cases: vec![c.clone()],
                             });
@@ -760,7 +940,8 @@ pub fn check(model: &Model, source: &Source) -> (CheckedModel, Vec<Diagnostic>) 
                             out.constraints.push(ConstraintFamily {
                                 name: c.name.name.clone(),
                                 span: c.name.span,
-                                indexed: c.pat.is_some(),
+                                indexed: !c.pat.is_empty(),
+                                dims: c.pat.len(),
                                 rows: 1,
                                 cases: vec![c.clone()],
                             });
@@ -768,13 +949,35 @@ pub fn check(model: &Model, source: &Source) -> (CheckedModel, Vec<Diagnostic>) 
                     }
                 }
             }
+            Item::Function(f) => {
+                if declare(&f.name, Sym::Function(out.functions.len()), &mut diags) {
+                    out.functions.push(f.clone());
+                }
+            }
+            Item::Hold(h) => out.holds.extend(h.iter().cloned()),
         }
     }
-    // Indexed and unindexed cases may not mix.
+    // Indexed and unindexed cases may not mix, nor cases of different dimensions.
     let mixed = |name: &str, first: Span, cases: &[Case], diags: &mut Vec<Diagnostic>| {
-        let indexed = cases[0].pat.is_some();
+        let indexed = !cases[0].pat.is_empty();
         for c in &cases[1..] {
-            if c.pat.is_some() != indexed {
+            if indexed && !c.pat.is_empty() && c.pat.len() != cases[0].pat.len() {
+                diags.push(
+                    Diagnostic::new(
+                        "olivar::lang::index",
+                        format!(
+                            "the cases of `{name}` disagree on the number of index dimensions: {} here, {} in the first",
+                            c.pat.len(),
+                            cases[0].pat.len()
+                        ),
+                        c.name.span,
+                        format!("{} dimension{}", c.pat.len(), if c.pat.len() == 1 { "" } else { "s" }),
+                    )
+                    .with_label(first, "first case")
+                    .with_help("give every case one index (or index range) per dimension"),
+                );
+            }
+            if c.pat.is_empty() == indexed {
                 diags.push(
                     Diagnostic::new(
                         "olivar::lang::index",
@@ -807,6 +1010,7 @@ pub fn check(model: &Model, source: &Source) -> (CheckedModel, Vec<Diagnostic>) 
         diags: Vec::new(),
         let_tys: vec![Ty::Unknown; n_lets],
         failed: &model.failed,
+        calls: Vec::new(),
     };
     // Infer let types: a few silent passes, then one that reports.
     for pass in 0..4 {
@@ -815,7 +1019,7 @@ pub fn check(model: &Model, source: &Source) -> (CheckedModel, Vec<Diagnostic>) 
             let mut t = Ty::Unknown;
             for c in &l.cases {
                 let scope = pattern(&mut ck, c);
-                let tc = ck.ty(&c.rhs, scope);
+                let tc = ck.ty(&c.rhs, &scope);
                 let tc = if tc == Ty::Int {
                     Ty::Scalar(Dim::Num)
                 } else {
@@ -855,8 +1059,8 @@ pub fn check(model: &Model, source: &Source) -> (CheckedModel, Vec<Diagnostic>) 
         let mut r = 1;
         for case in &c.cases {
             let scope = pattern(&mut ck, case);
-            let tl = case.lhs.as_ref().map_or(Ty::Unknown, |e| ck.ty(e, scope));
-            let tr = ck.ty(&case.rhs, scope);
+            let tl = case.lhs.as_ref().map_or(Ty::Unknown, |e| ck.ty(e, &scope));
+            let tr = ck.ty(&case.rhs, &scope);
             let tl = if tl == Ty::Int {
                 Ty::Scalar(Dim::Num)
             } else {
@@ -879,12 +1083,104 @@ pub fn check(model: &Model, source: &Source) -> (CheckedModel, Vec<Diagnostic>) 
         }
         rows.push(r);
     }
+    // Function bodies on their own (parameters of unknown type), so that errors in a function
+    // that is never called are reported too.
+    for (fi, f) in out.functions.iter().enumerate() {
+        let mut seen: Vec<&str> = Vec::new();
+        for p in &f.params {
+            if seen.contains(&p.name.as_str()) {
+                ck.err(
+                    Diagnostic::new(
+                        "olivar::lang::duplicate",
+                        format!("`{}` names two parameters of `{}`", p.name, f.name.name),
+                        p.span,
+                        "second parameter of this name",
+                    )
+                    .with_help("give every parameter its own name"),
+                );
+            }
+            seen.push(&p.name);
+        }
+        let scope = Scope {
+            ints: Vec::new(),
+            vals: f
+                .params
+                .iter()
+                .map(|p| (p.name.as_str(), Ty::Unknown))
+                .collect(),
+        };
+        ck.calls.push(fi);
+        ck.ty(&f.body, &scope);
+        ck.calls.pop();
+    }
+    for h in &out.holds {
+        for i in &h.index {
+            ck.int_expr(i, &Scope::default());
+        }
+        match ck.symbols.get(&h.name.name).copied() {
+            Some(Sym::Family(fi)) => {
+                let fam = &out.families[fi];
+                if fam.role != Role::Free {
+                    ck.err(
+                        Diagnostic::new(
+                            "olivar::lang::hold",
+                            format!(
+                                "only members of free families can be held fixed, but `{}` is {}",
+                                h.name.name,
+                                fam.role.keyword()
+                            ),
+                            h.span,
+                            "not free",
+                        )
+                        .with_label(fam.name.span, "declared here")
+                        .with_help("declare a known value with `fixed name : kind`; `fixed name[i]` without a kind holds a member of a free family"),
+                    );
+                } else if !h.index.is_empty() && h.index.len() != fam.ranges.len() {
+                    let d = dims_error(
+                        &h.name.name,
+                        fam.ranges.len(),
+                        h.index.len(),
+                        h.span,
+                        Some(fam.name.span),
+                    );
+                    ck.err(d);
+                }
+            }
+            None if !model.failed.iter().any(|f| f.name == h.name.name) => {
+                let help = ck.suggest(&h.name.name).unwrap_or_else(|| {
+                    "declare the family with `free name[...] : kind` first".into()
+                });
+                ck.err(
+                    Diagnostic::new(
+                        "olivar::lang::unknown-name",
+                        format!("unknown family `{}`", h.name.name),
+                        h.name.span,
+                        "not declared",
+                    )
+                    .with_help(help),
+                );
+            }
+            None => {}
+            Some(_) => ck.err(
+                Diagnostic::new(
+                    "olivar::lang::hold",
+                    format!(
+                        "`{}` is not a family: only members of free families can be held fixed",
+                        h.name.name
+                    ),
+                    h.name.span,
+                    "not a family",
+                )
+                .with_help("write `fixed x[0, 0]` for a member of `free x[...] : point`"),
+            ),
+        }
+    }
     for f in &out.families {
-        if let Some(r) = &f.range {
+        for r in &f.ranges {
             ck.range(r);
         }
         if let Some(init) = &f.init {
-            if f.range.is_some() {
+            if !f.ranges.is_empty() {
                 ck.err(
                     Diagnostic::new(
                         "olivar::lang::syntax",
@@ -895,7 +1191,7 @@ pub fn check(model: &Model, source: &Source) -> (CheckedModel, Vec<Diagnostic>) 
                     .with_help("give initial values of indexed free families in the data file's `free` section"),
                 );
             } else {
-                let t = ck.ty(init, None);
+                let t = ck.ty(init, &Scope::default());
                 let t = if t == Ty::Int {
                     Ty::Scalar(Dim::Num)
                 } else {
@@ -913,34 +1209,47 @@ pub fn check(model: &Model, source: &Source) -> (CheckedModel, Vec<Diagnostic>) 
     for (c, r) in out.constraints.iter_mut().zip(rows) {
         c.rows = r;
     }
+    // A function body is checked at every call: report each of its errors once.
+    let mut seen = std::collections::HashSet::new();
+    diags.retain(|d| seen.insert((d.code_str(), d.span(), d.message().to_string())));
     diags.sort_by_key(|d| d.span().offset);
     (out, diags)
 }
 
-/// Check a case's index pattern; returns the name of its index variable.
-fn pattern<'c>(ck: &mut Checker<'_>, c: &'c Case) -> Option<&'c str> {
-    match &c.pat {
-        None => None,
-        Some(IndexPat::At(e)) => {
-            ck.int_expr(e, None);
-            None
-        }
-        Some(IndexPat::Over { var, range }) => {
-            ck.range(range);
-            if ck.symbols.contains_key(&var.name) {
-                ck.err(
-                    Diagnostic::new(
-                        "olivar::lang::duplicate",
-                        format!("the index variable `{}` shadows a declared name", var.name),
-                        var.span,
-                        "shadows a declaration",
-                    )
-                    .with_help("use another letter for the index, e.g. n, i or k"),
-                );
+/// Check a case's index pattern; returns its index variables.
+fn pattern<'c>(ck: &mut Checker<'_>, c: &'c Case) -> Scope<'c> {
+    let mut scope = Scope::default();
+    for p in &c.pat {
+        match p {
+            IndexPat::At(e) => ck.int_expr(e, &Scope::default()),
+            IndexPat::Over { var, range } => {
+                ck.range(range);
+                if ck.symbols.contains_key(&var.name) {
+                    ck.err(
+                        Diagnostic::new(
+                            "olivar::lang::duplicate",
+                            format!("the index variable `{}` shadows a declared name", var.name),
+                            var.span,
+                            "shadows a declaration",
+                        )
+                        .with_help("use another letter for the index, e.g. n, i or k"),
+                    );
+                } else if scope.is_int(&var.name) {
+                    ck.err(
+                        Diagnostic::new(
+                            "olivar::lang::duplicate",
+                            format!("the index variable `{}` is used for two dimensions", var.name),
+                            var.span,
+                            "used again here",
+                        )
+                        .with_help("give each dimension its own index variable, e.g. [j in 0..R, n in 0..T]"),
+                    );
+                }
+                scope.ints.push(var.name.as_str());
             }
-            Some(var.name.as_str())
         }
     }
+    scope
 }
 
 impl CheckedModel {

@@ -5,6 +5,7 @@
 
 use std::collections::HashMap;
 
+use super::ast::Kind;
 use super::ast::{BinOp, Case, Expr, ExprKind, IndexPat, Range, Role};
 use super::check::{CheckedModel, FUNCTIONS, Ty, unit_factor};
 use super::diag::{Diagnostic, Span};
@@ -39,6 +40,9 @@ pub struct Inputs {
     /// Values per family name. Missing free families start at 0; in checking mode
     /// (`check_only`), missing families of every role get placeholder values.
     pub families: HashMap<String, FamilyValues>,
+    /// Free families the data file holds fixed, every member at its value in `families`
+    /// (e.g. the gauge unknown `theta0` of a corridor whose base heading is known).
+    pub held: Vec<String>,
 }
 
 /// Role of a program variable.
@@ -70,8 +74,8 @@ pub struct ProgVar {
 pub struct Instance {
     /// Index into [`Program::constraint_families`].
     pub family: usize,
-    /// Index value, if the family is indexed.
-    pub index: Option<i64>,
+    /// Index value (one entry per dimension), if the family is indexed.
+    pub index: Option<Vec<i64>>,
     /// Residual node ids (1 or 2).
     pub rows: Vec<u32>,
 }
@@ -105,8 +109,8 @@ pub struct Output {
     pub ty: Ty,
     /// Whether it is indexed.
     pub indexed: bool,
-    /// Instances.
-    pub entries: Vec<(Option<i64>, Vec<u32>)>,
+    /// Instances (index: one entry per dimension).
+    pub entries: Vec<(Option<Vec<i64>>, Vec<u32>)>,
 }
 
 /// An expanded model.
@@ -138,6 +142,27 @@ impl Program {
 /// Largest number of instances one family or case may have.
 pub const MAX_INSTANCES: i64 = 10_000_000;
 
+/// Bindings of an expression: the case's index variables and a function's parameters.
+#[derive(Clone, Debug, Default)]
+struct Env<'e> {
+    ints: Vec<(&'e str, i64)>,
+    vals: Vec<(&'e str, Val)>,
+}
+
+impl Env<'_> {
+    fn int(&self, name: &str) -> Option<i64> {
+        self.ints.iter().find(|v| v.0 == name).map(|v| v.1)
+    }
+
+    fn val(&self, name: &str) -> Option<&Val> {
+        self.vals.iter().find(|v| v.0 == name).map(|v| &v.1)
+    }
+}
+
+/// Deepest nesting of user-function calls (the checker rejects recursion; this guards the
+/// expansion of a model whose recursion was reported).
+const MAX_CALL_DEPTH: usize = 64;
+
 #[derive(Clone, Debug)]
 enum Val {
     S(u32),
@@ -153,9 +178,11 @@ enum LetState {
 }
 
 struct FamilyInst {
-    lo: i64,
-    hi: i64,
-    range_text: String,
+    /// Per dimension: first and last index.
+    dims: Vec<(i64, i64)>,
+    /// Per dimension: the range as written.
+    range_texts: Vec<String>,
+    /// Row-major over the dimensions.
     nodes: Vec<Val>,
 }
 
@@ -169,16 +196,15 @@ struct Ex<'a> {
     vars: Vec<ProgVar>,
     fams: HashMap<&'a str, (usize, FamilyInst)>,
     lets: HashMap<&'a str, usize>,
-    let_state: HashMap<(usize, i64), LetState>,
-    let_domains: Vec<HashMap<i64, usize>>,
-    let_order: Vec<Vec<i64>>,
+    let_state: HashMap<(usize, Vec<i64>), LetState>,
+    let_domains: Vec<HashMap<Vec<i64>, usize>>,
+    let_order: Vec<Vec<Vec<i64>>>,
+    call_depth: usize,
     diags: Vec<Diagnostic>,
     instances: Vec<Instance>,
     families: Vec<ProgConstraintFamily>,
     def_family: HashMap<usize, usize>,
 }
-
-const NO_INDEX: i64 = i64::MIN;
 
 fn param_text(params: &[(String, i64)]) -> String {
     params
@@ -217,6 +243,7 @@ pub fn expand(
         instances: Vec::new(),
         families: Vec::new(),
         def_family: HashMap::new(),
+        call_depth: 0,
     };
     let prog = ex.run();
     let mut diags = std::mem::take(&mut ex.diags);
@@ -302,7 +329,7 @@ impl<'a> Ex<'a> {
                 let Some(idxs) = self.case_indices(case) else {
                     continue;
                 };
-                for i in idxs {
+                for (i, _) in idxs {
                     if let Some(&prev) = self.let_domains[li].get(&i) {
                         let first = &l.cases[prev];
                         let d = Diagnostic::new(
@@ -310,7 +337,7 @@ impl<'a> Ex<'a> {
                             format!(
                                 "`{}` defines {} twice{}",
                                 l.name,
-                                show_index(&l.name, i),
+                                show_index(&l.name, &i),
                                 self.with_params()
                             ),
                             case.name.span.join(pat_span(case)),
@@ -320,7 +347,7 @@ impl<'a> Ex<'a> {
                         .with_help("make the cases' index ranges disjoint");
                         self.diags.push(d);
                     } else {
-                        self.let_domains[li].insert(i, ki);
+                        self.let_domains[li].insert(i.clone(), ki);
                         self.let_order[li].push(i);
                     }
                 }
@@ -333,7 +360,7 @@ impl<'a> Ex<'a> {
             idx.sort_unstable();
             for i in idx {
                 let span = m.lets[li].span;
-                let _ = self.let_value(li, i, span);
+                let _ = self.let_value(li, &i, span);
             }
         }
         // Free initial-value expressions.
@@ -343,7 +370,7 @@ impl<'a> Ex<'a> {
                 if self.inputs.families.contains_key(&f.name.name) {
                     continue;
                 }
-                let Some(v) = self.eval(init, None) else {
+                let Some(v) = self.eval(init, &Env::default()) else {
                     continue;
                 };
                 let Some((_, fam)) = self.fams.get(f.name.name.as_str()) else {
@@ -379,16 +406,12 @@ impl<'a> Ex<'a> {
         }
         // Constraints.
         for (ci, c) in m.constraints.iter().enumerate() {
-            let mut seen: HashMap<i64, usize> = HashMap::new();
+            let mut seen: HashMap<Vec<i64>, usize> = HashMap::new();
             for (ki, case) in c.cases.iter().enumerate() {
                 let Some(idxs) = self.case_indices(case) else {
                     continue;
                 };
-                let var = match &case.pat {
-                    Some(IndexPat::Over { var, .. }) => Some(var.name.as_str()),
-                    _ => None,
-                };
-                for i in idxs {
+                for (i, env) in idxs {
                     if let Some(&prev) = seen.get(&i) {
                         let first = &c.cases[prev];
                         self.diags.push(
@@ -397,7 +420,7 @@ impl<'a> Ex<'a> {
                                 format!(
                                     "constraint `{}` has two cases for {}{}",
                                     c.name,
-                                    show_index(&c.name, i),
+                                    show_index(&c.name, &i),
                                     self.with_params()
                                 ),
                                 case.name.span.join(pat_span(case)),
@@ -408,12 +431,11 @@ impl<'a> Ex<'a> {
                         );
                         continue;
                     }
-                    seen.insert(i, ki);
-                    let env = var.map(|v| (v, i));
+                    seen.insert(i.clone(), ki);
                     let Some(lhs) = case.lhs.as_ref() else {
                         continue;
                     };
-                    let (Some(l), Some(r)) = (self.eval(lhs, env), self.eval(&case.rhs, env))
+                    let (Some(l), Some(r)) = (self.eval(lhs, &env), self.eval(&case.rhs, &env))
                     else {
                         continue;
                     };
@@ -430,7 +452,7 @@ impl<'a> Ex<'a> {
                     };
                     self.instances.push(Instance {
                         family: ci,
-                        index: (i != NO_INDEX).then_some(i),
+                        index: (!i.is_empty()).then_some(i),
                         rows,
                     });
                 }
@@ -450,7 +472,7 @@ impl<'a> Ex<'a> {
                 .iter()
                 .enumerate()
                 .map(|(k, v)| {
-                    let idx = f.range.as_ref().map(|_| fi.lo + k as i64);
+                    let idx = (!fi.dims.is_empty()).then(|| unflatten(&fi.dims, k));
                     (idx, val_nodes(v))
                 })
                 .collect();
@@ -463,7 +485,7 @@ impl<'a> Ex<'a> {
                     super::ast::Kind::Length => Ty::Scalar(super::check::Dim::Length),
                     super::ast::Kind::Scalar => Ty::Scalar(super::check::Dim::Other),
                 },
-                indexed: f.range.is_some(),
+                indexed: !f.ranges.is_empty(),
                 entries,
             });
         }
@@ -472,8 +494,8 @@ impl<'a> Ex<'a> {
             idx.sort_unstable();
             let entries = idx
                 .into_iter()
-                .filter_map(|i| match self.let_state.get(&(li, i)) {
-                    Some(LetState::Done(v)) => Some(((i != NO_INDEX).then_some(i), val_nodes(v))),
+                .filter_map(|i| match self.let_state.get(&(li, i.clone())) {
+                    Some(LetState::Done(v)) => Some(((!i.is_empty()).then_some(i), val_nodes(v))),
                     _ => None,
                 })
                 .collect();
@@ -506,7 +528,7 @@ impl<'a> Ex<'a> {
     }
 
     /// Evaluate a parameter-only integer expression.
-    fn int(&mut self, e: &Expr, env: Option<(&str, i64)>) -> Option<i64> {
+    fn int(&mut self, e: &Expr, env: &Env<'_>) -> Option<i64> {
         let overflow = |s: &mut Self| {
             let d = Diagnostic::new(
                 "olivar::lang::index",
@@ -529,9 +551,7 @@ impl<'a> Ex<'a> {
                 Some(*value as i64)
             }
             ExprKind::Name(id) => {
-                if let Some((v, i)) = env
-                    && v == id.name
-                {
+                if let Some(i) = env.int(&id.name) {
                     return Some(i);
                 }
                 self.params.get(id.name.as_str()).copied()
@@ -550,9 +570,18 @@ impl<'a> Ex<'a> {
         }
     }
 
+    /// The indices of several index expressions (none if one fails).
+    fn ints(&mut self, es: &[Expr], env: &Env<'_>) -> Option<Vec<i64>> {
+        let mut out = Vec::with_capacity(es.len());
+        for e in es {
+            out.push(self.int(e, env)?);
+        }
+        Some(out)
+    }
+
     fn range_bounds(&mut self, r: &Range) -> Option<(i64, i64)> {
-        let lo = self.int(&r.lo, None)?;
-        let hi = self.int(&r.hi, None)?;
+        let lo = self.int(&r.lo, &Env::default())?;
+        let hi = self.int(&r.hi, &Env::default())?;
         let hi = if r.inclusive {
             hi
         } else if let Some(h) = hi.checked_sub(1) {
@@ -587,43 +616,168 @@ impl<'a> Ex<'a> {
         Some((lo, hi))
     }
 
-    fn case_indices(&mut self, case: &Case) -> Option<Vec<i64>> {
-        match &case.pat {
-            None => Some(vec![NO_INDEX]),
-            Some(IndexPat::At(e)) => Some(vec![self.int(e, None)?]),
-            Some(IndexPat::Over { range, .. }) => {
-                let (lo, hi) = self.range_bounds(range)?;
-                Some((lo..=hi).collect())
+    /// Every index a case covers (the Cartesian product of its dimensions, row-major), each
+    /// with the bindings of the case's index variables.
+    fn case_indices(&mut self, case: &'a Case) -> Option<Vec<(Vec<i64>, Env<'a>)>> {
+        let mut out: Vec<(Vec<i64>, Env<'a>)> = vec![(Vec::new(), Env::default())];
+        for p in &case.pat {
+            let (lo, hi, var) = match p {
+                IndexPat::At(e) => {
+                    let i = self.int(e, &Env::default())?;
+                    (i, i, None)
+                }
+                IndexPat::Over { var, range } => {
+                    let (lo, hi) = self.range_bounds(range)?;
+                    (lo, hi, Some(var.name.as_str()))
+                }
+            };
+            let width = if hi >= lo { (hi - lo + 1) as usize } else { 0 };
+            if out.len().saturating_mul(width) > MAX_INSTANCES as usize {
+                self.diags.push(
+                    Diagnostic::new(
+                        "olivar::lang::index",
+                        format!(
+                            "`{}` has too many instances{}",
+                            case.name.name,
+                            self.with_params()
+                        ),
+                        pat_span(case),
+                        "too many instances",
+                    )
+                    .with_help(format!("at most {MAX_INSTANCES} instances per case")),
+                );
+                return None;
+            }
+            let mut next = Vec::with_capacity(out.len() * width);
+            for (idx, env) in &out {
+                for i in lo..=hi {
+                    let mut idx = idx.clone();
+                    idx.push(i);
+                    let mut env = env.clone();
+                    if let Some(v) = var {
+                        env.ints.push((v, i));
+                    }
+                    next.push((idx, env));
+                }
+            }
+            out = next;
+        }
+        Some(out)
+    }
+
+    /// Flat (row-major) positions of the members of family `fi` that the model's `fixed`
+    /// statements hold, reporting members that do not exist.
+    fn held_members(&mut self, fi: usize, dims: &[(i64, i64)], texts: &[String]) -> Vec<usize> {
+        let m = self.m;
+        let f = &m.families[fi];
+        let mut out = Vec::new();
+        for h in m.holds.iter().filter(|h| h.name.name == f.name.name) {
+            if h.index.is_empty() {
+                let count: usize = dims.iter().map(|&(lo, hi)| dim_len(lo, hi)).product();
+                out.extend(0..count);
+                continue;
+            }
+            if h.index.len() != dims.len() {
+                continue;
+            }
+            let Some(idx) = self.ints(&h.index, &Env::default()) else {
+                continue;
+            };
+            match flatten_index(dims, &idx) {
+                Some(k) => out.push(k),
+                None => {
+                    let ranges: Vec<String> = dims
+                        .iter()
+                        .zip(texts)
+                        .map(|(&(lo, hi), t)| format!("{t} (= {lo}..={hi})"))
+                        .collect();
+                    let p = param_text(&self.param_list());
+                    self.diags.push(
+                        Diagnostic::new(
+                            "olivar::lang::hold",
+                            format!(
+                                "`fixed` names {}, which does not exist{}",
+                                show_index(&f.name.name, &idx),
+                                if p.is_empty() {
+                                    String::new()
+                                } else {
+                                    format!(" (with {p})")
+                                }
+                            ),
+                            h.span,
+                            "no such member",
+                        )
+                        .with_label(f.name.span, "declared here")
+                        .with_help(format!(
+                            "`{}` exists for indices {}",
+                            f.name.name,
+                            ranges.join(" x ")
+                        )),
+                    );
+                }
             }
         }
+        out.sort_unstable();
+        out.dedup();
+        out
     }
 
     fn declare_family(&mut self, fi: usize) {
         let f = &self.m.families[fi];
         let name = f.name.name.as_str();
-        let (lo, hi, range_text) = match &f.range {
-            None => (0, 0, String::new()),
-            Some(r) => match self.range_bounds(r) {
-                Some((lo, hi)) => {
-                    let src = &self.m.source.text;
-                    let text = src
-                        .get(r.span.offset..r.span.offset + r.span.len)
-                        .unwrap_or("")
-                        .to_string();
-                    (lo, hi, text)
-                }
+        let mut dims = Vec::with_capacity(f.ranges.len());
+        let mut range_texts = Vec::with_capacity(f.ranges.len());
+        for r in &f.ranges {
+            let (lo, hi) = match self.range_bounds(r) {
+                Some(b) => b,
                 None => return,
-            },
-        };
-        let count = if hi >= lo { (hi - lo + 1) as usize } else { 0 };
-        let rows = if f.kind == super::ast::Kind::Point {
-            2
+            };
+            let src = &self.m.source.text;
+            let text = src
+                .get(r.span.offset..r.span.offset + r.span.len)
+                .unwrap_or("")
+                .to_string();
+            dims.push((lo, hi));
+            range_texts.push(text);
+        }
+        let mut count = 1usize;
+        for &(lo, hi) in &dims {
+            count = count.saturating_mul(dim_len(lo, hi));
+        }
+        if count > MAX_INSTANCES as usize {
+            self.diags.push(
+                Diagnostic::new(
+                    "olivar::lang::index",
+                    format!("`{name}` has too many instances{}", self.with_params()),
+                    f.name.span,
+                    "too many instances",
+                )
+                .with_help(format!("at most {MAX_INSTANCES} instances per family")),
+            );
+            return;
+        }
+        let rows = if f.kind == Kind::Point { 2 } else { 1 };
+        let held_all = f.role == Role::Free && self.inputs.held.iter().any(|h| h == name);
+        let held = if f.role == Role::Free {
+            self.held_members(fi, &dims, &range_texts)
         } else {
-            1
+            Vec::new()
         };
         let data = self.inputs.families.get(name);
-        if data.is_none() && !self.check_only && f.role != Role::Free {
-            self.diags.push(
+        if data.is_none() && !self.check_only && (f.role != Role::Free || !held.is_empty()) {
+            let d = if f.role == Role::Free {
+                Diagnostic::new(
+                    "olivar::lang::data-missing",
+                    format!(
+                        "the data file has no values for free `{name}`, whose members the model holds fixed"
+                    ),
+                    f.name.span,
+                    "declared here",
+                )
+                .with_help(format!(
+                    "add \"{name}\" to the data file's \"free\" section: held members keep those values"
+                ))
+            } else {
                 Diagnostic::new(
                     "olivar::lang::data-missing",
                     format!(
@@ -636,13 +790,15 @@ impl<'a> Ex<'a> {
                 .with_help(format!(
                     "add \"{name}\" to the data file's \"{}\" section",
                     f.role.keyword()
-                )),
-            );
+                ))
+            };
+            self.diags.push(d);
             return;
         }
+        let mut next_held = held.iter().peekable();
         let mut nodes = Vec::with_capacity(count);
         for k in 0..count {
-            let idx = lo + k as i64;
+            let is_held = held_all || next_held.next_if(|&&h| h == k).is_some();
             let mut comps = [0u32; 2];
             for (c, comp) in comps.iter_mut().enumerate().take(rows) {
                 let flat = k * rows + c;
@@ -651,22 +807,23 @@ impl<'a> Ex<'a> {
                 let variance = data
                     .and_then(|d| d.variances.get(flat).copied())
                     .unwrap_or(1.0);
-                let vname = format!(
-                    "{name}{}{}",
-                    if f.range.is_some() {
-                        format!("[{idx}]")
-                    } else {
-                        String::new()
-                    },
-                    if rows == 2 {
-                        if c == 0 { ".x" } else { ".y" }
-                    } else {
-                        ""
-                    }
-                );
                 *comp = match f.role {
+                    Role::Free if is_held => self.g.konst(value),
                     Role::Measured | Role::Free => {
                         let vi = self.vars.len() as u32;
+                        let idx = if dims.is_empty() {
+                            String::new()
+                        } else {
+                            index_text(&unflatten(&dims, k))
+                        };
+                        let vname = format!(
+                            "{name}{idx}{}",
+                            match (rows, c) {
+                                (2, 0) => ".x",
+                                (2, _) => ".y",
+                                _ => "",
+                            }
+                        );
                         self.vars.push(ProgVar {
                             name: vname,
                             role: if f.role == Role::Measured {
@@ -697,9 +854,8 @@ impl<'a> Ex<'a> {
             (
                 fi,
                 FamilyInst {
-                    lo,
-                    hi,
-                    range_text,
+                    dims,
+                    range_texts,
                     nodes,
                 },
             ),
@@ -714,7 +870,7 @@ impl<'a> Ex<'a> {
         }
     }
 
-    fn circular(&mut self, li: usize, idx: i64, use_span: Span) {
+    fn circular(&mut self, li: usize, idx: &[i64], use_span: Span) {
         let l = &self.m.lets[li];
         let d = Diagnostic::new(
             "olivar::lang::circular",
@@ -729,12 +885,13 @@ impl<'a> Ex<'a> {
         .with_label(l.span, "defined here")
         .with_help("a let may only use earlier indices of itself, e.g. p[n-1] in p[n]");
         self.diags.push(d);
-        self.let_state.insert((li, idx), LetState::Failed);
+        self.let_state.insert((li, idx.to_vec()), LetState::Failed);
     }
 
     /// The value of `li[idx]`, evaluating it (and whatever it needs) first if need be.
-    fn let_value(&mut self, li: usize, idx: i64, use_span: Span) -> Option<Val> {
-        match self.let_state.get(&(li, idx)) {
+    fn let_value(&mut self, li: usize, idx: &[i64], use_span: Span) -> Option<Val> {
+        let key = (li, idx.to_vec());
+        match self.let_state.get(&key) {
             Some(LetState::Done(v)) => return Some(v.clone()),
             Some(LetState::Failed) => return None,
             Some(LetState::InProgress) => {
@@ -743,7 +900,7 @@ impl<'a> Ex<'a> {
             }
             None => {}
         }
-        if !self.let_domains[li].contains_key(&idx) {
+        if !self.let_domains[li].contains_key(idx) {
             let l = &self.m.lets[li];
             let covered = describe_domain(&self.let_order[li]);
             self.diags.push(
@@ -762,8 +919,8 @@ impl<'a> Ex<'a> {
             );
             return None;
         }
-        self.force(li, idx);
-        match self.let_state.get(&(li, idx)) {
+        self.force(li, idx.to_vec());
+        match self.let_state.get(&key) {
             Some(LetState::Done(v)) => Some(v.clone()),
             _ => None,
         }
@@ -773,11 +930,12 @@ impl<'a> Ex<'a> {
     /// work stack (no recursion, so chains of any length work: `s[n] = s[n+1] + x[n]` for
     /// N = 10^5 is a 10^5-deep dependency chain). A dependency on a value still being
     /// evaluated, i.e. one on the current path, is a real cycle.
-    fn force(&mut self, li: usize, idx: i64) {
+    fn force(&mut self, li: usize, idx: Vec<i64>) {
         // (let, index, dependencies already pushed)
-        let mut stack: Vec<(usize, i64, bool)> = vec![(li, idx, false)];
-        while let Some(&(l, i, expanded)) = stack.last() {
-            match self.let_state.get(&(l, i)) {
+        let mut stack: Vec<(usize, Vec<i64>, bool)> = vec![(li, idx, false)];
+        while let Some((l, i, expanded)) = stack.last().cloned() {
+            let key = (l, i);
+            match self.let_state.get(&key) {
                 Some(LetState::Done(_) | LetState::Failed) => {
                     stack.pop();
                     continue;
@@ -789,20 +947,21 @@ impl<'a> Ex<'a> {
                 }
                 _ => {}
             }
+            let (l, i) = key;
             if expanded {
                 stack.pop();
-                self.evaluate_let(l, i);
+                self.evaluate_let(l, &i);
                 continue;
             }
             if let Some(top) = stack.last_mut() {
                 top.2 = true;
             }
-            self.let_state.insert((l, i), LetState::InProgress);
-            let deps = self.let_deps(l, i);
+            self.let_state.insert((l, i.clone()), LetState::InProgress);
+            let deps = self.let_deps(l, &i);
             // Reversed, so that dependencies are evaluated in the order they are written.
             for (l2, i2, span) in deps.into_iter().rev() {
-                match self.let_state.get(&(l2, i2)) {
-                    Some(LetState::InProgress) => self.circular(l2, i2, span),
+                match self.let_state.get(&(l2, i2.clone())) {
+                    Some(LetState::InProgress) => self.circular(l2, &i2, span),
                     Some(_) => {}
                     None => {
                         // An index outside the let's cases is reported when the value is
@@ -816,24 +975,36 @@ impl<'a> Ex<'a> {
         }
     }
 
+    /// The bindings of let `li`'s case `ki` at index `idx`.
+    fn case_env(&self, li: usize, ki: usize, idx: &[i64]) -> Env<'a> {
+        let m = self.m;
+        let case = &m.lets[li].cases[ki];
+        let mut env = Env::default();
+        for (p, &i) in case.pat.iter().zip(idx) {
+            if let IndexPat::Over { var, .. } = p {
+                env.ints.push((var.name.as_str(), i));
+            }
+        }
+        env
+    }
+
     /// Evaluate one let value whose dependencies are all evaluated (or failed).
-    fn evaluate_let(&mut self, li: usize, idx: i64) {
-        let l = &self.m.lets[li];
-        let Some(&ki) = self.let_domains[li].get(&idx) else {
-            self.let_state.insert((li, idx), LetState::Failed);
+    fn evaluate_let(&mut self, li: usize, idx: &[i64]) {
+        let m = self.m;
+        let l = &m.lets[li];
+        let key = (li, idx.to_vec());
+        let Some(&ki) = self.let_domains[li].get(idx) else {
+            self.let_state.insert(key, LetState::Failed);
             return;
         };
         let case = &l.cases[ki];
-        let env = match &case.pat {
-            Some(IndexPat::Over { var, .. }) => Some((var.name.as_str(), idx)),
-            _ => None,
-        };
-        let v = self.eval(&case.rhs, env);
-        if matches!(self.let_state.get(&(li, idx)), Some(LetState::Failed)) {
+        let env = self.case_env(li, ki, idx);
+        let v = self.eval(&case.rhs, &env);
+        if matches!(self.let_state.get(&key), Some(LetState::Failed)) {
             return;
         }
         let Some(v) = v else {
-            self.let_state.insert((li, idx), LetState::Failed);
+            self.let_state.insert(key, LetState::Failed);
             return;
         };
         let v = if self.formulation == Formulation::Lifted {
@@ -841,43 +1012,43 @@ impl<'a> Ex<'a> {
         } else {
             v
         };
-        self.let_state.insert((li, idx), LetState::Done(v));
+        self.let_state.insert(key, LetState::Done(v));
     }
 
     /// The let values that `li[idx]`'s definition reads, with the span of each use (names
     /// resolve as in [`Ex::eval`]).
-    fn let_deps(&mut self, li: usize, idx: i64) -> Vec<(usize, i64, Span)> {
-        let l = &self.m.lets[li];
-        let Some(&ki) = self.let_domains[li].get(&idx) else {
+    fn let_deps(&mut self, li: usize, idx: &[i64]) -> Vec<(usize, Vec<i64>, Span)> {
+        let m = self.m;
+        let l = &m.lets[li];
+        let Some(&ki) = self.let_domains[li].get(idx) else {
             return Vec::new();
         };
         let case = &l.cases[ki];
-        let env = match &case.pat {
-            Some(IndexPat::Over { var, .. }) => Some((var.name.as_str(), idx)),
-            _ => None,
-        };
+        let env = self.case_env(li, ki, idx);
         let mut out = Vec::new();
-        self.collect_deps(&case.rhs, env, &mut out);
+        self.collect_deps(&case.rhs, &env, &mut out, 0);
         out
     }
 
     fn collect_deps(
         &mut self,
         e: &Expr,
-        env: Option<(&str, i64)>,
-        out: &mut Vec<(usize, i64, Span)>,
+        env: &Env<'_>,
+        out: &mut Vec<(usize, Vec<i64>, Span)>,
+        depth: usize,
     ) {
         match &e.kind {
             ExprKind::Num { .. } => {}
             ExprKind::Name(id) => {
-                if env.is_some_and(|(v, _)| v == id.name)
+                if env.int(&id.name).is_some()
+                    || env.val(&id.name).is_some()
                     || self.params.contains_key(id.name.as_str())
                     || self.fams.contains_key(id.name.as_str())
                 {
                     return;
                 }
                 if let Some(&l2) = self.lets.get(id.name.as_str()) {
-                    out.push((l2, NO_INDEX, id.span));
+                    out.push((l2, Vec::new(), id.span));
                 }
             }
             ExprKind::Index(id, idx) => {
@@ -887,29 +1058,45 @@ impl<'a> Ex<'a> {
                 let Some(&l2) = self.lets.get(id.name.as_str()) else {
                     return;
                 };
-                if let Some(i) = self.int(idx, env) {
+                if let Some(i) = self.ints(idx, env) {
                     out.push((l2, i, e.span));
                 }
             }
             ExprKind::Tuple(a, b) | ExprKind::Bin(_, a, b) => {
-                self.collect_deps(a, env, out);
-                self.collect_deps(b, env, out);
+                self.collect_deps(a, env, out, depth);
+                self.collect_deps(b, env, out, depth);
             }
-            ExprKind::Neg(a) | ExprKind::Component(a, _) => self.collect_deps(a, env, out),
-            ExprKind::Call(_, args) => {
+            ExprKind::Neg(a) | ExprKind::Component(a, _) => self.collect_deps(a, env, out, depth),
+            ExprKind::Call(f, args) => {
                 for a in args {
-                    self.collect_deps(a, env, out);
+                    self.collect_deps(a, env, out, depth);
+                }
+                // A user function's body reads lets too (its parameters are bound by the
+                // call; the index variables of the caller are not visible in it).
+                let m = self.m;
+                if depth < MAX_CALL_DEPTH
+                    && let Some(fd) = m.functions.iter().find(|d| d.name.name == f.name)
+                {
+                    let inner = Env {
+                        ints: Vec::new(),
+                        vals: fd
+                            .params
+                            .iter()
+                            .map(|p| (p.name.as_str(), Val::Int(0)))
+                            .collect(),
+                    };
+                    self.collect_deps(&fd.body, &inner, out, depth + 1);
                 }
             }
         }
     }
 
-    fn lift(&mut self, li: usize, idx: i64, v: Val) -> Val {
+    fn lift(&mut self, li: usize, idx: &[i64], v: Val) -> Val {
         let name = &self.m.lets[li].name;
-        let base = if idx == NO_INDEX {
+        let base = if idx.is_empty() {
             name.clone()
         } else {
-            format!("{name}[{idx}]")
+            format!("{name}{}", index_text(idx))
         };
         let comps: Vec<(u32, &str)> = match v {
             Val::S(n) => vec![(n, "")],
@@ -951,7 +1138,7 @@ impl<'a> Ex<'a> {
         if !rows.is_empty() {
             self.instances.push(Instance {
                 family: fam,
-                index: (idx != NO_INDEX).then_some(idx),
+                index: (!idx.is_empty()).then(|| idx.to_vec()),
                 rows,
             });
         }
@@ -962,55 +1149,76 @@ impl<'a> Ex<'a> {
         }
     }
 
-    fn family_value(&mut self, name: &str, idx: Option<(i64, Span)>) -> Option<Val> {
+    fn family_value(&mut self, name: &str, idx: Option<(&[i64], &[Expr])>) -> Option<Val> {
         let (fi, inst) = self.fams.get(name)?;
-        let (fi, lo, hi) = (*fi, inst.lo, inst.hi);
-        match idx {
-            None => inst.nodes.first().cloned(),
-            Some((i, span)) => {
-                if i < lo || i > hi {
-                    let f = &self.m.families[fi];
-                    let text = inst.range_text.clone();
-                    let concrete = if text.trim() == format!("{lo}..={hi}") {
-                        String::new()
-                    } else {
-                        let p = param_text(&self.param_list());
-                        if p.is_empty() {
-                            format!(" (= {lo}..={hi})")
-                        } else {
-                            format!(" (= {lo}..={hi} with {p})")
-                        }
-                    };
-                    let mut d = Diagnostic::new(
-                        "olivar::lang::index",
-                        format!(
-                            "index {i} is outside the declared range of `{name}`, {text}{concrete}"
-                        ),
-                        span,
-                        format!("{name}[{i}] does not exist"),
-                    )
-                    .with_help(format!("`{name}` exists for indices {lo} to {hi}"));
-                    if let Some(r) = &f.range {
-                        d = d.with_label(r.span, "declared range");
-                    }
-                    self.diags.push(d);
-                    return None;
-                }
-                inst.nodes.get((i - lo) as usize).cloned()
-            }
+        let fi = *fi;
+        let Some((idx, exprs)) = idx else {
+            return inst.nodes.first().cloned();
+        };
+        if idx.len() != inst.dims.len() {
+            return None;
         }
+        let bad = idx
+            .iter()
+            .zip(&inst.dims)
+            .position(|(&i, &(lo, hi))| i < lo || i > hi);
+        let Some(d) = bad else {
+            let k = flatten_index(&inst.dims, idx)?;
+            return inst.nodes.get(k).cloned();
+        };
+        let (i, (lo, hi)) = (idx[d], inst.dims[d]);
+        let text = inst.range_texts[d].clone();
+        let span = exprs.get(d).map_or(Span::new(0, 0), |e| e.span);
+        let f = &self.m.families[fi];
+        let concrete = if text.trim() == format!("{lo}..={hi}") {
+            String::new()
+        } else {
+            let p = param_text(&self.param_list());
+            if p.is_empty() {
+                format!(" (= {lo}..={hi})")
+            } else {
+                format!(" (= {lo}..={hi} with {p})")
+            }
+        };
+        let (message, help) = if idx.len() == 1 {
+            (
+                format!("index {i} is outside the declared range of `{name}`, {text}{concrete}"),
+                format!("`{name}` exists for indices {lo} to {hi}"),
+            )
+        } else {
+            (
+                format!(
+                    "index {i} is outside the declared range of `{name}`'s dimension {}, {text}{concrete}",
+                    d + 1
+                ),
+                format!("`{name}`'s dimension {} runs from {lo} to {hi}", d + 1),
+            )
+        };
+        let mut dg = Diagnostic::new(
+            "olivar::lang::index",
+            message,
+            span,
+            format!("{name}{} does not exist", index_text(idx)),
+        )
+        .with_help(help);
+        if let Some(r) = f.ranges.get(d) {
+            dg = dg.with_label(r.span, "declared range");
+        }
+        self.diags.push(dg);
+        None
     }
 
-    fn eval(&mut self, e: &Expr, env: Option<(&str, i64)>) -> Option<Val> {
+    fn eval(&mut self, e: &Expr, env: &Env<'_>) -> Option<Val> {
         match &e.kind {
             ExprKind::Num { value, unit, .. } => {
                 Some(Val::S(self.g.konst(value * unit_factor(*unit))))
             }
             ExprKind::Name(id) => {
-                if let Some((v, i)) = env
-                    && v == id.name
-                {
+                if let Some(i) = env.int(&id.name) {
                     return Some(Val::Int(i));
+                }
+                if let Some(v) = env.val(&id.name) {
+                    return Some(v.clone());
                 }
                 if let Some(&p) = self.params.get(id.name.as_str()) {
                     return Some(Val::Int(p));
@@ -1019,7 +1227,7 @@ impl<'a> Ex<'a> {
                     return self.family_value(&id.name, None);
                 }
                 if let Some(&li) = self.lets.get(id.name.as_str()) {
-                    return self.let_value(li, NO_INDEX, id.span);
+                    return self.let_value(li, &[], id.span);
                 }
                 if id.name == "pi" {
                     return Some(Val::S(self.g.konst(std::f64::consts::PI)));
@@ -1027,12 +1235,12 @@ impl<'a> Ex<'a> {
                 None
             }
             ExprKind::Index(id, idx) => {
-                let i = self.int(idx, env)?;
+                let i = self.ints(idx, env)?;
                 if self.fams.contains_key(id.name.as_str()) {
-                    return self.family_value(&id.name, Some((i, idx.span)));
+                    return self.family_value(&id.name, Some((&i, idx)));
                 }
                 let li = *self.lets.get(id.name.as_str())?;
-                self.let_value(li, i, e.span)
+                self.let_value(li, &i, e.span)
             }
             ExprKind::Tuple(a, b) => {
                 let x = self.eval(a, env)?;
@@ -1076,6 +1284,21 @@ impl<'a> Ex<'a> {
                 }
             }
             ExprKind::Call(f, args) => {
+                let m = self.m;
+                if let Some(fd) = m.functions.iter().find(|d| d.name.name == f.name) {
+                    if fd.params.len() != args.len() || self.call_depth >= MAX_CALL_DEPTH {
+                        return None;
+                    }
+                    let mut inner = Env::default();
+                    for (p, a) in fd.params.iter().zip(args) {
+                        let v = self.eval(a, env)?;
+                        inner.vals.push((p.name.as_str(), v));
+                    }
+                    self.call_depth += 1;
+                    let r = self.eval(&fd.body, &inner);
+                    self.call_depth -= 1;
+                    return r;
+                }
                 if !FUNCTIONS.iter().any(|x| x.0 == f.name) {
                     return None;
                 }
@@ -1167,32 +1390,80 @@ fn val_nodes(v: &Val) -> Vec<u32> {
     }
 }
 
-fn show_index(name: &str, i: i64) -> String {
-    if i == NO_INDEX {
+/// `[3]` or `[1, 2]`.
+fn index_text(idx: &[i64]) -> String {
+    let parts: Vec<String> = idx.iter().map(i64::to_string).collect();
+    format!("[{}]", parts.join(", "))
+}
+
+fn show_index(name: &str, idx: &[i64]) -> String {
+    if idx.is_empty() {
         format!("`{name}`")
     } else {
-        format!("`{name}[{i}]`")
+        format!("`{name}{}`", index_text(idx))
     }
+}
+
+fn dim_len(lo: i64, hi: i64) -> usize {
+    if hi >= lo { (hi - lo + 1) as usize } else { 0 }
+}
+
+/// Row-major position of `idx` in a family of `dims`, if it exists.
+fn flatten_index(dims: &[(i64, i64)], idx: &[i64]) -> Option<usize> {
+    let mut k = 0usize;
+    for (&i, &(lo, hi)) in idx.iter().zip(dims) {
+        if i < lo || i > hi {
+            return None;
+        }
+        k = k * dim_len(lo, hi) + (i - lo) as usize;
+    }
+    Some(k)
+}
+
+/// The index at row-major position `k` of a family of `dims`.
+fn unflatten(dims: &[(i64, i64)], mut k: usize) -> Vec<i64> {
+    let mut out = vec![0; dims.len()];
+    for (d, &(lo, hi)) in dims.iter().enumerate().rev() {
+        let w = dim_len(lo, hi).max(1);
+        out[d] = lo + (k % w) as i64;
+        k /= w;
+    }
+    out
 }
 
 fn pat_span(c: &Case) -> Span {
-    match &c.pat {
-        None => c.name.span,
-        Some(IndexPat::At(e)) => e.span,
-        Some(IndexPat::Over { range, .. }) => range.span,
+    match (c.pat.first(), c.pat.last()) {
+        (Some(a), Some(b)) => one_pat_span(a).join(one_pat_span(b)),
+        _ => c.name.span,
     }
 }
 
-fn describe_domain(idx: &[i64]) -> String {
-    let mut v: Vec<i64> = idx.iter().copied().filter(|&i| i != NO_INDEX).collect();
+fn one_pat_span(p: &IndexPat) -> Span {
+    match p {
+        IndexPat::At(e) => e.span,
+        IndexPat::Over { range, .. } => range.span,
+    }
+}
+
+fn describe_domain(idx: &[Vec<i64>]) -> String {
+    let mut v: Vec<&Vec<i64>> = idx.iter().filter(|i| !i.is_empty()).collect();
     v.sort_unstable();
     if v.is_empty() {
         return "no index".into();
     }
-    let contiguous = v.windows(2).all(|w| w[1] == w[0] + 1);
-    if contiguous {
-        format!("indices {}..={}", v[0], v[v.len() - 1])
-    } else {
-        format!("{} indices from {} to {}", v.len(), v[0], v[v.len() - 1])
+    if v[0].len() == 1 {
+        let w: Vec<i64> = v.iter().map(|i| i[0]).collect();
+        let contiguous = w.windows(2).all(|p| p[1] == p[0] + 1);
+        return if contiguous {
+            format!("indices {}..={}", w[0], w[w.len() - 1])
+        } else {
+            format!("{} indices from {} to {}", w.len(), w[0], w[w.len() - 1])
+        };
     }
+    format!(
+        "{} indices from {} to {}",
+        v.len(),
+        index_text(v[0]),
+        index_text(v[v.len() - 1])
+    )
 }

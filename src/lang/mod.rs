@@ -18,8 +18,8 @@ mod lexer;
 mod parser;
 
 pub use ast::{
-    BinOp, Case, Expr, ExprKind, FamilyDecl, Ident, IndexPat, Item, Kind, Model, ParamDecl, Range,
-    Role, Unit,
+    BinOp, Case, Expr, ExprKind, FamilyDecl, FnDecl, HoldDecl, Ident, IndexPat, Item, Kind, Model,
+    ParamDecl, Range, Role, Unit,
 };
 pub use check::{CheckedModel, ConstraintFamily, Dim, LetFamily, Ty, check, closest_name};
 pub use diag::{Diagnostic, Source, Span, render_plain, render_with};
@@ -83,7 +83,7 @@ pub fn load(source: &Source, params: Option<&HashMap<String, i64>>) -> Result<Ch
     for p in samples {
         let inputs = Inputs {
             params: p,
-            families: HashMap::new(),
+            ..Inputs::default()
         };
         // The first parameter values that show errors are enough (the same error for larger
         // values would only repeat).
@@ -119,6 +119,8 @@ fn clean_part(checked: &CheckedModel, failed: &[Ident], diags: &[Diagnostic]) ->
     for c in &mut out.constraints {
         c.cases.retain(|case| !bad(case.span));
     }
+    out.holds.retain(|h| !bad(h.span));
+    out.functions.retain(|f| !bad(f.span));
     out.constraints.retain(|c| !c.cases.is_empty());
     out
 }

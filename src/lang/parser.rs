@@ -2,8 +2,8 @@
 //! the next statement keyword, so one run reports every syntax error in the file.
 
 use super::ast::{
-    BinOp, Case, Expr, ExprKind, FamilyDecl, Ident, IndexPat, Item, Kind, Model, ParamDecl, Range,
-    Role, Unit,
+    BinOp, Case, Expr, ExprKind, FamilyDecl, FnDecl, HoldDecl, Ident, IndexPat, Item, Kind, Model,
+    ParamDecl, Range, Role, Unit,
 };
 use super::diag::{Diagnostic, Span};
 use super::lexer::{Tok, Token, lex};
@@ -17,6 +17,7 @@ const KEYWORDS: &[&str] = &[
     "data",
     "let",
     "constraint",
+    "fn",
 ];
 
 /// Deepest expression nesting accepted (guards the stack against hostile input).
@@ -60,6 +61,12 @@ pub fn parse(src: &str) -> (Model, Vec<Diagnostic>) {
 }
 
 type PResult<T> = Result<T, Box<Diagnostic>>;
+
+/// An item inside a declaration's brackets.
+enum DimItem {
+    Range(Range),
+    At(Expr),
+}
 
 struct Parser {
     tokens: Vec<Token>,
@@ -171,7 +178,7 @@ impl Parser {
                     "a keyword cannot be a name",
                 )
                 .with_help(
-                    "rename it; keywords are param, measured, free, fixed, data, let, constraint",
+                    "rename it; keywords are param, measured, free, fixed, data, let, constraint, fn",
                 ),
             )),
             _ => Err(syntax(
@@ -196,7 +203,7 @@ impl Parser {
                         "a statement starts here",
                     )
                     .with_help(
-                        "statements start with param, measured, free, fixed, data, let or constraint",
+                        "statements start with param, measured, free, fixed, data, let, constraint or fn",
                     ),
                 ));
             }
@@ -208,6 +215,7 @@ impl Parser {
             "free" => self.families(model, Role::Free, t.span),
             "fixed" => self.families(model, Role::Fixed, t.span),
             "data" => self.families(model, Role::Data, t.span),
+            "fn" => self.function(model, t.span),
             "let" => {
                 let case = self.case(t.span, false)?;
                 model.items.push(Item::Let(case));
@@ -257,30 +265,60 @@ impl Parser {
     }
 
     fn families(&mut self, model: &mut Model, role: Role, kw: Span) -> PResult<()> {
-        let mut decls = Vec::new();
+        // Each entry: name, its bracket items (a range, or a member's index expression) and
+        // the span of the whole entry.
+        let mut entries: Vec<(Ident, Vec<DimItem>, Span)> = Vec::new();
         loop {
             let name = self.ident("a family name")?;
-            let range = if self.eat(&Tok::LBracket) {
-                let r = self.range()?;
+            let mut items = Vec::new();
+            if self.eat(&Tok::LBracket) {
+                loop {
+                    items.push(self.dim_item()?);
+                    if !self.eat(&Tok::Comma) {
+                        break;
+                    }
+                }
                 self.expect(
                     Tok::RBracket,
                     "after the index range",
-                    "close the range with `]`, e.g. `measured alpha[1..=N] : angle`",
+                    "close the range with `]`, e.g. `measured alpha[1..=N] : angle` or `free x[0..R, 0..T] : point`",
                 )?;
-                Some(r)
-            } else {
-                None
-            };
-            decls.push((name, range));
+            }
+            let span = name.span.join(self.prev_end());
+            entries.push((name, items, span));
             if !self.eat(&Tok::Comma) {
                 break;
             }
+        }
+        if role == Role::Fixed && self.peek().tok != Tok::Colon {
+            return self.holds(model, entries);
         }
         self.expect(
             Tok::Colon,
             "before the kind",
             "write the kind after a colon, e.g. `measured alpha[1..=N] : angle`",
         )?;
+        let mut decls = Vec::new();
+        for (name, items, _) in entries {
+            let mut ranges = Vec::new();
+            for it in items {
+                match it {
+                    DimItem::Range(r) => ranges.push(r),
+                    DimItem::At(e) => {
+                        return Err(syntax(
+                            format!(
+                                "expected an index range in the declaration of `{}`, found a single index",
+                                name.name
+                            ),
+                            e.span,
+                            "not a range",
+                            "declare every dimension with a range, e.g. `x[0..R, 0..T]`; to hold members of a free family fixed, write `fixed x[0, 0]` without a kind",
+                        ));
+                    }
+                }
+            }
+            decls.push((name, ranges));
+        }
         let kt = self.bump();
         let kind = match &kt.tok {
             Tok::Ident(s) if s == "angle" => Kind::Angle,
@@ -320,11 +358,11 @@ impl Parser {
             None
         };
         let end = self.prev_end();
-        for (name, range) in decls {
+        for (name, ranges) in decls {
             model.items.push(Item::Family(FamilyDecl {
                 role,
                 name,
-                range,
+                ranges,
                 kind,
                 kind_span: kt.span,
                 init: init.clone(),
@@ -334,8 +372,106 @@ impl Parser {
         Ok(())
     }
 
+    /// `fixed x[0, 0], theta0` (no kind): members of free families held fixed.
+    fn holds(
+        &mut self,
+        model: &mut Model,
+        entries: Vec<(Ident, Vec<DimItem>, Span)>,
+    ) -> PResult<()> {
+        let mut out = Vec::new();
+        for (name, items, span) in entries {
+            let mut index = Vec::new();
+            for it in items {
+                match it {
+                    DimItem::At(e) => index.push(e),
+                    DimItem::Range(r) => {
+                        let found = self.peek().clone();
+                        return Err(syntax(
+                            format!(
+                                "expected `:` and a kind after the declaration of `{}`, found {}",
+                                name.name,
+                                found.tok.describe()
+                            ),
+                            found.span,
+                            "expected `:`",
+                            format!(
+                                "declare a fixed family with its kind, e.g. `fixed {}[{}] : length`; to hold members of a free family, give single indices, e.g. `fixed x[0, 0]`",
+                                name.name,
+                                if r.inclusive { "1..=N" } else { "0..N" }
+                            ),
+                        ));
+                    }
+                }
+            }
+            out.push(HoldDecl { name, index, span });
+        }
+        model.items.push(Item::Hold(out));
+        Ok(())
+    }
+
+    /// One item inside a declaration's brackets: `lo..hi`, `r in lo..hi` (the name documents
+    /// the dimension) or a single index expression.
+    fn dim_item(&mut self) -> PResult<DimItem> {
+        if matches!(&self.peek().tok, Tok::Ident(_))
+            && matches!(&self.peek_at(1).tok, Tok::Ident(s) if s == "in")
+        {
+            self.bump();
+            self.bump();
+            return Ok(DimItem::Range(self.range()?));
+        }
+        let lo = self.expr()?;
+        if matches!(self.peek().tok, Tok::DotDot | Tok::DotDotEq) {
+            Ok(DimItem::Range(self.range_from(lo)?))
+        } else {
+            Ok(DimItem::At(lo))
+        }
+    }
+
+    /// `fn name(a, b) = expr`.
+    fn function(&mut self, model: &mut Model, kw: Span) -> PResult<()> {
+        let name = self.ident("a function name")?;
+        self.expect(
+            Tok::LParen,
+            "after the function's name",
+            "write a function as `fn name(a, b) = expr`",
+        )?;
+        let mut params = Vec::new();
+        if !self.eat(&Tok::RParen) {
+            loop {
+                params.push(self.ident("a parameter name")?);
+                if self.eat(&Tok::Comma) {
+                    continue;
+                }
+                self.expect(
+                    Tok::RParen,
+                    "after the function's parameters",
+                    "separate the parameters with `,` and close the list with `)`, e.g. fn ang(u, v) = ...",
+                )?;
+                break;
+            }
+        }
+        self.expect(
+            Tok::Eq,
+            "before the function's body",
+            "write a function as `fn name(a, b) = expr`",
+        )?;
+        let body = self.expr()?;
+        let span = kw.join(self.prev_end());
+        model.items.push(Item::Function(FnDecl {
+            name,
+            params,
+            body,
+            span,
+        }));
+        Ok(())
+    }
+
     fn range(&mut self) -> PResult<Range> {
         let lo = self.expr()?;
+        self.range_from(lo)
+    }
+
+    fn range_from(&mut self, lo: Expr) -> PResult<Range> {
         let inclusive = if self.eat(&Tok::DotDotEq) {
             true
         } else if self.eat(&Tok::DotDot) {
@@ -371,28 +507,31 @@ impl Parser {
         } else {
             "a let name"
         })?;
-        let pat = if self.eat(&Tok::LBracket) {
-            let is_over = matches!(&self.peek().tok, Tok::Ident(_))
-                && matches!(&self.peek_at(1).tok, Tok::Ident(s) if s == "in");
-            let pat = if is_over {
-                let var = self.ident("an index variable")?;
-                self.bump();
-                IndexPat::Over {
-                    var,
-                    range: self.range()?,
+        let mut pat = Vec::new();
+        if self.eat(&Tok::LBracket) {
+            loop {
+                let is_over = matches!(&self.peek().tok, Tok::Ident(_))
+                    && matches!(&self.peek_at(1).tok, Tok::Ident(s) if s == "in");
+                pat.push(if is_over {
+                    let var = self.ident("an index variable")?;
+                    self.bump();
+                    IndexPat::Over {
+                        var,
+                        range: self.range()?,
+                    }
+                } else {
+                    IndexPat::At(self.expr()?)
+                });
+                if !self.eat(&Tok::Comma) {
+                    break;
                 }
-            } else {
-                IndexPat::At(self.expr()?)
-            };
+            }
             self.expect(
                 Tok::RBracket,
                 "after the index",
-                "close the index with `]`, e.g. `let p[n in 1..=N] = ...` or `let p[0] = ...`",
+                "close the index with `]`, e.g. `let p[n in 1..=N] = ...`, `let p[0] = ...` or `constraint c[j in 0..R, n in 1..T]: ...`",
             )?;
-            Some(pat)
-        } else {
-            None
-        };
+        }
         let (lhs, rhs) = if constraint {
             self.expect(
                 Tok::Colon,
@@ -610,7 +749,10 @@ impl Parser {
                         span,
                     })
                 } else if self.eat(&Tok::LBracket) {
-                    let idx = self.expr()?;
+                    let mut idx = vec![self.expr()?];
+                    while self.eat(&Tok::Comma) {
+                        idx.push(self.expr()?);
+                    }
                     self.expect(
                         Tok::RBracket,
                         "after the index",
@@ -618,7 +760,7 @@ impl Parser {
                     )?;
                     let span = name.span.join(self.prev_end());
                     Ok(Expr {
-                        kind: ExprKind::Index(name, Box::new(idx)),
+                        kind: ExprKind::Index(name, idx),
                         span,
                     })
                 } else {

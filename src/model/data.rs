@@ -86,16 +86,24 @@ pub fn parse_data(
                     name: name.clone(),
                 });
             };
-            if fam.role != role {
+            // A free family in "fixed" is held at the values given (e.g. a gauge unknown that
+            // a data set knows).
+            let held = role == Role::Fixed && fam.role == Role::Free;
+            if fam.role != role && !held {
                 return Err(Error::WrongSection {
                     name: name.clone(),
                     declared: fam.role.keyword().into(),
                     section: section.into(),
                 });
             }
+            if held && inputs.families.contains_key(name.as_str()) {
+                return Err(Error::Json(format!(
+                    "free family `{name}` appears in both \"free\" and \"fixed\": give it in one (\"fixed\" holds it at the values given)"
+                )));
+            }
             let (lo, count) = family_extent(model, name, &inputs.params)?;
             let rows = if fam.kind == Kind::Point { 2 } else { 1 };
-            let indexed = fam.range.is_some();
+            let indexed = !fam.ranges.is_empty();
             let (values, variances) = match (role, v) {
                 (Role::Measured, Value::Object(o)) => {
                     for key in o.keys() {
@@ -148,6 +156,13 @@ pub fn parse_data(
                     Vec::new(),
                 ),
             };
+            if held {
+                inputs.held.push(name.clone());
+            } else if role == Role::Free && inputs.held.contains(name) {
+                return Err(Error::Json(format!(
+                    "free family `{name}` appears in both \"free\" and \"fixed\": give it in one (\"fixed\" holds it at the values given)"
+                )));
+            }
             inputs
                 .families
                 .insert(name.clone(), FamilyValues { values, variances });
@@ -217,7 +232,7 @@ fn read_json(
             ("values".to_string(), 2)
         };
         let rows = if fam.kind == Kind::Point { 2 } else { 1 };
-        let (entry, comp) = match &fam.range {
+        let (entry, comp) = match fam.ranges.first() {
             Some(_) if what != "variance" => (seq(at), seq(at + 1)),
             _ => (None, seq(at)),
         };
@@ -226,8 +241,8 @@ fn read_json(
             (2, Some(1)) => ".y",
             _ => "",
         };
-        let index = match (&fam.range, entry) {
-            (Some(r), Some(k)) => match int_value(&r.lo, &lenient_params(json, params)) {
+        let index = match (fam.ranges.as_slice(), entry) {
+            ([r], Some(k)) => match int_value(&r.lo, &lenient_params(json, params)) {
                 Ok(lo) => format!("[{}]{comp}", i128::from(lo) + k as i128),
                 Err(_) => format!("[entry {k}]{comp}"),
             },
@@ -321,9 +336,49 @@ fn family_extent(
             name: name.into(),
         });
     };
-    let Some(r) = &fam.range else {
+    if fam.ranges.is_empty() {
         return Ok((0, 1));
-    };
+    }
+    // Several dimensions: values are listed row-major, so only the total count matters.
+    let mut first = 0;
+    let mut total: i128 = 1;
+    for (d, r) in fam.ranges.iter().enumerate() {
+        let (lo, count) = range_extent(model, name, r, params)?;
+        if d == 0 {
+            first = lo;
+        }
+        total *= count as i128;
+    }
+    if total > i128::from(MAX_INSTANCES) {
+        let r = &fam.ranges[0];
+        return Err(Error::TooManyInstances {
+            family: name.into(),
+            range: model
+                .source
+                .text
+                .get(
+                    r.span.offset..{
+                        let s = r.span.join(fam.ranges[fam.ranges.len() - 1].span);
+                        s.offset + s.len
+                    },
+                )
+                .unwrap_or("?")
+                .to_string(),
+            lo: 0,
+            hi: (total - 1).min(i128::from(i64::MAX)) as i64,
+            params: param_text(params),
+        });
+    }
+    Ok((first, total as usize))
+}
+
+/// First index and count of one dimension's range.
+fn range_extent(
+    model: &CheckedModel,
+    name: &str,
+    r: &crate::lang::Range,
+    params: &HashMap<String, i64>,
+) -> Result<(i64, usize), Error> {
     let range = model
         .source
         .text

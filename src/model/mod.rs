@@ -13,7 +13,7 @@ mod solution;
 mod tape;
 
 pub use data::parse_data;
-pub use solution::{FamilyResult, MultiplierResult, SolutionReport, StatisticsReport};
+pub use solution::{FamilyResult, IndexValue, MultiplierResult, SolutionReport, StatisticsReport};
 pub use tape::TapeBlock;
 
 use std::collections::HashMap;
@@ -266,8 +266,11 @@ fn instance_name(program: &Program, k: usize) -> String {
     } else {
         fam.name.clone()
     };
-    match inst.index {
-        Some(i) => format!("{base}[{i}]"),
+    match &inst.index {
+        Some(i) => {
+            let parts: Vec<String> = i.iter().map(i64::to_string).collect();
+            format!("{base}[{}]", parts.join(", "))
+        }
         None => base,
     }
 }
@@ -364,7 +367,7 @@ pub struct Summary {
 pub fn summary(checked: &CheckedModel, params: &HashMap<String, i64>) -> Result<Summary, Error> {
     let inputs = Inputs {
         params: params.clone(),
-        families: HashMap::new(),
+        ..Inputs::default()
     };
     let wrap = |d: Vec<lang::Diagnostic>| lang::Error::Diagnostics {
         file: checked.source.name.clone(),

@@ -9,6 +9,25 @@ use super::{Instance, kind_name};
 use crate::engine::{Solution, Status};
 use crate::lang::{OutputRole, VarRole};
 
+/// An instance's index in a report: a number for one dimension, an array for several.
+#[derive(Debug, Clone, Serialize, PartialEq, Eq)]
+#[serde(untagged)]
+pub enum IndexValue {
+    /// One dimension.
+    One(i64),
+    /// Several dimensions, in declaration order.
+    Many(Vec<i64>),
+}
+
+impl IndexValue {
+    fn of(idx: &[i64]) -> Self {
+        match idx {
+            [i] => IndexValue::One(*i),
+            _ => IndexValue::Many(idx.to_vec()),
+        }
+    }
+}
+
 /// One family's results.
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct FamilyResult {
@@ -16,9 +35,10 @@ pub struct FamilyResult {
     pub role: String,
     /// `angle`, `length`, `scalar` or `point`.
     pub kind: String,
-    /// First index (absent for unindexed families).
+    /// First index (absent for unindexed families; one entry per dimension for families of
+    /// several, whose values are listed row-major).
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub first_index: Option<i64>,
+    pub first_index: Option<IndexValue>,
     /// Values at the solution, one per instance (`[x, y]` for points).
     pub values: Vec<serde_json::Value>,
     /// Corrections (value - observation) of measured families.
@@ -35,7 +55,7 @@ pub struct MultiplierResult {
     /// Whether it is the definition of a lifted let.
     pub definition: bool,
     /// Per instance: its index (if any) and its multipliers.
-    pub instances: Vec<(Option<i64>, Vec<f64>)>,
+    pub instances: Vec<(Option<IndexValue>, Vec<f64>)>,
 }
 
 /// Statistics of the adjustment.
@@ -162,7 +182,9 @@ pub(crate) fn report(inst: &Instance, sol: &Solution) -> SolutionReport {
                 role,
                 kind: kind_name(o.ty).into(),
                 first_index: if o.indexed {
-                    o.entries.first().and_then(|e| e.0)
+                    o.entries
+                        .first()
+                        .and_then(|e| e.0.as_deref().map(IndexValue::of))
                 } else {
                     None
                 },
@@ -178,7 +200,10 @@ pub(crate) fn report(inst: &Instance, sol: &Solution) -> SolutionReport {
             .iter()
             .map(|&b| {
                 let k = inst.block_instance[b.0];
-                (prog.instances[k].index, sol.multipliers(b).to_vec())
+                (
+                    prog.instances[k].index.as_deref().map(IndexValue::of),
+                    sol.multipliers(b).to_vec(),
+                )
             })
             .collect();
         let key = if f.definition {

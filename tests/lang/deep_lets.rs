@@ -35,7 +35,7 @@ constraint chord: L = target
 
 fn let_value(prog: &Program, name: &str, index: Option<i64>) -> Vec<f64> {
     let out = prog.outputs.iter().find(|o| o.name == name).unwrap();
-    let (_, nodes) = out.entries.iter().find(|e| e.0 == index).unwrap();
+    let (_, nodes) = out.entries.iter().find(|e| e.0 == index.map(|i| vec![i])).unwrap();
     nodes.iter().map(|&n| prog.graph.node(n).val).collect()
 }
 
@@ -134,7 +134,7 @@ fn circular(text: &str, params: &HashMap<String, i64>) -> Vec<lang::Diagnostic> 
     assert!(d.is_empty());
     let inputs = Inputs {
         params: params.clone(),
-        families: HashMap::new(),
+        ..Inputs::default()
     };
     lang::expand(&c, &inputs, Formulation::Inline, true).unwrap_err()
 }
