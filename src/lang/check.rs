@@ -270,6 +270,19 @@ impl Checker<'_> {
                 ..
             } => {}
             ExprKind::Name(id) if scope.is_int(&id.name) => {}
+            // A function parameter: an index when the argument is one (checked at the call).
+            ExprKind::Name(id) if scope.val(&id.name).is_some() => {
+                if let Some(t @ (Ty::Scalar(_) | Ty::Point)) = scope.val(&id.name) {
+                    self.err(
+                        kind_error(
+                            format!("`{}` is used as an index, but this call passes {}", id.name, t.describe()),
+                            id.span,
+                            "not an index".into(),
+                        )
+                        .with_help("pass an integer expression (an index variable, a parameter, a literal) for this parameter"),
+                    );
+                }
+            }
             ExprKind::Name(id) => match self.symbols.get(&id.name) {
                 Some(Sym::Param(_)) => {}
                 None => self.unknown_name(id),
@@ -753,7 +766,21 @@ impl Checker<'_> {
         args: &[Expr],
         scope: &Scope<'_>,
     ) -> Ty {
-        let tys: Vec<Ty> = args.iter().map(|a| self.ty(a, scope)).collect();
+        let tys: Vec<Ty> = args
+            .iter()
+            .map(|a| {
+                let t = self.ty(a, scope);
+                if int_like(a, &|n| {
+                    scope.is_int(n)
+                        || matches!(scope.val(n), Some(Ty::Int))
+                        || matches!(self.symbols.get(n), Some(Sym::Param(_)))
+                }) {
+                    Ty::Int
+                } else {
+                    t
+                }
+            })
+            .collect();
         let model = self.model;
         let decl = &model.functions[fi];
         if args.len() != decl.params.len() {
@@ -805,19 +832,29 @@ impl Checker<'_> {
                 .params
                 .iter()
                 .map(|p| p.name.as_str())
-                .zip(tys.iter().map(|&t| {
-                    if t == Ty::Int {
-                        Ty::Scalar(Dim::Num)
-                    } else {
-                        t
-                    }
-                }))
+                .zip(tys.iter().copied())
                 .collect(),
         };
         self.calls.push(fi);
         let t = self.ty(&decl.body, &inner);
         self.calls.pop();
         t
+    }
+}
+
+/// Whether an expression is integer index arithmetic: integer literals without a unit and
+/// names that `is_int` accepts, combined with `+ - *`.
+pub(crate) fn int_like(e: &Expr, is_int: &dyn Fn(&str) -> bool) -> bool {
+    match &e.kind {
+        ExprKind::Num {
+            integer: true,
+            unit: None,
+            ..
+        } => true,
+        ExprKind::Name(id) => is_int(&id.name),
+        ExprKind::Neg(a) => int_like(a, is_int),
+        ExprKind::Bin(op, a, b) if *op != BinOp::Div => int_like(a, is_int) && int_like(b, is_int),
+        _ => false,
     }
 }
 

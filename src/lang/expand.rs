@@ -7,7 +7,7 @@ use std::collections::HashMap;
 
 use super::ast::Kind;
 use super::ast::{BinOp, Case, Expr, ExprKind, IndexPat, Range, Role};
-use super::check::{CheckedModel, FUNCTIONS, Ty, unit_factor};
+use super::check::{CheckedModel, FUNCTIONS, Ty, int_like, unit_factor};
 use super::diag::{Diagnostic, Span};
 use super::graph::{Graph, Op};
 
@@ -554,6 +554,12 @@ impl<'a> Ex<'a> {
                 if let Some(i) = env.int(&id.name) {
                     return Some(i);
                 }
+                if let Some(v) = env.val(&id.name) {
+                    return match v {
+                        Val::Int(i) => Some(*i),
+                        _ => None,
+                    };
+                }
                 self.params.get(id.name.as_str()).copied()
             }
             ExprKind::Neg(a) => self.int(a, env)?.checked_neg().or_else(|| overflow(self)),
@@ -1082,7 +1088,10 @@ impl<'a> Ex<'a> {
                         vals: fd
                             .params
                             .iter()
-                            .map(|p| (p.name.as_str(), Val::Int(0)))
+                            .zip(args)
+                            .map(|(p, a)| {
+                                (p.name.as_str(), Val::Int(self.int(a, env).unwrap_or(0)))
+                            })
                             .collect(),
                     };
                     self.collect_deps(&fd.body, &inner, out, depth + 1);
@@ -1291,7 +1300,16 @@ impl<'a> Ex<'a> {
                     }
                     let mut inner = Env::default();
                     for (p, a) in fd.params.iter().zip(args) {
-                        let v = self.eval(a, env)?;
+                        let is_int = |n: &str| {
+                            env.int(n).is_some()
+                                || matches!(env.val(n), Some(Val::Int(_)))
+                                || self.params.contains_key(n)
+                        };
+                        let v = if int_like(a, &is_int) {
+                            Val::Int(self.int(a, env)?)
+                        } else {
+                            self.eval(a, env)?
+                        };
                         inner.vals.push((p.name.as_str(), v));
                     }
                     self.call_depth += 1;

@@ -35,7 +35,11 @@ constraint chord: L = target
 
 fn let_value(prog: &Program, name: &str, index: Option<i64>) -> Vec<f64> {
     let out = prog.outputs.iter().find(|o| o.name == name).unwrap();
-    let (_, nodes) = out.entries.iter().find(|e| e.0 == index.map(|i| vec![i])).unwrap();
+    let (_, nodes) = out
+        .entries
+        .iter()
+        .find(|e| e.0 == index.map(|i| vec![i]))
+        .unwrap();
     nodes.iter().map(|&n| prog.graph.node(n).val).collect()
 }
 

@@ -12,4 +12,5 @@ mod golden;
 mod model_atan2;
 mod model_data;
 mod model_exact;
+mod model_grid;
 mod model_noisy;
