@@ -80,6 +80,18 @@ pub struct Args {
     /// the family-wise blunder test are still flagged).
     #[arg(long)]
     pub no_snooping: bool,
+    /// Build the whole-grove (global) problem from this model file instead of the built-in
+    /// blocks (e.g. an edited copy of models/grove.lsq; see docs/language.md).
+    #[arg(long, value_name = "M.lsq")]
+    pub model: Option<PathBuf>,
+}
+
+/// Load and check a grove model file given with `--model`.
+pub fn grove_model(path: &Path) -> anyhow::Result<grove::model_path::GroveModel> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let source = olivar::lang::Source::new(path.to_string_lossy().replace('\\', "/"), text);
+    Ok(grove::model_path::GroveModel::from_source(&source)?)
 }
 
 /// Run `olivar adjust`.
@@ -101,6 +113,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         method,
         stage1_solver: stage1_solver(args.stage1_solver, method)?,
         snooping: !args.no_snooping,
+        model: args.model.as_deref().map(grove_model).transpose()?,
         ..AdjustSettings::default()
     };
     let adj = grove::adjust(&ms, &corners, &settings).with_context(|| {

@@ -79,6 +79,10 @@ pub struct Args {
     /// the family-wise blunder test are still flagged).
     #[arg(long)]
     pub no_snooping: bool,
+    /// Build the whole-grove (global) problem from this model file instead of the built-in
+    /// blocks (e.g. an edited copy of models/grove.lsq; see docs/language.md).
+    #[arg(long, value_name = "M.lsq")]
+    pub model: Option<PathBuf>,
 }
 
 impl Default for Args {
@@ -101,6 +105,7 @@ impl Default for Args {
             no_covariances: false,
             quality: false,
             no_snooping: false,
+            model: None,
         }
     }
 }
@@ -310,6 +315,11 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         super::adjust::stage1_solver(args.stage1_solver, settings.adjust.method)?;
     settings.adjust.covariances = !args.no_covariances;
     settings.adjust.snooping = !args.no_snooping;
+    settings.adjust.model = args
+        .model
+        .as_deref()
+        .map(super::adjust::grove_model)
+        .transpose()?;
     // measurements.json is written as soon as measurement succeeds, so a failing corner check
     // or adjustment still leaves it (a later success rewrites it with the first run's).
     if !args.no_files {

@@ -79,6 +79,10 @@ pub struct AdjustSettings {
     /// Relative part of the corner misclosure tolerance (times the largest corner distance).
     /// Default 0.05.
     pub misclosure_rel: f64,
+    /// Global method: build the whole-grove problem from this model file
+    /// ([`super::model_path`]) instead of the hand-coded blocks of [`super::global`]. Default
+    /// `None` (hand-coded).
+    pub model: Option<super::model_path::GroveModel>,
 }
 
 impl Default for AdjustSettings {
@@ -96,6 +100,7 @@ impl Default for AdjustSettings {
             snooping_rounds: 5,
             snooping_alpha: 0.05,
             misclosure_rel: 0.05,
+            model: None,
         }
     }
 }
@@ -581,7 +586,10 @@ fn run_global(
     };
     let confidence = settings.engine.confidence;
     loop {
-        let gp = global::build(&work, corners, &init)?;
+        let gp = match &settings.model {
+            Some(m) => super::model_path::build(m.checked(), &work, corners, &init)?,
+            None => global::build(&work, corners, &init)?,
+        };
         let sol = solver(&gp.problem, &settings.engine)?;
         iterations += sol.iterations;
         if !sol.converged() {

@@ -6,6 +6,14 @@ use super::geometry::CorridorGeometryError;
 /// Why a grove (or corridor) adjustment could not be set up or run.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum Error {
+    /// A grove model file does not check, or does not fit the measurement set.
+    #[error("grove model {file}: {message}")]
+    Model {
+        /// The model file.
+        file: String,
+        /// What is wrong (rendered diagnostics, or the mismatch with the measurement set).
+        message: String,
+    },
     /// A corridor has no cells.
     #[error("a corridor needs at least one cell")]
     EmptyCorridor,

@@ -14,6 +14,7 @@ mod error;
 mod geometry;
 pub mod global;
 mod measurements;
+pub mod model_path;
 mod precision;
 mod reduced;
 pub mod stages;

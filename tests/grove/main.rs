@@ -8,6 +8,7 @@ mod bad_input;
 mod cli;
 mod exact;
 mod line_search;
+mod model_path;
 mod noise;
 mod props;
 mod reduced_exact;
