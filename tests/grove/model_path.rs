@@ -19,7 +19,13 @@ fn grove_model_builds_the_hand_coded_global_problem() {
         let built = model_path::build(model.checked(), &ms, &c, &init).unwrap();
         // The same measurements in the same order (variable numbering differs).
         let key = |m: &global::MeasurementRef| (m.corridor, m.cell, m.quantity);
-        assert!(built.measurements.iter().map(key).eq(hand.measurements.iter().map(key)));
+        assert!(
+            built
+                .measurements
+                .iter()
+                .map(key)
+                .eq(hand.measurements.iter().map(key))
+        );
         assert_eq!(built.is_corner, hand.is_corner);
         let settings = grove_engine_settings();
         let (sh, sm) = (
