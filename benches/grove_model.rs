@@ -1,0 +1,103 @@
+//! The whole-grove problem from `models/grove.lsq` (the model path) against the hand-coded
+//! blocks of `grove::global`, in one run: build time and whole `adjust` time.
+//!
+//! `cargo bench --bench grove_model` runs criterion at 30 x 30 and 100 x 100 (10 samples).
+//! Peak memory needs one process per path: `OLIVAR_BENCH_ONE=hand|model OLIVAR_BENCH_SIZE=N
+//! cargo bench --bench grove_model` skips criterion and prints one timed build and one
+//! `adjust` of that path with the process's peak resident memory.
+#![allow(clippy::unwrap_used, missing_docs)]
+
+use std::time::{Duration, Instant};
+
+use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use olivar::grove::model_path::{self, GroveModel};
+use olivar::grove::synth::{NoiseModel, initial_positions, jittered_grove, noisy_measurements};
+use olivar::grove::{AdjustSettings, MeasurementSet, adjust, global};
+
+/// Adjustment only, as `benches/grove.rs`: no covariances, no statistics.
+fn settings(model: Option<GroveModel>) -> AdjustSettings {
+    let mut s = AdjustSettings {
+        covariances: false,
+        model,
+        ..AdjustSettings::default()
+    };
+    s.engine.statistics = false;
+    s
+}
+
+fn data(n: usize) -> (MeasurementSet, olivar::grove::CornerTrees) {
+    let grove = jittered_grove(n, n, 6.0, 4.0, 0.2, 1);
+    let ms = noisy_measurements(&grove, &NoiseModel::default(), 2).unwrap();
+    (ms, grove.corners().unwrap())
+}
+
+fn paths(c: &mut Criterion) {
+    if std::env::var("OLIVAR_BENCH_ONE").is_ok() {
+        return;
+    }
+    let model = GroveModel::shipped().unwrap();
+    let mut g = c.benchmark_group("grove_model");
+    g.sample_size(10)
+        .warm_up_time(Duration::from_secs(1))
+        .measurement_time(Duration::from_secs(3));
+    for n in [30, 100] {
+        let (ms, corners) = data(n);
+        let init = initial_positions(&ms, &corners);
+        let label = format!("{n}x{n}");
+        g.bench_with_input(BenchmarkId::new("build/hand", &label), &ms, |b, ms| {
+            b.iter(|| global::build(ms, &corners, &init).unwrap())
+        });
+        g.bench_with_input(BenchmarkId::new("build/model", &label), &ms, |b, ms| {
+            b.iter(|| model_path::build(model.checked(), ms, &corners, &init).unwrap())
+        });
+        g.bench_with_input(BenchmarkId::new("adjust/hand", &label), &ms, |b, ms| {
+            b.iter(|| adjust(ms, &corners, &settings(None)).unwrap())
+        });
+        g.bench_with_input(BenchmarkId::new("adjust/model", &label), &ms, |b, ms| {
+            b.iter(|| adjust(ms, &corners, &settings(Some(model.clone()))).unwrap())
+        });
+    }
+    g.finish();
+}
+
+/// Peak resident memory of this process so far, GiB (Linux; `None` elsewhere).
+fn peak_gib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / (1024.0 * 1024.0))
+}
+
+fn one(_: &mut Criterion) {
+    let Ok(which) = std::env::var("OLIVAR_BENCH_ONE") else {
+        return;
+    };
+    let n = std::env::var("OLIVAR_BENCH_SIZE")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(100usize);
+    let (ms, corners) = data(n);
+    let model = (which == "model").then(|| GroveModel::shipped().unwrap());
+    let before = peak_gib().unwrap_or(f64::NAN);
+    let init = initial_positions(&ms, &corners);
+    let t = Instant::now();
+    let gp = match &model {
+        Some(m) => model_path::build(m.checked(), &ms, &corners, &init).unwrap(),
+        None => global::build(&ms, &corners, &init).unwrap(),
+    };
+    let build_s = t.elapsed().as_secs_f64();
+    let after_build = peak_gib().unwrap_or(f64::NAN);
+    drop(gp);
+    let t = Instant::now();
+    let out = adjust(&ms, &corners, &settings(model)).unwrap();
+    let adjust_s = t.elapsed().as_secs_f64();
+    println!(
+        "grove_model/{which}/{n}x{n}: build {build_s:.3} s (peak {after_build:.3} GiB), adjust {adjust_s:.3} s \
+         ({} iterations), peak {:.3} GiB (data alone {before:.3} GiB)",
+        out.global.map_or(0, |g| g.iterations),
+        peak_gib().unwrap_or(f64::NAN)
+    );
+}
+
+criterion_group!(benches, paths, one);
+criterion_main!(benches);
