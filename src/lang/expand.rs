@@ -6,7 +6,7 @@
 use std::collections::HashMap;
 
 use super::ast::Kind;
-use super::ast::{BinOp, Case, Expr, ExprKind, IndexPat, Range, Role};
+use super::ast::{BinOp, Case, Expr, ExprKind, IndexPat, Range, Relation, Role};
 use super::check::{CheckedModel, FUNCTIONS, Ty, int_like, unit_factor};
 use super::diag::{Diagnostic, Span};
 use super::graph::{Graph, Op};
@@ -67,6 +67,8 @@ pub struct ProgVar {
     pub value: f64,
     /// Variance (measured only, else 0).
     pub variance: f64,
+    /// Bounds `(lower, upper)` from the family's `in [lower, upper]`.
+    pub bounds: Option<(f64, f64)>,
 }
 
 /// One constraint instance: residual nodes that must vanish.
@@ -87,6 +89,9 @@ pub struct ProgConstraintFamily {
     pub name: String,
     /// Whether it is the defining constraint of a lifted let.
     pub definition: bool,
+    /// Whether its instances are inequalities `row <= 0` (declared `<=` or `>=`; the rows
+    /// are `lhs - rhs`, respectively `rhs - lhs`).
+    pub inequality: bool,
 }
 
 /// What kind of quantity a reported family holds.
@@ -321,6 +326,7 @@ impl<'a> Ex<'a> {
             self.families.push(ProgConstraintFamily {
                 name: c.name.clone(),
                 definition: false,
+                inequality: c.rel != Relation::Eq,
             });
         }
         // Let domains.
@@ -438,6 +444,12 @@ impl<'a> Ex<'a> {
                     let (Some(l), Some(r)) = (self.eval(lhs, &env), self.eval(&case.rhs, &env))
                     else {
                         continue;
+                    };
+                    // An inequality's row is `lhs - rhs <= 0`; `>=` swaps the sides.
+                    let (l, r) = if case.rel == Relation::Ge {
+                        (r, l)
+                    } else {
+                        (l, r)
                     };
                     let rows = match (l, r) {
                         (Val::P(a, b), Val::P(c2, d)) => {
@@ -762,6 +774,14 @@ impl<'a> Ex<'a> {
             );
             return;
         }
+        let bounds = match f.bounds.clone() {
+            None => None,
+            Some(b) => match self.family_bounds(name, &b) {
+                Some(b) => Some(b),
+                None => return,
+            },
+        };
+        let f = &self.m.families[fi];
         let rows = if f.kind == Kind::Point { 2 } else { 1 };
         let held_all = f.role == Role::Free && self.inputs.held.iter().any(|h| h == name);
         let held = if f.role == Role::Free {
@@ -843,6 +863,7 @@ impl<'a> Ex<'a> {
                             } else {
                                 0.0
                             },
+                            bounds,
                         });
                         self.g.var(vi, value)
                     }
@@ -866,6 +887,61 @@ impl<'a> Ex<'a> {
                 },
             ),
         );
+    }
+
+    /// The values of a family's `in [lower, upper]`: constants (numbers, parameters, fixed
+    /// and data values), not NaN, `lower <= upper`; otherwise a diagnostic and `None`.
+    fn family_bounds(&mut self, name: &str, (lower, upper): &(Expr, Expr)) -> Option<(f64, f64)> {
+        let mut vals = [0.0; 2];
+        for (v, e) in vals.iter_mut().zip([lower, upper]) {
+            let value = match self.eval(e, &Env::default())? {
+                Val::Int(i) => i as f64,
+                Val::S(n) if self.g.is_const(n) => self.g.node(n).c,
+                _ => {
+                    self.diags.push(
+                        Diagnostic::new(
+                            "olivar::lang::bounds",
+                            format!("a bound of `{name}` is not a constant"),
+                            e.span,
+                            "reads a measured or free quantity",
+                        )
+                        .with_help("bounds are numbers, parameters, fixed or data values; write an inequality constraint for anything else"),
+                    );
+                    return None;
+                }
+            };
+            if value.is_nan() {
+                self.diags.push(
+                    Diagnostic::new(
+                        "olivar::lang::bounds",
+                        format!("a bound of `{name}` is NaN{}", self.with_params()),
+                        e.span,
+                        "NaN",
+                    )
+                    .with_help("check the data values the bound reads"),
+                );
+                return None;
+            }
+            *v = value;
+        }
+        if vals[0] > vals[1] {
+            self.diags.push(
+                Diagnostic::new(
+                    "olivar::lang::bounds",
+                    format!(
+                        "the bounds of `{name}` are empty: lower {} > upper {}{}",
+                        vals[0],
+                        vals[1],
+                        self.with_params()
+                    ),
+                    lower.span.join(upper.span),
+                    "lower > upper",
+                )
+                .with_help("write the smaller bound first: `in [lower, upper]`"),
+            );
+            return None;
+        }
+        Some((vals[0], vals[1]))
     }
 
     fn scalar(&mut self, v: Val) -> Option<u32> {
@@ -1119,6 +1195,7 @@ impl<'a> Ex<'a> {
                 self.families.push(ProgConstraintFamily {
                     name: name.clone(),
                     definition: true,
+                    inequality: false,
                 });
                 self.def_family.insert(li, f);
                 f
@@ -1138,6 +1215,7 @@ impl<'a> Ex<'a> {
                 role: VarRole::Lifted,
                 value: init,
                 variance: 0.0,
+                bounds: None,
             });
             let var = self.g.var(vi, init);
             self.g.define(vi, n);

@@ -13,4 +13,5 @@ mod model_atan2;
 mod model_data;
 mod model_exact;
 mod model_grid;
+mod model_inequalities;
 mod model_noisy;
