@@ -10,7 +10,7 @@ use olivar::report::{
     self, MapOutcome, MethodSummary, PAPER_IRREGULAR, PAPER_REGULAR, PaperRef, PipelineSettings,
     Report, RunFigures, Spread,
 };
-use olivar::sim::{GrovePreset, SensorPreset, SimSettings, generate_grove};
+use olivar::sim::{GrovePreset, RealismPreset, SensorPreset, SimSettings, generate_grove};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -83,6 +83,14 @@ pub struct Args {
     /// blocks (e.g. an edited copy of models/grove.lsq; see docs/language.md).
     #[arg(long, value_name = "M.lsq")]
     pub model: Option<PathBuf>,
+    /// Error sources of a real grove in the simulation: none (the ideal simulator), typical
+    /// (default) or harsh; see docs/simulator.md.
+    #[arg(long, value_name = "PRESET")]
+    pub realism: Option<String>,
+    /// Turn these error sources off (comma-separated: trunk-shape, lean, slope, suckers,
+    /// weeds, mixed-pixels, slip, gnss), e.g. for an error budget.
+    #[arg(long, value_name = "SOURCES", value_delimiter = ',')]
+    pub realism_off: Vec<String>,
 }
 
 impl Default for Args {
@@ -106,6 +114,8 @@ impl Default for Args {
             quality: false,
             no_snooping: false,
             model: None,
+            realism: None,
+            realism_off: Vec::new(),
         }
     }
 }
@@ -334,6 +344,8 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             ("--seed", args.seed.is_some()),
             ("--runs", args.runs.is_some()),
             ("--quality", args.quality),
+            ("--realism", args.realism.is_some()),
+            ("--realism-off", !args.realism_off.is_empty()),
         ]
         .into_iter()
         .filter_map(|(name, on)| on.then_some(name))
@@ -383,8 +395,19 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     if let Some(t) = args.trees {
         spec.trees_per_row = t;
     }
+    let realism_name = args.realism.as_deref().unwrap_or("typical");
+    let realism_preset = RealismPreset::from_name(realism_name).with_context(|| {
+        format!("unknown --realism `{realism_name}` (one of none, typical, harsh)")
+    })?;
+    let mut realism = realism_preset.settings();
+    for source in &args.realism_off {
+        realism
+            .turn_off(source.trim())
+            .with_context(|| format!("--realism-off {source}"))?;
+    }
     let sim_settings = SimSettings {
         lidar: sensor.settings(),
+        realism,
         ..SimSettings::default()
     };
     let paper = match preset {
@@ -396,12 +419,18 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         }
         _ => None,
     };
+    let off = if args.realism_off.is_empty() {
+        String::new()
+    } else {
+        format!(" without {}", args.realism_off.join(", "))
+    };
     println!(
-        "olivar map: {} grove of {} rows x {} trees, sensor {}, {} run(s) from seed {}",
+        "olivar map: {} grove of {} rows x {} trees, sensor {}, realism {}{off}, {} run(s) from seed {}",
         preset.name(),
         spec.rows,
         spec.trees_per_row,
         sensor.name(),
+        realism_preset.name(),
         runs_n,
         seed0
     );
@@ -462,10 +491,11 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     print_table(paper.as_ref(), &summary, runs_n);
     let report = Report {
         source: format!(
-            "simulated {} ({} x {})",
+            "simulated {} ({} x {}), realism {}{off}",
             preset.name(),
             spec.rows,
-            spec.trees_per_row
+            spec.trees_per_row,
+            realism_preset.name()
         ),
         seeds,
         paper,
