@@ -16,7 +16,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Simulate the robot in a grove and map it (default: the paper's 10 x 30 regular grove).
-    Map(cli::map::Args),
+    Map(Box<cli::map::Args>),
     /// Simulate a grove, the LiDAR and the robot's run; write the scan log and the truth.
     Simulate(cli::simulate::Args),
     /// Adjust a measurement set into a tree map.
