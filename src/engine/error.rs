@@ -35,6 +35,31 @@ pub enum Error {
         /// The offending value.
         value: f64,
     },
+    /// A variable's value (observation, initial guess or fixed value) is so large that the
+    /// round-off of the rows reading it would exceed what the feasibility test accepts: no
+    /// constraint reading it could be verified (a free angle started at 1e15 rad). The bound
+    /// is `max(feasibility_tol / f64::EPSILON, 1e7)`. Reduce the value (wrap the angle,
+    /// subtract an offset) or raise [`crate::engine::Settings::feasibility_tol`].
+    #[error(
+        "variable `{name}` (index {index}) has the value {value:e}, too large to check the \
+         constraints reading it to {tolerance:e} (f64 values there are {spacing:e} apart; at \
+         most |value| = {limit:e} is accepted): reduce it (wrap an angle, work in a local \
+         frame) or raise the feasibility tolerance"
+    )]
+    ValueTooLarge {
+        /// Variable name.
+        name: String,
+        /// Variable index.
+        index: usize,
+        /// The offending value.
+        value: f64,
+        /// Spacing of f64 numbers at that value (`f64::EPSILON * |value|`).
+        spacing: f64,
+        /// The largest violation the feasibility test accepts.
+        tolerance: f64,
+        /// The largest magnitude accepted.
+        limit: f64,
+    },
     /// A block reads a variable id that the problem does not have.
     #[error(
         "block `{block}` reads variable index {index}, but the problem has only {count} variables"

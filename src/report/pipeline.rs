@@ -6,6 +6,7 @@
 //! [`MapOutcome`] that [`write_outputs`] turns into files. The library never prints.
 
 use super::accuracy::{Accuracy, ErrorStats, accuracy};
+use super::picture;
 use super::quality::{QuantityQuality, measurement_quality};
 use crate::grove::{
     self, AdjustSettings, Adjustment, CornerTrees, DownWeighted, Fit, FlaggedMeasurement,
@@ -59,6 +60,12 @@ pub enum PipelineError {
     /// Accuracy or pictures.
     #[error(transparent)]
     Report(#[from] super::Error),
+    /// A log without navigation phases could not be segmented.
+    #[error("{0}")]
+    Segment(String),
+    /// A ROS 2 bag could not be read.
+    #[error(transparent)]
+    Bag(#[from] crate::io::bag::Error),
     /// An output file could not be written.
     #[error("{path}: {message}")]
     Write {
@@ -192,6 +199,8 @@ pub struct MapOutcome {
     pub suspect_corner: Option<SuspectCorner>,
     /// Stage times.
     pub timings: Timings,
+    /// The w-test's critical value the adjustment used (`engine::Settings::w_critical`).
+    pub w_critical: f64,
 }
 
 impl MapOutcome {
@@ -713,6 +722,7 @@ fn adjust_and_score(
         removed,
         suspect_corner,
         timings,
+        w_critical: settings.adjust.engine.w_critical,
     })
 }
 
@@ -723,17 +733,42 @@ pub fn map_log(
     perception: &PerceptionSettings,
     settings: &PipelineSettings,
 ) -> Result<MapOutcome, PipelineError> {
-    if records.is_empty() {
-        return Err(MeasureError::NoCorridorScans.into());
-    }
-    let (ms, summary, tp, tm) = measure_records_skewed(
-        records,
+    map_log_stream(
+        records.iter().map(Ok::<_, PipelineError>),
+        corners,
+        perception,
+        settings,
+    )
+}
+
+/// Map a log streamed record by record (a bag of hours is never held in memory); the first
+/// `Err` of the stream stops the job and is returned.
+pub fn map_log_stream<R, E>(
+    records: impl IntoIterator<Item = Result<R, E>>,
+    corners: &Corners,
+    perception: &PerceptionSettings,
+    settings: &PipelineSettings,
+) -> Result<MapOutcome, PipelineError>
+where
+    R: std::borrow::Borrow<LogRecord>,
+    PipelineError: From<E>,
+{
+    let mut stream = MeasureStream::new(
         corners.rows,
         corners.trees_per_row,
         perception,
         &settings.measure,
         rung_offset(corners),
     )?;
+    let mut any = false;
+    for r in records {
+        stream.push(r?.borrow())?;
+        any = true;
+    }
+    if !any {
+        return Err(MeasureError::NoCorridorScans.into());
+    }
+    let (ms, summary, tp, tm) = stream.finish()?;
     let timings = Timings {
         perception_s: tp,
         measure_s: tm,
@@ -1084,7 +1119,8 @@ fn write_err(path: &Path, e: impl std::fmt::Display) -> PipelineError {
 
 /// Write the map files of one outcome into `dir`: `map.geojson` (when the frame is
 /// geographic), `map.csv`, `map.svg`/`map.png`, `errors.svg`/`errors.png` (with a truth),
-/// `measurements.json` and `corners_local.json`. Returns the paths written.
+/// `wtest.svg`/`wtest.png` (when the adjustment computed w-tests), `measurements.json` and
+/// `corners_local.json`. Returns the paths written.
 pub fn write_outputs(
     o: &MapOutcome,
     dir: &Path,
@@ -1155,16 +1191,59 @@ pub fn write_outputs(
     if let Some(acc) = acc {
         let errs: Vec<f64> = acc.trees.iter().map(|t| t.error_m).collect();
         let bin_cm = super::histogram_bin_cm(&errs);
-        let h = super::histogram_scene(
-            &errs,
-            bin_cm,
-            &format!("{title}: {method} position errors ({bin_cm} cm bins)"),
-        );
+        let h =
+            super::histogram_scene(&errs, bin_cm, &format!("{title}: {method} position errors"));
         h.write_svg(&path("errors.svg"))?;
         h.write_png(&path("errors.png"))?;
         written.extend(["errors.svg".to_string(), "errors.png".to_string()]);
     }
+    if best.w_tested > 0 {
+        let w: Vec<f64> = best
+            .residuals
+            .iter()
+            .map(|r| r.w.unwrap_or(f64::NAN))
+            .collect();
+        let s = picture::wtest_scene(
+            &w,
+            o.w_critical,
+            Some(best.blame_critical_w),
+            &format!("{title}: {method} adjustment, w-tests of the data as given"),
+        );
+        s.write_svg(&path("wtest.svg"))?;
+        s.write_png(&path("wtest.png"))?;
+        written.extend(["wtest.svg".to_string(), "wtest.png".to_string()]);
+    }
     Ok(written)
+}
+
+/// Write `seeds.svg`/`seeds.png` into `dir`: each method's mean and largest tree error per
+/// seed of repeated simulated runs (runs without a truth or a seed are left out). Returns the
+/// paths written (none when no run has errors to show).
+pub fn write_seed_plot(
+    runs: &[RunFigures],
+    dir: &Path,
+    title: &str,
+) -> Result<Vec<String>, PipelineError> {
+    let mut methods: Vec<picture::SeedErrors> = Vec::new();
+    for r in runs {
+        let Some(seed) = r.seed else { continue };
+        for m in &r.methods {
+            let Some(all) = &m.all else { continue };
+            let row = (seed, all.mean_m * 100.0, all.max_m * 100.0);
+            match methods.iter_mut().find(|(n, _)| *n == m.method) {
+                Some((_, v)) => v.push(row),
+                None => methods.push((m.method.clone(), vec![row])),
+            }
+        }
+    }
+    if methods.is_empty() {
+        return Ok(Vec::new());
+    }
+    std::fs::create_dir_all(dir).map_err(|e| write_err(dir, e))?;
+    let s = picture::seeds_scene(title, &methods);
+    s.write_svg(&dir.join("seeds.svg"))?;
+    s.write_png(&dir.join("seeds.png"))?;
+    Ok(vec!["seeds.svg".to_string(), "seeds.png".to_string()])
 }
 
 /// Write `measurements.json` (the measurement set) into `dir`.
