@@ -293,6 +293,15 @@ fn run_text(o: &MapOutcome) -> String {
             .map(|t| format!("{}-{}", t.row, t.pos))
             .collect();
         let _ = writeln!(s, "missing trees removed from the map: {}", ids.join(", "));
+        let sites = o.measurements.rows * o.measurements.trees_per_row;
+        if 2 * o.removed.len() > sites {
+            let _ = writeln!(
+                s,
+                "warning: {} of the {sites} grid sites have no tree; if the rows hold fewer than {} trees, `trees_per_row` (of the corners file, for a recorded log) is too large",
+                o.removed.len(),
+                o.measurements.trees_per_row
+            );
+        }
     }
     let t = o.timings;
     let _ = writeln!(

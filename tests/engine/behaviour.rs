@@ -405,8 +405,12 @@ proptest::proptest! {
             Ok(sol) => {
                 proptest::prop_assert!(start.abs() <= 1e7, "{} accepted", start);
                 if sol.status == Status::Converged {
-                    let r = sol.value(m) - sol.value(theta).sin();
-                    proptest::prop_assert!(r.abs() <= 1e-9, "row off by {:e} at start {:e}", r, start);
+                    // The documented allowance: 1e-10, or the round-off of the row's terms
+                    // `min(1e-13 (|m| + |cos(theta) theta|), 1e-6)`.
+                    let (mv, t) = (sol.value(m), sol.value(theta));
+                    let r = mv - t.sin();
+                    let allow = 1e-10f64.max((1e-13 * (mv.abs() + (t.cos() * t).abs())).min(1e-6));
+                    proptest::prop_assert!(r.abs() <= allow, "row off by {:e} > {:e} at start {:e}", r, allow, start);
                 }
             }
         }

@@ -105,6 +105,22 @@ fn a_wrong_corners_file_is_blamed_in_the_users_words() {
             .1
             .contains("3 rows of 16 trees")
     );
+    // 16 trees per row between the true corners: a map, but most sites empty is said.
+    let mut dense = good.clone();
+    dense["trees_per_row"] = 16.into();
+    std::fs::write(d.join("c.json"), dense.to_string()).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_olivar"))
+        .args(["map", "--no-files", "--log"])
+        .arg(d.join("sim/scans.jsonl"))
+        .arg("--corners")
+        .arg(d.join("c.json"))
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains("of the 48 grid sites have no tree") && text.contains("`trees_per_row`"),
+        "{text}"
+    );
     // Rows 0.25 m apart by the corners: the corners are blamed, not the --trunk-radius the
     // user never set.
     let mut near = good.clone();
