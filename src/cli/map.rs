@@ -60,10 +60,19 @@ pub struct Args {
     /// The bag's Odometry topic (default: the only one not named *ground_truth, or /odom).
     #[arg(long, requires = "bag")]
     pub odom_topic: Option<String>,
-    /// Segment the run into corridor passes and turns from the data even when the bag
-    /// carries olivar's own phases (/olivar/phase).
-    #[arg(long, requires = "bag")]
+    /// Segment the run into corridor passes and turns from the odometry even when the bag
+    /// (/olivar/phase) or the log carries the robot's phases.
+    #[arg(long)]
     pub segment: bool,
+    /// The robot's odometry for a --log without phases (JSON lines of stamp_s, x_m, y_m,
+    /// heading_rad, like olivar simulate's odometry.jsonl); the run is segmented from it.
+    #[arg(long, requires = "log")]
+    pub odometry: Option<PathBuf>,
+    /// The LiDAR's mount on the robot, "X,Y,YAW_DEG" or "X,Y,YAW_DEG,upside-down": its
+    /// position forward and left of base_link (metres) and its yaw (degrees,
+    /// counter-clockwise). Default for a bag: its /tf_static transform, else none.
+    #[arg(long, value_name = "X,Y,YAW_DEG")]
+    pub lidar_mount: Option<String>,
     /// Corner trees file (JSON, WGS84 or local; see docs/mapping.md).
     #[arg(long)]
     pub corners: Option<PathBuf>,
@@ -119,6 +128,8 @@ impl Default for Args {
             scan_topic: None,
             odom_topic: None,
             segment: false,
+            odometry: None,
+            lidar_mount: None,
             corners: None,
             trunk_radius: 0.15,
             origin: None,
@@ -385,6 +396,14 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     if args.corners.is_some() {
         bail!("--corners needs --log or --bag (a simulated grove knows its corners)");
     }
+    for (flag, on) in [
+        ("--lidar-mount", args.lidar_mount.is_some()),
+        ("--segment", args.segment),
+    ] {
+        if on {
+            bail!("{flag} applies to a recorded run (--log or --bag), not to a simulated grove");
+        }
+    }
     let preset = GrovePreset::from_name(preset_name).with_context(|| {
         let names: Vec<&str> = GrovePreset::ALL.iter().map(|p| p.name()).collect();
         format!(
@@ -553,7 +572,10 @@ fn run_log(
         }
         corners.frame = Some(parse_origin(origin)?);
     }
-    let perception = report::perception_for_corners(&corners, args.trunk_radius);
+    let mut perception = report::perception_for_corners(&corners, args.trunk_radius);
+    if let Some(m) = &args.lidar_mount {
+        perception.mount = parse_mount(m)?;
+    }
     let r = args.trunk_radius;
     let closest = perception.tree_spacing_m.min(perception.row_spacing_m);
     if !(r.is_finite() && r > 0.0 && 4.0 * r < closest) {
@@ -571,6 +593,7 @@ fn run_log(
             scan_topic: args.scan_topic.clone(),
             odom_topic: args.odom_topic.clone(),
             use_phase_topic: !args.segment,
+            use_tf_static: args.lidar_mount.is_none(),
             ..Default::default()
         };
         let m = report::map_bag(log, &corners, &perception, settings, &bag_settings)
@@ -588,19 +611,36 @@ fn run_log(
             corners.rows,
             corners.trees_per_row
         );
+        if !m.mount.is_identity() {
+            println!(
+                "LiDAR mount from {}: {}",
+                m.mount_source,
+                show_mount(&m.mount)
+            );
+        }
         m.outcome
     } else {
-        let records = read_log(log)?;
-        let o = report::map_log(&records, &corners, &perception, settings)
+        let log_settings = report::LogSettings {
+            odometry: args.odometry.clone(),
+            segment: args.segment,
+        };
+        let m = report::map_scan_log(log, &corners, &perception, settings, &log_settings)
             .with_context(|| format!("mapping {}", log.display()))?;
+        for w in &m.warnings {
+            eprintln!("warning: {w}");
+        }
         println!(
-            "olivar map: {} ({} records), {} rows x {} trees",
+            "olivar map: {} ({} records, phases from the {}), {} rows x {} trees",
             log.display(),
-            records.len(),
+            m.records,
+            m.phases,
             corners.rows,
             corners.trees_per_row
         );
-        o
+        if !perception.mount.is_identity() {
+            println!("LiDAR mount: {}", show_mount(&perception.mount));
+        }
+        m.outcome
     };
     print_run(&o);
     let runs = vec![RunFigures::of(&o, None)];
@@ -632,17 +672,42 @@ fn run_log(
     Ok(ExitCode::SUCCESS)
 }
 
-fn read_log(log: &std::path::Path) -> anyhow::Result<Vec<olivar::perception::LogRecord>> {
-    let file = std::fs::File::open(log).with_context(|| format!("opening {}", log.display()))?;
-    let (_, records, truncated) =
-        olivar::io::scan_log::read_scan_log_keeping_complete(std::io::BufReader::new(file))
-            .with_context(|| format!("reading {}", log.display()))?;
-    if let Some(w) = truncated {
-        eprintln!(
-            "warning: {}: {w}; mapping the {} complete records before it",
-            log.display(),
-            records.len()
-        );
+fn show_mount(m: &olivar::perception::Mount) -> String {
+    format!(
+        "{:.3} m forward, {:.3} m left, yaw {:.2} deg{}",
+        m.x_m,
+        m.y_m,
+        m.yaw_rad.to_degrees(),
+        if m.upside_down { ", upside down" } else { "" }
+    )
+}
+
+/// `X,Y,YAW_DEG[,upside-down]`.
+fn parse_mount(text: &str) -> anyhow::Result<olivar::perception::Mount> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    let bad = || {
+        anyhow::anyhow!(
+            "--lidar-mount {text:?}: expected X,Y,YAW_DEG or X,Y,YAW_DEG,upside-down (metres \
+             forward and left of base_link, degrees counter-clockwise), e.g. 0.3,0,0"
+        )
+    };
+    let (nums, flag) = match parts.as_slice() {
+        [x, y, yaw] => ([*x, *y, *yaw], false),
+        [x, y, yaw, "upside-down"] => ([*x, *y, *yaw], true),
+        _ => return Err(bad()),
+    };
+    let mut v = [0.0; 3];
+    for (slot, t) in v.iter_mut().zip(nums) {
+        *slot = t
+            .parse::<f64>()
+            .ok()
+            .filter(|x| x.is_finite())
+            .ok_or_else(bad)?;
     }
-    Ok(records)
+    Ok(olivar::perception::Mount {
+        x_m: v[0],
+        y_m: v[1],
+        yaw_rad: v[2].to_radians(),
+        upside_down: flag,
+    })
 }

@@ -24,6 +24,12 @@ pub struct Args {
     /// Read the grove from a JSON file (serde of `Grove`) instead of generating a preset.
     #[arg(long)]
     pub grove: Option<PathBuf>,
+    /// Override the preset's rows.
+    #[arg(long, conflicts_with = "grove")]
+    pub rows: Option<usize>,
+    /// Override the preset's trees per row.
+    #[arg(long, conflicts_with = "grove")]
+    pub trees: Option<usize>,
     /// Scanner: lms200 (the paper's), lms1xx, utm30lx.
     #[arg(long, default_value = "lms200")]
     pub sensor: String,
@@ -40,6 +46,10 @@ pub struct Args {
     /// bag run.mcap: /scan, /odom, /ground_truth and /olivar/phase; see docs/bags.md).
     #[arg(long, value_enum, default_value_t = Format::Jsonl)]
     pub format: Format,
+    /// Leave olivar's navigation phases out (no `phase` in scans.jsonl, no /olivar/phase in
+    /// the bag), like a robot's own log: `olivar map` then segments the run from odometry.
+    #[arg(long)]
+    pub no_phases: bool,
 }
 
 /// Output format of `olivar simulate`.
@@ -56,11 +66,14 @@ impl Default for Args {
         Args {
             preset: "paper-regular".into(),
             grove: None,
+            rows: None,
+            trees: None,
             sensor: "lms200".into(),
             seed: 1,
             clutter: 0.0,
             out_dir: PathBuf::from("sim-out"),
             format: Format::Jsonl,
+            no_phases: false,
         }
     }
 }
@@ -143,7 +156,14 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
                     names.join(", ")
                 )
             })?;
-            generate_grove(&preset.spec(), args.seed)?
+            let mut spec = preset.spec();
+            if let Some(r) = args.rows {
+                spec.rows = r;
+            }
+            if let Some(t) = args.trees {
+                spec.trees_per_row = t;
+            }
+            generate_grove(&spec, args.seed)?
         }
     };
     let sensor = SensorPreset::from_name(&args.sensor).with_context(|| {
@@ -168,17 +188,27 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     grove_out.flush()?;
     let out = match args.format {
         Format::Jsonl => Output::Jsonl {
-            scans: ScanLogWriter::new(
-                create(dir, "scans.jsonl")?,
-                settings.lidar.beams,
-                "olivar simulate",
-            )?,
+            scans: {
+                let w = ScanLogWriter::new(
+                    create(dir, "scans.jsonl")?,
+                    settings.lidar.beams,
+                    "olivar simulate",
+                )?;
+                if args.no_phases {
+                    w.without_phases()
+                } else {
+                    w
+                }
+            },
             truth: create(dir, "truth_poses.jsonl")?,
             odometry: create(dir, "odometry.jsonl")?,
         },
         Format::Mcap => Output::Mcap(Box::new(BagWriter::new(
             create(dir, "run.mcap")?,
-            BagWriterSettings::default(),
+            BagWriterSettings {
+                phases: !args.no_phases,
+                ..BagWriterSettings::default()
+            },
         )?)),
     };
     let mut sink = FileSink { out, error: None };

@@ -12,7 +12,10 @@
 //! - Ranges are metres; "no echo" is written as `range_max_m` (a value `>= range_max_m`, or
 //!   `null`, is read as no echo). NaN, infinities and negative ranges are errors.
 //! - `phase` is the robot's own navigation phase (corridor `index` and direction, or a turn
-//!   `from` -> `to`).
+//!   `from` -> `to`). A robot that does not log one leaves it out (on every record): such a
+//!   log is read with [`ScanLogReader::next_scan`] or [`read_scans_keeping_complete`] and
+//!   segmented from its odometry (`olivar map --log ... --odometry`, see `docs/bags.md`); the
+//!   record iterator, which yields [`LogRecord`]s, refuses it.
 //! - Blank lines are ignored. Each error names its 1-based line.
 
 use crate::perception::{LaserScan, LogRecord, NavPhase};
@@ -90,6 +93,15 @@ pub enum Error {
         /// What is wrong.
         why: String,
     },
+    /// A record has no `phase` where a phase is needed (the record iterator), or some
+    /// records have one and others not.
+    #[error("scan log line {line} {why}")]
+    Phase {
+        /// 1-based line.
+        line: usize,
+        /// What is wrong.
+        why: String,
+    },
     /// Time stamps go backwards.
     #[error("scan log line {line}: stamp {stamp_s} s is earlier than the previous {previous_s} s")]
     Stamp {
@@ -125,7 +137,8 @@ struct RecordOut<'a> {
     range_min_m: f64,
     range_max_m: f64,
     ranges_m: Vec<f64>,
-    phase: &'a NavPhase,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    phase: Option<&'a NavPhase>,
 }
 
 #[derive(Deserialize)]
@@ -137,7 +150,19 @@ struct RecordIn {
     range_min_m: f64,
     range_max_m: f64,
     ranges_m: Vec<Option<f64>>,
-    phase: NavPhase,
+    #[serde(default)]
+    phase: Option<NavPhase>,
+}
+
+/// One record of a scan log whose phase may be absent ([`ScanLogReader::next_scan`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScanRecord {
+    /// 1-based line of the record.
+    pub line: usize,
+    /// The scan.
+    pub scan: LaserScan,
+    /// The robot's navigation phase, when the log carries one.
+    pub phase: Option<NavPhase>,
 }
 
 /// Writes a scan log line by line.
@@ -145,6 +170,7 @@ pub struct ScanLogWriter<W: Write> {
     out: W,
     beams: usize,
     line: usize,
+    phases: bool,
 }
 
 impl<W: Write> ScanLogWriter<W> {
@@ -165,7 +191,15 @@ impl<W: Write> ScanLogWriter<W> {
             out,
             beams,
             line: 1,
+            phases: true,
         })
+    }
+
+    /// Leave the records' `phase` out (a log like a robot's that does not record olivar's
+    /// navigation phases). Default: written.
+    pub fn without_phases(mut self) -> Self {
+        self.phases = false;
+        self
     }
 
     /// Append one record (no-echo and non-finite ranges are written as `range_max_m`).
@@ -196,7 +230,7 @@ impl<W: Write> ScanLogWriter<W> {
                     }
                 })
                 .collect(),
-            phase: &record.phase,
+            phase: self.phases.then_some(&record.phase),
         };
         let text = serde_json::to_string(&out).map_err(|e| Error::Malformed {
             line: self.line,
@@ -225,6 +259,8 @@ pub struct ScanLogReader<R: BufRead> {
     line: usize,
     buf: String,
     last_stamp: Option<f64>,
+    /// Whether the first record had a phase (every later one must agree).
+    phased: Option<bool>,
 }
 
 fn bad_token(text: &str) -> Option<String> {
@@ -284,6 +320,7 @@ impl<R: BufRead> ScanLogReader<R> {
             line: 1,
             buf,
             last_stamp: None,
+            phased: None,
         })
     }
 
@@ -292,7 +329,7 @@ impl<R: BufRead> ScanLogReader<R> {
         &self.header
     }
 
-    fn parse(&mut self, text: &str, complete: bool) -> Result<LogRecord, Error> {
+    fn parse(&mut self, text: &str, complete: bool) -> Result<ScanRecord, Error> {
         let line = self.line;
         let rec: RecordIn = match serde_json::from_str(text) {
             Ok(r) => r,
@@ -374,7 +411,27 @@ impl<R: BufRead> ScanLogReader<R> {
                 }
             }
         }
-        Ok(LogRecord {
+        let has = rec.phase.is_some();
+        match self.phased {
+            None => self.phased = Some(has),
+            Some(first) if first != has => {
+                return Err(Error::Phase {
+                    line,
+                    why: if has {
+                        "has a phase, but the log's first record has none (give every record \
+                         a phase, or none)"
+                            .into()
+                    } else {
+                        "has no phase, but the log's first record has one (give every record \
+                         a phase, or none)"
+                            .into()
+                    },
+                });
+            }
+            Some(_) => {}
+        }
+        Ok(ScanRecord {
+            line,
             scan: LaserScan {
                 stamp_s: rec.stamp_s,
                 angle_min_rad: rec.angle_min_rad,
@@ -386,12 +443,9 @@ impl<R: BufRead> ScanLogReader<R> {
             phase: rec.phase,
         })
     }
-}
 
-impl<R: BufRead> Iterator for ScanLogReader<R> {
-    type Item = Result<LogRecord, Error>;
-
-    fn next(&mut self) -> Option<Self::Item> {
+    /// The next record, its phase optional (`None` at the end of the log).
+    pub fn next_scan(&mut self) -> Option<Result<ScanRecord, Error>> {
         loop {
             self.buf.clear();
             self.line += 1;
@@ -420,6 +474,27 @@ impl<R: BufRead> Iterator for ScanLogReader<R> {
     }
 }
 
+impl<R: BufRead> Iterator for ScanLogReader<R> {
+    type Item = Result<LogRecord, Error>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        Some(self.next_scan()?.and_then(|r| {
+            match r.phase {
+                Some(phase) => Ok(LogRecord {
+                    scan: r.scan,
+                    phase,
+                }),
+                None => Err(Error::Phase {
+                    line: r.line,
+                    why: "has no phase: a log without navigation phases is segmented from the \
+                      robot's odometry (olivar map --log LOG --odometry ODOMETRY.jsonl)"
+                        .into(),
+                }),
+            }
+        }))
+    }
+}
+
 /// Read a whole scan log (stops at the first error).
 pub fn read_scan_log<R: BufRead>(input: R) -> Result<(ScanLogHeader, Vec<LogRecord>), Error> {
     let reader = ScanLogReader::new(input)?;
@@ -443,6 +518,29 @@ pub fn read_scan_log_keeping_complete<R: BufRead>(
             Err(e @ Error::Truncated { .. }) => {
                 // Only blank lines may follow a cut-off final record.
                 return match reader.next() {
+                    None => Ok((header, records, Some(e))),
+                    Some(_) => Err(e),
+                };
+            }
+            Err(e) => return Err(e),
+        }
+    }
+    Ok((header, records, None))
+}
+
+/// Read a whole scan log whose records may carry no phase, keeping the complete records
+/// before a truncated final line as [`read_scan_log_keeping_complete`] does.
+pub fn read_scans_keeping_complete<R: BufRead>(
+    input: R,
+) -> Result<(ScanLogHeader, Vec<ScanRecord>, Option<Error>), Error> {
+    let mut reader = ScanLogReader::new(input)?;
+    let header = reader.header().clone();
+    let mut records = Vec::new();
+    while let Some(r) = reader.next_scan() {
+        match r {
+            Ok(rec) => records.push(rec),
+            Err(e @ Error::Truncated { .. }) => {
+                return match reader.next_scan() {
                     None => Ok((header, records, Some(e))),
                     Some(_) => Err(e),
                 };

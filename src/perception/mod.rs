@@ -12,6 +12,7 @@ mod corridor;
 mod cosine;
 mod error;
 mod measure;
+mod mount;
 mod segment;
 mod settings;
 mod trunks;
@@ -24,6 +25,7 @@ pub(crate) use measure::procrustes;
 pub use measure::{
     CorridorSummary, Error as MeasureError, MeasureSettings, MeasureSummary, Measurer, measure_log,
 };
+pub use mount::{MAX_MOUNT_TILT_RAD, Mount};
 pub use segment::{PlanarPose2, SegmentError, SegmentSettings, segment};
 pub use settings::PerceptionSettings;
 pub use trunks::{Trunk, detect_trunks, fit_circle, validate_scan};

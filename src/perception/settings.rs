@@ -2,6 +2,7 @@
 //! noise) and the filter's tolerances.
 
 use super::Error;
+use super::mount::Mount;
 use serde::{Deserialize, Serialize};
 
 /// Settings of [`super::Perception`]; build them with [`PerceptionSettings::for_layout`].
@@ -33,6 +34,10 @@ pub struct PerceptionSettings {
     pub heading_window: usize,
     /// The eq. 33 spacing is kept within [prior / bracket, prior * bracket]. Default 1.3.
     pub spacing_bracket: f64,
+    /// Where the LiDAR sits on the robot (trunks are moved into the body frame). Default:
+    /// at the body frame's origin, level, looking forward.
+    #[serde(default)]
+    pub mount: Mount,
 }
 
 impl Default for PerceptionSettings {
@@ -50,6 +55,7 @@ impl Default for PerceptionSettings {
             site_tolerance: 0.3,
             heading_window: 3,
             spacing_bracket: 1.3,
+            mount: Mount::default(),
         }
     }
 }
@@ -122,6 +128,9 @@ impl PerceptionSettings {
         {
             return bad("spacing_bracket", self.spacing_bracket, "must be in (1, 2)");
         }
+        self.mount
+            .validate()
+            .map_err(|why| Error::InvalidSettings { what: "mount", why })?;
         Ok(())
     }
 }

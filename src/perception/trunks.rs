@@ -14,7 +14,8 @@ use crate::grove::Point;
 use crate::perception::LaserScan;
 use serde::{Deserialize, Serialize};
 
-/// A trunk candidate in the sensor frame (x forward, y left).
+/// A trunk candidate in the robot's body frame (x forward, y left; the sensor frame moved by
+/// [`PerceptionSettings::mount`]).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Trunk {
     /// Estimated centre, metres.
@@ -77,7 +78,8 @@ pub fn validate_scan(scan: &LaserScan) -> Result<(), Error> {
     Ok(())
 }
 
-/// Detect trunk candidates in a scan.
+/// Detect trunk candidates in a scan, in the robot's body frame ([`PerceptionSettings::mount`]
+/// moves them from the scanner's frame).
 pub fn detect_trunks(scan: &LaserScan, settings: &PerceptionSettings) -> Result<Vec<Trunk>, Error> {
     validate_scan(scan)?;
     let n = scan.ranges_m.len();
@@ -167,6 +169,13 @@ pub fn detect_trunks(scan: &LaserScan, settings: &PerceptionSettings) -> Result<
                 beams: pts.len(),
                 partial,
             });
+        }
+    }
+    let mount = &settings.mount;
+    if !mount.is_identity() {
+        for t in &mut out {
+            t.centre = mount.to_body(t.centre);
+            t.centre_per_radius = mount.rotate(t.centre_per_radius);
         }
     }
     Ok(out)

@@ -1,10 +1,14 @@
-//! Mapping a ROS 2 bag: choose its topics, take the navigation phases from olivar's phase
-//! topic or segment the run from the data, and stream the scans into the main job.
+//! Mapping a ROS 2 bag: choose its topics, take the LiDAR's mount from the command line or
+//! the bag's static transforms, take the navigation phases from olivar's phase topic or
+//! segment the run from the data, and stream the scans into the main job.
 
 use super::pipeline::{MapOutcome, PipelineError, PipelineSettings, map_log_stream};
 use crate::io::Corners;
-use crate::io::bag::{self, BagInfo, BagSettings, ScanStream, Selection};
-use crate::perception::{LogRecord, PerceptionSettings, PlanarPose2, SegmentSettings, segment};
+use crate::io::bag::{self, BagInfo, BagSettings, MountFound, ScanStream, Selection};
+use crate::io::odometry::{OdomSample, odometry_at};
+use crate::perception::{
+    LogRecord, Mount, NavPhase, PerceptionSettings, PlanarPose2, SegmentSettings, segment,
+};
 use std::path::Path;
 
 /// A bag's map with what was read.
@@ -20,12 +24,60 @@ pub struct BagMap {
     pub scans: usize,
     /// How the phases were obtained: `phase topic` or `segmentation`.
     pub phases: &'static str,
-    /// Warnings (where the file stopped, odometry out of step with the scans).
+    /// The LiDAR mount used.
+    pub mount: Mount,
+    /// Where the mount came from: `settings` (given, e.g. `--lidar-mount`), `/tf_static`
+    /// (with the chain of frames) or `none` (the scans are in the body frame).
+    pub mount_source: String,
+    /// Warnings (where the file stopped, odometry out of step with the scans, a scan frame
+    /// without a transform).
     pub warnings: Vec<String>,
 }
 
+/// The navigation phase of every scan, segmented from the odometry interpolated at the scans'
+/// stamps ([`segment`]); `what` names the input in errors. The odometry must cover the
+/// scans' time span (one second of slack at each end).
+pub fn phases_from_odometry(
+    scan_stamps_s: &[f64],
+    odometry: &[OdomSample],
+    corners: &Corners,
+    perception: &PerceptionSettings,
+    what: &str,
+) -> Result<Vec<NavPhase>, PipelineError> {
+    let (Some(s0), Some(s1)) = (scan_stamps_s.first(), scan_stamps_s.last()) else {
+        return Err(PipelineError::Segment(format!(
+            "{what}: no scans to segment"
+        )));
+    };
+    let (Some(o0), Some(o1)) = (odometry.first(), odometry.last()) else {
+        return Err(PipelineError::Segment(format!(
+            "{what}: no odometry poses to segment the run from"
+        )));
+    };
+    if o0.stamp_s > s0 + 1.0 || o1.stamp_s < s1 - 1.0 {
+        return Err(PipelineError::Segment(format!(
+            "{what}: the odometry covers {:.3}..{:.3} s but the scans span {s0:.3}..{s1:.3} s \
+             (clocks out of step?): the run cannot be segmented",
+            o0.stamp_s, o1.stamp_s
+        )));
+    }
+    let poses: Vec<PlanarPose2> = scan_stamps_s
+        .iter()
+        .filter_map(|&t| odometry_at(odometry, t))
+        .map(|o| PlanarPose2 {
+            x_m: o.x_m,
+            y_m: o.y_m,
+            heading_rad: o.heading_rad,
+        })
+        .collect();
+    let s = SegmentSettings::new(corners.rows.saturating_sub(1), perception.row_spacing_m);
+    segment(&poses, &s).map_err(|e| PipelineError::Segment(format!("{what}: {e}")))
+}
+
 /// Map a bag with its corner trees ([`bag::read_info`], [`BagInfo::select`], then a
-/// streaming pass over the scans).
+/// streaming pass over the scans). The LiDAR's mount is `perception.mount` when
+/// `bag_settings.use_tf_static` is false, else the bag's static transforms (identity when
+/// the scans are stamped in the body frame).
 pub fn map_bag(
     path: &Path,
     corners: &Corners,
@@ -42,6 +94,31 @@ pub fn map_bag(
             path.display()
         ));
     }
+    let mut perception = perception.clone();
+    let mount_source = if bag_settings.use_tf_static {
+        match info.mount(&selection)? {
+            MountFound::InBodyFrame => "none".to_string(),
+            MountFound::Transform { mount, chain } => {
+                perception.mount = mount;
+                format!("{} ({})", bag::TF_STATIC_TOPIC, chain.join(" -> "))
+            }
+            MountFound::Missing {
+                scan_frame,
+                body_frame,
+            } => {
+                warnings.push(format!(
+                    "{}: the scans are in frame {scan_frame:?} but {} has no transform from \
+                     {body_frame:?} to it: taking the LiDAR to sit at the robot's origin, level \
+                     and looking forward (give --lidar-mount X,Y,YAW_DEG if it does not)",
+                    path.display(),
+                    bag::TF_STATIC_TOPIC
+                ));
+                "none".to_string()
+            }
+        }
+    } else {
+        "settings".to_string()
+    };
     let segmented = match &selection.phase {
         Some(_) => None,
         None => {
@@ -61,18 +138,14 @@ pub fn map_bag(
                 return Err(e.into());
             }
             let scan = info.topic(&selection.scan).ok_or_else(no_odom)?;
-            let poses: Vec<PlanarPose2> = scan
-                .scan_stamps_s
-                .iter()
-                .filter_map(|&t| odom.odometry_at(t))
-                .map(|o| PlanarPose2 {
-                    x_m: o.x_m,
-                    y_m: o.y_m,
-                    heading_rad: o.heading_rad,
-                })
-                .collect();
-            let s = SegmentSettings::new(corners.rows.saturating_sub(1), perception.row_spacing_m);
-            Some(segment(&poses, &s).map_err(|e| PipelineError::Segment(e.to_string()))?)
+            let what = format!("{} ({} and {})", path.display(), scan.topic, odom.topic);
+            Some(phases_from_odometry(
+                &scan.scan_stamps_s,
+                &odom.odometry,
+                corners,
+                &perception,
+                &what,
+            )?)
         }
     };
     if let Some(e) = &selection.odometry_gap {
@@ -97,7 +170,7 @@ pub fn map_bag(
             phase,
         })
     });
-    let outcome = map_log_stream(stream, corners, perception, settings)?;
+    let outcome = map_log_stream(stream, corners, &perception, settings)?;
     Ok(BagMap {
         outcome,
         info,
@@ -108,6 +181,8 @@ pub fn map_bag(
         } else {
             "phase topic"
         },
+        mount: perception.mount,
+        mount_source,
         warnings,
     })
 }

@@ -2,6 +2,7 @@
 
 mod accuracy;
 mod bag_map;
+mod log_map;
 pub mod picture;
 mod pipeline;
 mod quality;
@@ -9,7 +10,8 @@ mod quality;
 pub use accuracy::{
     Accuracy, Error, ErrorStats, PAPER_IRREGULAR, PAPER_REGULAR, PaperFigures, TreeError, accuracy,
 };
-pub use bag_map::{BagMap, map_bag};
+pub use bag_map::{BagMap, map_bag, phases_from_odometry};
+pub use log_map::{LogMap, LogSettings, map_scan_log};
 pub use picture::{Scene, histogram_bin_cm, histogram_scene, map_exaggeration, map_scene};
 pub use pipeline::{
     FailedRun, MapOutcome, MethodFailure, MethodFigures, MethodSummary, PaperRef, PipelineError,

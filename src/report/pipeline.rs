@@ -66,6 +66,17 @@ pub enum PipelineError {
     /// A ROS 2 bag could not be read.
     #[error(transparent)]
     Bag(#[from] crate::io::bag::Error),
+    /// A scan log could not be read.
+    #[error("reading {path}")]
+    ScanLog {
+        /// The file.
+        path: String,
+        /// The cause.
+        source: crate::io::scan_log::Error,
+    },
+    /// An odometry file could not be read.
+    #[error(transparent)]
+    Odometry(#[from] crate::io::odometry::Error),
     /// An output file could not be written.
     #[error("{path}: {message}")]
     Write {

@@ -10,3 +10,4 @@ mod cli;
 mod end_to_end;
 mod hostile;
 mod io_geojson;
+mod robot_logs;

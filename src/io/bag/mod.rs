@@ -27,16 +27,21 @@ mod msgs;
 mod read;
 mod write;
 
+pub use crate::io::odometry::OdomSample;
 pub use msgs::{
     Covariance, Header, LASER_SCAN, LaserScanMsg, ODOMETRY, OdometryMsg, PoseWithCovariance,
-    Quaternion, STRING, StringMsg, Time, TwistWithCovariance, Vec3, laser_scan_definition,
-    odometry_definition, string_definition,
+    Quaternion, STRING, StringMsg, TF_MESSAGE, TfMessage, Time, TransformMsg, TransformStampedMsg,
+    TwistWithCovariance, Vec3, laser_scan_definition, odometry_definition, string_definition,
+    tf_message_definition,
 };
 pub use read::{
-    BagInfo, BagScan, BagSettings, OdomSample, ScanStream, Selection, Stop, TopicInfo, read_info,
+    BagInfo, BagScan, BagSettings, MountFound, ScanStream, Selection, StaticTransform, Stop,
+    TopicInfo, read_info,
 };
 pub use write::{BagWriter, BagWriterSettings, PlanarPose};
 
+/// Topic of the static transforms (the LiDAR's mount).
+pub const TF_STATIC_TOPIC: &str = "/tf_static";
 /// Topic of olivar's navigation phase in the bags it writes.
 pub const PHASE_TOPIC: &str = "/olivar/phase";
 /// Most beams a scan may have.

@@ -9,6 +9,8 @@ pub const LASER_SCAN: &str = "sensor_msgs/msg/LaserScan";
 pub const ODOMETRY: &str = "nav_msgs/msg/Odometry";
 /// `std_msgs/msg/String` (olivar's own navigation phase topic).
 pub const STRING: &str = "std_msgs/msg/String";
+/// `tf2_msgs/msg/TFMessage` (`/tf_static`: the LiDAR's mount on the robot).
+pub const TF_MESSAGE: &str = "tf2_msgs/msg/TFMessage";
 
 /// `builtin_interfaces/msg/Time`.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
@@ -160,6 +162,33 @@ pub struct OdometryMsg {
     pub twist: TwistWithCovariance,
 }
 
+/// `geometry_msgs/msg/Transform`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TransformMsg {
+    /// Translation of the child frame's origin in the parent frame, metres.
+    pub translation: Vec3,
+    /// Rotation of the child frame in the parent frame.
+    pub rotation: Quaternion,
+}
+
+/// `geometry_msgs/msg/TransformStamped`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TransformStampedMsg {
+    /// Header (`frame_id`: the parent frame).
+    pub header: Header,
+    /// The child frame.
+    pub child_frame_id: String,
+    /// The child frame in the parent frame.
+    pub transform: TransformMsg,
+}
+
+/// `tf2_msgs/msg/TFMessage`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TfMessage {
+    /// The transforms.
+    pub transforms: Vec<TransformStampedMsg>,
+}
+
 /// `std_msgs/msg/String`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StringMsg {
@@ -224,6 +253,27 @@ pub fn odometry_definition() -> String {
             ),
             ("geometry_msgs/Twist", "Vector3 linear\nVector3 angular\n"),
             ("geometry_msgs/Vector3", POINT_MSG),
+        ],
+    )
+}
+
+/// The `ros2msg` schema text of `tf2_msgs/msg/TFMessage` with its dependencies.
+pub fn tf_message_definition() -> String {
+    with_deps(
+        "geometry_msgs/TransformStamped[] transforms\n",
+        &[
+            (
+                "geometry_msgs/TransformStamped",
+                "std_msgs/Header header\nstring child_frame_id\nTransform transform\n",
+            ),
+            ("std_msgs/Header", HEADER_MSG),
+            ("builtin_interfaces/Time", TIME_MSG),
+            (
+                "geometry_msgs/Transform",
+                "Vector3 translation\nQuaternion rotation\n",
+            ),
+            ("geometry_msgs/Vector3", POINT_MSG),
+            ("geometry_msgs/Quaternion", QUATERNION_MSG),
         ],
     )
 }

@@ -1,9 +1,12 @@
 //! Reading bags: one pass for the topic summary and the odometry ([`read_info`]), a second
 //! streaming pass for the scans ([`ScanStream`]).
 
-use super::msgs::{LASER_SCAN, LaserScanMsg, ODOMETRY, OdometryMsg, STRING, StringMsg};
-use super::{Error, MAX_BEAMS, PHASE_TOPIC};
-use crate::perception::{LaserScan, NavPhase};
+use super::msgs::{
+    LASER_SCAN, LaserScanMsg, ODOMETRY, OdometryMsg, STRING, StringMsg, TF_MESSAGE, TfMessage,
+};
+use super::{Error, MAX_BEAMS, PHASE_TOPIC, TF_STATIC_TOPIC};
+use crate::io::odometry::{OdomSample, odometry_at};
+use crate::perception::{LaserScan, Mount, NavPhase};
 use byteorder::{BigEndian, LittleEndian};
 use mcap::sans_io::LinearReaderOptions;
 use serde::de::DeserializeOwned;
@@ -25,6 +28,9 @@ pub struct BagSettings {
     pub use_phase_topic: bool,
     /// Longest record accepted, bytes. Default 256 MiB.
     pub record_limit_bytes: usize,
+    /// Take the LiDAR's mount from the bag's static transforms ([`TF_STATIC_TOPIC`]). Default
+    /// true; false when the mount is given otherwise (`olivar map --lidar-mount`).
+    pub use_tf_static: bool,
 }
 
 impl Default for BagSettings {
@@ -34,21 +40,9 @@ impl Default for BagSettings {
             odom_topic: None,
             use_phase_topic: true,
             record_limit_bytes: 256 << 20,
+            use_tf_static: true,
         }
     }
-}
-
-/// One odometry pose, planar part.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct OdomSample {
-    /// Header stamp, seconds.
-    pub stamp_s: f64,
-    /// Position x in the odometry frame, metres.
-    pub x_m: f64,
-    /// Position y, metres.
-    pub y_m: f64,
-    /// Heading (yaw of the orientation), radians.
-    pub heading_rad: f64,
 }
 
 /// The first problem found in a topic's messages (kept by [`read_info`], raised by
@@ -84,6 +78,9 @@ pub struct TopicInfo {
     pub odometry: Vec<OdomSample>,
     /// The header stamps of the scans (LaserScan topics), seconds, in file order.
     pub scan_stamps_s: Vec<f64>,
+    /// The frame of the first decoded message: a scan's `header.frame_id` (the LiDAR's
+    /// frame), an odometry message's `child_frame_id` (the robot's body frame).
+    pub frame_id: Option<String>,
     problem: Option<Problem>,
 }
 
@@ -119,6 +116,8 @@ pub struct Stop {
     pub after_messages: usize,
     /// Log time of the last message read, seconds.
     pub last_log_s: Option<f64>,
+    /// Topic and 0-based index on it of the last message read.
+    pub last_message: Option<(String, usize)>,
     /// What the MCAP reader said.
     pub why: String,
 }
@@ -130,8 +129,13 @@ impl std::fmt::Display for Stop {
             "the bag stops being readable after {} messages",
             self.after_messages
         )?;
-        if let Some(t) = self.last_log_s {
-            write!(f, " (last log time {t:.3} s)")?;
+        match (&self.last_message, self.last_log_s) {
+            (Some((topic, index)), Some(t)) => write!(
+                f,
+                " (the last is {topic} message {index}, log time {t:.3} s)"
+            )?,
+            (None, Some(t)) => write!(f, " (last log time {t:.3} s)")?,
+            _ => {}
         }
         write!(f, ": {}", self.why)
     }
@@ -149,6 +153,43 @@ pub struct BagInfo {
     /// Where the file stopped being readable (a truncated or corrupted chunk or record); the
     /// messages before it are complete and used.
     pub stopped: Option<Stop>,
+    /// The static transforms of [`TF_STATIC_TOPIC`], in file order.
+    pub static_transforms: Vec<StaticTransform>,
+}
+
+/// One static transform (`geometry_msgs/TransformStamped` on [`TF_STATIC_TOPIC`]): the
+/// child frame's pose in the parent frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StaticTransform {
+    /// Parent frame (`header.frame_id`).
+    pub parent: String,
+    /// Child frame.
+    pub child: String,
+    /// The child's origin in the parent frame (x, y, z), metres.
+    pub translation_m: [f64; 3],
+    /// The child's rotation in the parent frame, unit quaternion (x, y, z, w).
+    pub rotation: [f64; 4],
+}
+
+/// What a bag says about the LiDAR's mount ([`BagInfo::mount`]).
+#[derive(Debug, Clone, PartialEq)]
+pub enum MountFound {
+    /// The scans are stamped in the robot's body frame (or carry no frame): no transform.
+    InBodyFrame,
+    /// The static transforms chain the scans' frame to the body frame.
+    Transform {
+        /// The planar mount.
+        mount: Mount,
+        /// The frames from the body frame to the scans' frame.
+        chain: Vec<String>,
+    },
+    /// The scans' frame differs from the body frame and no static transforms connect them.
+    Missing {
+        /// The scans' frame.
+        scan_frame: String,
+        /// The robot's body frame.
+        body_frame: String,
+    },
 }
 
 /// The topics a map reads ([`BagInfo::select`]).
@@ -162,6 +203,10 @@ pub struct Selection {
     pub phase: Option<String>,
     /// The odometry does not cover the scans' time span (an error where odometry is needed).
     pub odometry_gap: Option<Error>,
+    /// The scans' frame (`header.frame_id` of the first scan).
+    pub scan_frame: Option<String>,
+    /// The robot's body frame (the odometry's `child_frame_id`), if known.
+    pub body_frame: Option<String>,
 }
 
 fn list(topics: &[&TopicInfo]) -> String {
@@ -304,11 +349,84 @@ impl BagInfo {
             _ => None,
         };
         Ok(Selection {
+            scan_frame: scan.frame_id.clone(),
+            body_frame: odom.and_then(|o| o.frame_id.clone()),
             scan: scan.topic.clone(),
             odom: odom.map(|t| t.topic.clone()),
             phase: phase.map(|t| t.topic.clone()),
             odometry_gap,
         })
+    }
+}
+
+impl BagInfo {
+    /// The LiDAR's mount from the static transforms: the chain from the scans' frame up to
+    /// the body frame (the odometry's `child_frame_id`, else `base_link`), composed in 3-D
+    /// and reduced to a planar [`Mount`]. A tilted scanner is an error naming the frames.
+    pub fn mount(&self, selection: &Selection) -> Result<MountFound, Error> {
+        if let Some(e) = self.topic(TF_STATIC_TOPIC).and_then(TopicInfo::problem) {
+            return Err(e);
+        }
+        let body = selection.body_frame.as_deref().unwrap_or("base_link");
+        let body = body.trim_start_matches('/');
+        let Some(scan_frame) = selection.scan_frame.as_deref() else {
+            return Ok(MountFound::InBodyFrame);
+        };
+        let scan_frame = scan_frame.trim_start_matches('/');
+        if scan_frame.is_empty() || scan_frame == body {
+            return Ok(MountFound::InBodyFrame);
+        }
+        type Iso = nalgebra::Isometry3<f64>;
+        let iso = |t: &StaticTransform| {
+            let [x, y, z, w] = t.rotation;
+            Iso::from_parts(
+                nalgebra::Translation3::new(
+                    t.translation_m[0],
+                    t.translation_m[1],
+                    t.translation_m[2],
+                ),
+                nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z)),
+            )
+        };
+        let mut pose = Iso::identity();
+        let mut chain = vec![scan_frame.to_string()];
+        let mut frame = scan_frame.to_string();
+        while frame != body {
+            // The last transform published for a child wins (as tf does).
+            let Some(t) = self
+                .static_transforms
+                .iter()
+                .rev()
+                .find(|t| t.child.trim_start_matches('/') == frame)
+            else {
+                return Ok(MountFound::Missing {
+                    scan_frame: scan_frame.into(),
+                    body_frame: body.into(),
+                });
+            };
+            if chain.len() > 64 {
+                return Err(Error::Topic {
+                    path: self.path.display().to_string(),
+                    topic: TF_STATIC_TOPIC.into(),
+                    why: format!("has a loop of frames: {}", chain.join(" <- ")),
+                });
+            }
+            pose = iso(t) * pose;
+            frame = t.parent.trim_start_matches('/').to_string();
+            chain.push(frame.clone());
+        }
+        chain.reverse();
+        let tr = pose.translation.vector;
+        let q = pose.rotation.quaternion();
+        let mount =
+            Mount::from_transform([tr.x, tr.y, tr.z], [q.i, q.j, q.k, q.w]).map_err(|why| {
+                Error::Topic {
+                    path: self.path.display().to_string(),
+                    topic: TF_STATIC_TOPIC.into(),
+                    why: format!("mounts the LiDAR ({}) unusably: {why}", chain.join(" -> ")),
+                }
+            })?;
+        Ok(MountFound::Transform { mount, chain })
     }
 }
 
@@ -426,6 +544,9 @@ pub fn read_info(path: &Path, settings: &BagSettings) -> Result<BagInfo, Error> 
     let mut messages = 0usize;
     let mut last_log = None;
     let mut stopped = None;
+    let mut static_transforms = Vec::new();
+    // (topic slot, index on the topic) of the last message read.
+    let mut last_message: Option<(usize, usize)> = None;
     for m in reader {
         let m = match m {
             Ok(m) => m,
@@ -439,6 +560,7 @@ pub fn read_info(path: &Path, settings: &BagSettings) -> Result<BagInfo, Error> 
                 stopped = Some(Stop {
                     after_messages: messages,
                     last_log_s: last_log,
+                    last_message: last_message.map(|(k, i)| (topics[k].topic.clone(), i)),
                     why: e.to_string(),
                 });
                 break;
@@ -463,6 +585,7 @@ pub fn read_info(path: &Path, settings: &BagSettings) -> Result<BagInfo, Error> 
                 beams: None,
                 odometry: Vec::new(),
                 scan_stamps_s: Vec::new(),
+                frame_id: None,
                 problem: None,
             });
             topics.len() - 1
@@ -471,7 +594,9 @@ pub fn read_info(path: &Path, settings: &BagSettings) -> Result<BagInfo, Error> 
         let index = t.count;
         t.count += 1;
         t.last_log_s = t_log;
-        let known = [LASER_SCAN, ODOMETRY, STRING].contains(&t.msg_type.as_str());
+        last_message = Some((k, index));
+        let known = [LASER_SCAN, ODOMETRY, STRING].contains(&t.msg_type.as_str())
+            || (t.msg_type == TF_MESSAGE && t.topic == TF_STATIC_TOPIC);
         if !known || t.problem.is_some() {
             continue;
         }
@@ -506,6 +631,9 @@ pub fn read_info(path: &Path, settings: &BagSettings) -> Result<BagInfo, Error> 
                                 scan.stamp_s,
                             )),
                             _ => {
+                                if t.frame_id.is_none() {
+                                    t.frame_id = Some(msg.header.frame_id.clone());
+                                }
                                 t.beams = Some((n, n));
                                 t.scan_stamps_s.push(scan.stamp_s);
                                 Ok(Some(scan.stamp_s))
@@ -519,10 +647,34 @@ pub fn read_info(path: &Path, settings: &BagSettings) -> Result<BagInfo, Error> 
                 Ok(msg) => match to_odom(&msg) {
                     Err(why) => Err(fail(why, false, msg.header.stamp.seconds())),
                     Ok(s) => {
+                        if t.frame_id.is_none() {
+                            t.frame_id = Some(msg.child_frame_id.clone());
+                        }
                         t.odometry.push(s);
                         Ok(Some(s.stamp_s))
                     }
                 },
+            },
+            TF_MESSAGE => match decode::<TfMessage>(&m.data) {
+                Err(why) => Err(fail(why, true, t_log)),
+                Ok(msg) => {
+                    static_transforms.extend(msg.transforms.into_iter().map(|x| StaticTransform {
+                        parent: x.header.frame_id,
+                        child: x.child_frame_id,
+                        translation_m: [
+                            x.transform.translation.x,
+                            x.transform.translation.y,
+                            x.transform.translation.z,
+                        ],
+                        rotation: [
+                            x.transform.rotation.x,
+                            x.transform.rotation.y,
+                            x.transform.rotation.z,
+                            x.transform.rotation.w,
+                        ],
+                    }));
+                    Ok(None)
+                }
             },
             _ => match decode::<StringMsg>(&m.data) {
                 Err(why) => Err(fail(why, true, t_log)),
@@ -550,6 +702,7 @@ pub fn read_info(path: &Path, settings: &BagSettings) -> Result<BagInfo, Error> 
     }
     Ok(BagInfo {
         path: path.to_path_buf(),
+        static_transforms,
         topics,
         messages,
         stopped,
@@ -652,23 +805,6 @@ impl TopicInfo {
     /// The odometry interpolated at time `t` (clamped to the first and last pose); the
     /// samples must be in time order (as [`read_info`] checks).
     pub fn odometry_at(&self, t: f64) -> Option<OdomSample> {
-        let o = &self.odometry;
-        let k = o.partition_point(|s| s.stamp_s <= t);
-        match (k.checked_sub(1).and_then(|i| o.get(i)), o.get(k)) {
-            (Some(a), Some(b)) if b.stamp_s > a.stamp_s => {
-                let w = (t - a.stamp_s) / (b.stamp_s - a.stamp_s);
-                let dh = (b.heading_rad - a.heading_rad)
-                    .sin()
-                    .atan2((b.heading_rad - a.heading_rad).cos());
-                Some(OdomSample {
-                    stamp_s: t,
-                    x_m: a.x_m + w * (b.x_m - a.x_m),
-                    y_m: a.y_m + w * (b.y_m - a.y_m),
-                    heading_rad: a.heading_rad + w * dh,
-                })
-            }
-            (Some(a), _) => Some(*a),
-            (None, b) => b.copied(),
-        }
+        odometry_at(&self.odometry, t)
     }
 }

@@ -33,6 +33,8 @@ pub struct BagWriterSettings {
     pub phases: bool,
     /// zstd-compress the chunks. Default true.
     pub compress: bool,
+    /// Uncompressed size a chunk is closed at, bytes. Default 1 MiB (mcap's default).
+    pub chunk_bytes: u64,
 }
 
 impl Default for BagWriterSettings {
@@ -46,6 +48,7 @@ impl Default for BagWriterSettings {
             world_frame: "map".into(),
             phases: true,
             compress: true,
+            chunk_bytes: mcap::WriteOptions::DEFAULT_CHUNK_SIZE,
         }
     }
 }
@@ -98,6 +101,7 @@ impl<W: Write + Seek> BagWriter<W> {
             .profile("ros2")
             .library(format!("olivar {}", env!("CARGO_PKG_VERSION")))
             .compression(compression)
+            .chunk_size(Some(settings.chunk_bytes.max(1)))
             .create(out)
             .map_err(werr)?;
         let scan_schema = out

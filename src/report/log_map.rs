@@ -1,0 +1,105 @@
+//! Mapping a scan log file: with the phases the robot logged, or, for a log without
+//! `phase` fields (or when asked), with phases segmented from an odometry file.
+
+use super::bag_map::phases_from_odometry;
+use super::pipeline::{MapOutcome, PipelineError, PipelineSettings, map_log};
+use crate::io::Corners;
+use crate::io::odometry::read_odometry;
+use crate::io::scan_log::read_scans_keeping_complete;
+use crate::perception::{LogRecord, PerceptionSettings};
+use std::path::{Path, PathBuf};
+
+/// How to read a scan log ([`map_scan_log`]).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct LogSettings {
+    /// The robot's odometry (JSON lines, [`crate::io::odometry`]); needed to segment a log
+    /// without phases. Default none.
+    pub odometry: Option<PathBuf>,
+    /// Segment the run from the odometry even when the log carries phases. Default false.
+    pub segment: bool,
+}
+
+/// A scan log's map with what was read.
+#[derive(Debug)]
+pub struct LogMap {
+    /// The map.
+    pub outcome: MapOutcome,
+    /// Records mapped.
+    pub records: usize,
+    /// How the phases were obtained: `log` or `segmentation`.
+    pub phases: &'static str,
+    /// Warnings (a truncated final line).
+    pub warnings: Vec<String>,
+}
+
+/// Map a scan log file with its corner trees. A log whose records carry no `phase` (or any
+/// log with `log_settings.segment`) is segmented from `log_settings.odometry`; without it
+/// that is an error saying so.
+pub fn map_scan_log(
+    path: &Path,
+    corners: &Corners,
+    perception: &PerceptionSettings,
+    settings: &PipelineSettings,
+    log_settings: &LogSettings,
+) -> Result<LogMap, PipelineError> {
+    let shown = path.display().to_string();
+    let file =
+        std::fs::File::open(path).map_err(|e| PipelineError::Segment(format!("{shown}: {e}")))?;
+    let (_, records, truncated) = read_scans_keeping_complete(std::io::BufReader::new(file))
+        .map_err(|source| PipelineError::ScanLog {
+            path: shown.clone(),
+            source,
+        })?;
+    let mut warnings = Vec::new();
+    if let Some(w) = truncated {
+        warnings.push(format!(
+            "{shown}: {w}; mapping the {} complete records before it",
+            records.len()
+        ));
+    }
+    let phased = records.first().is_some_and(|r| r.phase.is_some());
+    let segment = log_settings.segment || !phased;
+    let phases = if segment {
+        let Some(opath) = &log_settings.odometry else {
+            return Err(PipelineError::Segment(format!(
+                "{shown}: {}: give the robot's odometry with --odometry FILE (JSON lines of \
+                 {{\"stamp_s\",\"x_m\",\"y_m\",\"heading_rad\"}}, like olivar simulate's \
+                 odometry.jsonl) to segment the run into corridor passes and turns",
+                if phased {
+                    "segmentation asked for"
+                } else {
+                    "the records carry no navigation phase"
+                }
+            )));
+        };
+        let oshown = opath.display().to_string();
+        let ofile = std::fs::File::open(opath)
+            .map_err(|e| PipelineError::Segment(format!("{oshown}: {e}")))?;
+        let odometry = read_odometry(std::io::BufReader::new(ofile), &oshown)?;
+        let stamps: Vec<f64> = records.iter().map(|r| r.scan.stamp_s).collect();
+        phases_from_odometry(
+            &stamps,
+            &odometry,
+            corners,
+            perception,
+            &format!("{shown} with {oshown}"),
+        )?
+    } else {
+        records.iter().filter_map(|r| r.phase).collect()
+    };
+    let records: Vec<LogRecord> = records
+        .into_iter()
+        .zip(phases)
+        .map(|(r, phase)| LogRecord {
+            scan: r.scan,
+            phase,
+        })
+        .collect();
+    let outcome = map_log(&records, corners, perception, settings)?;
+    Ok(LogMap {
+        outcome,
+        records: records.len(),
+        phases: if segment { "segmentation" } else { "log" },
+        warnings,
+    })
+}
