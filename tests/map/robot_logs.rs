@@ -130,7 +130,8 @@ fn a_scan_log_without_phases_is_segmented_from_its_odometry() {
     lines[5] = plain[5].clone();
     std::fs::write(&phased, lines.join("\n") + "\n").unwrap();
     let e = map_scan_log(&phased, &corners, &perception, &pipeline, &settings).unwrap_err();
-    let e = format!("{e:#}");
+    assert!(e.to_string().contains("phased.jsonl"), "{e}");
+    let e = std::error::Error::source(&e).unwrap().to_string();
     assert!(
         e.contains("line 6 has no phase, but the log's first record has one"),
         "{e}"
