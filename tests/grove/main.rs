@@ -9,6 +9,7 @@ mod cli;
 mod exact;
 mod hostile;
 mod line_search;
+mod model_path;
 mod noise;
 mod props;
 mod reduced_exact;
