@@ -11,3 +11,4 @@ mod end_to_end;
 mod fuzz_bag;
 mod hostile;
 mod io_geojson;
+mod robot_logs;
