@@ -401,7 +401,8 @@ impl<R: BufRead> ScanLogReader<R> {
         for (beam, r) in rec.ranges_m.iter().enumerate() {
             match *r {
                 None => ranges.push(rec.range_max_m),
-                Some(v) if v.is_finite() && v >= 0.0 => ranges.push(v),
+                // At or beyond range_max: no echo, read as range_max (as it is written).
+                Some(v) if v.is_finite() && v >= 0.0 => ranges.push(v.min(rec.range_max_m)),
                 Some(v) => {
                     return Err(Error::BadRange {
                         line,
@@ -575,6 +576,13 @@ mod tests {
             out.push('\n');
         }
         out
+    }
+
+    #[test]
+    fn ranges_beyond_range_max_read_as_no_echo() {
+        let rec = r#"{"stamp_s":0.0,"angle_min_rad":-1.0,"angle_increment_rad":1.0,"range_min_m":0.0,"range_max_m":30.0,"ranges_m":[1.0,1e21,null],"phase":{"Corridor":{"index":0,"reversed":false}}}"#;
+        let (_, records) = read_scan_log(std::io::Cursor::new(log(&[rec]))).unwrap();
+        assert_eq!(records[0].scan.ranges_m, vec![1.0, 30.0, 30.0]);
     }
 
     #[test]
