@@ -163,6 +163,17 @@ pub enum ReducedStatus {
         /// Scaled residual (infinity norm) at the last iterate.
         residual: f64,
     },
+    /// The 4N+1 residual met the tolerance, but a constraint of the full problem, evaluated
+    /// afresh on the returned trees and adjusted quantities, misses by more than its
+    /// allowance (see [`solve_reduced`]): the elimination lost accuracy. Use the KKT path.
+    Inexact {
+        /// Which constraint, e.g. `cell 3 delta` or `framing p_N`.
+        what: String,
+        /// Its violation, in its own units (rad or m).
+        violation: f64,
+        /// The allowance it broke, same units.
+        allowance: f64,
+    },
 }
 
 impl std::fmt::Display for ReducedStatus {
@@ -172,6 +183,14 @@ impl std::fmt::Display for ReducedStatus {
             Self::MaxIterations => write!(f, "at its iteration limit"),
             Self::Singular { reason } => write!(f, "singular: {reason}"),
             Self::Stalled { residual } => write!(f, "stalled at scaled residual {residual:.3e}"),
+            Self::Inexact {
+                what,
+                violation,
+                allowance,
+            } => write!(
+                f,
+                "inexact: {what} misses by {violation:.3e}, above its allowance {allowance:.3e}"
+            ),
         }
     }
 }
@@ -847,7 +866,77 @@ pub fn solve_reduced(
     }
     let mut sol = assemble(obs, p0, pn, &data, current, status, iterations, norm);
     sol.jacobians = jacobians;
+    if sol.status == ReducedStatus::Converged
+        && let Some((what, violation, allowance)) = broken_claim(&sol, p0, pn, settings.tol)
+    {
+        sol.status = ReducedStatus::Inexact {
+            what,
+            violation,
+            allowance,
+        };
+    }
     Ok(sol)
+}
+
+/// The first constraint of the full horizontal problem that `sol` breaks, evaluated afresh:
+/// every adjusted quantity against the same quantity recomputed from the returned trees
+/// (basic, framing, rectification and alignment hold exactly when they agree), and the known
+/// ends `p_0`, `p_N`. Each holds to `max(tol, 1e-10)` in its own units, or to the round-off
+/// allowance `min(1e-13 m / s, 1e-6)`, with `m` the largest coordinate and `s` the shortest
+/// side for angles (`s = 1` for lengths). Returns `(what, violation, allowance)`.
+fn broken_claim(
+    sol: &ReducedSolution,
+    p0: Point,
+    pn: Point,
+    tol: f64,
+) -> Option<(String, f64, f64)> {
+    let floor = tol.max(1e-10);
+    let mag = sol
+        .p
+        .iter()
+        .chain(&sol.q)
+        .flat_map(|v| [v[0].abs(), v[1].abs()])
+        .fold(1.0_f64, f64::max);
+    let exact = match super::geometry::corridor_obs_exact(&sol.p, &sol.q, 1.0, 1.0) {
+        Ok(e) => e,
+        Err(e) => return Some((format!("the returned trees ({e})"), f64::INFINITY, floor)),
+    };
+    let names = ["alpha", "beta", "gamma", "vartheta", "varsigma", "d1", "d2", "delta", "ell"];
+    let is_angle = |k: usize| k > 0 && (k - 1) % 9 < 5;
+    let want = corridor_obs_flat(&exact);
+    let shortest = want
+        .iter()
+        .enumerate()
+        .filter(|(k, _)| !is_angle(*k))
+        .map(|(_, o)| o.mean)
+        .fold(f64::INFINITY, f64::min)
+        .max(f64::MIN_POSITIVE);
+    let allow_len = floor.max((1e-13 * mag).min(1e-6));
+    let allow_ang = floor.max((1e-13 * mag / shortest).min(1e-6));
+    let got = corridor_obs_flat(&sol.adjusted);
+    for (k, (a, b)) in got.iter().zip(&want).enumerate() {
+        let (miss, allow) = if is_angle(k) {
+            (wrap_angle(a.mean - b.mean).abs(), allow_ang)
+        } else {
+            ((a.mean - b.mean).abs(), allow_len)
+        };
+        if miss.is_nan() || miss > allow {
+            let what = if k == 0 {
+                "ell_0".to_string()
+            } else {
+                format!("cell {} {}", (k - 1) / 9 + 1, names[(k - 1) % 9])
+            };
+            return Some((what, miss, allow));
+        }
+    }
+    let ends = [("p_0", sol.p.first(), p0), ("p_N", sol.p.last(), pn)];
+    for (name, got, want) in ends {
+        let miss = got.map_or(f64::INFINITY, |g| (g[0] - want[0]).hypot(g[1] - want[1]));
+        if miss.is_nan() || miss > allow_len {
+            return Some((format!("framing {name}"), miss, allow_len));
+        }
+    }
+    None
 }
 
 /// `-v`: the right-hand side of the Newton step `jac * step = -residual`.
@@ -938,5 +1027,45 @@ fn assemble(
         jacobians: 0,
         residual,
         min_abs_sin: e.min_abs_sin,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use crate::grove::noisy_corridor;
+
+    #[test]
+    fn the_claim_check_passes_a_converged_corridor_and_catches_a_broken_one() {
+        let (obs, p0, pn) = noisy_corridor(12, 7).unwrap();
+        let settings = ReducedSettings::default();
+        let sol = solve_reduced(&obs, p0, pn, &settings).unwrap();
+        assert_eq!(sol.status, ReducedStatus::Converged, "{sol:?}");
+        assert_eq!(broken_claim(&sol, p0, pn, settings.tol), None);
+
+        // A diagonal off by a micrometre breaks the rectification of cell 3.
+        let mut bad = sol.clone();
+        bad.adjusted.cells[2].delta.mean += 1e-6;
+        let (what, miss, allow) = broken_claim(&bad, p0, pn, settings.tol).unwrap();
+        assert_eq!(what, "cell 3 delta");
+        assert!((miss - 1e-6).abs() < 1e-9 && allow < 1e-6, "{miss} {allow}");
+
+        // An angle off by 2 pi is the same angle; off by 1e-7 rad it is not.
+        let mut turned = sol.clone();
+        turned.adjusted.cells[0].gamma.mean += 2.0 * PI;
+        assert_eq!(broken_claim(&turned, p0, pn, settings.tol), None);
+        turned.adjusted.cells[0].gamma.mean += 1e-7;
+        assert_eq!(
+            broken_claim(&turned, p0, pn, settings.tol).map(|b| b.0),
+            Some("cell 1 gamma".to_string())
+        );
+
+        // The known last tree moved: the framing end breaks.
+        let far = [pn[0] + 1e-3, pn[1]];
+        assert_eq!(
+            broken_claim(&sol, p0, far, settings.tol).map(|b| b.0),
+            Some("framing p_N".to_string())
+        );
     }
 }
