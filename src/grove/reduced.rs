@@ -1034,7 +1034,7 @@ fn assemble(
 mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
-    use crate::grove::noisy_corridor;
+    use crate::grove::synth::noisy_corridor;
 
     #[test]
     fn the_claim_check_passes_a_converged_corridor_and_catches_a_broken_one() {
