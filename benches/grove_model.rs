@@ -1,10 +1,13 @@
 //! The whole-grove problem from `models/grove.lsq` (the model path) against the hand-coded
 //! blocks of `grove::global`, in one run: build time and whole `adjust` time.
 //!
-//! `cargo bench --bench grove_model` runs criterion at 30 x 30 and 100 x 100 (10 samples).
-//! Peak memory needs one process per path: `OLIVAR_BENCH_ONE=hand|model OLIVAR_BENCH_SIZE=N
-//! cargo bench --bench grove_model` skips criterion and prints one timed build and one
-//! `adjust` of that path with the process's peak resident memory.
+//! `cargo bench --bench grove_model` runs criterion at 30 x 30 and 100 x 100 (10 samples;
+//! `OLIVAR_BENCH_BIG=1` adds 300 x 300). Peak memory needs one process per path:
+//! `OLIVAR_BENCH_ONE=hand|model OLIVAR_BENCH_SIZE=N cargo bench --bench grove_model` skips
+//! criterion and prints one timed build and one `adjust` of that path with the process's
+//! peak resident memory. `OLIVAR_BENCH_ONE=write OLIVAR_BENCH_SIZE=N OLIVAR_BENCH_DIR=D`
+//! writes the grove's measurement set and corners (`D/measurements.json`, `D/corners.json`)
+//! for timing `olivar adjust` itself (`/usr/bin/time -v`).
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use std::time::{Duration, Instant};
@@ -40,7 +43,12 @@ fn paths(c: &mut Criterion) {
     g.sample_size(10)
         .warm_up_time(Duration::from_secs(1))
         .measurement_time(Duration::from_secs(3));
-    for n in [30, 100] {
+    let sizes: &[usize] = if std::env::var("OLIVAR_BENCH_BIG").is_ok() {
+        &[30, 100, 300]
+    } else {
+        &[30, 100]
+    };
+    for &n in sizes {
         let (ms, corners) = data(n);
         let init = initial_positions(&ms, &corners);
         let label = format!("{n}x{n}");
@@ -77,6 +85,18 @@ fn one(_: &mut Criterion) {
         .and_then(|s| s.parse().ok())
         .unwrap_or(100usize);
     let (ms, corners) = data(n);
+    if which == "write" {
+        let dir = std::path::PathBuf::from(std::env::var("OLIVAR_BENCH_DIR").unwrap());
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("measurements.json"), ms.to_json().unwrap()).unwrap();
+        std::fs::write(
+            dir.join("corners.json"),
+            serde_json::to_string(&corners).unwrap(),
+        )
+        .unwrap();
+        println!("wrote {n} x {n} grove data to {}", dir.display());
+        return;
+    }
     let model = (which == "model").then(|| GroveModel::shipped().unwrap());
     let before = peak_gib().unwrap_or(f64::NAN);
     let init = initial_positions(&ms, &corners);

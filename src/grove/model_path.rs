@@ -16,7 +16,7 @@ use super::Error;
 use super::global::{self, GlobalProblem, MeasurementRef, Quantity};
 use super::types::{CornerTrees, MeasurementSet, Point};
 use crate::engine::VarId;
-use crate::lang::{self, CheckedModel, FamilyValues, Formulation, Inputs, Op, Role, Source};
+use crate::lang::{self, CheckedModel, FamilyValues, Inputs, Op, Role, Source};
 use crate::model;
 
 /// `models/grove.lsq`, the whole-grove adjustment, as shipped.
@@ -238,8 +238,8 @@ pub fn build(
             variances: Vec::new(),
         },
     );
-    let inst = model::instantiate(m, &inputs, Formulation::Lifted)
-        .map_err(|e| model_error(&m.source.name, e))?;
+    let inst =
+        model::instantiate_stamped(m, &inputs).map_err(|e| model_error(&m.source.name, e))?;
     let prog = &inst.program;
     let find = |name: &str| prog.outputs.iter().find(|o| o.name == name);
     let mut problem = inst.problem;

@@ -11,6 +11,9 @@ use super::check::{CheckedModel, FUNCTIONS, Ty, int_like, unit_factor};
 use super::diag::{Diagnostic, Span};
 use super::graph::{Graph, Op};
 
+mod stamp;
+pub use stamp::expand_stamped;
+
 /// How `let` values enter the problem.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Formulation {
@@ -54,6 +57,10 @@ pub enum VarRole {
     Free,
     /// A lifted let value.
     Lifted,
+    /// A known value read by a [`StampedCase`] (a fixed or data member, or a held member of
+    /// a free family): the engine holds it fixed. The general expansion folds such values
+    /// into constants instead.
+    Fixed,
 }
 
 /// A scalar variable of the expanded program.
@@ -135,12 +142,74 @@ pub struct Program {
     pub params: Vec<(String, i64)>,
     /// The formulation.
     pub formulation: Formulation,
+    /// Constraint cases compiled once and stamped over their index ranges (see
+    /// [`expand_stamped`]); empty from [`expand`]. Their instances come after
+    /// [`Program::instances`] in [`Program::instance_index`]'s numbering.
+    pub stamped: Vec<StampedCase>,
+}
+
+/// One constraint case compiled once: its residual rows over `inputs` input variables (graph
+/// `Var` node `a` is the input's position), and per instance the program variable of each
+/// input. Instance `k` has the `k`-th index of `dims` in row-major order.
+#[derive(Debug, Clone)]
+pub struct StampedCase {
+    /// Index into [`Program::constraint_families`].
+    pub family: usize,
+    /// Per index dimension: first and last index (equal for a fixed index like `[j, 1]`).
+    pub dims: Vec<(i64, i64)>,
+    /// The residual expressions (variables are the inputs).
+    pub graph: Graph,
+    /// Residual node ids (1 or 2).
+    pub rows: Vec<u32>,
+    /// Inputs per instance.
+    pub inputs: usize,
+    /// Program variable of every input of every instance (instance-major).
+    pub vars: Vec<u32>,
+}
+
+impl StampedCase {
+    /// Number of instances.
+    pub fn len(&self) -> usize {
+        self.dims.iter().map(|&(lo, hi)| dim_len(lo, hi)).product()
+    }
+
+    /// Whether the case has no instance.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The index of instance `k`.
+    pub fn index(&self, k: usize) -> Vec<i64> {
+        unflatten(&self.dims, k)
+    }
 }
 
 impl Program {
     /// Total number of scalar constraint rows.
     pub fn num_rows(&self) -> usize {
-        self.instances.iter().map(|i| i.rows.len()).sum()
+        self.instances.iter().map(|i| i.rows.len()).sum::<usize>()
+            + self
+                .stamped
+                .iter()
+                .map(|c| c.len() * c.rows.len())
+                .sum::<usize>()
+    }
+
+    /// The index of constraint instance `k`: [`Program::instances`] first, then every
+    /// stamped case's instances in order. `None` for an unindexed or unknown instance.
+    pub fn instance_index(&self, k: usize) -> Option<Vec<i64>> {
+        if let Some(i) = self.instances.get(k) {
+            return i.index.clone();
+        }
+        let mut k = k - self.instances.len();
+        for c in &self.stamped {
+            let n = c.len();
+            if k < n {
+                return (!c.dims.is_empty()).then(|| c.index(k));
+            }
+            k -= n;
+        }
+        None
     }
 }
 
@@ -209,6 +278,17 @@ struct Ex<'a> {
     instances: Vec<Instance>,
     families: Vec<ProgConstraintFamily>,
     def_family: HashMap<usize, usize>,
+    /// While a stamped case's first instance is evaluated: family members read as inputs.
+    stamping: Option<Stamping>,
+}
+
+/// The inputs of a case being compiled for stamping (see `stamp.rs`).
+#[derive(Default)]
+struct Stamping {
+    /// (family, member) -> its input node(s) in the case's graph.
+    slots: HashMap<(usize, usize), Val>,
+    /// Per input: family, member and component.
+    inputs: Vec<(usize, usize, usize)>,
 }
 
 fn param_text(params: &[(String, i64)]) -> String {
@@ -226,30 +306,7 @@ pub fn expand(
     formulation: Formulation,
     check_only: bool,
 ) -> Result<Program, Vec<Diagnostic>> {
-    let mut ex = Ex {
-        m,
-        inputs,
-        check_only,
-        formulation,
-        params: HashMap::new(),
-        g: Graph::default(),
-        vars: Vec::new(),
-        fams: HashMap::new(),
-        lets: m
-            .lets
-            .iter()
-            .enumerate()
-            .map(|(i, l)| (l.name.as_str(), i))
-            .collect(),
-        let_state: HashMap::new(),
-        let_domains: vec![HashMap::new(); m.lets.len()],
-        let_order: vec![Vec::new(); m.lets.len()],
-        diags: Vec::new(),
-        instances: Vec::new(),
-        families: Vec::new(),
-        def_family: HashMap::new(),
-        call_depth: 0,
-    };
+    let mut ex = Ex::new(m, inputs, formulation, check_only);
     let prog = ex.run();
     let mut diags = std::mem::take(&mut ex.diags);
     let mut seen = std::collections::HashSet::new();
@@ -262,6 +319,39 @@ pub fn expand(
 }
 
 impl<'a> Ex<'a> {
+    fn new(
+        m: &'a CheckedModel,
+        inputs: &'a Inputs,
+        formulation: Formulation,
+        check_only: bool,
+    ) -> Self {
+        Ex {
+            m,
+            inputs,
+            check_only,
+            formulation,
+            params: HashMap::new(),
+            g: Graph::default(),
+            vars: Vec::new(),
+            fams: HashMap::new(),
+            lets: m
+                .lets
+                .iter()
+                .enumerate()
+                .map(|(i, l)| (l.name.as_str(), i))
+                .collect(),
+            let_state: HashMap::new(),
+            let_domains: vec![HashMap::new(); m.lets.len()],
+            let_order: vec![Vec::new(); m.lets.len()],
+            diags: Vec::new(),
+            instances: Vec::new(),
+            families: Vec::new(),
+            def_family: HashMap::new(),
+            call_depth: 0,
+            stamping: None,
+        }
+    }
+
     fn param_list(&self) -> Vec<(String, i64)> {
         self.m
             .params
@@ -274,7 +364,9 @@ impl<'a> Ex<'a> {
             .collect()
     }
 
-    fn run(&mut self) -> Option<Program> {
+    /// Parameters, families, let values and free initial values: everything before the
+    /// constraints. False when a parameter is missing or below its minimum.
+    fn prepare(&mut self) -> bool {
         let m = self.m;
         for p in &m.params {
             match self.inputs.params.get(&p.name.name) {
@@ -308,7 +400,7 @@ impl<'a> Ex<'a> {
             }
         }
         if !self.diags.is_empty() {
-            return None;
+            return false;
         }
         // Declared families: free ones last, so that their initial-value expressions can
         // read the others.
@@ -410,6 +502,14 @@ impl<'a> Ex<'a> {
                 }
             }
         }
+        true
+    }
+
+    fn run(&mut self) -> Option<Program> {
+        if !self.prepare() {
+            return None;
+        }
+        let m = self.m;
         // Constraints.
         for (ci, c) in m.constraints.iter().enumerate() {
             let mut seen: HashMap<Vec<i64>, usize> = HashMap::new();
@@ -473,7 +573,22 @@ impl<'a> Ex<'a> {
         if !self.diags.is_empty() {
             return None;
         }
-        // Outputs.
+        let outputs = self.outputs();
+        Some(Program {
+            graph: std::mem::take(&mut self.g),
+            vars: std::mem::take(&mut self.vars),
+            constraint_families: std::mem::take(&mut self.families),
+            instances: std::mem::take(&mut self.instances),
+            outputs,
+            params: self.param_list(),
+            formulation: self.formulation,
+            stamped: Vec::new(),
+        })
+    }
+
+    /// Every declared family and let, for reporting.
+    fn outputs(&mut self) -> Vec<Output> {
+        let m = self.m;
         let mut outputs = Vec::new();
         for f in &m.families {
             let Some((_, fi)) = self.fams.get(f.name.name.as_str()) else {
@@ -519,15 +634,7 @@ impl<'a> Ex<'a> {
                 entries,
             });
         }
-        Some(Program {
-            graph: std::mem::take(&mut self.g),
-            vars: std::mem::take(&mut self.vars),
-            constraint_families: std::mem::take(&mut self.families),
-            instances: std::mem::take(&mut self.instances),
-            outputs,
-            params: self.param_list(),
-            formulation: self.formulation,
-        })
+        outputs
     }
 
     fn with_params(&self) -> String {
@@ -1240,7 +1347,11 @@ impl<'a> Ex<'a> {
         let (fi, inst) = self.fams.get(name)?;
         let fi = *fi;
         let Some((idx, exprs)) = idx else {
-            return inst.nodes.first().cloned();
+            let v = inst.nodes.first().cloned();
+            if self.stamping.is_some() {
+                return v.and_then(|v| self.stamp_input(fi, 0, &v));
+            }
+            return v;
         };
         if idx.len() != inst.dims.len() {
             return None;
@@ -1251,7 +1362,11 @@ impl<'a> Ex<'a> {
             .position(|(&i, &(lo, hi))| i < lo || i > hi);
         let Some(d) = bad else {
             let k = flatten_index(&inst.dims, idx)?;
-            return inst.nodes.get(k).cloned();
+            let v = inst.nodes.get(k).cloned();
+            if self.stamping.is_some() {
+                return v.and_then(|v| self.stamp_input(fi, k, &v));
+            }
+            return v;
         };
         let (i, (lo, hi)) = (idx[d], inst.dims[d]);
         let text = inst.range_texts[d].clone();

@@ -25,7 +25,7 @@ pub use check::{CheckedModel, ConstraintFamily, Dim, LetFamily, Ty, check, close
 pub use diag::{Diagnostic, MAX_RENDERED, Source, Span, render_plain, render_with};
 pub use expand::{
     FamilyValues, Formulation, Inputs, Instance, MAX_INSTANCES, Output, OutputRole,
-    ProgConstraintFamily, ProgVar, Program, VarRole, expand,
+    ProgConstraintFamily, ProgVar, Program, StampedCase, VarRole, expand, expand_stamped,
 };
 pub use graph::{Graph, Node, Op, apply, is_binary, wrap_offset};
 pub use lexer::{Tok, Token, lex};

@@ -281,6 +281,43 @@ fn instance_name(program: &Program, k: usize) -> String {
     }
 }
 
+/// `family[i, j]` for instance `pos` of a stamped case over `dims`, without `format!`.
+fn stamped_name(family: &str, dims: &[(i64, i64)], pos: usize) -> compact_str::CompactString {
+    let mut s = compact_str::CompactString::with_capacity(family.len() + 8 * dims.len() + 2);
+    s.push_str(family);
+    if dims.is_empty() {
+        return s;
+    }
+    let mut idx = [0i64; 8];
+    let mut rest = pos;
+    let d = dims.len().min(idx.len());
+    for (slot, &(lo, hi)) in idx[..d].iter_mut().zip(dims).rev() {
+        let w = if hi >= lo { (hi - lo + 1) as usize } else { 1 };
+        *slot = lo + (rest % w) as i64;
+        rest /= w;
+    }
+    let mut buf = itoa::Buffer::new();
+    s.push('[');
+    for (i, v) in idx[..d].iter().enumerate() {
+        if i > 0 {
+            s.push_str(", ");
+        }
+        s.push_str(buf.format(*v));
+    }
+    s.push(']');
+    s
+}
+
+/// [`instantiate`] by stamping compiled cases ([`lang::expand_stamped`]) where the model
+/// allows it (no lets, no inequalities, index variables only in subscripts), else the general
+/// expansion: the same problem, built without per-instance expression graphs.
+pub fn instantiate_stamped(checked: &CheckedModel, inputs: &Inputs) -> Result<Instance, Error> {
+    match lang::expand_stamped(checked, inputs) {
+        Some(program) => build(program),
+        None => instantiate(checked, inputs, Formulation::Lifted),
+    }
+}
+
 /// Build the engine problem of an expanded program.
 pub fn build(program: Program) -> Result<Instance, Error> {
     let mut problem = Problem::new();
@@ -290,6 +327,7 @@ pub fn build(program: Program) -> Result<Instance, Error> {
         .map(|v| match v.role {
             VarRole::Measured => problem.measured(v.name.clone(), v.value, v.variance),
             VarRole::Free | VarRole::Lifted => problem.free(v.name.clone(), v.value),
+            VarRole::Fixed => problem.fixed(v.name.clone(), v.value),
         })
         .collect();
     for (v, &id) in program.vars.iter().zip(&var_ids) {
@@ -342,7 +380,32 @@ pub fn build(program: Program) -> Result<Instance, Error> {
         block_instance.push(k);
         family_blocks[inst.family].push(id);
     }
-    let distinct_tapes = compiler.distinct_tapes();
+    let mut distinct_tapes = compiler.distinct_tapes();
+    // Stamped cases: one tape per case, placed once per instance.
+    let mut k = program.instances.len();
+    let mut vars = Vec::new();
+    for case in &program.stamped {
+        let n = case.len();
+        if n == 0 || case.inputs == 0 {
+            k += n;
+            continue;
+        }
+        let mut compiler = tape::Compiler::new(&case.graph);
+        let c = compiler.compile(&case.rows);
+        distinct_tapes += 1;
+        let block = std::sync::Arc::new(c.block);
+        let fam = &program.constraint_families[case.family].name;
+        for (pos, chunk) in case.vars.chunks(case.inputs).enumerate() {
+            vars.clear();
+            vars.extend(c.vars.iter().map(|&s| var_ids[chunk[s as usize] as usize]));
+            let name = stamped_name(fam, &case.dims, pos);
+            let id = problem.add_shared_block(name, &vars, &block)?;
+            blocks.push((*block).clone());
+            block_instance.push(k);
+            family_blocks[case.family].push(id);
+            k += 1;
+        }
+    }
     Ok(Instance {
         program,
         problem,

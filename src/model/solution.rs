@@ -311,7 +311,7 @@ pub(crate) fn report(inst: &Instance, sol: &Solution, settings: &Settings) -> So
             .map(|&b| {
                 let k = inst.block_instance[b.0];
                 (
-                    prog.instances[k].index.as_deref().map(IndexValue::of),
+                    prog.instance_index(k).as_deref().map(IndexValue::of),
                     sol.multipliers(b).to_vec(),
                 )
             })

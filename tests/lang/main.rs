@@ -15,3 +15,4 @@ mod model_exact;
 mod model_grid;
 mod model_inequalities;
 mod model_noisy;
+mod stamped;
