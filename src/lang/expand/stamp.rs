@@ -29,11 +29,11 @@ pub fn expand_stamped(m: &CheckedModel, inputs: &Inputs) -> Option<Program> {
     if !m.lets.is_empty() || m.constraints.iter().any(|c| c.rel != Relation::Eq) {
         return None;
     }
-    if !m.constraints.iter().all(|c| {
-        c.cases
-            .iter()
-            .all(|case| index_vars_only_in_subscripts(m, case))
-    }) {
+    if !m
+        .constraints
+        .iter()
+        .all(|c| c.cases.iter().all(index_vars_only_in_subscripts))
+    {
         return None;
     }
     let mut ex = Ex::new(m, inputs, Formulation::Lifted, false);
@@ -79,7 +79,7 @@ fn overlap(a: &[(i64, i64)], b: &[(i64, i64)]) -> bool {
 
 /// Whether the case's index variables appear only inside subscripts (a use as a value, or
 /// as an argument of a user function, would make its arithmetic depend on the instance).
-fn index_vars_only_in_subscripts(m: &CheckedModel, case: &Case) -> bool {
+fn index_vars_only_in_subscripts(case: &Case) -> bool {
     let vars: Vec<&str> = case
         .pat
         .iter()
@@ -88,18 +88,18 @@ fn index_vars_only_in_subscripts(m: &CheckedModel, case: &Case) -> bool {
             IndexPat::At(_) => None,
         })
         .collect();
-    fn ok(e: &Expr, vars: &[&str], m: &CheckedModel) -> bool {
+    fn ok(e: &Expr, vars: &[&str]) -> bool {
         match &e.kind {
             ExprKind::Num { .. } => true,
             ExprKind::Name(id) => !vars.contains(&id.name.as_str()),
             // Subscripts may use the index freely.
             ExprKind::Index(..) => true,
-            ExprKind::Tuple(a, b) | ExprKind::Bin(_, a, b) => ok(a, vars, m) && ok(b, vars, m),
-            ExprKind::Neg(a) | ExprKind::Component(a, _) => ok(a, vars, m),
-            ExprKind::Call(_, args) => args.iter().all(|a| ok(a, vars, m)),
+            ExprKind::Tuple(a, b) | ExprKind::Bin(_, a, b) => ok(a, vars) && ok(b, vars),
+            ExprKind::Neg(a) | ExprKind::Component(a, _) => ok(a, vars),
+            ExprKind::Call(_, args) => args.iter().all(|a| ok(a, vars)),
         }
     }
-    case.lhs.as_ref().is_some_and(|l| ok(l, &vars, m)) && ok(&case.rhs, &vars, m)
+    case.lhs.as_ref().is_some_and(|l| ok(l, &vars)) && ok(&case.rhs, &vars)
 }
 
 impl<'a> Ex<'a> {
