@@ -33,6 +33,10 @@ enum Command {
     Example(cli::example::Args),
     /// Adjust a synthetic corridor by the reduced 4N+1 system and the full KKT systems.
     Corridor(cli::corridor::Args),
+    /// Write a problem's KKT systems (start and solution) as Matrix Market files.
+    Kkt(cli::kkt::Args),
+    /// Benchmark reduced vs full KKT (corridors) or global vs two-stage (groves).
+    Bench(cli::bench::Args),
 }
 
 /// Let a closed pipe end the process as it ends any Unix filter (`olivar check M | head`),
@@ -60,6 +64,8 @@ fn main() -> ExitCode {
         Some(Command::Solve(a)) => cli::solve::run(&a),
         Some(Command::Example(a)) => cli::example::run(&a),
         Some(Command::Corridor(a)) => cli::corridor::run(&a),
+        Some(Command::Kkt(a)) => cli::kkt::run(&a),
+        Some(Command::Bench(a)) => cli::bench::run(&a),
     };
     match result {
         Ok(code) => code,

@@ -357,6 +357,18 @@ impl Kkt {
         jac: &[f64],
         hess: Option<(&[f64], &[usize])>,
     ) -> Result<(), Error> {
+        self.fill_with_rho(s, jac, hess, None)
+    }
+
+    /// [`Kkt::fill`], with the full form's augmentation weight `rho` given instead of chosen
+    /// (`Some(0.0)`: the textbook `[[H, J^T], [J, 0]]`, as exported to files).
+    pub(crate) fn fill_with_rho(
+        &mut self,
+        s: &Structure,
+        jac: &[f64],
+        hess: Option<(&[f64], &[usize])>,
+        rho: Option<f64>,
+    ) -> Result<(), Error> {
         let nv = self.nv;
         if let Some(groups) = &self.groups {
             let vals = self.sys.values_mut();
@@ -380,6 +392,9 @@ impl Kkt {
             } else {
                 wmax.max(1.0) / jmax
             };
+            if let Some(rho) = rho {
+                self.rho = rho;
+            }
         }
         let m = s.num_rows();
         let vals = self.sys.values_mut();
@@ -459,6 +474,50 @@ impl Kkt {
         let info = self.apply_with(s, jac, &mut a_m, &a_f, &mut b, out_m, out_f, out_l, stale)?;
         a_m.clear();
         Ok(info)
+    }
+
+    /// The right-hand side of the Newton-KKT step that [`Kkt::step`] solves for, in this
+    /// form's unknowns (`r = x_m - z`, `c` residuals): `[-W r; 0; -c]` (full), `[0; -c + J_m
+    /// r]` (reduced), `J_f^T Q^{-1} (-c + J_m r)` (normal), plus `rho J^T b` when the full
+    /// form is augmented. After [`Kkt::fill`] at the same Jacobian.
+    pub(crate) fn rhs(&self, s: &Structure, jac: &[f64], r: &[f64], c: &[f64]) -> Vec<f64> {
+        let nm = s.measured.len();
+        let nf = s.free.len();
+        let a_m: Vec<f64> = (0..nm).map(|i| -r[i] / s.var[i]).collect();
+        let mut b: Vec<f64> = c.iter().map(|v| -v).collect();
+        let mut rhs = vec![0.0; self.sys.dim()];
+        match self.form {
+            Form::Normal => {
+                if let Some(groups) = &self.groups {
+                    subtract_jm_v(s, jac, &a_m, &mut b);
+                    groups.add_jft_qinv(jac, &self.factors, &b, &mut rhs);
+                }
+            }
+            Form::Reduced => {
+                subtract_jm_v(s, jac, &a_m, &mut b);
+                rhs[nf..].copy_from_slice(&b);
+            }
+            Form::Full { .. } => {
+                rhs[..nm].copy_from_slice(&a_m);
+                rhs[nm + nf..].copy_from_slice(&b);
+                if self.rho != 0.0 {
+                    for bi in 0..s.num_blocks() {
+                        let vars = &s.bvars[s.var_ptr[bi]..s.var_ptr[bi + 1]];
+                        let k = vars.len();
+                        for i in 0..(s.row_ptr[bi + 1] - s.row_ptr[bi]) {
+                            let bv = self.rho * b[s.row_ptr[bi] + i];
+                            for (j, &v) in vars.iter().enumerate() {
+                                let col = s.col(v, self.form);
+                                if col != NONE {
+                                    rhs[col as usize] += jac[s.jac_ptr[bi] + i * k + j] * bv;
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        rhs
     }
 
     /// Normal form only: columns `cols` (free-variable indices) of `S^{-1}`, which for unit

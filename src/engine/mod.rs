@@ -63,6 +63,7 @@
 
 mod error;
 mod eval;
+mod export;
 pub mod func;
 mod kkt;
 mod linalg;
@@ -77,6 +78,7 @@ mod stats;
 
 pub use error::Error;
 pub use eval::{JacobianCheck, check_jacobian};
+pub use export::{KktForm, KktSystem, Unknown, UnknownKind, kkt_system, start_values};
 pub(crate) use linalg::DenseLu;
 pub use observer::{IterationInfo, ObserverAction};
 pub use problem::{Block, BlockId, InequalityId, Problem, VarId, VarKind, Variable};

@@ -85,7 +85,7 @@ pub(super) fn validate_variables(problem: &Problem, tol: f64) -> Result<bool, Er
 /// Check the problem's data before solving: finite values and variances, magnitudes whose
 /// round-off the feasibility test can absorb (see [`Error::ValueTooLarge`]), constraints that
 /// read known variables, free variables that some block reads.
-fn validate(problem: &Problem, tol: f64) -> Result<(), Error> {
+pub(crate) fn validate(problem: &Problem, tol: f64) -> Result<(), Error> {
     let any_measured = validate_variables(problem, tol)?;
     if problem.blocks.is_empty() {
         return Err(Error::NoConstraints);

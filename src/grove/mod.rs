@@ -36,7 +36,8 @@ pub use measurements::{
 pub use precision::{ErrorEllipse, blame, error_ellipse, sigmas};
 pub use reduced::{
     CHUNK, Elimination, ReducedError, ReducedMultipliers, ReducedSettings, ReducedSolution,
-    ReducedStatus, corridor_obs_flat, solve_reduced,
+    ReducedStatus, ReducedSystem, corridor_obs_flat, reduced_system, reduced_unknown_names,
+    solve_reduced,
 };
 pub use stages::Stage1Solver;
 pub use types::{

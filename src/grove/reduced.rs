@@ -143,6 +143,10 @@ pub enum ReducedError {
     /// Invalid settings.
     #[error("invalid reduced-solver settings: {0}")]
     Settings(String),
+    /// [`reduced_system`] was given a point of the wrong length, or one at which the
+    /// dependent variables cannot be formed.
+    #[error("the reduced system cannot be formed at that point: {0}")]
+    BadPoint(String),
 }
 
 /// How the reduced Newton iterations ended.
@@ -219,6 +223,8 @@ pub struct ReducedSolution {
     /// Smallest `abs(sin(hq_i - hp_i))` over the cells at the last iterate: the determinant
     /// of the paper's elimination (31).
     pub min_abs_sin: f64,
+    /// The last iterate of the 4N+1 unknowns `Gamma` (order: [`reduced_unknown_names`]).
+    pub unknowns: Vec<f64>,
 }
 
 impl ReducedSolution {
@@ -847,7 +853,85 @@ pub fn solve_reduced(
     }
     let mut sol = assemble(obs, p0, pn, &data, current, status, iterations, norm);
     sol.jacobians = jacobians;
+    sol.unknowns = x;
     Ok(sol)
+}
+
+/// The reduced 4N+1 Newton system of one horizontal corridor at a point.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReducedSystem {
+    /// Dimension 4N+1.
+    pub dim: usize,
+    /// The Jacobian of the 4N+1 scaled stationarity residuals, column-major `dim x dim`
+    /// (dense and unsymmetric).
+    pub jacobian: Vec<f64>,
+    /// The Newton step's right-hand side, minus the residuals.
+    pub rhs: Vec<f64>,
+    /// The residuals' infinity norm (rad or m).
+    pub residual: f64,
+}
+
+/// Names of the 4N+1 unknowns `Gamma` in their order: `ell[0]`, then per cell `n` `alpha[n]`,
+/// `gamma[n]`, `ell[n]` and (except the last cell) `d1[n]`, then `mu` (the alignment's scaled
+/// multiplier).
+pub fn reduced_unknown_names(cells: usize) -> Vec<String> {
+    let mut out = Vec::with_capacity(4 * cells + 1);
+    out.push("ell[0]".to_string());
+    for n in 1..=cells {
+        out.extend([
+            format!("alpha[{n}]"),
+            format!("gamma[{n}]"),
+            format!("ell[{n}]"),
+        ]);
+        if n < cells {
+            out.push(format!("d1[{n}]"));
+        }
+    }
+    out.push("mu".to_string());
+    out
+}
+
+/// The reduced Newton system `jacobian * step = rhs` at `at` (4N+1 values in the order of
+/// [`reduced_unknown_names`], e.g. [`ReducedSolution::unknowns`]), or at the solver's start
+/// (the measured values, `mu = 0`) when `at` is `None`.
+pub fn reduced_system(
+    obs: &CorridorObs,
+    p0: Point,
+    pn: Point,
+    settings: &ReducedSettings,
+    at: Option<&[f64]>,
+) -> Result<ReducedSystem, ReducedError> {
+    settings.validate()?;
+    let chord = (pn[0] - p0[0]).hypot(pn[1] - p0[1]);
+    if !(chord.is_finite() && chord > 0.0) {
+        return Err(ReducedError::BadEnds { p0, pn });
+    }
+    let data = Data::new(obs, chord)?;
+    let dim = data.dim();
+    let x = match at {
+        None => data.start(),
+        Some(g) if g.len() == dim && g.iter().all(|v| v.is_finite()) => g.to_vec(),
+        Some(g) => {
+            return Err(ReducedError::BadPoint(format!(
+                "{} values (all finite) are needed for {} cells, got {}",
+                dim,
+                data.n,
+                g.len()
+            )));
+        }
+    };
+    let (elim, min_det) = (settings.elimination, settings.min_det);
+    let e =
+        eval::<f64>(&data, &x, elim, min_det).map_err(|b| ReducedError::BadPoint(b.describe()))?;
+    let mut jac = vec![0.0; dim * dim];
+    jacobian(&data, &x, elim, min_det, &mut jac)
+        .map_err(|b| ReducedError::BadPoint(b.describe()))?;
+    Ok(ReducedSystem {
+        dim,
+        jacobian: jac,
+        residual: inf_norm(&e.residual),
+        rhs: neg(&e.residual),
+    })
 }
 
 /// `-v`: the right-hand side of the Newton step `jac * step = -residual`.
@@ -882,6 +966,7 @@ fn singular_start(
         jacobians: 0,
         residual: f64::NAN,
         min_abs_sin: f64::NAN,
+        unknowns: data.start(),
     }
 }
 
@@ -938,5 +1023,6 @@ fn assemble(
         jacobians: 0,
         residual,
         min_abs_sin: e.min_abs_sin,
+        unknowns: Vec::new(),
     }
 }

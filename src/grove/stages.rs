@@ -324,6 +324,22 @@ fn check(stage: &str, s: &CorridorSolution, settings: &Settings) -> Result<(), E
     }
 }
 
+/// Stage 1's turned horizontal corridor for one side with its known ends: the corridor's
+/// measurements and `p_0`, `p_N` in the mirrored frame its adjustment works in (what
+/// [`crate::grove::corridor::horizontal`] and [`crate::grove::solve_reduced`] take).
+pub fn stage1_corridor(
+    ms: &MeasurementSet,
+    corners: &CornerTrees,
+    side: Side,
+) -> Result<(CorridorObs, Point, Point), Error> {
+    let obs = turned_corridor(ms, side)?;
+    let (a, b) = match side {
+        Side::Bottom => (corners.first_row_start, corners.last_row_start),
+        Side::Top => (corners.last_row_end, corners.first_row_end),
+    };
+    Ok((obs, mirror(a), mirror(b)))
+}
+
 /// Run stage 1 for one side with the engine's KKT solve.
 pub fn stage1(
     ms: &MeasurementSet,

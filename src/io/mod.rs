@@ -1,9 +1,10 @@
-//! File formats: scan logs, ROS 2 bags, GeoJSON, CSV.
+//! File formats: scan logs, ROS 2 bags, GeoJSON, CSV, Matrix Market.
 
 pub mod bag;
 mod corners;
 mod geodesy;
 mod gis;
+pub mod mtx;
 pub mod scan_log;
 
 pub use corners::{

@@ -250,6 +250,22 @@ impl SymSystem {
     }
 }
 
+impl SymSystem {
+    /// The assembled values as `(row, col, value)` with `row <= col` (upper triangle, every
+    /// stored entry, explicit zeros included), column by column.
+    pub(crate) fn upper_entries(&self) -> Vec<(usize, usize, f64)> {
+        let cp = self.pattern.col_ptr();
+        let ri = self.pattern.row_idx();
+        let mut out = Vec::with_capacity(self.values.len());
+        for j in 0..self.dim {
+            for p in cp[j]..cp[j + 1] {
+                out.push((ri[p], j, self.values[p]));
+            }
+        }
+        out
+    }
+}
+
 #[cfg(test)]
 impl SymSystem {
     /// Dense symmetric matrix of the assembled values (tests).
