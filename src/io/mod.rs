@@ -1,10 +1,11 @@
-//! File formats: scan logs, ROS 2 bags, GeoJSON, CSV, Matrix Market.
+//! File formats: scan logs, odometry, ROS 2 bags, GeoJSON, CSV, Matrix Market.
 
 pub mod bag;
 mod corners;
 mod geodesy;
 mod gis;
 pub mod mtx;
+pub mod odometry;
 pub mod scan_log;
 
 pub use corners::{

@@ -14,7 +14,7 @@ mod tape;
 
 pub use data::parse_data;
 pub use solution::{
-    FamilyResult, MultiplierResult, SettingsReport, SolutionReport, StatisticsReport,
+    FamilyResult, IndexValue, MultiplierResult, SettingsReport, SolutionReport, StatisticsReport,
 };
 pub use tape::TapeBlock;
 
@@ -272,8 +272,11 @@ fn instance_name(program: &Program, k: usize) -> String {
     } else {
         fam.name.clone()
     };
-    match inst.index {
-        Some(i) => format!("{base}[{i}]"),
+    match &inst.index {
+        Some(i) => {
+            let parts: Vec<String> = i.iter().map(i64::to_string).collect();
+            format!("{base}[{}]", parts.join(", "))
+        }
         None => base,
     }
 }
@@ -403,7 +406,7 @@ pub struct Summary {
 pub fn summary(checked: &CheckedModel, params: &HashMap<String, i64>) -> Result<Summary, Error> {
     let inputs = Inputs {
         params: params.clone(),
-        families: HashMap::new(),
+        ..Inputs::default()
     };
     let wrap = |d: Vec<lang::Diagnostic>| lang::Error::Diagnostics {
         file: checked.source.name.clone(),

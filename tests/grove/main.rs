@@ -10,6 +10,7 @@ mod exact;
 mod hostile;
 mod kkt_files;
 mod line_search;
+mod model_path;
 mod noise;
 mod props;
 mod reduced_exact;

@@ -12,5 +12,6 @@ mod golden;
 mod model_atan2;
 mod model_data;
 mod model_exact;
+mod model_grid;
 mod model_inequalities;
 mod model_noisy;
