@@ -147,6 +147,10 @@ impl Program {
 /// Largest number of instances one family or case may have.
 pub const MAX_INSTANCES: i64 = 10_000_000;
 
+/// Largest number of instances a whole model may have: declared families, let cases and
+/// constraint cases together (checked before anything is allocated from the parameters).
+pub const MAX_TOTAL_INSTANCES: i64 = 50_000_000;
+
 /// Bindings of an expression: the case's index variables and a function's parameters.
 #[derive(Clone, Debug, Default)]
 struct Env<'e> {
@@ -307,7 +311,7 @@ impl<'a> Ex<'a> {
                 ),
             }
         }
-        if !self.diags.is_empty() {
+        if !self.diags.is_empty() || !self.total_within_cap() {
             return None;
         }
         // Declared families: free ones last, so that their initial-value expressions can
@@ -632,6 +636,67 @@ impl<'a> Ex<'a> {
             return None;
         }
         Some((lo, hi))
+    }
+
+    /// Count every instance the model would have (declared families, let cases, constraint
+    /// cases) from the index ranges alone, and refuse more than [`MAX_TOTAL_INSTANCES`] before
+    /// anything is allocated. A range that cannot be evaluated counts as empty here (its own
+    /// diagnostic comes when it is expanded).
+    fn total_within_cap(&mut self) -> bool {
+        let m = self.m;
+        // Per part: the product of its dimensions' lengths (each below MAX_INSTANCES), in
+        // i128 so that no product overflows.
+        let mut parts: Vec<(i128, Span)> = Vec::new();
+        for f in &m.families {
+            let mut n = 1i128;
+            for r in &f.ranges {
+                n *= self
+                    .range_bounds(r)
+                    .map_or(0, |(lo, hi)| dim_len(lo, hi) as i128);
+            }
+            parts.push((n, f.name.span));
+        }
+        let cases = m
+            .lets
+            .iter()
+            .flat_map(|l| &l.cases)
+            .chain(m.constraints.iter().flat_map(|c| &c.cases));
+        for case in cases {
+            let mut n = 1i128;
+            for p in &case.pat {
+                if let IndexPat::Over { range, .. } = p {
+                    n *= self
+                        .range_bounds(range)
+                        .map_or(0, |(lo, hi)| dim_len(lo, hi) as i128);
+                }
+            }
+            parts.push((n, case.name.span.join(pat_span(case))));
+        }
+        let total: i128 = parts
+            .iter()
+            .map(|&(n, _)| n.min(i128::from(i64::MAX)))
+            .sum();
+        if total <= i128::from(MAX_TOTAL_INSTANCES) {
+            return true;
+        }
+        let Some(&(largest, span)) = parts.iter().max_by_key(|p| p.0) else {
+            return true;
+        };
+        self.diags.push(
+            Diagnostic::new(
+                "olivar::lang::size",
+                format!(
+                    "the model would have {total} instances in all{}, more than the {MAX_TOTAL_INSTANCES} a model may have",
+                    self.with_params()
+                ),
+                span,
+                format!("the largest part: {largest} instances"),
+            )
+            .with_help(format!(
+                "use smaller parameter values or split the problem (at most {MAX_INSTANCES} instances per family and {MAX_TOTAL_INSTANCES} in all, families, let cases and constraint cases together)"
+            )),
+        );
+        false
     }
 
     /// Every index a case covers (the Cartesian product of its dimensions, row-major), each
