@@ -31,6 +31,8 @@ pub enum HessianArg {
     GaussNewton,
     /// The exact Lagrangian Hessian throughout.
     Exact,
+    /// Gauss-Newton with a limited-memory secant (quasi-Newton) correction throughout.
+    QuasiNewton,
 }
 
 /// Arguments of `olivar solve`.
@@ -84,6 +86,7 @@ impl Args {
                 HessianArg::Auto => HessianMode::Auto,
                 HessianArg::GaussNewton => HessianMode::GaussNewton,
                 HessianArg::Exact => HessianMode::Exact,
+                HessianArg::QuasiNewton => HessianMode::QuasiNewton,
             },
             statistics: !self.no_statistics,
             ..d

@@ -70,6 +70,7 @@ mod normal;
 mod observer;
 mod problem;
 mod qp;
+mod secant;
 mod settings;
 mod solution;
 mod solver;

@@ -12,13 +12,24 @@ pub enum HessianMode {
     /// the multipliers times the constraints' curvature, which is close to 1 when a long chain
     /// of measurements meets a far, known end (a 1000-cell corridor: 3 % per step), while the
     /// exact Hessian converges quadratically there. Problems with a block of more than 32
-    /// variables never switch (their exact Hessians are too costly).
+    /// variables never switch (their exact Hessians are too costly; an inline corridor's
+    /// framing blocks read up to `4N + 3`). An exact step that fails (its system breaks
+    /// down, or the line search finds no decrease along it: an indefinite Hessian far from
+    /// the optimum) is replaced by the Gauss-Newton step, and Gauss-Newton continues until
+    /// it is slow again.
     #[default]
     Auto,
     /// `H = W` (the weights of the measured variables): Gauss-Newton throughout.
     GaussNewton,
-    /// `H = W + sum_k lambda_k Hess c_k`, with second-order dual numbers.
+    /// `H = W + sum_k lambda_k Hess c_k`, with second-order dual numbers (an iteration whose
+    /// exact step fails takes the Gauss-Newton step instead).
     Exact,
+    /// `H = W + A_l`: Gauss-Newton corrected from the second iteration on by a limited-memory
+    /// symmetric rank-`l` secant estimate `A_l` of the constraints' curvature
+    /// `sum_k lambda_k Hess c_k` (the last 8 steps), solved with the Gauss-Newton factor
+    /// (`l` extra solves per iteration); a step it would make non-descending is taken
+    /// Gauss-Newton. See `docs/engine.md`.
+    QuasiNewton,
 }
 
 /// Which KKT system the Gauss-Newton step factors (see the `engine` module docs).
@@ -52,7 +63,12 @@ pub struct Settings {
     /// A value above `max(feasibility_tol / f64::EPSILON, 1e7)` in magnitude is refused before
     /// solving ([`crate::engine::Error::ValueTooLarge`]).
     pub feasibility_tol: f64,
-    /// Tolerance on the scaled stationarity residual. Default 1e-8.
+    /// Tolerance on the scaled stationarity residual. Default 1e-8. The residual of
+    /// `grad f + J^T lambda = 0` is measured in each variable's scale (standard deviations for
+    /// a measured variable) and divided by the problem's scale: the largest of `1` and the two
+    /// terms it cancels (the largest normalised correction `|x_i - z_i| / sigma_i` and
+    /// `sigma_i |(J^T lambda)_i|`), times IPOPT's multiplier factor `s_d = max(100,
+    /// |lambda|_1 / m) / 100` (see `docs/engine.md`).
     pub stationarity_tol: f64,
     /// Hessian used in the Newton-KKT system. Default [`HessianMode::Auto`].
     pub hessian: HessianMode,

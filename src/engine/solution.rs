@@ -49,6 +49,13 @@ pub struct Timings {
     /// [`crate::engine::HessianMode::Auto`]: the iteration from which the exact Hessian was
     /// used (`None` when Gauss-Newton converged by itself).
     pub hessian_switch: Option<usize>,
+    /// Steps ([`crate::engine::HessianMode::QuasiNewton`]) that used the secant correction (the others were Gauss-Newton or exact).
+    pub secant_steps: usize,
+    /// Extra solves with the Gauss-Newton factor for the secant correction.
+    pub secant_solves: usize,
+    /// Iterations whose exact or secant step failed (its system broke down, or the line
+    /// search found no decrease along it) and were retried with the Gauss-Newton step.
+    pub gauss_newton_fallbacks: usize,
     /// Normal KKT form: the 1-norm condition estimate of its (equilibrated) matrix at the
     /// first factorisation, with the variables of regularised pivots (a datum defect) held
     /// fixed; above 1e12 the solver leaves the normal form.

@@ -9,13 +9,20 @@
 //!
 //! Scaled stationarity: for measured variable i, `|(x_i - z_i) + V_i (J^T lambda)_i| /
 //! sqrt(V_i)` (the step still to take, in standard deviations); for free variable j,
-//! `|(J^T lambda)_j| / (1 + |lambda|_inf)`.
+//! `|(J^T lambda)_j| / (1 + |lambda|_inf)`; the largest of them divided by the problem's
+//! scale (see [`stationarity`]).
+//!
+//! Hessians: Gauss-Newton, the exact Lagrangian Hessian, or Gauss-Newton with a secant
+//! correction ([`super::secant`]). An exact or secant step that fails (its system breaks
+//! down, or the line search finds no decrease along it) is replaced by the Gauss-Newton step
+//! from the same point.
 
 use std::sync::Arc;
 use std::time::Instant;
 
 use super::kkt::{Form, Kkt, Role, Structure};
 use super::linalg::SolveInfo;
+use super::secant::{self, Secant};
 use super::solution::{Linearization, Timings};
 use super::stats;
 use super::{
@@ -385,21 +392,36 @@ fn jt_lambda(s: &Structure, jac: &[f64], lambda: &[f64], gm: &mut [f64], gf: &mu
     }
 }
 
-/// Scaled stationarity of `(x, lambda)`.
+/// IPOPT's `s_max`: multipliers averaging more than this (in absolute value) scale the
+/// stationarity test down in proportion.
+const S_MAX: f64 = 100.0;
+
+/// Scaled stationarity of `(x, lambda)`: the largest residual of `grad f + J^T lambda = 0`
+/// in each variable's scale (for a measured variable `|r_i / V_i + (J^T lambda)_i| sqrt(V_i)`,
+/// the step still to take in standard deviations; for a free one `|(J^T lambda)_j| / (1 +
+/// |lambda|_inf)`), divided by the problem's scale `max(1, |g|_inf, |a|_inf) s_d`: the
+/// largest of the two terms it cancels, `g_i = r_i / sqrt(V_i)` and `a_i = sqrt(V_i) (J^T
+/// lambda)_i` (their computed difference is only as accurate as they are large), times
+/// IPOPT's `s_d = max(S_MAX, |lambda|_1 / m) / S_MAX`.
 fn stationarity(s: &Structure, jac: &[f64], r: &[f64], lambda: &[f64]) -> f64 {
     let mut gm = vec![0.0; s.measured.len()];
     let mut gf = vec![0.0; s.free.len()];
     jt_lambda(s, jac, lambda, &mut gm, &mut gf);
     let mut st = 0.0f64;
+    let mut scale = 1.0f64;
     for im in 0..gm.len() {
         let v = s.var[im];
-        st = st.max((r[im] + v * gm[im]).abs() / v.sqrt());
+        let sd = v.sqrt();
+        st = st.max((r[im] + v * gm[im]).abs() / sd);
+        scale = scale.max((r[im] / sd).abs()).max((gm[im] * sd).abs());
     }
     let ln = 1.0 + inf_norm(lambda);
     for g in &gf {
         st = st.max(g.abs() / ln);
     }
-    st
+    let l1: f64 = lambda.iter().map(|v| v.abs()).sum();
+    let s_d = (l1 / lambda.len().max(1) as f64).max(S_MAX) / S_MAX;
+    st / (scale * s_d)
 }
 
 /// Solve, reporting each iteration to `observer` (which may stop the run).
@@ -482,6 +504,15 @@ struct Sqp<'a> {
     stat: f64,
     /// Whether `kkt` holds a factorisation at `x` (kept for statistics).
     factored_at_x: bool,
+    /// Secant correction of the Gauss-Newton Hessian (see [`super::secant`]): the memory,
+    /// kept for [`HessianMode::QuasiNewton`], and whether the steps use it.
+    secant: Option<Secant>,
+    secant_on: bool,
+    /// Whether the step just solved used the secant correction.
+    secant_used: bool,
+    /// The KKT system not in use: the Gauss-Newton one while the exact Hessian is on, the
+    /// exact one after a fall-back to Gauss-Newton (kept to avoid another symbolic analysis).
+    other_kkt: Option<Kkt>,
 }
 
 /// What the loop hands to [`finish`].
@@ -563,6 +594,8 @@ impl<'a> Sqp<'a> {
         } else {
             Vec::new()
         };
+        let secant_on = settings.hessian == HessianMode::QuasiNewton;
+        let secant = secant_on.then(Secant::new);
         Ok(Self {
             problem,
             settings,
@@ -598,6 +631,10 @@ impl<'a> Sqp<'a> {
             obj: 0.0,
             stat: f64::INFINITY,
             factored_at_x: false,
+            secant,
+            secant_on,
+            secant_used: false,
+            other_kkt: None,
         })
     }
 
@@ -617,7 +654,13 @@ impl<'a> Sqp<'a> {
             self.tm.assembly += t.elapsed();
             let reused = self.stale_step(k, filled.is_ok());
             if !reused {
-                match self.factor_and_step(filled) {
+                let mut fr = self.factor_and_step(filled);
+                if matches!(fr, Err(StepFailure::Status(_))) && self.exact {
+                    // The exact Hessian's system broke down (an indefinite Hessian far from
+                    // the optimum): take a Gauss-Newton step from x_k instead.
+                    fr = self.fall_back_to_gauss_newton().map(|_| ());
+                }
+                match fr {
                     Ok(()) => {}
                     Err(StepFailure::Status(status)) => {
                         self.factored_at_x = false;
@@ -626,6 +669,7 @@ impl<'a> Sqp<'a> {
                     Err(StepFailure::Error(e)) => return Err(e),
                 }
             }
+            self.secant_step()?;
             self.tm.kkt_dim = self.kkt.sys.dim();
             self.tm.kkt_nnz = self.kkt.sys.nnz();
             self.tm.factor_nnz = self.kkt.sys.factor_nnz();
@@ -661,8 +705,27 @@ impl<'a> Sqp<'a> {
                 return Ok((Status::MaxIterations, k));
             }
             let t = Instant::now();
-            let alpha = self.line_search();
+            let mut alpha = self.line_search();
             self.tm.line_search += t.elapsed();
+            if alpha.is_none() && (self.exact || self.secant_used) {
+                // The exact or secant step is no descent direction of the merit function
+                // (an indefinite Hessian): retry from x_k with the Gauss-Newton step, whose
+                // Hessian W is positive definite.
+                match self.fall_back_to_gauss_newton() {
+                    Ok(true) => {
+                        self.stat = stationarity(self.s, &self.jac, &self.r, &self.lam_new);
+                        let t = Instant::now();
+                        alpha = self.line_search();
+                        self.tm.line_search += t.elapsed();
+                    }
+                    Ok(false) => {}
+                    Err(StepFailure::Status(status)) => {
+                        self.factored_at_x = false;
+                        return Ok((status, k));
+                    }
+                    Err(StepFailure::Error(e)) => return Err(e),
+                }
+            }
             let Some(alpha) = alpha else {
                 self.lambda.copy_from_slice(&self.lam_new);
                 return Ok((
@@ -701,6 +764,9 @@ impl<'a> Sqp<'a> {
             return Some(non_finite(bi));
         }
         self.obj = objective(self.s, &self.x, &mut self.r);
+        if let Some(sc) = self.secant.as_mut() {
+            sc.end_pair(&secant::jt_lambda(self.s, &self.jac, &self.lambda));
+        }
         if self.exact
             && let Err(bi) = self
                 .ev
@@ -730,6 +796,7 @@ impl<'a> Sqp<'a> {
     /// with that of iteration 1). Returns whether the step was solved so.
     fn stale_step(&mut self, k: usize, filled: bool) -> bool {
         if !(self.settings.reuse_factorization
+            && !self.secant_on
             && k > 1
             && self.prev_alpha == 1.0
             && self.kkt.form == Form::Normal
@@ -956,8 +1023,112 @@ impl<'a> Sqp<'a> {
         }
     }
 
+    /// With the secant correction on, correct the Gauss-Newton step just solved (falling
+    /// back to it when the correction is unusable).
+    fn secant_step(&mut self) -> Result<(), Error> {
+        if !self.secant_on {
+            return Ok(());
+        }
+        let Some(sc) = self.secant.as_mut() else {
+            return Ok(());
+        };
+        let t = Instant::now();
+        let mut solves = 0;
+        let used = sc.correct(
+            &self.kkt,
+            self.s,
+            &self.jac,
+            &mut self.dm,
+            &mut self.df,
+            &mut self.lam_new,
+            &mut solves,
+        );
+        self.tm.solve += t.elapsed();
+        self.tm.secant_solves += solves;
+        // A failed solve leaves the Gauss-Newton step (the factor is usable: it just solved).
+        self.secant_used = matches!(used, Ok(true));
+        if self.secant_used {
+            self.tm.secant_steps += 1;
+        }
+        Ok(())
+    }
+
+    /// Replace the step from `x_k` by the Gauss-Newton one, after the exact or secant step
+    /// failed (its system broke down, or the line search found no decrease along it). With
+    /// the exact Hessian, the Gauss-Newton system is refilled and factored at `x_k`
+    /// ([`HessianMode::Auto`] then stays with Gauss-Newton until it is slow again;
+    /// [`HessianMode::Exact`] returns to the exact Hessian at the next iteration); a secant
+    /// step is re-solved with the same factor and the secant memory is cleared. Returns
+    /// whether a Gauss-Newton step was solved.
+    fn fall_back_to_gauss_newton(&mut self) -> Result<bool, StepFailure> {
+        let s = self.s;
+        self.tm.gauss_newton_fallbacks += 1;
+        if self.secant_used {
+            self.secant_used = false;
+            if let Some(sc) = self.secant.as_mut() {
+                sc.clear();
+            }
+            let t = Instant::now();
+            let st = self
+                .kkt
+                .step(
+                    s,
+                    &self.jac,
+                    &self.r,
+                    &self.res,
+                    (&mut self.dm, &mut self.df, &mut self.lam_new),
+                    None,
+                )
+                .and_then(|si| finite_step(si, &self.dm, &self.df, &self.lam_new));
+            self.tm.solve += t.elapsed();
+            return Ok(st.is_ok());
+        }
+        if !self.exact {
+            return Ok(false);
+        }
+        let t = Instant::now();
+        let gn = match self.other_kkt.take() {
+            Some(k) if !matches!(k.form, Form::Full { hessian: true }) => k,
+            _ => match new_kkt(s, self.gn_form, self.par) {
+                Err(_) if self.gn_form == Form::Normal => {
+                    new_kkt(s, self.eliminated_form, self.par)
+                }
+                r => r,
+            }
+            .map_err(StepFailure::Error)?,
+        };
+        self.gn_form = gn.form;
+        self.tm.symbolic += t.elapsed();
+        self.other_kkt = Some(std::mem::replace(&mut self.kkt, gn));
+        self.exact = false;
+        self.slow_steps = 0;
+        let t = Instant::now();
+        let filled = self.assemble();
+        self.tm.assembly += t.elapsed();
+        self.factor_and_step(filled)?;
+        Ok(true)
+    }
+
     /// Move to the line search's point and take the step's multipliers.
     fn accept_step(&mut self, alpha: f64) {
+        if self.secant_used
+            && alpha < 1.0
+            && let Some(sc) = self.secant.as_mut()
+        {
+            // A secant step the line search had to shorten: its pairs, from iterates far
+            // apart, no longer describe the curvature here. Start afresh.
+            sc.clear();
+        }
+        if let Some(sc) = self.secant.as_mut() {
+            let s = self.s;
+            let step: Vec<f64> = s
+                .measured
+                .iter()
+                .chain(&s.free)
+                .map(|&v| self.xt[v as usize] - self.x[v as usize])
+                .collect();
+            sc.begin_pair(step, secant::jt_lambda(s, &self.jac, &self.lam_new));
+        }
         std::mem::swap(&mut self.x, &mut self.xt);
         self.lambda.copy_from_slice(&self.lam_new);
         self.factored_at_x = false;
@@ -968,16 +1139,25 @@ impl<'a> Sqp<'a> {
     /// Slow linear convergence of Gauss-Newton ([`HessianMode::Auto`]): exact Hessian from
     /// the next iteration on.
     fn maybe_switch_to_exact(&mut self, k: usize) -> Result<(), Error> {
-        if self.slow_steps < AUTO_SLOW_STEPS || self.exact {
+        let forced = self.settings.hessian == HessianMode::Exact;
+        if !forced && self.slow_steps < AUTO_SLOW_STEPS || self.exact || self.secant_on {
             return Ok(());
         }
         let t = Instant::now();
         self.exact = true;
-        self.hp = hessian_offsets(self.s);
-        self.hess = vec![0.0; self.hp.last().copied().unwrap_or(0)];
-        self.kkt = new_kkt(self.s, Form::Full { hessian: true }, self.par)?;
+        if self.hp.is_empty() {
+            self.hp = hessian_offsets(self.s);
+            self.hess = vec![0.0; self.hp.last().copied().unwrap_or(0)];
+        }
+        let ex = match self.other_kkt.take() {
+            Some(k) if matches!(k.form, Form::Full { hessian: true }) => k,
+            _ => new_kkt(self.s, Form::Full { hessian: true }, self.par)?,
+        };
+        self.other_kkt = Some(std::mem::replace(&mut self.kkt, ex));
         self.tm.symbolic += t.elapsed();
-        self.tm.hessian_switch = Some(k + 1);
+        if !forced && self.tm.hessian_switch.is_none() {
+            self.tm.hessian_switch = Some(k + 1);
+        }
         Ok(())
     }
 

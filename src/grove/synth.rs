@@ -415,15 +415,43 @@ impl SplitMix {
 /// reproducible from `seed`. Returns the measurements and the known ends `p_0`, `p_N`
 /// (the workload of the corridor benchmarks and regression tests).
 pub fn noisy_corridor(n: usize, seed: u64) -> Result<(CorridorObs, Point, Point), Error> {
+    corridor_with_variances(n, seed, 0.05, 1e-6, 1e-4)
+}
+
+/// [`noisy_corridor`] with every tree displaced by up to `jitter_m` and Gaussian measurement
+/// noise of `angle_sigma_rad` and `length_sigma_m` (the robustness tests use 0.5 degree).
+pub fn noisy_corridor_with(
+    n: usize,
+    seed: u64,
+    jitter_m: f64,
+    angle_sigma_rad: f64,
+    length_sigma_m: f64,
+) -> Result<(CorridorObs, Point, Point), Error> {
+    corridor_with_variances(
+        n,
+        seed,
+        jitter_m,
+        angle_sigma_rad * angle_sigma_rad,
+        length_sigma_m * length_sigma_m,
+    )
+}
+
+fn corridor_with_variances(
+    n: usize,
+    seed: u64,
+    jitter_m: f64,
+    angle_var: f64,
+    length_var: f64,
+) -> Result<(CorridorObs, Point, Point), Error> {
     let mut rng = SplitMix(seed);
-    let mut jitter = || 0.05 * (2.0 * rng.uniform() - 1.0);
+    let mut jitter = || jitter_m * (2.0 * rng.uniform() - 1.0);
     let p: Vec<Point> = (0..=n)
         .map(|k| [jitter(), 4.0 * k as f64 + jitter()])
         .collect();
     let q: Vec<Point> = (0..=n)
         .map(|k| [6.0 + jitter(), 4.0 * k as f64 + jitter()])
         .collect();
-    let mut obs = corridor_obs_exact(&p, &q, 1e-6, 1e-4)?;
+    let mut obs = corridor_obs_exact(&p, &q, angle_var, length_var)?;
     obs.ell0.mean += obs.ell0.var.sqrt() * rng.normal();
     for c in &mut obs.cells {
         for o in c.quantities_mut() {

@@ -140,7 +140,7 @@ pub struct SettingsReport {
     pub feasibility_tol: f64,
     /// Scaled stationarity tolerance.
     pub stationarity_tol: f64,
-    /// `auto`, `gauss-newton` or `exact`.
+    /// `auto`, `gauss-newton`, `exact` or `quasi-newton`.
     pub hessian: &'static str,
     /// `auto`, `normal`, `reduced` or `full`.
     pub kkt: &'static str,
@@ -159,6 +159,7 @@ impl SettingsReport {
                 HessianMode::Auto => "auto",
                 HessianMode::GaussNewton => "gauss-newton",
                 HessianMode::Exact => "exact",
+                HessianMode::QuasiNewton => "quasi-newton",
             },
             kkt: match settings.kkt {
                 KktStrategy::Auto => "auto",

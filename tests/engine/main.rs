@@ -12,3 +12,4 @@ mod datum;
 mod inequalities;
 mod normal_form;
 mod properties;
+mod robustness;
