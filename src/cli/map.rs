@@ -60,10 +60,19 @@ pub struct Args {
     /// The bag's Odometry topic (default: the only one not named *ground_truth, or /odom).
     #[arg(long, requires = "bag")]
     pub odom_topic: Option<String>,
-    /// Segment the run into corridor passes and turns from the data even when the bag
-    /// carries olivar's own phases (/olivar/phase).
-    #[arg(long, requires = "bag")]
+    /// Segment the run into corridor passes and turns from the odometry even when the bag
+    /// (/olivar/phase) or the log carries the robot's phases.
+    #[arg(long)]
     pub segment: bool,
+    /// The robot's odometry for a --log without phases (JSON lines of stamp_s, x_m, y_m,
+    /// heading_rad, like olivar simulate's odometry.jsonl); the run is segmented from it.
+    #[arg(long, requires = "log")]
+    pub odometry: Option<PathBuf>,
+    /// The LiDAR's mount on the robot, "X,Y,YAW_DEG" or "X,Y,YAW_DEG,upside-down": its
+    /// position forward and left of base_link (metres) and its yaw (degrees,
+    /// counter-clockwise). Default for a bag: its /tf_static transform, else none.
+    #[arg(long, value_name = "X,Y,YAW_DEG")]
+    pub lidar_mount: Option<String>,
     /// Corner trees file (JSON, WGS84 or local; see docs/mapping.md).
     #[arg(long)]
     pub corners: Option<PathBuf>,
@@ -93,6 +102,10 @@ pub struct Args {
     /// the family-wise blunder test are still flagged).
     #[arg(long)]
     pub no_snooping: bool,
+    /// Build the whole-grove (global) problem from this model file instead of the built-in
+    /// blocks (e.g. an edited copy of models/grove.lsq; see docs/language.md).
+    #[arg(long, value_name = "M.lsq")]
+    pub model: Option<PathBuf>,
     /// Error sources of a real grove in the simulation: none (the ideal simulator), typical
     /// (default) or harsh; see docs/simulator.md.
     #[arg(long, value_name = "PRESET")]
@@ -119,6 +132,8 @@ impl Default for Args {
             scan_topic: None,
             odom_topic: None,
             segment: false,
+            odometry: None,
+            lidar_mount: None,
             corners: None,
             trunk_radius: 0.15,
             origin: None,
@@ -127,6 +142,7 @@ impl Default for Args {
             no_covariances: false,
             quality: false,
             no_snooping: false,
+            model: None,
             realism: None,
             realism_off: Vec::new(),
         }
@@ -288,6 +304,15 @@ fn run_text(o: &MapOutcome) -> String {
             .map(|t| format!("{}-{}", t.row, t.pos))
             .collect();
         let _ = writeln!(s, "missing trees removed from the map: {}", ids.join(", "));
+        let sites = o.measurements.rows * o.measurements.trees_per_row;
+        if 2 * o.removed.len() > sites {
+            let _ = writeln!(
+                s,
+                "warning: {} of the {sites} grid sites have no tree; if the rows hold fewer than {} trees, `trees_per_row` (of the corners file, for a recorded log) is too large",
+                o.removed.len(),
+                o.measurements.trees_per_row
+            );
+        }
     }
     let t = o.timings;
     let _ = writeln!(
@@ -338,6 +363,11 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         super::adjust::stage1_solver(args.stage1_solver, settings.adjust.method)?;
     settings.adjust.covariances = !args.no_covariances;
     settings.adjust.snooping = !args.no_snooping;
+    settings.adjust.model = args
+        .model
+        .as_deref()
+        .map(super::adjust::grove_model)
+        .transpose()?;
     // measurements.json is written as soon as measurement succeeds, so a failing corner check
     // or adjustment still leaves it (a later success rewrites it with the first run's).
     if !args.no_files {
@@ -384,6 +414,14 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let sensor_name = args.sensor.as_deref().unwrap_or("lms200");
     if args.corners.is_some() {
         bail!("--corners needs --log or --bag (a simulated grove knows its corners)");
+    }
+    for (flag, on) in [
+        ("--lidar-mount", args.lidar_mount.is_some()),
+        ("--segment", args.segment),
+    ] {
+        if on {
+            bail!("{flag} applies to a recorded run (--log or --bag), not to a simulated grove");
+        }
     }
     let preset = GrovePreset::from_name(preset_name).with_context(|| {
         let names: Vec<&str> = GrovePreset::ALL.iter().map(|p| p.name()).collect();
@@ -553,9 +591,27 @@ fn run_log(
         }
         corners.frame = Some(parse_origin(origin)?);
     }
-    let perception = report::perception_for_corners(&corners, args.trunk_radius);
+    let mut perception = report::perception_for_corners(&corners, args.trunk_radius);
+    if let Some(m) = &args.lidar_mount {
+        perception.mount = parse_mount(m)?;
+    }
     let r = args.trunk_radius;
     let closest = perception.tree_spacing_m.min(perception.row_spacing_m);
+    // With the default radius (a plausible trunk) the spacings are what is wrong: they come
+    // from the corners file, so that is what the message blames.
+    if r == Args::default().trunk_radius && (4.0 * r >= closest || closest.is_nan()) {
+        bail!(
+            "the corners file {} puts neighbouring rows {:.2} m and neighbouring trees {:.2} m \
+             apart ({} rows of {} trees between its corners), too close for trunks of {r} m \
+             radius (the --trunk-radius default): check its corner coordinates, `rows` and \
+             `trees_per_row`",
+            cpath.display(),
+            perception.row_spacing_m,
+            perception.tree_spacing_m,
+            corners.rows,
+            corners.trees_per_row
+        );
+    }
     if !(r.is_finite() && r > 0.0 && 4.0 * r < closest) {
         bail!(
             "--trunk-radius {r} m: must be positive and below a quarter of the closest spacing \
@@ -571,6 +627,7 @@ fn run_log(
             scan_topic: args.scan_topic.clone(),
             odom_topic: args.odom_topic.clone(),
             use_phase_topic: !args.segment,
+            use_tf_static: args.lidar_mount.is_none(),
             ..Default::default()
         };
         let m = report::map_bag(log, &corners, &perception, settings, &bag_settings)
@@ -588,19 +645,36 @@ fn run_log(
             corners.rows,
             corners.trees_per_row
         );
+        if !m.mount.is_identity() {
+            println!(
+                "LiDAR mount from {}: {}",
+                m.mount_source,
+                show_mount(&m.mount)
+            );
+        }
         m.outcome
     } else {
-        let records = read_log(log)?;
-        let o = report::map_log(&records, &corners, &perception, settings)
+        let log_settings = report::LogSettings {
+            odometry: args.odometry.clone(),
+            segment: args.segment,
+        };
+        let m = report::map_scan_log(log, &corners, &perception, settings, &log_settings)
             .with_context(|| format!("mapping {}", log.display()))?;
+        for w in &m.warnings {
+            eprintln!("warning: {w}");
+        }
         println!(
-            "olivar map: {} ({} records), {} rows x {} trees",
+            "olivar map: {} ({} records, phases from the {}), {} rows x {} trees",
             log.display(),
-            records.len(),
+            m.records,
+            m.phases,
             corners.rows,
             corners.trees_per_row
         );
-        o
+        if !perception.mount.is_identity() {
+            println!("LiDAR mount: {}", show_mount(&perception.mount));
+        }
+        m.outcome
     };
     print_run(&o);
     let runs = vec![RunFigures::of(&o, None)];
@@ -632,17 +706,42 @@ fn run_log(
     Ok(ExitCode::SUCCESS)
 }
 
-fn read_log(log: &std::path::Path) -> anyhow::Result<Vec<olivar::perception::LogRecord>> {
-    let file = std::fs::File::open(log).with_context(|| format!("opening {}", log.display()))?;
-    let (_, records, truncated) =
-        olivar::io::scan_log::read_scan_log_keeping_complete(std::io::BufReader::new(file))
-            .with_context(|| format!("reading {}", log.display()))?;
-    if let Some(w) = truncated {
-        eprintln!(
-            "warning: {}: {w}; mapping the {} complete records before it",
-            log.display(),
-            records.len()
-        );
+fn show_mount(m: &olivar::perception::Mount) -> String {
+    format!(
+        "{:.3} m forward, {:.3} m left, yaw {:.2} deg{}",
+        m.x_m,
+        m.y_m,
+        m.yaw_rad.to_degrees(),
+        if m.upside_down { ", upside down" } else { "" }
+    )
+}
+
+/// `X,Y,YAW_DEG[,upside-down]`.
+fn parse_mount(text: &str) -> anyhow::Result<olivar::perception::Mount> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    let bad = || {
+        anyhow::anyhow!(
+            "--lidar-mount {text:?}: expected X,Y,YAW_DEG or X,Y,YAW_DEG,upside-down (metres \
+             forward and left of base_link, degrees counter-clockwise), e.g. 0.3,0,0"
+        )
+    };
+    let (nums, flag) = match parts.as_slice() {
+        [x, y, yaw] => ([*x, *y, *yaw], false),
+        [x, y, yaw, "upside-down"] => ([*x, *y, *yaw], true),
+        _ => return Err(bad()),
+    };
+    let mut v = [0.0; 3];
+    for (slot, t) in v.iter_mut().zip(nums) {
+        *slot = t
+            .parse::<f64>()
+            .ok()
+            .filter(|x| x.is_finite())
+            .ok_or_else(bad)?;
     }
-    Ok(records)
+    Ok(olivar::perception::Mount {
+        x_m: v[0],
+        y_m: v[1],
+        yaw_rad: v[2].to_radians(),
+        upside_down: flag,
+    })
 }

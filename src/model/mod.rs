@@ -14,7 +14,7 @@ mod tape;
 
 pub use data::parse_data;
 pub use solution::{
-    FamilyResult, MultiplierResult, SettingsReport, SolutionReport, StatisticsReport,
+    FamilyResult, IndexValue, MultiplierResult, SettingsReport, SolutionReport, StatisticsReport,
 };
 pub use tape::TapeBlock;
 
@@ -128,6 +128,17 @@ pub enum Error {
         lo: i64,
         /// Last index.
         hi: i64,
+        /// The parameter values, `N = ...`.
+        params: String,
+    },
+    /// Declared families with more instances together than a model may have.
+    #[error(
+        "data file: the model's families would have {total} instances in all with {params}; a model may have at most {}",
+        lang::MAX_TOTAL_INSTANCES
+    )]
+    TooManyInstancesInAll {
+        /// Instances of all declared families together.
+        total: i128,
         /// The parameter values, `N = ...`.
         params: String,
     },
@@ -272,8 +283,11 @@ fn instance_name(program: &Program, k: usize) -> String {
     } else {
         fam.name.clone()
     };
-    match inst.index {
-        Some(i) => format!("{base}[{i}]"),
+    match &inst.index {
+        Some(i) => {
+            let parts: Vec<String> = i.iter().map(i64::to_string).collect();
+            format!("{base}[{}]", parts.join(", "))
+        }
         None => base,
     }
 }
@@ -403,7 +417,7 @@ pub struct Summary {
 pub fn summary(checked: &CheckedModel, params: &HashMap<String, i64>) -> Result<Summary, Error> {
     let inputs = Inputs {
         params: params.clone(),
-        families: HashMap::new(),
+        ..Inputs::default()
     };
     let wrap = |d: Vec<lang::Diagnostic>| lang::Error::Diagnostics {
         file: checked.source.name.clone(),
