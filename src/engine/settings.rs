@@ -65,9 +65,7 @@ pub struct Settings {
     pub feasibility_tol: f64,
     /// Tolerance on the scaled stationarity residual. Default 1e-8. The residual of
     /// `grad f + J^T lambda = 0` is measured in each variable's scale (standard deviations for
-    /// a measured variable) and divided by the problem's scale: the largest of `1` and the two
-    /// terms it cancels (the largest normalised correction `|x_i - z_i| / sigma_i` and
-    /// `sigma_i |(J^T lambda)_i|`), times IPOPT's multiplier factor `s_d = max(100,
+    /// a measured variable) and divided by IPOPT's multiplier factor `s_d = max(100,
     /// |lambda|_1 / m) / 100` (see `docs/engine.md`).
     pub stationarity_tol: f64,
     /// Hessian used in the Newton-KKT system. Default [`HessianMode::Auto`].

@@ -399,21 +399,16 @@ const S_MAX: f64 = 100.0;
 /// Scaled stationarity of `(x, lambda)`: the largest residual of `grad f + J^T lambda = 0`
 /// in each variable's scale (for a measured variable `|r_i / V_i + (J^T lambda)_i| sqrt(V_i)`,
 /// the step still to take in standard deviations; for a free one `|(J^T lambda)_j| / (1 +
-/// |lambda|_inf)`), divided by the problem's scale `max(1, |g|_inf, |a|_inf) s_d`: the
-/// largest of the two terms it cancels, `g_i = r_i / sqrt(V_i)` and `a_i = sqrt(V_i) (J^T
-/// lambda)_i` (their computed difference is only as accurate as they are large), times
-/// IPOPT's `s_d = max(S_MAX, |lambda|_1 / m) / S_MAX`.
+/// |lambda|_inf)`), divided by IPOPT's `s_d = max(S_MAX, |lambda|_1 / m) / S_MAX`: the
+/// residual's terms grow with the multipliers, and so does its computed value's error.
 fn stationarity(s: &Structure, jac: &[f64], r: &[f64], lambda: &[f64]) -> f64 {
     let mut gm = vec![0.0; s.measured.len()];
     let mut gf = vec![0.0; s.free.len()];
     jt_lambda(s, jac, lambda, &mut gm, &mut gf);
     let mut st = 0.0f64;
-    let mut scale = 1.0f64;
     for im in 0..gm.len() {
         let v = s.var[im];
-        let sd = v.sqrt();
-        st = st.max((r[im] + v * gm[im]).abs() / sd);
-        scale = scale.max((r[im] / sd).abs()).max((gm[im] * sd).abs());
+        st = st.max((r[im] + v * gm[im]).abs() / v.sqrt());
     }
     let ln = 1.0 + inf_norm(lambda);
     for g in &gf {
@@ -421,7 +416,7 @@ fn stationarity(s: &Structure, jac: &[f64], r: &[f64], lambda: &[f64]) -> f64 {
     }
     let l1: f64 = lambda.iter().map(|v| v.abs()).sum();
     let s_d = (l1 / lambda.len().max(1) as f64).max(S_MAX) / S_MAX;
-    st / (scale * s_d)
+    st / s_d
 }
 
 /// Solve, reporting each iteration to `observer` (which may stop the run).

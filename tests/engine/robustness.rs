@@ -81,7 +81,10 @@ fn inline_and_lifted_corridors_at_half_a_degree_agree() {
 /// The secant (quasi-Newton) correction turns Gauss-Newton's linear contraction into
 /// convergence: on the 1000-cell lifted corridor Gauss-Newton alone ends `MaxIterations`
 /// after 50 iterations, the secant-corrected steps converge, to the exact Hessian's optimum.
+/// Ignored by default: about 25 s in the test profile (two 40-50 iteration solves of a
+/// 17 000-row system).
 #[test]
+#[ignore = "about 25 s in the test profile; run with --ignored"]
 fn quasi_newton_converges_where_gauss_newton_is_too_slow() {
     let n = 1000;
     let (obs, p0, pn) = olivar::grove::synth::noisy_corridor(n, n as u64).unwrap();
