@@ -554,7 +554,7 @@ fn bench_grove(args: &GroveArgs) -> anyhow::Result<ExitCode> {
     }
     bar.finish_and_clear();
     let mut table = format!(
-        "\nseeded jittered groves (seed {}), olivar adjust without snooping, up to {} runs each, wall time\n{:<10} {:>9} {:>5} {:>12} {:>12} {:>10} {:>10} {:>14}\n",
+        "\nseeded jittered groves (seed {}), olivar adjust without snooping, up to {} runs each, wall time\n{:<10} {:>9} {:>5} {:>12} {:>12} {:>10} {:>10} {:>17}\n",
         args.seed,
         args.repeats,
         "method",
@@ -569,7 +569,7 @@ fn bench_grove(args: &GroveArgs) -> anyhow::Result<ExitCode> {
     for r in &rows {
         writeln!(
             table,
-            "{:<10} {:>9} {:>5} {:>12.1} {:>12.1} {:>10.2} {:>10.2} {:>14.2}",
+            "{:<10} {:>9} {:>5} {:>12.1} {:>12.1} {:>10.2} {:>10.2} {:>17.2}",
             r.method,
             r.size,
             r.times.len(),

@@ -239,3 +239,53 @@ fn cli_writes_corridor_and_measurement_set_systems() {
     let err = String::from_utf8_lossy(&run.stderr);
     assert!(err.contains("cannot create the output directory"), "{err}");
 }
+
+#[test]
+fn bench_kkt_writes_table_csv_and_plot() {
+    let d = tmp("bench");
+    let run = Command::new(env!("CARGO_BIN_EXE_olivar"))
+        .args([
+            "bench",
+            "kkt",
+            "--cells",
+            "3,6",
+            "--repeats",
+            "1",
+            "--inline-max",
+            "3",
+            "--out",
+        ])
+        .arg(&d)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        run.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert!(stdout.contains("logical cores"), "{stdout}");
+    assert!(stdout.contains("skipped: inline KKT at N = 6"), "{stdout}");
+    let csv = std::fs::read_to_string(d.join("bench_kkt.csv")).unwrap();
+    // Header, then reduced and lifted at both sizes and inline at N = 3.
+    assert_eq!(csv.lines().count(), 1 + 5, "{csv}");
+    for line in csv.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        let median: f64 = f[3].parse().unwrap();
+        assert!(median > 0.0, "{line}");
+        assert_eq!(f[6], "converged", "{line}");
+        if f[0] != "reduced 4N+1" {
+            assert!(f[7].parse::<f64>().unwrap() < 1e-8, "{line}");
+        }
+    }
+    for f in ["bench_kkt.svg", "bench_kkt.png", "bench_kkt.txt"] {
+        assert!(std::fs::metadata(d.join(f)).unwrap().len() > 0, "{f}");
+    }
+    let run = Command::new(env!("CARGO_BIN_EXE_olivar"))
+        .args(["bench", "kkt", "--cells", "10,0", "--out"])
+        .arg(&d)
+        .output()
+        .unwrap();
+    assert!(!run.status.success());
+    assert!(String::from_utf8_lossy(&run.stderr).contains("--cells, item 2"));
+}
