@@ -55,6 +55,9 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         if let Some((a, b)) = t.stamps_s {
             extra.push_str(&format!(" | Stamps: {a:.3}..{b:.3} s"));
         }
+        if let Some(f) = &t.frame_id {
+            extra.push_str(&format!(" | Frame: {f}"));
+        }
         println!(
             "  Topic: {} | Type: {} | Count: {} | Serialization Format: {}{extra}",
             t.topic,
@@ -68,6 +71,16 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         );
         if let Some(p) = t.problem() {
             println!("    problem: {p}");
+        }
+    }
+    if !info.static_transforms.is_empty() {
+        println!("Static transforms (/tf_static):");
+        for t in &info.static_transforms {
+            let [x, y, z] = t.translation_m;
+            println!(
+                "  {} -> {} | Translation: {x:.3}, {y:.3}, {z:.3} m | Rotation (x, y, z, w): {:.4}, {:.4}, {:.4}, {:.4}",
+                t.parent, t.child, t.rotation[0], t.rotation[1], t.rotation[2], t.rotation[3]
+            );
         }
     }
     if let Some(s) = &info.stopped {

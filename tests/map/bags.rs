@@ -414,7 +414,9 @@ fn a_truncated_bag_keeps_the_complete_messages_and_says_where_it_stopped() {
     assert_eq!(stop.after_messages, 15);
     let text = stop.to_string();
     assert!(
-        text.contains("after 15 messages") && text.contains("5.700 s"),
+        text.contains("after 15 messages")
+            && text.contains("the last is /odom message 7")
+            && text.contains("5.700 s"),
         "{text}"
     );
     assert_eq!(info.topic("/scan").unwrap().count, 7);
@@ -433,22 +435,58 @@ fn a_corrupted_chunk_is_detected_by_its_crc() {
     let (_, run) = small_run(3, 5, 1);
     let path = temp("corrupt.mcap");
     let short = SimRun {
-        records: run.records[..200].to_vec(),
+        records: run.records[..300].to_vec(),
         ..run
     };
-    write_bag(&short, &path, BagWriterSettings::default());
+    // Small chunks: the damage falls in one of many.
+    let settings = BagWriterSettings {
+        chunk_bytes: 32 << 10,
+        ..BagWriterSettings::default()
+    };
+    write_bag(&short, &path, settings);
+    let whole = read_info(&path, &BagSettings::default()).unwrap();
+    assert!(whole.stopped.is_none());
+    assert_eq!(whole.messages, 4 * 300);
     let mut bytes = std::fs::read(&path).unwrap();
-    // Flip a byte well inside the data section (inside the first chunk's compressed data).
-    let k = bytes.len() / 3;
-    bytes[k] ^= 0x5a;
-    std::fs::write(&path, &bytes).unwrap();
-    match read_info(&path, &BagSettings::default()) {
-        Ok(info) => {
-            let stop = info.stopped.expect("a corrupted chunk is reported");
-            assert!(stop.after_messages < 4 * 200, "{stop}");
+    // The chunk records (opcode 0x06) of the data section, then a byte flipped in the middle
+    // of the middle one (inside its compressed records).
+    let mut chunks = Vec::new();
+    let mut p = 8;
+    while p + 9 <= bytes.len() && bytes[p] != 0x0F {
+        let len = u64::from_le_bytes(bytes[p + 1..p + 9].try_into().unwrap()) as usize;
+        if bytes[p] == 0x06 {
+            chunks.push((p, len));
         }
-        Err(e) => assert!(matches!(e, Error::NotMcap { .. }), "{e}"),
+        p += 9 + len;
     }
+    assert!(chunks.len() > 4, "{} chunks", chunks.len());
+    let (start, len) = chunks[chunks.len() / 2];
+    bytes[start + 9 + len / 2] ^= 0x5a;
+    std::fs::write(&path, &bytes).unwrap();
+    let info = read_info(&path, &BagSettings::default()).unwrap();
+    let stop = info
+        .stopped
+        .as_ref()
+        .expect("a corrupted chunk is reported");
+    // The chunks before the damage are kept, whole.
+    assert!(
+        stop.after_messages > 100 && stop.after_messages < 4 * 300,
+        "{stop}"
+    );
+    let text = stop.to_string();
+    assert!(
+        text.contains(&format!("after {} messages", stop.after_messages))
+            && text.contains("the last is /")
+            && text.contains("log time"),
+        "{text}"
+    );
+    // The map's scans are those read before the damage.
+    let sel = info.select(&BagSettings::default()).unwrap();
+    let n = ScanStream::open(&path, &sel, &BagSettings::default())
+        .unwrap()
+        .filter_map(Result::ok)
+        .count();
+    assert_eq!(n, info.topic("/scan").unwrap().count);
     std::fs::remove_file(&path).ok();
 }
 
@@ -630,10 +668,12 @@ mod segmentation {
         }
     }
 
+    /// Every preset, three seeds: the same passes as the simulator's phases (boundaries
+    /// within one scan), and the same map within 1 mm.
     #[test]
     fn segmentation_finds_the_simulators_passes_on_every_preset() {
         for preset in GrovePreset::ALL {
-            for seed in [1, 2] {
+            for seed in [1, 2, 3] {
                 let mut spec = preset.spec();
                 spec.rows = 4;
                 spec.trees_per_row = 8;
@@ -643,7 +683,23 @@ mod segmentation {
                 let spacing = perception_of(&grove).row_spacing_m;
                 let found = segment(&poses, &SegmentSettings::new(3, spacing)).unwrap();
                 let truth: Vec<NavPhase> = run.records.iter().map(|r| r.phase).collect();
-                assert_matches(&found, &truth, &format!("{} seed {seed}", preset.name()));
+                let what = format!("{} seed {seed}", preset.name());
+                assert_matches(&found, &truth, &what);
+                let relabelled: Vec<LogRecord> = run
+                    .records
+                    .iter()
+                    .zip(&found)
+                    .map(|(r, p)| LogRecord {
+                        scan: r.scan.clone(),
+                        phase: *p,
+                    })
+                    .collect();
+                let (corners, perception, pipeline) =
+                    (corners_of(&grove), perception_of(&grove), fast());
+                let a = map_log(&relabelled, &corners, &perception, &pipeline).unwrap();
+                let b = map_log(&run.records, &corners, &perception, &pipeline).unwrap();
+                let d = max_diff(&a, &b);
+                assert!(d < 1e-3, "{what}: the maps differ by {d} m");
             }
         }
     }

@@ -617,3 +617,107 @@ fn a_run_that_skips_corridors_and_comes_back_finds_their_indices() {
     }
     e.check(&grove, "skipped corridors");
 }
+
+fn olivar(args: &[&str], paths: &[&Path]) -> std::process::Output {
+    let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_olivar"));
+    cmd.args(args);
+    for p in paths {
+        cmd.arg(p);
+    }
+    cmd.output().unwrap()
+}
+
+fn text(o: &std::process::Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+/// `olivar simulate --no-phases` writes a log and a bag like a robot's; `olivar map` segments
+/// both, from `--odometry` and from `/odom`.
+#[test]
+fn robot_logs_without_phases_are_mapped_from_the_cli() {
+    use olivar::sim::{GrovePreset, generate_grove};
+    let dir = Dir::new("cli");
+    let mut spec = GrovePreset::PaperRegular.spec();
+    spec.rows = 4;
+    spec.trees_per_row = 8;
+    let grove = generate_grove(&spec, 2).unwrap();
+    let grove_path = dir.join("grove.json");
+    std::fs::write(&grove_path, serde_json::to_string(&grove).unwrap()).unwrap();
+    let c = grove.corners().unwrap();
+    let corners = serde_json::json!({
+        "crs": "local", "rows": 4, "trees_per_row": 8,
+        "first_row_start": c.first_row_start, "first_row_end": c.first_row_end,
+        "last_row_start": c.last_row_start, "last_row_end": c.last_row_end,
+    });
+    let cpath = dir.join("corners.json");
+    std::fs::write(&cpath, corners.to_string()).unwrap();
+    let (jsonl, mcap) = (dir.join("jsonl"), dir.join("mcap"));
+    for (out, format) in [(&jsonl, "jsonl"), (&mcap, "mcap")] {
+        let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_olivar"));
+        cmd.args(["simulate", "--no-phases", "--seed", "2", "--format", format])
+            .arg("--grove")
+            .arg(&grove_path)
+            .arg("--out-dir")
+            .arg(out);
+        let o = cmd.output().unwrap();
+        assert!(o.status.success(), "{}", text(&o));
+    }
+    let log = jsonl.join("scans.jsonl");
+    assert!(!std::fs::read_to_string(&log).unwrap().contains("phase"));
+
+    let o = olivar(
+        &["map", "--no-files", "--corners"],
+        &[&cpath, Path::new("--log"), &log],
+    );
+    assert!(!o.status.success());
+    assert!(text(&o).contains("--odometry FILE"), "{}", text(&o));
+
+    let odom = jsonl.join("odometry.jsonl");
+    let o = olivar(
+        &["map", "--no-files", "--corners"],
+        &[
+            &cpath,
+            Path::new("--log"),
+            &log,
+            Path::new("--odometry"),
+            &odom,
+        ],
+    );
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(
+        text(&o).contains("phases from the segmentation"),
+        "{}",
+        text(&o)
+    );
+
+    let bag = mcap.join("run.mcap");
+    let o = olivar(
+        &["map", "--no-files", "--lidar-mount", "0.2,0,0", "--corners"],
+        &[&cpath, Path::new("--bag"), &bag],
+    );
+    assert!(o.status.success(), "{}", text(&o));
+    let t = text(&o);
+    assert!(
+        t.contains("phases from the segmentation")
+            && t.contains("LiDAR mount from settings: 0.200 m forward, 0.000 m left, yaw 0.00 deg"),
+        "{t}"
+    );
+
+    let o = olivar(
+        &["map", "--no-files", "--lidar-mount", "0.2,0", "--corners"],
+        &[&cpath, Path::new("--bag"), &bag],
+    );
+    assert!(!o.status.success());
+    assert!(text(&o).contains("expected X,Y,YAW_DEG"), "{}", text(&o));
+    let o = olivar(&["map", "--no-files", "--lidar-mount", "0,0,0"], &[]);
+    assert!(!o.status.success());
+    assert!(
+        text(&o).contains("--lidar-mount applies to a recorded run"),
+        "{}",
+        text(&o)
+    );
+}
