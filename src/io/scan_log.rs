@@ -401,7 +401,8 @@ impl<R: BufRead> ScanLogReader<R> {
         for (beam, r) in rec.ranges_m.iter().enumerate() {
             match *r {
                 None => ranges.push(rec.range_max_m),
-                Some(v) if v.is_finite() && v >= 0.0 => ranges.push(v),
+                // At or beyond range_max is no echo: kept as range_max (as written).
+                Some(v) if v.is_finite() && v >= 0.0 => ranges.push(v.min(rec.range_max_m)),
                 Some(v) => {
                     return Err(Error::BadRange {
                         line,
