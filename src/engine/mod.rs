@@ -64,6 +64,7 @@
 mod claim;
 mod error;
 mod eval;
+mod export;
 pub mod func;
 mod kkt;
 mod linalg;
@@ -71,6 +72,7 @@ mod normal;
 mod observer;
 mod problem;
 mod qp;
+mod secant;
 mod settings;
 mod solution;
 mod solver;
@@ -78,6 +80,7 @@ mod stats;
 
 pub use error::Error;
 pub use eval::{JacobianCheck, check_jacobian};
+pub use export::{KktForm, KktSystem, Unknown, UnknownKind, kkt_system, start_values};
 pub(crate) use linalg::DenseLu;
 pub use observer::{IterationInfo, ObserverAction};
 pub use problem::{Block, BlockId, InequalityId, Problem, VarId, VarKind, Variable};

@@ -143,6 +143,10 @@ pub enum ReducedError {
     /// Invalid settings.
     #[error("invalid reduced-solver settings: {0}")]
     Settings(String),
+    /// [`reduced_system`] was given a point of the wrong length, or one at which the
+    /// dependent variables cannot be formed.
+    #[error("the reduced system cannot be formed at that point: {0}")]
+    BadPoint(String),
 }
 
 /// How the reduced Newton iterations ended.
@@ -238,6 +242,8 @@ pub struct ReducedSolution {
     /// Smallest `abs(sin(hq_i - hp_i))` over the cells at the last iterate: the determinant
     /// of the paper's elimination (31).
     pub min_abs_sin: f64,
+    /// The last iterate of the 4N+1 unknowns `Gamma` (order: [`reduced_unknown_names`]).
+    pub unknowns: Vec<f64>,
 }
 
 impl ReducedSolution {
@@ -875,6 +881,7 @@ pub fn solve_reduced(
             allowance,
         };
     }
+    sol.unknowns = x;
     Ok(sol)
 }
 
@@ -901,7 +908,9 @@ fn broken_claim(
         Ok(e) => e,
         Err(e) => return Some((format!("the returned trees ({e})"), f64::INFINITY, floor)),
     };
-    let names = ["alpha", "beta", "gamma", "vartheta", "varsigma", "d1", "d2", "delta", "ell"];
+    let names = [
+        "alpha", "beta", "gamma", "vartheta", "varsigma", "d1", "d2", "delta", "ell",
+    ];
     let is_angle = |k: usize| k > 0 && (k - 1) % 9 < 5;
     let want = corridor_obs_flat(&exact);
     let shortest = want
@@ -939,6 +948,83 @@ fn broken_claim(
     None
 }
 
+/// The reduced 4N+1 Newton system of one horizontal corridor at a point.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReducedSystem {
+    /// Dimension 4N+1.
+    pub dim: usize,
+    /// The Jacobian of the 4N+1 scaled stationarity residuals, column-major `dim x dim`
+    /// (dense and unsymmetric).
+    pub jacobian: Vec<f64>,
+    /// The Newton step's right-hand side, minus the residuals.
+    pub rhs: Vec<f64>,
+    /// The residuals' infinity norm (rad or m).
+    pub residual: f64,
+}
+
+/// Names of the 4N+1 unknowns `Gamma` in their order: `ell[0]`, then per cell `n` `alpha[n]`,
+/// `gamma[n]`, `ell[n]` and (except the last cell) `d1[n]`, then `mu` (the alignment's scaled
+/// multiplier).
+pub fn reduced_unknown_names(cells: usize) -> Vec<String> {
+    let mut out = Vec::with_capacity(4 * cells + 1);
+    out.push("ell[0]".to_string());
+    for n in 1..=cells {
+        out.extend([
+            format!("alpha[{n}]"),
+            format!("gamma[{n}]"),
+            format!("ell[{n}]"),
+        ]);
+        if n < cells {
+            out.push(format!("d1[{n}]"));
+        }
+    }
+    out.push("mu".to_string());
+    out
+}
+
+/// The reduced Newton system `jacobian * step = rhs` at `at` (4N+1 values in the order of
+/// [`reduced_unknown_names`], e.g. [`ReducedSolution::unknowns`]), or at the solver's start
+/// (the measured values, `mu = 0`) when `at` is `None`.
+pub fn reduced_system(
+    obs: &CorridorObs,
+    p0: Point,
+    pn: Point,
+    settings: &ReducedSettings,
+    at: Option<&[f64]>,
+) -> Result<ReducedSystem, ReducedError> {
+    settings.validate()?;
+    let chord = (pn[0] - p0[0]).hypot(pn[1] - p0[1]);
+    if !(chord.is_finite() && chord > 0.0) {
+        return Err(ReducedError::BadEnds { p0, pn });
+    }
+    let data = Data::new(obs, chord)?;
+    let dim = data.dim();
+    let x = match at {
+        None => data.start(),
+        Some(g) if g.len() == dim && g.iter().all(|v| v.is_finite()) => g.to_vec(),
+        Some(g) => {
+            return Err(ReducedError::BadPoint(format!(
+                "{} values (all finite) are needed for {} cells, got {}",
+                dim,
+                data.n,
+                g.len()
+            )));
+        }
+    };
+    let (elim, min_det) = (settings.elimination, settings.min_det);
+    let e =
+        eval::<f64>(&data, &x, elim, min_det).map_err(|b| ReducedError::BadPoint(b.describe()))?;
+    let mut jac = vec![0.0; dim * dim];
+    jacobian(&data, &x, elim, min_det, &mut jac)
+        .map_err(|b| ReducedError::BadPoint(b.describe()))?;
+    Ok(ReducedSystem {
+        dim,
+        jacobian: jac,
+        residual: inf_norm(&e.residual),
+        rhs: neg(&e.residual),
+    })
+}
+
 /// `-v`: the right-hand side of the Newton step `jac * step = -residual`.
 fn neg(v: &[f64]) -> Vec<f64> {
     v.iter().map(|a| -a).collect()
@@ -971,6 +1057,7 @@ fn singular_start(
         jacobians: 0,
         residual: f64::NAN,
         min_abs_sin: f64::NAN,
+        unknowns: data.start(),
     }
 }
 
@@ -1027,6 +1114,7 @@ fn assemble(
         jacobians: 0,
         residual,
         min_abs_sin: e.min_abs_sin,
+        unknowns: Vec::new(),
     }
 }
 
