@@ -127,10 +127,10 @@ fn bench(c: &mut Criterion) {
         })
     });
     g.finish();
-    eprintln!(
-        "peak memory (VmHWM) after reading and segmenting: {:?} MiB",
-        peak_mib()
-    );
+    match peak_mib() {
+        Some(mib) => eprintln!("peak memory (VmHWM) after reading and segmenting: {mib:.1} MiB"),
+        None => eprintln!("peak memory (VmHWM): not available (no /proc/self/status)"),
+    }
     std::fs::remove_file(&path).ok();
 }
 
