@@ -631,6 +631,7 @@ fn odometry_out_of_time_with_the_scans_is_reported() {
 
 mod segmentation {
     use super::*;
+    use crate::robot_logs::assert_same_passes;
     use olivar::perception::{NavPhase, PlanarPose2, SegmentSettings, segment};
 
     fn pose(p: &Pose) -> PlanarPose2 {
@@ -638,33 +639,6 @@ mod segmentation {
             x_m: p.x_m,
             y_m: p.y_m,
             heading_rad: p.heading_rad,
-        }
-    }
-
-    /// (first scan, phase) of every run of equal phases.
-    fn runs(phases: &[NavPhase]) -> Vec<(usize, NavPhase)> {
-        let mut out: Vec<(usize, NavPhase)> = Vec::new();
-        for (k, p) in phases.iter().enumerate() {
-            if out.last().is_none_or(|l| l.1 != *p) {
-                out.push((k, *p));
-            }
-        }
-        out
-    }
-
-    fn assert_matches(found: &[NavPhase], truth: &[NavPhase], what: &str) {
-        let (f, t) = (runs(found), runs(truth));
-        let fp: Vec<NavPhase> = f.iter().map(|x| x.1).collect();
-        let tp: Vec<NavPhase> = t.iter().map(|x| x.1).collect();
-        assert_eq!(fp, tp, "{what}: phase sequence");
-        for (a, b) in f.iter().zip(&t) {
-            assert!(
-                a.0.abs_diff(b.0) <= 1,
-                "{what}: boundary {} vs {} ({:?})",
-                a.0,
-                b.0,
-                b.1
-            );
         }
     }
 
@@ -684,7 +658,7 @@ mod segmentation {
                 let found = segment(&poses, &SegmentSettings::new(3, spacing)).unwrap();
                 let truth: Vec<NavPhase> = run.records.iter().map(|r| r.phase).collect();
                 let what = format!("{} seed {seed}", preset.name());
-                assert_matches(&found, &truth, &what);
+                assert_same_passes(&found, &truth, &what);
                 let relabelled: Vec<LogRecord> = run
                     .records
                     .iter()
@@ -724,7 +698,7 @@ mod segmentation {
         truth.splice(k..k, std::iter::repeat_n(truth[k], n));
         let spacing = perception_of(&grove).row_spacing_m;
         let found = segment(&poses, &SegmentSettings::new(3, spacing)).unwrap();
-        assert_matches(&found, &truth, "pause and reversal");
+        assert_same_passes(&found, &truth, "pause and reversal");
     }
 
     /// Corridors 0, 2, 1, 3 of a 5-row grove 6 m apart: a skipped corridor driven later.
@@ -798,7 +772,7 @@ mod segmentation {
         truth.extend(std::iter::repeat_n(corridor(3, true), 300));
         assert_eq!(poses.len(), truth.len());
         let found = segment(&poses, &SegmentSettings::new(4, 6.0)).unwrap();
-        assert_matches(&found, &truth, "skipped corridor");
+        assert_same_passes(&found, &truth, "skipped corridor");
         // With only 3 corridors, the last pass is outside the grove.
         let e = segment(&poses, &SegmentSettings::new(3, 6.0))
             .unwrap_err()

@@ -440,7 +440,8 @@ fn runs(phases: &[NavPhase]) -> Vec<(usize, NavPhase)> {
     out
 }
 
-fn assert_same_passes(found: &[NavPhase], truth: &[NavPhase], what: &str) {
+/// Asserts `found` has the same runs of phases as `truth`, each starting within one scan.
+pub(crate) fn assert_same_passes(found: &[NavPhase], truth: &[NavPhase], what: &str) {
     let (f, t) = (runs(found), runs(truth));
     let fp: Vec<NavPhase> = f.iter().map(|x| x.1).collect();
     let tp: Vec<NavPhase> = t.iter().map(|x| x.1).collect();
