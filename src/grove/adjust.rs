@@ -87,6 +87,31 @@ pub struct AdjustSettings {
     /// (a hand-written builder: the tests' oracle, the benchmarks' comparison). Takes
     /// precedence over `model`. Default `None`.
     pub global_builder: Option<GlobalBuilder>,
+    /// Two-stage method: build the lifted corridor problems from these models
+    /// ([`super::corridor_model`], e.g. a user's edited copies of `models/stage1_corridor.lsq`
+    /// and `models/stage2_corridor.lsq`). Default `None`: the shipped ones, embedded.
+    pub corridor_models: Option<super::corridor_model::CorridorModels>,
+    /// Two-stage method: build the corridor problems with this function instead of the
+    /// models (the tests' hand-written oracle, the benchmarks' comparison). Takes precedence
+    /// over `corridor_models`. Default `None`.
+    pub corridor_builder: Option<CorridorBuilder>,
+}
+
+/// A corridor problem builder: measurements, which adjustment, formulation. Compared by
+/// address.
+#[derive(Debug, Clone, Copy)]
+pub struct CorridorBuilder(
+    pub  fn(
+        &super::types::CorridorObs,
+        super::corridor::CorridorKind,
+        Formulation,
+    ) -> Result<super::corridor::CorridorProblem, Error>,
+);
+
+impl PartialEq for CorridorBuilder {
+    fn eq(&self, other: &Self) -> bool {
+        std::ptr::fn_addr_eq(self.0, other.0)
+    }
 }
 
 /// A whole-grove problem builder: measurements, corners, a starting position per grid site
@@ -119,6 +144,8 @@ impl Default for AdjustSettings {
             misclosure_rel: 0.05,
             model: None,
             global_builder: None,
+            corridor_models: None,
+            corridor_builder: None,
         }
     }
 }
@@ -828,10 +855,23 @@ fn run_two_stage(
     solver: SolveFn<'_>,
 ) -> Result<MethodResult, Error> {
     let start = Instant::now();
+    let models = match &settings.corridor_models {
+        Some(m) => m.clone(),
+        None => super::corridor_model::CorridorModels::shipped()?,
+    };
+    let from_models =
+        |obs: &super::types::CorridorObs, kind: super::corridor::CorridorKind, f: Formulation| {
+            super::corridor::build_with(&models, obs, kind, f)
+        };
+    let build: super::corridor::BuildFn<'_> = match &settings.corridor_builder {
+        Some(b) => &b.0,
+        None => &from_models,
+    };
     let ts = stages::two_stage_with(
         ms,
         corners,
         &StageOptions {
+            build,
             covariances: settings.covariances,
             formulation: settings.formulation,
             stage1_solver: settings.stage1_solver,

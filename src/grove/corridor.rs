@@ -52,6 +52,7 @@ use num_dual::DualNum;
 use std::f64::consts::PI;
 
 use super::Error;
+use super::corridor_model::{self, CorridorModels, Stage};
 use super::types::{CellObs, CorridorObs, Obs, Point};
 use crate::engine::{self, Block, Problem, Solution, VarId};
 use crate::geometry::{rotate, sub};
@@ -59,6 +60,11 @@ use crate::geometry::{rotate, sub};
 /// A solver of engine problems (the engine's [`engine::solve`], or a test oracle).
 pub(crate) type SolveFn<'a> =
     &'a dyn Fn(&Problem, &engine::Settings) -> Result<Solution, engine::Error>;
+
+/// A corridor problem builder: [`build`] (the shipped models), a closure over
+/// [`build_with`] (other models), or a hand-written oracle in the tests.
+pub type BuildFn<'a> =
+    &'a dyn Fn(&CorridorObs, CorridorKind, Formulation) -> Result<CorridorProblem, Error>;
 
 /// How the corridor constraints are written: [`Formulation::Lifted`] keeps headings and
 /// positions as free variables with local defining constraints (banded KKT),
@@ -129,10 +135,11 @@ pub struct CorridorProblem {
     pub cells: Vec<CellVars>,
     /// The free base heading `theta` (horizontal only).
     pub heading: Option<VarId>,
-    /// Lifted only: local position variables `[x, y]` of `p_0..p_N` (free, or fixed where known).
-    pub p_vars: Vec<[VarId; 2]>,
-    /// Lifted only: local position variables of `q_0..q_N`.
-    pub q_vars: Vec<[VarId; 2]>,
+    /// Lifted only: local position variables `[x, y]` of `p_0..p_N` (free, or fixed where
+    /// known; `None` for the local origin `p_0`, which is no variable).
+    pub p_vars: Vec<Option<[VarId; 2]>>,
+    /// Lifted only: local position variables of `q_0..q_N` (`None` for `q_0 = (ell_0, 0)`).
+    pub q_vars: Vec<Option<[VarId; 2]>>,
     /// Whether [`CorridorProblem::read`] computes position covariances (three KKT solves per
     /// tree). Default true.
     pub covariances: bool,
@@ -171,30 +178,6 @@ fn cs<D: DualNum<Primitive = f64> + Copy>(h: D) -> (D, D) {
     (h.cos(), h.sin())
 }
 
-/// `h - h_prev - turn = 0`; vars `[h_prev, h, turn]`.
-struct HeadingStep;
-impl Block for HeadingStep {
-    fn residuals(&self) -> usize {
-        1
-    }
-    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
-        out[0] = x[1] - x[0] - x[2];
-    }
-}
-
-/// `p - p_prev - d u(h) = 0`; vars `[x_prev, y_prev, x, y, d, h]`.
-struct PositionStep;
-impl Block for PositionStep {
-    fn residuals(&self) -> usize {
-        2
-    }
-    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
-        let (c, s) = cs(x[5]);
-        out[0] = x[2] - x[0] - x[4] * c;
-        out[1] = x[3] - x[1] - x[4] * s;
-    }
-}
-
 /// Basic constraint (3); vars `[alpha, beta, gamma, vartheta]` (+ `[gamma_prev,
 /// vartheta_prev]` unless first).
 struct Basic {
@@ -207,19 +190,6 @@ impl Block for Basic {
     fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
         let s = x[0] - x[1] + x[2] + x[3];
         out[0] = if self.first { s - PI } else { s - x[4] - x[5] };
-    }
-}
-
-/// Lifted framing (4): `p - ell u(h + gamma) - q = 0`; vars `[px, py, qx, qy, h, gamma, ell]`.
-struct FramingLifted;
-impl Block for FramingLifted {
-    fn residuals(&self) -> usize {
-        2
-    }
-    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
-        let (c, s) = cs(x[4] + x[5]);
-        out[0] = x[0] - x[6] * c - x[2];
-        out[1] = x[1] - x[6] * s - x[3];
     }
 }
 
@@ -241,21 +211,6 @@ impl Block for Rectification {
         let (cd, sd) = cs(x[5] + prev);
         out[0] = x[2] * ca - x[3] * cg + x[4] * cd;
         out[1] = x[2] * sa - x[3] * sg + x[4] * sd;
-    }
-}
-
-/// `R(theta) p - target = 0`; vars `[px, py, theta]`.
-struct AlignHeading {
-    target: Point,
-}
-impl Block for AlignHeading {
-    fn residuals(&self) -> usize {
-        2
-    }
-    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
-        let (c, s) = cs(x[2]);
-        out[0] = c * x[0] - s * x[1] - self.target[0];
-        out[1] = s * x[0] + c * x[1] - self.target[1];
     }
 }
 
@@ -390,55 +345,176 @@ pub fn vertical(
     build(obs, CorridorKind::Vertical { p0, q0, pn, qn }, formulation)
 }
 
-/// Build a corridor adjustment of either kind.
+/// Build a corridor adjustment of either kind, lifted from the shipped corridor models.
 pub fn build(
     obs: &CorridorObs,
     kind: CorridorKind,
     formulation: Formulation,
 ) -> Result<CorridorProblem, Error> {
-    check_obs(obs)?;
+    build_with(&CorridorModels::shipped()?, obs, kind, formulation)
+}
+
+/// The local frame of a corridor adjustment and what it knows there.
+struct Frame {
+    /// `ell_0`: measured (horizontal) or `|Q_0 - P_0|` (vertical).
+    ell0: f64,
+    /// Horizontal: the starting outer heading of the base, turning the raw chain onto the chord.
+    theta0: f64,
+    /// Vertical: the known far ends `p_N`, `q_N` in the local frame.
+    ends: Option<(Point, Point)>,
+}
+
+impl Frame {
+    fn new(obs: &CorridorObs, kind: CorridorKind) -> Result<Self, Error> {
+        check_obs(obs)?;
+        let known: Vec<Point> = match kind {
+            CorridorKind::Horizontal { p0, pn } => vec![p0, pn],
+            CorridorKind::Vertical { p0, q0, pn, qn } => vec![p0, q0, pn, qn],
+        };
+        if !known.iter().all(|p| fin(*p)) {
+            return Err(Error::NonFiniteKnown);
+        }
+        match kind {
+            CorridorKind::Horizontal { p0, pn } => {
+                let (_, p_raw, _, _) = raw_chains(obs, obs.ell0.mean);
+                let raw_end = p_raw[obs.cells.len()];
+                let chord = sub(pn, p0);
+                let theta0 = chord[1].atan2(chord[0]) - raw_end[1].atan2(raw_end[0]);
+                Ok(Self {
+                    ell0: obs.ell0.mean,
+                    theta0: if theta0.is_finite() { theta0 } else { 0.0 },
+                    ends: None,
+                })
+            }
+            CorridorKind::Vertical { p0, q0, pn, qn } => {
+                let base = sub(q0, p0);
+                let len = base[0].hypot(base[1]);
+                if len <= 1e-9 {
+                    return Err(Error::DegenerateKnown);
+                }
+                let phi = base[1].atan2(base[0]);
+                Ok(Self {
+                    ell0: len,
+                    theta0: 0.0,
+                    ends: Some((rotate(-phi, sub(pn, p0)), rotate(-phi, sub(qn, p0)))),
+                })
+            }
+        }
+    }
+}
+
+/// Build a corridor adjustment of either kind: [`Formulation::Lifted`] from `models` (stage 1's
+/// model for a horizontal corridor, stage 2's for a vertical one).
+pub fn build_with(
+    models: &CorridorModels,
+    obs: &CorridorObs,
+    kind: CorridorKind,
+    formulation: Formulation,
+) -> Result<CorridorProblem, Error> {
+    let frame = Frame::new(obs, kind)?;
+    match formulation {
+        Formulation::Lifted => lifted(models, obs, kind, &frame),
+        Formulation::Inline => inline(obs, kind, &frame),
+    }
+}
+
+/// The lifted corridor problem from its model, started on the raw chains (vertical: bent
+/// linearly onto the known far ends).
+fn lifted(
+    models: &CorridorModels,
+    obs: &CorridorObs,
+    kind: CorridorKind,
+    frame: &Frame,
+) -> Result<CorridorProblem, Error> {
+    let n_cells = obs.cells.len();
+    let (hp, mut p, hq, mut q) = raw_chains(obs, frame.ell0);
+    if let Some((pt, qt)) = frame.ends {
+        let (ep, eq) = (sub(pt, p[n_cells]), sub(qt, q[n_cells]));
+        for k in 0..=n_cells {
+            let f = k as f64 / n_cells as f64;
+            p[k] = [p[k][0] + f * ep[0], p[k][1] + f * ep[1]];
+            q[k] = [q[k][0] + f * eq[0], q[k][1] + f * eq[1]];
+        }
+        p[n_cells] = pt;
+        q[n_cells] = qt;
+    }
+    let (stage, data) = match kind {
+        CorridorKind::Horizontal { p0, pn } => (Stage::One, sub(pn, p0)),
+        CorridorKind::Vertical { .. } => (Stage::Two, [frame.ell0, 0.0]),
+    };
+    let start = corridor_model::Start {
+        theta: frame.theta0,
+        hp: hp[1..].to_vec(),
+        hq: hq[1..].to_vec(),
+        p: p[1..].to_vec(),
+        q: q[1..].to_vec(),
+        data,
+    };
+    let b = corridor_model::build(models.of(stage), obs, &start)?;
+    let m = &b.measured;
+    let cells = (0..n_cells)
+        .map(|k| match stage {
+            Stage::One => CellVars {
+                alpha: m[0][k],
+                beta: m[1][k],
+                gamma: m[2][k],
+                vartheta: m[3][k],
+                varsigma: Some(m[4][k]),
+                d1: m[5][k],
+                d2: m[6][k],
+                delta: Some(m[7][k]),
+                ell: m[8][k + 1],
+            },
+            Stage::Two => CellVars {
+                alpha: m[0][k],
+                beta: m[1][k],
+                gamma: m[2][k],
+                vartheta: m[3][k],
+                varsigma: None,
+                d1: m[4][k],
+                d2: m[5][k],
+                delta: None,
+                ell: m[6][k],
+            },
+        })
+        .collect();
+    let p_vars = std::iter::once(None)
+        .chain(b.p.into_iter().map(Some))
+        .collect();
+    let q_vars = std::iter::once(None)
+        .chain(b.q.into_iter().map(Some))
+        .collect();
+    Ok(CorridorProblem {
+        problem: b.problem,
+        kind,
+        formulation: Formulation::Lifted,
+        obs: obs.clone(),
+        ell0: b.ell0,
+        cells,
+        heading: b.heading,
+        p_vars,
+        q_vars,
+        covariances: true,
+    })
+}
+
+/// The inline corridor problem (hand-coded blocks).
+fn inline(obs: &CorridorObs, kind: CorridorKind, frame: &Frame) -> Result<CorridorProblem, Error> {
     let n_cells = obs.cells.len();
     let horizontal = matches!(kind, CorridorKind::Horizontal { .. });
-    let known: Vec<Point> = match kind {
-        CorridorKind::Horizontal { p0, pn } => vec![p0, pn],
-        CorridorKind::Vertical { p0, q0, pn, qn } => vec![p0, q0, pn, qn],
-    };
-    if !known.iter().all(|p| fin(*p)) {
-        return Err(Error::NonFiniteKnown);
-    }
     let mut pb = Problem::new();
     let m = |pb: &mut Problem, name: String, o: &Obs| pb.measured(name, o.mean, o.var);
-
-    // Local frame and known data.
-    let (ell0, ell0_val, heading, pn_local, qn_local) = match kind {
-        CorridorKind::Horizontal { p0, pn } => {
+    let (ell0, heading) = match kind {
+        CorridorKind::Horizontal { .. } => {
             let ell0 = m(&mut pb, "ell[0]".into(), &obs.ell0);
-            let (_, p_raw, _, _) = raw_chains(obs, obs.ell0.mean);
-            let raw_end = p_raw[n_cells];
-            let chord = sub(pn, p0);
-            let theta0 = chord[1].atan2(chord[0]) - raw_end[1].atan2(raw_end[0]);
-            let theta0 = if theta0.is_finite() { theta0 } else { 0.0 };
-            let th = pb.free("theta", theta0);
-            (ell0, obs.ell0.mean, Some(th), None, None)
+            (ell0, Some(pb.free("theta", frame.theta0)))
         }
-        CorridorKind::Vertical { p0, q0, pn, qn } => {
-            let base = sub(q0, p0);
-            let len = base[0].hypot(base[1]);
-            if len <= 1e-9 {
-                return Err(Error::DegenerateKnown);
-            }
-            let phi = base[1].atan2(base[0]);
-            let ell0 = pb.fixed("ell[0]", len);
-            (
-                ell0,
-                len,
-                None,
-                Some(rotate(-phi, sub(pn, p0))),
-                Some(rotate(-phi, sub(qn, p0))),
-            )
-        }
+        CorridorKind::Vertical { .. } => (pb.fixed("ell[0]", frame.ell0), None),
     };
-
+    let (pn_local, qn_local) = match frame.ends {
+        Some((a, b)) => (Some(a), Some(b)),
+        None => (None, None),
+    };
     // Measured quantities.
     let mut cells = Vec::with_capacity(n_cells);
     for (k, c) in obs.cells.iter().enumerate() {
@@ -500,162 +576,70 @@ pub fn build(
         }
     }
 
-    let mut p_vars = Vec::new();
-    let mut q_vars = Vec::new();
-    match formulation {
-        Formulation::Lifted => {
-            // Initial values: raw chains, bent linearly onto the known ends (vertical).
-            let (hp, mut p, hq, mut q) = raw_chains(obs, ell0_val);
+    for n in 1..=n_cells {
+        let cs = &cells[..n];
+        let mut vars: Vec<VarId> = cs.iter().map(|c| c.alpha).collect();
+        vars.extend(cs.iter().map(|c| c.d1));
+        vars.extend(cs.iter().map(|c| c.beta));
+        vars.extend(cs.iter().map(|c| c.d2));
+        vars.extend([ell0, cells[n - 1].gamma, cells[n - 1].ell]);
+        pb.add_block(format!("framing[{n}]"), &vars, FramingInline { n })?;
+    }
+    let alpha: Vec<VarId> = cells.iter().map(|c| c.alpha).collect();
+    let d1: Vec<VarId> = cells.iter().map(|c| c.d1).collect();
+    let mut pvars = [alpha, d1].concat();
+    match (kind, heading) {
+        (CorridorKind::Horizontal { p0, pn }, Some(th)) => {
+            pvars.push(th);
+            pb.add_block(
+                "alignment",
+                &pvars,
+                AlignInline {
+                    n: n_cells,
+                    has_x0: false,
+                    has_theta: true,
+                    target: sub(pn, p0),
+                },
+            )?;
+        }
+        _ => {
             if let (Some(pt), Some(qt)) = (pn_local, qn_local) {
-                let (ep, eq) = (sub(pt, p[n_cells]), sub(qt, q[n_cells]));
-                for k in 0..=n_cells {
-                    let f = k as f64 / n_cells as f64;
-                    p[k] = [p[k][0] + f * ep[0], p[k][1] + f * ep[1]];
-                    q[k] = [q[k][0] + f * eq[0], q[k][1] + f * eq[1]];
-                }
-            }
-            let zero = pb.fixed("h[0]", 0.0);
-            let p0x = pb.fixed("p[0].x", 0.0);
-            let p0y = pb.fixed("p[0].y", 0.0);
-            let q0y = pb.fixed("q[0].y", 0.0);
-            p_vars.push([p0x, p0y]);
-            q_vars.push([ell0, q0y]);
-            let (mut hp_prev, mut hq_prev) = (zero, zero);
-            for (k, cv) in cells.iter().enumerate() {
-                let n = k + 1;
-                let last = n == n_cells;
-                let hpv = pb.free(format!("hp[{n}]"), hp[n]);
-                let hqv = pb.free(format!("hq[{n}]"), hq[n]);
-                let pv = match (last, pn_local) {
-                    (true, Some(t)) => [
-                        pb.fixed(format!("p[{n}].x"), t[0]),
-                        pb.fixed(format!("p[{n}].y"), t[1]),
-                    ],
-                    _ => [
-                        pb.free(format!("p[{n}].x"), p[n][0]),
-                        pb.free(format!("p[{n}].y"), p[n][1]),
-                    ],
-                };
-                let qv = match (last, qn_local) {
-                    (true, Some(t)) => [
-                        pb.fixed(format!("q[{n}].x"), t[0]),
-                        pb.fixed(format!("q[{n}].y"), t[1]),
-                    ],
-                    _ => [
-                        pb.free(format!("q[{n}].x"), q[n][0]),
-                        pb.free(format!("q[{n}].y"), q[n][1]),
-                    ],
-                };
                 pb.add_block(
-                    format!("hp_def[{n}]"),
-                    &[hp_prev, hpv, cv.alpha],
-                    HeadingStep,
-                )?;
-                pb.add_block(
-                    format!("hq_def[{n}]"),
-                    &[hq_prev, hqv, cv.beta],
-                    HeadingStep,
-                )?;
-                let pp = p_vars[k];
-                pb.add_block(
-                    format!("p_def[{n}]"),
-                    &[pp[0], pp[1], pv[0], pv[1], cv.d1, hpv],
-                    PositionStep,
-                )?;
-                let qp = q_vars[k];
-                pb.add_block(
-                    format!("q_def[{n}]"),
-                    &[qp[0], qp[1], qv[0], qv[1], cv.d2, hqv],
-                    PositionStep,
-                )?;
-                pb.add_block(
-                    format!("framing[{n}]"),
-                    &[pv[0], pv[1], qv[0], qv[1], hpv, cv.gamma, cv.ell],
-                    FramingLifted,
-                )?;
-                p_vars.push(pv);
-                q_vars.push(qv);
-                hp_prev = hpv;
-                hq_prev = hqv;
-            }
-            if let (CorridorKind::Horizontal { p0, pn }, Some(th)) = (kind, heading) {
-                let pv = p_vars[n_cells];
-                pb.add_block(
-                    "alignment",
-                    &[pv[0], pv[1], th],
-                    AlignHeading {
-                        target: sub(pn, p0),
+                    "alignment_p",
+                    &pvars,
+                    AlignInline {
+                        n: n_cells,
+                        has_x0: false,
+                        has_theta: false,
+                        target: pt,
                     },
                 )?;
-            }
-        }
-        Formulation::Inline => {
-            for n in 1..=n_cells {
-                let cs = &cells[..n];
-                let mut vars: Vec<VarId> = cs.iter().map(|c| c.alpha).collect();
-                vars.extend(cs.iter().map(|c| c.d1));
-                vars.extend(cs.iter().map(|c| c.beta));
-                vars.extend(cs.iter().map(|c| c.d2));
-                vars.extend([ell0, cells[n - 1].gamma, cells[n - 1].ell]);
-                pb.add_block(format!("framing[{n}]"), &vars, FramingInline { n })?;
-            }
-            let alpha: Vec<VarId> = cells.iter().map(|c| c.alpha).collect();
-            let d1: Vec<VarId> = cells.iter().map(|c| c.d1).collect();
-            let mut pvars = [alpha, d1].concat();
-            match (kind, heading) {
-                (CorridorKind::Horizontal { p0, pn }, Some(th)) => {
-                    pvars.push(th);
-                    pb.add_block(
-                        "alignment",
-                        &pvars,
-                        AlignInline {
-                            n: n_cells,
-                            has_x0: false,
-                            has_theta: true,
-                            target: sub(pn, p0),
-                        },
-                    )?;
-                }
-                _ => {
-                    if let (Some(pt), Some(qt)) = (pn_local, qn_local) {
-                        pb.add_block(
-                            "alignment_p",
-                            &pvars,
-                            AlignInline {
-                                n: n_cells,
-                                has_x0: false,
-                                has_theta: false,
-                                target: pt,
-                            },
-                        )?;
-                        let mut qvars: Vec<VarId> = cells.iter().map(|c| c.beta).collect();
-                        qvars.extend(cells.iter().map(|c| c.d2));
-                        qvars.push(ell0);
-                        pb.add_block(
-                            "alignment_q",
-                            &qvars,
-                            AlignInline {
-                                n: n_cells,
-                                has_x0: true,
-                                has_theta: false,
-                                target: qt,
-                            },
-                        )?;
-                    }
-                }
+                let mut qvars: Vec<VarId> = cells.iter().map(|c| c.beta).collect();
+                qvars.extend(cells.iter().map(|c| c.d2));
+                qvars.push(ell0);
+                pb.add_block(
+                    "alignment_q",
+                    &qvars,
+                    AlignInline {
+                        n: n_cells,
+                        has_x0: true,
+                        has_theta: false,
+                        target: qt,
+                    },
+                )?;
             }
         }
     }
     Ok(CorridorProblem {
         problem: pb,
         kind,
-        formulation,
+        formulation: Formulation::Inline,
         obs: obs.clone(),
         ell0,
         cells,
         heading,
-        p_vars,
-        q_vars,
+        p_vars: Vec::new(),
+        q_vars: Vec::new(),
         covariances: true,
     })
 }
@@ -779,7 +763,8 @@ impl CorridorProblem {
                 engine::VarKind::Free { .. }
             )
         };
-        let one = |vars: [VarId; 2], loc: Point| -> Option<[[f64; 2]; 2]> {
+        let one = |vars: Option<[VarId; 2]>, loc: Point| -> Option<[[f64; 2]; 2]> {
+            let vars = vars?;
             if !is_free(vars[0]) {
                 return None;
             }
@@ -896,10 +881,12 @@ mod tests {
             vals[h.0] = theta;
         }
         for (k, (pv, qv)) in cp.p_vars.iter().zip(&cp.q_vars).enumerate() {
-            vals[pv[0].0] = pl[k][0];
-            vals[pv[1].0] = pl[k][1];
-            vals[qv[0].0] = ql[k][0];
-            vals[qv[1].0] = ql[k][1];
+            if let (Some(pv), Some(qv)) = (pv, qv) {
+                vals[pv[0].0] = pl[k][0];
+                vals[pv[1].0] = pl[k][1];
+                vals[qv[0].0] = ql[k][0];
+                vals[qv[1].0] = ql[k][1];
+            }
         }
         // Headings.
         for (i, v) in cp.problem.variables().iter().enumerate() {

@@ -9,6 +9,7 @@
 mod adjust;
 mod corners;
 pub mod corridor;
+pub mod corridor_model;
 pub mod dead_reckoning;
 #[cfg(test)]
 mod dense_oracle;
@@ -24,8 +25,8 @@ pub mod synth;
 mod types;
 
 pub use adjust::{
-    AdjustSettings, Adjustment, DownWeighted, Fit, FlaggedMeasurement, GlobalBuilder,
-    MeasurementResidual, Method, MethodResult, Stage1Report, adjust, chi2_interval,
+    AdjustSettings, Adjustment, CorridorBuilder, DownWeighted, Fit, FlaggedMeasurement,
+    GlobalBuilder, MeasurementResidual, Method, MethodResult, Stage1Report, adjust, chi2_interval,
     family_critical_w, grove_engine_settings,
 };
 pub use corners::{

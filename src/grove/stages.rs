@@ -260,6 +260,8 @@ pub(crate) struct StageOptions<'a> {
     pub solver: SolveFn<'a>,
     /// Engine settings.
     pub engine: &'a Settings,
+    /// The corridor problems' builder (the models, or a hand-written oracle).
+    pub build: corridor::BuildFn<'a>,
 }
 
 /// Stage 1 of one side: the extremal line's trees (P', left row) and the next line's (Q'),
@@ -361,6 +363,7 @@ pub fn stage1(
             reduced_max_cells: REDUCED_MAX_CELLS,
             solver: &crate::engine::solve,
             engine: settings,
+            build: &corridor::build,
         },
     )
 }
@@ -421,7 +424,11 @@ pub(crate) fn stage1_with(
             (Some(r), Some(why))
         }
     };
-    let mut cp: CorridorProblem = corridor::horizontal(&obs, p0, pn, opts.formulation)?;
+    let mut cp: CorridorProblem = (opts.build)(
+        &obs,
+        corridor::CorridorKind::Horizontal { p0, pn },
+        opts.formulation,
+    )?;
     cp.covariances = opts.covariances;
     let sol = cp.solve_with(opts.solver, opts.engine)?;
     check(name, &sol, opts.engine).map_err(|e| match (e, &fallback) {
@@ -479,6 +486,7 @@ pub fn two_stage(
             reduced_max_cells: REDUCED_MAX_CELLS,
             solver: &crate::engine::solve,
             engine: settings,
+            build: &corridor::build,
         },
     )
 }
@@ -501,7 +509,13 @@ pub(crate) fn two_stage_with(
     let mut count = vec![0usize; r * t];
     let mut stage2 = Vec::with_capacity(r - 1);
     for (j, c) in ms.corridors.iter().enumerate() {
-        let mut cp = corridor::vertical(c, [b(j), b(j + 1), tp(j), tp(j + 1)], opts.formulation)?;
+        let kind = corridor::CorridorKind::Vertical {
+            p0: b(j),
+            q0: b(j + 1),
+            pn: tp(j),
+            qn: tp(j + 1),
+        };
+        let mut cp = (opts.build)(c, kind, opts.formulation)?;
         cp.covariances = opts.covariances;
         let s = cp.solve_with(opts.solver, opts.engine)?;
         check(&format!("stage-2 corridor {j}"), &s, opts.engine)?;
@@ -629,6 +643,7 @@ mod tests {
             reduced_max_cells: max_cells,
             solver: &crate::engine::solve,
             engine,
+            build: &corridor::build,
         }
     }
 

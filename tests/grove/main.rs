@@ -6,6 +6,8 @@
 
 mod bad_input;
 mod cli;
+mod corridor_oracle;
+mod corridors;
 mod exact;
 mod hostile;
 mod inequalities;
