@@ -85,6 +85,11 @@ pub struct Args {
     /// models/grove.lsq (e.g. an edited copy of it; see docs/grove.md).
     #[arg(long, value_name = "M.lsq")]
     pub model: Option<PathBuf>,
+    /// Build the two-stage method's corridors from these two model files, stage 1's turned
+    /// horizontal corridor then stage 2's vertical one, instead of the built-in
+    /// models/stage1_corridor.lsq and models/stage2_corridor.lsq (see docs/grove.md).
+    #[arg(long, value_name = "H.lsq,V.lsq", value_delimiter = ',')]
+    pub corridor_models: Vec<PathBuf>,
 }
 
 /// Load and check a grove model file given with `--model`.
@@ -93,6 +98,37 @@ pub fn grove_model(path: &Path) -> anyhow::Result<grove::model_path::GroveModel>
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let source = olivar::lang::Source::new(path.to_string_lossy().replace('\\', "/"), text);
     Ok(grove::model_path::GroveModel::from_source(&source)?)
+}
+
+/// Load and check the two corridor models given with `--corridor-models` (none: the built-in
+/// ones), refused with a method that has no corridors.
+pub fn corridor_models(
+    paths: &[PathBuf],
+    method: grove::Method,
+) -> anyhow::Result<Option<grove::corridor_model::CorridorModels>> {
+    let read = |path: &PathBuf| -> anyhow::Result<olivar::lang::Source> {
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        Ok(olivar::lang::Source::new(
+            path.to_string_lossy().replace('\\', "/"),
+            text,
+        ))
+    };
+    match (paths, method) {
+        ([], _) => Ok(None),
+        (_, grove::Method::Global) => anyhow::bail!(
+            "--corridor-models applies to the two-stage method (--method two-stage or both); \
+             the global method has no corridors (its model is --model)"
+        ),
+        ([h, v], _) => Ok(Some(grove::corridor_model::CorridorModels::from_sources(
+            &read(h)?,
+            &read(v)?,
+        )?)),
+        (more, _) => anyhow::bail!(
+            "--corridor-models takes two files, stage 1's then stage 2's (H.lsq,V.lsq), but {} were given",
+            more.len()
+        ),
+    }
 }
 
 /// Run `olivar adjust`.
@@ -134,6 +170,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         stage1_solver: stage1_solver(args.stage1_solver, method)?,
         snooping: !args.no_snooping,
         model: args.model.as_deref().map(grove_model).transpose()?,
+        corridor_models: corridor_models(&args.corridor_models, method)?,
         ..AdjustSettings::default()
     };
     let adj = grove::adjust(&ms, &corners, &settings).with_context(|| {

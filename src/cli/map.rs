@@ -104,6 +104,11 @@ pub struct Args {
     /// models/grove.lsq (e.g. an edited copy of it; see docs/grove.md).
     #[arg(long, value_name = "M.lsq")]
     pub model: Option<PathBuf>,
+    /// Build the two-stage method's corridors from these two model files, stage 1's then
+    /// stage 2's, instead of the built-in models/stage1_corridor.lsq and
+    /// models/stage2_corridor.lsq (see docs/grove.md).
+    #[arg(long, value_name = "H.lsq,V.lsq", value_delimiter = ',')]
+    pub corridor_models: Vec<PathBuf>,
     /// Error sources of a real grove in the simulation: none (the ideal simulator), typical
     /// (default) or harsh; see docs/simulator.md.
     #[arg(long, value_name = "PRESET")]
@@ -141,6 +146,7 @@ impl Default for Args {
             quality: false,
             no_snooping: false,
             model: None,
+            corridor_models: Vec::new(),
             realism: None,
             realism_off: Vec::new(),
         }
@@ -380,6 +386,8 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         .as_deref()
         .map(super::adjust::grove_model)
         .transpose()?;
+    settings.adjust.corridor_models =
+        super::adjust::corridor_models(&args.corridor_models, settings.adjust.method)?;
     // measurements.json is written as soon as measurement succeeds, so a failing corner check
     // or adjustment still leaves it (a later success rewrites it with the first run's).
     if !args.no_files {

@@ -445,3 +445,85 @@ fn reports_carry_the_fit_and_what_snooping_down_weighted() {
     assert_eq!(m["flagged_trees"][0]["row"], 2);
     assert!(!txt.contains("final adjustment"), "{txt}");
 }
+
+#[test]
+fn adjust_runs_the_two_stage_method_on_given_corridor_models() {
+    let g = jittered_grove(3, 5, 6.0, 4.0, 0.2, 21);
+    let ms = noisy_measurements(&g, &NoiseModel::default(), 21).unwrap();
+    let d = std::env::temp_dir().join(format!("olivar-grove-cli-cm-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    std::fs::write(d.join("m.json"), ms.to_json().unwrap()).unwrap();
+    std::fs::write(
+        d.join("c.json"),
+        serde_json::to_string(&g.corners().unwrap()).unwrap(),
+    )
+    .unwrap();
+    // Stage 2 without its ell_N rows: framing[N] is left out.
+    let v = std::fs::read_to_string("models/stage2_corridor.lsq").unwrap();
+    let edited = v.replace(
+        "constraint framing[n in 1..=N]:",
+        "constraint framing[n in 1..N]:",
+    );
+    assert_ne!(edited, v);
+    std::fs::write(d.join("v.lsq"), edited).unwrap();
+    std::fs::write(d.join("bad.lsq"), v.replace("data ell0 : length", "")).unwrap();
+    let run = |extra: &[&str], out: &str| {
+        Command::new(env!("CARGO_BIN_EXE_olivar"))
+            .args(["adjust", "--method", "two-stage", "--measurements"])
+            .arg(d.join("m.json"))
+            .arg("--corners")
+            .arg(d.join("c.json"))
+            .arg("--out-dir")
+            .arg(d.join(out))
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let shipped = "models/stage1_corridor.lsq,models/stage2_corridor.lsq";
+    let edited = format!("models/stage1_corridor.lsq,{}", d.join("v.lsq").display());
+    let default = run(&[], "default");
+    let same = run(&["--corridor-models", shipped], "same");
+    let other = run(&["--corridor-models", &edited], "edited");
+    for o in [&default, &same, &other] {
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let read = |dir: &str, file: &str| std::fs::read_to_string(d.join(dir).join(file)).unwrap();
+    assert_eq!(
+        read("default", "map_two_stage.json"),
+        read("same", "map_two_stage.json")
+    );
+    let dof = |dir: &str| -> u64 {
+        let j: serde_json::Value = serde_json::from_str(&read(dir, "report.json")).unwrap();
+        j["methods"][0]["dof"].as_u64().unwrap()
+    };
+    // Each of the two stage-2 corridors loses framing[N]'s two rows.
+    assert_eq!(dof("default") - dof("edited"), 2 * 2);
+    // Bad input: a model that lacks a family, one file, the global method.
+    let bad = run(
+        &[
+            "--corridor-models",
+            &format!("models/stage1_corridor.lsq,{}", d.join("bad.lsq").display()),
+        ],
+        "bad",
+    );
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert_eq!(bad.status.code(), Some(1), "{err}");
+    assert!(err.contains("bad.lsq") && err.contains("ell0"), "{err}");
+    let one = run(&["--corridor-models", "models/stage1_corridor.lsq"], "bad");
+    let err = String::from_utf8_lossy(&one.stderr);
+    assert!(err.contains("takes two files"), "{err}");
+    let global = Command::new(env!("CARGO_BIN_EXE_olivar"))
+        .args(["adjust", "--measurements"])
+        .arg(d.join("m.json"))
+        .arg("--corners")
+        .arg(d.join("c.json"))
+        .args(["--corridor-models", shipped])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&global.stderr);
+    assert!(
+        err.contains("--corridor-models applies to the two-stage method"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&d).ok();
+}
