@@ -979,24 +979,107 @@ fn signature(name: &str) -> String {
 /// Run the static checks. Returns the checked model (usable for expansion when the
 /// diagnostics are empty) and every diagnostic found.
 pub fn check(model: &Model, source: &Source) -> (CheckedModel, Vec<Diagnostic>) {
-    let mut diags = Vec::new();
-    let mut out = CheckedModel {
-        source: source.clone(),
-        params: Vec::new(),
-        families: Vec::new(),
-        lets: Vec::new(),
-        constraints: Vec::new(),
-        functions: Vec::new(),
-        holds: Vec::new(),
-        family_index: std::sync::OnceLock::new(),
+    let Declarations {
+        mut out,
+        symbols,
+        mut diags,
+        ..
+    } = declarations(model, source);
+    case_shapes(&out, &mut diags);
+    let mut ck = Checker {
+        symbols,
+        model: &out,
+        report: false,
+        diags: Vec::new(),
+        let_tys: vec![Ty::Unknown; out.lets.len()],
+        failed: &model.failed,
+        calls: Vec::new(),
     };
-    // Let and constraint families by name (cases of one family may be spread over the file).
-    let mut let_at: HashMap<String, usize> = HashMap::new();
-    let mut constraint_at: HashMap<String, usize> = HashMap::new();
-    let mut symbols: HashMap<String, (Sym, Span)> = HashMap::new();
-    let mut declare = |name: &Ident, sym: Sym, diags: &mut Vec<Diagnostic>| -> bool {
+    ck.infer_lets();
+    let rows = ck.constraint_rows();
+    ck.function_bodies();
+    ck.holds();
+    ck.family_decls();
+    let let_tys = ck.let_tys.clone();
+    diags.append(&mut ck.diags);
+    for (l, t) in out.lets.iter_mut().zip(let_tys) {
+        l.ty = t;
+    }
+    for (c, r) in out.constraints.iter_mut().zip(rows) {
+        c.rows = r;
+    }
+    // A function body is checked at every call: report each of its errors once.
+    let mut seen = std::collections::HashSet::new();
+    diags.retain(|d| seen.insert((d.code_str(), d.span(), d.message().to_string())));
+    diags.sort_by_key(|d| d.span().offset);
+    (out, diags)
+}
+
+/// The model's items gathered by name: the first step of [`check`].
+struct Declarations {
+    /// The model so far (let and constraint types not yet inferred).
+    out: CheckedModel,
+    /// What each declared name means.
+    symbols: HashMap<String, Sym>,
+    /// Where each name was first declared.
+    first: HashMap<String, Span>,
+    /// Let families by name (cases of one family may be spread over the file).
+    let_at: HashMap<String, usize>,
+    /// Constraint families by name.
+    constraint_at: HashMap<String, usize>,
+    diags: Vec<Diagnostic>,
+}
+
+/// Declare every item: names must be unique and not built-in; the cases of a let or a
+/// constraint are gathered into one family.
+fn declarations(model: &Model, source: &Source) -> Declarations {
+    let mut d = Declarations {
+        out: CheckedModel {
+            source: source.clone(),
+            params: Vec::new(),
+            families: Vec::new(),
+            lets: Vec::new(),
+            constraints: Vec::new(),
+            functions: Vec::new(),
+            holds: Vec::new(),
+            family_index: std::sync::OnceLock::new(),
+        },
+        symbols: HashMap::new(),
+        first: HashMap::new(),
+        let_at: HashMap::new(),
+        constraint_at: HashMap::new(),
+        diags: Vec::new(),
+    };
+    for item in &model.items {
+        match item {
+            Item::Param(p) => {
+                if d.declare(&p.name, Sym::Param(d.out.params.len())) {
+                    d.out.params.push(p.clone());
+                }
+            }
+            Item::Family(f) => {
+                if d.declare(&f.name, Sym::Family(d.out.families.len())) {
+                    d.out.families.push(f.clone());
+                }
+            }
+            Item::Let(c) => d.let_case(c),
+            Item::Constraint(c) => d.constraint_case(c),
+            Item::Function(f) => {
+                if d.declare(&f.name, Sym::Function(d.out.functions.len())) {
+                    d.out.functions.push(f.clone());
+                }
+            }
+            Item::Hold(h) => d.out.holds.extend(h.iter().cloned()),
+        }
+    }
+    d
+}
+
+impl Declarations {
+    /// Record `name` as `sym`; false (with a diagnostic) when it is built-in or taken.
+    fn declare(&mut self, name: &Ident, sym: Sym) -> bool {
         if FUNCTIONS.iter().any(|f| f.0 == name.name) || name.name == "pi" {
-            diags.push(
+            self.diags.push(
                 Diagnostic::new(
                     "olivar::lang::duplicate",
                     format!("`{}` is a built-in name", name.name),
@@ -1007,8 +1090,8 @@ pub fn check(model: &Model, source: &Source) -> (CheckedModel, Vec<Diagnostic>) 
             );
             return false;
         }
-        if let Some((_, first)) = symbols.get(&name.name) {
-            diags.push(
+        if let Some(first) = self.first.get(&name.name) {
+            self.diags.push(
                 Diagnostic::new(
                     "olivar::lang::duplicate",
                     format!("`{}` is declared twice", name.name),
@@ -1020,89 +1103,74 @@ pub fn check(model: &Model, source: &Source) -> (CheckedModel, Vec<Diagnostic>) 
             );
             return false;
         }
-        symbols.insert(name.name.clone(), (sym, name.span));
+        self.symbols.insert(name.name.clone(), sym);
+        self.first.insert(name.name.clone(), name.span);
         true
-    };
-    for item in &model.items {
-        match item {
-            Item::Param(p) => {
-                if declare(&p.name, Sym::Param(out.params.len()), &mut diags) {
-                    out.params.push(p.clone());
-                }
-            }
-            Item::Family(f) => {
-                if declare(&f.name, Sym::Family(out.families.len()), &mut diags) {
-                    out.families.push(f.clone());
-                }
-            }
-            Item::Let(c) => {
-                let existing = let_at.get(&c.name.name).copied();
-                match existing {
-                    Some(i) => out.lets[i].cases.push(c.clone()),
-                    None => {
-                        if declare(&c.name, Sym::Let(out.lets.len()), &mut diags) {
-                            let_at.insert(c.name.name.clone(), out.lets.len());
-                            out.lets.push(LetFamily {
-                                name: c.name.name.clone(),
-                                span: c.name.span,
-                                indexed: !c.pat.is_empty(),
-                                dims: c.pat.len(),
-                                ty: Ty::Unknown,
-                                cases: vec![c.clone()],
-                            });
-                        }
-                    }
-                }
-            }
-            Item::Constraint(c) => {
-                let existing = constraint_at.get(&c.name.name).copied();
-                match existing {
-                    Some(i) => {
-                        let first = &out.constraints[i];
-                        if first.rel != c.rel {
-                            diags.push(
-                                kind_error(
-                                    format!(
-                                        "constraint `{}` mixes `{}` and `{}` between its cases",
-                                        c.name.name,
-                                        first.rel.symbol(),
-                                        c.rel.symbol()
-                                    ),
-                                    c.span,
-                                    format!("`{}` here", c.rel.symbol()),
-                                )
-                                .with_label(first.cases[0].span, format!("`{}` here", first.rel.symbol()))
-                                .with_help("every case of a constraint family is an equation, or every case the same inequality; give the other a name of its own"),
-                            );
-                        }
-                        out.constraints[i].cases.push(c.clone())
-                    }
-                    None => {
-                        if declare(&c.name, Sym::Constraint(out.constraints.len()), &mut diags) {
-                            constraint_at.insert(c.name.name.clone(), out.constraints.len());
-                            out.constraints.push(ConstraintFamily {
-                                name: c.name.name.clone(),
-                                span: c.name.span,
-                                indexed: !c.pat.is_empty(),
-                                dims: c.pat.len(),
-                                rows: 1,
-                                rel: c.rel,
-                                cases: vec![c.clone()],
-                            });
-                        }
-                    }
-                }
-            }
-            Item::Function(f) => {
-                if declare(&f.name, Sym::Function(out.functions.len()), &mut diags) {
-                    out.functions.push(f.clone());
-                }
-            }
-            Item::Hold(h) => out.holds.extend(h.iter().cloned()),
+    }
+
+    /// Add a let case to its family, declaring the family at its first case.
+    fn let_case(&mut self, c: &Case) {
+        if let Some(&i) = self.let_at.get(&c.name.name) {
+            self.out.lets[i].cases.push(c.clone());
+        } else if self.declare(&c.name, Sym::Let(self.out.lets.len())) {
+            self.let_at.insert(c.name.name.clone(), self.out.lets.len());
+            self.out.lets.push(LetFamily {
+                name: c.name.name.clone(),
+                span: c.name.span,
+                indexed: !c.pat.is_empty(),
+                dims: c.pat.len(),
+                ty: Ty::Unknown,
+                cases: vec![c.clone()],
+            });
         }
     }
-    // Indexed and unindexed cases may not mix, nor cases of different dimensions.
-    let mixed = |name: &str, first: Span, cases: &[Case], diags: &mut Vec<Diagnostic>| {
+
+    /// Add a constraint case to its family, declaring the family at its first case; every
+    /// case of a family has the same relation.
+    fn constraint_case(&mut self, c: &Case) {
+        let Some(&i) = self.constraint_at.get(&c.name.name) else {
+            if self.declare(&c.name, Sym::Constraint(self.out.constraints.len())) {
+                self.constraint_at
+                    .insert(c.name.name.clone(), self.out.constraints.len());
+                self.out.constraints.push(ConstraintFamily {
+                    name: c.name.name.clone(),
+                    span: c.name.span,
+                    indexed: !c.pat.is_empty(),
+                    dims: c.pat.len(),
+                    rows: 1,
+                    rel: c.rel,
+                    cases: vec![c.clone()],
+                });
+            }
+            return;
+        };
+        let first = &self.out.constraints[i];
+        if first.rel != c.rel {
+            self.diags.push(
+                kind_error(
+                    format!(
+                        "constraint `{}` mixes `{}` and `{}` between its cases",
+                        c.name.name,
+                        first.rel.symbol(),
+                        c.rel.symbol()
+                    ),
+                    c.span,
+                    format!("`{}` here", c.rel.symbol()),
+                )
+                .with_label(first.cases[0].span, format!("`{}` here", first.rel.symbol()))
+                .with_help("every case of a constraint family is an equation, or every case the same inequality; give the other a name of its own"),
+            );
+        }
+        self.out.constraints[i].cases.push(c.clone());
+    }
+}
+
+/// The cases of each let and constraint family agree on being indexed and on the number of
+/// index dimensions.
+fn case_shapes(out: &CheckedModel, diags: &mut Vec<Diagnostic>) {
+    let families = (out.lets.iter().map(|l| (&l.name, l.span, &l.cases)))
+        .chain(out.constraints.iter().map(|c| (&c.name, c.span, &c.cases)));
+    for (name, first, cases) in families {
         let indexed = !cases[0].pat.is_empty();
         for c in &cases[1..] {
             if indexed && !c.pat.is_empty() && c.pat.len() != cases[0].pat.len() {
@@ -1138,274 +1206,263 @@ pub fn check(model: &Model, source: &Source) -> (CheckedModel, Vec<Diagnostic>) 
                 );
             }
         }
-    };
-    for l in &out.lets {
-        mixed(&l.name, l.span, &l.cases, &mut diags);
     }
-    for c in &out.constraints {
-        mixed(&c.name, c.span, &c.cases, &mut diags);
+}
+
+/// An integer where a scalar is wanted reads as a unitless number.
+fn int_as_num(t: Ty) -> Ty {
+    if t == Ty::Int {
+        Ty::Scalar(Dim::Num)
+    } else {
+        t
     }
-    let symbols: HashMap<String, Sym> = symbols.into_iter().map(|(k, v)| (k, v.0)).collect();
-    let n_lets = out.lets.len();
-    let mut ck = Checker {
-        symbols,
-        model: &out,
-        report: false,
-        diags: Vec::new(),
-        let_tys: vec![Ty::Unknown; n_lets],
-        failed: &model.failed,
-        calls: Vec::new(),
-    };
-    // Infer let types: a few silent passes, then one that reports.
-    for pass in 0..4 {
-        ck.report = pass == 3;
-        for (li, l) in out.lets.iter().enumerate() {
-            let mut t = Ty::Unknown;
-            for c in &l.cases {
-                let scope = pattern(&mut ck, c);
-                let tc = ck.ty(&c.rhs, &scope);
-                let tc = if tc == Ty::Int {
-                    Ty::Scalar(Dim::Num)
-                } else {
-                    tc
-                };
-                t = match (t, tc) {
-                    (Ty::Unknown, x) | (x, Ty::Unknown) => x,
-                    (Ty::Point, Ty::Point) => Ty::Point,
-                    (Ty::Scalar(a), Ty::Scalar(b)) if a == b => t,
-                    (Ty::Scalar(Dim::Num), x @ Ty::Scalar(_))
-                    | (x @ Ty::Scalar(_), Ty::Scalar(Dim::Num)) => x,
-                    (Ty::Scalar(Dim::Other), Ty::Scalar(_))
-                    | (Ty::Scalar(_), Ty::Scalar(Dim::Other)) => Ty::Scalar(Dim::Other),
-                    _ => {
-                        let d = kind_error(
-                            format!(
-                                "the cases of `{}` disagree: {} here, {} before",
-                                l.name,
-                                tc.describe(),
-                                t.describe()
-                            ),
-                            c.rhs.span,
-                            tc.describe().into(),
-                        )
-                        .with_label(l.span, "first case")
-                        .with_help("every case of a let must give the same kind");
-                        ck.err(d);
-                        t
-                    }
-                };
-            }
-            ck.let_tys[li] = t;
-        }
-    }
-    let mut rows = Vec::new();
-    for c in &out.constraints {
-        let mut r = 1;
-        for case in &c.cases {
-            let scope = pattern(&mut ck, case);
-            let tl = case.lhs.as_ref().map_or(Ty::Unknown, |e| ck.ty(e, &scope));
-            let tr = ck.ty(&case.rhs, &scope);
-            let tl = if tl == Ty::Int {
-                Ty::Scalar(Dim::Num)
-            } else {
-                tl
-            };
-            let tr = if tr == Ty::Int {
-                Ty::Scalar(Dim::Num)
-            } else {
-                tr
-            };
-            let span = case
-                .lhs
-                .as_ref()
-                .map_or(case.rhs.span, |l| l.span.join(case.rhs.span));
-            let t = ck.unify_add(tl, tr, span, case.rel.symbol());
-            if case.rel != Relation::Eq && t == Ty::Point {
-                ck.err(
-                    kind_error(
-                        format!(
-                            "inequality `{}` compares points: only scalars are ordered",
-                            c.name
-                        ),
-                        span,
-                        "point sides".into(),
-                    )
-                    .with_help("compare a scalar of the points instead, e.g. `norm(p - q) <= 1 m` or `p.x >= q.x`"),
-                );
-            }
-            r = r.max(t.rows());
-        }
-        rows.push(r);
-    }
-    // Function bodies on their own (parameters of unknown type), so that errors in a function
-    // that is never called are reported too.
-    for (fi, f) in out.functions.iter().enumerate() {
-        let mut seen: Vec<&str> = Vec::new();
-        for p in &f.params {
-            if seen.contains(&p.name.as_str()) {
-                ck.err(
-                    Diagnostic::new(
-                        "olivar::lang::duplicate",
-                        format!("`{}` names two parameters of `{}`", p.name, f.name.name),
-                        p.span,
-                        "second parameter of this name",
-                    )
-                    .with_help("give every parameter its own name"),
-                );
-            }
-            seen.push(&p.name);
-        }
-        let scope = Scope {
-            ints: Vec::new(),
-            vals: f
-                .params
-                .iter()
-                .map(|p| (p.name.as_str(), Ty::Unknown))
-                .collect(),
-        };
-        ck.calls.push(fi);
-        ck.ty(&f.body, &scope);
-        ck.calls.pop();
-    }
-    for h in &out.holds {
-        for i in &h.index {
-            ck.int_expr(i, &Scope::default());
-        }
-        match ck.symbols.get(&h.name.name).copied() {
-            Some(Sym::Family(fi)) => {
-                let fam = &out.families[fi];
-                if fam.role != Role::Free {
-                    ck.err(
-                        Diagnostic::new(
-                            "olivar::lang::hold",
-                            format!(
-                                "only members of free families can be held fixed, but `{}` is {}",
-                                h.name.name,
-                                fam.role.keyword()
-                            ),
-                            h.span,
-                            "not free",
-                        )
-                        .with_label(fam.name.span, "declared here")
-                        .with_help("declare a known value with `fixed name : kind`; `fixed name[i]` without a kind holds a member of a free family"),
-                    );
-                } else if !h.index.is_empty() && h.index.len() != fam.ranges.len() {
-                    let d = dims_error(
-                        &h.name.name,
-                        fam.ranges.len(),
-                        h.index.len(),
-                        h.span,
-                        Some(fam.name.span),
-                    );
-                    ck.err(d);
-                }
-            }
-            None if !model.failed.iter().any(|f| f.name == h.name.name) => {
-                let help = ck.suggest(&h.name.name).unwrap_or_else(|| {
-                    "declare the family with `free name[...] : kind` first".into()
-                });
-                ck.err(
-                    Diagnostic::new(
-                        "olivar::lang::unknown-name",
-                        format!("unknown family `{}`", h.name.name),
-                        h.name.span,
-                        "not declared",
-                    )
-                    .with_help(help),
-                );
-            }
-            None => {}
-            Some(_) => ck.err(
-                Diagnostic::new(
-                    "olivar::lang::hold",
-                    format!(
-                        "`{}` is not a family: only members of free families can be held fixed",
-                        h.name.name
-                    ),
-                    h.name.span,
-                    "not a family",
-                )
-                .with_help("write `fixed x[0, 0]` for a member of `free x[...] : point`"),
-            ),
-        }
-    }
-    for f in &out.families {
-        for r in &f.ranges {
-            ck.range(r);
-        }
-        if let Some((lower, upper)) = &f.bounds {
-            let span = lower.span.join(upper.span);
-            if !matches!(f.role, Role::Measured | Role::Free) {
-                ck.err(
-                    kind_error(
-                        format!(
-                            "{} family `{}` cannot be bounded: its values are known",
-                            f.role.keyword(),
-                            f.name.name
-                        ),
-                        span,
-                        "bounds".into(),
-                    )
-                    .with_help("bound measured or free families; check known values in the data"),
-                );
-            } else if f.kind == Kind::Point {
-                ck.err(
-                    kind_error(
-                        format!("point family `{}` cannot be bounded", f.name.name),
-                        span,
-                        "bounds".into(),
-                    )
-                    .with_help(
-                        "bound a scalar family, or write inequalities on `.x`, `.y` or `norm`",
-                    ),
-                );
-            } else {
-                for e in [lower, upper] {
-                    let t = ck.ty(e, &Scope::default());
-                    let t = if t == Ty::Int {
-                        Ty::Scalar(Dim::Num)
-                    } else {
-                        t
+}
+
+impl Checker<'_> {
+    /// Infer let types: a few silent passes (a let may use one defined later), then one that
+    /// reports.
+    fn infer_lets(&mut self) {
+        let model = self.model;
+        for pass in 0..4 {
+            self.report = pass == 3;
+            for (li, l) in model.lets.iter().enumerate() {
+                let mut t = Ty::Unknown;
+                for c in &l.cases {
+                    let scope = pattern(self, c);
+                    let tc = int_as_num(self.ty(&c.rhs, &scope));
+                    t = match (t, tc) {
+                        (Ty::Unknown, x) | (x, Ty::Unknown) => x,
+                        (Ty::Point, Ty::Point) => Ty::Point,
+                        (Ty::Scalar(a), Ty::Scalar(b)) if a == b => t,
+                        (Ty::Scalar(Dim::Num), x @ Ty::Scalar(_))
+                        | (x @ Ty::Scalar(_), Ty::Scalar(Dim::Num)) => x,
+                        (Ty::Scalar(Dim::Other), Ty::Scalar(_))
+                        | (Ty::Scalar(_), Ty::Scalar(Dim::Other)) => Ty::Scalar(Dim::Other),
+                        _ => {
+                            let d = kind_error(
+                                format!(
+                                    "the cases of `{}` disagree: {} here, {} before",
+                                    l.name,
+                                    tc.describe(),
+                                    t.describe()
+                                ),
+                                c.rhs.span,
+                                tc.describe().into(),
+                            )
+                            .with_label(l.span, "first case")
+                            .with_help("every case of a let must give the same kind");
+                            self.err(d);
+                            t
+                        }
                     };
-                    ck.unify_add(Ty::of_kind(f.kind), t, e.span, "in");
+                }
+                self.let_tys[li] = t;
+            }
+        }
+    }
+
+    /// Check each constraint case's sides; returns the rows per instance of each family.
+    fn constraint_rows(&mut self) -> Vec<usize> {
+        let model = self.model;
+        let mut rows = Vec::new();
+        for c in &model.constraints {
+            let mut r = 1;
+            for case in &c.cases {
+                let scope = pattern(self, case);
+                let tl = case
+                    .lhs
+                    .as_ref()
+                    .map_or(Ty::Unknown, |e| self.ty(e, &scope));
+                let tl = int_as_num(tl);
+                let tr = int_as_num(self.ty(&case.rhs, &scope));
+                let span = case
+                    .lhs
+                    .as_ref()
+                    .map_or(case.rhs.span, |l| l.span.join(case.rhs.span));
+                let t = self.unify_add(tl, tr, span, case.rel.symbol());
+                if case.rel != Relation::Eq && t == Ty::Point {
+                    self.err(
+                        kind_error(
+                            format!(
+                                "inequality `{}` compares points: only scalars are ordered",
+                                c.name
+                            ),
+                            span,
+                            "point sides".into(),
+                        )
+                        .with_help("compare a scalar of the points instead, e.g. `norm(p - q) <= 1 m` or `p.x >= q.x`"),
+                    );
+                }
+                r = r.max(t.rows());
+            }
+            rows.push(r);
+        }
+        rows
+    }
+
+    /// Function bodies on their own (parameters of unknown type), so that errors in a function
+    /// that is never called are reported too.
+    fn function_bodies(&mut self) {
+        let model = self.model;
+        for (fi, f) in model.functions.iter().enumerate() {
+            let mut seen: Vec<&str> = Vec::new();
+            for p in &f.params {
+                if seen.contains(&p.name.as_str()) {
+                    self.err(
+                        Diagnostic::new(
+                            "olivar::lang::duplicate",
+                            format!("`{}` names two parameters of `{}`", p.name, f.name.name),
+                            p.span,
+                            "second parameter of this name",
+                        )
+                        .with_help("give every parameter its own name"),
+                    );
+                }
+                seen.push(&p.name);
+            }
+            let scope = Scope {
+                ints: Vec::new(),
+                vals: f
+                    .params
+                    .iter()
+                    .map(|p| (p.name.as_str(), Ty::Unknown))
+                    .collect(),
+            };
+            self.calls.push(fi);
+            self.ty(&f.body, &scope);
+            self.calls.pop();
+        }
+    }
+
+    /// `fixed x[i, j]` holds name a member of a free family, with one index per dimension.
+    fn holds(&mut self) {
+        let model = self.model;
+        for h in &model.holds {
+            for i in &h.index {
+                self.int_expr(i, &Scope::default());
+            }
+            match self.symbols.get(&h.name.name).copied() {
+                Some(Sym::Family(fi)) => {
+                    let fam = &model.families[fi];
+                    if fam.role != Role::Free {
+                        self.err(
+                            Diagnostic::new(
+                                "olivar::lang::hold",
+                                format!(
+                                    "only members of free families can be held fixed, but `{}` is {}",
+                                    h.name.name,
+                                    fam.role.keyword()
+                                ),
+                                h.span,
+                                "not free",
+                            )
+                            .with_label(fam.name.span, "declared here")
+                            .with_help("declare a known value with `fixed name : kind`; `fixed name[i]` without a kind holds a member of a free family"),
+                        );
+                    } else if !h.index.is_empty() && h.index.len() != fam.ranges.len() {
+                        let d = dims_error(
+                            &h.name.name,
+                            fam.ranges.len(),
+                            h.index.len(),
+                            h.span,
+                            Some(fam.name.span),
+                        );
+                        self.err(d);
+                    }
+                }
+                None if !self.failed.iter().any(|f| f.name == h.name.name) => {
+                    let help = self.suggest(&h.name.name).unwrap_or_else(|| {
+                        "declare the family with `free name[...] : kind` first".into()
+                    });
+                    self.err(
+                        Diagnostic::new(
+                            "olivar::lang::unknown-name",
+                            format!("unknown family `{}`", h.name.name),
+                            h.name.span,
+                            "not declared",
+                        )
+                        .with_help(help),
+                    );
+                }
+                None => {}
+                Some(_) => self.err(
+                    Diagnostic::new(
+                        "olivar::lang::hold",
+                        format!(
+                            "`{}` is not a family: only members of free families can be held fixed",
+                            h.name.name
+                        ),
+                        h.name.span,
+                        "not a family",
+                    )
+                    .with_help("write `fixed x[0, 0]` for a member of `free x[...] : point`"),
+                ),
+            }
+        }
+    }
+
+    /// Each family's index ranges, bounds and initial value.
+    fn family_decls(&mut self) {
+        let model = self.model;
+        for f in &model.families {
+            for r in &f.ranges {
+                self.range(r);
+            }
+            if let Some((lower, upper)) = &f.bounds {
+                self.family_bounds(f, lower, upper);
+            }
+            if let Some(init) = &f.init {
+                if !f.ranges.is_empty() {
+                    self.err(
+                        Diagnostic::new(
+                            "olivar::lang::syntax",
+                            format!("the indexed free family `{}` cannot take an initial-value expression", f.name.name),
+                            init.span,
+                            "initial value",
+                        )
+                        .with_help("give initial values of indexed free families in the data file's `free` section"),
+                    );
+                } else {
+                    let t = int_as_num(self.ty(init, &Scope::default()));
+                    self.unify_add(Ty::of_kind(f.kind), t, init.span, "=");
                 }
             }
         }
-        if let Some(init) = &f.init {
-            if !f.ranges.is_empty() {
-                ck.err(
-                    Diagnostic::new(
-                        "olivar::lang::syntax",
-                        format!("the indexed free family `{}` cannot take an initial-value expression", f.name.name),
-                        init.span,
-                        "initial value",
-                    )
-                    .with_help("give initial values of indexed free families in the data file's `free` section"),
-                );
-            } else {
-                let t = ck.ty(init, &Scope::default());
-                let t = if t == Ty::Int {
-                    Ty::Scalar(Dim::Num)
-                } else {
-                    t
-                };
-                ck.unify_add(Ty::of_kind(f.kind), t, init.span, "=");
+    }
+
+    /// `x : length in [lower, upper]`: only unknown scalar families are bounded, by values of
+    /// their kind.
+    fn family_bounds(&mut self, f: &FamilyDecl, lower: &Expr, upper: &Expr) {
+        let span = lower.span.join(upper.span);
+        if !matches!(f.role, Role::Measured | Role::Free) {
+            self.err(
+                kind_error(
+                    format!(
+                        "{} family `{}` cannot be bounded: its values are known",
+                        f.role.keyword(),
+                        f.name.name
+                    ),
+                    span,
+                    "bounds".into(),
+                )
+                .with_help("bound measured or free families; check known values in the data"),
+            );
+        } else if f.kind == Kind::Point {
+            self.err(
+                kind_error(
+                    format!("point family `{}` cannot be bounded", f.name.name),
+                    span,
+                    "bounds".into(),
+                )
+                .with_help("bound a scalar family, or write inequalities on `.x`, `.y` or `norm`"),
+            );
+        } else {
+            for e in [lower, upper] {
+                let t = int_as_num(self.ty(e, &Scope::default()));
+                self.unify_add(Ty::of_kind(f.kind), t, e.span, "in");
             }
         }
     }
-    let let_tys = ck.let_tys.clone();
-    diags.append(&mut ck.diags);
-    for (l, t) in out.lets.iter_mut().zip(let_tys) {
-        l.ty = t;
-    }
-    for (c, r) in out.constraints.iter_mut().zip(rows) {
-        c.rows = r;
-    }
-    // A function body is checked at every call: report each of its errors once.
-    let mut seen = std::collections::HashSet::new();
-    diags.retain(|d| seen.insert((d.code_str(), d.span(), d.message().to_string())));
-    diags.sort_by_key(|d| d.span().offset);
-    (out, diags)
 }
 
 /// Check a case's index pattern; returns its index variables.
