@@ -85,14 +85,41 @@ pub struct Args {
     /// models/grove.lsq (e.g. an edited copy of it; see docs/grove.md).
     #[arg(long, value_name = "M.lsq")]
     pub model: Option<PathBuf>,
+    /// Extra data for the grove model (JSON: GNSS-surveyed trees, row azimuths, any family
+    /// the model declares beyond the measurement set's; see docs/formats.md).
+    #[arg(long, value_name = "E.json")]
+    pub extra: Option<PathBuf>,
 }
 
-/// Load and check a grove model file given with `--model`.
-pub fn grove_model(path: &Path) -> anyhow::Result<grove::model_path::GroveModel> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let source = olivar::lang::Source::new(path.to_string_lossy().replace('\\', "/"), text);
-    Ok(grove::model_path::GroveModel::from_source(&source)?)
+/// Load and check the grove model of `--model` (default: the shipped models/grove.lsq) with
+/// the extra data of `--extra`; `None` when neither is given.
+pub fn grove_model(
+    model: Option<&Path>,
+    extra: Option<&Path>,
+) -> anyhow::Result<Option<grove::model_path::GroveModel>> {
+    if model.is_none() && extra.is_none() {
+        return Ok(None);
+    }
+    let source = match model {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading {}", path.display()))?;
+            olivar::lang::Source::new(path.to_string_lossy().replace('\\', "/"), text)
+        }
+        None => olivar::lang::Source::new("models/grove.lsq", grove::model_path::GROVE_MODEL),
+    };
+    let extra = match extra {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading {}", path.display()))?;
+            let name = path.to_string_lossy().replace('\\', "/");
+            Some(grove::extra::GroveExtra::from_json(&name, &text)?)
+        }
+        None => None,
+    };
+    Ok(Some(grove::model_path::GroveModel::with_extra(
+        &source, extra,
+    )?))
 }
 
 /// Run `olivar adjust`.
@@ -133,7 +160,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         method,
         stage1_solver: stage1_solver(args.stage1_solver, method)?,
         snooping: !args.no_snooping,
-        model: args.model.as_deref().map(grove_model).transpose()?,
+        model: grove_model(args.model.as_deref(), args.extra.as_deref())?,
         ..AdjustSettings::default()
     };
     let adj = grove::adjust(&ms, &corners, &settings).with_context(|| {

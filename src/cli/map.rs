@@ -104,6 +104,10 @@ pub struct Args {
     /// models/grove.lsq (e.g. an edited copy of it; see docs/grove.md).
     #[arg(long, value_name = "M.lsq")]
     pub model: Option<PathBuf>,
+    /// Extra data for the grove model (JSON: GNSS-surveyed trees, row azimuths, any family
+    /// the model declares beyond the measurement set's; see docs/formats.md).
+    #[arg(long, value_name = "E.json")]
+    pub extra: Option<PathBuf>,
     /// Error sources of a real grove in the simulation: none (the ideal simulator), typical
     /// (default) or harsh; see docs/simulator.md.
     #[arg(long, value_name = "PRESET")]
@@ -141,6 +145,7 @@ impl Default for Args {
             quality: false,
             no_snooping: false,
             model: None,
+            extra: None,
             realism: None,
             realism_off: Vec::new(),
         }
@@ -375,11 +380,8 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         super::adjust::stage1_solver(args.stage1_solver, settings.adjust.method)?;
     settings.adjust.covariances = !args.no_covariances;
     settings.adjust.snooping = !args.no_snooping;
-    settings.adjust.model = args
-        .model
-        .as_deref()
-        .map(super::adjust::grove_model)
-        .transpose()?;
+    settings.adjust.model =
+        super::adjust::grove_model(args.model.as_deref(), args.extra.as_deref())?;
     // measurements.json is written as soon as measurement succeeds, so a failing corner check
     // or adjustment still leaves it (a later success rewrites it with the first run's).
     if !args.no_files {

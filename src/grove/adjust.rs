@@ -606,7 +606,7 @@ fn run_global(
     loop {
         let gp = match (settings.global_builder, &settings.model) {
             (Some(build), _) => (build.0)(&work, corners, &init)?,
-            (None, Some(m)) => super::model_path::build(m.checked(), &work, corners, &init)?,
+            (None, Some(m)) => m.build(&work, corners, &init)?,
             (None, None) => global::build(&work, corners, &init)?,
         };
         let sol = solver(&gp.problem, &settings.engine)?;

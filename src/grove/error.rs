@@ -15,6 +15,16 @@ pub enum Error {
         /// What is wrong (rendered diagnostics, or the mismatch with the measurement set).
         message: String,
     },
+    /// An extra-data file (`--extra`) is malformed or does not fit the grove or the model.
+    #[error("extra data {file}: {}{message}", if path.is_empty() { String::new() } else { format!("{path}: ") })]
+    Extra {
+        /// The extra-data file.
+        file: String,
+        /// JSON path of the offending value (empty for the file as a whole).
+        path: String,
+        /// What is wrong.
+        message: String,
+    },
     /// A corridor has no cells.
     #[error("a corridor needs at least one cell")]
     EmptyCorridor,

@@ -13,6 +13,7 @@ pub mod dead_reckoning;
 #[cfg(test)]
 mod dense_oracle;
 mod error;
+pub mod extra;
 mod geometry;
 pub mod global;
 mod measurements;

@@ -13,6 +13,7 @@
 use std::collections::HashMap;
 
 use super::Error;
+use super::extra::GroveExtra;
 use super::global::{self, GlobalProblem, MeasurementRef, Quantity};
 use super::types::{CornerTrees, MeasurementSet, Point};
 use crate::engine::{Problem, VarId};
@@ -35,16 +36,19 @@ const QUANTITIES: [Quantity; 9] = [
     Quantity::Ell,
 ];
 
-/// A checked grove model, shared (cheap to clone) and compared by its source.
+/// A checked grove model with its extra data (if any), shared (cheap to clone) and compared
+/// by its source and extra data.
 #[derive(Debug, Clone)]
 pub struct GroveModel {
     checked: std::sync::Arc<CheckedModel>,
+    extra: Option<std::sync::Arc<GroveExtra>>,
 }
 
 impl PartialEq for GroveModel {
     fn eq(&self, other: &Self) -> bool {
         self.checked.source.name == other.checked.source.name
             && self.checked.source.text == other.checked.source.text
+            && self.extra == other.extra
     }
 }
 
@@ -62,16 +66,39 @@ impl GroveModel {
     /// Parse and check a grove model (diagnostics are rendered into the error), and check that
     /// it declares what a measurement set provides.
     pub fn from_source(source: &Source) -> Result<Self, Error> {
+        Self::with_extra(source, None)
+    }
+
+    /// Parse and check a grove model that also reads extra data (`--extra`, e.g. GNSS
+    /// surveys): the model must declare every family and parameter the measurement set and
+    /// the extra data provide, and nothing else that is not free.
+    pub fn with_extra(source: &Source, extra: Option<GroveExtra>) -> Result<Self, Error> {
         let checked = load_model(source)?;
-        check_shape(&checked)?;
+        check_shape(&checked, extra.as_ref())?;
         Ok(Self {
             checked: std::sync::Arc::new(checked),
+            extra: extra.map(std::sync::Arc::new),
         })
     }
 
     /// The checked model.
     pub fn checked(&self) -> &CheckedModel {
         &self.checked
+    }
+
+    /// The extra data the model reads, if any.
+    pub fn extra(&self) -> Option<&GroveExtra> {
+        self.extra.as_deref()
+    }
+
+    /// Build the whole-grove problem from this model and its extra data ([`build_with`]).
+    pub fn build(
+        &self,
+        ms: &MeasurementSet,
+        corners: &CornerTrees,
+        init: &[Point],
+    ) -> Result<GlobalProblem, Error> {
+        build_with(&self.checked, self.extra(), ms, corners, init)
     }
 }
 
@@ -100,10 +127,10 @@ fn mismatch(m: &CheckedModel, message: String) -> Error {
     }
 }
 
-/// Check that the model declares what a grove measurement set provides, and nothing it does
-/// not: the parameters `R` and `T`, the nine measured families (of two indices), the free
-/// point family `x` of two indices, and no other measured, fixed or data family.
-fn check_shape(m: &CheckedModel) -> Result<(), Error> {
+/// Check that the model declares what a grove measurement set provides: the parameters `R`
+/// and `T`, the nine measured families (of two indices) and the free point family `x` of two
+/// indices; then that it matches the extra data ([`check_extra`]).
+fn check_shape(m: &CheckedModel, extra: Option<&GroveExtra>) -> Result<(), Error> {
     for p in ["R", "T"] {
         if !m.params.iter().any(|d| d.name.name == p) {
             return Err(mismatch(
@@ -150,21 +177,78 @@ fn check_shape(m: &CheckedModel) -> Result<(), Error> {
             ));
         }
     }
-    let known: Vec<&str> = QUANTITIES.iter().map(|q| q.name()).chain(["x"]).collect();
+    check_extra(m, extra)
+}
+
+/// Check the model against the extra data: every family and parameter the extra data gives
+/// is declared by the model (and is not one the measurement set provides), and every measured,
+/// fixed or data family and every parameter of the model is given by the measurement set or
+/// the extra data. Errors name the model, the family and the extra-data file.
+fn check_extra(m: &CheckedModel, extra: Option<&GroveExtra>) -> Result<(), Error> {
+    let grove: Vec<&str> = QUANTITIES.iter().map(|q| q.name()).chain(["x"]).collect();
+    let given = extra.map(GroveExtra::families).unwrap_or_default();
+    let given_params = extra.map(GroveExtra::params).unwrap_or_default();
+    let extra_name = extra.map_or_else(
+        || "no extra data (--extra E.json) is given".to_string(),
+        |x| format!("the extra data {} does not give it", x.file()),
+    );
+    if let Some(x) = extra {
+        for (name, path) in given.iter().chain(&given_params) {
+            let from_grove = grove.contains(&name.as_str()) || name == "R" || name == "T";
+            let declared = m.family(name).is_some() || m.params.iter().any(|d| d.name.name == *name);
+            if from_grove || !declared {
+                return Err(Error::Extra {
+                    file: x.file().into(),
+                    path: path.clone(),
+                    message: if from_grove {
+                        format!("`{name}` comes from the measurement set; extra data cannot give it")
+                    } else {
+                        format!(
+                            "`{name}` is not declared by the grove model {} (it declares {})",
+                            m.source.name,
+                            declared_names(m)
+                        )
+                    },
+                });
+            }
+        }
+    }
     for f in &m.families {
-        if f.role != Role::Free && !known.contains(&f.name.name.as_str()) {
+        let name = f.name.name.as_str();
+        if f.role != Role::Free && !grove.contains(&name) && !given.iter().any(|g| g.0 == name) {
             return Err(mismatch(
                 m,
                 format!(
-                    "the model declares {} `{}`, which the measurement set does not provide (it provides {})",
+                    "the model declares {} `{name}`, which the measurement set does not provide (it provides {}) and {extra_name}",
                     f.role.keyword(),
-                    f.name.name,
-                    known.join(", ")
+                    grove.join(", "),
+                ),
+            ));
+        }
+    }
+    for p in &m.params {
+        let name = p.name.name.as_str();
+        if name != "R" && name != "T" && !given_params.iter().any(|g| g.0 == name) {
+            return Err(mismatch(
+                m,
+                format!(
+                    "the model has the parameter `{name}`, which a grove does not set (it sets R and T) and {extra_name}"
                 ),
             ));
         }
     }
     Ok(())
+}
+
+/// The model's parameters and families, for messages.
+fn declared_names(m: &CheckedModel) -> String {
+    let names: Vec<String> = m
+        .params
+        .iter()
+        .map(|p| p.name.name.clone())
+        .chain(m.families.iter().map(|f| f.name.name.clone()))
+        .collect();
+    names.join(", ")
 }
 
 /// The index ranges a grove of `r` rows of `t` trees gives family `name`.
@@ -306,11 +390,26 @@ pub fn build(
     corners: &CornerTrees,
     init: &[Point],
 ) -> Result<GlobalProblem, Error> {
+    build_with(m, None, ms, corners, init)
+}
+
+/// [`build`] for a model that also reads extra data ([`GroveExtra`]: GNSS surveys, row
+/// azimuths, ...), whose families are filled from `extra`.
+pub fn build_with(
+    m: &CheckedModel,
+    extra: Option<&GroveExtra>,
+    ms: &MeasurementSet,
+    corners: &CornerTrees,
+    init: &[Point],
+) -> Result<GlobalProblem, Error> {
     super::measurements::check_shape(ms)?;
-    check_shape(m)?;
+    check_shape(m, extra)?;
     let (r, t) = (ms.rows, ms.trees_per_row);
     check_dims(m, r, t)?;
-    let inputs = grove_inputs(ms, corners, init)?;
+    let mut inputs = grove_inputs(ms, corners, init)?;
+    if let Some(x) = extra {
+        x.add_inputs(m, r, t, &mut inputs)?;
+    }
     match model::instantiate_plan(m, &inputs).map_err(|e| model_error(&m.source.name, e))? {
         Some(planned) => {
             drop(inputs);
