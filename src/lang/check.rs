@@ -317,6 +317,49 @@ impl Checker<'_> {
         }
     }
 
+    /// Check a subscript: index arithmetic that may also read a member of a scalar data
+    /// family (`x[gnss_row[g], gnss_pos[g]]`; its value must be an integer, checked when the
+    /// model is expanded).
+    fn subscript(&mut self, e: &Expr, scope: &Scope<'_>) {
+        match &e.kind {
+            ExprKind::Index(id, idx) => {
+                let fam = match self.symbols.get(&id.name) {
+                    Some(Sym::Family(f)) => Some(*f),
+                    _ => None,
+                }
+                .map(|f| &self.model.families[f]);
+                match fam {
+                    Some(f) if f.role == Role::Data && f.kind == Kind::Scalar => {
+                        if f.ranges.len() != idx.len() {
+                            let (want, decl) = (f.ranges.len(), f.name.span);
+                            self.err(dims_error(&id.name, want, idx.len(), id.span, Some(decl)));
+                        }
+                        for i in idx {
+                            self.subscript(i, scope);
+                        }
+                    }
+                    None if !self.symbols.contains_key(&id.name) && scope.val(&id.name).is_none() => {
+                        self.unknown_name(id)
+                    }
+                    _ => self.err(
+                        kind_error(
+                            format!("`{}` cannot be read inside an index: only members of `data` families of kind `scalar` can", id.name),
+                            e.span,
+                            "not an index".into(),
+                        )
+                        .with_help("indices use parameters, the index variable, integer literals, + - * and members of scalar data families (e.g. x[row[g], pos[g]])"),
+                    ),
+                }
+            }
+            ExprKind::Neg(a) => self.subscript(a, scope),
+            ExprKind::Bin(op, a, b) if *op != BinOp::Div => {
+                self.subscript(a, scope);
+                self.subscript(b, scope);
+            }
+            _ => self.int_expr(e, scope),
+        }
+    }
+
     fn range(&mut self, r: &Range) {
         self.int_expr(&r.lo, &Scope::default());
         self.int_expr(&r.hi, &Scope::default());
@@ -503,7 +546,7 @@ impl Checker<'_> {
             }
             ExprKind::Index(id, idx) => {
                 for i in idx {
-                    self.int_expr(i, scope);
+                    self.subscript(i, scope);
                 }
                 let idx_span = match (idx.first(), idx.last()) {
                     (Some(a), Some(b)) => a.span.join(b.span),

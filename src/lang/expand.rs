@@ -700,6 +700,7 @@ impl<'a> Ex<'a> {
                 }
                 self.params.get(id.name.as_str()).copied()
             }
+            ExprKind::Index(id, idx) => self.data_index(&id.name, idx, env, e.span),
             ExprKind::Neg(a) => self.int(a, env)?.checked_neg().or_else(|| overflow(self)),
             ExprKind::Bin(op, a, b) => {
                 let (x, y) = (self.int(a, env)?, self.int(b, env)?);
@@ -712,6 +713,50 @@ impl<'a> Ex<'a> {
             }
             _ => None,
         }
+    }
+
+    /// A member of a scalar data family read as an index (`x[gnss_row[g], gnss_pos[g]]`): its
+    /// value from the inputs (in checking mode without data, its placeholder), which must be an
+    /// integer. `None` (no diagnostic) while a case is compiled for stamping or planned (both
+    /// then decline, and the general expansion evaluates every instance).
+    fn data_index(&mut self, name: &str, idx: &[Expr], env: &Env<'_>, span: Span) -> Option<i64> {
+        if self.stamping.is_some() || self.lean {
+            return None;
+        }
+        let ix = self.ints(idx, env)?;
+        let dims = self.fams.get(name)?.1.dims.clone();
+        if ix.len() != dims.len() || ix.iter().zip(&dims).any(|(&i, &(lo, hi))| i < lo || i > hi) {
+            // The range diagnostic.
+            self.family_value(name, Some((&ix, idx)));
+            return None;
+        }
+        let k = flatten_index(&dims, &ix)?;
+        let v = match self.inputs.families.get(name) {
+            Some(f) => *f.values.get(k)?,
+            // Checking without data: the placeholder value.
+            None => match self.family_value(name, Some((&ix, idx)))? {
+                Val::S(n) if self.g.node(n).op == crate::lang::graph::Op::Const => self.g.node(n).c,
+                _ => return None,
+            },
+        };
+        if v.fract() == 0.0 && v.abs() <= 1e15 {
+            return Some(v as i64);
+        }
+        self.diags.push(
+            Diagnostic::new(
+                "olivar::lang::index",
+                format!(
+                    "`{name}{}` is {v}, which is not an integer and cannot be an index",
+                    index_text(&ix)
+                ),
+                span,
+                "not an integer",
+            )
+            .with_help(format!(
+                "a data family read inside an index holds integers (give `{name}` whole numbers in the data file)"
+            )),
+        );
+        None
     }
 
     /// The indices of several index expressions (none if one fails).

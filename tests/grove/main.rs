@@ -7,6 +7,7 @@
 mod bad_input;
 mod cli;
 mod exact;
+mod gnss;
 mod hostile;
 mod inequalities;
 mod kkt_files;

@@ -92,8 +92,9 @@ pub(super) fn index_vars_only_in_subscripts(case: &Case) -> bool {
         match &e.kind {
             ExprKind::Num { .. } => true,
             ExprKind::Name(id) => !vars.contains(&id.name.as_str()),
-            // Subscripts may use the index freely.
-            ExprKind::Index(..) => true,
+            // Subscripts may use the index freely, but not read data (a member chosen by a
+            // data value is not at a fixed offset from the instance's index).
+            ExprKind::Index(_, idx) => !idx.iter().any(reads_member),
             ExprKind::Tuple(a, b) | ExprKind::Bin(_, a, b) => ok(a, vars) && ok(b, vars),
             ExprKind::Neg(a) | ExprKind::Component(a, _) => ok(a, vars),
             // obs/sigma read per-instance data as constants of the compiled case.
@@ -103,6 +104,16 @@ pub(super) fn index_vars_only_in_subscripts(case: &Case) -> bool {
         }
     }
     case.lhs.as_ref().is_some_and(|l| ok(l, &vars)) && ok(&case.rhs, &vars)
+}
+
+/// Whether an index expression reads a family member (a data subscript).
+fn reads_member(e: &Expr) -> bool {
+    match &e.kind {
+        ExprKind::Index(..) => true,
+        ExprKind::Neg(a) => reads_member(a),
+        ExprKind::Bin(_, a, b) => reads_member(a) || reads_member(b),
+        _ => false,
+    }
 }
 
 impl<'a> Ex<'a> {
