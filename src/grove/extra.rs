@@ -325,7 +325,9 @@ mod tests {
     use super::*;
 
     fn survey(cov: &str) -> String {
-        format!(r#"{{"gnss": [{{"row": 0, "pos": 1, "position": [1.0, 2.0], "covariance": {cov}}}]}}"#)
+        format!(
+            r#"{{"gnss": [{{"row": 0, "pos": 1, "position": [1.0, 2.0], "covariance": {cov}}}]}}"#
+        )
     }
 
     #[test]

@@ -195,13 +195,16 @@ fn check_extra(m: &CheckedModel, extra: Option<&GroveExtra>) -> Result<(), Error
     if let Some(x) = extra {
         for (name, path) in given.iter().chain(&given_params) {
             let from_grove = grove.contains(&name.as_str()) || name == "R" || name == "T";
-            let declared = m.family(name).is_some() || m.params.iter().any(|d| d.name.name == *name);
+            let declared =
+                m.family(name).is_some() || m.params.iter().any(|d| d.name.name == *name);
             if from_grove || !declared {
                 return Err(Error::Extra {
                     file: x.file().into(),
                     path: path.clone(),
                     message: if from_grove {
-                        format!("`{name}` comes from the measurement set; extra data cannot give it")
+                        format!(
+                            "`{name}` comes from the measurement set; extra data cannot give it"
+                        )
                     } else {
                         format!(
                             "`{name}` is not declared by the grove model {} (it declares {})",

@@ -77,11 +77,17 @@ fn a_surveyed_interior_tree_pulls_the_map_there() {
         surveys.push(survey(2, 3, target, [[s * s, 0.0], [0.0, s * s]]));
         let map = global_map(&ms, &g, gnss_model(&surveys));
         let (d, sg) = (dist(map.trees[k].pos, target), sigma(&map, k));
-        assert!(d < last_d, "sigma {s}: {d} m from the survey, before {last_d}");
+        assert!(
+            d < last_d,
+            "sigma {s}: {d} m from the survey, before {last_d}"
+        );
         assert!(sg < last_s, "sigma {s}: tree sigma {sg}, before {last_s}");
         // The map around it follows: the neighbour moves further as the survey tightens.
         let nd = dist(map.trees[neighbour].pos, plain.trees[neighbour].pos);
-        assert!(nd > last_nd, "sigma {s}: neighbour moved {nd}, before {last_nd}");
+        assert!(
+            nd > last_nd,
+            "sigma {s}: neighbour moved {nd}, before {last_nd}"
+        );
         (last_d, last_s, last_nd) = (d, sg, nd);
     }
     // With a 2 mm survey (the scans place the tree within about 7 mm) the tree goes more
@@ -105,7 +111,13 @@ fn surveyed_corners_map_like_fixed_corners() {
     let surveyed = global_map(&ms, &g, gnss_model(&tight));
     let fixed = global_map(&ms, &g, GroveModel::shipped().unwrap());
     for (a, b) in surveyed.trees.iter().zip(&fixed.trees) {
-        assert!(dist(a.pos, b.pos) < 1e-3, "{:?}: {:?} vs {:?}", a.id, a.pos, b.pos);
+        assert!(
+            dist(a.pos, b.pos) < 1e-3,
+            "{:?}: {:?} vs {:?}",
+            a.id,
+            a.pos,
+            b.pos
+        );
     }
 }
 
@@ -146,4 +158,79 @@ fn gnss_extra_errors_name_the_json_path_and_the_model() {
         e.contains(GNSS_MODEL) && e.contains("no extra data") && e.contains("measurement set"),
         "{e}"
     );
+}
+
+/// The example (`models/examples/grove_gnss*.json`, written from the test's data with
+/// `UPDATE_EXAMPLES=1`) through `olivar check` and `olivar adjust --model --extra`: the surveyed
+/// interior tree's sigma is in the map files.
+#[test]
+fn gnss_model_runs_from_the_cli_on_the_example() {
+    use std::process::Command;
+
+    let g = jittered_grove(5, 7, 6.0, 4.0, 0.2, 5);
+    let ms = noisy_measurements(&g, &NoiseModel::default(), 5).unwrap();
+    let mut surveys = corner_surveys(&g);
+    let k = 2 * 7 + 3;
+    let truth = g.trees[k].pos;
+    surveys.push(survey(
+        2,
+        3,
+        [truth[0] + 0.004, truth[1] - 0.003],
+        [[4e-6, 1e-6], [1e-6, 9e-6]],
+    ));
+    let paths = [
+        "models/examples/grove_gnss_measurements.json",
+        "models/examples/grove_gnss_corners.json",
+        "models/examples/grove_gnss.json",
+    ];
+    let texts = [
+        ms.to_json().unwrap(),
+        serde_json::to_string_pretty(&g.corners().unwrap()).unwrap(),
+        serde_json::to_string_pretty(&serde_json::json!({ "gnss": surveys })).unwrap(),
+    ];
+    for (p, t) in paths.iter().zip(&texts) {
+        if std::env::var_os("UPDATE_EXAMPLES").is_some() {
+            std::fs::write(p, t).unwrap();
+        }
+        assert_eq!(&std::fs::read_to_string(p).unwrap(), t, "{p}");
+    }
+    let bin = env!("CARGO_BIN_EXE_olivar");
+    let o = Command::new(bin)
+        .args(["check", GNSS_MODEL])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let dir = std::env::temp_dir().join(format!("olivar-gnss-cli-{}", std::process::id()));
+    let o = Command::new(bin)
+        .args(["adjust", "--measurements", paths[0], "--corners", paths[1]])
+        .args(["--model", GNSS_MODEL, "--extra", paths[2], "--out-dir"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let map: TreeMap =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("map_global.json")).unwrap())
+            .unwrap();
+    // The surveyed tree is within a few mm of the truth, with a sigma near the survey's.
+    assert!(
+        dist(map.trees[k].pos, truth) < 0.01,
+        "{:?}",
+        map.trees[k].pos
+    );
+    let s = sigma(&map, k);
+    assert!(s > 1e-3 && s < (13e-6f64).sqrt(), "{s}");
+    // ... and its precision columns in the CSV are filled, as are the (surveyed) corners'.
+    let csv = std::fs::read_to_string(dir.join("map_global.csv")).unwrap();
+    let line = csv.lines().find(|l| l.starts_with("2,3,")).unwrap();
+    let sx: f64 = line.split(',').nth(4).unwrap().parse().unwrap();
+    assert!(
+        (sx - map.trees[k].cov.unwrap()[0][0].sqrt()).abs() < 1e-6,
+        "{line}"
+    );
+    let corner = csv.lines().find(|l| l.starts_with("0,0,")).unwrap();
+    assert!(
+        corner.split(',').nth(4).is_some_and(|v| !v.is_empty()),
+        "{corner}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
 }
