@@ -199,7 +199,7 @@ impl GroveExtra {
                     "tree (row {}, pos {}) is not in the grove: {what} {v} is outside 0..={} ({rows} rows of {trees_per_row} trees)",
                     s.row,
                     s.pos,
-                    n - 1
+                    n.saturating_sub(1)
                 ),
             ));
         }
