@@ -31,11 +31,14 @@ use super::robot::{ControllerSettings, OdometrySettings, Pose, control};
 use super::world::{Circle, ClutterSettings, World};
 use super::{Error, grove_gen::validate_grove};
 use crate::grove::{Grove, Point, TreeId};
-use crate::perception::{LogRecord, NavPhase, Perception, PerceptionSettings, Side};
+use crate::perception::{
+    CorridorView, LogRecord, NavPhase, Perception, PerceptionSettings, RowLines, Side,
+};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
+use std::ops::ControlFlow;
 
 /// Everything a run needs besides the grove and the seed.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -378,79 +381,197 @@ pub fn simulate_into(
 ) -> Result<(RunReport, Vec<Circle>), Error> {
     validate_grove(grove)?;
     settings.validate()?;
-    let (row_m, tree_m, radius_m) = nominal_layout(grove);
-    let psettings = settings
-        .perception
-        .clone()
-        .unwrap_or_else(|| PerceptionSettings::for_layout(row_m, tree_m, radius_m));
-    let mut perception = Perception::new(psettings)?;
-    let world = World::with_realism(grove, &settings.clutter, &settings.realism, seed)?;
-    let realistic = !settings.realism.is_none();
-    let mut tilt = Tilt::default();
-    let clutter: Vec<Circle> = world
+    let mut run = Run::new(grove, settings, seed)?;
+    let clutter: Vec<Circle> = run
+        .world
         .circles()
         .iter()
         .filter(|c| !c.trunk)
         .copied()
         .collect();
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let ctl = &settings.controller;
-    let dt = 1.0 / settings.lidar.rate_hz;
-    let corridors = grove.rows - 1;
-    let t = grove.trees_per_row;
-    let row_len = (0..grove.rows)
-        .map(|r| {
-            let (a, b) = (grove.trees[r * t].pos, grove.trees[r * t + t - 1].pos);
-            (a[0] - b[0]).hypot(a[1] - b[1])
-        })
-        .fold(0.0, f64::max);
-    let path_len = corridors as f64 * (row_len + PI * row_m / 2.0) + settings.start_offset_m;
-    let max_time = settings
-        .max_time_s
-        .unwrap_or(3.0 * path_len / ctl.v_max_mps + 60.0);
-
-    // Start pose: on corridor 0's centre line, start_offset before its first rung.
-    let m0 = {
-        let (a, b) = (grove.trees[0].pos, grove.trees[t].pos);
-        [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0]
-    };
-    let m1 = {
-        let (a, b) = (grove.trees[1].pos, grove.trees[t + 1].pos);
-        [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0]
-    };
-    let heading0 = (m1[1] - m0[1]).atan2(m1[0] - m0[0]);
-    let mut pose = [
-        m0[0] - settings.start_offset_m * heading0.cos(),
-        m0[1] - settings.start_offset_m * heading0.sin(),
-        heading0,
-    ];
-    let mut odo = pose;
-    let mut mode = Mode::Corridor {
-        index: 0,
-        reversed: false,
-    };
-    let mut v_now = 0.0;
-    let mut time = 0.0;
-    let mut ticks: u64 = 0;
-    let mut scans = 0usize;
-    let mut distance = 0.0;
-    let mut traversed = 0usize;
-    let mut min_clear = f64::INFINITY;
-    let mut max_lat: f64 = 0.0;
-    let (mut lat2, mut nlat) = (0.0, 0usize);
-    let mut virtual_scans = 0usize;
-    let mut lost_for = 0.0;
-    let mut stalled_for = 0.0;
-    let mut corridor_dir = (0.0f64, 0.0f64, 0usize);
-    let mut pivot: Option<Point> = None;
-    let mut width_sum = (0.0, 0usize);
-    let mut next_progress = 0.0;
     let status = loop {
-        // Truth checks at the current pose.
-        let p = [pose[0], pose[1]];
-        if let Some(c) = world.clearance(p, 2.0 * row_m.max(tree_m)) {
-            let clear = c - ctl.body_radius_m;
-            min_clear = min_clear.min(clear);
+        if let ControlFlow::Break(status) = run.tick(sink, observer)? {
+            break status;
+        }
+    };
+    Ok((run.report(status), clutter))
+}
+
+/// A run in progress: the course (fixed), the robot's senses and state, and the tallies.
+struct Run<'a> {
+    grove: &'a Grove,
+    settings: &'a SimSettings,
+    world: World,
+    perception: Perception,
+    rng: ChaCha8Rng,
+    tilt: Tilt,
+    /// Whether any realism source is on (scans then go through the tilt and realism model).
+    realistic: bool,
+    /// Scan period, seconds.
+    dt: f64,
+    corridors: usize,
+    /// Nominal row and tree spacings, metres.
+    row_m: f64,
+    tree_m: f64,
+    /// Simulated-time bound, seconds.
+    max_time: f64,
+    /// True pose `[x, y, heading]`.
+    pose: [f64; 3],
+    /// Dead-reckoned wheel-odometry pose.
+    odo: [f64; 3],
+    mode: Mode,
+    /// Speed after the acceleration limits, m/s.
+    v_now: f64,
+    time: f64,
+    ticks: u64,
+    lost_for: f64,
+    stalled_for: f64,
+    /// Sums of the sine and cosine of the corridor's odometric direction, and their count.
+    corridor_dir: (f64, f64, usize),
+    /// The tree (or empty end site) to turn around, in the robot frame.
+    pivot: Option<Point>,
+    /// Sum and count of the measured corridor widths in this corridor.
+    width_sum: (f64, usize),
+    next_progress: f64,
+    tally: Tally,
+}
+
+/// What the report counts.
+struct Tally {
+    scans: usize,
+    distance: f64,
+    traversed: usize,
+    min_clear: f64,
+    max_lat: f64,
+    lat2: f64,
+    nlat: usize,
+    virtual_scans: usize,
+}
+
+/// A tick's decision.
+struct Command {
+    v: f64,
+    w: f64,
+    /// A real tree of the other row lies more than half a spacing ahead: the pivot row's
+    /// apparent end is a gap.
+    other_row_continues: bool,
+}
+
+impl<'a> Run<'a> {
+    /// Set the world up and put the robot on corridor 0's centre line, `start_offset_m`
+    /// before its first rung.
+    fn new(grove: &'a Grove, settings: &'a SimSettings, seed: u64) -> Result<Self, Error> {
+        let (row_m, tree_m, radius_m) = nominal_layout(grove);
+        let psettings = settings
+            .perception
+            .clone()
+            .unwrap_or_else(|| PerceptionSettings::for_layout(row_m, tree_m, radius_m));
+        let perception = Perception::new(psettings)?;
+        let world = World::with_realism(grove, &settings.clutter, &settings.realism, seed)?;
+        let corridors = grove.rows - 1;
+        let t = grove.trees_per_row;
+        let row_len = (0..grove.rows)
+            .map(|r| {
+                let (a, b) = (grove.trees[r * t].pos, grove.trees[r * t + t - 1].pos);
+                (a[0] - b[0]).hypot(a[1] - b[1])
+            })
+            .fold(0.0, f64::max);
+        let path_len = corridors as f64 * (row_len + PI * row_m / 2.0) + settings.start_offset_m;
+        let max_time = settings
+            .max_time_s
+            .unwrap_or(3.0 * path_len / settings.controller.v_max_mps + 60.0);
+        let mid = |n: usize| {
+            let (a, b) = (grove.trees[n].pos, grove.trees[t + n].pos);
+            [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0]
+        };
+        let (m0, m1) = (mid(0), mid(1));
+        let heading0 = (m1[1] - m0[1]).atan2(m1[0] - m0[0]);
+        let pose = [
+            m0[0] - settings.start_offset_m * heading0.cos(),
+            m0[1] - settings.start_offset_m * heading0.sin(),
+            heading0,
+        ];
+        Ok(Run {
+            grove,
+            settings,
+            world,
+            perception,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            tilt: Tilt::default(),
+            realistic: !settings.realism.is_none(),
+            dt: 1.0 / settings.lidar.rate_hz,
+            corridors,
+            row_m,
+            tree_m,
+            max_time,
+            pose,
+            odo: pose,
+            mode: Mode::Corridor {
+                index: 0,
+                reversed: false,
+            },
+            v_now: 0.0,
+            time: 0.0,
+            ticks: 0,
+            lost_for: 0.0,
+            stalled_for: 0.0,
+            corridor_dir: (0.0, 0.0, 0),
+            pivot: None,
+            width_sum: (0.0, 0),
+            next_progress: 0.0,
+            tally: Tally {
+                scans: 0,
+                distance: 0.0,
+                traversed: 0,
+                min_clear: f64::INFINITY,
+                max_lat: 0.0,
+                lat2: 0.0,
+                nlat: 0,
+                virtual_scans: 0,
+            },
+        })
+    }
+
+    /// One scan period: check the truth, sense, decide, act, then update the robot's
+    /// bookkeeping. `Break` ends the run with its status.
+    fn tick(
+        &mut self,
+        sink: &mut dyn RunSink,
+        observer: &mut dyn FnMut(&Progress) -> bool,
+    ) -> Result<ControlFlow<RunStatus>, Error> {
+        if let ControlFlow::Break(status) = self.truth_checks(observer) {
+            return Ok(ControlFlow::Break(status));
+        }
+        let phase = match self.mode {
+            Mode::Corridor { index, reversed } => NavPhase::Corridor { index, reversed },
+            Mode::Turn { from, to, .. } => NavPhase::Turn { from, to },
+        };
+        let Some(view) = self.sense(phase, sink)? else {
+            return Ok(ControlFlow::Break(RunStatus::Aborted { at_s: self.time }));
+        };
+        let cmd = match self.decide(view, phase) {
+            ControlFlow::Continue(cmd) => cmd,
+            ControlFlow::Break(status) => return Ok(ControlFlow::Break(status)),
+        };
+        let odo_motion = match self.act(&cmd, phase) {
+            ControlFlow::Continue(m) => m,
+            ControlFlow::Break(status) => return Ok(ControlFlow::Break(status)),
+        };
+        self.carry_pivot(odo_motion);
+        Ok(self.advance(odo_motion, cmd.other_row_continues))
+    }
+
+    /// Truth checks at the current pose (collision, lateral error, time bound) and the
+    /// observer's progress call.
+    fn truth_checks(
+        &mut self,
+        observer: &mut dyn FnMut(&Progress) -> bool,
+    ) -> ControlFlow<RunStatus> {
+        let (time, grove) = (self.time, self.grove);
+        let p = [self.pose[0], self.pose[1]];
+        if let Some(c) = self.world.clearance(p, 2.0 * self.row_m.max(self.tree_m)) {
+            let clear = c - self.settings.controller.body_radius_m;
+            self.tally.min_clear = self.tally.min_clear.min(clear);
             if clear < 0.0 {
                 let tree = grove
                     .trees
@@ -462,53 +583,59 @@ pub fn simulate_into(
                         da.total_cmp(&db)
                     })
                     .map(|tr| tr.id);
-                break RunStatus::Collided { at_s: time, tree };
+                return ControlFlow::Break(RunStatus::Collided { at_s: time, tree });
             }
         }
-        if let Mode::Corridor { index, .. } = mode
+        if let Mode::Corridor { index, .. } = self.mode
             && let Some(e) = centre_line_error(grove, index, p)
         {
-            max_lat = max_lat.max(e);
-            lat2 += e * e;
-            nlat += 1;
+            self.tally.max_lat = self.tally.max_lat.max(e);
+            self.tally.lat2 += e * e;
+            self.tally.nlat += 1;
         }
-        if time > max_time {
-            break RunStatus::TimedOut { at_s: time };
+        if time > self.max_time {
+            return ControlFlow::Break(RunStatus::TimedOut { at_s: time });
         }
-        if time >= next_progress {
-            next_progress += 1.0;
+        if time >= self.next_progress {
+            self.next_progress += 1.0;
             let prog = Progress {
                 sim_time_s: time,
-                corridors_traversed: traversed,
-                corridors,
-                scans,
+                corridors_traversed: self.tally.traversed,
+                corridors: self.corridors,
+                scans: self.tally.scans,
             };
             if !observer(&prog) {
-                break RunStatus::Aborted { at_s: time };
+                return ControlFlow::Break(RunStatus::Aborted { at_s: time });
             }
         }
-        // Sense.
-        let phase = match mode {
-            Mode::Corridor { index, reversed } => NavPhase::Corridor { index, reversed },
-            Mode::Turn { from, to, .. } => NavPhase::Turn { from, to },
-        };
-        let scan = if realistic {
-            tilt.set_heading(&settings.realism, pose[2]);
-            tilt.step(&settings.realism, dt, &mut rng);
+        ControlFlow::Continue(())
+    }
+
+    /// Scan, hand the record to the perception and to `sink`. `None` when the sink stops the
+    /// run; otherwise the perception's corridor view (if it has one).
+    fn sense(
+        &mut self,
+        phase: NavPhase,
+        sink: &mut dyn RunSink,
+    ) -> Result<Option<Option<CorridorView>>, Error> {
+        let (settings, time, pose) = (self.settings, self.time, self.pose);
+        let scan = if self.realistic {
+            self.tilt.set_heading(&settings.realism, pose[2]);
+            self.tilt.step(&settings.realism, self.dt, &mut self.rng);
             lidar::scan_realistic(
                 &settings.lidar,
-                &world,
+                &self.world,
                 pose,
                 time,
-                &tilt,
+                &self.tilt,
                 &settings.realism,
-                &mut rng,
+                &mut self.rng,
             )
         } else {
-            lidar::scan(&settings.lidar, &world, pose, time, &mut rng)
+            lidar::scan(&settings.lidar, &self.world, pose, time, &mut self.rng)
         };
         let record = LogRecord { scan, phase };
-        let view = perception.process_record(&record)?;
+        let view = self.perception.process_record(&record)?;
         let truth = Pose {
             stamp_s: time,
             x_m: pose[0],
@@ -517,229 +644,277 @@ pub fn simulate_into(
         };
         let odo_pose = Pose {
             stamp_s: time,
-            x_m: odo[0],
-            y_m: odo[1],
-            heading_rad: odo[2],
+            x_m: self.odo[0],
+            y_m: self.odo[1],
+            heading_rad: self.odo[2],
         };
-        scans += 1;
-        if !sink.record(record, truth, odo_pose) {
-            break RunStatus::Aborted { at_s: time };
+        self.tally.scans += 1;
+        Ok(sink.record(record, truth, odo_pose).then_some(view))
+    }
+
+    /// The command of this tick: the corridor law on the row lines, or the turn around the
+    /// pivot.
+    fn decide(
+        &mut self,
+        view: Option<CorridorView>,
+        phase: NavPhase,
+    ) -> ControlFlow<RunStatus, Command> {
+        match self.mode {
+            Mode::Corridor { .. } => self.follow_corridor(view, phase),
+            Mode::Turn { .. } => self.follow_turn(phase),
         }
-        // Decide.
-        let mut other_row_continues = false;
-        let (v_cmd, w_cmd) = match &mut mode {
-            Mode::Corridor { reversed, .. } => {
-                let pivot_side = if *reversed { Side::Left } else { Side::Right };
-                match (view, perception.rows()) {
-                    (Some(view), Some(lines)) => {
-                        lost_for = 0.0;
-                        if view.trees.iter().any(|tr| tr.virtual_tree) {
-                            virtual_scans += 1;
-                        }
-                        // Corridor direction in the odometry frame, from scans that see
-                        // at least three trees ahead on each side.
-                        let ahead = |side: Side| {
-                            view.trees
-                                .iter()
-                                .filter(|tr| tr.side == side && !tr.virtual_tree && tr.pos[0] > 0.0)
-                                .count()
-                        };
-                        let (l_ahead, r_ahead) = (ahead(Side::Left), ahead(Side::Right));
-                        if l_ahead >= 3 && r_ahead >= 3 {
-                            let th = odo[2] + lines.heading_rad;
-                            corridor_dir.0 += th.sin();
-                            corridor_dir.1 += th.cos();
-                            corridor_dir.2 += 1;
-                        }
-                        // Near the row end (fewer than two trees ahead on a side) the local
-                        // lines are poor: hold the corridor direction by odometry.
-                        let phi = if (l_ahead >= 2 && r_ahead >= 2) || corridor_dir.2 == 0 {
-                            lines.heading_error_rad()
-                        } else {
-                            crate::geometry::wrap_angle(
-                                odo[2] - corridor_dir.0.atan2(corridor_dir.1),
-                            )
-                        };
-                        width_sum.0 += lines.width_m();
-                        width_sum.1 += 1;
-                        let spacing = view.spacing_m;
-                        let farthest = view
-                            .trees
-                            .iter()
-                            .filter(|tr| tr.side == pivot_side && !tr.virtual_tree)
-                            .max_by(|a, b| a.pos[0].total_cmp(&b.pos[0]));
-                        // A gap in the pivot row (missing trees) is not its end while the
-                        // other row goes on ahead.
-                        other_row_continues = view.trees.iter().any(|tr| {
-                            tr.side != pivot_side && !tr.virtual_tree && tr.pos[0] > 0.5 * spacing
-                        });
-                        match (pivot, farthest) {
-                            (None, Some(f)) => pivot = Some(f.pos),
-                            (Some(pv), Some(f)) if f.pos[0] > pv[0] + 0.5 * spacing => {
-                                pivot = Some(f.pos)
-                            }
-                            _ => {}
-                        }
-                        // The pivot row's end tree is missing while the other row's is seen:
-                        // pivot on the empty site (the other row's farthest tree carried
-                        // across the corridor onto the pivot row's line), not on the last
-                        // tree a spacing behind.
-                        let other_far = view
-                            .trees
-                            .iter()
-                            .filter(|tr| tr.side != pivot_side && !tr.virtual_tree)
-                            .max_by(|a, b| a.pos[0].total_cmp(&b.pos[0]));
-                        if let (Some(pv), Some(o)) = (pivot, other_far)
-                            && pv[0] <= 0.5 * spacing
-                            && o.pos[0] > pv[0] + 0.5 * spacing
-                            && o.pos[0] < pv[0] + 1.5 * spacing
-                        {
-                            let h = lines.heading_rad;
-                            let (u, nrm) = ([h.cos(), h.sin()], [-h.sin(), h.cos()]);
-                            let along = o.pos[0] * u[0] + o.pos[1] * u[1];
-                            let offset = match pivot_side {
-                                Side::Left => lines.left_offset_m,
-                                Side::Right => lines.right_offset_m,
-                            };
-                            pivot = Some([
-                                along * u[0] + offset * nrm[0],
-                                along * u[1] + offset * nrm[1],
-                            ]);
-                        }
-                        control(ctl, lines.lateral_error_m(), phi, f64::MAX)
-                    }
-                    _ => {
-                        lost_for += dt;
-                        if lost_for > settings.lost_timeout_s {
-                            break RunStatus::Lost { at_s: time, phase };
-                        }
-                        (v_now * 0.5, 0.0)
-                    }
-                }
-            }
-            Mode::Turn {
-                dir,
-                radius,
-                elapsed,
-                expected,
-                ..
-            } => {
-                *elapsed += dt;
-                if *elapsed > 3.0 * *expected {
-                    break RunStatus::Lost { at_s: time, phase };
-                }
-                let Some(pv) = pivot else {
-                    break RunStatus::Lost { at_s: time, phase };
-                };
-                let rho = pv[0].hypot(pv[1]);
-                let (x_err, tangent) = if *dir < 0.0 {
-                    (rho - *radius, [-pv[1] / rho, pv[0] / rho])
-                } else {
-                    (*radius - rho, [pv[1] / rho, -pv[0] / rho])
-                };
-                let phi = -tangent[1].atan2(tangent[0]);
-                let v_cap = 0.8 * ctl.w_max_radps * *radius;
-                let (v, w) = control(ctl, x_err, phi, v_cap);
-                (
-                    v,
-                    (w + *dir * v / *radius).clamp(-ctl.w_max_radps, ctl.w_max_radps),
-                )
-            }
+    }
+
+    /// The turn: the corridor law on a virtual circular corridor around the pivot, plus the
+    /// curvature feed-forward. A turn lasting three times its expected duration is lost.
+    fn follow_turn(&mut self, phase: NavPhase) -> ControlFlow<RunStatus, Command> {
+        let lost = RunStatus::Lost {
+            at_s: self.time,
+            phase,
         };
-        // Act: acceleration limits, true motion, odometry.
-        let v = if v_cmd > v_now {
-            v_cmd.min(v_now + ctl.accel_mps2 * dt)
+        let Mode::Turn {
+            dir,
+            radius,
+            elapsed,
+            expected,
+            ..
+        } = &mut self.mode
+        else {
+            return ControlFlow::Break(lost);
+        };
+        let ctl = &self.settings.controller;
+        *elapsed += self.dt;
+        if *elapsed > 3.0 * *expected {
+            return ControlFlow::Break(lost);
+        }
+        let Some(pv) = self.pivot else {
+            return ControlFlow::Break(lost);
+        };
+        let rho = pv[0].hypot(pv[1]);
+        let (x_err, tangent) = if *dir < 0.0 {
+            (rho - *radius, [-pv[1] / rho, pv[0] / rho])
         } else {
-            v_cmd.max(v_now - ctl.decel_mps2 * dt)
+            (*radius - rho, [pv[1] / rho, -pv[0] / rho])
         };
-        v_now = v;
-        let w = w_cmd;
+        let phi = -tangent[1].atan2(tangent[0]);
+        let v_cap = 0.8 * ctl.w_max_radps * *radius;
+        let (v, w) = control(ctl, x_err, phi, v_cap);
+        ControlFlow::Continue(Command {
+            v,
+            w: (w + *dir * v / *radius).clamp(-ctl.w_max_radps, ctl.w_max_radps),
+            other_row_continues: false,
+        })
+    }
+
+    /// The corridor law on the perception's row lines; without them the robot slows down
+    /// and, after `lost_timeout_s`, is lost.
+    fn follow_corridor(
+        &mut self,
+        view: Option<CorridorView>,
+        phase: NavPhase,
+    ) -> ControlFlow<RunStatus, Command> {
+        let reversed = matches!(self.mode, Mode::Corridor { reversed: true, .. });
+        let pivot_side = if reversed { Side::Left } else { Side::Right };
+        let (Some(view), Some(lines)) = (view, self.perception.rows()) else {
+            self.lost_for += self.dt;
+            if self.lost_for > self.settings.lost_timeout_s {
+                return ControlFlow::Break(RunStatus::Lost {
+                    at_s: self.time,
+                    phase,
+                });
+            }
+            return ControlFlow::Continue(Command {
+                v: self.v_now * 0.5,
+                w: 0.0,
+                other_row_continues: false,
+            });
+        };
+        self.lost_for = 0.0;
+        if view.trees.iter().any(|tr| tr.virtual_tree) {
+            self.tally.virtual_scans += 1;
+        }
+        // Corridor direction in the odometry frame, from scans that see at least three trees
+        // ahead on each side.
+        let ahead = |side: Side| {
+            view.trees
+                .iter()
+                .filter(|tr| tr.side == side && !tr.virtual_tree && tr.pos[0] > 0.0)
+                .count()
+        };
+        let (l_ahead, r_ahead) = (ahead(Side::Left), ahead(Side::Right));
+        let odo = self.odo;
+        let dir = &mut self.corridor_dir;
+        if l_ahead >= 3 && r_ahead >= 3 {
+            let th = odo[2] + lines.heading_rad;
+            dir.0 += th.sin();
+            dir.1 += th.cos();
+            dir.2 += 1;
+        }
+        // Near the row end (fewer than two trees ahead on a side) the local lines are poor:
+        // hold the corridor direction by odometry.
+        let phi = if (l_ahead >= 2 && r_ahead >= 2) || dir.2 == 0 {
+            lines.heading_error_rad()
+        } else {
+            crate::geometry::wrap_angle(odo[2] - dir.0.atan2(dir.1))
+        };
+        self.width_sum.0 += lines.width_m();
+        self.width_sum.1 += 1;
+        let spacing = view.spacing_m;
+        // A gap in the pivot row (missing trees) is not its end while the other row goes on
+        // ahead.
+        let other_row_continues = view
+            .trees
+            .iter()
+            .any(|tr| tr.side != pivot_side && !tr.virtual_tree && tr.pos[0] > 0.5 * spacing);
+        self.update_pivot(&view, &lines, pivot_side);
+        let (v, w) = control(
+            &self.settings.controller,
+            lines.lateral_error_m(),
+            phi,
+            f64::MAX,
+        );
+        ControlFlow::Continue(Command {
+            v,
+            w,
+            other_row_continues,
+        })
+    }
+
+    /// Keep the farthest tree seen on the pivot side as the pivot; move it to the empty site
+    /// across from the other row's farthest tree when the pivot row's end tree is missing.
+    fn update_pivot(&mut self, view: &CorridorView, lines: &RowLines, pivot_side: Side) {
+        let spacing = view.spacing_m;
+        let farthest = view
+            .trees
+            .iter()
+            .filter(|tr| tr.side == pivot_side && !tr.virtual_tree)
+            .max_by(|a, b| a.pos[0].total_cmp(&b.pos[0]));
+        match (self.pivot, farthest) {
+            (None, Some(f)) => self.pivot = Some(f.pos),
+            (Some(pv), Some(f)) if f.pos[0] > pv[0] + 0.5 * spacing => self.pivot = Some(f.pos),
+            _ => {}
+        }
+        // The pivot row's end tree is missing while the other row's is seen: pivot on the
+        // empty site (the other row's farthest tree carried across the corridor onto the
+        // pivot row's line), not on the last tree a spacing behind.
+        let other_far = view
+            .trees
+            .iter()
+            .filter(|tr| tr.side != pivot_side && !tr.virtual_tree)
+            .max_by(|a, b| a.pos[0].total_cmp(&b.pos[0]));
+        if let (Some(pv), Some(o)) = (self.pivot, other_far)
+            && pv[0] <= 0.5 * spacing
+            && o.pos[0] > pv[0] + 0.5 * spacing
+            && o.pos[0] < pv[0] + 1.5 * spacing
+        {
+            let h = lines.heading_rad;
+            let (u, nrm) = ([h.cos(), h.sin()], [-h.sin(), h.cos()]);
+            let along = o.pos[0] * u[0] + o.pos[1] * u[1];
+            let offset = match pivot_side {
+                Side::Left => lines.left_offset_m,
+                Side::Right => lines.right_offset_m,
+            };
+            self.pivot = Some([
+                along * u[0] + offset * nrm[0],
+                along * u[1] + offset * nrm[1],
+            ]);
+        }
+    }
+
+    /// Acceleration limits, the true motion (with wheel slip in turns) and the odometry's
+    /// noisy version of it. Returns the odometric motion; a robot that stands still is lost.
+    fn act(&mut self, cmd: &Command, phase: NavPhase) -> ControlFlow<RunStatus, (f64, f64, f64)> {
+        let (settings, dt) = (self.settings, self.dt);
+        let ctl = &settings.controller;
+        let v = if cmd.v > self.v_now {
+            cmd.v.min(self.v_now + ctl.accel_mps2 * dt)
+        } else {
+            cmd.v.max(self.v_now - ctl.decel_mps2 * dt)
+        };
+        self.v_now = v;
+        let w = cmd.w;
         // A robot that stands still (after its start-up) is stuck.
-        if v < 0.02 && time > 2.0 {
-            stalled_for += dt;
-            if stalled_for > 2.0 * settings.lost_timeout_s {
-                break RunStatus::Lost { at_s: time, phase };
+        if v < 0.02 && self.time > 2.0 {
+            self.stalled_for += dt;
+            if self.stalled_for > 2.0 * settings.lost_timeout_s {
+                return ControlFlow::Break(RunStatus::Lost {
+                    at_s: self.time,
+                    phase,
+                });
             }
         } else {
-            stalled_for = 0.0;
+            self.stalled_for = 0.0;
         }
         // Wheel slip while turning at a row end: the body turns less than the wheels say
         // (odometry below integrates the commanded motion).
-        let slip = match mode {
+        let slip = match self.mode {
             Mode::Turn { .. } => settings.realism.turn_slip,
             Mode::Corridor { .. } => 0.0,
         };
         let (dx, dy, dth) = arc(v, w * (1.0 - slip), dt);
+        let pose = self.pose;
         let (s0, c0) = pose[2].sin_cos();
-        pose = [
+        self.pose = [
             pose[0] + c0 * dx - s0 * dy,
             pose[1] + s0 * dx + c0 * dy,
             crate::geometry::wrap_angle(pose[2] + dth),
         ];
-        distance += v * dt;
-        let ed: f64 = rng.random_range(-1.0..=1.0) * settings.odometry.distance_fraction;
-        let er: f64 = rng.random_range(-1.0..=1.0) * settings.odometry.rotation_fraction;
+        self.tally.distance += v * dt;
+        let ed: f64 = self.rng.random_range(-1.0..=1.0) * settings.odometry.distance_fraction;
+        let er: f64 = self.rng.random_range(-1.0..=1.0) * settings.odometry.rotation_fraction;
         let odo_motion = arc(v * (1.0 + ed), w * (1.0 + er), dt);
+        let odo = self.odo;
         let (so, co) = odo[2].sin_cos();
-        odo = [
+        self.odo = [
             odo[0] + co * odo_motion.0 - so * odo_motion.1,
             odo[1] + so * odo_motion.0 + co * odo_motion.1,
             crate::geometry::wrap_angle(odo[2] + odo_motion.2),
         ];
-        ticks += 1;
-        time = ticks as f64 / settings.lidar.rate_hz;
-        // The robot's bookkeeping (odometry only).
-        if let Some(pv) = pivot {
-            let mut q = carry(pv, odo_motion);
-            // Refresh with a fully seen trunk near the prediction.
-            let refresh = perception
-                .trunks()
-                .iter()
-                .filter(|tr| !tr.partial)
-                .map(|tr| carry(tr.centre, odo_motion))
-                .filter(|c| (c[0] - q[0]).hypot(c[1] - q[1]) < 0.4)
-                .min_by(|a, b| {
-                    let da = (a[0] - q[0]).hypot(a[1] - q[1]);
-                    let db = (b[0] - q[0]).hypot(b[1] - q[1]);
-                    da.total_cmp(&db)
-                });
-            if let Some(c) = refresh {
-                q = c;
-            }
-            pivot = Some(q);
+        self.ticks += 1;
+        self.time = self.ticks as f64 / settings.lidar.rate_hz;
+        ControlFlow::Continue(odo_motion)
+    }
+
+    /// Carry the pivot into the new robot frame by odometry, refreshed by a fully seen trunk
+    /// near the prediction.
+    fn carry_pivot(&mut self, odo_motion: (f64, f64, f64)) {
+        let Some(pv) = self.pivot else {
+            return;
+        };
+        let mut q = carry(pv, odo_motion);
+        let refresh = self
+            .perception
+            .trunks()
+            .iter()
+            .filter(|tr| !tr.partial)
+            .map(|tr| carry(tr.centre, odo_motion))
+            .filter(|c| (c[0] - q[0]).hypot(c[1] - q[1]) < 0.4)
+            .min_by(|a, b| {
+                let da = (a[0] - q[0]).hypot(a[1] - q[1]);
+                let db = (b[0] - q[0]).hypot(b[1] - q[1]);
+                da.total_cmp(&db)
+            });
+        if let Some(c) = refresh {
+            q = c;
         }
-        match &mut mode {
+        self.pivot = Some(q);
+    }
+
+    /// End a corridor once the pivot is abeam (the last one ends the run), or a turn once the
+    /// odometric heading is opposite to the corridor left.
+    fn advance(
+        &mut self,
+        odo_motion: (f64, f64, f64),
+        other_row_continues: bool,
+    ) -> ControlFlow<RunStatus> {
+        match &mut self.mode {
             Mode::Corridor { index, reversed } => {
-                if let Some(pv) = pivot
+                if let Some(pv) = self.pivot
                     && pv[0] <= 0.0
                     && !other_row_continues
                 {
-                    traversed += 1;
-                    if *index + 1 >= corridors {
-                        break RunStatus::Completed;
-                    }
-                    let radius = if width_sum.1 > 0 {
-                        width_sum.0 / width_sum.1 as f64 / 2.0
-                    } else {
-                        row_m / 2.0
-                    };
-                    let dir = if *reversed { 1.0 } else { -1.0 };
-                    // Turn until the odometric heading is opposite to the corridor's.
-                    let target =
-                        (corridor_dir.2 > 0).then(|| corridor_dir.0.atan2(corridor_dir.1) + PI);
-                    let (from, to) = (*index, *index + 1);
-                    let expected = PI * radius / ctl.v_max_mps.min(0.8 * ctl.w_max_radps * radius);
-                    mode = Mode::Turn {
-                        from,
-                        to,
-                        dir,
-                        radius,
-                        turned: 0.0,
-                        target,
-                        elapsed: 0.0,
-                        expected,
-                    };
-                    width_sum = (0.0, 0);
+                    let (index, reversed) = (*index, *reversed);
+                    return self.start_turn(index, reversed);
                 }
             }
             Mode::Turn {
@@ -753,40 +928,77 @@ pub fn simulate_into(
                 let done = match *target {
                     Some(h) => {
                         *dir * *turned >= PI / 2.0
-                            && *dir * crate::geometry::wrap_angle(h - odo[2]) <= 0.0
+                            && *dir * crate::geometry::wrap_angle(h - self.odo[2]) <= 0.0
                     }
                     None => *dir * *turned >= PI,
                 };
                 if done {
                     let to = *to;
-                    mode = Mode::Corridor {
+                    self.mode = Mode::Corridor {
                         index: to,
                         reversed: to % 2 == 1,
                     };
-                    pivot = None;
-                    lost_for = 0.0;
-                    corridor_dir = (0.0, 0.0, 0);
+                    self.pivot = None;
+                    self.lost_for = 0.0;
+                    self.corridor_dir = (0.0, 0.0, 0);
                 }
             }
         }
-    };
-    let report = RunReport {
-        status,
-        corridors_traversed: traversed,
-        corridors,
-        scans,
-        duration_s: time,
-        distance_m: distance,
-        min_clearance_m: min_clear,
-        max_lateral_error_m: max_lat,
-        rms_lateral_error_m: if nlat > 0 {
-            (lat2 / nlat as f64).sqrt()
+        ControlFlow::Continue(())
+    }
+
+    /// Corridor `index` is traversed: turn around the pivot into the next one, on a circle of
+    /// half the measured corridor width.
+    fn start_turn(&mut self, index: usize, reversed: bool) -> ControlFlow<RunStatus> {
+        self.tally.traversed += 1;
+        if index + 1 >= self.corridors {
+            return ControlFlow::Break(RunStatus::Completed);
+        }
+        let ctl = &self.settings.controller;
+        let radius = if self.width_sum.1 > 0 {
+            self.width_sum.0 / self.width_sum.1 as f64 / 2.0
         } else {
-            0.0
-        },
-        scans_with_virtual_trees: virtual_scans,
-    };
-    Ok((report, clutter))
+            self.row_m / 2.0
+        };
+        let dir = if reversed { 1.0 } else { -1.0 };
+        // Turn until the odometric heading is opposite to the corridor's.
+        let cd = self.corridor_dir;
+        let target = (cd.2 > 0).then(|| cd.0.atan2(cd.1) + PI);
+        let expected = PI * radius / ctl.v_max_mps.min(0.8 * ctl.w_max_radps * radius);
+        self.mode = Mode::Turn {
+            from: index,
+            to: index + 1,
+            dir,
+            radius,
+            turned: 0.0,
+            target,
+            elapsed: 0.0,
+            expected,
+        };
+        self.width_sum = (0.0, 0);
+        ControlFlow::Continue(())
+    }
+
+    /// The run's summary once it ended with `status`.
+    fn report(&self, status: RunStatus) -> RunReport {
+        let t = &self.tally;
+        RunReport {
+            status,
+            corridors_traversed: t.traversed,
+            corridors: self.corridors,
+            scans: t.scans,
+            duration_s: self.time,
+            distance_m: t.distance,
+            min_clearance_m: t.min_clear,
+            max_lateral_error_m: t.max_lat,
+            rms_lateral_error_m: if t.nlat > 0 {
+                (t.lat2 / t.nlat as f64).sqrt()
+            } else {
+                0.0
+            },
+            scans_with_virtual_trees: t.virtual_scans,
+        }
+    }
 }
 
 #[cfg(test)]
