@@ -109,6 +109,10 @@ pub struct Args {
     /// models/stage2_corridor.lsq (see docs/grove.md).
     #[arg(long, value_name = "H.lsq,V.lsq", value_delimiter = ',')]
     pub corridor_models: Vec<PathBuf>,
+    /// Extra data for the grove model (JSON: GNSS-surveyed trees, row azimuths, any family
+    /// the model declares beyond the measurement set's; see docs/formats.md).
+    #[arg(long, value_name = "E.json")]
+    pub extra: Option<PathBuf>,
     /// Error sources of a real grove in the simulation: none (the ideal simulator), typical
     /// (default) or harsh; see docs/simulator.md.
     #[arg(long, value_name = "PRESET")]
@@ -147,6 +151,7 @@ impl Default for Args {
             no_snooping: false,
             model: None,
             corridor_models: Vec::new(),
+            extra: None,
             realism: None,
             realism_off: Vec::new(),
         }
@@ -381,11 +386,8 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         super::adjust::stage1_solver(args.stage1_solver, settings.adjust.method)?;
     settings.adjust.covariances = !args.no_covariances;
     settings.adjust.snooping = !args.no_snooping;
-    settings.adjust.model = args
-        .model
-        .as_deref()
-        .map(super::adjust::grove_model)
-        .transpose()?;
+    settings.adjust.model =
+        super::adjust::grove_model(args.model.as_deref(), args.extra.as_deref())?;
     settings.adjust.corridor_models =
         super::adjust::corridor_models(&args.corridor_models, settings.adjust.method)?;
     // measurements.json is written as soon as measurement succeeds, so a failing corner check

@@ -9,6 +9,7 @@ mod cli;
 mod corridor_oracle;
 mod corridors;
 mod exact;
+mod gnss;
 mod hostile;
 mod inequalities;
 mod kkt_files;
