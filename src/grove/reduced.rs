@@ -454,6 +454,68 @@ struct Eval<D> {
     min_abs_sin: f64,
 }
 
+/// The reduced unknowns and the dependent primal variables at one point, with the unit
+/// vectors the stationarity equations reuse.
+struct Primal<D> {
+    alpha: Vec<D>,
+    gamma: Vec<D>,
+    /// `ell_0..=ell_N`.
+    ell: Vec<D>,
+    /// `d1_1..=d1_N` (the last from the chord).
+    d1: Vec<D>,
+    mu: D,
+    left: LeftRow<D>,
+    right: RightRow<D>,
+    vartheta: Vec<D>,
+    rect: Rectified<D>,
+}
+
+/// The left row from `alpha` and `d1` (base frame), closed by the chord.
+struct LeftRow<D> {
+    /// `p_0..=p_N`.
+    p: Vec<V2<D>>,
+    /// `u(hp_n)`.
+    up: Vec<V2<D>>,
+    /// `u(hp_n + gamma_n)`.
+    uw: Vec<V2<D>>,
+}
+
+/// The right row from the framing constraints, and what it implies.
+struct RightRow<D> {
+    /// `q_0..=q_N`.
+    q: Vec<V2<D>>,
+    d2: Vec<D>,
+    /// `u(hq_n)`.
+    eq: Vec<V2<D>>,
+    beta: Vec<D>,
+}
+
+/// `delta`, `varsigma` from the rectification constraints, and their unit vectors.
+struct Rectified<D> {
+    delta: Vec<D>,
+    varsigma: Vec<D>,
+    /// `u(alpha_n)`.
+    ua: Vec<V2<D>>,
+    /// `u(alpha_n + gamma_n)`.
+    uag: Vec<V2<D>>,
+    /// `u(varsigma_n + gamma_{n-1})`.
+    ut: Vec<V2<D>>,
+}
+
+/// The multipliers recovered in closed form, and the partial sums the residuals use.
+struct Duals<D> {
+    lambda_h: Vec<D>,
+    lambda_phi: Vec<V2<D>>,
+    /// Alignment multiplier in the base frame, `mu p_N / abs(p_N)`.
+    lambda_g_base: V2<D>,
+    /// `eta_i = sum_{k >= i} lambda_f,k`.
+    eta: Vec<V2<D>>,
+    lambda_f: Vec<V2<D>>,
+    /// `xi_i = sum_{k >= i} lambda_f,k . J q_k`.
+    xi: Vec<D>,
+    min_abs_sin: f64,
+}
+
 /// Form the dependent variables and the reduced residuals at `g` (layout: see [`slot`]).
 fn eval<D: DualNum<Primitive = f64> + Copy>(
     data: &Data,
@@ -461,8 +523,37 @@ fn eval<D: DualNum<Primitive = f64> + Copy>(
     elimination: Elimination,
     min_det: f64,
 ) -> Result<Eval<D>, Breakdown> {
+    let pr = primal(data, g)?;
+    let du = duals(data, &pr, elimination, min_det)?;
+    let residual = residuals(data, &pr, &du, elimination);
+    Ok(Eval {
+        residual,
+        alpha: pr.alpha,
+        beta: pr.right.beta,
+        gamma: pr.gamma,
+        vartheta: pr.vartheta,
+        varsigma: pr.rect.varsigma,
+        d1: pr.d1,
+        d2: pr.right.d2,
+        delta: pr.rect.delta,
+        ell: pr.ell,
+        p: pr.left.p,
+        q: pr.right.q,
+        lambda_h: du.lambda_h,
+        lambda_f: du.lambda_f,
+        lambda_phi: du.lambda_phi,
+        lambda_g_base: du.lambda_g_base,
+        min_abs_sin: du.min_abs_sin,
+    })
+}
+
+/// Unpack `g` and form every dependent primal variable: the left row, the right row, the
+/// basic constraints' `vartheta` and the rectification's `delta`, `varsigma`.
+fn primal<D: DualNum<Primitive = f64> + Copy>(
+    data: &Data,
+    g: &[D],
+) -> Result<Primal<D>, Breakdown> {
     let n = data.n;
-    let zero = D::from(0.0);
     let alpha: Vec<D> = (0..n).map(|i| g[slot(i)]).collect();
     let gamma: Vec<D> = (0..n).map(|i| g[slot(i) + 1]).collect();
     let ell: Vec<D> = std::iter::once(g[0])
@@ -470,13 +561,38 @@ fn eval<D: DualNum<Primitive = f64> + Copy>(
         .collect();
     let mut d1: Vec<D> = (0..n - 1).map(|i| g[slot(i) + 3]).collect();
     let mu = g[4 * n];
+    let left = left_row(data, &alpha, &gamma, &mut d1)?;
+    let right = right_row(data, &left, &ell)?;
+    let vartheta = basic(data, &alpha, &right.beta, &gamma);
+    let rect = rectification(data, &alpha, &gamma, &ell, &d1)?;
+    Ok(Primal {
+        alpha,
+        gamma,
+        ell,
+        d1,
+        mu,
+        left,
+        right,
+        vartheta,
+        rect,
+    })
+}
 
-    // Left row p_0..p_N (base frame), headings hp_n, with d1_N from the chord.
+/// Left row `p_0..p_N` (base frame) and headings `hp_n`; `d1_N` (pushed onto `d1`) from the
+/// chord.
+fn left_row<D: DualNum<Primitive = f64> + Copy>(
+    data: &Data,
+    alpha: &[D],
+    gamma: &[D],
+    d1: &mut Vec<D>,
+) -> Result<LeftRow<D>, Breakdown> {
+    let n = data.n;
+    let zero = D::from(0.0);
     let mut p: Vec<V2<D>> = Vec::with_capacity(n + 1);
     p.push([zero, zero]);
     let mut hp = zero;
-    let mut up: Vec<V2<D>> = Vec::with_capacity(n); // u(hp_n)
-    let mut uw: Vec<V2<D>> = Vec::with_capacity(n); // u(hp_n + gamma_n)
+    let mut up: Vec<V2<D>> = Vec::with_capacity(n);
+    let mut uw: Vec<V2<D>> = Vec::with_capacity(n);
     for i in 0..n {
         hp += alpha[i];
         let u = unit(hp);
@@ -496,15 +612,25 @@ fn eval<D: DualNum<Primitive = f64> + Copy>(
         up.push(u);
         uw.push(unit(hp + gamma[i]));
     }
+    Ok(LeftRow { p, up, uw })
+}
 
-    // Right row from framing: q_n = p_n - ell_n u(hp_n + gamma_n), q_0 = (ell_0, 0).
+/// Right row from framing: `q_n = p_n - ell_n u(hp_n + gamma_n)`, `q_0 = (ell_0, 0)`; then
+/// `d2_n`, the headings `hq_n` and `beta_n` (wrapped next to their observations).
+fn right_row<D: DualNum<Primitive = f64> + Copy>(
+    data: &Data,
+    left: &LeftRow<D>,
+    ell: &[D],
+) -> Result<RightRow<D>, Breakdown> {
+    let n = data.n;
+    let zero = D::from(0.0);
     let mut q: Vec<V2<D>> = Vec::with_capacity(n + 1);
     q.push([ell[0], zero]);
     for i in 0..n {
-        q.push(sub(p[i + 1], scale(ell[i + 1], uw[i])));
+        q.push(sub(left.p[i + 1], scale(ell[i + 1], left.uw[i])));
     }
     let mut d2 = Vec::with_capacity(n);
-    let mut eq: Vec<V2<D>> = Vec::with_capacity(n); // u(hq_n)
+    let mut eq: Vec<V2<D>> = Vec::with_capacity(n);
     let mut beta = Vec::with_capacity(n);
     let mut hq_prev = zero;
     for i in 0..n {
@@ -523,25 +649,45 @@ fn eval<D: DualNum<Primitive = f64> + Copy>(
         d2.push(len);
         eq.push(scale(len.recip(), e));
     }
+    Ok(RightRow { q, d2, eq, beta })
+}
 
-    // Basic constraints give vartheta (gamma_0 = pi, vartheta_0 = 0).
-    let mut vartheta = Vec::with_capacity(n);
-    for i in 0..n {
+/// The basic constraints give `vartheta` (with `gamma_0 = pi`, `vartheta_0 = 0`).
+fn basic<D: DualNum<Primitive = f64> + Copy>(
+    data: &Data,
+    alpha: &[D],
+    beta: &[D],
+    gamma: &[D],
+) -> Vec<D> {
+    let mut vartheta = Vec::with_capacity(data.n);
+    for i in 0..data.n {
         let (g_prev, t_prev) = if i == 0 {
-            (D::from(PI), zero)
+            (D::from(PI), D::from(0.0))
         } else {
             (gamma[i - 1], vartheta[i - 1])
         };
         let z = data.vartheta[i].0;
         vartheta.push(wrap(beta[i] - alpha[i] - gamma[i] + g_prev + t_prev - z) + z);
     }
+    vartheta
+}
 
-    // Rectification gives delta, varsigma: delta_n u(varsigma_n + gamma_{n-1}) = r_n.
-    let mut delta = Vec::with_capacity(n);
-    let mut varsigma = Vec::with_capacity(n);
-    let mut ua: Vec<V2<D>> = Vec::with_capacity(n); // u(alpha_n)
-    let mut uag: Vec<V2<D>> = Vec::with_capacity(n); // u(alpha_n + gamma_n)
-    let mut ut: Vec<V2<D>> = Vec::with_capacity(n); // u(varsigma_n + gamma_{n-1})
+/// Rectification gives `delta`, `varsigma`: `delta_n u(varsigma_n + gamma_{n-1}) = r_n`.
+fn rectification<D: DualNum<Primitive = f64> + Copy>(
+    data: &Data,
+    alpha: &[D],
+    gamma: &[D],
+    ell: &[D],
+    d1: &[D],
+) -> Result<Rectified<D>, Breakdown> {
+    let n = data.n;
+    let mut rect = Rectified {
+        delta: Vec::with_capacity(n),
+        varsigma: Vec::with_capacity(n),
+        ua: Vec::with_capacity(n),
+        uag: Vec::with_capacity(n),
+        ut: Vec::with_capacity(n),
+    };
     for i in 0..n {
         let a = unit(alpha[i]);
         let ag = unit(alpha[i] + gamma[i]);
@@ -555,24 +701,47 @@ fn eval<D: DualNum<Primitive = f64> + Copy>(
         }
         let g_prev = if i == 0 { D::from(PI) } else { gamma[i - 1] };
         let z = data.varsigma[i].0;
-        varsigma.push(wrap(r[1].atan2(r[0]) - g_prev - z) + z);
-        delta.push(len);
-        ua.push(a);
-        uag.push(ag);
-        ut.push(scale(len.recip(), r));
+        rect.varsigma.push(wrap(r[1].atan2(r[0]) - g_prev - z) + z);
+        rect.delta.push(len);
+        rect.ua.push(a);
+        rect.uag.push(ag);
+        rect.ut.push(scale(len.recip(), r));
     }
+    Ok(rect)
+}
 
-    // 2 dx / V of every measured quantity.
-    let grad = |x: D, (z, v): (f64, f64)| (x - z) * (2.0 / v);
+/// `2 dx / V` of a measured quantity.
+fn grad<D: DualNum<Primitive = f64> + Copy>(x: D, (z, v): (f64, f64)) -> D {
+    (x - z) * (2.0 / v)
+}
+
+/// The multipliers in closed form: `lambda_h` (27), `lambda_phi` (30), `lambda_g` (gauge)
+/// and `lambda_f` (31) by the chosen elimination.
+fn duals<D: DualNum<Primitive = f64> + Copy>(
+    data: &Data,
+    pr: &Primal<D>,
+    elimination: Elimination,
+    min_det: f64,
+) -> Result<Duals<D>, Breakdown> {
+    let n = data.n;
+    let zero = D::from(0.0);
+    let (LeftRow { p, up, .. }, RightRow { q, d2, eq, beta }) = (&pr.left, &pr.right);
+    let Rectified {
+        delta,
+        varsigma,
+        ua,
+        ut,
+        ..
+    } = &pr.rect;
     let g_beta: Vec<D> = (0..n).map(|i| grad(beta[i], data.beta[i])).collect();
-    let g_d1: Vec<D> = (0..n).map(|i| grad(d1[i], data.d1[i])).collect();
+    let g_d1: Vec<D> = (0..n).map(|i| grad(pr.d1[i], data.d1[i])).collect();
     let g_d2: Vec<D> = (0..n).map(|i| grad(d2[i], data.d2[i])).collect();
 
     // lambda_h from the stationarity in vartheta (27).
     let mut lambda_h = vec![zero; n];
     let mut next = zero;
     for i in (0..n).rev() {
-        next -= grad(vartheta[i], data.vartheta[i]);
+        next -= grad(pr.vartheta[i], data.vartheta[i]);
         lambda_h[i] = next;
     }
 
@@ -586,7 +755,7 @@ fn eval<D: DualNum<Primitive = f64> + Copy>(
         .collect();
 
     // lambda_g from the stationarity in theta0: parallel to p_N.
-    let lambda_g_base = scale(mu * (1.0 / data.chord), p[n]);
+    let lambda_g_base = scale(pr.mu * (1.0 / data.chord), p[n]);
 
     // eta_i = sum_{k >= i} lambda_f,k (31).
     let mut min_abs_sin = f64::INFINITY;
@@ -630,7 +799,42 @@ fn eval<D: DualNum<Primitive = f64> + Copy>(
     for i in (0..n).rev() {
         xi[i] = xi[i + 1] + dot(lambda_f[i], perp(q[i + 1]));
     }
+    Ok(Duals {
+        lambda_h,
+        lambda_phi,
+        lambda_g_base,
+        eta,
+        lambda_f,
+        xi,
+        min_abs_sin,
+    })
+}
 
+/// The 4N+1 scaled residuals: the stationarity in `alpha` (10), in `d1` (20) or `beta` (11),
+/// in `gamma` (12)-(13) and in `ell` (18)-(19).
+fn residuals<D: DualNum<Primitive = f64> + Copy>(
+    data: &Data,
+    pr: &Primal<D>,
+    du: &Duals<D>,
+    elimination: Elimination,
+) -> Vec<D> {
+    let n = data.n;
+    let zero = D::from(0.0);
+    let (alpha, gamma, ell, d1) = (&pr.alpha, &pr.gamma, &pr.ell, &pr.d1);
+    let (LeftRow { p, up, uw }, RightRow { d2, eq, beta, .. }) = (&pr.left, &pr.right);
+    let Rectified {
+        delta, ua, uag, ut, ..
+    } = &pr.rect;
+    let Duals {
+        lambda_h,
+        lambda_phi,
+        lambda_g_base,
+        eta,
+        lambda_f,
+        xi,
+        ..
+    } = du;
+    let lambda_g_base = *lambda_g_base;
     let half = |v: f64| v * 0.5;
     let mut residual = Vec::with_capacity(data.dim());
     // Stationarity in alpha_i (10).
@@ -685,26 +889,7 @@ fn eval<D: DualNum<Primitive = f64> + Copy>(
         let s = dot(lambda_f[i], uw[i]) + dot(lambda_phi[i], uag[i]);
         residual.push(ell[i + 1] - z - s * half(v));
     }
-
-    Ok(Eval {
-        residual,
-        alpha,
-        beta,
-        gamma,
-        vartheta,
-        varsigma,
-        d1,
-        d2,
-        delta,
-        ell,
-        p,
-        q,
-        lambda_h,
-        lambda_f,
-        lambda_phi,
-        lambda_g_base,
-        min_abs_sin,
-    })
+    residual
 }
 
 fn inf_norm(v: &[f64]) -> f64 {
