@@ -9,6 +9,11 @@
 //! peak resident memory. `OLIVAR_BENCH_ONE=write OLIVAR_BENCH_SIZE=N OLIVAR_BENCH_DIR=D`
 //! writes the grove's measurement set and corners (`D/measurements.json`, `D/corners.json`)
 //! for timing `olivar adjust` itself (`/usr/bin/time -v`).
+//!
+//! The group `two_stage_model` times the two-stage method (`Method::TwoStage`, stage-1 KKT
+//! solver) with its corridors from `models/stage1_corridor.lsq` and `models/stage2_corridor.lsq`
+//! (the default) against the hand-coded corridor blocks of `tests/grove/corridor_oracle.rs`
+//! (`AdjustSettings::corridor_builder`), at 10 x 30, 30 x 30 and 100 x 100 trees.
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use std::time::{Duration, Instant};
@@ -17,10 +22,13 @@ use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use olivar::grove::dead_reckoning::initial_positions;
 use olivar::grove::model_path::{self, GroveModel};
 use olivar::grove::synth::{NoiseModel, jittered_grove, noisy_measurements};
-use olivar::grove::{AdjustSettings, GlobalBuilder, MeasurementSet, adjust};
+use olivar::grove::{AdjustSettings, GlobalBuilder, MeasurementSet, Method, adjust};
 
 #[path = "../tests/grove/oracle.rs"]
 mod oracle;
+
+#[path = "../tests/grove/corridor_oracle.rs"]
+mod corridor_oracle;
 
 /// Adjustment only, as `benches/grove.rs`: no covariances, no statistics.
 /// `model` `None`: the hand-coded oracle's problem.
@@ -34,6 +42,42 @@ fn settings(model: Option<GroveModel>) -> AdjustSettings {
     };
     s.engine.statistics = false;
     s
+}
+
+/// The two-stage method alone with its corridors from the models (`hand` false) or from the
+/// hand-coded oracle; adjustment only, as [`settings`].
+fn two_stage_settings(hand: bool) -> AdjustSettings {
+    let mut s = AdjustSettings {
+        method: Method::TwoStage,
+        covariances: false,
+        corridor_builder: hand.then(corridor_oracle::hand_builder),
+        ..AdjustSettings::default()
+    };
+    s.engine.statistics = false;
+    s
+}
+
+fn two_stage(c: &mut Criterion) {
+    if std::env::var("OLIVAR_BENCH_ONE").is_ok() {
+        return;
+    }
+    let mut g = c.benchmark_group("two_stage_model");
+    g.sample_size(10)
+        .warm_up_time(Duration::from_secs(1))
+        .measurement_time(Duration::from_secs(3));
+    for (rows, trees) in [(10, 30), (30, 30), (100, 100)] {
+        let grove = jittered_grove(rows, trees, 6.0, 4.0, 0.2, 1);
+        let ms = noisy_measurements(&grove, &NoiseModel::default(), 2).unwrap();
+        let corners = grove.corners().unwrap();
+        let label = format!("{rows}x{trees}");
+        for (name, hand) in [("hand", true), ("model", false)] {
+            let settings = two_stage_settings(hand);
+            g.bench_with_input(BenchmarkId::new(name, &label), &ms, |b, ms| {
+                b.iter(|| adjust(ms, &corners, &settings).unwrap())
+            });
+        }
+    }
+    g.finish();
 }
 
 fn data(n: usize) -> (MeasurementSet, olivar::grove::CornerTrees) {
@@ -127,5 +171,5 @@ fn one(_: &mut Criterion) {
     );
 }
 
-criterion_group!(benches, paths, one);
+criterion_group!(benches, paths, two_stage, one);
 criterion_main!(benches);

@@ -47,14 +47,15 @@
 //! - [`Formulation::Inline`]: the constraints read only the measured quantities (and `theta`);
 //!   `p_n` and `q_n` are substituted, so framing `n` reads `4n + 3` variables (the paper's
 //!   14N+3 system): a dense lower-triangular Jacobian.
-
-use num_dual::DualNum;
-use std::f64::consts::PI;
+//!
+//! Both are built from model files ([`corridor_model`]): lifted from `models/stage1_corridor.lsq`
+//! and `models/stage2_corridor.lsq` (or replacements, [`build_with`]), inline from
+//! `models/stage1_corridor_inline.lsq` and `models/stage2_corridor_inline.lsq`.
 
 use super::Error;
 use super::corridor_model::{self, CorridorModels, Stage};
 use super::types::{CellObs, CorridorObs, Obs, Point};
-use crate::engine::{self, Block, Problem, Solution, VarId};
+use crate::engine::{self, Problem, Solution, VarId};
 use crate::geometry::{rotate, sub};
 
 /// A solver of engine problems (the engine's [`engine::solve`], or a test oracle).
@@ -168,116 +169,6 @@ pub struct CorridorSolution {
     pub cells: Vec<CellVars>,
     /// Id of `ell_0` (measured in the horizontal case, fixed in the vertical one).
     pub ell0: VarId,
-}
-
-// ---------------------------------------------------------------------------------------------
-// Blocks
-// ---------------------------------------------------------------------------------------------
-
-fn cs<D: DualNum<Primitive = f64> + Copy>(h: D) -> (D, D) {
-    (h.cos(), h.sin())
-}
-
-/// Basic constraint (3); vars `[alpha, beta, gamma, vartheta]` (+ `[gamma_prev,
-/// vartheta_prev]` unless first).
-struct Basic {
-    first: bool,
-}
-impl Block for Basic {
-    fn residuals(&self) -> usize {
-        1
-    }
-    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
-        let s = x[0] - x[1] + x[2] + x[3];
-        out[0] = if self.first { s - PI } else { s - x[4] - x[5] };
-    }
-}
-
-/// Rectification (6) in the frame of heading `hp_{n-1}`:
-/// `d1 u(alpha) - ell u(alpha + gamma) + delta u(varsigma + gamma_prev) = 0`;
-/// vars `[alpha, gamma, d1, ell, delta, varsigma]` (+ `gamma_prev` unless first, where
-/// `gamma_0 = pi`).
-struct Rectification {
-    first: bool,
-}
-impl Block for Rectification {
-    fn residuals(&self) -> usize {
-        2
-    }
-    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
-        let (ca, sa) = cs(x[0]);
-        let (cg, sg) = cs(x[0] + x[1]);
-        let prev = if self.first { D::from(PI) } else { x[6] };
-        let (cd, sd) = cs(x[5] + prev);
-        out[0] = x[2] * ca - x[3] * cg + x[4] * cd;
-        out[1] = x[2] * sa - x[3] * sg + x[4] * sd;
-    }
-}
-
-/// End of an inline chain: `(x0, 0) + sum_k len_k u(sum_{i<=k} turn_i)`.
-fn chain<D: DualNum<Primitive = f64> + Copy>(turns: &[D], lens: &[D], x0: D) -> (D, D, D) {
-    let mut h = D::from(0.0);
-    let mut px = x0;
-    let mut py = D::from(0.0);
-    for (t, l) in turns.iter().zip(lens) {
-        h += *t;
-        let (c, s) = cs(h);
-        px += *l * c;
-        py += *l * s;
-    }
-    (px, py, h)
-}
-
-/// Inline alignment: the end of a chain of `n` steps equals `target`, optionally after a
-/// rotation by a free `theta`; vars `[turns(n), lens(n), (x0), (theta)]`.
-struct AlignInline {
-    n: usize,
-    has_x0: bool,
-    has_theta: bool,
-    target: Point,
-}
-impl Block for AlignInline {
-    fn residuals(&self) -> usize {
-        2
-    }
-    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
-        let n = self.n;
-        let mut k = 2 * n;
-        let x0 = if self.has_x0 {
-            k += 1;
-            x[k - 1]
-        } else {
-            D::from(0.0)
-        };
-        let (px, py, _) = chain(&x[..n], &x[n..2 * n], x0);
-        if self.has_theta {
-            let (c, s) = cs(x[k]);
-            out[0] = c * px - s * py - self.target[0];
-            out[1] = s * px + c * py - self.target[1];
-        } else {
-            out[0] = px - self.target[0];
-            out[1] = py - self.target[1];
-        }
-    }
-}
-
-/// Inline framing (4): vars `[alpha_1..n, d1_1..n, beta_1..n, d2_1..n, ell_0, gamma_n, ell_n]`.
-struct FramingInline {
-    n: usize,
-}
-impl Block for FramingInline {
-    fn residuals(&self) -> usize {
-        2
-    }
-    fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
-        let n = self.n;
-        let (px, py, hp) = chain(&x[..n], &x[n..2 * n], D::from(0.0));
-        let (qx, qy, _) = chain(&x[2 * n..3 * n], &x[3 * n..4 * n], x[4 * n]);
-        let (c, s) = cs(hp + x[4 * n + 1]);
-        let ell = x[4 * n + 2];
-        out[0] = px - ell * c - qx;
-        out[1] = py - ell * s - qy;
-    }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -451,6 +342,19 @@ fn lifted(
         data,
     };
     let b = corridor_model::build(models.of(stage), obs, &start)?;
+    Ok(from_built(b, obs, kind, stage, Formulation::Lifted))
+}
+
+/// A corridor problem from a model-built one: the measured families' ids per cell and the
+/// trees' ids (lifted only).
+fn from_built(
+    b: corridor_model::Built,
+    obs: &CorridorObs,
+    kind: CorridorKind,
+    stage: Stage,
+    formulation: Formulation,
+) -> CorridorProblem {
+    let n_cells = obs.cells.len();
     let m = &b.measured;
     let cells = (0..n_cells)
         .map(|k| match stage {
@@ -478,170 +382,44 @@ fn lifted(
             },
         })
         .collect();
-    let p_vars = std::iter::once(None)
-        .chain(b.p.into_iter().map(Some))
-        .collect();
-    let q_vars = std::iter::once(None)
-        .chain(b.q.into_iter().map(Some))
-        .collect();
-    Ok(CorridorProblem {
+    let rows = |ids: Vec<[VarId; 2]>| -> Vec<Option<[VarId; 2]>> {
+        if ids.is_empty() {
+            return Vec::new();
+        }
+        std::iter::once(None)
+            .chain(ids.into_iter().map(Some))
+            .collect()
+    };
+    CorridorProblem {
         problem: b.problem,
         kind,
-        formulation: Formulation::Lifted,
+        formulation,
         obs: obs.clone(),
         ell0: b.ell0,
         cells,
         heading: b.heading,
-        p_vars,
-        q_vars,
+        p_vars: rows(b.p),
+        q_vars: rows(b.q),
         covariances: true,
-    })
+    }
 }
 
-/// The inline corridor problem (hand-coded blocks).
+/// The inline corridor problem from its shipped inline model.
 fn inline(obs: &CorridorObs, kind: CorridorKind, frame: &Frame) -> Result<CorridorProblem, Error> {
-    let n_cells = obs.cells.len();
-    let horizontal = matches!(kind, CorridorKind::Horizontal { .. });
-    let mut pb = Problem::new();
-    let m = |pb: &mut Problem, name: String, o: &Obs| pb.measured(name, o.mean, o.var);
-    let (ell0, heading) = match kind {
-        CorridorKind::Horizontal { .. } => {
-            let ell0 = m(&mut pb, "ell[0]".into(), &obs.ell0);
-            (ell0, Some(pb.free("theta", frame.theta0)))
-        }
-        CorridorKind::Vertical { .. } => (pb.fixed("ell[0]", frame.ell0), None),
+    let (stage, data) = match kind {
+        CorridorKind::Horizontal { p0, pn } => (Stage::One, sub(pn, p0)),
+        CorridorKind::Vertical { .. } => (Stage::Two, [frame.ell0, 0.0]),
     };
-    let (pn_local, qn_local) = match frame.ends {
-        Some((a, b)) => (Some(a), Some(b)),
-        None => (None, None),
+    let start = corridor_model::Start {
+        theta: frame.theta0,
+        hp: Vec::new(),
+        hq: Vec::new(),
+        p: Vec::new(),
+        q: Vec::new(),
+        data,
     };
-    // Measured quantities.
-    let mut cells = Vec::with_capacity(n_cells);
-    for (k, c) in obs.cells.iter().enumerate() {
-        let n = k + 1;
-        let cv = CellVars {
-            alpha: m(&mut pb, format!("alpha[{n}]"), &c.alpha),
-            beta: m(&mut pb, format!("beta[{n}]"), &c.beta),
-            gamma: m(&mut pb, format!("gamma[{n}]"), &c.gamma),
-            vartheta: m(&mut pb, format!("vartheta[{n}]"), &c.vartheta),
-            varsigma: horizontal.then(|| m(&mut pb, format!("varsigma[{n}]"), &c.varsigma)),
-            d1: m(&mut pb, format!("d1[{n}]"), &c.d1),
-            d2: m(&mut pb, format!("d2[{n}]"), &c.d2),
-            delta: horizontal.then(|| m(&mut pb, format!("delta[{n}]"), &c.delta)),
-            ell: m(&mut pb, format!("ell[{n}]"), &c.ell),
-        };
-        cells.push(cv);
-    }
-
-    // Basic constraints (3).
-    for (k, cv) in cells.iter().enumerate() {
-        let n = k + 1;
-        if k == 0 {
-            pb.add_block(
-                format!("basic[{n}]"),
-                &[cv.alpha, cv.beta, cv.gamma, cv.vartheta],
-                Basic { first: true },
-            )?;
-        } else {
-            let pr = cells[k - 1];
-            pb.add_block(
-                format!("basic[{n}]"),
-                &[
-                    cv.alpha,
-                    cv.beta,
-                    cv.gamma,
-                    cv.vartheta,
-                    pr.gamma,
-                    pr.vartheta,
-                ],
-                Basic { first: false },
-            )?;
-        }
-    }
-    // Rectification (6), horizontal only, local in both formulations.
-    if horizontal {
-        for (k, cv) in cells.iter().enumerate() {
-            let (Some(delta), Some(varsigma)) = (cv.delta, cv.varsigma) else {
-                continue;
-            };
-            let mut vars = vec![cv.alpha, cv.gamma, cv.d1, cv.ell, delta, varsigma];
-            if k > 0 {
-                vars.push(cells[k - 1].gamma);
-            }
-            pb.add_block(
-                format!("rectification[{}]", k + 1),
-                &vars,
-                Rectification { first: k == 0 },
-            )?;
-        }
-    }
-
-    for n in 1..=n_cells {
-        let cs = &cells[..n];
-        let mut vars: Vec<VarId> = cs.iter().map(|c| c.alpha).collect();
-        vars.extend(cs.iter().map(|c| c.d1));
-        vars.extend(cs.iter().map(|c| c.beta));
-        vars.extend(cs.iter().map(|c| c.d2));
-        vars.extend([ell0, cells[n - 1].gamma, cells[n - 1].ell]);
-        pb.add_block(format!("framing[{n}]"), &vars, FramingInline { n })?;
-    }
-    let alpha: Vec<VarId> = cells.iter().map(|c| c.alpha).collect();
-    let d1: Vec<VarId> = cells.iter().map(|c| c.d1).collect();
-    let mut pvars = [alpha, d1].concat();
-    match (kind, heading) {
-        (CorridorKind::Horizontal { p0, pn }, Some(th)) => {
-            pvars.push(th);
-            pb.add_block(
-                "alignment",
-                &pvars,
-                AlignInline {
-                    n: n_cells,
-                    has_x0: false,
-                    has_theta: true,
-                    target: sub(pn, p0),
-                },
-            )?;
-        }
-        _ => {
-            if let (Some(pt), Some(qt)) = (pn_local, qn_local) {
-                pb.add_block(
-                    "alignment_p",
-                    &pvars,
-                    AlignInline {
-                        n: n_cells,
-                        has_x0: false,
-                        has_theta: false,
-                        target: pt,
-                    },
-                )?;
-                let mut qvars: Vec<VarId> = cells.iter().map(|c| c.beta).collect();
-                qvars.extend(cells.iter().map(|c| c.d2));
-                qvars.push(ell0);
-                pb.add_block(
-                    "alignment_q",
-                    &qvars,
-                    AlignInline {
-                        n: n_cells,
-                        has_x0: true,
-                        has_theta: false,
-                        target: qt,
-                    },
-                )?;
-            }
-        }
-    }
-    Ok(CorridorProblem {
-        problem: pb,
-        kind,
-        formulation: Formulation::Inline,
-        obs: obs.clone(),
-        ell0,
-        cells,
-        heading,
-        p_vars: Vec::new(),
-        q_vars: Vec::new(),
-        covariances: true,
-    })
+    let b = corridor_model::build_inline(stage, obs, &start, frame.ends)?;
+    Ok(from_built(b, obs, kind, stage, Formulation::Inline))
 }
 
 impl CorridorProblem {

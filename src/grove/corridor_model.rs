@@ -13,6 +13,11 @@
 //! the model holds with `fixed p[N], q[N]`). The model is planned
 //! ([`model::instantiate_plan`]): each constraint case compiled once, its instances placed by
 //! index arithmetic.
+//!
+//! [`Formulation::Inline`](crate::grove::Formulation::Inline) builds the paper's inline form
+//! from `models/stage1_corridor_inline.lsq` and `models/stage2_corridor_inline.lsq` (the same
+//! constraints with the headings and trees as lets substituted into them),
+//! always the shipped files: the inline form serves the reduced-versus-full comparisons.
 
 use std::sync::{Arc, OnceLock};
 
@@ -27,6 +32,11 @@ use crate::model;
 pub const STAGE1_MODEL: &str = include_str!("../../models/stage1_corridor.lsq");
 /// `models/stage2_corridor.lsq`, stage 2's vertical corridor, as shipped.
 pub const STAGE2_MODEL: &str = include_str!("../../models/stage2_corridor.lsq");
+/// `models/stage1_corridor_inline.lsq`, stage 1's corridor in the paper's inline form (what
+/// [`crate::grove::Formulation::Inline`] builds).
+pub const STAGE1_INLINE_MODEL: &str = include_str!("../../models/stage1_corridor_inline.lsq");
+/// `models/stage2_corridor_inline.lsq`, stage 2's corridor in the paper's inline form.
+pub const STAGE2_INLINE_MODEL: &str = include_str!("../../models/stage2_corridor_inline.lsq");
 
 /// Which stage a corridor model serves.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -393,5 +403,106 @@ pub(crate) fn build(
         heading,
         p,
         q,
+    })
+}
+
+/// The shipped inline model of `stage`, checked once per process.
+fn inline_model(stage: Stage) -> Result<&'static CheckedModel, Error> {
+    static ONE: OnceLock<CheckedModel> = OnceLock::new();
+    static TWO: OnceLock<CheckedModel> = OnceLock::new();
+    let (cell, name, text) = match stage {
+        Stage::One => (
+            &ONE,
+            "models/stage1_corridor_inline.lsq",
+            STAGE1_INLINE_MODEL,
+        ),
+        Stage::Two => (
+            &TWO,
+            "models/stage2_corridor_inline.lsq",
+            STAGE2_INLINE_MODEL,
+        ),
+    };
+    if let Some(m) = cell.get() {
+        return Ok(m);
+    }
+    let m = load_model(&Source::new(name, text))?;
+    Ok(cell.get_or_init(|| m))
+}
+
+/// Build a corridor problem of `stage` in the inline form from its shipped inline model: the
+/// measured families as in [`build`], the data `chord` (stage 1) or `ell0`, `pN`, `qN` (stage
+/// 2: `ends`, the known far ends in the local frame), `theta` (stage 1) started at
+/// `start.theta`. Stage 2's `ell0` is a constant of the expansion; it is added to the problem
+/// as a fixed variable read by no constraint, so that [`Built::ell0`] names it.
+pub(crate) fn build_inline(
+    stage: Stage,
+    obs: &CorridorObs,
+    start: &Start,
+    ends: Option<(Point, Point)>,
+) -> Result<Built, Error> {
+    let m = inline_model(stage)?;
+    let n = obs.cells.len();
+    let mut inputs = inputs(stage, obs, start);
+    for name in ["hp", "hq", "p", "q"] {
+        inputs.families.remove(name);
+    }
+    if stage == Stage::Two {
+        let (pn, qn) = ends.unwrap_or(([f64::NAN; 2], [f64::NAN; 2]));
+        inputs
+            .families
+            .insert("pN".into(), family_of(pn.to_vec(), Vec::new()));
+        inputs
+            .families
+            .insert("qN".into(), family_of(qn.to_vec(), Vec::new()));
+    }
+    let mut inst = model::instantiate(m, &inputs, lang::Formulation::Inline)
+        .map_err(|e| mismatch(m, e.to_string()))?;
+    let ids = |name: &str, len: usize| -> Result<Vec<VarId>, Error> {
+        let out = inst
+            .program
+            .outputs
+            .iter()
+            .find(|o| o.name == name)
+            .filter(|o| o.entries.len() == len && o.entries.iter().all(|e| e.1.len() == 1))
+            .ok_or_else(|| {
+                mismatch(
+                    m,
+                    format!(
+                        "`{name}` has not the {len} members {} gives it for N = {n}",
+                        stage_name(stage)
+                    ),
+                )
+            })?;
+        out.entries
+            .iter()
+            .map(|(_, nodes)| {
+                let node = inst.program.graph.node(nodes[0]);
+                match (node.op, inst.var_ids.get(node.a as usize)) {
+                    (lang::Op::Var, Some(&v)) => Ok(v),
+                    _ => Err(mismatch(m, format!("`{name}` is not a variable"))),
+                }
+            })
+            .collect()
+    };
+    let mut measured = Vec::with_capacity(stage.measured().len());
+    for &q in stage.measured() {
+        let len = if q == "ell" && stage == Stage::One {
+            n + 1
+        } else {
+            n
+        };
+        measured.push(ids(q, len)?);
+    }
+    let (ell0, heading) = match stage {
+        Stage::One => (measured[8][0], Some(ids("theta", 1)?[0])),
+        Stage::Two => (inst.problem.fixed("ell0", start.data[0]), None),
+    };
+    Ok(Built {
+        problem: inst.problem,
+        measured,
+        ell0,
+        heading,
+        p: Vec::new(),
+        q: Vec::new(),
     })
 }

@@ -103,8 +103,8 @@ fn corridor_models_give_the_hand_coded_two_stage_maps() {
     }
 }
 
-/// Every corridor problem of a grove, both stages: the same sizes, and the same corrections,
-/// redundancy numbers and w-tests after solving.
+/// Every corridor problem of a grove, both stages, both formulations: the same sizes, and the
+/// same trees and redundancy numbers after solving.
 #[test]
 fn corridor_models_build_the_hand_coded_problems() {
     let g = jittered_grove(4, 7, 6.0, 4.0, 0.3, 11);
@@ -123,9 +123,13 @@ fn corridor_models_build_the_hand_coded_problems() {
         kinds.push((c.clone(), CorridorKind::Vertical { p0, q0, pn, qn }));
     }
     let settings = grove_engine_settings();
-    for (obs, kind) in &kinds {
-        let model = corridor::build(obs, *kind, Formulation::Lifted).unwrap();
-        let hand = hand_build(obs, *kind, Formulation::Lifted).unwrap();
+    let formulations = [Formulation::Lifted, Formulation::Inline];
+    for ((obs, kind), formulation) in kinds
+        .iter()
+        .flat_map(|k| formulations.iter().map(move |f| (k, *f)))
+    {
+        let model = corridor::build(obs, *kind, formulation).unwrap();
+        let hand = hand_build(obs, *kind, formulation).unwrap();
         let free = |cp: &CorridorProblem| {
             cp.problem
                 .variables()

@@ -1,5 +1,7 @@
-//! The reduced 4N+1 path gives the same corrections and trees as the full KKT solution of the
-//! engine, in both the lifted and the inline formulation, to 1e-8.
+//! The reduced 4N+1 path (`solve_reduced`, Appendix A.1) gives the same corrections and trees
+//! as the engine's full KKT solve of the same stage-1 corridor built from its model files
+//! (`models/stage1_corridor.lsq` lifted, `models/stage1_corridor_inline.lsq` inline), to 1e-8:
+//! a noisy regular corridor, and a property test over N, noise, tilt, jitter and rotation.
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use olivar::engine;
