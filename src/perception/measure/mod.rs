@@ -20,7 +20,9 @@
 //!    every other rung is placed by counting spacings back from it (`round(gap / spacing)`, at
 //!    least one), so a missing tree anywhere in a row, at its ends or in a run, leaves its site
 //!    empty instead of shifting the rest. Virtual-only rungs beyond the exit rung are past the
-//!    row's end and are discarded. Only a rung missing from *both* rows at a corridor's exit end
+//!    row's end and are discarded. A rung less than 0.75 spacing from its neighbour and seen
+//!    in fewer than half as many detections (a branch or a sucker tracked for a few scans
+//!    between two trees) is no tree: its tracks are discarded, so it takes no rung. Only a rung missing from *both* rows at a corridor's exit end
 //!    cannot be told from the row's end (never in a grove whose corner trees exist and whose
 //!    interior rows keep one tree of each end rung). The robot's left row is row `index` when
 //!    driving forward and row `index + 1` when reversed (left and right swap, and so do the

@@ -111,30 +111,37 @@ impl Pass {
         items.sort_by(|a, b| b.0.total_cmp(&a.0));
         // Rungs: tracks within half a spacing of a rung's mean are on it (two pieces of one
         // track broken when the pass frame jumped are on the same rung and side, so both are
-        // that tree). Each rung records its steps back from the farthest rung.
+        // that tree).
         let real = |k: usize| self.tracks[k].virtual_hits * 2 < self.tracks[k].hits;
-        let mut rungs: Vec<(f64, usize, bool, Vec<usize>)> = Vec::new();
+        let mut rungs: Vec<(f64, Vec<usize>)> = Vec::new();
         for &(s, k) in &items {
             match rungs.last_mut() {
-                Some((mean, _, any_real, members)) if *mean - s < 0.5 * spacing => {
+                Some((mean, members)) if *mean - s < 0.5 * spacing => {
                     let n = members.len() as f64;
                     *mean = (*mean * n + s) / (n + 1.0);
-                    *any_real |= real(k);
                     members.push(k);
                 }
-                _ => {
-                    let steps = rungs.last().map_or(0, |(mean, steps, _, _)| {
-                        steps + (((mean - s) / spacing).round() as usize).max(1)
-                    });
-                    rungs.push((s, steps, real(k), vec![k]));
-                }
+                _ => rungs.push((s, vec![k])),
             }
         }
+        prune_spurious_rungs(&mut rungs, spacing, |k| self.tracks[k].hits);
+        // Each rung's steps back from the farthest rung.
+        let mut steps = 0;
+        let rungs: Vec<(usize, bool, Vec<usize>)> = rungs
+            .iter()
+            .enumerate()
+            .map(|(i, (mean, members))| {
+                if i > 0 {
+                    steps += (((rungs[i - 1].0 - mean) / spacing).round() as usize).max(1);
+                }
+                (steps, members.iter().any(|&k| real(k)), members.clone())
+            })
+            .collect();
         // The exit rung is the farthest with a real tree on either row (the robot drives past
         // it before turning); virtual-only rungs beyond it are past the row's end.
-        if let Some(exit) = rungs.iter().position(|r| r.2) {
-            let base = rungs[exit].1;
-            for (_, steps, _, members) in &rungs[exit..] {
+        if let Some(exit) = rungs.iter().position(|r| r.1) {
+            let base = rungs[exit].0;
+            for (steps, _, members) in &rungs[exit..] {
                 let back = steps - base;
                 if back >= trees_per_row {
                     break;
@@ -151,6 +158,31 @@ impl Pass {
         }
         let kept = out.iter().filter(|o| o.is_some()).count();
         (out, self.tracks.len() - kept)
+    }
+}
+
+/// Drop the spurious rungs of a pass (module docs, step 3): two rungs less than 0.75 spacing
+/// apart cannot both be trees of the grid (each would be more than an eighth of a spacing off
+/// its site), so the one seen far less (fewer than half the other's detections, e.g. a branch
+/// or a sucker tracked in two or three scans between two trees seen in a hundred) is dropped
+/// with its tracks, instead of taking a rung and shifting the numbering of every rung behind
+/// it by one. Rungs seen about as often are both kept. `rungs` runs farthest first, `(mean
+/// along-row coordinate, tracks)`.
+fn prune_spurious_rungs(
+    rungs: &mut Vec<(f64, Vec<usize>)>,
+    spacing: f64,
+    hits: impl Fn(usize) -> usize,
+) {
+    let support = |r: &(f64, Vec<usize>)| r.1.iter().map(|&k| hits(k)).sum::<usize>();
+    let mut i = 0;
+    while i + 1 < rungs.len() {
+        let (a, b) = (support(&rungs[i]), support(&rungs[i + 1]));
+        if rungs[i].0 - rungs[i + 1].0 < 0.75 * spacing && 2 * a.min(b) < a.max(b) {
+            rungs.remove(if a < b { i } else { i + 1 });
+            i = i.saturating_sub(1);
+        } else {
+            i += 1;
+        }
     }
 }
 

@@ -633,3 +633,63 @@ fn a_persistent_per_pass_centre_offset_is_estimated_from_the_corridor_pairs() {
     );
     assert!(e.unwrap_err().to_string().contains("persistent_sigma_m"));
 }
+
+/// A spurious trunk candidate tracked in two scans halfway between two rungs (a branch, seen
+/// on a 40 x 40 run) takes no rung: before, it took one, shifted every rung behind it by one,
+/// dropped the row's first tree and left a cell unobserved.
+#[test]
+fn a_short_spurious_track_between_two_rungs_takes_no_rung() {
+    let mut g = grid(3, 8, 0.0, 1);
+    // Trees 3 and 4 of the first corridor's rows 4.4 m apart, the candidate midway, so that it
+    // is more than half a spacing from both rungs.
+    for row in g.iter_mut().take(2) {
+        row[3][1] = 11.8;
+        row[4][1] = 16.2;
+    }
+    let spurious = [0.1, 14.0];
+    let mut v = views(&g, 0.0, 1, &[], &[]);
+    // Corridor 0 runs forward from y = -2 in 0.1 m steps (as `views_without` poses it).
+    let mut added = 0;
+    for (k, (phase, view)) in v.iter_mut().enumerate() {
+        let (NavPhase::Corridor { index: 0, .. }, Some(view)) = (phase, view.as_mut()) else {
+            continue;
+        };
+        if !(60..62).contains(&k) {
+            continue;
+        }
+        let y = -2.0 + 0.1 * k as f64;
+        let x = 3.0 + 0.1 * (0.3 * y).sin();
+        let th = PI / 2.0 + 0.02 * (0.2 * y).cos();
+        let r = rotate(-th, [spurious[0] - x, spurious[1] - y]);
+        view.trees.push(DetectedTree {
+            pos: r,
+            side: Side::Left,
+            virtual_tree: false,
+            trunk: None,
+        });
+        view.trees.sort_by(|a, b| a.pos[0].total_cmp(&b.pos[0]));
+        added += 1;
+    }
+    assert_eq!(added, 2);
+    let (set, summary) = run(&g, &v).unwrap();
+    let exact = corridor_obs_exact(&g[0], &g[1], 1.0, 1.0).unwrap();
+    let c = &set.corridors[0];
+    assert!((c.ell0.mean - exact.ell0.mean).abs() < 1e-9);
+    for (n, (a, b)) in c.cells.iter().zip(&exact.cells).enumerate() {
+        for (x, y) in [
+            (a.alpha, b.alpha),
+            (a.d1, b.d1),
+            (a.d2, b.d2),
+            (a.gamma, b.gamma),
+            (a.ell, b.ell),
+        ] {
+            assert!(
+                (x.mean - y.mean).abs() < 1e-9,
+                "cell {}: {x:?} vs {y:?}",
+                n + 1
+            );
+        }
+    }
+    assert!(summary.corridors[0].discarded_tracks >= 1);
+    assert!(set.fictitious.is_empty(), "{:?}", set.fictitious);
+}
