@@ -5,8 +5,10 @@
 //! adds one timed run of each method through `adjust` (validation, corner check, statistics,
 //! snooping where w-tests exist; no covariances) on an `OLIVAR_BENCH_SIZE` x
 //! `OLIVAR_BENCH_SIZE` grove (default 1000; printed with the peak resident memory), since
-//! criterion needs at least 10 samples; `OLIVAR_BENCH_BREAKDOWN=1` adds a direct engine solve
-//! of the global problem with the engine's timing breakdown.
+//! criterion needs at least 10 samples. `OLIVAR_BENCH_BREAKDOWN=1` adds two direct engine
+//! solves of the global problem (no statistics) with the engine's timing breakdown and the
+//! page faults, at `OLIVAR_BENCH_SIZE` or else at 100 x 100 and 300 x 300; the floor they
+//! compare with is `cargo bench --bench floor`, run beside it.
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use std::time::{Duration, Instant};
@@ -123,11 +125,7 @@ fn peak_gib() -> Option<f64> {
     Some(kb / (1024.0 * 1024.0))
 }
 
-fn huge() {
-    let n = std::env::var("OLIVAR_BENCH_SIZE")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(1000usize);
+fn huge(n: usize) {
     let t0 = Instant::now();
     let grove = jittered_grove(n, n, 6.0, 4.0, 0.2, 1);
     let ms = noisy_measurements(&grove, &NoiseModel::default(), 2).unwrap();
@@ -170,36 +168,109 @@ fn huge() {
             peak_gib().unwrap_or(f64::NAN)
         );
     }
-    if std::env::var("OLIVAR_BENCH_BREAKDOWN").is_ok() {
-        let mut ms = ms;
-        // As `adjust` does: variance floors (unfloored sample variances of a few samples can
-        // be tiny, which changes the problem's conditioning and the solver's path).
-        validate(&mut ms, &VarianceFloor::default()).unwrap();
-        let t1 = Instant::now();
-        let init = initial_positions(&ms, &corners);
-        let gp = global::build(&ms, &corners, &init).unwrap();
-        let t_build = t1.elapsed();
+}
+
+/// Minor and major page faults of this process so far (Linux; zeros elsewhere).
+fn page_faults() -> (u64, u64) {
+    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else {
+        return (0, 0);
+    };
+    // Fields after the parenthesised command name: state is field 3, minflt 10, majflt 12.
+    let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
+    let f: Vec<u64> = rest
+        .split_whitespace()
+        .map(|v| v.parse().unwrap_or(0))
+        .collect();
+    (
+        f.get(7).copied().unwrap_or(0),
+        f.get(9).copied().unwrap_or(0),
+    )
+}
+
+/// Direct engine solves of the `n x n` global problem (no statistics) with the engine's
+/// timing breakdown, the page faults and the peak memory.
+fn breakdown(n: usize) {
+    let grove = jittered_grove(n, n, 6.0, 4.0, 0.2, 1);
+    let mut ms = noisy_measurements(&grove, &NoiseModel::default(), 2).unwrap();
+    let corners = grove.corners().unwrap();
+    // As `adjust` does: variance floors (unfloored sample variances of a few samples can be
+    // tiny, which changes the problem's conditioning and the solver's path).
+    validate(&mut ms, &VarianceFloor::default()).unwrap();
+    let t1 = Instant::now();
+    let init = initial_positions(&ms, &corners);
+    let gp = global::build(&ms, &corners, &init).unwrap();
+    let t_build = t1.elapsed();
+    let settings = olivar::engine::Settings {
+        statistics: false,
+        ..grove_engine_settings()
+    };
+    // Two runs (the second with the allocator warm) unless the grove is huge.
+    let runs = if n >= 500 { 1 } else { 2 };
+    for run in 0..runs {
+        let (min0, maj0) = page_faults();
         let t2 = Instant::now();
-        let sol = gp.solve(&grove_engine_settings()).unwrap();
+        let sol = gp.solve(&settings).unwrap();
+        let wall = t2.elapsed().as_secs_f64();
+        let (min1, maj1) = page_faults();
+        let tm = &sol.timings;
+        let ms_of = |d: Duration| d.as_secs_f64() * 1e3;
         println!(
-            "grove/global/{n}x{n} engine: build {:.2} s, solve {:.2} s ({:?}, {} iterations)",
+            "grove/global/{n}x{n} engine (run {run}): build {:.3} s, solve {wall:.3} s ({:?}, \
+             {} iterations, {} factorisations, {} stale steps, {} refinement/CG solves), \
+             page faults {} minor / {} major, peak so far {:.2} GiB",
             t_build.as_secs_f64(),
-            t2.elapsed().as_secs_f64(),
             sol.status,
-            sol.iterations
+            sol.iterations,
+            tm.factorizations,
+            tm.stale_steps,
+            tm.refinements,
+            min1 - min0,
+            maj1 - maj0,
+            peak_gib().unwrap_or(f64::NAN)
         );
-        println!("  engine timings: {:?}", sol.timings);
-        let est = gp.estimate(&sol, false);
         println!(
-            "  max position error {:.4} m",
-            max_error(&mut est.pos.iter().copied())
+            "  ms: setup {:.1}, symbolic {:.1}, assembly {:.1}, numeric {:.1}, solve {:.1}, \
+             line search {:.1}, statistics {:.1}, total {:.1}; dim {}, nnz(S) {}, nnz(L) {}, \
+             condition {:.2e}",
+            ms_of(tm.setup),
+            ms_of(tm.symbolic),
+            ms_of(tm.assembly),
+            ms_of(tm.numeric),
+            ms_of(tm.solve),
+            ms_of(tm.line_search),
+            ms_of(tm.statistics),
+            ms_of(tm.total),
+            tm.kkt_dim,
+            tm.kkt_nnz,
+            tm.factor_nnz,
+            tm.normal_condition.unwrap_or(f64::NAN)
         );
+        if run + 1 == runs {
+            let est = gp.estimate(&sol, false);
+            let err = grove
+                .trees
+                .iter()
+                .zip(&est.pos)
+                .map(|(t, p)| (t.pos[0] - p[0]).hypot(t.pos[1] - p[1]))
+                .fold(0.0, f64::max);
+            println!("  max position error {err:.4} m");
+        }
     }
 }
 
 fn maybe_huge(_: &mut Criterion) {
+    let size = std::env::var("OLIVAR_BENCH_SIZE")
+        .ok()
+        .and_then(|s| s.parse().ok());
+    if std::env::var("OLIVAR_BENCH_BREAKDOWN").is_ok() {
+        // Without a size: the criterion sizes.
+        let sizes = size.map_or(vec![100, 300], |n| vec![n]);
+        for n in sizes {
+            breakdown(n);
+        }
+    }
     if std::env::var("OLIVAR_BENCH_HUGE").is_ok() {
-        huge();
+        huge(size.unwrap_or(1000));
     }
 }
 
