@@ -328,12 +328,14 @@ impl Kkt {
             )
         })?;
         let nf = s.free.len();
-        let mut entries: Vec<(u32, u32)> = (0..nf as u32).map(|i| (i, i)).collect();
-        groups.pattern(&mut entries);
-        let (sys, slots) = match &s.free_order {
-            Some(fwd) => SymSystem::with_order(nf, &entries, vec![1; nf], fwd.clone())?,
-            None => SymSystem::new(nf, &entries, vec![1; nf], normal_ordering(nf))?,
-        };
+        let (col_ptr, row_idx, slots) = groups.compressed_pattern(nf);
+        let sys = SymSystem::with_pattern(
+            nf,
+            (col_ptr, row_idx),
+            vec![1; nf],
+            normal_ordering(nf),
+            s.free_order.clone(),
+        )?;
         let factors = vec![0.0; groups.factors_len()];
         Ok(Self {
             form: Form::Normal,
@@ -777,6 +779,17 @@ mod tests {
         }
     }
 
+    /// Observation equation over `[m, n, f_a, f_b, f_c]`: `m + n = f_a f_b + f_c`.
+    struct ObsFree;
+    impl Block for ObsFree {
+        fn residuals(&self) -> usize {
+            1
+        }
+        fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+            out[0] = x[0] + x[1] - x[2] * x[3] - x[4];
+        }
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(32))]
         /// The normal form's step (multipliers eliminated group by group) equals the full
@@ -842,6 +855,49 @@ mod tests {
                 for (u, v) in o.iter().zip(&out[0]) {
                     prop_assert!((u - v).abs() <= 1e-9 * scale, "{u} vs {v}");
                 }
+            }
+        }
+
+        /// The normal matrix's pattern built from the groups equals the compressed list of
+        /// the groups' contributions, and every contribution's slot holds its row in its
+        /// column.
+        #[test]
+        fn normal_pattern_matches_compressed_contributions(
+            reads in proptest::collection::vec(proptest::sample::subsequence((0..9).collect::<Vec<_>>(), 3), 1..12),
+            shares in proptest::collection::vec(proptest::bool::ANY, 12),
+        ) {
+            let mut p = Problem::new();
+            let f: Vec<_> = (0..9).map(|i| p.free(format!("f{i}"), 1.0 + i as f64)).collect();
+            let mut prev = None;
+            for (bi, r) in reads.iter().enumerate() {
+                // Blocks sharing a measured variable form one group of several rows.
+                let m = match prev {
+                    Some(m) if shares[bi] => m,
+                    _ => p.measured(format!("m{bi}"), 0.5, 0.1),
+                };
+                prev = Some(m);
+                let n = p.measured(format!("n{bi}"), 0.5, 0.2);
+                p.add_block(format!("o{bi}"), &[m, n, f[r[2]], f[r[0]], f[r[1]]], ObsFree).unwrap();
+            }
+            let s = Structure::new(&p);
+            let groups = Groups::new(&s);
+            prop_assume!(groups.is_some());
+            let groups = groups.unwrap();
+            let nf = s.free.len();
+            let (cp, ri, slots) = groups.compressed_pattern(nf);
+            let mut list: Vec<(u32, u32)> = (0..nf as u32).map(|i| (i, i)).collect();
+            groups.pattern(&mut list);
+            let want: std::collections::BTreeSet<(u32, u32)> =
+                list.iter().map(|&(r, c)| (c, r)).collect();
+            let got: Vec<(u32, u32)> = (0..nf)
+                .flat_map(|j| ri[cp[j]..cp[j + 1]].iter().map(move |&i| (j as u32, i as u32)))
+                .collect();
+            prop_assert_eq!(got, want.into_iter().collect::<Vec<_>>());
+            prop_assert_eq!(slots.len(), list.len());
+            for (e, &(r, c)) in list.iter().enumerate() {
+                let sl = slots[e] as usize;
+                prop_assert!(cp[c as usize] <= sl && sl < cp[c as usize + 1]);
+                prop_assert_eq!(ri[sl], r as usize);
             }
         }
 

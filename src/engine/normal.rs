@@ -258,6 +258,87 @@ impl Groups {
         }
     }
 
+    /// The pattern of `S` over `nf` free variables, compressed (upper triangle, rows ascending
+    /// in each column, every diagonal present) with the slot of every contribution in the
+    /// order `[(0, 0), ..., (nf - 1, nf - 1)]` followed by [`Groups::pattern`]'s: what
+    /// compressing that list gives, built without it. Column `j` holds the free variables
+    /// `<= j` of the groups that read `j` (found through a transpose of the groups' columns,
+    /// deduplicated with a marker), and a group's slots come from one merge of its columns
+    /// with each of their row lists. On the 1000 x 1000 grove the list had 147 M
+    /// contributions (1.2 GB) whose sort took most of the symbolic analysis.
+    pub(crate) fn compressed_pattern(&self, nf: usize) -> (Vec<usize>, Vec<usize>, Vec<u32>) {
+        let ng = self.count();
+        // Groups reading each free variable.
+        let mut gptr = vec![0usize; nf + 1];
+        for &c in &self.fcols {
+            gptr[c as usize + 1] += 1;
+        }
+        for j in 0..nf {
+            gptr[j + 1] += gptr[j];
+        }
+        let mut next = gptr.clone();
+        let mut gof = vec![0u32; self.fcols.len()];
+        for g in 0..ng {
+            for &c in &self.fcols[self.fptr[g]..self.fptr[g + 1]] {
+                gof[next[c as usize]] = g as u32;
+                next[c as usize] += 1;
+            }
+        }
+        drop(next);
+        let mut col_ptr = Vec::with_capacity(nf + 1);
+        col_ptr.push(0usize);
+        let mut row_idx: Vec<usize> = Vec::with_capacity(2 * self.fcols.len() + nf);
+        let mut mark = vec![u32::MAX; nf];
+        for j in 0..nf {
+            let start = row_idx.len();
+            mark[j] = j as u32;
+            row_idx.push(j);
+            for &g in &gof[gptr[j]..gptr[j + 1]] {
+                let g = g as usize;
+                for &c in &self.fcols[self.fptr[g]..self.fptr[g + 1]] {
+                    if c as usize >= j {
+                        break;
+                    }
+                    if mark[c as usize] != j as u32 {
+                        mark[c as usize] = j as u32;
+                        row_idx.push(c as usize);
+                    }
+                }
+            }
+            row_idx[start..].sort_unstable();
+            col_ptr.push(row_idx.len());
+        }
+        drop((gptr, gof, mark));
+        let pairs: usize = (0..ng)
+            .map(|g| {
+                let n = self.fptr[g + 1] - self.fptr[g];
+                n * (n + 1) / 2
+            })
+            .sum();
+        let mut slots = vec![0u32; nf + pairs];
+        for j in 0..nf {
+            slots[j] = (col_ptr[j + 1] - 1) as u32;
+        }
+        let mut base = nf;
+        for g in 0..ng {
+            let cols = &self.fcols[self.fptr[g]..self.fptr[g + 1]];
+            let nc = cols.len();
+            for (b, &cb) in cols.iter().enumerate() {
+                // Rows cols[0..=b] of column cb, both lists ascending.
+                let mut p = col_ptr[cb as usize];
+                for (a, &ca) in cols[..=b].iter().enumerate() {
+                    while row_idx[p] < ca as usize {
+                        p += 1;
+                    }
+                    // Pair (a, b) sits at offset sum_{a' < a} (nc - a') + (b - a).
+                    slots[base + a * nc - a * a.saturating_sub(1) / 2 + b - a] = p as u32;
+                }
+            }
+            base += nc * (nc + 1) / 2;
+        }
+        (col_ptr, row_idx, slots)
+    }
+
     /// Factor every `Q_g = J_m,g V J_m,g^T` into `factors` (dense lower Cholesky, row-major)
     /// and add `S_g = J_f,g^T Q_g^{-1} J_f,g` to `vals` through `slots` (one per pattern entry,
     /// in [`Groups::pattern`] order). Fails when a group's rows are dependent in their

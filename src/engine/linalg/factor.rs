@@ -54,11 +54,13 @@ impl SymSystem {
             dynamic_regularization_delta: REG_DELTA,
             dynamic_regularization_epsilon: REG_EPS,
         };
-        let mut mem =
-            MemBuffer::new(self.symbolic.factorize_numeric_ldlt_scratch::<f64>(
-                self.par,
-                Spec::<LdltParams, f64>::default(),
-            ));
+        let req = self
+            .symbolic
+            .factorize_numeric_ldlt_scratch::<f64>(self.par, Spec::<LdltParams, f64>::default());
+        let (_, mem) = match self.factor_mem.take() {
+            Some((r, m)) if r == req => self.factor_mem.insert((r, m)),
+            _ => self.factor_mem.insert((req, MemBuffer::new(req))),
+        };
         self.symbolic
             .factorize_numeric_ldlt(
                 &mut self.l_vals,
@@ -66,7 +68,7 @@ impl SymSystem {
                 Side::Upper,
                 reg,
                 self.par,
-                MemStack::new(&mut mem),
+                MemStack::new(mem),
                 Spec::<LdltParams, f64>::default(),
             )
             .map_err(|e| Error::Factorization(format!("numeric LDL^T: {e:?}")))?;

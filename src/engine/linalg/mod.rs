@@ -25,6 +25,7 @@ mod solve;
 use std::sync::OnceLock;
 
 use faer::Par;
+use faer::dyn_stack::{MemBuffer, StackReq};
 use faer::sparse::SymbolicSparseColMat;
 use faer::sparse::linalg::cholesky::SymbolicCholesky;
 use faer::sparse::linalg::solvers::Lu;
@@ -87,6 +88,10 @@ pub(crate) struct SymSystem {
     scale: Vec<f64>,
     scaled: Vec<f64>,
     l_vals: Vec<f64>,
+    /// The numeric factorisation's scratch, kept for the next one while its requirement
+    /// (symbolic analysis, parallelism) is unchanged: a fresh one is faulted in page by page
+    /// on every factorisation (0.4 GB on the 1000 x 1000 grove).
+    factor_mem: Option<(StackReq, MemBuffer)>,
     norm_inf: f64,
     factored: bool,
     /// `l_vals` holds a factor of some earlier values (see [`SymSystem::refresh`]).
@@ -144,32 +149,38 @@ impl SymSystem {
         Self::build(dim, entries, signs, ordering, zero_diagonal, None)
     }
 
-    /// [`SymSystem::new`] in the caller's elimination order `fwd` (`fwd[k]` is the index
-    /// eliminated k-th, a permutation of `0..dim`) instead of a computed one.
-    pub(crate) fn with_order(
+    /// [`SymSystem::new`] (`fwd` `None`) or in the caller's elimination order `fwd` (`fwd[k]`
+    /// is the index eliminated k-th, a permutation of `0..dim`), on a pattern the caller
+    /// compressed already: `col_ptr` and `row_idx` of the upper triangle (rows strictly
+    /// ascending within each column, every diagonal entry present), e.g. the normal matrix's,
+    /// built from its row groups without listing each group's contributions
+    /// ([`crate::engine::normal`]).
+    pub(crate) fn with_pattern(
         dim: usize,
-        entries: &[(u32, u32)],
+        (col_ptr, row_idx): (Vec<usize>, Vec<usize>),
         signs: Vec<i8>,
-        fwd: Vec<usize>,
-    ) -> Result<(Self, Vec<u32>), Error> {
-        let mut inv = vec![usize::MAX; dim];
-        for (k, &o) in fwd.iter().enumerate() {
-            match inv.get_mut(o) {
-                Some(slot) if *slot == usize::MAX => *slot = k,
-                _ => {
-                    return Err(Error::Factorization(format!(
-                        "elimination order: entry {k} ({o}) is out of range or repeated"
-                    )));
-                }
+        ordering: Ordering,
+        fwd: Option<Vec<usize>>,
+    ) -> Result<Self, Error> {
+        let given = match fwd {
+            Some(fwd) => {
+                let inv = inverse_order(dim, &fwd)?;
+                Some((fwd, inv))
             }
+            None => None,
+        };
+        let ok = col_ptr.len() == dim + 1
+            && col_ptr[dim] == row_idx.len()
+            && (0..dim).all(|j| {
+                let col = &row_idx[col_ptr[j]..col_ptr[j + 1]];
+                col.last() == Some(&j) && col.windows(2).all(|w| w[0] < w[1])
+            });
+        if !ok {
+            return Err(Error::Factorization(
+                "compressed pattern: rows not ascending, out of range or a diagonal missing".into(),
+            ));
         }
-        if fwd.len() != dim {
-            return Err(Error::Factorization(format!(
-                "elimination order has {} entries for a system of dimension {dim}",
-                fwd.len()
-            )));
-        }
-        Self::build(dim, entries, signs, Ordering::Amd, None, Some((fwd, inv)))
+        Self::build_compressed(dim, col_ptr, row_idx, signs, ordering, None, given)
     }
 
     fn build(
@@ -181,6 +192,20 @@ impl SymSystem {
         given: Option<(Vec<usize>, Vec<usize>)>,
     ) -> Result<(Self, Vec<u32>), Error> {
         let (col_ptr, row_idx, slots) = compress(dim, entries);
+        let sys =
+            Self::build_compressed(dim, col_ptr, row_idx, signs, ordering, zero_diagonal, given)?;
+        Ok((sys, slots))
+    }
+
+    fn build_compressed(
+        dim: usize,
+        col_ptr: Vec<usize>,
+        row_idx: Vec<usize>,
+        signs: Vec<i8>,
+        ordering: Ordering,
+        zero_diagonal: Option<&[bool]>,
+        given: Option<(Vec<usize>, Vec<usize>)>,
+    ) -> Result<Self, Error> {
         let nd = match ordering {
             _ if given.is_some() => given,
             Ordering::NestedDissection if !is_banded(&col_ptr, &row_idx) => {
@@ -193,29 +218,27 @@ impl SymSystem {
         let pattern = SymbolicSparseColMat::<usize>::new_checked(dim, dim, col_ptr, None, row_idx);
         let symbolic = analyse(&pattern, nd.as_ref())?;
         let l_vals = vec![0.0; symbolic.len_val()];
-        Ok((
-            Self {
-                dim,
-                pattern,
-                symbolic,
-                signs,
-                values: vec![0.0; nnz],
-                scale: vec![1.0; dim],
-                scaled: vec![0.0; nnz],
-                l_vals,
-                norm_inf: 0.0,
-                factored: false,
-                has_factor: false,
-                stale: false,
-                lu: OnceLock::new(),
-                par: Par::Seq,
-                ordering,
-                zero_diagonal: zero_diagonal.map(<[bool]>::to_vec),
-                paired: false,
-                checked: false,
-            },
-            slots,
-        ))
+        Ok(Self {
+            dim,
+            pattern,
+            symbolic,
+            signs,
+            values: vec![0.0; nnz],
+            scale: vec![1.0; dim],
+            scaled: vec![0.0; nnz],
+            l_vals,
+            factor_mem: None,
+            norm_inf: 0.0,
+            factored: false,
+            has_factor: false,
+            stale: false,
+            lu: OnceLock::new(),
+            par: Par::Seq,
+            ordering,
+            zero_diagonal: zero_diagonal.map(<[bool]>::to_vec),
+            paired: false,
+            checked: false,
+        })
     }
 
     /// Run the numeric factorisation with faer's global parallelism (rayon) instead of
@@ -281,6 +304,29 @@ impl SymSystem {
         }
         d
     }
+}
+
+/// The inverse of the elimination order `fwd` (a permutation of `0..dim`, `fwd[k]` eliminated
+/// k-th), or an error naming its first bad entry.
+fn inverse_order(dim: usize, fwd: &[usize]) -> Result<Vec<usize>, Error> {
+    let mut inv = vec![usize::MAX; dim];
+    for (k, &o) in fwd.iter().enumerate() {
+        match inv.get_mut(o) {
+            Some(slot) if *slot == usize::MAX => *slot = k,
+            _ => {
+                return Err(Error::Factorization(format!(
+                    "elimination order: entry {k} ({o}) is out of range or repeated"
+                )));
+            }
+        }
+    }
+    if fwd.len() != dim {
+        return Err(Error::Factorization(format!(
+            "elimination order has {} entries for a system of dimension {dim}",
+            fwd.len()
+        )));
+    }
+    Ok(inv)
 }
 
 fn inf_norm(v: &[f64]) -> f64 {

@@ -297,6 +297,7 @@ impl SymSystem {
         };
         self.symbolic = analyse(&self.pattern, Some(&order))?;
         self.l_vals = vec![0.0; self.symbolic.len_val()];
+        self.factor_mem = None;
         self.factored = false;
         self.has_factor = false;
         self.stale = false;
