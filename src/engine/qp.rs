@@ -611,169 +611,17 @@ where
     )? {
         return Ok(sol);
     }
-    let mut x = x0.clone();
-    let mut rho = 0.0f64;
-    let mut active: Option<Vec<bool>> = None;
-    let mut iterations = 0;
-    let mut pt = match evaluate(problem, &lay, &rows, &x, true) {
-        Ok(p) => p,
-        Err(block) => {
-            let st = Status::NonFinite { block };
-            return Ok(phase_solution(
-                problem,
-                st,
-                x,
-                &x0,
-                0,
-                None,
-                Vec::new(),
-                t_start,
-            ));
-        }
+    let sqp = Sqp {
+        problem,
+        settings,
+        lay: &lay,
+        rows: &rows,
+        x0: &x0,
+        t_start,
     };
-    let mut last_lambda = Vec::new();
-    for k in 0..settings.max_iterations {
-        iterations = k;
-        let (d, lambda, mu) = match qp_step(problem, &lay, &rows, &x, &pt)? {
-            QpOutcome::Step(d, l, mu) => (d, l, mu),
-            QpOutcome::Infeasible(constraints) => {
-                let st = Status::Infeasible { constraints };
-                return Ok(phase_solution(
-                    problem,
-                    st,
-                    x,
-                    &x0,
-                    k,
-                    Some(&pt),
-                    last_lambda,
-                    t_start,
-                ));
-            }
-            QpOutcome::Failed => {
-                let st = Status::Stalled {
-                    constraint_violation: pt.violation_inf(),
-                };
-                return Ok(phase_solution(
-                    problem,
-                    st,
-                    x,
-                    &x0,
-                    k,
-                    Some(&pt),
-                    last_lambda,
-                    t_start,
-                ));
-            }
-        };
-        last_lambda = lambda.clone();
-        let step_scaled = d
-            .iter()
-            .enumerate()
-            .map(|(c, dc)| {
-                if c < lay.num_measured {
-                    dc.abs() * lay.weight[c].sqrt()
-                } else {
-                    dc.abs() / (1.0 + x[lay.var[c]].abs())
-                }
-            })
-            .fold(0.0, f64::max);
-        let viol = pt.violation_inf();
-        if viol <= settings.feasibility_tol && step_scaled <= ACTIVE_STEP_TOL {
-            active = Some(mu.iter().map(|&m| m > 0.0).collect());
-            break;
-        }
-        // l1 merit line search.
-        let mult_max = lambda.iter().chain(&mu).fold(0.0f64, |m, v| m.max(v.abs()));
-        rho = rho.max(1.5 * mult_max + 1e-8);
-        let phi = |p: &Point| 0.5 * p.objective + rho * p.violation_l1();
-        let grad_d: f64 = (0..lay.num_measured)
-            .map(|c| (x[lay.var[c]] - lay.obs[c]) * lay.weight[c] * d[c])
-            .sum();
-        let dir = (grad_d - rho * pt.violation_l1()).min(0.0);
-        let phi0 = phi(&pt);
-        let mut alpha = 1.0;
-        let mut accepted = None;
-        let mut xt = x.clone();
-        for _ in 0..40 {
-            xt.copy_from_slice(&x);
-            for (c, &v) in lay.var.iter().enumerate() {
-                xt[v] += alpha * d[c];
-            }
-            if let Ok(p) = evaluate(problem, &lay, &rows, &xt, false) {
-                let noise = 1e-13 * (1.0 + phi0.abs());
-                if phi(&p) <= phi0 + 1e-4 * alpha * dir + noise {
-                    accepted = Some(alpha);
-                    break;
-                }
-            }
-            alpha *= 0.5;
-        }
-        let Some(alpha) = accepted else {
-            let st = Status::Stalled {
-                constraint_violation: viol,
-            };
-            return Ok(phase_solution(
-                problem,
-                st,
-                x,
-                &x0,
-                k,
-                Some(&pt),
-                last_lambda,
-                t_start,
-            ));
-        };
-        x = xt;
-        pt = match evaluate(problem, &lay, &rows, &x, true) {
-            Ok(p) => p,
-            Err(block) => {
-                let st = Status::NonFinite { block };
-                return Ok(phase_solution(
-                    problem,
-                    st,
-                    x,
-                    &x0,
-                    k + 1,
-                    None,
-                    last_lambda,
-                    t_start,
-                ));
-            }
-        };
-        let info = IterationInfo {
-            iteration: k + 1,
-            objective: pt.objective,
-            constraint_violation: pt.violation_inf(),
-            stationarity: step_scaled,
-            step_length: alpha,
-            step_norm: d.iter().fold(0.0f64, |m, v| m.max(v.abs())) * alpha,
-            // The QP subproblems are factored inside clarabel, not counted here.
-            factorizations: 0,
-        };
-        if observer(&info) == ObserverAction::Stop {
-            return Ok(phase_solution(
-                problem,
-                Status::Stopped,
-                x,
-                &x0,
-                k + 1,
-                Some(&pt),
-                last_lambda,
-                t_start,
-            ));
-        }
-    }
-    let Some(mut active) = active else {
-        return Ok(phase_solution(
-            problem,
-            Status::MaxIterations,
-            x,
-            &x0,
-            settings.max_iterations,
-            Some(&pt),
-            last_lambda,
-            t_start,
-        ));
+    let (mut active, iterations) = match sqp.run(&mut observer)? {
+        SqpEnd::Active { active, iterations } => (active, iterations),
+        SqpEnd::Done(sol) => return Ok(*sol),
     };
     let sol = polish(
         problem,
@@ -788,6 +636,162 @@ where
         &mut observer,
     )?;
     sol.ok_or_else(|| Error::Factorization("inequality polish: no round was run".into()))
+}
+
+/// The SQP phase (step 1 of the module docs) and what it reads.
+struct Sqp<'a> {
+    problem: &'a Problem,
+    settings: &'a Settings,
+    lay: &'a Layout,
+    rows: &'a [Row],
+    /// The starting point (observations, initial values, fixed values).
+    x0: &'a [f64],
+    t_start: Instant,
+}
+
+/// How the SQP phase ended.
+enum SqpEnd {
+    /// The active set is identified (per row of [`inequality_rows`]) after `iterations`.
+    Active {
+        active: Vec<bool>,
+        iterations: usize,
+    },
+    /// The solve ends here (infeasible, stalled, not finite, stopped, iteration limit).
+    Done(Box<Solution>),
+}
+
+impl Sqp<'_> {
+    /// Iterate QP steps with an l1 merit line search until the iterate is feasible and the
+    /// scaled step small.
+    fn run(
+        &self,
+        observer: &mut dyn FnMut(&IterationInfo) -> ObserverAction,
+    ) -> Result<SqpEnd, Error> {
+        let (problem, lay, rows) = (self.problem, self.lay, self.rows);
+        let mut x = self.x0.to_vec();
+        let mut rho = 0.0f64;
+        let mut pt = match evaluate(problem, lay, rows, &x, true) {
+            Ok(p) => p,
+            Err(block) => return Ok(self.end(Status::NonFinite { block }, x, 0, None, Vec::new())),
+        };
+        let mut last_lambda = Vec::new();
+        for k in 0..self.settings.max_iterations {
+            let (d, lambda, mu) = match qp_step(problem, lay, rows, &x, &pt)? {
+                QpOutcome::Step(d, l, mu) => (d, l, mu),
+                QpOutcome::Infeasible(constraints) => {
+                    let st = Status::Infeasible { constraints };
+                    return Ok(self.end(st, x, k, Some(&pt), last_lambda));
+                }
+                QpOutcome::Failed => {
+                    let st = Status::Stalled {
+                        constraint_violation: pt.violation_inf(),
+                    };
+                    return Ok(self.end(st, x, k, Some(&pt), last_lambda));
+                }
+            };
+            last_lambda = lambda.clone();
+            let step_scaled = d
+                .iter()
+                .enumerate()
+                .map(|(c, dc)| {
+                    if c < lay.num_measured {
+                        dc.abs() * lay.weight[c].sqrt()
+                    } else {
+                        dc.abs() / (1.0 + x[lay.var[c]].abs())
+                    }
+                })
+                .fold(0.0, f64::max);
+            let viol = pt.violation_inf();
+            if viol <= self.settings.feasibility_tol && step_scaled <= ACTIVE_STEP_TOL {
+                let active = mu.iter().map(|&m| m > 0.0).collect();
+                return Ok(SqpEnd::Active {
+                    active,
+                    iterations: k,
+                });
+            }
+            let mult_max = lambda.iter().chain(&mu).fold(0.0f64, |m, v| m.max(v.abs()));
+            rho = rho.max(1.5 * mult_max + 1e-8);
+            let Some((xt, alpha)) = self.line_search(&x, &d, &pt, rho) else {
+                let st = Status::Stalled {
+                    constraint_violation: viol,
+                };
+                return Ok(self.end(st, x, k, Some(&pt), last_lambda));
+            };
+            x = xt;
+            pt = match evaluate(problem, lay, rows, &x, true) {
+                Ok(p) => p,
+                Err(block) => {
+                    let st = Status::NonFinite { block };
+                    return Ok(self.end(st, x, k + 1, None, last_lambda));
+                }
+            };
+            let info = IterationInfo {
+                iteration: k + 1,
+                objective: pt.objective,
+                constraint_violation: pt.violation_inf(),
+                stationarity: step_scaled,
+                step_length: alpha,
+                step_norm: d.iter().fold(0.0f64, |m, v| m.max(v.abs())) * alpha,
+                // The QP subproblems are factored inside clarabel, not counted here.
+                factorizations: 0,
+            };
+            if observer(&info) == ObserverAction::Stop {
+                return Ok(self.end(Status::Stopped, x, k + 1, Some(&pt), last_lambda));
+            }
+        }
+        let max = self.settings.max_iterations;
+        Ok(self.end(Status::MaxIterations, x, max, Some(&pt), last_lambda))
+    }
+
+    /// Armijo backtracking on the l1 merit function `objective/2 + rho violation_l1` along
+    /// the step `d` (per QP column) from `x`: the accepted point and step length, or `None`
+    /// when 40 halvings find no decrease.
+    fn line_search(&self, x: &[f64], d: &[f64], pt: &Point, rho: f64) -> Option<(Vec<f64>, f64)> {
+        let lay = self.lay;
+        let phi = |p: &Point| 0.5 * p.objective + rho * p.violation_l1();
+        let grad_d: f64 = (0..lay.num_measured)
+            .map(|c| (x[lay.var[c]] - lay.obs[c]) * lay.weight[c] * d[c])
+            .sum();
+        let dir = (grad_d - rho * pt.violation_l1()).min(0.0);
+        let phi0 = phi(pt);
+        let mut alpha = 1.0;
+        let mut xt = x.to_vec();
+        for _ in 0..40 {
+            xt.copy_from_slice(x);
+            for (c, &v) in lay.var.iter().enumerate() {
+                xt[v] += alpha * d[c];
+            }
+            if let Ok(p) = evaluate(self.problem, lay, self.rows, &xt, false) {
+                let noise = 1e-13 * (1.0 + phi0.abs());
+                if phi(&p) <= phi0 + 1e-4 * alpha * dir + noise {
+                    return Some((xt, alpha));
+                }
+            }
+            alpha *= 0.5;
+        }
+        None
+    }
+
+    /// End the solve in the SQP phase with `status` at `x`.
+    fn end(
+        &self,
+        status: Status,
+        x: Vec<f64>,
+        iterations: usize,
+        pt: Option<&Point>,
+        lambda: Vec<f64>,
+    ) -> SqpEnd {
+        SqpEnd::Done(Box::new(phase_solution(
+            self.problem,
+            status,
+            x,
+            self.x0,
+            iterations,
+            pt,
+            lambda,
+            self.t_start,
+        )))
+    }
 }
 
 /// Where a polish starts.
