@@ -459,180 +459,8 @@ impl Checker<'_> {
                 Some(Unit::Deg | Unit::Rad) => Ty::Scalar(Dim::Angle),
                 Some(_) => Ty::Scalar(Dim::Length),
             },
-            ExprKind::Name(id) => {
-                if scope.is_int(&id.name) {
-                    return Ty::Int;
-                }
-                if let Some(t) = scope.val(&id.name) {
-                    return t;
-                }
-                if id.name == "pi" && !self.symbols.contains_key("pi") {
-                    return Ty::Scalar(Dim::Num);
-                }
-                match self.symbols.get(&id.name).copied() {
-                    None => {
-                        if FUNCTIONS.iter().any(|f| f.0 == id.name) {
-                            self.err(
-                                Diagnostic::new(
-                                    "olivar::lang::arity",
-                                    format!("`{}` is a function: call it with arguments", id.name),
-                                    id.span,
-                                    "a function",
-                                )
-                                .with_help(format!("write {}(...)", id.name)),
-                            );
-                        } else {
-                            self.unknown_name(id);
-                        }
-                        Ty::Unknown
-                    }
-                    Some(Sym::Function(_)) => {
-                        self.err(
-                            Diagnostic::new(
-                                "olivar::lang::arity",
-                                format!("`{}` is a function: call it with arguments", id.name),
-                                id.span,
-                                "a function",
-                            )
-                            .with_help(format!("write {}(...)", id.name)),
-                        );
-                        Ty::Unknown
-                    }
-                    Some(Sym::Param(_)) => Ty::Int,
-                    Some(Sym::Family(f)) => {
-                        let fam = &self.model.families[f];
-                        if let Some(r) = fam.ranges.first() {
-                            let d = Diagnostic::new(
-                                "olivar::lang::index",
-                                format!("`{}` is indexed and needs an index", id.name),
-                                id.span,
-                                "missing index",
-                            )
-                            .with_label(r.span, "declared with this range")
-                            .with_help(format!("write {}[n]", id.name));
-                            self.err(d);
-                        }
-                        Ty::of_kind(fam.kind)
-                    }
-                    Some(Sym::Let(l)) => {
-                        if self.model.lets[l].indexed {
-                            self.err(
-                                Diagnostic::new(
-                                    "olivar::lang::index",
-                                    format!("`{}` is indexed and needs an index", id.name),
-                                    id.span,
-                                    "missing index",
-                                )
-                                .with_help(format!("write {}[n]", id.name)),
-                            );
-                        }
-                        self.let_tys[l]
-                    }
-                    Some(Sym::Constraint(_)) => {
-                        self.err(
-                            Diagnostic::new(
-                                "olivar::lang::unknown-name",
-                                format!("`{}` is a constraint, not a value", id.name),
-                                id.span,
-                                "a constraint",
-                            )
-                            .with_help(
-                                "a constraint cannot be read; define the value with a let and use the let in both places",
-                            ),
-                        );
-                        Ty::Unknown
-                    }
-                }
-            }
-            ExprKind::Index(id, idx) => {
-                for i in idx {
-                    self.subscript(i, scope);
-                }
-                let idx_span = match (idx.first(), idx.last()) {
-                    (Some(a), Some(b)) => a.span.join(b.span),
-                    _ => id.span,
-                };
-                if scope.val(&id.name).is_some() {
-                    self.err(
-                        Diagnostic::new(
-                            "olivar::lang::index",
-                            format!("the function parameter `{}` cannot be indexed", id.name),
-                            id.span,
-                            "a function parameter",
-                        )
-                        .with_help("pass the member itself as the argument, e.g. f(x[j, n])"),
-                    );
-                    return Ty::Unknown;
-                }
-                match self.symbols.get(&id.name).copied() {
-                    None => {
-                        self.unknown_name(id);
-                        Ty::Unknown
-                    }
-                    Some(Sym::Family(f)) => {
-                        let fam = &self.model.families[f];
-                        if fam.ranges.is_empty() {
-                            let d = Diagnostic::new(
-                                "olivar::lang::index",
-                                format!("`{}` is not indexed", id.name),
-                                idx_span,
-                                "unexpected index",
-                            )
-                            .with_label(fam.name.span, "declared without a range")
-                            .with_help(format!("write plain `{}`", id.name));
-                            self.err(d);
-                        } else if fam.ranges.len() != idx.len() {
-                            let (want, decl) = (fam.ranges.len(), fam.name.span);
-                            self.err(dims_error(&id.name, want, idx.len(), idx_span, Some(decl)));
-                        }
-                        Ty::of_kind(fam.kind)
-                    }
-                    Some(Sym::Let(l)) => {
-                        let lf = &self.model.lets[l];
-                        if !lf.indexed {
-                            self.err(
-                                Diagnostic::new(
-                                    "olivar::lang::index",
-                                    format!("`{}` is not indexed", id.name),
-                                    idx_span,
-                                    "unexpected index",
-                                )
-                                .with_help(format!("write plain `{}`", id.name)),
-                            );
-                        } else if lf.dims != idx.len() {
-                            let (want, decl) = (lf.dims, lf.span);
-                            self.err(dims_error(&id.name, want, idx.len(), idx_span, Some(decl)));
-                        }
-                        self.let_tys[l]
-                    }
-                    Some(sym) => {
-                        let help = match sym {
-                            Sym::Param(_) => format!(
-                                "`{}` is a parameter, an integer: write it without an index (e.g. x[{}]); only families and lets take an index",
-                                id.name, id.name
-                            ),
-                            Sym::Function(_) => format!(
-                                "`{}` is a function: call it with parentheses, {}(...)",
-                                id.name, id.name
-                            ),
-                            _ => format!(
-                                "`{}` is a constraint and cannot be read; define the value with a let and index the let",
-                                id.name
-                            ),
-                        };
-                        self.err(
-                            Diagnostic::new(
-                                "olivar::lang::index",
-                                format!("`{}` cannot be indexed", id.name),
-                                id.span,
-                                "not a family or let",
-                            )
-                            .with_help(help),
-                        );
-                        Ty::Unknown
-                    }
-                }
-            }
+            ExprKind::Name(id) => self.name_ty(id, scope),
+            ExprKind::Index(id, idx) => self.index_ty(id, idx, scope),
             ExprKind::Call(f, args) => self.call(e, f, args, scope),
             ExprKind::Tuple(a, b) => {
                 let ta = self.ty(a, scope);
@@ -654,54 +482,222 @@ impl Checker<'_> {
                 self.want_point(t, a, "`.x` / `.y`");
                 Ty::Scalar(Dim::Length)
             }
-            ExprKind::Bin(op, a, b) => {
-                let mut ta = self.ty(a, scope);
-                let mut tb = self.ty(b, scope);
-                if ta == Ty::Int {
-                    ta = Ty::Scalar(Dim::Num);
-                }
-                if tb == Ty::Int {
-                    tb = Ty::Scalar(Dim::Num);
-                }
-                match op {
-                    BinOp::Add => self.unify_add(ta, tb, e.span, "+"),
-                    BinOp::Sub => self.unify_add(ta, tb, e.span, "-"),
-                    BinOp::Mul => match (ta, tb) {
-                        (Ty::Point, Ty::Point) => {
-                            self.err(
-                                kind_error(
-                                    "two points cannot be multiplied".into(),
-                                    e.span,
-                                    "point * point".into(),
-                                )
-                                .with_help("use dot(a, b) or cross(a, b)"),
-                            );
-                            Ty::Unknown
-                        }
-                        (Ty::Point, _) | (_, Ty::Point) => Ty::Point,
-                        (Ty::Unknown, _) | (_, Ty::Unknown) => Ty::Unknown,
-                        (Ty::Scalar(Dim::Num), t) | (t, Ty::Scalar(Dim::Num)) => t,
-                        _ => Ty::Scalar(Dim::Other),
-                    },
-                    BinOp::Div => match (ta, tb) {
-                        (_, Ty::Point) => {
-                            self.err(
-                                kind_error(
-                                    "cannot divide by a point".into(),
-                                    b.span,
-                                    "a point".into(),
-                                )
-                                .with_help("divide by a scalar such as norm(v)"),
-                            );
-                            Ty::Unknown
-                        }
-                        (Ty::Point, _) => Ty::Point,
-                        (Ty::Unknown, _) | (_, Ty::Unknown) => Ty::Unknown,
-                        (t, Ty::Scalar(Dim::Num)) => t,
-                        _ => Ty::Scalar(Dim::Other),
-                    },
-                }
+            ExprKind::Bin(op, a, b) => self.bin_ty(e, *op, a, b, scope),
+        }
+    }
+
+    /// Type of a plain name: an index variable, a function parameter, a parameter, an
+    /// unindexed family or let.
+    fn name_ty(&mut self, id: &Ident, scope: &Scope<'_>) -> Ty {
+        if scope.is_int(&id.name) {
+            return Ty::Int;
+        }
+        if let Some(t) = scope.val(&id.name) {
+            return t;
+        }
+        if id.name == "pi" && !self.symbols.contains_key("pi") {
+            return Ty::Scalar(Dim::Num);
+        }
+        match self.symbols.get(&id.name).copied() {
+            None if !FUNCTIONS.iter().any(|f| f.0 == id.name) => {
+                self.unknown_name(id);
+                Ty::Unknown
             }
+            // A built-in or user function named without a call.
+            None | Some(Sym::Function(_)) => {
+                self.err(
+                    Diagnostic::new(
+                        "olivar::lang::arity",
+                        format!("`{}` is a function: call it with arguments", id.name),
+                        id.span,
+                        "a function",
+                    )
+                    .with_help(format!("write {}(...)", id.name)),
+                );
+                Ty::Unknown
+            }
+            Some(Sym::Param(_)) => Ty::Int,
+            Some(Sym::Family(f)) => {
+                let fam = &self.model.families[f];
+                if let Some(r) = fam.ranges.first() {
+                    let d = Diagnostic::new(
+                        "olivar::lang::index",
+                        format!("`{}` is indexed and needs an index", id.name),
+                        id.span,
+                        "missing index",
+                    )
+                    .with_label(r.span, "declared with this range")
+                    .with_help(format!("write {}[n]", id.name));
+                    self.err(d);
+                }
+                Ty::of_kind(fam.kind)
+            }
+            Some(Sym::Let(l)) => {
+                if self.model.lets[l].indexed {
+                    self.err(
+                        Diagnostic::new(
+                            "olivar::lang::index",
+                            format!("`{}` is indexed and needs an index", id.name),
+                            id.span,
+                            "missing index",
+                        )
+                        .with_help(format!("write {}[n]", id.name)),
+                    );
+                }
+                self.let_tys[l]
+            }
+            Some(Sym::Constraint(_)) => {
+                self.err(
+                    Diagnostic::new(
+                        "olivar::lang::unknown-name",
+                        format!("`{}` is a constraint, not a value", id.name),
+                        id.span,
+                        "a constraint",
+                    )
+                    .with_help(
+                        "a constraint cannot be read; define the value with a let and use the let in both places",
+                    ),
+                );
+                Ty::Unknown
+            }
+        }
+    }
+
+    /// Type of `id[idx]`: an indexed family or let, with as many subscripts as it has
+    /// dimensions.
+    fn index_ty(&mut self, id: &Ident, idx: &[Expr], scope: &Scope<'_>) -> Ty {
+        for i in idx {
+            self.subscript(i, scope);
+        }
+        let idx_span = match (idx.first(), idx.last()) {
+            (Some(a), Some(b)) => a.span.join(b.span),
+            _ => id.span,
+        };
+        if scope.val(&id.name).is_some() {
+            self.err(
+                Diagnostic::new(
+                    "olivar::lang::index",
+                    format!("the function parameter `{}` cannot be indexed", id.name),
+                    id.span,
+                    "a function parameter",
+                )
+                .with_help("pass the member itself as the argument, e.g. f(x[j, n])"),
+            );
+            return Ty::Unknown;
+        }
+        match self.symbols.get(&id.name).copied() {
+            None => {
+                self.unknown_name(id);
+                Ty::Unknown
+            }
+            Some(Sym::Family(f)) => {
+                let fam = &self.model.families[f];
+                if fam.ranges.is_empty() {
+                    let d = Diagnostic::new(
+                        "olivar::lang::index",
+                        format!("`{}` is not indexed", id.name),
+                        idx_span,
+                        "unexpected index",
+                    )
+                    .with_label(fam.name.span, "declared without a range")
+                    .with_help(format!("write plain `{}`", id.name));
+                    self.err(d);
+                } else if fam.ranges.len() != idx.len() {
+                    let (want, decl) = (fam.ranges.len(), fam.name.span);
+                    self.err(dims_error(&id.name, want, idx.len(), idx_span, Some(decl)));
+                }
+                Ty::of_kind(fam.kind)
+            }
+            Some(Sym::Let(l)) => {
+                let lf = &self.model.lets[l];
+                if !lf.indexed {
+                    self.err(
+                        Diagnostic::new(
+                            "olivar::lang::index",
+                            format!("`{}` is not indexed", id.name),
+                            idx_span,
+                            "unexpected index",
+                        )
+                        .with_help(format!("write plain `{}`", id.name)),
+                    );
+                } else if lf.dims != idx.len() {
+                    let (want, decl) = (lf.dims, lf.span);
+                    self.err(dims_error(&id.name, want, idx.len(), idx_span, Some(decl)));
+                }
+                self.let_tys[l]
+            }
+            Some(sym) => {
+                let help = match sym {
+                    Sym::Param(_) => format!(
+                        "`{}` is a parameter, an integer: write it without an index (e.g. x[{}]); only families and lets take an index",
+                        id.name, id.name
+                    ),
+                    Sym::Function(_) => format!(
+                        "`{}` is a function: call it with parentheses, {}(...)",
+                        id.name, id.name
+                    ),
+                    _ => format!(
+                        "`{}` is a constraint and cannot be read; define the value with a let and index the let",
+                        id.name
+                    ),
+                };
+                self.err(
+                    Diagnostic::new(
+                        "olivar::lang::index",
+                        format!("`{}` cannot be indexed", id.name),
+                        id.span,
+                        "not a family or let",
+                    )
+                    .with_help(help),
+                );
+                Ty::Unknown
+            }
+        }
+    }
+
+    /// Type of `a op b` (integers count as numbers).
+    fn bin_ty(&mut self, e: &Expr, op: BinOp, a: &Expr, b: &Expr, scope: &Scope<'_>) -> Ty {
+        let mut ta = self.ty(a, scope);
+        let mut tb = self.ty(b, scope);
+        if ta == Ty::Int {
+            ta = Ty::Scalar(Dim::Num);
+        }
+        if tb == Ty::Int {
+            tb = Ty::Scalar(Dim::Num);
+        }
+        match op {
+            BinOp::Add => self.unify_add(ta, tb, e.span, "+"),
+            BinOp::Sub => self.unify_add(ta, tb, e.span, "-"),
+            BinOp::Mul => match (ta, tb) {
+                (Ty::Point, Ty::Point) => {
+                    self.err(
+                        kind_error(
+                            "two points cannot be multiplied".into(),
+                            e.span,
+                            "point * point".into(),
+                        )
+                        .with_help("use dot(a, b) or cross(a, b)"),
+                    );
+                    Ty::Unknown
+                }
+                (Ty::Point, _) | (_, Ty::Point) => Ty::Point,
+                (Ty::Unknown, _) | (_, Ty::Unknown) => Ty::Unknown,
+                (Ty::Scalar(Dim::Num), t) | (t, Ty::Scalar(Dim::Num)) => t,
+                _ => Ty::Scalar(Dim::Other),
+            },
+            BinOp::Div => match (ta, tb) {
+                (_, Ty::Point) => {
+                    self.err(
+                        kind_error("cannot divide by a point".into(), b.span, "a point".into())
+                            .with_help("divide by a scalar such as norm(v)"),
+                    );
+                    Ty::Unknown
+                }
+                (Ty::Point, _) => Ty::Point,
+                (Ty::Unknown, _) | (_, Ty::Unknown) => Ty::Unknown,
+                (t, Ty::Scalar(Dim::Num)) => t,
+                _ => Ty::Scalar(Dim::Other),
+            },
         }
     }
 

@@ -6,7 +6,7 @@
 use std::collections::HashMap;
 
 use super::ast::Kind;
-use super::ast::{BinOp, Case, Expr, ExprKind, IndexPat, Range, Relation, Role};
+use super::ast::{BinOp, Case, Expr, ExprKind, FamilyDecl, IndexPat, Range, Relation, Role};
 use super::check::{CheckedModel, FUNCTIONS, Ty, int_like, unit_factor};
 use super::diag::{Diagnostic, Span};
 use super::graph::{Graph, Op};
@@ -307,6 +307,38 @@ struct Stamping {
     slots: HashMap<(usize, usize), Val>,
     /// Per input: family, member and component.
     inputs: Vec<(usize, usize, usize)>,
+}
+
+/// A family's ranges: per dimension, its bounds `(lo, hi)`, and the ranges' source texts.
+type FamilyRanges = (Vec<(i64, i64)>, Vec<String>);
+
+/// The diagnostic for family `f` without values in the data file.
+fn missing_data(f: &FamilyDecl) -> Diagnostic {
+    let name = &f.name.name;
+    if f.role == Role::Free {
+        Diagnostic::new(
+            "olivar::lang::data-missing",
+            format!(
+                "the data file has no values for free `{name}`, whose members the model holds fixed"
+            ),
+            f.name.span,
+            "declared here",
+        )
+        .with_help(format!(
+            "add \"{name}\" to the data file's \"free\" section: held members keep those values"
+        ))
+    } else {
+        let role = f.role.keyword();
+        Diagnostic::new(
+            "olivar::lang::data-missing",
+            format!("the data file has no values for {role} `{name}`"),
+            f.name.span,
+            "declared here",
+        )
+        .with_help(format!(
+            "add \"{name}\" to the data file's \"{role}\" section"
+        ))
+    }
 }
 
 fn param_text(params: &[(String, i64)]) -> String {
@@ -989,27 +1021,15 @@ impl<'a> Ex<'a> {
     }
 
     fn declare_family(&mut self, fi: usize) {
-        let f = &self.m.families[fi];
+        let m = self.m;
+        let f = &m.families[fi];
         let name = f.name.name.as_str();
-        let mut dims = Vec::with_capacity(f.ranges.len());
-        let mut range_texts = Vec::with_capacity(f.ranges.len());
-        for r in &f.ranges {
-            let (lo, hi) = match self.range_bounds(r) {
-                Some(b) => b,
-                None => return,
-            };
-            let src = &self.m.source.text;
-            let text = src
-                .get(r.span.offset..r.span.offset + r.span.len)
-                .unwrap_or("")
-                .to_string();
-            dims.push((lo, hi));
-            range_texts.push(text);
-        }
-        let mut count = 1usize;
-        for &(lo, hi) in &dims {
-            count = count.saturating_mul(dim_len(lo, hi));
-        }
+        let Some((dims, range_texts)) = self.family_ranges(f) else {
+            return;
+        };
+        let count = dims
+            .iter()
+            .fold(1usize, |c, &(lo, hi)| c.saturating_mul(dim_len(lo, hi)));
         if count > MAX_INSTANCES as usize {
             self.diags.push(
                 Diagnostic::new(
@@ -1022,15 +1042,13 @@ impl<'a> Ex<'a> {
             );
             return;
         }
-        let bounds = match f.bounds.clone() {
+        let bounds = match &f.bounds {
             None => None,
-            Some(b) => match self.family_bounds(name, &b) {
+            Some(b) => match self.family_bounds(name, b) {
                 Some(b) => Some(b),
                 None => return,
             },
         };
-        let f = &self.m.families[fi];
-        let rows = if f.kind == Kind::Point { 2 } else { 1 };
         let held_all = f.role == Role::Free && self.inputs.held.iter().any(|h| h == name);
         let held = if f.role == Role::Free {
             self.held_members(fi, &dims, &range_texts)
@@ -1039,122 +1057,106 @@ impl<'a> Ex<'a> {
         };
         let data = self.inputs.families.get(name);
         if data.is_none() && !self.check_only && (f.role != Role::Free || !held.is_empty()) {
-            let d = if f.role == Role::Free {
-                Diagnostic::new(
-                    "olivar::lang::data-missing",
-                    format!(
-                        "the data file has no values for free `{name}`, whose members the model holds fixed"
-                    ),
-                    f.name.span,
-                    "declared here",
-                )
-                .with_help(format!(
-                    "add \"{name}\" to the data file's \"free\" section: held members keep those values"
-                ))
-            } else {
-                Diagnostic::new(
-                    "olivar::lang::data-missing",
-                    format!(
-                        "the data file has no values for {} `{name}`",
-                        f.role.keyword()
-                    ),
-                    f.name.span,
-                    "declared here",
-                )
-                .with_help(format!(
-                    "add \"{name}\" to the data file's \"{}\" section",
-                    f.role.keyword()
-                ))
-            };
-            self.diags.push(d);
+            self.diags.push(missing_data(f));
             return;
         }
-        if self.lean {
-            let template = if rows == 2 { Val::P(0, 0) } else { Val::S(0) };
-            let held = if held_all { (0..count).collect() } else { held };
-            self.fams.insert(
-                name,
-                (
-                    fi,
-                    FamilyInst {
-                        dims,
-                        range_texts,
-                        nodes: Vec::new(),
-                        template: Some(template),
-                        held,
-                    },
-                ),
-            );
-            return;
-        }
-        let mut next_held = held.iter().peekable();
-        let mut nodes = Vec::with_capacity(count);
-        for k in 0..count {
-            let is_held = held_all || next_held.next_if(|&&h| h == k).is_some();
-            let mut comps = [0u32; 2];
-            for (c, comp) in comps.iter_mut().enumerate().take(rows) {
-                let flat = k * rows + c;
-                let value = data.and_then(|d| d.values.get(flat).copied());
-                let value = value.unwrap_or(if f.role == Role::Free { 0.0 } else { 1.0 });
-                let variance = data
-                    .and_then(|d| d.variances.get(flat).copied())
-                    .unwrap_or(1.0);
-                *comp = match f.role {
-                    Role::Free if is_held => self.g.konst(value),
-                    Role::Measured | Role::Free => {
-                        let vi = self.vars.len() as u32;
-                        let idx = if dims.is_empty() {
-                            String::new()
-                        } else {
-                            index_text(&unflatten(&dims, k))
-                        };
-                        let vname = format!(
-                            "{name}{idx}{}",
-                            match (rows, c) {
-                                (2, 0) => ".x",
-                                (2, _) => ".y",
-                                _ => "",
-                            }
-                        );
-                        self.vars.push(ProgVar {
-                            name: vname,
-                            role: if f.role == Role::Measured {
-                                VarRole::Measured
-                            } else {
-                                VarRole::Free
-                            },
-                            value,
-                            variance: if f.role == Role::Measured {
-                                variance
-                            } else {
-                                0.0
-                            },
-                            bounds,
-                        });
-                        self.g.var(vi, value)
-                    }
-                    Role::Fixed | Role::Data => self.g.konst(value),
-                };
+        let rows = if f.kind == Kind::Point { 2 } else { 1 };
+        let inst = if self.lean {
+            FamilyInst {
+                dims,
+                range_texts,
+                nodes: Vec::new(),
+                template: Some(if rows == 2 { Val::P(0, 0) } else { Val::S(0) }),
+                held: if held_all { (0..count).collect() } else { held },
             }
-            nodes.push(if rows == 2 {
-                Val::P(comps[0], comps[1])
-            } else {
-                Val::S(comps[0])
-            });
+        } else {
+            let mut next_held = held.iter().peekable();
+            let nodes = (0..count)
+                .map(|k| {
+                    let is_held = held_all || next_held.next_if(|&&h| h == k).is_some();
+                    self.member(f, &dims, k, data, is_held, bounds)
+                })
+                .collect();
+            FamilyInst {
+                dims,
+                range_texts,
+                nodes,
+                template: None,
+                held: Vec::new(),
+            }
+        };
+        self.fams.insert(name, (fi, inst));
+    }
+
+    /// The bounds of every range of `f` and its source text, or `None` (with a diagnostic)
+    /// when a bound cannot be evaluated.
+    fn family_ranges(&mut self, f: &FamilyDecl) -> Option<FamilyRanges> {
+        let mut dims = Vec::with_capacity(f.ranges.len());
+        let mut range_texts = Vec::with_capacity(f.ranges.len());
+        for r in &f.ranges {
+            dims.push(self.range_bounds(r)?);
+            let src = &self.m.source.text;
+            let text = src.get(r.span.offset..r.span.offset + r.span.len);
+            range_texts.push(text.unwrap_or("").to_string());
         }
-        self.fams.insert(
-            name,
-            (
-                fi,
-                FamilyInst {
-                    dims,
-                    range_texts,
-                    nodes,
-                    template: None,
-                    held: Vec::new(),
-                },
-            ),
-        );
+        Some((dims, range_texts))
+    }
+
+    /// The node of member `k` (flat) of family `f`: a variable for a measured or free
+    /// member (named `x[i, j].x`, valued from `data`), a constant for a fixed, data or held
+    /// one.
+    fn member(
+        &mut self,
+        f: &FamilyDecl,
+        dims: &[(i64, i64)],
+        k: usize,
+        data: Option<&FamilyValues>,
+        is_held: bool,
+        bounds: Option<(f64, f64)>,
+    ) -> Val {
+        let rows = if f.kind == Kind::Point { 2 } else { 1 };
+        let mut comps = [0u32; 2];
+        for (c, comp) in comps.iter_mut().enumerate().take(rows) {
+            let flat = k * rows + c;
+            let value = data.and_then(|d| d.values.get(flat).copied());
+            let value = value.unwrap_or(if f.role == Role::Free { 0.0 } else { 1.0 });
+            *comp = match f.role {
+                Role::Free if is_held => self.g.konst(value),
+                Role::Measured | Role::Free => {
+                    let vi = self.vars.len() as u32;
+                    let idx = if dims.is_empty() {
+                        String::new()
+                    } else {
+                        index_text(&unflatten(dims, k))
+                    };
+                    let component = match (rows, c) {
+                        (2, 0) => ".x",
+                        (2, _) => ".y",
+                        _ => "",
+                    };
+                    let (role, variance) = if f.role == Role::Measured {
+                        let v = data.and_then(|d| d.variances.get(flat).copied());
+                        (VarRole::Measured, v.unwrap_or(1.0))
+                    } else {
+                        (VarRole::Free, 0.0)
+                    };
+                    self.vars.push(ProgVar {
+                        name: format!("{}{idx}{component}", f.name.name),
+                        role,
+                        value,
+                        variance,
+                        bounds,
+                    });
+                    self.g.var(vi, value)
+                }
+                Role::Fixed | Role::Data => self.g.konst(value),
+            };
+        }
+        if rows == 2 {
+            Val::P(comps[0], comps[1])
+        } else {
+            Val::S(comps[0])
+        }
     }
 
     /// The values of a family's `in [lower, upper]`: constants (numbers, parameters, fixed

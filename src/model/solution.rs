@@ -7,7 +7,7 @@ use serde::Serialize;
 
 use super::{Instance, kind_name};
 use crate::engine::{HessianMode, InequalityKind, KktStrategy, Settings, Solution, Status};
-use crate::lang::{OutputRole, VarRole};
+use crate::lang::{OutputRole, Role};
 
 /// An instance's index in a report: a number for one dimension, an array for several.
 #[derive(Debug, Clone, Serialize, PartialEq, Eq)]
@@ -296,12 +296,37 @@ fn json_val(v: &[f64]) -> serde_json::Value {
     }
 }
 
+/// The report of `sol`, a solution of `inst` computed with `settings`.
 pub(crate) fn report(inst: &Instance, sol: &Solution, settings: &Settings) -> SolutionReport {
     let prog = &inst.program;
-    let x: Vec<f64> = inst.var_ids.iter().map(|&v| sol.values[v.0]).collect();
-    let node_vals = prog.graph.values_at(&x);
-    let obs = prog.graph.nodes();
-    let (status, detail) = match &sol.status {
+    let (status, status_detail) = status_of(sol);
+    SolutionReport {
+        status,
+        status_detail,
+        settings: SettingsReport::of(settings),
+        formulation: prog.formulation,
+        objective: sol.objective,
+        iterations: sol.iterations,
+        constraint_violation: sol.constraint_violation,
+        params: prog.params.iter().cloned().collect(),
+        families: family_results(inst, sol),
+        multipliers: multiplier_results(inst, sol),
+        inequalities: inequality_results(inst, sol),
+        bounds: bound_results(sol),
+        statistics: statistics_report(inst, sol),
+    }
+}
+
+/// The report's status and its detail in words.
+fn status_of(sol: &Solution) -> (ReportStatus, Option<String>) {
+    let rows = |dependent: &[(String, usize)]| {
+        dependent
+            .iter()
+            .map(|(b, r)| format!("{b} row {r}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    match &sol.status {
         Status::Converged => (ReportStatus::Converged, None),
         Status::MaxIterations => (ReportStatus::MaxIterations, None),
         Status::Stalled {
@@ -314,11 +339,7 @@ pub(crate) fn report(inst: &Instance, sol: &Solution, settings: &Settings) -> So
             ReportStatus::RankDeficient,
             Some(format!(
                 "dependent constraints: {} depend on the others{}",
-                dependent
-                    .iter()
-                    .map(|(b, r)| format!("{b} row {r}"))
-                    .collect::<Vec<_>>()
-                    .join(", "),
+                rows(dependent),
                 if sol.is_optimal() {
                     " and hold with them (consistent; the estimate is the optimum)"
                 } else {
@@ -334,11 +355,7 @@ pub(crate) fn report(inst: &Instance, sol: &Solution, settings: &Settings) -> So
             Some(format!(
                 "contradictory constraints: {} depend on the others but cannot hold with them \
                  (constraint violation {constraint_violation:e})",
-                dependent
-                    .iter()
-                    .map(|(b, r)| format!("{b} row {r}"))
-                    .collect::<Vec<_>>()
-                    .join(", ")
+                rows(dependent)
             )),
         ),
         Status::Underdetermined { free } => (ReportStatus::Underdetermined, Some(free.join(", "))),
@@ -347,65 +364,60 @@ pub(crate) fn report(inst: &Instance, sol: &Solution, settings: &Settings) -> So
         Status::Infeasible { constraints } => {
             (ReportStatus::Infeasible, Some(constraints.join(", ")))
         }
-    };
+    }
+}
+
+/// Values (and, for measured families, corrections and w-tests) of every output family.
+fn family_results(inst: &Instance, sol: &Solution) -> BTreeMap<String, FamilyResult> {
+    let prog = &inst.program;
+    let x: Vec<f64> = inst.var_ids.iter().map(|&v| sol.values[v.0]).collect();
+    let node_vals = prog.graph.values_at(&x);
+    let nodes_of = prog.graph.nodes();
+    // The engine variable a measured family's node reads.
+    let var_of = |n: u32| inst.var_ids[nodes_of[n as usize].a as usize].0;
     let mut families = BTreeMap::new();
     for o in &prog.outputs {
         let role = match o.role {
-            OutputRole::Declared(crate::lang::Role::Measured) => FamilyRole::Measured,
-            OutputRole::Declared(crate::lang::Role::Free) => FamilyRole::Free,
-            OutputRole::Declared(crate::lang::Role::Fixed) => FamilyRole::Fixed,
-            OutputRole::Declared(crate::lang::Role::Data) => FamilyRole::Data,
+            OutputRole::Declared(Role::Measured) => FamilyRole::Measured,
+            OutputRole::Declared(Role::Free) => FamilyRole::Free,
+            OutputRole::Declared(Role::Fixed) => FamilyRole::Fixed,
+            OutputRole::Declared(Role::Data) => FamilyRole::Data,
             OutputRole::Let => FamilyRole::Let,
         };
-        let measured = o.role == OutputRole::Declared(crate::lang::Role::Measured);
-        let mut values = Vec::new();
-        let mut corrections = Vec::new();
-        let mut ws = Vec::new();
-        for (_, nodes) in &o.entries {
-            let v: Vec<f64> = nodes.iter().map(|&n| node_vals[n as usize]).collect();
-            values.push(json_val(&v));
-            if measured {
-                let c: Vec<f64> = nodes
-                    .iter()
-                    .map(|&n| {
-                        let vi = obs[n as usize].a as usize;
-                        sol.corrections[inst.var_ids[vi].0]
-                    })
-                    .collect();
-                corrections.push(json_val(&c));
-                if let Some(st) = &sol.statistics {
-                    let w: Vec<f64> = nodes
-                        .iter()
-                        .map(|&n| {
-                            let vi = obs[n as usize].a as usize;
-                            st.w.get(inst.var_ids[vi].0)
-                                .copied()
-                                .flatten()
-                                .unwrap_or(f64::NAN)
-                        })
-                        .collect();
-                    ws.push(json_val(&w));
-                }
-            }
-        }
+        let measured = role == FamilyRole::Measured;
+        let per_entry = |f: &dyn Fn(u32) -> f64| -> Vec<serde_json::Value> {
+            o.entries
+                .iter()
+                .map(|(_, nodes)| json_val(&nodes.iter().map(|&n| f(n)).collect::<Vec<_>>()))
+                .collect()
+        };
+        let w =
+            sol.statistics.as_ref().filter(|_| measured).map(|st| {
+                per_entry(&|n| st.w.get(var_of(n)).copied().flatten().unwrap_or(f64::NAN))
+            });
+        let first_index = o
+            .entries
+            .first()
+            .filter(|_| o.indexed)
+            .and_then(|e| e.0.as_deref().map(IndexValue::of));
         families.insert(
             o.name.clone(),
             FamilyResult {
                 role,
                 kind: FamilyKind::of(o.ty),
-                first_index: if o.indexed {
-                    o.entries
-                        .first()
-                        .and_then(|e| e.0.as_deref().map(IndexValue::of))
-                } else {
-                    None
-                },
-                values,
-                corrections: measured.then_some(corrections),
-                w: (measured && sol.statistics.is_some()).then_some(ws),
+                first_index,
+                values: per_entry(&|n| node_vals[n as usize]),
+                corrections: measured.then(|| per_entry(&|n| sol.corrections[var_of(n)])),
+                w,
             },
         );
     }
+    families
+}
+
+/// Multipliers of every equality constraint family (lifted lets' definitions as `def NAME`).
+fn multiplier_results(inst: &Instance, sol: &Solution) -> BTreeMap<String, MultiplierResult> {
+    let prog = &inst.program;
     let mut multipliers = BTreeMap::new();
     for (fi, f) in prog.constraint_families.iter().enumerate() {
         let instances = inst.family_blocks[fi]
@@ -431,6 +443,12 @@ pub(crate) fn report(inst: &Instance, sol: &Solution, settings: &Settings) -> So
             },
         );
     }
+    multipliers
+}
+
+/// Value, multiplier and active mark of every inequality family's instances.
+fn inequality_results(inst: &Instance, sol: &Solution) -> BTreeMap<String, InequalityResult> {
+    let prog = &inst.program;
     let mut inequalities = BTreeMap::new();
     for (fi, f) in prog.constraint_families.iter().enumerate() {
         if !f.inequality {
@@ -453,8 +471,12 @@ pub(crate) fn report(inst: &Instance, sol: &Solution, settings: &Settings) -> So
             .collect();
         inequalities.insert(f.name.clone(), InequalityResult { instances });
     }
-    let bounds = sol
-        .inequalities
+    inequalities
+}
+
+/// Every finite side of every bounded variable.
+fn bound_results(sol: &Solution) -> Vec<BoundResult> {
+    sol.inequalities
         .iter()
         .filter_map(|r| {
             let side = match r.kind {
@@ -470,8 +492,12 @@ pub(crate) fn report(inst: &Instance, sol: &Solution, settings: &Settings) -> So
                 active: r.active,
             })
         })
-        .collect();
-    let statistics = sol.statistics.as_ref().map(|st| {
+        .collect()
+}
+
+/// The adjustment's statistics, when the solve computed them.
+fn statistics_report(inst: &Instance, sol: &Solution) -> Option<StatisticsReport> {
+    sol.statistics.as_ref().map(|st| {
         let names = inst.problem.variables();
         StatisticsReport {
             dof: st.dof,
@@ -485,23 +511,7 @@ pub(crate) fn report(inst: &Instance, sol: &Solution, settings: &Settings) -> So
                 .map(|(v, w)| (names[v.0].name.to_string(), w))
                 .collect(),
         }
-    });
-    let _ = VarRole::Measured;
-    SolutionReport {
-        status,
-        status_detail: detail,
-        settings: SettingsReport::of(settings),
-        formulation: prog.formulation,
-        objective: sol.objective,
-        iterations: sol.iterations,
-        constraint_violation: sol.constraint_violation,
-        params: prog.params.iter().cloned().collect(),
-        families,
-        multipliers,
-        inequalities,
-        bounds,
-        statistics,
-    }
+    })
 }
 
 #[cfg(test)]

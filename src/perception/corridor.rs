@@ -138,8 +138,7 @@ impl Perception {
     /// Process one scan taken in a corridor: the corridor's trees in the robot frame, or
     /// `None` when the rows cannot be made out.
     pub fn process(&mut self, scan: &LaserScan) -> Result<Option<CorridorView>, Error> {
-        let s = self.settings.clone();
-        self.trunks = detect_trunks(scan, &s)?;
+        self.trunks = detect_trunks(scan, &self.settings)?;
         // A stale prior (no view for a second) is dropped.
         if self
             .last_stamp_s
@@ -147,77 +146,94 @@ impl Perception {
         {
             self.reset();
         }
-        let fresh = self.lines.is_none();
-        let tol = s.row_tolerance * s.row_spacing_m;
-        let prior = match self.lines {
-            Some(lines) => lines,
-            None => {
-                // Entering a corridor: rows at +-row_spacing/2; try a few headings (the robot
-                // may enter at an angle) and keep the one that explains most near trunks on
-                // both sides.
-                let near = 2.5 * s.tree_spacing_m + 0.5 * s.row_spacing_m;
-                let mut best: Option<(usize, f64, RowLines)> = None;
-                for h in [0.0, 0.15, -0.15, 0.3, -0.3, 0.45, -0.45] {
-                    let cand = RowLines {
-                        heading_rad: h,
-                        left_offset_m: s.row_spacing_m / 2.0,
-                        right_offset_m: -s.row_spacing_m / 2.0,
-                    };
-                    let a = self.split(cand, near, 1.2 * tol);
-                    let l = a.iter().filter(|x| x.side == Side::Left).count();
-                    let r = a.len() - l;
-                    let score = l.min(r) * 1000 + a.len();
-                    if best.is_none_or(|b| score > b.0) {
-                        best = Some((score, h, cand));
-                    }
-                }
-                best.map_or(
-                    RowLines {
-                        heading_rad: 0.0,
-                        left_offset_m: s.row_spacing_m / 2.0,
-                        right_offset_m: -s.row_spacing_m / 2.0,
-                    },
-                    |b| b.2,
-                )
-            }
-        };
-        // Pass 1: assign against the prior (near trunks only when starting afresh).
-        let near = if fresh {
-            2.5 * s.tree_spacing_m + 0.5 * s.row_spacing_m
-        } else {
-            s.view_range_m
-        };
-        let first = self.split(prior, near, 1.2 * tol);
-        let Some(lines1) = self.fit_lines(&first, prior) else {
+        let tol = self.settings.row_tolerance * self.settings.row_spacing_m;
+        let Some(raw) = self.fit_rows(tol) else {
             self.lines = None;
             self.headings.clear();
             return Ok(None);
         };
-        // Pass 2: reassign everything in view against the fitted lines.
-        let second = self.split(lines1, s.view_range_m, tol);
-        let Some(raw) = self.fit_lines(&second, lines1) else {
-            self.lines = None;
-            self.headings.clear();
-            return Ok(None);
-        };
-        // Temporal filter of the heading (a jump restarts the window).
-        let mean = |h: &VecDeque<f64>| h.iter().sum::<f64>() / h.len().max(1) as f64;
-        if !self.headings.is_empty() && (raw.heading_rad - mean(&self.headings)).abs() > 0.2 {
-            self.headings.clear();
-        }
-        self.headings.push_back(raw.heading_rad);
-        while self.headings.len() > s.heading_window {
-            self.headings.pop_front();
-        }
-        let heading = mean(&self.headings);
+        let heading = self.filter_heading(raw.heading_rad);
         let lines = RowLines {
             heading_rad: heading,
             ..raw
         };
-        let assigned = self.split(lines, s.view_range_m, tol);
-        let u = [heading.cos(), heading.sin()];
-        let nrm = [-u[1], u[0]];
-        // Eq. (33) on the projections.
+        let assigned = self.split(lines, self.settings.view_range_m, tol);
+        let (mu, sigma) = self.fit_spacing(&assigned);
+        let mut trees = Vec::new();
+        for side in [Side::Left, Side::Right] {
+            trees.extend(self.trees_at_sites(&assigned, lines, side, mu, sigma));
+        }
+        trees.sort_by(|a, b| a.pos[0].total_cmp(&b.pos[0]));
+        self.lines = Some(lines);
+        self.last_stamp_s = Some(scan.stamp_s);
+        Ok(Some(CorridorView {
+            stamp_s: scan.stamp_s,
+            trees,
+            row_heading_rad: heading,
+            spacing_m: sigma,
+        }))
+    }
+
+    /// Step 2: the unfiltered row lines of this scan's trunks, assigned against the
+    /// previous scan's lines or `entry_lines`, refitted and assigned again
+    /// within `tol` of the fit; `None` when the rows cannot be fitted.
+    fn fit_rows(&self, tol: f64) -> Option<RowLines> {
+        let s = &self.settings;
+        let near_entry = 2.5 * s.tree_spacing_m + 0.5 * s.row_spacing_m;
+        // Pass 1: assign against the prior (near trunks only when starting afresh).
+        let (prior, near) = match self.lines {
+            Some(lines) => (lines, s.view_range_m),
+            None => (self.entry_lines(near_entry, tol), near_entry),
+        };
+        let first = self.split(prior, near, 1.2 * tol);
+        let lines1 = self.fit_lines(&first, prior)?;
+        // Pass 2: reassign everything in view against the fitted lines.
+        let second = self.split(lines1, s.view_range_m, tol);
+        self.fit_lines(&second, lines1)
+    }
+
+    /// Entering a corridor: rows at +-row_spacing/2; a few headings are tried (the robot may
+    /// enter at an angle) and the one that explains most trunks within `near` on both sides
+    /// is kept.
+    fn entry_lines(&self, near: f64, tol: f64) -> RowLines {
+        let half = self.settings.row_spacing_m / 2.0;
+        let at = |h: f64| RowLines {
+            heading_rad: h,
+            left_offset_m: half,
+            right_offset_m: -half,
+        };
+        let mut best: Option<(usize, RowLines)> = None;
+        for h in [0.0, 0.15, -0.15, 0.3, -0.3, 0.45, -0.45] {
+            let cand = at(h);
+            let a = self.split(cand, near, 1.2 * tol);
+            let l = a.iter().filter(|x| x.side == Side::Left).count();
+            let r = a.len() - l;
+            let score = l.min(r) * 1000 + a.len();
+            if best.is_none_or(|b| score > b.0) {
+                best = Some((score, cand));
+            }
+        }
+        best.map_or(at(0.0), |b| b.1)
+    }
+
+    /// Step 3: the row heading `raw_rad` averaged over the last `heading_window` scans (a
+    /// jump of more than 0.2 rad from the mean restarts the window).
+    fn filter_heading(&mut self, raw_rad: f64) -> f64 {
+        let mean = |h: &VecDeque<f64>| h.iter().sum::<f64>() / h.len().max(1) as f64;
+        if !self.headings.is_empty() && (raw_rad - mean(&self.headings)).abs() > 0.2 {
+            self.headings.clear();
+        }
+        self.headings.push_back(raw_rad);
+        while self.headings.len() > self.settings.heading_window {
+            self.headings.pop_front();
+        }
+        mean(&self.headings)
+    }
+
+    /// Step 4: phase `mu` and spacing `sigma` of eq. (33) on the candidates' projections,
+    /// the spacing bracketed around `tree_spacing_m` and kept for the next scan's start.
+    fn fit_spacing(&mut self, assigned: &[Assigned]) -> (f64, f64) {
+        let s = &self.settings;
         let xs: Vec<f64> = assigned.iter().map(|a| a.along).collect();
         let sigma0 = self.spacing_m.unwrap_or(s.tree_spacing_m);
         let (mu, sigma) = match fit_cosine_density(&xs, sigma0, 1.05) {
@@ -231,63 +247,70 @@ impl Perception {
             Err(_) => (xs.first().copied().unwrap_or(0.0), sigma0),
         };
         self.spacing_m = Some(sigma);
+        (mu, sigma)
+    }
+
+    /// Step 5 on one row: a tree per site `mu + k sigma` in view between the row's first
+    /// and last seen sites, the plausible candidate nearest the site or a virtual tree on
+    /// the row line.
+    fn trees_at_sites(
+        &self,
+        assigned: &[Assigned],
+        lines: RowLines,
+        side: Side,
+        mu: f64,
+        sigma: f64,
+    ) -> Vec<DetectedTree> {
+        let s = &self.settings;
+        let u = [lines.heading_rad.cos(), lines.heading_rad.sin()];
+        let nrm = [-u[1], u[0]];
+        let offset = match side {
+            Side::Left => lines.left_offset_m,
+            Side::Right => lines.right_offset_m,
+        };
+        let mine: Vec<&Assigned> = assigned.iter().filter(|a| a.side == side).collect();
+        let site_of = |x: f64| ((x - mu) / sigma).round() as i64;
+        let (Some(kmin), Some(kmax)) = (
+            mine.iter().map(|a| site_of(a.along)).min(),
+            mine.iter().map(|a| site_of(a.along)).max(),
+        ) else {
+            return Vec::new();
+        };
         let mut trees = Vec::new();
-        for side in [Side::Left, Side::Right] {
-            let offset = match side {
-                Side::Left => lines.left_offset_m,
-                Side::Right => lines.right_offset_m,
-            };
-            let mine: Vec<&Assigned> = assigned.iter().filter(|a| a.side == side).collect();
-            let site_of = |x: f64| ((x - mu) / sigma).round() as i64;
-            let (Some(kmin), Some(kmax)) = (
-                mine.iter().map(|a| site_of(a.along)).min(),
-                mine.iter().map(|a| site_of(a.along)).max(),
-            ) else {
+        for k in kmin..=kmax {
+            let site = mu + k as f64 * sigma;
+            // Only sites in view: beyond it a candidate near the site is more likely
+            // clutter next to an unseen tree.
+            if !(-0.25 * sigma..=s.view_range_m).contains(&site) {
                 continue;
-            };
-            for k in kmin..=kmax {
-                let site = mu + k as f64 * sigma;
-                // Only sites in view: beyond it a candidate near the site is more likely
-                // clutter next to an unseen tree.
-                if !(-0.25 * sigma..=s.view_range_m).contains(&site) {
-                    continue;
-                }
-                let best = mine
-                    .iter()
-                    .filter(|a| (a.along - site).abs() <= s.site_tolerance * sigma)
-                    .filter(|a| plausible(&a.trunk, &s))
-                    .min_by(|a, b| {
-                        let off = |x: &&&Assigned| {
-                            let lat = dot(x.trunk.centre, nrm) - offset;
-                            (x.along - site).hypot(lat)
-                        };
-                        off(a).total_cmp(&off(b))
-                    });
-                match best {
-                    Some(a) => trees.push(DetectedTree {
-                        pos: a.trunk.centre,
-                        side,
-                        virtual_tree: false,
-                        trunk: Some(a.trunk),
-                    }),
-                    None => trees.push(DetectedTree {
-                        pos: [site * u[0] + offset * nrm[0], site * u[1] + offset * nrm[1]],
-                        side,
-                        virtual_tree: true,
-                        trunk: None,
-                    }),
-                }
             }
+            let best = mine
+                .iter()
+                .filter(|a| (a.along - site).abs() <= s.site_tolerance * sigma)
+                .filter(|a| plausible(&a.trunk, s))
+                .min_by(|a, b| {
+                    let off = |x: &&&Assigned| {
+                        let lat = dot(x.trunk.centre, nrm) - offset;
+                        (x.along - site).hypot(lat)
+                    };
+                    off(a).total_cmp(&off(b))
+                });
+            trees.push(match best {
+                Some(a) => DetectedTree {
+                    pos: a.trunk.centre,
+                    side,
+                    virtual_tree: false,
+                    trunk: Some(a.trunk),
+                },
+                None => DetectedTree {
+                    pos: [site * u[0] + offset * nrm[0], site * u[1] + offset * nrm[1]],
+                    side,
+                    virtual_tree: true,
+                    trunk: None,
+                },
+            });
         }
-        trees.sort_by(|a, b| a.pos[0].total_cmp(&b.pos[0]));
-        self.lines = Some(lines);
-        self.last_stamp_s = Some(scan.stamp_s);
-        Ok(Some(CorridorView {
-            stamp_s: scan.stamp_s,
-            trees,
-            row_heading_rad: heading,
-            spacing_m: sigma,
-        }))
+        trees
     }
 
     /// Candidates within `range` ahead assigned to the left or right row of `lines`.

@@ -570,24 +570,7 @@ pub fn read_info(path: &Path, settings: &BagSettings) -> Result<BagInfo, Error> 
         let t_log = log_s(m.log_time);
         last_log = Some(t_log);
         let k = *by_channel.entry(m.channel.id).or_insert_with(|| {
-            topics.push(TopicInfo {
-                topic: m.channel.topic.clone(),
-                msg_type: m
-                    .channel
-                    .schema
-                    .as_ref()
-                    .map_or(String::new(), |s| s.name.clone()),
-                encoding: m.channel.message_encoding.clone(),
-                count: 0,
-                first_log_s: t_log,
-                last_log_s: t_log,
-                stamps_s: None,
-                beams: None,
-                odometry: Vec::new(),
-                scan_stamps_s: Vec::new(),
-                frame_id: None,
-                problem: None,
-            });
+            topics.push(topic_info(&m.channel, t_log));
             topics.len() - 1
         });
         let t = &mut topics[k];
@@ -600,104 +583,10 @@ pub fn read_info(path: &Path, settings: &BagSettings) -> Result<BagInfo, Error> 
         if !known || t.problem.is_some() {
             continue;
         }
-        let fail = |why: String, decode: bool, time_s: f64| Problem {
-            index,
-            time_s,
-            why,
-            decode,
-        };
-        if t.encoding != "cdr" {
-            t.problem = Some(fail(
-                format!("message encoding {:?} is not cdr", t.encoding),
-                true,
-                t_log,
-            ));
-            continue;
-        }
-        let stamp = match t.msg_type.as_str() {
-            LASER_SCAN => match decode::<LaserScanMsg>(&m.data) {
-                Err(why) => Err(fail(why, true, t_log)),
-                Ok(msg) => match to_scan(&msg) {
-                    Err(why) => Err(fail(why, false, msg.header.stamp.seconds())),
-                    Ok(scan) => {
-                        let n = scan.ranges_m.len();
-                        match t.beams {
-                            Some((lo, _)) if lo != n => Err(fail(
-                                format!(
-                                    "{n} beams, but the topic's earlier scans have {lo} (a \
-                                     changing beam count is not read)"
-                                ),
-                                false,
-                                scan.stamp_s,
-                            )),
-                            _ => {
-                                if t.frame_id.is_none() {
-                                    t.frame_id = Some(msg.header.frame_id.clone());
-                                }
-                                t.beams = Some((n, n));
-                                t.scan_stamps_s.push(scan.stamp_s);
-                                Ok(Some(scan.stamp_s))
-                            }
-                        }
-                    }
-                },
-            },
-            ODOMETRY => match decode::<OdometryMsg>(&m.data) {
-                Err(why) => Err(fail(why, true, t_log)),
-                Ok(msg) => match to_odom(&msg) {
-                    Err(why) => Err(fail(why, false, msg.header.stamp.seconds())),
-                    Ok(s) => {
-                        if t.frame_id.is_none() {
-                            t.frame_id = Some(msg.child_frame_id.clone());
-                        }
-                        t.odometry.push(s);
-                        Ok(Some(s.stamp_s))
-                    }
-                },
-            },
-            TF_MESSAGE => match decode::<TfMessage>(&m.data) {
-                Err(why) => Err(fail(why, true, t_log)),
-                Ok(msg) => {
-                    static_transforms.extend(msg.transforms.into_iter().map(|x| StaticTransform {
-                        parent: x.header.frame_id,
-                        child: x.child_frame_id,
-                        translation_m: [
-                            x.transform.translation.x,
-                            x.transform.translation.y,
-                            x.transform.translation.z,
-                        ],
-                        rotation: [
-                            x.transform.rotation.x,
-                            x.transform.rotation.y,
-                            x.transform.rotation.z,
-                            x.transform.rotation.w,
-                        ],
-                    }));
-                    Ok(None)
-                }
-            },
-            _ => match decode::<StringMsg>(&m.data) {
-                Err(why) => Err(fail(why, true, t_log)),
-                Ok(msg) if t.topic == PHASE_TOPIC => to_phase(&msg)
-                    .map(|_| None)
-                    .map_err(|why| fail(why, false, t_log)),
-                Ok(_) => Ok(None),
-            },
-        };
-        match stamp {
+        match read_message(t, &m.data, index, t_log, &mut static_transforms) {
             Err(p) => t.problem = Some(p),
             Ok(None) => {}
-            Ok(Some(s)) => match t.stamps_s {
-                Some((_, prev)) if s < prev => {
-                    t.problem = Some(fail(
-                        format!("stamp goes backwards from {prev:.6} s to {s:.6} s"),
-                        false,
-                        s,
-                    ));
-                }
-                Some((first, _)) => t.stamps_s = Some((first, s)),
-                None => t.stamps_s = Some((s, s)),
-            },
+            Ok(Some(s)) => track_stamp(t, index, s),
         }
     }
     Ok(BagInfo {
@@ -707,6 +596,124 @@ pub fn read_info(path: &Path, settings: &BagSettings) -> Result<BagInfo, Error> 
         messages,
         stopped,
     })
+}
+
+/// A topic's entry, at the first message on its channel (logged at `t_log` s).
+fn topic_info(channel: &mcap::Channel<'_>, t_log: f64) -> TopicInfo {
+    TopicInfo {
+        topic: channel.topic.clone(),
+        msg_type: channel
+            .schema
+            .as_ref()
+            .map_or(String::new(), |s| s.name.clone()),
+        encoding: channel.message_encoding.clone(),
+        count: 0,
+        first_log_s: t_log,
+        last_log_s: t_log,
+        stamps_s: None,
+        beams: None,
+        odometry: Vec::new(),
+        scan_stamps_s: Vec::new(),
+        frame_id: None,
+        problem: None,
+    }
+}
+
+/// Decode message `index` of topic `t` (of a type olivar reads), logged at `t_log` s, and
+/// record what it holds in `t` (beams, frame, odometry, scan stamps) or in
+/// `static_transforms`: its header stamp (`None` for types without one), or the topic's
+/// first problem.
+fn read_message(
+    t: &mut TopicInfo,
+    data: &[u8],
+    index: usize,
+    t_log: f64,
+    static_transforms: &mut Vec<StaticTransform>,
+) -> Result<Option<f64>, Problem> {
+    let fail = |why: String, decode: bool, time_s: f64| Problem {
+        index,
+        time_s,
+        why,
+        decode,
+    };
+    if t.encoding != "cdr" {
+        let why = format!("message encoding {:?} is not cdr", t.encoding);
+        return Err(fail(why, true, t_log));
+    }
+    match t.msg_type.as_str() {
+        LASER_SCAN => {
+            let msg = decode::<LaserScanMsg>(data).map_err(|why| fail(why, true, t_log))?;
+            let scan = to_scan(&msg).map_err(|why| fail(why, false, msg.header.stamp.seconds()))?;
+            let n = scan.ranges_m.len();
+            if let Some((lo, _)) = t.beams
+                && lo != n
+            {
+                let why = format!(
+                    "{n} beams, but the topic's earlier scans have {lo} (a changing beam count \
+                     is not read)"
+                );
+                return Err(fail(why, false, scan.stamp_s));
+            }
+            if t.frame_id.is_none() {
+                t.frame_id = Some(msg.header.frame_id.clone());
+            }
+            t.beams = Some((n, n));
+            t.scan_stamps_s.push(scan.stamp_s);
+            Ok(Some(scan.stamp_s))
+        }
+        ODOMETRY => {
+            let msg = decode::<OdometryMsg>(data).map_err(|why| fail(why, true, t_log))?;
+            let s = to_odom(&msg).map_err(|why| fail(why, false, msg.header.stamp.seconds()))?;
+            if t.frame_id.is_none() {
+                t.frame_id = Some(msg.child_frame_id.clone());
+            }
+            t.odometry.push(s);
+            Ok(Some(s.stamp_s))
+        }
+        TF_MESSAGE => {
+            let msg = decode::<TfMessage>(data).map_err(|why| fail(why, true, t_log))?;
+            static_transforms.extend(msg.transforms.into_iter().map(|x| StaticTransform {
+                parent: x.header.frame_id,
+                child: x.child_frame_id,
+                translation_m: [
+                    x.transform.translation.x,
+                    x.transform.translation.y,
+                    x.transform.translation.z,
+                ],
+                rotation: [
+                    x.transform.rotation.x,
+                    x.transform.rotation.y,
+                    x.transform.rotation.z,
+                    x.transform.rotation.w,
+                ],
+            }));
+            Ok(None)
+        }
+        _ => {
+            let msg = decode::<StringMsg>(data).map_err(|why| fail(why, true, t_log))?;
+            if t.topic == PHASE_TOPIC {
+                to_phase(&msg).map_err(|why| fail(why, false, t_log))?;
+            }
+            Ok(None)
+        }
+    }
+}
+
+/// Extend topic `t`'s stamp span with message `index`'s stamp `s`; a stamp earlier than the
+/// last becomes the topic's problem.
+fn track_stamp(t: &mut TopicInfo, index: usize, s: f64) {
+    match t.stamps_s {
+        Some((_, prev)) if s < prev => {
+            t.problem = Some(Problem {
+                index,
+                time_s: s,
+                why: format!("stamp goes backwards from {prev:.6} s to {s:.6} s"),
+                decode: false,
+            });
+        }
+        Some((first, _)) => t.stamps_s = Some((first, s)),
+        None => t.stamps_s = Some((s, s)),
+    }
 }
 
 /// One scan from a bag.
