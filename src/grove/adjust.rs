@@ -144,7 +144,7 @@ impl AdjustSettings {
             .map_err(|e| Error::InvalidSettings {
                 field: "reduced",
                 reason: match e {
-                    super::reduced::Error::Settings(reason) => reason,
+                    super::reduced::Error::Settings(e) => e.to_string(),
                     other => other.to_string(),
                 },
             })?;
@@ -390,7 +390,6 @@ pub(crate) fn adjust_with(
         .max(MISCLOSURE_SIGMAS * spread_m);
     if misclosure_m.is_nan() || misclosure_m > tolerance_m {
         return Err(Error::CornerMisclosure {
-            what: "dead-reckoned corner".into(),
             misclosure_m,
             tolerance_m,
         });

@@ -4,7 +4,7 @@
 use super::Error;
 use super::adjust::FlaggedMeasurement;
 use super::dead_reckoning::{corner_misclosure_spread, dead_reckoning};
-use super::types::{CornerTrees, MeasurementSet, TreeId};
+use super::types::{Corner, CornerTrees, MeasurementSet, TreeId};
 use crate::geometry::{dist, procrustes};
 use serde::{Deserialize, Serialize};
 
@@ -113,8 +113,8 @@ pub const SUSPECT_VARIANCE_FACTOR: f64 = 5.0;
 /// A corner that disagrees with the measurements while the other three agree.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SuspectCorner {
-    /// `first_row_start`, `first_row_end`, `last_row_start` or `last_row_end`.
-    pub corner: String,
+    /// The corner (serialised `first_row_start`, ...).
+    pub corner: Corner,
     /// The evidence, a sentence continuing "corner `name` ...".
     pub evidence: String,
 }
@@ -144,12 +144,6 @@ pub fn suspect_from_flags(
     variance_factor: f64,
 ) -> Option<SuspectCorner> {
     let critical = w_critical * variance_factor.max(1.0).sqrt();
-    const NAMES: [&str; 4] = [
-        "first_row_start",
-        "first_row_end",
-        "last_row_start",
-        "last_row_end",
-    ];
     let (r, t) = (rows, trees_per_row);
     let mut touched: Vec<TreeId> = flagged
         .iter()
@@ -178,7 +172,7 @@ pub fn suspect_from_flags(
         .max()
         .unwrap_or(0);
     (n >= 3 && n > 2 * second).then(|| SuspectCorner {
-        corner: NAMES[best].into(),
+        corner: Corner::ALL[best],
         evidence: format!(
             "is suspect: {n} of the {total} trees touched by the measurements worst failing \
              the adjustment's w-tests are in its quarter of the grove (variance factor \
@@ -195,12 +189,6 @@ pub fn suspect_from_flags(
 /// tolerance. On long rows of small cells dead reckoning drifts by metres and `s` with it, so
 /// a displaced corner there is caught only by the adjustment's variance factor.
 pub fn suspect_corner(ms: &MeasurementSet, corners: &CornerTrees) -> Option<SuspectCorner> {
-    const NAMES: [&str; 4] = [
-        "first_row_start",
-        "first_row_end",
-        "last_row_start",
-        "last_row_end",
-    ];
     let (r, t) = (ms.rows, ms.trees_per_row);
     let c = corners;
     let surveyed = [
@@ -219,7 +207,7 @@ pub fn suspect_corner(ms: &MeasurementSet, corners: &CornerTrees) -> Option<Susp
     let tolerance_m = 0.5 + 5.0 * spread;
     let mut worst: Option<SuspectCorner> = None;
     let mut margin = f64::NEG_INFINITY;
-    for (k, name) in NAMES.iter().enumerate() {
+    for (k, &corner) in Corner::ALL.iter().enumerate() {
         let others: Vec<usize> = (0..4).filter(|&i| i != k).collect();
         let pairs: Vec<_> = others.iter().map(|&i| (reckoned[i], surveyed[i])).collect();
         let Some(fit) = procrustes(&pairs) else {
@@ -231,7 +219,7 @@ pub fn suspect_corner(ms: &MeasurementSet, corners: &CornerTrees) -> Option<Susp
         if misclosure_m > tolerance_m && others_m <= tolerance_m && misclosure_m - others_m > margin
         {
             worst = Some(SuspectCorner {
-                corner: (*name).into(),
+                corner,
                 evidence: format!(
                     "is {misclosure_m:.2} m from where the measurements and the other three \
                      corners put it (they agree within {others_m:.2} m; allowed {tolerance_m:.2} m)"

@@ -188,14 +188,14 @@ pub enum Error {
     /// A fictitious tree lies outside the grid.
     #[error("fictitious tree (row {}, pos {}) lies outside the grid", .0.row, .0.pos)]
     FictitiousOutside(TreeId),
-    /// The surveyed corners contradict the measurements grossly.
+    /// The surveyed corners contradict the measurements grossly: a surveyed corner lies far
+    /// from its dead-reckoned position.
     #[error(
-        "the surveyed corners contradict the measurements: {what} misclosure {misclosure_m:.3} m (tolerance {tolerance_m:.3} m)"
+        "the surveyed corners contradict the measurements: dead-reckoned corner misclosure {misclosure_m:.3} m (tolerance {tolerance_m:.3} m)"
     )]
     CornerMisclosure {
-        /// Which check failed.
-        what: String,
-        /// The misclosure, metres.
+        /// The largest distance between a surveyed corner and its dead-reckoned position,
+        /// metres.
         misclosure_m: f64,
         /// Allowed, metres.
         tolerance_m: f64,

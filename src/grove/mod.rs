@@ -48,6 +48,6 @@ pub use reduced::{
 };
 pub use stages::Stage1Solver;
 pub use types::{
-    CellObs, CornerTrees, CorridorObs, Grove, MAX_TREES, MappedTree, MeasurementSet, Obs, Point,
-    Tree, TreeId, TreeMap, grove_size,
+    CellObs, Corner, CornerTrees, CorridorObs, Grove, MAX_TREES, MappedTree, MeasurementSet, Obs,
+    Point, Tree, TreeId, TreeMap, grove_size,
 };

@@ -87,23 +87,30 @@ impl Default for Settings {
 impl Settings {
     /// Check the settings.
     pub fn validate(&self) -> Result<(), Error> {
+        let bad = |field, must, got| Err(Error::Settings(SettingsError { field, must, got }));
         if self.max_iter == 0 {
-            return Err(Error::Settings("max_iter must be at least 1".into()));
+            return bad("max_iter", "at least 1", 0.0);
         }
         if !(self.tol.is_finite() && self.tol > 0.0) {
-            return Err(Error::Settings(format!(
-                "tol must be finite and positive (got {})",
-                self.tol
-            )));
+            return bad("tol", "finite and positive", self.tol);
         }
         if !(self.min_det.is_finite() && self.min_det >= 0.0) {
-            return Err(Error::Settings(format!(
-                "min_det must be finite and non-negative (got {})",
-                self.min_det
-            )));
+            return bad("min_det", "finite and non-negative", self.min_det);
         }
         Ok(())
     }
+}
+
+/// A settings field out of range.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{field} must be {must} (got {got})")]
+pub struct SettingsError {
+    /// The field, e.g. `tol`.
+    pub field: &'static str,
+    /// What it must be, e.g. `finite and positive`.
+    pub must: &'static str,
+    /// Its value.
+    pub got: f64,
 }
 
 /// Bad input to the reduced solver.
@@ -142,7 +149,7 @@ pub enum Error {
     },
     /// Invalid settings.
     #[error("invalid reduced-solver settings: {0}")]
-    Settings(String),
+    Settings(SettingsError),
     /// [`reduced_system`] was given a point of the wrong length, or one at which the
     /// dependent variables cannot be formed.
     #[error("the reduced system cannot be formed at that point: {0}")]

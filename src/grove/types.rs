@@ -94,6 +94,47 @@ pub struct CornerTrees {
     pub last_row_end: Point,
 }
 
+/// One of the four surveyed corner trees, named as in the corners file (serialised
+/// `first_row_start`, ...).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Corner {
+    /// Tree (0, 0).
+    FirstRowStart,
+    /// Tree (0, T-1).
+    FirstRowEnd,
+    /// Tree (R-1, 0).
+    LastRowStart,
+    /// Tree (R-1, T-1).
+    LastRowEnd,
+}
+
+impl Corner {
+    /// The four corners in the order of [`CornerTrees`]' fields.
+    pub const ALL: [Corner; 4] = [
+        Corner::FirstRowStart,
+        Corner::FirstRowEnd,
+        Corner::LastRowStart,
+        Corner::LastRowEnd,
+    ];
+
+    /// The corners file's field name, e.g. `first_row_start`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Corner::FirstRowStart => "first_row_start",
+            Corner::FirstRowEnd => "first_row_end",
+            Corner::LastRowStart => "last_row_start",
+            Corner::LastRowEnd => "last_row_end",
+        }
+    }
+}
+
+impl std::fmt::Display for Corner {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 /// One measured quantity: the mean of `n` samples and its variance (SI units).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

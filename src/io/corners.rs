@@ -11,9 +11,9 @@
 //! tangent plane at `first_row_start`; with `"crs": "local"` each corner is `[east, north]` in
 //! metres and no geographic output is possible (GeoJSON is skipped, the CSV has no lat/lon).
 
-use super::GisError;
 use super::geodesy::{LocalFrame, check_latlon};
-use crate::grove::{CornerTrees, Point};
+use super::{CoordinateSite, GisError};
+use crate::grove::{Corner, CornerTrees, Point};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -26,6 +26,143 @@ pub enum Crs {
     /// `[east, north]` metres in a local metric frame (the default when `crs` is absent).
     #[default]
     Local,
+}
+
+/// A field of a corners file that gives the grove's shape.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ShapeField {
+    /// `rows`.
+    Rows,
+    /// `trees_per_row`.
+    TreesPerRow,
+}
+
+impl std::fmt::Display for ShapeField {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            ShapeField::Rows => "rows",
+            ShapeField::TreesPerRow => "trees_per_row",
+        })
+    }
+}
+
+/// Why the corner trees of a corners file are unusable.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CornersError {
+    /// Row R-1 lies to the left of row 0.
+    #[error(
+        "the corners are mirrored: row R-1 lies to the left of row 0 when looking from tree \
+         0 to tree T-1 (olivar numbers rows so that corridor 0 has row 0 on its left); \
+         exchange first_row_* with last_row_*"
+    )]
+    Mirrored,
+    /// The corners are not in grid order; exchanging one of the `swapped` pairs restores it.
+    #[error("the corners are not in grid order{}", swapped_text(swapped))]
+    NotInGridOrder {
+        /// The pairs whose exchange would put the corners in order (empty: none does).
+        swapped: Vec<(Corner, Corner)>,
+    },
+    /// The file's `rows` or `trees_per_row` disagrees with the measurement set.
+    #[error(
+        "`{field}` = {file} in the corners file, but the measurement set has {field} = {known} \
+         (the corners of another grove?)"
+    )]
+    ShapeDisagrees {
+        /// The field.
+        field: ShapeField,
+        /// Its value in the file.
+        file: usize,
+        /// The measurement set's value.
+        known: usize,
+    },
+    /// The file leaves out `rows` or `trees_per_row` and nothing else gives it.
+    #[error(
+        "`{field}` is missing: the corners file must give the grove's `rows` and `trees_per_row`"
+    )]
+    ShapeMissing {
+        /// The field.
+        field: ShapeField,
+    },
+    /// Fewer than 2 rows or 2 trees per row.
+    #[error(
+        "the grove needs at least 2 rows of 2 trees (got rows = {rows}, trees_per_row = {trees_per_row})"
+    )]
+    TooSmall {
+        /// Rows R.
+        rows: usize,
+        /// Trees per row T.
+        trees_per_row: usize,
+    },
+    /// More trees than [`crate::grove::MAX_TREES`].
+    #[error(
+        "rows = {rows} x trees_per_row = {trees_per_row} exceeds the maximum of {} trees",
+        crate::grove::MAX_TREES
+    )]
+    TooLarge {
+        /// Rows R.
+        rows: usize,
+        /// Trees per row T.
+        trees_per_row: usize,
+    },
+    /// A local corner is not finite or out of range.
+    #[error("corner `{corner}` = {value:?} is not a finite local coordinate (metres, |x| < 1e7)")]
+    NotFinite {
+        /// The corner.
+        corner: Corner,
+        /// Its coordinates as given.
+        value: [f64; 2],
+    },
+    /// Two corners less than 0.1 m apart.
+    #[error("corners `{a}` and `{b}` are only {distance_m:.3} m apart")]
+    TooClose {
+        /// One corner.
+        a: Corner,
+        /// The other.
+        b: Corner,
+        /// Their distance, metres.
+        distance_m: f64,
+    },
+    /// Two corners more than 50 km apart.
+    #[error("corners `{a}` and `{b}` are {:.1} km apart: not one grove", distance_m / 1000.0)]
+    TooFar {
+        /// One corner.
+        a: Corner,
+        /// The other.
+        b: Corner,
+        /// Their distance, metres.
+        distance_m: f64,
+    },
+    /// The shape puts neighbouring trees closer than [`MIN_SPACING_M`].
+    #[error(
+        "{field} = {count} does not fit the corners: the {} are at most {length_m:.2} m long, \
+         which puts neighbouring trees {spacing_m:.3} m apart (at least {MIN_SPACING_M} m)",
+        match field {
+            ShapeField::TreesPerRow => "rows",
+            ShapeField::Rows => "tree lines 0 and T-1",
+        }
+    )]
+    TooDense {
+        /// The field whose count is too large.
+        field: ShapeField,
+        /// Its value.
+        count: usize,
+        /// The longer of the two lines it divides, metres.
+        length_m: f64,
+        /// The spacing it implies, metres.
+        spacing_m: f64,
+    },
+}
+
+fn swapped_text(swapped: &[(Corner, Corner)]) -> String {
+    if swapped.is_empty() {
+        " (tree (0,0), (0,T-1), (R-1,0), (R-1,T-1))".to_string()
+    } else {
+        let pairs: Vec<String> = swapped
+            .iter()
+            .map(|(a, b)| format!("`{a}` and `{b}`"))
+            .collect();
+        format!(": {} appear swapped", pairs.join(", or "))
+    }
 }
 
 /// The file as written.
@@ -68,13 +205,6 @@ pub struct Corners {
 /// Smallest tree or row spacing a corners file may imply, metres (vines stand >= 0.5 m apart).
 pub const MIN_SPACING_M: f64 = 0.25;
 
-const NAMES: [&str; 4] = [
-    "first_row_start",
-    "first_row_end",
-    "last_row_start",
-    "last_row_end",
-];
-
 /// The corners must be in grid order: both rows run the same way (tree 0 to T-1), both
 /// extremal tree lines run the same way (row 0 to R-1), and row R-1 lies to the *right* of row
 /// 0 when driving along a row from tree 0 to tree T-1 (the serpentine's corridor 0 has row 0 on
@@ -95,32 +225,19 @@ fn check_order(pts: &[Point; 4]) -> Result<(), GisError> {
     let (u0, u1) = (v(pts[0], pts[1]), v(pts[2], pts[3]));
     let (w0, w1) = (v(pts[0], pts[2]), v(pts[1], pts[3]));
     if dot(u0, u1) > 0.0 && dot(w0, w1) > 0.0 && cross(u0, w0) > 0.0 && cross(u1, w1) > 0.0 {
-        return Err(GisError::Corners(
-            "the corners are mirrored: row R-1 lies to the left of row 0 when looking from tree \
-             0 to tree T-1 (olivar numbers rows so that corridor 0 has row 0 on its left); \
-             exchange first_row_* with last_row_*"
-                .into(),
-        ));
+        return Err(CornersError::Mirrored.into());
     }
-    let mut fixes = Vec::new();
-    for (a, name_a) in NAMES.iter().enumerate() {
-        for (b, name_b) in NAMES.iter().enumerate().skip(a + 1) {
+    let mut swapped = Vec::new();
+    for (a, &corner_a) in Corner::ALL.iter().enumerate() {
+        for (b, &corner_b) in Corner::ALL.iter().enumerate().skip(a + 1) {
             let mut q = *pts;
             q.swap(a, b);
             if ordered(&q) {
-                fixes.push(format!("`{name_a}` and `{name_b}`"));
+                swapped.push((corner_a, corner_b));
             }
         }
     }
-    let what = if fixes.is_empty() {
-        "the corners are not in grid order (tree (0,0), (0,T-1), (R-1,0), (R-1,T-1))".to_string()
-    } else {
-        format!(
-            "the corners are not in grid order: {} appear swapped",
-            fixes.join(", or ")
-        )
-    };
-    Err(GisError::Corners(what))
+    Err(CornersError::NotInGridOrder { swapped }.into())
 }
 
 impl CornersFile {
@@ -134,29 +251,33 @@ impl CornersFile {
     /// trees_per_row)` is known from elsewhere (a measurement set): the file may then leave
     /// `rows` and `trees_per_row` out, and where it gives them they must agree.
     pub fn resolve_for(&self, shape: Option<(usize, usize)>) -> Result<Corners, GisError> {
-        let pick = |name: &str, file: Option<usize>, known: Option<usize>| match (file, known) {
-            (Some(f), Some(k)) if f != k => Err(GisError::Corners(format!(
-                "`{name}` = {f} in the corners file, but the measurement set has {name} = {k} \
-                 (the corners of another grove?)"
-            ))),
-            (Some(v), _) | (None, Some(v)) => Ok(v),
-            (None, None) => Err(GisError::Corners(format!(
-                "`{name}` is missing: the corners file must give the grove's `rows` and \
-                 `trees_per_row`"
-            ))),
-        };
-        let rows = pick("rows", self.rows, shape.map(|s| s.0))?;
-        let trees_per_row = pick("trees_per_row", self.trees_per_row, shape.map(|s| s.1))?;
+        let pick =
+            |field: ShapeField, file: Option<usize>, known: Option<usize>| match (file, known) {
+                (Some(file), Some(known)) if file != known => {
+                    Err(CornersError::ShapeDisagrees { field, file, known })
+                }
+                (Some(v), _) | (None, Some(v)) => Ok(v),
+                (None, None) => Err(CornersError::ShapeMissing { field }),
+            };
+        let rows = pick(ShapeField::Rows, self.rows, shape.map(|s| s.0))?;
+        let trees_per_row = pick(
+            ShapeField::TreesPerRow,
+            self.trees_per_row,
+            shape.map(|s| s.1),
+        )?;
         if rows < 2 || trees_per_row < 2 {
-            return Err(GisError::Corners(format!(
-                "the grove needs at least 2 rows of 2 trees (got rows = {rows}, trees_per_row = {trees_per_row})"
-            )));
+            return Err(CornersError::TooSmall {
+                rows,
+                trees_per_row,
+            }
+            .into());
         }
         if crate::grove::grove_size(rows, trees_per_row).is_none() {
-            return Err(GisError::Corners(format!(
-                "rows = {rows} x trees_per_row = {trees_per_row} exceeds the maximum of {} trees",
-                crate::grove::MAX_TREES
-            )));
+            return Err(CornersError::TooLarge {
+                rows,
+                trees_per_row,
+            }
+            .into());
         }
         let raw = [
             self.first_row_start,
@@ -166,22 +287,20 @@ impl CornersFile {
         ];
         let (pts, frame): ([Point; 4], Option<LocalFrame>) = match self.crs {
             Crs::Wgs84 => {
-                for (name, p) in NAMES.iter().zip(&raw) {
-                    check_latlon(name, p[0], p[1])?;
+                for (corner, p) in Corner::ALL.iter().zip(&raw) {
+                    check_latlon(CoordinateSite::Corner(*corner), p[0], p[1])?;
                 }
                 let f = LocalFrame::new(raw[0][0], raw[0][1])?;
                 (raw.map(|p| f.to_local(p[0], p[1])), Some(f))
             }
             Crs::Local => {
-                for (name, p) in NAMES.iter().zip(&raw) {
-                    if !(p[0].is_finite()
-                        && p[1].is_finite()
-                        && p[0].abs() < 1e7
-                        && p[1].abs() < 1e7)
+                for (&corner, &value) in Corner::ALL.iter().zip(&raw) {
+                    if !(value[0].is_finite()
+                        && value[1].is_finite()
+                        && value[0].abs() < 1e7
+                        && value[1].abs() < 1e7)
                     {
-                        return Err(GisError::Corners(format!(
-                            "corner `{name}` = {p:?} is not a finite local coordinate (metres, |x| < 1e7)"
-                        )));
+                        return Err(CornersError::NotFinite { corner, value }.into());
                     }
                 }
                 (raw, None)
@@ -189,36 +308,32 @@ impl CornersFile {
         };
         for a in 0..4 {
             for b in a + 1..4 {
-                let d = (pts[a][0] - pts[b][0]).hypot(pts[a][1] - pts[b][1]);
-                if d < 0.1 {
-                    return Err(GisError::Corners(format!(
-                        "corners `{}` and `{}` are only {d:.3} m apart",
-                        NAMES[a], NAMES[b]
-                    )));
+                let distance_m = (pts[a][0] - pts[b][0]).hypot(pts[a][1] - pts[b][1]);
+                let (a, b) = (Corner::ALL[a], Corner::ALL[b]);
+                if distance_m < 0.1 {
+                    return Err(CornersError::TooClose { a, b, distance_m }.into());
                 }
-                if d > 50_000.0 {
-                    return Err(GisError::Corners(format!(
-                        "corners `{}` and `{}` are {:.1} km apart: not one grove",
-                        NAMES[a],
-                        NAMES[b],
-                        d / 1000.0
-                    )));
+                if distance_m > 50_000.0 {
+                    return Err(CornersError::TooFar { a, b, distance_m }.into());
                 }
             }
         }
         check_order(&pts)?;
         // The shape must fit the corners: no two trees closer than MIN_SPACING_M.
         let d = |a: usize, b: usize| (pts[a][0] - pts[b][0]).hypot(pts[a][1] - pts[b][1]);
-        for (what, count, steps, line) in [
-            ("trees_per_row", trees_per_row, d(0, 1).max(d(2, 3)), "rows"),
-            ("rows", rows, d(0, 2).max(d(1, 3)), "tree lines 0 and T-1"),
+        for (field, count, length_m) in [
+            (ShapeField::TreesPerRow, trees_per_row, d(0, 1).max(d(2, 3))),
+            (ShapeField::Rows, rows, d(0, 2).max(d(1, 3))),
         ] {
-            let spacing = steps / (count - 1) as f64;
-            if spacing < MIN_SPACING_M {
-                return Err(GisError::Corners(format!(
-                    "{what} = {count} does not fit the corners: the {line} are at most {steps:.2} m long, \
-                     which puts neighbouring trees {spacing:.3} m apart (at least {MIN_SPACING_M} m)"
-                )));
+            let spacing_m = length_m / (count - 1) as f64;
+            if spacing_m < MIN_SPACING_M {
+                return Err(CornersError::TooDense {
+                    field,
+                    count,
+                    length_m,
+                    spacing_m,
+                }
+                .into());
             }
         }
         Ok(Corners {

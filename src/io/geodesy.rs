@@ -8,7 +8,7 @@
 //! -370 ppm at San Juan, 11 cm over 300 m); over a grove of a few kilometres the plane departs
 //! from the ellipsoid by millimetres (curvature drop d^2 / 2R: 7 mm at 300 m, vertical only).
 
-use super::GisError;
+use super::{CoordinateSite, GisError};
 use crate::grove::Point;
 use serde::{Deserialize, Serialize};
 
@@ -57,11 +57,10 @@ fn geodetic(x: [f64; 3]) -> (f64, f64, f64) {
 impl LocalFrame {
     /// A frame at the given origin; latitude within +-89 degrees, longitude within +-180.
     pub fn new(origin_lat_deg: f64, origin_lon_deg: f64) -> Result<Self, GisError> {
-        check_latlon("frame origin", origin_lat_deg, origin_lon_deg)?;
+        check_latlon(CoordinateSite::FrameOrigin, origin_lat_deg, origin_lon_deg)?;
         if origin_lat_deg.abs() > 89.0 {
-            return Err(GisError::Coordinate {
-                what: "frame origin".into(),
-                detail: "latitude must be within +-89 degrees for a tangent plane".into(),
+            return Err(GisError::PolarOrigin {
+                lat_deg: origin_lat_deg,
             });
         }
         Ok(Self {
@@ -108,13 +107,12 @@ impl LocalFrame {
 }
 
 /// Check a latitude/longitude pair (degrees).
-pub(crate) fn check_latlon(what: &str, lat: f64, lon: f64) -> Result<(), GisError> {
+pub(crate) fn check_latlon(site: CoordinateSite, lat: f64, lon: f64) -> Result<(), GisError> {
     if !(lat.is_finite() && lon.is_finite() && lat.abs() <= 90.0 && lon.abs() <= 180.0) {
         return Err(GisError::Coordinate {
-            what: what.into(),
-            detail: format!(
-                "({lat}, {lon}) is not a WGS84 latitude/longitude in degrees (|lat| <= 90, |lon| <= 180)"
-            ),
+            site,
+            lat_deg: lat,
+            lon_deg: lon,
         });
     }
     Ok(())

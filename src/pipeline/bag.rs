@@ -2,7 +2,7 @@
 //! the bag's static transforms, take the navigation phases from olivar's phase topic or
 //! segment the run from the data, and stream the scans into the main job.
 
-use super::{Error, MapOutcome, Settings, map_log_stream};
+use super::{Error, MapOutcome, SegmentFailure, Settings, map_log_stream};
 use crate::io::Corners;
 use crate::io::bag::{self, BagInfo, BagSettings, MountFound, ScanStream, Selection};
 use crate::io::odometry::{OdomSample, odometry_at};
@@ -44,20 +44,21 @@ pub fn phases_from_odometry(
     perception: &PerceptionSettings,
     what: &str,
 ) -> Result<Vec<NavPhase>, Error> {
-    let (Some(s0), Some(s1)) = (scan_stamps_s.first(), scan_stamps_s.last()) else {
-        return Err(Error::Segment(format!("{what}: no scans to segment")));
+    let fail = |reason| Error::Segment {
+        input: what.to_string(),
+        reason,
+    };
+    let (Some(&s0), Some(&s1)) = (scan_stamps_s.first(), scan_stamps_s.last()) else {
+        return Err(fail(SegmentFailure::NoScans));
     };
     let (Some(o0), Some(o1)) = (odometry.first(), odometry.last()) else {
-        return Err(Error::Segment(format!(
-            "{what}: no odometry poses to segment the run from"
-        )));
+        return Err(fail(SegmentFailure::NoOdometry));
     };
     if o0.stamp_s > s0 + 1.0 || o1.stamp_s < s1 - 1.0 {
-        return Err(Error::Segment(format!(
-            "{what}: the odometry covers {:.3}..{:.3} s but the scans span {s0:.3}..{s1:.3} s \
-             (clocks out of step?): the run cannot be segmented",
-            o0.stamp_s, o1.stamp_s
-        )));
+        return Err(fail(SegmentFailure::OutOfStep {
+            odometry_s: (o0.stamp_s, o1.stamp_s),
+            scans_s: (s0, s1),
+        }));
     }
     let poses: Vec<PlanarPose2> = scan_stamps_s
         .iter()
@@ -69,7 +70,7 @@ pub fn phases_from_odometry(
         })
         .collect();
     let s = SegmentSettings::new(corners.rows.saturating_sub(1), perception.row_spacing_m);
-    segment(&poses, &s).map_err(|e| Error::Segment(format!("{what}: {e}")))
+    segment(&poses, &s).map_err(|e| fail(e.into()))
 }
 
 /// Map a bag with its corner trees ([`bag::read_info`], [`BagInfo::select`], then a
@@ -120,12 +121,9 @@ pub fn map_bag(
     let segmented = match &selection.phase {
         Some(_) => None,
         None => {
-            let no_odom = || {
-                Error::Segment(format!(
-                    "{}: the bag carries no navigation phases and no odometry to segment the run \
-                     from (name the odometry topic with --odom-topic)",
-                    path.display()
-                ))
+            let no_odom = || Error::Segment {
+                input: path.display().to_string(),
+                reason: SegmentFailure::NoOdometryTopic,
             };
             let odom = selection
                 .odom

@@ -24,7 +24,7 @@ mod stream;
 mod tests;
 
 pub use bag::{BagMap, map_bag, phases_from_odometry};
-pub use error::Error;
+pub use error::{Error, SegmentFailure};
 pub use outputs::{
     write_local_corners, write_measurements, write_outputs, write_report, write_seed_plot,
 };

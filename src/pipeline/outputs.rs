@@ -11,10 +11,10 @@ use crate::report::{
 };
 use std::path::Path;
 
-fn write_err(path: &Path, e: impl std::fmt::Display) -> Error {
+fn write_err(path: &Path, e: impl Into<std::io::Error>) -> Error {
     Error::Write {
         path: path.display().to_string(),
-        message: e.to_string(),
+        source: e.into(),
     }
 }
 

@@ -279,10 +279,10 @@ pub(super) fn adjust_and_score(
         write_measurements(&ms, dir)?;
     }
     if corners.rows != ms.rows || corners.trees_per_row != ms.trees_per_row {
-        return Err(Error::Corners(format!(
-            "the corners file describes a {} x {} grove but the measurements are {} x {}",
-            corners.rows, corners.trees_per_row, ms.rows, ms.trees_per_row
-        )));
+        return Err(Error::CornersShape {
+            corners: (corners.rows, corners.trees_per_row),
+            measurements: (ms.rows, ms.trees_per_row),
+        });
     }
     check_corners(&ms, &corners.trees, settings.corner_tolerance).map_err(Error::CornerCheck)?;
     let t0 = Instant::now();
@@ -427,9 +427,7 @@ pub fn simulate_and_map(
         .perception
         .clone()
         .unwrap_or_else(|| PerceptionSettings::for_layout(row, tree, radius));
-    let corner_trees = grove
-        .corners()
-        .ok_or_else(|| Error::Corners("the simulated grove has no corners".into()))?;
+    let corner_trees = grove.corners().ok_or(Error::NoCorners)?;
     sim_settings.validate()?;
     let corner_trees = sim::survey_corners(corner_trees, &sim_settings.realism, seed);
     let corners = Corners {

@@ -2,7 +2,7 @@
 //! `phase` fields (or when asked), with phases segmented from an odometry file.
 
 use super::bag::phases_from_odometry;
-use super::{Error, MapOutcome, Settings, map_log};
+use super::{Error, MapOutcome, SegmentFailure, Settings, map_log};
 use crate::io::Corners;
 use crate::io::odometry::read_odometry;
 use crate::io::scan_log::read_scans_keeping_complete;
@@ -43,7 +43,10 @@ pub fn map_scan_log(
     log_settings: &LogSettings,
 ) -> Result<LogMap, Error> {
     let shown = path.display().to_string();
-    let file = std::fs::File::open(path).map_err(|e| Error::Segment(format!("{shown}: {e}")))?;
+    let file = std::fs::File::open(path).map_err(|source| Error::Read {
+        path: shown.clone(),
+        source,
+    })?;
     let (_, records, truncated) = read_scans_keeping_complete(std::io::BufReader::new(file))
         .map_err(|source| Error::ScanLog {
             path: shown.clone(),
@@ -60,20 +63,16 @@ pub fn map_scan_log(
     let segment = log_settings.segment || !phased;
     let phases = if segment {
         let Some(opath) = &log_settings.odometry else {
-            return Err(Error::Segment(format!(
-                "{shown}: {}: give the robot's odometry with --odometry FILE (JSON lines of \
-                 {{\"stamp_s\",\"x_m\",\"y_m\",\"heading_rad\"}}, like olivar simulate's \
-                 odometry.jsonl) to segment the run into corridor passes and turns",
-                if phased {
-                    "segmentation asked for"
-                } else {
-                    "the records carry no navigation phase"
-                }
-            )));
+            return Err(Error::Segment {
+                input: shown,
+                reason: SegmentFailure::NoOdometryFile { phased },
+            });
         };
         let oshown = opath.display().to_string();
-        let ofile =
-            std::fs::File::open(opath).map_err(|e| Error::Segment(format!("{oshown}: {e}")))?;
+        let ofile = std::fs::File::open(opath).map_err(|source| Error::Read {
+            path: oshown.clone(),
+            source,
+        })?;
         let odometry = read_odometry(std::io::BufReader::new(ofile), &oshown)?;
         let stamps: Vec<f64> = records.iter().map(|r| r.scan.stamp_s).collect();
         phases_from_odometry(

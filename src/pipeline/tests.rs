@@ -31,7 +31,7 @@ fn a_failed_seed_is_recorded_and_the_others_go_on() {
     settings.adjust.covariances = false;
     let runs = collect_runs([1, 2, 3], |seed| {
         if seed == 2 {
-            return Err(Error::Corners("test failure".into()));
+            return Err(Error::NoCorners);
         }
         let grove = crate::sim::generate_grove(&spec, seed)?;
         simulate_and_map(&grove, &SimSettings::default(), seed, None, &settings)
@@ -40,7 +40,7 @@ fn a_failed_seed_is_recorded_and_the_others_go_on() {
     assert_eq!(runs.runs.len(), 2);
     assert_eq!(runs.failed.len(), 1);
     assert_eq!(runs.failed[0].seed, 2);
-    assert!(runs.failed[0].error.contains("test failure"));
+    assert!(runs.failed[0].error.contains("no corners"));
     assert_eq!(
         runs.first
             .as_ref()
@@ -109,7 +109,7 @@ fn a_corner_surveyed_3_m_off_is_named_after_the_adjustment() {
     let vf = o.best().unwrap().variance_factor;
     assert!(vf > SUSPECT_VARIANCE_FACTOR, "{vf}");
     let s = o.suspect_corner.unwrap();
-    assert_eq!(s.corner, "first_row_end", "{s}");
+    assert_eq!(s.corner, crate::grove::Corner::FirstRowEnd, "{s}");
 }
 
 #[test]

@@ -246,7 +246,7 @@ fn a_corner_moved_3_m_is_named() {
     );
     let bad = [good[0], [2.0, 22.0], good[2], good[3]];
     let s = olivar::grove::suspect_corner(&ms, &corners(bad, 4, 6).trees).unwrap();
-    assert_eq!(s.corner, "first_row_end");
+    assert_eq!(s.corner, olivar::grove::Corner::FirstRowEnd);
 }
 
 #[test]
