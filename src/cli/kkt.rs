@@ -10,6 +10,7 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::{Context, bail};
+use clap::ValueEnum;
 use olivar::engine::{self, KktForm, KktSystem, Problem, UnknownKind};
 use olivar::grove::{
     self, AdjustSettings, CorridorObs, Formulation, MeasurementSet, Point, corridor, reduced,
@@ -109,7 +110,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     };
     let sol = engine::solve(&problem, &settings).context("solving the problem")?;
     println!(
-        "{label}: {:?} after {} iterations ({} variables, {} constraint rows)",
+        "{label}: {} after {} iterations ({} variables, {} constraint rows)",
         sol.status,
         sol.iterations,
         problem.num_vars(),
@@ -122,7 +123,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         );
     }
     let version = env!("CARGO_PKG_VERSION");
-    let form_name = format!("{:?}", args.form).to_lowercase();
+    let form_name = value_name(args.form);
     let header = |at: &str, sys: &KktSystem| {
         vec![
             format!("olivar {version} kkt: {label}"),
@@ -184,7 +185,7 @@ fn source(args: &Args) -> anyhow::Result<(Problem, String, Option<Horizontal>)> 
         };
         corridor::horizontal(obs, p0, pn, f).map(|cp| cp.problem)
     };
-    let fname = format!("{formulation:?}").to_lowercase();
+    let fname = value_name(formulation);
     if let Some(model_path) = &args.model {
         let Some(data_path) = &args.data else {
             bail!("--model needs --data");
@@ -245,12 +246,11 @@ fn source(args: &Args) -> anyhow::Result<(Problem, String, Option<Horizontal>)> 
         .with_context(|| format!("the stage-1 corridor of {}", mpath.display()))?;
     let p = corridor_problem(&obs, p0, pn)?;
     let label = format!(
-        "stage-1 {:?} corridor of {} ({} cells, {fname})",
-        args.side,
+        "stage-1 {} corridor of {} ({} cells, {fname})",
+        value_name(args.side),
         mpath.display(),
         obs.cells.len()
-    )
-    .to_lowercase();
+    );
     Ok((p, label, Some((obs, p0, pn))))
 }
 
@@ -351,4 +351,10 @@ fn write_reduced(
         .with_context(|| format!("cannot write {}", names.display()))?;
     out.push(names);
     Ok(out)
+}
+
+/// A flag value's name as the command line spells it (`full`, `lifted`, ...).
+fn value_name(v: impl ValueEnum) -> String {
+    v.to_possible_value()
+        .map_or_else(String::new, |p| p.get_name().to_string())
 }

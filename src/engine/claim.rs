@@ -68,7 +68,7 @@ pub(super) fn debug_check(problem: &Problem, settings: &Settings, sol: &Solution
         && let Some((block, row, c, allow)) = broken_claim(problem, settings, sol)
     {
         panic!(
-            "{:?} claimed, but row {row} of block `{block}` has |c| = {c:e} > {allow:e} at the returned values",
+            "{} claimed, but row {row} of block `{block}` has |c| = {c:e} > {allow:e} at the returned values",
             sol.status
         );
     }

@@ -204,6 +204,25 @@ pub enum Status {
     },
 }
 
+impl Status {
+    /// The status's name without its data, in snake case: `converged`, `max_iterations`,
+    /// `stalled`, `rank_deficient`, `inconsistent`, `underdetermined`, `non_finite`,
+    /// `stopped` or `infeasible`.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Converged => "converged",
+            Self::MaxIterations => "max_iterations",
+            Self::Stalled { .. } => "stalled",
+            Self::RankDeficient { .. } => "rank_deficient",
+            Self::Inconsistent { .. } => "inconsistent",
+            Self::Underdetermined { .. } => "underdetermined",
+            Self::NonFinite { .. } => "non_finite",
+            Self::Stopped => "stopped",
+            Self::Infeasible { .. } => "infeasible",
+        }
+    }
+}
+
 fn rows(dependent: &[(String, usize)]) -> String {
     dependent
         .iter()
@@ -580,6 +599,42 @@ fn symmetrize(c: &mut [f64], k: usize) {
 #[cfg(test)]
 mod tests {
     use super::Status;
+
+    #[test]
+    fn status_names_are_the_variants_in_snake_case() {
+        let all = [
+            Status::Converged,
+            Status::MaxIterations,
+            Status::Stalled {
+                constraint_violation: 1.0,
+            },
+            Status::RankDeficient {
+                dependent: Vec::new(),
+            },
+            Status::Inconsistent {
+                dependent: Vec::new(),
+                constraint_violation: 1.0,
+            },
+            Status::Underdetermined { free: Vec::new() },
+            Status::NonFinite { block: "b".into() },
+            Status::Stopped,
+            Status::Infeasible {
+                constraints: Vec::new(),
+            },
+        ];
+        for s in &all {
+            let debug = format!("{s:?}");
+            let variant = debug.split([' ', '{']).next().unwrap_or_default();
+            let mut snake = String::new();
+            for (i, c) in variant.chars().enumerate() {
+                if c.is_uppercase() && i > 0 {
+                    snake.push('_');
+                }
+                snake.push(c.to_ascii_lowercase());
+            }
+            assert_eq!(s.name(), snake);
+        }
+    }
 
     #[test]
     fn statuses_render_their_data_in_words() {
