@@ -301,11 +301,7 @@ fn bench_kkt(args: &KktArgs) -> anyhow::Result<ExitCode> {
     let cells = parse_list("--cells", &args.cells, parse_cells)?;
     ensure_repeats(args.repeats)?;
     make_out_dir(&args.out)?;
-    let mut report = String::new();
-    for l in machine() {
-        println!("{l}");
-        writeln!(report, "{l}")?;
-    }
+    let report = start_report();
     let runs: usize = cells
         .iter()
         .map(|&n| {
@@ -314,73 +310,7 @@ fn bench_kkt(args: &KktArgs) -> anyhow::Result<ExitCode> {
         })
         .sum();
     let bar = progress(runs);
-    let settings = engine::Settings {
-        statistics: false,
-        rank_check: false,
-        ..engine::Settings::default()
-    };
-    let mut rows: Vec<Row> = Vec::new();
-    let mut skipped = Vec::new();
-    let mut ok = true;
-    for &n in &cells {
-        let (obs, p0, pn) = noisy_corridor(n, args.seed)
-            .with_context(|| format!("generating a corridor of {n} cells"))?;
-        let mut reference = None;
-        if n <= args.reduced_max {
-            bar.set_message(format!("reduced N = {n}"));
-            let (times, sol) = timed(args.repeats, &bar, || {
-                Ok(solve_reduced(&obs, p0, pn, &reduced::Settings::default())?)
-            })?;
-            ok &= sol.status == reduced::Status::Converged;
-            reference = Some(corridor_obs_flat(&sol.adjusted));
-            rows.push(Row {
-                method: "reduced 4N+1",
-                size: n.to_string(),
-                x: n as f64,
-                times,
-                iterations: sol.iterations,
-                status: sol.status.to_string(),
-                extra: vec![0.0],
-            });
-        } else {
-            skipped.push(format!(
-                "reduced 4N+1 at N = {n}: above --reduced-max {}",
-                args.reduced_max
-            ));
-        }
-        for (name, formulation) in [
-            ("lifted KKT", Formulation::Lifted),
-            ("inline KKT", Formulation::Inline),
-        ] {
-            if formulation == Formulation::Inline && n > args.inline_max {
-                skipped.push(format!(
-                    "inline KKT at N = {n}: above --inline-max {} (O(N^3) per iteration)",
-                    args.inline_max
-                ));
-                continue;
-            }
-            bar.set_message(format!("{name} N = {n}"));
-            let mut cp = corridor::horizontal(&obs, p0, pn, formulation)?;
-            cp.covariances = false;
-            let (times, full) = timed(args.repeats, &bar, || Ok(cp.solve(&settings)?))?;
-            ok &= full.solution.converged();
-            let diff = reference.as_ref().map_or(f64::NAN, |r| {
-                corridor_obs_flat(&full.corrected)
-                    .iter()
-                    .zip(r)
-                    .fold(0.0f64, |m, (a, b)| m.max((a.mean - b.mean).abs()))
-            });
-            rows.push(Row {
-                method: name,
-                size: n.to_string(),
-                x: n as f64,
-                times,
-                iterations: full.solution.iterations,
-                status: format!("{:?}", full.solution.status).to_lowercase(),
-                extra: vec![diff],
-            });
-        }
-    }
+    let (rows, skipped, ok) = kkt_rows(args, &cells, &bar)?;
     bar.finish_and_clear();
     let mut table = format!(
         "\nseeded horizontal corridors (seed {}), up to {} runs each, wall time\n{:<13} {:>6} {:>5} {:>12} {:>12} {:>5}  {:<10} {:>13}\n",
@@ -417,51 +347,25 @@ fn bench_kkt(args: &KktArgs) -> anyhow::Result<ExitCode> {
         writeln!(table, "skipped: {s}")?;
     }
     print!("{table}");
-    report.push_str(&table);
-    let csv_rows: Vec<Vec<String>> = rows
-        .iter()
-        .map(|r| {
+    finish(
+        &args.out,
+        "bench_kkt",
+        report + &table,
+        &rows,
+        &["cells", "iterations", "status", "max_diff_vs_reduced"],
+        |r| {
             vec![
-                r.method.to_string(),
-                r.size.clone(),
-                r.times.len().to_string(),
-                format!("{:.6}", r.median_ms()),
-                format!("{:.6}", r.min_ms()),
                 r.iterations.to_string(),
                 r.status.clone(),
                 format!("{:e}", r.extra[0]),
             ]
-        })
-        .collect();
-    let (xlo, xhi) = log_range(rows.iter().map(|r| r.x));
-    let (ylo, yhi) = log_range(rows.iter().map(Row::median_ms));
-    let subtitle = machine()[..2].join("; ");
-    let written = write_outputs(
-        &args.out,
-        "bench_kkt",
-        &report,
-        &[
-            "method",
-            "cells",
-            "runs",
-            "median_ms",
-            "min_ms",
-            "iterations",
-            "status",
-            "max_diff_vs_reduced",
-        ],
-        &csv_rows,
+        },
         (
             "Horizontal corridor: reduced 4N+1 vs full KKT (median wall time)",
-            &subtitle,
-            Axis::log("cells N", xlo, xhi),
-            Axis::log("median time (ms)", ylo, yhi),
-            series(&rows, &["reduced 4N+1", "lifted KKT", "inline KKT"]),
+            "cells N",
+            &["reduced 4N+1", "lifted KKT", "inline KKT"],
         ),
     )?;
-    for w in written {
-        println!("wrote {}", w.display());
-    }
     let agree = rows
         .iter()
         .all(|r| r.extra[0].is_nan() || r.extra[0] < 1e-8);
@@ -475,19 +379,152 @@ fn bench_kkt(args: &KktArgs) -> anyhow::Result<ExitCode> {
     })
 }
 
+/// Time the reduced 4N+1 system and the lifted and inline KKT solves of a seeded corridor
+/// of each size: the rows (the KKT ones with their largest difference from the reduced
+/// corrections), the runs skipped by `--reduced-max` / `--inline-max`, and whether every
+/// solve converged.
+fn kkt_rows(
+    args: &KktArgs,
+    cells: &[usize],
+    bar: &ProgressBar,
+) -> anyhow::Result<(Vec<Row>, Vec<String>, bool)> {
+    let settings = engine::Settings {
+        statistics: false,
+        rank_check: false,
+        ..engine::Settings::default()
+    };
+    let mut rows: Vec<Row> = Vec::new();
+    let mut skipped = Vec::new();
+    let mut ok = true;
+    for &n in cells {
+        let (obs, p0, pn) = noisy_corridor(n, args.seed)
+            .with_context(|| format!("generating a corridor of {n} cells"))?;
+        let mut reference = None;
+        if n <= args.reduced_max {
+            bar.set_message(format!("reduced N = {n}"));
+            let (times, sol) = timed(args.repeats, bar, || {
+                Ok(solve_reduced(&obs, p0, pn, &reduced::Settings::default())?)
+            })?;
+            ok &= sol.status == reduced::Status::Converged;
+            reference = Some(corridor_obs_flat(&sol.adjusted));
+            rows.push(Row {
+                method: "reduced 4N+1",
+                size: n.to_string(),
+                x: n as f64,
+                times,
+                iterations: sol.iterations,
+                status: sol.status.to_string(),
+                extra: vec![0.0],
+            });
+        } else {
+            skipped.push(format!(
+                "reduced 4N+1 at N = {n}: above --reduced-max {}",
+                args.reduced_max
+            ));
+        }
+        for (name, formulation) in [
+            ("lifted KKT", Formulation::Lifted),
+            ("inline KKT", Formulation::Inline),
+        ] {
+            if formulation == Formulation::Inline && n > args.inline_max {
+                skipped.push(format!(
+                    "inline KKT at N = {n}: above --inline-max {} (O(N^3) per iteration)",
+                    args.inline_max
+                ));
+                continue;
+            }
+            bar.set_message(format!("{name} N = {n}"));
+            let mut cp = corridor::horizontal(&obs, p0, pn, formulation)?;
+            cp.covariances = false;
+            let (times, full) = timed(args.repeats, bar, || Ok(cp.solve(&settings)?))?;
+            ok &= full.solution.converged();
+            let diff = reference.as_ref().map_or(f64::NAN, |r| {
+                corridor_obs_flat(&full.corrected)
+                    .iter()
+                    .zip(r)
+                    .fold(0.0f64, |m, (a, b)| m.max((a.mean - b.mean).abs()))
+            });
+            rows.push(Row {
+                method: name,
+                size: n.to_string(),
+                x: n as f64,
+                times,
+                iterations: full.solution.iterations,
+                status: full.solution.status.name().to_string(),
+                extra: vec![diff],
+            });
+        }
+    }
+    Ok((rows, skipped, ok))
+}
+
 fn bench_grove(args: &GroveArgs) -> anyhow::Result<ExitCode> {
     let sizes = parse_list("--sizes", &args.sizes, parse_size)?;
     ensure_repeats(args.repeats)?;
     make_out_dir(&args.out)?;
-    let mut report = String::new();
-    for l in machine() {
-        println!("{l}");
-        writeln!(report, "{l}")?;
-    }
+    let report = start_report();
     let bar = progress(2 * args.repeats * sizes.len());
+    let (rows, ok) = grove_rows(args, &sizes, &bar)?;
+    bar.finish_and_clear();
+    let mut table = format!(
+        "\nseeded jittered groves (seed {}), olivar adjust without snooping, up to {} runs each, wall time\n{:<10} {:>9} {:>5} {:>12} {:>12} {:>10} {:>10} {:>17}\n",
+        args.seed,
+        args.repeats,
+        "method",
+        "size",
+        "runs",
+        "median ms",
+        "min ms",
+        "rms cm",
+        "max cm",
+        "max |map diff| cm"
+    );
+    for r in &rows {
+        writeln!(
+            table,
+            "{:<10} {:>9} {:>5} {:>12.1} {:>12.1} {:>10.2} {:>10.2} {:>17.2}",
+            r.method,
+            r.size,
+            r.times.len(),
+            r.median_ms(),
+            r.min_ms(),
+            r.extra[0] * 100.0,
+            r.extra[1] * 100.0,
+            r.extra[2] * 100.0
+        )?;
+    }
+    print!("{table}");
+    finish(
+        &args.out,
+        "bench_grove",
+        report + &table,
+        &rows,
+        &["size", "rms_error_m", "max_error_m", "max_map_difference_m"],
+        |r| r.extra.iter().map(|e| format!("{e:e}")).collect(),
+        (
+            "Whole grove: global vs two-stage adjustment (median wall time)",
+            "trees",
+            &["global", "two-stage"],
+        ),
+    )?;
+    Ok(if ok {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    })
+}
+
+/// Time the global and the two-stage adjustment of a seeded jittered grove of each size:
+/// the rows (with the map's rms and largest error against the truth and the largest
+/// difference between the two maps) and whether every adjustment succeeded.
+fn grove_rows(
+    args: &GroveArgs,
+    sizes: &[(usize, usize)],
+    bar: &ProgressBar,
+) -> anyhow::Result<(Vec<Row>, bool)> {
     let mut rows: Vec<Row> = Vec::new();
     let mut ok = true;
-    for &(r, t) in &sizes {
+    for &(r, t) in sizes {
         bar.set_message(format!("simulating {r}x{t}"));
         let g = jittered_grove(r, t, 6.0, 4.0, 0.2, args.seed);
         let ms = noisy_measurements(&g, &NoiseModel::default(), args.seed.wrapping_add(1))
@@ -501,7 +538,7 @@ fn bench_grove(args: &GroveArgs) -> anyhow::Result<ExitCode> {
                 snooping: false,
                 ..AdjustSettings::default()
             };
-            let result = timed(args.repeats, &bar, || {
+            let result = timed(args.repeats, bar, || {
                 Ok(grove::adjust(&ms, &corners, &settings)?)
             });
             let (times, adj) = match result {
@@ -551,85 +588,69 @@ fn bench_grove(args: &GroveArgs) -> anyhow::Result<ExitCode> {
             rows[k - 2].extra[2] = d;
         }
     }
-    bar.finish_and_clear();
-    let mut table = format!(
-        "\nseeded jittered groves (seed {}), olivar adjust without snooping, up to {} runs each, wall time\n{:<10} {:>9} {:>5} {:>12} {:>12} {:>10} {:>10} {:>17}\n",
-        args.seed,
-        args.repeats,
-        "method",
-        "size",
-        "runs",
-        "median ms",
-        "min ms",
-        "rms cm",
-        "max cm",
-        "max |map diff| cm"
-    );
-    for r in &rows {
-        writeln!(
-            table,
-            "{:<10} {:>9} {:>5} {:>12.1} {:>12.1} {:>10.2} {:>10.2} {:>17.2}",
-            r.method,
-            r.size,
-            r.times.len(),
-            r.median_ms(),
-            r.min_ms(),
-            r.extra[0] * 100.0,
-            r.extra[1] * 100.0,
-            r.extra[2] * 100.0
-        )?;
+    Ok((rows, ok))
+}
+
+/// The machine's description, printed and returned as the report's start.
+fn start_report() -> String {
+    let mut report = String::new();
+    for l in machine() {
+        println!("{l}");
+        report.push_str(&l);
+        report.push('\n');
     }
-    print!("{table}");
-    report.push_str(&table);
+    report
+}
+
+/// Write the report, the CSV (method, the size under `columns[0]`, runs, median and min ms,
+/// then `columns[1..]` from `extra`) and the log-log plot of median times (`title`,
+/// abscissa label, one series per method) into `out` as `stem.*`; print the paths written.
+fn finish(
+    out: &Path,
+    stem: &str,
+    report: String,
+    rows: &[Row],
+    columns: &[&str],
+    extra: impl Fn(&Row) -> Vec<String>,
+    (title, x_label, methods): (&str, &str, &[&'static str]),
+) -> anyhow::Result<()> {
+    let mut header = vec!["method", columns[0], "runs", "median_ms", "min_ms"];
+    header.extend(&columns[1..]);
     let csv_rows: Vec<Vec<String>> = rows
         .iter()
         .map(|r| {
-            vec![
+            let mut row = vec![
                 r.method.to_string(),
                 r.size.clone(),
                 r.times.len().to_string(),
                 format!("{:.6}", r.median_ms()),
                 format!("{:.6}", r.min_ms()),
-                format!("{:e}", r.extra[0]),
-                format!("{:e}", r.extra[1]),
-                format!("{:e}", r.extra[2]),
-            ]
+            ];
+            row.extend(extra(r));
+            row
         })
         .collect();
     let (xlo, xhi) = log_range(rows.iter().map(|r| r.x));
     let (ylo, yhi) = log_range(rows.iter().map(Row::median_ms));
     let subtitle = machine()[..2].join("; ");
     let written = write_outputs(
-        &args.out,
-        "bench_grove",
+        out,
+        stem,
         &report,
-        &[
-            "method",
-            "size",
-            "runs",
-            "median_ms",
-            "min_ms",
-            "rms_error_m",
-            "max_error_m",
-            "max_map_difference_m",
-        ],
+        &header,
         &csv_rows,
         (
-            "Whole grove: global vs two-stage adjustment (median wall time)",
+            title,
             &subtitle,
-            Axis::log("trees", xlo, xhi),
+            Axis::log(x_label, xlo, xhi),
             Axis::log("median time (ms)", ylo, yhi),
-            series(&rows, &["global", "two-stage"]),
+            series(rows, methods),
         ),
     )?;
     for w in written {
         println!("wrote {}", w.display());
     }
-    Ok(if ok {
-        ExitCode::SUCCESS
-    } else {
-        ExitCode::FAILURE
-    })
+    Ok(())
 }
 
 #[cfg(test)]

@@ -9,7 +9,7 @@ use olivar::io::{LocalFrame, read_corners};
 use olivar::pipeline::{self, MapOutcome, MethodSummary, PaperRef, Report, RunFigures, Spread};
 use olivar::report::{PAPER_IRREGULAR, PAPER_REGULAR};
 use olivar::sim::{GrovePreset, RealismPreset, SensorPreset, SimSettings, generate_grove};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 /// Most runs `olivar map --runs` accepts (each simulates and adjusts a whole grove).
@@ -410,111 +410,20 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         }
         return run_log(args, log, &settings);
     }
-    let runs_n = args.runs.unwrap_or(1);
-    let seed0 = args.seed.unwrap_or(1);
-    if runs_n == 0 || runs_n > MAX_RUNS {
-        bail!(
-            "--runs {runs_n}: must be between 1 and {MAX_RUNS} (each run simulates and adjusts a whole grove)"
-        );
-    }
-    // Seeds are seed, seed + 1, ..., seed + runs - 1: refuse a range that would wrap.
-    if seed0.checked_add(runs_n as u64 - 1).is_none() {
-        bail!(
-            "--seed {seed0} with --runs {runs_n}: the run seeds would pass the largest seed {} (use a smaller --seed)",
-            u64::MAX
-        );
-    }
-    let preset_name = args.preset.as_deref().unwrap_or("paper-regular");
-    let sensor_name = args.sensor.as_deref().unwrap_or("lms200");
-    if args.corners.is_some() {
-        bail!("--corners needs --log or --bag (a simulated grove knows its corners)");
-    }
-    for (flag, on) in [
-        ("--lidar-mount", args.lidar_mount.is_some()),
-        ("--segment", args.segment),
-    ] {
-        if on {
-            bail!("{flag} applies to a recorded run (--log or --bag), not to a simulated grove");
-        }
-    }
-    let preset = GrovePreset::from_name(preset_name).with_context(|| {
-        let names: Vec<&str> = GrovePreset::ALL.iter().map(|p| p.name()).collect();
-        format!(
-            "unknown --preset `{}` (one of {})",
-            preset_name,
-            names.join(", ")
-        )
-    })?;
-    let sensor = SensorPreset::from_name(sensor_name)
-        .with_context(|| format!("unknown --sensor `{sensor_name}` (lms200, lms1xx, utm30lx)"))?;
-    let frame = parse_origin(args.origin.as_deref().unwrap_or("-31.62,-68.54"))?;
-    let mut spec = preset.spec();
-    if let Some(r) = args.rows {
-        spec.rows = r;
-    }
-    if let Some(t) = args.trees {
-        spec.trees_per_row = t;
-    }
-    let realism_name = args.realism.as_deref().unwrap_or("typical");
-    let realism_preset = RealismPreset::from_name(realism_name).with_context(|| {
-        format!("unknown --realism `{realism_name}` (one of none, typical, harsh)")
-    })?;
-    let mut realism = realism_preset.settings();
-    for source in &args.realism_off {
-        realism
-            .turn_off(source.trim())
-            .with_context(|| format!("--realism-off {source}"))?;
-    }
-    let sim_settings = SimSettings {
-        lidar: sensor.settings(),
-        realism,
-        ..SimSettings::default()
-    };
-    let paper = match preset {
-        GrovePreset::PaperRegular if args.rows.is_none() && args.trees.is_none() => {
-            Some(PaperRef::of(&PAPER_REGULAR))
-        }
-        GrovePreset::PaperIrregular if args.rows.is_none() && args.trees.is_none() => {
-            Some(PaperRef::of(&PAPER_IRREGULAR))
-        }
-        _ => None,
-    };
-    let off = if args.realism_off.is_empty() {
-        String::new()
-    } else {
-        format!(" without {}", args.realism_off.join(", "))
-    };
+    let job = SimJob::of(args)?;
     println!(
-        "olivar map: {} grove of {} rows x {} trees, sensor {}, realism {}{off}, {} run(s) from seed {}",
-        preset.name(),
-        spec.rows,
-        spec.trees_per_row,
-        sensor.name(),
-        realism_preset.name(),
-        runs_n,
-        seed0
+        "olivar map: {} grove of {} rows x {} trees, sensor {}, realism {}{}, {} run(s) from seed {}",
+        job.preset.name(),
+        job.spec.rows,
+        job.spec.trees_per_row,
+        job.sensor.name(),
+        job.realism.name(),
+        job.without,
+        job.runs,
+        job.seed0
     );
-    let bar = if runs_n > 1 {
-        let b = ProgressBar::new(runs_n as u64);
-        if let Ok(style) = ProgressStyle::with_template("{bar:40} {pos}/{len} runs {elapsed}") {
-            b.set_style(style);
-        }
-        Some(b)
-    } else {
-        None
-    };
-    let collected = pipeline::collect_runs((0..runs_n as u64).map(|k| seed0 + k), |seed| {
-        let r = generate_grove(&spec, seed)
-            .map_err(pipeline::Error::from)
-            .and_then(|grove| {
-                pipeline::simulate_and_map(&grove, &sim_settings, seed, Some(frame), &settings)
-            });
-        if let Some(b) = &bar {
-            b.inc(1);
-        }
-        r
-    });
-    if runs_n == 1
+    let collected = job.collect(&settings);
+    if job.runs == 1
         && let Some(f) = collected.failed.first()
     {
         bail!("run with seed {}: {}", f.seed, f.error);
@@ -526,7 +435,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         );
     }
     if collected.runs.is_empty() {
-        bail!("all {} runs failed", runs_n);
+        bail!("all {} runs failed", job.runs);
     }
     let pipeline::Runs {
         runs,
@@ -534,12 +443,9 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         failed,
         first,
     } = collected;
-    if let Some(b) = bar {
-        b.finish_and_clear();
-    }
     if let Some(o) = &first {
-        if runs_n > 1 {
-            println!("first run (seed {}):", seed0);
+        if job.runs > 1 {
+            println!("first run (seed {}):", job.seed0);
         }
         print_run(o);
     }
@@ -548,42 +454,184 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     }
     let summary = pipeline::summarize(&runs);
     let pooled_measurement_quality = pipeline::pooled_quality(&runs);
-    print_table(paper.as_ref(), &summary, runs_n);
+    print_table(job.paper.as_ref(), &summary, job.runs);
     let report = Report {
         source: format!(
-            "simulated {} ({} x {}), realism {}{off}",
-            preset.name(),
-            spec.rows,
-            spec.trees_per_row,
-            realism_preset.name()
+            "simulated {} ({} x {}), realism {}{}",
+            job.preset.name(),
+            job.spec.rows,
+            job.spec.trees_per_row,
+            job.realism.name(),
+            job.without
         ),
         seeds,
-        paper,
+        paper: job.paper.clone(),
         runs,
         summary,
         failed_runs: failed,
         pooled_measurement_quality,
     };
     if let (false, Some(o)) = (args.no_files, &first) {
-        let title = format!("{} seed {}", preset.name(), seed0);
-        let mut files = pipeline::write_outputs(o, &args.out_dir, &title)?;
-        if runs_n > 1 {
-            let title = format!("{}: errors per seed", preset.name());
-            files.extend(pipeline::write_seed_plot(
-                &report.runs,
-                &args.out_dir,
-                &title,
-            )?);
+        job.write_files(o, &report, &args.out_dir)?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// A simulated `olivar map`: the grove, sensor and realism of the flags, and the seeds.
+struct SimJob {
+    preset: GrovePreset,
+    spec: olivar::sim::GroveSpec,
+    sensor: SensorPreset,
+    realism: RealismPreset,
+    /// ` without SOURCE, ...` for `--realism-off`, else empty.
+    without: String,
+    sim_settings: SimSettings,
+    /// The geographic frame of the simulated grove (`--origin`).
+    frame: LocalFrame,
+    /// The paper's figures, for its own grove at its own size.
+    paper: Option<PaperRef>,
+    /// Number of runs and the first seed.
+    runs: usize,
+    seed0: u64,
+}
+
+impl SimJob {
+    /// The job of the flags, each checked.
+    fn of(args: &Args) -> anyhow::Result<Self> {
+        let runs = args.runs.unwrap_or(1);
+        let seed0 = args.seed.unwrap_or(1);
+        if runs == 0 || runs > MAX_RUNS {
+            bail!(
+                "--runs {runs}: must be between 1 and {MAX_RUNS} (each run simulates and adjusts a whole grove)"
+            );
         }
-        pipeline::write_report(&report, &args.out_dir)?;
-        write_run_text(o, &args.out_dir)?;
+        // Seeds are seed, seed + 1, ..., seed + runs - 1: refuse a range that would wrap.
+        if seed0.checked_add(runs as u64 - 1).is_none() {
+            bail!(
+                "--seed {seed0} with --runs {runs}: the run seeds would pass the largest seed {} (use a smaller --seed)",
+                u64::MAX
+            );
+        }
+        if args.corners.is_some() {
+            bail!("--corners needs --log or --bag (a simulated grove knows its corners)");
+        }
+        for (flag, on) in [
+            ("--lidar-mount", args.lidar_mount.is_some()),
+            ("--segment", args.segment),
+        ] {
+            if on {
+                bail!(
+                    "{flag} applies to a recorded run (--log or --bag), not to a simulated grove"
+                );
+            }
+        }
+        let preset_name = args.preset.as_deref().unwrap_or("paper-regular");
+        let preset = GrovePreset::from_name(preset_name).with_context(|| {
+            let names: Vec<&str> = GrovePreset::ALL.iter().map(|p| p.name()).collect();
+            format!(
+                "unknown --preset `{}` (one of {})",
+                preset_name,
+                names.join(", ")
+            )
+        })?;
+        let sensor_name = args.sensor.as_deref().unwrap_or("lms200");
+        let sensor = SensorPreset::from_name(sensor_name).with_context(|| {
+            format!("unknown --sensor `{sensor_name}` (lms200, lms1xx, utm30lx)")
+        })?;
+        let frame = parse_origin(args.origin.as_deref().unwrap_or("-31.62,-68.54"))?;
+        let mut spec = preset.spec();
+        if let Some(r) = args.rows {
+            spec.rows = r;
+        }
+        if let Some(t) = args.trees {
+            spec.trees_per_row = t;
+        }
+        let realism_name = args.realism.as_deref().unwrap_or("typical");
+        let realism = RealismPreset::from_name(realism_name).with_context(|| {
+            format!("unknown --realism `{realism_name}` (one of none, typical, harsh)")
+        })?;
+        let mut realism_settings = realism.settings();
+        for source in &args.realism_off {
+            realism_settings
+                .turn_off(source.trim())
+                .with_context(|| format!("--realism-off {source}"))?;
+        }
+        let sim_settings = SimSettings {
+            lidar: sensor.settings(),
+            realism: realism_settings,
+            ..SimSettings::default()
+        };
+        let resized = args.rows.is_some() || args.trees.is_some();
+        let paper = match preset {
+            GrovePreset::PaperRegular if !resized => Some(PaperRef::of(&PAPER_REGULAR)),
+            GrovePreset::PaperIrregular if !resized => Some(PaperRef::of(&PAPER_IRREGULAR)),
+            _ => None,
+        };
+        let without = if args.realism_off.is_empty() {
+            String::new()
+        } else {
+            format!(" without {}", args.realism_off.join(", "))
+        };
+        Ok(Self {
+            preset,
+            spec,
+            sensor,
+            realism,
+            without,
+            sim_settings,
+            frame,
+            paper,
+            runs,
+            seed0,
+        })
+    }
+
+    /// Simulate and map every seed (a progress bar for several runs).
+    fn collect(&self, settings: &pipeline::Settings) -> pipeline::Runs {
+        let bar = (self.runs > 1).then(|| {
+            let b = ProgressBar::new(self.runs as u64);
+            if let Ok(style) = ProgressStyle::with_template("{bar:40} {pos}/{len} runs {elapsed}") {
+                b.set_style(style);
+            }
+            b
+        });
+        let seeds = (0..self.runs as u64).map(|k| self.seed0 + k);
+        let collected = pipeline::collect_runs(seeds, |seed| {
+            let r = generate_grove(&self.spec, seed)
+                .map_err(pipeline::Error::from)
+                .and_then(|grove| {
+                    let frame = Some(self.frame);
+                    pipeline::simulate_and_map(&grove, &self.sim_settings, seed, frame, settings)
+                });
+            if let Some(b) = &bar {
+                b.inc(1);
+            }
+            r
+        });
+        if let Some(b) = bar {
+            b.finish_and_clear();
+        }
+        collected
+    }
+
+    /// Write the first run's map files and pictures, the per-seed plot (several runs),
+    /// `report.json` and `report.txt` into `dir`, and say so.
+    fn write_files(&self, first: &MapOutcome, report: &Report, dir: &Path) -> anyhow::Result<()> {
+        let title = format!("{} seed {}", self.preset.name(), self.seed0);
+        let mut files = pipeline::write_outputs(first, dir, &title)?;
+        if self.runs > 1 {
+            let title = format!("{}: errors per seed", self.preset.name());
+            files.extend(pipeline::write_seed_plot(&report.runs, dir, &title)?);
+        }
+        pipeline::write_report(report, dir)?;
+        write_run_text(first, dir)?;
         println!(
             "wrote {}, report.txt (first run) and report.json to {}",
             files.join(", "),
-            args.out_dir.display()
+            dir.display()
         );
+        Ok(())
     }
-    Ok(ExitCode::SUCCESS)
 }
 
 fn run_log(

@@ -729,25 +729,7 @@ impl Checker<'_> {
         };
         let tys: Vec<Ty> = args.iter().map(|a| self.ty(a, scope)).collect();
         if args.len() != arity {
-            self.err(
-                Diagnostic::new(
-                    "olivar::lang::arity",
-                    format!(
-                        "`{}` takes {arity} argument{}, but {} {} given",
-                        f.name,
-                        if arity == 1 { "" } else { "s" },
-                        args.len(),
-                        if args.len() == 1 { "was" } else { "were" }
-                    ),
-                    e.span,
-                    format!(
-                        "{} argument{}",
-                        args.len(),
-                        if args.len() == 1 { "" } else { "s" }
-                    ),
-                )
-                .with_help(signature(&f.name)),
-            );
+            self.err(arity_error(&f.name, arity, args.len(), e.span).with_help(signature(&f.name)));
             return match f.name.as_str() {
                 "dir" | "rot" => Ty::Point,
                 "atan2" | "wrap" => Ty::Scalar(Dim::Angle),
@@ -905,24 +887,9 @@ impl Checker<'_> {
             let arity = decl.params.len();
             let names: Vec<&str> = decl.params.iter().map(|p| p.name.as_str()).collect();
             self.err(
-                Diagnostic::new(
-                    "olivar::lang::arity",
-                    format!(
-                        "`{}` takes {arity} argument{}, but {} {} given",
-                        f.name,
-                        if arity == 1 { "" } else { "s" },
-                        args.len(),
-                        if args.len() == 1 { "was" } else { "were" }
-                    ),
-                    e.span,
-                    format!(
-                        "{} argument{}",
-                        args.len(),
-                        if args.len() == 1 { "" } else { "s" }
-                    ),
-                )
-                .with_label(decl.name.span, "defined here")
-                .with_help(format!("usage: {}({})", f.name, names.join(", "))),
+                arity_error(&f.name, arity, args.len(), e.span)
+                    .with_label(decl.name.span, "defined here")
+                    .with_help(format!("usage: {}({})", f.name, names.join(", "))),
             );
             return Ty::Unknown;
         }
@@ -995,6 +962,21 @@ fn dims_error(name: &str, want: usize, found: usize, span: Span, decl: Option<Sp
         d = d.with_label(s, "declared here");
     }
     d
+}
+
+/// `name` called with `given` arguments where it takes `arity`.
+fn arity_error(name: &str, arity: usize, given: usize, span: Span) -> Diagnostic {
+    let plural = |n: usize| if n == 1 { "" } else { "s" };
+    Diagnostic::new(
+        "olivar::lang::arity",
+        format!(
+            "`{name}` takes {arity} argument{}, but {given} {} given",
+            plural(arity),
+            if given == 1 { "was" } else { "were" }
+        ),
+        span,
+        format!("{given} argument{}", plural(given)),
+    )
 }
 
 fn signature(name: &str) -> String {

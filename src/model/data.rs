@@ -5,7 +5,7 @@ use std::collections::HashMap;
 
 use serde_json::Value;
 
-use super::Error;
+use super::{Error, ValueList};
 use crate::lang::{
     CheckedModel, FamilyValues, Inputs, Kind, MAX_INSTANCES, MAX_TOTAL_INSTANCES, Role,
 };
@@ -34,60 +34,15 @@ pub fn parse_data(
             return Err(Error::UnknownSection(key.clone()));
         }
     }
-    let mut inputs = Inputs::default();
-    if let Some(p) = root.get("params") {
-        let Value::Object(p) = p else {
-            return Err(Error::Json(
-                "\"params\" must be an object of integers".into(),
-            ));
-        };
-        for (k, v) in p {
-            if !model.params.iter().any(|d| d.name.name == *k) {
-                return Err(Error::UnknownParam(k.clone()));
-            }
-            let Some(i) = v.as_i64() else {
-                return Err(Error::BadParam {
-                    name: k.clone(),
-                    value: v.to_string(),
-                });
-            };
-            inputs.params.insert(k.clone(), i);
-        }
-    }
-    for (k, v) in params {
-        if !model.params.iter().any(|d| d.name.name == *k) {
-            return Err(unknown_param_given(model, k));
-        }
-        inputs.params.insert(k.clone(), *v);
-    }
-    // Every value must respect its declared minimum before anything is sized from it.
-    for d in &model.params {
-        if let Some(&value) = inputs.params.get(&d.name.name)
-            && value < d.min
-        {
-            let (line, _) = model.source.line_col(d.name.span.offset);
-            return Err(Error::ParamBelowMinimum {
-                name: d.name.name.clone(),
-                value,
-                min: d.min,
-                declared: format!("{}:{line}", model.source.name),
-            });
-        }
-    }
-    // The families together, before any section is read (a uniform "variance" is spread
-    // over every instance).
-    let mut total = 0i128;
-    for fam in &model.families {
-        if let Ok((_, count)) = family_extent(model, &fam.name.name, &inputs.params) {
-            total += count as i128;
-        }
-    }
-    if total > i128::from(MAX_TOTAL_INSTANCES) {
-        return Err(Error::TooManyInstancesInAll {
-            total,
-            params: param_text(&inputs.params),
-        });
-    }
+    let mut inputs = Inputs {
+        params: read_params(model, &root, params)?,
+        ..Inputs::default()
+    };
+    let in_both = |name: &str| {
+        Error::Json(format!(
+            "free family `{name}` appears in both \"free\" and \"fixed\": give it in one (\"fixed\" holds it at the values given)"
+        ))
+    };
     for &(section, role) in SECTIONS {
         let Some(sec) = root.get(section) else {
             continue;
@@ -113,54 +68,14 @@ pub fn parse_data(
                 });
             }
             if held && inputs.families.contains_key(name.as_str()) {
-                return Err(Error::Json(format!(
-                    "free family `{name}` appears in both \"free\" and \"fixed\": give it in one (\"fixed\" holds it at the values given)"
-                )));
+                return Err(in_both(name));
             }
             let (lo, count) = family_extent(model, name, &inputs.params)?;
             let rows = if fam.kind == Kind::Point { 2 } else { 1 };
             let indexed = !fam.ranges.is_empty();
             let (values, variances) = match (role, v) {
                 (Role::Measured, Value::Object(o)) => {
-                    for key in o.keys() {
-                        if !["values", "variances", "variance"].contains(&key.as_str()) {
-                            return Err(Error::Json(format!(
-                                "measured family `{name}`: unknown key \"{key}\" (expected values, variances or variance)"
-                            )));
-                        }
-                    }
-                    let vals = o.get("values").ok_or_else(|| {
-                        Error::Json(format!("measured family `{name}` has no \"values\""))
-                    })?;
-                    let values = flatten(name, vals, indexed, lo, count, rows, "values")?;
-                    let variances = match (o.get("variances"), o.get("variance")) {
-                        (Some(vs), None) => {
-                            flatten(name, vs, indexed, lo, count, rows, "variances")?
-                        }
-                        (None, Some(v)) => {
-                            let Some(x) = v.as_f64() else {
-                                return Err(Error::Json(format!(
-                                    "measured family `{name}`: \"variance\" must be a number"
-                                )));
-                            };
-                            vec![x; count * rows]
-                        }
-                        _ => {
-                            return Err(Error::Json(format!(
-                                "measured family `{name}` needs exactly one of \"variances\" (per value) or \"variance\" (for all)"
-                            )));
-                        }
-                    };
-                    for (k, &var) in variances.iter().enumerate() {
-                        if !(var.is_finite() && var > 0.0) {
-                            return Err(Error::BadVariance {
-                                family: name.clone(),
-                                index: index_text(indexed, lo, k, rows),
-                                value: var,
-                            });
-                        }
-                    }
-                    (values, variances)
+                    measured_lists(name, o, indexed, lo, count, rows)?
                 }
                 (Role::Measured, _) => {
                     return Err(Error::Json(format!(
@@ -168,16 +83,14 @@ pub fn parse_data(
                     )));
                 }
                 (_, v) => (
-                    flatten(name, v, indexed, lo, count, rows, "values")?,
+                    flatten(name, v, indexed, lo, count, rows, ValueList::Values)?,
                     Vec::new(),
                 ),
             };
             if held {
                 inputs.held.push(name.clone());
             } else if role == Role::Free && inputs.held.contains(name) {
-                return Err(Error::Json(format!(
-                    "free family `{name}` appears in both \"free\" and \"fixed\": give it in one (\"fixed\" holds it at the values given)"
-                )));
+                return Err(in_both(name));
             }
             inputs
                 .families
@@ -185,6 +98,120 @@ pub fn parse_data(
         }
     }
     Ok(inputs)
+}
+
+/// The parameters: the file's `"params"`, overridden by the caller's `params`, each at
+/// least its declared minimum, and the families they size within
+/// [`MAX_TOTAL_INSTANCES`] together.
+fn read_params(
+    model: &CheckedModel,
+    root: &serde_json::Map<String, Value>,
+    params: &HashMap<String, i64>,
+) -> Result<HashMap<String, i64>, Error> {
+    let mut values = HashMap::new();
+    if let Some(p) = root.get("params") {
+        let Value::Object(p) = p else {
+            return Err(Error::Json(
+                "\"params\" must be an object of integers".into(),
+            ));
+        };
+        for (k, v) in p {
+            if !model.params.iter().any(|d| d.name.name == *k) {
+                return Err(Error::UnknownParam(k.clone()));
+            }
+            let Some(i) = v.as_i64() else {
+                return Err(Error::BadParam {
+                    name: k.clone(),
+                    value: v.to_string(),
+                });
+            };
+            values.insert(k.clone(), i);
+        }
+    }
+    for (k, v) in params {
+        if !model.params.iter().any(|d| d.name.name == *k) {
+            return Err(unknown_param_given(model, k));
+        }
+        values.insert(k.clone(), *v);
+    }
+    // Every value must respect its declared minimum before anything is sized from it.
+    for d in &model.params {
+        if let Some(&value) = values.get(&d.name.name)
+            && value < d.min
+        {
+            let (line, _) = model.source.line_col(d.name.span.offset);
+            return Err(Error::ParamBelowMinimum {
+                name: d.name.name.clone(),
+                value,
+                min: d.min,
+                declared: format!("{}:{line}", model.source.name),
+            });
+        }
+    }
+    // The families together, before any section is read (a uniform "variance" is spread
+    // over every instance).
+    let mut total = 0i128;
+    for fam in &model.families {
+        if let Ok((_, count)) = family_extent(model, &fam.name.name, &values) {
+            total += count as i128;
+        }
+    }
+    if total > i128::from(MAX_TOTAL_INSTANCES) {
+        return Err(Error::TooManyInstancesInAll {
+            total,
+            params: param_text(&values),
+        });
+    }
+    Ok(values)
+}
+
+/// A measured family's entry `{"values": [...], "variances": [...]}` (or one `"variance"`
+/// for all), every variance finite and positive.
+fn measured_lists(
+    name: &str,
+    o: &serde_json::Map<String, Value>,
+    indexed: bool,
+    lo: i64,
+    count: usize,
+    rows: usize,
+) -> Result<(Vec<f64>, Vec<f64>), Error> {
+    for key in o.keys() {
+        if !["values", "variances", "variance"].contains(&key.as_str()) {
+            return Err(Error::Json(format!(
+                "measured family `{name}`: unknown key \"{key}\" (expected values, variances or variance)"
+            )));
+        }
+    }
+    let vals = o
+        .get("values")
+        .ok_or_else(|| Error::Json(format!("measured family `{name}` has no \"values\"")))?;
+    let values = flatten(name, vals, indexed, lo, count, rows, ValueList::Values)?;
+    let variances = match (o.get("variances"), o.get("variance")) {
+        (Some(vs), None) => flatten(name, vs, indexed, lo, count, rows, ValueList::Variances)?,
+        (None, Some(v)) => {
+            let Some(x) = v.as_f64() else {
+                return Err(Error::Json(format!(
+                    "measured family `{name}`: \"variance\" must be a number"
+                )));
+            };
+            vec![x; count * rows]
+        }
+        _ => {
+            return Err(Error::Json(format!(
+                "measured family `{name}` needs exactly one of \"variances\" (per value) or \"variance\" (for all)"
+            )));
+        }
+    };
+    for (k, &var) in variances.iter().enumerate() {
+        if !(var.is_finite() && var > 0.0) {
+            return Err(Error::BadVariance {
+                family: name.to_string(),
+                index: index_text(indexed, lo, k, rows),
+                value: var,
+            });
+        }
+    }
+    Ok((values, variances))
 }
 
 /// Parse the JSON text; a syntax error inside a family's entry is reported with the family and
@@ -482,7 +509,7 @@ fn int_value(e: &crate::lang::Expr, params: &HashMap<String, i64>) -> Result<i64
     }
 }
 
-fn number(name: &str, v: &Value, at: &str, what: &str) -> Result<f64, Error> {
+fn number(name: &str, v: &Value, at: &str, what: ValueList) -> Result<f64, Error> {
     let Some(x) = v.as_f64() else {
         return Err(Error::BadValue {
             family: name.into(),
@@ -505,7 +532,7 @@ fn one(
     v: &Value,
     at: &str,
     rows: usize,
-    what: &str,
+    what: ValueList,
     out: &mut Vec<f64>,
 ) -> Result<(), Error> {
     if rows == 1 {
@@ -521,7 +548,7 @@ fn one(
         Value::Number(x) => {
             // One variance for both components of a point.
             let x = number(name, &Value::Number(x.clone()), at, what)?;
-            if what == "variances" {
+            if what == ValueList::Variances {
                 out.extend([x, x]);
                 Ok(())
             } else {
@@ -547,7 +574,7 @@ fn flatten(
     lo: i64,
     count: usize,
     rows: usize,
-    what: &str,
+    what: ValueList,
 ) -> Result<Vec<f64>, Error> {
     if !indexed {
         let mut out = Vec::with_capacity(rows);
@@ -564,7 +591,7 @@ fn flatten(
     if a.len() != count {
         return Err(Error::WrongLength {
             family: name.into(),
-            what: what.into(),
+            what,
             expected: count,
             found: a.len(),
             first: lo,

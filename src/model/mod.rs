@@ -27,6 +27,24 @@ use std::collections::HashMap;
 use crate::engine::{self, BlockId, InequalityId, Problem, Settings, VarId};
 use crate::lang::{self, CheckedModel, Formulation, Inputs, Program, Source, VarRole};
 
+/// Which list of a data file's family entry, named by its JSON key.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ValueList {
+    /// `values`.
+    Values,
+    /// `variances`.
+    Variances,
+}
+
+impl std::fmt::Display for ValueList {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            ValueList::Values => "values",
+            ValueList::Variances => "variances",
+        })
+    }
+}
+
 /// Errors of instantiation and of data files.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
@@ -154,8 +172,8 @@ pub enum Error {
     WrongLength {
         /// Family.
         family: String,
-        /// values or variances.
-        what: String,
+        /// Values or variances.
+        what: ValueList,
         /// Entries needed.
         expected: usize,
         /// Entries found.

@@ -266,6 +266,35 @@ impl LidarSettings {
         }
         Ok(())
     }
+
+    /// The range a beam reports for the true distance `t` (`None`: no return, or a
+    /// dropped one) with range noise `noise`: biased, quantised to `range_resolution_m`,
+    /// at most `range_max_m` (which also stands for no return).
+    fn reading(&self, t: Option<f64>, noise: f64) -> f64 {
+        let Some(t) = t else {
+            return self.range_max_m;
+        };
+        let r = (t + self.range_bias_m + noise).max(0.0);
+        let quantum = self.range_resolution_m;
+        let r = if quantum > 0.0 {
+            (r / quantum).round() * quantum
+        } else {
+            r
+        };
+        r.min(self.range_max_m)
+    }
+
+    /// A scan at `stamp_s` with these settings' beam layout and `ranges_m`.
+    fn laser_scan(&self, stamp_s: f64, ranges_m: Vec<f64>) -> LaserScan {
+        LaserScan {
+            stamp_s,
+            angle_min_rad: self.angle_min_rad,
+            angle_increment_rad: self.angle_increment_rad,
+            range_min_m: self.range_min_m,
+            range_max_m: self.range_max_m,
+            ranges_m,
+        }
+    }
 }
 
 /// Distance along the unit ray `(o, u)` to the circle `(c, r)`, if it hits from outside.
@@ -345,34 +374,15 @@ pub fn scan<R: Rng + ?Sized>(
         })
         .collect();
     let exact = cast(world, pose, &angles, settings.range_max_m);
-    let quantum = settings.range_resolution_m;
     let ranges_m = exact
         .into_iter()
         .map(|hit| {
             let noise = settings.range_noise.sample(rng);
             let drop = settings.dropout_prob > 0.0 && rng.random::<f64>() < settings.dropout_prob;
-            match hit {
-                Some(t) if !drop => {
-                    let r = (t + settings.range_bias_m + noise).max(0.0);
-                    let r = if quantum > 0.0 {
-                        (r / quantum).round() * quantum
-                    } else {
-                        r
-                    };
-                    r.min(settings.range_max_m)
-                }
-                _ => settings.range_max_m,
-            }
+            settings.reading(hit.filter(|_| !drop), noise)
         })
         .collect();
-    LaserScan {
-        stamp_s,
-        angle_min_rad: settings.angle_min_rad,
-        angle_increment_rad: settings.angle_increment_rad,
-        range_min_m: settings.range_min_m,
-        range_max_m: settings.range_max_m,
-        ranges_m,
-    }
+    settings.laser_scan(stamp_s, ranges_m)
 }
 
 /// One beam's nearest exact hits and its nearest edge straddled by the beam footprint.
@@ -494,7 +504,6 @@ pub fn scan_realistic<R: Rng + ?Sized>(
             }
         }
     });
-    let quantum = settings.range_resolution_m;
     let ranges_m = hits
         .iter()
         .zip(&beams)
@@ -516,26 +525,8 @@ pub fn scan_realistic<R: Rng + ?Sized>(
                 }
                 _ => bh.first.map(|(t, _)| t),
             };
-            match seen {
-                Some(t) if !drop => {
-                    let r = (t / s + settings.range_bias_m + noise).max(0.0);
-                    let r = if quantum > 0.0 {
-                        (r / quantum).round() * quantum
-                    } else {
-                        r
-                    };
-                    r.min(settings.range_max_m)
-                }
-                _ => settings.range_max_m,
-            }
+            settings.reading(seen.filter(|_| !drop).map(|t| t / s), noise)
         })
         .collect();
-    LaserScan {
-        stamp_s,
-        angle_min_rad: settings.angle_min_rad,
-        angle_increment_rad: settings.angle_increment_rad,
-        range_min_m: settings.range_min_m,
-        range_max_m: settings.range_max_m,
-        ranges_m,
-    }
+    settings.laser_scan(stamp_s, ranges_m)
 }

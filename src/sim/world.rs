@@ -317,28 +317,7 @@ impl World {
 
     /// Call `f` on every circle whose centre may lie within `radius` of `p`.
     pub fn for_each_near(&self, p: Point, radius: f64, mut f: impl FnMut(&Circle)) {
-        let r = radius + self.max_radius_m;
-        let to_cell = |v: f64, o: f64, n: usize| -> Option<(usize, usize)> {
-            let lo = ((v - r - o) / self.cell_m).floor();
-            let hi = ((v + r - o) / self.cell_m).floor();
-            if hi < 0.0 || lo > (n - 1) as f64 {
-                return None;
-            }
-            Some((lo.max(0.0) as usize, (hi as usize).min(n - 1)))
-        };
-        let (Some((x0, x1)), Some((y0, y1))) = (
-            to_cell(p[0], self.origin[0], self.nx),
-            to_cell(p[1], self.origin[1], self.ny),
-        ) else {
-            return;
-        };
-        for iy in y0..=y1 {
-            for ix in x0..=x1 {
-                for &i in &self.cells[iy * self.nx + ix] {
-                    f(&self.circles[i as usize]);
-                }
-            }
-        }
+        self.for_each_near_indexed(p, radius, |_, c| f(c));
     }
 
     /// Distance from `p` to the nearest trunk surface (negative inside; clutter is ignored),
