@@ -258,6 +258,29 @@ fn breakdown(n: usize) {
     }
 }
 
+/// `olivar adjust` as the CLI runs it (global method, default statistics: w-tests,
+/// redundancy numbers, per-tree covariances, data snooping) against the bare solve
+/// (`--no-statistics`: positions only), on the same clean groves.
+fn adjust_statistics(c: &mut Criterion) {
+    let mut g = c.benchmark_group("adjust_statistics");
+    g.sample_size(10)
+        .warm_up_time(Duration::from_secs(1))
+        .measurement_time(Duration::from_secs(3));
+    for n in [100usize, 300] {
+        let grove = jittered_grove(n, n, 6.0, 4.0, 0.2, 1);
+        let ms = noisy_measurements(&grove, &NoiseModel::default(), 2).unwrap();
+        let corners = grove.corners().unwrap();
+        let label = format!("{n}x{n}");
+        g.bench_with_input(BenchmarkId::new("bare", &label), &ms, |b, ms| {
+            b.iter(|| adjust(ms, &corners, &settings(Method::Global)).unwrap())
+        });
+        g.bench_with_input(BenchmarkId::new("default", &label), &ms, |b, ms| {
+            b.iter(|| adjust(ms, &corners, &AdjustSettings::default()).unwrap())
+        });
+    }
+    g.finish();
+}
+
 fn maybe_huge(_: &mut Criterion) {
     let size = std::env::var("OLIVAR_BENCH_SIZE")
         .ok()
@@ -274,5 +297,11 @@ fn maybe_huge(_: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, groves, tree_covariances, maybe_huge);
+criterion_group!(
+    benches,
+    groves,
+    tree_covariances,
+    adjust_statistics,
+    maybe_huge
+);
 criterion_main!(benches);

@@ -81,6 +81,10 @@ pub struct Args {
     /// the family-wise blunder test are still flagged).
     #[arg(long)]
     pub no_snooping: bool,
+    /// The bare solve: positions only (no fit, redundancy numbers, w-tests, covariances or
+    /// data snooping).
+    #[arg(long)]
+    pub no_statistics: bool,
     /// Build the whole-grove (global) problem from this model file instead of the built-in
     /// models/grove.lsq (e.g. an edited copy of it; see docs/grove.md).
     #[arg(long, value_name = "M.lsq")]
@@ -156,12 +160,18 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         MethodArg::Global => grove::Method::Global,
         MethodArg::Both => grove::Method::Both,
     };
+    let defaults = AdjustSettings::default();
     let settings = AdjustSettings {
         method,
         stage1_solver: stage1_solver(args.stage1_solver, method)?,
-        snooping: !args.no_snooping,
+        snooping: !args.no_snooping && !args.no_statistics,
+        covariances: !args.no_statistics,
+        engine: olivar::engine::Settings {
+            statistics: !args.no_statistics,
+            ..defaults.engine.clone()
+        },
         model: grove_model(args.model.as_deref(), args.extra.as_deref())?,
-        ..AdjustSettings::default()
+        ..defaults
     };
     let adj = grove::adjust(&ms, &corners, &settings).with_context(|| {
         format!(
@@ -286,21 +296,24 @@ fn report(adj: &Adjustment) -> String {
 /// The report lines of one method: fit, precision, blunder tests and data snooping.
 pub fn method_lines(s: &mut String, res: &MethodResult) {
     let snooped = res.final_fit.is_some();
-    let _ = writeln!(
-        s,
-        "  {}[pvv] {:.4}  dof {}  variance factor {:.4}  chi-square interval [{:.4}, {:.4}]: {}",
-        if snooped {
-            "adjustment of the data as given: "
-        } else {
-            ""
-        },
-        res.pvv,
-        res.dof,
-        res.variance_factor,
-        res.chi2_interval.0,
-        res.chi2_interval.1,
-        if res.chi2_passed { "passed" } else { "FAILED" }
-    );
+    let _ = writeln!(s, "  computed: {}", computed_figures(res));
+    if res.computed.fit {
+        let _ = writeln!(
+            s,
+            "  {}[pvv] {:.4}  dof {}  variance factor {:.4}  chi-square interval [{:.4}, {:.4}]: {}",
+            if snooped {
+                "adjustment of the data as given: "
+            } else {
+                ""
+            },
+            res.pvv,
+            res.dof,
+            res.variance_factor,
+            res.chi2_interval.0,
+            res.chi2_interval.1,
+            if res.chi2_passed { "passed" } else { "FAILED" }
+        );
+    }
     let _ = writeln!(
         s,
         "  iterations {}  time {:.3} s",
@@ -334,8 +347,12 @@ pub fn method_lines(s: &mut String, res: &MethodResult) {
     if res.w_tested == 0 {
         let _ = writeln!(
             s,
-            "  w-tests not computed (statistics off, or the problem is too large for them): \
-             blunders not searched"
+            "  w-tests not computed ({}): blunders not searched",
+            if res.computed.fit {
+                "the problem is too large for them"
+            } else {
+                "statistics off"
+            }
         );
     } else {
         let _ = writeln!(
@@ -389,6 +406,36 @@ pub fn method_lines(s: &mut String, res: &MethodResult) {
             "  residuals and w above (and residuals_*.csv) are the adjustment of the data as given"
         );
     }
+}
+
+/// The figures of a method's result beyond positions, in words: which were computed and for
+/// how many measurements or trees.
+pub fn computed_figures(res: &MethodResult) -> String {
+    if !res.computed.fit && res.w_tested == 0 && res.map.trees.iter().all(|t| t.cov.is_none()) {
+        return "positions and corrections only (statistics off)".into();
+    }
+    let mut parts = vec!["positions and corrections".to_string()];
+    if res.computed.fit {
+        parts.push("fit ([pvv], variance factor, chi-square test)".into());
+    }
+    if res.w_tested > 0 {
+        parts.push(format!(
+            "redundancy numbers and w-tests ({} of {} measurements)",
+            res.w_tested,
+            res.residuals.len()
+        ));
+    }
+    let with_cov = res.map.trees.iter().filter(|t| t.cov.is_some()).count();
+    if with_cov > 0 {
+        parts.push(format!(
+            "covariances ({with_cov} of {} trees)",
+            res.map.trees.len()
+        ));
+    }
+    if res.computed.snooping {
+        parts.push("data snooping".into());
+    }
+    parts.join(", ")
 }
 
 /// How many floored variances the printed report lists (report.json has
@@ -484,6 +531,10 @@ struct JsonMethod {
     final_fit: Option<grove::Fit>,
     /// Which adjustment residuals_*.csv holds.
     residuals_of: &'static str,
+    /// Which optional figures were computed (the printed report's "computed" line).
+    computed: grove::Computed,
+    /// Trees with a covariance in the map.
+    trees_with_covariance: usize,
 }
 
 /// `report.json`: the printed report's figures, with the floored variances listed.
@@ -525,6 +576,8 @@ impl<'a> JsonReport<'a> {
                 downweighted: res.downweighted.clone(),
                 final_fit: res.final_fit,
                 residuals_of: "data as given",
+                computed: res.computed,
+                trees_with_covariance: res.map.trees.iter().filter(|t| t.cov.is_some()).count(),
             })
             .collect();
         Self {

@@ -552,29 +552,79 @@ impl Kkt {
         self.sys.selected_inverse(pairs)
     }
 
-    /// The normal form's cofactors `Q_vv` of every measured variable's correction (see
-    /// [`Groups::correction_cofactors`]), from one selected inversion of its factor: the
-    /// redundancy numbers of all measurements at about the cost of a factorisation, where
-    /// the other forms need one solve per measurement. `None` outside the normal form, when
-    /// the factor is stale or regularised, or its inverse would not fit in memory comfortably
-    /// (more than [`SELECTED_INVERSE_MAX_ENTRIES`] factor entries).
-    pub(crate) fn correction_cofactors(&self, s: &Structure, jac: &[f64]) -> Option<Vec<f64>> {
-        let groups = self.groups.as_ref()?;
-        if self.form != Form::Normal || self.sys.factor_nnz() > SELECTED_INVERSE_MAX_ENTRIES {
+    /// The cofactors `Q_vv` of every measured variable's correction (indexed as
+    /// `s.measured`), from one selected inversion of the factor: the redundancy numbers of
+    /// all measurements at about the cost of a factorisation instead of one solve per
+    /// measurement. In the normal form see [`Groups::correction_cofactors`]; in the reduced
+    /// form (`Z` the multiplier block of its inverse) `Q_vv,i = -V_i^2 sum_rs J_ri Z_rs J_si`
+    /// over the rows reading variable `i`, which lie on the factor's pattern (`J_m V J_m^T`
+    /// couples them); in the full form `Q_vv,i = V_i - (K^{-1})_ii` (the augmentation
+    /// `rho J^T J` leaves the measured block of the inverse unchanged). A sign-regularised
+    /// factor is inverted through [`SymSystem::selected_inverse_mut`]. `None` when that fails
+    /// or the inverse would not fit in memory comfortably (more than
+    /// [`SELECTED_INVERSE_MAX_ENTRIES`] factor entries): the caller then solves per
+    /// measurement.
+    pub(crate) fn correction_cofactors(&mut self, s: &Structure, jac: &[f64]) -> Option<Vec<f64>> {
+        if self.sys.factor_nnz() > SELECTED_INVERSE_MAX_ENTRIES {
             return None;
         }
-        let mut pairs = Vec::new();
-        groups.pattern(&mut pairs);
-        let pairs: Vec<(usize, usize)> = pairs
-            .into_iter()
-            .map(|(a, b)| (a as usize, b as usize))
-            .collect();
-        let sinv: Vec<f64> = self
-            .sys
-            .selected_inverse(&pairs)?
-            .into_iter()
-            .collect::<Option<_>>()?;
-        Some(groups.correction_cofactors(s, jac, &self.factors, &sinv))
+        let nm = s.measured.len();
+        match self.form {
+            Form::Normal => {
+                let groups = self.groups.as_ref()?;
+                let mut pairs = Vec::new();
+                groups.pattern(&mut pairs);
+                let pairs: Vec<(usize, usize)> = pairs
+                    .into_iter()
+                    .map(|(a, b)| (a as usize, b as usize))
+                    .collect();
+                let sinv: Vec<f64> = self
+                    .sys
+                    .selected_inverse_mut(&pairs)
+                    .ok()??
+                    .into_iter()
+                    .collect::<Option<_>>()?;
+                Some(groups.correction_cofactors(s, jac, &self.factors, &sinv))
+            }
+            Form::Reduced => {
+                let nf = s.free.len();
+                let mut pairs = Vec::with_capacity(s.reduced_pairs());
+                for im in 0..nm {
+                    let l = &s.mt[s.mt_ptr[im]..s.mt_ptr[im + 1]];
+                    for a in 0..l.len() {
+                        for b in a..l.len() {
+                            pairs.push((nf + l[a].0 as usize, nf + l[b].0 as usize));
+                        }
+                    }
+                }
+                let z = self.sys.selected_inverse_mut(&pairs).ok()??;
+                let mut e = 0usize;
+                let mut qvv = vec![0.0; nm];
+                for (im, q) in qvv.iter_mut().enumerate() {
+                    let l = &s.mt[s.mt_ptr[im]..s.mt_ptr[im + 1]];
+                    let mut acc = 0.0;
+                    for a in 0..l.len() {
+                        let ja = jac[l[a].1 as usize];
+                        for b in a..l.len() {
+                            let zab = z[e]?;
+                            e += 1;
+                            let t = ja * zab * jac[l[b].1 as usize];
+                            acc += if a == b { t } else { 2.0 * t };
+                        }
+                    }
+                    *q = -s.var[im] * s.var[im] * acc;
+                }
+                Some(qvv)
+            }
+            Form::Full { .. } => {
+                let pairs: Vec<(usize, usize)> = (0..nm).map(|i| (i, i)).collect();
+                let z = self.sys.selected_inverse_mut(&pairs).ok()??;
+                z.into_iter()
+                    .zip(&s.var)
+                    .map(|(zii, v)| zii.map(|zii| v - zii))
+                    .collect()
+            }
+        }
     }
 
     /// Solve the full KKT system `[H J^T; J 0] [x; l] = [a_m; a_f; b]` (with `H = W` on the

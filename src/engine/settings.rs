@@ -79,10 +79,11 @@ pub struct Settings {
     /// KKT system used by Gauss-Newton steps (the exact Hessian always uses the full one).
     /// Default [`KktStrategy::Auto`].
     pub kkt: KktStrategy,
-    /// Redundancy numbers and w-tests need one solve per measured variable, except in the
-    /// normal KKT form, which gets them all from one selected inversion of its factor (up to
-    /// a factor of 10^8 entries). The other forms compute them only when the problem has at
-    /// most this many measured variables (otherwise `None`). Default 20 000.
+    /// Redundancy numbers and w-tests come from one selected inversion of the kept factor
+    /// (any KKT form, up to a factor of 10^8 entries). When that does not apply (a larger
+    /// factor, a regularised pivot) they need one solve per measured variable, done only when
+    /// the problem has at most this many measured variables (otherwise `None`). Default
+    /// 20 000.
     pub redundancy_limit: usize,
     /// After solving, search linearly dependent constraint rows (reported in
     /// [`crate::engine::Status::RankDeficient`] and used for the degrees of freedom). Tiny

@@ -9,7 +9,7 @@
 
 use statrs::distribution::{ChiSquared, ContinuousCDF};
 
-use super::kkt::{Form, Role, Structure};
+use super::kkt::{Role, Structure};
 use super::linalg::{Ordering, SymSystem};
 use super::solution::Linearization;
 use super::{Error, Settings, Statistics};
@@ -262,15 +262,12 @@ pub(crate) fn statistics(
     };
     let mut redundancy = vec![None; num_vars];
     let mut w = vec![None; num_vars];
-    // The normal form's selected inversion, when the kept system is (or will be built in) the
-    // normal form; a failure there leaves the per-measurement path below.
-    let cofactors = if lin.gn_form.0 == Form::Normal || lin.kkt.get().is_some() {
-        lin.kkt()
-            .ok()
-            .and_then(|k| k.correction_cofactors(s, &lin.jac))
-    } else {
-        None
-    };
+    // One selected inversion of the kept factor; a failure there (a regularised pivot, a
+    // factor too large to invert) leaves the per-measurement path below.
+    let cofactors = lin
+        .kkt()
+        .ok()
+        .and_then(|mut k| k.correction_cofactors(s, &lin.jac));
     if let Some(qvv) = cofactors {
         for (im, &vid) in s.measured.iter().enumerate() {
             let v = s.var[im];
@@ -305,4 +302,54 @@ pub(crate) fn statistics(
         w,
         w_critical: settings.w_critical,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::engine::{KktStrategy, Settings, solve};
+    use crate::grove::synth::noisy_corridor_with;
+    use crate::grove::{Formulation, corridor};
+
+    use super::Role;
+
+    /// Every form's selected inversion gives the redundancy numbers that one KKT solve per
+    /// measurement gives, on noisy corridors in both formulations (lifted: reduced and full
+    /// forms; inline: its wide blocks make the full form the one to check).
+    #[test]
+    fn selected_inversion_matches_one_solve_per_measurement() {
+        let (obs, p0, pn) = noisy_corridor_with(12, 3, 0.3, 0.5f64.to_radians(), 0.02).unwrap();
+        let mut checked = 0;
+        for formulation in [Formulation::Lifted, Formulation::Inline] {
+            let cp = corridor::horizontal(&obs, p0, pn, formulation).unwrap();
+            for kkt in [KktStrategy::Full, KktStrategy::Reduced] {
+                let settings = Settings {
+                    kkt,
+                    ..Settings::default()
+                };
+                let sol = solve(&cp.problem, &settings).unwrap();
+                assert!(sol.converged(), "{formulation:?} {kkt:?}: {:?}", sol.status);
+                let lin = sol.linearization.as_ref().unwrap();
+                let s = &lin.structure;
+                let selected = lin
+                    .kkt()
+                    .unwrap()
+                    .correction_cofactors(s, &lin.jac)
+                    .unwrap_or_else(|| panic!("{formulation:?} {kkt:?}: no selected inverse"));
+                let (mut om, mut of) = (vec![0.0; s.measured.len()], vec![0.0; s.free.len()]);
+                for (im, q) in selected.iter().enumerate() {
+                    lin.inverse_column(Role::Measured(im as u32), &mut om, &mut of)
+                        .unwrap();
+                    let v = s.var[im];
+                    let reference = v - om[im];
+                    // Redundancy numbers agree to 1e-9 (relative to the variance).
+                    assert!(
+                        (q - reference).abs() <= 1e-9 * v,
+                        "{formulation:?} {kkt:?} measured {im}: {q} vs {reference} (V = {v})"
+                    );
+                    checked += 1;
+                }
+            }
+        }
+        assert!(checked > 4 * 12 * 9, "{checked}");
+    }
 }

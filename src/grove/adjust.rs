@@ -223,6 +223,19 @@ pub struct Fit {
     pub chi2_passed: bool,
 }
 
+/// Which optional figures of a [`MethodResult`] were computed. Positions and corrections
+/// always are; how many measurements got a w-test is [`MethodResult::w_tested`] and which
+/// trees have a covariance is each [`MappedTree::cov`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub struct Computed {
+    /// The fit: `[pvv]`, degrees of freedom, variance factor and its chi-square test
+    /// (`engine::Settings::statistics`). When false those fields are NaN or 0.
+    pub fit: bool,
+    /// Whether data snooping searched the w-tests for blamed trees (global method, with
+    /// [`AdjustSettings::snooping`] and w-tests computed).
+    pub snooping: bool,
+}
+
 /// The result of one method.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MethodResult {
@@ -278,6 +291,8 @@ pub struct MethodResult {
     /// Two-stage method: how each stage-1 corridor was solved (bottom, then top). Empty for
     /// the global method.
     pub stage1: Vec<Stage1Report>,
+    /// Which optional figures were computed.
+    pub computed: Computed,
 }
 
 /// How one stage-1 corridor of the two-stage method was solved.
@@ -583,7 +598,9 @@ fn run_global(
     solver: SolveFn<'_>,
 ) -> Result<MethodResult, Error> {
     let start = Instant::now();
-    let init = initial_positions(ms, corners);
+    // The first adjustment starts from dead reckoning; each snooping round from the previous
+    // round's map, which differs from the new optimum only around the blamed tree.
+    let mut init = initial_positions(ms, corners);
     let mut work = ms.clone();
     let mut blamed = Vec::new();
     struct First {
@@ -710,6 +727,10 @@ fn run_global(
                 iterations,
                 seconds: start.elapsed().as_secs_f64(),
                 stage1: Vec::new(),
+                computed: Computed {
+                    fit: settings.engine.statistics,
+                    snooping: rounds > 0 && f.tested > 0,
+                },
             });
         };
         blamed.push(tree);
@@ -728,6 +749,7 @@ fn run_global(
                 }
             }
         }
+        init = gp.estimate(&sol, false).pos;
     }
 }
 
@@ -972,6 +994,10 @@ fn run_two_stage(
         iterations,
         seconds: start.elapsed().as_secs_f64(),
         stage1,
+        computed: Computed {
+            fit: settings.engine.statistics,
+            snooping: false,
+        },
     })
 }
 

@@ -25,7 +25,7 @@ pub mod synth;
 mod types;
 
 pub use adjust::{
-    AdjustSettings, Adjustment, DownWeighted, Fit, FlaggedMeasurement, GlobalBuilder,
+    AdjustSettings, Adjustment, Computed, DownWeighted, Fit, FlaggedMeasurement, GlobalBuilder,
     MeasurementResidual, Method, MethodResult, Stage1Report, adjust, chi2_interval,
     family_critical_w, grove_engine_settings,
 };

@@ -454,8 +454,8 @@ fn selected_inversion_gives_the_redundancy_numbers_of_every_measurement() {
         let r = st.redundancy[v.0].unwrap();
         assert!(r > 1e-3 && r < 1.0, "redundancy {r}");
     }
-    // Outside the normal form the limit still applies.
-    let limited = solve(
+    // The reduced form inverts its own factor the same way: the limit does not apply.
+    let unlimited = solve(
         &p,
         &Settings {
             redundancy_limit: 0,
@@ -463,13 +463,5 @@ fn selected_inversion_gives_the_redundancy_numbers_of_every_measurement() {
         },
     )
     .unwrap();
-    assert!(
-        limited
-            .statistics
-            .as_ref()
-            .unwrap()
-            .redundancy
-            .iter()
-            .all(Option::is_none)
-    );
+    assert_same(&unlimited, &reduced, &pts);
 }

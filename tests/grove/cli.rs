@@ -445,3 +445,59 @@ fn reports_carry_the_fit_and_what_snooping_down_weighted() {
     assert_eq!(m["flagged_trees"][0]["row"], 2);
     assert!(!txt.contains("final adjustment"), "{txt}");
 }
+
+#[test]
+fn no_statistics_gives_the_bare_solve_and_the_report_says_so() {
+    let g = jittered_grove(4, 8, 6.0, 4.0, 0.2, 5);
+    let ms = noisy_measurements(&g, &NoiseModel::default(), 6).unwrap();
+    let corners = g.corners().unwrap();
+    let (full_txt, full) = adjust_cli_with("stats", &ms, &corners, &["--method", "both"]);
+    let (txt, bare) = adjust_cli_with(
+        "nostats",
+        &ms,
+        &corners,
+        &["--method", "both", "--no-statistics"],
+    );
+    for (k, method) in ["two_stage", "global"].into_iter().enumerate() {
+        let (f, b) = (&full["methods"][k], &bare["methods"][k]);
+        assert_eq!(b["method"], method);
+        // The default run computes every figure; the bare one none of them.
+        assert_eq!(f["computed"]["fit"], true, "{method}");
+        assert!(f["w_tested"].as_u64().unwrap() > 100, "{method}");
+        assert!(f["trees_with_covariance"].as_u64().unwrap() > 0, "{method}");
+        assert_eq!(b["computed"]["fit"], false, "{method}");
+        assert_eq!(b["computed"]["snooping"], false, "{method}");
+        assert_eq!(b["w_tested"], 0, "{method}");
+        assert_eq!(b["trees_with_covariance"], 0, "{method}");
+        assert!(b["variance_factor"].is_null(), "{method}");
+    }
+    assert_eq!(full["methods"][1]["computed"]["snooping"], true);
+    assert!(
+        full_txt.contains("computed: positions and corrections, fit"),
+        "{full_txt}"
+    );
+    assert!(full_txt.contains("data snooping"), "{full_txt}");
+    assert_eq!(
+        txt.matches("computed: positions and corrections only (statistics off)")
+            .count(),
+        2,
+        "{txt}"
+    );
+    assert!(!txt.contains("[pvv]"), "{txt}");
+    assert!(
+        txt.contains("w-tests not computed (statistics off)"),
+        "{txt}"
+    );
+    // The same maps either way (the statistics do not move a tree; nothing was blamed).
+    assert_eq!(
+        full["methods"][1]["flagged_trees"]
+            .as_array()
+            .unwrap()
+            .len(),
+        0
+    );
+    assert_eq!(
+        full["two_stage_vs_global"]["max_m"],
+        bare["two_stage_vs_global"]["max_m"]
+    );
+}

@@ -1,16 +1,141 @@
 //! Selected inversion of the factor: entries of `K^{-1}` on the pattern of `L`.
 
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::linalg::cholesky::ldlt::factor::{LdltParams, LdltRegularization};
+use faer::sparse::SparseColMatRef;
 use faer::sparse::linalg::cholesky::SymbolicCholeskyRaw;
-use faer::{Mat, Par};
+use faer::{Mat, MatMut, Par, Side, Spec};
 
-use super::{REG_DELTA, SymSystem};
+use super::{Error, REG_DELTA, REG_EPS, SOLVE_PAR, SymSystem};
 
 /// A factor's layout by supernodes for [`SymSystem::selected_inverse`]: first columns (and
 /// the end), start and end of each supernode's rows below its diagonal block, the row
 /// indices, and the offset of each supernode's values.
 pub(super) type SupernodeLayout<'a> = (Vec<usize>, Vec<usize>, Vec<usize>, &'a [usize], Vec<usize>);
 
+/// The pivot that replaces a (near) zero one in the factor [`SymSystem::selected_inverse_mut`]
+/// inverts: of the equilibrated matrix's order (its entries are at most 1), so that the
+/// low-rank correction adds no cancellation; odd, so that no genuine pivot is taken for one.
+const SELINV_DELTA: f64 = 0.826_171_875;
+
+/// At most this many replaced pivots are corrected (one solve and a dense `k x k` system
+/// each); more leave the caller's per-column solves.
+const SELINV_MAX_CORRECTED: usize = 64;
+
 impl SymSystem {
+    /// [`SymSystem::selected_inverse`] when the step's sign-regularised factor replaced pivots
+    /// (a pivot of the "wrong" sign, legitimate in an indefinite matrix, or a structurally zero
+    /// one: the reduced and full KKT forms of a lifted corridor have one or two in 300 rows),
+    /// which leaves a factor of another matrix. The current values are refactored without
+    /// expected signs: a pivot below `REG_EPS` in magnitude becomes `+-SELINV_DELTA`, which
+    /// factors `K + U C U^T` exactly (`U` the unit columns of the `k` replaced pivots, `C` their
+    /// values: the originals are below `REG_EPS`). Its selected inverse is then corrected by
+    /// Woodbury's identity, `K^{-1} = F^{-1} + Y (C^{-1} - U^T Y)^{-1} Y^T` with `Y = F^{-1}
+    /// U` (`k` solves), and the step's factor is restored. `None` as for
+    /// [`SymSystem::selected_inverse`], and for more than `SELINV_MAX_CORRECTED` replaced
+    /// pivots or a singular correction (a singular matrix).
+    pub(crate) fn selected_inverse_mut(
+        &mut self,
+        pairs: &[(usize, usize)],
+    ) -> Result<Option<Vec<Option<f64>>>, Error> {
+        if self.regularized_pivots().is_empty() {
+            return Ok(self.selected_inverse(pairs));
+        }
+        if !self.factored || self.stale || self.dim == 0 {
+            return Ok(None);
+        }
+        let z = self
+            .unsigned_factor()
+            .then(|| self.corrected_inverse(pairs));
+        self.factor_numeric()?;
+        Ok(z.flatten())
+    }
+
+    /// Refactor the current (equilibrated) values without expected signs, replacing pivots
+    /// below `REG_EPS` in magnitude by `+-SELINV_DELTA`. Whether it succeeded.
+    fn unsigned_factor(&mut self) -> bool {
+        self.lu = std::sync::OnceLock::new();
+        let a = SparseColMatRef::new(self.pattern.as_ref(), &self.scaled);
+        let reg = LdltRegularization {
+            dynamic_regularization_signs: None,
+            dynamic_regularization_delta: SELINV_DELTA,
+            dynamic_regularization_epsilon: REG_EPS,
+        };
+        let mut mem =
+            MemBuffer::new(self.symbolic.factorize_numeric_ldlt_scratch::<f64>(
+                self.par,
+                Spec::<LdltParams, f64>::default(),
+            ));
+        let done = self
+            .symbolic
+            .factorize_numeric_ldlt(
+                &mut self.l_vals,
+                a,
+                Side::Upper,
+                reg,
+                self.par,
+                MemStack::new(&mut mem),
+                Spec::<LdltParams, f64>::default(),
+            )
+            .is_ok();
+        self.factored = done;
+        self.has_factor = done;
+        done
+    }
+
+    /// The selected inverse of the unsigned factor `F = K + U C U^T` corrected to `K^{-1}`
+    /// (see [`SymSystem::selected_inverse_mut`]).
+    fn corrected_inverse(&self, pairs: &[(usize, usize)]) -> Option<Vec<Option<f64>>> {
+        let n = self.dim;
+        let fwd: Option<Vec<usize>> = self.symbolic.perm().map(|p| p.arrays().0.to_vec());
+        let (orig, c): (Vec<usize>, Vec<f64>) = self
+            .pivots()
+            .into_iter()
+            .enumerate()
+            .filter(|(_, d)| d.abs() == SELINV_DELTA)
+            .map(|(k, d)| (fwd.as_ref().map_or(k, |f| f[k]), d))
+            .unzip();
+        let k = orig.len();
+        if k > SELINV_MAX_CORRECTED {
+            return None;
+        }
+        let f_inv = self.selected_inverse_of_factor(pairs, None)?;
+        if k == 0 {
+            return Some(f_inv);
+        }
+        // Y = F^{-1} U in the equilibrated coordinates, column-major n x k.
+        let mut y = vec![0.0; n * k];
+        for (a, &i) in orig.iter().enumerate() {
+            y[a * n + i] = 1.0;
+        }
+        let mut mem = MemBuffer::new(self.symbolic.solve_in_place_scratch::<f64>(k, SOLVE_PAR));
+        self.ldlt_solve(MatMut::from_column_major_slice_mut(&mut y, n, k), &mut mem);
+        // M = (C^{-1} - U^T Y)^{-1}.
+        let g = Mat::<f64>::from_fn(k, k, |a, b| {
+            let cinv = if a == b { 1.0 / c[a] } else { 0.0 };
+            cinv - 0.5 * (y[b * n + orig[a]] + y[a * n + orig[b]])
+        });
+        let m = faer::linalg::solvers::DenseSolveCore::inverse(&g.partial_piv_lu());
+        if (0..k).any(|a| (0..k).any(|b| !m[(a, b)].is_finite())) {
+            return None;
+        }
+        Some(
+            pairs
+                .iter()
+                .zip(f_inv)
+                .map(|(&(i, j), fij)| {
+                    let mut corr = 0.0;
+                    for a in 0..k {
+                        for b in 0..k {
+                            corr += y[a * n + i] * m[(a, b)] * y[b * n + j];
+                        }
+                    }
+                    fij.map(|fij| fij + self.scale[i] * corr * self.scale[j])
+                })
+                .collect(),
+        )
+    }
+
     /// Entries `(K^{-1})_{ij}` for the requested `(i, j)` (original indices) by selected
     /// inversion of the factor (the Takahashi recurrences, by supernodes): every entry of
     /// `K^{-1}` on the pattern of `L` is computed, from the last supernode to the first, at
@@ -25,6 +150,16 @@ impl SymSystem {
     /// gathered from later supernodes (`R` is a clique of the filled graph, so all of it lies
     /// on the pattern).
     pub(crate) fn selected_inverse(&self, pairs: &[(usize, usize)]) -> Option<Vec<Option<f64>>> {
+        self.selected_inverse_of_factor(pairs, Some(REG_DELTA))
+    }
+
+    /// [`SymSystem::selected_inverse`] of the factor as it is, refusing a factor with a pivot
+    /// of magnitude `refused` (a replaced pivot), zero or not finite.
+    fn selected_inverse_of_factor(
+        &self,
+        pairs: &[(usize, usize)],
+        refused: Option<f64>,
+    ) -> Option<Vec<Option<f64>>> {
         if !self.factored || self.stale || self.dim == 0 {
             return None;
         }
@@ -68,7 +203,7 @@ impl SymSystem {
         }
         let d = self.pivots();
         if d.iter()
-            .any(|v| v.abs() == REG_DELTA || !v.is_finite() || *v == 0.0)
+            .any(|v| Some(v.abs()) == refused || !v.is_finite() || *v == 0.0)
         {
             return None;
         }
