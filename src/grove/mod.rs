@@ -26,7 +26,7 @@ pub mod synth;
 mod types;
 
 pub use adjust::{
-    AdjustSettings, Adjustment, CorridorBuilder, DownWeighted, Fit, FlaggedMeasurement,
+    AdjustSettings, Adjustment, Computed, CorridorBuilder, DownWeighted, Fit, FlaggedMeasurement,
     GlobalBuilder, MeasurementResidual, Method, MethodResult, Stage1Report, adjust, chi2_interval,
     family_critical_w, grove_engine_settings,
 };
@@ -49,6 +49,6 @@ pub use reduced::{
 };
 pub use stages::Stage1Solver;
 pub use types::{
-    CellObs, CornerTrees, CorridorObs, Grove, MAX_TREES, MappedTree, MeasurementSet, Obs, Point,
-    Tree, TreeId, TreeMap, grove_size,
+    CellObs, Corner, CornerTrees, CorridorObs, Grove, MAX_TREES, MappedTree, MeasurementSet, Obs,
+    Point, Tree, TreeId, TreeMap, grove_size,
 };
