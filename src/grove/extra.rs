@@ -224,9 +224,15 @@ impl GroveExtra {
         }
         let text = Value::Object(self.sections.clone()).to_string();
         let parsed = crate::model::parse_data(model, &text, &params).map_err(|e| {
+            let path = match &e {
+                crate::model::Error::BadVariance { family, .. }
+                | crate::model::Error::BadValue { family, .. }
+                | crate::model::Error::WrongLength { family, .. } => self.family_path(family),
+                _ => String::new(),
+            };
             extra_error(
                 &self.file,
-                String::new(),
+                path,
                 e.to_string().replacen("data file: ", "", 1),
             )
         })?;
@@ -237,6 +243,15 @@ impl GroveExtra {
             self.add_gnss(inputs);
         }
         Ok(())
+    }
+
+    /// The JSON path of the section entry that gives `family` (`measured.azimuth`), or "".
+    fn family_path(&self, family: &str) -> String {
+        self.sections
+            .iter()
+            .find(|(_, v)| v.get(family).is_some())
+            .map(|(sec, _)| format!("{sec}.{family}"))
+            .unwrap_or_default()
     }
 
     fn add_gnss(&self, inputs: &mut Inputs) {

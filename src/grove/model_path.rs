@@ -127,6 +127,12 @@ fn mismatch(m: &CheckedModel, message: String) -> Error {
     }
 }
 
+/// [`mismatch`] at a declaration: the message starts with its line and column.
+fn mismatch_at(m: &CheckedModel, at: lang::Span, message: String) -> Error {
+    let (line, column) = m.source.line_col(at.offset);
+    mismatch(m, format!("line {line}, column {column}: {message}"))
+}
+
 /// Check that the model declares what a grove measurement set provides: the parameters `R`
 /// and `T`, the nine measured families (of two indices) and the free point family `x` of two
 /// indices; then that it matches the extra data ([`check_extra`]).
@@ -143,8 +149,9 @@ fn check_shape(m: &CheckedModel, extra: Option<&GroveExtra>) -> Result<(), Error
         match m.family(q.name()) {
             Some(f) if f.role == Role::Measured && f.ranges.len() == 2 => {}
             Some(f) => {
-                return Err(mismatch(
+                return Err(mismatch_at(
                     m,
+                    f.name.span,
                     format!(
                         "`{}` is declared {} with {} ind{}, but the measurement set provides it as measured[j, n]",
                         q.name(),
@@ -170,7 +177,20 @@ fn check_shape(m: &CheckedModel, extra: Option<&GroveExtra>) -> Result<(), Error
     }
     match m.family("x") {
         Some(f) if f.role == Role::Free && f.ranges.len() == 2 && f.kind == lang::Kind::Point => {}
-        _ => {
+        Some(f) => {
+            return Err(mismatch_at(
+                m,
+                f.name.span,
+                format!(
+                    "`x` is declared {} {} with {} ind{}, but the tree positions are a free point family `x[r, k]` (declare `free x[r in 0..R, k in 0..T] : point`)",
+                    f.role.keyword(),
+                    f.kind.keyword(),
+                    f.ranges.len(),
+                    if f.ranges.len() == 1 { "ex" } else { "ices" }
+                ),
+            ));
+        }
+        None => {
             return Err(mismatch(
                 m,
                 "the model has no free point family `x[r, k]` for the tree positions (declare `free x[r in 0..R, k in 0..T] : point`)".into(),
@@ -219,8 +239,9 @@ fn check_extra(m: &CheckedModel, extra: Option<&GroveExtra>) -> Result<(), Error
     for f in &m.families {
         let name = f.name.name.as_str();
         if f.role != Role::Free && !grove.contains(&name) && !given.iter().any(|g| g.0 == name) {
-            return Err(mismatch(
+            return Err(mismatch_at(
                 m,
+                f.name.span,
                 format!(
                     "the model declares {} `{name}`, which the measurement set does not provide (it provides {}) and {extra_name}",
                     f.role.keyword(),
@@ -232,8 +253,9 @@ fn check_extra(m: &CheckedModel, extra: Option<&GroveExtra>) -> Result<(), Error
     for p in &m.params {
         let name = p.name.name.as_str();
         if name != "R" && name != "T" && !given_params.iter().any(|g| g.0 == name) {
-            return Err(mismatch(
+            return Err(mismatch_at(
                 m,
+                p.name.span,
                 format!(
                     "the model has the parameter `{name}`, which a grove does not set (it sets R and T) and {extra_name}"
                 ),
@@ -287,8 +309,10 @@ fn check_dims(m: &CheckedModel, r: usize, t: usize) -> Result<(), Error> {
                 "ell" => "ell[j in 0..R-1, n in 0..T]".to_string(),
                 _ => format!("{name}[j in 0..R-1, n in 1..T]"),
             };
-            return Err(mismatch(
+            let at = m.family(name).map_or(lang::Span::default(), |f| f.span);
+            return Err(mismatch_at(
                 m,
+                at,
                 format!(
                     "`{name}` has indices {} for R = {r}, T = {t}, but the grove gives it {} (declare `{hint}`)",
                     show_dims(got),

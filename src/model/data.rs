@@ -123,16 +123,28 @@ pub fn parse_data(
             let (values, variances) = match (role, v) {
                 (Role::Measured, Value::Object(o)) => {
                     for key in o.keys() {
-                        if !["values", "variances", "variance"].contains(&key.as_str()) {
+                        if !["values", "value", "variances", "variance"].contains(&key.as_str()) {
                             return Err(Error::Json(format!(
-                                "measured family `{name}`: unknown key \"{key}\" (expected values, variances or variance)"
+                                "measured family `{name}`: unknown key \"{key}\" (expected values or value, variances or variance)"
                             )));
                         }
                     }
-                    let vals = o.get("values").ok_or_else(|| {
-                        Error::Json(format!("measured family `{name}` has no \"values\""))
-                    })?;
-                    let values = flatten(name, vals, indexed, lo, count, rows, "values")?;
+                    let values = match (o.get("values"), o.get("value")) {
+                        (Some(vals), None) => {
+                            flatten(name, vals, indexed, lo, count, rows, "values")?
+                        }
+                        // One observation for every member (e.g. a zero offset of every
+                        // tree from its row's line).
+                        (None, Some(v)) => {
+                            let one_member = flatten(name, v, false, lo, 1, rows, "value")?;
+                            one_member.repeat(count)
+                        }
+                        _ => {
+                            return Err(Error::Json(format!(
+                                "measured family `{name}` needs exactly one of \"values\" (per member) or \"value\" (for all)"
+                            )));
+                        }
+                    };
                     let variances = match (o.get("variances"), o.get("variance")) {
                         (Some(vs), None) => {
                             flatten(name, vs, indexed, lo, count, rows, "variances")?
