@@ -309,7 +309,7 @@ fn check_dims(m: &CheckedModel, r: usize, t: usize) -> Result<(), Error> {
                 "ell" => "ell[j in 0..R-1, n in 0..T]".to_string(),
                 _ => format!("{name}[j in 0..R-1, n in 1..T]"),
             };
-            let at = m.family(name).map_or(lang::Span::default(), |f| f.span);
+            let at = m.family(name).map_or(lang::Span::default(), |f| f.name.span);
             return Err(mismatch_at(
                 m,
                 at,
@@ -604,6 +604,34 @@ mod tests {
             planned.is_some(),
             "grove.lsq fell back to the stamped expansion"
         );
+    }
+
+    #[test]
+    fn the_row_models_are_planned_for_a_grove() {
+        let g = jittered_grove(4, 6, 6.0, 4.0, 0.3, 3);
+        let ms = noisy_measurements(&g, &NoiseModel::default(), 3).unwrap();
+        let c = g.corners().unwrap();
+        let init = initial_positions(&ms, &c);
+        for (name, text, family) in [
+            (
+                "models/grove_straight_rows.lsq",
+                include_str!("../../models/grove_straight_rows.lsq"),
+                "offset",
+            ),
+            (
+                "models/grove_row_azimuth.lsq",
+                include_str!("../../models/grove_row_azimuth.lsq"),
+                "azimuth",
+            ),
+        ] {
+            let json = format!(r#"{{"measured": {{"{family}": {{"value": 0.0, "variance": 1e-4}}}}}}"#);
+            let extra = GroveExtra::from_json("e.json", &json).unwrap();
+            let m = GroveModel::with_extra(&Source::new(name, text), Some(extra.clone())).unwrap();
+            let mut inputs = grove_inputs(&ms, &c, &init).unwrap();
+            extra.add_inputs(m.checked(), 4, 6, &mut inputs).unwrap();
+            let planned = model::instantiate_plan(m.checked(), &inputs).unwrap();
+            assert!(planned.is_some(), "{name} fell back to the stamped expansion");
+        }
     }
 
     #[test]

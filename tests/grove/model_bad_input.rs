@@ -145,7 +145,8 @@ fn bad_grove_models_are_refused_at_their_line_and_column() {
         "{e}"
     );
 
-    // The tree positions declared as something else.
+    // The tree positions declared with the wrong kind: the kind errors of the constraints
+    // that read them, each at its line and column.
     let (p, text) = edited(
         &d,
         "x_kind.lsq",
@@ -154,7 +155,8 @@ fn bad_grove_models_are_refused_at_their_line_and_column() {
     );
     let e = refused(&d, &p, None);
     assert!(
-        e.contains(&line_col(&text, "x[r in 0..R")) && e.contains("free length with 2 indices"),
+        e.contains("`cross` needs a point, but this is a length")
+            && e.contains(&at(&p, &text, "u, v), dot")),
         "{e}"
     );
     std::fs::remove_dir_all(&d).ok();
@@ -207,10 +209,10 @@ fn bad_extra_data_is_refused_naming_its_json_path() {
         );
     }
 
-    // A non-positive variance of an extra measured family.
+    // An extra measured family with both "values" and "value", then a zero variance.
     let p = write(
         "variance.json",
-        serde_json::json!({"measured": {"azimuth": {"value": 1.5708, "variances": [1e-6, 0.0, 1e-6]}}}),
+        serde_json::json!({"measured": {"azimuth": {"value": 1.5708, "values": [1.5708, 1.5708, 1.5708], "variance": 1e-6}}}),
     );
     let e = refused(&d, Path::new("models/grove_row_azimuth.lsq"), Some(&p));
     assert!(e.contains("exactly one of \"values\""), "{e}");

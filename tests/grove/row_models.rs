@@ -159,58 +159,77 @@ fn known_row_azimuths_turn_the_rows() {
     let plain = global(&ms, &g, None);
     let truth = vec![FRAC_PI_2; r];
     let known = global(&ms, &g, Some(row_azimuth(&truth, 1e-4)));
+
     assert_eq!(known.dof, plain.dof + r);
     let worst = |m: &TreeMap| {
         (1..r - 1)
             .map(|row| (row_direction(m, row) - FRAC_PI_2).abs())
             .fold(0.0, f64::max)
     };
-    assert!(worst(&known.map) < 3e-4, "{}", worst(&known.map));
+    assert!(worst(&known.map) < 2e-4, "{}", worst(&known.map));
     assert!(worst(&plain.map) > 3.0 * worst(&known.map), "{}", worst(&plain.map));
     assert!(mean_error(&g, &known.map) < mean_error(&g, &plain.map));
-    // Row 2 surveyed 2 mrad counter-clockwise of the truth: it turns by about that much.
+    // Row 2 given 2 mrad counter-clockwise of the truth: it turns by as much as the weights
+    // say, nearly all of it at 20 microradians (the scans fix its direction to about 0.2
+    // mrad), about two thirds at 0.1 mrad.
     let mut turned = truth.clone();
     turned[2] += 2e-3;
-    let pulled = global(&ms, &g, Some(row_azimuth(&turned, 1e-4)));
-    let turn = row_direction(&pulled.map, 2) - row_direction(&known.map, 2);
-    assert!(turn > 1.6e-3 && turn < 2.1e-3, "{turn}");
-    // The other rows follow a little, less than the turned row.
-    let next = row_direction(&pulled.map, 1) - row_direction(&known.map, 1);
-    assert!(next.abs() < 0.5 * turn, "{next}");
+    let turn = |sigma: f64| {
+        let pulled = global(&ms, &g, Some(row_azimuth(&turned, sigma)));
+        (
+            row_direction(&pulled.map, 2) - row_direction(&known.map, 2),
+            row_direction(&pulled.map, 1) - row_direction(&known.map, 1),
+        )
+    };
+    let (loose, _) = turn(1e-4);
+    let (tight, next) = turn(2e-5);
+    assert!(loose > 1e-3 && loose < tight, "{loose} then {tight}");
+    assert!(tight > 1.85e-3 && tight < 2.05e-3, "{tight}");
+    // Its neighbour, held by its own azimuth, turns far less.
+    assert!(next.abs() < 0.25 * tight, "{next}");
 }
 
 /// `olivar map --model M.lsq --extra E.json` runs both row models on a small simulated
-/// vineyard, with the example extra data of `models/examples/`.
+/// vineyard, with the example extra data of `models/examples/`: the report's redundancy is the
+/// plain model's plus the rows' `T - 2` offsets (straight rows) or their azimuths.
 #[test]
 fn row_models_run_from_olivar_map() {
     let bin = env!("CARGO_BIN_EXE_olivar");
-    for (m, e) in [
-        (STRAIGHT, "models/examples/grove_straight_rows.json"),
-        (AZIMUTH, "models/examples/grove_row_azimuth.json"),
-    ] {
-        let o = Command::new(bin).args(["check", m]).output().unwrap();
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (rows, trees) = (3, 12);
+    let dof = |model: &[&str]| {
         let dir = std::env::temp_dir().join(format!(
             "olivar-row-models-{}-{}",
             std::process::id(),
-            m.len()
+            model.len() + model.first().map_or(0, |m| m.len())
         ));
         let o = Command::new(bin)
             .args(["map", "--preset", "vineyard", "--rows", "3", "--trees", "12"])
-            .args(["--method", "global", "--model", m, "--extra", e, "--out-dir"])
+            .args(["--method", "global", "--no-covariances", "--out-dir"])
             .arg(&dir)
+            .args(model)
             .output()
             .unwrap();
-        let out = String::from_utf8_lossy(&o.stdout);
         assert!(
             o.status.success(),
-            "{m}: {}{out}",
+            "{model:?}: {}",
             String::from_utf8_lossy(&o.stderr)
         );
-        let map: TreeMap =
-            serde_json::from_str(&std::fs::read_to_string(dir.join("map_global.json")).unwrap())
+        let csv = std::fs::read_to_string(dir.join("map.csv")).unwrap();
+        assert!(csv.lines().count() > rows * trees - 3, "{model:?}: {csv}");
+        let report: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap())
                 .unwrap();
-        assert_eq!(map.trees.len(), 36, "{m}");
         std::fs::remove_dir_all(&dir).ok();
+        report["runs"][0]["methods"][0]["dof"].as_u64().unwrap() as usize
+    };
+    let plain = dof(&[]);
+    assert_eq!(plain, (rows - 1) * (9 * (trees - 1) + 1) - 2 * (rows * trees - 4));
+    for (m, e, more) in [
+        (STRAIGHT, "models/examples/grove_straight_rows.json", rows * (trees - 2)),
+        (AZIMUTH, "models/examples/grove_row_azimuth.json", rows),
+    ] {
+        let o = Command::new(bin).args(["check", m]).output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        assert_eq!(dof(&["--model", m, "--extra", e]), plain + more, "{m}");
     }
 }

@@ -466,3 +466,29 @@ fn a_byte_order_mark_is_accepted_and_duplicate_keys_are_named() {
     let e = e.to_string();
     assert!(e.contains("duplicate key `alpha`"), "{e}");
 }
+
+#[test]
+fn one_value_for_every_member_is_the_same_as_listing_it() {
+    let solved = |j: &serde_json::Value| {
+        let inst = run(&j.to_string()).unwrap();
+        let r = model::solve(&inst, &Default::default()).unwrap();
+        serde_json::to_string(&r).unwrap()
+    };
+    let mut listed = good();
+    listed["measured"]["alpha"]["values"] = serde_json::json!([0.7, 0.7]);
+    listed["measured"]["x"]["values"] = serde_json::json!([[1, 2], [1, 2], [1, 2]]);
+    let mut one = good();
+    one["measured"]["alpha"] = serde_json::json!({"value": 0.7, "variance": 1e-4});
+    let var = one["measured"]["x"]["variances"].clone();
+    one["measured"]["x"] = serde_json::json!({"value": [1, 2], "variances": var});
+    assert_eq!(solved(&one), solved(&listed));
+    // Both, or neither, is an error naming the family; a point's value is a point.
+    let mut both = good();
+    both["measured"]["alpha"]["value"] = serde_json::json!(0.7);
+    let e = run(&both.to_string()).err().unwrap().to_string();
+    assert!(e.contains("`alpha`") && e.contains("exactly one of \"values\""), "{e}");
+    let mut scalar = good();
+    scalar["measured"]["x"] = serde_json::json!({"value": 1.0, "variance": 1e-2});
+    let e = run(&scalar.to_string()).err().unwrap().to_string();
+    assert!(e.contains("`x`") && e.contains("a point must be written [x, y]"), "{e}");
+}

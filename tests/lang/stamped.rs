@@ -271,3 +271,62 @@ fixed x[0]
         "fixed x[1]\nconstraint c[k in 1..T]: norm(x[k] - x[k-1]) = d[k]\nconstraint e[k in 1..2]: norm(x[k] - x[k - 1]) = 1.1 m\n"
     ));
 }
+
+#[test]
+fn planned_reads_of_a_row_anchor_are_the_stamped_problem() {
+    // Every instance reads the row's first member x[r, 0] and its own x[r, k], k >= 1: never
+    // the same member, though not at a fixed offset (the straight-row pattern of
+    // models/grove_straight_rows.lsq). Planned, it is the stamped problem.
+    let text = "
+param R >= 1, T >= 3
+free x[r in 0..R, k in 0..T] : point
+measured d[r in 0..R, k in 1..T] : length
+fixed x[0, 0]
+constraint c[r in 0..R, k in 1..T]: norm(x[r, k] - x[r, 0]) = d[r, k]
+constraint h[r in 0..R, k in 1..T]: x[r, k].y - x[r, 0].y = 0 m
+";
+    let data = serde_json::json!({
+        "params": {"R": 2, "T": 4},
+        "free": {"x": [[0.0, 0.0], [1.1, 0.0], [2.0, 0.1], [3.0, 0.0],
+                       [0.1, 5.0], [1.0, 5.1], [2.1, 5.0], [2.9, 4.9]]},
+        "measured": {"d": {"values": [1.0, 2.0, 3.0, 1.0, 2.0, 3.0], "variance": 1e-4}},
+    })
+    .to_string();
+    let checked = lang::load(&Source::new("anchor.lsq", text), None).unwrap();
+    let inputs = model::parse_data(&checked, &data, &HashMap::new()).unwrap();
+    let planned = model::instantiate_plan(&checked, &inputs)
+        .unwrap()
+        .expect("the anchored model plans");
+    let stamped = model::instantiate_stamped(&checked, &inputs).unwrap();
+    let (pp, ps) = (&planned.problem, &stamped.problem);
+    assert_eq!(pp.num_blocks(), ps.num_blocks());
+    for b in 0..pp.num_blocks() {
+        let id = olivar::engine::BlockId(b);
+        let names = |p: &olivar::engine::Problem| -> Vec<String> {
+            p.block_vars(id)
+                .unwrap()
+                .iter()
+                .map(|v| p.variables()[v.0].name.to_string())
+                .collect()
+        };
+        assert_eq!(names(pp), names(ps), "block {:?}", pp.block_name(id));
+    }
+    let settings = Settings {
+        rank_check: false,
+        ..Settings::default()
+    };
+    let (sp, ss) = (
+        olivar::engine::solve(pp, &settings).unwrap(),
+        olivar::engine::solve(ps, &settings).unwrap(),
+    );
+    assert!(sp.converged() && ss.converged());
+    assert!((sp.objective - ss.objective).abs() < 1e-12 * ss.objective.max(1.0));
+    // Over k in 0..T the two reads are one member at k = 0: not planned.
+    let overlapping = text.replace(
+        "constraint h[r in 0..R, k in 1..T]",
+        "constraint h[r in 0..R, k in 0..T]",
+    );
+    let checked = lang::load(&Source::new("overlap.lsq", overlapping), None).unwrap();
+    let inputs = model::parse_data(&checked, &data, &HashMap::new()).unwrap();
+    assert!(model::instantiate_plan(&checked, &inputs).unwrap().is_none());
+}

@@ -11,8 +11,8 @@
 //! (`j + 1`, `2 * n - 1`, parameters), no family has bounds, every free family with an
 //! initial-value expression has data, and the data have the model's lengths. The range of
 //! every input is checked over the whole index box, every two reads of one member must be the
-//! same affine map, and two inputs of one family must differ by a constant offset (so they are
-//! different members in every instance). Anything else makes [`expand_plan`] return `None`;
+//! same affine map, and two inputs of one family must be different members in every instance
+//! (a constant offset, or a difference of one sign over the box in some dimension). Anything else makes [`expand_plan`] return `None`;
 //! the caller then expands the model by stamping or the general way, which diagnoses or
 //! handles it.
 
@@ -493,12 +493,22 @@ impl<'a> Ex<'a> {
                 }
             }
         }
-        // Distinct members of one family differ by a constant (never the same member).
+        // Distinct members of one family are different members in every instance: they
+        // differ by a constant, or in some dimension their difference keeps one sign over the
+        // whole box (`x[r, 0]` and `x[r, k]` for `k in 1..T`).
         let members: Vec<(&(usize, usize), &&Vec<Aff>)> = member_map.iter().collect();
         for (a, (ra, ma)) in members.iter().enumerate() {
             for (rb, mb) in &members[a + 1..] {
                 if ra.0 == rb.0 && ma.iter().zip(mb.iter()).any(|(x, y)| x.coef != y.coef) {
-                    return None;
+                    let apart = ma.iter().zip(mb.iter()).any(|(x, y)| {
+                        x.clone().combine(y, -1).is_some_and(|d| {
+                            let (lo, hi) = d.extremes(&dims);
+                            lo > 0 || hi < 0
+                        })
+                    });
+                    if !apart {
+                        return None;
+                    }
                 }
             }
         }
