@@ -96,8 +96,8 @@ fn straight_rows_map_a_small_vineyard_more_accurately() {
             let adj = adjust(&o.measurements, &o.corners.trees, &s).unwrap();
             mean_error(&grove, &adj.global.unwrap().map)
         };
-        let p = mean_error(&grove, &o.adjustment.global.as_ref().unwrap().map);
-        let (s, h) = (
+        let (p, s, h) = (
+            remap(GroveModel::shipped().unwrap()),
             remap(straight_rows(spec.position_sigma_m)),
             remap(straight_rows(1e-6)),
         );
