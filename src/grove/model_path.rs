@@ -309,7 +309,9 @@ fn check_dims(m: &CheckedModel, r: usize, t: usize) -> Result<(), Error> {
                 "ell" => "ell[j in 0..R-1, n in 0..T]".to_string(),
                 _ => format!("{name}[j in 0..R-1, n in 1..T]"),
             };
-            let at = m.family(name).map_or(lang::Span::default(), |f| f.name.span);
+            let at = m
+                .family(name)
+                .map_or(lang::Span::default(), |f| f.name.span);
             return Err(mismatch_at(
                 m,
                 at,
@@ -624,13 +626,17 @@ mod tests {
                 "azimuth",
             ),
         ] {
-            let json = format!(r#"{{"measured": {{"{family}": {{"value": 0.0, "variance": 1e-4}}}}}}"#);
+            let json =
+                format!(r#"{{"measured": {{"{family}": {{"value": 0.0, "variance": 1e-4}}}}}}"#);
             let extra = GroveExtra::from_json("e.json", &json).unwrap();
             let m = GroveModel::with_extra(&Source::new(name, text), Some(extra.clone())).unwrap();
             let mut inputs = grove_inputs(&ms, &c, &init).unwrap();
             extra.add_inputs(m.checked(), 4, 6, &mut inputs).unwrap();
             let planned = model::instantiate_plan(m.checked(), &inputs).unwrap();
-            assert!(planned.is_some(), "{name} fell back to the stamped expansion");
+            assert!(
+                planned.is_some(),
+                "{name} fell back to the stamped expansion"
+            );
         }
     }
 

@@ -109,7 +109,10 @@ fn bad_grove_models_are_refused_at_their_line_and_column() {
         "at(x[j, n], x[j, n-1])",
     );
     let e = refused(&d, &p, None);
-    assert!(e.contains("`at` takes 3 arguments, but 2 were given"), "{e}");
+    assert!(
+        e.contains("`at` takes 3 arguments, but 2 were given"),
+        "{e}"
+    );
     assert!(e.contains(&at(&p, &text, "at(x[j, n], x[j, n-1])")), "{e}");
 
     // A function calling itself.
@@ -126,7 +129,10 @@ fn bad_grove_models_are_refused_at_their_line_and_column() {
     // A held member past the grid's edge.
     let (p, text) = edited(&d, "hold.lsq", "x[R-1, T-1]", "x[R, T-1]");
     let e = refused(&d, &p, None);
-    assert!(e.contains("`fixed` names `x[2, 1]`, which does not exist"), "{e}");
+    assert!(
+        e.contains("`fixed` names `x[2, 1]`, which does not exist"),
+        "{e}"
+    );
     assert!(e.contains(&at(&p, &text, "x[R, T-1]")), "{e}");
 
     // A measured family the measurement set does not provide.
@@ -171,9 +177,7 @@ fn bad_extra_data_is_refused_naming_its_json_path() {
         p
     };
     let cov = [[1e-4, 0.0], [0.0, 1e-4]];
-    let survey = |row: usize, pos: usize, cov: [[f64; 2]; 2]| {
-        serde_json::json!({"row": row, "pos": pos, "position": [0.0, 0.0], "covariance": cov})
-    };
+    let survey = |row: usize, pos: usize, cov: [[f64; 2]; 2]| serde_json::json!({"row": row, "pos": pos, "position": [0.0, 0.0], "covariance": cov});
     let gnss = Path::new("models/grove_gnss.lsq");
 
     // A surveyed tree that is not in the 3 x 4 grove.
@@ -212,13 +216,13 @@ fn bad_extra_data_is_refused_naming_its_json_path() {
     // An extra measured family with both "values" and "value", then a zero variance.
     let p = write(
         "variance.json",
-        serde_json::json!({"measured": {"azimuth": {"value": 1.5708, "values": [1.5708, 1.5708, 1.5708], "variance": 1e-6}}}),
+        serde_json::json!({"measured": {"azimuth": {"value": 1.6, "values": [1.6, 1.6, 1.6], "variance": 1e-6}}}),
     );
     let e = refused(&d, Path::new("models/grove_row_azimuth.lsq"), Some(&p));
     assert!(e.contains("exactly one of \"values\""), "{e}");
     let p = write(
         "variance.json",
-        serde_json::json!({"measured": {"azimuth": {"values": [1.5708, 1.5708, 1.5708], "variances": [1e-6, 0.0, 1e-6]}}}),
+        serde_json::json!({"measured": {"azimuth": {"values": [1.6, 1.6, 1.6], "variances": [1e-6, 0.0, 1e-6]}}}),
     );
     let e = refused(&d, Path::new("models/grove_row_azimuth.lsq"), Some(&p));
     assert!(
@@ -229,7 +233,7 @@ fn bad_extra_data_is_refused_naming_its_json_path() {
     // A family the model does not declare, and a misspelt key.
     let p = write(
         "undeclared.json",
-        serde_json::json!({"measured": {"azimuth": {"value": 1.5708, "variance": 1e-6}}}),
+        serde_json::json!({"measured": {"azimuth": {"value": 1.6, "variance": 1e-6}}}),
     );
     let e = refused(&d, Path::new("models/grove.lsq"), Some(&p));
     assert!(

@@ -133,12 +133,18 @@ fn straight_rows_straighten_the_rows() {
     // Every tree within a fraction of a millimetre of the line through its row's ends
     // (the lines' own offsets from the end trees are tiny too at this tolerance).
     for row in 0..r {
-        let (a, b) = (tight.map.trees[row * t].pos, tight.map.trees[row * t + t - 1].pos);
+        let (a, b) = (
+            tight.map.trees[row * t].pos,
+            tight.map.trees[row * t + t - 1].pos,
+        );
         let (ux, uy) = (b[0] - a[0], b[1] - a[1]);
         for k in 0..t {
             let p = tight.map.trees[row * t + k].pos;
             let off = (ux * (p[1] - a[1]) - uy * (p[0] - a[0])) / ux.hypot(uy);
-            assert!(off.abs() < 1e-3, "tree ({row}, {k}): {off} m off its row's line");
+            assert!(
+                off.abs() < 1e-3,
+                "tree ({row}, {k}): {off} m off its row's line"
+            );
         }
     }
 }
@@ -167,7 +173,11 @@ fn known_row_azimuths_turn_the_rows() {
             .fold(0.0, f64::max)
     };
     assert!(worst(&known.map) < 2e-4, "{}", worst(&known.map));
-    assert!(worst(&plain.map) > 3.0 * worst(&known.map), "{}", worst(&plain.map));
+    assert!(
+        worst(&plain.map) > 3.0 * worst(&known.map),
+        "{}",
+        worst(&plain.map)
+    );
     assert!(mean_error(&g, &known.map) < mean_error(&g, &plain.map));
     // Row 2 given 2 mrad counter-clockwise of the truth: it turns by as much as the weights
     // say, nearly all of it at 20 microradians (the scans fix its direction to about 0.2
@@ -203,7 +213,9 @@ fn row_models_run_from_olivar_map() {
             model.len() + model.first().map_or(0, |m| m.len())
         ));
         let o = Command::new(bin)
-            .args(["map", "--preset", "vineyard", "--rows", "3", "--trees", "12"])
+            .args([
+                "map", "--preset", "vineyard", "--rows", "3", "--trees", "12",
+            ])
             .args(["--method", "global", "--no-covariances", "--out-dir"])
             .arg(&dir)
             .args(model)
@@ -223,9 +235,16 @@ fn row_models_run_from_olivar_map() {
         report["runs"][0]["methods"][0]["dof"].as_u64().unwrap() as usize
     };
     let plain = dof(&[]);
-    assert_eq!(plain, (rows - 1) * (9 * (trees - 1) + 1) - 2 * (rows * trees - 4));
+    assert_eq!(
+        plain,
+        (rows - 1) * (9 * (trees - 1) + 1) - 2 * (rows * trees - 4)
+    );
     for (m, e, more) in [
-        (STRAIGHT, "models/examples/grove_straight_rows.json", rows * (trees - 2)),
+        (
+            STRAIGHT,
+            "models/examples/grove_straight_rows.json",
+            rows * (trees - 2),
+        ),
         (AZIMUTH, "models/examples/grove_row_azimuth.json", rows),
     ] {
         let o = Command::new(bin).args(["check", m]).output().unwrap();

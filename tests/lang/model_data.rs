@@ -486,9 +486,15 @@ fn one_value_for_every_member_is_the_same_as_listing_it() {
     let mut both = good();
     both["measured"]["alpha"]["value"] = serde_json::json!(0.7);
     let e = run(&both.to_string()).err().unwrap().to_string();
-    assert!(e.contains("`alpha`") && e.contains("exactly one of \"values\""), "{e}");
+    assert!(
+        e.contains("`alpha`") && e.contains("exactly one of \"values\""),
+        "{e}"
+    );
     let mut scalar = good();
     scalar["measured"]["x"] = serde_json::json!({"value": 1.0, "variance": 1e-2});
     let e = run(&scalar.to_string()).err().unwrap().to_string();
-    assert!(e.contains("`x`") && e.contains("a point must be written [x, y]"), "{e}");
+    assert!(
+        e.contains("`x`") && e.contains("a point must be written [x, y]"),
+        "{e}"
+    );
 }

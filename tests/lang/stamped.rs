@@ -328,5 +328,9 @@ constraint h[r in 0..R, k in 1..T]: x[r, k].y - x[r, 0].y = 0 m
     );
     let checked = lang::load(&Source::new("overlap.lsq", overlapping), None).unwrap();
     let inputs = model::parse_data(&checked, &data, &HashMap::new()).unwrap();
-    assert!(model::instantiate_plan(&checked, &inputs).unwrap().is_none());
+    assert!(
+        model::instantiate_plan(&checked, &inputs)
+            .unwrap()
+            .is_none()
+    );
 }
