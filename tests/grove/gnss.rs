@@ -232,5 +232,20 @@ fn gnss_model_runs_from_the_cli_on_the_example() {
         corner.split(',').nth(4).is_some_and(|v| !v.is_empty()),
         "{corner}"
     );
+    // The report counts the surveys: 2 equations each, and no tree held (2 R T unknowns).
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap())
+            .unwrap();
+    let global = report["methods"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|m| m["method"] == "global")
+        .unwrap();
+    let (r, t) = (5, 7);
+    let dof = (r - 1) * (9 * (t - 1) + 1) + 2 * surveys.len() - 2 * r * t;
+    assert_eq!(global["dof"].as_u64(), Some(dof as u64), "{global}");
+    let txt = std::fs::read_to_string(dir.join("report.txt")).unwrap();
+    assert!(txt.contains(&format!("dof {dof} ")), "{txt}");
     std::fs::remove_dir_all(&dir).ok();
 }
