@@ -71,8 +71,9 @@ fn row_direction(map: &TreeMap, r: usize) -> f64 {
 /// Small vineyards (the preset's spacings, trunks and 3 cm planting scatter, shrunk to
 /// 4 rows of 30 vines), simulated under the typical error sources: over seeds 1-3, the
 /// straight-row model at the preset's planting tolerance maps the vines more accurately than
-/// the plain model, on the same measurements; holding the trees exactly on the lines (a
-/// micrometre tolerance) does not, since the vines are not on them.
+/// the plain model, on the same measurements, on every seed and by over 10 % in all; holding
+/// the trees exactly on the lines (a micrometre tolerance) does less well, since the vines are
+/// not on them.
 #[test]
 fn straight_rows_map_a_small_vineyard_more_accurately() {
     let mut spec = GrovePreset::Vineyard.spec();
@@ -102,6 +103,7 @@ fn straight_rows_map_a_small_vineyard_more_accurately() {
             remap(straight_rows(1e-6)),
         );
         eprintln!("seed {seed}: plain {p:.4} m, straight rows {s:.4} m, exact lines {h:.4} m");
+        assert!(s < p, "seed {seed}: straight rows {s} m vs plain {p} m");
         (plain, soft, hard) = (plain + p, soft + s, hard + h);
     }
     assert!(soft < 0.9 * plain, "straight rows {soft} vs plain {plain}");
