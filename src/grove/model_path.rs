@@ -490,6 +490,9 @@ fn from_plan(
     ordered(planned.problem, (r, t), tree_vars, is_corner, measurements)
 }
 
+/// How many times the median tree's block count a tree's must exceed to be eliminated last.
+const HUB_READS_FACTOR: usize = 3;
+
 /// The global problem with the grid dissection as its elimination order.
 fn ordered(
     mut problem: Problem,
@@ -498,10 +501,29 @@ fn ordered(
     is_corner: Vec<bool>,
     measurements: Vec<MeasurementRef>,
 ) -> Result<GlobalProblem, Error> {
-    let order: Vec<VarId> = global::grid_dissection(rows, trees_per_row, global::MEASUREMENT_REACH)
-        .into_iter()
-        .flat_map(|site| tree_vars[site])
-        .collect();
+    // Trees that many more blocks read than the grid's stencil does (a row's end trees, which
+    // every straight-row equation of the row reads) are eliminated last, after the grid's
+    // dissection, as are the model's other free unknowns: eliminated early, each would join
+    // all its neighbours into one dense block.
+    let mut reads = vec![0usize; problem.num_vars()];
+    for b in 0..problem.num_blocks() {
+        for v in problem.block_vars(crate::engine::BlockId(b)).unwrap_or_default() {
+            reads[v.0] += 1;
+        }
+    }
+    let site_reads = |site: usize| reads[tree_vars[site][0].0].max(reads[tree_vars[site][1].0]);
+    let mut by_reads: Vec<usize> = (0..tree_vars.len()).map(site_reads).collect();
+    by_reads.sort_unstable();
+    let hub = HUB_READS_FACTOR * by_reads.get(by_reads.len() / 2).copied().unwrap_or(0).max(1);
+    let (mut order, mut hubs): (Vec<VarId>, Vec<VarId>) = (Vec::new(), Vec::new());
+    for site in global::grid_dissection(rows, trees_per_row, global::MEASUREMENT_REACH) {
+        if site_reads(site) > hub {
+            hubs.extend(tree_vars[site]);
+        } else {
+            order.extend(tree_vars[site]);
+        }
+    }
+    order.append(&mut hubs);
     problem.set_elimination_order(&order)?;
     Ok(GlobalProblem {
         problem,
@@ -638,6 +660,40 @@ mod tests {
                 "{name} fell back to the stamped expansion"
             );
         }
+    }
+
+    #[test]
+    fn row_end_trees_are_eliminated_last_only_where_rows_read_them() {
+        // Rows long enough that their end trees are read by over 3 times the median tree's
+        // blocks (as in a vineyard's rows of 100).
+        let (r, t) = (3, 60);
+        let g = jittered_grove(r, t, 6.0, 4.0, 0.3, 3);
+        let ms = noisy_measurements(&g, &NoiseModel::default(), 3).unwrap();
+        let c = g.corners().unwrap();
+        let init = initial_positions(&ms, &c);
+        let order = |gp: &GlobalProblem| -> Vec<usize> {
+            let o = gp.problem.elimination_order.clone().unwrap();
+            // Sites, in order of their x coordinate's elimination.
+            o.iter()
+                .filter_map(|v| gp.tree_vars.iter().position(|tv| tv[0] == *v))
+                .collect()
+        };
+        let dissection = global::grid_dissection(r, t, global::MEASUREMENT_REACH);
+        let plain = GroveModel::shipped().unwrap().build(&ms, &c, &init).unwrap();
+        assert_eq!(order(&plain), dissection);
+        let json = r#"{"measured": {"offset": {"value": 0.0, "variance": 1e-4}}}"#;
+        let extra = GroveExtra::from_json("e.json", json).unwrap();
+        let src = Source::new("s.lsq", include_str!("../../models/grove_straight_rows.lsq"));
+        let straight = GroveModel::with_extra(&src, Some(extra))
+            .unwrap()
+            .build(&ms, &c, &init)
+            .unwrap();
+        let o = order(&straight);
+        assert_eq!(o.len(), r * t);
+        let mut last: Vec<usize> = o[r * t - 2 * r..].to_vec();
+        last.sort_unstable();
+        let ends: Vec<usize> = (0..r).flat_map(|row| [row * t, row * t + t - 1]).collect();
+        assert_eq!(last, ends);
     }
 
     #[test]
