@@ -507,14 +507,22 @@ fn ordered(
     // all its neighbours into one dense block.
     let mut reads = vec![0usize; problem.num_vars()];
     for b in 0..problem.num_blocks() {
-        for v in problem.block_vars(crate::engine::BlockId(b)).unwrap_or_default() {
+        for v in problem
+            .block_vars(crate::engine::BlockId(b))
+            .unwrap_or_default()
+        {
             reads[v.0] += 1;
         }
     }
     let site_reads = |site: usize| reads[tree_vars[site][0].0].max(reads[tree_vars[site][1].0]);
     let mut by_reads: Vec<usize> = (0..tree_vars.len()).map(site_reads).collect();
     by_reads.sort_unstable();
-    let hub = HUB_READS_FACTOR * by_reads.get(by_reads.len() / 2).copied().unwrap_or(0).max(1);
+    let hub = HUB_READS_FACTOR
+        * by_reads
+            .get(by_reads.len() / 2)
+            .copied()
+            .unwrap_or(0)
+            .max(1);
     let (mut order, mut hubs): (Vec<VarId>, Vec<VarId>) = (Vec::new(), Vec::new());
     for site in global::grid_dissection(rows, trees_per_row, global::MEASUREMENT_REACH) {
         if site_reads(site) > hub {
@@ -679,11 +687,17 @@ mod tests {
                 .collect()
         };
         let dissection = global::grid_dissection(r, t, global::MEASUREMENT_REACH);
-        let plain = GroveModel::shipped().unwrap().build(&ms, &c, &init).unwrap();
+        let plain = GroveModel::shipped()
+            .unwrap()
+            .build(&ms, &c, &init)
+            .unwrap();
         assert_eq!(order(&plain), dissection);
         let json = r#"{"measured": {"offset": {"value": 0.0, "variance": 1e-4}}}"#;
         let extra = GroveExtra::from_json("e.json", json).unwrap();
-        let src = Source::new("s.lsq", include_str!("../../models/grove_straight_rows.lsq"));
+        let src = Source::new(
+            "s.lsq",
+            include_str!("../../models/grove_straight_rows.lsq"),
+        );
         let straight = GroveModel::with_extra(&src, Some(extra))
             .unwrap()
             .build(&ms, &c, &init)

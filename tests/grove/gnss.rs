@@ -234,8 +234,7 @@ fn gnss_model_runs_from_the_cli_on_the_example() {
     );
     // The report counts the surveys: 2 equations each, and no tree held (2 R T unknowns).
     let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap())
-            .unwrap();
+        serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap();
     let global = report["methods"]
         .as_array()
         .unwrap()
