@@ -11,6 +11,54 @@ use crate::perception::{
 };
 use std::path::Path;
 
+/// Where a recorded run's navigation phases came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PhaseSource {
+    /// The scan log's records (`log`).
+    Log,
+    /// The bag's phase topic (`phase topic`).
+    PhaseTopic,
+    /// Segmented from the odometry (`segmentation`).
+    Segmentation,
+}
+
+impl std::fmt::Display for PhaseSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            PhaseSource::Log => "log",
+            PhaseSource::PhaseTopic => "phase topic",
+            PhaseSource::Segmentation => "segmentation",
+        })
+    }
+}
+
+/// Where a bag's LiDAR mount came from.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum MountSource {
+    /// The settings (e.g. `--lidar-mount`); shown `settings`.
+    Settings,
+    /// The bag's static transforms, along this chain of frames; shown `/tf_static (a -> b)`.
+    TfStatic {
+        /// The frames from the body frame to the scans' frame.
+        chain: Vec<String>,
+    },
+    /// None: the scans are in the body frame, or no transform reaches their frame; shown
+    /// `none`.
+    None,
+}
+
+impl std::fmt::Display for MountSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            MountSource::Settings => f.write_str("settings"),
+            MountSource::TfStatic { chain } => {
+                write!(f, "{} ({})", bag::TF_STATIC_TOPIC, chain.join(" -> "))
+            }
+            MountSource::None => f.write_str("none"),
+        }
+    }
+}
+
 /// A bag's map with what was read.
 #[derive(Debug)]
 pub struct BagMap {
@@ -22,13 +70,12 @@ pub struct BagMap {
     pub selection: Selection,
     /// Scans mapped.
     pub scans: usize,
-    /// How the phases were obtained: `phase topic` or `segmentation`.
-    pub phases: &'static str,
+    /// How the phases were obtained: the phase topic or segmentation.
+    pub phases: PhaseSource,
     /// The LiDAR mount used.
     pub mount: Mount,
-    /// Where the mount came from: `settings` (given, e.g. `--lidar-mount`), `/tf_static`
-    /// (with the chain of frames) or `none` (the scans are in the body frame).
-    pub mount_source: String,
+    /// Where the mount came from.
+    pub mount_source: MountSource,
     /// Warnings (where the file stopped, odometry out of step with the scans, a scan frame
     /// without a transform).
     pub warnings: Vec<String>,
@@ -96,10 +143,10 @@ pub fn map_bag(
     let mut perception = perception.clone();
     let mount_source = if bag_settings.use_tf_static {
         match info.mount(&selection)? {
-            MountFound::InBodyFrame => "none".to_string(),
+            MountFound::InBodyFrame => MountSource::None,
             MountFound::Transform { mount, chain } => {
                 perception.mount = mount;
-                format!("{} ({})", bag::TF_STATIC_TOPIC, chain.join(" -> "))
+                MountSource::TfStatic { chain }
             }
             MountFound::Missing {
                 scan_frame,
@@ -112,11 +159,11 @@ pub fn map_bag(
                     path.display(),
                     bag::TF_STATIC_TOPIC
                 ));
-                "none".to_string()
+                MountSource::None
             }
         }
     } else {
-        "settings".to_string()
+        MountSource::Settings
     };
     let segmented = match &selection.phase {
         Some(_) => None,
@@ -173,9 +220,9 @@ pub fn map_bag(
         selection,
         scans,
         phases: if segmented.is_some() {
-            "segmentation"
+            PhaseSource::Segmentation
         } else {
-            "phase topic"
+            PhaseSource::PhaseTopic
         },
         mount: perception.mount,
         mount_source,

@@ -23,7 +23,7 @@ mod stream;
 #[cfg(test)]
 mod tests;
 
-pub use bag::{BagMap, map_bag, phases_from_odometry};
+pub use bag::{BagMap, MountSource, PhaseSource, map_bag, phases_from_odometry};
 pub use error::{Error, SegmentFailure};
 pub use outputs::{
     write_local_corners, write_measurements, write_outputs, write_report, write_seed_plot,

@@ -1,7 +1,7 @@
 //! Mapping a scan log file: with the phases the robot logged, or, for a log without
 //! `phase` fields (or when asked), with phases segmented from an odometry file.
 
-use super::bag::phases_from_odometry;
+use super::bag::{PhaseSource, phases_from_odometry};
 use super::{Error, MapOutcome, SegmentFailure, Settings, map_log};
 use crate::io::Corners;
 use crate::io::odometry::read_odometry;
@@ -26,8 +26,8 @@ pub struct LogMap {
     pub outcome: MapOutcome,
     /// Records mapped.
     pub records: usize,
-    /// How the phases were obtained: `log` or `segmentation`.
-    pub phases: &'static str,
+    /// How the phases were obtained: the log's records or segmentation.
+    pub phases: PhaseSource,
     /// Warnings (a truncated final line).
     pub warnings: Vec<String>,
 }
@@ -97,7 +97,11 @@ pub fn map_scan_log(
     Ok(LogMap {
         outcome,
         records: records.len(),
-        phases: if segment { "segmentation" } else { "log" },
+        phases: if segment {
+            PhaseSource::Segmentation
+        } else {
+            PhaseSource::Log
+        },
         warnings,
     })
 }

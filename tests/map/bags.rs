@@ -633,6 +633,7 @@ mod segmentation {
     use super::*;
     use crate::robot_logs::assert_same_passes;
     use olivar::perception::{NavPhase, PlanarPose2, SegmentSettings, segment};
+    use olivar::pipeline::PhaseSource;
 
     fn pose(p: &Pose) -> PlanarPose2 {
         PlanarPose2 {
@@ -798,7 +799,7 @@ mod segmentation {
             &BagSettings::default(),
         )
         .unwrap();
-        assert_eq!(m.phases, "segmentation");
+        assert_eq!(m.phases, PhaseSource::Segmentation);
         let from_log = map_log(&run.records, &corners, &perception, &pipeline).unwrap();
         let d = max_diff(&m.outcome, &from_log);
         assert!(d < 1e-3, "{d}");

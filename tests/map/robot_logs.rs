@@ -8,7 +8,7 @@ use super::bags::{corners_of, fast, hand, max_diff, perception_of, small_run, wr
 use olivar::io::bag::{BagSettings, BagWriterSettings, MountFound, read_info};
 use olivar::io::scan_log::{ScanLogWriter, read_scan_log};
 use olivar::perception::{LogRecord, Mount, NavPhase, PlanarPose2, SegmentSettings, segment};
-use olivar::pipeline::{LogSettings, map_bag, map_log, map_scan_log};
+use olivar::pipeline::{LogSettings, MountSource, PhaseSource, map_bag, map_log, map_scan_log};
 use olivar::sim::{Pose, SimRun};
 use std::f64::consts::PI;
 use std::path::{Path, PathBuf};
@@ -86,7 +86,10 @@ fn a_scan_log_without_phases_is_segmented_from_its_odometry() {
         segment: false,
     };
     let m = map_scan_log(&log, &corners, &perception, &pipeline, &settings).unwrap();
-    assert_eq!((m.phases, m.records), ("segmentation", run.records.len()));
+    assert_eq!(
+        (m.phases, m.records),
+        (PhaseSource::Segmentation, run.records.len())
+    );
     let truth = map_log(&run.records, &corners, &perception, &pipeline).unwrap();
     let d = max_diff(&m.outcome, &truth);
     assert!(d < 1e-3, "{d}");
@@ -99,7 +102,7 @@ fn a_scan_log_without_phases_is_segmented_from_its_odometry() {
         segment: true,
     };
     let m2 = map_scan_log(&phased, &corners, &perception, &pipeline, &asked).unwrap();
-    assert_eq!(m2.phases, "segmentation");
+    assert_eq!(m2.phases, PhaseSource::Segmentation);
     assert!(max_diff(&m2.outcome, &m.outcome) < 1e-9);
 
     // Odometry on another clock cannot segment the run: both spans are named.
@@ -285,9 +288,12 @@ fn a_hand_written_bag_of_a_simulated_run_maps_like_olivars_own_bag() {
         &BagSettings::default(),
     )
     .unwrap();
-    assert_eq!((a.phases, a.scans), ("segmentation", run.records.len()));
+    assert_eq!(
+        (a.phases, a.scans),
+        (PhaseSource::Segmentation, run.records.len())
+    );
     assert!(a.warnings.is_empty(), "{:?}", a.warnings);
-    assert_eq!(a.mount_source, "none");
+    assert_eq!(a.mount_source, MountSource::None);
     // The same float32 scans and odometry: the same map.
     let d = max_diff(&a.outcome, &b.outcome);
     assert!(d < 1e-9, "{d}");
@@ -357,9 +363,9 @@ fn a_rotated_upside_down_lidar_is_mounted_from_tf_static_or_the_command_line() {
         &BagSettings::default(),
     )
     .unwrap();
-    assert!(
-        m.mount_source
-            .contains("/tf_static (base_link -> plate -> laser)")
+    assert_eq!(
+        m.mount_source.to_string(),
+        "/tf_static (base_link -> plate -> laser)"
     );
     let d = max_diff(&m.outcome, &truth);
     assert!(d < 1e-3, "{d}");
@@ -372,7 +378,7 @@ fn a_rotated_upside_down_lidar_is_mounted_from_tf_static_or_the_command_line() {
     let mut given = perception.clone();
     given.mount = mount;
     let g = map_bag(&path, &corners, &given, &pipeline, &no_tf).unwrap();
-    assert_eq!(g.mount_source, "settings");
+    assert_eq!(g.mount_source, MountSource::Settings);
     assert!(max_diff(&g.outcome, &m.outcome) < 1e-9);
 
     // Ignoring the mount, the rows are mirrored and turned: no usable map.
