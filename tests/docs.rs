@@ -176,3 +176,27 @@ fn readme_layout_table_matches_src() {
         "the README's layout table and src/'s folders differ"
     );
 }
+
+#[test]
+fn every_rust_example_is_compiled() {
+    let lib = std::fs::read_to_string(root().join("src/lib.rs")).expect("src/lib.rs");
+    let mut uncompiled = Vec::new();
+    for doc in documents() {
+        let text = std::fs::read_to_string(&doc).expect("readable");
+        if !text.lines().any(|l| l.trim_start().starts_with("```rust")) {
+            continue;
+        }
+        let rel = doc
+            .strip_prefix(root())
+            .unwrap_or(&doc)
+            .display()
+            .to_string();
+        if !lib.contains(&format!("include_str!(\"../{rel}\")")) {
+            uncompiled.push(rel);
+        }
+    }
+    assert!(
+        uncompiled.is_empty(),
+        "Rust examples not run as doctests (add them to doc_examples in src/lib.rs): {uncompiled:?}"
+    );
+}

@@ -1022,9 +1022,9 @@ pub fn histogram_scene(errors_m: &[f64], bin_cm: f64, title: &str) -> Scene {
 /// the per-measurement one are orange, beyond the family-wise one red.
 pub fn wtest_scene(w: &[f64], per_test: f64, family: Option<f64>, title: &str) -> Scene {
     let family = family.filter(|f| f.is_finite() && *f > 0.0);
-    let (wd, h) = (900.0, 520.0);
+    let (wd, h) = (900.0, 538.0);
     let (left, top) = (80.0, 70.0);
-    let (pw, ph) = (wd - left - 30.0, h - top - 60.0 - 4.0 * 18.0);
+    let (pw, ph) = (wd - left - 30.0, h - top - 60.0 - 5.0 * 18.0);
     let mut s = Scene::new(wd, h);
     s.title((left, 28.0), title);
     let finite: Vec<(usize, f64)> = w
@@ -1075,6 +1075,16 @@ pub fn wtest_scene(w: &[f64], per_test: f64, family: Option<f64>, title: &str) -
         });
     }
     let mut entries = vec![(Mark::Dot(BLUE), "within the critical values".to_string())];
+    let beyond_test = finite
+        .iter()
+        .any(|&(_, v)| v.abs() > per_test && !beyond_family(v));
+    if beyond_test {
+        let text = "beyond the per-measurement value".to_string();
+        entries.push((Mark::Dot(ORANGE), text));
+    }
+    if finite.iter().any(|&(_, v)| beyond_family(v)) {
+        entries.push((Mark::Dot(RED), "beyond the family-wise value".to_string()));
+    }
     let mut hline = |c: f64, color: Rgb, text: String| {
         if c.is_finite() && c > 0.0 {
             for v in [c, -c] {
@@ -1330,6 +1340,70 @@ mod tests {
         }
     }
 
+    #[test]
+    fn the_seed_plot_shows_its_text_in_svg_and_png() {
+        let methods: Vec<SeedErrors> = vec![
+            (
+                "global".into(),
+                vec![(1, 0.2, 0.6), (2, 0.3, 0.8), (3, 0.25, 0.7)],
+            ),
+            (
+                "two-stage".into(),
+                vec![(1, 1.1, 4.0), (2, 1.3, 4.4), (3, 0.9, 3.8)],
+            ),
+        ];
+        let s = seeds_scene("paper-regular: errors per seed", &methods);
+        let texts: Vec<&str> = s.texts().collect();
+        for t in [
+            "paper-regular: errors per seed",
+            "3 runs",
+            "seed",
+            "tree position error (cm)",
+            "global: mean error",
+            "global: largest error",
+            "two-stage: mean error",
+            "two-stage: largest error",
+            "1",
+            "2",
+            "3",
+        ] {
+            assert!(texts.contains(&t), "{t} missing from {texts:?}");
+        }
+        let png = s.to_png().expect("renders");
+        let title_box = (80, 10, 300, 34);
+        assert!(dark_pixels(&png, title_box) > 100);
+        let mut bare = s.clone();
+        bare.items.retain(|i| !matches!(i, Item::Text { .. }));
+        assert_eq!(dark_pixels(&bare.to_png().expect("renders"), title_box), 0);
+    }
+
+    #[test]
+    fn the_wtest_legend_names_the_marks_it_draws() {
+        let legend_of = |w: &[f64]| -> Vec<String> {
+            let s = wtest_scene(w, 3.29, Some(4.25), "w");
+            s.texts().map(str::to_string).collect()
+        };
+        let within = "within the critical values".to_string();
+        let test = "beyond the per-measurement value".to_string();
+        let family = "beyond the family-wise value".to_string();
+        let texts = legend_of(&[0.5, -1.0, 2.0]);
+        assert!(texts.contains(&within) && !texts.contains(&test) && !texts.contains(&family));
+        let texts = legend_of(&[0.5, -3.5, 2.0]);
+        assert!(
+            texts.contains(&test) && !texts.contains(&family),
+            "{texts:?}"
+        );
+        let texts = legend_of(&[0.5, 5.0, 2.0]);
+        assert!(
+            !texts.contains(&test) && texts.contains(&family),
+            "{texts:?}"
+        );
+        let s = wtest_scene(&[0.5, -3.5, 5.0], 3.29, Some(4.25), "w");
+        let png = s.to_png().expect("renders");
+        // The legend's last row (the fifth) sits inside the picture.
+        assert!(dark_pixels(&png, (80, 500, 400, 538)) > 50);
+    }
+
     /// A 40 x 40 grid 6 m apart with one tree 5 cm off its truth.
     fn grid(rows: usize, per_row: usize, bad: TreeId) -> (Grove, TreeMap) {
         use crate::grove::{MappedTree, Tree};
@@ -1383,6 +1457,14 @@ mod tests {
         let texts: Vec<&str> = s.texts().collect();
         let sub = "rows 17-23 x trees 0-6 of 40 x 40, around row 20 tree 3 (largest error)";
         assert!(texts.contains(&sub), "{texts:?}");
+        for t in ["x (m)", "y (m)", "estimated trunk centre"] {
+            assert!(texts.contains(&t), "{t} missing from {texts:?}");
+        }
+        let png = s.to_png().expect("renders");
+        assert!(
+            dark_pixels(&png, (80, 10, 300, 34)) > 100,
+            "no title in the PNG"
+        );
         // The window's 49 true rings, 49 estimates and 49 ellipses, besides the legend's
         // marks (counted on the whole map of the small 4 x 8 grid).
         let count = |s: &Scene| {
