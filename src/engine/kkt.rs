@@ -328,12 +328,14 @@ impl Kkt {
             )
         })?;
         let nf = s.free.len();
-        let mut entries: Vec<(u32, u32)> = (0..nf as u32).map(|i| (i, i)).collect();
-        groups.pattern(&mut entries);
-        let (sys, slots) = match &s.free_order {
-            Some(fwd) => SymSystem::with_order(nf, &entries, vec![1; nf], fwd.clone())?,
-            None => SymSystem::new(nf, &entries, vec![1; nf], normal_ordering(nf))?,
-        };
+        let (col_ptr, row_idx, slots) = groups.compressed_pattern(nf);
+        let sys = SymSystem::with_pattern(
+            nf,
+            (col_ptr, row_idx),
+            vec![1; nf],
+            normal_ordering(nf),
+            s.free_order.clone(),
+        )?;
         let factors = vec![0.0; groups.factors_len()];
         Ok(Self {
             form: Form::Normal,
@@ -550,29 +552,79 @@ impl Kkt {
         self.sys.selected_inverse(pairs)
     }
 
-    /// The normal form's cofactors `Q_vv` of every measured variable's correction (see
-    /// [`Groups::correction_cofactors`]), from one selected inversion of its factor: the
-    /// redundancy numbers of all measurements at about the cost of a factorisation, where
-    /// the other forms need one solve per measurement. `None` outside the normal form, when
-    /// the factor is stale or regularised, or its inverse would not fit in memory comfortably
-    /// (more than [`SELECTED_INVERSE_MAX_ENTRIES`] factor entries).
-    pub(crate) fn correction_cofactors(&self, s: &Structure, jac: &[f64]) -> Option<Vec<f64>> {
-        let groups = self.groups.as_ref()?;
-        if self.form != Form::Normal || self.sys.factor_nnz() > SELECTED_INVERSE_MAX_ENTRIES {
+    /// The cofactors `Q_vv` of every measured variable's correction (indexed as
+    /// `s.measured`), from one selected inversion of the factor: the redundancy numbers of
+    /// all measurements at about the cost of a factorisation instead of one solve per
+    /// measurement. In the normal form see [`Groups::correction_cofactors`]; in the reduced
+    /// form (`Z` the multiplier block of its inverse) `Q_vv,i = -V_i^2 sum_rs J_ri Z_rs J_si`
+    /// over the rows reading variable `i`, which lie on the factor's pattern (`J_m V J_m^T`
+    /// couples them); in the full form `Q_vv,i = V_i - (K^{-1})_ii` (the augmentation
+    /// `rho J^T J` leaves the measured block of the inverse unchanged). A sign-regularised
+    /// factor is inverted through [`SymSystem::selected_inverse_mut`]. `None` when that fails
+    /// or the inverse would not fit in memory comfortably (more than
+    /// [`SELECTED_INVERSE_MAX_ENTRIES`] factor entries): the caller then solves per
+    /// measurement.
+    pub(crate) fn correction_cofactors(&mut self, s: &Structure, jac: &[f64]) -> Option<Vec<f64>> {
+        if self.sys.factor_nnz() > SELECTED_INVERSE_MAX_ENTRIES {
             return None;
         }
-        let mut pairs = Vec::new();
-        groups.pattern(&mut pairs);
-        let pairs: Vec<(usize, usize)> = pairs
-            .into_iter()
-            .map(|(a, b)| (a as usize, b as usize))
-            .collect();
-        let sinv: Vec<f64> = self
-            .sys
-            .selected_inverse(&pairs)?
-            .into_iter()
-            .collect::<Option<_>>()?;
-        Some(groups.correction_cofactors(s, jac, &self.factors, &sinv))
+        let nm = s.measured.len();
+        match self.form {
+            Form::Normal => {
+                let groups = self.groups.as_ref()?;
+                let mut pairs = Vec::new();
+                groups.pattern(&mut pairs);
+                let pairs: Vec<(usize, usize)> = pairs
+                    .into_iter()
+                    .map(|(a, b)| (a as usize, b as usize))
+                    .collect();
+                let sinv: Vec<f64> = self
+                    .sys
+                    .selected_inverse_mut(&pairs)
+                    .ok()??
+                    .into_iter()
+                    .collect::<Option<_>>()?;
+                Some(groups.correction_cofactors(s, jac, &self.factors, &sinv))
+            }
+            Form::Reduced => {
+                let nf = s.free.len();
+                let mut pairs = Vec::with_capacity(s.reduced_pairs());
+                for im in 0..nm {
+                    let l = &s.mt[s.mt_ptr[im]..s.mt_ptr[im + 1]];
+                    for a in 0..l.len() {
+                        for b in a..l.len() {
+                            pairs.push((nf + l[a].0 as usize, nf + l[b].0 as usize));
+                        }
+                    }
+                }
+                let z = self.sys.selected_inverse_mut(&pairs).ok()??;
+                let mut e = 0usize;
+                let mut qvv = vec![0.0; nm];
+                for (im, q) in qvv.iter_mut().enumerate() {
+                    let l = &s.mt[s.mt_ptr[im]..s.mt_ptr[im + 1]];
+                    let mut acc = 0.0;
+                    for a in 0..l.len() {
+                        let ja = jac[l[a].1 as usize];
+                        for b in a..l.len() {
+                            let zab = z[e]?;
+                            e += 1;
+                            let t = ja * zab * jac[l[b].1 as usize];
+                            acc += if a == b { t } else { 2.0 * t };
+                        }
+                    }
+                    *q = -s.var[im] * s.var[im] * acc;
+                }
+                Some(qvv)
+            }
+            Form::Full { .. } => {
+                let pairs: Vec<(usize, usize)> = (0..nm).map(|i| (i, i)).collect();
+                let z = self.sys.selected_inverse_mut(&pairs).ok()??;
+                z.into_iter()
+                    .zip(&s.var)
+                    .map(|(zii, v)| zii.map(|zii| v - zii))
+                    .collect()
+            }
+        }
     }
 
     /// Solve the full KKT system `[H J^T; J 0] [x; l] = [a_m; a_f; b]` (with `H = W` on the
@@ -777,6 +829,17 @@ mod tests {
         }
     }
 
+    /// Observation equation over `[m, n, f_a, f_b, f_c]`: `m + n = f_a f_b + f_c`.
+    struct ObsFree;
+    impl Block for ObsFree {
+        fn residuals(&self) -> usize {
+            1
+        }
+        fn eval<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D], out: &mut [D]) {
+            out[0] = x[0] + x[1] - x[2] * x[3] - x[4];
+        }
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(32))]
         /// The normal form's step (multipliers eliminated group by group) equals the full
@@ -842,6 +905,49 @@ mod tests {
                 for (u, v) in o.iter().zip(&out[0]) {
                     prop_assert!((u - v).abs() <= 1e-9 * scale, "{u} vs {v}");
                 }
+            }
+        }
+
+        /// The normal matrix's pattern built from the groups equals the compressed list of
+        /// the groups' contributions, and every contribution's slot holds its row in its
+        /// column.
+        #[test]
+        fn normal_pattern_matches_compressed_contributions(
+            reads in proptest::collection::vec(proptest::sample::subsequence((0..9).collect::<Vec<_>>(), 3), 1..12),
+            shares in proptest::collection::vec(proptest::bool::ANY, 12),
+        ) {
+            let mut p = Problem::new();
+            let f: Vec<_> = (0..9).map(|i| p.free(format!("f{i}"), 1.0 + i as f64)).collect();
+            let mut prev = None;
+            for (bi, r) in reads.iter().enumerate() {
+                // Blocks sharing a measured variable form one group of several rows.
+                let m = match prev {
+                    Some(m) if shares[bi] => m,
+                    _ => p.measured(format!("m{bi}"), 0.5, 0.1),
+                };
+                prev = Some(m);
+                let n = p.measured(format!("n{bi}"), 0.5, 0.2);
+                p.add_block(format!("o{bi}"), &[m, n, f[r[2]], f[r[0]], f[r[1]]], ObsFree).unwrap();
+            }
+            let s = Structure::new(&p);
+            let groups = Groups::new(&s);
+            prop_assume!(groups.is_some());
+            let groups = groups.unwrap();
+            let nf = s.free.len();
+            let (cp, ri, slots) = groups.compressed_pattern(nf);
+            let mut list: Vec<(u32, u32)> = (0..nf as u32).map(|i| (i, i)).collect();
+            groups.pattern(&mut list);
+            let want: std::collections::BTreeSet<(u32, u32)> =
+                list.iter().map(|&(r, c)| (c, r)).collect();
+            let got: Vec<(u32, u32)> = (0..nf)
+                .flat_map(|j| ri[cp[j]..cp[j + 1]].iter().map(move |&i| (j as u32, i as u32)))
+                .collect();
+            prop_assert_eq!(got, want.into_iter().collect::<Vec<_>>());
+            prop_assert_eq!(slots.len(), list.len());
+            for (e, &(r, c)) in list.iter().enumerate() {
+                let sl = slots[e] as usize;
+                prop_assert!(cp[c as usize] <= sl && sl < cp[c as usize + 1]);
+                prop_assert_eq!(ri[sl], r as usize);
             }
         }
 
