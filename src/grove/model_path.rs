@@ -127,6 +127,12 @@ fn mismatch(m: &CheckedModel, message: String) -> Error {
     }
 }
 
+/// [`mismatch`] at a declaration: the message starts with its line and column.
+fn mismatch_at(m: &CheckedModel, at: lang::Span, message: String) -> Error {
+    let (line, column) = m.source.line_col(at.offset);
+    mismatch(m, format!("line {line}, column {column}: {message}"))
+}
+
 /// Check that the model declares what a grove measurement set provides: the parameters `R`
 /// and `T`, the nine measured families (of two indices) and the free point family `x` of two
 /// indices; then that it matches the extra data ([`check_extra`]).
@@ -143,8 +149,9 @@ fn check_shape(m: &CheckedModel, extra: Option<&GroveExtra>) -> Result<(), Error
         match m.family(q.name()) {
             Some(f) if f.role == Role::Measured && f.ranges.len() == 2 => {}
             Some(f) => {
-                return Err(mismatch(
+                return Err(mismatch_at(
                     m,
+                    f.name.span,
                     format!(
                         "`{}` is declared {} with {} ind{}, but the measurement set provides it as measured[j, n]",
                         q.name(),
@@ -170,7 +177,20 @@ fn check_shape(m: &CheckedModel, extra: Option<&GroveExtra>) -> Result<(), Error
     }
     match m.family("x") {
         Some(f) if f.role == Role::Free && f.ranges.len() == 2 && f.kind == lang::Kind::Point => {}
-        _ => {
+        Some(f) => {
+            return Err(mismatch_at(
+                m,
+                f.name.span,
+                format!(
+                    "`x` is declared {} {} with {} ind{}, but the tree positions are a free point family `x[r, k]` (declare `free x[r in 0..R, k in 0..T] : point`)",
+                    f.role.keyword(),
+                    f.kind.keyword(),
+                    f.ranges.len(),
+                    if f.ranges.len() == 1 { "ex" } else { "ices" }
+                ),
+            ));
+        }
+        None => {
             return Err(mismatch(
                 m,
                 "the model has no free point family `x[r, k]` for the tree positions (declare `free x[r in 0..R, k in 0..T] : point`)".into(),
@@ -219,8 +239,9 @@ fn check_extra(m: &CheckedModel, extra: Option<&GroveExtra>) -> Result<(), Error
     for f in &m.families {
         let name = f.name.name.as_str();
         if f.role != Role::Free && !grove.contains(&name) && !given.iter().any(|g| g.0 == name) {
-            return Err(mismatch(
+            return Err(mismatch_at(
                 m,
+                f.name.span,
                 format!(
                     "the model declares {} `{name}`, which the measurement set does not provide (it provides {}) and {extra_name}",
                     f.role.keyword(),
@@ -232,8 +253,9 @@ fn check_extra(m: &CheckedModel, extra: Option<&GroveExtra>) -> Result<(), Error
     for p in &m.params {
         let name = p.name.name.as_str();
         if name != "R" && name != "T" && !given_params.iter().any(|g| g.0 == name) {
-            return Err(mismatch(
+            return Err(mismatch_at(
                 m,
+                p.name.span,
                 format!(
                     "the model has the parameter `{name}`, which a grove does not set (it sets R and T) and {extra_name}"
                 ),
@@ -287,8 +309,12 @@ fn check_dims(m: &CheckedModel, r: usize, t: usize) -> Result<(), Error> {
                 "ell" => "ell[j in 0..R-1, n in 0..T]".to_string(),
                 _ => format!("{name}[j in 0..R-1, n in 1..T]"),
             };
-            return Err(mismatch(
+            let at = m
+                .family(name)
+                .map_or(lang::Span::default(), |f| f.name.span);
+            return Err(mismatch_at(
                 m,
+                at,
                 format!(
                     "`{name}` has indices {} for R = {r}, T = {t}, but the grove gives it {} (declare `{hint}`)",
                     show_dims(got),
@@ -464,6 +490,9 @@ fn from_plan(
     ordered(planned.problem, (r, t), tree_vars, is_corner, measurements)
 }
 
+/// How many times the median tree's block count a tree's must exceed to be eliminated last.
+const HUB_READS_FACTOR: usize = 3;
+
 /// The global problem with the grid dissection as its elimination order.
 fn ordered(
     mut problem: Problem,
@@ -472,10 +501,37 @@ fn ordered(
     is_corner: Vec<bool>,
     measurements: Vec<MeasurementRef>,
 ) -> Result<GlobalProblem, Error> {
-    let order: Vec<VarId> = global::grid_dissection(rows, trees_per_row, global::MEASUREMENT_REACH)
-        .into_iter()
-        .flat_map(|site| tree_vars[site])
-        .collect();
+    // Trees that many more blocks read than the grid's stencil does (a row's end trees, which
+    // every straight-row equation of the row reads) are eliminated last, after the grid's
+    // dissection, as are the model's other free unknowns: eliminated early, each would join
+    // all its neighbours into one dense block.
+    let mut reads = vec![0usize; problem.num_vars()];
+    for b in 0..problem.num_blocks() {
+        for v in problem
+            .block_vars(crate::engine::BlockId(b))
+            .unwrap_or_default()
+        {
+            reads[v.0] += 1;
+        }
+    }
+    let site_reads = |site: usize| reads[tree_vars[site][0].0].max(reads[tree_vars[site][1].0]);
+    let mut by_reads: Vec<usize> = (0..tree_vars.len()).map(site_reads).collect();
+    by_reads.sort_unstable();
+    let hub = HUB_READS_FACTOR
+        * by_reads
+            .get(by_reads.len() / 2)
+            .copied()
+            .unwrap_or(0)
+            .max(1);
+    let (mut order, mut hubs): (Vec<VarId>, Vec<VarId>) = (Vec::new(), Vec::new());
+    for site in global::grid_dissection(rows, trees_per_row, global::MEASUREMENT_REACH) {
+        if site_reads(site) > hub {
+            hubs.extend(tree_vars[site]);
+        } else {
+            order.extend(tree_vars[site]);
+        }
+    }
+    order.append(&mut hubs);
     problem.set_elimination_order(&order)?;
     Ok(GlobalProblem {
         problem,
@@ -580,6 +636,78 @@ mod tests {
             planned.is_some(),
             "grove.lsq fell back to the stamped expansion"
         );
+    }
+
+    #[test]
+    fn the_row_models_are_planned_for_a_grove() {
+        let g = jittered_grove(4, 6, 6.0, 4.0, 0.3, 3);
+        let ms = noisy_measurements(&g, &NoiseModel::default(), 3).unwrap();
+        let c = g.corners().unwrap();
+        let init = initial_positions(&ms, &c);
+        for (name, text, family) in [
+            (
+                "models/grove_straight_rows.lsq",
+                include_str!("../../models/grove_straight_rows.lsq"),
+                "offset",
+            ),
+            (
+                "models/grove_row_azimuth.lsq",
+                include_str!("../../models/grove_row_azimuth.lsq"),
+                "azimuth",
+            ),
+        ] {
+            let json =
+                format!(r#"{{"measured": {{"{family}": {{"value": 0.0, "variance": 1e-4}}}}}}"#);
+            let extra = GroveExtra::from_json("e.json", &json).unwrap();
+            let m = GroveModel::with_extra(&Source::new(name, text), Some(extra.clone())).unwrap();
+            let mut inputs = grove_inputs(&ms, &c, &init).unwrap();
+            extra.add_inputs(m.checked(), 4, 6, &mut inputs).unwrap();
+            let planned = model::instantiate_plan(m.checked(), &inputs).unwrap();
+            assert!(
+                planned.is_some(),
+                "{name} fell back to the stamped expansion"
+            );
+        }
+    }
+
+    #[test]
+    fn row_end_trees_are_eliminated_last_only_where_rows_read_them() {
+        // Rows long enough that their end trees are read by over 3 times the median tree's
+        // blocks (as in a vineyard's rows of 100).
+        let (r, t) = (3, 60);
+        let g = jittered_grove(r, t, 6.0, 4.0, 0.3, 3);
+        let ms = noisy_measurements(&g, &NoiseModel::default(), 3).unwrap();
+        let c = g.corners().unwrap();
+        let init = initial_positions(&ms, &c);
+        let order = |gp: &GlobalProblem| -> Vec<usize> {
+            let o = gp.problem.elimination_order.clone().unwrap();
+            // Sites, in order of their x coordinate's elimination.
+            o.iter()
+                .filter_map(|v| gp.tree_vars.iter().position(|tv| tv[0] == *v))
+                .collect()
+        };
+        let dissection = global::grid_dissection(r, t, global::MEASUREMENT_REACH);
+        let plain = GroveModel::shipped()
+            .unwrap()
+            .build(&ms, &c, &init)
+            .unwrap();
+        assert_eq!(order(&plain), dissection);
+        let json = r#"{"measured": {"offset": {"value": 0.0, "variance": 1e-4}}}"#;
+        let extra = GroveExtra::from_json("e.json", json).unwrap();
+        let src = Source::new(
+            "s.lsq",
+            include_str!("../../models/grove_straight_rows.lsq"),
+        );
+        let straight = GroveModel::with_extra(&src, Some(extra))
+            .unwrap()
+            .build(&ms, &c, &init)
+            .unwrap();
+        let o = order(&straight);
+        assert_eq!(o.len(), r * t);
+        let mut last: Vec<usize> = o[r * t - 2 * r..].to_vec();
+        last.sort_unstable();
+        let ends: Vec<usize> = (0..r).flat_map(|row| [row * t, row * t + t - 1]).collect();
+        assert_eq!(last, ends);
     }
 
     #[test]

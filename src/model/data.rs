@@ -165,8 +165,8 @@ fn read_params(
     Ok(values)
 }
 
-/// A measured family's entry `{"values": [...], "variances": [...]}` (or one `"variance"`
-/// for all), every variance finite and positive.
+/// A measured family's entry `{"values": [...], "variances": [...]}` (or one `"value"`, one
+/// `"variance"` for all), every variance finite and positive.
 fn measured_lists(
     name: &str,
     o: &serde_json::Map<String, Value>,
@@ -176,16 +176,23 @@ fn measured_lists(
     rows: usize,
 ) -> Result<(Vec<f64>, Vec<f64>), Error> {
     for key in o.keys() {
-        if !["values", "variances", "variance"].contains(&key.as_str()) {
+        if !["values", "value", "variances", "variance"].contains(&key.as_str()) {
             return Err(Error::Json(format!(
-                "measured family `{name}`: unknown key \"{key}\" (expected values, variances or variance)"
+                "measured family `{name}`: unknown key \"{key}\" (expected values or value, variances or variance)"
             )));
         }
     }
-    let vals = o
-        .get("values")
-        .ok_or_else(|| Error::Json(format!("measured family `{name}` has no \"values\"")))?;
-    let values = flatten(name, vals, indexed, lo, count, rows, ValueList::Values)?;
+    let values = match (o.get("values"), o.get("value")) {
+        (Some(vals), None) => flatten(name, vals, indexed, lo, count, rows, ValueList::Values)?,
+        // One observation for every member (e.g. a zero offset of every tree from its row's
+        // line).
+        (None, Some(v)) => flatten(name, v, false, lo, 1, rows, ValueList::Value)?.repeat(count),
+        _ => {
+            return Err(Error::Json(format!(
+                "measured family `{name}` needs exactly one of \"values\" (per member) or \"value\" (for all)"
+            )));
+        }
+    };
     let variances = match (o.get("variances"), o.get("variance")) {
         (Some(vs), None) => flatten(name, vs, indexed, lo, count, rows, ValueList::Variances)?,
         (None, Some(v)) => {

@@ -32,6 +32,8 @@ use crate::lang::{self, CheckedModel, Formulation, Inputs, Program, Source, VarR
 pub enum ValueList {
     /// `values`.
     Values,
+    /// `value` (one for every member).
+    Value,
     /// `variances`.
     Variances,
 }
@@ -40,6 +42,7 @@ impl std::fmt::Display for ValueList {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(match self {
             ValueList::Values => "values",
+            ValueList::Value => "value",
             ValueList::Variances => "variances",
         })
     }
