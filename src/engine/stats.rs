@@ -335,22 +335,16 @@ mod tests {
                     .unwrap()
                     .correction_cofactors(s, &lin.jac)
                     .unwrap_or_else(|| panic!("{formulation:?} {kkt:?}: no selected inverse"));
-                // Two backward-stable solves of the same system agree to about kappa * eps
-                // (kappa: the factor's condition estimate, a lower bound within about 3x),
-                // amplified by the cancellation in V - om; 1e-9 when that is smaller.
-                let kappa = lin.kkt().unwrap().sys.condition_estimate();
-                let tol = (64.0 * kappa * f64::EPSILON).max(1e-9);
                 let (mut om, mut of) = (vec![0.0; s.measured.len()], vec![0.0; s.free.len()]);
                 for (im, q) in selected.iter().enumerate() {
                     lin.inverse_column(Role::Measured(im as u32), &mut om, &mut of)
                         .unwrap();
                     let v = s.var[im];
                     let reference = v - om[im];
-                    // Redundancy numbers agree to round-off (relative to the variance).
+                    // Redundancy numbers agree to 1e-9 (relative to the variance).
                     assert!(
-                        (q - reference).abs() <= tol * v,
-                        "{formulation:?} {kkt:?} measured {im}: {q} vs {reference} \
-                         (V = {v}, condition estimate {kappa:.3e})"
+                        (q - reference).abs() <= 1e-9 * v,
+                        "{formulation:?} {kkt:?} measured {im}: {q} vs {reference} (V = {v})"
                     );
                     checked += 1;
                 }
