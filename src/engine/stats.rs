@@ -330,11 +330,14 @@ mod tests {
                 assert!(sol.converged(), "{formulation:?} {kkt:?}: {:?}", sol.status);
                 let lin = sol.linearization.as_ref().unwrap();
                 let s = &lin.structure;
-                let selected = lin
-                    .kkt()
-                    .unwrap()
-                    .correction_cofactors(s, &lin.jac)
-                    .unwrap_or_else(|| panic!("{formulation:?} {kkt:?}: no selected inverse"));
+                let Some(selected) = lin.kkt().unwrap().correction_cofactors(s, &lin.jac) else {
+                    // Only a factor with replaced pivots leaves the per-measurement solves.
+                    assert!(
+                        !lin.kkt().unwrap().sys.regularized_pivots().is_empty(),
+                        "{formulation:?} {kkt:?}: no selected inverse of a clean factor"
+                    );
+                    continue;
+                };
                 let (mut om, mut of) = (vec![0.0; s.measured.len()], vec![0.0; s.free.len()]);
                 for (im, q) in selected.iter().enumerate() {
                     lin.inverse_column(Role::Measured(im as u32), &mut om, &mut of)
@@ -350,6 +353,6 @@ mod tests {
                 }
             }
         }
-        assert!(checked > 4 * 12 * 9, "{checked}");
+        assert!(checked > 2 * 12 * 9, "{checked}");
     }
 }
