@@ -19,10 +19,9 @@ pub(super) type SupernodeLayout<'a> = (Vec<usize>, Vec<usize>, Vec<usize>, &'a [
 const SELINV_DELTA: f64 = 0.826_171_875;
 
 /// At most this many replaced pivots are corrected (one solve and a dense `k x k` system
-/// each); more leave the caller's per-column solves. None for now: the correction is not yet
-/// accurate to round-off (a lifted corridor's redundancy numbers differed from one solve per
-/// measurement by up to 3e-8), so only an unsigned refactor that replaces no pivot is
-/// inverted.
+/// each); more leave the caller's per-column solves. Zero: the correction is not accurate to
+/// round-off (a lifted corridor's redundancy numbers differed from one solve per measurement
+/// by up to 3e-8), so only an unsigned refactor that replaces no pivot is inverted.
 const SELINV_MAX_CORRECTED: usize = 0;
 
 impl SymSystem {
