@@ -12,14 +12,7 @@ use olivar::grove::{
 fn adjust_writes_maps_and_report() {
     let g = jittered_grove(3, 6, 6.0, 4.0, 0.2, 4);
     let ms = noisy_measurements(&g, &NoiseModel::default(), 8).unwrap();
-    let d = std::env::temp_dir().join(format!("olivar-grove-cli-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    std::fs::write(d.join("m.json"), ms.to_json().unwrap()).unwrap();
-    std::fs::write(
-        d.join("c.json"),
-        serde_json::to_string(&g.corners().unwrap()).unwrap(),
-    )
-    .unwrap();
+    let d = crate::inputs::input_dir("cli", &ms, &g.corners().unwrap());
     let out_dir = d.join("out");
     let out = Command::new(env!("CARGO_BIN_EXE_olivar"))
         .args(["adjust", "--method", "both", "--measurements"])
@@ -111,10 +104,7 @@ fn adjust_cli_with(
     corners: &CornerTrees,
     extra: &[&str],
 ) -> (String, serde_json::Value) {
-    let d = std::env::temp_dir().join(format!("olivar-grove-cli-{name}-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    std::fs::write(d.join("m.json"), ms.to_json().unwrap()).unwrap();
-    std::fs::write(d.join("c.json"), serde_json::to_string(corners).unwrap()).unwrap();
+    let d = crate::inputs::input_dir(&format!("cli-{name}"), ms, corners);
     let out = Command::new(env!("CARGO_BIN_EXE_olivar"))
         .args(["adjust", "--measurements"])
         .arg(d.join("m.json"))
@@ -283,14 +273,7 @@ fn fictitious_sites_stay_in_the_map_flagged_and_only_exports_drop_them() {
         );
     }
     // `olivar adjust` writes every site, with the flag.
-    let d = std::env::temp_dir().join(format!("olivar-grove-cli-fict-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    std::fs::write(d.join("m.json"), ms.to_json().unwrap()).unwrap();
-    std::fs::write(
-        d.join("c.json"),
-        serde_json::to_string(&g.corners().unwrap()).unwrap(),
-    )
-    .unwrap();
+    let d = crate::inputs::input_dir("cli-fict", &ms, &g.corners().unwrap());
     let o = Command::new(env!("CARGO_BIN_EXE_olivar"))
         .args(["adjust", "--measurements"])
         .arg(d.join("m.json"))
@@ -320,14 +303,7 @@ fn fictitious_sites_stay_in_the_map_flagged_and_only_exports_drop_them() {
 fn adjust_with_the_reduced_stage1_solver_gives_the_kkt_map() {
     let g = jittered_grove(4, 7, 6.0, 4.0, 0.2, 11);
     let ms = noisy_measurements(&g, &NoiseModel::default(), 12).unwrap();
-    let d = std::env::temp_dir().join(format!("olivar-grove-cli-s1-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    std::fs::write(d.join("m.json"), ms.to_json().unwrap()).unwrap();
-    std::fs::write(
-        d.join("c.json"),
-        serde_json::to_string(&g.corners().unwrap()).unwrap(),
-    )
-    .unwrap();
+    let d = crate::inputs::input_dir("cli-s1", &ms, &g.corners().unwrap());
     let run = |extra: &[&str], out: &str| {
         Command::new(env!("CARGO_BIN_EXE_olivar"))
             .args(["adjust", "--measurements"])
@@ -450,14 +426,7 @@ fn reports_carry_the_fit_and_what_snooping_down_weighted() {
 fn adjust_runs_the_two_stage_method_on_given_corridor_models() {
     let g = jittered_grove(3, 5, 6.0, 4.0, 0.2, 21);
     let ms = noisy_measurements(&g, &NoiseModel::default(), 21).unwrap();
-    let d = std::env::temp_dir().join(format!("olivar-grove-cli-cm-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    std::fs::write(d.join("m.json"), ms.to_json().unwrap()).unwrap();
-    std::fs::write(
-        d.join("c.json"),
-        serde_json::to_string(&g.corners().unwrap()).unwrap(),
-    )
-    .unwrap();
+    let d = crate::inputs::input_dir("cli-cm", &ms, &g.corners().unwrap());
     // Stage 2 without its ell_N rows: framing[N] is left out.
     let v = std::fs::read_to_string("models/stage2_corridor.lsq").unwrap();
     let edited = v.replace(

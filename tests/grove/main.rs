@@ -12,6 +12,7 @@ mod exact;
 mod gnss;
 mod hostile;
 mod inequalities;
+mod inputs;
 mod kkt_files;
 mod line_search;
 mod model_bad_input;

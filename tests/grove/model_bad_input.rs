@@ -11,17 +11,9 @@ use olivar::grove::synth::{NoiseModel, jittered_grove, noisy_measurements};
 
 /// A directory with a 3 x 4 grove's measurement set and corners.
 fn grove_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("olivar-model-bad-{name}-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
     let g = jittered_grove(3, 4, 6.0, 4.0, 0.2, 3);
     let ms = noisy_measurements(&g, &NoiseModel::default(), 3).unwrap();
-    std::fs::write(d.join("m.json"), ms.to_json().unwrap()).unwrap();
-    std::fs::write(
-        d.join("c.json"),
-        serde_json::to_string(&g.corners().unwrap()).unwrap(),
-    )
-    .unwrap();
-    d
+    crate::inputs::input_dir(&format!("model-bad-{name}"), &ms, &g.corners().unwrap())
 }
 
 /// `olivar adjust` on the grove of `d` with the model `model` (and extra data): it fails,
