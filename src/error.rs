@@ -93,6 +93,7 @@ mod tests {
             trees_per_row: 2,
             corridors: Vec::new(),
             fictitious: Vec::new(),
+            correlations: Vec::new(),
         };
         match measure_then_check(0.9, &empty) {
             Err(Error::Measure(MeasureError::Setting { name, value, .. })) => {

@@ -337,7 +337,7 @@ pub fn method_lines(s: &mut String, res: &MethodResult) {
     if res.computed.fit {
         let _ = writeln!(
             s,
-            "  {}[pvv] {:.4}  dof {}  variance factor {:.4}  chi-square interval [{:.4}, {:.4}]: {}",
+            "  {}[pvv] {:.4}  dof {}{}  variance factor {:.4}  chi-square interval [{:.4}, {:.4}]: {}",
             if snooped {
                 "adjustment of the data as given: "
             } else {
@@ -345,6 +345,7 @@ pub fn method_lines(s: &mut String, res: &MethodResult) {
             },
             res.pvv,
             res.dof,
+            expected_text(res.expected_pvv, res.dof),
             res.variance_factor,
             res.chi2_interval.0,
             res.chi2_interval.1,
@@ -428,11 +429,12 @@ pub fn method_lines(s: &mut String, res: &MethodResult) {
         }
         let _ = writeln!(
             s,
-            "  final adjustment (the map's): [pvv] {:.4} (before {:.4})  dof {}  variance factor \
+            "  final adjustment (the map's): [pvv] {:.4} (before {:.4})  dof {}{}  variance factor \
              {:.4}  chi-square interval [{:.4}, {:.4}]: {}",
             fit.pvv,
             res.pvv,
             fit.dof,
+            expected_text(fit.expected_pvv, fit.dof),
             fit.variance_factor,
             fit.chi2_interval.0,
             fit.chi2_interval.1,
@@ -547,6 +549,16 @@ impl MapDistance {
     }
 }
 
+/// `  expected [pvv] E (correlated measurements)` when the variance factor divides by the
+/// expected `[pvv]` of correlated measurements rather than the dof; empty otherwise.
+fn expected_text(expected: f64, dof: usize) -> String {
+    if expected.is_finite() && expected != dof as f64 {
+        format!("  expected [pvv] {expected:.1} (correlated measurements)")
+    } else {
+        String::new()
+    }
+}
+
 /// One method's figures in report.json.
 #[derive(serde::Serialize)]
 struct JsonMethod {
@@ -554,6 +566,9 @@ struct JsonMethod {
     /// Of the adjustment of the data as given.
     pvv: f64,
     dof: usize,
+    /// What the variance factor divides `pvv` by: `dof`, or the expected `[pvv]` of
+    /// correlated measurements.
+    expected_pvv: f64,
     variance_factor: f64,
     chi2_interval: (f64, f64),
     chi2_passed: bool,
@@ -595,6 +610,7 @@ impl<'a> JsonReport<'a> {
                 method: stem(res),
                 pvv: res.pvv,
                 dof: res.dof,
+                expected_pvv: res.expected_pvv,
                 variance_factor: res.variance_factor,
                 chi2_interval: res.chi2_interval,
                 chi2_passed: res.chi2_passed,

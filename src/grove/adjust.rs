@@ -6,6 +6,7 @@ use std::time::Instant;
 use statrs::distribution::{ChiSquared, ContinuousCDF, Normal};
 
 use super::Error;
+use super::correlated;
 use super::corridor::{CellVars, CorridorSolution, Formulation, SolveFn};
 use super::dead_reckoning::{corner_misclosure, corner_misclosure_spread, initial_positions};
 use super::global::{self, Quantity};
@@ -242,9 +243,15 @@ pub struct Fit {
     pub pvv: f64,
     /// Degrees of freedom.
     pub dof: usize,
-    /// A-posteriori variance factor `[pvv] / dof`.
+    /// The expected `[pvv]` under the measurements' correlations
+    /// ([`MeasurementSet::correlations`]); `dof` when they are independent.
+    #[serde(default)]
+    pub expected_pvv: f64,
+    /// A-posteriori variance factor `[pvv] / expected [pvv]` (`[pvv] / dof` for independent
+    /// measurements).
     pub variance_factor: f64,
-    /// The chi-square acceptance interval of the variance factor.
+    /// The chi-square acceptance interval of the variance factor (for correlated
+    /// measurements, with Satterthwaite's degrees of freedom, docs/statistics.md).
     pub chi2_interval: (f64, f64),
     /// Whether the variance factor lies in it.
     pub chi2_passed: bool,
@@ -272,6 +279,10 @@ pub struct MethodResult {
     pub map: TreeMap,
     /// Degrees of freedom (summed over the stages for the two-stage method).
     pub dof: usize,
+    /// The expected `[pvv]` the variance factor divides by: `dof` for independent
+    /// measurements; for the global method with [`MeasurementSet::correlations`], their
+    /// expectation under the correlations (docs/statistics.md).
+    pub expected_pvv: f64,
     /// A-posteriori variance factor `[pvv] / dof` of the data as given (the two-stage value sums all stages'
     /// `[pvv]` and `dof`: an approximation, as stage 1 reuses stage-2 cells; on correctly
     /// modelled noise stage 1 alone comes out near 0.89 and stage 2 near 1.02, see the
@@ -500,9 +511,33 @@ impl Fit {
         Self {
             pvv,
             dof,
+            expected_pvv: dof as f64,
             variance_factor,
             chi2_interval: chi2_interval(dof, confidence),
             chi2_passed: chi2(dof, variance_factor, confidence),
+        }
+    }
+
+    /// The fit tested against the expected `[pvv]` of correlated measurements
+    /// ([`correlated::expected_pvv`]): the variance factor `[pvv] / expected`, its interval
+    /// that of a chi-square variable with `round(nu)` degrees of freedom (Satterthwaite's).
+    fn against(self, (expected, nu): (f64, f64), confidence: f64) -> Self {
+        let nu = if nu.is_finite() && nu >= 0.5 && expected > 0.0 {
+            nu.round() as usize
+        } else {
+            0
+        };
+        let variance_factor = if nu > 0 {
+            self.pvv / expected
+        } else {
+            f64::NAN
+        };
+        Self {
+            expected_pvv: expected,
+            variance_factor,
+            chi2_interval: chi2_interval(nu, confidence),
+            chi2_passed: chi2(nu, variance_factor, confidence),
+            ..self
         }
     }
 }
@@ -666,6 +701,7 @@ fn run_global(
             Fit {
                 pvv: f64::NAN,
                 dof: 0,
+                expected_pvv: f64::NAN,
                 variance_factor: f64::NAN,
                 chi2_interval: (f64::NAN, f64::NAN),
                 chi2_passed: false,
@@ -673,11 +709,20 @@ fn run_global(
             |s| Fit {
                 pvv: s.pvv,
                 dof: s.dof,
+                expected_pvv: s.dof as f64,
                 variance_factor: s.variance_factor,
                 chi2_interval: s.chi2_interval,
                 chi2_passed: s.chi2_passed,
             },
         );
+        // Correlated measurements: test against their expected [pvv], not the dof.
+        let fit = if sol.statistics.is_some() && fit.dof > 0 && !work.correlations.is_empty() {
+            let pos = gp.estimate(&sol, false).pos;
+            let expected = correlated::expected_pvv(&gp, &sol, &work, &pos, fit.dof)?;
+            fit.against(expected, confidence)
+        } else {
+            fit
+        };
         let tested = gp
             .measurements
             .iter()
@@ -737,6 +782,7 @@ fn run_global(
                 method: Method::Global,
                 map,
                 dof: f.fit.dof,
+                expected_pvv: f.fit.expected_pvv,
                 variance_factor: f.fit.variance_factor,
                 pvv: f.fit.pvv,
                 chi2_interval: if f.fit.dof > 0 {
@@ -1021,6 +1067,7 @@ fn run_two_stage(
         method: Method::TwoStage,
         map,
         dof,
+        expected_pvv: fit.expected_pvv,
         variance_factor: fit.variance_factor,
         pvv,
         chi2_interval: fit.chi2_interval,

@@ -188,6 +188,16 @@ pub enum Error {
     /// A fictitious tree lies outside the grid.
     #[error("fictitious tree (row {}, pos {}) lies outside the grid", .0.row, .0.pos)]
     FictitiousOutside(TreeId),
+
+    /// A correlation entry names a quantity outside the grove or has a coefficient outside
+    /// [-1, 1].
+    #[error("correlations[{index}]: {reason}")]
+    BadCorrelation {
+        /// Position in `correlations`.
+        index: usize,
+        /// What is wrong, naming the field.
+        reason: String,
+    },
     /// The surveyed corners contradict the measurements grossly: a surveyed corner lies far
     /// from its dead-reckoned position.
     #[error(

@@ -248,6 +248,66 @@ pub fn evaluate(q: Quantity, j: usize, n: usize, trees_per_row: usize, pos: &[Po
     -residual(geom, &x[..1 + 2 * ids.len])
 }
 
+/// The gradient of quantity `q` of cell `n` of corridor `j` with respect to the centres of
+/// the trees it reads, at the given tree positions (row-major, as [`evaluate`]): one
+/// `(tree, d value / d (x, y))` per tree. A length's is the unit vector along it at its far
+/// end (and minus that at its near end); an angle from `u` to `v`'s is
+/// `(-v_y, v_x) / |v|^2` at `v`'s end and `(u_y, -u_x) / |u|^2` at `u`'s end, minus those at
+/// their starts. `None` when a tree lies outside `pos`.
+pub fn gradient(
+    q: Quantity,
+    j: usize,
+    n: usize,
+    trees_per_row: usize,
+    pos: &[Point],
+) -> Option<Vec<(TreeId, Point)>> {
+    let (ids, geom) = definition(q, j, n);
+    let ids = ids.as_slice();
+    let pts: Vec<Point> = ids
+        .iter()
+        .map(|id| pos.get(id.row * trees_per_row + id.pos).copied())
+        .collect::<Option<_>>()?;
+    let mut g = vec![[0.0; 2]; ids.len()];
+    let mut add = |k: u8, d: Point, sign: f64| {
+        g[k as usize][0] += sign * d[0];
+        g[k as usize][1] += sign * d[1];
+    };
+    match geom {
+        Geom::Angle { a0, a1, b0, b1 } => {
+            let (p0, p1, p2, p3) = (
+                pts[a0 as usize],
+                pts[a1 as usize],
+                pts[b0 as usize],
+                pts[b1 as usize],
+            );
+            let u = [p1[0] - p0[0], p1[1] - p0[1]];
+            let v = [p3[0] - p2[0], p3[1] - p2[1]];
+            let (uu, vv) = (u[0] * u[0] + u[1] * u[1], v[0] * v[0] + v[1] * v[1]);
+            if !(uu > 0.0 && vv > 0.0) {
+                return None;
+            }
+            let du = [u[1] / uu, -u[0] / uu];
+            let dv = [-v[1] / vv, v[0] / vv];
+            add(a1, du, 1.0);
+            add(a0, du, -1.0);
+            add(b1, dv, 1.0);
+            add(b0, dv, -1.0);
+        }
+        Geom::Dist { a, b } => {
+            let (pa, pb) = (pts[a as usize], pts[b as usize]);
+            let d = [pb[0] - pa[0], pb[1] - pa[1]];
+            let l = d[0].hypot(d[1]);
+            if l.is_nan() || l <= 0.0 {
+                return None;
+            }
+            let e = [d[0] / l, d[1] / l];
+            add(b, e, 1.0);
+            add(a, e, -1.0);
+        }
+    }
+    Some(ids.iter().copied().zip(g).collect())
+}
+
 /// All measurements of a set, in a fixed order: per corridor `ell_0`, then per cell the nine
 /// quantities in [`super::CellObs`] order. An iterator: collected, the million-tree grove's
 /// 8 million entries took 380 MB for the length of the build.
@@ -438,6 +498,56 @@ mod tests {
     }
 
     #[test]
+    fn gradients_match_finite_differences() {
+        let t = 5;
+        let pos: Vec<Point> = (0..3 * t)
+            .map(|i| {
+                let (r, k) = ((i / t) as f64, (i % t) as f64);
+                [
+                    6.0 * r + 0.1 * (k * 1.7).sin(),
+                    4.0 * k + 0.2 * (r * 2.3 + k).cos(),
+                ]
+            })
+            .collect();
+        let qs = [
+            Quantity::Alpha,
+            Quantity::Beta,
+            Quantity::Gamma,
+            Quantity::Vartheta,
+            Quantity::Varsigma,
+            Quantity::D1,
+            Quantity::D2,
+            Quantity::Delta,
+            Quantity::Ell,
+        ];
+        for j in 0..2 {
+            for n in 1..t {
+                for q in qs {
+                    let g = gradient(q, j, n, t, &pos).unwrap();
+                    assert_eq!(g.len(), trees_of(q, j, n).len());
+                    for (id, d) in g {
+                        for c in 0..2 {
+                            let h = 1e-6;
+                            let mut a = pos.clone();
+                            let mut b = pos.clone();
+                            a[id.row * t + id.pos][c] += h;
+                            b[id.row * t + id.pos][c] -= h;
+                            let fd =
+                                (evaluate(q, j, n, t, &a) - evaluate(q, j, n, t, &b)) / (2.0 * h);
+                            assert!(
+                                (fd - d[c]).abs() < 1e-6,
+                                "{q:?} {j} {n} {id:?} {c}: {fd} {}",
+                                d[c]
+                            );
+                        }
+                    }
+                }
+            }
+        }
+        assert!(gradient(Quantity::Ell, 5, 1, t, &pos).is_none());
+    }
+
+    #[test]
     fn definitions_reproduce_corridor_geometry() {
         // 3 rows x 5 trees, irregular.
         let (r, t) = (3, 5);
@@ -459,6 +569,7 @@ mod tests {
                 trees_per_row: t,
                 corridors: vec![c],
                 fictitious: vec![],
+                correlations: Vec::new(),
             };
             for (_, n, qn, o) in each_measurement(&ms) {
                 let f = evaluate(qn, j, n, t, &pos);

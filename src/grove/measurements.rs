@@ -144,6 +144,38 @@ fn cell_quantities(c: &mut CellObs) -> [(Quantity, &mut Obs); 9] {
     ]
 }
 
+/// Check every correlation entry: corridor and cells inside the grove (`ell` at cells
+/// `0..=N`, the others at `1..=N`), two different quantities, a coefficient in [-1, 1].
+fn check_correlations(ms: &MeasurementSet) -> Result<(), Error> {
+    let cells = ms.trees_per_row.saturating_sub(1);
+    let corridors = ms.rows.saturating_sub(1);
+    for (index, c) in ms.correlations.iter().enumerate() {
+        let bad = |reason: String| Err(Error::BadCorrelation { index, reason });
+        if c.corridor >= corridors {
+            return bad(format!(
+                "corridor {} is outside the grove's {corridors} corridors",
+                c.corridor
+            ));
+        }
+        for (field, (cell, q)) in [("a", c.a), ("b", c.b)] {
+            let first = usize::from(q != Quantity::Ell);
+            if cell < first || cell > cells {
+                return bad(format!(
+                    "{field}: {}[{cell}] is not a quantity of a corridor of {cells} cells",
+                    q.name()
+                ));
+            }
+        }
+        if c.a == c.b {
+            return bad(format!("a and b are both {}[{}]", c.a.1.name(), c.a.0));
+        }
+        if !(c.rho.is_finite() && (-1.0..=1.0).contains(&c.rho)) {
+            return bad(format!("rho {} is not in [-1, 1]", c.rho));
+        }
+    }
+    Ok(())
+}
+
 /// Check one quantity and floor its variance.
 fn check_obs(
     (corridor, cell, q): (usize, usize, Quantity),
@@ -285,6 +317,7 @@ pub fn validate(ms: &mut MeasurementSet, floor: &VarianceFloor) -> Result<Valida
             return Err(Error::FictitiousOutside(*id));
         }
     }
+    check_correlations(ms)?;
     let mut report = ValidationReport::default();
     for (j, c) in ms.corridors.iter_mut().enumerate() {
         check_obs((j, 0, Quantity::Ell), &mut c.ell0, floor, &mut report)?;

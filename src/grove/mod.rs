@@ -8,6 +8,7 @@
 
 mod adjust;
 mod corners;
+mod correlated;
 pub mod corridor;
 pub mod corridor_model;
 pub mod dead_reckoning;
@@ -49,6 +50,6 @@ pub use reduced::{
 };
 pub use stages::Stage1Solver;
 pub use types::{
-    CellObs, Corner, CornerTrees, CorridorObs, Grove, MAX_TREES, MappedTree, MeasurementSet, Obs,
-    Point, Tree, TreeId, TreeMap, grove_size,
+    CellObs, Corner, CornerTrees, Correlation, CorridorObs, Grove, MAX_TREES, MappedTree,
+    MeasurementSet, Obs, Point, Tree, TreeId, TreeMap, grove_size,
 };

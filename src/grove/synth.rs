@@ -125,6 +125,7 @@ pub fn exact_measurements(
             .filter(|t| t.missing)
             .map(|t| t.id)
             .collect(),
+        correlations: Vec::new(),
     })
 }
 

@@ -216,6 +216,27 @@ pub struct MeasurementSet {
     /// exports leave them out. Optional in files (default: none).
     #[serde(default)]
     pub fictitious: Vec<TreeId>,
+    /// The correlations of measured quantities whose errors are not independent (quantities
+    /// of one corridor's pass computed from shared trees, docs/statistics.md). The adjustment
+    /// weights every quantity by its own variance alone; the correlations give the expected
+    /// `[pvv]` the variance factor is tested against. Optional in files (default: none, every
+    /// quantity independent).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub correlations: Vec<Correlation>,
+}
+
+/// The correlation coefficient of the errors of two measured quantities of one corridor.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Correlation {
+    /// Corridor index j.
+    pub corridor: usize,
+    /// The first quantity: cell index n (0 only for `ell`) and which quantity.
+    pub a: (usize, super::global::Quantity),
+    /// The second quantity, likewise.
+    pub b: (usize, super::global::Quantity),
+    /// Their correlation coefficient, in [-1, 1].
+    pub rho: f64,
 }
 
 /// One tree of the resulting map.

@@ -81,6 +81,10 @@ pub struct MethodFigures {
     pub pvv: f64,
     /// Degrees of freedom.
     pub dof: usize,
+    /// What the variance factor divides `pvv` by: `dof`, or the expected `[pvv]` of
+    /// correlated measurements ([`MethodResult::expected_pvv`]).
+    #[serde(default)]
+    pub expected_pvv: f64,
     /// SQP iterations.
     pub iterations: usize,
     /// Measurements failing the per-measurement w-test (Baarda's 3.29).
@@ -184,6 +188,7 @@ impl MapOutcome {
                 chi2_interval: r.chi2_interval,
                 pvv: r.pvv,
                 dof: r.dof,
+                expected_pvv: r.expected_pvv,
                 iterations: r.iterations,
                 flagged_measurements: r.flagged.len(),
                 w_tested: r.w_tested,

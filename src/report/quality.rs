@@ -243,6 +243,7 @@ mod tests {
                 .map(|j| corridor_obs_exact(&row(j), &row(j + 1), var, var).unwrap())
                 .collect(),
             fictitious: vec![],
+            correlations: Vec::new(),
         }
     }
 

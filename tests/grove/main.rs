@@ -6,6 +6,7 @@
 
 mod bad_input;
 mod cli;
+mod correlated;
 mod corridor_oracle;
 mod corridors;
 mod exact;

@@ -25,6 +25,7 @@ fn exact_set(r: usize, t: usize) -> MeasurementSet {
             .map(|j| corridor_obs_exact(&g[j], &g[j + 1], 1e-6, 1e-6).unwrap())
             .collect(),
         fictitious: vec![],
+        correlations: Vec::new(),
     }
 }
 

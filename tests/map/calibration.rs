@@ -2,7 +2,10 @@
 //! The a-priori stochastic model against the truth, over seeds of the default run (the
 //! paper's 10 x 30 grove, LMS-200): the persistent per-pass centre error is estimated from
 //! the two corridors that see each tree, and with it the stated variances describe the
-//! measurements' real errors (docs/statistics.md, "The a-priori stochastic model").
+//! measurements' real errors; with the correlations of each pass's quantities the variance
+//! factor passes issue 17's test (docs/statistics.md, "The a-priori stochastic model").
+//! Four seeds per preset (about 25 s each in the test profile); the 20-seed run of the
+//! criterion is a command in docs/statistics.md.
 
 use olivar::grove::Method;
 use olivar::pipeline::{self, simulate_and_map};
@@ -12,6 +15,9 @@ use rayon::prelude::*;
 
 struct Run {
     variance_factor: f64,
+    chi2_passed: bool,
+    pvv: f64,
+    dof: usize,
     persistent_sigma_m: f64,
     quality: Vec<QuantityQuality>,
 }
@@ -28,8 +34,15 @@ fn run(realism: RealismPreset, seed: u64) -> Run {
     settings.adjust.covariances = false;
     settings.adjust.snooping = false;
     let o = simulate_and_map(&grove, &sim, seed, None, &settings).unwrap();
+    let global = o.adjustment.global.as_ref().unwrap();
+    // The variance factor is tested against the expected [pvv] of the correlated quantities.
+    assert!(!o.measurements.correlations.is_empty());
+    assert!(global.expected_pvv < global.dof as f64);
     Run {
-        variance_factor: o.adjustment.global.as_ref().unwrap().variance_factor,
+        variance_factor: global.variance_factor,
+        chi2_passed: global.chi2_passed,
+        pvv: global.pvv,
+        dof: global.dof,
         persistent_sigma_m: o.measure_summary.persistent_sigma_m,
         quality: measurement_quality(&o.measurements, &grove).unwrap(),
     }
@@ -38,6 +51,16 @@ fn run(realism: RealismPreset, seed: u64) -> Run {
 fn runs(realism: RealismPreset, seeds: std::ops::RangeInclusive<u64>) -> Vec<Run> {
     let seeds: Vec<u64> = seeds.collect();
     seeds.par_iter().map(|&s| run(realism, s)).collect()
+}
+
+/// Issue 17's test, scaled to the seeds run: the variance factors' mean within 0.9-1.1 and
+/// at most one in ten (one of four) failing the 95 % chi-square test.
+fn assert_calibrated(runs: &[Run]) {
+    let vf: Vec<f64> = runs.iter().map(|r| r.variance_factor).collect();
+    let mean = vf.iter().sum::<f64>() / vf.len() as f64;
+    assert!((0.9..1.1).contains(&mean), "{vf:?}");
+    let failed = runs.iter().filter(|r| !r.chi2_passed).count();
+    assert!(failed <= runs.len().div_ceil(10), "{failed} failed: {vf:?}");
 }
 
 /// Pooled rms standardised error (measured - true) / sigma of every quantity, interior and
@@ -69,8 +92,7 @@ fn typical_realism_variances_carry_the_persistent_centre_error() {
         assert!((0.8..1.7).contains(interior), "{name}: {interior}");
         assert!((0.5..1.9).contains(extremal), "{name}: {extremal}");
     }
-    let mean = vf.iter().sum::<f64>() / vf.len() as f64;
-    assert!((0.5..1.0).contains(&mean), "{vf:?}");
+    assert_calibrated(&runs);
 }
 
 #[test]
@@ -80,15 +102,18 @@ fn ideal_runs_show_no_persistent_centre_error() {
     let vf: Vec<f64> = runs.iter().map(|r| r.variance_factor).collect();
     let sp: Vec<f64> = runs.iter().map(|r| r.persistent_sigma_m).collect();
     println!("variance factors {vf:.3?}, persistent sigma {sp:.4?} m, rms z {z:.2?}");
+    // Under a millimetre (the mean-square estimate sees the sub-millimetre persistent part
+    // of the ideal scans that the median alone put at 0), against 2 cm under `typical`.
     for s in &sp {
-        assert!(*s < 0.0005, "{sp:?}");
+        assert!(*s < 0.001, "{sp:?}");
     }
     for (name, interior, _) in &z {
         assert!((0.6..1.4).contains(interior), "{name}: {interior}");
     }
-    // The marginal variances are right, yet the variance factor is about 0.6: the nine
-    // quantities of a cell are computed from the same four trees, so their errors are
-    // correlated, which the independent-measurement model does not know (docs/statistics.md).
-    let mean = vf.iter().sum::<f64>() / vf.len() as f64;
-    assert!((0.5..0.8).contains(&mean), "{vf:?}");
+    // Treated as independent the variance factor was about 0.6: the quantities of a pass
+    // share their trees, and tested against the expected [pvv] of those correlations it is 1.
+    let independent: Vec<f64> = runs.iter().map(|r| r.pvv / r.dof as f64).collect();
+    let mean = independent.iter().sum::<f64>() / independent.len() as f64;
+    assert!(mean < 0.8, "{independent:?}");
+    assert_calibrated(&runs);
 }

@@ -40,10 +40,17 @@ pub(super) struct Acc {
     /// Sum of the samples' geometry factors (`sampling::angle_geometry`).
     pub(super) geo: f64,
     pub(super) is_angle: bool,
+    /// The first and last scan (the measurer's running scan number) with a sample.
+    pub(super) first_scan: u32,
+    pub(super) last_scan: u32,
 }
 
 impl Acc {
-    pub(super) fn push(&mut self, x: f64, floor: f64, geo: f64, is_angle: bool) {
+    pub(super) fn push(&mut self, x: f64, floor: f64, geo: f64, is_angle: bool, scan: u32) {
+        if self.n == 0 {
+            self.first_scan = scan;
+        }
+        self.last_scan = scan;
         let x = if is_angle && self.n > 0 {
             self.mean + wrap_angle(x - self.mean)
         } else {
@@ -76,6 +83,34 @@ impl Acc {
         self.prev = None;
     }
 
+    /// The scan-to-scan part of the mean's variance, `S^2 / n_eff` (0 for fewer than two
+    /// samples).
+    pub(super) fn scatter(&self) -> f64 {
+        if self.n < 2 {
+            return 0.0;
+        }
+        let n = f64::from(self.n);
+        let s2 = self.m2 / (n - 1.0);
+        let rho = self.lag1();
+        let n_eff = (n * (1.0 - rho) / (1.0 + rho)).max(1.0);
+        s2 / n_eff
+    }
+
+    /// The lag-1 autocorrelation of consecutive samples, clamped to `[0, 0.99]` (0.99 when
+    /// the samples do not vary).
+    pub(super) fn lag1(&self) -> f64 {
+        if self.m2 > 0.0 {
+            (self.lag / self.m2).clamp(0.0, 0.99)
+        } else {
+            0.99
+        }
+    }
+
+    /// The scans from the first to the last sample, inclusive (0 without samples).
+    pub(super) fn span(&self) -> (u32, u32) {
+        (self.first_scan, self.last_scan)
+    }
+
     /// The mean and its variance: the scan-to-scan part `S^2 / n_eff` plus the persistent
     /// part `persistent_var * g` (`persistent_var` the per-pass centre variance per coordinate,
     /// `g` the mean geometry factor), floored by the sensor model.
@@ -85,18 +120,7 @@ impl Acc {
         }
         let n = f64::from(self.n);
         let floor = self.floor / n;
-        let scatter = if self.n >= 2 {
-            let s2 = self.m2 / (n - 1.0);
-            let rho = if self.m2 > 0.0 {
-                (self.lag / self.m2).clamp(0.0, 0.99)
-            } else {
-                0.99
-            };
-            let n_eff = (n * (1.0 - rho) / (1.0 + rho)).max(1.0);
-            s2 / n_eff
-        } else {
-            0.0
-        };
+        let scatter = self.scatter();
         let var = (scatter + persistent_var * self.geometry()).max(floor);
         let mean = if self.is_angle {
             wrap_angle(self.mean)
@@ -122,11 +146,19 @@ pub(super) struct Slot {
 }
 
 impl Slot {
-    pub(super) fn push(&mut self, x: f64, floor: f64, geo: f64, is_angle: bool, partial: bool) {
+    pub(super) fn push(
+        &mut self,
+        x: f64,
+        floor: f64,
+        geo: f64,
+        is_angle: bool,
+        partial: bool,
+        scan: u32,
+    ) {
         if partial {
-            self.partial.push(x, floor, geo, is_angle);
+            self.partial.push(x, floor, geo, is_angle, scan);
         } else {
-            self.clean.push(x, floor, geo, is_angle);
+            self.clean.push(x, floor, geo, is_angle, scan);
         }
     }
 
@@ -136,7 +168,7 @@ impl Slot {
     }
 
     /// The samples used: the clean ones unless fewer than two exist and more partial ones do.
-    fn used(&self) -> &Acc {
+    pub(super) fn used(&self) -> &Acc {
         if self.clean.n >= 2 || self.partial.n <= self.clean.n {
             &self.clean
         } else {

@@ -52,12 +52,86 @@ fn standardised_median(pairs: &[Pair], s2: f64) -> f64 {
 
 /// The persistent centre variance per coordinate (m^2) the pairs imply; `None` with fewer
 /// than [`MIN_PAIRS`] usable pairs (finite, with a positive geometry factor).
+///
+/// Two steps: the robust start [`median_variance`], then the mean-square (moment) estimate
+/// over the pairs within [`TRIM_SIGMAS`] standard deviations of it: `s_p^2` at which the
+/// mean of `D^2 / (v + s_p^2 g)` over them is 1, the pairs re-selected at each estimate
+/// (a few rounds). The median alone under-states a heavy-tailed error (a merged sucker
+/// moves a centre by centimetres in a few trees): the variances must match the errors'
+/// mean square for the variance factor to be 1. Pairs beyond the cut (a misdetected tree,
+/// decimetres off) are left to blunder detection.
 pub(super) fn persistent_variance(pairs: &[Pair]) -> Option<f64> {
-    let pairs: Vec<Pair> = pairs
+    let start = median_variance(pairs)?;
+    let pairs: Vec<Pair> = pairs.iter().copied().filter(usable).collect();
+    let mut s2 = start;
+    for _ in 0..MOMENT_ROUNDS {
+        let kept: Vec<Pair> = pairs
+            .iter()
+            .copied()
+            .filter(|p| p.diff * p.diff <= TRIM_SIGMAS * TRIM_SIGMAS * (p.var + s2 * p.geometry))
+            .collect();
+        if kept.len() < MIN_PAIRS {
+            return Some(s2);
+        }
+        let next = moment_variance(&kept);
+        if (next - s2).abs() <= 1e-4 * s2.max(f64::MIN_POSITIVE) {
+            return Some(next);
+        }
+        s2 = next;
+    }
+    Some(s2)
+}
+
+/// Pairs beyond this many standard deviations of the robust start are left out of the
+/// moment estimate.
+pub(super) const TRIM_SIGMAS: f64 = 4.0;
+
+/// Rounds of re-selecting the pairs within [`TRIM_SIGMAS`].
+const MOMENT_ROUNDS: usize = 8;
+
+fn usable(p: &Pair) -> bool {
+    p.diff.is_finite() && p.var.is_finite() && p.var >= 0.0 && p.geometry > 0.0
+}
+
+fn mean_standardised(pairs: &[Pair], s2: f64) -> f64 {
+    pairs
         .iter()
-        .copied()
-        .filter(|p| p.diff.is_finite() && p.var.is_finite() && p.var >= 0.0 && p.geometry > 0.0)
-        .collect();
+        .map(|p| p.diff * p.diff / (p.var + s2 * p.geometry).max(f64::MIN_POSITIVE))
+        .sum::<f64>()
+        / pairs.len() as f64
+}
+
+/// `s2 >= 0` at which the mean of `D^2 / (v + s2 g)` is 1 (0 when it is already at most 1).
+fn moment_variance(pairs: &[Pair]) -> f64 {
+    if mean_standardised(pairs, 0.0) <= 1.0 {
+        return 0.0;
+    }
+    let (mut lo, mut hi) = (0.0f64, 1e-8f64);
+    while mean_standardised(pairs, hi) > 1.0 {
+        lo = hi;
+        hi *= 4.0;
+        if hi > 1e4 {
+            return hi;
+        }
+    }
+    for _ in 0..80 {
+        let mid = if lo > 0.0 { (lo * hi).sqrt() } else { 0.5 * hi };
+        if mean_standardised(pairs, mid) > 1.0 {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+        if hi - lo <= 1e-6 * hi {
+            break;
+        }
+    }
+    0.5 * (lo + hi)
+}
+
+/// The robust start: `s_p^2` at which the median of `D^2 / (v + s_p^2 g)` is the median of
+/// chi-square with one degree of freedom.
+fn median_variance(pairs: &[Pair]) -> Option<f64> {
+    let pairs: Vec<Pair> = pairs.iter().copied().filter(usable).collect();
     if pairs.len() < MIN_PAIRS {
         return None;
     }
@@ -124,8 +198,23 @@ mod tests {
         }
         // The median of a sample with 5 % of gross errors sits at the clean sample's 52.6 %
         // quantile: about 6 % high in sigma, plus the sampling error of a median of 2000.
+        let start = median_variance(&pairs).unwrap();
+        assert!(
+            (start.sqrt() / 0.01 - 1.06).abs() < 0.08,
+            "{}",
+            start.sqrt()
+        );
+        // The moment estimate within 4 sigma leaves the gross ones out: unbiased.
         let est = persistent_variance(&pairs).unwrap();
-        assert!((est.sqrt() / 0.01 - 1.06).abs() < 0.08, "{}", est.sqrt());
+        assert!((est.sqrt() / 0.01 - 1.0).abs() < 0.05, "{}", est.sqrt());
+        // A heavy tail within the cut (10 % of the pairs twice as wide) raises the mean
+        // square by 30 %: the moment estimate follows it (sigma sqrt(1.3) = 1.14 times).
+        let mut heavy = pairs.clone();
+        for p in heavy.iter_mut().skip(1).step_by(10) {
+            p.diff *= 2.0;
+        }
+        let e = persistent_variance(&heavy).unwrap();
+        assert!((e.sqrt() / 0.0114 - 1.0).abs() < 0.05, "{}", e.sqrt());
         // Without a persistent part the estimate is (near) zero.
         let clean: Vec<Pair> = (0..2000)
             .map(|_| Pair {

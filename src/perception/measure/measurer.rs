@@ -2,12 +2,14 @@
 
 use super::accumulation::{NAMES, S, SLOTS, Slot};
 use super::calibration::{Pair, persistent_variance};
+use super::correlation::{Part, corridor_correlations};
 use super::errors::tail_hint;
 use super::numbering::complete_rungs;
 use super::sampling::{corrected, sample_scan};
 use super::tracking::Pass;
 use super::{CorridorSummary, Error, MeasureSettings, MeasureSummary};
 use crate::geometry::{Rigid, wrap_angle};
+use crate::grove::global::Quantity;
 use crate::grove::{CellObs, CorridorObs, MeasurementSet, Obs, Point, TreeId};
 use crate::perception::trunks::Trunk;
 use crate::perception::types::{CorridorView, NavPhase, Side};
@@ -35,6 +37,10 @@ pub struct Measurer {
     corridor_records: usize,
     /// Along-row offset of a corridor's right-row tree `n` ahead of its left-row tree `n`.
     rung_offset_m: f64,
+    /// Scans sampled so far (numbers every scan, for the quantities' sample windows).
+    scans: u32,
+    /// Per corridor, its last pass's mean tree positions (pass frame): row p, then row q.
+    sites: Vec<Vec<Option<Point>>>,
 }
 
 impl Measurer {
@@ -84,6 +90,8 @@ impl Measurer {
             skipped: 0,
             corridor_records: 0,
             rung_offset_m: 0.0,
+            scans: 0,
+            sites: vec![vec![None; 2 * trees_per_row]; corridors],
         })
     }
 
@@ -247,6 +255,11 @@ impl Measurer {
             }
         }
         complete_rungs(&mut mean_p, &mut mean_q, &[vec![true; t], vec![true; t]]);
+        self.sites[j] = mean_p
+            .iter()
+            .chain(&mean_q)
+            .map(|m| m.map(|x| x.0))
+            .collect();
         let poses: Vec<Rigid> = pass.pre_poses.iter().chain(&pass.poses).copied().collect();
         for (scan, pose) in pass.pre_scans.iter().chain(&pass.scans).zip(&poses) {
             p.iter_mut().for_each(|x| *x = None);
@@ -310,7 +323,9 @@ impl Measurer {
                 [s2, s2_partial],
                 &mut self.acc[j],
                 &mut self.ell0[j],
+                self.scans,
             );
+            self.scans = self.scans.saturating_add(1);
         }
         for cell in self.acc[j].iter_mut() {
             cell.iter_mut().for_each(Slot::cut);
@@ -386,6 +401,7 @@ impl Measurer {
         let (persistent_var, persistent_pairs) = self.persistent_variance();
         let pv = persistent_var;
         let mut corridors = Vec::with_capacity(self.rows - 1);
+        let mut correlations = Vec::new();
         for (j, cells) in self.acc.iter().enumerate() {
             let missing = |cell, slot: usize| Error::NotObserved {
                 corridor: j,
@@ -398,6 +414,12 @@ impl Measurer {
                 quantity: "ell",
             })?;
             let mut out: Vec<CellObs> = Vec::with_capacity(cells.len());
+            let mut parts = vec![Part {
+                cell: 0,
+                quantity: Quantity::Ell,
+                acc: Some(*self.ell0[j].used()),
+                var: ell0.var,
+            }];
             for (i, acc) in cells.iter().enumerate() {
                 let n = i + 1;
                 let get = |slot: S| acc[slot as usize].obs(pv).ok_or(missing(n, slot as usize));
@@ -432,7 +454,7 @@ impl Measurer {
                 let (alpha, da) = turn(S::Alpha)?;
                 let (beta, db) = turn(S::Beta)?;
                 self.summaries[j].derived_turns += usize::from(da) + usize::from(db);
-                out.push(CellObs {
+                let cell = CellObs {
                     alpha,
                     beta,
                     gamma: get(S::Gamma)?,
@@ -442,8 +464,34 @@ impl Measurer {
                     d2: get(S::D2)?,
                     delta: get(S::Delta)?,
                     ell: get(S::Ell)?,
-                });
+                };
+                for (quantity, slot, obs, derived) in [
+                    (Quantity::Alpha, S::Alpha, cell.alpha, da),
+                    (Quantity::Beta, S::Beta, cell.beta, db),
+                    (Quantity::Gamma, S::Gamma, cell.gamma, false),
+                    (Quantity::Vartheta, S::Vartheta, cell.vartheta, false),
+                    (Quantity::Varsigma, S::Varsigma, cell.varsigma, false),
+                    (Quantity::D1, S::D1, cell.d1, false),
+                    (Quantity::D2, S::D2, cell.d2, false),
+                    (Quantity::Delta, S::Delta, cell.delta, false),
+                    (Quantity::Ell, S::Ell, cell.ell, false),
+                ] {
+                    parts.push(Part {
+                        cell: n,
+                        quantity,
+                        acc: (!derived).then(|| *acc[slot as usize].used()),
+                        var: obs.var,
+                    });
+                }
+                out.push(cell);
             }
+            correlations.extend(corridor_correlations(
+                j,
+                &parts,
+                &self.sites[j],
+                self.trees_per_row,
+                pv,
+            ));
             corridors.push(CorridorObs { ell0, cells: out });
         }
         let t = self.trees_per_row;
@@ -468,6 +516,7 @@ impl Measurer {
                 trees_per_row: t,
                 corridors,
                 fictitious,
+                correlations,
             },
             MeasureSummary {
                 corridors: self.summaries,

@@ -99,6 +99,7 @@
 
 mod accumulation;
 mod calibration;
+mod correlation;
 mod errors;
 mod measurer;
 mod numbering;

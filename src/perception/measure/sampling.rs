@@ -43,6 +43,7 @@ pub(super) fn sample_scan(
     [s2, s2_partial]: [f64; 2],
     acc: &mut [[Slot; SLOTS]],
     ell0: &mut Slot,
+    scan: u32,
 ) {
     // Every sample carries its geometry factor `g` (module docs, "Variances"): the floor is
     // `g s^2`, with the partly hidden trunk's larger `s^2`.
@@ -58,7 +59,7 @@ pub(super) fn sample_scan(
         } else {
             len_floor
         };
-        ell0.push(norm(sub(q0, p0)), s2 * floor, floor, false, partial);
+        ell0.push(norm(sub(q0, p0)), s2 * floor, floor, false, partial, scan);
     }
     for n in 1..p.len() {
         let cell = &mut acc[n - 1];
@@ -90,7 +91,7 @@ pub(super) fn sample_scan(
                 S::Beta => hq2 || hqa || hqb,
             };
             let s2 = if partial { s2 * widen } else { s2 };
-            cell[slot as usize].push(x, s2 * geo, geo, is_angle, partial);
+            cell[slot as usize].push(x, s2 * geo, geo, is_angle, partial, scan);
         };
         if let (Some(a), Some(b)) = (pa, pb) {
             put(S::D1, norm(sub(b, a)), len_floor, false);

@@ -431,9 +431,10 @@ fn welford_mean_and_s2_match_a_two_pass_computation() {
     // Large offset, small spread: where a naive sum of squares loses digits.
     let xs: Vec<f64> = (0..500).map(|_| 1e4 + 0.01 * noise(&mut state)).collect();
     let mut acc = Acc::default();
-    for &x in &xs {
-        acc.push(x, 0.0, 0.0, false);
+    for (k, &x) in (0u32..).zip(&xs) {
+        acc.push(x, 0.0, 0.0, false, k);
     }
+    assert_eq!(acc.span(), (0, 499));
     let n = xs.len() as f64;
     let mean = xs.iter().sum::<f64>() / n;
     let s2 = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0);
@@ -445,7 +446,7 @@ fn welford_mean_and_s2_match_a_two_pass_computation() {
     let mut acc = Acc::default();
     let angles = [PI - 0.01, -PI + 0.01, PI - 0.02, -PI + 0.02];
     for a in angles {
-        acc.push(a, 0.0, 0.0, true);
+        acc.push(a, 0.0, 0.0, true, 0);
     }
     let o = acc.obs(0.0).unwrap();
     assert!(wrap_angle(o.mean - PI).abs() < 1e-12, "{}", o.mean);
