@@ -228,8 +228,8 @@ fn print_table(paper: Option<&PaperRef>, summary: &[MethodSummary], runs: usize)
         let v = m.variance_factor;
         if runs > 1 {
             println!(
-                "{} variance factor {:.2} +- {:.2} (min {:.2}, max {:.2})",
-                m.method, v.mean, v.std, v.min, v.max
+                "{} variance factor {:.3} +- {:.3} (min {:.3}, max {:.3}), chi-square passed in {} of {}",
+                m.method, v.mean, v.std, v.min, v.max, m.chi2_passed, m.runs
             );
         }
     }

@@ -177,6 +177,12 @@ pub struct MethodSummary {
     pub all_max_cm: Option<Spread>,
     /// Variance factor.
     pub variance_factor: Spread,
+    /// Runs whose variance factor passed its chi-square test.
+    #[serde(default)]
+    pub chi2_passed: usize,
+    /// Runs of this method.
+    #[serde(default)]
+    pub runs: usize,
 }
 
 impl RunFigures {
@@ -239,6 +245,8 @@ fn summarize_methods(runs: &[RunFigures]) -> Vec<MethodSummary> {
             all_mean_cm: sp(&|m| m.all.map(|s| 100.0 * s.mean_m)),
             all_max_cm: sp(&|m| m.all.map(|s| 100.0 * s.max_m)),
             variance_factor: Spread::of(&ms.iter().map(|m| m.variance_factor).collect::<Vec<_>>()),
+            chi2_passed: ms.iter().filter(|m| m.chi2_passed).count(),
+            runs: ms.len(),
         });
     }
     out

@@ -9,10 +9,12 @@
 //! sucker, the scan plane's tilt) are its own, so the difference `D` of such a pair has the
 //! variance `v_1 + v_2 + s_p^2 (g_1 + g_2)`: the two scan-to-scan variances and the
 //! persistent centre variance `s_p^2` per coordinate times the two geometry factors.
-//! `s_p^2` is the value at which the median of `D^2 / (v_1 + v_2 + s_p^2 (g_1 + g_2))` is the
-//! median of chi-square with one degree of freedom (0.455): a median, so that the few
-//! pairs a misdetected tree or a merged weed puts metres apart do not set it; 0 when the
-//! scan-to-scan variances already explain the pairs.
+//! `s_p^2` starts at the value at which the median of `D^2 / (v_1 + v_2 + s_p^2 (g_1 +
+//! g_2))` is the median of chi-square with one degree of freedom (0.455), which the few pairs
+//! a misdetected tree or a merged weed puts decimetres apart do not move, and ends at the
+//! value at which the mean of that ratio over the pairs within 4 standard deviations is 1:
+//! the variances must match the errors' mean square, heavy tail included, for the variance
+//! factor to be 1. 0 when the scan-to-scan variances already explain the pairs.
 
 /// Median of chi-square with one degree of freedom.
 const CHI2_1_MEDIAN: f64 = 0.454_936_423_119_572_7;

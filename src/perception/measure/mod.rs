@@ -93,9 +93,19 @@
 //!   ([`MeasureSettings::partial_sigma_floor_m`] for a partly hidden trunk). A quantity seen
 //!   in a single scan has no `S^2` term.
 //!
-//! The nine quantities of a cell are computed from the same four trees, so their errors are
-//! correlated; the adjustment treats them as independent. docs/statistics.md says what that
-//! does to the variance factor.
+//! `s_p^2` is the mean-square estimate of the corridor pairs within 4 sigma of a robust
+//! (median) start (`calibration.rs`).
+//!
+//! # Correlations
+//!
+//! The quantities of a pass are computed from the same tree centres (a cell's nine from four
+//! trees, neighbouring cells' through their shared rung), so their errors are correlated.
+//! Each quantity keeps its own variance as its weight; the correlations of every pair that
+//! shares a tree go into [`MeasurementSet::correlations`] (`correlation.rs`): the persistent
+//! and floor parts as centre errors common to all the pass's quantities, the scan-to-scan
+//! part through the AR(1) overlap of the two quantities' sample windows, all through the
+//! Gram of their gradients. The global adjustment tests its variance factor against the
+//! expected `[pvv]` under them (docs/statistics.md).
 
 mod accumulation;
 mod calibration;
