@@ -163,9 +163,13 @@ fn simulated_log_is_mapped_from_the_cli_with_wgs84_corners() {
         let vf = m["variance_factor"].as_f64().unwrap();
         assert!(vf.is_finite() && vf > 0.0, "{m}");
         assert!(m["extremal"].is_null(), "no truth, no accuracy: {m}");
-        // The surveyor's figures: [pvv] / dof is the variance factor, with its interval.
+        // The surveyor's figures: [pvv] over its expectation (the dof for independent
+        // measurements; less for the global method's correlated ones) is the variance
+        // factor, with its interval.
         let (pvv, dof) = (m["pvv"].as_f64().unwrap(), m["dof"].as_f64().unwrap());
-        assert!((pvv / dof - vf).abs() < 1e-9 * vf, "{m}");
+        let expected = m["expected_pvv"].as_f64().unwrap();
+        assert!((pvv / expected - vf).abs() < 1e-9 * vf, "{m}");
+        assert!(expected > 0.0 && expected <= dof, "{m}");
         let (lo, hi) = (
             m["chi2_interval"][0].as_f64().unwrap(),
             m["chi2_interval"][1].as_f64().unwrap(),
