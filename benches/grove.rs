@@ -216,12 +216,13 @@ fn breakdown(n: usize) {
         let ms_of = |d: Duration| d.as_secs_f64() * 1e3;
         println!(
             "grove/global/{n}x{n} engine (run {run}): build {:.3} s, solve {wall:.3} s ({:?}, \
-             {} iterations, {} factorisations, {} stale steps, {} refinement/CG solves), \
-             page faults {} minor / {} major, peak so far {:.2} GiB",
+             {} iterations, {} factorisations ({} single precision), {} stale steps, {} \
+             refinement/CG solves), page faults {} minor / {} major, peak so far {:.2} GiB",
             t_build.as_secs_f64(),
             sol.status,
             sol.iterations,
             tm.factorizations,
+            tm.single_factorizations,
             tm.stale_steps,
             tm.refinements,
             min1 - min0,

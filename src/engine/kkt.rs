@@ -198,6 +198,10 @@ impl Structure {
 /// take as much memory again (10^8: 0.8 GB, a grove of about 470 x 470 trees).
 const SELECTED_INVERSE_MAX_ENTRIES: usize = 100_000_000;
 
+/// Relative residual of a solve with a stale normal-form factor outside the step (second-order
+/// corrections).
+const STALE_APPLY_TOL: f64 = 1e-12;
+
 /// Normal matrices at least this large are ordered by nested dissection, smaller ones by AMD.
 const ND_MIN_DIM: usize = 20_000;
 
@@ -658,8 +662,14 @@ impl Kkt {
         out_l: &mut [f64],
         stale: Option<f64>,
     ) -> Result<SolveInfo, Error> {
+        // A stale or single-precision factor of the positive definite normal matrix: CG (the
+        // refinement of `SymSystem::solve` would stall into GMRES and sparse LU on a large
+        // grove, e.g. for a second-order correction).
         let solve = |rhs: &mut [f64]| match stale {
             Some(tol) => self.sys.solve_stale(rhs, tol),
+            None if self.form == Form::Normal && self.sys.is_stale() => {
+                self.sys.solve_stale(rhs, STALE_APPLY_TOL)
+            }
             None => self.sys.solve(rhs, 1),
         };
         let nm = s.measured.len();

@@ -93,10 +93,12 @@ pub struct Settings {
     /// Gram matrix of the free columns; the normal form finds a defect without it. Default
     /// true.
     pub rank_check: bool,
-    /// Modified Newton: in the normal KKT form, from the third iteration on, solve with the
-    /// previous factorisation (as the preconditioner of conjugate gradients on the new
-    /// matrix) and refactor only when that fails to converge in a few steps (and after a
-    /// damped step). Far from the optimum
+    /// Modified Newton: in the normal KKT form, solve each step by conjugate gradients on the
+    /// double-precision matrix, preconditioned from the third iteration on by the previous
+    /// factorisation (not after a damped step), else by a fresh single-precision one; factor
+    /// in double precision only when single precision fails (a replaced pivot, or CG not
+    /// converging in a few steps), and only then estimate the condition number that decides
+    /// whether to leave the normal form. Far from the optimum
     /// the step is an inexact Newton step, to a relative residual of `1e-4` times the
     /// stationarity, at most `min(1e-4, 0.1 / cond)`; the last iterations are solved to
     /// round-off, so the optimum is the same and only the cost changes. Default true.

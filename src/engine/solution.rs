@@ -31,8 +31,12 @@ pub struct Timings {
     pub datum_check: Duration,
     /// Whole call.
     pub total: Duration,
-    /// Number of numeric factorisations.
+    /// Number of numeric factorisations (both precisions).
     pub factorizations: usize,
+    /// Of [`Timings::factorizations`], those in single precision: the normal form's factor
+    /// as the preconditioner of conjugate gradients on the double-precision system
+    /// ([`crate::engine::Settings::reuse_factorization`]).
+    pub single_factorizations: usize,
     /// Steps solved with an earlier factorisation
     /// ([`crate::engine::Settings::reuse_factorization`]).
     pub stale_steps: usize,
@@ -57,8 +61,10 @@ pub struct Timings {
     /// search found no decrease along it) and were retried with the Gauss-Newton step.
     pub gauss_newton_fallbacks: usize,
     /// Normal KKT form: the 1-norm condition estimate of its (equilibrated) matrix at the
-    /// first factorisation, with the variables of regularised pivots (a datum defect) held
-    /// fixed; above 1e12 the solver leaves the normal form.
+    /// first double-precision factorisation, with the variables of regularised pivots (a
+    /// datum defect) held fixed; above 1e12 the solver leaves the normal form. `None` when no
+    /// estimate was needed: the single-precision factor preconditioned every step to
+    /// convergence, which a matrix that ill-conditioned does not allow (see `docs/engine.md`).
     pub normal_condition: Option<f64>,
 }
 

@@ -333,6 +333,12 @@ const STALE_TOL_MIN: f64 = 1e-14;
 /// well-conditioned groves far from their optimum.
 const STALE_TOL_MAX: f64 = 1e-4;
 
+/// The condition number assumed for the inexact tolerance of a step preconditioned by the
+/// single-precision factor, when no estimate was made: CG converges in a few steps with it
+/// only while `f32::EPSILON * cond` is well below 1 (the grove's normal matrices: 5e5 at
+/// 100 x 100 trees).
+const SINGLE_CONDITION: f64 = 1e6;
+
 /// The normal form is left for the reduced (or full) one when the 1-norm condition estimate
 /// of its equilibrated matrix exceeds this: its solves would keep about 4 digits.
 const NORMAL_MAX_CONDITION: f64 = 1e12;
@@ -514,6 +520,8 @@ struct Sqp<'a> {
     stat: f64,
     /// Whether `kkt` holds a factorisation at `x` (kept for statistics).
     factored_at_x: bool,
+    /// A single-precision factor failed in this solve: factor in double precision from now on.
+    single_failed: bool,
     /// Secant correction of the Gauss-Newton Hessian (see [`super::secant`]): the memory,
     /// kept for [`HessianMode::QuasiNewton`], and whether the steps use it.
     secant: Option<Secant>,
@@ -641,6 +649,7 @@ impl<'a> Sqp<'a> {
             obj: 0.0,
             stat: f64::INFINITY,
             factored_at_x: false,
+            single_failed: false,
             secant,
             secant_on,
             secant_used: false,
@@ -798,30 +807,68 @@ impl<'a> Sqp<'a> {
         }
     }
 
-    /// Modified Newton: from the third iteration on, after a full step, try the previous
-    /// factorisation of the normal matrix (as the preconditioner of CG on the new values)
-    /// before refactoring. Not the second: the first step, from the initial guess, is usually
+    /// Modified Newton in the normal form: solve the step by conjugate gradients on the
+    /// double-precision matrix, preconditioned by a factor that is not of it exactly. From the
+    /// third iteration on, after a full step, the previous factor (of either precision) is
+    /// tried first. Not from the second: the first step, from the initial guess, is usually
     /// the longest, and the normal matrix at the initial guess preconditions the later ones
     /// poorly (100 x 100 grove: 5-12 CG steps per solve with the factor of iteration 0, 2-5
-    /// with that of iteration 1). Returns whether the step was solved so.
+    /// with that of iteration 1). Otherwise, or when that CG does not converge, a fresh
+    /// single-precision factor of the current matrix ([`SymSystem::factor_single`]), unless
+    /// one failed before in this solve (a replaced pivot, or CG not converging with it: the
+    /// matrix is too ill-conditioned for single precision, and stays so). Returns whether the
+    /// step was solved so; if not, [`Sqp::factor_and_step`] factors in double precision.
+    ///
+    /// [`SymSystem::factor_single`]: super::linalg::SymSystem::factor_single
     fn stale_step(&mut self, k: usize, filled: bool) -> bool {
         if !(self.settings.reuse_factorization
             && !self.secant_on
-            && k > 1
-            && self.prev_alpha == 1.0
             && self.kkt.form == Form::Normal
-            && filled
-            && self.kkt.sys.refresh())
+            && filled)
         {
             return false;
         }
+        let tol = self.inexact_tolerance();
+        if k > 1 && self.prev_alpha == 1.0 && self.kkt.sys.refresh() && self.iterative_step(tol) {
+            self.tm.stale_steps += 1;
+            return true;
+        }
+        if self.single_failed {
+            return false;
+        }
         let t = Instant::now();
-        // Inexact Newton: far from the solution the step needs only a few digits. The
-        // residual bounds the step's relative error only up to the condition number: the
-        // loosest tolerance keeps that error below 10 %.
-        let cond = self.tm.normal_condition.unwrap_or(f64::INFINITY).max(1.0);
+        let clean = self.kkt.sys.factor_single();
+        self.tm.numeric += t.elapsed();
+        self.tm.factorizations += 1;
+        self.tm.single_factorizations += 1;
+        if clean && self.iterative_step(tol) {
+            return true;
+        }
+        self.single_failed = true;
+        false
+    }
+
+    /// The relative residual asked of an iterative (modified-Newton) step. Inexact Newton:
+    /// far from the solution the step needs only a few digits (`1e-4` times the previous
+    /// stationarity), to round-off at the end. The residual bounds the step's relative error
+    /// only up to the condition number, so the loosest tolerance is `0.1 / cond`: with the
+    /// estimate of the double-precision factor when there is one, else [`SINGLE_CONDITION`],
+    /// the conditioning up to which the single-precision factor preconditions CG to
+    /// convergence.
+    fn inexact_tolerance(&self) -> f64 {
+        let cond = self
+            .tm
+            .normal_condition
+            .unwrap_or(SINGLE_CONDITION)
+            .max(1.0);
         let loosest = (0.1 / cond).clamp(STALE_TOL_MIN, STALE_TOL_MAX);
-        let tol = (1e-4 * self.prev_stat).clamp(STALE_TOL_MIN, loosest);
+        (1e-4 * self.prev_stat).clamp(STALE_TOL_MIN, loosest)
+    }
+
+    /// Solve the step from `x_k` by CG with the system's current (stale or single-precision)
+    /// factor to the relative residual `tol`. Whether it converged.
+    fn iterative_step(&mut self, tol: f64) -> bool {
+        let t = Instant::now();
         let st = self.kkt.step(
             self.s,
             &self.jac,
@@ -834,7 +881,6 @@ impl<'a> Sqp<'a> {
         match st.and_then(|si| finite_step(si, &self.dm, &self.df, &self.lam_new)) {
             Ok(si) => {
                 self.tm.refinements += si.refinements;
-                self.tm.stale_steps += 1;
                 true
             }
             Err(_) => false,

@@ -283,11 +283,54 @@ fn ill_conditioned_normal_matrix_falls_back_to_the_reduced_form() {
     let c = s.timings.normal_condition.unwrap();
     assert!(c > 1e12, "condition estimate {c:e}");
     assert!(s.timings.kkt_dim > 2 * n, "still in the normal form");
-    // The well-conditioned network stays in the normal form.
+    // The single-precision factor was tried once and failed: the estimate decided.
+    assert_eq!(s.timings.single_factorizations, 1, "{:?}", s.timings);
+    // The well-conditioned network stays in the normal form, and needs no estimate: its
+    // single-precision factor preconditions every step to convergence.
     let (p, _) = network(true);
     let s = solve(&p, &Settings::default()).unwrap();
-    assert!(s.timings.normal_condition.unwrap() < 1e12);
+    assert_eq!(s.timings.normal_condition, None);
+    assert!(s.timings.single_factorizations >= 1, "{:?}", s.timings);
     assert_eq!(s.timings.kkt_dim, 20);
+    // Without modified Newton every step is factored in double precision, and the estimate
+    // is made as before.
+    let s = solve(&p, &with(KktStrategy::Auto, false)).unwrap();
+    assert!(s.timings.normal_condition.unwrap() < 1e12);
+    assert_eq!(s.timings.single_factorizations, 0);
+}
+
+#[test]
+fn single_precision_preconditioner_reaches_the_double_precision_optimum() {
+    // Every step by CG on the double-precision normal matrix, preconditioned by a
+    // single-precision factor: the same optimum as factoring every step in double precision,
+    // with no double-precision factorisation at all (statistics off: they would need one).
+    let (p, pts) = network(true);
+    let bare = |reuse| Settings {
+        statistics: false,
+        ..with(KktStrategy::Normal, reuse)
+    };
+    let single = solve(&p, &bare(true)).unwrap();
+    let double = solve(&p, &bare(false)).unwrap();
+    assert_eq!(single.status, Status::Converged);
+    assert_eq!(double.status, Status::Converged);
+    let t = &single.timings;
+    assert!(t.single_factorizations >= 1, "{t:?}");
+    assert_eq!(t.factorizations, t.single_factorizations, "{t:?}");
+    assert!(t.refinements >= single.iterations, "{t:?}");
+    assert_eq!(double.timings.single_factorizations, 0);
+    for (x, y) in single.values.iter().zip(&double.values) {
+        assert!((x - y).abs() < 1e-9, "{x} vs {y}");
+    }
+    // With statistics the kept factor is redone in double precision once, at the end.
+    let stats = solve(&p, &with(KktStrategy::Normal, true)).unwrap();
+    let reference = solve(&p, &with(KktStrategy::Normal, false)).unwrap();
+    assert_eq!(
+        stats.timings.factorizations,
+        stats.timings.single_factorizations + 1,
+        "{:?}",
+        stats.timings
+    );
+    assert_same(&stats, &reference, &pts);
 }
 
 #[test]

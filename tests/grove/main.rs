@@ -19,6 +19,7 @@ mod model_bad_input;
 mod model_path;
 mod noise;
 mod oracle;
+mod precision;
 mod props;
 mod reduced_exact;
 mod reduced_vs_kkt;

@@ -8,9 +8,11 @@ use faer::linalg::cholesky::ldlt::factor::{LdltParams, LdltRegularization};
 use faer::sparse::linalg::cholesky::{LdltRef, SymbolicCholeskyRaw};
 use faer::sparse::linalg::solvers::Lu;
 use faer::sparse::{SparseColMat, SparseColMatRef, Triplet};
-use faer::{Conj, MatMut, Side, Spec};
+use faer::{Conj, Mat, MatMut, Side, Spec};
 
-use super::{Error, HAGER_ITERATIONS, REG_DELTA, REG_EPS, SOLVE_PAR, SymSystem};
+use super::{
+    Error, HAGER_ITERATIONS, REG_DELTA, REG_EPS, SINGLE_DELTA, SINGLE_EPS, SOLVE_PAR, SymSystem,
+};
 
 impl SymSystem {
     /// Number of regularised pivots at zero-diagonal indices.
@@ -47,6 +49,7 @@ impl SymSystem {
         self.lu = OnceLock::new();
         self.factored = false;
         self.has_factor = false;
+        self.use_double();
         self.equilibrate();
         let a = SparseColMatRef::new(self.pattern.as_ref(), &self.scaled);
         let reg = LdltRegularization {
@@ -76,6 +79,83 @@ impl SymSystem {
         self.has_factor = true;
         self.stale = false;
         Ok(())
+    }
+
+    /// Hold the factor in double precision from now on (`l_vals` allocated, `l32` released).
+    pub(super) fn use_double(&mut self) {
+        self.single = false;
+        self.l32 = Vec::new();
+        self.scaled32 = Vec::new();
+        if self.l_vals.len() != self.symbolic.len_val() {
+            self.l_vals = vec![0.0; self.symbolic.len_val()];
+        }
+    }
+
+    /// Equilibrate and factor the current values in single precision, as a preconditioner of
+    /// conjugate gradients on the double-precision system ([`SymSystem::solve_stale`]): about
+    /// 0.6x the time of the double-precision factorisation and half its memory (the floor
+    /// program, `benches/floor.rs`). Returns false, leaving no factor, when the factorisation
+    /// breaks down or has to replace a pivot: a pivot below [`SINGLE_EPS`] of the equilibrated
+    /// matrix (whose entries are at most 1), or of the wrong sign, is a direction the single
+    /// precision cannot resolve (a datum defect, or a condition near `1 / f32::EPSILON`).
+    /// The factor counts as stale: anything that needs an exact factor (statistics, selected
+    /// inversion, covariances) refactors in double precision first.
+    pub(crate) fn factor_single(&mut self) -> bool {
+        self.lu = OnceLock::new();
+        self.factored = false;
+        self.has_factor = false;
+        self.equilibrate();
+        // Release the double-precision factor: the two together would not fit the memory a
+        // large grove allows.
+        self.l_vals = Vec::new();
+        self.single = true;
+        if self.l32.len() != self.symbolic.len_val() {
+            self.l32 = vec![0.0; self.symbolic.len_val()];
+        }
+        self.scaled32.clear();
+        self.scaled32.extend(self.scaled.iter().map(|&v| v as f32));
+        let a = SparseColMatRef::new(self.pattern.as_ref(), &self.scaled32);
+        let reg = LdltRegularization {
+            dynamic_regularization_signs: Some(&self.signs),
+            dynamic_regularization_delta: SINGLE_DELTA,
+            dynamic_regularization_epsilon: SINGLE_EPS,
+        };
+        let req = self
+            .symbolic
+            .factorize_numeric_ldlt_scratch::<f32>(self.par, Spec::<LdltParams, f32>::default());
+        let (_, mem) = match self.factor_mem.take() {
+            Some((r, m)) if r == req => self.factor_mem.insert((r, m)),
+            _ => self.factor_mem.insert((req, MemBuffer::new(req))),
+        };
+        let ok = self
+            .symbolic
+            .factorize_numeric_ldlt(
+                &mut self.l32,
+                a,
+                Side::Upper,
+                reg,
+                self.par,
+                MemStack::new(mem),
+                Spec::<LdltParams, f32>::default(),
+            )
+            .is_ok();
+        let clean = ok
+            && self
+                .pivot_positions_of_layout()
+                .into_iter()
+                .all(|p| self.l32[p].abs() != SINGLE_DELTA && self.l32[p].is_finite());
+        if clean {
+            self.factored = true;
+            self.has_factor = true;
+            self.stale = true;
+        }
+        clean
+    }
+
+    /// Whether the factor is the single-precision one ([`SymSystem::factor_single`]).
+    #[cfg(test)]
+    pub(crate) fn is_single(&self) -> bool {
+        self.has_factor && self.single
     }
 
     /// Keep the last factor for the current values (a modified-Newton step): the values are
@@ -169,9 +249,14 @@ impl SymSystem {
     /// Where each pivot `D_kk` sits in the factor's values, in elimination order (empty before
     /// a factorisation).
     pub(super) fn pivot_positions(&self) -> Vec<usize> {
-        if !self.factored {
+        if !self.factored || self.single {
             return Vec::new();
         }
+        self.pivot_positions_of_layout()
+    }
+
+    /// Where each pivot sits in a factor's values, in elimination order.
+    fn pivot_positions_of_layout(&self) -> Vec<usize> {
         let mut d = Vec::with_capacity(self.dim);
         match self.symbolic.raw() {
             SymbolicCholeskyRaw::Simplicial(sym) => {
@@ -278,7 +363,25 @@ impl SymSystem {
             .collect()
     }
 
-    pub(super) fn ldlt_solve(&self, x: MatMut<'_, f64>, mem: &mut MemBuffer) {
+    /// `x <- (L D L^T)^{-1} x` with the factor, in its precision (a single-precision factor
+    /// solves a rounded copy of `x`).
+    pub(super) fn ldlt_solve(&self, mut x: MatMut<'_, f64>, mem: &mut MemBuffer) {
+        if self.single {
+            let (n, k) = (x.nrows(), x.ncols());
+            let mut y = Mat::<f32>::from_fn(n, k, |i, j| x[(i, j)] as f32);
+            LdltRef::new(&self.symbolic, &self.l32).solve_in_place_with_conj(
+                Conj::No,
+                y.as_mut(),
+                SOLVE_PAR,
+                MemStack::new(mem),
+            );
+            for j in 0..k {
+                for i in 0..n {
+                    x[(i, j)] = f64::from(y[(i, j)]);
+                }
+            }
+            return;
+        }
         let ldlt = LdltRef::new(&self.symbolic, &self.l_vals);
         ldlt.solve_in_place_with_conj(Conj::No, x, SOLVE_PAR, MemStack::new(mem));
     }

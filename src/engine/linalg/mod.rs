@@ -40,6 +40,13 @@ use super::Error;
 /// than `REG_EPS` in magnitude are replaced by `+-REG_DELTA`.
 const REG_DELTA: f64 = 1e-8;
 const REG_EPS: f64 = 1e-11;
+/// The single-precision factorisation ([`SymSystem::factor_single`]) replaces pivots of the
+/// equilibrated matrix below `SINGLE_EPS` in magnitude (or of the wrong sign) by
+/// `+-SINGLE_DELTA`, and such a factor is not used. `SINGLE_EPS` is about 100 times the
+/// round-off of an f32 pivot (`f32::EPSILON` = 1.2e-7), so that a singular direction cannot
+/// pass for a pivot; `SINGLE_DELTA` is odd so that no genuine pivot equals it.
+const SINGLE_EPS: f32 = 1e-5;
+const SINGLE_DELTA: f32 = 0.826_171_9;
 /// Iterative refinement: at most this many correction solves before falling back to LU.
 const MAX_REFINE: usize = 10;
 /// Refinement target: `|r|_inf <= REFINE_TOL * (|b|_inf + |K|_inf |x|_inf)`.
@@ -87,7 +94,14 @@ pub(crate) struct SymSystem {
     /// Equilibration: the factored matrix is `D K D`.
     scale: Vec<f64>,
     scaled: Vec<f64>,
+    /// The factor's values: `l_vals` in double precision, or `l32` in single precision (see
+    /// [`SymSystem::factor_single`]); the one not in use is released.
     l_vals: Vec<f64>,
+    l32: Vec<f32>,
+    /// The equilibrated values in single precision (input of the single-precision factor).
+    scaled32: Vec<f32>,
+    /// The factor is `l32`: an approximate factor, a preconditioner only.
+    single: bool,
     /// The numeric factorisation's scratch, kept for the next one while its requirement
     /// (symbolic analysis, parallelism) is unchanged: a fresh one is faulted in page by page
     /// on every factorisation (0.4 GB on the 1000 x 1000 grove).
@@ -217,7 +231,6 @@ impl SymSystem {
         let nnz = row_idx.len();
         let pattern = SymbolicSparseColMat::<usize>::new_checked(dim, dim, col_ptr, None, row_idx);
         let symbolic = analyse(&pattern, nd.as_ref())?;
-        let l_vals = vec![0.0; symbolic.len_val()];
         Ok(Self {
             dim,
             pattern,
@@ -226,7 +239,10 @@ impl SymSystem {
             values: vec![0.0; nnz],
             scale: vec![1.0; dim],
             scaled: vec![0.0; nnz],
-            l_vals,
+            l_vals: Vec::new(),
+            l32: Vec::new(),
+            scaled32: Vec::new(),
+            single: false,
             factor_mem: None,
             norm_inf: 0.0,
             factored: false,
@@ -263,7 +279,7 @@ impl SymSystem {
 
     /// Number of stored nonzeros of the factor L.
     pub(crate) fn factor_nnz(&self) -> usize {
-        self.l_vals.len()
+        self.symbolic.len_val()
     }
 
     /// Values to assemble into (indexed by slot). Invalidates the factorisation.
@@ -430,6 +446,55 @@ mod tests {
         assert!(sys.refresh());
         let mut b2 = vec![1.0; dim];
         assert!(sys.solve_stale(&mut b2, 1e-12).is_err());
+    }
+
+    #[test]
+    fn single_precision_factor_preconditions_cg_to_round_off_and_refuses_singular_matrices() {
+        let n = 30;
+        let (mut sys, x, b) = grid(n, Ordering::Amd);
+        assert!(sys.factor_single());
+        assert!(sys.is_single() && sys.is_stale());
+        // Nothing that needs an exact factor reads it.
+        assert!(sys.regularized_pivots().is_empty());
+        assert!(sys.selected_inverse(&[(0, 0)]).is_none());
+        let mut y = b.clone();
+        let info = sys.solve_stale(&mut y, 1e-14).unwrap();
+        assert!(info.residual <= 1e-14, "{info:?}");
+        assert!(
+            (1..=STALE_REFINE).contains(&info.refinements),
+            "{} CG steps",
+            info.refinements
+        );
+        let err = y
+            .iter()
+            .zip(&x)
+            .map(|(a, e)| (a - e).abs())
+            .fold(0.0, f64::max);
+        assert!(err < 1e-12, "error {err:e}");
+        // A double-precision factorisation takes over, and releases the single one.
+        sys.factor().unwrap();
+        assert!(!sys.is_single() && !sys.is_stale());
+        assert!(sys.l32.is_empty());
+        // The Laplacian without its identity (a free membrane): singular, its translation
+        // a null direction. The single-precision factor refuses it instead of passing a pivot
+        // of round-off for a genuine one.
+        let dim = n * n;
+        let cp = sys.pattern.col_ptr().to_vec();
+        let ri = sys.pattern.row_idx().to_vec();
+        let old = sys.values.clone();
+        let v = sys.values_mut();
+        for j in 0..dim {
+            for p in cp[j]..cp[j + 1] {
+                if ri[p] == j {
+                    let neighbours = [j % n > 0, j % n + 1 < n, j >= n, j + n < dim];
+                    v[p] = neighbours.iter().filter(|&&b| b).count() as f64;
+                } else {
+                    v[p] = old[p];
+                }
+            }
+        }
+        assert!(!sys.factor_single());
+        assert!(!sys.is_single());
     }
 
     /// Reduced-form-like saddle point: `n` free variables (zero diagonal) and `n + 1` rows,

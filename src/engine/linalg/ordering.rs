@@ -296,7 +296,9 @@ impl SymSystem {
             return Ok(false);
         };
         self.symbolic = analyse(&self.pattern, Some(&order))?;
-        self.l_vals = vec![0.0; self.symbolic.len_val()];
+        self.l_vals = Vec::new();
+        self.l32 = Vec::new();
+        self.single = false;
         self.factor_mem = None;
         self.factored = false;
         self.has_factor = false;

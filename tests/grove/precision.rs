@@ -1,0 +1,43 @@
+//! The whole-grove solve with its normal matrix factored in single precision (the
+//! preconditioner of conjugate gradients on the double-precision system) maps the same trees
+//! as factoring every step in double precision.
+#![allow(clippy::unwrap_used, missing_docs)]
+
+use olivar::engine::Settings;
+use olivar::grove::dead_reckoning::initial_positions;
+use olivar::grove::synth::{NoiseModel, jittered_grove, noisy_measurements};
+use olivar::grove::{VarianceFloor, global, grove_engine_settings, validate};
+
+#[test]
+fn single_precision_factors_map_the_grove_as_double_precision_ones() {
+    for (rows, trees, seed) in [(40, 40, 1), (12, 70, 2)] {
+        let g = jittered_grove(rows, trees, 6.0, 4.0, 0.2, seed);
+        let mut ms = noisy_measurements(&g, &NoiseModel::default(), seed + 1).unwrap();
+        validate(&mut ms, &VarianceFloor::default()).unwrap();
+        let c = g.corners().unwrap();
+        let gp = global::build(&ms, &c, &initial_positions(&ms, &c)).unwrap();
+        let bare = Settings {
+            statistics: false,
+            ..grove_engine_settings()
+        };
+        let single = gp.solve(&bare).unwrap();
+        let double = gp
+            .solve(&Settings {
+                reuse_factorization: false,
+                ..bare.clone()
+            })
+            .unwrap();
+        assert!(single.converged() && double.converged());
+        let t = &single.timings;
+        // No double-precision factorisation and no condition estimate were needed.
+        assert_eq!(t.factorizations, t.single_factorizations, "{t:?}");
+        assert!(t.single_factorizations >= 1);
+        assert_eq!(t.normal_condition, None);
+        assert_eq!(double.timings.single_factorizations, 0);
+        let (es, ed) = (gp.estimate(&single, false), gp.estimate(&double, false));
+        for (k, (a, b)) in es.pos.iter().zip(&ed.pos).enumerate() {
+            let d = (a[0] - b[0]).hypot(a[1] - b[1]);
+            assert!(d < 1e-9, "{rows} x {trees}: tree {k} differs by {d} m");
+        }
+    }
+}
