@@ -231,6 +231,9 @@ pub(crate) struct Kkt {
     /// Normal form: the row groups and their dense `Q_g` factors (refilled per iteration).
     groups: Option<Groups>,
     factors: Vec<f64>,
+    /// The step's right-hand-side vectors (measured, rows), kept between iterations: on a
+    /// large grove each is tens of megabytes, faulted in afresh when allocated per step.
+    step_scratch: std::sync::Mutex<(Vec<f64>, Vec<f64>)>,
 }
 
 impl Kkt {
@@ -319,6 +322,7 @@ impl Kkt {
             rho: 0.0,
             groups: None,
             factors: Vec::new(),
+            step_scratch: Default::default(),
         })
     }
 
@@ -351,6 +355,7 @@ impl Kkt {
             rho: 0.0,
             groups: Some(groups),
             factors,
+            step_scratch: Default::default(),
         })
     }
 
@@ -473,13 +478,18 @@ impl Kkt {
         stale: Option<f64>,
     ) -> Result<SolveInfo, Error> {
         let (out_m, out_f, out_l) = out;
-        let nm = s.measured.len();
-        let mut a_m: Vec<f64> = (0..nm).map(|i| -r[i] / s.var[i]).collect();
-        let a_f = vec![0.0; s.free.len()];
-        let mut b: Vec<f64> = c.iter().map(|v| -v).collect();
-        let info = self.apply_with(s, jac, &mut a_m, &a_f, &mut b, out_m, out_f, out_l, stale)?;
+        let mut kept = self.step_scratch.try_lock().ok();
+        let mut fresh = (Vec::new(), Vec::new());
+        let (a_m, b) = match kept.as_deref_mut() {
+            Some(k) => (&mut k.0, &mut k.1),
+            None => (&mut fresh.0, &mut fresh.1),
+        };
         a_m.clear();
-        Ok(info)
+        a_m.extend(r.iter().zip(&s.var).map(|(ri, v)| -ri / v));
+        b.clear();
+        b.extend(c.iter().map(|v| -v));
+        let a_f = vec![0.0; s.free.len()];
+        self.apply_with(s, jac, a_m, &a_f, b, out_m, out_f, out_l, stale)
     }
 
     /// The right-hand side of the Newton-KKT step that [`Kkt::step`] solves for, in this

@@ -408,16 +408,28 @@ const S_MAX: f64 = 100.0;
 /// |lambda|_inf)`), divided by IPOPT's `s_d = max(S_MAX, |lambda|_1 / m) / S_MAX`: the
 /// residual's terms grow with the multipliers, and so does its computed value's error.
 fn stationarity(s: &Structure, jac: &[f64], r: &[f64], lambda: &[f64]) -> f64 {
-    let mut gm = vec![0.0; s.measured.len()];
-    let mut gf = vec![0.0; s.free.len()];
-    jt_lambda(s, jac, lambda, &mut gm, &mut gf);
+    let mut g = (vec![0.0; s.measured.len()], vec![0.0; s.free.len()]);
+    stationarity_in(s, jac, r, lambda, &mut g)
+}
+
+/// [`stationarity`] with the buffers of `J^T lambda` (measured, free) given.
+fn stationarity_in(
+    s: &Structure,
+    jac: &[f64],
+    r: &[f64],
+    lambda: &[f64],
+    (gm, gf): &mut (Vec<f64>, Vec<f64>),
+) -> f64 {
+    gm.resize(s.measured.len(), 0.0);
+    gf.resize(s.free.len(), 0.0);
+    jt_lambda(s, jac, lambda, gm, gf);
     let mut st = 0.0f64;
     for im in 0..gm.len() {
         let v = s.var[im];
         st = st.max((r[im] + v * gm[im]).abs() / v.sqrt());
     }
     let ln = 1.0 + inf_norm(lambda);
-    for g in &gf {
+    for g in gf.iter() {
         st = st.max(g.abs() / ln);
     }
     let l1: f64 = lambda.iter().map(|v| v.abs()).sum();
@@ -522,6 +534,8 @@ struct Sqp<'a> {
     factored_at_x: bool,
     /// A single-precision factor failed in this solve: factor in double precision from now on.
     single_failed: bool,
+    /// `J^T lambda` (measured, free) for the stationarity test, kept between iterations.
+    jtl: (Vec<f64>, Vec<f64>),
     /// Secant correction of the Gauss-Newton Hessian (see [`super::secant`]): the memory,
     /// kept for [`HessianMode::QuasiNewton`], and whether the steps use it.
     secant: Option<Secant>,
@@ -650,6 +664,7 @@ impl<'a> Sqp<'a> {
             stat: f64::INFINITY,
             factored_at_x: false,
             single_failed: false,
+            jtl: (Vec::new(), Vec::new()),
             secant,
             secant_on,
             secant_used: false,
@@ -694,7 +709,7 @@ impl<'a> Sqp<'a> {
             self.tm.factor_nnz = self.kkt.sys.factor_nnz();
             self.factored_at_x = true;
             let viol = inf_norm(&self.res);
-            self.stat = stationarity(self.s, &self.jac, &self.r, &self.lam_new);
+            self.stat = stationarity_in(self.s, &self.jac, &self.r, &self.lam_new, &mut self.jtl);
             if !self.stat.is_finite() || self.dm.iter().chain(&self.df).any(|v| !v.is_finite()) {
                 return Ok((
                     Status::Stalled {
@@ -732,7 +747,13 @@ impl<'a> Sqp<'a> {
                 // Hessian W is positive definite.
                 match self.fall_back_to_gauss_newton() {
                     Ok(true) => {
-                        self.stat = stationarity(self.s, &self.jac, &self.r, &self.lam_new);
+                        self.stat = stationarity_in(
+                            self.s,
+                            &self.jac,
+                            &self.r,
+                            &self.lam_new,
+                            &mut self.jtl,
+                        );
                         let t = Instant::now();
                         alpha = self.line_search();
                         self.tm.line_search += t.elapsed();

@@ -409,9 +409,15 @@ mod tests {
     #[test]
     fn stale_factor_preconditions_cg_on_new_values_and_refuses_indefinite_ones() {
         let n = 30;
-        let (mut sys, _, _) = grid(n, Ordering::Amd);
+        let (mut sys, x0, b0) = grid(n, Ordering::Amd);
         sys.factor().unwrap();
         let dim = n * n;
+        // The factor of the very values: its first solve is accurate already, no CG step.
+        assert!(sys.refresh());
+        let mut y = b0.clone();
+        let info = sys.solve_stale(&mut y, 1e-12).unwrap();
+        assert_eq!(info.refinements, 0, "{info:?}");
+        assert!(y.iter().zip(&x0).all(|(a, e)| (a - e).abs() < 1e-10));
         // New values, as after a Newton step: the diagonal 5 % larger, the couplings 3 % smaller.
         let old: Vec<f64> = sys.values.clone();
         let cp = sys.pattern.col_ptr().to_vec();

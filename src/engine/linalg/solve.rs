@@ -43,11 +43,16 @@ impl SymSystem {
         self.matvec_scaled(&x, &mut q);
         let mut r: Vec<f64> = (0..n).map(|i| bs[i] - q[i]).collect();
         let mut rel = rel_of(&r, &x);
+        let mut steps = 0;
+        if !(rel.is_finite() && rel > tol) {
+            // The preconditioner's solve is accurate enough already: no CG step (and no
+            // second solve with the factor).
+            return self.finish_stale(b, &x, rel, tol, steps);
+        }
         let mut z = r.clone();
         self.ldlt_solve(MatMut::from_column_major_slice_mut(&mut z, n, 1), &mut mem);
         let mut p = z.clone();
         let mut rz = dot(&r, &z);
-        let mut steps = 0;
         while rel.is_finite() && rel > tol && steps < STALE_REFINE {
             self.matvec_scaled(&p, &mut q);
             let pq = dot(&p, &q);
@@ -81,13 +86,26 @@ impl SymSystem {
                 p[i] = z[i] + beta * p[i];
             }
         }
+        self.finish_stale(b, &x, rel, tol, steps)
+    }
+
+    /// The end of [`SymSystem::solve_stale`]: `b <- D x` when the relative residual `rel`
+    /// reached `tol`, else the error.
+    fn finish_stale(
+        &self,
+        b: &mut [f64],
+        x: &[f64],
+        rel: f64,
+        tol: f64,
+        steps: usize,
+    ) -> Result<SolveInfo, Error> {
         if rel.is_nan() || rel > tol {
             return Err(Error::Factorization(format!(
                 "stale factor: preconditioned CG reached {rel:e} in {steps} steps"
             )));
         }
-        for i in 0..n {
-            b[i] = self.scale[i] * x[i];
+        for (bi, (s, xi)) in b.iter_mut().zip(self.scale.iter().zip(x)) {
+            *bi = s * xi;
         }
         Ok(SolveInfo {
             refinements: steps,
