@@ -14,12 +14,17 @@
 //! solver) with its corridors from `models/stage1_corridor.lsq` and `models/stage2_corridor.lsq`
 //! (the default) against the hand-coded corridor blocks of `tests/grove/corridor_oracle.rs`
 //! (`AdjustSettings::corridor_builder`), at 10 x 30, 30 x 30 and 100 x 100 trees.
+//!
+//! The group `generic_order` solves the problem `olivar solve --model models/grove.lsq` builds
+//! (the general instantiation) with the engine's own elimination order and with the grid
+//! dissection, at `OLIVAR_BENCH_ORDER_SIZE` x `OLIVAR_BENCH_ORDER_SIZE` trees (default 100).
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use std::time::{Duration, Instant};
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use olivar::grove::dead_reckoning::initial_positions;
+use olivar::grove::global::{MEASUREMENT_REACH, grid_dissection};
 use olivar::grove::model_path::{self, GroveModel};
 use olivar::grove::synth::{NoiseModel, jittered_grove, noisy_measurements};
 use olivar::grove::{AdjustSettings, GlobalBuilder, MeasurementSet, Method, adjust};
@@ -75,6 +80,102 @@ fn two_stage(c: &mut Criterion) {
             g.bench_with_input(BenchmarkId::new(name, &label), &ms, |b, ms| {
                 b.iter(|| adjust(ms, &corners, &settings).unwrap())
             });
+        }
+    }
+    g.finish();
+}
+
+/// `olivar solve --model models/grove.lsq --no-statistics` on an `n x n` grove (engine
+/// defaults, statistics off): the general instantiation (`model::instantiate`, lifted, what
+/// `olivar solve` runs on the model's data) solved with
+/// the engine's own elimination order, and the same problem with the grid dissection the
+/// grove path sets (`grove::global::grid_dissection` over the trees' coordinates). Prints the
+/// normal factor's nonzeros of each; criterion times the bare solves.
+fn generic_order(c: &mut Criterion) {
+    if std::env::var("OLIVAR_BENCH_ONE").is_ok() {
+        return;
+    }
+    let n = std::env::var("OLIVAR_BENCH_ORDER_SIZE")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(100usize);
+    let (mut ms, corners) = data(n);
+    olivar::grove::validate(&mut ms, &olivar::grove::VarianceFloor::default()).unwrap();
+    let init = initial_positions(&ms, &corners);
+    let model = GroveModel::shipped().unwrap();
+    let inputs = model_path::grove_inputs(&ms, &corners, &init).unwrap();
+    let t = Instant::now();
+    let generic =
+        olivar::model::instantiate(model.checked(), &inputs, olivar::lang::Formulation::Lifted)
+            .unwrap()
+            .problem;
+    eprintln!(
+        "generic_order/{n}x{n}: general instantiation {:?}",
+        t.elapsed()
+    );
+    let mut grid = generic.clone();
+    let by_name: std::collections::HashMap<&str, olivar::engine::VarId> = generic
+        .variables()
+        .iter()
+        .enumerate()
+        .map(|(i, v)| (v.name.as_str(), olivar::engine::VarId(i)))
+        .collect();
+    let order: Vec<olivar::engine::VarId> = grid_dissection(n, n, MEASUREMENT_REACH)
+        .into_iter()
+        .flat_map(|site| {
+            let (r, k) = (site / n, site % n);
+            // The held corners are no variables of the general instantiation.
+            ["x", "y"].map(|c| by_name.get(format!("x[{r}, {k}].{c}").as_str()).copied())
+        })
+        .flatten()
+        .collect();
+    assert_eq!(order.len(), 2 * (n * n - 4), "tree variables by name");
+    grid.set_elimination_order(&order).unwrap();
+    let settings = olivar::engine::Settings {
+        statistics: false,
+        ..olivar::engine::Settings::default()
+    };
+    let bare = olivar::engine::Settings {
+        rank_check: false,
+        ..settings.clone()
+    };
+    let mut g = c.benchmark_group("generic_order");
+    g.sample_size(10)
+        .warm_up_time(Duration::from_secs(1))
+        .measurement_time(Duration::from_secs(5));
+    let label = format!("{n}x{n}");
+    for (name, problem) in [("engine", &generic), ("grid", &grid)] {
+        let sol = olivar::engine::solve(problem, &settings).unwrap();
+        assert!(sol.converged(), "{name}: {:?}", sol.status);
+        let tm = &sol.timings;
+        eprintln!(
+            "generic_order/{name}/{label}: {} iterations, KKT dim {} nnz {}, factor nnz {}; \
+             setup {:?}, assembly {:?}, symbolic {:?}, numeric {:?}, solve {:?}, \
+             line search {:?}, statistics (the rank check) {:?}, total {:?}",
+            sol.iterations,
+            tm.kkt_dim,
+            tm.kkt_nnz,
+            tm.factor_nnz,
+            tm.setup,
+            tm.assembly,
+            tm.symbolic,
+            tm.numeric,
+            tm.solve,
+            tm.line_search,
+            tm.statistics,
+            tm.total
+        );
+        // Criterion only up to 100 x 100 (a solve of 300 x 300 takes half a minute), with and
+        // without the rank check (on in `olivar solve`, off in the grove path).
+        if n <= 100 {
+            g.bench_with_input(BenchmarkId::new(name, &label), problem, |b, p| {
+                b.iter(|| olivar::engine::solve(p, &settings).unwrap())
+            });
+            g.bench_with_input(
+                BenchmarkId::new(format!("{name}/no_rank_check"), &label),
+                problem,
+                |b, p| b.iter(|| olivar::engine::solve(p, &bare).unwrap()),
+            );
         }
     }
     g.finish();
@@ -171,5 +272,5 @@ fn one(_: &mut Criterion) {
     );
 }
 
-criterion_group!(benches, paths, two_stage, one);
+criterion_group!(benches, paths, two_stage, generic_order, one);
 criterion_main!(benches);

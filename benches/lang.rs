@@ -1,5 +1,6 @@
-//! Model language vs hand-coded Rust blocks (horizontal corridor, lifted, N = 1000), and
-//! inline vs lifted build and solve times for N = 10 ... 1000.
+//! Model language vs hand-coded Rust blocks (stage 1's corridor, `models/stage1_corridor_inline.lsq`
+//! lifted by the language, N = 1000), and inline vs lifted build and solve times for
+//! N = 10 ... 1000.
 //!
 //! Run: `cargo bench --bench lang -- --warm-up-time 1 --measurement-time 3`.
 //! `LANG_BENCH_INLINE_MAX` (default 300) caps N for the inline formulation.
@@ -7,6 +8,9 @@
 
 #[path = "../tests/lang/common.rs"]
 mod common;
+
+#[path = "../tests/grove/corridor_oracle.rs"]
+mod corridor_oracle;
 
 use std::collections::HashMap;
 use std::hint::black_box;
@@ -86,8 +90,8 @@ fn case(n: usize) -> (olivar::grove::CorridorObs, [f64; 2], [f64; 2]) {
 
 fn instance(n: usize, f: Formulation) -> model::Instance {
     let (obs, p0, pn) = case(n);
-    let json = horizontal_json(&obs, p0, pn);
-    let src = model_source("horizontal_corridor.lsq");
+    let json = stage1_json(&obs, p0, pn, false);
+    let src = model_source("stage1_corridor_inline.lsq");
     model::instantiate_files(&src, &json, &HashMap::new(), f).unwrap()
 }
 
@@ -361,15 +365,19 @@ fn lang_vs_hand(c: &mut Criterion) {
     });
     g.finish();
 
-    // Whole solves, model language vs the grove's hand-coded corridor (same problem), when
-    // the engine solves it.
+    // Whole solves, model language vs the hand-coded corridor blocks of the tests' oracle and
+    // the pipeline's corridor (`models/stage1_corridor.lsq`, lifted by hand), the same
+    // problem, when the engine solves it.
     let (obs, p0, pn) = case(n);
-    let hand = grove::corridor::horizontal(&obs, p0, pn, grove::Formulation::Lifted).unwrap();
+    let kind = grove::CorridorKind::Horizontal { p0, pn };
+    let hand = corridor_oracle::hand_build(&obs, kind, grove::Formulation::Lifted).unwrap();
+    let pipeline = grove::corridor::horizontal(&obs, p0, pn, grove::Formulation::Lifted).unwrap();
     let mut g = c.benchmark_group("corridor_lifted_N1000_solve");
     g.sample_size(10);
     for (name, problem) in [
         ("model_language", &lang.problem),
         ("hand_coded", &hand.problem),
+        ("pipeline_model", &pipeline.problem),
     ] {
         if let Some((set, tag)) = converging(problem, name, true) {
             g.bench_function(format!("{name}_{tag}"), |b| {

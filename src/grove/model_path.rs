@@ -328,12 +328,17 @@ fn check_dims(m: &CheckedModel, r: usize, t: usize) -> Result<(), Error> {
 
 /// The model's inputs from a measurement set: `R`, `T`, the nine measured families
 /// (row-major over `[j, n]`) and the starting positions of `x` (the corners at their surveyed
-/// positions).
-fn grove_inputs(
+/// positions): what a data file for `olivar solve --model models/grove.lsq` holds.
+///
+/// # Errors
+/// A measurement set of the wrong shape ([`super::check_shape`]), or
+/// [`Error::NonFiniteKnown`] for a corner that is not finite.
+pub fn grove_inputs(
     ms: &MeasurementSet,
     corners: &CornerTrees,
     init: &[Point],
 ) -> Result<Inputs, Error> {
+    super::measurements::check_shape(ms)?;
     let (r, t) = (ms.rows, ms.trees_per_row);
     let mut inputs = Inputs::default();
     inputs.params.insert("R".into(), r as i64);

@@ -164,3 +164,47 @@ fn a_model_that_does_not_fit_the_measurement_set_is_named() {
         "{e}"
     );
 }
+
+/// `olivar solve --model models/grove.lsq` builds the grove by the general instantiation
+/// (`model::instantiate`), which sets no elimination order: the engine orders the normal
+/// matrix itself (AMD below 20 000 free variables, METIS nested dissection above). Its factor
+/// stays within 10 % of the nonzeros of the grid dissection the grove path sets
+/// (docs/engine.md, "Elimination order"), on both sides of that threshold.
+#[test]
+fn the_engine_orders_the_general_grove_instance_within_10_percent_of_the_grid_dissection() {
+    let model = GroveModel::shipped().unwrap();
+    let settings = olivar::engine::Settings {
+        max_iterations: 1,
+        statistics: false,
+        rank_check: false,
+        ..olivar::engine::Settings::default()
+    };
+    for (rows, trees) in [(40, 40), (100, 101)] {
+        let g = jittered_grove(rows, trees, 6.0, 4.0, 0.2, 1);
+        let ms = noisy_measurements(&g, &NoiseModel::default(), 2).unwrap();
+        let c = g.corners().unwrap();
+        let init = initial_positions(&ms, &c);
+        let inputs = model_path::grove_inputs(&ms, &c, &init).unwrap();
+        let generic =
+            olivar::model::instantiate(model.checked(), &inputs, olivar::lang::Formulation::Lifted)
+                .unwrap()
+                .problem;
+        let grid = model_path::build(model.checked(), &ms, &c, &init)
+            .unwrap()
+            .problem;
+        let (e, d) = (
+            olivar::engine::solve(&generic, &settings).unwrap().timings,
+            olivar::engine::solve(&grid, &settings).unwrap().timings,
+        );
+        // The same normal matrix (the free tree coordinates), ordered two ways.
+        assert_eq!(e.kkt_dim, 2 * (rows * trees - 4), "{rows} x {trees}");
+        assert_eq!((e.kkt_dim, e.kkt_nnz), (d.kkt_dim, d.kkt_nnz));
+        assert!(d.factor_nnz > e.kkt_nnz, "{rows} x {trees}: {d:?}");
+        assert!(
+            e.factor_nnz as f64 <= 1.1 * d.factor_nnz as f64,
+            "{rows} x {trees}: the engine's order fills {} nonzeros, the grid dissection {}",
+            e.factor_nnz,
+            d.factor_nnz
+        );
+    }
+}

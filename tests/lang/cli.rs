@@ -12,12 +12,17 @@ fn olivar(args: &[&str]) -> std::process::Output {
 
 #[test]
 fn check_summarises_a_good_model() {
-    let out = olivar(&["check", "models/horizontal_corridor.lsq", "--param", "N=30"]);
+    let out = olivar(&[
+        "check",
+        "models/stage1_corridor_inline.lsq",
+        "--param",
+        "N=30",
+    ]);
     assert!(out.status.success());
     let text = String::from_utf8(out.stdout).unwrap();
     assert!(text.contains("ok") && text.contains("N = 30"), "{text}");
     // 14N + 3 = 423 equations in the paper: 9N + 1 = 271 measured, 5N + 2 = 152 constraints
-    // (plus the gauge unknown theta0).
+    // (plus the gauge unknown theta).
     assert!(
         text.contains("inline: 272 unknowns (271 measured), 152 constraint rows"),
         "{text}"

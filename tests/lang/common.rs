@@ -89,46 +89,139 @@ fn cells(obs: &CorridorObs, f: impl Fn(&olivar::grove::CellObs) -> &Obs) -> Valu
     )
 }
 
-/// Data file of `models/horizontal_corridor.lsq`.
-pub fn horizontal_json(obs: &CorridorObs, p0: Point, pn: Point) -> String {
+/// The measured families every corridor stage reads: alpha, beta, gamma, vartheta, d1, d2.
+fn cell_families(obs: &CorridorObs) -> serde_json::Map<String, Value> {
+    let mut m = serde_json::Map::new();
+    m.insert("alpha".into(), cells(obs, |c| &c.alpha));
+    m.insert("beta".into(), cells(obs, |c| &c.beta));
+    m.insert("gamma".into(), cells(obs, |c| &c.gamma));
+    m.insert("vartheta".into(), cells(obs, |c| &c.vartheta));
+    m.insert("d1".into(), cells(obs, |c| &c.d1));
+    m.insert("d2".into(), cells(obs, |c| &c.d2));
+    m
+}
+
+/// The corridor's rows dead-reckoned in its local frame from the measured turns and lengths
+/// (`p_0 = (0, 0)`, `q_0 = (ell_0, 0)`, `hp_0 = hq_0 = 0`): `(hp, p, hq, q)` over `0..=N`.
+pub fn chains(obs: &CorridorObs, ell0: f64) -> (Vec<f64>, Vec<Point>, Vec<f64>, Vec<Point>) {
+    let (mut hp, mut p, mut hq, mut q) =
+        (vec![0.0], vec![[0.0, 0.0]], vec![0.0], vec![[ell0, 0.0]]);
+    for c in &obs.cells {
+        let (h, g) = (
+            hp[hp.len() - 1] + c.alpha.mean,
+            hq[hq.len() - 1] + c.beta.mean,
+        );
+        let (a, b) = (p[p.len() - 1], q[q.len() - 1]);
+        hp.push(h);
+        hq.push(g);
+        p.push([a[0] + c.d1.mean * h.cos(), a[1] + c.d1.mean * h.sin()]);
+        q.push([b[0] + c.d2.mean * g.cos(), b[1] + c.d2.mean * g.sin()]);
+    }
+    (hp, p, hq, q)
+}
+
+/// The lifted states' starting values (`hp`, `hq`, `p`, `q` over `1..=N`) of the production
+/// corridor models, as the pipeline starts them.
+fn states(hp: &[f64], p: &[Point], hq: &[f64], q: &[Point]) -> Value {
+    json!({"hp": hp[1..], "hq": hq[1..], "p": p[1..], "q": q[1..]})
+}
+
+/// Data file of stage 1's corridor, `models/stage1_corridor_inline.lsq` (`lifted` false) or
+/// `models/stage1_corridor.lsq` (`lifted` true: also the lifted states' starting values, the
+/// dead-reckoned chains): the corridor's measurements, the chord `P_N - P_0` of the known
+/// `p0`, `pn` and the gauge `theta` started as the pipeline starts it (turning the raw chain
+/// onto the chord).
+pub fn stage1_json(obs: &CorridorObs, p0: Point, pn: Point, lifted: bool) -> String {
+    let n = obs.cells.len();
     let mut ell_v = vec![obs.ell0.mean];
     let mut ell_var = vec![obs.ell0.var];
     ell_v.extend(obs.cells.iter().map(|c| c.ell.mean));
     ell_var.extend(obs.cells.iter().map(|c| c.ell.var));
+    let mut measured = cell_families(obs);
+    measured.insert("varsigma".into(), cells(obs, |c| &c.varsigma));
+    measured.insert("delta".into(), cells(obs, |c| &c.delta));
+    measured.insert("ell".into(), fam(ell_v, ell_var));
+    let (hp, p, hq, q) = chains(obs, obs.ell0.mean);
+    let chord = [pn[0] - p0[0], pn[1] - p0[1]];
+    let theta = chord[1].atan2(chord[0]) - p[n][1].atan2(p[n][0]);
+    let mut free = json!({"theta": theta});
+    if lifted {
+        let s = states(&hp, &p, &hq, &q);
+        for (k, v) in s.as_object().unwrap() {
+            free[k] = v.clone();
+        }
+    }
     json!({
-        "params": {"N": obs.cells.len()},
-        "measured": {
-            "alpha": cells(obs, |c| &c.alpha),
-            "beta": cells(obs, |c| &c.beta),
-            "gamma": cells(obs, |c| &c.gamma),
-            "vartheta": cells(obs, |c| &c.vartheta),
-            "varsigma": cells(obs, |c| &c.varsigma),
-            "d1": cells(obs, |c| &c.d1),
-            "d2": cells(obs, |c| &c.d2),
-            "delta": cells(obs, |c| &c.delta),
-            "ell": fam(ell_v, ell_var),
-        },
-        "data": {"p0w": p0, "pNw": pn},
+        "params": {"N": n},
+        "measured": measured,
+        "data": {"chord": chord},
+        "free": free,
     })
     .to_string()
 }
 
-/// Data file of `models/vertical_corridor.lsq`.
-pub fn vertical_json(obs: &CorridorObs, known: [Point; 4]) -> String {
+/// The local frame of a vertical corridor with known `p0`, `q0`: `(phi, ell0)`, the outer
+/// heading and length of the base `p0 -> q0`.
+pub fn base(p0: Point, q0: Point) -> (f64, f64) {
+    let b = [q0[0] - p0[0], q0[1] - p0[1]];
+    (b[1].atan2(b[0]), b[0].hypot(b[1]))
+}
+
+/// A point of the local frame with origin `p0` and abscissa at heading `phi`, in the outer
+/// frame.
+pub fn outer(p0: Point, phi: f64, local: Point) -> Point {
+    let (c, s) = (phi.cos(), phi.sin());
+    [
+        p0[0] + c * local[0] - s * local[1],
+        p0[1] + s * local[0] + c * local[1],
+    ]
+}
+
+/// An outer point in the local frame of [`outer`].
+pub fn local(p0: Point, phi: f64, x: Point) -> Point {
+    let (c, s) = (phi.cos(), phi.sin());
+    let d = [x[0] - p0[0], x[1] - p0[1]];
+    [c * d[0] + s * d[1], -s * d[0] + c * d[1]]
+}
+
+/// Data file of stage 2's corridor with its four extremal trees `known` (`[p0, q0, pN, qN]`,
+/// outer frame): `models/stage2_corridor_inline.lsq` (`lifted` false: the far ends as the data
+/// `pN`, `qN`, local frame) or `models/stage2_corridor.lsq` (`lifted` true: the lifted states
+/// started on the dead-reckoned chains bent linearly onto the known far ends, which hold
+/// `p[N]`, `q[N]`). Both read `ell0 = |q0 - p0|` and `ell` over `1..=N`.
+pub fn stage2_json(obs: &CorridorObs, known: [Point; 4], lifted: bool) -> String {
     let n = obs.cells.len();
-    let inner = &obs.cells[..n - 1];
+    let (phi, ell0) = base(known[0], known[1]);
+    let (pn, qn) = (
+        local(known[0], phi, known[2]),
+        local(known[0], phi, known[3]),
+    );
+    let mut measured = cell_families(obs);
+    measured.insert("ell".into(), cells(obs, |c| &c.ell));
+    let mut data = json!({"ell0": ell0});
+    let mut free = json!({});
+    if lifted {
+        let (hp, mut p, hq, mut q) = chains(obs, ell0);
+        let (ep, eq) = (
+            [pn[0] - p[n][0], pn[1] - p[n][1]],
+            [qn[0] - q[n][0], qn[1] - q[n][1]],
+        );
+        for k in 0..=n {
+            let f = k as f64 / n as f64;
+            p[k] = [p[k][0] + f * ep[0], p[k][1] + f * ep[1]];
+            q[k] = [q[k][0] + f * eq[0], q[k][1] + f * eq[1]];
+        }
+        (p[n], q[n]) = (pn, qn);
+        free = states(&hp, &p, &hq, &q);
+    } else {
+        data["pN"] = json!(pn);
+        data["qN"] = json!(qn);
+    }
     json!({
         "params": {"N": n},
-        "measured": {
-            "alpha": cells(obs, |c| &c.alpha),
-            "beta": cells(obs, |c| &c.beta),
-            "gamma": cells(obs, |c| &c.gamma),
-            "vartheta": cells(obs, |c| &c.vartheta),
-            "d1": cells(obs, |c| &c.d1),
-            "d2": cells(obs, |c| &c.d2),
-            "ell": fam(inner.iter().map(|c| c.ell.mean).collect(), inner.iter().map(|c| c.ell.var).collect()),
-        },
-        "data": {"p0w": known[0], "q0w": known[1], "pNw": known[2], "qNw": known[3]},
+        "measured": measured,
+        "data": data,
+        "free": free,
     })
     .to_string()
 }

@@ -116,6 +116,14 @@ const VOCAB: &[&str] = &[
     "\u{1F333}",
 ];
 
+/// The models mutated: production models that together use lets (substituted or lifted),
+/// held members, two-index families and user functions.
+const MUTATED: [&str; 3] = [
+    "models/stage1_corridor_inline.lsq",
+    "models/stage2_corridor.lsq",
+    "models/grove.lsq",
+];
+
 fn front_end(text: &str) {
     let owned = text.to_string();
     finishes("front end", move || front_end_once(&owned));
@@ -160,9 +168,14 @@ proptest! {
     }
 
     #[test]
-    fn mutated_models_never_panic(cut in 0usize..2000, len in 0usize..40, tok in 0..VOCAB.len()) {
-        let base = std::fs::read_to_string("models/horizontal_corridor.lsq").unwrap();
-        let mut cut = cut.min(base.len());
+    fn mutated_models_never_panic(
+        model in 0..MUTATED.len(),
+        cut in 0usize..4000,
+        len in 0usize..40,
+        tok in 0..VOCAB.len(),
+    ) {
+        let base = std::fs::read_to_string(MUTATED[model]).unwrap();
+        let mut cut = cut % (base.len() + 1);
         while !base.is_char_boundary(cut) { cut -= 1; }
         let mut end = (cut + len).min(base.len());
         while !base.is_char_boundary(end) { end -= 1; }

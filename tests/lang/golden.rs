@@ -1,7 +1,7 @@
 //! Golden tests of the model language: `tests/lang/ok/*.lsq` check and summarise as recorded
 //! in their `.out` files; `tests/lang/err/*.lsq` render the recorded diagnostics (with a
 //! sibling `.json`, the diagnostics of instantiating with that data file). Every file in
-//! `models/` is checked. Set `UPDATE_GOLDEN=1` to rewrite the `.out` files.
+//! `models/` and `models/examples/` is checked. Set `UPDATE_GOLDEN=1` to rewrite the `.out` files.
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use std::collections::HashMap;
@@ -143,7 +143,8 @@ fn syntax_errors_are_all_reported_with_line_and_column() {
 
 #[test]
 fn every_model_file_checks_and_expands() {
-    for path in files("models", "lsq") {
+    let examples = files("models/examples", "lsq");
+    for path in files("models", "lsq").into_iter().chain(examples) {
         let src = source(&path);
         let checked = match lang::load(&src, None) {
             Ok(c) => c,

@@ -6,6 +6,9 @@
 
 mod cli;
 mod common;
+/// The hand-coded corridor blocks the production corridor models are checked against.
+#[path = "../grove/corridor_oracle.rs"]
+mod corridor_oracle;
 mod deep_lets;
 mod fuzz;
 mod golden;

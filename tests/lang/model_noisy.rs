@@ -1,14 +1,17 @@
-//! On noisy data, the model-language corridor gives the same corrections in the inline and
-//! lifted formulations, and the same as the hand-coded Rust blocks of `grove::corridor`
-//! (horizontal) or of this file (vertical: the model's exact problem written as engine
-//! blocks). The vertical model and `grove::corridor`'s vertical (another parametrisation of
-//! the same adjustment) give the same adjusted trees. The vineyard model recovers its generated
-//! truth within noise.
+//! On noisy data, the production corridor models (`models/stage1_corridor*.lsq`,
+//! `models/stage2_corridor*.lsq`) give the same corrections in the paper's inline form, the
+//! language's lifting of it and the hand-lifted form the pipeline runs, and the same as the
+//! hand-coded corridor blocks of `tests/grove/corridor_oracle.rs` and the pipeline's own
+//! corridors (`grove::corridor`). The paper's vertical statement with the redundant row of the
+//! last framing constraint removed (written by hand below as engine blocks) gives the same
+//! trees as the production vertical corridor. The vineyard model recovers its generated truth
+//! within noise.
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use std::collections::HashMap;
 
 use crate::common::*;
+use crate::corridor_oracle;
 use num_dual::DualNum;
 use olivar::engine::{Block, KktStrategy, Problem, Settings, VarId, VarKind};
 use olivar::grove::{self, CorridorObs};
@@ -58,107 +61,139 @@ fn noisy_case(n: usize, seed: u64) -> (CorridorObs, Vec<[f64; 2]>, Vec<[f64; 2]>
     (noisy(&exact(&p, &q), seed + 100), p, q)
 }
 
+/// The corrections of the stage-1 corridor's measured quantity `fam` (`ell` over `0..=N`) in
+/// a corridor solution.
+fn stage1_corrections(sol: &grove::CorridorSolution, obs: &CorridorObs, fam: &str) -> Vec<f64> {
+    if fam == "ell" {
+        return std::iter::once(sol.corrected.ell0.mean - obs.ell0.mean)
+            .chain(
+                sol.corrected
+                    .cells
+                    .iter()
+                    .zip(&obs.cells)
+                    .map(|(c, o)| c.ell.mean - o.ell.mean),
+            )
+            .collect();
+    }
+    let get = |x: &olivar::grove::CellObs| match fam {
+        "alpha" => x.alpha.mean,
+        "beta" => x.beta.mean,
+        "gamma" => x.gamma.mean,
+        "vartheta" => x.vartheta.mean,
+        "varsigma" => x.varsigma.mean,
+        "d1" => x.d1.mean,
+        "d2" => x.d2.mean,
+        "delta" => x.delta.mean,
+        _ => panic!("no cell quantity {fam}"),
+    };
+    sol.corrected
+        .cells
+        .iter()
+        .zip(&obs.cells)
+        .map(|(c, o)| get(c) - get(o))
+        .collect()
+}
+
 #[test]
-fn horizontal_inline_and_lifted_agree_and_match_hand_coded_blocks() {
+fn stage1_inline_lifted_and_pipeline_forms_agree_and_match_hand_coded_blocks() {
     for (n, seed) in [(3, 21), (15, 22)] {
         let (obs, p, _) = noisy_case(n, seed);
-        let json = horizontal_json(&obs, p[0], p[n]);
-        let inline = solve("horizontal_corridor.lsq", &json, Formulation::Inline);
-        let lifted = solve("horizontal_corridor.lsq", &json, Formulation::Lifted);
+        let json = stage1_json(&obs, p[0], p[n], false);
+        let inline = solve("stage1_corridor_inline.lsq", &json, Formulation::Inline);
+        let lifted = solve("stage1_corridor_inline.lsq", &json, Formulation::Lifted);
+        let pipeline_json = stage1_json(&obs, p[0], p[n], true);
+        let pipeline = solve("stage1_corridor.lsq", &pipeline_json, Formulation::Lifted);
         assert!(lifted.objective > 0.0);
-        // The hand-coded corridor of the grove module, lifted.
-        let hand = grove::corridor::horizontal(&obs, p[0], p[n], grove::Formulation::Lifted)
+        // The hand-coded corridor blocks, lifted, and the pipeline's corridor.
+        let kind = grove::CorridorKind::Horizontal { p0: p[0], pn: p[n] };
+        let hand = corridor_oracle::hand_build(&obs, kind, grove::Formulation::Lifted)
             .unwrap()
             .solve(&settings())
             .unwrap();
         assert!(hand.solution.converged());
+        let grove = grove::corridor::horizontal(&obs, p[0], p[n], grove::Formulation::Lifted)
+            .unwrap()
+            .solve(&settings())
+            .unwrap();
+        assert!(grove.solution.converged());
         for fam in CELL_FAMILIES.iter().chain(["ell"].iter()) {
-            let (a, b) = (corrections(&inline, fam), corrections(&lifted, fam));
-            for (k, (x, y)) in a.iter().zip(&b).enumerate() {
-                assert!((x - y).abs() < 1e-9, "{fam}[{k}] inline {x:e} lifted {y:e}");
-            }
-            let hand_corr: Vec<f64> = match *fam {
-                "ell" => std::iter::once(hand.corrected.ell0.mean - obs.ell0.mean)
-                    .chain(
-                        hand.corrected
-                            .cells
-                            .iter()
-                            .zip(&obs.cells)
-                            .map(|(c, o)| c.ell.mean - o.ell.mean),
-                    )
-                    .collect(),
-                _ => hand
-                    .corrected
-                    .cells
-                    .iter()
-                    .zip(&obs.cells)
-                    .map(|(c, o)| {
-                        let get = |x: &olivar::grove::CellObs| match *fam {
-                            "alpha" => x.alpha.mean,
-                            "beta" => x.beta.mean,
-                            "gamma" => x.gamma.mean,
-                            "vartheta" => x.vartheta.mean,
-                            "varsigma" => x.varsigma.mean,
-                            "d1" => x.d1.mean,
-                            "d2" => x.d2.mean,
-                            _ => x.delta.mean,
-                        };
-                        get(c) - get(o)
-                    })
-                    .collect(),
-            };
-            for (k, (x, y)) in b.iter().zip(&hand_corr).enumerate() {
-                assert!(
-                    (x - y).abs() < 1e-9,
-                    "{fam}[{k}] model {x:e} hand-coded {y:e}"
-                );
+            let a = corrections(&inline, fam);
+            assert_eq!(a.len(), if *fam == "ell" { n + 1 } else { n }, "{fam}");
+            for (who, b) in [
+                ("lifted", corrections(&lifted, fam)),
+                ("pipeline model", corrections(&pipeline, fam)),
+                ("hand-coded", stage1_corrections(&hand, &obs, fam)),
+                ("grove::corridor", stage1_corrections(&grove, &obs, fam)),
+            ] {
+                assert_eq!(a.len(), b.len(), "{fam} {who}");
+                for (k, (x, y)) in a.iter().zip(&b).enumerate() {
+                    assert!((x - y).abs() < 1e-9, "{fam}[{k}] inline {x:e} {who} {y:e}");
+                }
             }
         }
-        // The world heading of the base matches too.
-        let theta = lifted.families["theta0"].values[0].as_f64().unwrap();
-        assert!((olivar::geometry::wrap_angle(theta - hand.base_heading)).abs() < 1e-9);
+        // The outer heading of the base (the gauge) matches too.
+        for rep in [&inline, &lifted, &pipeline] {
+            let theta = rep.families["theta"].values[0].as_f64().unwrap();
+            for h in [hand.base_heading, grove.base_heading] {
+                assert!((olivar::geometry::wrap_angle(theta - h)).abs() < 1e-9);
+            }
+        }
+    }
+}
+
+/// Component `k` of family `fam` of a solution report (a scalar, or a point's two coordinates).
+fn val(rep: &SolutionReport, fam: &str, k: usize) -> Vec<f64> {
+    match &rep.families[fam].values[k] {
+        Value::Array(a) => a.iter().map(|x| x.as_f64().unwrap()).collect(),
+        x => vec![x.as_f64().unwrap()],
     }
 }
 
 #[test]
-fn vertical_inline_and_lifted_agree_and_keep_the_last_rung_the_right_way_round() {
+fn stage2_inline_lifted_and_pipeline_forms_agree_and_keep_the_last_rung_the_right_way_round() {
     let n = 12;
     let (obs, p, q) = noisy_case(n, 31);
     let known = [p[0], q[0], p[n], q[n]];
-    let json = vertical_json(&obs, known);
-    let inline = solve("vertical_corridor.lsq", &json, Formulation::Inline);
-    let lifted = solve("vertical_corridor.lsq", &json, Formulation::Lifted);
+    let json = stage2_json(&obs, known, false);
+    let inline = solve("stage2_corridor_inline.lsq", &json, Formulation::Inline);
+    let lifted = solve("stage2_corridor_inline.lsq", &json, Formulation::Lifted);
+    let pipeline = solve(
+        "stage2_corridor.lsq",
+        &stage2_json(&obs, known, true),
+        Formulation::Lifted,
+    );
     for fam in ["alpha", "beta", "gamma", "vartheta", "d1", "d2", "ell"] {
-        let (a, b) = (corrections(&inline, fam), corrections(&lifted, fam));
-        for (k, (x, y)) in a.iter().zip(&b).enumerate() {
-            assert!((x - y).abs() < 1e-9, "{fam}[{k}] inline {x:e} lifted {y:e}");
+        let a = corrections(&inline, fam);
+        assert_eq!(a.len(), n, "{fam}");
+        for (who, rep) in [("lifted", &lifted), ("pipeline model", &pipeline)] {
+            let b = corrections(rep, fam);
+            assert_eq!(a.len(), b.len(), "{fam} {who}");
+            for (k, (x, y)) in a.iter().zip(&b).enumerate() {
+                assert!((x - y).abs() < 1e-9, "{fam}[{k}] inline {x:e} {who} {y:e}");
+            }
         }
     }
-    // The full framing constraint f_N (both rows) holds at the solution: the rung p_N -> q_N
-    // points from p_N to q_N with length |q_N - p_N| (no reversed branch).
-    let val = |fam: &str, k: usize| -> Vec<f64> {
-        match &lifted.families[fam].values[k] {
-            Value::Array(a) => a.iter().map(|x| x.as_f64().unwrap()).collect(),
-            x => vec![x.as_f64().unwrap()],
-        }
-    };
-    let theta0 = (q[0][1] - p[0][1]).atan2(q[0][0] - p[0][0]);
-    let hp_n = val("hp", n)[0];
-    let gamma_n = val("gamma", n - 1)[0];
-    let ell_n = (q[n][0] - p[n][0]).hypot(q[n][1] - p[n][1]);
-    let (c, s) = (theta0.cos(), theta0.sin());
-    let pl = val("p", n);
-    let pw = [
-        p[0][0] + c * pl[0] - s * pl[1],
-        p[0][1] + s * pl[0] + c * pl[1],
-    ];
-    let dir = theta0 + hp_n + gamma_n;
-    let qw = [pw[0] - ell_n * dir.cos(), pw[1] - ell_n * dir.sin()];
-    assert!(
-        (qw[0] - q[n][0]).abs() < 1e-8 && (qw[1] - q[n][1]).abs() < 1e-8,
-        "{qw:?} vs {:?}",
-        q[n]
-    );
+    // The full framing constraint f_N (both rows) holds at the solution: the rung from p_N
+    // at heading hp_N + gamma_N, with the adjusted ell_N, ends at the known q_N (no reversed
+    // branch), and ell_N is adjusted to the known rung's length.
+    let (phi, _) = base(p[0], q[0]);
+    for rep in [&lifted, &pipeline] {
+        // The language's lifting keeps hp over 0..=N, the pipeline model over 1..=N.
+        let at = |fam: &str, k: usize| val(rep, fam, k + rep.families[fam].values.len() - n - 1);
+        let dir = phi + at("hp", n)[0] + val(rep, "gamma", n - 1)[0];
+        let ell_n = val(rep, "ell", n - 1)[0];
+        let pn = at("p", n);
+        let pw = outer(p[0], phi, [pn[0], pn[1]]);
+        assert!((pw[0] - p[n][0]).abs() < 1e-8 && (pw[1] - p[n][1]).abs() < 1e-8);
+        let qw = [pw[0] - ell_n * dir.cos(), pw[1] - ell_n * dir.sin()];
+        assert!(
+            (qw[0] - q[n][0]).abs() < 1e-8 && (qw[1] - q[n][1]).abs() < 1e-8,
+            "{qw:?} vs {:?}",
+            q[n]
+        );
+        let known_rung = (q[n][0] - p[n][0]).hypot(q[n][1] - p[n][1]);
+        assert!((ell_n - known_rung).abs() < 1e-9, "{ell_n} vs {known_rung}");
+    }
     // Corrections are of the order of the noise.
     for (k, x) in corrections(&lifted, "d1").iter().enumerate() {
         assert!(
@@ -280,8 +315,11 @@ fn hedgerow_with_known_azimuth_recovers_its_truth_within_noise() {
 }
 
 // ---------------------------------------------------------------------------------------------
-// `models/vertical_corridor.lsq` written by hand as engine blocks, in the inline form (the
-// constraints read only measured quantities; the chains are summed inside the blocks).
+// The paper's vertical corridor (Section 5.2) as it states it, written by hand as engine
+// blocks in the inline form (the constraints read only measured quantities; the chains are
+// summed inside the blocks): ell_N not measured (known from p_N, q_N), so the length row of
+// framing f_N is implied by the alignments and only its direction is kept, as an angle
+// wrapped to (-pi, pi] (which the reversed rung cannot satisfy).
 // ---------------------------------------------------------------------------------------------
 
 fn dir<D: DualNum<Primitive = f64> + Copy>(h: D) -> [D; 2] {
@@ -488,13 +526,20 @@ fn point(v: &Value) -> [f64; 2] {
 }
 
 #[test]
-fn vertical_model_matches_hand_coded_engine_blocks_and_grove_corridor_trees() {
+fn paper_vertical_blocks_give_the_production_corridor_trees() {
     let n = 12;
     let (obs, p, q) = noisy_case(n, 31);
     let known = [p[0], q[0], p[n], q[n]];
-    let json = vertical_json(&obs, known);
-    let inline = solve("vertical_corridor.lsq", &json, Formulation::Inline);
-    let lifted = solve("vertical_corridor.lsq", &json, Formulation::Lifted);
+    let inline = solve(
+        "stage2_corridor_inline.lsq",
+        &stage2_json(&obs, known, false),
+        Formulation::Inline,
+    );
+    let lifted = solve(
+        "stage2_corridor.lsq",
+        &stage2_json(&obs, known, true),
+        Formulation::Lifted,
+    );
     let hand = hand_vertical(&obs, known);
     // 6N measured + N - 1 rung lengths; N basic, 2(N - 1) framing, 1 + 4 closing rows.
     assert_eq!(hand.problem.num_vars(), 7 * n - 1);
@@ -503,6 +548,9 @@ fn vertical_model_matches_hand_coded_engine_blocks_and_grove_corridor_trees() {
     assert!(sol.converged(), "{:?}", sol.status);
     assert!(sol.objective > 0.0);
     let value = |id: VarId| sol.values[id.0];
+    // The production corridor keeps ell_N measured with the full f_N: with p_N, q_N known,
+    // its radial row only fixes ell_N = |q_N - p_N| (ell_N is in no other constraint), so
+    // every other correction, and the trees, are those of the paper's problem.
     let mut max_diff: f64 = 0.0;
     for (fam, ids) in &hand.ids {
         let obs_of = |k: usize| match hand.problem.variables()[ids[k].0].kind {
@@ -511,8 +559,12 @@ fn vertical_model_matches_hand_coded_engine_blocks_and_grove_corridor_trees() {
         };
         for rep in [&inline, &lifted] {
             let model = corrections(rep, fam);
-            assert_eq!(model.len(), ids.len(), "{fam}");
-            for (k, m) in model.iter().enumerate() {
+            assert_eq!(
+                model.len(),
+                if *fam == "ell" { n } else { ids.len() },
+                "{fam}"
+            );
+            for (k, m) in model.iter().take(ids.len()).enumerate() {
                 let h = value(ids[k]) - obs_of(k);
                 max_diff = max_diff.max((m - h).abs());
                 assert!(
@@ -523,49 +575,73 @@ fn vertical_model_matches_hand_coded_engine_blocks_and_grove_corridor_trees() {
             }
         }
     }
-    assert!(
-        (lifted.objective - sol.objective).abs() < 1e-9 * (1.0 + sol.objective),
-        "objective {} vs {}",
-        lifted.objective,
-        sol.objective
-    );
-    // Adjusted trees in world coordinates: from the model's lets, from the hand-coded
-    // chains, and from grove::corridor's vertical adjustment. grove keeps ell[N] measured
-    // with the full framing constraint f_N; with p_N, q_N known, its radial row only fixes
-    // ell[N] = |q_N - p_N| (ell[N] is in no other constraint), so the other unknowns, and the
-    // trees, are those of the model's problem.
+    let ell_n = (q[n][0] - p[n][0]).hypot(q[n][1] - p[n][1]);
+    let ell_n_obs = obs.cells[n - 1].ell;
+    let extra = (ell_n - ell_n_obs.mean).powi(2) / ell_n_obs.var;
+    for rep in [&inline, &lifted] {
+        let c = corrections(rep, "ell")[n - 1];
+        assert!(
+            (c - (ell_n - ell_n_obs.mean)).abs() < 1e-9,
+            "ell[N] correction {c:e}"
+        );
+        // The objectives differ by ell_N's correction alone.
+        assert!(
+            (rep.objective - sol.objective - extra).abs() < 1e-9 * (1.0 + rep.objective),
+            "objective {} vs {} + {extra}",
+            rep.objective,
+            sol.objective
+        );
+    }
+    // Adjusted trees in world coordinates: from the production model's states, from the
+    // hand-coded chains, from grove::corridor's vertical adjustment (the pipeline's) and from
+    // the hand-coded production corridor (tests/grove/corridor_oracle.rs).
     let grove = grove::corridor::vertical(&obs, known, grove::Formulation::Lifted)
         .unwrap()
         .solve(&settings())
         .unwrap();
     assert!(grove.solution.converged());
-    let world = |local: [f64; 2]| {
-        let (c, s) = (hand.theta0.cos(), hand.theta0.sin());
-        [
-            p[0][0] + c * local[0] - s * local[1],
-            p[0][1] + s * local[0] + c * local[1],
-        ]
+    let kind = grove::CorridorKind::Vertical {
+        p0: p[0],
+        q0: q[0],
+        pn: p[n],
+        qn: q[n],
     };
+    let oracle = corridor_oracle::hand_build(&obs, kind, grove::Formulation::Lifted)
+        .unwrap()
+        .solve(&settings())
+        .unwrap();
+    assert!(oracle.solution.converged());
+    let world = |local: [f64; 2]| outer(p[0], hand.theta0, local);
     let vals = |f: &str| -> Vec<f64> { hand.ids[f].iter().map(|&i| value(i)).collect() };
     let (alpha, d1, beta, d2) = (vals("alpha"), vals("d1"), vals("beta"), vals("d2"));
     let mut max_tree: f64 = 0.0;
     for k in 0..=n {
         let (_, hp) = chain_end(&alpha[..k], &d1[..k], 0.0);
         let (_, hq) = chain_end(&beta[..k], &d2[..k], hand.ell0);
-        let model_p = world(point(&lifted.families["p"].values[k]));
-        let model_q = world(point(&lifted.families["q"].values[k]));
+        // The model's states are p[1..=N], q[1..=N]; p_0 is the origin, q_0 = (ell_0, 0).
+        let state = |fam: &str, at0: [f64; 2]| {
+            if k == 0 {
+                world(at0)
+            } else {
+                world(point(&lifted.families[fam].values[k - 1]))
+            }
+        };
+        let model_p = state("p", [0.0, 0.0]);
+        let model_q = state("q", [hand.ell0, 0.0]);
         for (who, a, b) in [
             ("hand p", model_p, world(hp)),
             ("hand q", model_q, world(hq)),
             ("grove p", model_p, grove.p[k]),
             ("grove q", model_q, grove.q[k]),
+            ("oracle p", model_p, oracle.p[k]),
+            ("oracle q", model_q, oracle.q[k]),
         ] {
             let d = (a[0] - b[0]).hypot(a[1] - b[1]);
             max_tree = max_tree.max(d);
             assert!(d < 1e-9, "tree {k}: model {a:?} {who} {b:?} ({d:e} m)");
         }
     }
-    // The corrections of every quantity but ell[N] agree with grove's too.
+    // The corrections agree with grove's too.
     for (k, (c, o)) in grove.corrected.cells.iter().zip(&obs.cells).enumerate() {
         let m = corrections(&lifted, "alpha")[k];
         assert!(
@@ -576,7 +652,6 @@ fn vertical_model_matches_hand_coded_engine_blocks_and_grove_corridor_trees() {
         let m = corrections(&lifted, "d2")[k];
         assert!((m - (c.d2.mean - o.d2.mean)).abs() < 1e-9, "d2[{}]", k + 1);
     }
-    let ell_n = (q[n][0] - p[n][0]).hypot(q[n][1] - p[n][1]);
     assert!((grove.corrected.cells[n - 1].ell.mean - ell_n).abs() < 1e-9);
     eprintln!("vertical: corrections within {max_diff:e}, trees within {max_tree:e} m");
 }
