@@ -116,6 +116,18 @@ const VOCAB: &[&str] = &[
     "\u{1F333}",
 ];
 
+/// What a statement of a model file starts with.
+const STATEMENT_KEYWORDS: [&str; 8] = [
+    "param ",
+    "measured ",
+    "free ",
+    "fixed ",
+    "data ",
+    "let ",
+    "constraint ",
+    "fn ",
+];
+
 /// The models mutated: production models that together use lets (substituted or lifted),
 /// held members, two-index families and user functions.
 const MUTATED: [&str; 3] = [
@@ -181,14 +193,24 @@ proptest! {
         while !base.is_char_boundary(end) { end -= 1; }
         let text = format!("{}{}{}", &base[..cut], VOCAB[tok], &base[end..]);
         front_end(&text);
-        // The text before the mutation is unchanged and declares before it uses, so an error
-        // must involve the mutated part: some diagnostic ends at or after it.
+        // The statements before the one the mutation is in are unchanged and declare before
+        // they use, so an error must involve the mutated statement: some diagnostic ends at or
+        // after its start (a mutation may change how the start of its statement reads:
+        // `fixed p[N], q[N]` with a `:` after it is a family declaration of single indices).
+        let stmt = base[..cut]
+            .match_indices('\n')
+            .map(|(i, _)| i + 1)
+            .chain([0])
+            .filter(|&i| STATEMENT_KEYWORDS.iter().any(|k| base[i..].starts_with(k)))
+            .max()
+            .unwrap_or(0);
         if let Err(lang::Error::Diagnostics { diagnostics, .. }) =
             lang::load(&Source::new("fuzz.lsq", text.clone()), None)
         {
             prop_assert!(
-                diagnostics.iter().any(|d| d.span().offset + d.span().len >= cut),
-                "every diagnostic lies before the mutation at byte {}: {}",
+                diagnostics.iter().any(|d| d.span().offset + d.span().len >= stmt),
+                "every diagnostic lies before the statement at byte {} of the mutation at byte {}: {}",
+                stmt,
                 cut,
                 lang::render_plain(&diagnostics)
             );
