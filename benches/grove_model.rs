@@ -16,8 +16,9 @@
 //! (`AdjustSettings::corridor_builder`), at 10 x 30, 30 x 30 and 100 x 100 trees.
 //!
 //! The group `generic_order` solves the problem `olivar solve --model models/grove.lsq` builds
-//! (the general instantiation) with the engine's own elimination order and with the grid
-//! dissection, at `OLIVAR_BENCH_ORDER_SIZE` x `OLIVAR_BENCH_ORDER_SIZE` trees (default 100).
+//! (the general instantiation) with the grid dissection it suggests and with that order
+//! cleared (the engine's own), at `OLIVAR_BENCH_ORDER_SIZE` x `OLIVAR_BENCH_ORDER_SIZE` trees
+//! (default 100).
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use std::time::{Duration, Instant};
@@ -87,10 +88,12 @@ fn two_stage(c: &mut Criterion) {
 
 /// `olivar solve --model models/grove.lsq --no-statistics` on an `n x n` grove (engine
 /// defaults, statistics off): the general instantiation (`model::instantiate`, lifted, what
-/// `olivar solve` runs on the model's data) solved with
-/// the engine's own elimination order, and the same problem with the grid dissection the
-/// grove path sets (`grove::global::grid_dissection` over the trees' coordinates). Prints the
-/// normal factor's nonzeros of each; criterion times the bare solves.
+/// `olivar solve` runs on the model's data), which suggests the grid dissection for the tree
+/// family `x` (`grid`; asserted equal to `grove::global::grid_dissection` with
+/// `MEASUREMENT_REACH`), against the same problem with that order cleared, so that the engine
+/// orders it itself (`engine`: AMD below 20 000 free variables, METIS above). Prints the
+/// normal factor's nonzeros of each; criterion times the solves with and without the rank
+/// check.
 fn generic_order(c: &mut Criterion) {
     if std::env::var("OLIVAR_BENCH_ONE").is_ok() {
         return;
@@ -113,8 +116,8 @@ fn generic_order(c: &mut Criterion) {
         "generic_order/{n}x{n}: general instantiation {:?}",
         t.elapsed()
     );
-    let mut grid = generic.clone();
-    let by_name: std::collections::HashMap<&str, olivar::engine::VarId> = generic
+    let grid = generic;
+    let by_name: std::collections::HashMap<&str, olivar::engine::VarId> = grid
         .variables()
         .iter()
         .enumerate()
@@ -130,7 +133,10 @@ fn generic_order(c: &mut Criterion) {
         .flatten()
         .collect();
     assert_eq!(order.len(), 2 * (n * n - 4), "tree variables by name");
-    grid.set_elimination_order(&order).unwrap();
+    assert_eq!(grid.elimination_order(), Some(order.as_slice()));
+    drop(by_name);
+    let mut generic = grid.clone();
+    generic.clear_elimination_order();
     let settings = olivar::engine::Settings {
         statistics: false,
         ..olivar::engine::Settings::default()

@@ -373,6 +373,18 @@ impl Problem {
         Ok(())
     }
 
+    /// The elimination order set by [`Problem::set_elimination_order`] (by the caller, or by
+    /// a model's instantiation for a grid family), if any.
+    pub fn elimination_order(&self) -> Option<&[VarId]> {
+        self.elimination_order.as_deref()
+    }
+
+    /// Drop the elimination order [`Problem::set_elimination_order`] set: the engine orders
+    /// the normal matrix itself again (AMD, or METIS nested dissection).
+    pub fn clear_elimination_order(&mut self) {
+        self.elimination_order = None;
+    }
+
     /// Number of variables.
     pub fn num_vars(&self) -> usize {
         self.vars.len()

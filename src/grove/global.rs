@@ -305,9 +305,6 @@ pub fn build(
     super::model_path::build(model.checked(), ms, corners, init)
 }
 
-/// Regions of at most this many sites are eliminated in row-major order.
-const DISSECTION_LEAF: usize = 4;
-
 /// How far apart (in rows, in positions along a row) two trees read by one measurement can
 /// be: a cell joins two rows, and a turn angle reads three consecutive trees of a row
 /// (`alpha_n`: p_{n-2}, p_{n-1}, p_n). The normal matrix joins every two trees one
@@ -315,45 +312,7 @@ const DISSECTION_LEAF: usize = 4;
 /// across the positions two.
 pub const MEASUREMENT_REACH: (usize, usize) = (1, 2);
 
-/// A nested dissection of the `rows x trees` grid of sites (row-major indices), in
-/// elimination order: halve the region across its longer side, order each half, then the
-/// separator between them: `reach.0` grid lines of trees across the rows, `reach.1` across
-/// the positions, enough when no measurement reads two trees further apart than that (see
-/// [`MEASUREMENT_REACH`]). Linear time where METIS on the normal matrix's graph took most of
-/// the symbolic analysis on the largest groves.
-pub fn grid_dissection(rows: usize, trees: usize, reach: (usize, usize)) -> Vec<usize> {
-    let mut order = Vec::with_capacity(rows * trees);
-    // (row range, position range, whether it is a separator, ordered as it stands).
-    let (wr, wt) = (reach.0.max(1), reach.1.max(1));
-    let mut stack = vec![(0..rows, 0..trees, false)];
-    while let Some((r, t, separator)) = stack.pop() {
-        // The smaller separator: a line across the rows has t.len() sites per grid line.
-        let rows_split = t.len() * wr <= r.len() * wt;
-        let (len, w) = if rows_split {
-            (r.len(), wr)
-        } else {
-            (t.len(), wt)
-        };
-        if separator || r.len() * t.len() <= DISSECTION_LEAF || len < w + 2 {
-            order.extend(r.flat_map(|row| t.clone().map(move |pos| row * trees + pos)));
-            continue;
-        }
-        // Children are popped in reverse: first half, second half, then the separator.
-        let m = (len - w) / 2;
-        if rows_split {
-            let s = r.start + m..r.start + m + w;
-            stack.push((s.clone(), t.clone(), true));
-            stack.push((s.end..r.end, t.clone(), false));
-            stack.push((r.start..s.start, t, false));
-        } else {
-            let s = t.start + m..t.start + m + w;
-            stack.push((r.clone(), s.clone(), true));
-            stack.push((r.clone(), s.end..t.end, false));
-            stack.push((r, t.start..s.start, false));
-        }
-    }
-    order
-}
+pub use crate::model::grid_dissection;
 
 /// Positions and (optionally) covariances of every grid site from a global solution.
 pub struct GlobalEstimate {

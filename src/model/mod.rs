@@ -9,11 +9,13 @@
 //! share one tape.
 
 mod data;
+mod ordering;
 mod planned;
 mod solution;
 mod tape;
 
 pub use data::parse_data;
+pub use ordering::grid_dissection;
 pub use planned::{Planned, instantiate_plan};
 pub use solution::{
     BoundResult, BoundSide, FamilyKind, FamilyResult, FamilyRole, IndexValue, InequalityInstance,
@@ -442,6 +444,11 @@ pub fn build(program: Program) -> Result<Instance, Error> {
             k += 1;
         }
     }
+    if let Some((rows, cols, sites)) = grid_family(&program, &var_ids)
+        && let Some((order, _)) = ordering::grid_order(&problem, rows, cols, &sites)
+    {
+        problem.set_elimination_order(&order)?;
+    }
     Ok(Instance {
         program,
         problem,
@@ -453,6 +460,57 @@ pub fn build(program: Program) -> Result<Instance, Error> {
         distinct_tapes,
         blocks,
     })
+}
+
+/// The free family of two indices with the most engine variables, as a grid: `(rows, cols,
+/// sites)`, `sites[s]` the engine variables of member `s` (row-major; empty where held).
+/// `None` when the model has none, or its members do not fill their index box.
+fn grid_family(program: &Program, var_ids: &[VarId]) -> Option<(usize, usize, Vec<Vec<VarId>>)> {
+    let mut best: Option<(usize, usize, Vec<Vec<VarId>>)> = None;
+    let mut best_vars = 0usize;
+    for o in &program.outputs {
+        if o.role != lang::OutputRole::Declared(lang::Role::Free) || o.entries.is_empty() {
+            continue;
+        }
+        let mut lo = [i64::MAX; 2];
+        let mut hi = [i64::MIN; 2];
+        for (idx, _) in &o.entries {
+            let Some([i, j]) = idx.as_deref() else {
+                break;
+            };
+            lo = [lo[0].min(*i), lo[1].min(*j)];
+            hi = [hi[0].max(*i), hi[1].max(*j)];
+        }
+        if lo[0] > hi[0] || lo[1] > hi[1] {
+            continue;
+        }
+        let (rows, cols) = ((hi[0] - lo[0] + 1) as usize, (hi[1] - lo[1] + 1) as usize);
+        if rows.checked_mul(cols) != Some(o.entries.len()) {
+            continue;
+        }
+        let mut sites = vec![Vec::new(); rows * cols];
+        let mut count = 0usize;
+        for (idx, nodes) in &o.entries {
+            let Some([i, j]) = idx.as_deref() else {
+                continue;
+            };
+            let s = (i - lo[0]) as usize * cols + (j - lo[1]) as usize;
+            for &n in nodes {
+                let node = program.graph.node(n);
+                if node.op == lang::Op::Var
+                    && let Some(&id) = var_ids.get(node.a as usize)
+                {
+                    sites[s].push(id);
+                    count += 1;
+                }
+            }
+        }
+        if count > best_vars {
+            best_vars = count;
+            best = Some((rows, cols, sites));
+        }
+    }
+    best
 }
 
 /// Solve an instance and build the report.

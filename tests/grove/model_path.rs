@@ -166,12 +166,12 @@ fn a_model_that_does_not_fit_the_measurement_set_is_named() {
 }
 
 /// `olivar solve --model models/grove.lsq` builds the grove by the general instantiation
-/// (`model::instantiate`), which sets no elimination order: the engine orders the normal
-/// matrix itself (AMD below 20 000 free variables, METIS nested dissection above). Its factor
-/// stays within 10 % of the nonzeros of the grid dissection the grove path sets
-/// (docs/engine.md, "Elimination order"), on both sides of that threshold.
+/// (`model::instantiate`), which sees that the model's unknowns are the two-index family `x`
+/// and suggests the grid dissection, its separators as wide as the constraints reach (one
+/// row, two trees along a row: `global::MEASUREMENT_REACH`, what the grove path sets): the
+/// same order, so the same factor, as the grove path's problem.
 #[test]
-fn the_engine_orders_the_general_grove_instance_within_10_percent_of_the_grid_dissection() {
+fn the_general_grove_instance_is_ordered_by_the_grid_dissection() {
     let model = GroveModel::shipped().unwrap();
     let settings = olivar::engine::Settings {
         max_iterations: 1,
@@ -179,7 +179,7 @@ fn the_engine_orders_the_general_grove_instance_within_10_percent_of_the_grid_di
         rank_check: false,
         ..olivar::engine::Settings::default()
     };
-    for (rows, trees) in [(40, 40), (100, 101)] {
+    for (rows, trees) in [(9, 9), (40, 40), (100, 101)] {
         let g = jittered_grove(rows, trees, 6.0, 4.0, 0.2, 1);
         let ms = noisy_measurements(&g, &NoiseModel::default(), 2).unwrap();
         let c = g.corners().unwrap();
@@ -189,6 +189,24 @@ fn the_engine_orders_the_general_grove_instance_within_10_percent_of_the_grid_di
             olivar::model::instantiate(model.checked(), &inputs, olivar::lang::Formulation::Lifted)
                 .unwrap()
                 .problem;
+        // The suggested order: the trees' free coordinates in the grid's dissection order.
+        let name = |v: &olivar::engine::VarId| generic.variables()[v.0].name.to_string();
+        let order: Vec<String> = generic
+            .elimination_order()
+            .unwrap_or_else(|| panic!("{rows} x {trees}: no order"))
+            .iter()
+            .map(name)
+            .collect();
+        let corner = |s: usize| {
+            let (r, k) = (s / trees, s % trees);
+            (r == 0 || r == rows - 1) && (k == 0 || k == trees - 1)
+        };
+        let expected: Vec<String> = global::grid_dissection(rows, trees, global::MEASUREMENT_REACH)
+            .into_iter()
+            .filter(|&s| !corner(s))
+            .flat_map(|s| ["x", "y"].map(|c| format!("x[{}, {}].{c}", s / trees, s % trees)))
+            .collect();
+        assert_eq!(order, expected, "{rows} x {trees}");
         let grid = model_path::build(model.checked(), &ms, &c, &init)
             .unwrap()
             .problem;
@@ -196,15 +214,12 @@ fn the_engine_orders_the_general_grove_instance_within_10_percent_of_the_grid_di
             olivar::engine::solve(&generic, &settings).unwrap().timings,
             olivar::engine::solve(&grid, &settings).unwrap().timings,
         );
-        // The same normal matrix (the free tree coordinates), ordered two ways.
+        // The same normal matrix (the free tree coordinates), ordered alike.
         assert_eq!(e.kkt_dim, 2 * (rows * trees - 4), "{rows} x {trees}");
-        assert_eq!((e.kkt_dim, e.kkt_nnz), (d.kkt_dim, d.kkt_nnz));
-        assert!(d.factor_nnz > e.kkt_nnz, "{rows} x {trees}: {d:?}");
-        assert!(
-            e.factor_nnz as f64 <= 1.1 * d.factor_nnz as f64,
-            "{rows} x {trees}: the engine's order fills {} nonzeros, the grid dissection {}",
-            e.factor_nnz,
-            d.factor_nnz
+        assert_eq!(
+            (e.kkt_dim, e.kkt_nnz, e.factor_nnz),
+            (d.kkt_dim, d.kkt_nnz, d.factor_nnz),
+            "{rows} x {trees}"
         );
     }
 }
