@@ -5,7 +5,7 @@
 //! estimate `lambda+`. Stop when `|c|_inf <= feasibility_tol` and the scaled stationarity of
 //! `(x_k, lambda+)` is below `stationarity_tol`; otherwise globalise with an l1 merit function
 //! `phi = objective/2 + rho |c|_1` (rho above `|lambda+|_inf`), Armijo backtracking, and a
-//! second-order correction when the full step is rejected (Maratos effect).
+//! second-order correction at each rejected trial step length (Maratos effect).
 //!
 //! Scaled stationarity: for measured variable i, `|(x_i - z_i) + V_i (J^T lambda)_i| /
 //! sqrt(V_i)` (the step still to take, in standard deviations); for free variable j,
@@ -955,8 +955,8 @@ impl<'a> Sqp<'a> {
         ) && self.stat <= self.settings.stationarity_tol
     }
 
-    /// Armijo backtracking on the l1 merit function `phi = obj/2 + rho |c|_1`, with one
-    /// second-order correction when the full step is rejected. Leaves the accepted point in
+    /// Armijo backtracking on the l1 merit function `phi = obj/2 + rho |c|_1`, with a
+    /// second-order correction at each step length whose plain trial point is rejected. Leaves the accepted point in
     /// `xt` and returns its step length, or `None` when no step length is accepted.
     fn line_search(&mut self) -> Option<f64> {
         let s = self.s;
@@ -997,8 +997,12 @@ impl<'a> Sqp<'a> {
                     return Some(alpha);
                 }
             }
-            if alpha == 1.0 && !tried_soc && ok {
-                // Second-order correction: min |d|_H subject to J d = -c(x + dx).
+            if !tried_soc && ok {
+                // Second-order correction: min |d|_H subject to J d = -c(x + alpha dx), at
+                // every trial step length, not only the full step: on a long curved chain
+                // (a 300-cell corridor at 0.5-degree noise) the tangent step leaves the
+                // constraints quadratically at every length, and without the correction the
+                // search settles on alpha = 1/32 for dozens of iterations.
                 tried_soc = true;
                 let mut am = vec![0.0; nm];
                 let af = vec![0.0; nf];
@@ -1026,6 +1030,7 @@ impl<'a> Sqp<'a> {
                 }
             }
             use_soc = false;
+            tried_soc = false;
             alpha *= 0.5;
             if alpha < 1e-10 {
                 return None;

@@ -99,3 +99,42 @@ fn quasi_newton_converges_where_gauss_newton_is_too_slow() {
     let d = max_tree_distance(&h.read(qn), &h.read(ex));
     assert!(d <= 1e-6, "trees differ by {d:e} m");
 }
+
+/// Irregular corridors (trees jittered by up to 0.3 m across a 6 m row gap). Seed 2 used to
+/// end `MaxIterations` after 50 iterations, 4e-4 m from feasible: the line search tried its
+/// second-order correction at the full step only, and every shorter trial point left the
+/// curved chain's constraints quadratically, so the search settled on `alpha = 1/32`. With
+/// the correction at each trial length it converges in 37; the others take 9-15.
+#[test]
+fn irregular_lifted_300_cell_corridors_at_half_a_degree_converge() {
+    for seed in [2, 4, 11] {
+        let (obs, p0, pn) = noisy_corridor_with(300, seed, 0.3, HALF_DEGREE, 0.01).unwrap();
+        let h = horizontal(&obs, p0, pn, Formulation::Lifted).unwrap();
+        let s = crate::checked::solve(&h.problem, &settings(HessianMode::Auto)).unwrap();
+        assert_eq!(s.status, Status::Converged, "seed {seed}: {:?}", s.status);
+        assert!(
+            s.iterations <= 40,
+            "seed {seed}: {} iterations",
+            s.iterations
+        );
+    }
+}
+
+/// Both formulations at N = 300 on an irregular corridor reach the same trees. The inline
+/// formulation's Jacobian costs grow like N^3 (its framing blocks read up to 4N + 3
+/// variables): about 2 minutes per solve in the release profile, so this test is ignored by
+/// default; run it with `cargo test --release --test engine -- --ignored inline_300`.
+#[test]
+#[ignore = "about 4 minutes in the release profile; run with --release --ignored"]
+fn inline_300_cell_irregular_corridor_matches_lifted() {
+    let (obs, p0, pn) = noisy_corridor_with(300, 2, 0.3, HALF_DEGREE, 0.01).unwrap();
+    let mut sols = Vec::new();
+    for f in [Formulation::Lifted, Formulation::Inline] {
+        let h = horizontal(&obs, p0, pn, f).unwrap();
+        let s = crate::checked::solve(&h.problem, &settings(HessianMode::Auto)).unwrap();
+        assert_eq!(s.status, Status::Converged, "{f:?}: {:?}", s.status);
+        sols.push(h.read(s));
+    }
+    let d = max_tree_distance(&sols[0], &sols[1]);
+    assert!(d <= 1e-5, "trees differ by {d:e} m");
+}
