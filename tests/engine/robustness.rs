@@ -122,10 +122,10 @@ fn irregular_lifted_300_cell_corridors_at_half_a_degree_converge() {
 
 /// Both formulations at N = 300 on an irregular corridor reach the same trees. The inline
 /// formulation's Jacobian costs grow like N^3 (its framing blocks read up to 4N + 3
-/// variables): about 2 minutes per solve in the release profile, so this test is ignored by
+/// variables): 90 s in the release profile on a 2-core VM, so this test is ignored by
 /// default; run it with `cargo test --release --test engine -- --ignored inline_300`.
 #[test]
-#[ignore = "about 4 minutes in the release profile; run with --release --ignored"]
+#[ignore = "90 s in the release profile; run with --release --ignored"]
 fn inline_300_cell_irregular_corridor_matches_lifted() {
     let (obs, p0, pn) = noisy_corridor_with(300, 2, 0.3, HALF_DEGREE, 0.01).unwrap();
     let mut sols = Vec::new();
