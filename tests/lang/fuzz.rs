@@ -116,6 +116,26 @@ const VOCAB: &[&str] = &[
     "\u{1F333}",
 ];
 
+/// What a statement of a model file starts with.
+const STATEMENT_KEYWORDS: [&str; 8] = [
+    "param ",
+    "measured ",
+    "free ",
+    "fixed ",
+    "data ",
+    "let ",
+    "constraint ",
+    "fn ",
+];
+
+/// The models mutated: production models that together use lets (substituted or lifted),
+/// held members, two-index families and user functions.
+const MUTATED: [&str; 3] = [
+    "models/stage1_corridor_inline.lsq",
+    "models/stage2_corridor.lsq",
+    "models/grove.lsq",
+];
+
 fn front_end(text: &str) {
     let owned = text.to_string();
     finishes("front end", move || front_end_once(&owned));
@@ -160,22 +180,37 @@ proptest! {
     }
 
     #[test]
-    fn mutated_models_never_panic(cut in 0usize..2000, len in 0usize..40, tok in 0..VOCAB.len()) {
-        let base = std::fs::read_to_string("models/horizontal_corridor.lsq").unwrap();
-        let mut cut = cut.min(base.len());
+    fn mutated_models_never_panic(
+        model in 0..MUTATED.len(),
+        cut in 0usize..4000,
+        len in 0usize..40,
+        tok in 0..VOCAB.len(),
+    ) {
+        let base = std::fs::read_to_string(MUTATED[model]).unwrap();
+        let mut cut = cut % (base.len() + 1);
         while !base.is_char_boundary(cut) { cut -= 1; }
         let mut end = (cut + len).min(base.len());
         while !base.is_char_boundary(end) { end -= 1; }
         let text = format!("{}{}{}", &base[..cut], VOCAB[tok], &base[end..]);
         front_end(&text);
-        // The text before the mutation is unchanged and declares before it uses, so an error
-        // must involve the mutated part: some diagnostic ends at or after it.
+        // The statements before the one the mutation is in are unchanged and declare before
+        // they use, so an error must involve the mutated statement: some diagnostic ends at or
+        // after its start (a mutation may change how the start of its statement reads:
+        // `fixed p[N], q[N]` with a `:` after it is a family declaration of single indices).
+        let stmt = base[..cut]
+            .match_indices('\n')
+            .map(|(i, _)| i + 1)
+            .chain([0])
+            .filter(|&i| STATEMENT_KEYWORDS.iter().any(|k| base[i..].starts_with(k)))
+            .max()
+            .unwrap_or(0);
         if let Err(lang::Error::Diagnostics { diagnostics, .. }) =
             lang::load(&Source::new("fuzz.lsq", text.clone()), None)
         {
             prop_assert!(
-                diagnostics.iter().any(|d| d.span().offset + d.span().len >= cut),
-                "every diagnostic lies before the mutation at byte {}: {}",
+                diagnostics.iter().any(|d| d.span().offset + d.span().len >= stmt),
+                "every diagnostic lies before the statement at byte {} of the mutation at byte {}: {}",
+                stmt,
                 cut,
                 lang::render_plain(&diagnostics)
             );
