@@ -198,6 +198,10 @@ impl Structure {
 /// take as much memory again (10^8: 0.8 GB, a grove of about 470 x 470 trees).
 const SELECTED_INVERSE_MAX_ENTRIES: usize = 100_000_000;
 
+/// Relative residual of a solve with a stale normal-form factor outside the step (second-order
+/// corrections).
+const STALE_APPLY_TOL: f64 = 1e-12;
+
 /// Normal matrices at least this large are ordered by nested dissection, smaller ones by AMD.
 const ND_MIN_DIM: usize = 20_000;
 
@@ -227,6 +231,9 @@ pub(crate) struct Kkt {
     /// Normal form: the row groups and their dense `Q_g` factors (refilled per iteration).
     groups: Option<Groups>,
     factors: Vec<f64>,
+    /// The step's right-hand-side vectors (measured, rows), kept between iterations: on a
+    /// large grove each is tens of megabytes, faulted in afresh when allocated per step.
+    step_scratch: std::sync::Mutex<(Vec<f64>, Vec<f64>)>,
 }
 
 impl Kkt {
@@ -315,6 +322,7 @@ impl Kkt {
             rho: 0.0,
             groups: None,
             factors: Vec::new(),
+            step_scratch: Default::default(),
         })
     }
 
@@ -347,6 +355,7 @@ impl Kkt {
             rho: 0.0,
             groups: Some(groups),
             factors,
+            step_scratch: Default::default(),
         })
     }
 
@@ -469,13 +478,18 @@ impl Kkt {
         stale: Option<f64>,
     ) -> Result<SolveInfo, Error> {
         let (out_m, out_f, out_l) = out;
-        let nm = s.measured.len();
-        let mut a_m: Vec<f64> = (0..nm).map(|i| -r[i] / s.var[i]).collect();
-        let a_f = vec![0.0; s.free.len()];
-        let mut b: Vec<f64> = c.iter().map(|v| -v).collect();
-        let info = self.apply_with(s, jac, &mut a_m, &a_f, &mut b, out_m, out_f, out_l, stale)?;
+        let mut kept = self.step_scratch.try_lock().ok();
+        let mut fresh = (Vec::new(), Vec::new());
+        let (a_m, b) = match kept.as_deref_mut() {
+            Some(k) => (&mut k.0, &mut k.1),
+            None => (&mut fresh.0, &mut fresh.1),
+        };
         a_m.clear();
-        Ok(info)
+        a_m.extend(r.iter().zip(&s.var).map(|(ri, v)| -ri / v));
+        b.clear();
+        b.extend(c.iter().map(|v| -v));
+        let a_f = vec![0.0; s.free.len()];
+        self.apply_with(s, jac, a_m, &a_f, b, out_m, out_f, out_l, stale)
     }
 
     /// The right-hand side of the Newton-KKT step that [`Kkt::step`] solves for, in this
@@ -658,8 +672,14 @@ impl Kkt {
         out_l: &mut [f64],
         stale: Option<f64>,
     ) -> Result<SolveInfo, Error> {
+        // A stale or single-precision factor of the positive definite normal matrix: CG (the
+        // refinement of `SymSystem::solve` would stall into GMRES and sparse LU on a large
+        // grove, e.g. for a second-order correction).
         let solve = |rhs: &mut [f64]| match stale {
             Some(tol) => self.sys.solve_stale(rhs, tol),
+            None if self.form == Form::Normal && self.sys.is_stale() => {
+                self.sys.solve_stale(rhs, STALE_APPLY_TOL)
+            }
             None => self.sys.solve(rhs, 1),
         };
         let nm = s.measured.len();

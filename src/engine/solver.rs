@@ -5,7 +5,7 @@
 //! estimate `lambda+`. Stop when `|c|_inf <= feasibility_tol` and the scaled stationarity of
 //! `(x_k, lambda+)` is below `stationarity_tol`; otherwise globalise with an l1 merit function
 //! `phi = objective/2 + rho |c|_1` (rho above `|lambda+|_inf`), Armijo backtracking, and a
-//! second-order correction when the full step is rejected (Maratos effect).
+//! second-order correction at each rejected trial step length (Maratos effect).
 //!
 //! Scaled stationarity: for measured variable i, `|(x_i - z_i) + V_i (J^T lambda)_i| /
 //! sqrt(V_i)` (the step still to take, in standard deviations); for free variable j,
@@ -333,6 +333,12 @@ const STALE_TOL_MIN: f64 = 1e-14;
 /// well-conditioned groves far from their optimum.
 const STALE_TOL_MAX: f64 = 1e-4;
 
+/// The condition number assumed for the inexact tolerance of a step preconditioned by the
+/// single-precision factor, when no estimate was made: CG converges in a few steps with it
+/// only while `f32::EPSILON * cond` is well below 1 (the grove's normal matrices: 5e5 at
+/// 100 x 100 trees).
+const SINGLE_CONDITION: f64 = 1e6;
+
 /// The normal form is left for the reduced (or full) one when the 1-norm condition estimate
 /// of its equilibrated matrix exceeds this: its solves would keep about 4 digits.
 const NORMAL_MAX_CONDITION: f64 = 1e12;
@@ -402,16 +408,28 @@ const S_MAX: f64 = 100.0;
 /// |lambda|_inf)`), divided by IPOPT's `s_d = max(S_MAX, |lambda|_1 / m) / S_MAX`: the
 /// residual's terms grow with the multipliers, and so does its computed value's error.
 fn stationarity(s: &Structure, jac: &[f64], r: &[f64], lambda: &[f64]) -> f64 {
-    let mut gm = vec![0.0; s.measured.len()];
-    let mut gf = vec![0.0; s.free.len()];
-    jt_lambda(s, jac, lambda, &mut gm, &mut gf);
+    let mut g = (vec![0.0; s.measured.len()], vec![0.0; s.free.len()]);
+    stationarity_in(s, jac, r, lambda, &mut g)
+}
+
+/// [`stationarity`] with the buffers of `J^T lambda` (measured, free) given.
+fn stationarity_in(
+    s: &Structure,
+    jac: &[f64],
+    r: &[f64],
+    lambda: &[f64],
+    (gm, gf): &mut (Vec<f64>, Vec<f64>),
+) -> f64 {
+    gm.resize(s.measured.len(), 0.0);
+    gf.resize(s.free.len(), 0.0);
+    jt_lambda(s, jac, lambda, gm, gf);
     let mut st = 0.0f64;
     for im in 0..gm.len() {
         let v = s.var[im];
         st = st.max((r[im] + v * gm[im]).abs() / v.sqrt());
     }
     let ln = 1.0 + inf_norm(lambda);
-    for g in &gf {
+    for g in gf.iter() {
         st = st.max(g.abs() / ln);
     }
     let l1: f64 = lambda.iter().map(|v| v.abs()).sum();
@@ -514,6 +532,10 @@ struct Sqp<'a> {
     stat: f64,
     /// Whether `kkt` holds a factorisation at `x` (kept for statistics).
     factored_at_x: bool,
+    /// A single-precision factor failed in this solve: factor in double precision from now on.
+    single_failed: bool,
+    /// `J^T lambda` (measured, free) for the stationarity test, kept between iterations.
+    jtl: (Vec<f64>, Vec<f64>),
     /// Secant correction of the Gauss-Newton Hessian (see [`super::secant`]): the memory,
     /// kept for [`HessianMode::QuasiNewton`], and whether the steps use it.
     secant: Option<Secant>,
@@ -641,6 +663,8 @@ impl<'a> Sqp<'a> {
             obj: 0.0,
             stat: f64::INFINITY,
             factored_at_x: false,
+            single_failed: false,
+            jtl: (Vec::new(), Vec::new()),
             secant,
             secant_on,
             secant_used: false,
@@ -685,7 +709,7 @@ impl<'a> Sqp<'a> {
             self.tm.factor_nnz = self.kkt.sys.factor_nnz();
             self.factored_at_x = true;
             let viol = inf_norm(&self.res);
-            self.stat = stationarity(self.s, &self.jac, &self.r, &self.lam_new);
+            self.stat = stationarity_in(self.s, &self.jac, &self.r, &self.lam_new, &mut self.jtl);
             if !self.stat.is_finite() || self.dm.iter().chain(&self.df).any(|v| !v.is_finite()) {
                 return Ok((
                     Status::Stalled {
@@ -723,7 +747,13 @@ impl<'a> Sqp<'a> {
                 // Hessian W is positive definite.
                 match self.fall_back_to_gauss_newton() {
                     Ok(true) => {
-                        self.stat = stationarity(self.s, &self.jac, &self.r, &self.lam_new);
+                        self.stat = stationarity_in(
+                            self.s,
+                            &self.jac,
+                            &self.r,
+                            &self.lam_new,
+                            &mut self.jtl,
+                        );
                         let t = Instant::now();
                         alpha = self.line_search();
                         self.tm.line_search += t.elapsed();
@@ -798,30 +828,68 @@ impl<'a> Sqp<'a> {
         }
     }
 
-    /// Modified Newton: from the third iteration on, after a full step, try the previous
-    /// factorisation of the normal matrix (as the preconditioner of CG on the new values)
-    /// before refactoring. Not the second: the first step, from the initial guess, is usually
+    /// Modified Newton in the normal form: solve the step by conjugate gradients on the
+    /// double-precision matrix, preconditioned by a factor that is not of it exactly. From the
+    /// third iteration on, after a full step, the previous factor (of either precision) is
+    /// tried first. Not from the second: the first step, from the initial guess, is usually
     /// the longest, and the normal matrix at the initial guess preconditions the later ones
     /// poorly (100 x 100 grove: 5-12 CG steps per solve with the factor of iteration 0, 2-5
-    /// with that of iteration 1). Returns whether the step was solved so.
+    /// with that of iteration 1). Otherwise, or when that CG does not converge, a fresh
+    /// single-precision factor of the current matrix ([`SymSystem::factor_single`]), unless
+    /// one failed before in this solve (a replaced pivot, or CG not converging with it: the
+    /// matrix is too ill-conditioned for single precision, and stays so). Returns whether the
+    /// step was solved so; if not, [`Sqp::factor_and_step`] factors in double precision.
+    ///
+    /// [`SymSystem::factor_single`]: super::linalg::SymSystem::factor_single
     fn stale_step(&mut self, k: usize, filled: bool) -> bool {
         if !(self.settings.reuse_factorization
             && !self.secant_on
-            && k > 1
-            && self.prev_alpha == 1.0
             && self.kkt.form == Form::Normal
-            && filled
-            && self.kkt.sys.refresh())
+            && filled)
         {
             return false;
         }
+        let tol = self.inexact_tolerance();
+        if k > 1 && self.prev_alpha == 1.0 && self.kkt.sys.refresh() && self.iterative_step(tol) {
+            self.tm.stale_steps += 1;
+            return true;
+        }
+        if self.single_failed {
+            return false;
+        }
         let t = Instant::now();
-        // Inexact Newton: far from the solution the step needs only a few digits. The
-        // residual bounds the step's relative error only up to the condition number: the
-        // loosest tolerance keeps that error below 10 %.
-        let cond = self.tm.normal_condition.unwrap_or(f64::INFINITY).max(1.0);
+        let clean = self.kkt.sys.factor_single();
+        self.tm.numeric += t.elapsed();
+        self.tm.factorizations += 1;
+        self.tm.single_factorizations += 1;
+        if clean && self.iterative_step(tol) {
+            return true;
+        }
+        self.single_failed = true;
+        false
+    }
+
+    /// The relative residual asked of an iterative (modified-Newton) step. Inexact Newton:
+    /// far from the solution the step needs only a few digits (`1e-4` times the previous
+    /// stationarity), to round-off at the end. The residual bounds the step's relative error
+    /// only up to the condition number, so the loosest tolerance is `0.1 / cond`: with the
+    /// estimate of the double-precision factor when there is one, else [`SINGLE_CONDITION`],
+    /// the conditioning up to which the single-precision factor preconditions CG to
+    /// convergence.
+    fn inexact_tolerance(&self) -> f64 {
+        let cond = self
+            .tm
+            .normal_condition
+            .unwrap_or(SINGLE_CONDITION)
+            .max(1.0);
         let loosest = (0.1 / cond).clamp(STALE_TOL_MIN, STALE_TOL_MAX);
-        let tol = (1e-4 * self.prev_stat).clamp(STALE_TOL_MIN, loosest);
+        (1e-4 * self.prev_stat).clamp(STALE_TOL_MIN, loosest)
+    }
+
+    /// Solve the step from `x_k` by CG with the system's current (stale or single-precision)
+    /// factor to the relative residual `tol`. Whether it converged.
+    fn iterative_step(&mut self, tol: f64) -> bool {
+        let t = Instant::now();
         let st = self.kkt.step(
             self.s,
             &self.jac,
@@ -834,7 +902,6 @@ impl<'a> Sqp<'a> {
         match st.and_then(|si| finite_step(si, &self.dm, &self.df, &self.lam_new)) {
             Ok(si) => {
                 self.tm.refinements += si.refinements;
-                self.tm.stale_steps += 1;
                 true
             }
             Err(_) => false,
@@ -955,8 +1022,8 @@ impl<'a> Sqp<'a> {
         ) && self.stat <= self.settings.stationarity_tol
     }
 
-    /// Armijo backtracking on the l1 merit function `phi = obj/2 + rho |c|_1`, with one
-    /// second-order correction when the full step is rejected. Leaves the accepted point in
+    /// Armijo backtracking on the l1 merit function `phi = obj/2 + rho |c|_1`, with a
+    /// second-order correction at each step length whose plain trial point is rejected. Leaves the accepted point in
     /// `xt` and returns its step length, or `None` when no step length is accepted.
     fn line_search(&mut self) -> Option<f64> {
         let s = self.s;
@@ -997,8 +1064,12 @@ impl<'a> Sqp<'a> {
                     return Some(alpha);
                 }
             }
-            if alpha == 1.0 && !tried_soc && ok {
-                // Second-order correction: min |d|_H subject to J d = -c(x + dx).
+            if !tried_soc && ok {
+                // Second-order correction: min |d|_H subject to J d = -c(x + alpha dx), at
+                // every trial step length, not only the full step: on a long curved chain
+                // (a 300-cell corridor at 0.5-degree noise) the tangent step leaves the
+                // constraints quadratically at every length, and without the correction the
+                // search settles on alpha = 1/32 for dozens of iterations.
                 tried_soc = true;
                 let mut am = vec![0.0; nm];
                 let af = vec![0.0; nf];
@@ -1026,6 +1097,7 @@ impl<'a> Sqp<'a> {
                 }
             }
             use_soc = false;
+            tried_soc = false;
             alpha *= 0.5;
             if alpha < 1e-10 {
                 return None;
