@@ -41,6 +41,19 @@ pub enum Quantity {
 }
 
 impl Quantity {
+    /// Every quantity, in declaration order (the order of a cell's measurements).
+    pub const ALL: [Quantity; 9] = [
+        Quantity::Alpha,
+        Quantity::Beta,
+        Quantity::Gamma,
+        Quantity::Vartheta,
+        Quantity::Varsigma,
+        Quantity::D1,
+        Quantity::D2,
+        Quantity::Delta,
+        Quantity::Ell,
+    ];
+
     /// The name used in variable names and reports.
     pub fn name(self) -> &'static str {
         match self {

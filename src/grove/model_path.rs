@@ -24,17 +24,7 @@ use crate::model;
 pub const GROVE_MODEL: &str = include_str!("../../models/grove.lsq");
 
 /// The measured families a grove measurement set provides, in [`Quantity`] order.
-const QUANTITIES: [Quantity; 9] = [
-    Quantity::Alpha,
-    Quantity::Beta,
-    Quantity::Gamma,
-    Quantity::Vartheta,
-    Quantity::Varsigma,
-    Quantity::D1,
-    Quantity::D2,
-    Quantity::Delta,
-    Quantity::Ell,
-];
+const QUANTITIES: [Quantity; 9] = Quantity::ALL;
 
 /// A checked grove model with its extra data (if any), shared (cheap to clone) and compared
 /// by its source and extra data.

@@ -11,17 +11,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
-const QUANTITIES: [Quantity; 9] = [
-    Quantity::Alpha,
-    Quantity::Beta,
-    Quantity::Gamma,
-    Quantity::Vartheta,
-    Quantity::Varsigma,
-    Quantity::D1,
-    Quantity::D2,
-    Quantity::Delta,
-    Quantity::Ell,
-];
+const QUANTITIES: [Quantity; 9] = Quantity::ALL;
 
 /// Every quantity of corridor `j`: `(cell, quantity)`, `ell_0` first.
 fn corridor_quantities(t: usize) -> Vec<(usize, Quantity)> {
