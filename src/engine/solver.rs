@@ -1023,8 +1023,9 @@ impl<'a> Sqp<'a> {
     }
 
     /// Armijo backtracking on the l1 merit function `phi = obj/2 + rho |c|_1`, with a
-    /// second-order correction at each step length whose plain trial point is rejected. Leaves the accepted point in
-    /// `xt` and returns its step length, or `None` when no step length is accepted.
+    /// second-order correction at each step length whose plain trial point is rejected.
+    /// Leaves the accepted point in `xt` and returns its step length, or `None` when no step
+    /// length is accepted.
     fn line_search(&mut self) -> Option<f64> {
         let s = self.s;
         let nm = s.measured.len();
