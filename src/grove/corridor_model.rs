@@ -160,6 +160,17 @@ fn mismatch(m: &CheckedModel, message: String) -> Error {
     }
 }
 
+/// `name` lacks the `len` members that `stage` gives it for a corridor of `n` cells.
+fn wrong_members(m: &CheckedModel, name: &str, len: usize, stage: Stage, n: usize) -> Error {
+    mismatch(
+        m,
+        format!(
+            "`{name}` has not the {len} members {} gives it for N = {n}",
+            stage_name(stage)
+        ),
+    )
+}
+
 fn stage_name(stage: Stage) -> &'static str {
     match stage {
         Stage::One => "a stage-1 corridor",
@@ -363,15 +374,7 @@ pub(crate) fn build(
             .plan
             .family(name)
             .filter(|f| f.len() == len && f.rows == rows)
-            .ok_or_else(|| {
-                mismatch(
-                    m,
-                    format!(
-                        "`{name}` has not the {len} members {} gives it for N = {n}",
-                        stage_name(stage)
-                    ),
-                )
-            })?;
+            .ok_or_else(|| wrong_members(m, name, len, stage, n))?;
         Ok((0..len)
             .map(|k| [VarId(f.var(k, 0)), VarId(f.var(k, rows - 1))])
             .collect())
@@ -464,15 +467,7 @@ pub(crate) fn build_inline(
             .iter()
             .find(|o| o.name == name)
             .filter(|o| o.entries.len() == len && o.entries.iter().all(|e| e.1.len() == 1))
-            .ok_or_else(|| {
-                mismatch(
-                    m,
-                    format!(
-                        "`{name}` has not the {len} members {} gives it for N = {n}",
-                        stage_name(stage)
-                    ),
-                )
-            })?;
+            .ok_or_else(|| wrong_members(m, name, len, stage, n))?;
         out.entries
             .iter()
             .map(|(_, nodes)| {

@@ -446,17 +446,7 @@ mod tests {
         let row = last[0] / t;
         assert!(last.iter().all(|&s| s / t == row), "{last:?}");
         // Every measurement's trees lie within the reach the separators assume.
-        for q in [
-            Quantity::Alpha,
-            Quantity::Beta,
-            Quantity::Gamma,
-            Quantity::Vartheta,
-            Quantity::Varsigma,
-            Quantity::D1,
-            Quantity::D2,
-            Quantity::Delta,
-            Quantity::Ell,
-        ] {
+        for q in Quantity::ALL {
             for n in 1..5 {
                 let ids = trees_of(q, 2, n);
                 for a in &ids {
@@ -481,20 +471,9 @@ mod tests {
                 ]
             })
             .collect();
-        let qs = [
-            Quantity::Alpha,
-            Quantity::Beta,
-            Quantity::Gamma,
-            Quantity::Vartheta,
-            Quantity::Varsigma,
-            Quantity::D1,
-            Quantity::D2,
-            Quantity::Delta,
-            Quantity::Ell,
-        ];
         for j in 0..2 {
             for n in 1..t {
-                for q in qs {
+                for q in Quantity::ALL {
                     let g = gradient(q, j, n, t, &pos).unwrap();
                     assert_eq!(g.len(), trees_of(q, j, n).len());
                     for (id, d) in g {
