@@ -109,6 +109,13 @@ pub struct Settings {
     /// matrix 146 ms against 36 ms, the 1000 x 1000 grove's whole solve 335 s against 125 s);
     /// try it on a machine with more cores. Block evaluation is rayon-parallel either way.
     pub parallel_factorization: bool,
+    /// Factor the normal form's single-precision preconditioner on two threads, split at its
+    /// elimination tree's top separator (each half with the separator on its own thread, then
+    /// the separator's Schur complement densely; the solves likewise), when the normal matrix
+    /// has at least 10 000 rows, the separator at most 4096, the halves are balanced and the
+    /// machine has two cores or more (see docs/engine.md). The factor is the same up to
+    /// rounding. Default true; no effect with `parallel_factorization`.
+    pub split_factorization: bool,
 }
 
 impl Default for Settings {
@@ -126,6 +133,7 @@ impl Default for Settings {
             reuse_factorization: true,
             rank_check: true,
             parallel_factorization: false,
+            split_factorization: true,
         }
     }
 }

@@ -37,6 +37,9 @@ pub struct Timings {
     /// as the preconditioner of conjugate gradients on the double-precision system
     /// ([`crate::engine::Settings::reuse_factorization`]).
     pub single_factorizations: usize,
+    /// Of [`Timings::single_factorizations`], those split across two threads
+    /// ([`crate::engine::Settings::split_factorization`]).
+    pub split_factorizations: usize,
     /// Steps solved with an earlier factorisation
     /// ([`crate::engine::Settings::reuse_factorization`]).
     pub stale_steps: usize,

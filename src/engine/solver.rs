@@ -858,10 +858,12 @@ impl<'a> Sqp<'a> {
             return false;
         }
         let t = Instant::now();
+        self.kkt.sys.set_split(self.settings.split_factorization);
         let clean = self.kkt.sys.factor_single();
         self.tm.numeric += t.elapsed();
         self.tm.factorizations += 1;
         self.tm.single_factorizations += 1;
+        self.tm.split_factorizations += usize::from(self.kkt.sys.split_separator().is_some());
         if clean && self.iterative_step(tol) {
             return true;
         }

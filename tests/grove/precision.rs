@@ -1,6 +1,6 @@
 //! The whole-grove solve with its normal matrix factored in single precision (the
 //! preconditioner of conjugate gradients on the double-precision system) maps the same trees
-//! as factoring every step in double precision.
+//! as factoring every step in double precision, split across two threads or not.
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use olivar::engine::Settings;
@@ -10,7 +10,8 @@ use olivar::grove::{VarianceFloor, global, grove_engine_settings, validate};
 
 #[test]
 fn single_precision_factors_map_the_grove_as_double_precision_ones() {
-    for (rows, trees, seed) in [(40, 40, 1), (12, 70, 2)] {
+    // The last grove's normal matrix (10 366 rows) is large enough for the split.
+    for (rows, trees, seed) in [(40, 40, 1), (12, 70, 2), (72, 72, 3)] {
         let g = jittered_grove(rows, trees, 6.0, 4.0, 0.2, seed);
         let mut ms = noisy_measurements(&g, &NoiseModel::default(), seed + 1).unwrap();
         validate(&mut ms, &VarianceFloor::default()).unwrap();
@@ -34,6 +35,12 @@ fn single_precision_factors_map_the_grove_as_double_precision_ones() {
         assert!(t.single_factorizations >= 1);
         assert_eq!(t.normal_condition, None);
         assert_eq!(double.timings.single_factorizations, 0);
+        let two_cores = std::thread::available_parallelism().map_or(1, usize::from) >= 2;
+        if rows == 72 && two_cores {
+            assert_eq!(t.split_factorizations, t.single_factorizations, "{t:?}");
+        } else {
+            assert_eq!(t.split_factorizations, 0, "{t:?}");
+        }
         let (es, ed) = (gp.estimate(&single, false), gp.estimate(&double, false));
         for (k, (a, b)) in es.pos.iter().zip(&ed.pos).enumerate() {
             let d = (a[0] - b[0]).hypot(a[1] - b[1]);

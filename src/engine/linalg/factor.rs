@@ -8,7 +8,9 @@ use faer::linalg::cholesky::ldlt::factor::{LdltParams, LdltRegularization};
 use faer::sparse::linalg::cholesky::{LdltRef, SymbolicCholeskyRaw};
 use faer::sparse::linalg::solvers::Lu;
 use faer::sparse::{SparseColMat, SparseColMatRef, Triplet};
-use faer::{Conj, Mat, MatMut, Side, Spec};
+use faer::{Conj, Mat, MatMut, Par, Side, Spec};
+
+use super::split::Split;
 
 use super::{
     Error, HAGER_ITERATIONS, REG_DELTA, REG_EPS, SINGLE_DELTA, SINGLE_EPS, SOLVE_PAR, SymSystem,
@@ -84,6 +86,7 @@ impl SymSystem {
     /// Hold the factor in double precision from now on (`l_vals` allocated, `l32` released).
     pub(super) fn use_double(&mut self) {
         self.single = false;
+        self.split_active = false;
         self.l32 = Vec::new();
         self.scaled32 = Vec::new();
         if self.l_vals.len() != self.symbolic.len_val() {
@@ -101,6 +104,9 @@ impl SymSystem {
     /// The factor counts as stale: anything that needs an exact factor (statistics, selected
     /// inversion, covariances) refactors in double precision first.
     pub(crate) fn factor_single(&mut self) -> bool {
+        if let Some(ok) = self.factor_split() {
+            return ok;
+        }
         self.lu = OnceLock::new();
         self.factored = false;
         self.has_factor = false;
@@ -150,6 +156,65 @@ impl SymSystem {
             self.stale = true;
         }
         clean
+    }
+
+    /// [`SymSystem::factor_single`] on two threads, split at the top separator
+    /// ([`super::split`]), for a positive definite system of at least `split_min_dim` rows on a
+    /// machine with two cores or more: `None` when the split does not apply (the caller
+    /// factors the whole matrix), else whether the factorisation succeeded.
+    fn factor_split(&mut self) -> Option<bool> {
+        let cores = std::thread::available_parallelism().map_or(1, usize::from);
+        if self.dim < self.split_min_dim
+            || cores < 2
+            || self.par != Par::Seq
+            || self.signs.iter().any(|&s| s <= 0)
+        {
+            return None;
+        }
+        if self.split.is_none() {
+            let plan = Split::plan(&self.pattern, &self.symbolic).map(Box::new);
+            self.split = Some(plan);
+        }
+        if !matches!(self.split, Some(Some(_))) {
+            return None;
+        }
+        self.lu = OnceLock::new();
+        self.factored = false;
+        self.has_factor = false;
+        self.equilibrate();
+        self.l_vals = Vec::new();
+        self.l32 = Vec::new();
+        self.scaled32 = Vec::new();
+        self.single = true;
+        self.split_active = false;
+        let Some(Some(split)) = self.split.as_mut() else {
+            return None;
+        };
+        let ok = split.factor(&self.scaled);
+        if ok {
+            self.split_active = true;
+            self.factored = true;
+            self.has_factor = true;
+            self.stale = true;
+        }
+        Some(ok)
+    }
+
+    /// Allow [`SymSystem::factor_single`] to split (the default) or not.
+    pub(crate) fn set_split(&mut self, split: bool) {
+        self.split_min_dim = if split {
+            self.split_min_dim.min(super::split::SPLIT_MIN_DIM)
+        } else {
+            usize::MAX
+        };
+    }
+
+    /// The separator's dimension when the single-precision factor in use is split.
+    pub(crate) fn split_separator(&self) -> Option<usize> {
+        match &self.split {
+            Some(Some(sp)) if self.split_active && self.has_factor => Some(sp.separator_len()),
+            _ => None,
+        }
     }
 
     /// Whether the factor is the single-precision one ([`SymSystem::factor_single`]).
@@ -366,6 +431,21 @@ impl SymSystem {
     /// `x <- (L D L^T)^{-1} x` with the factor, in its precision (a single-precision factor
     /// solves a rounded copy of `x`).
     pub(super) fn ldlt_solve(&self, mut x: MatMut<'_, f64>, mem: &mut MemBuffer) {
+        if self.split_active
+            && let Some(Some(sp)) = &self.split
+        {
+            let mut col = vec![0.0; x.nrows()];
+            for j in 0..x.ncols() {
+                for (i, c) in col.iter_mut().enumerate() {
+                    *c = x[(i, j)];
+                }
+                sp.solve(&mut col);
+                for (i, c) in col.iter().enumerate() {
+                    x[(i, j)] = *c;
+                }
+            }
+            return;
+        }
         if self.single {
             let (n, k) = (x.nrows(), x.ncols());
             let mut y = Mat::<f32>::from_fn(n, k, |i, j| x[(i, j)] as f32);

@@ -21,6 +21,7 @@ mod ordering;
 mod scaling;
 mod selinv;
 mod solve;
+mod split;
 
 use std::sync::OnceLock;
 
@@ -120,6 +121,13 @@ pub(crate) struct SymSystem {
     /// Reordered with pivot pairs; the first factorisation was checked for them.
     paired: bool,
     checked: bool,
+    /// The single-precision factor split at the top separator across two threads
+    /// ([`split`]): planned at the first single-precision factorisation (`None` inside when
+    /// the matrix does not split), in use while `split_active`.
+    split: Option<Option<Box<split::Split>>>,
+    split_active: bool,
+    /// Smallest dimension for the split.
+    split_min_dim: usize,
 }
 
 impl SymSystem {
@@ -254,6 +262,9 @@ impl SymSystem {
             zero_diagonal: zero_diagonal.map(<[bool]>::to_vec),
             paired: false,
             checked: false,
+            split: None,
+            split_active: false,
+            split_min_dim: split::SPLIT_MIN_DIM,
         })
     }
 
@@ -501,6 +512,97 @@ mod tests {
         }
         assert!(!sys.factor_single());
         assert!(!sys.is_single());
+    }
+
+    #[test]
+    fn split_single_factor_matches_the_whole_one_and_preconditions_cg_to_round_off() {
+        // Large enough for a supernodal factor (a 70 x 70 grid's is simplicial).
+        let n = 150;
+        let (mut whole, x, b) = grid(n, Ordering::NestedDissection);
+        let (mut sys, _, _) = grid(n, Ordering::NestedDissection);
+        sys.split_min_dim = 0;
+        whole.split_min_dim = usize::MAX;
+        assert!(whole.factor_single() && whole.split_separator().is_none());
+        assert!(sys.factor_single());
+        let ns = sys
+            .split_separator()
+            .expect("a nested-dissection grid splits");
+        // A separator of the grid: one grid line, give or take the ordering's choice.
+        assert!((n / 2..=3 * n).contains(&ns), "separator of {ns} columns");
+        // The split preconditioner applies the same factor (to single precision).
+        let dim = n * n;
+        let mut mem = MemBuffer::new(StackReq::empty());
+        let (mut p, mut q) = (b.clone(), b.clone());
+        sys.ldlt_solve(
+            faer::MatMut::from_column_major_slice_mut(&mut p, dim, 1),
+            &mut mem,
+        );
+        let mut mem = MemBuffer::new(whole.symbolic.solve_in_place_scratch::<f64>(1, SOLVE_PAR));
+        whole.ldlt_solve(
+            faer::MatMut::from_column_major_slice_mut(&mut q, dim, 1),
+            &mut mem,
+        );
+        let scale = inf_norm(&q);
+        let diff = p
+            .iter()
+            .zip(&q)
+            .map(|(a, e)| (a - e).abs())
+            .fold(0.0, f64::max);
+        assert!(
+            diff <= 1e-5 * scale,
+            "split vs whole preconditioner: {diff:e} of {scale:e}"
+        );
+        // CG with it reaches round-off.
+        let mut y = b.clone();
+        let info = sys.solve_stale(&mut y, 1e-14).unwrap();
+        assert!(
+            info.residual <= 1e-14 && info.refinements <= STALE_REFINE,
+            "{info:?}"
+        );
+        let err = y
+            .iter()
+            .zip(&x)
+            .map(|(a, e)| (a - e).abs())
+            .fold(0.0, f64::max);
+        assert!(err < 1e-12, "error {err:e}");
+        // An exact factorisation takes over and the split is no longer in use.
+        sys.factor().unwrap();
+        assert!(sys.split_separator().is_none() && !sys.is_single());
+        // The free membrane (singular: its f32 pivots say so only up to the grid's
+        // condition, about 2e3 here), and the matrix with one diagonal entry negative in
+        // the first half (indefinite): the split decides as the whole factor does, and
+        // refuses the indefinite one.
+        for m in [&mut sys, &mut whole] {
+            let cp = m.pattern.col_ptr().to_vec();
+            let ri = m.pattern.row_idx().to_vec();
+            let v = m.values_mut();
+            for j in 0..dim {
+                for p in cp[j]..cp[j + 1] {
+                    if ri[p] == j {
+                        let neighbours = [j % n > 0, j % n + 1 < n, j >= n, j + n < dim];
+                        v[p] = neighbours.iter().filter(|&&b| b).count() as f64;
+                    }
+                }
+            }
+        }
+        assert_eq!(sys.factor_single(), whole.factor_single());
+        let first = {
+            let Some(Some(sp)) = &sys.split else {
+                unreachable!()
+            };
+            sp.first_own()
+        };
+        for m in [&mut sys, &mut whole] {
+            let cp = m.pattern.col_ptr().to_vec();
+            let ri = m.pattern.row_idx().to_vec();
+            let p = (cp[first]..cp[first + 1])
+                .find(|&p| ri[p] == first)
+                .unwrap();
+            m.values_mut()[p] = -4.0;
+        }
+        assert!(!whole.factor_single());
+        assert!(!sys.factor_single());
+        assert!(sys.split_separator().is_none());
     }
 
     /// Reduced-form-like saddle point: `n` free variables (zero diagonal) and `n + 1` rows,

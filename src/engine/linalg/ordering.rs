@@ -299,6 +299,8 @@ impl SymSystem {
         self.l_vals = Vec::new();
         self.l32 = Vec::new();
         self.single = false;
+        self.split = None;
+        self.split_active = false;
         self.factor_mem = None;
         self.factored = false;
         self.has_factor = false;
