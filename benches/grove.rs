@@ -5,9 +5,11 @@
 //! adds one timed run of each method through `adjust` (validation, corner check, statistics,
 //! snooping where w-tests exist; no covariances) on an `OLIVAR_BENCH_SIZE` x
 //! `OLIVAR_BENCH_SIZE` grove (default 1000; printed with the peak resident memory), since
-//! criterion needs at least 10 samples. `OLIVAR_BENCH_BREAKDOWN=1` adds two direct engine
-//! solves of the global problem (no statistics) with the engine's timing breakdown and the
-//! page faults, at `OLIVAR_BENCH_SIZE` or else at 100 x 100 and 300 x 300; the floor they
+//! criterion needs at least 10 samples. `OLIVAR_BENCH_BREAKDOWN=1` adds direct engine solves
+//! of the global problem (no statistics) with the engine's timing breakdown and the page
+//! faults, at `OLIVAR_BENCH_SIZE` or else at 100 x 100 and 300 x 300: four, alternately with
+//! the preconditioner's factorisation split across two threads and not
+//! (`Settings::split_factorization`), one (split) at 500 x 500 and above; the floor they
 //! compare with is `cargo bench --bench floor`, run beside it.
 #![allow(clippy::unwrap_used, missing_docs)]
 
@@ -200,13 +202,15 @@ fn breakdown(n: usize) {
     let init = initial_positions(&ms, &corners);
     let gp = global::build(&ms, &corners, &init).unwrap();
     let t_build = t1.elapsed();
-    let settings = olivar::engine::Settings {
-        statistics: false,
-        ..grove_engine_settings()
-    };
-    // Two runs (the second with the allocator warm) unless the grove is huge.
-    let runs = if n >= 500 { 1 } else { 2 };
+    // Four runs alternating split and whole factorisations (the first two warm the
+    // allocator) unless the grove is huge.
+    let runs = if n >= 500 { 1 } else { 4 };
     for run in 0..runs {
+        let settings = olivar::engine::Settings {
+            statistics: false,
+            split_factorization: run % 2 == 0,
+            ..grove_engine_settings()
+        };
         let (min0, maj0) = page_faults();
         let t2 = Instant::now();
         let sol = gp.solve(&settings).unwrap();
@@ -216,13 +220,14 @@ fn breakdown(n: usize) {
         let ms_of = |d: Duration| d.as_secs_f64() * 1e3;
         println!(
             "grove/global/{n}x{n} engine (run {run}): build {:.3} s, solve {wall:.3} s ({:?}, \
-             {} iterations, {} factorisations ({} single precision), {} stale steps, {} \
-             refinement/CG solves), page faults {} minor / {} major, peak so far {:.2} GiB",
+             {} iterations, {} factorisations ({} single precision, {} split), {} stale steps, \
+             {} refinement/CG solves), page faults {} minor / {} major, peak so far {:.2} GiB",
             t_build.as_secs_f64(),
             sol.status,
             sol.iterations,
             tm.factorizations,
             tm.single_factorizations,
+            tm.split_factorizations,
             tm.stale_steps,
             tm.refinements,
             min1 - min0,

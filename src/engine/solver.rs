@@ -859,6 +859,8 @@ impl<'a> Sqp<'a> {
         }
         let t = Instant::now();
         self.kkt.sys.set_split(self.settings.split_factorization);
+        self.tm.symbolic += t.elapsed();
+        let t = Instant::now();
         let clean = self.kkt.sys.factor_single();
         self.tm.numeric += t.elapsed();
         self.tm.factorizations += 1;

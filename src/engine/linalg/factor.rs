@@ -163,12 +163,7 @@ impl SymSystem {
     /// machine with two cores or more: `None` when the split does not apply (the caller
     /// factors the whole matrix), else whether the factorisation succeeded.
     fn factor_split(&mut self) -> Option<bool> {
-        let cores = std::thread::available_parallelism().map_or(1, usize::from);
-        if self.dim < self.split_min_dim
-            || cores < 2
-            || self.par != Par::Seq
-            || self.signs.iter().any(|&s| s <= 0)
-        {
+        if !self.split_applies() {
             return None;
         }
         if self.split.is_none() {
@@ -200,13 +195,29 @@ impl SymSystem {
         Some(ok)
     }
 
-    /// Allow [`SymSystem::factor_single`] to split (the default) or not.
+    /// Allow [`SymSystem::factor_single`] to split (the default) or not; when allowed and
+    /// the system qualifies, plan the split now (its symbolic analyses) rather than in the
+    /// first factorisation.
     pub(crate) fn set_split(&mut self, split: bool) {
         self.split_min_dim = if split {
             self.split_min_dim.min(super::split::SPLIT_MIN_DIM)
         } else {
             usize::MAX
         };
+        if self.split_applies() && self.split.is_none() {
+            let plan = Split::plan(&self.pattern, &self.symbolic).map(Box::new);
+            self.split = Some(plan);
+        }
+    }
+
+    /// Whether the split may be used: a positive definite system of at least
+    /// `split_min_dim` rows, factored sequentially, on a machine with two cores or more.
+    fn split_applies(&self) -> bool {
+        let cores = std::thread::available_parallelism().map_or(1, usize::from);
+        self.dim >= self.split_min_dim
+            && cores >= 2
+            && self.par == Par::Seq
+            && self.signs.iter().all(|&s| s > 0)
     }
 
     /// The separator's dimension when the single-precision factor in use is split.
