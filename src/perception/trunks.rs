@@ -160,6 +160,13 @@ pub fn detect_trunks(scan: &LaserScan, settings: &PerceptionSettings) -> Result<
                     _ => [0.0, 0.0],
                 }
             };
+            // A derivative beyond the bound says the perturbed fits left the linear range (the
+            // tangent case of two echoes a prior diameter apart): no correction.
+            let slope = if slope[0].hypot(slope[1]) <= MAX_CENTRE_PER_RADIUS {
+                slope
+            } else {
+                [0.0, 0.0]
+            };
             out.push(Trunk {
                 centre: t.0,
                 radius_m: t.1,
@@ -184,6 +191,13 @@ pub fn detect_trunks(scan: &LaserScan, settings: &PerceptionSettings) -> Result<
 /// Clusters of more echoes get [`Trunk::centre_per_radius`] in closed form (the radius is the
 /// data's); smaller ones by refitting with a perturbed prior radius.
 const SLOPE_BY_DIFFERENCE: usize = 4;
+
+/// The largest [`Trunk::centre_per_radius`] taken as a derivative, metres per metre: two
+/// echoes a chord `k` apart on a circle of radius `r` move the centre by `r / sqrt(r^2 -
+/// k^2 / 4)` per metre of radius, 20 at `k = 0.9987 (2 r)`; beyond it the central difference
+/// over +-10 % of the prior radius moves the centre by more than two prior radii and is no
+/// derivative.
+const MAX_CENTRE_PER_RADIUS: f64 = 20.0;
 
 /// Clusters of at most this many echoes use [`few_beam_centre`].
 const FEW_BEAMS: usize = 1;
@@ -250,6 +264,14 @@ pub fn fit_circle(pts: &[Point], settings: &PerceptionSettings) -> Option<(Point
 }
 
 /// [`fit_circle`] with the echoes' information on the radius ([`Trunk::radius_info`]).
+///
+/// Gauss-Newton from one prior radius beyond the echoes' mean. A fit is kept only if it lies
+/// in the physical range (radius within `(0.2 r0, max_trunk_radius_m]`, centre beyond the
+/// echoes) and every echo lies on its bark to half the prior radius: two echoes farther apart
+/// than the fitted diameter leave the normal matrix nearly singular along their bisector, and
+/// full steps then end metres away from the echoes. Such a cluster is refitted with steps cut
+/// to half the prior radius; if that fails too, the centre is the nearest echo plus `r0`
+/// along its beam.
 fn fit_circle_info(pts: &[Point], settings: &PerceptionSettings) -> Option<(Point, f64, f64)> {
     let m = pts.len() as f64;
     if pts.is_empty() {
@@ -264,11 +286,50 @@ fn fit_circle_info(pts: &[Point], settings: &PerceptionSettings) -> Option<(Poin
     }
     let r0 = settings.trunk_radius_m;
     let w = 1.0 / settings.range_sigma_m.powi(2);
-    let wr = 1.0 / settings.trunk_radius_sigma_m.powi(2);
     let u = [mean[0] / dist, mean[1] / dist];
-    let mut c = [mean[0] + r0 * u[0], mean[1] + r0 * u[1]];
+    let start = [mean[0] + r0 * u[0], mean[1] + r0 * u[1]];
+    let ok = |(c, r): (Point, f64)| {
+        c.iter().all(|v| v.is_finite())
+            && r > 0.2 * r0
+            && r <= settings.max_trunk_radius_m
+            && c[0].hypot(c[1]) > dist
+            && pts
+                .iter()
+                .all(|p| ((p[0] - c[0]).hypot(p[1] - c[1]) - r).abs() <= 0.5 * r0)
+    };
+    let fit = match gauss_newton(pts, settings, start, None, 12)? {
+        f if ok(f) => Some(f),
+        _ => gauss_newton(pts, settings, start, Some(0.5 * r0), 40).filter(|f| ok(*f)),
+    };
+    if let Some((c, r)) = fit {
+        Some((c, r, radius_information(pts, c, w)))
+    } else {
+        // Fixed-radius fallback: nearest echo plus r0 along its beam.
+        let near = pts
+            .iter()
+            .min_by(|a, b| a[0].hypot(a[1]).total_cmp(&b[0].hypot(b[1])))?;
+        let nd = near[0].hypot(near[1]);
+        let k = (nd + r0) / nd;
+        Some(([near[0] * k, near[1] * k], r0, 0.0))
+    }
+}
+
+/// Gauss-Newton on the MAP objective of the module docs from the centre `start` and the
+/// prior radius, at most `iterations` steps, each cut to `max_step` (centre and radius) when
+/// given; `None` if a step is singular or an echo sits on the centre.
+fn gauss_newton(
+    pts: &[Point],
+    settings: &PerceptionSettings,
+    start: Point,
+    max_step: Option<f64>,
+    iterations: usize,
+) -> Option<(Point, f64)> {
+    let r0 = settings.trunk_radius_m;
+    let w = 1.0 / settings.range_sigma_m.powi(2);
+    let wr = 1.0 / settings.trunk_radius_sigma_m.powi(2);
+    let mut c = start;
     let mut r = r0;
-    for _ in 0..12 {
+    for _ in 0..iterations {
         // Normal equations A d = -g for (cx, cy, r).
         let mut a = [[0.0f64; 3]; 3];
         let mut g = [0.0f64; 3];
@@ -293,7 +354,13 @@ fn fit_circle_info(pts: &[Point], settings: &PerceptionSettings) -> Option<(Poin
         for (k, row) in a.iter_mut().enumerate() {
             row[k] += 1e-6 * w.max(1.0) * 1e-6;
         }
-        let d = solve3(a, [-g[0], -g[1], -g[2]])?;
+        let mut d = solve3(a, [-g[0], -g[1], -g[2]])?;
+        if let Some(max) = max_step {
+            let step = d[0].hypot(d[1]).max(d[2].abs());
+            if step > max {
+                d = d.map(|x| x * max / step);
+            }
+        }
         c[0] += d[0];
         c[1] += d[1];
         r += d[2];
@@ -301,23 +368,7 @@ fn fit_circle_info(pts: &[Point], settings: &PerceptionSettings) -> Option<(Poin
             break;
         }
     }
-    // Reject fits that left the physical range (centre must lie beyond the echoes).
-    let centre_dist = c[0].hypot(c[1]);
-    let ok = c.iter().all(|v| v.is_finite())
-        && r > 0.2 * r0
-        && r <= settings.max_trunk_radius_m
-        && centre_dist > dist;
-    if ok {
-        Some((c, r, radius_information(pts, c, w)))
-    } else {
-        // Fixed-radius fallback: nearest echo plus r0 along its beam.
-        let near = pts
-            .iter()
-            .min_by(|a, b| a[0].hypot(a[1]).total_cmp(&b[0].hypot(b[1])))?;
-        let nd = near[0].hypot(near[1]);
-        let k = (nd + r0) / nd;
-        Some(([near[0] * k, near[1] * k], r0, 0.0))
-    }
+    Some((c, r))
 }
 
 /// The echoes' information on the radius at the fitted centre `c`: the Schur complement
@@ -434,5 +485,53 @@ mod tests {
             "{moved:?} vs {:?}",
             t.centre
         );
+    }
+
+    /// Two echoes about a prior diameter apart (seed 20 of the default run, a trunk 17 m away):
+    /// Gauss-Newton's full steps went 1.8 m beyond the echoes at 90 % of the prior radius, and
+    /// the central difference made the centre move 54 km per metre of radius.
+    #[test]
+    fn two_echoes_a_diameter_apart_keep_their_centre_on_the_bark() {
+        let pts = [
+            [17.232_198_478_363_37, 2.729_312_111_556_908],
+            [17.204_591_445_123_274, 3.033_633_663_841_273],
+        ];
+        let prior = 0.149_737_765_395_479_26;
+        for r0 in [0.9 * prior, prior, 1.1 * prior] {
+            let s = PerceptionSettings {
+                trunk_radius_m: r0,
+                ..PerceptionSettings::default()
+            };
+            let (c, r) = fit_circle(&pts, &s).unwrap();
+            for p in pts {
+                assert!(
+                    (dist(p, c) - r).abs() <= 0.5 * r0,
+                    "r0 {r0}: centre {c:?} radius {r} is {} m from echo {p:?}",
+                    dist(p, c)
+                );
+            }
+        }
+        // The same cluster in a scan (1-degree beams from -90 degrees; beams 98-101).
+        let mut ranges = vec![f64::NAN; 181];
+        ranges[98..=101].copy_from_slice(&[21.416, 17.447, 17.47, 32.767]);
+        let scan = LaserScan {
+            stamp_s: 0.0,
+            angle_min_rad: -std::f64::consts::FRAC_PI_2,
+            angle_increment_rad: 1f64.to_radians(),
+            range_min_m: 0.0,
+            range_max_m: 32.767,
+            ranges_m: ranges,
+        };
+        let s = PerceptionSettings {
+            trunk_radius_m: prior,
+            ..PerceptionSettings::default()
+        };
+        let trunks = detect_trunks(&scan, &s).unwrap();
+        let t = trunks
+            .iter()
+            .find(|t| t.beams == 2 && dist(t.centre, pts[0]) < 0.5)
+            .expect("the two-echo trunk");
+        let slope = t.centre_per_radius[0].hypot(t.centre_per_radius[1]);
+        assert!(slope <= MAX_CENTRE_PER_RADIUS, "slope {slope}");
     }
 }
