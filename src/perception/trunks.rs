@@ -39,6 +39,11 @@ pub struct Trunk {
     pub centre_per_radius: Point,
     /// Number of echoes in the cluster.
     pub beams: usize,
+    /// The scan's angle between beams, radians (0: unknown). A trunk of radius `r` whose
+    /// centre is `d` away is hit by `2 asin(r / d) / increment` beams on average, which lets
+    /// later steps estimate a trunk too thin for its echoes to fix its radius.
+    #[serde(default)]
+    pub beam_increment_rad: f64,
     /// The cluster touches the edge of the field of view or a nearer object (partly hidden).
     pub partial: bool,
 }
@@ -174,6 +179,7 @@ pub fn detect_trunks(scan: &LaserScan, settings: &PerceptionSettings) -> Result<
                 prior_radius_m: r0,
                 centre_per_radius: slope,
                 beams: pts.len(),
+                beam_increment_rad: inc,
                 partial,
             });
         }

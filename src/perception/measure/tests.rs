@@ -299,6 +299,7 @@ fn with_trunks(v: &mut [(NavPhase, Option<CorridorView>)], r_true: f64, near: f6
                 // The echoes fix a near trunk's radius: its centre ignores the prior.
                 centre_per_radius: if len < near { [0.0, 0.0] } else { u },
                 beams: if len < near { 6 } else { 1 },
+                beam_increment_rad: 0.0,
                 partial: false,
             });
         }
@@ -354,6 +355,7 @@ fn hide_tree(
                     prior_radius_m: 0.15,
                     centre_per_radius: [0.0, 0.0],
                     beams: 2,
+                    beam_increment_rad: 0.0,
                     partial: true,
                 });
             }

@@ -19,18 +19,23 @@ pub(super) struct Det {
     pub(super) slope: Point,
     /// The trunk was partly hidden ([`Trunk::partial`]).
     pub(super) partial: bool,
+    /// Echoes and the scan's beam increment ([`Trunk::beams`], [`Trunk::beam_increment_rad`]).
+    pub(super) beams: usize,
+    pub(super) increment: f64,
 }
 
 impl Det {
     pub(super) fn new(track: usize, pos: Point, virt: bool, trunk: Option<&Trunk>) -> Self {
-        let (radius, info, prior, slope, partial) =
-            trunk.map_or((0.0, 0.0, 0.0, [0.0, 0.0], false), |t| {
+        let (radius, info, prior, slope, partial, beams, increment) =
+            trunk.map_or((0.0, 0.0, 0.0, [0.0, 0.0], false, 0, 0.0), |t| {
                 (
                     t.radius_m,
                     t.radius_info,
                     t.prior_radius_m,
                     t.centre_per_radius,
                     t.partial,
+                    t.beams,
+                    t.beam_increment_rad,
                 )
             });
         Self {
@@ -42,6 +47,8 @@ impl Det {
             prior,
             slope,
             partial,
+            beams,
+            increment,
         }
     }
 }
@@ -214,19 +221,32 @@ impl Pass {
     }
 
     /// Every track's trunk radius pooled over its detections (weights: the echoes' radius
-    /// information), when it is known to `sigma_max` or better.
+    /// information), when it is known to `sigma_max` or better; else, for a trunk too thin
+    /// for its echoes to fix its radius, the radius its echo counts give ([`counted_radius`]),
+    /// when that is known to `sigma_max`.
     pub(super) fn pooled_radii(&self, sigma_max: f64) -> Vec<Option<f64>> {
         let mut sums = vec![(0.0, 0.0); self.tracks.len()];
+        let mut counts: Vec<Vec<(usize, f64, f64, f64)>> = vec![Vec::new(); self.tracks.len()];
         for d in self.pre_scans.iter().chain(&self.scans).flatten() {
             if !d.virt && d.info > 0.0 && d.radius > 0.0 {
                 let s = &mut sums[d.track];
                 s.0 += d.info * d.radius;
                 s.1 += d.info;
             }
+            if !d.virt && !d.partial && d.increment > 0.0 && d.prior > 0.0 {
+                counts[d.track].push((d.beams, norm(d.pos), d.increment, d.prior));
+            }
         }
         let min_info = 1.0 / (sigma_max * sigma_max);
         sums.into_iter()
-            .map(|(wr, w)| (w >= min_info).then(|| wr / w))
+            .zip(&counts)
+            .map(|((wr, w), c)| {
+                if w >= min_info {
+                    Some(wr / w)
+                } else {
+                    counted_radius(c, sigma_max)
+                }
+            })
             .collect()
     }
 
@@ -325,4 +345,59 @@ impl Pass {
         self.scans.push(rec);
         self.poses.push(pose);
     }
+}
+
+/// A trunk's radius from how many beams hit it: a trunk of radius `r` whose centre is `d`
+/// away is hit by `2 asin(r / d) / increment` beams on average over the beams' phase (a beam
+/// hits iff its bearing is within `asin(r / d)` of the centre's). `detections` holds
+/// `(beams, d, increment, prior radius)` of a track's whole, real detections. Only those are
+/// used where no trunk between half and twice the prior radius can be missed by every beam
+/// (the count is never 0, so seen detections are not a biased sample) and where
+/// perception's clutter test cannot act (a trunk of the prior radius would get fewer than
+/// three beams: `perception::trunks` drops nearer clusters with fewer than half of those).
+/// The radius solves `sum beams = sum 2 asin(r / d) / increment` (bisection); its standard
+/// deviation is the counts' scatter about the model over the slope of the model. `None`
+/// with fewer than 8 such detections or a standard deviation above `sigma_max`.
+pub(super) fn counted_radius(detections: &[(usize, f64, f64, f64)], sigma_max: f64) -> Option<f64> {
+    let expected = |r: f64, d: f64, inc: f64| 2.0 * (r / d).min(1.0).asin() / inc;
+    let used: Vec<(f64, f64, f64, f64)> = detections
+        .iter()
+        .filter(|&&(_, d, inc, prior)| {
+            d > 2.0 * prior && expected(prior, d, inc) < 3.0 && expected(0.5 * prior, d, inc) >= 1.0
+        })
+        .map(|&(b, d, inc, prior)| (b as f64, d, inc, prior))
+        .collect();
+    if used.len() < 8 {
+        return None;
+    }
+    let hits: f64 = used.iter().map(|u| u.0).sum();
+    let model = |r: f64| used.iter().map(|u| expected(r, u.1, u.2)).sum::<f64>();
+    let prior = used[0].3;
+    let (mut lo, mut hi) = (0.2 * prior, 3.0 * prior);
+    if model(lo) > hits || model(hi) < hits {
+        return None;
+    }
+    for _ in 0..60 {
+        let mid = 0.5 * (lo + hi);
+        if model(mid) < hits {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    let r = 0.5 * (lo + hi);
+    let n = used.len() as f64;
+    let scatter = used
+        .iter()
+        .map(|u| (u.0 - expected(r, u.1, u.2)).powi(2))
+        .sum::<f64>()
+        / (n - 1.0);
+    // d expected / d r per detection, averaged.
+    let slope = used
+        .iter()
+        .map(|u| 2.0 / (u.2 * (u.1 * u.1 - r * r).max(1e-12).sqrt()))
+        .sum::<f64>()
+        / n;
+    let sigma = (scatter / n).sqrt() / slope;
+    (sigma <= sigma_max).then_some(r)
 }
