@@ -117,3 +117,55 @@ fn ideal_runs_show_no_persistent_centre_error() {
     assert!(mean < 0.8, "{independent:?}");
     assert_calibrated(&runs);
 }
+
+/// Intensive-olive geometry (rows 7.5 m apart, trees 5 m, trunks 0.12 m, LMS-200): a trunk
+/// of half the prior radius is never hit by three beams (3.7 m away at its closest), so
+/// its echoes never fix its radius. Fitted with the prior radius its centre sat 6 cm beyond
+/// the bark along every beam and the four sides at it were 4-6 cm off; its radius from how
+/// many beams hit it (`perception::measure`, tracking) puts them within 1.5 cm.
+#[test]
+fn a_thin_trunk_on_the_intensive_preset_is_measured_without_the_prior_radius_bias() {
+    let spec = olivar::sim::GroveSpec {
+        rows: 3,
+        trees_per_row: 10,
+        missing_fraction: 0.0,
+        ..GrovePreset::IntensiveOlive.spec()
+    };
+    let mut grove = generate_grove(&spec, 3).unwrap();
+    let thin = [(1, 3), (1, 6)];
+    for t in &mut grove.trees {
+        t.radius_m = if thin.contains(&(t.id.row, t.id.pos)) {
+            0.06
+        } else {
+            0.12
+        };
+    }
+    let mut settings = pipeline::Settings::default();
+    settings.adjust.method = Method::Global;
+    settings.adjust.covariances = false;
+    let o = simulate_and_map(&grove, &SimSettings::default(), 3, None, &settings).unwrap();
+    let pos = |row: usize, n: usize| {
+        let t = grove
+            .trees
+            .iter()
+            .find(|t| t.id.row == row && t.id.pos == n)
+            .unwrap();
+        t.pos
+    };
+    let side = |row: usize, n: usize| {
+        let (a, b) = (pos(row, n - 1), pos(row, n));
+        (a[0] - b[0]).hypot(a[1] - b[1])
+    };
+    let ms = &o.measurements;
+    let mut worst: f64 = 0.0;
+    for (_, n) in thin {
+        // Row 1 is corridor 0's right row (d2) and corridor 1's left row (d1).
+        for cell in [n, n + 1] {
+            let truth = side(1, cell);
+            worst = worst
+                .max((ms.corridors[0].cells[cell - 1].d2.mean - truth).abs())
+                .max((ms.corridors[1].cells[cell - 1].d1.mean - truth).abs());
+        }
+    }
+    assert!(worst < 0.015, "worst side at a thin trunk {worst} m");
+}

@@ -22,7 +22,9 @@
 //!    empty instead of shifting the rest. Virtual-only rungs beyond the exit rung are past the
 //!    row's end and are discarded. A rung less than 0.75 spacing from its neighbour and seen
 //!    in fewer than half as many detections (a branch or a sucker tracked for a few scans
-//!    between two trees) is no tree: its tracks are discarded, so it takes no rung. Only a rung missing from *both* rows at a corridor's exit end
+//!    between two trees) is no tree: its tracks are discarded, so it takes no rung. Nor is a
+//!    farthest rung whose best-seen track has fewer than half the detections of the next
+//!    rung's (a weed beyond the row's end: the robot drives past the real exit rung). Only a rung missing from *both* rows at a corridor's exit end
 //!    cannot be told from the row's end (never in a grove whose corner trees exist and whose
 //!    interior rows keep one tree of each end rung). The robot's left row is row `index` when
 //!    driving forward and row `index + 1` when reversed (left and right swap, and so do the
@@ -49,7 +51,12 @@
 //!    The turn's poses are rough (0.2-0.7 m along the row), so numbering (step 3) places a
 //!    track by its positions in the pass's own scans, and an entry tree seen only while
 //!    turning by its in-scan distance to its own row's trees seen with it (`Pass::along_row`).
-//! 5. **Samples.** In every scan, each quantity whose trees are all visible is computed from the
+//! 5. **Radii.** A far trunk hit by one or two beams is fitted with the prior radius; each
+//!    track's radius pooled over its detections (the echoes' information) moves its centres
+//!    to it (`sampling::corrected`). A trunk too thin for any detection to fix its radius
+//!    (half the prior radius at 3.7 m: two beams) takes the radius its echo counts give: a
+//!    trunk of radius `r` at `d` is hit by `2 asin(r / d) / increment` beams on average.
+//! 6. **Samples.** In every scan, each quantity whose trees are all visible is computed from the
 //!    robot-frame positions (every quantity is invariant under rigid motions) and pushed into a
 //!    running accumulator: Welford's mean and unbiased S^2, the sample count, and the lag-1
 //!    autocovariance of consecutive samples. Angles are unwrapped against the running mean.

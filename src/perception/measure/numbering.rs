@@ -125,6 +125,7 @@ impl Pass {
             }
         }
         prune_spurious_rungs(&mut rungs, spacing, |k| self.tracks[k].hits);
+        prune_beyond_exit(&mut rungs, |k| self.tracks[k].hits);
         // Each rung's steps back from the farthest rung.
         let mut steps = 0;
         let rungs: Vec<(usize, bool, Vec<usize>)> = rungs
@@ -186,6 +187,19 @@ fn prune_spurious_rungs(
     }
 }
 
+/// Drop the rungs beyond the row's end (module docs, step 3): the robot drives past the exit
+/// rung before it turns, so each of its trees is seen about as long as the trees of the rung
+/// before it. While the farthest rung's best-seen track has fewer than half the detections of
+/// the next rung's best-seen track (a weed or a sucker beyond the row's end, seen in a dozen
+/// scans), it is dropped with its tracks instead of becoming rung `T - 1` and shifting the
+/// numbering of the whole pass by one. `rungs` runs farthest first.
+fn prune_beyond_exit(rungs: &mut Vec<(f64, Vec<usize>)>, hits: impl Fn(usize) -> usize) {
+    let best = |r: &(f64, Vec<usize>)| r.1.iter().map(|&k| hits(k)).max().unwrap_or(0);
+    while rungs.len() >= 2 && 2 * best(&rungs[0]) < best(&rungs[1]) {
+        rungs.remove(0);
+    }
+}
+
 /// Virtual positions for the absent sites of a pass (module docs, step 3): every site `n` of
 /// one row that is empty (and allowed by `absent`) whose partner `n` on the other row is known
 /// gets the parallelogram completion from a neighbouring rung `m = n -+ 1` known on both rows,
@@ -231,5 +245,27 @@ pub(super) fn complete_rungs(
             me[n] = Some((x, true, 0));
             filled.push((is_p, n));
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::prune_beyond_exit;
+
+    /// Seed 17 of the default run: a weed 3.2 m beyond the right row's last tree, tracked in
+    /// 13 scans, took rung `T - 1` and shifted the whole pass by one (a cell never observed).
+    #[test]
+    fn a_rung_seen_briefly_beyond_the_exit_is_dropped_but_a_one_sided_exit_rung_is_kept() {
+        let hits = [13, 100, 66, 104, 102];
+        let h = |k: usize| hits[k];
+        let mut rungs = vec![(120.6, vec![0]), (117.5, vec![1, 2]), (113.5, vec![3, 4])];
+        prune_beyond_exit(&mut rungs, h);
+        assert_eq!(rungs.len(), 2);
+        assert_eq!(rungs[0].1, vec![1, 2]);
+        // An exit rung with one tree (the other row's is missing) is seen as long as its
+        // neighbours' trees: kept.
+        let mut rungs = vec![(117.5, vec![2]), (113.5, vec![3, 4])];
+        prune_beyond_exit(&mut rungs, h);
+        assert_eq!(rungs.len(), 2);
     }
 }
