@@ -1,4 +1,4 @@
-//! Samples: every quantity computable from one scan's visible trees (module docs, step 5).
+//! Samples: every quantity computable from one scan's visible trees (module docs, step 6).
 
 use super::accumulation::{S, SLOTS, Slot};
 use super::tracking::Det;
