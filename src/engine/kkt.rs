@@ -196,7 +196,7 @@ impl Structure {
 
 /// Largest factor (in entries) whose selected inverse the statistics compute: its values
 /// take as much memory again (10^8: 0.8 GB, a grove of about 470 x 470 trees).
-const SELECTED_INVERSE_MAX_ENTRIES: usize = 100_000_000;
+pub(crate) const SELECTED_INVERSE_MAX_ENTRIES: usize = 100_000_000;
 
 /// Relative residual of a solve with a stale normal-form factor outside the step (second-order
 /// corrections).

@@ -106,6 +106,22 @@ impl Linearization {
         Ok(k)
     }
 
+    /// [`Linearization::kkt`] ready for selected inversion: a kept factor whose pivots the
+    /// sign-based regularisation replaced (a factor of another matrix: the lifted corridors'
+    /// reduced form) is replaced, for good, by the ordered full form
+    /// ([`super::stats::ordered_full_kkt`]) when that factors cleanly. Both are Gauss-Newton
+    /// systems of the same linearisation: solves through either give the same inverse.
+    pub(crate) fn inverse_kkt(&self) -> Result<MutexGuard<'_, Kkt>, Error> {
+        let mut k = self.kkt()?;
+        if k.form != Form::Normal
+            && !k.sys.regularized_pivots().is_empty()
+            && let Some(full) = super::stats::ordered_full_kkt(&self.structure, &self.jac)
+        {
+            *k = full;
+        }
+        Ok(k)
+    }
+
     /// Column `x`-part of the inverse KKT for a unit right-hand side at variable `role`.
     pub(crate) fn inverse_column(
         &self,
@@ -399,12 +415,16 @@ impl Solution {
     }
 
     /// The covariances of many small sets of variables (e.g. the `(x, y)` of every tree), each
-    /// row-major `k x k` as [`Solution::covariance`] returns it. When every variable is free
-    /// and the solve used the normal KKT form, sets whose entries lie on the factor's pattern
-    /// (a tree's own `x, y`, neighbouring points) come from one selected inversion of the
-    /// factor (about the cost of a factorisation for all of them), the others from triangular
-    /// solves blocked over 64 variables at a time; otherwise one [`Solution::covariance`] per
-    /// set.
+    /// row-major `k x k` as [`Solution::covariance`] returns it. When every variable is free,
+    /// the entries on the factor's pattern (a tree's own `x, y`, neighbouring points) come
+    /// from one selected inversion of the factor (about the cost of a factorisation for all
+    /// of them): of the normal matrix's, or, in the other forms, of a factor of the KKT
+    /// matrix itself (the kept one, or the ordered full form that replaces a factor with
+    /// replaced pivots, see [`Linearization::inverse_kkt`]). The other entries come from
+    /// triangular solves: blocked over 64 variables at a time in the normal form, and one
+    /// column of the inverse per variable otherwise, each variable's column serving every
+    /// entry it is in (a corridor's free heading: one solve for all its trees). Otherwise
+    /// (a measured or fixed variable in a set) one [`Solution::covariance`] per set.
     pub fn covariances(&self, sets: &[Vec<VarId>]) -> Result<Vec<Vec<f64>>, Error> {
         let lin = self.linearization.as_ref().ok_or_else(|| {
             Error::Factorization("no factorisation kept: the solve did not reach an optimum".into())
@@ -418,9 +438,26 @@ impl Solution {
         if !all_free {
             return sets.iter().map(|set| self.covariance(set)).collect();
         }
-        let mut out: Vec<Option<Vec<f64>>> = self.covariances_selected(lin, sets)?;
+        let (normal, partial) = self.covariances_selected(lin, sets)?;
+        let mut out: Vec<Option<Vec<f64>>> = partial
+            .iter()
+            .zip(sets)
+            .map(|(c, set)| {
+                let k = set.len();
+                c.iter()
+                    .all(Option::is_some)
+                    .then(|| c.iter().map(|v| v.unwrap_or(0.0)).collect::<Vec<f64>>())
+                    .filter(|c| c.len() == k * k)
+            })
+            .collect();
         let rest: Vec<usize> = (0..sets.len()).filter(|&i| out[i].is_none()).collect();
-        if !rest.is_empty() {
+        if !rest.is_empty() && !normal {
+            let mut partial: Vec<Vec<Option<f64>>> = partial;
+            self.complete_by_columns(lin, sets, &rest, &mut partial)?;
+            for &i in &rest {
+                out[i] = Some(partial[i].iter().map(|v| v.unwrap_or(0.0)).collect());
+            }
+        } else if !rest.is_empty() {
             let rest_sets: Vec<Vec<VarId>> = rest.iter().map(|&i| sets[i].clone()).collect();
             for (i, c) in rest
                 .into_iter()
@@ -430,6 +467,74 @@ impl Solution {
             }
         }
         Ok(out.into_iter().map(Option::unwrap_or_default).collect())
+    }
+
+    /// The missing entries (`None`) of the row-major covariances `partial` of the sets
+    /// `rest` (free variables only), from columns of the inverse: per missing entry the
+    /// column of whichever of its two variables is already chosen, else of the one in more
+    /// missing entries; each chosen column is one solve with the kept factor.
+    fn complete_by_columns(
+        &self,
+        lin: &Linearization,
+        sets: &[Vec<VarId>],
+        rest: &[usize],
+        partial: &mut [Vec<Option<f64>>],
+    ) -> Result<(), Error> {
+        let s = &lin.structure;
+        let free = |v: VarId| match s.roles[v.0] {
+            Role::Free(f) => f as usize,
+            _ => usize::MAX,
+        };
+        let mut count = std::collections::HashMap::<usize, usize>::new();
+        for &i in rest {
+            let (set, k) = (&sets[i], sets[i].len());
+            for a in 0..k {
+                for b in a..k {
+                    if partial[i][a * k + b].is_none() {
+                        *count.entry(free(set[a])).or_default() += 1;
+                        *count.entry(free(set[b])).or_default() += 1;
+                    }
+                }
+            }
+        }
+        // Per chosen column: the entries (set, a, b) it fills with its row `other`.
+        let mut by_column = std::collections::BTreeMap::<usize, Vec<(usize, usize, usize)>>::new();
+        for &i in rest {
+            let (set, k) = (&sets[i], sets[i].len());
+            for a in 0..k {
+                for b in a..k {
+                    if partial[i][a * k + b].is_some() {
+                        continue;
+                    }
+                    let (fa, fb) = (free(set[a]), free(set[b]));
+                    let column = if by_column.contains_key(&fa) {
+                        fa
+                    } else if by_column.contains_key(&fb) || count[&fb] > count[&fa] {
+                        fb
+                    } else {
+                        fa
+                    };
+                    by_column.entry(column).or_default().push((i, a, b));
+                }
+            }
+        }
+        let mut om = vec![0.0; s.measured.len()];
+        let mut of = vec![0.0; s.free.len()];
+        for (column, entries) in by_column {
+            lin.inverse_column(Role::Free(column as u32), &mut om, &mut of)?;
+            for (i, a, b) in entries {
+                let (set, k) = (&sets[i], sets[i].len());
+                let other = if free(set[a]) == column {
+                    set[b]
+                } else {
+                    set[a]
+                };
+                let v = of[free(other)];
+                partial[i][a * k + b] = Some(v);
+                partial[i][b * k + a] = Some(v);
+            }
+        }
+        Ok(())
     }
 
     /// [`Solution::covariances`] of free variables by triangular solves blocked over
@@ -479,52 +584,59 @@ impl Solution {
         Ok(out)
     }
 
-    /// [`Solution::covariances`] of free variables by selected inversion of the normal
-    /// matrix's factor (about one factorisation for all sets; the 100 x 100 grove's 10 000
-    /// tree covariances took 30 s by blocked solves). A set is `None` when one of its pairs is
-    /// off the factor's pattern; all are when selected inversion does not apply (another KKT
-    /// form, a regularised pivot).
+    /// [`Solution::covariances`] of free variables by selected inversion of the factor (about
+    /// one factorisation for all sets; the 100 x 100 grove's 10 000 tree covariances took 30
+    /// s by blocked solves): whether the kept system is the normal form, and per set its
+    /// row-major entries, `None` off the factor's pattern (all of them when selected
+    /// inversion does not apply: the reduced form, a replaced pivot).
+    #[allow(clippy::type_complexity)]
     fn covariances_selected(
         &self,
         lin: &Linearization,
         sets: &[Vec<VarId>],
-    ) -> Result<Vec<Option<Vec<f64>>>, Error> {
+    ) -> Result<(bool, Vec<Vec<Option<f64>>>), Error> {
         let s = &lin.structure;
+        let nm = s.measured.len();
         let mut pairs = Vec::new();
         for set in sets {
             for (a, va) in set.iter().enumerate() {
                 for vb in &set[a..] {
-                    let (Some(Role::Free(fa)), Some(Role::Free(fb))) =
+                    if let (Some(Role::Free(fa)), Some(Role::Free(fb))) =
                         (s.roles.get(va.0), s.roles.get(vb.0))
-                    else {
-                        return Ok(vec![None; sets.len()]);
-                    };
-                    pairs.push((*fa as usize, *fb as usize));
+                    {
+                        pairs.push((*fa as usize, *fb as usize));
+                    }
                 }
             }
         }
-        let Some(z) = lin.kkt()?.free_inverse_entries(&pairs) else {
-            return Ok(vec![None; sets.len()]);
+        let (normal, z) = {
+            let k = lin.inverse_kkt()?;
+            match k.form {
+                Form::Normal => (true, k.free_inverse_entries(&pairs)),
+                Form::Full { .. } => {
+                    // Free variable f is column nm + f of the full form.
+                    let shifted: Vec<(usize, usize)> =
+                        pairs.iter().map(|&(a, b)| (nm + a, nm + b)).collect();
+                    (false, k.sys.selected_inverse(&shifted))
+                }
+                Form::Reduced => (false, None),
+            }
         };
+        let mut next = z.unwrap_or_else(|| vec![None; pairs.len()]).into_iter();
         let mut out = Vec::with_capacity(sets.len());
-        let mut next = z.into_iter();
         for set in sets {
             let k = set.len();
-            let mut c = Some(vec![0.0; k * k]);
+            let mut c = vec![None; k * k];
             for a in 0..k {
                 for b in a..k {
-                    match (next.next().flatten(), c.as_mut()) {
-                        (Some(v), Some(m)) => {
-                            m[a * k + b] = v;
-                            m[b * k + a] = v;
-                        }
-                        _ => c = None,
-                    }
+                    let v = next.next().flatten();
+                    c[a * k + b] = v;
+                    c[b * k + a] = v;
                 }
             }
             out.push(c);
         }
-        Ok(out)
+        Ok((normal, out))
     }
 
     /// A-posteriori covariance (cofactor matrix scaled by the a-priori variance factor 1)

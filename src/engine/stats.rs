@@ -9,7 +9,7 @@
 
 use statrs::distribution::{ChiSquared, ContinuousCDF};
 
-use super::kkt::{Role, Structure};
+use super::kkt::{Form, Kkt, Role, SELECTED_INVERSE_MAX_ENTRIES, Structure};
 use super::linalg::{Ordering, SymSystem};
 use super::solution::Linearization;
 use super::{Error, Settings, Statistics};
@@ -232,6 +232,75 @@ pub(crate) fn find_dependent(s: &Structure, jac: &[f64]) -> Result<Vec<usize>, E
     gram_dependent_rows(s, jac)
 }
 
+/// The weight of each row's augmentation in [`ordered_full_kkt`], relative to the largest
+/// weight over the row's squared norm. Measured on a 40-cell horizontal and a 150-cell
+/// vertical lifted corridor, largest error of the free block's selected inverse against
+/// refined solves (relative to the entries' variances): 3e-12 and 7e-12 at 0.1, 3e-12 and
+/// 2e-11 at 1, 6e-10 and 9e-9 at 100; one weight for all rows (the largest weight over the
+/// largest squared row norm, as the solver's full form) 2e-7 and 2e-11: the corridor's
+/// alignment rows (heading derivatives of ~160 m) then leave the others barely augmented.
+const ROW_AUGMENTATION: f64 = 0.1;
+
+/// The full-form Gauss-Newton KKT system `[[W + J^T D J, J^T], [J, 0]]` at `jac`, with the
+/// row weights `D_r = ROW_AUGMENTATION * max(1 / V) / |J_r|^2`, every row eliminated after
+/// the variables it reads ([`crate::engine::linalg`]'s `order_rows_after_variables`), and
+/// factored: a factor of the matrix itself, with no pivot replaced. Any `D >= 0` leaves the
+/// variable block of the inverse unchanged (`K_D [x; l - D b] = K [x; l]` when `J x = b`), so
+/// the selected inverse holds the measured and free blocks of `K^{-1}`: for problems whose
+/// kept factor had pivots replaced (the lifted corridors' reduced form: `J_m V J_m^T` is
+/// singular where two rows read one measured length). The system's `rho` is 0, so its
+/// [`Kkt::apply`] is exact only for right-hand sides without a row part (`b = 0`: columns of
+/// the inverse), all that statistics and covariances solve. `None` when its factor would
+/// exceed [`SELECTED_INVERSE_MAX_ENTRIES`], the factorisation fails, or it still replaces a
+/// pivot (a datum defect or dependent rows).
+pub(crate) fn ordered_full_kkt(s: &Structure, jac: &[f64]) -> Option<Kkt> {
+    let mut k = Kkt::new(s, Form::Full { hessian: false }).ok()?;
+    let nm = s.measured.len();
+    if !k.sys.order_rows_after_variables(nm + s.free.len()).ok()?
+        || k.sys.factor_nnz() > SELECTED_INVERSE_MAX_ENTRIES
+    {
+        return None;
+    }
+    k.fill_with_rho(s, jac, None, Some(0.0)).ok()?;
+    let wmax = s.var.iter().map(|v| 1.0 / v).fold(1.0, f64::max);
+    let col = |v: u32| match s.roles[v as usize] {
+        Role::Measured(i) => Some(i as usize),
+        Role::Free(f) => Some(nm + f as usize),
+        Role::Fixed => None,
+    };
+    let mut cols = Vec::with_capacity(s.max_arity);
+    for bi in 0..s.num_blocks() {
+        let vars = &s.bvars[s.var_ptr[bi]..s.var_ptr[bi + 1]];
+        let n = vars.len();
+        cols.clear();
+        cols.extend(vars.iter().map(|&v| col(v)));
+        for i in 0..(s.row_ptr[bi + 1] - s.row_ptr[bi]) {
+            let r = &jac[s.jac_ptr[bi] + i * n..s.jac_ptr[bi] + (i + 1) * n];
+            let norm2: f64 = r.iter().map(|v| v * v).sum();
+            if norm2 == 0.0 {
+                continue;
+            }
+            let d = ROW_AUGMENTATION * wmax / norm2;
+            for a in 0..n {
+                for b in 0..n {
+                    let (Some(ca), Some(cb)) = (cols[a], cols[b]) else {
+                        continue;
+                    };
+                    // Each unordered pair once, on the upper triangle.
+                    if (ca < cb || (ca == cb && a <= b)) && r[a] != 0.0 && r[b] != 0.0 {
+                        let scale = if ca == cb && a != b { 2.0 } else { 1.0 };
+                        if !k.sys.add_to_entry(ca, cb, scale * d * r[a] * r[b]) {
+                            return None;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    k.sys.factor().ok()?;
+    k.sys.regularized_pivots().is_empty().then_some(k)
+}
+
 /// Statistics at the optimum. `corrections[i]` is `x_m - z` per measured variable; `rank` is
 /// the rank of the constraints and `free_rank` the number of free variables they determine
 /// (all of them, less a datum defect).
@@ -265,7 +334,7 @@ pub(crate) fn statistics(
     // One selected inversion of the kept factor; a failure there (a regularised pivot, a
     // factor too large to invert) leaves the per-measurement path below.
     let cofactors = lin
-        .kkt()
+        .inverse_kkt()
         .ok()
         .and_then(|mut k| k.correction_cofactors(s, &lin.jac));
     if let Some(qvv) = cofactors {
@@ -306,11 +375,175 @@ pub(crate) fn statistics(
 
 #[cfg(test)]
 mod tests {
-    use crate::engine::{KktStrategy, Settings, solve};
-    use crate::grove::synth::noisy_corridor_with;
-    use crate::grove::{Formulation, corridor};
+    use crate::engine::kkt::{Form, Kkt};
+    use crate::engine::solution::Linearization;
+    use crate::engine::{KktStrategy, Settings, Solution, solve};
+    use crate::grove::synth::{
+        NoiseModel, jittered_grove, noisy_corridor_with, noisy_measurements,
+    };
+    use crate::grove::{CorridorSolution, Formulation, corridor, stages};
 
     use super::Role;
+
+    /// The per-measurement path as it stood before the ordered full form: the reduced form
+    /// factored as the solver keeps it (sign-regularised, pivots replaced), one refined solve
+    /// per unit right-hand side. Returns the factor's replaced pivots and the system.
+    fn reduced_reference(lin: &Linearization) -> (usize, Kkt) {
+        let s = &lin.structure;
+        let mut k = Kkt::new(s, Form::Reduced).unwrap();
+        k.fill(s, &lin.jac, None).unwrap();
+        k.sys.factor().unwrap();
+        (k.sys.regularized_pivots().len(), k)
+    }
+
+    /// Column of the inverse's `(measured, free)` block at `role` by one solve with `k`.
+    fn column(lin: &Linearization, k: &Kkt, role: Role) -> (Vec<f64>, Vec<f64>) {
+        let s = &lin.structure;
+        let (nm, nf, m) = (s.measured.len(), s.free.len(), s.num_rows());
+        let (mut a_m, mut a_f) = (vec![0.0; nm], vec![0.0; nf]);
+        match role {
+            Role::Measured(i) => a_m[i as usize] = 1.0,
+            Role::Free(f) => a_f[f as usize] = 1.0,
+            Role::Fixed => unreachable!(),
+        }
+        let (mut om, mut of, mut ol) = (vec![0.0; nm], vec![0.0; nf], vec![0.0; m]);
+        let mut b = vec![0.0; m];
+        k.apply(
+            s, &lin.jac, &mut a_m, &a_f, &mut b, &mut om, &mut of, &mut ol,
+        )
+        .unwrap();
+        (om, of)
+    }
+
+    /// A solution's redundancy numbers and w-tests against the reference path (1e-9
+    /// absolute). Returns the reduced factor's replaced pivots and the measurements checked.
+    fn compare_statistics(sol: &Solution) -> (usize, usize) {
+        assert!(sol.converged(), "{:?}", sol.status);
+        let lin = sol.linearization.as_ref().unwrap();
+        let s = &lin.structure;
+        let st = sol.statistics.as_ref().unwrap();
+        let (replaced, k) = reduced_reference(lin);
+        for (im, &vid) in s.measured.iter().enumerate() {
+            let (om, _) = column(lin, &k, Role::Measured(im as u32));
+            let v = s.var[im];
+            let qvv = (v - om[im]).max(0.0);
+            let r_ref = qvv / v;
+            let r = st.redundancy[vid as usize].expect("a redundancy number");
+            assert!((r - r_ref).abs() <= 1e-9, "measured {im}: r {r} vs {r_ref}");
+            if r_ref > 1e-6 {
+                let w_ref = sol.corrections[vid as usize] / qvv.sqrt();
+                let w = st.w[vid as usize].expect("a w-test");
+                assert!((w - w_ref).abs() <= 1e-9, "measured {im}: w {w} vs {w_ref}");
+            }
+        }
+        // The statistics came from a clean factor of the matrix itself, which was kept.
+        let k = lin.kkt().unwrap();
+        assert!(k.sys.regularized_pivots().is_empty(), "{:?}", k.form);
+        (replaced, s.measured.len())
+    }
+
+    /// A corridor's tree covariances (with the heading when it has one) against one
+    /// reference solve per variable, 1e-9 relative to the set's largest entry; and a vertical
+    /// corridor's outer-frame covariances, the local ones rotated.
+    fn compare_covariances(cp: &corridor::CorridorProblem, c: &CorridorSolution) -> usize {
+        let sol = &c.solution;
+        let lin = sol.linearization.as_ref().unwrap();
+        let s = &lin.structure;
+        let (_, k) = reduced_reference(lin);
+        let mut checked = 0;
+        for (vars, cov) in cp
+            .p_vars
+            .iter()
+            .zip(&c.p_cov)
+            .chain(cp.q_vars.iter().zip(&c.q_cov))
+        {
+            let Some(vars) = vars.filter(|v| matches!(s.roles[v[0].0], Role::Free(_))) else {
+                assert!(cov.is_none());
+                continue;
+            };
+            let mut set = vars.to_vec();
+            set.extend(cp.heading);
+            let n = set.len();
+            let mut reference = vec![0.0; n * n];
+            for (a, va) in set.iter().enumerate() {
+                let (_, of) = column(lin, &k, s.roles[va.0]);
+                for (b, vb) in set.iter().enumerate() {
+                    let Role::Free(f) = s.roles[vb.0] else {
+                        unreachable!()
+                    };
+                    reference[a * n + b] = of[f as usize];
+                }
+            }
+            let got = &sol.covariances(std::slice::from_ref(&set)).unwrap()[0];
+            let scale = reference.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            for (x, y) in got.iter().zip(&reference) {
+                assert!(
+                    (x - y).abs() <= 1e-9 * scale,
+                    "{set:?}: {got:?} vs {reference:?}"
+                );
+            }
+            let cov = cov.expect("a free tree's covariance");
+            if cp.heading.is_none() {
+                let (sn, cs) = c.base_heading.sin_cos();
+                let rot = [[cs, -sn], [sn, cs]];
+                let want = corridor::propagate(&rot, &reference);
+                for a in 0..2 {
+                    for b in 0..2 {
+                        let (x, y) = (cov[a][b], want[a][b]);
+                        assert!((x - y).abs() <= 1e-9 * scale, "{cov:?} vs {want:?}");
+                    }
+                }
+            }
+            checked += 1;
+        }
+        checked
+    }
+
+    /// The ordered full form's selected inverse gives the redundancy numbers, w-tests and
+    /// tree covariances of the reduced form's per-measurement solves: on a small two-stage
+    /// grove, a 40-cell horizontal corridor (free heading) and a 150-cell stage-2 corridor
+    /// whose reduced factor replaces many pivots.
+    #[test]
+    fn ordered_full_form_matches_the_per_measurement_solves() {
+        let settings = crate::grove::grove_engine_settings();
+        let grove = jittered_grove(3, 12, 6.0, 4.0, 0.2, 1);
+        let ms = noisy_measurements(&grove, &NoiseModel::default(), 2).unwrap();
+        let corners = grove.corners().unwrap();
+        let ts = stages::two_stage(&ms, &corners, Formulation::Lifted, &settings).unwrap();
+        let mut measured = 0;
+        for c in ts
+            .stage1
+            .iter()
+            .filter_map(|s1| s1.kkt.as_ref())
+            .chain(&ts.stage2)
+        {
+            measured += compare_statistics(&c.solution).1;
+        }
+        assert_eq!(measured, 2 * (9 * 2 + 1) + 2 * 7 * 11);
+
+        let (obs, p0, pn) = noisy_corridor_with(40, 3, 0.3, 0.5f64.to_radians(), 0.02).unwrap();
+        let cp = corridor::horizontal(&obs, p0, pn, Formulation::Lifted).unwrap();
+        let c = cp.solve(&settings).unwrap();
+        compare_statistics(&c.solution);
+        assert_eq!(compare_covariances(&cp, &c), 2 * 40);
+
+        let n = 150;
+        let grove = jittered_grove(2, n + 1, 6.0, 4.0, 0.2, 4);
+        let ms = noisy_measurements(&grove, &NoiseModel::default(), 5).unwrap();
+        let at = |row, pos| grove.tree(crate::grove::TreeId { row, pos }).unwrap().pos;
+        let kind = corridor::CorridorKind::Vertical {
+            p0: at(0, 0),
+            q0: at(1, 0),
+            pn: at(0, n),
+            qn: at(1, n),
+        };
+        let cp = corridor::build(&ms.corridors[0], kind, Formulation::Lifted).unwrap();
+        let c = cp.solve(&settings).unwrap();
+        let (replaced, checked) = compare_statistics(&c.solution);
+        assert_eq!(checked, 7 * n);
+        assert!(replaced > n / 2, "{replaced} replaced pivots");
+        assert_eq!(compare_covariances(&cp, &c), 2 * (n - 1));
+    }
 
     /// Every form's selected inversion gives the redundancy numbers that one KKT solve per
     /// measurement gives, on noisy corridors in both formulations (lifted: reduced and full

@@ -531,9 +531,9 @@ impl CorridorProblem {
         q_loc: &[Point],
     ) -> (Vec<Option<[[f64; 2]; 2]>>, Vec<Option<[[f64; 2]; 2]>>) {
         let n = p_loc.len();
-        let none = || vec![None; n];
+        let none = || (vec![None; n], vec![None; q_loc.len()]);
         if self.formulation != Formulation::Lifted || !sol.converged() || !self.covariances {
-            return (none(), none());
+            return none();
         }
         let is_free = |id: VarId| {
             matches!(
@@ -541,41 +541,44 @@ impl CorridorProblem {
                 engine::VarKind::Free { .. }
             )
         };
-        let one = |vars: Option<[VarId; 2]>, loc: Point| -> Option<[[f64; 2]; 2]> {
-            let vars = vars?;
-            if !is_free(vars[0]) {
-                return None;
-            }
-            let (s, c) = theta.sin_cos();
-            match self.heading {
-                Some(h) => {
-                    let cov = sol.covariance(&[vars[0], vars[1], h]).ok()?;
+        // Every free tree's variables (with the heading) in one query: one selected inversion
+        // for all of them, not three solves per tree.
+        let rows = |vars: &[Option<[VarId; 2]>], loc: &[Point], first: usize| {
+            vars.iter()
+                .zip(loc)
+                .enumerate()
+                .filter_map(|(i, (v, l))| v.filter(|v| is_free(v[0])).map(|v| (first + i, v, *l)))
+                .collect::<Vec<_>>()
+        };
+        let mut trees: Vec<(usize, [VarId; 2], Point)> = rows(&self.p_vars, p_loc, 0);
+        trees.extend(rows(&self.q_vars, q_loc, n));
+        let sets: Vec<Vec<VarId>> = trees
+            .iter()
+            .map(|(_, v, _)| match self.heading {
+                Some(h) => vec![v[0], v[1], h],
+                None => vec![v[0], v[1]],
+            })
+            .collect();
+        let Ok(covs) = sol.covariances(&sets) else {
+            return none();
+        };
+        let (s, c) = theta.sin_cos();
+        let mut out = vec![None; n + q_loc.len()];
+        for ((i, _, loc), cov) in trees.into_iter().zip(covs) {
+            out[i] = Some(match self.heading {
+                Some(_) => {
                     // d outer / d (x, y, theta) = [R, R' loc]
                     let j = [
                         [c, -s, -s * loc[0] - c * loc[1]],
                         [s, c, c * loc[0] - s * loc[1]],
                     ];
-                    Some(propagate(&j, &cov))
+                    propagate(&j, &cov)
                 }
-                None => {
-                    let cov = sol.covariance(&[vars[0], vars[1]]).ok()?;
-                    let j = [[c, -s], [s, c]];
-                    Some(propagate(&j, &cov))
-                }
-            }
-        };
-        let p_cov = self
-            .p_vars
-            .iter()
-            .zip(p_loc)
-            .map(|(v, l)| one(*v, *l))
-            .collect();
-        let q_cov = self
-            .q_vars
-            .iter()
-            .zip(q_loc)
-            .map(|(v, l)| one(*v, *l))
-            .collect();
+                None => propagate(&[[c, -s], [s, c]], &cov),
+            });
+        }
+        let q_cov = out.split_off(n);
+        let p_cov = out;
         (p_cov, q_cov)
     }
 }

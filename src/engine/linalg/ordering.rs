@@ -342,3 +342,77 @@ pub(super) fn compress(dim: usize, entries: &[(u32, u32)]) -> (Vec<usize>, Vec<u
     }
     (col_ptr, row_idx, slots)
 }
+
+/// An elimination order of a KKT pattern (upper triangle, CSC) whose first `nv` indices are
+/// variables and the rest multiplier rows coupled only to variables: faer's AMD on the
+/// variable block, each row placed right after the last of its variables (rows reading no
+/// variable last). `(fwd, inv)` with `fwd[new] = old`; `None` when AMD fails.
+///
+/// When the variable block is positive definite and the rows are independent, every leading
+/// principal submatrix in this order is a KKT matrix of the same kind (a row joins only once
+/// all it reads is in), so every pivot of the LDL^T is nonzero with the expected sign: the
+/// variables' positive, the rows' negative (see [`SymSystem::order_rows_after_variables`]).
+pub(super) fn rows_after_variables(
+    dim: usize,
+    nv: usize,
+    col_ptr: &[usize],
+    row_idx: &[usize],
+) -> Option<(Vec<usize>, Vec<usize>)> {
+    let xnnz = col_ptr[nv];
+    let mut xfwd = vec![0usize; nv];
+    let mut xinv = vec![0usize; nv];
+    if nv > 0 {
+        let xpattern =
+            SymbolicSparseColMatRef::new_checked(nv, nv, &col_ptr[..=nv], None, &row_idx[..xnnz]);
+        let mut mem = MemBuffer::new(faer::sparse::linalg::amd::order_scratch::<usize>(nv, xnnz));
+        faer::sparse::linalg::amd::order(
+            &mut xfwd,
+            &mut xinv,
+            xpattern,
+            faer::sparse::linalg::amd::Control::default(),
+            MemStack::new(&mut mem),
+        )
+        .ok()?;
+    }
+    // Per row: how many of its variables are still to be placed; per variable: its rows.
+    let mut pending = vec![0usize; dim - nv];
+    let mut ptr = vec![0usize; nv + 1];
+    for r in nv..dim {
+        for &i in &row_idx[col_ptr[r]..col_ptr[r + 1]] {
+            if i < nv {
+                pending[r - nv] += 1;
+                ptr[i + 1] += 1;
+            }
+        }
+    }
+    let unread: Vec<usize> = (nv..dim).filter(|&r| pending[r - nv] == 0).collect();
+    for i in 0..nv {
+        ptr[i + 1] += ptr[i];
+    }
+    let mut rows_of = vec![0usize; ptr[nv]];
+    let mut next = ptr.clone();
+    for r in nv..dim {
+        for &i in &row_idx[col_ptr[r]..col_ptr[r + 1]] {
+            if i < nv {
+                rows_of[next[i]] = r;
+                next[i] += 1;
+            }
+        }
+    }
+    let mut fwd = Vec::with_capacity(dim);
+    for &x in &xfwd {
+        fwd.push(x);
+        for &r in &rows_of[ptr[x]..ptr[x + 1]] {
+            pending[r - nv] -= 1;
+            if pending[r - nv] == 0 {
+                fwd.push(r);
+            }
+        }
+    }
+    fwd.extend(unread);
+    let mut inv = vec![usize::MAX; dim];
+    for (k, &o) in fwd.iter().enumerate() {
+        inv[o] = k;
+    }
+    (fwd.len() == dim && inv.iter().all(|&k| k < dim)).then_some((fwd, inv))
+}

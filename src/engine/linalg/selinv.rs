@@ -6,6 +6,7 @@ use faer::sparse::SparseColMatRef;
 use faer::sparse::linalg::cholesky::SymbolicCholeskyRaw;
 use faer::{Mat, MatMut, Par, Side, Spec};
 
+use super::ordering::{analyse, rows_after_variables};
 use super::{Error, REG_DELTA, REG_EPS, SOLVE_PAR, SymSystem};
 
 /// A factor's layout by supernodes for [`SymSystem::selected_inverse`]: first columns (and
@@ -25,6 +26,54 @@ const SELINV_DELTA: f64 = 0.826_171_875;
 const SELINV_MAX_CORRECTED: usize = 0;
 
 impl SymSystem {
+    /// Reorder a KKT system whose first `nv` indices are variables and whose other indices
+    /// are multiplier rows coupled only to variables (the full form) so that every row is
+    /// eliminated after all the variables it reads ([`rows_after_variables`]), replacing the
+    /// pivot pairs and any earlier ordering. With the variable block positive definite (the
+    /// full form's `W + rho J^T J` of a problem without datum defect) and independent rows,
+    /// every pivot then has its expected sign in exact arithmetic, so no pivot is replaced and
+    /// the factor is of the matrix itself: [`SymSystem::selected_inverse`] applies. A
+    /// structurally zero pivot of the other orderings (the lifted corridor's reduced form has
+    /// hundreds) cannot occur. Returns false (the system unchanged) when the ordering fails;
+    /// the caller refills and factors afterwards.
+    pub(crate) fn order_rows_after_variables(&mut self, nv: usize) -> Result<bool, Error> {
+        if nv > self.dim {
+            return Ok(false);
+        }
+        let Some(order) =
+            rows_after_variables(self.dim, nv, self.pattern.col_ptr(), self.pattern.row_idx())
+        else {
+            return Ok(false);
+        };
+        self.symbolic = analyse(&self.pattern, Some(&order))?;
+        self.l_vals = Vec::new();
+        self.l32 = Vec::new();
+        self.single = false;
+        self.factor_mem = None;
+        self.factored = false;
+        self.has_factor = false;
+        self.stale = false;
+        self.lu = std::sync::OnceLock::new();
+        // The order is final: no pivot pairing on the first factorisation.
+        self.paired = true;
+        self.checked = true;
+        Ok(true)
+    }
+
+    /// Add `v` to the assembled entry `(i, j)` (`i <= j`); false when it is not on the
+    /// pattern.
+    pub(crate) fn add_to_entry(&mut self, i: usize, j: usize, v: f64) -> bool {
+        let (cp, ri) = (self.pattern.col_ptr(), self.pattern.row_idx());
+        match ri[cp[j]..cp[j + 1]].binary_search(&i) {
+            Ok(p) => {
+                self.factored = false;
+                self.values[cp[j] + p] += v;
+                true
+            }
+            Err(_) => false,
+        }
+    }
+
     /// [`SymSystem::selected_inverse`] when the step's sign-regularised factor replaced pivots
     /// (a pivot of the "wrong" sign, legitimate in an indefinite matrix, or a structurally zero
     /// one: the reduced and full KKT forms of a lifted corridor have one or two in 300 rows),
