@@ -267,16 +267,33 @@ fn adjust_statistics(c: &mut Criterion) {
     g.sample_size(10)
         .warm_up_time(Duration::from_secs(1))
         .measurement_time(Duration::from_secs(3));
-    for n in [100usize, 300] {
-        let grove = jittered_grove(n, n, 6.0, 4.0, 0.2, 1);
+    // Global 100 x 100 and 300 x 300; two-stage 3 x 300 (two 300-cell stage-2 corridors)
+    // and 100 x 100.
+    for (method, r, t) in [
+        (Method::Global, 100usize, 100usize),
+        (Method::Global, 300, 300),
+        (Method::TwoStage, 3, 300),
+        (Method::TwoStage, 100, 100),
+    ] {
+        let grove = jittered_grove(r, t, 6.0, 4.0, 0.2, 1);
         let ms = noisy_measurements(&grove, &NoiseModel::default(), 2).unwrap();
         let corners = grove.corners().unwrap();
-        let label = format!("{n}x{n}");
+        let (name, default) = match method {
+            Method::Global => ("", AdjustSettings::default()),
+            _ => (
+                "two-stage ",
+                AdjustSettings {
+                    method,
+                    ..AdjustSettings::default()
+                },
+            ),
+        };
+        let label = format!("{name}{r}x{t}");
         g.bench_with_input(BenchmarkId::new("bare", &label), &ms, |b, ms| {
-            b.iter(|| adjust(ms, &corners, &settings(Method::Global)).unwrap())
+            b.iter(|| adjust(ms, &corners, &settings(method)).unwrap())
         });
         g.bench_with_input(BenchmarkId::new("default", &label), &ms, |b, ms| {
-            b.iter(|| adjust(ms, &corners, &AdjustSettings::default()).unwrap())
+            b.iter(|| adjust(ms, &corners, &default).unwrap())
         });
     }
     g.finish();

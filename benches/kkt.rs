@@ -1,6 +1,8 @@
 //! Corridor horizontal adjustment: the paper's reduced 4N+1 system (dense Newton) against the
 //! full KKT system (engine), inline and lifted, for N = 10 ... 3000 cells.
 //!
+//! `corridor_statistics`: the lifted solve with and without its statistics.
+//!
 //! Run: `cargo bench --bench kkt -- --warm-up-time 1 --measurement-time 3` (N >= 1000 use
 //! their own short warm-up and measurement times, see `LONG`).
 //! Variants are skipped where impractical (see `impractical`), each with a `NOT BENCHMARKED`
@@ -131,5 +133,33 @@ fn corridor_kkt(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, corridor_kkt);
+/// The lifted corridor's solve with and without its statistics (variance factor, redundancy
+/// numbers and w-tests of every measurement; no rank check in either, as in the grove
+/// adjustments), N = 300 and 1000: `cargo bench --bench kkt -- corridor_statistics`.
+fn corridor_statistics(c: &mut Criterion) {
+    let mut group = c.benchmark_group("corridor_statistics");
+    group
+        .sample_size(10)
+        .warm_up_time(Duration::from_secs(1))
+        .measurement_time(Duration::from_secs(3));
+    for n in [300usize, 1000] {
+        let (obs, p0, pn) = noisy_corridor(n, n as u64).unwrap();
+        let cp = corridor::horizontal(&obs, p0, pn, Formulation::Lifted).unwrap();
+        for (name, statistics) in [("bare", false), ("statistics", true)] {
+            let settings = engine::Settings {
+                statistics,
+                rank_check: false,
+                ..engine::Settings::default()
+            };
+            let check = engine::solve(&cp.problem, &settings).unwrap();
+            assert!(check.converged(), "lifted N = {n}: {:?}", check.status);
+            group.bench_with_input(BenchmarkId::new(name, n), &n, |b, _| {
+                b.iter(|| engine::solve(black_box(&cp.problem), &settings).unwrap())
+            });
+        }
+    }
+    group.finish();
+}
+
+criterion_group!(benches, corridor_kkt, corridor_statistics);
 criterion_main!(benches);

@@ -215,6 +215,9 @@ impl SymSystem {
             return None;
         }
         let n = self.dim;
+        if let SymbolicCholeskyRaw::Simplicial(sym) = self.symbolic.raw() {
+            return self.selected_inverse_simplicial(sym.col_ptr(), sym.row_idx(), pairs, refused);
+        }
         // Per supernode (a simplicial factor: per column): its first column, its rows below
         // the diagonal block `rows[start..end]` and the offset of its values (column-major,
         // leading dimension = columns + rows below).
@@ -351,6 +354,85 @@ impl SymSystem {
                     let (pi, pj) = (inv[i], inv[j]);
                     let v = z[pos(pi.max(pj), pi.min(pj))?];
                     Some(self.scale[i] * v * self.scale[j])
+                })
+                .collect(),
+        )
+    }
+
+    /// [`SymSystem::selected_inverse_of_factor`] of a simplicial factor (column `j` holds its
+    /// pivot, then `L_Rj` at its rows `R` below the diagonal, ascending): `Z_Rj = -Z_RR L_Rj`
+    /// and `Z_jj = 1 / d_j - L_Rj^T Z_Rj`, from the last column to the first. `Z_RR` is read
+    /// by walking each column `r` of `R` alongside `R` (its rows include every later member
+    /// of `R`: a clique of the filled graph), without a search per entry.
+    fn selected_inverse_simplicial(
+        &self,
+        cp: &[usize],
+        ri: &[usize],
+        pairs: &[(usize, usize)],
+        refused: Option<f64>,
+    ) -> Option<Vec<Option<f64>>> {
+        let n = self.dim;
+        let l = &self.l_vals;
+        // Each column lists its diagonal first, then ascending rows.
+        if (0..n)
+            .any(|j| ri.get(cp[j]) != Some(&j) || !ri[cp[j]..cp[j + 1]].is_sorted_by(|a, b| a < b))
+        {
+            return None;
+        }
+        if (0..n).any(|j| {
+            let d = l[cp[j]];
+            Some(d.abs()) == refused || !d.is_finite() || d == 0.0
+        }) {
+            return None;
+        }
+        let mut z = vec![0.0; l.len()];
+        let mut y: Vec<f64> = Vec::new();
+        for j in (0..n).rev() {
+            let (lo, hi) = (cp[j] + 1, cp[j + 1]);
+            let r = &ri[lo..hi];
+            let lr = &l[lo..hi];
+            y.clear();
+            y.resize(r.len(), 0.0);
+            // y = Z_RR L_Rj: column r[a] of Z holds Z(r[c], r[a]) for c >= a.
+            for (a, &ra) in r.iter().enumerate() {
+                let (clo, chi) = (cp[ra], cp[ra + 1]);
+                let mut c = a;
+                for p in clo..chi {
+                    let row = ri[p];
+                    while c < r.len() && r[c] < row {
+                        c += 1;
+                    }
+                    if c == r.len() {
+                        break;
+                    }
+                    if r[c] == row {
+                        let v = z[p];
+                        y[a] += v * lr[c];
+                        if c != a {
+                            y[c] += v * lr[a];
+                        }
+                    }
+                }
+            }
+            let mut diag = 1.0 / l[cp[j]];
+            for (a, ya) in y.iter().enumerate() {
+                z[lo + a] = -ya;
+                diag += lr[a] * ya;
+            }
+            z[cp[j]] = diag;
+        }
+        let inv: Vec<usize> = match self.symbolic.perm() {
+            Some(p) => p.arrays().1.to_vec(),
+            None => (0..n).collect(),
+        };
+        Some(
+            pairs
+                .iter()
+                .map(|&(i, j)| {
+                    let (pi, pj) = (inv[i], inv[j]);
+                    let (r, c) = (pi.max(pj), pi.min(pj));
+                    let p = ri[cp[c]..cp[c + 1]].binary_search(&r).ok()?;
+                    Some(self.scale[i] * z[cp[c] + p] * self.scale[j])
                 })
                 .collect(),
         )
