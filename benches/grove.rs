@@ -3,9 +3,10 @@
 //! `cargo bench --bench grove` runs 10 x 30, 100 x 100 and 300 x 300 (both methods) and the
 //! 100 x 100 grove's per-tree covariances with criterion (10 samples). `OLIVAR_BENCH_HUGE=1`
 //! adds one timed run of each method through `adjust` (validation, corner check, statistics,
-//! snooping where w-tests exist; no covariances) on an `OLIVAR_BENCH_SIZE` x
-//! `OLIVAR_BENCH_SIZE` grove (default 1000; printed with the peak resident memory), since
-//! criterion needs at least 10 samples. `OLIVAR_BENCH_BREAKDOWN=1` adds two direct engine
+//! snooping where w-tests exist; covariances for the two-stage method only) on an
+//! `OLIVAR_BENCH_SIZE` x `OLIVAR_BENCH_SIZE` grove (default 1000; printed with the peak
+//! resident memory), since criterion needs at least 10 samples; `OLIVAR_BENCH_METHOD=global`
+//! or `two-stage` runs only that one. `OLIVAR_BENCH_BREAKDOWN=1` adds two direct engine
 //! solves of the global problem (no statistics) with the engine's timing breakdown and the
 //! page faults, at `OLIVAR_BENCH_SIZE` or else at 100 x 100 and 300 x 300; the floor they
 //! compare with is `cargo bench --bench floor`, run beside it.
@@ -143,10 +144,20 @@ fn huge(n: usize) {
             .map(|(t, p)| (t.pos[0] - p[0]).hypot(t.pos[1] - p[1]))
             .fold(0.0, f64::max)
     };
+    let only = std::env::var("OLIVAR_BENCH_METHOD").ok();
     for method in [Method::Global, Method::TwoStage] {
+        let name = match method {
+            Method::Global => "global",
+            _ => "two-stage",
+        };
+        if only.as_deref().is_some_and(|m| m != name) {
+            continue;
+        }
+        // The two-stage method with its default statistics, covariances included (one
+        // selected inversion per corridor); the global one without covariances.
         let settings = AdjustSettings {
             method,
-            covariances: false,
+            covariances: method == Method::TwoStage,
             ..AdjustSettings::default()
         };
         let t = Instant::now();

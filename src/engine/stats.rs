@@ -5,7 +5,9 @@
 //! the inverse Gauss-Newton KKT matrix, the cofactors of the corrections are
 //! `Q_vv = Q - Q_xhat`; the redundancy number of measured variable i is
 //! `r_i = (Q_vv P)_ii = q_vv,ii / V_i` and its standardized residual `w_i = v_i / sqrt(q_vv,ii)`.
-//! Each `q_xhat,ii` is one KKT solve with the kept factorisation.
+//! All `q_xhat,ii` come from one selected inversion of a factor of the KKT matrix itself (the
+//! kept one, or [`ordered_full_kkt`] when the kept one replaced pivots); only when neither
+//! applies is each one KKT solve with the kept factorisation.
 
 use statrs::distribution::{ChiSquared, ContinuousCDF};
 
@@ -242,9 +244,9 @@ pub(crate) fn find_dependent(s: &Structure, jac: &[f64]) -> Result<Vec<usize>, E
 const ROW_AUGMENTATION: f64 = 0.1;
 
 /// The full-form Gauss-Newton KKT system `[[W + J^T D J, J^T], [J, 0]]` at `jac`, with the
-/// row weights `D_r = ROW_AUGMENTATION * max(1 / V) / |J_r|^2`, every row eliminated after
-/// the variables it reads ([`crate::engine::linalg`]'s `order_rows_after_variables`), and
-/// factored: a factor of the matrix itself, with no pivot replaced. Any `D >= 0` leaves the
+/// row weights `D_r = ROW_AUGMENTATION * max(1, max_i 1 / V_i) / |J_r|^2`, every row
+/// eliminated after the variables it reads ([`crate::engine::linalg`]'s
+/// `order_rows_after_variables`), and factored: a factor of the matrix itself, with no pivot replaced. Any `D >= 0` leaves the
 /// variable block of the inverse unchanged (`K_D [x; l - D b] = K [x; l]` when `J x = b`), so
 /// the selected inverse holds the measured and free blocks of `K^{-1}`: for problems whose
 /// kept factor had pivots replaced (the lifted corridors' reduced form: `J_m V J_m^T` is

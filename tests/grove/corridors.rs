@@ -48,14 +48,21 @@ fn two_stage(
         .unwrap()
 }
 
-/// Same positions to 1e-9 m and covariances to 1e-9 of the map's largest variance (a
-/// surveyed corner's covariance is round-off, about 1e-18 m^2, in both maps).
+/// Same positions to 1e-9 m and covariances to 1e-9 of the map's largest variance among the
+/// trees that are not surveyed corners. A corner's covariance is round-off (about 1e-18 m^2)
+/// in both maps, which depends on how each map's factor was ordered: it is checked to be
+/// zero to 1e-15 m^2 in both, not equal (a 2 x 2 grove has only corners).
 fn assert_same_maps(a: &MethodResult, b: &MethodResult, what: &str) {
     assert_eq!(a.map.trees.len(), b.map.trees.len());
+    let (r, t) = (a.map.rows, a.map.trees_per_row);
+    let corner = |id: olivar::grove::TreeId| {
+        (id.row == 0 || id.row + 1 == r) && (id.pos == 0 || id.pos + 1 == t)
+    };
     let scale = a
         .map
         .trees
         .iter()
+        .filter(|t| !corner(t.id))
         .filter_map(|t| t.cov)
         .map(|c| c[0][0].max(c[1][1]))
         .fold(0.0, f64::max);
@@ -64,6 +71,15 @@ fn assert_same_maps(a: &MethodResult, b: &MethodResult, what: &str) {
         assert!(d < 1e-9, "{what}: tree {:?} differs by {d} m", x.id);
         assert_eq!(x.estimates, y.estimates, "{what}: tree {:?}", x.id);
         match (x.cov, y.cov) {
+            (Some(p), Some(q)) if corner(x.id) => {
+                for c in [p, q] {
+                    assert!(
+                        c.iter().flatten().all(|v| v.abs() <= 1e-15),
+                        "{what}: surveyed corner {:?} has covariance {c:?}",
+                        x.id
+                    );
+                }
+            }
             (Some(p), Some(q)) => {
                 for i in 0..2 {
                     for j in 0..2 {

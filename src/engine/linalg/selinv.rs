@@ -438,3 +438,91 @@ impl SymSystem {
         )
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::super::{Ordering, SymSystem};
+
+    /// A full-form KKT system `[[W + J^T J, J^T], [J, 0]]`: 30 measured variables (weights
+    /// `1 + i / 10`), 10 free ones (no weight) and 25 rows, row `r` reading free `r % 10` and
+    /// measured `r` and `r + 5` (free `f` is read by rows `f`, `f + 10`, `f + 20`: `J_f` has
+    /// full column rank; every row has its own measured variable: the rows are independent).
+    fn full_form() -> (SymSystem, usize, usize) {
+        let (nm, nf, m) = (30usize, 10usize, 25usize);
+        let nv = nm + nf;
+        let rows: Vec<Vec<(usize, f64)>> = (0..m)
+            .map(|r| {
+                vec![
+                    (nm + r % nf, 1.0 + (r as f64).sin()),
+                    (r, 0.5 + 0.1 * r as f64),
+                    (r + 5, -0.7 + (0.3 * r as f64).cos()),
+                ]
+            })
+            .collect();
+        let mut entries = Vec::new();
+        let mut vals = Vec::new();
+        for i in 0..nv + m {
+            entries.push((i as u32, i as u32));
+            vals.push(if i < nm { 1.0 + i as f64 / 10.0 } else { 0.0 });
+        }
+        for (r, row) in rows.iter().enumerate() {
+            for &(a, ja) in row {
+                entries.push((a as u32, (nv + r) as u32));
+                vals.push(ja);
+                for &(b, jb) in row {
+                    if a <= b {
+                        entries.push((a as u32, b as u32));
+                        vals.push(if a == b { ja * ja } else { ja * jb });
+                    }
+                }
+            }
+        }
+        let signs = (0..nv + m).map(|i| if i < nv { 1 } else { -1 }).collect();
+        let (mut sys, slots) = SymSystem::new(nv + m, &entries, signs, Ordering::Amd).unwrap();
+        let v = sys.values_mut();
+        for (s, x) in slots.iter().zip(&vals) {
+            v[*s as usize] += x;
+        }
+        (sys, nv, m)
+    }
+
+    #[test]
+    fn rows_after_their_variables_factor_without_replaced_pivots() {
+        let (mut sys, nv, m) = full_form();
+        assert!(sys.order_rows_after_variables(nv).unwrap());
+        // Every row is eliminated after each variable it reads.
+        let inv = sys.symbolic.perm().unwrap().arrays().1.to_vec();
+        let (cp, ri) = (sys.pattern.col_ptr(), sys.pattern.row_idx());
+        for r in nv..nv + m {
+            for &i in &ri[cp[r]..cp[r + 1]] {
+                if i < nv {
+                    assert!(inv[r] > inv[i], "row {r} before variable {i}");
+                }
+            }
+        }
+        sys.factor().unwrap();
+        assert!(sys.regularized_pivots().is_empty());
+        // Its selected inverse is the inverse: the variables' diagonal and couplings against
+        // one solve per column.
+        let dim = nv + m;
+        let pairs: Vec<(usize, usize)> =
+            (0..nv).map(|i| (i, i)).chain([(5, 30), (0, 30)]).collect();
+        let z = sys
+            .selected_inverse(&pairs)
+            .expect("a factor of the matrix itself");
+        for (&(i, j), zij) in pairs.iter().zip(&z) {
+            let zij = zij.expect("a pair on the pattern");
+            let mut e = vec![0.0; dim];
+            e[j] = 1.0;
+            sys.solve(&mut e, 1).unwrap();
+            assert!(
+                (zij - e[i]).abs() <= 1e-12 * e[j].abs().max(1.0),
+                "({i}, {j}): {zij} vs {}",
+                e[i]
+            );
+        }
+        // An entry added on the pattern counts; one off it is refused.
+        assert!(sys.add_to_entry(0, 0, 1.0));
+        assert!(!sys.add_to_entry(0, 1, 1.0));
+    }
+}
