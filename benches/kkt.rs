@@ -6,6 +6,11 @@
 //! Variants are skipped where impractical (see `impractical`), each with a `NOT BENCHMARKED`
 //! line; `OLIVAR_BENCH_ALL=1` runs them anyway, `OLIVAR_BENCH_ONLY=lifted` (comma-separated)
 //! runs only the listed ones.
+//!
+//! `lifted_1000` is the focused case of issue 14's corridor target: the lifted N = 1000
+//! corridor of `olivar bench kkt` (seed 1), in `Flat` sampling. `OLIVAR_BENCH_BREAKDOWN=1`
+//! prints its engine timing breakdown (the fastest of 20 solves) before it is measured;
+//! `OLIVAR_BENCH_ONLY=lifted_1000` runs it alone.
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use criterion::{BenchmarkId, Criterion, SamplingMode, criterion_group, criterion_main};
@@ -131,5 +136,70 @@ fn corridor_kkt(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, corridor_kkt);
+/// The solve of the focused case: no statistics, no rank check (as in `corridor_kkt`).
+fn lifted_settings() -> engine::Settings {
+    engine::Settings {
+        statistics: false,
+        rank_check: false,
+        ..engine::Settings::default()
+    }
+}
+
+/// The engine's timing breakdown of one solve, milliseconds.
+fn print_breakdown(label: &str, sol: &engine::Solution) {
+    let tm = &sol.timings;
+    let ms = |d: Duration| d.as_secs_f64() * 1e3;
+    println!(
+        "{label}: {:?}, {} iterations, {} factorisations, {} symbolic analyses, {} refinement \
+         solves; ms: setup {:.2}, symbolic {:.2}, assembly {:.2}, numeric {:.2}, solve {:.2}, \
+         line search {:.2}, total {:.2}; dim {}, nnz(K) {}, nnz(L) {}",
+        sol.status,
+        sol.iterations,
+        tm.factorizations,
+        tm.symbolic_analyses,
+        tm.refinements,
+        ms(tm.setup),
+        ms(tm.symbolic),
+        ms(tm.assembly),
+        ms(tm.numeric),
+        ms(tm.solve),
+        ms(tm.line_search),
+        ms(tm.total),
+        tm.kkt_dim,
+        tm.kkt_nnz,
+        tm.factor_nnz,
+    );
+}
+
+/// The lifted N = 1000 corridor of `olivar bench kkt` (seed 1), alone.
+fn lifted_1000(c: &mut Criterion) {
+    if !selected("lifted_1000") {
+        return;
+    }
+    let n = 1000;
+    let (obs, p0, pn) = noisy_corridor(n, 1).unwrap();
+    let cp = corridor::horizontal(&obs, p0, pn, Formulation::Lifted).unwrap();
+    let settings = lifted_settings();
+    if std::env::var_os("OLIVAR_BENCH_BREAKDOWN").is_some() {
+        let best = (0..20)
+            .map(|_| engine::solve(&cp.problem, &settings).unwrap())
+            .min_by_key(|s| s.timings.total)
+            .unwrap();
+        print_breakdown("corridor lifted N = 1000 seed 1 (fastest of 20)", &best);
+    }
+    let check = engine::solve(&cp.problem, &settings).unwrap();
+    assert!(check.converged(), "lifted N = 1000: {:?}", check.status);
+    let mut group = c.benchmark_group("corridor_lifted");
+    group
+        .sample_size(20)
+        .sampling_mode(SamplingMode::Flat)
+        .warm_up_time(Duration::from_secs(1))
+        .measurement_time(Duration::from_secs(3));
+    group.bench_function(BenchmarkId::new("lifted", n), |b| {
+        b.iter(|| engine::solve(black_box(&cp.problem), &settings).unwrap())
+    });
+    group.finish();
+}
+
+criterion_group!(benches, lifted_1000, corridor_kkt);
 criterion_main!(benches);

@@ -15,7 +15,7 @@ pub struct Timings {
     pub setup: Duration,
     /// Block evaluations with dual numbers (residuals and Jacobians, Hessians) and KKT refill.
     pub assembly: Duration,
-    /// Symbolic analysis (pattern, AMD ordering), once per problem.
+    /// Symbolic analysis (pattern, AMD ordering), once per KKT form.
     pub symbolic: Duration,
     /// Numeric factorisations (all iterations).
     pub numeric: Duration,
@@ -31,8 +31,12 @@ pub struct Timings {
     pub datum_check: Duration,
     /// Whole call.
     pub total: Duration,
-    /// Number of numeric factorisations (both precisions).
+    /// Number of numeric factorisations (both precisions), a factorisation repeated after
+    /// reordering with pivot pairs included.
     pub factorizations: usize,
+    /// Number of symbolic analyses: one per KKT form used, and one more for a reordering with
+    /// pivot pairs after a factorisation in the plain ordering.
+    pub symbolic_analyses: usize,
     /// Of [`Timings::factorizations`], those in single precision: the normal form's factor
     /// as the preconditioner of conjugate gradients on the double-precision system
     /// ([`crate::engine::Settings::reuse_factorization`]).

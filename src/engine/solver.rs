@@ -609,6 +609,7 @@ impl<'a> Sqp<'a> {
             k
         };
         tm.symbolic += t.elapsed();
+        tm.symbolic_analyses += kkt.sys.counts().0;
         tm.kkt_dim = kkt.sys.dim();
         tm.kkt_nnz = kkt.sys.nnz();
         tm.factor_nnz = kkt.sys.factor_nnz();
@@ -916,7 +917,11 @@ impl<'a> Sqp<'a> {
         let s = self.s;
         loop {
             let t = Instant::now();
+            let (analyses, numerics) = self.kkt.sys.counts();
             let fr = filled.and_then(|()| self.kkt.sys.factor());
+            let (analyses_now, numerics_now) = self.kkt.sys.counts();
+            self.tm.symbolic_analyses += analyses_now - analyses;
+            self.tm.factorizations += numerics_now - numerics;
             // The normal matrix squares the conditioning of the reduced system: check it once
             // and leave the normal form when its solves would lose too many digits (a long
             // chain with a free end reaches 1e17). The variables of regularised pivots (a
@@ -937,7 +942,6 @@ impl<'a> Sqp<'a> {
                 other => other,
             };
             self.tm.numeric += t.elapsed();
-            self.tm.factorizations += 1;
             let t = Instant::now();
             let st = fr
                 .and_then(|()| {
@@ -977,6 +981,7 @@ impl<'a> Sqp<'a> {
                 let t = Instant::now();
                 let paired = self.kkt.sys.pair_pivots();
                 self.tm.symbolic += t.elapsed();
+                self.tm.symbolic_analyses += usize::from(matches!(paired, Ok(true)));
                 if paired.map_err(StepFailure::Error)? {
                     filled = Ok(());
                     continue;
@@ -990,6 +995,7 @@ impl<'a> Sqp<'a> {
             };
             self.kkt = new_kkt(s, self.gn_form, self.par).map_err(StepFailure::Error)?;
             self.tm.symbolic += t.elapsed();
+            self.tm.symbolic_analyses += self.kkt.sys.counts().0;
             let t = Instant::now();
             filled = self.kkt.fill(s, &self.jac, None);
             self.tm.assembly += t.elapsed();
@@ -1172,13 +1178,17 @@ impl<'a> Sqp<'a> {
         let t = Instant::now();
         let gn = match self.other_kkt.take() {
             Some(k) if !matches!(k.form, Form::Full { hessian: true }) => k,
-            _ => match new_kkt(s, self.gn_form, self.par) {
-                Err(_) if self.gn_form == Form::Normal => {
-                    new_kkt(s, self.eliminated_form, self.par)
+            _ => {
+                let k = match new_kkt(s, self.gn_form, self.par) {
+                    Err(_) if self.gn_form == Form::Normal => {
+                        new_kkt(s, self.eliminated_form, self.par)
+                    }
+                    r => r,
                 }
-                r => r,
+                .map_err(StepFailure::Error)?;
+                self.tm.symbolic_analyses += k.sys.counts().0;
+                k
             }
-            .map_err(StepFailure::Error)?,
         };
         self.gn_form = gn.form;
         self.tm.symbolic += t.elapsed();
@@ -1234,7 +1244,11 @@ impl<'a> Sqp<'a> {
         }
         let ex = match self.other_kkt.take() {
             Some(k) if matches!(k.form, Form::Full { hessian: true }) => k,
-            _ => new_kkt(self.s, Form::Full { hessian: true }, self.par)?,
+            _ => {
+                let k = new_kkt(self.s, Form::Full { hessian: true }, self.par)?;
+                self.tm.symbolic_analyses += k.sys.counts().0;
+                k
+            }
         };
         self.other_kkt = Some(std::mem::replace(&mut self.kkt, ex));
         self.tm.symbolic += t.elapsed();

@@ -15,6 +15,7 @@ mod hostile;
 mod inequalities;
 mod inputs;
 mod kkt_files;
+mod lifted_cost;
 mod line_search;
 mod model_bad_input;
 mod model_path;

@@ -46,6 +46,7 @@ impl SymSystem {
     }
 
     pub(super) fn factor_numeric(&mut self) -> Result<(), Error> {
+        self.numerics += 1;
         self.lu = OnceLock::new();
         self.factored = false;
         self.has_factor = false;
@@ -101,6 +102,7 @@ impl SymSystem {
     /// The factor counts as stale: anything that needs an exact factor (statistics, selected
     /// inversion, covariances) refactors in double precision first.
     pub(crate) fn factor_single(&mut self) -> bool {
+        self.numerics += 1;
         self.lu = OnceLock::new();
         self.factored = false;
         self.has_factor = false;

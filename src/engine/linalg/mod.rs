@@ -32,7 +32,10 @@ use faer::sparse::linalg::solvers::Lu;
 
 pub(crate) use dense::DenseLu;
 pub(crate) use ordering::Ordering;
-use ordering::{analyse, compress, is_banded, nested_dissection};
+use ordering::{
+    amd_ordering, analyse, compress, is_banded, nested_dissection, paired_ordering,
+    structurally_zero_pivot,
+};
 
 use super::Error;
 
@@ -120,6 +123,9 @@ pub(crate) struct SymSystem {
     /// Reordered with pivot pairs; the first factorisation was checked for them.
     paired: bool,
     checked: bool,
+    /// Symbolic analyses and numeric factorisations (both precisions) run so far.
+    analyses: usize,
+    numerics: usize,
 }
 
 impl SymSystem {
@@ -143,8 +149,12 @@ impl SymSystem {
     /// 17 GMRES steps; the reduced form broke down altogether (the regularised pivots cascaded
     /// to an infinite one).
     ///
-    /// When the first factorisation with the plain ordering breaks down or regularises a
-    /// zero-diagonal pivot, the system is reordered once (see [`paired_ordering`]): each
+    /// When the plain ordering eliminates a zero-diagonal index before all of its neighbours
+    /// (its pivot is structurally zero: every factorisation would regularise it), the pivot
+    /// pairs are ordered at once, before any symbolic analysis or factorisation in the plain
+    /// one. Otherwise, when the first factorisation with the plain ordering breaks down or
+    /// regularises a zero-diagonal pivot, the system is reordered once (see
+    /// [`paired_ordering`]): each
     /// zero-diagonal index is matched with a neighbour whose diagonal is not zero, and the pair
     /// is ordered as one node and eliminated as a unit, the partner first. The zero diagonal
     /// has then received `-a^2 / d` from the partner's pivot `d`: the 2x2 pivot
@@ -228,6 +238,20 @@ impl SymSystem {
             Ordering::NestedDissection => None,
             Ordering::Amd => None,
         };
+        let mut paired = false;
+        let nd = match zero_diagonal {
+            Some(zero) => {
+                let plain = nd.or_else(|| amd_ordering(dim, &col_ptr, &row_idx));
+                match plain {
+                    Some(o) if structurally_zero_pivot(&col_ptr, &row_idx, zero, &o.1) => {
+                        paired = true;
+                        paired_ordering(dim, &col_ptr, &row_idx, zero, ordering).or(Some(o))
+                    }
+                    other => other,
+                }
+            }
+            None => nd,
+        };
         let nnz = row_idx.len();
         let pattern = SymbolicSparseColMat::<usize>::new_checked(dim, dim, col_ptr, None, row_idx);
         let symbolic = analyse(&pattern, nd.as_ref())?;
@@ -252,8 +276,10 @@ impl SymSystem {
             par: Par::Seq,
             ordering,
             zero_diagonal: zero_diagonal.map(<[bool]>::to_vec),
-            paired: false,
+            paired,
             checked: false,
+            analyses: 1,
+            numerics: 0,
         })
     }
 
@@ -280,6 +306,12 @@ impl SymSystem {
     /// Number of stored nonzeros of the factor L.
     pub(crate) fn factor_nnz(&self) -> usize {
         self.symbolic.len_val()
+    }
+
+    /// Symbolic analyses (the first one and any reordering with pivot pairs) and numeric
+    /// factorisations (both precisions) of this system so far.
+    pub(crate) fn counts(&self) -> (usize, usize) {
+        (self.analyses, self.numerics)
     }
 
     /// Values to assemble into (indexed by slot). Invalidates the factorisation.

@@ -247,6 +247,55 @@ pub(super) fn paired_ordering(
     (fwd.len() == dim).then_some((fwd, inv))
 }
 
+/// faer's approximate minimum degree ordering of a symmetric pattern (upper triangle, CSC):
+/// `(fwd, inv)` with `fwd[new] = old`, or `None` when AMD fails.
+pub(super) fn amd_ordering(
+    dim: usize,
+    col_ptr: &[usize],
+    row_idx: &[usize],
+) -> Option<(Vec<usize>, Vec<usize>)> {
+    let pattern = SymbolicSparseColMatRef::new_checked(dim, dim, col_ptr, None, row_idx);
+    let mut fwd = vec![0usize; dim];
+    let mut inv = vec![0usize; dim];
+    let mut mem = MemBuffer::new(faer::sparse::linalg::amd::order_scratch::<usize>(
+        dim,
+        row_idx.len(),
+    ));
+    faer::sparse::linalg::amd::order(
+        &mut fwd,
+        &mut inv,
+        pattern,
+        faer::sparse::linalg::amd::Control::default(),
+        MemStack::new(&mut mem),
+    )
+    .ok()?;
+    Some((fwd, inv))
+}
+
+/// Whether the elimination order `inv` (`inv[old]` = position) eliminates some zero-diagonal
+/// index (`zero[i]`) of a symmetric pattern (upper triangle, CSC) before every one of its
+/// neighbours: its row of the factor is then empty, so its pivot is the zero diagonal itself,
+/// and every factorisation regularises it.
+pub(super) fn structurally_zero_pivot(
+    col_ptr: &[usize],
+    row_idx: &[usize],
+    zero: &[bool],
+    inv: &[usize],
+) -> bool {
+    let dim = col_ptr.len() - 1;
+    // Earliest position of a neighbour of each index.
+    let mut earliest = vec![usize::MAX; dim];
+    for j in 0..dim {
+        for &i in &row_idx[col_ptr[j]..col_ptr[j + 1]] {
+            if i != j {
+                earliest[i] = earliest[i].min(inv[j]);
+                earliest[j] = earliest[j].min(inv[i]);
+            }
+        }
+    }
+    (0..dim).any(|i| zero[i] && earliest[i] > inv[i])
+}
+
 /// Symbolic analysis of `pattern` (upper triangle) in the ordering `order` (`(fwd, inv)`), or
 /// faer's AMD without one.
 pub(super) fn analyse(
@@ -296,6 +345,7 @@ impl SymSystem {
             return Ok(false);
         };
         self.symbolic = analyse(&self.pattern, Some(&order))?;
+        self.analyses += 1;
         self.l_vals = Vec::new();
         self.l32 = Vec::new();
         self.single = false;
@@ -341,4 +391,44 @@ pub(super) fn compress(dim: usize, entries: &[(u32, u32)]) -> (Vec<usize>, Vec<u
         col_ptr[j + 1] = row_idx.len();
     }
     (col_ptr, row_idx, slots)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_zero_pivot_before_all_its_neighbours_is_structurally_zero() {
+        // [[d, a, 0], [a, 0, b], [0, b, e]]: index 1 has a zero diagonal.
+        let (col_ptr, row_idx, _) = compress(3, &[(0, 0), (1, 1), (2, 2), (0, 1), (1, 2)]);
+        let zero = [false, true, false];
+        let inv = |fwd: [usize; 3]| {
+            let mut inv = [0; 3];
+            for (k, &o) in fwd.iter().enumerate() {
+                inv[o] = k;
+            }
+            inv
+        };
+        assert!(!structurally_zero_pivot(
+            &col_ptr,
+            &row_idx,
+            &zero,
+            &inv([0, 1, 2])
+        ));
+        assert!(!structurally_zero_pivot(
+            &col_ptr,
+            &row_idx,
+            &zero,
+            &inv([2, 1, 0])
+        ));
+        assert!(structurally_zero_pivot(
+            &col_ptr,
+            &row_idx,
+            &zero,
+            &inv([1, 0, 2])
+        ));
+        // Without neighbours the zero diagonal is always its own pivot.
+        let (cp, ri, _) = compress(2, &[(0, 0), (1, 1)]);
+        assert!(structurally_zero_pivot(&cp, &ri, &[false, true], &[0, 1]));
+    }
 }
