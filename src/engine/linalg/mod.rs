@@ -96,6 +96,8 @@ pub(crate) struct SymSystem {
     values: Vec<f64>,
     /// Equilibration: the factored matrix is `D K D`.
     scale: Vec<f64>,
+    /// `scale` holds an equilibration of earlier values (see [`SymSystem::equilibrate`]).
+    equilibrated: bool,
     scaled: Vec<f64>,
     /// The factor's values: `l_vals` in double precision, or `l32` in single precision (see
     /// [`SymSystem::factor_single`]); the one not in use is released.
@@ -262,6 +264,7 @@ impl SymSystem {
             signs,
             values: vec![0.0; nnz],
             scale: vec![1.0; dim],
+            equilibrated: false,
             scaled: vec![0.0; nnz],
             l_vals: Vec::new(),
             l32: Vec::new(),
