@@ -6,6 +6,7 @@ use faer::sparse::SparseColMatRef;
 use faer::sparse::linalg::cholesky::SymbolicCholeskyRaw;
 use faer::{Mat, MatMut, Par, Side, Spec};
 
+use super::ordering::{analyse, rows_after_variables};
 use super::{Error, REG_DELTA, REG_EPS, SOLVE_PAR, SymSystem};
 
 /// A factor's layout by supernodes for [`SymSystem::selected_inverse`]: first columns (and
@@ -25,6 +26,54 @@ const SELINV_DELTA: f64 = 0.826_171_875;
 const SELINV_MAX_CORRECTED: usize = 0;
 
 impl SymSystem {
+    /// Reorder a KKT system whose first `nv` indices are variables and whose other indices
+    /// are multiplier rows coupled only to variables (the full form) so that every row is
+    /// eliminated after all the variables it reads ([`rows_after_variables`]), replacing the
+    /// pivot pairs and any earlier ordering. With the variable block positive definite (the
+    /// full form's `W + rho J^T J` of a problem without datum defect) and independent rows,
+    /// every pivot then has its expected sign in exact arithmetic, so no pivot is replaced and
+    /// the factor is of the matrix itself: [`SymSystem::selected_inverse`] applies. A
+    /// structurally zero pivot of the other orderings (the lifted corridor's reduced form has
+    /// hundreds) cannot occur. Returns false (the system unchanged) when the ordering fails;
+    /// the caller refills and factors afterwards.
+    pub(crate) fn order_rows_after_variables(&mut self, nv: usize) -> Result<bool, Error> {
+        if nv > self.dim {
+            return Ok(false);
+        }
+        let Some(order) =
+            rows_after_variables(self.dim, nv, self.pattern.col_ptr(), self.pattern.row_idx())
+        else {
+            return Ok(false);
+        };
+        self.symbolic = analyse(&self.pattern, Some(&order))?;
+        self.l_vals = Vec::new();
+        self.l32 = Vec::new();
+        self.single = false;
+        self.factor_mem = None;
+        self.factored = false;
+        self.has_factor = false;
+        self.stale = false;
+        self.lu = std::sync::OnceLock::new();
+        // The order is final: no pivot pairing on the first factorisation.
+        self.paired = true;
+        self.checked = true;
+        Ok(true)
+    }
+
+    /// Add `v` to the assembled entry `(i, j)` (`i <= j`); false when it is not on the
+    /// pattern.
+    pub(crate) fn add_to_entry(&mut self, i: usize, j: usize, v: f64) -> bool {
+        let (cp, ri) = (self.pattern.col_ptr(), self.pattern.row_idx());
+        match ri[cp[j]..cp[j + 1]].binary_search(&i) {
+            Ok(p) => {
+                self.factored = false;
+                self.values[cp[j] + p] += v;
+                true
+            }
+            Err(_) => false,
+        }
+    }
+
     /// [`SymSystem::selected_inverse`] when the step's sign-regularised factor replaced pivots
     /// (a pivot of the "wrong" sign, legitimate in an indefinite matrix, or a structurally zero
     /// one: the reduced and full KKT forms of a lifted corridor have one or two in 300 rows),
@@ -166,6 +215,9 @@ impl SymSystem {
             return None;
         }
         let n = self.dim;
+        if let SymbolicCholeskyRaw::Simplicial(sym) = self.symbolic.raw() {
+            return self.selected_inverse_simplicial(sym.col_ptr(), sym.row_idx(), pairs, refused);
+        }
         // Per supernode (a simplicial factor: per column): its first column, its rows below
         // the diagonal block `rows[start..end]` and the offset of its values (column-major,
         // leading dimension = columns + rows below).
@@ -305,5 +357,172 @@ impl SymSystem {
                 })
                 .collect(),
         )
+    }
+
+    /// [`SymSystem::selected_inverse_of_factor`] of a simplicial factor (column `j` holds its
+    /// pivot, then `L_Rj` at its rows `R` below the diagonal, ascending): `Z_Rj = -Z_RR L_Rj`
+    /// and `Z_jj = 1 / d_j - L_Rj^T Z_Rj`, from the last column to the first. `Z_RR` is read
+    /// by walking each column `r` of `R` alongside `R` (its rows include every later member
+    /// of `R`: a clique of the filled graph), without a search per entry.
+    fn selected_inverse_simplicial(
+        &self,
+        cp: &[usize],
+        ri: &[usize],
+        pairs: &[(usize, usize)],
+        refused: Option<f64>,
+    ) -> Option<Vec<Option<f64>>> {
+        let n = self.dim;
+        let l = &self.l_vals;
+        // Each column lists its diagonal first, then ascending rows.
+        if (0..n)
+            .any(|j| ri.get(cp[j]) != Some(&j) || !ri[cp[j]..cp[j + 1]].is_sorted_by(|a, b| a < b))
+        {
+            return None;
+        }
+        if (0..n).any(|j| {
+            let d = l[cp[j]];
+            Some(d.abs()) == refused || !d.is_finite() || d == 0.0
+        }) {
+            return None;
+        }
+        let mut z = vec![0.0; l.len()];
+        let mut y: Vec<f64> = Vec::new();
+        for j in (0..n).rev() {
+            let (lo, hi) = (cp[j] + 1, cp[j + 1]);
+            let r = &ri[lo..hi];
+            let lr = &l[lo..hi];
+            y.clear();
+            y.resize(r.len(), 0.0);
+            // y = Z_RR L_Rj: column r[a] of Z holds Z(r[c], r[a]) for c >= a.
+            for (a, &ra) in r.iter().enumerate() {
+                let (clo, chi) = (cp[ra], cp[ra + 1]);
+                let mut c = a;
+                for p in clo..chi {
+                    let row = ri[p];
+                    while c < r.len() && r[c] < row {
+                        c += 1;
+                    }
+                    if c == r.len() {
+                        break;
+                    }
+                    if r[c] == row {
+                        let v = z[p];
+                        y[a] += v * lr[c];
+                        if c != a {
+                            y[c] += v * lr[a];
+                        }
+                    }
+                }
+            }
+            let mut diag = 1.0 / l[cp[j]];
+            for (a, ya) in y.iter().enumerate() {
+                z[lo + a] = -ya;
+                diag += lr[a] * ya;
+            }
+            z[cp[j]] = diag;
+        }
+        let inv: Vec<usize> = match self.symbolic.perm() {
+            Some(p) => p.arrays().1.to_vec(),
+            None => (0..n).collect(),
+        };
+        Some(
+            pairs
+                .iter()
+                .map(|&(i, j)| {
+                    let (pi, pj) = (inv[i], inv[j]);
+                    let (r, c) = (pi.max(pj), pi.min(pj));
+                    let p = ri[cp[c]..cp[c + 1]].binary_search(&r).ok()?;
+                    Some(self.scale[i] * z[cp[c] + p] * self.scale[j])
+                })
+                .collect(),
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::{Ordering, SymSystem};
+
+    /// A full-form KKT system `[[W + J^T J, J^T], [J, 0]]`: 30 measured variables (weights
+    /// `1 + i / 10`), 10 free ones (no weight) and 25 rows, row `r` reading free `r % 10` and
+    /// measured `r` and `r + 5` (free `f` is read by rows `f`, `f + 10`, `f + 20`: `J_f` has
+    /// full column rank; every row has its own measured variable: the rows are independent).
+    fn full_form() -> (SymSystem, usize, usize) {
+        let (nm, nf, m) = (30usize, 10usize, 25usize);
+        let nv = nm + nf;
+        let rows: Vec<Vec<(usize, f64)>> = (0..m)
+            .map(|r| {
+                vec![
+                    (nm + r % nf, 1.0 + (r as f64).sin()),
+                    (r, 0.5 + 0.1 * r as f64),
+                    (r + 5, -0.7 + (0.3 * r as f64).cos()),
+                ]
+            })
+            .collect();
+        let mut entries = Vec::new();
+        let mut vals = Vec::new();
+        for i in 0..nv + m {
+            entries.push((i as u32, i as u32));
+            vals.push(if i < nm { 1.0 + i as f64 / 10.0 } else { 0.0 });
+        }
+        for (r, row) in rows.iter().enumerate() {
+            for &(a, ja) in row {
+                entries.push((a as u32, (nv + r) as u32));
+                vals.push(ja);
+                for &(b, jb) in row {
+                    if a <= b {
+                        entries.push((a as u32, b as u32));
+                        vals.push(if a == b { ja * ja } else { ja * jb });
+                    }
+                }
+            }
+        }
+        let signs = (0..nv + m).map(|i| if i < nv { 1 } else { -1 }).collect();
+        let (mut sys, slots) = SymSystem::new(nv + m, &entries, signs, Ordering::Amd).unwrap();
+        let v = sys.values_mut();
+        for (s, x) in slots.iter().zip(&vals) {
+            v[*s as usize] += x;
+        }
+        (sys, nv, m)
+    }
+
+    #[test]
+    fn rows_after_their_variables_factor_without_replaced_pivots() {
+        let (mut sys, nv, m) = full_form();
+        assert!(sys.order_rows_after_variables(nv).unwrap());
+        // Every row is eliminated after each variable it reads.
+        let inv = sys.symbolic.perm().unwrap().arrays().1.to_vec();
+        let (cp, ri) = (sys.pattern.col_ptr(), sys.pattern.row_idx());
+        for r in nv..nv + m {
+            for &i in &ri[cp[r]..cp[r + 1]] {
+                if i < nv {
+                    assert!(inv[r] > inv[i], "row {r} before variable {i}");
+                }
+            }
+        }
+        sys.factor().unwrap();
+        assert!(sys.regularized_pivots().is_empty());
+        // Its selected inverse is the inverse: the variables' diagonal and couplings against
+        // one solve per column.
+        let dim = nv + m;
+        let pairs: Vec<(usize, usize)> =
+            (0..nv).map(|i| (i, i)).chain([(5, 30), (0, 30)]).collect();
+        let z = sys
+            .selected_inverse(&pairs)
+            .expect("a factor of the matrix itself");
+        for (&(i, j), zij) in pairs.iter().zip(&z) {
+            let zij = zij.expect("a pair on the pattern");
+            let mut e = vec![0.0; dim];
+            e[j] = 1.0;
+            sys.solve(&mut e, 1).unwrap();
+            assert!(
+                (zij - e[i]).abs() <= 1e-12 * e[j].abs().max(1.0),
+                "({i}, {j}): {zij} vs {}",
+                e[i]
+            );
+        }
+        // An entry added on the pattern counts; one off it is refused.
+        assert!(sys.add_to_entry(0, 0, 1.0));
+        assert!(!sys.add_to_entry(0, 1, 1.0));
     }
 }
