@@ -3,9 +3,10 @@
 //! `cargo bench --bench grove` runs 10 x 30, 100 x 100 and 300 x 300 (both methods) and the
 //! 100 x 100 grove's per-tree covariances with criterion (10 samples). `OLIVAR_BENCH_HUGE=1`
 //! adds one timed run of each method through `adjust` (validation, corner check, statistics,
-//! snooping where w-tests exist; no covariances) on an `OLIVAR_BENCH_SIZE` x
-//! `OLIVAR_BENCH_SIZE` grove (default 1000; printed with the peak resident memory), since
-//! criterion needs at least 10 samples. `OLIVAR_BENCH_BREAKDOWN=1` adds direct engine solves
+//! snooping where w-tests exist; covariances for the two-stage method only) on an
+//! `OLIVAR_BENCH_SIZE` x `OLIVAR_BENCH_SIZE` grove (default 1000; printed with the peak
+//! resident memory), since criterion needs at least 10 samples; `OLIVAR_BENCH_METHOD=global`
+//! or `two-stage` runs only that one. `OLIVAR_BENCH_BREAKDOWN=1` adds direct engine solves
 //! of the global problem (no statistics) with the engine's timing breakdown and the page
 //! faults, at `OLIVAR_BENCH_SIZE` or else at 100 x 100 and 300 x 300: four, alternately with
 //! the preconditioner's factorisation split across two threads and not
@@ -145,10 +146,20 @@ fn huge(n: usize) {
             .map(|(t, p)| (t.pos[0] - p[0]).hypot(t.pos[1] - p[1]))
             .fold(0.0, f64::max)
     };
+    let only = std::env::var("OLIVAR_BENCH_METHOD").ok();
     for method in [Method::Global, Method::TwoStage] {
+        let name = match method {
+            Method::Global => "global",
+            _ => "two-stage",
+        };
+        if only.as_deref().is_some_and(|m| m != name) {
+            continue;
+        }
+        // The two-stage method with its default statistics, covariances included (one
+        // selected inversion per corridor); the global one without covariances.
         let settings = AdjustSettings {
             method,
-            covariances: false,
+            covariances: method == Method::TwoStage,
             ..AdjustSettings::default()
         };
         let t = Instant::now();
@@ -272,16 +283,33 @@ fn adjust_statistics(c: &mut Criterion) {
     g.sample_size(10)
         .warm_up_time(Duration::from_secs(1))
         .measurement_time(Duration::from_secs(3));
-    for n in [100usize, 300] {
-        let grove = jittered_grove(n, n, 6.0, 4.0, 0.2, 1);
+    // Global 100 x 100 and 300 x 300; two-stage 3 x 300 (two 300-cell stage-2 corridors)
+    // and 100 x 100.
+    for (method, r, t) in [
+        (Method::Global, 100usize, 100usize),
+        (Method::Global, 300, 300),
+        (Method::TwoStage, 3, 300),
+        (Method::TwoStage, 100, 100),
+    ] {
+        let grove = jittered_grove(r, t, 6.0, 4.0, 0.2, 1);
         let ms = noisy_measurements(&grove, &NoiseModel::default(), 2).unwrap();
         let corners = grove.corners().unwrap();
-        let label = format!("{n}x{n}");
+        let (name, default) = match method {
+            Method::Global => ("", AdjustSettings::default()),
+            _ => (
+                "two-stage ",
+                AdjustSettings {
+                    method,
+                    ..AdjustSettings::default()
+                },
+            ),
+        };
+        let label = format!("{name}{r}x{t}");
         g.bench_with_input(BenchmarkId::new("bare", &label), &ms, |b, ms| {
-            b.iter(|| adjust(ms, &corners, &settings(Method::Global)).unwrap())
+            b.iter(|| adjust(ms, &corners, &settings(method)).unwrap())
         });
         g.bench_with_input(BenchmarkId::new("default", &label), &ms, |b, ms| {
-            b.iter(|| adjust(ms, &corners, &AdjustSettings::default()).unwrap())
+            b.iter(|| adjust(ms, &corners, &default).unwrap())
         });
     }
     g.finish();
