@@ -10,8 +10,9 @@
 //! of the global problem (no statistics) with the engine's timing breakdown and the page
 //! faults, at `OLIVAR_BENCH_SIZE` or else at 100 x 100 and 300 x 300: four, alternately with
 //! the preconditioner's factorisation split across two threads and not
-//! (`Settings::split_factorization`), one (split) at 500 x 500 and above; the floor they
-//! compare with is `cargo bench --bench floor`, run beside it.
+//! (`Settings::split_factorization`), one (split, unless `OLIVAR_BENCH_NO_SPLIT` is set) at
+//! 500 x 500 and above; the floor they compare with is `cargo bench --bench floor`, run
+//! beside it.
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use std::time::{Duration, Instant};
@@ -219,7 +220,8 @@ fn breakdown(n: usize) {
     for run in 0..runs {
         let settings = olivar::engine::Settings {
             statistics: false,
-            split_factorization: run % 2 == 0,
+            split_factorization: run % 2 == 0
+                && std::env::var_os("OLIVAR_BENCH_NO_SPLIT").is_none(),
             ..grove_engine_settings()
         };
         let (min0, maj0) = page_faults();

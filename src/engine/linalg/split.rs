@@ -209,8 +209,14 @@ impl Split {
             }
         }
         let [(_, g0), (_, g1)] = groups;
-        let h0 = Half::new(pattern, columns(&g0, true), &sep)?;
-        let h1 = Half::new(pattern, columns(&g1, true), &sep)?;
+        // The halves' patterns and symbolic analyses, one per thread.
+        let (own0, own1) = (columns(&g0, true), columns(&g1, true));
+        let (h0, h1) = std::thread::scope(|sc| {
+            let t = sc.spawn(|| Half::new(pattern, own0, &sep));
+            let h1 = Half::new(pattern, own1, &sep);
+            (t.join().ok().flatten(), h1)
+        });
+        let (h0, h1) = (h0?, h1?);
         let ns = sep.len();
         Some(Split {
             halves: [h0, h1],
