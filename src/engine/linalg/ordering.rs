@@ -213,24 +213,7 @@ pub(super) fn paired_ordering(
     };
     let qfwd = match qorder {
         Some((fwd, _)) => fwd,
-        None => {
-            let pattern = SymbolicSparseColMatRef::new_checked(nq, nq, &qcp, None, &qri);
-            let mut perm = vec![0usize; nq];
-            let mut perm_inv = vec![0usize; nq];
-            let mut mem = MemBuffer::new(faer::sparse::linalg::amd::order_scratch::<usize>(
-                nq,
-                qri.len(),
-            ));
-            faer::sparse::linalg::amd::order(
-                &mut perm,
-                &mut perm_inv,
-                pattern,
-                faer::sparse::linalg::amd::Control::default(),
-                MemStack::new(&mut mem),
-            )
-            .ok()?;
-            perm
-        }
+        None => amd_ordering(nq, &qcp, &qri)?.0,
     };
     let mut fwd = Vec::with_capacity(dim);
     for &k in &qfwd {
