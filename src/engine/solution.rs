@@ -427,7 +427,7 @@ impl Solution {
     /// from one selected inversion of the factor (about the cost of a factorisation for all
     /// of them): of the normal matrix's, or, in the other forms, of a factor of the KKT
     /// matrix itself (the kept one, or the ordered full form that replaces a factor with
-    /// replaced pivots, see [`Linearization::inverse_kkt`]). The other entries come from
+    /// replaced pivots: docs/engine.md, Statistics). The other entries come from
     /// triangular solves: blocked over 64 variables at a time in the normal form, and one
     /// column of the inverse per variable otherwise, each variable's column serving every
     /// entry it is in (a corridor's free heading: one solve for all its trees). Otherwise
