@@ -327,7 +327,14 @@ impl SymSystem {
         let Some(order) = order else {
             return Ok(false);
         };
-        self.symbolic = analyse(&self.pattern, Some(&order))?;
+        self.reanalyse(&order)?;
+        Ok(true)
+    }
+
+    /// Analyse the pattern again in the elimination order `order` (`(fwd, inv)`), dropping
+    /// every factor of the old one (both precisions, the split, the LU, the scratch).
+    pub(super) fn reanalyse(&mut self, order: &(Vec<usize>, Vec<usize>)) -> Result<(), Error> {
+        self.symbolic = analyse(&self.pattern, Some(order))?;
         self.analyses += 1;
         self.l_vals = Vec::new();
         self.l32 = Vec::new();
@@ -339,7 +346,7 @@ impl SymSystem {
         self.has_factor = false;
         self.stale = false;
         self.lu = OnceLock::new();
-        Ok(true)
+        Ok(())
     }
 }
 

@@ -6,7 +6,7 @@ use faer::sparse::SparseColMatRef;
 use faer::sparse::linalg::cholesky::SymbolicCholeskyRaw;
 use faer::{Mat, MatMut, Par, Side, Spec};
 
-use super::ordering::{analyse, rows_after_variables};
+use super::ordering::rows_after_variables;
 use super::{Error, REG_DELTA, REG_EPS, SOLVE_PAR, SymSystem};
 
 /// A factor's layout by supernodes for [`SymSystem::selected_inverse`]: first columns (and
@@ -45,17 +45,7 @@ impl SymSystem {
         else {
             return Ok(false);
         };
-        self.symbolic = analyse(&self.pattern, Some(&order))?;
-        self.l_vals = Vec::new();
-        self.l32 = Vec::new();
-        self.single = false;
-        self.split = None;
-        self.split_active = false;
-        self.factor_mem = None;
-        self.factored = false;
-        self.has_factor = false;
-        self.stale = false;
-        self.lu = std::sync::OnceLock::new();
+        self.reanalyse(&order)?;
         // The order is final: no pivot pairing on the first factorisation.
         self.paired = true;
         self.checked = true;
