@@ -452,6 +452,22 @@ mod tests {
         (sys, x, b)
     }
 
+    /// The grid's Laplacian without its identity (a free membrane: singular, its translation
+    /// a null direction): each diagonal entry of the `n x n` grid of [`grid`] set to its
+    /// number of neighbours.
+    fn free_membrane(sys: &mut SymSystem, n: usize) {
+        let dim = n * n;
+        let cp = sys.pattern.col_ptr().to_vec();
+        let ri = sys.pattern.row_idx().to_vec();
+        let v = sys.values_mut();
+        for j in 0..dim {
+            if let Some(p) = (cp[j]..cp[j + 1]).find(|&p| ri[p] == j) {
+                let neighbours = [j % n > 0, j % n + 1 < n, j >= n, j + n < dim];
+                v[p] = neighbours.iter().filter(|&&b| b).count() as f64;
+            }
+        }
+    }
+
     #[test]
     fn stale_factor_preconditions_cg_on_new_values_and_refuses_indefinite_ones() {
         let n = 30;
@@ -530,21 +546,7 @@ mod tests {
         // The Laplacian without its identity (a free membrane): singular, its translation
         // a null direction. The single-precision factor refuses it instead of passing a pivot
         // of round-off for a genuine one.
-        let dim = n * n;
-        let cp = sys.pattern.col_ptr().to_vec();
-        let ri = sys.pattern.row_idx().to_vec();
-        let old = sys.values.clone();
-        let v = sys.values_mut();
-        for j in 0..dim {
-            for p in cp[j]..cp[j + 1] {
-                if ri[p] == j {
-                    let neighbours = [j % n > 0, j % n + 1 < n, j >= n, j + n < dim];
-                    v[p] = neighbours.iter().filter(|&&b| b).count() as f64;
-                } else {
-                    v[p] = old[p];
-                }
-            }
-        }
+        free_membrane(&mut sys, n);
         assert!(!sys.factor_single());
         assert!(!sys.is_single());
     }
@@ -607,19 +609,8 @@ mod tests {
         // condition, about 2e3 here), and the matrix with one diagonal entry negative in
         // the first half (indefinite): the split decides as the whole factor does, and
         // refuses the indefinite one.
-        for m in [&mut sys, &mut whole] {
-            let cp = m.pattern.col_ptr().to_vec();
-            let ri = m.pattern.row_idx().to_vec();
-            let v = m.values_mut();
-            for j in 0..dim {
-                for p in cp[j]..cp[j + 1] {
-                    if ri[p] == j {
-                        let neighbours = [j % n > 0, j % n + 1 < n, j >= n, j + n < dim];
-                        v[p] = neighbours.iter().filter(|&&b| b).count() as f64;
-                    }
-                }
-            }
-        }
+        free_membrane(&mut sys, n);
+        free_membrane(&mut whole, n);
         assert_eq!(sys.factor_single(), whole.factor_single());
         let first = {
             let Some(Some(sp)) = &sys.split else {
