@@ -181,6 +181,9 @@ fn huge(n: usize) {
             max_error(&mut r.map.trees.iter().map(|t| t.pos)),
             peak_gib().unwrap_or(f64::NAN)
         );
+        for why in &r.not_computed {
+            println!("  {why}");
+        }
     }
 }
 

@@ -85,6 +85,11 @@ pub struct Args {
     /// data snooping).
     #[arg(long)]
     pub no_statistics: bool,
+    /// Memory, in GB, that the selected inversion behind the redundancy numbers, w-tests and
+    /// tree covariances may take (about 16 bytes per factor entry). Beyond it they are not
+    /// computed and the report says why; a 1000 x 1000 grove needs about 7 GB.
+    #[arg(long, value_name = "GB", default_value_t = 1.6, value_parser = statistics_memory)]
+    pub statistics_memory: f64,
     /// Build the whole-grove (global) problem from this model file instead of the built-in
     /// models/grove.lsq (e.g. an edited copy of it; see docs/grove.md).
     #[arg(long, value_name = "M.lsq")]
@@ -204,6 +209,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         covariances: !args.no_statistics,
         engine: olivar::engine::Settings {
             statistics: !args.no_statistics,
+            selected_inverse_max_entries: selected_inverse_entries(args.statistics_memory),
             ..defaults.engine.clone()
         },
         model: grove_model(args.model.as_deref(), args.extra.as_deref())?,
@@ -382,6 +388,14 @@ pub fn method_lines(s: &mut String, res: &MethodResult) {
         .filter(|t| t.flagged)
         .map(|t| format!("({}, {})", t.id.row, t.id.pos))
         .collect();
+    for why in &res.not_computed {
+        let hint = if why.contains("selected_inverse_max_entries") {
+            " (raise --statistics-memory to compute them)"
+        } else {
+            ""
+        };
+        let _ = writeln!(s, "  {why}{hint}");
+    }
     if res.w_tested == 0 {
         let _ = writeln!(
             s,
@@ -445,6 +459,22 @@ pub fn method_lines(s: &mut String, res: &MethodResult) {
             "  residuals and w above (and residuals_*.csv) are the adjustment of the data as given"
         );
     }
+}
+
+/// Parse `--statistics-memory`: a finite number of GB above 0.
+pub fn statistics_memory(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(gb) if gb.is_finite() && gb > 0.0 => Ok(gb),
+        _ => Err(format!(
+            "'{s}' is not a memory size in GB above 0 (e.g. 1.6 or 8)"
+        )),
+    }
+}
+
+/// The factor entries a selected inversion within `gb` GB may have (16 bytes each: the
+/// double-precision factor and the inverse on its pattern).
+pub fn selected_inverse_entries(gb: f64) -> usize {
+    (gb * 1e9 / 16.0) as usize
 }
 
 /// The figures of a method's result beyond positions, in words: which were computed and for
@@ -587,6 +617,8 @@ struct JsonMethod {
     computed: grove::Computed,
     /// Trees with a covariance in the map.
     trees_with_covariance: usize,
+    /// Why figures asked for were not computed (the problem too large for them).
+    not_computed: Vec<String>,
 }
 
 /// `report.json`: the printed report's figures, with the floored variances listed.
@@ -631,6 +663,7 @@ impl<'a> JsonReport<'a> {
                 residuals_of: "data as given",
                 computed: res.computed,
                 trees_with_covariance: res.map.trees.iter().filter(|t| t.cov.is_some()).count(),
+                not_computed: res.not_computed.clone(),
             })
             .collect();
         Self {

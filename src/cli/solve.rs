@@ -72,6 +72,12 @@ pub struct Args {
     /// Skip the statistics (variance factor, redundancy numbers, w-tests): the bare solve.
     #[arg(long)]
     pub no_statistics: bool,
+    /// Memory, in GB, that the selected inversion behind the redundancy numbers and w-tests
+    /// may take (about 16 bytes per factor entry); beyond it they are not computed and the
+    /// report says why.
+    #[arg(long, value_name = "GB", default_value_t = 1.6,
+          value_parser = super::adjust::statistics_memory)]
+    pub statistics_memory: f64,
 }
 
 impl Args {
@@ -89,6 +95,9 @@ impl Args {
                 HessianArg::QuasiNewton => HessianMode::QuasiNewton,
             },
             statistics: !self.no_statistics,
+            selected_inverse_max_entries: super::adjust::selected_inverse_entries(
+                self.statistics_memory,
+            ),
             ..d
         }
     }
@@ -156,6 +165,18 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             );
         }
         None => println!("{json}"),
+    }
+    if let Some(why) = report
+        .statistics
+        .as_ref()
+        .and_then(|s| s.not_computed.as_ref())
+    {
+        let hint = if why.contains("selected_inverse_max_entries") {
+            " (raise --statistics-memory to compute them)"
+        } else {
+            ""
+        };
+        eprintln!("{}: {why}{hint}", source.name);
     }
     if let Some(detail) = &report.status_detail {
         eprintln!("{}: {}: {detail}", source.name, report.status);

@@ -194,10 +194,6 @@ impl Structure {
     }
 }
 
-/// Largest factor (in entries) whose selected inverse the statistics compute: its values
-/// take as much memory again (10^8: 0.8 GB, a grove of about 470 x 470 trees).
-pub(crate) const SELECTED_INVERSE_MAX_ENTRIES: usize = 100_000_000;
-
 /// Relative residual of a solve with a stale normal-form factor outside the step (second-order
 /// corrections).
 const STALE_APPLY_TOL: f64 = 1e-12;
@@ -555,12 +551,13 @@ impl Kkt {
     /// Normal form only: entries `(S^{-1})_{ab}` for pairs of free-variable indices, by
     /// selected inversion of the factor (see [`SymSystem::selected_inverse`]; `None` for a pair
     /// off the factor's pattern); `None` in the other forms or when selected inversion does
-    /// not apply.
+    /// not apply or the factor has more than `max_entries` entries.
     pub(crate) fn free_inverse_entries(
         &self,
         pairs: &[(usize, usize)],
+        max_entries: usize,
     ) -> Option<Vec<Option<f64>>> {
-        if self.form != Form::Normal {
+        if self.form != Form::Normal || self.sys.factor_nnz() > max_entries {
             return None;
         }
         self.sys.selected_inverse(pairs)
@@ -575,11 +572,16 @@ impl Kkt {
     /// couples them); in the full form `Q_vv,i = V_i - (K^{-1})_ii` (the augmentation
     /// `rho J^T J` leaves the measured block of the inverse unchanged). A sign-regularised
     /// factor is inverted through [`SymSystem::selected_inverse_mut`]. `None` when that fails
-    /// or the inverse would not fit in memory comfortably (more than
-    /// [`SELECTED_INVERSE_MAX_ENTRIES`] factor entries): the caller then solves per
+    /// or the factor has more than `max_entries` entries
+    /// ([`crate::engine::Settings::selected_inverse_max_entries`]): the caller then solves per
     /// measurement.
-    pub(crate) fn correction_cofactors(&mut self, s: &Structure, jac: &[f64]) -> Option<Vec<f64>> {
-        if self.sys.factor_nnz() > SELECTED_INVERSE_MAX_ENTRIES {
+    pub(crate) fn correction_cofactors(
+        &mut self,
+        s: &Structure,
+        jac: &[f64],
+        max_entries: usize,
+    ) -> Option<Vec<f64>> {
+        if self.sys.factor_nnz() > max_entries {
             return None;
         }
         let nm = s.measured.len();

@@ -80,11 +80,17 @@ pub struct Settings {
     /// Default [`KktStrategy::Auto`].
     pub kkt: KktStrategy,
     /// Redundancy numbers and w-tests come from one selected inversion of the kept factor
-    /// (any KKT form, up to a factor of 10^8 entries). When that does not apply (a larger
-    /// factor, a regularised pivot) they need one solve per measured variable, done only when
-    /// the problem has at most this many measured variables (otherwise `None`). Default
-    /// 20 000.
+    /// (any KKT form, up to [`Settings::selected_inverse_max_entries`]). When that does not
+    /// apply (a larger factor, a regularised pivot) they need one solve per measured variable,
+    /// done only when the problem has at most this many measured variables (otherwise `None`,
+    /// and [`crate::engine::Statistics::not_computed`] says why). Default 20 000.
     pub redundancy_limit: usize,
+    /// Largest factor, in entries, that statistics and [`crate::engine::Solution::covariances`]
+    /// invert selectively. The inversion holds the factor in double precision and the inverse
+    /// on its pattern: about 16 bytes per entry. Default 10^8 (1.6 GB; a grove of about
+    /// 470 x 470 trees). Above it redundancy numbers and w-tests fall back to
+    /// [`Settings::redundancy_limit`], and covariances to triangular solves.
+    pub selected_inverse_max_entries: usize,
     /// After solving, search linearly dependent constraint rows (reported in
     /// [`crate::engine::Status::RankDeficient`] and used for the degrees of freedom). Tiny
     /// problems use a dense elimination; others one extra sparse factorisation of `J C J^T`
@@ -130,6 +136,7 @@ impl Default for Settings {
             w_critical: 3.29,
             kkt: KktStrategy::Auto,
             redundancy_limit: 20_000,
+            selected_inverse_max_entries: 100_000_000,
             reuse_factorization: true,
             rank_check: true,
             parallel_factorization: false,

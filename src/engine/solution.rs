@@ -75,6 +75,22 @@ pub struct Timings {
     pub normal_condition: Option<f64>,
 }
 
+/// "a factor of N entries (about M to invert), more than selected_inverse_max_entries = L".
+pub(crate) fn factor_too_large(entries: usize, limit: usize) -> String {
+    let bytes = 16.0 * entries as f64;
+    let size = if bytes >= 1e9 {
+        format!("{:.1} GB", bytes / 1e9)
+    } else if bytes >= 1e6 {
+        format!("{:.0} MB", bytes / 1e6)
+    } else {
+        format!("{:.0} kB", (bytes / 1e3).max(1.0))
+    };
+    format!(
+        "a factor of {entries} entries (about {size} to invert), more than \
+         selected_inverse_max_entries = {limit}"
+    )
+}
+
 /// Columns solved together by [`Solution::covariances`].
 const BLOCK_COLUMNS: usize = 64;
 
@@ -90,6 +106,8 @@ pub(crate) struct Linearization {
     /// parallel.
     pub(crate) gn_form: (Form, Form, bool),
     pub(crate) jac: Vec<f64>,
+    /// [`crate::engine::Settings::selected_inverse_max_entries`] of the solve.
+    pub(crate) max_selected: usize,
 }
 
 impl Linearization {
@@ -113,6 +131,13 @@ impl Linearization {
         Ok(k)
     }
 
+    /// Entries of the kept system's factor (without refactoring a stale one); `None` before
+    /// the system is built.
+    pub(crate) fn factor_entries(&self) -> Option<usize> {
+        let k = self.kkt.get()?.lock().ok()?;
+        Some(k.sys.factor_nnz())
+    }
+
     /// [`Linearization::kkt`] ready for selected inversion: a kept factor whose pivots the
     /// sign-based regularisation replaced (a factor of another matrix: the lifted corridors'
     /// reduced form) is replaced, for good, by the ordered full form
@@ -122,7 +147,8 @@ impl Linearization {
         let mut k = self.kkt()?;
         if k.form != Form::Normal
             && !k.sys.regularized_pivots().is_empty()
-            && let Some(full) = super::stats::ordered_full_kkt(&self.structure, &self.jac)
+            && let Some(full) =
+                super::stats::ordered_full_kkt(&self.structure, &self.jac, self.max_selected)
         {
             *k = full;
         }
@@ -324,6 +350,10 @@ pub struct Statistics {
     pub w: Vec<Option<f64>>,
     /// Critical value used for flagging.
     pub w_critical: f64,
+    /// Why [`Statistics::redundancy`] and [`Statistics::w`] are `None` for every measured
+    /// variable (the factor too large to invert selectively and too many measurements to solve
+    /// for one by one); `None` when they were computed.
+    pub not_computed: Option<String>,
 }
 
 impl Statistics {
@@ -419,6 +449,16 @@ impl Solution {
             Status::RankDeficient { .. } => self.optimal,
             _ => false,
         }
+    }
+
+    /// Why [`Solution::covariances`] would not invert the factor selectively (it then solves
+    /// for its entries, slowly on large problems): its factor has more entries than
+    /// [`crate::engine::Settings::selected_inverse_max_entries`]. `None` when it would, or
+    /// without a kept factor.
+    pub fn selected_inverse_refusal(&self) -> Option<String> {
+        let lin = self.linearization.as_ref()?;
+        let entries = lin.factor_entries()?;
+        (entries > lin.max_selected).then(|| factor_too_large(entries, lin.max_selected))
     }
 
     /// The covariances of many small sets of variables (e.g. the `(x, y)` of every tree), each
@@ -619,12 +659,16 @@ impl Solution {
         let (normal, z) = {
             let k = lin.inverse_kkt()?;
             match k.form {
-                Form::Normal => (true, k.free_inverse_entries(&pairs)),
+                Form::Normal => (true, k.free_inverse_entries(&pairs, lin.max_selected)),
                 Form::Full { .. } => {
                     // Free variable f is column nm + f of the full form.
                     let shifted: Vec<(usize, usize)> =
                         pairs.iter().map(|&(a, b)| (nm + a, nm + b)).collect();
-                    (false, k.sys.selected_inverse(&shifted))
+                    let fits = k.sys.factor_nnz() <= lin.max_selected;
+                    (
+                        false,
+                        fits.then(|| k.sys.selected_inverse(&shifted)).flatten(),
+                    )
                 }
                 Form::Reduced => (false, None),
             }

@@ -1373,11 +1373,16 @@ fn finish(
         // `S = J_f^T Q^{-1} J_f` is singular exactly then and its regularised pivots name them
         // at no cost (a stale modified-Newton factor is refactored first when the statistics
         // will need it anyway, else its pivots, of an earlier iterate, are used); the other
-        // forms factor the Gram matrix of J_f's columns under the rank check.
+        // forms factor the Gram matrix of J_f's columns under the rank check. Not when the
+        // statistics will compute no redundancy numbers anyway (a factor too large to invert
+        // selectively, too many measurements to solve for one by one): a double-precision
+        // factor of the largest groves is several GB.
         if let Some(k) = lin_kkt.as_mut()
             && k.form == Form::Normal
             && settings.statistics
             && k.sys.is_stale()
+            && (k.sys.factor_nnz() <= settings.selected_inverse_max_entries
+                || s.measured.len() <= settings.redundancy_limit)
         {
             k.sys.factor()?;
             tm.factorizations += 1;
@@ -1405,6 +1410,7 @@ fn finish(
             kkt: kept,
             gn_form: (gn_form, eliminated_form, par),
             jac,
+            max_selected: settings.selected_inverse_max_entries,
         };
         if settings.statistics {
             statistics = Some(stats::statistics(

@@ -11,7 +11,7 @@
 
 use statrs::distribution::{ChiSquared, ContinuousCDF};
 
-use super::kkt::{Form, Kkt, Role, SELECTED_INVERSE_MAX_ENTRIES, Structure};
+use super::kkt::{Form, Kkt, Role, Structure};
 use super::linalg::{Ordering, SymSystem};
 use super::solution::Linearization;
 use super::{Error, Settings, Statistics};
@@ -253,13 +253,13 @@ const ROW_AUGMENTATION: f64 = 0.1;
 /// singular where two rows read one measured length). The system's `rho` is 0, so its
 /// [`Kkt::apply`] is exact only for right-hand sides without a row part (`b = 0`: columns of
 /// the inverse), all that statistics and covariances solve. `None` when its factor would
-/// exceed [`SELECTED_INVERSE_MAX_ENTRIES`], the factorisation fails, or it still replaces a
+/// exceed `max_entries`, the factorisation fails, or it still replaces a
 /// pivot (a datum defect or dependent rows).
-pub(crate) fn ordered_full_kkt(s: &Structure, jac: &[f64]) -> Option<Kkt> {
+pub(crate) fn ordered_full_kkt(s: &Structure, jac: &[f64], max_entries: usize) -> Option<Kkt> {
     let mut k = Kkt::new(s, Form::Full { hessian: false }).ok()?;
     let nm = s.measured.len();
     if !k.sys.order_rows_after_variables(nm + s.free.len()).ok()?
-        || k.sys.factor_nnz() > SELECTED_INVERSE_MAX_ENTRIES
+        || k.sys.factor_nnz() > max_entries
     {
         return None;
     }
@@ -333,13 +333,29 @@ pub(crate) fn statistics(
     };
     let mut redundancy = vec![None; num_vars];
     let mut w = vec![None; num_vars];
+    let entries = lin.factor_entries().unwrap_or(0);
+    let too_large = entries > settings.selected_inverse_max_entries;
+    let mut not_computed = (!s.measured.is_empty()).then(|| {
+        format!(
+            "redundancy numbers and w-tests not computed: {} measured variables, more than \
+             redundancy_limit = {} to solve for one by one, and {}",
+            s.measured.len(),
+            settings.redundancy_limit,
+            if too_large {
+                super::solution::factor_too_large(entries, settings.selected_inverse_max_entries)
+            } else {
+                "a factor whose selected inversion failed (a replaced pivot)".to_string()
+            }
+        )
+    });
     // One selected inversion of the kept factor; a failure there (a regularised pivot, a
     // factor too large to invert) leaves the per-measurement path below.
-    let cofactors = lin
-        .inverse_kkt()
-        .ok()
-        .and_then(|mut k| k.correction_cofactors(s, &lin.jac));
+    let cofactors = (!too_large)
+        .then(|| lin.inverse_kkt().ok())
+        .flatten()
+        .and_then(|mut k| k.correction_cofactors(s, &lin.jac, lin.max_selected));
     if let Some(qvv) = cofactors {
+        not_computed = None;
         for (im, &vid) in s.measured.iter().enumerate() {
             let v = s.var[im];
             let qvv = qvv[im].max(0.0);
@@ -350,6 +366,7 @@ pub(crate) fn statistics(
             }
         }
     } else if s.measured.len() <= settings.redundancy_limit {
+        not_computed = None;
         let mut om = vec![0.0; s.measured.len()];
         let mut of = vec![0.0; nf];
         for (im, &vid) in s.measured.iter().enumerate() {
@@ -372,6 +389,7 @@ pub(crate) fn statistics(
         redundancy,
         w,
         w_critical: settings.w_critical,
+        not_computed,
     })
 }
 
@@ -565,7 +583,11 @@ mod tests {
                 assert!(sol.converged(), "{formulation:?} {kkt:?}: {:?}", sol.status);
                 let lin = sol.linearization.as_ref().unwrap();
                 let s = &lin.structure;
-                let Some(selected) = lin.kkt().unwrap().correction_cofactors(s, &lin.jac) else {
+                let Some(selected) =
+                    lin.kkt()
+                        .unwrap()
+                        .correction_cofactors(s, &lin.jac, lin.max_selected)
+                else {
                     // Only a factor with replaced pivots leaves the per-measurement solves.
                     assert!(
                         !lin.kkt().unwrap().sys.regularized_pivots().is_empty(),

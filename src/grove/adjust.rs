@@ -331,6 +331,10 @@ pub struct MethodResult {
     pub stage1: Vec<Stage1Report>,
     /// Which optional figures were computed.
     pub computed: Computed,
+    /// Why figures that were asked for were not computed (redundancy numbers and w-tests, tree
+    /// covariances: a problem too large for them under the engine's
+    /// `selected_inverse_max_entries` and `redundancy_limit`), one sentence each.
+    pub not_computed: Vec<String>,
 }
 
 /// How one stage-1 corridor of the two-stage method was solved.
@@ -767,7 +771,8 @@ fn run_global(
                     list.iter().map(|f| (f.w, &f.trees[..])).collect();
                 blamed = blame(&pairs);
             }
-            let est = gp.estimate(&sol, settings.covariances);
+            let (with_cov, not_computed) = global_not_computed(&sol, settings);
+            let est = gp.estimate(&sol, with_cov);
             let estimates = vec![1; ms.rows * ms.trees_per_row];
             let map = map_from(ms, &est.pos, &est.cov, &estimates, &blamed);
             let final_fit = (!downweighted.is_empty()).then_some(fit);
@@ -804,6 +809,7 @@ fn run_global(
                     fit: settings.engine.statistics,
                     snooping: rounds > 0 && f.tested > 0,
                 },
+                not_computed,
             });
         };
         blamed.push(tree);
@@ -1085,7 +1091,27 @@ fn run_two_stage(
             fit: settings.engine.statistics,
             snooping: false,
         },
+        not_computed: Vec::new(),
     })
+}
+
+/// Whether the global method computes its trees' covariances, and why the figures asked for
+/// but not computed were not: the engine's redundancy numbers and w-tests, and the
+/// covariances when the factor is beyond the selected inversion's limit (triangular solves
+/// for every tree would take hours on a million trees).
+fn global_not_computed(sol: &engine::Solution, settings: &AdjustSettings) -> (bool, Vec<String>) {
+    let mut out: Vec<String> = sol
+        .statistics
+        .as_ref()
+        .and_then(|s| s.not_computed.clone())
+        .into_iter()
+        .collect();
+    let refusal = sol.selected_inverse_refusal();
+    let with_cov = settings.covariances && refusal.is_none();
+    if let Some(why) = refusal.filter(|_| settings.covariances) {
+        out.push(format!("tree covariances not computed: {why}"));
+    }
+    (with_cov, out)
 }
 
 fn global_trees(q: Quantity, j: usize, n: usize) -> Vec<TreeId> {

@@ -161,6 +161,8 @@ pub struct StatisticsReport {
     pub chi2_passed: bool,
     /// Measured variables with |w| above the critical value: (name, w).
     pub flagged: Vec<(String, f64)>,
+    /// Why no redundancy numbers or w-tests were computed (`null` when they were).
+    pub not_computed: Option<String>,
 }
 
 /// How the solve ended, as the report names it (the engine's [`Status`] without its data,
@@ -262,6 +264,8 @@ pub struct SettingsReport {
     pub kkt: &'static str,
     /// Whether statistics were asked for.
     pub statistics: bool,
+    /// Largest factor (entries) inverted selectively for statistics and covariances.
+    pub selected_inverse_max_entries: usize,
 }
 
 impl SettingsReport {
@@ -284,6 +288,7 @@ impl SettingsReport {
                 KktStrategy::Full => "full",
             },
             statistics: settings.statistics,
+            selected_inverse_max_entries: settings.selected_inverse_max_entries,
         }
     }
 }
@@ -510,6 +515,7 @@ fn statistics_report(inst: &Instance, sol: &Solution) -> Option<StatisticsReport
                 .into_iter()
                 .map(|(v, w)| (names[v.0].name.to_string(), w))
                 .collect(),
+            not_computed: st.not_computed.clone(),
         }
     })
 }

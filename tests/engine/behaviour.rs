@@ -203,6 +203,59 @@ fn variance_factor_is_near_one_and_a_blunder_is_flagged() {
 }
 
 #[test]
+fn statistics_beyond_their_limits_say_why_and_leave_the_fit() {
+    let noise = [0.2, -0.4, 0.1, 0.3, -0.2, 0.5];
+    let (p, free, _) = levelling(&noise);
+    let full = solve(&p, &Settings::default()).unwrap();
+    let st = full.statistics.as_ref().unwrap();
+    assert!(st.not_computed.is_none());
+    let measured: Vec<usize> = (0..p.variables().len())
+        .filter(|&i| st.redundancy[i].is_some())
+        .collect();
+    assert_eq!(measured.len(), 6);
+    // No selected inversion (any factor is too large) but few enough measurements: the
+    // per-measurement solves give the same redundancy numbers.
+    let per_solve = Settings {
+        selected_inverse_max_entries: 0,
+        ..Settings::default()
+    };
+    let sol = solve(&p, &per_solve).unwrap();
+    let st2 = sol.statistics.as_ref().unwrap();
+    assert!(st2.not_computed.is_none());
+    for &i in &measured {
+        let (a, b) = (st.redundancy[i].unwrap(), st2.redundancy[i].unwrap());
+        assert!((a - b).abs() < 1e-9, "r {a} vs {b}");
+    }
+    // Covariances fall back to solves: the same values.
+    let (c1, c2) = (
+        full.covariances(std::slice::from_ref(&free)).unwrap(),
+        sol.covariances(std::slice::from_ref(&free)).unwrap(),
+    );
+    for (a, b) in c1[0].iter().zip(&c2[0]) {
+        assert!((a - b).abs() <= 1e-12 * a.abs().max(1e-6), "cov {a} vs {b}");
+    }
+    // Neither: no redundancy numbers or w-tests, and the reason names both limits; the fit
+    // is the same.
+    let none = Settings {
+        selected_inverse_max_entries: 0,
+        redundancy_limit: 5,
+        ..Settings::default()
+    };
+    let sol = solve(&p, &none).unwrap();
+    let st3 = sol.statistics.as_ref().unwrap();
+    let why = st3.not_computed.as_deref().expect("a reason");
+    assert!(
+        why.contains("6 measured variables")
+            && why.contains("redundancy_limit = 5")
+            && why.contains("selected_inverse_max_entries = 0"),
+        "{why}"
+    );
+    assert!(st3.redundancy.iter().chain(&st3.w).all(Option::is_none));
+    assert_eq!(st3.dof, st.dof);
+    assert!((st3.variance_factor - st.variance_factor).abs() < 1e-12);
+}
+
+#[test]
 fn duplicated_consistent_constraint_is_named_and_still_solved() {
     let mut p = Problem::new();
     let a = p.measured("a", 1.0, 1.0);

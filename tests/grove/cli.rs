@@ -498,6 +498,53 @@ fn adjust_runs_the_two_stage_method_on_given_corridor_models() {
 }
 
 #[test]
+fn statistics_memory_bounds_the_covariances_and_the_report_says_why() {
+    let g = jittered_grove(4, 8, 6.0, 4.0, 0.2, 5);
+    let ms = noisy_measurements(&g, &NoiseModel::default(), 6).unwrap();
+    let corners = g.corners().unwrap();
+    let (_, full) = adjust_cli_with("mem-full", &ms, &corners, &[]);
+    // 1e-5 GB (625 entries): the factor does not fit. The few measurements still get their w-tests, one solve each;
+    // the trees get no covariances, and both reports say why.
+    let (txt, small) =
+        adjust_cli_with("mem-small", &ms, &corners, &["--statistics-memory", "1e-5"]);
+    let (f, s) = (&full["methods"][0], &small["methods"][0]);
+    assert_eq!(s["method"], "global");
+    assert!(f["trees_with_covariance"].as_u64().unwrap() > 0);
+    assert_eq!(f["not_computed"].as_array().unwrap().len(), 0);
+    assert_eq!(s["trees_with_covariance"], 0);
+    assert_eq!(s["w_tested"], f["w_tested"]);
+    let why = s["not_computed"][0].as_str().unwrap();
+    assert!(
+        why.starts_with("tree covariances not computed: a factor of")
+            && why.contains("selected_inverse_max_entries = 625"),
+        "{why}"
+    );
+    assert!(
+        txt.contains("tree covariances not computed")
+            && txt.contains("(raise --statistics-memory to compute them)"),
+        "{txt}"
+    );
+    assert_eq!(f["variance_factor"], s["variance_factor"]);
+    // A size that is none is refused by name.
+    let d = crate::inputs::input_dir("cli-mem-bad", &ms, &corners);
+    let out = Command::new(env!("CARGO_BIN_EXE_olivar"))
+        .args(["adjust", "--measurements"])
+        .arg(d.join("m.json"))
+        .arg("--corners")
+        .arg(d.join("c.json"))
+        .args(["--statistics-memory", "0"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("--statistics-memory") && err.contains("not a memory size in GB above 0"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&d).ok();
+}
+
+#[test]
 fn no_statistics_gives_the_bare_solve_and_the_report_says_so() {
     let g = jittered_grove(4, 8, 6.0, 4.0, 0.2, 5);
     let ms = noisy_measurements(&g, &NoiseModel::default(), 6).unwrap();

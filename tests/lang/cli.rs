@@ -231,6 +231,8 @@ fn solve_controls_are_honoured_logged_and_recorded() {
         "exact",
         "--log",
         "--no-statistics",
+        "--statistics-memory",
+        "2",
         "--out",
         out_path.to_str().unwrap(),
     ]);
@@ -240,6 +242,7 @@ fn solve_controls_are_honoured_logged_and_recorded() {
         serde_json::from_str(&std::fs::read_to_string(&out_path).unwrap()).unwrap();
     assert_eq!(sol["status"], "converged");
     let s = &sol["settings"];
+    assert_eq!(s["selected_inverse_max_entries"], 125_000_000);
     assert_eq!(s["max_iterations"], 7);
     assert_eq!(s["stationarity_tol"], 1e-7);
     assert_eq!(s["feasibility_tol"], 1e-9);
