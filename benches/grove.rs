@@ -6,7 +6,8 @@
 //! snooping where w-tests exist; covariances for the two-stage method only) on an
 //! `OLIVAR_BENCH_SIZE` x `OLIVAR_BENCH_SIZE` grove (default 1000; printed with the peak
 //! resident memory), since criterion needs at least 10 samples; `OLIVAR_BENCH_METHOD=global`
-//! or `two-stage` runs only that one. `OLIVAR_BENCH_BREAKDOWN=1` adds direct engine solves
+//! or `two-stage` runs only that one; `OLIVAR_BENCH_STATISTICS_GB` sets `--statistics-memory`
+//! (default 1.6 GB). `OLIVAR_BENCH_BREAKDOWN=1` adds direct engine solves
 //! of the global problem (no statistics) with the engine's timing breakdown and the page
 //! faults, at `OLIVAR_BENCH_SIZE` or else at 100 x 100 and 300 x 300: four, alternately with
 //! the preconditioner's factorisation split across two threads and not
@@ -158,11 +159,19 @@ fn huge(n: usize) {
         }
         // The two-stage method with its default statistics, covariances included (one
         // selected inversion per corridor); the global one without covariances.
-        let settings = AdjustSettings {
+        let mut settings = AdjustSettings {
             method,
             covariances: method == Method::TwoStage,
             ..AdjustSettings::default()
         };
+        // `OLIVAR_BENCH_STATISTICS_GB`: the selected inversion's memory bound
+        // (`--statistics-memory`), default 1.6 GB.
+        if let Some(gb) = std::env::var("OLIVAR_BENCH_STATISTICS_GB")
+            .ok()
+            .and_then(|s| s.parse::<f64>().ok())
+        {
+            settings.engine.selected_inverse_max_entries = (gb * 1e9 / 16.0) as usize;
+        }
         let t = Instant::now();
         let out = adjust(&ms, &corners, &settings).unwrap();
         let wall = t.elapsed().as_secs_f64();

@@ -48,3 +48,39 @@ fn single_precision_factors_map_the_grove_as_double_precision_ones() {
         }
     }
 }
+
+#[test]
+fn statistics_beyond_their_memory_bound_add_no_double_precision_factor() {
+    let g = jittered_grove(15, 15, 6.0, 4.0, 0.2, 4);
+    let mut ms = noisy_measurements(&g, &NoiseModel::default(), 5).unwrap();
+    validate(&mut ms, &VarianceFloor::default()).unwrap();
+    let c = g.corners().unwrap();
+    let gp = global::build(&ms, &c, &initial_positions(&ms, &c)).unwrap();
+    let bare = gp
+        .solve(&Settings {
+            statistics: false,
+            ..grove_engine_settings()
+        })
+        .unwrap();
+    // The solve ends on a single-precision factor: the statistics refactor in double
+    // precision for the selected inversion...
+    assert!(bare.timings.single_factorizations > 0);
+    let full = gp.solve(&grove_engine_settings()).unwrap();
+    assert_eq!(full.timings.factorizations, bare.timings.factorizations + 1);
+    assert!(full.statistics.as_ref().unwrap().not_computed.is_none());
+    // ... but not when they will compute no redundancy numbers.
+    let bounded = gp
+        .solve(&Settings {
+            selected_inverse_max_entries: 0,
+            redundancy_limit: 0,
+            ..grove_engine_settings()
+        })
+        .unwrap();
+    assert_eq!(bounded.timings.factorizations, bare.timings.factorizations);
+    let st = bounded.statistics.as_ref().unwrap();
+    assert!(st.not_computed.is_some() && st.w.iter().all(Option::is_none));
+    let st_full = full.statistics.as_ref().unwrap();
+    assert_eq!(st.dof, st_full.dof);
+    assert!((st.variance_factor - st_full.variance_factor).abs() < 1e-12);
+    assert_eq!(bounded.values, full.values);
+}
