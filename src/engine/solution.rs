@@ -34,6 +34,9 @@ pub struct Timings {
     /// Number of numeric factorisations (both precisions), a factorisation repeated after
     /// reordering with pivot pairs included.
     pub factorizations: usize,
+    /// Newton-KKT steps solved: one per iteration, less the last when the previous full
+    /// step's multipliers already make the final point a KKT point (no step is solved there).
+    pub steps: usize,
     /// Number of symbolic analyses: one per KKT form used, and one more for a reordering with
     /// pivot pairs after a factorisation in the plain ordering.
     pub symbolic_analyses: usize,

@@ -532,6 +532,9 @@ struct Sqp<'a> {
     stat: f64,
     /// Whether `kkt` holds a factorisation at `x` (kept for statistics).
     factored_at_x: bool,
+    /// Whether the iterations ended at `x` by [`Sqp::converged_with_step_multipliers`] (its
+    /// Jacobian evaluated, its KKT system not filled).
+    jac_at_x: bool,
     /// A single-precision factor failed in this solve: factor in double precision from now on.
     single_failed: bool,
     /// `J^T lambda` (measured, free) for the stationarity test, kept between iterations.
@@ -563,6 +566,9 @@ struct LoopEnd {
     lambda: Vec<f64>,
     stat: f64,
     factored_at_x: bool,
+    /// The loop ended at an `x` whose Jacobian it evaluated but whose KKT system it did not
+    /// fill ([`Sqp::converged_with_step_multipliers`]).
+    jac_at_x: bool,
     status: Status,
     iterations: usize,
 }
@@ -664,6 +670,7 @@ impl<'a> Sqp<'a> {
             obj: 0.0,
             stat: f64::INFINITY,
             factored_at_x: false,
+            jac_at_x: false,
             single_failed: false,
             jtl: (Vec::new(), Vec::new()),
             secant,
@@ -683,6 +690,22 @@ impl<'a> Sqp<'a> {
             if let Some(status) = self.evaluate() {
                 self.factored_at_x = false;
                 return Ok((status, k));
+            }
+            if k > 0 && self.prev_alpha == 1.0 && self.converged_with_step_multipliers() {
+                // The full step's multipliers make x_k a KKT point already: no further step.
+                let info = IterationInfo {
+                    iteration: k,
+                    objective: self.obj,
+                    constraint_violation: inf_norm(&self.res),
+                    stationarity: self.stat,
+                    step_length: 0.0,
+                    step_norm: 0.0,
+                    factorizations: self.tm.factorizations,
+                };
+                let _ = observer(&info);
+                self.factored_at_x = false;
+                self.jac_at_x = true;
+                return Ok((Status::Converged, k));
             }
             let t = Instant::now();
             let filled = self.assemble();
@@ -705,6 +728,7 @@ impl<'a> Sqp<'a> {
                 }
             }
             self.secant_step()?;
+            self.tm.steps += 1;
             self.tm.kkt_dim = self.kkt.sys.dim();
             self.tm.kkt_nnz = self.kkt.sys.nnz();
             self.tm.factor_nnz = self.kkt.sys.factor_nnz();
@@ -1022,6 +1046,27 @@ impl<'a> Sqp<'a> {
     }
 
     /// The convergence test at `x_k` with the multipliers of the step from it.
+    /// Whether `x_k`, reached by a full step, is a KKT point with that step's multipliers
+    /// (`lambda`): feasible and stationary to tolerance, as [`Sqp::converged_at_x`] asks of
+    /// the next step's. Sets the stationarity. Saves the last iteration's assembly and solve,
+    /// whose step would be below the tolerance.
+    fn converged_with_step_multipliers(&mut self) -> bool {
+        let stat = stationarity_in(self.s, &self.jac, &self.r, &self.lambda, &mut self.jtl);
+        let done = stat <= self.settings.stationarity_tol
+            && feasible(
+                self.s,
+                &self.jac,
+                &self.x,
+                &self.res,
+                self.settings.feasibility_tol,
+            );
+        if done {
+            self.stat = stat;
+            self.lam_new.copy_from_slice(&self.lambda);
+        }
+        done
+    }
+
     fn converged_at_x(&self) -> bool {
         feasible(
             self.s,
@@ -1278,6 +1323,7 @@ impl<'a> Sqp<'a> {
             lambda: self.lambda,
             stat: self.stat,
             factored_at_x: self.factored_at_x,
+            jac_at_x: self.jac_at_x,
             status,
             iterations,
         }
@@ -1317,6 +1363,7 @@ fn finish(
         lambda,
         mut stat,
         factored_at_x,
+        jac_at_x,
         mut status,
         iterations,
     } = end;
@@ -1333,15 +1380,17 @@ fn finish(
             f64::NAN
         }
     };
-    if !factored_at_x {
+    let mut jac_ok = factored_at_x || jac_at_x;
+    if !jac_ok {
         stat = f64::NAN;
         if ev.jacobian(&x, &mut res, &mut jac).is_ok() {
+            jac_ok = true;
             stat = stationarity(&s, &jac, &r, &lambda);
         }
     }
     let optimal = stat <= settings.stationarity_tol
         && (viol <= settings.feasibility_tol
-            || factored_at_x && feasible(&s, &jac, &x, &res, settings.feasibility_tol));
+            || jac_ok && feasible(&s, &jac, &x, &res, settings.feasibility_tol));
 
     // Linearisation at the optimum (Gauss-Newton) for statistics and covariances.
     let mut linearization = None;
@@ -1354,7 +1403,18 @@ fn finish(
         // (`Linearization::kkt`). A stale factor (modified Newton) is refactored by the first
         // solve that needs it.
         let mut lin_kkt = if !exact {
-            Some(kkt)
+            let mut kkt = kkt;
+            if factored_at_x {
+                Some(kkt)
+            } else {
+                // Its values (and factor) are of an earlier iterate: refill at x and keep the
+                // factor as stale for whatever refactors it; if that fails, the first query
+                // builds the system afresh.
+                kkt.fill(&s, &jac, None).ok().map(|()| {
+                    kkt.sys.refresh();
+                    kkt
+                })
+            }
         } else if settings.statistics || gn_form == Form::Normal {
             let (g, n) = gauss_newton_kkt(&s, &jac, (gn_form, eliminated_form, par))?;
             tm.factorizations += n;

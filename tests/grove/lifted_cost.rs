@@ -45,9 +45,11 @@ fn lifted_corridor_is_analysed_once_and_factored_once_per_iteration() {
         // that regularised it. The exact Hessian's full form is one analysis more.
         let forms = 1 + usize::from(t.hessian_switch.is_some());
         assert_eq!(t.symbolic_analyses, forms, "N = {n}, seed {seed}: {t:?}");
-        assert_eq!(
-            t.factorizations,
-            sol.iterations + 1,
+        // One step per iteration, and one more at the end unless the last full step's
+        // multipliers already made the final point a KKT point.
+        assert_eq!(t.factorizations, t.steps, "N = {n}, seed {seed}: {t:?}");
+        assert!(
+            t.steps == sol.iterations || t.steps == sol.iterations + 1,
             "N = {n}, seed {seed}: {t:?}"
         );
         let d = max_correction_difference(n, seed, sol);

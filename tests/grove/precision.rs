@@ -62,8 +62,11 @@ fn statistics_beyond_their_memory_bound_add_no_double_precision_factor() {
             ..grove_engine_settings()
         })
         .unwrap();
-    // The solve ends on a single-precision factor: the statistics refactor in double
+    // The last full step's multipliers make the final point a KKT point: no step is solved
+    // there. The solve ends on a single-precision factor: the statistics refactor in double
     // precision for the selected inversion...
+    assert!(bare.converged());
+    assert_eq!(bare.timings.steps, bare.iterations);
     assert!(bare.timings.single_factorizations > 0);
     let full = gp.solve(&grove_engine_settings()).unwrap();
     assert_eq!(full.timings.factorizations, bare.timings.factorizations + 1);
