@@ -15,6 +15,14 @@ use crate::perception::trunks::Trunk;
 use crate::perception::types::{CorridorView, NavPhase, Side};
 use std::f64::consts::PI;
 
+/// Standard deviation per coordinate, metres, of a tree's mean position in its pass's frame,
+/// when a quantity is taken from those means because no scan saw its trees together (an entry
+/// tree seen only while turning, never with its neighbour along the row): the turn's poses,
+/// which place such a tree, are 0.2-0.7 m off along the row ([`Pass::along_row`]), so the
+/// largest of these. The quantity then closes its cell's geometry with next to no weight
+/// (a side's sigma is 1 m).
+const ROUGH_SIGMA_M: f64 = 0.7;
+
 /// Accumulates the Fig. 3 quantities of every cell over a whole log.
 #[derive(Debug, Clone)]
 pub struct Measurer {
@@ -25,6 +33,10 @@ pub struct Measurer {
     acc: Vec<Vec<[Slot; SLOTS]>>,
     /// `ell0[corridor]`.
     ell0: Vec<Slot>,
+    /// Like `acc` and `ell0`, one sample per pass from the pass's mean tree positions: used
+    /// only for a quantity never seen in a scan ([`ROUGH_SIGMA_M`]).
+    rough: Vec<Vec<[Slot; SLOTS]>>,
+    rough_ell0: Vec<Slot>,
     /// Per site: (real detections, virtual detections).
     seen: Vec<(usize, usize)>,
     summaries: Vec<CorridorSummary>,
@@ -72,6 +84,8 @@ impl Measurer {
             settings,
             acc: vec![vec![[Slot::default(); SLOTS]; cells]; corridors],
             ell0: vec![Slot::default(); corridors],
+            rough: vec![vec![[Slot::default(); SLOTS]; cells]; corridors],
+            rough_ell0: vec![Slot::default(); corridors],
             seen: vec![(0, 0); rows * trees_per_row],
             summaries: (0..corridors)
                 .map(|corridor| CorridorSummary {
@@ -255,6 +269,23 @@ impl Measurer {
             }
         }
         complete_rungs(&mut mean_p, &mut mean_q, &[vec![true; t], vec![true; t]]);
+        {
+            // One sample of every quantity from the mean positions, for the quantities no
+            // scan sees (their trees never seen together).
+            let as_rough = |m: &Site| m.map(|x| (x.0, true));
+            let rp: Vec<Option<(Point, bool)>> = mean_p.iter().map(as_rough).collect();
+            let rq: Vec<Option<(Point, bool)>> = mean_q.iter().map(as_rough).collect();
+            let r2 = ROUGH_SIGMA_M * ROUGH_SIGMA_M;
+            sample_scan(
+                &rp,
+                &rq,
+                [r2, r2],
+                &mut self.rough[j],
+                &mut self.rough_ell0[j],
+                self.scans,
+            );
+            self.scans = self.scans.saturating_add(1);
+        }
         self.sites[j] = mean_p
             .iter()
             .chain(&mean_q)
@@ -408,11 +439,15 @@ impl Measurer {
                 cell,
                 quantity: NAMES[slot],
             };
-            let ell0 = self.ell0[j].obs(pv).ok_or(Error::NotObserved {
-                corridor: j,
-                cell: 0,
-                quantity: "ell",
-            })?;
+            let rough = &self.rough[j];
+            let ell0 = self.ell0[j]
+                .obs(pv)
+                .or_else(|| self.rough_ell0[j].obs(pv))
+                .ok_or(Error::NotObserved {
+                    corridor: j,
+                    cell: 0,
+                    quantity: "ell",
+                })?;
             let mut out: Vec<CellObs> = Vec::with_capacity(cells.len());
             let mut parts = vec![Part {
                 cell: 0,
@@ -422,7 +457,13 @@ impl Measurer {
             }];
             for (i, acc) in cells.iter().enumerate() {
                 let n = i + 1;
-                let get = |slot: S| acc[slot as usize].obs(pv).ok_or(missing(n, slot as usize));
+                let from_means = |slot: S| rough[i][slot as usize].obs(pv);
+                let get = |slot: S| {
+                    acc[slot as usize]
+                        .obs(pv)
+                        .or_else(|| from_means(slot))
+                        .ok_or(missing(n, slot as usize))
+                };
                 let turn = |slot: S| -> Result<(Obs, bool), Error> {
                     match acc[slot as usize].obs(pv) {
                         Some(o) if o.n >= 2 || n == 1 => Ok((o, false)),
@@ -446,7 +487,9 @@ impl Measurer {
                             match (derived, direct) {
                                 (Some(d), _) => Ok((d, true)),
                                 (None, Some(o)) => Ok((o, false)),
-                                (None, None) => Err(missing(n, slot as usize)),
+                                (None, None) => from_means(slot)
+                                    .map(|o| (o, false))
+                                    .ok_or(missing(n, slot as usize)),
                             }
                         }
                     }

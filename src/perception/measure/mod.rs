@@ -24,7 +24,12 @@
 //!    in fewer than half as many detections (a branch or a sucker tracked for a few scans
 //!    between two trees) is no tree: its tracks are discarded, so it takes no rung. Nor is a
 //!    farthest rung whose best-seen track has fewer than half the detections of the next
-//!    rung's (a weed beyond the row's end: the robot drives past the real exit rung). Only a rung missing from *both* rows at a corridor's exit end
+//!    rung's (a weed beyond the row's end: the robot drives past the real exit rung). Each
+//!    side of a rung keeps one tree: tracks of one side within 0.15 spacing of each other are
+//!    pieces of it, and of several such groups the one a whole number of spacings from the
+//!    same side's tree on the neighbouring rung is kept (a candidate beside the entry tree,
+//!    seen in more turn scans than the tree, was taken for it and put the entry cell's side
+//!    1.4 m short). Only a rung missing from *both* rows at a corridor's exit end
 //!    cannot be told from the row's end (never in a grove whose corner trees exist and whose
 //!    interior rows keep one tree of each end rung). The robot's left row is row `index` when
 //!    driving forward and row `index + 1` when reversed (left and right swap, and so do the
@@ -99,6 +104,10 @@
 //! - The **floor** `s^2 g` with `s` = [`MeasureSettings::position_sigma_floor_m`]
 //!   ([`MeasureSettings::partial_sigma_floor_m`] for a partly hidden trunk). A quantity seen
 //!   in a single scan has no `S^2` term.
+//! - A quantity **no scan sees** (its trees never seen together: an entry tree seen only
+//!   while turning, never with its neighbour along the row) is computed once from the pass's
+//!   mean tree positions, with `s` = 0.7 m, the turn poses' error along the row that places
+//!   such a tree: it closes its cell with next to no weight (a side's sigma 1 m).
 //!
 //! `s_p^2` is the mean-square estimate of the corridor pairs within 4 sigma of a robust
 //! (median) start (`calibration.rs`).

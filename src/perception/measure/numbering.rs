@@ -126,6 +126,20 @@ impl Pass {
         }
         prune_spurious_rungs(&mut rungs, spacing, |k| self.tracks[k].hits);
         prune_beyond_exit(&mut rungs, |k| self.tracks[k].hits);
+        let shifted: Vec<f64> = {
+            let mut v = vec![0.0; self.tracks.len()];
+            for &(s, k) in &items {
+                v[k] = s;
+            }
+            v
+        };
+        keep_one_tree_per_side(
+            &mut rungs,
+            spacing,
+            |k| shifted[k],
+            |k| self.tracks[k].side,
+            |k| self.tracks[k].hits,
+        );
         // Each rung's steps back from the farthest rung.
         let mut steps = 0;
         let rungs: Vec<(usize, bool, Vec<usize>)> = rungs
@@ -197,6 +211,93 @@ fn prune_beyond_exit(rungs: &mut Vec<(f64, Vec<usize>)>, hits: impl Fn(usize) ->
     let best = |r: &(f64, Vec<usize>)| r.1.iter().map(|&k| hits(k)).max().unwrap_or(0);
     while rungs.len() >= 2 && 2 * best(&rungs[0]) < best(&rungs[1]) {
         rungs.remove(0);
+    }
+}
+
+/// Tracks of one side of a rung within this fraction of a spacing of each other (along the
+/// row) are pieces of one tree.
+const PIECES_OF_ONE_TREE: f64 = 0.15;
+
+/// Keep one tree on each side of each rung (module docs, step 3). A rung gathers the tracks
+/// within half a spacing of its running mean, so a weed or a branch tracked for a few scans
+/// between two rungs, or a turn scan's candidate placed beside the entry tree, can join a
+/// rung on the same side as its tree, metres from it; the measurement then takes it for the
+/// tree in every scan where the tree itself is not seen (seed 6 of the default run: the
+/// entry rung's left side held the tree and, 1.5 m from it, a candidate seen in more turn
+/// scans, and the entry cell's side came out 1.4 m short). The tracks of one side are
+/// grouped (pieces of one tree lie within [`PIECES_OF_ONE_TREE`] spacing of each other);
+/// when there are several groups, the one whose distance from the same side's tree on the
+/// neighbouring rung nearer the exit (already checked; the next one for the exit rung) is
+/// closest to a whole number of spacings is the tree, the most-seen group when that side of
+/// the neighbour is empty; the other groups are dropped with their tracks. The rung's mean is
+/// then that of the tracks kept. `rungs` runs farthest first, `(mean along-row coordinate,
+/// tracks)`; `along` gives each track's coordinate on the left row's rungs.
+fn keep_one_tree_per_side(
+    rungs: &mut [(f64, Vec<usize>)],
+    spacing: f64,
+    along: impl Fn(usize) -> f64,
+    side: impl Fn(usize) -> Side,
+    hits: impl Fn(usize) -> usize,
+) {
+    // The along-row coordinate of a side's most-seen track of a rung.
+    let best_on = |members: &[usize], s: Side| -> Option<f64> {
+        members
+            .iter()
+            .filter(|&&k| side(k) == s)
+            .max_by_key(|&&k| hits(k))
+            .map(|&k| along(k))
+    };
+    for i in 0..rungs.len() {
+        for s in [Side::Left, Side::Right] {
+            let mut mine: Vec<usize> = rungs[i]
+                .1
+                .iter()
+                .copied()
+                .filter(|&k| side(k) == s)
+                .collect();
+            if mine.len() < 2 {
+                continue;
+            }
+            mine.sort_by(|&a, &b| along(a).total_cmp(&along(b)));
+            let mut groups: Vec<Vec<usize>> = Vec::new();
+            for &k in &mine {
+                match groups.last_mut() {
+                    Some(g) if along(k) - along(g[g.len() - 1]) < PIECES_OF_ONE_TREE * spacing => {
+                        g.push(k);
+                    }
+                    _ => groups.push(vec![k]),
+                }
+            }
+            if groups.len() < 2 {
+                continue;
+            }
+            let neighbour = if i > 0 { i - 1 } else { 1 };
+            let reference = rungs.get(neighbour).and_then(|r| best_on(&r.1, s));
+            let support = |g: &[usize]| g.iter().map(|&k| hits(k)).sum::<usize>();
+            let at = |g: &[usize]| along(*g.iter().max_by_key(|&&k| hits(k)).unwrap_or(&g[0]));
+            let keep = match reference {
+                Some(r) => {
+                    let off = |g: &[usize]| {
+                        let gap = (r - at(g)).abs() / spacing;
+                        (gap - gap.round().max(1.0)).abs()
+                    };
+                    (0..groups.len()).min_by(|&a, &b| off(&groups[a]).total_cmp(&off(&groups[b])))
+                }
+                None => (0..groups.len()).max_by_key(|&g| support(&groups[g])),
+            }
+            .unwrap_or(0);
+            let drop: Vec<usize> = groups
+                .iter()
+                .enumerate()
+                .filter(|&(g, _)| g != keep)
+                .flat_map(|(_, g)| g.iter().copied())
+                .collect();
+            rungs[i].1.retain(|k| !drop.contains(k));
+        }
+        let members = &rungs[i].1;
+        if !members.is_empty() {
+            rungs[i].0 = members.iter().map(|&k| along(k)).sum::<f64>() / members.len() as f64;
+        }
     }
 }
 

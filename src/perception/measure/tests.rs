@@ -696,3 +696,100 @@ fn a_short_spurious_track_between_two_rungs_takes_no_rung() {
     assert!(summary.corridors[0].discarded_tracks >= 1);
     assert!(set.fictitious.is_empty(), "{:?}", set.fictitious);
 }
+
+/// Put a left-row trunk candidate at `at` (grove frame) into corridor 0's scans `scans`
+/// (corridor 0 runs forward from y = -2 in 0.1 m steps, as `views_without` poses it).
+fn add_left_candidate(
+    v: &mut [(NavPhase, Option<CorridorView>)],
+    at: Point,
+    scans: std::ops::Range<usize>,
+) -> usize {
+    let mut added = 0;
+    for (k, (phase, view)) in v.iter_mut().enumerate() {
+        let (NavPhase::Corridor { index: 0, .. }, Some(view)) = (phase, view.as_mut()) else {
+            continue;
+        };
+        if !scans.contains(&k) {
+            continue;
+        }
+        let y = -2.0 + 0.1 * k as f64;
+        let x = 3.0 + 0.1 * (0.3 * y).sin();
+        let th = PI / 2.0 + 0.02 * (0.2 * y).cos();
+        let r = rotate(-th, [at[0] - x, at[1] - y]);
+        if r[0] <= 0.05 {
+            continue;
+        }
+        view.trees.push(DetectedTree {
+            pos: r,
+            side: Side::Left,
+            virtual_tree: false,
+            trunk: None,
+        });
+        view.trees.sort_by(|a, b| a.pos[0].total_cmp(&b.pos[0]));
+        added += 1;
+    }
+    added
+}
+
+/// Seed 6 of the default run: a candidate 1.5 m from the entry rung's left tree, towards the
+/// next tree, seen in more scans than the tree, joined the entry rung on the tree's side (a
+/// rung gathers what lies within half a spacing of its running mean). The measurement took it
+/// for the tree wherever it was the better-seen of the two, and the entry cell's side came out
+/// 1.4 m short. It is dropped now, and the cell is measured from the tree.
+#[test]
+fn a_candidate_beside_the_entry_tree_is_not_taken_for_it() {
+    let g = grid(3, 8, 0.0, 1);
+    let mut v = views(&g, 0.0, 1, &[], &[]);
+    // Tree (0, 0) at y = 0 is ahead of the robot in scans 0..20; the candidate in 0..36.
+    let added = add_left_candidate(&mut v, [0.05, 1.5], 0..60);
+    assert_eq!(added, 36);
+    let (set, summary) = run(&g, &v).unwrap();
+    let exact = corridor_obs_exact(&g[0], &g[1], 1.0, 1.0).unwrap();
+    let (a, b) = (&set.corridors[0].cells[0], &exact.cells[0]);
+    let (mut a, mut b) = (*a, *b);
+    for (k, (x, y)) in a
+        .quantities_mut()
+        .into_iter()
+        .zip(b.quantities_mut())
+        .enumerate()
+    {
+        assert!(
+            (x.mean - y.mean).abs() < 1e-9,
+            "cell 1, quantity {k}: {x:?} vs {y:?}"
+        );
+    }
+    assert!(summary.corridors[0].discarded_tracks >= 1);
+}
+
+/// A quantity whose trees no scan sees together (an entry tree seen only while turning, never
+/// with its neighbour along the row) is taken from the pass's mean tree positions with the
+/// turn pose's sigma, 0.7 m per coordinate: it closes its cell with next to no weight, where
+/// before the whole measurement failed ("never observed").
+#[test]
+fn a_quantity_no_scan_sees_comes_from_the_mean_positions_with_a_rough_variance() {
+    let g = grid(3, 8, 0.0, 1);
+    let mut v = views(&g, 0.0, 1, &[], &[]);
+    // Tree (0, 1) at y = 4 is hidden while tree (0, 0) at y = 0 is ahead (scans 0..21: the
+    // robot's heading wobbles by 0.02 rad).
+    for (k, (phase, view)) in v.iter_mut().enumerate() {
+        let (NavPhase::Corridor { index: 0, .. }, Some(view)) = (phase, view.as_mut()) else {
+            continue;
+        };
+        if k < 25 {
+            let y = -2.0 + 0.1 * k as f64;
+            view.trees
+                .retain(|t| !(t.side == Side::Left && (t.pos[0] - (4.0 - y)).abs() < 0.5));
+        }
+    }
+    let (set, _) = run(&g, &v).unwrap();
+    let exact = corridor_obs_exact(&g[0], &g[1], 1.0, 1.0).unwrap();
+    let (a, b) = (&set.corridors[0].cells[0], &exact.cells[0]);
+    for (x, y) in [(a.d1, b.d1), (a.alpha, b.alpha), (a.gamma, b.gamma)] {
+        assert!((x.mean - y.mean).abs() < 1e-6, "{x:?} vs {y:?}");
+        assert_eq!(x.n, 1);
+    }
+    // A side's geometry factor is 2: variance 2 x 0.7^2.
+    assert!((a.d1.var - 2.0 * 0.49).abs() < 1e-3, "{:?}", a.d1);
+    // The cell's quantities seen in scans keep their own variances.
+    assert!(a.d2.var < 1e-3 && a.d2.n > 10, "{:?}", a.d2);
+}
