@@ -25,7 +25,7 @@
 //!    between two trees) is no tree: its tracks are discarded, so it takes no rung. Nor is a
 //!    farthest rung whose best-seen track has fewer than half the detections of the next
 //!    rung's (a weed beyond the row's end: the robot drives past the real exit rung). Each
-//!    side of a rung keeps one tree: tracks of one side within 0.15 spacing of each other are
+//!    side of a rung keeps one tree: tracks of one side within 0.25 spacing of each other are
 //!    pieces of it, and of several such groups the one a whole number of spacings from the
 //!    same side's tree on the neighbouring rung is kept (a candidate beside the entry tree,
 //!    seen in more turn scans than the tree, was taken for it and put the entry cell's side

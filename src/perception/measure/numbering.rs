@@ -215,8 +215,10 @@ fn prune_beyond_exit(rungs: &mut Vec<(f64, Vec<usize>)>, hits: impl Fn(usize) ->
 }
 
 /// Tracks of one side of a rung within this fraction of a spacing of each other (along the
-/// row) are pieces of one tree.
-const PIECES_OF_ONE_TREE: f64 = 0.15;
+/// row) are pieces of one tree: two pieces of a track broken where the pass frame jumped lie
+/// up to 0.64 m apart on the default grove's 4 m spacing (seen on seed 16), a candidate taken
+/// for the entry tree 1.5-2.6 m from it.
+const PIECES_OF_ONE_TREE: f64 = 0.25;
 
 /// Keep one tree on each side of each rung (module docs, step 3). A rung gathers the tracks
 /// within half a spacing of its running mean, so a weed or a branch tracked for a few scans
