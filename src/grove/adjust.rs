@@ -13,7 +13,7 @@ use super::global::{self, Quantity};
 use super::measurements::{ValidationReport, VarianceFloor, validate};
 use super::precision::blame;
 use super::reduced;
-use super::stages::{self, ExtremalPair, Stage1, Stage1Solver, StageOptions};
+use super::stages::{self, ExtremalPair, Stage1, Stage1Solver, Stage2Ends, StageOptions};
 
 /// Monte Carlo draws for the dead-reckoned corner misclosure's spread.
 const MISCLOSURE_DRAWS: usize = 24;
@@ -51,6 +51,10 @@ pub struct AdjustSettings {
     /// the Appendix A.1 4N+1 system, without covariances, redundancy numbers or w-tests for
     /// stage 1 (see [`Stage1Report`]).
     pub stage1_solver: Stage1Solver,
+    /// How the two-stage pipeline's stage 2 takes each corridor's four end trees. Default
+    /// [`Stage2Ends::Fixed`] (the paper's); [`Stage2Ends::Measured`] needs
+    /// [`Stage1Solver::Kkt`] and [`Formulation::Lifted`].
+    pub stage2_ends: Stage2Ends,
     /// Settings of the reduced 4N+1 solver, used with [`Stage1Solver::Reduced`]. Default
     /// [`reduced::Settings::default`].
     pub reduced: reduced::Settings,
@@ -134,6 +138,7 @@ impl Default for AdjustSettings {
             method: Method::Global,
             formulation: Formulation::Lifted,
             stage1_solver: Stage1Solver::Kkt,
+            stage2_ends: Stage2Ends::Fixed,
             reduced: reduced::Settings::default(),
             engine: grove_engine_settings(),
             floor: VarianceFloor::default(),
@@ -329,6 +334,9 @@ pub struct MethodResult {
     /// Two-stage method: how each stage-1 corridor was solved (bottom, then top). Empty for
     /// the global method.
     pub stage1: Vec<Stage1Report>,
+    /// Two-stage method: how stage 2 took the corridors' end trees. `None` for the global
+    /// method.
+    pub stage2_ends: Option<Stage2Ends>,
     /// Which optional figures were computed.
     pub computed: Computed,
 }
@@ -797,6 +805,7 @@ fn run_global(
                 w_tested: f.tested,
                 downweighted,
                 final_fit,
+                stage2_ends: None,
                 iterations,
                 seconds: start.elapsed().as_secs_f64(),
                 stage1: Vec::new(),
@@ -942,6 +951,7 @@ fn run_two_stage(
             covariances: settings.covariances,
             formulation: settings.formulation,
             stage1_solver: settings.stage1_solver,
+            stage2_ends: settings.stage2_ends,
             reduced: &settings.reduced,
             reduced_max_cells: stages::REDUCED_MAX_CELLS,
             solver,
@@ -1081,6 +1091,7 @@ fn run_two_stage(
         iterations,
         seconds: start.elapsed().as_secs_f64(),
         stage1,
+        stage2_ends: Some(ts.stage2_ends),
         computed: Computed {
             fit: settings.engine.statistics,
             snooping: false,

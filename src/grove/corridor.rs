@@ -94,6 +94,16 @@ pub enum CorridorKind {
         /// Known `q_N`.
         qn: Point,
     },
+    /// Section 5.2 with the four extremal trees measured, not known
+    /// ([`crate::grove::Stage2Ends::Measured`], `models/stage2_corridor_measured.lsq`, lifted
+    /// only): each observed at `ends` with its covariance. An end without a covariance (a
+    /// surveyed corner) is known and held. The local frame is that of `ends[0]`, `ends[1]`.
+    VerticalMeasured {
+        /// `p_0, q_0, p_N, q_N` as observed (stage 1's estimates), outer frame.
+        ends: [Point; 4],
+        /// Their covariances (m^2, outer frame; `None`: known).
+        covs: [Option<[[f64; 2]; 2]>; 4],
+    },
 }
 
 /// Variable ids of one cell's measured quantities (`None`: not part of this adjustment).
@@ -134,10 +144,12 @@ pub struct CorridorProblem {
     pub ell0: VarId,
     /// Per cell, `cells[n - 1]`.
     pub cells: Vec<CellVars>,
-    /// The free base heading `theta` (horizontal only).
+    /// The free base heading `theta` (horizontal: outer frame; vertical with measured ends:
+    /// the local frame's; `None` otherwise).
     pub heading: Option<VarId>,
     /// Lifted only: local position variables `[x, y]` of `p_0..p_N` (free, or fixed where
-    /// known; `None` for the local origin `p_0`, which is no variable).
+    /// known; `None` for the local origin `p_0`, which is no variable unless the ends are
+    /// measured).
     pub p_vars: Vec<Option<[VarId; 2]>>,
     /// Lifted only: local position variables of `q_0..q_N` (`None` for `q_0 = (ell_0, 0)`).
     pub q_vars: Vec<Option<[VarId; 2]>>,
@@ -253,6 +265,8 @@ struct Frame {
     theta0: f64,
     /// Vertical: the known far ends `p_N`, `q_N` in the local frame.
     ends: Option<(Point, Point)>,
+    /// Vertical with measured ends: `p_0, q_0, p_N, q_N` and their covariances, local frame.
+    measured: Option<corridor_model::LocalEnds>,
 }
 
 impl Frame {
@@ -261,6 +275,7 @@ impl Frame {
         let known: Vec<Point> = match kind {
             CorridorKind::Horizontal { p0, pn } => vec![p0, pn],
             CorridorKind::Vertical { p0, q0, pn, qn } => vec![p0, q0, pn, qn],
+            CorridorKind::VerticalMeasured { ends, .. } => ends.to_vec(),
         };
         if !known.iter().all(|p| fin(*p)) {
             return Err(Error::NonFiniteKnown);
@@ -275,23 +290,42 @@ impl Frame {
                     ell0: obs.ell0.mean,
                     theta0: if theta0.is_finite() { theta0 } else { 0.0 },
                     ends: None,
+                    measured: None,
                 })
             }
             CorridorKind::Vertical { p0, q0, pn, qn } => {
-                let base = sub(q0, p0);
-                let len = base[0].hypot(base[1]);
-                if len <= 1e-9 {
-                    return Err(Error::DegenerateKnown);
-                }
-                let phi = base[1].atan2(base[0]);
+                let (len, phi) = base_of(p0, q0)?;
                 Ok(Self {
                     ell0: len,
                     theta0: 0.0,
                     ends: Some((rotate(-phi, sub(pn, p0)), rotate(-phi, sub(qn, p0)))),
+                    measured: None,
+                })
+            }
+            CorridorKind::VerticalMeasured { ends, covs } => {
+                let (len, phi) = base_of(ends[0], ends[1])?;
+                let at = ends.map(|x| rotate(-phi, sub(x, ends[0])));
+                let (s, c) = (-phi).sin_cos();
+                let cov = covs.map(|cv| cv.map(|cv| propagate(&[[c, -s], [s, c]], &cv.concat())));
+                Ok(Self {
+                    ell0: len,
+                    theta0: 0.0,
+                    ends: Some((at[2], at[3])),
+                    measured: Some(corridor_model::LocalEnds { at, cov }),
                 })
             }
         }
     }
+}
+
+/// The length and outer heading of a vertical corridor's base `p0 -> q0`.
+fn base_of(p0: Point, q0: Point) -> Result<(f64, f64), Error> {
+    let base = sub(q0, p0);
+    let len = base[0].hypot(base[1]);
+    if len <= 1e-9 {
+        return Err(Error::DegenerateKnown);
+    }
+    Ok((len, base[1].atan2(base[0])))
 }
 
 /// Build a corridor adjustment of either kind: [`Formulation::Lifted`] from `models` (stage 1's
@@ -303,6 +337,14 @@ pub fn build_with(
     formulation: Formulation,
 ) -> Result<CorridorProblem, Error> {
     let frame = Frame::new(obs, kind)?;
+    if frame.measured.is_some() && formulation == Formulation::Inline {
+        return Err(Error::InvalidSettings {
+            field: "stage2_ends",
+            reason: "measured stage-2 ends need the lifted formulation (there is no inline \
+                     model of them)"
+                .into(),
+        });
+    }
     match formulation {
         Formulation::Lifted => lifted(models, obs, kind, &frame),
         Formulation::Inline => inline(obs, kind, &frame),
@@ -331,7 +373,9 @@ fn lifted(
     }
     let (stage, data) = match kind {
         CorridorKind::Horizontal { p0, pn } => (Stage::One, sub(pn, p0)),
-        CorridorKind::Vertical { .. } => (Stage::Two, [frame.ell0, 0.0]),
+        CorridorKind::Vertical { .. } | CorridorKind::VerticalMeasured { .. } => {
+            (Stage::Two, [frame.ell0, 0.0])
+        }
     };
     let start = corridor_model::Start {
         theta: frame.theta0,
@@ -341,7 +385,10 @@ fn lifted(
         q: q[1..].to_vec(),
         data,
     };
-    let b = corridor_model::build(models.of(stage), obs, &start)?;
+    let b = match &frame.measured {
+        Some(ends) => corridor_model::build_measured_ends(obs, &start, ends)?,
+        None => corridor_model::build(models.of(stage), obs, &start)?,
+    };
     Ok(from_built(b, obs, kind, stage, Formulation::Lifted))
 }
 
@@ -382,13 +429,13 @@ fn from_built(
             },
         })
         .collect();
+    // p_1..p_N, or p_0..p_N (measured ends: the first tree is a variable too).
     let rows = |ids: Vec<[VarId; 2]>| -> Vec<Option<[VarId; 2]>> {
         if ids.is_empty() {
             return Vec::new();
         }
-        std::iter::once(None)
-            .chain(ids.into_iter().map(Some))
-            .collect()
+        let first = (ids.len() == n_cells).then_some(None);
+        first.into_iter().chain(ids.into_iter().map(Some)).collect()
     };
     CorridorProblem {
         problem: b.problem,
@@ -408,7 +455,9 @@ fn from_built(
 fn inline(obs: &CorridorObs, kind: CorridorKind, frame: &Frame) -> Result<CorridorProblem, Error> {
     let (stage, data) = match kind {
         CorridorKind::Horizontal { p0, pn } => (Stage::One, sub(pn, p0)),
-        CorridorKind::Vertical { .. } => (Stage::Two, [frame.ell0, 0.0]),
+        CorridorKind::Vertical { .. } | CorridorKind::VerticalMeasured { .. } => {
+            (Stage::Two, [frame.ell0, 0.0])
+        }
     };
     let start = corridor_model::Start {
         theta: frame.theta0,
@@ -427,6 +476,7 @@ impl CorridorProblem {
     pub fn origin(&self) -> Point {
         match self.kind {
             CorridorKind::Horizontal { p0, .. } | CorridorKind::Vertical { p0, .. } => p0,
+            CorridorKind::VerticalMeasured { ends, .. } => ends[0],
         }
     }
 
@@ -484,18 +534,31 @@ impl CorridorProblem {
         let corrected = CorridorObs {
             ell0: match self.kind {
                 CorridorKind::Horizontal { .. } => upd(&self.obs.ell0, Some(self.ell0)),
-                CorridorKind::Vertical { .. } => self.obs.ell0,
+                CorridorKind::Vertical { .. } | CorridorKind::VerticalMeasured { .. } => {
+                    self.obs.ell0
+                }
             },
             cells,
         };
-        let (_, p_loc, _, q_loc) = raw_chains(&corrected, ell0_val);
-        let theta = match (self.kind, self.heading) {
-            (CorridorKind::Horizontal { .. }, Some(h)) => v(h),
+        let (_, mut p_loc, _, mut q_loc) = raw_chains(&corrected, ell0_val);
+        let (theta, base_heading) = match (self.kind, self.heading) {
+            (CorridorKind::Horizontal { .. }, Some(h)) => (v(h), v(h)),
             (CorridorKind::Vertical { p0, q0, .. }, _) => {
                 let b = sub(q0, p0);
-                b[1].atan2(b[0])
+                let phi = b[1].atan2(b[0]);
+                (phi, phi)
             }
-            _ => 0.0,
+            (CorridorKind::VerticalMeasured { ends, .. }, h) => {
+                // The ends moved: the trees are the lifted variables themselves (they meet
+                // the chains to the feasibility tolerance).
+                let b = sub(ends[1], ends[0]);
+                let phi = b[1].atan2(b[0]);
+                let at = |x: &Option<[VarId; 2]>| x.map_or([f64::NAN; 2], |x| [v(x[0]), v(x[1])]);
+                p_loc = self.p_vars.iter().map(at).collect();
+                q_loc = self.q_vars.iter().map(at).collect();
+                (phi, phi + h.map_or(0.0, v))
+            }
+            _ => (0.0, 0.0),
         };
         let o = self.origin();
         let outer = |x: Point| {
@@ -513,7 +576,7 @@ impl CorridorProblem {
             q,
             p_cov,
             q_cov,
-            base_heading: theta,
+            base_heading,
             solution: sol,
             cells: self.cells.clone(),
             ell0: self.ell0,
@@ -550,11 +613,16 @@ impl CorridorProblem {
                 .filter_map(|(i, (v, l))| v.filter(|v| is_free(v[0])).map(|v| (first + i, v, *l)))
                 .collect::<Vec<_>>()
         };
+        // The outer heading is a variable only in the horizontal case.
+        let horizontal = match self.kind {
+            CorridorKind::Horizontal { .. } => self.heading,
+            _ => None,
+        };
         let mut trees: Vec<(usize, [VarId; 2], Point)> = rows(&self.p_vars, p_loc, 0);
         trees.extend(rows(&self.q_vars, q_loc, n));
         let sets: Vec<Vec<VarId>> = trees
             .iter()
-            .map(|(_, v, _)| match self.heading {
+            .map(|(_, v, _)| match horizontal {
                 Some(h) => vec![v[0], v[1], h],
                 None => vec![v[0], v[1]],
             })
@@ -565,7 +633,7 @@ impl CorridorProblem {
         let (s, c) = theta.sin_cos();
         let mut out = vec![None; n + q_loc.len()];
         for ((i, _, loc), cov) in trees.into_iter().zip(covs) {
-            out[i] = Some(match self.heading {
+            out[i] = Some(match horizontal {
                 Some(_) => {
                     // d outer / d (x, y, theta) = [R, R' loc]
                     let j = [

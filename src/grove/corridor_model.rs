@@ -25,6 +25,7 @@ use super::Error;
 use super::model_path::load_model;
 use super::types::{CorridorObs, Obs, Point};
 use crate::engine::{Problem, VarId};
+use crate::geometry::sub;
 use crate::lang::{self, CheckedModel, FamilyValues, Inputs, Role, Source};
 use crate::model;
 
@@ -32,6 +33,10 @@ use crate::model;
 pub const STAGE1_MODEL: &str = include_str!("../../models/stage1_corridor.lsq");
 /// `models/stage2_corridor.lsq`, stage 2's vertical corridor, as shipped.
 pub const STAGE2_MODEL: &str = include_str!("../../models/stage2_corridor.lsq");
+/// `models/stage2_corridor_measured.lsq`, stage 2's vertical corridor with its four end trees
+/// measured (stage 1's estimates and covariances) instead of known
+/// ([`crate::grove::Stage2Ends::Measured`]); always the shipped file.
+pub const STAGE2_MEASURED_MODEL: &str = include_str!("../../models/stage2_corridor_measured.lsq");
 /// `models/stage1_corridor_inline.lsq`, stage 1's corridor in the paper's inline form (what
 /// [`crate::grove::Formulation::Inline`] builds).
 pub const STAGE1_INLINE_MODEL: &str = include_str!("../../models/stage1_corridor_inline.lsq");
@@ -499,5 +504,150 @@ pub(crate) fn build_inline(
         heading,
         p: Vec::new(),
         q: Vec::new(),
+    })
+}
+
+/// The end trees `p_0, q_0, p_N, q_N` of a stage-2 corridor with measured ends, in its local
+/// frame: stage 1's estimates, and per end its covariance (measured) or `None` (known: held).
+pub(crate) struct LocalEnds {
+    /// Stage 1's estimates, `p_0, q_0, p_N, q_N`.
+    pub at: [Point; 4],
+    /// Their covariances (m^2), `None` for a known end.
+    pub cov: [Option<[[f64; 2]; 2]>; 4],
+}
+
+/// The end trees' suffixes in `models/stage2_corridor_measured.lsq`.
+const END_NAMES: [&str; 4] = ["p0", "q0", "pn", "qn"];
+
+/// The direction of a 2 x 2 covariance's major axis (radians) and its variances along the
+/// major and the minor axis; `None` unless it is finite, symmetric and positive definite.
+pub(crate) fn principal_axes(c: [[f64; 2]; 2]) -> Option<(f64, [f64; 2])> {
+    let [[a, b], [b2, d]] = c;
+    let scale = a.abs().max(d.abs());
+    if ![a, b, b2, d].iter().all(|v| v.is_finite()) || (b - b2).abs() > 1e-9 * scale {
+        return None;
+    }
+    let axis = 0.5 * (2.0 * b).atan2(a - d);
+    let major = 0.5 * (a + d) + (0.25 * (a - d) * (a - d) + b * b).sqrt();
+    let minor = (a * d - b * b) / major;
+    (major > 0.0 && minor > 0.0 && minor.is_finite()).then_some((axis, [major, minor]))
+}
+
+/// The shipped measured-ends stage-2 model, checked once per process.
+fn measured_model() -> Result<&'static CheckedModel, Error> {
+    static MODEL: OnceLock<CheckedModel> = OnceLock::new();
+    if let Some(m) = MODEL.get() {
+        return Ok(m);
+    }
+    let m = load_model(&Source::new(
+        "models/stage2_corridor_measured.lsq",
+        STAGE2_MEASURED_MODEL,
+    ))?;
+    Ok(MODEL.get_or_init(|| m))
+}
+
+/// A stage-2 corridor with measured ends from [`STAGE2_MEASURED_MODEL`] (lifted): the
+/// measured families as in [`build`], the ends from `ends` (a covariance that is not positive
+/// definite is an [`Error::EndTree`]), the free `theta`, `hp`, `hq` started as `start` gives
+/// them and `p`, `q` over `0..=N` started at `ends` and `start`'s chains. [`Built::p`] and
+/// [`Built::q`] hold `p_0..p_N`, `q_0..q_N`; [`Built::heading`] is `theta`; [`Built::ell0`] a
+/// fixed `|q_0 - p_0|` of stage 1's estimates, read by no constraint.
+pub(crate) fn build_measured_ends(
+    obs: &CorridorObs,
+    start: &Start,
+    ends: &LocalEnds,
+) -> Result<Built, Error> {
+    let m = measured_model()?;
+    let stage = Stage::Two;
+    let n = obs.cells.len();
+    let mut inputs = inputs(stage, obs, start);
+    for name in ["ell0", "hp", "hq", "p", "q"] {
+        inputs.families.remove(name);
+    }
+    let plain = |values: Vec<f64>| family_of(values, Vec::new());
+    inputs.families.insert("theta".into(), plain(vec![0.0]));
+    inputs.families.insert("hp".into(), plain(start.hp.clone()));
+    inputs.families.insert("hq".into(), plain(start.hq.clone()));
+    let chain = |first: Point, rest: &[Point]| {
+        let mut v = first.to_vec();
+        v.extend(flat(rest));
+        v
+    };
+    inputs
+        .families
+        .insert("p".into(), plain(chain(ends.at[0], &start.p)));
+    inputs
+        .families
+        .insert("q".into(), plain(chain(ends.at[1], &start.q)));
+    for (e, name) in END_NAMES.iter().enumerate() {
+        let at = ends.at[e];
+        inputs
+            .families
+            .insert(format!("at_{name}"), plain(at.to_vec()));
+        let flag = match ends.cov[e] {
+            None => {
+                inputs
+                    .families
+                    .insert(format!("axis_{name}"), plain(vec![0.0]));
+                inputs
+                    .families
+                    .insert(format!("end_{name}"), family_of(Vec::new(), Vec::new()));
+                0
+            }
+            Some(c) => {
+                let (axis, var) = principal_axes(c).ok_or_else(|| Error::EndTree {
+                    tree: format!("stage-2 end tree {name}"),
+                    reason: format!(
+                        "its covariance {c:?} is not finite, symmetric and positive definite"
+                    ),
+                })?;
+                let (sin, cos) = axis.sin_cos();
+                inputs
+                    .families
+                    .insert(format!("axis_{name}"), plain(vec![axis]));
+                inputs.families.insert(
+                    format!("end_{name}"),
+                    family_of(
+                        vec![cos * at[0] + sin * at[1], -sin * at[0] + cos * at[1]],
+                        var.to_vec(),
+                    ),
+                );
+                1
+            }
+        };
+        inputs
+            .params
+            .insert(format!("M{}", name.to_uppercase()), flag);
+    }
+    let planned = model::instantiate_plan(m, &inputs)
+        .map_err(|e| mismatch(m, e.to_string()))?
+        .ok_or_else(|| mismatch(m, format!("the model is not plannable for N = {n}")))?;
+    let ids = |name: &str, len: usize, rows: usize| -> Result<Vec<[VarId; 2]>, Error> {
+        let f = planned
+            .plan
+            .family(name)
+            .filter(|f| f.len() == len && f.rows == rows)
+            .ok_or_else(|| wrong_members(m, name, len, stage, n))?;
+        Ok((0..len)
+            .map(|k| [VarId(f.var(k, 0)), VarId(f.var(k, rows - 1))])
+            .collect())
+    };
+    let mut measured = Vec::with_capacity(stage.measured().len());
+    for &q in stage.measured() {
+        measured.push(ids(q, n, 1)?.into_iter().map(|v| v[0]).collect::<Vec<_>>());
+    }
+    let heading = Some(ids("theta", 1, 1)?[0][0]);
+    let p = ids("p", n + 1, 2)?;
+    let q = ids("q", n + 1, 2)?;
+    let mut problem = planned.problem;
+    let base = sub(ends.at[1], ends.at[0]);
+    let ell0 = problem.fixed("ell0", base[0].hypot(base[1]));
+    Ok(Built {
+        problem,
+        measured,
+        ell0,
+        heading,
+        p,
+        q,
     })
 }

@@ -240,6 +240,15 @@ pub enum Error {
         /// [`super::stages::Stage1::fallback`] says it.
         fallback: Option<String>,
     },
+    /// A measured end tree of a stage-2 corridor (`Stage2Ends::Measured`) has no usable
+    /// covariance.
+    #[error("{tree}: {reason}")]
+    EndTree {
+        /// Which end tree, e.g. `stage-2 corridor 3, q_0 (stage-1 bottom tree 4)`.
+        tree: String,
+        /// What is wrong with its covariance.
+        reason: String,
+    },
     /// A settings value is out of range.
     #[error("invalid grove setting `{field}`: {reason}")]
     InvalidSettings {

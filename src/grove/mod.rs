@@ -48,7 +48,7 @@ pub use precision::{ErrorEllipse, blame, error_ellipse, sigmas};
 pub use reduced::{
     CHUNK, Elimination, corridor_obs_flat, reduced_system, reduced_unknown_names, solve_reduced,
 };
-pub use stages::Stage1Solver;
+pub use stages::{Stage1Solver, Stage2Ends};
 pub use types::{
     CellObs, Corner, CornerTrees, Correlation, CorridorObs, Grove, MAX_TREES, MappedTree,
     MeasurementSet, Obs, Point, Tree, TreeId, TreeMap, grove_size,

@@ -38,8 +38,17 @@
 //! Corridor `j` is adjusted vertically with `p_0 = (j, 0)`, `q_0 = (j+1, 0)`, `p_N = (j, N)`,
 //! `q_N = (j+1, N)` from stage 1. Every interior row is estimated by two corridors (as `q` of
 //! corridor `j - 1` and `p` of corridor `j`); the map holds their average (covariance
-//! `(C_1 + C_2) / 4`, treating the two as independent). Stage-2 covariances are conditional
-//! on the stage-1 ends (their uncertainty is not propagated).
+//! `(C_1 + C_2) / 4`, treating the two as independent).
+//!
+//! [`Stage2Ends`] says how stage 2 takes the four end trees. [`Stage2Ends::Fixed`] (the
+//! paper's, the default) holds them at stage 1's estimates: the extremal lines' trees are
+//! stage 1's, and stage-2 covariances are conditional on the ends (their uncertainty is not
+//! propagated). [`Stage2Ends::Measured`] observes them at stage 1's estimates with stage 1's
+//! 2 x 2 covariances (computed for the purpose when statistics are off), the four surveyed
+//! corners held: stage 2 then estimates the extremal lines' trees too, and they are fused
+//! like the interior ones (the average of the two corridors' estimates, or the one
+//! corridor's for the first and last rows), stage 1's estimate entering through each
+//! corridor's observation of it, and stage-2 covariances include the ends' uncertainty.
 
 use std::f64::consts::PI;
 
@@ -243,6 +252,20 @@ pub enum Stage1Solver {
 /// doubles: 2.3 GB at M = 3000, where one solve took 12 minutes on the shared 2-core VM).
 pub const REDUCED_MAX_CELLS: usize = 3000;
 
+/// How stage 2 takes each corridor's four end trees `p_0, q_0, p_N, q_N` (stage 1's
+/// estimates): `docs/mapping.md`, Two-stage ends.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Stage2Ends {
+    /// Held at stage 1's estimates (the paper's Section 5.2). When stage 1's lines bow, the
+    /// chords between the fixed ends are shorter than the measured spacings and long
+    /// corridors buckle (metres to tens of metres of lateral bow, or no convergence).
+    #[default]
+    Fixed,
+    /// Measured: observed at stage 1's estimates with stage 1's 2 x 2 covariances (the four
+    /// surveyed corners held); lifted formulation only.
+    Measured,
+}
+
 /// How the two-stage pipeline solves its corridors.
 #[derive(Clone, Copy)]
 pub(crate) struct StageOptions<'a> {
@@ -252,6 +275,8 @@ pub(crate) struct StageOptions<'a> {
     pub formulation: Formulation,
     /// Solver of stage 1.
     pub stage1_solver: Stage1Solver,
+    /// How stage 2 takes its corridors' end trees.
+    pub stage2_ends: Stage2Ends,
     /// Settings of the reduced solver (with [`Stage1Solver::Reduced`]).
     pub reduced: &'a reduced::Settings,
     /// Longest corridor given to the reduced solver ([`REDUCED_MAX_CELLS`]).
@@ -359,6 +384,7 @@ pub fn stage1(
             covariances: true,
             formulation,
             stage1_solver: Stage1Solver::Kkt,
+            stage2_ends: Stage2Ends::Fixed,
             reduced: &reduced::Settings::default(),
             reduced_max_cells: REDUCED_MAX_CELLS,
             solver: &crate::engine::solve,
@@ -465,6 +491,8 @@ pub struct TwoStage {
     pub cov: Vec<Option<[[f64; 2]; 2]>>,
     /// Number of estimates fused per site.
     pub estimates: Vec<usize>,
+    /// How stage 2 took its corridors' end trees.
+    pub stage2_ends: Stage2Ends,
 }
 
 /// Run the whole two-stage pipeline (validated measurement set), stage 1 by the engine's
@@ -482,6 +510,7 @@ pub fn two_stage(
             covariances: true,
             formulation,
             stage1_solver: Stage1Solver::Kkt,
+            stage2_ends: Stage2Ends::Fixed,
             reduced: &reduced::Settings::default(),
             reduced_max_cells: REDUCED_MAX_CELLS,
             solver: &crate::engine::solve,
@@ -499,27 +528,80 @@ pub(crate) fn two_stage_with(
     super::measurements::check_shape(ms)?;
     let (r, t) = (ms.rows, ms.trees_per_row);
     let nn = t - 1;
-    let bottom = stage1_with(ms, corners, ExtremalPair::Bottom, opts)?;
-    let top = stage1_with(ms, corners, ExtremalPair::Top, opts)?;
-    // Known extremal trees: bottom line (j, 0) = P'_j, top line (j, N) = P'_{R-1-j}.
+    let measured = opts.stage2_ends == Stage2Ends::Measured;
+    if measured && opts.stage1_solver == Stage1Solver::Reduced {
+        return Err(Error::InvalidSettings {
+            field: "stage2_ends",
+            reason: "measured stage-2 ends need stage 1's covariances, which the reduced \
+                     4N+1 solver does not give; solve stage 1 by the KKT system"
+                .into(),
+        });
+    }
+    // Measured ends weigh stage 1's estimates by their covariances: computed even when the
+    // caller asked for no statistics.
+    let s1_opts = StageOptions {
+        covariances: opts.covariances || measured,
+        ..*opts
+    };
+    let bottom = stage1_with(ms, corners, ExtremalPair::Bottom, &s1_opts)?;
+    let top = stage1_with(ms, corners, ExtremalPair::Top, &s1_opts)?;
+    // Extremal trees: bottom line (j, 0) = P'_j, top line (j, N) = P'_{R-1-j}.
     let b = |j: usize| bottom.line[j];
     let tp = |j: usize| top.line[r - 1 - j];
+    // Stage 1's covariance of an extremal tree, `None` for the surveyed corners (rows 0 and
+    // R - 1): those stay known.
+    let end_cov = |row: usize, line: &Stage1, at: usize, end: &str, j: usize| {
+        if row == 0 || row == r - 1 {
+            return Ok(None);
+        }
+        match line.line_cov[at] {
+            Some(c) => Ok(Some(c)),
+            None => Err(Error::EndTree {
+                tree: format!(
+                    "stage-2 corridor {j}, {end} ({} tree {at})",
+                    stage1_name(line.side)
+                ),
+                reason: "stage 1 gave it no covariance (its solve did not converge to the \
+                         optimum), so it cannot be a measured end"
+                    .into(),
+            }),
+        }
+    };
+    let k_range = if measured { 0..t } else { 1..nn };
     let mut sum = vec![[0.0, 0.0]; r * t];
     let mut cov_sum: Vec<Option<[[f64; 2]; 2]>> = vec![Some([[0.0; 2]; 2]); r * t];
     let mut count = vec![0usize; r * t];
     let mut stage2 = Vec::with_capacity(r - 1);
     for (j, c) in ms.corridors.iter().enumerate() {
-        let kind = corridor::CorridorKind::Vertical {
-            p0: b(j),
-            q0: b(j + 1),
-            pn: tp(j),
-            qn: tp(j + 1),
+        let kind = if measured {
+            corridor::CorridorKind::VerticalMeasured {
+                ends: [b(j), b(j + 1), tp(j), tp(j + 1)],
+                covs: [
+                    end_cov(j, &bottom, j, "p_0", j)?,
+                    end_cov(j + 1, &bottom, j + 1, "q_0", j)?,
+                    end_cov(j, &top, r - 1 - j, "p_N", j)?,
+                    end_cov(j + 1, &top, r - 2 - j, "q_N", j)?,
+                ],
+            }
+        } else {
+            corridor::CorridorKind::Vertical {
+                p0: b(j),
+                q0: b(j + 1),
+                pn: tp(j),
+                qn: tp(j + 1),
+            }
         };
-        let mut cp = (opts.build)(c, kind, opts.formulation)?;
+        let mut cp = (opts.build)(c, kind, opts.formulation).map_err(|e| match e {
+            Error::EndTree { tree, reason } => Error::EndTree {
+                tree: format!("stage-2 corridor {j}: {tree}"),
+                reason,
+            },
+            e => e,
+        })?;
         cp.covariances = opts.covariances;
         let s = cp.solve_with(opts.solver, opts.engine)?;
         check(&format!("stage-2 corridor {j}"), &s, opts.engine)?;
-        for k in 1..nn {
+        for k in k_range.clone() {
             for (row, x, cv) in [(j, s.p[k], s.p_cov[k]), (j + 1, s.q[k], s.q_cov[k])] {
                 let i = row * t + k;
                 sum[i] = [sum[i][0] + x[0], sum[i][1] + x[1]];
@@ -548,8 +630,11 @@ pub(crate) fn two_stage_with(
             });
         }
     }
-    // Extremal lines from stage 1.
+    // Extremal lines from stage 1 (fixed ends; measured: the surveyed corners only).
     for j in 0..r {
+        if measured && j != 0 && j != r - 1 {
+            continue;
+        }
         pos[j * t] = b(j);
         cov[j * t] = bottom.line_cov[j];
         count[j * t] = 1;
@@ -563,6 +648,7 @@ pub(crate) fn two_stage_with(
         pos,
         cov,
         estimates: count,
+        stage2_ends: opts.stage2_ends,
     })
 }
 
@@ -639,6 +725,7 @@ mod tests {
             covariances: false,
             formulation: Formulation::Lifted,
             stage1_solver: Stage1Solver::Reduced,
+            stage2_ends: Stage2Ends::Fixed,
             reduced,
             reduced_max_cells: max_cells,
             solver: &crate::engine::solve,

@@ -228,6 +228,12 @@ pub fn hand_build(
     let known: Vec<Point> = match kind {
         CorridorKind::Horizontal { p0, pn } => vec![p0, pn],
         CorridorKind::Vertical { p0, q0, pn, qn } => vec![p0, q0, pn, qn],
+        CorridorKind::VerticalMeasured { .. } => {
+            return Err(Error::InvalidSettings {
+                field: "stage2_ends",
+                reason: "the hand-coded oracle holds the ends fixed".into(),
+            });
+        }
     };
     if !known.iter().all(|p| fin(*p)) {
         return Err(Error::NonFiniteKnown);
@@ -263,6 +269,7 @@ pub fn hand_build(
                 Some(rotate(-phi, sub(qn, p0))),
             )
         }
+        CorridorKind::VerticalMeasured { .. } => unreachable!("refused above"),
     };
 
     // Measured quantities.
