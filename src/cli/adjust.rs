@@ -57,6 +57,50 @@ pub fn stage1_solver(
     }
 }
 
+/// How the two-stage method's stage 2 takes each corridor's four end trees.
+#[derive(clap::ValueEnum, Debug, Default, Clone, Copy, PartialEq, Eq)]
+pub enum Stage2EndsArg {
+    /// Held at stage 1's estimates (the paper's, default); long corridors can buckle.
+    #[default]
+    Fixed,
+    /// Observed at stage 1's estimates with stage 1's covariances (corners held).
+    Measured,
+}
+
+impl Stage2EndsArg {
+    /// The library's choice.
+    pub fn ends(self) -> grove::Stage2Ends {
+        match self {
+            Self::Fixed => grove::Stage2Ends::Fixed,
+            Self::Measured => grove::Stage2Ends::Measured,
+        }
+    }
+}
+
+/// The stage-2 end treatment of `--stage2-ends`, refused with a method that has no stage 2.
+pub fn stage2_ends(
+    arg: Option<Stage2EndsArg>,
+    method: grove::Method,
+) -> anyhow::Result<grove::Stage2Ends> {
+    match (arg, method) {
+        (Some(_), grove::Method::Global) => anyhow::bail!(
+            "--stage2-ends applies to the two-stage method (--method two-stage or both); \
+             the global method has no stage 2"
+        ),
+        (arg, _) => Ok(arg.unwrap_or_default().ends()),
+    }
+}
+
+/// The report line saying how stage 2 took its ends (two-stage method only).
+pub fn stage2_ends_text(ends: grove::Stage2Ends) -> &'static str {
+    match ends {
+        grove::Stage2Ends::Fixed => "fixed at stage 1's estimates (the paper's)",
+        grove::Stage2Ends::Measured => {
+            "measured: stage 1's estimates with their covariances (corners held)"
+        }
+    }
+}
+
 /// Arguments of `olivar adjust`.
 #[derive(clap::Args, Debug, Default, Clone)]
 pub struct Args {
@@ -74,6 +118,10 @@ pub struct Args {
     /// Solver of the two-stage method's stage 1 (default kkt).
     #[arg(long, value_enum, value_name = "SOLVER")]
     pub stage1_solver: Option<Stage1SolverArg>,
+    /// How the two-stage method's stage 2 takes each corridor's end trees (default fixed, the
+    /// paper's; measured: stage 1's estimates with their covariances, see docs/mapping.md).
+    #[arg(long, value_enum, value_name = "ENDS")]
+    pub stage2_ends: Option<Stage2EndsArg>,
     /// Output directory (created if missing).
     #[arg(long, value_name = "DIR", default_value = "olivar-adjust")]
     pub out_dir: PathBuf,
@@ -200,6 +248,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let settings = AdjustSettings {
         method,
         stage1_solver: stage1_solver(args.stage1_solver, method)?,
+        stage2_ends: stage2_ends(args.stage2_ends, method)?,
         snooping: !args.no_snooping && !args.no_statistics,
         covariances: !args.no_statistics,
         engine: olivar::engine::Settings {
@@ -357,6 +406,9 @@ pub fn method_lines(s: &mut String, res: &MethodResult) {
         "  iterations {}  time {:.3} s",
         res.iterations, res.seconds
     );
+    if let Some(ends) = res.stage2_ends {
+        let _ = writeln!(s, "  stage-2 ends: {}", stage2_ends_text(ends));
+    }
     for note in res.stage1.iter().filter_map(grove::Stage1Report::note) {
         let _ = writeln!(s, "  note: {note}");
     }
@@ -587,6 +639,9 @@ struct JsonMethod {
     computed: grove::Computed,
     /// Trees with a covariance in the map.
     trees_with_covariance: usize,
+    /// Two-stage method: `fixed` or `measured` (how stage 2 took its corridors' end trees).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    stage2_ends: Option<&'static str>,
 }
 
 /// `report.json`: the printed report's figures, with the floored variances listed.
@@ -631,6 +686,10 @@ impl<'a> JsonReport<'a> {
                 residuals_of: "data as given",
                 computed: res.computed,
                 trees_with_covariance: res.map.trees.iter().filter(|t| t.cov.is_some()).count(),
+                stage2_ends: res.stage2_ends.map(|e| match e {
+                    grove::Stage2Ends::Fixed => "fixed",
+                    grove::Stage2Ends::Measured => "measured",
+                }),
             })
             .collect();
         Self {

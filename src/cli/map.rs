@@ -45,6 +45,11 @@ pub struct Args {
     /// 4N+1 system: positions only, no stage-1 covariances or w-tests; see `olivar adjust`).
     #[arg(long, value_enum, value_name = "SOLVER")]
     pub stage1_solver: Option<super::adjust::Stage1SolverArg>,
+    /// How the two-stage method's stage 2 takes each corridor's end trees: fixed (default,
+    /// the paper's) or measured (stage 1's estimates with their covariances; see
+    /// docs/mapping.md).
+    #[arg(long, value_enum, value_name = "ENDS")]
+    pub stage2_ends: Option<super::adjust::Stage2EndsArg>,
     /// Map a recorded scan log instead of simulating (needs --corners).
     #[arg(long)]
     pub log: Option<PathBuf>,
@@ -134,6 +139,7 @@ impl Default for Args {
             runs: None,
             method: "both".into(),
             stage1_solver: None,
+            stage2_ends: None,
             log: None,
             bag: None,
             scan_topic: None,
@@ -384,6 +390,8 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     settings.adjust.method = parse_method(&args.method)?;
     settings.adjust.stage1_solver =
         super::adjust::stage1_solver(args.stage1_solver, settings.adjust.method)?;
+    settings.adjust.stage2_ends =
+        super::adjust::stage2_ends(args.stage2_ends, settings.adjust.method)?;
     settings.adjust.covariances = !args.no_covariances;
     settings.adjust.snooping = !args.no_snooping;
     settings.adjust.model =

@@ -197,7 +197,18 @@ impl MapOutcome {
                 downweighted: r.downweighted.clone(),
                 final_fit: r.final_fit,
                 seconds: r.seconds,
-                notes: r.stage1.iter().filter_map(|s| s.note()).collect(),
+                notes: r
+                    .stage1
+                    .iter()
+                    .filter_map(|s| s.note())
+                    .chain(
+                        (r.stage2_ends == Some(grove::Stage2Ends::Measured)).then(|| {
+                            "stage 2: measured ends (stage 1's estimates with their \
+                             covariances, corners held)"
+                                .to_string()
+                        }),
+                    )
+                    .collect(),
             });
         }
         out

@@ -28,3 +28,4 @@ mod reduced_vs_kkt;
 mod row_models;
 mod snooping;
 mod stage1_reduced;
+mod stage2_ends;
