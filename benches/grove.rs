@@ -1,12 +1,18 @@
 //! Whole groves: the paper's two-stage pipeline vs the global adjustment.
 //!
-//! `cargo bench --bench grove` runs 10 x 30, 100 x 100 and 300 x 300 (both methods) and the
-//! 100 x 100 grove's per-tree covariances with criterion (10 samples). `OLIVAR_BENCH_HUGE=1`
+//! `cargo bench --bench grove` runs 10 x 30, 100 x 100 and 300 x 300 (both methods; the
+//! two-stage method with fixed stage-2 ends, the paper's, and with measured ends,
+//! `two-stage-measured`) and the 100 x 100 grove's per-tree covariances with criterion (10
+//! samples). With fixed ends the 300 x 300 two-stage method does not finish (a stage-2
+//! corridor buckles and ends `MaxIterations`, docs/mapping.md): that case is not timed;
+//! `OLIVAR_BENCH_FIXED_300=1` runs it once and prints its error. `OLIVAR_BENCH_HUGE=1`
 //! adds one timed run of each method through `adjust` (validation, corner check, statistics,
 //! snooping where w-tests exist; covariances for the two-stage method only) on an
 //! `OLIVAR_BENCH_SIZE` x `OLIVAR_BENCH_SIZE` grove (default 1000; printed with the peak
 //! resident memory), since criterion needs at least 10 samples; `OLIVAR_BENCH_METHOD=global`
-//! or `two-stage` runs only that one. `OLIVAR_BENCH_BREAKDOWN=1` adds direct engine solves
+//! or `two-stage` runs only that one, and `OLIVAR_BENCH_STAGE2_ENDS=measured` gives the
+//! two-stage method measured stage-2 ends; `OLIVAR_BENCH_MAX_ITERATIONS=K` sets the engine's
+//! iteration limit (default 50). `OLIVAR_BENCH_BREAKDOWN=1` adds direct engine solves
 //! of the global problem (no statistics) with the engine's timing breakdown and the page
 //! faults, at `OLIVAR_BENCH_SIZE` or else at 100 x 100 and 300 x 300: four, alternately with
 //! the preconditioner's factorisation split across two threads and not
@@ -21,7 +27,8 @@ use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use olivar::grove::dead_reckoning::initial_positions;
 use olivar::grove::synth::{NoiseModel, jittered_grove, noisy_measurements};
 use olivar::grove::{
-    AdjustSettings, Method, VarianceFloor, adjust, global, grove_engine_settings, validate,
+    AdjustSettings, Method, Stage2Ends, VarianceFloor, adjust, global, grove_engine_settings,
+    validate,
 };
 
 /// Adjustment only: no covariances, no statistics (redundancy numbers and w-tests cost one
@@ -50,9 +57,32 @@ fn groves(c: &mut Criterion) {
             b.iter(|| adjust(ms, &corners, &settings(Method::Global)).unwrap())
         });
         if two_stage {
-            g.bench_with_input(BenchmarkId::new("two-stage", &label), &ms, |b, ms| {
-                b.iter(|| adjust(ms, &corners, &settings(Method::TwoStage)).unwrap())
-            });
+            let fixed = settings(Method::TwoStage);
+            if r >= 300 {
+                // The paper's fixed ends buckle here: documented, not timed (checked with
+                // OLIVAR_BENCH_FIXED_300=1, about as long as a measured-ends solve).
+                if std::env::var("OLIVAR_BENCH_FIXED_300").is_err() {
+                    println!("grove/two-stage/{label}: not run (fixed ends do not finish)");
+                } else {
+                    match adjust(&ms, &corners, &fixed) {
+                        Err(e) => println!("grove/two-stage/{label}: does not finish: {e}"),
+                        Ok(_) => println!("grove/two-stage/{label}: finished (no longer fails)"),
+                    }
+                }
+            } else {
+                g.bench_with_input(BenchmarkId::new("two-stage", &label), &ms, |b, ms| {
+                    b.iter(|| adjust(ms, &corners, &fixed).unwrap())
+                });
+            }
+            let measured = AdjustSettings {
+                stage2_ends: Stage2Ends::Measured,
+                ..settings(Method::TwoStage)
+            };
+            g.bench_with_input(
+                BenchmarkId::new("two-stage-measured", &label),
+                &ms,
+                |b, ms| b.iter(|| adjust(ms, &corners, &measured).unwrap()),
+            );
         }
     }
     // Statistics (w-tests) and per-tree covariances on the paper's grove, global method.
@@ -139,13 +169,16 @@ fn huge(n: usize) {
         t0.elapsed().as_secs_f64(),
         peak_gib().unwrap_or(f64::NAN)
     );
-    let max_error = |pos: &mut dyn Iterator<Item = [f64; 2]>| {
-        grove
+    // Mean and largest position error against the truth, metres.
+    let errors = |pos: &mut dyn Iterator<Item = [f64; 2]>| {
+        let d: Vec<f64> = grove
             .trees
             .iter()
             .zip(pos)
             .map(|(t, p)| (t.pos[0] - p[0]).hypot(t.pos[1] - p[1]))
-            .fold(0.0, f64::max)
+            .collect();
+        let mean = d.iter().sum::<f64>() / d.len().max(1) as f64;
+        (mean, d.iter().copied().fold(0.0, f64::max))
     };
     let only = std::env::var("OLIVAR_BENCH_METHOD").ok();
     for method in [Method::Global, Method::TwoStage] {
@@ -158,27 +191,51 @@ fn huge(n: usize) {
         }
         // The two-stage method with its default statistics, covariances included (one
         // selected inversion per corridor); the global one without covariances.
-        let settings = AdjustSettings {
+        let measured = std::env::var("OLIVAR_BENCH_STAGE2_ENDS").is_ok_and(|v| v == "measured");
+        let mut settings = AdjustSettings {
             method,
             covariances: method == Method::TwoStage,
+            stage2_ends: if measured {
+                Stage2Ends::Measured
+            } else {
+                Stage2Ends::Fixed
+            },
             ..AdjustSettings::default()
         };
+        if let Some(k) = std::env::var("OLIVAR_BENCH_MAX_ITERATIONS")
+            .ok()
+            .and_then(|k| k.parse().ok())
+        {
+            settings.engine.max_iterations = k;
+        }
         let t = Instant::now();
-        let out = adjust(&ms, &corners, &settings).unwrap();
+        let out = match adjust(&ms, &corners, &settings) {
+            Ok(out) => out,
+            Err(e) => {
+                println!("grove/{method:?}/{n}x{n}: does not finish: {e}");
+                continue;
+            }
+        };
         let wall = t.elapsed().as_secs_f64();
         let r = match method {
             Method::Global => out.global,
             _ => out.two_stage,
         }
         .unwrap();
+        let (mean, max) = errors(&mut r.map.trees.iter().map(|t| t.pos));
         println!(
             "grove/{:?}/{n}x{n}: adjust {wall:.2} s ({} iterations, variance factor {:.3}, \
-             {} w-tests), max position error {:.4} m, peak so far {:.2} GiB",
+             {} w-tests){}, position error mean {mean:.4} m, max {max:.4} m, peak so far \
+             {:.2} GiB",
             method,
             r.iterations,
             r.variance_factor,
             r.w_tested,
-            max_error(&mut r.map.trees.iter().map(|t| t.pos)),
+            if method == Method::TwoStage && measured {
+                ", measured stage-2 ends"
+            } else {
+                ""
+            },
             peak_gib().unwrap_or(f64::NAN)
         );
     }

@@ -520,6 +520,31 @@ pub fn two_stage(
     )
 }
 
+/// [`two_stage`] with the stage-2 end treatment `ends`.
+pub fn two_stage_ends(
+    ms: &MeasurementSet,
+    corners: &CornerTrees,
+    formulation: Formulation,
+    ends: Stage2Ends,
+    settings: &Settings,
+) -> Result<TwoStage, Error> {
+    two_stage_with(
+        ms,
+        corners,
+        &StageOptions {
+            covariances: true,
+            formulation,
+            stage1_solver: Stage1Solver::Kkt,
+            stage2_ends: ends,
+            reduced: &reduced::Settings::default(),
+            reduced_max_cells: REDUCED_MAX_CELLS,
+            solver: &crate::engine::solve,
+            engine: settings,
+            build: &corridor::build,
+        },
+    )
+}
+
 pub(crate) fn two_stage_with(
     ms: &MeasurementSet,
     corners: &CornerTrees,
@@ -599,8 +624,11 @@ pub(crate) fn two_stage_with(
             e => e,
         })?;
         cp.covariances = opts.covariances;
-        let s = cp.solve_with(opts.solver, opts.engine)?;
+        let mut s = cp.solve_with(opts.solver, opts.engine)?;
         check(&format!("stage-2 corridor {j}"), &s, opts.engine)?;
+        // The trees' covariances are read: drop the kept factorisation (a corridor's KKT
+        // system and factor), which would otherwise stay in memory for every corridor.
+        s.solution.linearization = None;
         for k in k_range.clone() {
             for (row, x, cv) in [(j, s.p[k], s.p_cov[k]), (j + 1, s.q[k], s.q_cov[k])] {
                 let i = row * t + k;
