@@ -56,7 +56,7 @@ use super::corridor::{self, CorridorSolution, Formulation, SolveFn};
 use super::reduced::{self, solve_reduced};
 use super::types::{CellObs, CornerTrees, CorridorObs, MeasurementSet, Obs, Point};
 use super::{Error, corridor::CorridorProblem};
-use crate::engine::{Settings, Status};
+use crate::engine::{KktStrategy, Settings, Status};
 
 /// A linear combination of observations: `constant + sum coef * obs`.
 fn lin(constant: f64, terms: &[(f64, Obs)]) -> Obs {
@@ -262,7 +262,9 @@ pub enum Stage2Ends {
     #[default]
     Fixed,
     /// Measured: observed at stage 1's estimates with stage 1's 2 x 2 covariances (the four
-    /// surveyed corners held); lifted formulation only.
+    /// surveyed corners held); lifted formulation only. A stage-2 corridor that stops at the
+    /// iteration limit or stalls is solved again in the full KKT form when the engine's
+    /// `kkt` is `Auto`.
     Measured,
 }
 
@@ -593,6 +595,18 @@ pub(crate) fn two_stage_with(
         }
     };
     let k_range = if measured { 0..t } else { 1..nn };
+    // Measured ends mix the ends' along-row variances (up to hundreds of m^2) with the
+    // cells' (1e-6): the engine's KKT solves then sometimes leave a row at 1e-10 m, just
+    // above the tolerance, at the optimum, and iterate there until the limit (1000 x 1000
+    // corridor 130 in the reduced form; 300 x 300 corridor 37 in the full one). Such a
+    // corridor is solved again in the other form (corridor 130: 6 iterations in the full).
+    let retry = match (measured, opts.engine.kkt) {
+        (true, KktStrategy::Auto) => Some(Settings {
+            kkt: KktStrategy::Full,
+            ..opts.engine.clone()
+        }),
+        _ => None,
+    };
     let mut sum = vec![[0.0, 0.0]; r * t];
     let mut cov_sum: Vec<Option<[[f64; 2]; 2]>> = vec![Some([[0.0; 2]; 2]); r * t];
     let mut count = vec![0usize; r * t];
@@ -625,6 +639,18 @@ pub(crate) fn two_stage_with(
         })?;
         cp.covariances = opts.covariances;
         let mut s = cp.solve_with(opts.solver, opts.engine)?;
+        let stopped = matches!(
+            s.solution.status,
+            Status::MaxIterations | Status::Stalled { .. }
+        );
+        if let (true, Some(full)) = (stopped, &retry) {
+            let mut again = cp.solve_with(opts.solver, full)?;
+            if again.solution.converged() {
+                // Iterations count both solves.
+                again.solution.iterations += s.solution.iterations;
+                s = again;
+            }
+        }
         check(&format!("stage-2 corridor {j}"), &s, opts.engine)?;
         // The trees' covariances are read: drop the kept factorisation (a corridor's KKT
         // system and factor), which would otherwise stay in memory for every corridor.
