@@ -12,7 +12,8 @@
 //! resident memory), since criterion needs at least 10 samples; `OLIVAR_BENCH_METHOD=global`
 //! or `two-stage` runs only that one, and `OLIVAR_BENCH_STAGE2_ENDS=measured` gives the
 //! two-stage method measured stage-2 ends; `OLIVAR_BENCH_MAX_ITERATIONS=K` sets the engine's
-//! iteration limit (default 50). `OLIVAR_BENCH_BREAKDOWN=1` adds direct engine solves
+//! iteration limit (default 50) and `OLIVAR_BENCH_FEASIBILITY_TOL=T` its feasibility
+//! tolerance (default 1e-10 m). `OLIVAR_BENCH_BREAKDOWN=1` adds direct engine solves
 //! of the global problem (no statistics) with the engine's timing breakdown and the page
 //! faults, at `OLIVAR_BENCH_SIZE` or else at 100 x 100 and 300 x 300: four, alternately with
 //! the preconditioner's factorisation split across two threads and not
@@ -207,6 +208,12 @@ fn huge(n: usize) {
             .and_then(|k| k.parse().ok())
         {
             settings.engine.max_iterations = k;
+        }
+        if let Some(tol) = std::env::var("OLIVAR_BENCH_FEASIBILITY_TOL")
+            .ok()
+            .and_then(|t| t.parse().ok())
+        {
+            settings.engine.feasibility_tol = tol;
         }
         let t = Instant::now();
         let out = match adjust(&ms, &corners, &settings) {

@@ -952,6 +952,7 @@ fn run_two_stage(
             formulation: settings.formulation,
             stage1_solver: settings.stage1_solver,
             stage2_ends: settings.stage2_ends,
+            keep_factors: false,
             reduced: &settings.reduced,
             reduced_max_cells: stages::REDUCED_MAX_CELLS,
             solver,

@@ -279,6 +279,10 @@ pub(crate) struct StageOptions<'a> {
     pub stage1_solver: Stage1Solver,
     /// How stage 2 takes its corridors' end trees.
     pub stage2_ends: Stage2Ends,
+    /// Keep each stage-2 corridor's factorisation in its solution (for covariance queries
+    /// after the pipeline); `false` drops it once the trees' covariances are read (a
+    /// corridor's KKT system and factor: about 6 MB for 300 cells, kept for every corridor).
+    pub keep_factors: bool,
     /// Settings of the reduced solver (with [`Stage1Solver::Reduced`]).
     pub reduced: &'a reduced::Settings,
     /// Longest corridor given to the reduced solver ([`REDUCED_MAX_CELLS`]).
@@ -387,6 +391,7 @@ pub fn stage1(
             formulation,
             stage1_solver: Stage1Solver::Kkt,
             stage2_ends: Stage2Ends::Fixed,
+            keep_factors: true,
             reduced: &reduced::Settings::default(),
             reduced_max_cells: REDUCED_MAX_CELLS,
             solver: &crate::engine::solve,
@@ -513,6 +518,7 @@ pub fn two_stage(
             formulation,
             stage1_solver: Stage1Solver::Kkt,
             stage2_ends: Stage2Ends::Fixed,
+            keep_factors: true,
             reduced: &reduced::Settings::default(),
             reduced_max_cells: REDUCED_MAX_CELLS,
             solver: &crate::engine::solve,
@@ -538,6 +544,7 @@ pub fn two_stage_ends(
             formulation,
             stage1_solver: Stage1Solver::Kkt,
             stage2_ends: ends,
+            keep_factors: true,
             reduced: &reduced::Settings::default(),
             reduced_max_cells: REDUCED_MAX_CELLS,
             solver: &crate::engine::solve,
@@ -652,9 +659,9 @@ pub(crate) fn two_stage_with(
             }
         }
         check(&format!("stage-2 corridor {j}"), &s, opts.engine)?;
-        // The trees' covariances are read: drop the kept factorisation (a corridor's KKT
-        // system and factor), which would otherwise stay in memory for every corridor.
-        s.solution.linearization = None;
+        if !opts.keep_factors {
+            s.solution.linearization = None;
+        }
         for k in k_range.clone() {
             for (row, x, cv) in [(j, s.p[k], s.p_cov[k]), (j + 1, s.q[k], s.q_cov[k])] {
                 let i = row * t + k;
@@ -780,6 +787,7 @@ mod tests {
             formulation: Formulation::Lifted,
             stage1_solver: Stage1Solver::Reduced,
             stage2_ends: Stage2Ends::Fixed,
+            keep_factors: true,
             reduced,
             reduced_max_cells: max_cells,
             solver: &crate::engine::solve,
