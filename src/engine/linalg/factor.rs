@@ -10,6 +10,7 @@ use faer::sparse::linalg::solvers::Lu;
 use faer::sparse::{SparseColMat, SparseColMatRef, Triplet};
 use faer::{Conj, Mat, MatMut, Par, Side, Spec};
 
+use super::simplicial::{Simplicial, ZeroPivot};
 use super::split::Split;
 
 use super::{
@@ -54,6 +55,25 @@ impl SymSystem {
         self.has_factor = false;
         self.use_double();
         self.equilibrate();
+        let kept = self.simplicial.get_or_insert_with(|| {
+            Simplicial::new(&self.pattern, &self.symbolic, &self.signs).map(Box::new)
+        });
+        if let Some(sim) = kept {
+            sim.factor(
+                &self.symbolic,
+                &self.scaled,
+                &mut self.l_vals,
+                REG_DELTA,
+                REG_EPS,
+            )
+            .map_err(|ZeroPivot(k)| {
+                Error::Factorization(format!("numeric LDL^T: zero pivot at position {k}"))
+            })?;
+            self.factored = true;
+            self.has_factor = true;
+            self.stale = false;
+            return Ok(());
+        }
         let a = SparseColMatRef::new(self.pattern.as_ref(), &self.scaled);
         let reg = LdltRegularization {
             dynamic_regularization_signs: Some(&self.signs),

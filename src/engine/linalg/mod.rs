@@ -4,6 +4,7 @@
 //! * `ordering.rs`: fill-reducing orderings, pivot pairs, the pattern, symbolic analysis;
 //! * `factor.rs`: sign-regularised sparse LDL^T (numeric, per call), the LU fallback, pivots
 //!   and condition estimates;
+//! * `simplicial.rs`: the simplicial numeric LDL^T with its permutation and row patterns kept;
 //! * `solve.rs`: iterative refinement against the unregularised matrix, blocked solves,
 //!   preconditioned CG with a stale factor, GMRES;
 //! * `selinv.rs`: selected inversion (entries of `K^{-1}` on the factor's pattern);
@@ -20,6 +21,7 @@ mod factor;
 mod ordering;
 mod scaling;
 mod selinv;
+mod simplicial;
 mod solve;
 mod split;
 
@@ -112,6 +114,10 @@ pub(crate) struct SymSystem {
     /// (symbolic analysis, parallelism) is unchanged: a fresh one is faulted in page by page
     /// on every factorisation (0.4 GB on the 1000 x 1000 grove).
     factor_mem: Option<(StackReq, MemBuffer)>,
+    /// A simplicial factor's permutation and row patterns ([`simplicial`]), kept from the
+    /// first double-precision factorisation of an analysis (`None` inside when the factor
+    /// is supernodal).
+    simplicial: Option<Option<Box<simplicial::Simplicial>>>,
     norm_inf: f64,
     factored: bool,
     /// `l_vals` holds a factor of some earlier values (see [`SymSystem::refresh`]).
@@ -279,6 +285,7 @@ impl SymSystem {
             scaled32: Vec::new(),
             single: false,
             factor_mem: None,
+            simplicial: None,
             norm_inf: 0.0,
             factored: false,
             has_factor: false,

@@ -342,6 +342,7 @@ impl SymSystem {
         self.split = None;
         self.split_active = false;
         self.factor_mem = None;
+        self.simplicial = None;
         self.factored = false;
         self.has_factor = false;
         self.stale = false;
