@@ -166,6 +166,25 @@ fn mismatch(m: &CheckedModel, message: String) -> Error {
 }
 
 /// `name` lacks the `len` members that `stage` gives it for a corridor of `n` cells.
+/// The first and last row's engine variables of each of the `len` members of the planned
+/// family `name` of `rows` rows; a family of another shape is the model's error.
+fn family_ids(
+    planned: &model::Planned,
+    m: &CheckedModel,
+    (name, len, rows): (&str, usize, usize),
+    stage: Stage,
+    n: usize,
+) -> Result<Vec<[VarId; 2]>, Error> {
+    let f = planned
+        .plan
+        .family(name)
+        .filter(|f| f.len() == len && f.rows == rows)
+        .ok_or_else(|| wrong_members(m, name, len, stage, n))?;
+    Ok((0..len)
+        .map(|k| [VarId(f.var(k, 0)), VarId(f.var(k, rows - 1))])
+        .collect())
+}
+
 fn wrong_members(m: &CheckedModel, name: &str, len: usize, stage: Stage, n: usize) -> Error {
     mismatch(
         m,
@@ -374,16 +393,8 @@ pub(crate) fn build(
                 ),
             )
         })?;
-    let ids = |name: &str, len: usize, rows: usize| -> Result<Vec<[VarId; 2]>, Error> {
-        let f = planned
-            .plan
-            .family(name)
-            .filter(|f| f.len() == len && f.rows == rows)
-            .ok_or_else(|| wrong_members(m, name, len, stage, n))?;
-        Ok((0..len)
-            .map(|k| [VarId(f.var(k, 0)), VarId(f.var(k, rows - 1))])
-            .collect())
-    };
+    let ids =
+        |name: &str, len: usize, rows: usize| family_ids(&planned, m, (name, len, rows), stage, n);
     let mut measured = Vec::with_capacity(stage.measured().len());
     for &q in stage.measured() {
         let len = if q == "ell" && stage == Stage::One {
@@ -622,16 +633,8 @@ pub(crate) fn build_measured_ends(
     let planned = model::instantiate_plan(m, &inputs)
         .map_err(|e| mismatch(m, e.to_string()))?
         .ok_or_else(|| mismatch(m, format!("the model is not plannable for N = {n}")))?;
-    let ids = |name: &str, len: usize, rows: usize| -> Result<Vec<[VarId; 2]>, Error> {
-        let f = planned
-            .plan
-            .family(name)
-            .filter(|f| f.len() == len && f.rows == rows)
-            .ok_or_else(|| wrong_members(m, name, len, stage, n))?;
-        Ok((0..len)
-            .map(|k| [VarId(f.var(k, 0)), VarId(f.var(k, rows - 1))])
-            .collect())
-    };
+    let ids =
+        |name: &str, len: usize, rows: usize| family_ids(&planned, m, (name, len, rows), stage, n);
     let mut measured = Vec::with_capacity(stage.measured().len());
     for &q in stage.measured() {
         measured.push(ids(q, n, 1)?.into_iter().map(|v| v[0]).collect::<Vec<_>>());

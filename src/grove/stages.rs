@@ -510,22 +510,7 @@ pub fn two_stage(
     formulation: Formulation,
     settings: &Settings,
 ) -> Result<TwoStage, Error> {
-    two_stage_with(
-        ms,
-        corners,
-        &StageOptions {
-            covariances: true,
-            formulation,
-            stage1_solver: Stage1Solver::Kkt,
-            stage2_ends: Stage2Ends::Fixed,
-            keep_factors: true,
-            reduced: &reduced::Settings::default(),
-            reduced_max_cells: REDUCED_MAX_CELLS,
-            solver: &crate::engine::solve,
-            engine: settings,
-            build: &corridor::build,
-        },
-    )
+    two_stage_ends(ms, corners, formulation, Stage2Ends::Fixed, settings)
 }
 
 /// [`two_stage`] with the stage-2 end treatment `ends`.
