@@ -335,7 +335,7 @@ pub(crate) fn statistics(
     let mut w = vec![None; num_vars];
     let entries = lin.factor_entries().unwrap_or(0);
     let too_large = entries > settings.selected_inverse_max_entries;
-    let mut not_computed = (!s.measured.is_empty()).then(|| {
+    let reason = || {
         format!(
             "redundancy numbers and w-tests not computed: {} measured variables, more than \
              redundancy_limit = {} to solve for one by one, and {}",
@@ -347,7 +347,8 @@ pub(crate) fn statistics(
                 "a factor whose selected inversion failed (a replaced pivot)".to_string()
             }
         )
-    });
+    };
+    let mut computed = false;
     // One selected inversion of the kept factor; a failure there (a regularised pivot, a
     // factor too large to invert) leaves the per-measurement path below.
     let cofactors = (!too_large)
@@ -355,7 +356,7 @@ pub(crate) fn statistics(
         .flatten()
         .and_then(|mut k| k.correction_cofactors(s, &lin.jac, lin.max_selected));
     if let Some(qvv) = cofactors {
-        not_computed = None;
+        computed = true;
         for (im, &vid) in s.measured.iter().enumerate() {
             let v = s.var[im];
             let qvv = qvv[im].max(0.0);
@@ -366,7 +367,7 @@ pub(crate) fn statistics(
             }
         }
     } else if s.measured.len() <= settings.redundancy_limit {
-        not_computed = None;
+        computed = true;
         let mut om = vec![0.0; s.measured.len()];
         let mut of = vec![0.0; nf];
         for (im, &vid) in s.measured.iter().enumerate() {
@@ -389,7 +390,7 @@ pub(crate) fn statistics(
         redundancy,
         w,
         w_critical: settings.w_critical,
-        not_computed,
+        not_computed: (!computed && !s.measured.is_empty()).then(reason),
     })
 }
 

@@ -335,20 +335,29 @@ impl SymSystem {
                 }
             }
         }
+        Some(self.pick_pairs(pairs, n, |r, c| pos(r, c).map(|p| z[p])))
+    }
+
+    /// The inverse's entries at `pairs` (the system's indices) from `at(r, c)`, its entry at
+    /// the factor's row `r >= c`, column `c` (`None` off the pattern), unscaled.
+    fn pick_pairs(
+        &self,
+        pairs: &[(usize, usize)],
+        n: usize,
+        at: impl Fn(usize, usize) -> Option<f64>,
+    ) -> Vec<Option<f64>> {
         let inv: Vec<usize> = match self.symbolic.perm() {
             Some(p) => p.arrays().1.to_vec(),
             None => (0..n).collect(),
         };
-        Some(
-            pairs
-                .iter()
-                .map(|&(i, j)| {
-                    let (pi, pj) = (inv[i], inv[j]);
-                    let v = z[pos(pi.max(pj), pi.min(pj))?];
-                    Some(self.scale[i] * v * self.scale[j])
-                })
-                .collect(),
-        )
+        pairs
+            .iter()
+            .map(|&(i, j)| {
+                let (pi, pj) = (inv[i], inv[j]);
+                let v = at(pi.max(pj), pi.min(pj))?;
+                Some(self.scale[i] * v * self.scale[j])
+            })
+            .collect()
     }
 
     /// [`SymSystem::selected_inverse_of_factor`] of a simplicial factor (column `j` holds its
@@ -413,21 +422,10 @@ impl SymSystem {
             }
             z[cp[j]] = diag;
         }
-        let inv: Vec<usize> = match self.symbolic.perm() {
-            Some(p) => p.arrays().1.to_vec(),
-            None => (0..n).collect(),
-        };
-        Some(
-            pairs
-                .iter()
-                .map(|&(i, j)| {
-                    let (pi, pj) = (inv[i], inv[j]);
-                    let (r, c) = (pi.max(pj), pi.min(pj));
-                    let p = ri[cp[c]..cp[c + 1]].binary_search(&r).ok()?;
-                    Some(self.scale[i] * z[cp[c] + p] * self.scale[j])
-                })
-                .collect(),
-        )
+        Some(self.pick_pairs(pairs, n, |r, c| {
+            let p = ri[cp[c]..cp[c + 1]].binary_search(&r).ok()?;
+            Some(z[cp[c] + p])
+        }))
     }
 }
 
